@@ -1,0 +1,328 @@
+"""The Block base class: a description of one dynamical block.
+
+A block declares its ports, states and parameters in ``__init__`` and
+implements pure functions of ``(t, x, u, p)``:
+
+* ``output(t, x, u, p) -> {port: array}`` -- one entry per output port;
+* ``deriv(t, x, u, p) -> array`` -- the time derivative of its states.
+
+``x`` is the block's own slice of the flat state vector (all its states, in
+declaration order), ``u`` maps input port names to arrays and ``p`` maps
+parameter names to arrays. Every array is ``(width,)`` or ``(width, B)`` with a
+trailing batch axis, and ``t`` is a float or an array of shape ``(B,)`` (one
+time per batch column), so block code must broadcast: no ``float()`` casts, no
+Python ``if`` on signal values, no in-place writes into ``x``, ``u`` or ``p``.
+Nothing is written to ``self`` while a diagram runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import BlockflowError, DuplicateNameError, ParameterError
+
+
+@dataclass(frozen=True)
+class InputPort:
+    """A declared input: its name and width."""
+
+    name: str
+    width: int
+
+
+@dataclass(frozen=True)
+class OutputPort:
+    """A declared output: name, width, and the inputs it reads at the same
+    instant (its direct feedthrough)."""
+
+    name: str
+    width: int
+    depends_on: tuple[str, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class State:
+    """A declared continuous state: name, size, initial value and its offset
+    inside the block's state vector."""
+
+    name: str
+    size: int
+    initial: np.ndarray
+    offset: int
+
+    @property
+    def slice(self) -> slice:
+        return slice(self.offset, self.offset + self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Param:
+    """A declared parameter: name, default value and the domain it must lie in."""
+
+    name: str
+    default: np.ndarray
+    positive: bool = False
+    nonnegative: bool = False
+
+
+def check_name(kind: str, name: Any) -> str:
+    """Return ``name`` if it is a valid identifier, else raise."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise BlockflowError(
+            f"{kind} name {name!r} is not valid; expected a Python identifier "
+            "such as 'plant' or 'u0' (no dots, spaces or leading digits)"
+        )
+    return name
+
+
+def _check_width(what: str, width: Any) -> int:
+    if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or width < 1:
+        raise ParameterError(f"{what}: width must be a positive integer, got {width!r}")
+    return int(width)
+
+
+class Block:
+    """Base class of every block.
+
+    Subclasses call ``super().__init__()`` and then declare their interface
+    with :meth:`add_input`, :meth:`add_output`, :meth:`add_state` and
+    :meth:`add_param`, and implement :meth:`output` and (if they have states)
+    :meth:`deriv`.
+
+    Examples
+    --------
+    >>> class Lag(Block):
+    ...     '''First-order lag  x' = (u - x)/tau,  y = x.'''
+    ...     def __init__(self, tau=1.0):
+    ...         super().__init__()
+    ...         self.add_input("u", 1)
+    ...         self.add_output("y", 1, depends_on=())
+    ...         self.add_state("x", 1, initial=0.0)
+    ...         self.add_param("tau", tau, positive=True)
+    ...     def output(self, t, x, u, p):
+    ...         return {"y": x}
+    ...     def deriv(self, t, x, u, p):
+    ...         return (u["u"] - x) / p["tau"]
+    """
+
+    def __init__(self) -> None:
+        self._inputs: dict[str, InputPort] = {}
+        self._outputs: dict[str, OutputPort] = {}
+        self._states: dict[str, State] = {}
+        self._params: dict[str, Param] = {}
+        self._n_states = 0
+
+    # -- declarations -----------------------------------------------------
+    def _declarations(self) -> None:
+        if "_inputs" not in self.__dict__:
+            raise BlockflowError(
+                f"{type(self).__name__}.__init__ must call super().__init__() "
+                "before declaring ports, states or parameters"
+            )
+
+    def _check_free(self, kind: str, name: str) -> None:
+        # Ports share one namespace (so 'block.name' is never ambiguous);
+        # states and parameters each have their own.
+        tables = {"input": (self._inputs, self._outputs), "output": (self._inputs, self._outputs),
+                  "state": (self._states,), "parameter": (self._params,)}[kind]
+        if any(name in table for table in tables):
+            raise DuplicateNameError(
+                f"{type(self).__name__}: {kind} name {name!r} is already declared; "
+                "port, state and parameter names must each be unique"
+            )
+
+    def add_input(self, name: str, width: int) -> InputPort:
+        """Declare an input port ``name`` of ``width`` elements."""
+        self._declarations()
+        check_name("input", name)
+        self._check_free("input", name)
+        port = InputPort(name, _check_width(f"{type(self).__name__} input {name!r}", width))
+        self._inputs[name] = port
+        return port
+
+    def add_output(self, name: str, width: int, depends_on: tuple[str, ...] | list[str] | None = None) -> OutputPort:
+        """Declare an output port ``name`` of ``width`` elements.
+
+        ``depends_on`` names the inputs this output reads at the same instant
+        (direct feedthrough). ``None`` (the default) is the conservative
+        choice: every input declared so far. A block whose output is a
+        function of its state only declares ``depends_on=()``.
+        """
+        self._declarations()
+        check_name("output", name)
+        self._check_free("output", name)
+        if depends_on is None:
+            deps = tuple(self._inputs)
+        else:
+            if isinstance(depends_on, str):
+                depends_on = (depends_on,)
+            deps = tuple(depends_on)
+            unknown = [d for d in deps if d not in self._inputs]
+            if unknown:
+                raise BlockflowError(
+                    f"{type(self).__name__} output {name!r}: depends_on names unknown "
+                    f"input(s) {unknown}; declared inputs are {list(self._inputs)} "
+                    "(declare inputs before the outputs that read them)"
+                )
+        port = OutputPort(name, _check_width(f"{type(self).__name__} output {name!r}", width), deps)
+        self._outputs[name] = port
+        return port
+
+    def add_state(self, name: str, size: int, initial: Any = 0.0) -> State:
+        """Declare a continuous state ``name`` of ``size`` elements.
+
+        ``initial`` is a scalar (broadcast) or an array of ``size`` values.
+        """
+        self._declarations()
+        check_name("state", name)
+        self._check_free("state", name)
+        size = _check_width(f"{type(self).__name__} state {name!r}", size)
+        init = np.asarray(initial, dtype=float)
+        if init.ndim == 0:
+            init = np.full(size, float(init))
+        if init.shape != (size,):
+            raise ParameterError(
+                f"{type(self).__name__} state {name!r}: initial value has shape {init.shape}, "
+                f"expected a scalar or shape ({size},)"
+            )
+        if not np.all(np.isfinite(init)):
+            raise ParameterError(f"{type(self).__name__} state {name!r}: initial value {init} is not finite")
+        init.setflags(write=False)
+        state = State(name, size, init, self._n_states)
+        self._states[name] = state
+        self._n_states += size
+        return state
+
+    def add_param(self, name: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> Param:
+        """Declare a parameter ``name`` with default ``value`` (number or array).
+
+        Parameters reach :meth:`output` and :meth:`deriv` through ``p`` and
+        can be overridden at simulate time (``params={"block.name": v}``).
+        ``positive`` / ``nonnegative`` declare the domain that every value,
+        the default included, is checked against.
+        """
+        self._declarations()
+        check_name("parameter", name)
+        self._check_free("parameter", name)
+        param = Param(name, np.empty(0), positive, nonnegative)
+        value = self.check_param_value(name, value, param=param)
+        param = Param(name, value, positive, nonnegative)
+        self._params[name] = param
+        return param
+
+    def check_param_value(self, name: str, value: Any, *, param: Param | None = None) -> np.ndarray:
+        """Validate a value for parameter ``name`` and return it as a read-only array.
+
+        The value must be real and finite, lie in the declared domain and, for
+        an override, have the shape of the default.
+        """
+        param = param if param is not None else self._params[name]
+        where = f"{type(self).__name__} parameter {name!r}"
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: got {value!r}, expected a real number or array") from None
+        if param.default.size and arr.shape != param.default.shape:
+            raise ParameterError(
+                f"{where}: got shape {arr.shape}, expected shape {param.default.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(f"{where}: got {value!r}, expected finite values")
+        if param.positive and not np.all(arr > 0):
+            raise ParameterError(f"{where}: got {value!r}, expected a value > 0")
+        if param.nonnegative and not np.all(arr >= 0):
+            raise ParameterError(f"{where}: got {value!r}, expected a value >= 0")
+        arr.setflags(write=False)
+        return arr
+
+    # -- the interface a diagram reads ------------------------------------
+    @property
+    def inputs(self) -> Mapping[str, InputPort]:
+        """Declared input ports by name, in declaration order."""
+        return dict(self._inputs)
+
+    @property
+    def outputs(self) -> Mapping[str, OutputPort]:
+        """Declared output ports by name, in declaration order."""
+        return dict(self._outputs)
+
+    @property
+    def states(self) -> Mapping[str, State]:
+        """Declared states by name, in declaration order."""
+        return dict(self._states)
+
+    @property
+    def params(self) -> Mapping[str, Param]:
+        """Declared parameters by name, in declaration order."""
+        return dict(self._params)
+
+    @property
+    def n_states(self) -> int:
+        """Total number of state elements."""
+        return self._n_states
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The block's initial state vector (a copy)."""
+        if not self._states:
+            return np.zeros(0)
+        return np.concatenate([s.initial for s in self._states.values()])
+
+    @property
+    def state_labels(self) -> list[str]:
+        """Labels of the state elements, ``"name[i]"``, in vector order."""
+        return [f"{s.name}[{i}]" for s in self._states.values() for i in range(s.size)]
+
+    def param_values(self) -> dict[str, np.ndarray]:
+        """Default parameter values by name: the ``p`` a block sees."""
+        return {name: prm.default for name, prm in self._params.items()}
+
+    def state_slice(self, name: str) -> slice:
+        """Slice of state ``name`` inside the block's state vector ``x``."""
+        if name not in self._states:
+            raise BlockflowError(
+                f"{type(self).__name__}: no state {name!r}; states are {list(self._states)}"
+            )
+        return self._states[name].slice
+
+    # -- the functions a block implements ----------------------------------
+    def output(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Return every output port's value, ``{name: (width,) or (width, B)}``."""
+        if self._outputs:
+            raise BlockflowError(
+                f"{type(self).__name__} declares outputs {list(self._outputs)} "
+                "but does not implement output(t, x, u, p)"
+            )
+        return {}
+
+    def deriv(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Return the state derivative, of the shape of ``x``."""
+        if self._n_states:
+            raise BlockflowError(
+                f"{type(self).__name__} declares states {list(self._states)} "
+                "but does not implement deriv(t, x, u, p)"
+            )
+        return np.zeros_like(x)
+
+    # -- description --------------------------------------------------------
+    def describe(self) -> str:
+        """One line saying what the block is (used by ``repr``); blocks with a
+        natural notation (a transfer function, a gain) override it."""
+        return ""
+
+    def __repr__(self) -> str:
+        ins = ", ".join(f"{p.name}[{p.width}]" for p in self._inputs.values())
+        outs = ", ".join(
+            f"{p.name}[{p.width}]" for p in self._outputs.values()
+        )
+        parts = [f"{ins or '-'} -> {outs or '-'}"]
+        if self._states:
+            parts.append("states " + ", ".join(f"{s.name}[{s.size}]" for s in self._states.values()))
+        what = self.describe()
+        if what:
+            parts.insert(0, what)
+        return f"{type(self).__name__}({'; '.join(parts)})"

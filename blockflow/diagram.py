@@ -1,0 +1,296 @@
+"""The Diagram builder: add blocks, connect ports, replace blocks, expose ports.
+
+A diagram is a description, like a block. Wiring is checked as it is made
+(unknown block or port, width mismatch, an input wired twice); whole-diagram
+checks (unwired inputs, algebraic loops) happen in :func:`blockflow.compile`.
+A diagram with exposed inputs and outputs can itself be added to another
+diagram as a subsystem; compiling flattens it, so states and signals get
+hierarchical names such as ``"feedback_loop.plant.x[0]"``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Union
+
+import networkx as nx
+
+from .block import Block, check_name
+from .errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
+
+Node = Union[Block, "Diagram"]
+
+
+def _kind(node: Node) -> str:
+    return "Diagram" if isinstance(node, Diagram) else type(node).__name__
+
+
+def input_widths(node: Node) -> dict[str, int]:
+    """Input port widths of a block or (exposed inputs of) a diagram."""
+    if isinstance(node, Diagram):
+        return node.input_widths()
+    return {name: port.width for name, port in node.inputs.items()}
+
+
+def output_widths(node: Node) -> dict[str, int]:
+    """Output port widths of a block or (exposed outputs of) a diagram."""
+    if isinstance(node, Diagram):
+        return node.output_widths()
+    return {name: port.width for name, port in node.outputs.items()}
+
+
+class Diagram:
+    """A block diagram under construction.
+
+    Examples
+    --------
+    >>> d = Diagram()
+    >>> d.add("r", Step())
+    >>> d.add("plant", TransferFunction([2], [1, 1]))
+    >>> d.connect("r.y", "plant.u")
+    >>> res = simulate(d, (0, 5))
+    """
+
+    def __init__(self) -> None:
+        self._nodes: dict[str, Node] = {}
+        # destination (block, port) -> source (block, port); one wire per input.
+        self._wires: dict[tuple[str, str], tuple[str, str]] = {}
+        # exposed input name -> internal inputs it drives; exposed output -> internal output.
+        self._exposed_inputs: dict[str, list[tuple[str, str]]] = {}
+        self._exposed_outputs: dict[str, tuple[str, str]] = {}
+
+    # -- building ---------------------------------------------------------
+    def add(self, name: str, block: Node) -> Node:
+        """Add ``block`` (a :class:`Block` or a :class:`Diagram`) under ``name``; returns it."""
+        check_name("block", name)
+        if name in self._nodes:
+            raise DuplicateNameError(
+                f"add: a block named {name!r} already exists ({_kind(self._nodes[name])}); "
+                "choose another name, or use replace() to swap it"
+            )
+        self._check_node(name, block)
+        self._nodes[name] = block
+        return block
+
+    def connect(self, src: str, dst: str) -> None:
+        """Wire output ``src`` (``"block.port"``) to input ``dst``."""
+        sblock, sport = self._split("connect", src)
+        dblock, dport = self._split("connect", dst)
+        swidth = self._port_width("connect", sblock, sport, "output")
+        dwidth = self._port_width("connect", dblock, dport, "input")
+        if swidth != dwidth:
+            raise WidthMismatchError(
+                f"connect: width mismatch: '{src}' (width {swidth}) -> '{dst}' (width {dwidth})"
+            )
+        self._check_free_input("connect", (dblock, dport))
+        self._wires[(dblock, dport)] = (sblock, sport)
+
+    def replace(self, name: str, block: Node) -> Node:
+        """Swap the block at ``name`` (dotted for subsystems, e.g.
+        ``"feedback_loop.plant_model"``) for ``block``, keeping its wiring by
+        port name. Every wired port must exist on the new block with the same
+        width; the number of states may differ."""
+        head, _, rest = name.partition(".")
+        if head not in self._nodes:
+            raise WiringError(f"replace: no block {head!r}; blocks are {list(self._nodes)}")
+        if rest:
+            inner = self._nodes[head]
+            if not isinstance(inner, Diagram):
+                raise WiringError(f"replace: {head!r} is a {_kind(inner)}, not a subsystem; cannot replace {name!r}")
+            return inner.replace(rest, block)
+        self._check_node(name, block)
+        ins, outs = input_widths(block), output_widths(block)
+        old_ins, old_outs = input_widths(self._nodes[name]), output_widths(self._nodes[name])
+        for kind, new, old, used in (("input", ins, old_ins, self._used_inputs(name)),
+                                     ("output", outs, old_outs, self._used_outputs(name))):
+            for port in sorted(used):
+                if port not in new:
+                    raise WiringError(
+                        f"replace: {kind} '{name}.{port}' is wired, but the new {_kind(block)} has no "
+                        f"{kind} {port!r}; its {kind}s are {list(new)}"
+                    )
+                if new[port] != old[port]:
+                    raise WidthMismatchError(
+                        f"replace: width mismatch at '{name}.{port}': wired with width {old[port]}, "
+                        f"the new {_kind(block)} has width {new[port]}"
+                    )
+        self._nodes[name] = block
+        return block
+
+    def expose_input(self, name: str, targets: str | Iterable[str]) -> None:
+        """Make ``name`` an input of this diagram that drives the internal
+        input(s) ``targets`` (one ``"block.port"`` or several of equal width)."""
+        check_name("exposed input", name)
+        if name in self._exposed_inputs or name in self._exposed_outputs:
+            raise DuplicateNameError(f"expose_input: port name {name!r} is already exposed")
+        targets = [targets] if isinstance(targets, str) else list(targets)
+        if not targets:
+            raise WiringError(f"expose_input: {name!r} needs at least one target 'block.port'")
+        resolved, widths = [], set()
+        for target in targets:
+            block, port = self._split("expose_input", target)
+            widths.add(self._port_width("expose_input", block, port, "input"))
+            self._check_free_input("expose_input", (block, port))
+            resolved.append((block, port))
+        if len(widths) > 1:
+            raise WidthMismatchError(
+                f"expose_input: targets of {name!r} have different widths: "
+                + ", ".join(f"'{b}.{p}' (width {self._port_width('', b, p, 'input')})" for b, p in resolved)
+            )
+        if len(set(resolved)) != len(resolved):
+            raise WiringError(f"expose_input: targets of {name!r} repeat a port: {targets}")
+        self._exposed_inputs[name] = resolved
+
+    def expose_output(self, name: str, source: str) -> None:
+        """Make ``name`` an output of this diagram carrying internal output ``source``."""
+        check_name("exposed output", name)
+        if name in self._exposed_inputs or name in self._exposed_outputs:
+            raise DuplicateNameError(f"expose_output: port name {name!r} is already exposed")
+        block, port = self._split("expose_output", source)
+        self._port_width("expose_output", block, port, "output")
+        self._exposed_outputs[name] = (block, port)
+
+    # -- reading ----------------------------------------------------------
+    @property
+    def blocks(self) -> dict[str, Node]:
+        """The blocks (and subsystems) by name, in insertion order."""
+        return dict(self._nodes)
+
+    @property
+    def wires(self) -> list[tuple[str, str]]:
+        """The wires as ``("src.port", "dst.port")`` pairs, in the order they were made."""
+        return [(f"{s}.{sp}", f"{d}.{dp}") for (d, dp), (s, sp) in self._wires.items()]
+
+    @property
+    def exposed_inputs(self) -> dict[str, list[str]]:
+        """Exposed input name -> the internal inputs it drives."""
+        return {name: [f"{b}.{p}" for b, p in targets] for name, targets in self._exposed_inputs.items()}
+
+    @property
+    def exposed_outputs(self) -> dict[str, str]:
+        """Exposed output name -> the internal output it carries."""
+        return {name: f"{b}.{p}" for name, (b, p) in self._exposed_outputs.items()}
+
+    def input_widths(self) -> dict[str, int]:
+        """Widths of the exposed inputs."""
+        return {name: self._port_width("", *targets[0], "input") for name, targets in self._exposed_inputs.items()}
+
+    def output_widths(self) -> dict[str, int]:
+        """Widths of the exposed outputs."""
+        return {name: self._port_width("", b, p, "output") for name, (b, p) in self._exposed_outputs.items()}
+
+    def source_of(self, dst: str) -> str | None:
+        """The output wired to input ``dst`` (``"block.port"``), or None."""
+        src = self._wires.get(self._split("source_of", dst))
+        return None if src is None else f"{src[0]}.{src[1]}"
+
+    @property
+    def graph(self) -> nx.DiGraph:
+        """This level's port graph: nodes ``"block.port"`` (attribute ``kind``
+        is ``"input"`` or ``"output"``), edges are wires and, for leaf blocks,
+        direct feedthrough (``depends_on``). Subsystems appear by their exposed
+        ports; :func:`blockflow.compile` builds the flat graph."""
+        g = nx.DiGraph()
+        for name, node in self._nodes.items():
+            for port in input_widths(node):
+                g.add_node(f"{name}.{port}", kind="input", block=name)
+            for port in output_widths(node):
+                g.add_node(f"{name}.{port}", kind="output", block=name)
+            if isinstance(node, Block):
+                for out in node.outputs.values():
+                    g.add_edges_from((f"{name}.{d}", f"{name}.{out.name}") for d in out.depends_on)
+        g.add_edges_from(self.wires)
+        return g
+
+    # -- description --------------------------------------------------------
+    def summary(self, indent: str = "") -> str:
+        """A readable listing of blocks, ports, states and wires."""
+        lines = []
+        for name, node in self._nodes.items():
+            if isinstance(node, Diagram):
+                lines.append(f"{indent}  {name}: subsystem")
+                lines.append(node.summary(indent + "    "))
+            else:
+                lines.append(f"{indent}  {name}: {node!r}")
+        for src, dst in self.wires:
+            lines.append(f"{indent}  {src} -> {dst}")
+        for name, targets in self.exposed_inputs.items():
+            lines.append(f"{indent}  input {name} -> {', '.join(targets)}")
+        for name, source in self.exposed_outputs.items():
+            lines.append(f"{indent}  output {name} <- {source}")
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        n_blocks = len(self._nodes)
+        return f"Diagram with {n_blocks} block{'s' if n_blocks != 1 else ''}:\n{self.summary()}"
+
+    def __repr__(self) -> str:
+        ins = ", ".join(self._exposed_inputs) or "-"
+        outs = ", ".join(self._exposed_outputs) or "-"
+        return f"Diagram({len(self._nodes)} blocks, {len(self._wires)} wires; inputs {ins}; outputs {outs})"
+
+    # -- internals ----------------------------------------------------------
+    def _check_node(self, name: str, node: object) -> None:
+        if node is self:
+            raise WiringError(f"add: a diagram cannot contain itself (as {name!r})")
+        if isinstance(node, Diagram):
+            if node._contains(self):
+                raise WiringError(f"add: subsystem {name!r} contains this diagram; that would make a cycle")
+            return
+        if not isinstance(node, Block):
+            raise WiringError(
+                f"add: {name!r} is a {type(node).__name__}, expected a blockflow Block or Diagram"
+            )
+        if "_inputs" not in node.__dict__:
+            raise BlockflowError(
+                f"add: {type(node).__name__} {name!r} was not initialised; its __init__ must call super().__init__()"
+            )
+
+    def _contains(self, other: Diagram) -> bool:
+        return any(n is other or (isinstance(n, Diagram) and n._contains(other)) for n in self._nodes.values())
+
+    def _split(self, where: str, ref: str) -> tuple[str, str]:
+        if not isinstance(ref, str) or ref.count(".") != 1:
+            raise WiringError(
+                f"{where}: {ref!r} is not a port reference; expected 'block.port' (e.g. 'plant.y') "
+                "naming a block of this diagram"
+            )
+        block, port = ref.split(".")
+        return block, port
+
+    def _port_width(self, where: str, block: str, port: str, kind: str) -> int:
+        if block not in self._nodes:
+            raise WiringError(f"{where}: no block {block!r} in this diagram; blocks are {list(self._nodes)}")
+        node = self._nodes[block]
+        ports = input_widths(node) if kind == "input" else output_widths(node)
+        if port not in ports:
+            other = output_widths(node) if kind == "input" else input_widths(node)
+            hint = ""
+            if port in other:
+                hint = f" ('{block}.{port}' is an {'output' if kind == 'input' else 'input'}; wires go from an output to an input)"
+            raise WiringError(
+                f"{where}: {_kind(node)} {block!r} has no {kind} {port!r}; its {kind}s are {list(ports)}{hint}"
+            )
+        return ports[port]
+
+    def _check_free_input(self, where: str, dst: tuple[str, str]) -> None:
+        ref = f"{dst[0]}.{dst[1]}"
+        if dst in self._wires:
+            s = self._wires[dst]
+            raise WiringError(
+                f"{where}: input '{ref}' is already wired from '{s[0]}.{s[1]}'; an input takes "
+                "one wire (add the signals with a Sum block)"
+            )
+        for name, targets in self._exposed_inputs.items():
+            if dst in targets:
+                raise WiringError(f"{where}: input '{ref}' is already driven by the exposed input {name!r}")
+
+    def _used_inputs(self, name: str) -> set[str]:
+        used = {port for (block, port) in self._wires if block == name}
+        used |= {port for targets in self._exposed_inputs.values() for block, port in targets if block == name}
+        return used
+
+    def _used_outputs(self, name: str) -> set[str]:
+        used = {port for (block, port) in self._wires.values() if block == name}
+        used |= {port for block, port in self._exposed_outputs.values() if block == name}
+        return used

@@ -1,0 +1,133 @@
+"""The evaluation plan: the hot path of a compiled diagram.
+
+Built once by the compiler, it evaluates every block's outputs in an order
+fixed at compile time and then every stateful block's derivative. Inputs are
+handed over through per-block dicts allocated once, signals live in one list
+indexed by integers, and nothing is looked up by string while it runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import BlockEvaluationError, BlockflowError
+from .shapes import batch_shape, conform
+
+
+@dataclass(frozen=True, eq=False)
+class OutputStep:
+    """Evaluate one block's outputs.
+
+    ``fills`` are (input name, signal index) pairs copied into ``u`` first;
+    ``missing`` are (input name, width) pairs of inputs not computed yet at
+    this step (only in the rare staged schedules), passed as NaN; ``stores``
+    are (output name, signal index, width) pairs kept from the result.
+    """
+
+    leaf: int
+    block: object
+    x: slice
+    u: dict
+    fills: tuple[tuple[str, int], ...]
+    missing: tuple[tuple[str, int], ...]
+    stores: tuple[tuple[str, int, int], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class DerivStep:
+    """Evaluate one stateful block's derivative into ``dx[x]``."""
+
+    leaf: int
+    block: object
+    x: slice
+    n: int
+    u: dict
+    fills: tuple[tuple[str, int], ...]
+
+
+class EvaluationPlan:
+    """Evaluates a flattened diagram at ``(t, x)``.
+
+    Parameters
+    ----------
+    paths : list of str
+        Hierarchical name of each leaf block (for messages).
+    output_steps, deriv_steps : sequences of OutputStep, DerivStep
+    n_signals : int
+        Number of output ports in the diagram.
+    """
+
+    def __init__(self, paths, output_steps, deriv_steps, n_signals: int) -> None:
+        self.paths = list(paths)
+        self.output_steps = tuple(output_steps)
+        self.deriv_steps = tuple(deriv_steps)
+        self.n_signals = n_signals
+
+    def outputs(self, t, x: np.ndarray, params) -> list:
+        """Every output port's value, as a list indexed by signal number."""
+        batch = batch_shape(x)
+        sig = [None] * self.n_signals
+        step = None
+        try:
+            for step in self.output_steps:
+                u = step.u
+                for name, src in step.fills:
+                    u[name] = sig[src]
+                for name, width in step.missing:
+                    u[name] = np.full((width, *batch), np.nan)
+                y = step.block.output(t, x[step.x], u, params[step.leaf])
+                for name, idx, width in step.stores:
+                    value = y[name]
+                    if value.__class__ is not np.ndarray or value.shape != (width, *batch):
+                        value = conform(value, width, batch, f"block '{self.paths[step.leaf]}' output {name!r}")
+                    sig[idx] = value
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            raise self._wrap(exc, step, "output", t) from exc
+        return sig
+
+    def rhs(self, t, x: np.ndarray, params) -> np.ndarray:
+        """The time derivative of the flat state ``x``."""
+        sig = self.outputs(t, x, params)
+        dx = np.empty(x.shape)
+        batch = x.shape[1:]
+        step = None
+        try:
+            for step in self.deriv_steps:
+                u = step.u
+                for name, src in step.fills:
+                    u[name] = sig[src]
+                d = step.block.deriv(t, x[step.x], u, params[step.leaf])
+                if d.__class__ is not np.ndarray or d.shape != (step.n, *batch):
+                    d = conform(d, step.n, batch, f"block '{self.paths[step.leaf]}' deriv")
+                dx[step.x] = d
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            raise self._wrap(exc, step, "deriv", t) from exc
+        return dx
+
+    def _wrap(self, exc: Exception, step, stage: str, t) -> BlockEvaluationError:
+        path = self.paths[step.leaf]
+        inputs = dict(step.u)
+        if isinstance(exc, KeyError) and stage == "output":
+            key = exc.args[0] if exc.args else None
+            block = step.block
+            if key in block.inputs:
+                return BlockEvaluationError(
+                    f"block '{path}' ({type(block).__name__}): output() read input {key!r}, which no "
+                    f"output lists in depends_on; add {key!r} to depends_on of the outputs that read it",
+                    block=path, t=t, inputs=inputs)
+            if key in block.outputs:
+                return BlockEvaluationError(
+                    f"block '{path}' ({type(block).__name__}): output() did not return port {key!r}; "
+                    f"it must return every declared output {list(block.outputs)}",
+                    block=path, t=t, inputs=inputs)
+        shown = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4, threshold=8)}" for k, v in inputs.items())
+        return BlockEvaluationError(
+            f"block '{path}' ({type(step.block).__name__}) raised {type(exc).__name__} in {stage}() "
+            f"at t={t!r} with inputs {{{shown}}}: {exc}",
+            block=path, t=t, inputs=inputs)

@@ -1,0 +1,57 @@
+"""matplotlib helpers: signals and states against time, labelled by name."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .errors import ParameterError
+
+
+def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | None = None,
+                labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
+    """Plot signals (``"block.port"``) or states (``"adapter"``) of ``result`` against t.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    names : str or sequence of str
+        What to plot; a port or state of width k gives k lines.
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure is made when omitted.
+    title, ylabel : str, optional
+        Axes title (default: the names) and y label (default: the name when
+        there is one, else "value").
+    labels : sequence of str, optional
+        Legend labels, one per line, in place of the names.
+    **line_options
+        Passed to ``Axes.plot`` (``color``, ``linestyle``, ...).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    names = [names] if isinstance(names, str) else list(names)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
+    else:
+        fig = ax.figure
+    auto = [label for name in names for label in result.labels_of(name)]
+    labels = auto if labels is None else list(labels)
+    if len(labels) != len(auto):
+        raise ParameterError(f"plot: {len(labels)} labels given for {len(auto)} lines ({auto})")
+    rows = [row for name in names for row in result.get(name)]
+    t = result.t
+    for row, label in zip(rows, labels, strict=True):
+        ax.plot(t, row, label=label, **line_options)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
+    ax.set_title(title if title is not None else ", ".join(names))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    if result.status != "success":
+        ax.axvline(result.t_stop, color="0.5", linestyle=":", linewidth=1)
+        ax.annotate(result.status, (result.t_stop, 0.98), xycoords=("data", "axes fraction"),
+                    ha="right", va="top", fontsize=8, color="0.4")
+    return fig

@@ -1,0 +1,131 @@
+"""SimulationResult: named access to the states and signals of a run."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import BlockflowError
+
+
+class SimulationResult:
+    """The outcome of :func:`blockflow.simulate`.
+
+    Attributes
+    ----------
+    t : ndarray, (n_t,)
+        Sample times.
+    x : ndarray, (n_states, n_t)
+        The flat state at each sample time; rows follow ``state_labels``.
+    status : str
+        ``"success"``, ``"diverged"`` (stopped when a state left the
+        divergence bound; everything up to then is kept) or ``"failed"``.
+    message : str
+        Why it ended, e.g. ``"diverged at t = 72.4: |plant.x[0]| reached ..."``.
+    t_stop : float
+        The time the integration reached (the divergence time if diverged).
+    nfev : int
+        Right-hand-side evaluations.
+    system : System
+        The compiled system that was integrated (with its parameters).
+    """
+
+    def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,
+                 t_stop: float | None = None, method: str = "") -> None:
+        self.t = np.asarray(t, dtype=float)
+        self.x = np.asarray(x, dtype=float)
+        self.system = system
+        self.status = status
+        self.message = message
+        self.nfev = nfev
+        self.t_stop = float(self.t[-1]) if t_stop is None and self.t.size else t_stop
+        self.method = method
+        self._signals: dict[str, np.ndarray] | None = None
+
+    @property
+    def success(self) -> bool:
+        """True when the integration reached the end of the time span."""
+        return self.status == "success"
+
+    @property
+    def state_labels(self) -> list[str]:
+        return self.system.state_labels
+
+    def state(self, name: str) -> np.ndarray:
+        """States of a block, a subsystem, one state or one element, ``(n, n_t)``.
+
+        ``res.state("adapter")``, ``res.state("feedback_loop")`` (every state
+        inside it), ``res.state("plant.x")``, ``res.state("plant.x[0]")``.
+        """
+        return self.x[self.system.layout.slice(name)]
+
+    def signal(self, name: str) -> np.ndarray:
+        """Any output port, ``"block.port"``, recomputed at every sample time, ``(width, n_t)``."""
+        leaf = self.system.resolve_signal(name)
+        if self._signals is None:
+            self._signals = self._recompute()
+        return self._signals[leaf]
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Every output port by name, ``{"block.port": (width, n_t)}``."""
+        if self._signals is None:
+            self._signals = self._recompute()
+        return dict(self._signals)
+
+    def _recompute(self) -> dict[str, np.ndarray]:
+        if not self.t.size:
+            return {name: np.zeros((self.system.signal_width(name), 0)) for name in self.system.signal_index}
+        values = self.system.signals(self.t, self.x)
+        n_t = self.t.size
+        return {name: np.array(np.broadcast_to(values[name], (values[name].shape[0], n_t)))
+                for name in self.system.signal_index}
+
+    def get(self, name: str) -> np.ndarray:
+        """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t)``."""
+        try:
+            return self.signal(name)
+        except BlockflowError:
+            pass
+        try:
+            return self.state(name)
+        except BlockflowError:
+            raise BlockflowError(
+                f"{name!r} is neither an output port nor a state; output ports are "
+                f"{self.system.signal_names}, stateful blocks are "
+                f"{[p for p, s in self.system.layout.blocks.items() if s.stop > s.start]}"
+            ) from None
+
+    def labels_of(self, name: str) -> list[str]:
+        """Legend labels for the rows :meth:`get` returns for ``name``."""
+        try:
+            width = self.system.signal_width(name)
+            return [name] if width == 1 else [f"{name}[{i}]" for i in range(width)]
+        except BlockflowError:
+            return self.system.layout.labels_of(name)
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """Plain numpy arrays by name: ``"t"``, every state label and every signal
+        (one row per element, ``"block.port[i]"`` for wider ports)."""
+        out = {"t": self.t.copy()}
+        out.update({label: self.x[i].copy() for i, label in enumerate(self.state_labels)})
+        for name, value in self.signals().items():
+            if value.shape[0] == 1:
+                out[name] = value[0].copy()
+            else:
+                out.update({f"{name}[{i}]": row.copy() for i, row in enumerate(value)})
+        return out
+
+    def plot(self, names: str | Sequence[str], ax=None, *, title: str | None = None,
+             labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
+        """Plot signals or states against t; returns the matplotlib figure.
+
+        See :func:`blockflow.plotting.plot_result`.
+        """
+        from .plotting import plot_result
+
+        return plot_result(self, names, ax=ax, title=title, labels=labels, ylabel=ylabel, **line_options)
+
+    def __repr__(self) -> str:
+        return (f"SimulationResult(status={self.status!r}, t=[{self.t[0] if self.t.size else 0:g}, "
+                f"{self.t_stop:g}], {self.t.size} samples, {self.x.shape[0]} states, nfev={self.nfev})")

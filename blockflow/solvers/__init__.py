@@ -1,0 +1,1 @@
+"""Integrators: scipy's ODE solvers (ode.py) and blockflow's SDE solvers."""

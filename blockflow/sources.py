@@ -1,0 +1,140 @@
+"""Signals given as functions of time, and the conversion of user inputs
+(blocks, functions of t, constants) into source blocks.
+
+:class:`TimeSignal` is the engine's own source block: it feeds a diagram's
+exposed inputs when :func:`blockflow.simulate` is given ``inputs=``, and the
+library's ``blocks.Source`` is built on it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .block import Block
+from .errors import ParameterError
+
+
+def _as_columns(value, t, width: int) -> np.ndarray:
+    """``func(t)``'s result as ``(width,)`` for scalar t, ``(width, B)`` for t of shape (B,)."""
+    y = np.asarray(value, dtype=float)
+    if np.ndim(t) == 0:
+        return np.broadcast_to(y, (width,)) if y.ndim == 0 else y.reshape(width)
+    n = np.shape(t)[0]
+    if y.ndim == 0:
+        return np.broadcast_to(y, (width, n))
+    if y.shape == (n,) and width == 1:
+        return y[None, :]
+    if y.shape == (width,):
+        return np.broadcast_to(y[:, None], (width, n))
+    return y.reshape(width, n)
+
+
+class TimeSignal(Block):
+    """A signal given as any function of time, ``y = func(t)``.
+
+    ``func`` is called with a float ``t`` during integration and, when signals
+    are recomputed after a solve, with an array of times; a function that only
+    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) is then called once
+    per sample.
+
+    Ports
+    -----
+    y : width (output; no inputs)
+
+    Parameters
+    ----------
+    func : callable
+        ``func(t)`` returns a scalar (broadcast to ``width``) or ``width`` values.
+    width : int, optional
+        Output width; inferred from ``func(0.0)`` when omitted.
+    """
+
+    def __init__(self, func: Callable[[Any], Any], width: int | None = None) -> None:
+        super().__init__()
+        if not callable(func):
+            raise ParameterError(f"{type(self).__name__}: parameter 'func' got {func!r}, expected a function of t")
+        if width is None:
+            try:
+                sample = np.asarray(func(0.0), dtype=float)
+            except Exception as exc:
+                raise ParameterError(
+                    f"{type(self).__name__}: parameter 'func' failed at t=0.0 ({type(exc).__name__}: {exc}); "
+                    "expected a function of t returning numbers"
+                ) from exc
+            width = max(sample.size, 1)
+        self.func = func
+        self.add_output("y", width, depends_on=())
+
+    def output(self, t, x, u, p):
+        width = self._outputs["y"].width
+        if np.ndim(t) == 0:
+            return {"y": _as_columns(self.func(t), t, width)}
+        try:
+            return {"y": _as_columns(self.func(t), t, width)}
+        except (TypeError, ValueError):
+            # The function does not broadcast over t (Python if, math.sin, ...):
+            # evaluate it sample by sample instead.
+            columns = [_as_columns(self.func(float(ti)), 0.0, width) for ti in np.asarray(t)]
+            return {"y": np.stack(columns, axis=1)}
+
+    def describe(self) -> str:
+        return getattr(self.func, "__name__", "function of t")
+
+
+class ConstantSignal(Block):
+    """A constant signal, ``y = value``.
+
+    Ports
+    -----
+    y : len(value) (output; no inputs)
+
+    Parameters
+    ----------
+    value : float or array
+    """
+
+    def __init__(self, value: Any) -> None:
+        super().__init__()
+        value = np.atleast_1d(np.asarray(value, dtype=float))
+        if value.ndim != 1:
+            raise ParameterError(
+                f"{type(self).__name__}: parameter 'value' got shape {value.shape}, expected a scalar or a vector"
+            )
+        self.add_output("y", value.size, depends_on=())
+        self.add_param("value", value)
+
+    def output(self, t, x, u, p):
+        return {"y": p["value"]}
+
+    def describe(self) -> str:
+        return np.array2string(self._params["value"].default, precision=4)
+
+
+def as_source(name: str, value: Any, width: int) -> Block:
+    """Turn what a user passes for diagram input ``name`` into a source block."""
+    if isinstance(value, Block):
+        block = value
+    elif callable(value):
+        block = TimeSignal(value, width=width)
+    else:
+        try:
+            block = ConstantSignal(value)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"input {name!r}: got {value!r}, expected a source block, a function of t or a number"
+            ) from None
+    if block.inputs or "y" not in block.outputs:
+        raise ParameterError(
+            f"input {name!r}: {type(block).__name__} is not a source; expected a block with no inputs and an output 'y'"
+        )
+    if block.outputs["y"].width != width:
+        raise ParameterError(
+            f"input {name!r}: the source has width {block.outputs['y'].width}, expected width {width}"
+        )
+    return block
+
+
+__all__ = ["ConstantSignal", "TimeSignal", "as_source"]

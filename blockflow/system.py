@@ -1,0 +1,195 @@
+"""System: a compiled diagram, immutable, ready for any integrator.
+
+``system.rhs(t, x)`` is a plain function for ``scipy.integrate.solve_ivp`` (or
+your own integrator), ``system.signals(t, x)`` recomputes every output port
+after a solve (``x`` may be ``(n, n_t)`` with ``t`` of shape ``(n_t,)``), and
+``system.layout`` maps hierarchical names to slices of ``x``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import networkx as nx
+import numpy as np
+import scipy.sparse as sp
+
+from .block import Block
+from .errors import BlockflowError, ParameterError
+from .layout import StateLayout
+from .plan import EvaluationPlan
+
+
+@dataclass(frozen=True, eq=False)
+class System:
+    """A compiled diagram. Build it with :func:`blockflow.compile`.
+
+    Attributes
+    ----------
+    leaves : tuple of (path, Block)
+        The flattened blocks, in state-layout order.
+    layout : StateLayout
+        Names <-> slices of the state vector.
+    x0 : ndarray
+        Initial state, ``(n_states,)``.
+    params : dict
+        Parameter values by ``"block.param"``.
+    signal_index : dict
+        ``"block.port"`` -> position in the list :meth:`signals` is built from.
+    aliases : dict
+        Exposed subsystem ports (``"loop.y"``) -> the leaf port they carry.
+    graph : networkx.DiGraph
+        The flat port graph (wires and direct feedthrough).
+    """
+
+    leaves: tuple[tuple[str, Block], ...]
+    wires: dict
+    graph: nx.DiGraph
+    plan: EvaluationPlan
+    layout: StateLayout
+    x0: np.ndarray
+    params: dict[str, np.ndarray]
+    signal_index: dict[str, int]
+    aliases: dict[str, str]
+    _p: list = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        x0 = np.array(self.x0, dtype=float)
+        x0.setflags(write=False)
+        object.__setattr__(self, "x0", x0)
+        per_leaf = []
+        for path, block in self.leaves:
+            per_leaf.append({name: self.params[f"{path}.{name}"] for name in block.params})
+        object.__setattr__(self, "_p", per_leaf)
+
+    # -- the functions integrators call --------------------------------------
+    def rhs(self, t, x) -> np.ndarray:
+        """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
+        return self.plan.rhs(t, x, self._p)
+
+    def signals(self, t, x) -> dict[str, np.ndarray]:
+        """Every output port at ``(t, x)``, by ``"block.port"``.
+
+        ``x`` may be ``(n, n_t)`` with ``t`` of shape ``(n_t,)``: all samples
+        are evaluated at once. Exposed subsystem outputs appear under their
+        alias too.
+        """
+        x = np.asarray(x, dtype=float)
+        values = self.plan.outputs(t, x, self._p)
+        out = {name: values[i] for name, i in self.signal_index.items()}
+        for alias, target in self.aliases.items():
+            out.setdefault(alias, out[target])
+        return out
+
+    # -- names ------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return self.layout.n
+
+    @property
+    def state_labels(self) -> list[str]:
+        """``"block.state[i]"`` for every element of the state vector."""
+        return list(self.layout.labels)
+
+    @property
+    def signal_names(self) -> list[str]:
+        """Every output port, ``"block.port"`` (aliases of exposed ports last)."""
+        return [*self.signal_index, *(a for a in self.aliases if a not in self.signal_index)]
+
+    def resolve_signal(self, name: str) -> str:
+        """The leaf ``"block.port"`` that ``name`` (a port or an alias) refers to."""
+        if name in self.signal_index:
+            return name
+        if name in self.aliases:
+            return self.aliases[name]
+        close = [s for s in self.signal_names if s.split(".")[0] == name.split(".")[0]]
+        raise BlockflowError(
+            f"no output port {name!r}; "
+            + (f"ports of that block are {close}" if close else f"output ports are {self.signal_names}")
+        )
+
+    def signal_width(self, name: str) -> int:
+        path, port = self.resolve_signal(name).rsplit(".", 1)
+        return dict(self.leaves)[path].outputs[port].width
+
+    # -- variants -----------------------------------------------------------------
+    def with_params(self, overrides: Mapping[str, Any] | None) -> System:
+        """A copy with some parameters changed, ``{"adapter.gamma": 3.35}``."""
+        if not overrides:
+            return self
+        params = dict(self.params)
+        blocks = dict(self.leaves)
+        for name, value in overrides.items():
+            if name not in params:
+                block = name.rsplit(".", 1)[0]
+                known = [p for p in params if p.rsplit(".", 1)[0] == block] or list(params)
+                raise ParameterError(f"params: no parameter {name!r}; parameters are {known}")
+            path, pname = name.rsplit(".", 1)
+            try:
+                params[name] = blocks[path].check_param_value(pname, value)
+            except ParameterError as exc:
+                raise ParameterError(f"params: block '{path}': {exc}") from None
+        return replace(self, params=params)
+
+    def initial_state(self, x0: Any = None) -> np.ndarray:
+        """The initial state with overrides: a full vector, or a mapping from a
+        block, state or label (``"adapter"``, ``"plant.x"``, ``"plant.x[0]"``) to values."""
+        x = np.array(self.x0)
+        if x0 is None:
+            return x
+        if not isinstance(x0, Mapping):
+            arr = np.asarray(x0, dtype=float)
+            if arr.shape != x.shape:
+                raise ParameterError(f"x0: got shape {arr.shape}, expected ({self.n_states},) or a mapping by name")
+            return arr.copy()
+        for name, value in x0.items():
+            sl = self.layout.slice(name)
+            n = sl.stop - sl.start
+            arr = np.asarray(value, dtype=float)
+            if arr.ndim == 0:
+                arr = np.full(n, float(arr))
+            if arr.shape != (n,):
+                raise ParameterError(f"x0[{name!r}]: got shape {arr.shape}, expected ({n},) or a scalar")
+            x[sl] = arr
+        if not np.all(np.isfinite(x)):
+            raise ParameterError("x0: initial state has non-finite values")
+        return x
+
+    # -- structure ------------------------------------------------------------------
+    def jacobian_sparsity(self) -> sp.csc_matrix:
+        """Which states each state's derivative can depend on, from the graph.
+
+        A block's derivative reads its own states and its inputs; an input
+        depends on the states of every block whose outputs reach it through
+        wires and direct feedthrough.
+        """
+        n = self.n_states
+        rows, cols = [], []
+        slices = self.layout.blocks
+        stateful = [(path, slices[path]) for path, b in self.leaves if b.n_states]
+        blocks = dict(self.leaves)
+        owner_of_input = {node: data["block"] for node, data in self.graph.nodes(data=True) if data["kind"] == "input"}
+        for path, cols_sl in stateful:
+            block = blocks[path]
+            reached = {path}
+            for port in block.outputs:
+                for node in nx.descendants(self.graph, f"{path}.{port}"):
+                    if node in owner_of_input:
+                        reached.add(owner_of_input[node])
+            for other in reached:
+                rows_sl = slices[other]
+                r = np.arange(rows_sl.start, rows_sl.stop)
+                c = np.arange(cols_sl.start, cols_sl.stop)
+                rr, cc = np.meshgrid(r, c, indexing="ij")
+                rows.append(rr.ravel())
+                cols.append(cc.ravel())
+        if not rows:
+            return sp.csc_matrix((n, n))
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
+
+    def __repr__(self) -> str:
+        return (f"System({len(self.leaves)} blocks, {self.n_states} states, "
+                f"{len(self.signal_index)} signals, {len(self.params)} parameters)")
