@@ -208,28 +208,33 @@ class Block:
         self._declarations()
         check_name("parameter", name)
         self._check_free("parameter", name)
-        param = Param(name, np.empty(0), positive, nonnegative)
-        value = self.check_param_value(name, value, param=param)
+        domain = Param(name, np.empty(0), positive, nonnegative)
+        value = self._validated(domain, value, shape=None)
         param = Param(name, value, positive, nonnegative)
         self._params[name] = param
         return param
 
-    def check_param_value(self, name: str, value: Any, *, param: Param | None = None) -> np.ndarray:
-        """Validate a value for parameter ``name`` and return it as a read-only array.
+    def check_param_value(self, name: str, value: Any) -> np.ndarray:
+        """Validate an override for parameter ``name``; return it as a read-only array.
 
-        The value must be real and finite, lie in the declared domain and, for
-        an override, have the shape of the default.
+        The value must be real and finite, lie in the declared domain and have
+        the shape of the default.
         """
-        param = param if param is not None else self._params[name]
-        where = f"{type(self).__name__} parameter {name!r}"
+        if name not in self._params:
+            raise ParameterError(
+                f"{type(self).__name__}: no parameter {name!r}; parameters are {list(self._params)}"
+            )
+        param = self._params[name]
+        return self._validated(param, value, shape=param.default.shape)
+
+    def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
+        where = f"{type(self).__name__} parameter {param.name!r}"
         try:
             arr = np.array(value, dtype=float)
         except (TypeError, ValueError):
             raise ParameterError(f"{where}: got {value!r}, expected a real number or array") from None
-        if param.default.size and arr.shape != param.default.shape:
-            raise ParameterError(
-                f"{where}: got shape {arr.shape}, expected shape {param.default.shape}"
-            )
+        if shape is not None and arr.shape != shape:
+            raise ParameterError(f"{where}: got shape {arr.shape}, expected shape {shape}")
         if not np.all(np.isfinite(arr)):
             raise ParameterError(f"{where}: got {value!r}, expected finite values")
         if param.positive and not np.all(arr > 0):

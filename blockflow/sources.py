@@ -14,19 +14,27 @@ from typing import Any
 import numpy as np
 
 from .block import Block
-from .errors import ParameterError
+from .errors import BlockEvaluationError, ParameterError
 
 
-def _as_columns(value, t, width: int) -> np.ndarray:
-    """``func(t)``'s result as ``(width,)`` for scalar t, ``(width, B)`` for t of shape (B,)."""
-    y = np.asarray(value, dtype=float)
+def _as_columns(value, t, width: int, scalar_valued: bool = False) -> np.ndarray:
+    """``func(t)``'s result as ``(width,)`` for scalar t, ``(width, B)`` for t of shape (B,).
+
+    Accepted: a scalar (broadcast), ``width`` values, ``(width, B)``, a list
+    whose entries broadcast together (``[np.sin(t), 1.0]``) and, for a
+    function whose value is a scalar, one value per time, ``(B,)``.
+    """
+    if isinstance(value, (list, tuple)):
+        y = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
+    else:
+        y = np.asarray(value, dtype=float)
     if np.ndim(t) == 0:
-        return np.broadcast_to(y, (width,)) if y.ndim == 0 else y.reshape(width)
+        return np.broadcast_to(y, (width,)) if y.size == 1 else y.reshape(width)
     n = np.shape(t)[0]
-    if y.ndim == 0:
-        return np.broadcast_to(y, (width, n))
-    if y.shape == (n,) and width == 1:
-        return y[None, :]
+    if y.size == 1:
+        return np.broadcast_to(y.reshape(1, 1), (width, n))
+    if y.shape == (n,) and (width == 1 or scalar_valued):
+        return np.broadcast_to(y[None, :], (width, n))
     if y.shape == (width,):
         return np.broadcast_to(y[:, None], (width, n))
     return y.reshape(width, n)
@@ -54,31 +62,58 @@ class TimeSignal(Block):
 
     def __init__(self, func: Callable[[Any], Any], width: int | None = None) -> None:
         super().__init__()
+        owner = type(self).__name__
         if not callable(func):
-            raise ParameterError(f"{type(self).__name__}: parameter 'func' got {func!r}, expected a function of t")
+            raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t")
+        try:
+            sample = func(0.0)
+        except Exception as exc:
+            raise ParameterError(
+                f"{owner} parameter 'func': calling func(0.0) to check its output raised "
+                f"{type(exc).__name__}: {exc}; expected a function of t returning numbers"
+            ) from exc
+        try:
+            arr = np.asarray(sample, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.ndim > 1 or arr.size == 0:
+            got = repr(sample) if arr is None else f"shape {arr.shape}"
+            raise ParameterError(
+                f"{owner} parameter 'func': func(0.0) returned {got}, expected a number or a 1-D array of numbers"
+            )
         if width is None:
-            try:
-                sample = np.asarray(func(0.0), dtype=float)
-            except Exception as exc:
-                raise ParameterError(
-                    f"{type(self).__name__}: parameter 'func' failed at t=0.0 ({type(exc).__name__}: {exc}); "
-                    "expected a function of t returning numbers"
-                ) from exc
-            width = max(sample.size, 1)
+            width = arr.size
+        elif isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
+            raise ParameterError(f"{owner} parameter 'width': got {width!r}, expected a positive integer")
+        elif arr.size not in (1, width):
+            raise ParameterError(
+                f"{owner} parameter 'width': got {width}, but func(0.0) returned {arr.size} values"
+            )
         self.func = func
-        self.add_output("y", width, depends_on=())
+        self._scalar_valued = arr.size == 1
+        self.add_output("y", int(width), depends_on=())
 
     def output(self, t, x, u, p):
         width = self._outputs["y"].width
         if np.ndim(t) == 0:
-            return {"y": _as_columns(self.func(t), t, width)}
+            return {"y": self._shaped(self.func(t), t, width)}
         try:
-            return {"y": _as_columns(self.func(t), t, width)}
+            value = self.func(t)
         except (TypeError, ValueError):
             # The function does not broadcast over t (Python if, math.sin, ...):
             # evaluate it sample by sample instead.
-            columns = [_as_columns(self.func(float(ti)), 0.0, width) for ti in np.asarray(t)]
+            columns = [self._shaped(self.func(float(ti)), 0.0, width) for ti in np.asarray(t)]
             return {"y": np.stack(columns, axis=1)}
+        return {"y": self._shaped(value, t, width)}
+
+    def _shaped(self, value, t, width: int) -> np.ndarray:
+        try:
+            return _as_columns(value, t, width, self._scalar_valued)
+        except (TypeError, ValueError):
+            expected = (width, *np.shape(t))
+            raise BlockEvaluationError(
+                f"{type(self).__name__} output 'y': func returned shape {np.shape(value)}, expected shape {expected}"
+            ) from None
 
     def describe(self) -> str:
         return getattr(self.func, "__name__", "function of t")

@@ -37,12 +37,15 @@ def _prepare(block: Block, t, x, params: Mapping[str, Any] | None, u: Mapping[st
             f"{type(block).__name__}: input(s) {missing} not given; pass them as keywords, e.g. {missing[0]}=0.0"
         )
     x = block.x0 if x is None else np.asarray(x, dtype=float)
-    if x.shape[:1] != (block.n_states,):
+    if x.ndim not in (1, 2) or x.shape[:1] != (block.n_states,):
         raise BlockflowError(
             f"{type(block).__name__}: x has shape {x.shape}, expected ({block.n_states},) or ({block.n_states}, B)"
         )
     arrays = {name: np.asarray(value, dtype=float) for name, value in u.items()}
-    batch = _batch_of([x, *arrays.values()])
+    t_arr = np.asarray(t, dtype=float)
+    if t_arr.ndim > 1:
+        raise BlockflowError(f"t has shape {t_arr.shape}, expected a float or shape (B,)")
+    batch = _batch_of([x, *arrays.values(), *([t_arr[None, :]] if t_arr.ndim == 1 else [])])
     if batch and x.ndim == 1:
         x = np.broadcast_to(x[:, None], (x.shape[0], *batch))
     inputs = {
@@ -64,6 +67,8 @@ def eval_output(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, 
     """Evaluate ``block.output`` at ``t``, state ``x`` (default: ``x0``) and inputs ``u``.
 
     Inputs are keywords by port name; a scalar is broadcast to the port width.
+    Any of ``t`` (shape ``(B,)``), ``x`` (``(n, B)``) or the inputs
+    (``(width, B)``) may carry the batch axis; the others are broadcast.
     Returns every output as an array of its declared width (and batch).
     """
     t, x, inputs, p, batch = _prepare(block, t, x, params, u)

@@ -1,0 +1,198 @@
+"""Helpers shared by the library blocks: argument checks and batch-aware shaping.
+
+Conventions these helpers implement (see ``blockflow.block``): a signal is
+``(width,)`` or ``(width, B)``; ``t`` is a float or ``(B,)``; a parameter
+value has its declared shape, optionally followed by one trailing batch axis
+(a scalar parameter swept over ``B`` values is ``(B,)``, a matrix ``(m, n, B)``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from blockflow import BlockEvaluationError, ParameterError
+
+
+def fmt(value: Any) -> str:
+    """A short text for a number or array, for ``describe()``."""
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        return f"{float(arr):g}"
+    return "[" + ", ".join(f"{float(v):g}" for v in arr.ravel()) + "]"
+
+
+def is_int(value: Any) -> bool:
+    """Whether ``value`` is a Python or numpy integer (a bool is not)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def check_count(owner: str, name: str, value: Any, minimum: int = 1) -> int:
+    """Return ``value`` as an int if it is an integer >= ``minimum``, else raise."""
+    if not is_int(value) or value < minimum:
+        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer >= {minimum}")
+    return int(value)
+
+
+def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
+    """Port widths from ``value``: an int k means k ports of width 1, a
+    sequence gives the width of each port."""
+    if is_int(value):
+        return (1,) * check_count(owner, name, value)
+    try:
+        widths = tuple(value)
+    except TypeError:
+        widths = ()
+    if not widths or not all(is_int(w) and w >= 1 for w in widths):
+        raise ParameterError(
+            f"{owner} parameter {name!r}: got {value!r}, expected a positive integer "
+            "(that many width-1 ports) or a non-empty sequence of positive integer widths"
+        )
+    return tuple(int(w) for w in widths)
+
+
+def finite_array(owner: str, name: str, value: Any, expected: str = "a real number or array") -> np.ndarray:
+    """``value`` as a float array of finite values, else raise naming the parameter."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected {expected}") from None
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected finite values")
+    return arr
+
+
+def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
+    """``value`` as a finite, non-empty float array of at most ``max_ndim`` dimensions."""
+    arr = finite_array(owner, name, value)
+    if arr.ndim > max_ndim or arr.size == 0:
+        kinds = {0: "a scalar", 1: "a scalar or a non-empty 1-D array", 2: "a scalar, vector or matrix"}
+        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected {kinds[max_ndim]}")
+    return arr
+
+
+def check_initial(owner: str, name: str, value: Any, size: int) -> np.ndarray:
+    """An initial state: a scalar (broadcast) or ``size`` finite values."""
+    arr = finite_array(owner, name, value)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,):
+        raise ParameterError(
+            f"{owner} parameter {name!r}: got shape {arr.shape}, expected a scalar or shape ({size},)"
+        )
+    return arr
+
+
+def common_width(owner: str, values: dict[str, np.ndarray]) -> int:
+    """The width shared by parameters that are each a scalar or a 1-D array."""
+    widths = {name: v.shape[0] for name, v in values.items() if v.ndim == 1}
+    if len(set(widths.values())) > 1:
+        given = ", ".join(f"{name!r} of length {w}" for name, w in widths.items())
+        raise ParameterError(
+            f"{owner}: parameters {', '.join(map(repr, values))} must be scalars or arrays of one "
+            f"length; got {given}"
+        )
+    return next(iter(widths.values()), 1)
+
+
+def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M @ v`` for ``M`` of shape (m, n) or (m, n, B) and ``v`` of shape (n,) or (n, B)."""
+    if M.ndim == 2:
+        return M @ v
+    return np.einsum("ij...,j...->i...", M, v)
+
+
+def lift(t, values: list[np.ndarray], base_ndims: list[int]) -> list[np.ndarray]:
+    """Shape parameters of base shape ``()`` or ``(w,)`` so they broadcast
+    with each other and with ``t`` into ``(w,)`` or ``(w, B)``.
+
+    A value with a trailing batch axis is batched; if ``t`` is an array or any
+    value is batched, every value gets a second axis (of length 1 or B).
+    """
+    batched = np.ndim(t) > 0 or any(v.ndim > nd for v, nd in zip(values, base_ndims, strict=True))
+    out = []
+    for v, nd in zip(values, base_ndims, strict=True):
+        if nd == 0:
+            v = v[np.newaxis, ...]
+        if batched and v.ndim == 1:
+            v = v[:, np.newaxis]
+        out.append(v)
+    return out
+
+
+def as_width(y: np.ndarray, width: int, t) -> np.ndarray:
+    """Broadcast a lifted result ``(1 or w,)`` / ``(1 or w, 1 or B)`` to
+    ``(w,)`` / ``(w, B)``, with ``B`` taken from the result or from ``t``."""
+    return np.broadcast_to(y, (width, *np.broadcast_shapes(y.shape[1:], np.shape(t))))
+
+
+def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str) -> np.ndarray:
+    """Shape what a user function returned into ``(width, *batch)``.
+
+    Accepted: that shape; a scalar; a ``(width,)`` or ``(width, 1)`` value
+    constant over the batch; a list whose elements broadcast together (such
+    as ``[np.sin(t), 1.0]``); and, for a function whose value is a scalar
+    (``scalar_valued``), one value per batch column, shape ``batch``. A
+    scalar value is broadcast to every element of the port.
+    """
+    shape = (width, *batch)
+    try:
+        if isinstance(value, (list, tuple)):
+            # [np.sin(t), 1.0]: elements of different shapes, stacked after broadcasting
+            arr = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
+        else:
+            arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise BlockEvaluationError(
+            f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
+        ) from None
+    if arr.shape == shape:
+        return arr
+    if scalar_valued and batch and arr.shape == batch:
+        arr = arr[np.newaxis]
+    elif batch and arr.ndim == 1:
+        arr = arr[:, np.newaxis]
+    try:
+        return np.broadcast_to(arr, shape)
+    except ValueError:
+        raise BlockEvaluationError(
+            f"{what}: returned shape {np.shape(value)}, expected shape {shape} (width {width})"
+        ) from None
+
+
+def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[int, bool]:
+    """Call ``func(*args)`` once at construction to find the output width.
+
+    Returns ``(width, scalar_valued)``, where ``scalar_valued`` says the
+    result has one element (so one value per batch column, shape ``(B,)``, is
+    how it vectorises over time or inputs); raises ParameterError if the call fails
+    or its result is not a scalar or 1-D numeric array (of ``width`` if given).
+    """
+    try:
+        with np.errstate(all="ignore"):
+            result = func(*args)
+    except Exception as exc:
+        raise ParameterError(
+            f"{owner} parameter 'func': calling {call} to check its output raised "
+            f"{type(exc).__name__}: {exc}; func must accept these arguments"
+        ) from exc
+    try:
+        arr = np.asarray(result, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.ndim > 1 or arr.size == 0:
+        got = repr(result) if arr is None else f"shape {arr.shape}"
+        raise ParameterError(
+            f"{owner} parameter 'func': {call} returned {got}, "
+            "expected a number or a non-empty 1-D numeric array"
+        )
+    single = arr.size == 1
+    if width is None:
+        return arr.size, single
+    width = check_count(owner, "width", width)
+    if not single and arr.shape[0] != width:
+        raise ParameterError(
+            f"{owner} parameter 'width': got {width}, but {call} returned {arr.shape[0]} values"
+        )
+    return width, single

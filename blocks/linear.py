@@ -1,0 +1,313 @@
+"""Linear time-invariant blocks: StateSpace, TransferFunction, Integrator."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control
+import numpy as np
+
+from blockflow import Block, ParameterError
+
+from ._util import check_count, check_initial, finite_array, fmt, matvec
+
+
+def _continuous(owner: str, sys: control.LTI) -> None:
+    if sys.isdtime(strict=True):
+        raise ParameterError(
+            f"{owner}: got a discrete-time {type(sys).__name__} (dt={sys.dt!r}), "
+            "expected a continuous-time system (dt=0)"
+        )
+
+
+def _matrix(owner: str, name: str, value: Any, vector_as: str) -> np.ndarray:
+    """A finite 2-D float matrix; a scalar is 1x1, a 1-D array a column or a row."""
+    arr = finite_array(owner, name, value, "a real matrix")
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        arr = arr.reshape(-1, 1) if vector_as == "column" else arr.reshape(1, -1)
+    if arr.ndim != 2:
+        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected a 2-D matrix")
+    return arr
+
+
+class StateSpace(Block):
+    """Linear state-space system.
+
+    ``x' = A x + B u``,  ``y = C x + D u``.
+
+    Give the four matrices, or one continuous-time ``control.StateSpace`` as
+    the first argument. A 1-D ``B`` is a column and a 1-D ``C`` or ``D`` a
+    row; ``D`` defaults to zero. With ``n = 0`` states (``A`` of shape (0, 0))
+    the block is the static gain ``y = D u``.
+
+    Ports
+    -----
+    u : input, width m
+    y : output, width p; depends on ``u`` only when D is not all zero
+        (``depends_on=()`` otherwise)
+
+    States
+    ------
+    x : n states, labels ``x[0] ... x[n-1]``; none when n = 0
+
+    Parameters
+    ----------
+    A, B, C : (n, n), (n, m), (p, n) arrays; declared only when n > 0
+    D : (p, m) array; declared only when not all zero
+    x0 : initial state, scalar or (n,) (a constructor argument, not a parameter)
+    """
+
+    def __init__(self, A: Any, B: Any = None, C: Any = None, D: Any = None, x0: Any = 0.0) -> None:
+        super().__init__()
+        owner = type(self).__name__
+        if isinstance(A, control.LTI):
+            if not isinstance(A, control.StateSpace):
+                raise ParameterError(
+                    f"{owner}: got a {type(A).__name__}, expected a control.StateSpace "
+                    "(use the TransferFunction block, or convert with control.ss)"
+                )
+            if B is not None or C is not None or D is not None:
+                raise ParameterError(
+                    f"{owner}: give either a control.StateSpace or matrices A, B, C, D, not both"
+                )
+            _continuous(owner, A)
+            A, B, C, D = A.A, A.B, A.C, A.D
+        for name, value in (("B", B), ("C", C)):
+            if value is None:
+                raise ParameterError(
+                    f"{owner} parameter {name!r}: is required with matrix A (or pass a control.StateSpace)"
+                )
+        A = _matrix(owner, "A", A, "row")
+        B = _matrix(owner, "B", B, "column")
+        C = _matrix(owner, "C", C, "row")
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise ParameterError(
+                f"{owner} parameter 'A': got shape {A.shape}, expected a square (n, n) matrix"
+            )
+        if B.shape[0] != n or B.shape[1] == 0:
+            raise ParameterError(
+                f"{owner} parameter 'B': got shape {B.shape}, expected shape ({n}, m) with m >= 1"
+            )
+        if C.shape[1] != n or C.shape[0] == 0:
+            raise ParameterError(
+                f"{owner} parameter 'C': got shape {C.shape}, expected shape (p, {n}) with p >= 1"
+            )
+        m, p = B.shape[1], C.shape[0]
+        D = np.zeros((p, m)) if D is None else _matrix(owner, "D", D, "row")
+        if D.shape != (p, m):
+            raise ParameterError(f"{owner} parameter 'D': got shape {D.shape}, expected shape ({p}, {m})")
+        x0 = check_initial(owner, "x0", x0, n)
+        self._feedthrough = bool(np.any(D))
+        self._shape = (n, m, p)
+
+        self.add_input("u", m)
+        self.add_output("y", p, depends_on=("u",) if self._feedthrough else ())
+        if n:
+            self.add_state("x", n, initial=x0)
+            self.add_param("A", A)
+            self.add_param("B", B)
+            self.add_param("C", C)
+        if self._feedthrough:
+            self.add_param("D", D)
+
+    def output(self, t, x, u, p):
+        if self._shape[0]:
+            y = matvec(p["C"], x)
+        else:
+            y = np.zeros((self._shape[2], *x.shape[1:]))
+        if self._feedthrough:
+            y = y + matvec(p["D"], u["u"])
+        return {"y": y}
+
+    def deriv(self, t, x, u, p):
+        if not self._shape[0]:
+            return np.zeros_like(x)
+        return matvec(p["A"], x) + matvec(p["B"], u["u"])
+
+    def to_control(self) -> control.StateSpace:
+        """The ``control.StateSpace`` with the default parameter values."""
+        n, m, p = self._shape
+        prm = self.param_values()
+        return control.ss(
+            prm.get("A", np.zeros((n, n))),
+            prm.get("B", np.zeros((n, m))),
+            prm.get("C", np.zeros((p, n))),
+            prm.get("D", np.zeros((p, m))),
+        )
+
+    def describe(self) -> str:
+        n, m, p = self._shape
+        eq = "y = Cx + Du" if self._feedthrough else "y = Cx"
+        if not n:
+            return f"y = Du, D={fmt(self.param_values()['D'])}" if self._feedthrough else "y = 0"
+        return f"x' = Ax + Bu, {eq} (n={n}, m={m}, p={p})"
+
+
+def _coefficients(owner: str, name: str, value: Any) -> np.ndarray:
+    arr = np.atleast_1d(finite_array(owner, name, value, "a list of real coefficients"))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ParameterError(
+            f"{owner} parameter {name!r}: got shape {arr.shape}, expected a non-empty 1-D list of "
+            "coefficients, highest power first"
+        )
+    return arr
+
+
+def _poly(c: np.ndarray) -> str:
+    """A polynomial in s, highest power first: [1, -2, 3] -> 's^2 - 2 s + 3'."""
+    text = ""
+    n = len(c) - 1
+    for i, a in enumerate(c):
+        if a == 0:
+            continue
+        k = n - i
+        power = "" if k == 0 else ("s" if k == 1 else f"s^{k}")
+        coef = "" if (abs(a) == 1 and k > 0) else f"{abs(a):g}"
+        term = f"{coef} {power}".strip()
+        if text:
+            text += f" {'-' if a < 0 else '+'} {term}"
+        else:
+            text = ("-" if a < 0 else "") + term
+    return text or "0"
+
+
+def _group(c: np.ndarray) -> str:
+    text = _poly(c)
+    return f"({text})" if np.count_nonzero(c) > 1 else text
+
+
+class TransferFunction(StateSpace):
+    """SISO transfer function ``num(s)/den(s)``, realised in observable canonical form.
+
+    With ``den`` made monic, ``s^n + a1 s^(n-1) + ... + an``, and
+    ``num = d den + (b1 s^(n-1) + ... + bn)``::
+
+        x' = A x + B u,   y = x[0] + d u
+        A = [[-a1, 1, 0, ..., 0],
+             [-a2, 0, 1, ..., 0],
+             ...
+             [-an, 0, 0, ..., 0]],   B = [b1, ..., bn]^T,   C = [1, 0, ..., 0],   D = d
+
+    so for a strictly proper transfer function the first state is the output.
+    A constant (``n = 0``) is the static gain ``y = d u``.
+
+    ``num`` and ``den`` are coefficient lists, highest power first, or ``num``
+    is a SISO continuous-time ``control.TransferFunction`` (and ``den`` is
+    left out). For MIMO systems use :class:`StateSpace`.
+
+    Ports
+    -----
+    u : input, width 1
+    y : output, width 1; ``depends_on=()`` if strictly proper, ``("u",)`` if d != 0
+
+    States
+    ------
+    x : n = deg(den) states, ``x[0]`` is y when strictly proper
+
+    Parameters
+    ----------
+    A, B, C : the realisation above (n > 0 only)
+    D : ``[[d]]``, only when d != 0
+    x0 : initial state in these coordinates, scalar or (n,) (constructor argument)
+
+    Attributes
+    ----------
+    num, den : the normalised coefficients (den monic, leading zeros of num removed)
+    """
+
+    def __init__(self, num: Any, den: Any = None, x0: Any = 0.0) -> None:
+        owner = type(self).__name__
+        if isinstance(num, control.LTI):
+            if not isinstance(num, control.TransferFunction):
+                raise ParameterError(
+                    f"{owner}: got a {type(num).__name__}, expected a control.TransferFunction or "
+                    "coefficient lists (use the StateSpace block for state-space models)"
+                )
+            if den is not None:
+                raise ParameterError(
+                    f"{owner}: give either a control.TransferFunction or num and den, not both"
+                )
+            if (num.ninputs, num.noutputs) != (1, 1):
+                raise ParameterError(
+                    f"{owner}: got a MIMO transfer function ({num.noutputs} outputs, {num.ninputs} inputs), "
+                    "expected SISO; use the StateSpace block for MIMO systems"
+                )
+            _continuous(owner, num)
+            num, den = num.num[0][0], num.den[0][0]
+        elif den is None:
+            raise ParameterError(f"{owner} parameter 'den': is required with coefficient list num")
+        num = _coefficients(owner, "num", num)
+        den = _coefficients(owner, "den", den)
+        if den[0] == 0:
+            raise ParameterError(
+                f"{owner} parameter 'den': got {fmt(den)}, expected a nonzero leading coefficient den[0] "
+                "(highest power first; drop leading zeros)"
+            )
+        num = np.trim_zeros(num, "f")
+        if num.size == 0:
+            num = np.zeros(1)
+        if num.size > den.size:
+            raise ParameterError(
+                f"{owner} parameter 'num': got degree {num.size - 1} over denominator degree "
+                f"{den.size - 1}, expected a proper transfer function (deg num <= deg den)"
+            )
+        self.num = num / den[0]
+        self.den = den / den[0]
+        self.num.setflags(write=False)
+        self.den.setflags(write=False)
+
+        n = self.den.size - 1
+        padded = np.concatenate([np.zeros(n + 1 - self.num.size), self.num])
+        d = padded[0]
+        b = (padded - d * self.den)[1:]
+        A = np.eye(n, k=1)
+        A[:, :1] = -self.den[1:, np.newaxis]
+        C = np.eye(1, n)
+        super().__init__(A, b.reshape(n, 1), C, [[d]], x0=x0)
+
+    def to_control(self) -> control.TransferFunction:
+        """The ``control.TransferFunction`` ``num/den`` (normalised)."""
+        return control.tf(self.num, self.den)
+
+    def describe(self) -> str:
+        if self.den.size == 1:
+            return _poly(self.num)
+        return f"{_group(self.num)}/{_group(self.den)}"
+
+
+class Integrator(Block):
+    """Integrator: ``x' = u``, ``y = x``.
+
+    Ports
+    -----
+    u : input, width ``width``
+    y : output, width ``width``, ``depends_on=()``
+
+    States
+    ------
+    x : ``width`` states, initial value ``initial``
+
+    Parameters
+    ----------
+    width : number of elements (constructor argument)
+    initial : initial state, scalar or (width,) (constructor argument)
+    """
+
+    def __init__(self, width: int = 1, initial: Any = 0.0) -> None:
+        super().__init__()
+        width = check_count("Integrator", "width", width)
+        self.add_input("u", width)
+        self.add_output("y", width, depends_on=())
+        self.add_state("x", width, initial=check_initial("Integrator", "initial", initial, width))
+
+    def output(self, t, x, u, p):
+        return {"y": x}
+
+    def deriv(self, t, x, u, p):
+        return u["u"]
+
+    def describe(self) -> str:
+        return "1/s"

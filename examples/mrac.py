@@ -1,0 +1,132 @@
+"""Model-reference adaptive control and Rohrs' example, built from blocks.
+
+The loop (see ``shared/MRAC.md``): a reference model 3/(s+3), a plant, a
+first-order sensor, the control law u = θᵀ[r, yp] and the gradient
+adaptation θ' = -γ e [r, ŷ] with e = ŷ - ym. Swapping the nominal plant
+2/(s+1) for the truth plant with unmodelled dynamics is one line
+(``d.replace("feedback_loop.plant_model", ...)``).
+
+Run ``python examples/mrac.py --out figures`` to write the figures:
+
+* S3: nominal plant, r = 2, n = 0.5 sin(16.1 t), γ = 3.35 -- tracking looks
+  fine while θ drifts (insufficient excitation);
+* S4: truth plant, same inputs -- the drift ends in a burst; simulated to
+  t = 100 the run stops with status "diverged".
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import control as ct
+import numpy as np
+
+from blockflow import Diagram, simulate
+from blocks import Constant, DotProduct, GradientAdapter, Mux, Sensor, Source, Sum, TransferFunction
+
+s = ct.tf("s")
+AM, BM = 3.0, 3.0          # reference model bm/(s + am)
+AP, BP = 1.0, 2.0          # nominal plant bp/(s + ap)
+REFERENCE_MODEL = BM / (s + AM)
+NOMINAL_PLANT = BP / (s + AP)
+TRUTH_PLANT = NOMINAL_PLANT * 229 / (s**2 + 30 * s + 229)
+SENSOR_TAU = 0.005
+THETA_IDEAL = (BM / BP, (AP - AM) / BP)   # (θr*, θy*) = (1.5, -1)
+
+
+def feedback_loop(plant, gamma: float) -> Diagram:
+    """The adaptive loop as a subsystem: inputs r, ym, n; outputs yp, y_hat."""
+    loop = Diagram()
+    loop.add("parameter_estimates", GradientAdapter(2, gamma=gamma))
+    loop.add("sensor", Sensor(tau=SENSOR_TAU))
+    loop.add("plant_model", TransferFunction(plant))
+    loop.add("regressor", Mux(2))                 # w = [r, yp] for the control law
+    loop.add("control", DotProduct(2))            # u = θᵀ w
+    loop.add("measurement", Sum("++"))            # ŷ = sensor output + n
+    loop.add("error", Sum("+-"))                  # e = ŷ - ym
+    loop.add("adaptation_regressor", Mux(2))      # [r, ŷ] for the adaptation law
+    loop.connect("parameter_estimates.theta", "control.u0")
+    loop.connect("regressor.y", "control.u1")
+    loop.connect("control.y", "plant_model.u")
+    loop.connect("plant_model.y", "regressor.u1")
+    loop.connect("plant_model.y", "sensor.u")
+    loop.connect("sensor.y", "measurement.u0")
+    loop.connect("measurement.y", "error.u0")
+    loop.connect("measurement.y", "adaptation_regressor.u1")
+    loop.connect("error.y", "parameter_estimates.e")
+    loop.connect("adaptation_regressor.y", "parameter_estimates.w")
+    loop.expose_input("r", ["regressor.u0", "adaptation_regressor.u0"])
+    loop.expose_input("ym", "error.u1")
+    loop.expose_input("n", "measurement.u1")
+    loop.expose_output("yp", "plant_model.y")
+    loop.expose_output("y_hat", "measurement.y")
+    return loop
+
+
+def mrac_diagram(plant=NOMINAL_PLANT, *, r=None, n=None, gamma: float = 1.5) -> Diagram:
+    """The whole MRAC diagram, with the seed's hierarchy.
+
+    ``r`` and ``n`` are source blocks (default: r = sin 3t, n = 0).
+    """
+    d = Diagram()
+    d.add("r", r if r is not None else Source(lambda t: np.sin(3 * t)))
+    d.add("n", n if n is not None else Constant(0.0))
+    d.add("reference_model", TransferFunction(REFERENCE_MODEL))
+    d.add("feedback_loop", feedback_loop(plant, gamma))
+    d.connect("r.y", "reference_model.u")
+    d.connect("r.y", "feedback_loop.r")
+    d.connect("reference_model.y", "feedback_loop.ym")
+    d.connect("n.y", "feedback_loop.n")
+    return d
+
+
+def rohrs_diagram(plant=NOMINAL_PLANT) -> Diagram:
+    """S3/S4 inputs: constant r = 2 and measurement 'noise' n = 0.5 sin(16.1 t), γ = 3.35."""
+    return mrac_diagram(plant, r=Constant(2.0), n=Source(lambda t: 0.5 * np.sin(16.1 * t)), gamma=3.35)
+
+
+def plot_scenario(res, title: str, path: Path):
+    """The seed's two panels: tracking on top, parameter estimates below."""
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 8), sharex=True, layout="constrained")
+    res.plot(["reference_model.y", "feedback_loop.sensor.y"], ax=top, title="Reference Model Tracking",
+             labels=["reference model ym", "sensor output"], ylabel="output")
+    res.plot("feedback_loop.parameter_estimates", ax=bottom, title="Parameter Estimate Tracking",
+             labels=["θr", "θy"], ylabel="θ")
+    for value, label, color in zip(THETA_IDEAL, ("θr truth", "θy truth"), ("C0", "C1"), strict=True):
+        bottom.axhline(value, linestyle="--", color=color, label=label)
+    bottom.legend(loc="best")
+    fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="figures", help="folder for the PNG figures (default: figures/)")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    options = dict(rtol=1e-8, atol=1e-10)
+
+    d = rohrs_diagram(NOMINAL_PLANT)
+    s3 = simulate(d, (0, 100), t_eval=np.arange(0, 100.001, 0.01), **options)
+    theta = s3.state("feedback_loop.parameter_estimates")[:, -1]
+    print(f"S3 nominal plant, r = 2:  {s3.status}; θ(100) = ({theta[0]:.2f}, {theta[1]:.2f})")
+    plot_scenario(s3, "S3: nominal plant, constant input (parameter drift)", out / "s3_nominal_rohrs.png")
+
+    d.replace("feedback_loop.plant_model", TransferFunction(TRUTH_PLANT))   # the one-line plant swap
+    s4 = simulate(d, (0, 72.9), t_eval=np.arange(0, 72.9, 0.01), **options)
+    theta = s4.state("feedback_loop.parameter_estimates")[:, -1]
+    print(f"S4 truth plant, r = 2:    {s4.status} to t = 72.9; θ(72.9) = ({theta[0]:.2f}, {theta[1]:.2f})")
+    plot_scenario(s4, "S4: truth plant, constant input (Rohrs' burst)", out / "s4_truth_rohrs.png")
+    past = simulate(d, (0, 100), **options)
+    print(f"S4 run on to t = 100:     {past.status}: {past.message}")
+    print(f"figures written to {out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,5 @@
+"""Test-suite settings: draw figures off screen."""
+
+import matplotlib
+
+matplotlib.use("Agg")
