@@ -115,6 +115,7 @@ class Block:
         self._states: dict[str, State] = {}
         self._params: dict[str, Param] = {}
         self._n_states = 0
+        self._noise: dict[str, bool] = {}   # noisy state name -> additive
 
     # -- declarations -----------------------------------------------------
     def _declarations(self) -> None:
@@ -197,6 +198,24 @@ class Block:
         self._n_states += size
         return state
 
+    def add_noise(self, state: str, *, additive: bool = True) -> None:
+        """Declare that state ``state`` is driven by white noise.
+
+        Each element of the state gets its own independent Wiener process
+        (diagonal noise): ``d x_i = f_i dt + g_i dW_i``, with ``g`` returned by
+        :meth:`diffusion`. ``additive=True`` promises that ``g`` depends on
+        ``t`` and parameters only, never on ``x`` or ``u``; solvers of higher
+        order for additive noise rely on it.
+        """
+        self._declarations()
+        if state not in self._states:
+            raise BlockflowError(
+                f"{type(self).__name__}: add_noise names unknown state {state!r}; states are {list(self._states)}"
+            )
+        if state in self._noise:
+            raise DuplicateNameError(f"{type(self).__name__}: noise on state {state!r} is already declared")
+        self._noise[state] = bool(additive)
+
     def add_param(self, name: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> Param:
         """Declare a parameter ``name`` with default ``value`` (number or array).
 
@@ -214,18 +233,28 @@ class Block:
         self._params[name] = param
         return param
 
-    def check_param_value(self, name: str, value: Any) -> np.ndarray:
+    def check_param_value(self, name: str, value: Any, *, batch: bool = False) -> np.ndarray:
         """Validate an override for parameter ``name``; return it as a read-only array.
 
         The value must be real and finite, lie in the declared domain and have
-        the shape of the default.
+        the shape of the default -- or, with ``batch=True``, that shape plus
+        one trailing batch axis (a scalar swept over B values is ``(B,)``, a
+        matrix ``(m, n, B)``).
         """
         if name not in self._params:
             raise ParameterError(
                 f"{type(self).__name__}: no parameter {name!r}; parameters are {list(self._params)}"
             )
         param = self._params[name]
-        return self._validated(param, value, shape=param.default.shape)
+        shape = param.default.shape
+        if batch and np.ndim(value) == len(shape) + 1 and np.shape(value)[:-1] == shape and np.shape(value)[-1]:
+            shape = np.shape(value)
+        try:
+            return self._validated(param, value, shape=shape)
+        except ParameterError as exc:
+            if batch and "expected shape" in str(exc):
+                raise ParameterError(f"{exc} or {(*shape, 'B')} for a batch") from None
+            raise
 
     def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
         where = f"{type(self).__name__} parameter {param.name!r}"
@@ -282,6 +311,28 @@ class Block:
         """Labels of the state elements, ``"name[i]"``, in vector order."""
         return [f"{s.name}[{i}]" for s in self._states.values() for i in range(s.size)]
 
+    @property
+    def noise_states(self) -> tuple[str, ...]:
+        """States driven by noise (declared with :meth:`add_noise`), in state order."""
+        return tuple(name for name in self._states if name in self._noise)
+
+    @property
+    def n_noise(self) -> int:
+        """Number of independent Wiener processes: the size of the noisy states."""
+        return sum(self._states[name].size for name in self.noise_states)
+
+    @property
+    def noise_additive(self) -> bool:
+        """True when every noisy state was declared additive (or there is no noise)."""
+        return all(self._noise.values())
+
+    def noise_index(self) -> np.ndarray:
+        """Positions in ``x`` of the noisy elements, in the order ``diffusion`` returns them."""
+        if not self._noise:
+            return np.zeros(0, dtype=int)
+        return np.concatenate([np.arange(self._states[n].offset, self._states[n].offset + self._states[n].size)
+                               for n in self.noise_states])
+
     def param_values(self) -> dict[str, np.ndarray]:
         """Default parameter values by name: the ``p`` a block sees."""
         return {name: prm.default for name, prm in self._params.items()}
@@ -312,6 +363,16 @@ class Block:
                 "but does not implement deriv(t, x, u, p)"
             )
         return np.zeros_like(x)
+
+    def diffusion(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Noise intensity ``g`` of the noisy state elements, ``(n_noise,)`` or
+        ``(n_noise, B)``, in state order (see :meth:`add_noise`)."""
+        if self._noise:
+            raise BlockflowError(
+                f"{type(self).__name__} declares noise on {list(self.noise_states)} "
+                "but does not implement diffusion(t, x, u, p)"
+            )
+        return np.zeros((0, *np.shape(x)[1:]))
 
     # -- description --------------------------------------------------------
     def describe(self) -> str:

@@ -163,12 +163,17 @@ def build_plan(leaves, wires, g: nx.DiGraph, signal_index: dict[str, int]) -> Ev
         output_steps.append(OutputStep(
             i, block, layout.blocks[path], {}, fills, missing,
             tuple((o, signal_index[f"{path}.{o}"], block.outputs[o].width) for o in stores)))
-    deriv_steps = [
-        DerivStep(i, block, layout.blocks[path], block.n_states, {},
-                  tuple((p, signal_index[".".join(wires[(path, p)])]) for p in block.inputs))
-        for i, (path, block) in enumerate(leaves) if block.n_states
-    ]
-    return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index))
+    deriv_steps = []
+    n_noise = 0
+    for i, (path, block) in enumerate(leaves):
+        if not block.n_states:
+            continue
+        fills = tuple((p, signal_index[".".join(wires[(path, p)])]) for p in block.inputs)
+        m = block.n_noise
+        deriv_steps.append(DerivStep(i, block, layout.blocks[path], block.n_states, {}, fills,
+                                     slice(n_noise, n_noise + m), m))
+        n_noise += m
+    return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index), n_noise)
 
 
 def _input_block(name: str, value: Any, width: int) -> Block:

@@ -8,7 +8,7 @@ indexed by integers, and nothing is looked up by string while it runs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,7 +37,8 @@ class OutputStep:
 
 @dataclass(frozen=True, eq=False)
 class DerivStep:
-    """Evaluate one stateful block's derivative into ``dx[x]``."""
+    """Evaluate one stateful block's derivative into ``dx[x]`` and, for a
+    noisy block, its diffusion into ``g[noise]`` (``m`` noisy elements)."""
 
     leaf: int
     block: object
@@ -45,6 +46,8 @@ class DerivStep:
     n: int
     u: dict
     fills: tuple[tuple[str, int], ...]
+    noise: slice = field(default_factory=lambda: slice(0, 0))
+    m: int = 0
 
 
 class EvaluationPlan:
@@ -59,11 +62,13 @@ class EvaluationPlan:
         Number of output ports in the diagram.
     """
 
-    def __init__(self, paths, output_steps, deriv_steps, n_signals: int) -> None:
+    def __init__(self, paths, output_steps, deriv_steps, n_signals: int, n_noise: int = 0) -> None:
         self.paths = list(paths)
         self.output_steps = tuple(output_steps)
         self.deriv_steps = tuple(deriv_steps)
+        self.noise_steps = tuple(step for step in self.deriv_steps if step.m)
         self.n_signals = n_signals
+        self.n_noise = n_noise
 
     def outputs(self, t, x: np.ndarray, params) -> list:
         """Every output port's value, as a list indexed by signal number."""
@@ -91,7 +96,39 @@ class EvaluationPlan:
 
     def rhs(self, t, x: np.ndarray, params) -> np.ndarray:
         """The time derivative of the flat state ``x``."""
+        return self._derivatives(t, x, params, self.outputs(t, x, params))
+
+    def diffusion(self, t, x: np.ndarray, params) -> np.ndarray:
+        """Noise intensities of the noisy state elements, ``(n_noise,)`` or ``(n_noise, B)``."""
+        return self._diffusions(t, x, params, self.outputs(t, x, params))
+
+    def drift_diffusion(self, t, x: np.ndarray, params) -> tuple[np.ndarray, np.ndarray]:
+        """Both, from one pass over the outputs."""
         sig = self.outputs(t, x, params)
+        return self._derivatives(t, x, params, sig), self._diffusions(t, x, params, sig)
+
+    def additive_diffusion(self, t, x: np.ndarray, params) -> np.ndarray:
+        """Noise intensities at time ``t`` without an outputs pass.
+
+        Valid only for additive noise, whose ``g`` reads neither ``x`` nor
+        ``u``: the blocks get the inputs of the last evaluation.
+        """
+        batch = x.shape[1:]
+        g = np.empty((self.n_noise, *batch))
+        step = None
+        try:
+            for step in self.noise_steps:
+                d = step.block.diffusion(t, x[step.x], step.u, params[step.leaf])
+                if d.__class__ is not np.ndarray or d.shape != (step.m, *batch):
+                    d = conform(d, step.m, batch, f"block '{self.paths[step.leaf]}' diffusion")
+                g[step.noise] = d
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            raise self._wrap(exc, step, "diffusion", t) from exc
+        return g
+
+    def _derivatives(self, t, x, params, sig) -> np.ndarray:
         dx = np.empty(x.shape)
         batch = x.shape[1:]
         step = None
@@ -109,6 +146,25 @@ class EvaluationPlan:
         except Exception as exc:
             raise self._wrap(exc, step, "deriv", t) from exc
         return dx
+
+    def _diffusions(self, t, x, params, sig) -> np.ndarray:
+        batch = x.shape[1:]
+        g = np.empty((self.n_noise, *batch))
+        step = None
+        try:
+            for step in self.noise_steps:
+                u = step.u
+                for name, src in step.fills:
+                    u[name] = sig[src]
+                d = step.block.diffusion(t, x[step.x], u, params[step.leaf])
+                if d.__class__ is not np.ndarray or d.shape != (step.m, *batch):
+                    d = conform(d, step.m, batch, f"block '{self.paths[step.leaf]}' diffusion")
+                g[step.noise] = d
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            raise self._wrap(exc, step, "diffusion", t) from exc
+        return g
 
     def _wrap(self, exc: Exception, step, stage: str, t) -> BlockEvaluationError:
         path = self.paths[step.leaf]

@@ -15,7 +15,8 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
     ----------
     result : SimulationResult
     names : str or sequence of str
-        What to plot; a port or state of width k gives k lines.
+        What to plot; a port or state of width k gives k lines (for a batch
+        result, k groups of thin lines, one per path or variant).
     ax : matplotlib Axes, optional
         Where to draw; a new figure is made when omitted.
     title, ylabel : str, optional
@@ -44,7 +45,13 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
     rows = [row for name in names for row in result.get(name)]
     t = result.t
     for row, label in zip(rows, labels, strict=True):
-        ax.plot(t, row, label=label, **line_options)
+        if row.ndim == 1:
+            ax.plot(t, row, label=label, **line_options)
+        else:   # a batch: every path or variant as a thin line of one colour
+            lines = ax.plot(t, row.reshape(t.size, -1), linewidth=0.7, alpha=0.5, **line_options)
+            for line in lines[1:]:
+                line.set_color(lines[0].get_color())
+            lines[0].set_label(f"{label} ({len(lines)} runs)")
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
     ax.set_title(title if title is not None else ", ".join(names))
@@ -54,4 +61,40 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
         ax.axvline(result.t_stop, color="0.5", linestyle=":", linewidth=1)
         ax.annotate(result.status, (result.t_stop, 0.98), xycoords=("data", "axes fraction"),
                     ha="right", va="top", fontsize=8, color="0.4")
+    return fig
+
+
+def plot_band(result, names: str | Sequence[str], ax=None, *, k: float = 2.0, title: str | None = None,
+              labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
+    """Plot the ensemble mean of signals or states with a ±k·std band over the paths.
+
+    Parameters are those of :func:`plot_result`; ``k`` sets the band's width
+    in standard deviations. Needs a result with a path axis (``n_paths > 1``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib.pyplot as plt
+
+    names = [names] if isinstance(names, str) else list(names)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
+    else:
+        fig = ax.figure
+    auto = [label for name in names for label in result.labels_of(name)]
+    labels = auto if labels is None else list(labels)
+    if len(labels) != len(auto):
+        raise ParameterError(f"plot_band: {len(labels)} labels given for {len(auto)} lines ({auto})")
+    means = [row for name in names for row in result.mean(name)]
+    stds = [row for name in names for row in result.std(name)]
+    for mean, std, label in zip(means, stds, labels, strict=True):
+        (line,) = ax.plot(result.t, mean, label=f"{label} (mean of {result.n_paths})", **line_options)
+        ax.fill_between(result.t, mean - k * std, mean + k * std, color=line.get_color(), alpha=0.25,
+                        linewidth=0, label=f"{label} ± {k:g}σ")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
+    ax.set_title(title if title is not None else ", ".join(names))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
     return fig

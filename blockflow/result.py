@@ -16,8 +16,12 @@ class SimulationResult:
     ----------
     t : ndarray, (n_t,)
         Sample times.
-    x : ndarray, (n_states, n_t)
+    x : ndarray, (n_states, n_t, *batch_shape)
         The flat state at each sample time; rows follow ``state_labels``.
+    batch_shape : tuple
+        ``()`` for one run, ``(n_paths,)`` for an SDE ensemble,
+        ``(n_variants,)`` for a parameter batch, ``(n_variants, n_paths)`` for
+        both. Every array from :meth:`state` and :meth:`signal` ends with it.
     status : str
         ``"success"``, ``"diverged"`` (stopped when a state left the
         divergence bound; everything up to then is kept) or ``"failed"``.
@@ -26,13 +30,21 @@ class SimulationResult:
     t_stop : float
         The time the integration reached (the divergence time if diverged).
     nfev : int
-        Right-hand-side evaluations.
+        Evaluations of the diagram (right-hand side, or drift and diffusion).
+    n_steps, n_rejected, dt, seed
+        SDE runs: accepted and rejected steps, the fixed step (None if
+        adaptive) and the seed.
+    diverged_at : ndarray or None
+        For a batch: the time each column left the divergence bound (NaN if
+        it did not); such a column reads NaN from then on.
     system : System
         The compiled system that was integrated (with its parameters).
     """
 
     def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,
-                 t_stop: float | None = None, method: str = "") -> None:
+                 t_stop: float | None = None, method: str = "", batch_shape: tuple[int, ...] = (),
+                 n_steps: int | None = None, n_rejected: int = 0, dt: float | None = None,
+                 seed: int | None = None, diverged_at=None, n_paths: int = 1) -> None:
         self.t = np.asarray(t, dtype=float)
         self.x = np.asarray(x, dtype=float)
         self.system = system
@@ -41,6 +53,10 @@ class SimulationResult:
         self.nfev = nfev
         self.t_stop = float(self.t[-1]) if t_stop is None and self.t.size else t_stop
         self.method = method
+        self.batch_shape = tuple(batch_shape)
+        self.n_steps, self.n_rejected, self.dt, self.seed = n_steps, n_rejected, dt, seed
+        self.diverged_at = diverged_at
+        self.n_paths = n_paths
         self._signals: dict[str, np.ndarray] | None = None
 
     @property
@@ -53,7 +69,7 @@ class SimulationResult:
         return self.system.state_labels
 
     def state(self, name: str) -> np.ndarray:
-        """States of a block, a subsystem, one state or one element, ``(n, n_t)``.
+        """States of a block, a subsystem, one state or one element, ``(n, n_t, *batch_shape)``.
 
         ``res.state("adapter")``, ``res.state("feedback_loop")`` (every state
         inside it), ``res.state("plant.x")``, ``res.state("plant.x[0]")``.
@@ -61,7 +77,8 @@ class SimulationResult:
         return self.x[self.system.layout.slice(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        """Any output port, ``"block.port"``, recomputed at every sample time, ``(width, n_t)``."""
+        """Any output port, ``"block.port"``, recomputed at every sample time,
+        ``(width, n_t, *batch_shape)``."""
         leaf = self.system.resolve_signal(name)
         if self._signals is None:
             self._signals = self._recompute()
@@ -74,12 +91,44 @@ class SimulationResult:
         return dict(self._signals)
 
     def _recompute(self) -> dict[str, np.ndarray]:
-        if not self.t.size:
-            return {name: np.zeros((self.system.signal_width(name), 0)) for name in self.system.signal_index}
-        values = self.system.signals(self.t, self.x)
         n_t = self.t.size
-        return {name: np.array(np.broadcast_to(values[name], (values[name].shape[0], n_t)))
-                for name in self.system.signal_index}
+        if not n_t:
+            return {name: np.zeros((self.system.signal_width(name), 0, *self.batch_shape))
+                    for name in self.system.signal_index}
+        size = int(np.prod(self.batch_shape)) if self.batch_shape else 1
+        if self.batch_shape:
+            # Every (time, column) pair is one column of a single batched evaluation.
+            x = self.x.reshape(self.x.shape[0], n_t * size)
+            t = np.repeat(self.t, size)
+            system = self.system.repeat_batch(n_t, tile=True)
+        else:
+            x, t, system = self.x, self.t, self.system
+        values = system.signals(t, x)
+        out = {}
+        for name in self.system.signal_index:
+            value = np.broadcast_to(values[name], (values[name].shape[0], n_t * size))
+            out[name] = np.array(value).reshape(value.shape[0], n_t, *self.batch_shape)
+        return out
+
+    def _over_paths(self, name: str) -> np.ndarray:
+        if self.n_paths == 1:
+            raise BlockflowError(
+                f"{name}: this result has no path axis (batch shape {self.batch_shape}); "
+                "run simulate(..., n_paths=N) for an ensemble"
+            )
+        return self.get(name)
+
+    def mean(self, name: str) -> np.ndarray:
+        """Mean over the paths of a signal or state, ``(n, n_t[, n_variants])``."""
+        return np.mean(self._over_paths(name), axis=-1)
+
+    def std(self, name: str) -> np.ndarray:
+        """Standard deviation over the paths (with ``ddof=1``), ``(n, n_t[, n_variants])``."""
+        return np.std(self._over_paths(name), axis=-1, ddof=1)
+
+    def quantile(self, name: str, q) -> np.ndarray:
+        """Quantile(s) ``q`` over the paths; ``q`` first if it is an array."""
+        return np.quantile(self._over_paths(name), q, axis=-1)
 
     def get(self, name: str) -> np.ndarray:
         """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t)``."""
@@ -106,7 +155,8 @@ class SimulationResult:
 
     def to_dict(self) -> dict[str, np.ndarray]:
         """Plain numpy arrays by name: ``"t"``, every state label and every signal
-        (one row per element, ``"block.port[i]"`` for wider ports)."""
+        (one row per element, ``"block.port[i]"`` for wider ports), each
+        ``(n_t, *batch_shape)``."""
         out = {"t": self.t.copy()}
         out.update({label: self.x[i].copy() for i, label in enumerate(self.state_labels)})
         for name, value in self.signals().items():
@@ -126,6 +176,15 @@ class SimulationResult:
 
         return plot_result(self, names, ax=ax, title=title, labels=labels, ylabel=ylabel, **line_options)
 
+    def plot_band(self, names: str | Sequence[str], ax=None, *, k: float = 2.0, title: str | None = None,
+                  labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
+        """Plot the mean over paths with a ±k·std band; see :func:`blockflow.plotting.plot_band`."""
+        from .plotting import plot_band
+
+        return plot_band(self, names, ax=ax, k=k, title=title, labels=labels, ylabel=ylabel, **line_options)
+
     def __repr__(self) -> str:
-        return (f"SimulationResult(status={self.status!r}, t=[{self.t[0] if self.t.size else 0:g}, "
-                f"{self.t_stop:g}], {self.t.size} samples, {self.x.shape[0]} states, nfev={self.nfev})")
+        batch = f", batch {self.batch_shape}" if self.batch_shape else ""
+        return (f"SimulationResult(status={self.status!r}, method={self.method!r}, "
+                f"t=[{self.t[0] if self.t.size else 0:g}, {self.t_stop:g}], {self.t.size} samples, "
+                f"{self.x.shape[0]} states{batch}, nfev={self.nfev})")

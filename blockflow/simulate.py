@@ -11,7 +11,9 @@ from .compiler import compile as compile_diagram
 from .diagram import Diagram
 from .errors import BlockflowError, ParameterError
 from .result import SimulationResult
+from .progress import Progress
 from .solvers.ode import ODE_METHODS, solve_ode
+from .solvers.sde import SDE_METHODS, solve_sde
 from .system import System
 
 
@@ -40,11 +42,14 @@ def _check_t_eval(t_eval, t0: float, t1: float):
     return t_eval
 
 
-def simulate(model: Diagram | System, tspan, *, method: str = "RK45", rtol: float = 1e-6,
-             atol: float = 1e-9, max_step: float = np.inf, first_step: float | None = None,
+def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol: float | None = None,
+             atol: float | None = None, max_step: float = np.inf, first_step: float | None = None,
              t_eval=None, x0: Any = None, params: Mapping[str, Any] | None = None,
-             inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6) -> SimulationResult:
-    """Simulate a diagram (or a compiled system) over ``tspan``.
+             inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
+             dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
+             progress: bool | str = False) -> SimulationResult:
+    """Simulate a diagram (or a compiled system) over ``tspan``: as an ODE, or
+    as an Itô SDE when it has noise.
 
     Parameters
     ----------
@@ -52,33 +57,58 @@ def simulate(model: Diagram | System, tspan, *, method: str = "RK45", rtol: floa
         What to run; a diagram is compiled first.
     tspan : (t0, t1)
         Time span.
-    method : str
-        A ``scipy.integrate.solve_ivp`` method: "RK45" (default), "RK23",
-        "DOP853", "LSODA", "BDF" or "Radau". BDF and Radau get the Jacobian
-        sparsity pattern the diagram's graph implies.
-    rtol, atol, max_step, first_step : float
-        Passed to the solver.
+    method : str, optional
+        ODE: a ``scipy.integrate.solve_ivp`` method, "RK45", "RK23", "DOP853",
+        "LSODA", "BDF" or "Radau" (BDF and Radau get the Jacobian sparsity
+        the diagram's graph implies). SDE: "EM", "Milstein" or "SRA1" (see
+        :mod:`blockflow.solvers.sde`). Default: "RK45" without noise;
+        adaptive "SRA1" for additive noise; "Milstein" otherwise. An ODE
+        method on a noisy diagram integrates its deterministic part.
+    rtol, atol : float, optional
+        Tolerances: for ODE methods (default 1e-6 and 1e-9) and for adaptive
+        SRA1, where they bound the estimated local strong error (default 1e-3
+        and 1e-3; SDE paths converge slowly, so tight tolerances cost many steps).
+    max_step, first_step : float
+        Passed to ``solve_ivp``.
     t_eval : array, optional
-        Times to report; by default every solver step.
+        Times to report. ODE default: every solver step. SDE default: about
+        1000 points (with fixed steps, every k-th step). Between SDE steps the
+        solution is interpolated linearly.
     x0 : array or mapping, optional
         Initial state: a full vector, or overrides by block, state or label
         (``{"adapter": [1.5, -1.0]}``).
     params : mapping, optional
-        Parameter overrides by ``"block.param"`` (``{"adapter.gamma": 3.35}``),
-        applied without rebuilding the diagram.
+        Parameter overrides by ``"block.param"`` (``{"adapter.gamma": 3.35}``).
+        A value with an extra trailing axis of length B
+        (``np.linspace(1, 4, 64)``) runs B variants at once.
     inputs : mapping, optional
         Signals for the diagram's exposed inputs: source blocks, functions of
         ``t`` or constants (only with a Diagram).
     divergence_bound : float
-        The integration stops with status ``"diverged"`` when any state's
-        magnitude reaches this bound or is not finite (default 1e6).
+        The run (or, in a batch, the column) stops with status ``"diverged"``
+        when a state's magnitude reaches this bound or is not finite.
+    dt : float, optional
+        SDE step: fixed steps are ``(t1 - t0) / 2^k``, the largest not above
+        ``dt``. Default for EM and Milstein: ``(t1 - t0) / 4096``; SRA1
+        without dt is adaptive.
+    seed : int, optional
+        Seed of the Brownian paths: the same seed gives the same paths bit
+        for bit, and path k does not depend on ``n_paths``.
+    n_paths : int
+        Number of SDE paths, integrated at once on the batch axis.
+    noise : bool
+        False runs the deterministic part of a noisy diagram.
+    progress : bool or "auto"
+        Show a progress bar in simulated time on stderr; "auto" only on a terminal.
 
     Returns
     -------
     SimulationResult
-        Never raises for a diverging or failing integration: see ``status``
-        and ``message``. Errors in the model itself (wiring, a block that
-        raises) are raised as :class:`BlockflowError` subclasses.
+        ``x`` is ``(n_states, n_t)``, with trailing axes ``(n_variants,)``
+        for a parameter batch and ``(n_paths,)`` for an ensemble. A diverging
+        or failing integration is reported in ``status`` and ``message``, not
+        raised. Errors in the model itself (wiring, a block that raises) are
+        raised as :class:`BlockflowError` subclasses.
     """
     t0, t1 = _check_tspan(tspan)
     if isinstance(model, Diagram):
@@ -91,20 +121,54 @@ def simulate(model: Diagram | System, tspan, *, method: str = "RK45", rtol: floa
         raise BlockflowError(f"simulate: expected a Diagram or System, got {type(model).__name__}")
     if not (np.isfinite(divergence_bound) and divergence_bound > 0):
         raise ParameterError(f"simulate: divergence_bound got {divergence_bound!r}, expected a positive number")
-    for name, value in (("rtol", rtol), ("atol", atol), ("max_step", max_step)):
-        if not np.all(np.asarray(value, dtype=float) > 0):
-            raise ParameterError(f"simulate: {name} got {value!r}, expected a value > 0")
+    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
+        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected a positive integer")
     system = system.with_params(params)
     start = system.initial_state(x0)
     t_eval = _check_t_eval(t_eval, t0, t1)
-    if method not in ODE_METHODS:
-        raise ParameterError(f"simulate: method {method!r} is not known; methods are {list(ODE_METHODS)}")
-    if system.n_states == 0:
-        # Nothing to integrate: a static diagram is just evaluated at the times asked for.
-        t = t_eval if t_eval is not None else np.array([t0, t1])
-        return SimulationResult(t, np.zeros((0, t.size)), system, "success", "no states to integrate",
-                                method=method)
-    sol = solve_ode(system, (t0, t1), start, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                    first_step=first_step, t_eval=t_eval, bound=divergence_bound)
-    return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev,
-                            t_stop=sol.t_stop, method=method)
+    stochastic = system.has_noise and noise
+    if method is None:
+        method = ("SRA1" if system.is_additive else "Milstein") if stochastic else "RK45"
+    if method not in ODE_METHODS and method not in SDE_METHODS:
+        raise ParameterError(
+            f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}, "
+            f"SDE methods are {list(SDE_METHODS)}"
+        )
+    sde_defaults = method in SDE_METHODS
+    rtol = (1e-3 if sde_defaults else 1e-6) if rtol is None else rtol
+    atol = (1e-3 if sde_defaults else 1e-9) if atol is None else atol
+    for name, value in (("rtol", rtol), ("atol", atol), ("max_step", max_step)):
+        if not np.all(np.asarray(value, dtype=float) > 0):
+            raise ParameterError(f"simulate: {name} got {value!r}, expected a value > 0")
+    batch_shape = ((system.param_batch,) if system.param_batch else ()) + ((n_paths,) if n_paths > 1 else ())
+    bar = Progress.make(progress, t0, t1, f"simulate ({method})")
+    try:
+        if method in SDE_METHODS:
+            if dt is None and method != "SRA1":
+                dt = (t1 - t0) / 4096
+            sol = solve_sde(system, (t0, t1), start, method=method, dt=dt, rtol=rtol, atol=atol, t_eval=t_eval,
+                            n_paths=int(n_paths), seed=seed, bound=divergence_bound, noise=noise, progress=bar)
+            x = sol.x.reshape(sol.x.shape[0], sol.x.shape[1], *batch_shape)
+            return SimulationResult(sol.t, x, system.repeat_batch(int(n_paths)), sol.status, sol.message,
+                                    nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
+                                    n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
+                                    diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
+                                    n_paths=int(n_paths))
+        if n_paths > 1:
+            raise ParameterError(
+                f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part"
+            )
+        if dt is not None:
+            raise ParameterError(f"simulate: dt is for SDE methods; {method!r} chooses its own steps (see max_step)")
+        if system.n_states == 0:
+            # Nothing to integrate: a static diagram is just evaluated at the times asked for.
+            t = t_eval if t_eval is not None else np.array([t0, t1])
+            return SimulationResult(t, np.zeros((0, t.size, *batch_shape)), system, "success",
+                                    "no states to integrate", method=method, batch_shape=batch_shape)
+        sol = solve_ode(system, (t0, t1), start, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                        first_step=first_step, t_eval=t_eval, bound=divergence_bound, progress=bar)
+        return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev,
+                                t_stop=sol.t_stop, method=method, batch_shape=batch_shape)
+    finally:
+        if bar is not None:
+            bar.close()

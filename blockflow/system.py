@@ -53,6 +53,7 @@ class System:
     params: dict[str, np.ndarray]
     signal_index: dict[str, int]
     aliases: dict[str, str]
+    param_batch: int = 0
     _p: list = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -68,6 +69,46 @@ class System:
     def rhs(self, t, x) -> np.ndarray:
         """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
         return self.plan.rhs(t, x, self._p)
+
+    def diffusion(self, t, x) -> np.ndarray:
+        """Diagonal noise intensities: ``dx_i = f_i dt + g_i dW_i``.
+
+        Returns ``g`` of the shape of ``x`` (zero for states without noise);
+        only the states in :attr:`noise_index` have a Wiener process.
+        """
+        g = np.zeros(np.shape(x))
+        g[self.noise_index] = self.plan.diffusion(t, x, self._p)
+        return g
+
+    def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
+        """``(f, g_noisy)`` from one evaluation pass: ``f`` of the shape of
+        ``x`` and ``g`` for the noisy elements only, ``(n_noise, ...)``."""
+        return self.plan.drift_diffusion(t, x, self._p)
+
+    def additive_diffusion(self, t, x) -> np.ndarray:
+        """``g_noisy`` at ``t`` without evaluating the diagram; only for additive
+        noise (see :attr:`is_additive`), after a :meth:`drift_diffusion` call."""
+        return self.plan.additive_diffusion(t, x, self._p)
+
+    @property
+    def noise_index(self) -> np.ndarray:
+        """Positions in the state vector of the elements driven by noise."""
+        parts = [self.layout.blocks[path].start + block.noise_index() for path, block in self.leaves if block.n_noise]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+
+    @property
+    def n_noise(self) -> int:
+        """Number of independent Wiener processes."""
+        return self.plan.n_noise
+
+    @property
+    def has_noise(self) -> bool:
+        return self.plan.n_noise > 0
+
+    @property
+    def is_additive(self) -> bool:
+        """True when the noise intensity depends on t and parameters only."""
+        return all(block.noise_additive for _, block in self.leaves)
 
     def signals(self, t, x) -> dict[str, np.ndarray]:
         """Every output port at ``(t, x)``, by ``"block.port"``.
@@ -116,11 +157,17 @@ class System:
 
     # -- variants -----------------------------------------------------------------
     def with_params(self, overrides: Mapping[str, Any] | None) -> System:
-        """A copy with some parameters changed, ``{"adapter.gamma": 3.35}``."""
+        """A copy with some parameters changed, ``{"adapter.gamma": 3.35}``.
+
+        A value with one extra trailing axis of length B (``np.linspace(1, 4,
+        64)`` for a scalar) makes a parameter batch: the system then runs B
+        variants at once on the batch axis. All batched values share one B.
+        """
         if not overrides:
             return self
         params = dict(self.params)
         blocks = dict(self.leaves)
+        batch = {self.param_batch} - {0}
         for name, value in overrides.items():
             if name not in params:
                 block = name.rsplit(".", 1)[0]
@@ -128,10 +175,34 @@ class System:
                 raise ParameterError(f"params: no parameter {name!r}; parameters are {known}")
             path, pname = name.rsplit(".", 1)
             try:
-                params[name] = blocks[path].check_param_value(pname, value)
+                params[name] = blocks[path].check_param_value(pname, value, batch=True)
             except ParameterError as exc:
                 raise ParameterError(f"params: block '{path}': {exc}") from None
-        return replace(self, params=params)
+            if params[name].ndim > blocks[path].params[pname].default.ndim:
+                batch.add(params[name].shape[-1])
+        if len(batch) > 1:
+            raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}")
+        return replace(self, params=params, param_batch=batch.pop() if batch else 0)
+
+    def repeat_batch(self, n: int, *, tile: bool = False) -> System:
+        """Batched parameters stretched to ``n`` times the batch.
+
+        ``tile=False``: each variant repeated for ``n`` paths (column
+        ``v * n + k`` is path ``k`` of variant ``v``); ``tile=True``: the whole
+        batch repeated ``n`` times (column ``i * B + b``, as when the signals
+        of ``n`` sample times are evaluated at once).
+        """
+        if not self.param_batch or n == 1:
+            return self
+        blocks = dict(self.leaves)
+        params = {}
+        for name, value in self.params.items():
+            path, pname = name.rsplit(".", 1)
+            if value.ndim > blocks[path].params[pname].default.ndim:
+                value = np.tile(value, n) if tile else np.repeat(value, n, axis=-1)
+                value.setflags(write=False)
+            params[name] = value
+        return replace(self, params=params, param_batch=self.param_batch * n)
 
     def initial_state(self, x0: Any = None) -> np.ndarray:
         """The initial state with overrides: a full vector, or a mapping from a

@@ -3,6 +3,7 @@
 from .adaptive import GradientAdapter
 from .linear import Integrator, StateSpace, TransferFunction
 from .math import DotProduct, Function, Gain, Product, Sum
+from .noise import Noise
 from .routing import Demux, Mux
 from .sensors import Sensor
 from .sources import Constant, Sine, Source, Step
@@ -16,6 +17,7 @@ __all__ = [
     "GradientAdapter",
     "Integrator",
     "Mux",
+    "Noise",
     "Product",
     "Sensor",
     "Sine",

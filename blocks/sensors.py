@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from blockflow import Block
 
 from ._util import check_array, check_count, fmt
 
 
 class Sensor(Block):
-    """First-order sensor lag ``1/(tau s + 1)``: ``x' = (u - x)/tau``, ``y = x``.
+    """First-order sensor lag ``1/(tau s + 1)``, optionally with white noise on its state.
+
+    ``d x = (u - x)/tau dt + sigma dW``,  ``y = x``.
+
+    Without ``noise`` the block is the deterministic lag ``x' = (u - x)/tau``.
+    With ``noise=sigma`` each channel's state is driven by its own Wiener
+    process of intensity ``sigma`` (additive noise): for a constant input
+    ``u`` the state is an Ornstein–Uhlenbeck process with stationary
+    standard deviation ``sigma * sqrt(tau / 2)``.
 
     Ports
     -----
@@ -17,15 +27,17 @@ class Sensor(Block):
 
     States
     ------
-    x : ``width`` states, initially 0
+    x : ``width`` states, initially 0 (noisy when ``noise`` is given)
 
     Parameters
     ----------
     tau : time constant, scalar > 0
+    noise : intensity sigma of the white noise on the state, scalar >= 0; a
+        parameter only when given (constructor argument otherwise)
     width : number of channels (constructor argument)
     """
 
-    def __init__(self, tau: float, width: int = 1) -> None:
+    def __init__(self, tau: float, width: int = 1, noise: float | None = None) -> None:
         super().__init__()
         check_array("Sensor", "tau", tau, max_ndim=0)
         width = check_count("Sensor", "width", width)
@@ -33,6 +45,10 @@ class Sensor(Block):
         self.add_output("y", width, depends_on=())
         self.add_state("x", width)
         self.add_param("tau", tau, positive=True)
+        if noise is not None:
+            check_array("Sensor", "noise", noise, max_ndim=0)
+            self.add_param("noise", noise, nonnegative=True)
+            self.add_noise("x", additive=True)
 
     def output(self, t, x, u, p):
         return {"y": x}
@@ -40,5 +56,10 @@ class Sensor(Block):
     def deriv(self, t, x, u, p):
         return (u["u"] - x) / p["tau"]
 
+    def diffusion(self, t, x, u, p):
+        return np.broadcast_to(p["noise"], x.shape)
+
     def describe(self) -> str:
-        return f"1/(tau s + 1), tau={fmt(self.param_values()['tau'])}"
+        values = self.param_values()
+        text = f"1/(tau s + 1), tau={fmt(values['tau'])}"
+        return text + (f", noise sigma={fmt(values['noise'])}" if "noise" in values else "")

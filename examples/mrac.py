@@ -8,6 +8,10 @@ adaptation θ' = -γ e [r, ŷ] with e = ŷ - ym. Swapping the nominal plant
 
 Run ``python examples/mrac.py --out figures`` to write the figures:
 
+* S1: nominal plant, r = sin 3t, γ = 1.5, white noise σ = 0.2 on the sensor
+  state (an SDE) -- tracking is good, θ converges near (1.5, -1);
+* S2: truth plant, same inputs -- θ moves further away, tracking stays good;
+  for both, one path as in the seed and an ensemble of paths (mean ± 2σ of θ);
 * S3: nominal plant, r = 2, n = 0.5 sin(16.1 t), γ = 3.35 -- tracking looks
   fine while θ drifts (insufficient excitation);
 * S4: truth plant, same inputs -- the drift ends in a burst; simulated to
@@ -22,7 +26,7 @@ from pathlib import Path
 import control as ct
 import numpy as np
 
-from blockflow import Diagram, simulate
+from blockflow import Diagram, SimulationResult, simulate
 from blocks import Constant, DotProduct, GradientAdapter, Mux, Sensor, Source, Sum, TransferFunction
 
 s = ct.tf("s")
@@ -35,11 +39,14 @@ SENSOR_TAU = 0.005
 THETA_IDEAL = (BM / BP, (AP - AM) / BP)   # (θr*, θy*) = (1.5, -1)
 
 
-def feedback_loop(plant, gamma: float) -> Diagram:
-    """The adaptive loop as a subsystem: inputs r, ym, n; outputs yp, y_hat."""
+def feedback_loop(plant, gamma: float, sigma: float | None = None) -> Diagram:
+    """The adaptive loop as a subsystem: inputs r, ym, n; outputs yp, y_hat.
+
+    ``sigma`` adds white noise of that intensity to the sensor state.
+    """
     loop = Diagram()
     loop.add("parameter_estimates", GradientAdapter(2, gamma=gamma))
-    loop.add("sensor", Sensor(tau=SENSOR_TAU))
+    loop.add("sensor", Sensor(tau=SENSOR_TAU, noise=sigma))
     loop.add("plant_model", TransferFunction(plant))
     loop.add("regressor", Mux(2))                 # w = [r, yp] for the control law
     loop.add("control", DotProduct(2))            # u = θᵀ w
@@ -64,16 +71,17 @@ def feedback_loop(plant, gamma: float) -> Diagram:
     return loop
 
 
-def mrac_diagram(plant=NOMINAL_PLANT, *, r=None, n=None, gamma: float = 1.5) -> Diagram:
+def mrac_diagram(plant=NOMINAL_PLANT, *, r=None, n=None, gamma: float = 1.5, sigma: float | None = None) -> Diagram:
     """The whole MRAC diagram, with the seed's hierarchy.
 
-    ``r`` and ``n`` are source blocks (default: r = sin 3t, n = 0).
+    ``r`` and ``n`` are source blocks (default: r = sin 3t, n = 0); ``sigma``
+    is the intensity of the white noise on the sensor state (None: no noise).
     """
     d = Diagram()
     d.add("r", r if r is not None else Source(lambda t: np.sin(3 * t)))
     d.add("n", n if n is not None else Constant(0.0))
     d.add("reference_model", TransferFunction(REFERENCE_MODEL))
-    d.add("feedback_loop", feedback_loop(plant, gamma))
+    d.add("feedback_loop", feedback_loop(plant, gamma, sigma))
     d.connect("r.y", "reference_model.u")
     d.connect("r.y", "feedback_loop.r")
     d.connect("reference_model.y", "feedback_loop.ym")
@@ -103,13 +111,43 @@ def plot_scenario(res, title: str, path: Path):
     plt.close(fig)
 
 
+def plot_ensemble(res, title: str, path: Path):
+    """θ over an ensemble: mean ± 2σ bands and the ideal values."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    res.plot_band("feedback_loop.parameter_estimates", ax=ax, k=2, labels=["θr", "θy"], ylabel="θ",
+                  title="Parameter Estimate Tracking")
+    for value, label, color in zip(THETA_IDEAL, ("θr truth", "θy truth"), ("C0", "C1"), strict=True):
+        ax.axhline(value, linestyle="--", color=color, label=label)
+    ax.legend(loc="best")
+    fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="figures", help="folder for the PNG figures (default: figures/)")
+    parser.add_argument("--paths", type=int, default=200, help="paths in the S1/S2 ensembles (default: 200)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(rtol=1e-8, atol=1e-10)
+
+    for name, plant, title in (("s1_nominal_noise", NOMINAL_PLANT, "S1: nominal plant, sensor noise σ = 0.2"),
+                               ("s2_truth_noise", TRUTH_PLANT, "S2: truth plant, sensor noise σ = 0.2")):
+        d = mrac_diagram(plant, sigma=0.2)            # sin 3t, γ = 1.5: an SDE, integrated as one
+        one = simulate(d, (0, 30), seed=1)
+        theta = one.state("feedback_loop.parameter_estimates")[:, -1]
+        print(f"{name[:2].upper()} one path ({one.method}):  {one.status}; θ(30) = ({theta[0]:.3f}, {theta[1]:.3f})")
+        plot_scenario(one, f"{title} (one path)", out / f"{name}.png")
+        many = simulate(d, (0, 30), method="EM", dt=1e-3, n_paths=args.paths, seed=1)
+        mean, std = (f(many, "feedback_loop.parameter_estimates")[:, -1] for f in (SimulationResult.mean,
+                                                                                    SimulationResult.std))
+        print(f"{name[:2].upper()} {args.paths} paths (EM, dt = {many.dt:.3g}): θ(30) = ({mean[0]:.3f} ± {std[0]:.3f}, "
+              f"{mean[1]:.3f} ± {std[1]:.3f})")
+        plot_ensemble(many, f"{title}: {args.paths} paths", out / f"{name}_ensemble.png")
 
     d = rohrs_diagram(NOMINAL_PLANT)
     s3 = simulate(d, (0, 100), t_eval=np.arange(0, 100.001, 0.01), **options)

@@ -18,6 +18,7 @@ EXAMPLES = {
     "GradientAdapter": lambda: blocks.GradientAdapter(2, 1.0),
     "Integrator": lambda: blocks.Integrator(),
     "Mux": lambda: blocks.Mux(2),
+    "Noise": lambda: blocks.Noise(0.3, 0.2),
     "Product": lambda: blocks.Product(),
     "Sensor": lambda: blocks.Sensor(0.1),
     "Sine": lambda: blocks.Sine(),

@@ -56,3 +56,31 @@ class TestSensor:
     def test_rejects_bad_params(self, args, match):
         with pytest.raises(ParameterError, match=match):
             Sensor(*args)
+
+
+class TestNoisySensor:
+    def test_declares_additive_noise_on_its_state(self):
+        block = Sensor(0.005, noise=0.2)
+        assert block.noise_states == ("x",) and block.n_noise == 1 and block.noise_additive
+        assert list(block.params) == ["tau", "noise"]
+        assert Sensor(0.005).n_noise == 0 and "noise" not in repr(Sensor(0.005))
+        assert "noise sigma=0.2" in repr(block)
+
+    def test_diffusion_is_sigma_for_every_channel(self):
+        block = Sensor(0.5, width=3, noise=0.2)
+        g = block.diffusion(0.0, np.zeros(3), {"u": np.zeros(3)}, block.param_values())
+        np.testing.assert_array_equal(g, [0.2, 0.2, 0.2])
+        xb = np.ones((3, 4))
+        g = block.diffusion(np.zeros(4), xb, {"u": xb}, block.param_values())
+        assert g.shape == (3, 4) and np.all(g == 0.2)
+        g = block.diffusion(0.0, np.zeros((1, 2)), {}, {"tau": 0.5, "noise": np.array([0.1, 0.3])})
+        np.testing.assert_array_equal(g, [[0.1, 0.3]])
+
+    def test_drift_is_the_deterministic_lag(self):
+        np.testing.assert_allclose(eval_deriv(Sensor(0.5, noise=0.2), 0.0, [1.0], u=3.0), [4.0])
+
+    def test_rejects_bad_noise(self):
+        with pytest.raises(ParameterError, match="'noise'.*expected a value >= 0"):
+            Sensor(0.1, noise=-0.1)
+        with pytest.raises(ParameterError, match="'noise'"):
+            Sensor(0.1, noise=[0.1, 0.2])

@@ -1,0 +1,48 @@
+"""A small progress bar in simulated time, written to stderr."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    """Shows how far a run has got in simulated time, at most ~10 times a second."""
+
+    def __init__(self, t0: float, t1: float, label: str = "simulate", stream=None) -> None:
+        self.t0, self.t1, self.label = t0, t1, label
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.monotonic()
+        self.last = 0.0
+        self.next_t = t0
+
+    @staticmethod
+    def make(option, t0: float, t1: float, label: str) -> Progress | None:
+        """``progress=True`` always shows, ``"auto"`` only on a terminal, ``False`` never."""
+        if option is True or (option == "auto" and sys.stderr.isatty()):
+            return Progress(t0, t1, label)
+        if option not in (False, None, "auto"):
+            from .errors import ParameterError
+
+            raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
+        return None
+
+    def update(self, t: float) -> None:
+        if t < self.next_t:
+            return
+        now = time.monotonic()
+        if now - self.last < 0.1 and t < self.t1:
+            self.next_t = t + (self.t1 - self.t0) / 1000
+            return
+        self.last = now
+        self.next_t = t + (self.t1 - self.t0) / 1000
+        frac = min(max((t - self.t0) / (self.t1 - self.t0), 0.0), 1.0)
+        bar = "#" * int(30 * frac)
+        self.stream.write(f"\r{self.label} [{bar:<30}] t = {t:.4g} / {self.t1:.4g}  ({now - self.start:.1f} s)")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.next_t, self.last = self.t0, 0.0
+        self.update(self.t1)
+        self.stream.write("\n")
+        self.stream.flush()
