@@ -3,7 +3,7 @@
 >>> from blockflow import Diagram, compile, simulate
 """
 
-from .block import Block, InputPort, OutputPort, Param, State
+from .block import Block, InputPort, LinearForm, OutputPort, Param, State
 from .compiler import compile
 from .diagram import Diagram
 from .errors import (
@@ -18,6 +18,7 @@ from .errors import (
     WiringError,
 )
 from .layout import StateLayout
+from .linearize import linearize
 from .result import SimulationResult
 from .simulate import simulate
 from .sources import ConstantSignal, TimeSignal
@@ -33,6 +34,7 @@ __all__ = [
     "DivergenceError",
     "DuplicateNameError",
     "InputPort",
+    "LinearForm",
     "OutputPort",
     "Param",
     "ParameterError",
@@ -45,5 +47,6 @@ __all__ = [
     "WidthMismatchError",
     "WiringError",
     "compile",
+    "linearize",
     "simulate",
 ]

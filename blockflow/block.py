@@ -69,6 +69,26 @@ class Param:
     nonnegative: bool = False
 
 
+@dataclass(frozen=True, eq=False)
+class LinearForm:
+    """A block's equations when they are linear and time-invariant:
+
+        y_o = C[o] x + sum_k D[(o, k)] u_k + y0[o],
+        x'  = A x + sum_k B[k] u_k + x_const.
+
+    Missing entries are zero. The compiler fuses the blocks that give one into
+    sparse matrices; the numbers must be exactly those of ``output`` and
+    ``deriv`` (``blockflow.testing.check_linear_form`` checks it).
+    """
+
+    C: Mapping[str, np.ndarray]
+    D: Mapping[tuple[str, str], np.ndarray]
+    A: np.ndarray | None = None
+    B: Mapping[str, np.ndarray] | None = None
+    y0: Mapping[str, np.ndarray] | None = None
+    x_const: np.ndarray | None = None
+
+
 def check_name(kind: str, name: Any) -> str:
     """Return ``name`` if it is a valid identifier, else raise."""
     if not isinstance(name, str) or not name.isidentifier():
@@ -373,6 +393,16 @@ class Block:
                 "but does not implement diffusion(t, x, u, p)"
             )
         return np.zeros((0, *np.shape(x)[1:]))
+
+    def linear_form(self, p: Mapping[str, np.ndarray]) -> LinearForm | None:
+        """The block's equations as matrices (see :class:`LinearForm`) when they
+        are linear, time-invariant and unbatched for parameters ``p``; else None.
+
+        Optional: a block that returns one lets the compiler fuse it with its
+        linear neighbours into sparse matrix products (same numbers, fewer
+        Python calls). The default, None, always works.
+        """
+        return None
 
     # -- description --------------------------------------------------------
     def describe(self) -> str:

@@ -204,25 +204,37 @@ class Diagram:
 
     # -- description --------------------------------------------------------
     def summary(self, indent: str = "") -> str:
-        """A readable listing of blocks, ports, states and wires."""
+        """A readable listing: every block with its ports (name[width]),
+        states and what it computes; subsystems with their exposed ports,
+        indented; then the wires (with their widths) and the exposed ports."""
         lines = []
         for name, node in self._nodes.items():
             if isinstance(node, Diagram):
-                lines.append(f"{indent}  {name}: subsystem")
+                ins = ", ".join(f"{p}[{w}]" for p, w in node.input_widths().items()) or "-"
+                outs = ", ".join(f"{p}[{w}]" for p, w in node.output_widths().items()) or "-"
+                n = node._n_states()
+                lines.append(f"{indent}  {name}: subsystem({ins} -> {outs}; {len(node._nodes)} blocks"
+                             + (f", {n} state{'s' if n != 1 else ''})" if n else ")"))
                 lines.append(node.summary(indent + "    "))
             else:
                 lines.append(f"{indent}  {name}: {node!r}")
+        widths = {f"{b}.{p}": w for b, node in self._nodes.items() for p, w in output_widths(node).items()}
         for src, dst in self.wires:
-            lines.append(f"{indent}  {src} -> {dst}")
+            lines.append(f"{indent}  {src} -> {dst}" + (f"  [{widths[src]}]" if widths[src] > 1 else ""))
         for name, targets in self.exposed_inputs.items():
             lines.append(f"{indent}  input {name} -> {', '.join(targets)}")
         for name, source in self.exposed_outputs.items():
             lines.append(f"{indent}  output {name} <- {source}")
         return "\n".join(lines)
 
+    def _n_states(self) -> int:
+        return sum(n._n_states() if isinstance(n, Diagram) else n.n_states for n in self._nodes.values())
+
     def __str__(self) -> str:
-        n_blocks = len(self._nodes)
-        return f"Diagram with {n_blocks} block{'s' if n_blocks != 1 else ''}:\n{self.summary()}"
+        n_blocks, n_states = len(self._nodes), self._n_states()
+        return (f"Diagram with {n_blocks} block{'s' if n_blocks != 1 else ''}, {len(self._wires)} "
+                f"wire{'s' if len(self._wires) != 1 else ''}, {n_states} state{'s' if n_states != 1 else ''}:\n"
+                f"{self.summary()}")
 
     def __repr__(self) -> str:
         ins = ", ".join(self._exposed_inputs) or "-"
@@ -294,3 +306,18 @@ class Diagram:
         used = {port for (block, port) in self._wires.values() if block == name}
         used |= {port for block, port in self._exposed_outputs.values() if block == name}
         return used
+
+    # -- pictures (see blockflow.drawing) ----------------------------------------------
+    def draw(self, ax=None, *, title: str | None = None, figsize: tuple[float, float] | None = None,
+             show_types: bool = True):
+        """Draw the diagram with matplotlib (blocks, labelled wires, subsystems
+        framed); returns the figure. See :func:`blockflow.drawing.draw`."""
+        from .drawing import draw
+
+        return draw(self, ax, title=title, figsize=figsize, show_types=show_types)
+
+    def to_dot(self, *, title: str | None = None, rankdir: str = "LR") -> str:
+        """The diagram as Graphviz DOT text. See :func:`blockflow.drawing.to_dot`."""
+        from .drawing import to_dot
+
+        return to_dot(self, title=title, rankdir=rankdir)

@@ -10,8 +10,8 @@ import numpy as np
 from .compiler import compile as compile_diagram
 from .diagram import Diagram
 from .errors import BlockflowError, ParameterError
-from .result import SimulationResult
 from .progress import Progress
+from .result import SimulationResult
 from .solvers.ode import ODE_METHODS, solve_ode
 from .solvers.sde import SDE_METHODS, solve_sde
 from .system import System

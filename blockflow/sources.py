@@ -95,8 +95,11 @@ class TimeSignal(Block):
 
     def output(self, t, x, u, p):
         width = self._outputs["y"].width
-        if np.ndim(t) == 0:
-            return {"y": self._shaped(self.func(t), t, width)}
+        if t.__class__ is float or np.ndim(t) == 0:
+            value = self.func(t)
+            if value.__class__ is float and width == 1:   # the common case, kept cheap
+                return {"y": np.array((value,))}
+            return {"y": self._shaped(value, t, width)}
         try:
             value = self.func(t)
         except (TypeError, ValueError):

@@ -54,7 +54,9 @@ class System:
     signal_index: dict[str, int]
     aliases: dict[str, str]
     param_batch: int = 0
+    fuse: bool = True
     _p: list = field(init=False, repr=False)
+    _built: EvaluationPlan | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         x0 = np.array(self.x0, dtype=float)
@@ -64,11 +66,33 @@ class System:
         for path, block in self.leaves:
             per_leaf.append({name: self.params[f"{path}.{name}"] for name in block.params})
         object.__setattr__(self, "_p", per_leaf)
+        object.__setattr__(self, "_built", None)
+
+    @property
+    def _run(self) -> EvaluationPlan:
+        # Built on first use, so that chains of with_params() stay cheap.
+        if self._built is None:
+            object.__setattr__(self, "_built", self._fused_plan() if self.fuse else self.plan)
+        return self._built
+
+    def _fused_plan(self) -> EvaluationPlan:
+        """The plan with linear blocks folded into matrices, where that applies."""
+        from .fused import FusedPlan
+
+        staged = len({s.leaf for s in self.plan.output_steps}) < len(self.plan.output_steps) or any(
+            s.missing for s in self.plan.output_steps)
+        if staged or not any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True)):
+            return self.plan
+        return FusedPlan(self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p)
+
+    def without_fusion(self) -> System:
+        """The same system evaluated block by block (the reference for the fused plan)."""
+        return replace(self, fuse=False)
 
     # -- the functions integrators call --------------------------------------
     def rhs(self, t, x) -> np.ndarray:
         """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
-        return self.plan.rhs(t, x, self._p)
+        return self._run.rhs(t, x, self._p)
 
     def diffusion(self, t, x) -> np.ndarray:
         """Diagonal noise intensities: ``dx_i = f_i dt + g_i dW_i``.
@@ -77,18 +101,18 @@ class System:
         only the states in :attr:`noise_index` have a Wiener process.
         """
         g = np.zeros(np.shape(x))
-        g[self.noise_index] = self.plan.diffusion(t, x, self._p)
+        g[self.noise_index] = self._run.diffusion(t, x, self._p)
         return g
 
     def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
         """``(f, g_noisy)`` from one evaluation pass: ``f`` of the shape of
         ``x`` and ``g`` for the noisy elements only, ``(n_noise, ...)``."""
-        return self.plan.drift_diffusion(t, x, self._p)
+        return self._run.drift_diffusion(t, x, self._p)
 
     def additive_diffusion(self, t, x) -> np.ndarray:
         """``g_noisy`` at ``t`` without evaluating the diagram; only for additive
         noise (see :attr:`is_additive`), after a :meth:`drift_diffusion` call."""
-        return self.plan.additive_diffusion(t, x, self._p)
+        return self._run.additive_diffusion(t, x, self._p)
 
     @property
     def noise_index(self) -> np.ndarray:
@@ -118,7 +142,7 @@ class System:
         alias too.
         """
         x = np.asarray(x, dtype=float)
-        values = self.plan.outputs(t, x, self._p)
+        values = self._run.outputs(t, x, self._p)
         out = {name: values[i] for name, i in self.signal_index.items()}
         for alias, target in self.aliases.items():
             out.setdefault(alias, out[target])

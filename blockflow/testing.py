@@ -1,20 +1,46 @@
-"""Helpers to test one block on its own, without building a diagram.
+"""The block test harness: test one block on its own, without building a diagram.
 
->>> from blockflow.testing import eval_output, eval_deriv
+* :func:`eval_output`, :func:`eval_deriv` -- evaluate a block at one point
+  (one-line unit tests);
+* :func:`check_block` -- run every contract check on a block (declarations,
+  shapes, ``depends_on``, the batch axis, purity, diffusion, linear form)
+  and fail with a :class:`BlockCheckError` that names the broken rule and how
+  to fix it; :func:`check_feedthrough`, :func:`check_batch` and
+  :func:`check_linear_form` are three of its checks on their own;
+* :func:`run_block` -- simulate one block alone, driven by given input signals;
+* :func:`step_response` -- the unit step response of a SISO block, laid out as
+  python-control's ``step_response(...).time`` and ``.outputs``.
+
+>>> from blockflow.testing import eval_output, check_block
 >>> eval_output(Gain(2.0), u=1.5)["y"]
 array([3.])
+>>> check_block(Gain(2.0))          # raises BlockCheckError if a rule is broken
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
+from ._contract import RULES, BlockCheckError, _Checker
 from .block import Block
-from .errors import BlockEvaluationError, BlockflowError, ParameterError
+from .errors import BlockEvaluationError, BlockflowError, ParameterError, UnconnectedInputError, WiringError
 from .shapes import conform
+
+__all__ = [
+    "RULES",
+    "BlockCheckError",
+    "check_batch",
+    "check_block",
+    "check_feedthrough",
+    "check_linear_form",
+    "eval_deriv",
+    "eval_output",
+    "run_block",
+    "step_response",
+]
 
 
 def _batch_of(arrays) -> tuple[int, ...]:
@@ -88,3 +114,245 @@ def eval_deriv(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, A
     t, x, inputs, p, batch = _prepare(block, t, x, params, u)
     dx = block.deriv(t, x, inputs, p)
     return np.array(conform(dx, block.n_states, batch, f"{type(block).__name__}.deriv"))
+
+
+# -- the contract ------------------------------------------------------------------
+def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, Any] | None = None,
+                params: Mapping[str, Any] | None = None, n_points: int = 3, batch: int = 7, seed: int = 0,
+                rtol: float = 1e-10, atol: float = 1e-12, rules: tuple[str, ...] = RULES) -> None:
+    """Check that ``block`` keeps the block contract; raise on the first broken rule.
+
+    The rules (:data:`RULES`), each failing with what was seen and how to fix it:
+
+    * ``declarations``: ports, widths, states and parameters are consistent,
+      and ``output``/``deriv`` are implemented where outputs/states are declared;
+    * ``shapes``: ``output`` returns exactly the declared ports, each
+      ``(width,)``; ``deriv`` ``(n_states,)``; ``diffusion`` ``(n_noise,)``;
+    * ``depends_on``: ``output`` works when given only the inputs its ports
+      declare (as the engine calls it), and an output does not change when an
+      input outside its ``depends_on`` is perturbed (also to NaN);
+    * ``batch``: with a trailing batch axis (B = 1 and B = ``batch``; ``t`` a
+      float or ``(B,)``; parameters swept) each column equals one sample;
+    * ``purity``: the same arguments give the same result, the arguments are
+      not written to (they are passed read-only once), nothing on the block
+      changes;
+    * ``diffusion``: noise declared additive does not depend on ``x`` or ``u``;
+    * ``linear_form``: a block's optional ``linear_form(p)`` matrices give
+      exactly the numbers of ``output`` and ``deriv``.
+
+    The block is evaluated at a base point (``t``, ``x`` (default ``x0``),
+    inputs ``u`` (default 0)) and ``n_points`` random points around it (``t``
+    up to 5 later, ``x`` and ``u`` plus standard normal noise).
+
+    Parameters
+    ----------
+    block : Block
+    t, x, u, params : the base point; give them when the block's domain needs it
+        (``u={"u1": 2.0}`` keeps a divisor away from zero). ``u`` maps input
+        names to values, scalars broadcast to the width.
+    n_points : int
+        Random points besides the base point.
+    batch : int
+        The batch size compared against single samples (besides B = 1).
+    seed : int
+        Seed of the random points.
+    rtol, atol : float
+        Tolerance of the batch comparison (the other rules compare exactly).
+    rules : tuple of str
+        The rules to run (``declarations`` and ``shapes`` always run).
+
+    Raises
+    ------
+    BlockCheckError
+        A rule is broken; an ``AssertionError``, so pytest shows it as a failure.
+        ``err.rule`` names the rule.
+    """
+    unknown = [r for r in rules if r not in RULES]
+    if unknown:
+        raise BlockflowError(f"check_block: unknown rule(s) {unknown}; rules are {list(RULES)}")
+    _Checker(block, t, x, u, params, n_points, batch, seed, rtol, atol).run(rules)
+
+
+def check_feedthrough(block: Block, t: float = 0.0, x: Any = None, *, params: Mapping[str, Any] | None = None,
+                      exact: bool = False, **u: Any) -> None:
+    """The ``depends_on`` rule at one point you choose (inputs as keywords).
+
+    With ``exact=True`` an output must also change when an input it declares
+    is perturbed (the declaration is not only conservative).
+    """
+    c = _Checker(block, t, x, u, params, 0, 1, 0, 0.0, 0.0)
+    c.declarations()
+    pts, p = c.points(), c.params()
+    c.depends_on(pts, p, exact=exact)
+
+
+def check_batch(block: Block, t: Any, x: Any, *, params: Mapping[str, Any] | None = None,
+                rtol: float = 1e-12, atol: float = 1e-12, **u: Any) -> None:
+    """The batch rule on arrays you give: ``x`` ``(n, B)`` (or None for zeros),
+    inputs ``(width, B)`` as keywords, ``t`` a float or ``(B,)``. Each column
+    of ``output`` and ``deriv`` must equal the single-sample result."""
+    c = _Checker(block, 0.0, None, {}, params, 0, 1, 0, rtol, atol)
+    c.declarations()
+    p = c.params()
+    U = {n: np.asarray(v, dtype=float) for n, v in u.items()}
+    if sorted(U) != sorted(block.inputs):
+        raise BlockflowError(f"check_batch: give every input of {c.name}: {list(block.inputs)}, got {sorted(U)}")
+    sizes = {v.shape[-1] for v in U.values() if v.ndim == 2} | ({np.shape(x)[1]} if x is not None else set())
+    sizes |= {np.shape(t)[0]} if np.ndim(t) else set()
+    if len(sizes) != 1:
+        raise BlockflowError(f"check_batch: give batched arrays of one batch size, got sizes {sorted(sizes)}")
+    B = sizes.pop()
+    X = np.zeros((block.n_states, B)) if x is None else np.asarray(x, dtype=float)
+    U = {n: np.broadcast_to(v if v.ndim == 2 else np.atleast_1d(v)[:, None], (block.inputs[n].width, B))
+         for n, v in U.items()}
+    ts = [t[j] if np.ndim(t) else t for j in range(B)]
+    c.compare_batch(t, X, U, p, ts, [p] * B, f"B = {B}")
+
+
+def check_linear_form(block: Block, *, params: Mapping[str, Any] | None = None, n_points: int = 3,
+                      seed: int = 0) -> None:
+    """The ``linear_form`` rule alone: if ``block.linear_form(p)`` returns a
+    ``LinearForm``, its matrices reproduce ``output`` and ``deriv`` at random points."""
+    c = _Checker(block, 0.0, None, {}, params, n_points, 1, seed, 0.0, 0.0)
+    c.declarations()
+    c.linear_form(c.points(), c.params())
+
+
+# -- one block, simulated ---------------------------------------------------------
+def _one_block_diagram(block: Block, inputs: Mapping[str, Any] | None, name: str):
+    from .diagram import Diagram
+    from .sources import as_source
+
+    if not isinstance(block, Block):
+        raise BlockflowError(f"run_block: expected a Block, got {type(block).__name__}")
+    inputs = dict(inputs or {})
+    unknown = sorted(set(inputs) - set(block.inputs))
+    if unknown:
+        raise WiringError(
+            f"run_block: {type(block).__name__} has no input(s) {unknown}; its inputs are {list(block.inputs)}"
+        )
+    missing = [p for p in block.inputs if p not in inputs]
+    if missing:
+        raise UnconnectedInputError(
+            f"run_block: unconnected input{'s' if len(missing) > 1 else ''} "
+            + ", ".join(f"'{name}.{p}'" for p in missing)
+            + f"; give {'them' if len(missing) > 1 else 'it'} in inputs={{{missing[0]!r}: ...}} "
+            "(a function of t, a constant or a source block)"
+        )
+    d = Diagram()
+    d.add(name, block)
+    for port, value in inputs.items():
+        if port == name:
+            raise WiringError(
+                f"run_block: input {port!r} would name its source like the block {name!r}; pass name=... "
+                "to call the block something else"
+            )
+        d.add(port, as_source(port, value, block.inputs[port].width))
+        d.connect(f"{port}.y", f"{name}.{port}")
+    return d
+
+
+def run_block(block: Block, tspan, inputs: Mapping[str, Callable | Any | Block] | None = None, *,
+              name: str = "block", **simulate_options: Any):
+    """Simulate ``block`` alone, driven by the given input signals.
+
+    A one-block diagram is built: the block is called ``name`` and each input
+    ``port`` is fed by a source block called ``port`` (so ``res.signal("u.y")``
+    is the input and ``res.signal("block.y")`` the output).
+
+    Parameters
+    ----------
+    block : Block
+        The block to run.
+    tspan : (t0, t1)
+        Time span.
+    inputs : mapping, optional
+        One signal per input port: a function of ``t``, a constant, or a
+        source block (no inputs, an output ``y`` of the port's width).
+    name : str
+        What to call the block in the result (default ``"block"``).
+    **simulate_options
+        Passed to :func:`blockflow.simulate` (``t_eval``, ``method``,
+        ``rtol``, ...; an unknown one raises ``TypeError``). ``params`` may
+        name the block's parameters without the prefix (``{"tau": 2.0}``) and
+        ``x0`` may be the block's own state vector.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    UnconnectedInputError
+        An input port has no signal in ``inputs`` (all such ports are named).
+    WiringError
+        ``inputs`` names a port the block does not have.
+    """
+    from .simulate import simulate
+
+    d = _one_block_diagram(block, inputs, name)
+    params = simulate_options.pop("params", None)
+    if params:
+        simulate_options["params"] = {(k if "." in k else f"{name}.{k}"): v for k, v in params.items()}
+    x0 = simulate_options.pop("x0", None)
+    if x0 is not None:
+        simulate_options["x0"] = x0 if isinstance(x0, Mapping) else {name: x0}
+    return simulate(d, tspan, **simulate_options)
+
+
+def step_response(block: Block, T: Any = None, *, rtol: float = 1e-10, atol: float = 1e-12,
+                  method: str = "DOP853", params: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Unit step response of a SISO block, from its initial state ``x0``.
+
+    The input is 1 for ``t >= 0``. Comparable to python-control:
+    ``t, y = step_response(block)`` matches
+    ``r = control.step_response(sys); r.time, r.outputs`` for a block that
+    realises ``sys`` (with ``x0 = 0``).
+
+    Parameters
+    ----------
+    block : Block
+        One input port and one output port, both of width 1.
+    T : array or float, optional
+        Times (starting at 0), or the final time. By default, and for a float,
+        the time vector is the one python-control chooses for the block's
+        linearisation at ``x0`` (see :func:`blockflow.linearize`).
+    rtol, atol, method : solver settings passed to :func:`blockflow.simulate`
+    params : mapping, optional
+        Parameter overrides by name (``{"tau": 2.0}``).
+
+    Returns
+    -------
+    t : ndarray, (n_t,)
+    y : ndarray, (n_t,)
+    """
+    import control
+
+    from .linearize import linearize
+
+    if not isinstance(block, Block):
+        raise BlockflowError(f"step_response: expected a Block, got {type(block).__name__}")
+    ins, outs = list(block.inputs.values()), list(block.outputs.values())
+    if len(ins) != 1 or len(outs) != 1 or ins[0].width != 1 or outs[0].width != 1:
+        raise ParameterError(
+            f"step_response: {type(block).__name__} has inputs {[f'{p.name}[{p.width}]' for p in ins]} and "
+            f"outputs {[f'{p.name}[{p.width}]' for p in outs]}; expected a SISO block (one input and one "
+            "output, both of width 1)"
+        )
+    port, out = ins[0].name, outs[0].name
+    prm = {f"block.{k}": v for k, v in (params or {}).items()}
+    if T is None or np.ndim(T) == 0:
+        d = _one_block_diagram(block, {port: 1.0}, "block")
+        # At u = 0 (and x0): exact for a linear block started from rest, whose time scale it is.
+        lin = linearize(d, inputs=[f"block.{port}"], outputs=[f"block.{out}"], u={f"block.{port}": 0.0},
+                        params=prm)
+        times = control.step_response(lin, T=T).time
+    else:
+        times = np.asarray(T, dtype=float)
+        if times.ndim != 1 or times.size < 2 or times[0] != 0 or np.any(np.diff(times) <= 0):
+            raise ParameterError("step_response: T must be a final time or increasing times starting at 0")
+    res = run_block(block, (0.0, float(times[-1])), {port: 1.0}, t_eval=times, rtol=rtol, atol=atol,
+                    method=method, params=prm)
+    if not res.success:
+        raise BlockflowError(f"step_response: the simulation did not finish: {res.message}")
+    return res.t, res.signal(f"block.{out}")[0]

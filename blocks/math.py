@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, ParameterError
+from blockflow import Block, LinearForm, ParameterError
 
-from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, probe
+from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, probe, unbatched
 
 
 class Gain(Block):
@@ -51,6 +51,12 @@ class Gain(Block):
         if self._matrix:
             return {"y": matvec(p["k"], u["u"])}
         return {"y": p["k"] * u["u"]}
+
+    def linear_form(self, p):
+        if not unbatched(self, p):
+            return None
+        k = p["k"] if self._matrix else float(p["k"]) * np.eye(self.inputs["u"].width)
+        return LinearForm(C={"y": np.zeros((k.shape[0], 0))}, D={("y", "u"): k})
 
     def describe(self) -> str:
         k = self.param_values()["k"]
@@ -111,6 +117,12 @@ class Sum(Block):
         for name, plus in rest:
             y = y + u[name] if plus else y - u[name]
         return {"y": y}
+
+    def linear_form(self, p):
+        width = self.outputs["y"].width
+        eye = np.eye(width)
+        return LinearForm(C={"y": np.zeros((width, 0))},
+                          D={("y", name): (eye if plus else -eye) for name, plus in self._terms})
 
     def describe(self) -> str:
         return f"signs {self.signs!r}"
@@ -174,7 +186,7 @@ class DotProduct(Block):
         self.add_output("y", 1)
 
     def output(self, t, x, u, p):
-        return {"y": np.sum(u["u0"] * u["u1"], axis=0, keepdims=True)}
+        return {"y": (u["u0"] * u["u1"]).sum(axis=0, keepdims=True)}
 
     def describe(self) -> str:
         return "u0 . u1"

@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, TimeSignal
+from blockflow import Block, LinearForm, TimeSignal
 
-from ._util import as_width, check_array, common_width, fmt, lift
+from ._util import as_width, check_array, common_width, fmt, lift, unbatched
 
 
 class _TimeFunction(Block):
@@ -55,6 +55,12 @@ class Constant(_TimeFunction):
     def output(self, t, x, u, p):
         (value,) = self._lifted(t, p)
         return {"y": as_width(value, self._width, t)}
+
+    def linear_form(self, p):
+        if not unbatched(self, p):
+            return None
+        value = np.broadcast_to(p["value"], (self._width,))
+        return LinearForm(C={"y": np.zeros((self._width, 0))}, D={}, y0={"y": np.array(value)})
 
     def describe(self) -> str:
         return f"value={self._default('value')}"

@@ -27,7 +27,7 @@ def lag_diagram(tau=2.0, value=1.0):
     return d
 
 
-@pytest.mark.parametrize("method", ["RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau"])
+@pytest.mark.parametrize("method", ["RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853"])
 def test_first_order_lag_matches_analytic(method):
     t_eval = np.linspace(0, 6, 61)
     res = simulate(lag_diagram(tau=2.0, value=1.5), (0, 6), method=method, rtol=1e-9, atol=1e-12,
@@ -83,6 +83,23 @@ def test_divergence_stops_with_status_and_keeps_results():
     np.testing.assert_allclose(res.x[0], np.exp(2 * res.t), rtol=1e-6)
     res2 = simulate(d, (0, 50), x0={"lag": 1.0}, divergence_bound=10.0)
     assert res2.t_stop == pytest.approx(np.log(10) / 2, rel=1e-5)
+
+
+@pytest.mark.parametrize("method", ["dopri5", "dop853"])
+def test_compiled_dormand_prince_codes_stop_at_divergence(method):
+    d = Diagram()
+    d.add("lag", Lag())
+    d.add("g", Scale(3.0))
+    d.connect("lag.y", "g.u")
+    d.connect("g.y", "lag.u")
+    res = simulate(d, (0, 50), method=method, x0={"lag": 1.0}, rtol=1e-9, atol=1e-12)
+    assert res.status == "diverged" and "lag.x[0]" in res.message
+    # The code stops at the first step past the bound: within one step of ln(1e6)/2.
+    assert np.log(1e6) / 2 - 0.5 < res.t_stop < np.log(1e6) / 2 + 0.5
+    np.testing.assert_allclose(res.x[0], np.exp(2 * res.t), rtol=1e-6)
+    free = simulate(lag_diagram(), (0, 3), method=method, rtol=1e-9, atol=1e-12)
+    assert free.status == "success" and free.t[-1] == 3.0 and free.t.size > 3   # every step recorded
+    np.testing.assert_allclose(free.x[0], 1 - np.exp(-free.t / 2.0), atol=1e-8)
 
 
 def test_non_finite_derivative_ends_as_status_not_crash():

@@ -1,0 +1,255 @@
+"""The fused evaluation plan: linear blocks folded into matrix products.
+
+Blocks that give a :class:`~blockflow.block.LinearForm` are gathered into
+*segments*: runs of linear blocks evaluated together as
+
+    sig[rows] = Mx @ x + Ms @ sig + c,
+
+where ``sig`` is one buffer holding every output port (so a nonlinear
+block's inputs are views into it) and the segment's internal wiring has been
+substituted away at build time. All linear derivatives are one more product,
+``dx = A x + B sig + b``; only nonlinear blocks are Python calls. The
+numbers equal the plain :class:`~blockflow.plan.EvaluationPlan`'s to rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import BlockflowError
+from .plan import EvaluationPlan
+from .shapes import conform
+
+#: Matrices with more elements than this are kept sparse.
+DENSE_LIMIT = 4096
+
+
+def _cat(parts, dtype=float) -> np.ndarray:
+    return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
+
+def _matrix(m: sp.spmatrix):
+    m = sp.csr_matrix(m)
+    return m.toarray() if m.shape[0] * m.shape[1] <= DENSE_LIMIT else m
+
+
+class FusedPlan(EvaluationPlan):
+    """Built from a plain plan and the per-leaf parameters; see the module docstring."""
+
+    def __init__(self, base: EvaluationPlan, leaves, wires, layout, signal_index, params) -> None:
+        super().__init__(base.paths, base.output_steps, base.deriv_steps, base.n_signals, base.n_noise)
+        forms = [block.linear_form(params[i]) for i, (_, block) in enumerate(leaves)]
+        n = layout.n
+        # Signal buffer: every output port's elements, in signal-index order.
+        widths = {}
+        for path, block in leaves:
+            for port, out in block.outputs.items():
+                widths[f"{path}.{port}"] = out.width
+        offsets, total = {}, 0
+        for name in signal_index:
+            offsets[name] = slice(total, total + widths[name])
+            total += widths[name]
+        self.n_buffer = total
+        self._slices = [offsets[name] for name in signal_index]
+        index = {path: i for i, (path, _) in enumerate(leaves)}
+        src = {(path, port): ".".join(wires[(path, port)]) for path, block in leaves for port in block.inputs}
+
+        # Order the blocks in waves: every linear block that is ready joins the
+        # current segment before the ready nonlinear blocks are called.
+        needs = {}
+        for i, (path, block) in enumerate(leaves):
+            if block.outputs:
+                reads = set().union(*(o.depends_on for o in block.outputs.values()))
+                needs[i] = {index[src[(path, p)].rsplit(".", 1)[0]] for p in reads}
+        done: set[int] = set()
+        pending = [i for i in range(len(leaves)) if i in needs]
+        items = []
+        while pending:
+            segment = []
+            progress = True
+            while progress:
+                progress = False
+                for i in list(pending):
+                    if forms[i] is not None and needs[i] <= done:
+                        segment.append(i)
+                        done.add(i)
+                        pending.remove(i)
+                        progress = True
+            if segment:
+                items.append(("linear", self._segment(segment, leaves, forms, offsets, src, layout, total)))
+            ready = [i for i in pending if forms[i] is None and needs[i] <= done]
+            if not ready and pending:
+                raise BlockflowError("internal: fused schedule stalled")   # the port graph is acyclic
+            for i in ready:
+                items.append(("call", self._call(i, leaves, offsets, src, layout)))
+                done.add(i)
+                pending.remove(i)
+        self.items = items
+
+        # Derivatives: linear ones as one product, the rest as calls.
+        a_rows, a_cols, a_vals, b_rows, b_cols, b_vals = [], [], [], [], [], []
+        x_const = np.zeros(n)
+        calls = []
+        for step in base.deriv_steps:
+            path, block = leaves[step.leaf]
+            form = forms[step.leaf]
+            if form is None or form.A is None:
+                fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
+                calls.append((step, fills))
+                continue
+            rows = np.arange(step.x.start, step.x.stop)
+            coo = sp.coo_matrix(np.asarray(form.A, dtype=float))
+            a_rows.append(rows[coo.row]), a_cols.append(step.x.start + coo.col), a_vals.append(coo.data)
+            for port, mat in (form.B or {}).items():
+                coo = sp.coo_matrix(np.asarray(mat, dtype=float))
+                cols = np.arange(offsets[src[(path, port)]].start, offsets[src[(path, port)]].stop)
+                b_rows.append(rows[coo.row]), b_cols.append(cols[coo.col]), b_vals.append(coo.data)
+            if form.x_const is not None:
+                x_const[step.x] = form.x_const
+        self._A = _matrix(sp.coo_matrix((_cat(a_vals), (_cat(a_rows, int), _cat(a_cols, int))), shape=(n, n)))
+        self._B = _matrix(sp.coo_matrix((_cat(b_vals), (_cat(b_rows, int), _cat(b_cols, int))), shape=(n, total)))
+        self._b = x_const if np.any(x_const) else None
+        self._deriv_calls = tuple(calls)
+        self.noise_fills = {step.leaf: fills for step, fills in calls if step.m}
+        for step in self.noise_steps:
+            if step.leaf not in self.noise_fills:
+                path, block = leaves[step.leaf]
+                self.noise_fills[step.leaf] = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
+
+    # -- building -------------------------------------------------------------
+    def _call(self, i, leaves, offsets, src, layout):
+        path, block = leaves[i]
+        reads = set().union(*(o.depends_on for o in block.outputs.values()))
+        fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs if p in reads)
+        stores = tuple((o, offsets[f"{path}.{o}"], out.width) for o, out in block.outputs.items())
+        return (i, block, layout.blocks[path], {}, fills, stores)
+
+    def _segment(self, members, leaves, forms, offsets, src, layout, total):
+        """Matrices of one segment, with its internal wires substituted away."""
+        n = layout.n
+        expr: dict[str, tuple] = {}      # output port -> (Ex, Es, c) in terms of x and earlier signals
+        rows = []
+        for i in members:
+            path, block = leaves[i]
+            form = forms[i]
+            xs = layout.blocks[path]
+            for port, out in block.outputs.items():
+                w = out.width
+                c_mat = np.asarray(form.C.get(port, np.zeros((w, block.n_states))), dtype=float)
+                ex = sp.lil_matrix((w, n))
+                if block.n_states and c_mat.size:
+                    ex[:, xs.start:xs.stop] = c_mat
+                ex = sp.csr_matrix(ex)
+                es = sp.csr_matrix((w, total))
+                c = np.array((form.y0 or {}).get(port, np.zeros(w)), dtype=float).reshape(w)
+                for (o, k), d_mat in form.D.items():
+                    if o != port:
+                        continue
+                    d_mat = sp.csr_matrix(np.asarray(d_mat, dtype=float))
+                    source = src[(path, k)]
+                    if source in expr:       # computed earlier in this segment: substitute
+                        sx, ss, sc = expr[source]
+                        ex, es, c = ex + d_mat @ sx, es + d_mat @ ss, c + d_mat @ sc
+                    else:
+                        sl = offsets[source]
+                        sel = sp.csr_matrix((np.ones(sl.stop - sl.start), (np.arange(sl.stop - sl.start),
+                                             np.arange(sl.start, sl.stop))), shape=(sl.stop - sl.start, total))
+                        es = es + d_mat @ sel
+                name = f"{path}.{port}"
+                expr[name] = (ex, es, c)
+                rows.append((name, offsets[name]))
+        order = np.concatenate([np.arange(sl.start, sl.stop) for _, sl in rows])
+        mx = _matrix(sp.vstack([expr[name][0] for name, _ in rows]))
+        ms_all = sp.vstack([expr[name][1] for name, _ in rows]).tocsr()
+        ms = _matrix(ms_all) if ms_all.nnz else None
+        c = np.concatenate([expr[name][2] for name, _ in rows])
+        # Rows as a slice where they are contiguous, which is the usual case.
+        target = slice(order[0], order[-1] + 1) if np.array_equal(order, np.arange(order[0], order[-1] + 1)) else order
+        return (target, mx if np.any(mx if isinstance(mx, np.ndarray) else mx.data) else None, ms,
+                c if np.any(c) else None, [name for name, _ in rows])
+
+    # -- evaluation -------------------------------------------------------------
+    def _buffer(self, t, x, params):
+        batch = x.shape[1:]
+        # Zeros, not empty: a segment's product reads the whole buffer (with
+        # zero weights for what is not computed yet, and 0 * garbage may be NaN).
+        sig = np.zeros((self.n_buffer, *batch))
+        kind = item = None
+        try:
+            for kind, item in self.items:
+                if kind == "linear":
+                    target, mx, ms, c, _ = item
+                    value = 0.0
+                    if mx is not None:
+                        value = mx @ x
+                    if ms is not None:
+                        value = value + ms @ sig
+                    if c is not None:
+                        value = value + (c.reshape(-1, *([1] * len(batch))) if batch else c)
+                    sig[target] = value
+                    continue
+                leaf, block, xs, u, fills, stores = item
+                for name, sl in fills:
+                    u[name] = sig[sl]
+                y = block.output(t, x[xs], u, params[leaf])
+                for name, sl, width in stores:
+                    value = y[name]
+                    if value.__class__ is not np.ndarray or value.shape != (width, *batch):
+                        value = conform(value, width, batch, f"block '{self.paths[leaf]}' output {name!r}")
+                    sig[sl] = value
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            if kind == "call":
+                raise self._wrap(exc, _Step(item), "output", t) from exc
+            raise
+        return sig
+
+    def outputs(self, t, x, params) -> list:
+        sig = self._buffer(t, x, params)
+        return [sig[sl] for sl in self._slices]
+
+    def rhs(self, t, x, params) -> np.ndarray:
+        return self._fused_derivatives(t, x, params, self._buffer(t, x, params))
+
+    def diffusion(self, t, x, params) -> np.ndarray:
+        return self._fused_diffusions(t, x, params, self._buffer(t, x, params))
+
+    def drift_diffusion(self, t, x, params):
+        sig = self._buffer(t, x, params)
+        return self._fused_derivatives(t, x, params, sig), self._fused_diffusions(t, x, params, sig)
+
+    def _fused_derivatives(self, t, x, params, sig) -> np.ndarray:
+        dx = self._A @ x + self._B @ sig
+        if self._b is not None:
+            dx += self._b.reshape(-1, *([1] * (x.ndim - 1)))
+        batch = x.shape[1:]
+        step = None
+        try:
+            for step, fills in self._deriv_calls:
+                u = step.u
+                for name, sl in fills:
+                    u[name] = sig[sl]
+                d = step.block.deriv(t, x[step.x], u, params[step.leaf])
+                if d.__class__ is not np.ndarray or d.shape != (step.n, *batch):
+                    d = conform(d, step.n, batch, f"block '{self.paths[step.leaf]}' deriv")
+                dx[step.x] = d
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            raise self._wrap(exc, step, "deriv", t) from exc
+        return dx
+
+    def _fused_diffusions(self, t, x, params, sig) -> np.ndarray:
+        for step in self.noise_steps:
+            for name, sl in self.noise_fills[step.leaf]:
+                step.u[name] = sig[sl]
+        return self.additive_diffusion(t, x, params)
+
+
+class _Step:
+    """Adapts a fused call item to what ``EvaluationPlan._wrap`` reads."""
+
+    def __init__(self, item) -> None:
+        self.leaf, self.block, _, self.u, _, _ = item

@@ -1,0 +1,480 @@
+"""Linearise a diagram at an operating point into a ``control.StateSpace``.
+
+``linearize(d, x, u, t, inputs=["plant.u"], outputs=["sensor.y"])`` returns
+
+    dx' = A dx + B du,   dy = C dx + D du
+
+around the operating point ``(t, x, u)``, with the states named as in the
+compiled diagram (``"plant.x[0]"``), the inputs and outputs named by their
+ports (``"plant.u"``, ``"sensor.y"``; ``"block.port[i]"`` for wider ports).
+
+**Linearisation inputs open the wire.** An input ``"block.port"`` names an
+input port (of a leaf block, or an exposed input of a subsystem such as
+``"feedback_loop.r"``). The wire into that port is cut and the port is driven
+from outside by ``ū + du``: ``ū`` is the operating value (by default what the
+wire carries at ``(t, x)``; 0 for an unwired port) and ``du`` the
+linearisation input. This is Simulink's *open-loop input* point: to get a
+closed-loop transfer function, name the port where the reference enters the
+loop (the reference source is outside the loop, so nothing is opened); to
+get the loop transfer function, name a port inside the loop. A name without a
+dot is an exposed input of the diagram itself (as in python-control's
+``linearize``, which perturbs a system's own inputs); exposed inputs that are
+not linearisation inputs are held at their value in ``u`` (default 0).
+
+The Jacobians are central differences with Richardson extrapolation, so they
+are exact up to rounding for linear diagrams and accurate to about
+``step**4`` otherwise. Only the drift is linearised: noise declared with
+``add_noise`` is left out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .block import Block
+from .diagram import Diagram, input_widths
+from .errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
+
+_LINEARIZED_SYSTEM = None
+
+
+def _linearized_system_class():
+    """Create the LinearizedSystem class on first use, so that importing
+    blockflow does not import python-control."""
+    global _LINEARIZED_SYSTEM
+    if _LINEARIZED_SYSTEM is not None:
+        return _LINEARIZED_SYSTEM
+    import control
+
+    class LinearizedSystem(control.StateSpace):
+        """A ``control.StateSpace`` that keeps blockflow's dotted signal names.
+
+        States are named as in the compiled diagram (``"plant.x[0]"``), inputs and
+        outputs by their ports (``"plant.u"``, ``"sensor.y"``). python-control's
+        constructors do not accept a dot in an input or output name, so functions
+        that copy names into a new system (``control.tf(lin)``, ``control.ss(lin)``)
+        need :meth:`plain` first: ``control.tf(lin.plain())``. Indexing by name
+        (``lin["sensor.y", "plant.u"]``), ``feedback``, ``series``, ``margin``,
+        ``poles``, time responses, :meth:`frequency_response` (and so Bode plots)
+        and :meth:`sample` work directly.
+        """
+
+        @classmethod
+        def named(cls, A, B, C, D, states: Sequence[str], inputs: Sequence[str], outputs: Sequence[str],
+                  name: str):
+            """The system ``(A, B, C, D)`` with these labels (dots allowed)."""
+            sys = cls(A, B, C, D, states=list(states), name=name)
+            sys.input_index = {label: i for i, label in enumerate(inputs)}
+            sys.output_index = {label: i for i, label in enumerate(outputs)}
+            return sys
+
+        def plain(self) -> control.StateSpace:
+            """The same system as a plain ``control.StateSpace`` whose input and
+            output names have '.' replaced by '_' (``"plant_u"``), as python-control
+            requires."""
+            return control.ss(self.A, self.B, self.C, self.D, name=self.name, states=self.state_labels,
+                              inputs=[s.replace(".", "_") for s in self.input_labels],
+                              outputs=[s.replace(".", "_") for s in self.output_labels])
+
+        def frequency_response(self, omega=None, squeeze=None):
+            """As ``control.StateSpace.frequency_response``, keeping the dotted names."""
+            response = self.plain().frequency_response(omega, squeeze=squeeze)
+            response.input_index = dict(self.input_index)
+            response.output_index = dict(self.output_index)
+            return response
+
+        def sample(self, *args, **kwargs):
+            """As ``control.StateSpace.sample``, on :meth:`plain` (names with '_')."""
+            return self.plain().sample(*args, **kwargs)
+
+        def __getitem__(self, key):
+            if not isinstance(key, tuple) or len(key) != 2:
+                raise IndexError("index a state-space system by [outputs, inputs]")
+
+            def rows(k, index: dict, labels: list) -> list[int]:
+                if isinstance(k, slice):
+                    return list(range(len(labels)))[k]
+                items = [k] if isinstance(k, (str, int, np.integer)) else list(k)
+                out = []
+                for item in items:
+                    if isinstance(item, str):
+                        if item not in index:
+                            raise KeyError(f"no signal {item!r}; signals are {labels}")
+                        out.append(index[item])
+                    else:
+                        out.append(int(item) % len(labels))
+                return out
+
+            o = rows(key[0], self.output_index, self.output_labels)
+            i = rows(key[1], self.input_index, self.input_labels)
+            return LinearizedSystem.named(self.A, self.B[:, i], self.C[o, :], self.D[np.ix_(o, i)], self.state_labels,
+                                          [self.input_labels[k] for k in i], [self.output_labels[k] for k in o],
+                                          self.name)
+
+    LinearizedSystem.__module__ = __name__
+    _LINEARIZED_SYSTEM = LinearizedSystem
+    return LinearizedSystem
+
+
+def __getattr__(name: str):
+    if name == "LinearizedSystem":
+        return _linearized_system_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _labels(name: str, width: int) -> list[str]:
+    return [name] if width == 1 else [f"{name}[{i}]" for i in range(width)]
+
+
+def _resolve_input(diagram: Diagram, name: str) -> int:
+    """Check that ``name`` is an input port (dotted path) or an exposed input; return its width."""
+    if not isinstance(name, str):
+        raise WiringError(f"linearize: input {name!r} is not a port name; expected 'block.port'")
+    parts = name.split(".")
+    if len(parts) == 1:
+        if name not in diagram.exposed_inputs:
+            raise WiringError(
+                f"linearize: no input {name!r}; name an input port 'block.port' or an exposed input of the "
+                f"diagram {list(diagram.exposed_inputs)}"
+            )
+        return diagram.input_widths()[name]
+    node: Any = diagram
+    for k, part in enumerate(parts[:-1]):
+        where = ".".join(parts[:k]) or "the diagram"
+        if not isinstance(node, Diagram) or part not in node.blocks:
+            known = list(node.blocks) if isinstance(node, Diagram) else []
+            raise WiringError(f"linearize: input {name!r}: no block {part!r} in {where}; blocks are {known}")
+        node = node.blocks[part]
+    widths = input_widths(node)
+    port = parts[-1]
+    if port not in widths:
+        raise WiringError(
+            f"linearize: input {name!r}: {'.'.join(parts[:-1])!r} has no input {port!r}; its inputs are "
+            f"{list(widths)} (linearisation inputs are input ports; outputs go in outputs=)"
+        )
+    return widths[port]
+
+
+class _Hold(Block):
+    """Drives a cut port during linearisation: a state ``v`` with ``v' = 0`` and ``y = v``."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.add_output("y", width, depends_on=())
+        self.add_state("v", width)
+
+    def output(self, t, x, u, p):
+        return {"y": x}
+
+    def deriv(self, t, x, u, p):
+        return np.zeros_like(x)
+
+
+def _operating_state(system, x: Any, keep: np.ndarray, labels: list[str]) -> np.ndarray:
+    """The full state (hold states included) for the user's ``x``: None, a vector of the
+    diagram's own states, or overrides by name."""
+    if x is None or isinstance(x, Mapping):
+        return system.initial_state(x)
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (keep.size,):
+        raise ParameterError(f"linearize: x got shape {arr.shape}, expected ({keep.size},) for the states "
+                             f"{labels} or a mapping by name")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError("linearize: x has non-finite values")
+    z = np.array(system.x0)
+    z[keep] = arr
+    return z
+
+
+class _Rebuilder:
+    """Copies a diagram, replacing each cut input's wire by a hold block."""
+
+    def __init__(self, cuts: set[str], widths: dict[str, int]) -> None:
+        self.cuts = cuts
+        self.widths = widths
+        self.drivers: dict[str, Any] = {}       # full input name -> full source name, or ("exposed", name)
+        self.constants: dict[str, str] = {}     # key (input name) -> full name of its hold block
+
+    def build(self, d: Diagram, prefix: str = "") -> tuple[Diagram, set[str]]:
+        new, gone = Diagram(), {}
+        used = set(d.blocks)
+
+        def constant(key: str, dsts: Iterable[str], width: int) -> None:
+            k = 0
+            while f"_lin{k}" in used:
+                k += 1
+            used.add(f"_lin{k}")
+            new.add(f"_lin{k}", _Hold(width))
+            for dst in dsts:
+                new.connect(f"_lin{k}.y", dst)
+            self.constants[key] = f"{prefix}_lin{k}"
+
+        def vanished(ref: str) -> bool:
+            block, port = ref.split(".")
+            return port in gone.get(block, ())
+
+        for name, node in d.blocks.items():
+            if isinstance(node, Diagram):
+                node, gone[name] = self.build(node, f"{prefix}{name}.")
+            new.add(name, node)
+        done = set()
+        for src, dst in d.wires:
+            full = prefix + dst
+            self.drivers[full] = prefix + src
+            if full in self.cuts:
+                constant(full, [dst], self.widths[full])
+                done.add(full)
+            elif not vanished(dst):
+                new.connect(src, dst)
+        removed = set()
+        for name, targets in d.exposed_inputs.items():
+            keep = []
+            for tgt in targets:
+                full = prefix + tgt
+                self.drivers[full] = ("exposed", prefix + name)
+                if full in self.cuts:
+                    constant(full, [tgt], self.widths[full])
+                    done.add(full)
+                elif not vanished(tgt):
+                    keep.append(tgt)
+            if not prefix:
+                constant(name, keep, d.input_widths()[name])    # the diagram's own inputs: held or perturbed
+            elif keep:
+                new.expose_input(name, keep)
+            else:
+                removed.add(name)
+        for name, source in d.exposed_outputs.items():
+            new.expose_output(name, source)
+        for full in self.cuts - done:
+            block, _, port = full[len(prefix):].partition(".")
+            if full.startswith(prefix) and "." not in port and block in d.blocks:
+                if vanished(f"{block}.{port}"):
+                    raise WiringError(f"linearize: input {full!r} drives only ports that are linearisation "
+                                      "inputs themselves; leave it out")
+                constant(full, [f"{block}.{port}"], self.widths[full])   # an unwired port
+        return new, removed
+
+
+def _vector(what: str, value: Any, width: int) -> np.ndarray:
+    try:
+        arr = np.broadcast_to(np.asarray(value, dtype=float), (width,)).copy()
+    except (TypeError, ValueError):
+        raise ParameterError(f"linearize: {what}: got {value!r}, expected a scalar or {width} values") from None
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"linearize: {what}: got {value!r}, expected finite values")
+    return arr
+
+
+def _derivative(F, z0: np.ndarray, j: int, h0: float) -> np.ndarray:
+    """dF/dz_j at z0: central differences with Richardson extrapolation.
+
+    The estimate is made at steps ``h0 * 10**k``, k = -3 ... 3, and each
+    entry takes the estimate whose error, judged by the difference to the
+    next larger step's plus the rounding error of the step, is smallest.
+    Where F is linear along z_j all estimates agree and the largest step
+    wins, which divides the rounding of F's large terms by a large step (so
+    linear diagrams come out exact up to rounding, however badly scaled);
+    where it is not, truncation shows up as disagreement at large steps and
+    rounding at small ones. A step whose evaluation fails or is not finite
+    (outside a block's domain) is skipped.
+    """
+    eps = np.finfo(float).eps
+    estimates, rounding, failure = [], [], None
+    for k in range(-3, 4):
+        h = h0 * 10.0**k
+        diffs, size = [], 0.0
+        try:
+            for hh in (h, h / 2):
+                zp, zm = z0.copy(), z0.copy()
+                zp[j] += hh
+                zm[j] -= hh
+                with np.errstate(all="ignore"):
+                    fp, fm = F(zp), F(zm)
+                diffs.append((fp - fm) / (zp[j] - zm[j]))
+                size = np.maximum(size, (np.abs(fp) + np.abs(fm)) / (zp[j] - zm[j]))
+        except BlockflowError as exc:
+            failure = failure or exc
+            estimates.append(None)
+            rounding.append(None)
+            continue
+        estimates.append((4.0 * diffs[1] - diffs[0]) / 3.0)
+        rounding.append(100.0 * eps * size)
+    good = [e for e in estimates if e is not None]
+    if not good:
+        raise failure
+    best = np.full(good[0].shape, np.nan)
+    score = np.full(good[0].shape, np.inf)
+    for k in range(1, len(estimates)):
+        now, before = estimates[k], estimates[k - 1]
+        if now is None or before is None:
+            continue
+        # The difference to the next larger step bounds the error of the smaller one, whether
+        # truncation (larger at the larger step) or rounding (larger at the smaller) dominates.
+        with np.errstate(invalid="ignore"):
+            err = np.abs(now - before) + rounding[k - 1]
+            take = np.isfinite(before) & np.isfinite(err) & (err <= score)
+        best = np.where(take, before, best)
+        score = np.where(take, err, score)
+    # Entries no pair of steps agreed on: the base step's estimate, if it is finite.
+    base = estimates[3] if estimates[3] is not None else good[0]
+    return np.where(np.isfinite(best), best, base)
+
+
+def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = None, t: float = 0.0,
+              inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None, *,
+              params: Mapping[str, Any] | None = None, step: float = 1e-3,
+              name: str = "linearized"):
+    """Linearise ``diagram`` at the operating point ``(t, x, u)``.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The diagram; it is not changed (cut wires are cut in a copy).
+    x : array or mapping, optional
+        Operating state: a full vector or overrides by name as in
+        :func:`blockflow.simulate` (``{"adapter": [1.5, -17.0]}``); default ``x0``.
+    u : mapping, optional
+        Operating values of the linearisation inputs and of the diagram's
+        exposed inputs, by name (scalars broadcast). Default: what the cut wire
+        carries at ``(t, x)``; 0 for an unwired port or an exposed input.
+    t : float
+        Operating time.
+    inputs : sequence of str, optional
+        Linearisation inputs: input ports ``"block.port"`` (dotted through
+        subsystems, ``"loop.plant.u"``, or a subsystem's exposed input
+        ``"loop.r"``) whose wire is cut and driven from outside, or exposed
+        inputs of the diagram. Default: the diagram's exposed inputs.
+    outputs : sequence of str, optional
+        Output ports ``"block.port"`` (exposed aliases like ``"loop.yp"``
+        allowed) or states (``"plant.x[0]"``, ``"plant.x"``, ``"plant"``).
+        Default: the diagram's exposed outputs, or every state if it has none.
+    params : mapping, optional
+        Parameter overrides, ``{"adapter.gamma": 0.0}``.
+    step : float
+        Base step of the central differences, relative: ``step * max(1, |z_j|)``
+        for state or input ``z_j``; steps from 1e-3 to 1e3 times it are tried.
+    name : str
+        The system's name.
+
+    Returns
+    -------
+    LinearizedSystem
+        A ``control.StateSpace``; ``state_labels`` are the diagram's state
+        labels, ``input_labels``/``output_labels`` the names above
+        (``"name[i]"`` for each element of a wider port).
+
+    Raises
+    ------
+    WiringError
+        An input or output name that is not a port of the diagram.
+    UnconnectedInputError, AlgebraicLoopError
+        The diagram (with the cut wires) does not compile.
+    BlockEvaluationError
+        The Jacobian is not finite at the operating point.
+    """
+    from .compiler import compile as compile_diagram
+
+    if not isinstance(diagram, Diagram):
+        raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")
+    if not (np.isfinite(step) and 0 < step < 1):
+        raise ParameterError(f"linearize: step got {step!r}, expected a relative step between 0 and 1 (e.g. 1e-3)")
+    inputs = list(diagram.exposed_inputs) if inputs is None else list(inputs)
+    if isinstance(inputs, str) or len(set(inputs)) != len(inputs):
+        raise ParameterError(f"linearize: inputs got {inputs!r}, expected a list of distinct port names")
+    widths = {}
+    for ref in inputs:
+        widths[ref] = _resolve_input(diagram, ref)
+    exposed = diagram.input_widths()
+    u = dict(u or {})
+    unknown = sorted(set(u) - set(inputs) - set(exposed))
+    if unknown:
+        raise ParameterError(f"linearize: u names {unknown}, which are neither linearisation inputs {inputs} nor "
+                             f"exposed inputs of the diagram {list(exposed)}")
+    rebuilder = _Rebuilder({ref for ref in inputs if "." in ref}, widths)
+    copy, _ = rebuilder.build(diagram)
+    system = compile_diagram(copy)
+    if params:
+        system = system.with_params(params)
+    if getattr(system, "param_batch", 0):
+        raise ParameterError("linearize: params must not be batched; linearise one parameter set at a time")
+    t = float(t)
+    # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
+    # input is perturbing that state, with no new System per evaluation.
+    layout = system.layout
+    holds = {key: layout.slice(path) for key, path in rebuilder.constants.items()}
+    in_hold = np.zeros(layout.n, dtype=bool)
+    for sl in holds.values():
+        in_hold[sl] = True
+    keep = np.nonzero(~in_hold)[0]              # the diagram's own states, in its own order
+    labels = [layout.labels[i] for i in keep]
+    zfull = _operating_state(system, x, keep, labels)
+    all_widths = {**exposed, **widths}
+    given = {k: _vector(f"u[{k!r}]", v, all_widths[k]) for k, v in u.items()}
+    values = {k: given.get(k, np.zeros(all_widths[k])) for k in holds}
+
+    def driven(key: str, sig) -> np.ndarray:
+        if key in given or "." not in key:
+            return values[key]
+        d = rebuilder.drivers.get(key)
+        while isinstance(d, tuple):
+            if "." not in d[1]:
+                return values[d[1]]
+            d = rebuilder.drivers.get(d[1])
+        if d is None:
+            return np.zeros(all_widths[key])
+        return np.asarray(sig[system.resolve_signal(d)], dtype=float).reshape(all_widths[key])
+
+    for _ in range(len(holds) + 1):     # a cut wire's value may depend on another cut's value
+        for k, sl in holds.items():
+            zfull[sl] = values[k]
+        sig = system.signals(t, zfull)
+        new = {k: driven(k, sig) for k in values}
+        if all(np.array_equal(new[k], values[k]) for k in values):
+            break
+        values = new
+    for k, sl in holds.items():
+        zfull[sl] = values[k]
+
+    # Outputs: ports or states.
+    if outputs is None:
+        outputs = list(diagram.exposed_outputs) or labels
+    picks, out_labels = [], []
+    for ref in outputs:
+        try:
+            leaf = system.resolve_signal(ref)
+            picks.append(("signal", leaf))
+            out_labels += _labels(ref, system.signal_width(leaf))
+        except BlockflowError as exc:
+            try:
+                sl = layout.slice(ref)
+            except BlockflowError:
+                raise WiringError(f"linearize: output {ref!r}: {exc}; or name a state") from None
+            picks.append(("state", sl))
+            out_labels += list(layout.labels[sl])
+
+    n, m = keep.size, sum(widths.values())
+    columns = np.concatenate([keep, *[np.arange(holds[k].start, holds[k].stop) for k in inputs]]).astype(int)
+    z0 = zfull[columns]
+
+    def F(z: np.ndarray) -> np.ndarray:
+        zz = zfull.copy()
+        zz[columns] = z
+        sig = system.signals(t, zz)
+        ys = [np.asarray(sig[leaf], dtype=float).reshape(-1) if kind == "signal" else zz[leaf]
+              for kind, leaf in picks]
+        return np.concatenate([system.rhs(t, zz)[keep], *ys])
+
+    J = np.zeros((n + len(out_labels), n + m))
+    for j in range(n + m):
+        J[:, j] = _derivative(F, z0, j, step * max(1.0, abs(z0[j])))
+    if not np.all(np.isfinite(J)):
+        names = [*labels, *[lbl for k in inputs for lbl in _labels(k, widths[k])]]
+        bad = sorted({names[j] for j in np.nonzero(~np.isfinite(J))[1]})
+        raise BlockEvaluationError(f"linearize: the Jacobian is not finite with respect to {bad} at t={t}; "
+                                   "choose another operating point")
+    in_labels = [lbl for k in inputs for lbl in _labels(k, widths[k])]
+    return _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
+                                            in_labels, out_labels, name)
