@@ -3,7 +3,7 @@
 >>> from blockflow import Diagram, compile, simulate
 """
 
-from .block import Block, InputPort, LinearForm, OutputPort, Param, State
+from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .compiler import compile
 from .diagram import Diagram
 from .errors import (
@@ -38,6 +38,7 @@ __all__ = [
     "OutputPort",
     "Param",
     "ParameterError",
+    "ScalarForm",
     "SimulationResult",
     "State",
     "StateLayout",

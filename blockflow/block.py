@@ -17,8 +17,8 @@ Nothing is written to ``self`` while a diagram runs.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -87,6 +87,23 @@ class LinearForm:
     B: Mapping[str, np.ndarray] | None = None
     y0: Mapping[str, np.ndarray] | None = None
     x_const: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ScalarForm:
+    """A block's equations as Python expressions on scalars, for code generation.
+
+    ``outputs[port]`` holds one expression per element of the port and
+    ``derivs`` one per state element. Expressions name inputs, states and
+    time as format fields -- ``{u0[1]}``, ``{x[0]}``, ``{t}`` -- and objects
+    in ``names`` (a function, say) as ``{f}``; ``math`` may be used. Numbers
+    (parameter values) are written into the text. Example, ``y = k u``:
+    ``ScalarForm(outputs={"y": ["2.5 * {u[0]}"]})``.
+    """
+
+    outputs: Mapping[str, Sequence[str]]
+    derivs: Sequence[str] = ()
+    names: Mapping[str, Any] = field(default_factory=dict)
 
 
 def check_name(kind: str, name: Any) -> str:
@@ -401,6 +418,17 @@ class Block:
         Optional: a block that returns one lets the compiler fuse it with its
         linear neighbours into sparse matrix products (same numbers, fewer
         Python calls). The default, None, always works.
+        """
+        return None
+
+    def scalar_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
+        """The block's equations as scalar Python expressions (see
+        :class:`ScalarForm`) for parameters ``p``, or None.
+
+        Optional, like :meth:`linear_form`: the compiler turns small diagrams
+        into one generated function, and a block that gives its expressions
+        there costs no call. Linear blocks need not give one (their
+        :meth:`linear_form` is turned into expressions).
         """
         return None
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .block import Block
+from .block import Block, ScalarForm
 from .errors import BlockEvaluationError, ParameterError
 
 
@@ -38,6 +38,13 @@ def _as_columns(value, t, width: int, scalar_valued: bool = False) -> np.ndarray
     if y.shape == (width,):
         return np.broadcast_to(y[:, None], (width, n))
     return y.reshape(width, n)
+
+
+def _scalar(value) -> float:
+    """A function's one-element result as a float (generated code)."""
+    if isinstance(value, (float, int)):    # numpy's float64 is a float too
+        return float(value)
+    return float(np.asarray(value, dtype=float).reshape(-1)[0])
 
 
 class TimeSignal(Block):
@@ -108,6 +115,11 @@ class TimeSignal(Block):
             columns = [self._shaped(self.func(float(ti)), 0.0, width) for ti in np.asarray(t)]
             return {"y": np.stack(columns, axis=1)}
         return {"y": self._shaped(value, t, width)}
+
+    def scalar_form(self, p):
+        if self._outputs["y"].width != 1 or not self._scalar_valued:
+            return None
+        return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
 
     def _shaped(self, value, t, width: int) -> np.ndarray:
         try:

@@ -57,6 +57,7 @@ class System:
     fuse: bool = True
     _p: list = field(init=False, repr=False)
     _built: EvaluationPlan | None = field(init=False, repr=False)
+    _fast: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         x0 = np.array(self.x0, dtype=float)
@@ -67,6 +68,7 @@ class System:
             per_leaf.append({name: self.params[f"{path}.{name}"] for name in block.params})
         object.__setattr__(self, "_p", per_leaf)
         object.__setattr__(self, "_built", None)
+        object.__setattr__(self, "_fast", None)
 
     @property
     def _run(self) -> EvaluationPlan:
@@ -85,6 +87,29 @@ class System:
             return self.plan
         return FusedPlan(self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p)
 
+    def _generated(self):
+        """The generated one-sample rhs (see :mod:`blockflow.codegen`), or False."""
+        from .codegen import CODEGEN_LIMIT, compile_rhs
+
+        if self._fast is None:
+            fast = False
+            plan = self._run
+            small = self.n_states + sum(len(b.outputs) for _, b in self.leaves) <= CODEGEN_LIMIT
+            if self.fuse and plan is not self.plan and small and not self.param_batch:
+                try:
+                    fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
+                except (KeyError, IndexError, ValueError):
+                    fast = False   # a block's scalar form does not fit: the fused plan serves
+            object.__setattr__(self, "_fast", fast)
+        return self._fast
+
+    @property
+    def generated_source(self) -> str | None:
+        """The Python source of the generated one-sample rhs, if there is one."""
+        from .codegen import generate
+
+        return generate(self.leaves, self.wires, self.layout, self.plan, self._p)[0] if self._generated() else None
+
     def without_fusion(self) -> System:
         """The same system evaluated block by block (the reference for the fused plan)."""
         return replace(self, fuse=False)
@@ -92,6 +117,13 @@ class System:
     # -- the functions integrators call --------------------------------------
     def rhs(self, t, x) -> np.ndarray:
         """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
+        fast = self._fast if self._fast is not None else self._generated()
+        if fast and x.ndim == 1:
+            try:
+                return fast(t, x)
+            except Exception:
+                # Re-run block by block: raises the error with block, t and inputs named.
+                return self.plan.rhs(t, x, self._p)
         return self._run.rhs(t, x, self._p)
 
     def diffusion(self, t, x) -> np.ndarray:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, LinearForm, ParameterError
+from blockflow import Block, LinearForm, ParameterError, ScalarForm
 
 from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, probe, unbatched
 
@@ -187,6 +187,10 @@ class DotProduct(Block):
 
     def output(self, t, x, u, p):
         return {"y": (u["u0"] * u["u1"]).sum(axis=0, keepdims=True)}
+
+    def scalar_form(self, p):
+        width = self.inputs["u0"].width
+        return ScalarForm(outputs={"y": [" + ".join(f"{{u0[{i}]}} * {{u1[{i}]}}" for i in range(width))]})
 
     def describe(self) -> str:
         return "u0 . u1"

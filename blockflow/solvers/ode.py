@@ -1,8 +1,13 @@
-"""The ODE path: a compiled System integrated with ``scipy.integrate.solve_ivp``.
+"""The ODE path: a compiled System integrated with scipy's solvers.
 
-Divergence is a terminal event: as soon as any state leaves
-``[-bound, bound]`` (or is not finite) the integration stops, and the result
-keeps everything computed up to that time with status ``"diverged"``.
+The ``solve_ivp`` methods are driven step by step through their
+``OdeSolver`` classes -- the loop ``solve_ivp`` itself runs, with the same
+steps and the same right-hand-side evaluations -- so that divergence is
+checked once per step at the cost of one ``max``, rather than as a
+``solve_ivp`` event (which costs about a third of the run on small models).
+As soon as any state leaves ``[-bound, bound]`` (or is not finite) the run
+stops at the crossing, found on the step's dense output, and the result keeps
+everything computed up to that time with status ``"diverged"``.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import ParameterError
 
@@ -35,20 +40,79 @@ class ODESolution:
     x_stop: np.ndarray
 
 
-def _divergence_event(bound: float):
-    def distance_to_bound(t, x):
-        m = np.max(np.abs(x)) if x.size else 0.0
-        # A non-finite state counts as past the bound.
-        return bound - m if np.isfinite(m) else -bound
+_SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 
-    distance_to_bound.terminal = True
-    distance_to_bound.direction = -1
-    return distance_to_bound
+
+def _magnitude(y: np.ndarray) -> float:
+    """max |y|, NaN if any element is NaN."""
+    return max(float(y.max()), -float(y.min())) if y.size else 0.0
+
+
+def _crossing(sol, t_old: float, t_new: float, bound: float) -> float:
+    """The first time in (t_old, t_new] where max |y| reaches the bound, by bisection
+    on the step's dense output (a NaN counts as past the bound)."""
+    lo, hi = t_old, t_new
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _magnitude(sol(mid)) < bound:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+            break
+    return hi
+
+
+def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
+    """Run a solve_ivp method step by step; return (t, y, status, message, nfev, t_stop, y_stop)."""
+    solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
+    ts, ys = ([t0], [y0.copy()]) if t_eval is None else ([], [])
+    j = 0
+    if t_eval is not None:
+        while j < t_eval.size and t_eval[j] <= t0:
+            ts.append(t_eval[j])
+            ys.append(y0.copy())
+            j += 1
+    status, message, t_stop, y_stop = "success", "integration finished", t1, None
+    while solver.status == "running":
+        t_old = solver.t
+        solver.step()
+        if solver.status == "failed":
+            status, message = "failed", f"solver failed at t = {solver.t:.6g}: {solver.message}"
+            t_stop, y_stop = solver.t, solver.y
+            break
+        t_new, y_new = solver.t, solver.y
+        diverged = not _magnitude(y_new) < bound
+        if diverged:
+            sol = solver.dense_output()
+            t_new = _crossing(sol, t_old, t_new, bound)
+            y_new = sol(t_new)
+        if t_eval is None:
+            ts.append(t_new)
+            ys.append(y_new.copy())
+        else:
+            k = j
+            while k < t_eval.size and t_eval[k] <= t_new:
+                k += 1
+            if k > j:
+                sol = solver.dense_output()
+                values = sol(t_eval[j:k])
+                ts.extend(t_eval[j:k])
+                ys.extend(values.T)
+                j = k
+        if diverged:
+            status, t_stop, y_stop = "diverged", t_new, y_new
+            break
+    t = np.array(ts)
+    y = np.array(ys).T if ys else np.zeros((y0.size, 0))
+    if y_stop is None:
+        y_stop = solver.y
+    return t, y, status, message, solver.nfev, float(t_stop), np.asarray(y_stop)
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
               first_step=None, t_eval=None, bound=1e6, progress=None) -> ODESolution:
-    """Integrate ``system`` over ``tspan`` from ``x0`` with ``solve_ivp``.
+    """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
     A parameter batch of B variants is integrated as one ODE of ``n * B``
     states (state-major: element ``i * B + b``), with shared steps.
@@ -79,9 +143,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         def rhs(t, y, _rhs=rhs):
             progress.update(t)
             return _rhs(t, y)
-    sol = solve_ivp(rhs, (t0, t1), y0, method=method, t_eval=t_eval,
-                    events=_divergence_event(bound), **options)
-    y = sol.y if sol.y.size else np.zeros((y0.size, sol.t.size))
+    t, y, status, message, nfev, t_stop, y_stop = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
     x = y.reshape(n, batch, -1).transpose(0, 2, 1) if batch else y
 
     def label(flat_index: int) -> str:
@@ -89,19 +151,12 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
             return system.layout.labels[flat_index]
         return f"{system.layout.labels[flat_index // batch]} (variant {flat_index % batch})"
 
-    if sol.status == 1:
-        t_stop = float(sol.t_events[0][0])
-        y_stop = np.asarray(sol.y_events[0][0])
+    if status == "diverged":
         bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
         message = (f"diverged at t = {t_stop:.6g}: |{label(bad)}| reached "
                    f"{abs(y_stop[bad]):.3g}, past the divergence bound {bound:g} "
                    "(results are kept up to that time; divergence_bound= sets the bound)")
-        return ODESolution(sol.t, x, "diverged", message, sol.nfev, t_stop, y_stop)
-    status = "success" if sol.status == 0 else "failed"
-    t_stop = float(sol.t[-1]) if sol.t.size else float(t0)
-    y_stop = y[:, -1] if sol.t.size else y0
-    message = "integration finished" if status == "success" else f"solver failed: {sol.message}"
-    return ODESolution(sol.t, x, status, message, sol.nfev, t_stop, y_stop)
+    return ODESolution(t, x, status, message, nfev, t_stop, y_stop)
 
 
 def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,

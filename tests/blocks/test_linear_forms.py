@@ -96,3 +96,43 @@ def test_batched_parameters_give_no_form():
     block = Gain(2.0)
     assert block.linear_form({"k": np.array([1.0, 2.0])}) is None
     assert Sensor(0.5).linear_form({"tau": np.array([0.5, 1.0])}) is None
+
+
+SCALAR = {
+    "DotProduct": lambda: DotProduct(3),
+    "GradientAdapter": lambda: GradientAdapter(2, 1.7),
+    "Source": lambda: Source(lambda t: 0.5 * np.sin(16.1 * t)),
+}
+
+
+def _evaluate(expressions, fields, names):
+    import math
+
+    env = {"math": math, **{f"_{k}": v for k, v in names.items()}}
+    fields = {**fields, **{k: f"_{k}" for k in names}}
+    return np.array([eval(e.format(**fields), env, {}) for e in expressions])   # noqa: S307 - test of our own forms
+
+
+@pytest.mark.parametrize("name", sorted(SCALAR))
+def test_scalar_form_matches_output_and_deriv(name):
+    block = SCALAR[name]()
+    form = block.scalar_form(block.param_values())
+    assert form is not None
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        t = float(rng.uniform(0, 5))
+        x = rng.normal(size=block.n_states)
+        u = {k: rng.normal(size=p.width) for k, p in block.inputs.items()}
+        fields = {k: [repr(float(v)) for v in values] for k, values in u.items()}
+        fields.update(x=[repr(float(v)) for v in x], t=repr(t))
+        y = eval_output(block, t, x, **u)
+        for port in block.outputs:
+            np.testing.assert_allclose(_evaluate(form.outputs[port], fields, form.names), y[port], rtol=1e-14)
+        if block.n_states:
+            np.testing.assert_allclose(_evaluate(form.derivs, fields, form.names), eval_deriv(block, t, x, **u),
+                                       rtol=1e-14)
+
+
+def test_batched_or_vector_valued_blocks_give_no_scalar_form():
+    assert GradientAdapter(2, 1.0).scalar_form({"gamma": np.array([1.0, 2.0])}) is None
+    assert Source(lambda t: [t, 2 * t]).scalar_form({}) is None

@@ -135,3 +135,40 @@ def test_mux_demux_and_mimo_in_segments():
     x = np.array([0.3, -0.2, 0.7])
     np.testing.assert_allclose(system.rhs(0.4, x), plain.rhs(0.4, x), rtol=1e-14)
     np.testing.assert_allclose(system.signals(0.4, x)["demux.y1"], plain.signals(0.4, x)["demux.y1"])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_generated_and_fused_paths_each_equal_plain(seed):
+    rng = np.random.default_rng(100 + seed)
+    system = compile(random_diagram(rng, int(rng.integers(3, 25))))
+    plain = system.without_fusion()
+    generated = system._generated()
+    assert generated and "def rhs(t, x):" in system.generated_source
+    for _ in range(5):
+        x = rng.normal(size=system.n_states)
+        t = float(rng.uniform(0, 10))
+        expected = plain.rhs(t, x)
+        np.testing.assert_allclose(generated(t, x), expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(system._run.rhs(t, x, system._p), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_generated_code_is_straight_line_for_the_mrac_loop():
+    system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
+    source = system.generated_source
+    # Every block of the loop has a linear or scalar form: no block call is left.
+    assert ".output(" not in source and ".deriv(" not in source
+    assert "-229.0 * x4 + 458.0 * s" in source            # the truth plant's last row, coefficients written in
+
+
+def test_large_diagrams_keep_the_sparse_plan():
+    d = Diagram()
+    d.add("step", Constant(1.0))
+    previous = "step.y"
+    for i in range(300):
+        d.add(f"lag{i}", Sensor(1.0))
+        d.connect(previous, f"lag{i}.u")
+        previous = f"lag{i}.y"
+    system = compile(d)
+    assert system._generated() is False and isinstance(system._run, FusedPlan)
+    x = np.linspace(0, 1, 300)
+    np.testing.assert_allclose(system.rhs(0.0, x), system.without_fusion().rhs(0.0, x), rtol=1e-14)

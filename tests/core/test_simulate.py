@@ -204,3 +204,14 @@ def test_plot_has_title_labels_and_legend():
         res.plot("lag", labels=["a", "b"])
     import matplotlib.pyplot as plt
     plt.close("all")
+
+
+def test_progress_bar_in_simulated_time(capsys):
+    simulate(lag_diagram(), (0, 2), progress=True)
+    err = capsys.readouterr().err
+    assert "simulate (RK45)" in err and "t = 2 / 2" in err
+    simulate(lag_diagram(), (0, 2))
+    simulate(lag_diagram(), (0, 2), progress="auto")     # not a terminal under pytest: quiet
+    assert capsys.readouterr().err == ""
+    with pytest.raises(ParameterError, match="progress got 'yes'"):
+        simulate(lag_diagram(), (0, 2), progress="yes")
