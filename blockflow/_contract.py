@@ -9,6 +9,7 @@ would confuse every later comparison.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -18,7 +19,7 @@ from .block import Block
 from .errors import BlockEvaluationError, BlockflowError
 from .shapes import conform
 
-RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form")
+RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form")
 
 
 class BlockCheckError(BlockflowError, AssertionError):
@@ -418,14 +419,52 @@ class _Checker:
                     self.fail("linear_form", f"deriv() is {_fmt(dx)} but linear_form() gives {_fmt(want)}; "
                               "the matrices must be exactly those of deriv()")
 
+    # -- rule: scalar_form ----------------------------------------------------------
+    def scalar_form(self, pts, p) -> None:
+        """A block's optional ``scalar_form(p)`` expressions give the numbers of output and deriv."""
+        b = self.block
+        try:
+            form = b.scalar_form(p) if isinstance(b, Block) else None
+        except Exception as exc:
+            self.fail("scalar_form", f"scalar_form(p) raised {type(exc).__name__}: {exc}")
+        if form is None:
+            return
+        env = {"math": math, **{f"_{k}": v for k, v in form.names.items()}}
+
+        def value(exprs, what, t, x, u, width):
+            if len(exprs) != width:
+                self.fail("scalar_form", f"scalar_form(): {what} has {len(exprs)} expressions, expected {width}")
+            fields = {k: [repr(float(e)) for e in v] for k, v in u.items()}
+            fields.update({k: f"_{k}" for k in form.names}, x=[repr(float(e)) for e in x], t=repr(float(t)))
+            try:
+                return np.array([eval(e.format(**fields), env, {}) for e in exprs], dtype=float)  # noqa: S307
+            except Exception as exc:
+                self.fail("scalar_form", f"scalar_form(): {what} does not evaluate ({type(exc).__name__}: {exc}); "
+                          "fields are {u0[i]}, {x[i]}, {t} and the keys of names")
+
+        for t, x, u in pts:
+            if np.ndim(t):
+                continue
+            y = self.call("scalar_form", "output", t, x, self.u_read(u), p)
+            for o, port in b.outputs.items():
+                got = value(form.outputs.get(o, ()), f"output {o!r}", t, x, self.u_read(u), port.width)
+                if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.abs(y[o]).max())):
+                    self.fail("scalar_form", f"output {o!r} is {_fmt(y[o])} but scalar_form() gives {_fmt(got)}")
+            if b.n_states and form.derivs:
+                dx = self.call("scalar_form", "deriv", t, x, u, p)
+                got = value(form.derivs, "derivs", t, x, u, b.n_states)
+                if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx).max())):
+                    self.fail("scalar_form", f"deriv() is {_fmt(dx)} but scalar_form() gives {_fmt(got)}")
+
     def run(self, rules) -> None:
         before = {k: _snapshot(v) for k, v in vars(self.block).items()} if isinstance(self.block, Block) else {}
         self.declarations()
         pts, p = self.points(), self.params()
         steps = {"shapes": self.shapes, "depends_on": self.depends_on, "batch": self.batched,
-                 "purity": self.purity, "diffusion": self.diffusion, "linear_form": self.linear_form}
+                 "purity": self.purity, "diffusion": self.diffusion, "linear_form": self.linear_form,
+                 "scalar_form": self.scalar_form}
         # Purity first: an impure block would confuse every later comparison.
-        for rule in ("shapes", "purity", "depends_on", "batch", "diffusion", "linear_form"):
+        for rule in ("shapes", "purity", "depends_on", "batch", "diffusion", "linear_form", "scalar_form"):
             if rule == "shapes" or rule in rules:
                 steps[rule](pts, p)
         self.unchanged(before, "check_block's calls")

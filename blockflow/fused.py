@@ -99,12 +99,13 @@ class FusedPlan(EvaluationPlan):
                 calls.append((step, fills))
                 continue
             rows = np.arange(step.x.start, step.x.stop)
-            coo = sp.coo_matrix(np.asarray(form.A, dtype=float))
-            a_rows.append(rows[coo.row]), a_cols.append(step.x.start + coo.col), a_vals.append(coo.data)
+            a_mat = np.asarray(form.A, dtype=float)
+            r, c = np.nonzero(a_mat)
+            a_rows.append(rows[r]), a_cols.append(step.x.start + c), a_vals.append(a_mat[r, c])
             for port, mat in (form.B or {}).items():
-                coo = sp.coo_matrix(np.asarray(mat, dtype=float))
-                cols = np.arange(offsets[src[(path, port)]].start, offsets[src[(path, port)]].stop)
-                b_rows.append(rows[coo.row]), b_cols.append(cols[coo.col]), b_vals.append(coo.data)
+                b_mat = np.asarray(mat, dtype=float)
+                r, c = np.nonzero(b_mat)
+                b_rows.append(rows[r]), b_cols.append(offsets[src[(path, port)]].start + c), b_vals.append(b_mat[r, c])
             if form.x_const is not None:
                 x_const[step.x] = form.x_const
         self._A = _matrix(sp.coo_matrix((_cat(a_vals), (_cat(a_rows, int), _cat(a_cols, int))), shape=(n, n)))
@@ -126,48 +127,62 @@ class FusedPlan(EvaluationPlan):
         return (i, block, layout.blocks[path], {}, fills, stores)
 
     def _segment(self, members, leaves, forms, offsets, src, layout, total):
-        """Matrices of one segment, with its internal wires substituted away."""
+        """Matrices of one segment, with its internal wires substituted away.
+
+        Each output element is an expression: {state column: coefficient},
+        {buffer column: coefficient} and a constant. An input wired from
+        inside the segment is replaced by its source's expression.
+        """
         n = layout.n
-        expr: dict[str, tuple] = {}      # output port -> (Ex, Es, c) in terms of x and earlier signals
+        expr: dict[str, list] = {}        # output port -> one (xs, ss, c) per element
         rows = []
         for i in members:
             path, block = leaves[i]
             form = forms[i]
-            xs = layout.blocks[path]
+            start = layout.blocks[path].start
             for port, out in block.outputs.items():
-                w = out.width
-                c_mat = np.asarray(form.C.get(port, np.zeros((w, block.n_states))), dtype=float)
-                ex = sp.lil_matrix((w, n))
-                if block.n_states and c_mat.size:
-                    ex[:, xs.start:xs.stop] = c_mat
-                ex = sp.csr_matrix(ex)
-                es = sp.csr_matrix((w, total))
-                c = np.array((form.y0 or {}).get(port, np.zeros(w)), dtype=float).reshape(w)
+                c_mat = np.asarray(form.C.get(port, np.zeros((out.width, 0))), dtype=float)
+                y0 = np.asarray((form.y0 or {}).get(port, np.zeros(out.width)), dtype=float).reshape(-1)
+                elements = []
+                for r in range(out.width):
+                    xs = {start + j: v for j, v in enumerate(c_mat[r]) if v} if c_mat.size else {}
+                    elements.append([xs, {}, float(y0[r])])
                 for (o, k), d_mat in form.D.items():
                     if o != port:
                         continue
-                    d_mat = sp.csr_matrix(np.asarray(d_mat, dtype=float))
+                    d_mat = np.asarray(d_mat, dtype=float)
                     source = src[(path, k)]
-                    if source in expr:       # computed earlier in this segment: substitute
-                        sx, ss, sc = expr[source]
-                        ex, es, c = ex + d_mat @ sx, es + d_mat @ ss, c + d_mat @ sc
-                    else:
-                        sl = offsets[source]
-                        sel = sp.csr_matrix((np.ones(sl.stop - sl.start), (np.arange(sl.stop - sl.start),
-                                             np.arange(sl.start, sl.stop))), shape=(sl.stop - sl.start, total))
-                        es = es + d_mat @ sel
+                    inner = expr.get(source)
+                    for r, c in zip(*np.nonzero(d_mat), strict=True):
+                        weight = d_mat[r, c]
+                        target = elements[r]
+                        if inner is None:
+                            col = offsets[source].start + c
+                            target[1][col] = target[1].get(col, 0.0) + weight
+                        else:             # computed earlier in this segment: substitute
+                            sx, ss, sc = inner[c]
+                            for col, v in sx.items():
+                                target[0][col] = target[0].get(col, 0.0) + weight * v
+                            for col, v in ss.items():
+                                target[1][col] = target[1].get(col, 0.0) + weight * v
+                            target[2] += weight * sc
                 name = f"{path}.{port}"
-                expr[name] = (ex, es, c)
-                rows.append((name, offsets[name]))
-        order = np.concatenate([np.arange(sl.start, sl.stop) for _, sl in rows])
-        mx = _matrix(sp.vstack([expr[name][0] for name, _ in rows]))
-        ms_all = sp.vstack([expr[name][1] for name, _ in rows]).tocsr()
-        ms = _matrix(ms_all) if ms_all.nnz else None
-        c = np.concatenate([expr[name][2] for name, _ in rows])
+                expr[name] = elements
+                rows.extend(zip(range(offsets[name].start, offsets[name].stop), elements, strict=True))
+        order = np.array([row for row, _ in rows])
+
+        def assemble(which: int, width: int):
+            r = [k for k, (_, e) in enumerate(rows) for _ in e[which]]
+            c = [col for _, e in rows for col in e[which]]
+            v = [val for _, e in rows for val in e[which].values()]
+            m = sp.coo_matrix((v, (r, c)), shape=(len(rows), width))
+            return _matrix(m) if m.nnz else None
+
+        c = np.array([e[2] for _, e in rows])
         # Rows as a slice where they are contiguous, which is the usual case.
-        target = slice(order[0], order[-1] + 1) if np.array_equal(order, np.arange(order[0], order[-1] + 1)) else order
-        return (target, mx if np.any(mx if isinstance(mx, np.ndarray) else mx.data) else None, ms,
-                c if np.any(c) else None, [name for name, _ in rows])
+        contiguous = np.array_equal(order, np.arange(order[0], order[0] + order.size))
+        target = slice(order[0], order[0] + order.size) if contiguous else order
+        return (target, assemble(0, n), assemble(1, total), c if np.any(c) else None, [name for name in expr])
 
     # -- evaluation -------------------------------------------------------------
     def _buffer(self, t, x, params):

@@ -60,7 +60,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     method : str, optional
         ODE: a ``scipy.integrate.solve_ivp`` method, "RK45", "RK23", "DOP853",
         "LSODA", "BDF" or "Radau" (BDF and Radau get the Jacobian sparsity
-        the diagram's graph implies). SDE: "EM", "Milstein" or "SRA1" (see
+        the diagram's graph implies), or "dopri5" / "dop853", scipy's
+        compiled Dormand–Prince codes, which cost far less per step. SDE: "EM", "Milstein" or "SRA1" (see
         :mod:`blockflow.solvers.sde`). Default: "RK45" without noise;
         adaptive "SRA1" for additive noise; "Milstein" otherwise. An ODE
         method on a noisy diagram integrates its deterministic part.

@@ -137,6 +137,8 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       not written to (they are passed read-only once), nothing on the block
       changes;
     * ``diffusion``: noise declared additive does not depend on ``x`` or ``u``;
+    * ``scalar_form``: a block's optional ``scalar_form(p)`` expressions give
+      the numbers of ``output`` and ``deriv``;
     * ``linear_form``: a block's optional ``linear_form(p)`` matrices give
       exactly the numbers of ``output`` and ``deriv``.
 

@@ -466,3 +466,19 @@ def test_linear_form_wrong_shape_and_raising():
             raise KeyError("A")
 
     broken("linear_form", r"linear_form\(p\) raised KeyError", Raises())
+
+
+def test_scalar_form_that_disagrees_is_caught():
+    from blockflow import ScalarForm
+
+    class WrongScalar(Scale):
+        def scalar_form(self, p):
+            return ScalarForm(outputs={"y": [f"{float(p['k']) + 1.0!r} * {{u[0]}}"]})
+
+    class RightScalar(Scale):
+        def scalar_form(self, p):
+            return ScalarForm(outputs={"y": [f"{float(p['k'])!r} * {{u[0]}}"]})
+
+    check_block(RightScalar(2.0))
+    with pytest.raises(BlockCheckError, match="scalar_form.*output 'y'"):
+        check_block(WrongScalar(2.0))
