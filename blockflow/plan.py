@@ -113,58 +113,37 @@ class EvaluationPlan:
         Valid only for additive noise, whose ``g`` reads neither ``x`` nor
         ``u``: the blocks get the inputs of the last evaluation.
         """
-        batch = x.shape[1:]
-        g = np.empty((self.n_noise, *batch))
-        step = None
-        try:
-            for step in self.noise_steps:
-                d = step.block.diffusion(t, x[step.x], step.u, params[step.leaf])
-                if d.__class__ is not np.ndarray or d.shape != (step.m, *batch):
-                    d = conform(d, step.m, batch, f"block '{self.paths[step.leaf]}' diffusion")
-                g[step.noise] = d
-        except BlockflowError:
-            raise
-        except Exception as exc:
-            raise self._wrap(exc, step, "diffusion", t) from exc
-        return g
+        return self._call_steps(self.noise_steps, "diffusion", t, x, params, None)
 
     def _derivatives(self, t, x, params, sig) -> np.ndarray:
-        dx = np.empty(x.shape)
-        batch = x.shape[1:]
-        step = None
-        try:
-            for step in self.deriv_steps:
-                u = step.u
-                for name, src in step.fills:
-                    u[name] = sig[src]
-                d = step.block.deriv(t, x[step.x], u, params[step.leaf])
-                if d.__class__ is not np.ndarray or d.shape != (step.n, *batch):
-                    d = conform(d, step.n, batch, f"block '{self.paths[step.leaf]}' deriv")
-                dx[step.x] = d
-        except BlockflowError:
-            raise
-        except Exception as exc:
-            raise self._wrap(exc, step, "deriv", t) from exc
-        return dx
+        return self._call_steps(self.deriv_steps, "deriv", t, x, params, sig)
 
     def _diffusions(self, t, x, params, sig) -> np.ndarray:
+        return self._call_steps(self.noise_steps, "diffusion", t, x, params, sig)
+
+    def _call_steps(self, steps, stage: str, t, x, params, sig) -> np.ndarray:
+        """Call ``deriv`` or ``diffusion`` of each step into one array (inputs
+        refilled from ``sig`` unless it is None)."""
         batch = x.shape[1:]
-        g = np.empty((self.n_noise, *batch))
+        noise = stage == "diffusion"
+        out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
         step = None
         try:
-            for step in self.noise_steps:
+            for step in steps:
                 u = step.u
-                for name, src in step.fills:
-                    u[name] = sig[src]
-                d = step.block.diffusion(t, x[step.x], u, params[step.leaf])
-                if d.__class__ is not np.ndarray or d.shape != (step.m, *batch):
-                    d = conform(d, step.m, batch, f"block '{self.paths[step.leaf]}' diffusion")
-                g[step.noise] = d
+                if sig is not None:
+                    for name, src in step.fills:
+                        u[name] = sig[src]
+                d = getattr(step.block, stage)(t, x[step.x], u, params[step.leaf])
+                width = step.m if noise else step.n
+                if d.__class__ is not np.ndarray or d.shape != (width, *batch):
+                    d = conform(d, width, batch, f"block '{self.paths[step.leaf]}' {stage}")
+                out[step.noise if noise else step.x] = d
         except BlockflowError:
             raise
         except Exception as exc:
-            raise self._wrap(exc, step, "diffusion", t) from exc
-        return g
+            raise self._wrap(exc, step, stage, t) from exc
+        return out
 
     def _wrap(self, exc: Exception, step, stage: str, t) -> BlockEvaluationError:
         path = self.paths[step.leaf]

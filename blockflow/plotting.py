@@ -7,6 +7,30 @@ from collections.abc import Sequence
 from .errors import ParameterError
 
 
+def _prepare(result, names, ax, labels, what: str):
+    """Names as a list, the figure and axes to draw on, and one label per line."""
+    import matplotlib.pyplot as plt
+
+    names = [names] if isinstance(names, str) else list(names)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
+    else:
+        fig = ax.figure
+    auto = [label for name in names for label in result.labels_of(name)]
+    labels = auto if labels is None else list(labels)
+    if len(labels) != len(auto):
+        raise ParameterError(f"{what}: {len(labels)} labels given for {len(auto)} lines ({auto})")
+    return names, fig, ax, labels
+
+
+def _decorate(ax, names, title, ylabel) -> None:
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
+    ax.set_title(title if title is not None else ", ".join(names))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+
+
 def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | None = None,
                 labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
     """Plot signals (``"block.port"``) or states (``"adapter"``) of ``result`` against t.
@@ -31,17 +55,7 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
-
-    names = [names] if isinstance(names, str) else list(names)
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
-    else:
-        fig = ax.figure
-    auto = [label for name in names for label in result.labels_of(name)]
-    labels = auto if labels is None else list(labels)
-    if len(labels) != len(auto):
-        raise ParameterError(f"plot: {len(labels)} labels given for {len(auto)} lines ({auto})")
+    names, fig, ax, labels = _prepare(result, names, ax, labels, "plot")
     rows = [row for name in names for row in result.get(name)]
     t = result.t
     for row, label in zip(rows, labels, strict=True):
@@ -52,11 +66,7 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
             for line in lines[1:]:
                 line.set_color(lines[0].get_color())
             lines[0].set_label(f"{label} ({len(lines)} runs)")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
-    ax.set_title(title if title is not None else ", ".join(names))
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    _decorate(ax, names, title, ylabel)
     if result.status != "success":
         ax.axvline(result.t_stop, color="0.5", linestyle=":", linewidth=1)
         ax.annotate(result.status, (result.t_stop, 0.98), xycoords=("data", "axes fraction"),
@@ -75,26 +85,12 @@ def plot_band(result, names: str | Sequence[str], ax=None, *, k: float = 2.0, ti
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
-
-    names = [names] if isinstance(names, str) else list(names)
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
-    else:
-        fig = ax.figure
-    auto = [label for name in names for label in result.labels_of(name)]
-    labels = auto if labels is None else list(labels)
-    if len(labels) != len(auto):
-        raise ParameterError(f"plot_band: {len(labels)} labels given for {len(auto)} lines ({auto})")
+    names, fig, ax, labels = _prepare(result, names, ax, labels, "plot_band")
     means = [row for name in names for row in result.mean(name)]
     stds = [row for name in names for row in result.std(name)]
     for mean, std, label in zip(means, stds, labels, strict=True):
         (line,) = ax.plot(result.t, mean, label=f"{label} (mean of {result.n_paths})", **line_options)
         ax.fill_between(result.t, mean - k * std, mean + k * std, color=line.get_color(), alpha=0.25,
                         linewidth=0, label=f"{label} ± {k:g}σ")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
-    ax.set_title(title if title is not None else ", ".join(names))
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    _decorate(ax, names, title, ylabel)
     return fig
