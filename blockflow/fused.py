@@ -40,6 +40,7 @@ class FusedPlan(EvaluationPlan):
     def __init__(self, base: EvaluationPlan, leaves, wires, layout, signal_index, params) -> None:
         super().__init__(base.paths, base.output_steps, base.deriv_steps, base.n_signals, base.n_noise)
         forms = [block.linear_form(params[i]) for i, (_, block) in enumerate(leaves)]
+        self._params = params
         n = layout.n
         # Signal buffer: every output port's elements, in signal-index order.
         widths = {}
@@ -112,6 +113,8 @@ class FusedPlan(EvaluationPlan):
         self._B = _matrix(sp.coo_matrix((_cat(b_vals), (_cat(b_rows, int), _cat(b_cols, int))), shape=(n, total)))
         self._b = x_const if np.any(x_const) else None
         self._deriv_calls = tuple(calls)
+        # A diagram linear throughout is one affine map: dx = J x + k.
+        self.jacobian = self._collapse(n, total) if not calls else None
         self.noise_fills = {step.leaf: fills for step, fills in calls if step.m}
         for step in self.noise_steps:
             if step.leaf not in self.noise_fills:
@@ -119,6 +122,69 @@ class FusedPlan(EvaluationPlan):
                 self.noise_fills[step.leaf] = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
 
     # -- building -------------------------------------------------------------
+    def _collapse(self, n: int, total: int):
+        """Compose the segments when the only calls are sources (blocks whose
+        inputs, if any, come from other calls): then the buffer is
+        ``Sx x + Ss sig_calls + Sc`` and ``dx = J x + G sig_calls + k``.
+
+        Returns the constant Jacobian ``J`` (also handed to implicit solvers),
+        or None when some call reads a linear signal."""
+        call_rows: set[int] = set()
+        for kind, item in self.items:
+            if kind == "call":
+                _, _, _, _, fills, stores = item
+                if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in fills):
+                    return None
+                for _, sl, _ in stores:
+                    call_rows.update(range(sl.start, sl.stop))
+        sx = sp.csr_matrix((total, n))
+        cols = sorted(call_rows)
+        self._call_cols = np.array(cols, dtype=int)
+        ss = sp.csr_matrix((np.ones(len(cols)), (cols, cols)), shape=(total, total))
+        sc = np.zeros(total)
+        for kind, item in self.items:
+            if kind == "call":
+                continue
+            target, mx, ms, c, _names = item
+            rows = np.arange(total)[target]
+            new_x = sp.csr_matrix(mx) if mx is not None else sp.csr_matrix((rows.size, n))
+            new_s = sp.csr_matrix((rows.size, total))
+            new_c = np.zeros(rows.size) if c is None else np.asarray(c, dtype=float)
+            if ms is not None:
+                ms = sp.csr_matrix(ms)
+                new_x, new_s, new_c = new_x + ms @ sx, ms @ ss, new_c + ms @ sc
+            place = sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(total, rows.size))
+            sx, ss, sc = sx + place @ new_x, ss + place @ new_s, sc + place @ new_c
+        b = sp.csr_matrix(self._B)
+        jac = sp.csr_matrix(self._A) + b @ sx
+        g = b @ ss
+        const = b @ sc + (self._b if self._b is not None else 0.0)
+        self._J = _matrix(jac)
+        self._k = const if np.any(const) else None
+        self._calls = tuple(item for kind, item in self.items if kind == "call")
+        # Only the call outputs enter through G: keep its columns for them alone.
+        self._G = _matrix(g.tocsc()[:, cols]) if g.nnz else None
+        self._sources = self._source_function(cols)
+        return jac.tocsr()
+
+    def _source_function(self, cols):
+        """For sources that all give scalar forms: one function t -> their outputs
+        (in the order of ``cols``), for single-sample calls."""
+        if not cols:
+            return None
+        exprs, names = {}, {"math": __import__("math"), "_array": np.array}
+        for leaf, block, _, _, fills, stores in self._calls:
+            form = block.scalar_form(self._params[leaf]) if not fills else None
+            if form is None:
+                return None
+            local = {key: f"_f{leaf}_{key}" for key in form.names}
+            names.update({local[key]: obj for key, obj in form.names.items()})
+            for port, sl, _ in stores:
+                for row, expr in zip(range(sl.start, sl.stop), form.outputs[port], strict=True):
+                    exprs[row] = expr.format(t="t", **local)
+        body = ", ".join(exprs[c] for c in cols)
+        return eval(f"lambda t: _array(({body},))", names)   # noqa: S307 - built from the blocks' own forms
+
     def _call(self, i, leaves, offsets, src, layout):
         path, block = leaves[i]
         reads = set().union(*(o.depends_on for o in block.outputs.values()))
@@ -185,14 +251,14 @@ class FusedPlan(EvaluationPlan):
         return (target, assemble(0, n), assemble(1, total), c if np.any(c) else None, [name for name in expr])
 
     # -- evaluation -------------------------------------------------------------
-    def _buffer(self, t, x, params):
+    def _buffer(self, t, x, params, only=None):
         batch = x.shape[1:]
         # Zeros, not empty: a segment's product reads the whole buffer (with
         # zero weights for what is not computed yet, and 0 * garbage may be NaN).
         sig = np.zeros((self.n_buffer, *batch))
         kind = item = None
         try:
-            for kind, item in self.items:
+            for kind, item in (self.items if only is None else (("call", item) for item in only)):
                 if kind == "linear":
                     target, mx, ms, c, _ = item
                     value = 0.0
@@ -226,6 +292,17 @@ class FusedPlan(EvaluationPlan):
         return [sig[sl] for sl in self._slices]
 
     def rhs(self, t, x, params) -> np.ndarray:
+        if self.jacobian is not None:
+            dx = self._J @ x
+            if self._G is not None:
+                if self._sources is not None and x.ndim == 1:
+                    z = self._sources(t)
+                else:
+                    z = self._buffer(t, x, params, only=self._calls)[self._call_cols]
+                dx += self._G @ z
+            if self._k is not None:
+                dx += self._k.reshape(-1, *([1] * (x.ndim - 1)))
+            return dx
         return self._fused_derivatives(t, x, params, self._buffer(t, x, params))
 
     def diffusion(self, t, x, params) -> np.ndarray:

@@ -95,7 +95,9 @@ class System:
             fast = False
             plan = self._run
             small = self.n_states + sum(len(b.outputs) for _, b in self.leaves) <= CODEGEN_LIMIT
-            if self.fuse and plan is not self.plan and small and not self.param_batch:
+            # A linear diagram is one matrix product already: no code to generate.
+            collapsed = getattr(plan, "jacobian", None) is not None
+            if self.fuse and plan is not self.plan and small and not self.param_batch and not collapsed:
                 try:
                     fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
                 except (KeyError, IndexError, ValueError):
@@ -109,6 +111,11 @@ class System:
         from .codegen import generate
 
         return generate(self.leaves, self.wires, self.layout, self.plan, self._p)[0] if self._generated() else None
+
+    def linear_jacobian(self):
+        """The exact, constant Jacobian ``d(rhs)/dx`` (sparse) when every block
+        of the diagram is linear and time-invariant; else None."""
+        return getattr(self._run, "jacobian", None)
 
     def without_fusion(self) -> System:
         """The same system evaluated block by block (the reference for the fused plan)."""

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, LinearForm, TimeSignal
+from blockflow import Block, LinearForm, ScalarForm, TimeSignal
 
 from ._util import as_width, check_array, common_width, fmt, lift, unbatched
 
@@ -87,6 +87,12 @@ class Step(_TimeFunction):
         time, initial, final = self._lifted(t, p)
         return {"y": as_width(np.where(t >= time, final, initial), self._width, t)}
 
+    def scalar_form(self, p):
+        if self._width != 1 or not unbatched(self, p):
+            return None
+        time, initial, final = (float(np.reshape(p[k], -1)[0]) for k in ("time", "initial", "final"))
+        return ScalarForm(outputs={"y": [f"({final!r} if {{t}} >= {time!r} else {initial!r})"]})
+
     def describe(self) -> str:
         return f"{self._default('initial')} -> {self._default('final')} at t={self._default('time')}"
 
@@ -112,6 +118,12 @@ class Sine(_TimeFunction):
     def output(self, t, x, u, p):
         amplitude, omega, phase, bias = self._lifted(t, p)
         return {"y": as_width(bias + amplitude * np.sin(omega * t + phase), self._width, t)}
+
+    def scalar_form(self, p):
+        if self._width != 1 or not unbatched(self, p):
+            return None
+        a, w, ph, b = (float(np.reshape(p[k], -1)[0]) for k in ("amplitude", "omega", "phase", "bias"))
+        return ScalarForm(outputs={"y": [f"{b!r} + {a!r} * math.sin({w!r} * {{t}} + {ph!r})"]})
 
     def describe(self) -> str:
         d = self._default

@@ -137,8 +137,12 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         def rhs(t, y, _rhs=system.rhs):
             return _rhs(t, y.reshape(n, batch)).ravel()
     if method in _IMPLICIT:
-        pattern = system.jacobian_sparsity()
-        options["jac_sparsity"] = sp.kron(pattern, sp.identity(batch), format="csc") if batch else pattern
+        exact = system.linear_jacobian()
+        if exact is not None and not batch:
+            options["jac"] = exact           # a linear diagram: the exact, constant Jacobian
+        else:
+            pattern = system.jacobian_sparsity()
+            options["jac_sparsity"] = sp.kron(pattern, sp.identity(batch), format="csc") if batch else pattern
     if progress is not None:
         def rhs(t, y, _rhs=rhs):
             progress.update(t)

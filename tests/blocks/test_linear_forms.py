@@ -99,6 +99,8 @@ def test_batched_parameters_give_no_form():
 
 
 SCALAR = {
+    "Step": lambda: Step(time=1.5, initial=-1.0, final=2.0),
+    "Sine": lambda: Sine(amplitude=2.0, omega=3.0, phase=0.5, bias=1.0),
     "DotProduct": lambda: DotProduct(3),
     "GradientAdapter": lambda: GradientAdapter(2, 1.7),
     "Source": lambda: Source(lambda t: 0.5 * np.sin(16.1 * t)),

@@ -170,5 +170,10 @@ def test_large_diagrams_keep_the_sparse_plan():
         previous = f"lag{i}.y"
     system = compile(d)
     assert system._generated() is False and isinstance(system._run, FusedPlan)
+    # Linear throughout: one constant Jacobian, exact (x' = (u - x)/1 along the chain).
+    jac = system.linear_jacobian().toarray()
+    np.testing.assert_array_equal(np.diag(jac), -1.0)
+    np.testing.assert_array_equal(np.diag(jac, -1), 1.0)
+    assert np.count_nonzero(jac) == 300 + 299
     x = np.linspace(0, 1, 300)
     np.testing.assert_allclose(system.rhs(0.0, x), system.without_fusion().rhs(0.0, x), rtol=1e-14)
