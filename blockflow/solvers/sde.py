@@ -154,8 +154,16 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
             dw, i10 = np.tile(dw, (1, variants)), np.tile(i10, (1, variants))
         return dw, i10
 
+    # One path with additive noise: the drift through the single-sample rhs
+    # (generated code where there is some) and g without an evaluation pass.
+    single = batch == 1 and (system.is_additive or not use_noise)
+
     def evaluate(t, xs):
         counts["nfev"] += 1
+        if single:
+            f = system.rhs(t, xs[:, 0])[:, None]
+            g = system.additive_diffusion(t, xs) if use_noise else np.zeros((system.n_noise, 1))
+            return f, g
         f, g = system.drift_diffusion(t, xs)
         return f, (g if use_noise else np.zeros_like(g))
 
