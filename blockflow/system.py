@@ -77,13 +77,21 @@ class System:
             object.__setattr__(self, "_built", self._fused_plan() if self.fuse else self.plan)
         return self._built
 
+    def _staged(self) -> bool:
+        """True when some block is evaluated in stages (mixed feedthrough in a loop)."""
+        steps = self.plan.output_steps
+        return len({s.leaf for s in steps}) < len(steps) or any(s.missing for s in steps)
+
+    def _linear_throughout(self) -> bool:
+        """Every block linear, or a source without inputs or states: one matrix product serves."""
+        return all(b.linear_form(p) is not None or not (b.inputs or b.n_states)
+                   for (_, b), p in zip(self.leaves, self._p, strict=True))
+
     def _fused_plan(self) -> EvaluationPlan:
         """The plan with linear blocks folded into matrices, where that applies."""
         from .fused import FusedPlan
 
-        staged = len({s.leaf for s in self.plan.output_steps}) < len(self.plan.output_steps) or any(
-            s.missing for s in self.plan.output_steps)
-        if staged or not any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True)):
+        if self._staged() or not any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True)):
             return self.plan
         return FusedPlan(self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p)
 
@@ -93,11 +101,8 @@ class System:
 
         if self._fast is None:
             fast = False
-            plan = self._run
             small = self.n_states + sum(len(b.outputs) for _, b in self.leaves) <= CODEGEN_LIMIT
-            # A linear diagram is one matrix product already: no code to generate.
-            collapsed = getattr(plan, "jacobian", None) is not None
-            if self.fuse and plan is not self.plan and small and not self.param_batch and not collapsed:
+            if self.fuse and small and not self.param_batch and not self._staged() and not self._linear_throughout():
                 try:
                     fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
                 except (KeyError, IndexError, ValueError):

@@ -43,6 +43,22 @@ class ODESolution:
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 
 
+def _single_sample_rhs(system):
+    """The system's rhs for one sample: its generated code, called directly
+    (a failure is re-run through ``system.rhs``, which names the block)."""
+    fast = system._generated()
+    if not fast:
+        return system.rhs
+
+    def rhs(t, y):
+        try:
+            return fast(t, y)
+        except Exception:
+            return system.rhs(t, y)
+
+    return rhs
+
+
 def _magnitude(y: np.ndarray) -> float:
     """max |y|, NaN if any element is NaN."""
     return max(float(y.max()), -float(y.min())) if y.size else 0.0
@@ -129,7 +145,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
     if method in _FORTRAN:
         return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                               first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
-    rhs = system.rhs
+    rhs = _single_sample_rhs(system)
     y0 = np.asarray(x0, dtype=float)
     if batch:
         y0 = np.repeat(y0, batch)
@@ -180,9 +196,16 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     t0, t1 = tspan
     calls = [0]
 
-    def rhs(t, y, _rhs=system.rhs):
+    fast = system._generated()
+
+    def rhs(t, y):
         calls[0] += 1
-        return _rhs(t, y)
+        if fast:
+            try:
+                return fast(t, y)
+            except Exception:
+                pass            # re-run below: raises with the block named
+        return system.rhs(t, y)
 
     record = t_eval is None
     ts, ys, diverged = [], [], []
@@ -190,8 +213,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     def solout(t, y):
         if progress is not None:
             progress.update(t)
-        m = np.max(np.abs(y)) if y.size else 0.0
-        if not m < bound:          # also true for NaN
+        if not (y.max() < bound and -y.min() < bound):          # also true for NaN
             diverged.append((t, y.copy()))
             return -1
         if record:
