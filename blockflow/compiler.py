@@ -15,6 +15,7 @@ Steps, each done once:
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+import gc
 from dataclasses import dataclass
 from typing import Any
 
@@ -204,6 +205,18 @@ def compile(diagram: Diagram, inputs: Mapping[str, Block | Callable | Any] | Non
     DuplicateNameError
         Two blocks flatten to the same name.
     """
+    # Compiling makes many small objects that live on; the collector's full
+    # passes over them would make a large compile grow faster than N log N.
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _compile(diagram, inputs)
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _compile(diagram: Diagram, inputs):
     from .system import System
 
     if not isinstance(diagram, Diagram):

@@ -1,0 +1,171 @@
+"""The hand-written baselines and the scenarios every benchmark shares.
+
+The MRAC right-hand sides below are written from the equations (shared/MRAC.md),
+with plain numpy, not with blockflow: x = [xm, θr, θy, xs, xp...], r = 2,
+n = 0.5 sin(16.1 t), γ = 3.35, u = θr r + θy yp (yp = xp[0]), ŷ = xs + n,
+e = ŷ - xm. The truth plant 458/(s³ + 31 s² + 259 s + 229) is in observable
+canonical form (the realisation blockflow's TransferFunction documents).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+from timing import REPO, Outcome
+
+GAMMA = 3.35
+R = 2.0
+RTOL, ATOL = 1e-6, 1e-9
+
+
+@functools.cache
+def mrac_example():
+    """examples/mrac.py as a module (examples/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("mrac_example", REPO / "examples" / "mrac.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def rhs_nominal(t, x):
+    """S3: nominal plant 2/(s+1)."""
+    xm, th_r, th_y, xs, xp = x[0], x[1], x[2], x[3], x[4]
+    n = 0.5 * np.sin(16.1 * t)
+    u = th_r * R + th_y * xp
+    y_hat = xs + n
+    e = y_hat - xm
+    d = np.empty_like(x)
+    d[0] = -3.0 * xm + 3.0 * R
+    d[1] = -GAMMA * e * R
+    d[2] = -GAMMA * e * y_hat
+    d[3] = (xp - xs) / 0.005
+    d[4] = -xp + 2.0 * u
+    return d
+
+
+def rhs_truth(t, x):
+    """S4: truth plant 458/(s³ + 31 s² + 259 s + 229), observable canonical form."""
+    xm, th_r, th_y, xs, xp0, xp1, xp2 = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
+    n = 0.5 * np.sin(16.1 * t)
+    u = th_r * R + th_y * xp0
+    y_hat = xs + n
+    e = y_hat - xm
+    d = np.empty_like(x)
+    d[0] = -3.0 * xm + 3.0 * R
+    d[1] = -GAMMA * e * R
+    d[2] = -GAMMA * e * y_hat
+    d[3] = (xp0 - xs) / 0.005
+    d[4] = -31.0 * xp0 + xp1
+    d[5] = -259.0 * xp0 + xp2
+    d[6] = -229.0 * xp0 + 458.0 * u
+    return d
+
+
+#: blockflow's labels for the hand-written state order (to map states for the rhs check).
+HAND_LABELS = ["reference_model.x[0]", "feedback_loop.parameter_estimates.theta[0]",
+               "feedback_loop.parameter_estimates.theta[1]", "feedback_loop.sensor.x[0]",
+               "feedback_loop.plant_model.x[0]", "feedback_loop.plant_model.x[1]",
+               "feedback_loop.plant_model.x[2]"]
+THETA = "feedback_loop.parameter_estimates"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    truth: bool
+    t1: float
+
+    @property
+    def rhs(self):
+        return rhs_truth if self.truth else rhs_nominal
+
+    @property
+    def n_states(self) -> int:
+        return 7 if self.truth else 5
+
+    @property
+    def plant_tf(self) -> tuple[list[float], list[float]]:
+        """The plant's numerator and denominator, for the peers' transfer-function blocks."""
+        return ([458.0], [1.0, 31.0, 259.0, 229.0]) if self.truth else ([2.0], [1.0, 1.0])
+
+    @property
+    def plant(self):
+        m = mrac_example()
+        return m.TRUTH_PLANT if self.truth else m.NOMINAL_PLANT
+
+    def diagram(self):
+        return mrac_example().rohrs_diagram(self.plant)
+
+
+S3 = Scenario("S3", truth=False, t1=100.0)
+S4 = Scenario("S4", truth=True, t1=70.0)      # stop before the burst at ~73 s
+SCENARIOS = (S3, S4)
+
+
+def hand_run(sc: Scenario, method: str = "RK45", rtol: float = RTOL, atol: float = ATOL) -> Outcome:
+    """The baseline: the hand-written rhs under solve_ivp; value = θ(t1)."""
+    sol = solve_ivp(sc.rhs, (0.0, sc.t1), np.zeros(sc.n_states), method=method, rtol=rtol, atol=atol)
+    if sol.status != 0:
+        raise RuntimeError(f"hand-written {sc.name} failed: {sol.message}")
+    return Outcome(sol.nfev, sol.y[1:3, -1].copy())
+
+
+@functools.cache
+def tight_theta(sc: Scenario) -> np.ndarray:
+    """θ(t1) integrated far tighter (DOP853, rtol 1e-12): how exact each answer is."""
+    return hand_run(sc, "DOP853", rtol=1e-12, atol=1e-14).value
+
+
+def blockflow_theta(res) -> np.ndarray:
+    return np.asarray(res.state(THETA))[:, -1]
+
+
+def theta_check(value, baseline, exact) -> tuple[str, bool]:
+    """Notes on a contender's θ(t1): its difference to the baseline and its error
+    against the tight run.
+
+    Flagged when that error is more than 10x the baseline's own error (and
+    above 1e-4 |θ|): a different answer, or a looser integration. S4 at
+    t = 70 is close to the burst, so it amplifies local errors a lot: there
+    the hand-written RK45 itself is ~1e-2 off the tight run, and two correct
+    realisations of the same plant differ by about as much.
+    """
+    if value is None or baseline is None:
+        return "θ not checked", True
+    value, baseline, exact = (np.asarray(v, float) for v in (value, baseline, exact))
+    diff = float(np.max(np.abs(value - baseline)))
+    err = float(np.max(np.abs(value - exact)))
+    err_base = float(np.max(np.abs(baseline - exact)))
+    ok = bool(np.all(np.isfinite(value))) and err <= max(10 * err_base, 1e-4 * float(np.max(np.abs(exact))))
+    text = f"θ(T) = ({value[0]:.4f}, {value[1]:.4f}); |Δθ| vs hand {diff:.2g}, error vs tight {err:.2g}"
+    return (text if ok else f"⚠ **differs** (hand's error {err_base:.2g}): {text}"), ok
+
+
+# -- the chain of first-order lags ---------------------------------------------
+
+
+def chain_matrix(n: int, tau: float = 1.0):
+    """x' = A x + b for u = 1 -> 1/(tau s + 1) -> ... (n lags): dense for n <= 100, CSR above."""
+    main = np.full(n, -1.0 / tau)
+    sub = np.full(n - 1, 1.0 / tau)
+    if n <= 100:
+        a = np.diag(main) + np.diag(sub, -1)
+    else:
+        a = sp.diags([main, sub], [0, -1], format="csr")
+    b = np.zeros(n)
+    b[0] = 1.0 / tau
+    return a, b
+
+
+def chain_hand_run(a, b, t1: float = 10.0) -> Outcome:
+    """The chain's baseline, from a prebuilt ``chain_matrix``."""
+    def rhs(t, x):
+        return a @ x + b
+
+    sol = solve_ivp(rhs, (0.0, t1), np.zeros(b.size), method="RK45", rtol=RTOL, atol=ATOL)
+    return Outcome(sol.nfev, sol.y[:, -1].copy())
