@@ -14,8 +14,8 @@ Steps, each done once:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
 import gc
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
