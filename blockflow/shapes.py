@@ -4,13 +4,14 @@ Every signal, state slice and derivative is ``(width,)`` for one sample or
 ``(width, B)`` for a batch of ``B`` columns. Blocks may return anything that
 broadcasts to that shape (a scalar, a list, a ``(width,)`` array inside a batch
 run); :func:`conform` turns it into exactly that shape or says what is wrong.
+:func:`probe` finds the output width of a user function at construction.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .errors import BlockEvaluationError
+from .errors import BlockEvaluationError, ParameterError
 
 
 def conform(value, width: int, batch: tuple[int, ...], what: str) -> np.ndarray:
@@ -46,3 +47,46 @@ def batch_shape(x: np.ndarray, what: str = "x") -> tuple[int, ...]:
     if x.ndim == 2:
         return (x.shape[1],)
     raise BlockEvaluationError(f"{what}: has shape {x.shape}, expected (n,) or (n, B)")
+
+
+def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[int, bool]:
+    """Call ``func(*args)`` once at construction to find the output width.
+
+    Returns ``(width, scalar_valued)``, where ``scalar_valued`` says the
+    result has one element (so one value per batch column, shape ``(B,)``, is
+    how it vectorises over time or inputs); raises ParameterError if the call fails
+    or its result is not a scalar or 1-D numeric array (of ``width`` if given).
+    """
+    try:
+        with np.errstate(all="ignore"):
+            result = func(*args)
+    except Exception as exc:
+        raise ParameterError(
+            f"{owner} parameter 'func': calling {call} to check its output raised "
+            f"{type(exc).__name__}: {exc}; func must accept these arguments"
+        ) from exc
+    try:
+        arr = np.asarray(result, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.ndim > 1 or arr.size == 0:
+        got = repr(result) if arr is None else f"shape {arr.shape}"
+        raise ParameterError(
+            f"{owner} parameter 'func': {call} returned {got}, "
+            "expected a number or a non-empty 1-D numeric array"
+        )
+    single = arr.size == 1
+    if width is None:
+        return arr.size, single
+    width = _count(owner, width)
+    if not single and arr.shape[0] != width:
+        raise ParameterError(
+            f"{owner} parameter 'width': got {width}, but {call} returned {arr.shape[0]} values"
+        )
+    return width, single
+
+
+def _count(owner: str, width) -> int:
+    if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or width < 1:
+        raise ParameterError(f"{owner} parameter 'width': got {width!r}, expected an integer >= 1")
+    return int(width)

@@ -15,6 +15,7 @@ import numpy as np
 
 from .block import Block, ScalarForm
 from .errors import BlockEvaluationError, ParameterError
+from .shapes import probe
 
 
 def _as_columns(value, t, width: int, scalar_valued: bool = False) -> np.ndarray:
@@ -72,32 +73,9 @@ class TimeSignal(Block):
         owner = type(self).__name__
         if not callable(func):
             raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t")
-        try:
-            sample = func(0.0)
-        except Exception as exc:
-            raise ParameterError(
-                f"{owner} parameter 'func': calling func(0.0) to check its output raised "
-                f"{type(exc).__name__}: {exc}; expected a function of t returning numbers"
-            ) from exc
-        try:
-            arr = np.asarray(sample, dtype=float)
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or arr.ndim > 1 or arr.size == 0:
-            got = repr(sample) if arr is None else f"shape {arr.shape}"
-            raise ParameterError(
-                f"{owner} parameter 'func': func(0.0) returned {got}, expected a number or a 1-D array of numbers"
-            )
-        if width is None:
-            width = arr.size
-        elif isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
-            raise ParameterError(f"{owner} parameter 'width': got {width!r}, expected a positive integer")
-        elif arr.size not in (1, width):
-            raise ParameterError(
-                f"{owner} parameter 'width': got {width}, but func(0.0) returned {arr.size} values"
-            )
+        width, scalar_valued = probe(owner, func, (0.0,), width, "func(0.0)")
         self.func = func
-        self._scalar_valued = arr.size == 1
+        self._scalar_valued = scalar_valued
         self.add_output("y", int(width), depends_on=())
 
     def output(self, t, x, u, p):

@@ -166,38 +166,3 @@ def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, wha
         ) from None
 
 
-def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[int, bool]:
-    """Call ``func(*args)`` once at construction to find the output width.
-
-    Returns ``(width, scalar_valued)``, where ``scalar_valued`` says the
-    result has one element (so one value per batch column, shape ``(B,)``, is
-    how it vectorises over time or inputs); raises ParameterError if the call fails
-    or its result is not a scalar or 1-D numeric array (of ``width`` if given).
-    """
-    try:
-        with np.errstate(all="ignore"):
-            result = func(*args)
-    except Exception as exc:
-        raise ParameterError(
-            f"{owner} parameter 'func': calling {call} to check its output raised "
-            f"{type(exc).__name__}: {exc}; func must accept these arguments"
-        ) from exc
-    try:
-        arr = np.asarray(result, dtype=float)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.ndim > 1 or arr.size == 0:
-        got = repr(result) if arr is None else f"shape {arr.shape}"
-        raise ParameterError(
-            f"{owner} parameter 'func': {call} returned {got}, "
-            "expected a number or a non-empty 1-D numeric array"
-        )
-    single = arr.size == 1
-    if width is None:
-        return arr.size, single
-    width = check_count(owner, "width", width)
-    if not single and arr.shape[0] != width:
-        raise ParameterError(
-            f"{owner} parameter 'width': got {width}, but {call} returned {arr.shape[0]} values"
-        )
-    return width, single

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from blockflow import Block, LinearForm, ParameterError, ScalarForm
+from blockflow.shapes import probe
 
-from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, probe, unbatched
+from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, unbatched
 
 
 class Gain(Block):
