@@ -14,6 +14,8 @@ numbers equal the plain :class:`~blockflow.plan.EvaluationPlan`'s to rounding.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -97,7 +99,7 @@ class FusedPlan(EvaluationPlan):
             form = forms[step.leaf]
             if form is None or form.A is None:
                 fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
-                calls.append((step, fills))
+                calls.append(replace(step, fills=fills))   # the same step, fed from the buffer
                 continue
             rows = np.arange(step.x.start, step.x.stop)
             a_mat = np.asarray(form.A, dtype=float)
@@ -115,11 +117,11 @@ class FusedPlan(EvaluationPlan):
         self._deriv_calls = tuple(calls)
         # A diagram linear throughout is one affine map: dx = J x + k.
         self.jacobian = self._collapse(n, total) if not calls else None
-        self.noise_fills = {step.leaf: fills for step, fills in calls if step.m}
-        for step in self.noise_steps:
-            if step.leaf not in self.noise_fills:
-                path, block = leaves[step.leaf]
-                self.noise_fills[step.leaf] = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
+        buffer_fills = {step.leaf: step.fills for step in calls}
+        self._noise_calls = tuple(
+            replace(step, fills=buffer_fills.get(step.leaf) or tuple(
+                (p, offsets[src[(leaves[step.leaf][0], p)]]) for p in leaves[step.leaf][1].inputs))
+            for step in self.noise_steps)
 
     # -- building -------------------------------------------------------------
     def _collapse(self, n: int, total: int):
@@ -316,28 +318,10 @@ class FusedPlan(EvaluationPlan):
         dx = self._A @ x + self._B @ sig
         if self._b is not None:
             dx += self._b.reshape(-1, *([1] * (x.ndim - 1)))
-        batch = x.shape[1:]
-        step = None
-        try:
-            for step, fills in self._deriv_calls:
-                u = step.u
-                for name, sl in fills:
-                    u[name] = sig[sl]
-                d = step.block.deriv(t, x[step.x], u, params[step.leaf])
-                if d.__class__ is not np.ndarray or d.shape != (step.n, *batch):
-                    d = conform(d, step.n, batch, f"block '{self.paths[step.leaf]}' deriv")
-                dx[step.x] = d
-        except BlockflowError:
-            raise
-        except Exception as exc:
-            raise self._wrap(exc, step, "deriv", t) from exc
-        return dx
+        return self._call_steps(self._deriv_calls, "deriv", t, x, params, sig, out=dx)
 
     def _fused_diffusions(self, t, x, params, sig) -> np.ndarray:
-        for step in self.noise_steps:
-            for name, sl in self.noise_fills[step.leaf]:
-                step.u[name] = sig[sl]
-        return self.additive_diffusion(t, x, params)
+        return self._call_steps(self._noise_calls, "diffusion", t, x, params, sig)
 
 
 class _Step:

@@ -121,12 +121,13 @@ class EvaluationPlan:
     def _diffusions(self, t, x, params, sig) -> np.ndarray:
         return self._call_steps(self.noise_steps, "diffusion", t, x, params, sig)
 
-    def _call_steps(self, steps, stage: str, t, x, params, sig) -> np.ndarray:
-        """Call ``deriv`` or ``diffusion`` of each step into one array (inputs
-        refilled from ``sig`` unless it is None)."""
+    def _call_steps(self, steps, stage: str, t, x, params, sig, out=None) -> np.ndarray:
+        """Call ``deriv`` or ``diffusion`` of each step into one array (``out``,
+        or a new one); inputs are refilled from ``sig`` unless it is None."""
         batch = x.shape[1:]
         noise = stage == "diffusion"
-        out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
+        if out is None:
+            out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
         step = None
         try:
             for step in steps:
