@@ -56,6 +56,11 @@ def test_ou_mean_and_variance_match_analytic(method, dt):
     assert np.all(np.abs(m - mean) < 4 * np.sqrt(var / n))
     assert np.all(np.abs(v / var - 1) < 4 * np.sqrt(2 / (n - 1)))
     np.testing.assert_allclose(res.mean("s.y"), res.mean("s"))
+    # The median of a Gaussian is its mean; the 2.5-97.5 % band is about ±1.96 σ.
+    q = res.quantile("s", [0.025, 0.5, 0.975])[:, 0]
+    assert q.shape == (3, 4)
+    assert np.all(np.abs(q[1] - mean) < 5 * np.sqrt(var / n))
+    np.testing.assert_allclose((q[2] - q[0]) / (2 * 1.96 * np.sqrt(var)), 1.0, atol=0.1)
 
 
 def test_noise_block_has_its_stationary_statistics():
