@@ -4,10 +4,13 @@ Every signal, state slice and derivative is ``(width,)`` for one sample or
 ``(width, B)`` for a batch of ``B`` columns. Blocks may return anything that
 broadcasts to that shape (a scalar, a list, a ``(width,)`` array inside a batch
 run); :func:`conform` turns it into exactly that shape or says what is wrong.
-:func:`probe` finds the output width of a user function at construction.
+:func:`fit` does the same, more leniently, for what user functions return,
+and :func:`probe` finds the output width of a user function at construction.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +41,40 @@ def conform(value, width: int, batch: tuple[int, ...], what: str) -> np.ndarray:
     raise BlockEvaluationError(
         f"{what}: returned shape {arr.shape}, expected shape {shape} (width {width})"
     )
+
+
+def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str) -> np.ndarray:
+    """Shape what a user function returned into ``(width, *batch)``.
+
+    Accepted: that shape; a scalar; a ``(width,)`` or ``(width, 1)`` value
+    constant over the batch; a list whose elements broadcast together (such
+    as ``[np.sin(t), 1.0]``); and, for a function whose value is a scalar
+    (``scalar_valued``), one value per batch column, shape ``batch``. A
+    scalar value is broadcast to every element of the port.
+    """
+    shape = (width, *batch)
+    try:
+        if isinstance(value, (list, tuple)):
+            # [np.sin(t), 1.0]: elements of different shapes, stacked after broadcasting
+            arr = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
+        else:
+            arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise BlockEvaluationError(
+            f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
+        ) from None
+    if arr.shape == shape:
+        return arr
+    if scalar_valued and batch and arr.shape == batch:
+        arr = arr[np.newaxis]
+    elif batch and arr.ndim == 1:
+        arr = arr[:, np.newaxis]
+    try:
+        return np.broadcast_to(arr, shape)
+    except ValueError:
+        raise BlockEvaluationError(
+            f"{what}: returned shape {np.shape(value)}, expected shape {shape} (width {width})"
+        ) from None
 
 
 def batch_shape(x: np.ndarray, what: str = "x") -> tuple[int, ...]:

@@ -14,31 +14,8 @@ from typing import Any
 import numpy as np
 
 from .block import Block, ScalarForm
-from .errors import BlockEvaluationError, ParameterError
-from .shapes import probe
-
-
-def _as_columns(value, t, width: int, scalar_valued: bool = False) -> np.ndarray:
-    """``func(t)``'s result as ``(width,)`` for scalar t, ``(width, B)`` for t of shape (B,).
-
-    Accepted: a scalar (broadcast), ``width`` values, ``(width, B)``, a list
-    whose entries broadcast together (``[np.sin(t), 1.0]``) and, for a
-    function whose value is a scalar, one value per time, ``(B,)``.
-    """
-    if isinstance(value, (list, tuple)):
-        y = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
-    else:
-        y = np.asarray(value, dtype=float)
-    if np.ndim(t) == 0:
-        return np.broadcast_to(y, (width,)) if y.size == 1 else y.reshape(width)
-    n = np.shape(t)[0]
-    if y.size == 1:
-        return np.broadcast_to(y.reshape(1, 1), (width, n))
-    if y.shape == (n,) and (width == 1 or scalar_valued):
-        return np.broadcast_to(y[None, :], (width, n))
-    if y.shape == (width,):
-        return np.broadcast_to(y[:, None], (width, n))
-    return y.reshape(width, n)
+from .errors import ParameterError
+from .shapes import fit, probe
 
 
 def _scalar(value) -> float:
@@ -100,13 +77,7 @@ class TimeSignal(Block):
         return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
 
     def _shaped(self, value, t, width: int) -> np.ndarray:
-        try:
-            return _as_columns(value, t, width, self._scalar_valued)
-        except (TypeError, ValueError):
-            expected = (width, *np.shape(t))
-            raise BlockEvaluationError(
-                f"{type(self).__name__} output 'y': func returned shape {np.shape(value)}, expected shape {expected}"
-            ) from None
+        return fit(value, width, np.shape(t), self._scalar_valued, f"{type(self).__name__} output 'y'")
 
     def describe(self) -> str:
         return getattr(self.func, "__name__", "function of t")

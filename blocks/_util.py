@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import BlockEvaluationError, ParameterError
+from blockflow import ParameterError
 
 
 def fmt(value: Any) -> str:
@@ -130,39 +130,3 @@ def as_width(y: np.ndarray, width: int, t) -> np.ndarray:
     """Broadcast a lifted result ``(1 or w,)`` / ``(1 or w, 1 or B)`` to
     ``(w,)`` / ``(w, B)``, with ``B`` taken from the result or from ``t``."""
     return np.broadcast_to(y, (width, *np.broadcast_shapes(y.shape[1:], np.shape(t))))
-
-
-def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str) -> np.ndarray:
-    """Shape what a user function returned into ``(width, *batch)``.
-
-    Accepted: that shape; a scalar; a ``(width,)`` or ``(width, 1)`` value
-    constant over the batch; a list whose elements broadcast together (such
-    as ``[np.sin(t), 1.0]``); and, for a function whose value is a scalar
-    (``scalar_valued``), one value per batch column, shape ``batch``. A
-    scalar value is broadcast to every element of the port.
-    """
-    shape = (width, *batch)
-    try:
-        if isinstance(value, (list, tuple)):
-            # [np.sin(t), 1.0]: elements of different shapes, stacked after broadcasting
-            arr = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
-        else:
-            arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise BlockEvaluationError(
-            f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
-        ) from None
-    if arr.shape == shape:
-        return arr
-    if scalar_valued and batch and arr.shape == batch:
-        arr = arr[np.newaxis]
-    elif batch and arr.ndim == 1:
-        arr = arr[:, np.newaxis]
-    try:
-        return np.broadcast_to(arr, shape)
-    except ValueError:
-        raise BlockEvaluationError(
-            f"{what}: returned shape {np.shape(value)}, expected shape {shape} (width {width})"
-        ) from None
-
-

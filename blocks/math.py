@@ -8,9 +8,9 @@ from typing import Any
 import numpy as np
 
 from blockflow import Block, LinearForm, ParameterError, ScalarForm
-from blockflow.shapes import probe
+from blockflow.shapes import fit, probe
 
-from ._util import check_array, check_count, check_widths, fit, fmt, is_int, matvec, unbatched
+from ._util import check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
 
 
 class Gain(Block):

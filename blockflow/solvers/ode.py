@@ -37,7 +37,6 @@ class ODESolution:
     message: str
     nfev: int
     t_stop: float
-    x_stop: np.ndarray
 
 
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
@@ -176,7 +175,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         message = (f"diverged at t = {t_stop:.6g}: |{label(bad)}| reached "
                    f"{abs(y_stop[bad]):.3g}, past the divergence bound {bound:g} "
                    "(results are kept up to that time; divergence_bound= sets the bound)")
-    return ODESolution(t, x, status, message, nfev, t_stop, y_stop)
+    return ODESolution(t, x, status, message, nfev, t_stop)
 
 
 def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,
@@ -246,8 +245,8 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
         bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
         message = (f"diverged at t = {t_stop:.6g}: |{system.layout.labels[bad]}| reached {abs(y_stop[bad]):.3g}, "
                    f"past the divergence bound {bound:g} (results are kept up to that time)")
-        return ODESolution(t_out, y_out, "diverged", message, calls[0], float(t_stop), y_stop)
+        return ODESolution(t_out, y_out, "diverged", message, calls[0], float(t_stop))
     if not solver.successful():
         return ODESolution(t_out, y_out, "failed", f"solver failed: {method} returned code {solver.get_return_code()}",
-                           calls[0], float(solver.t), solver.y.copy())
-    return ODESolution(t_out, y_out, "success", "integration finished", calls[0], float(t1), solver.y.copy())
+                           calls[0], float(solver.t))
+    return ODESolution(t_out, y_out, "success", "integration finished", calls[0], float(t1))
