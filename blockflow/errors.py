@@ -2,22 +2,64 @@
 
 Every error blockflow raises on purpose is a :class:`BlockflowError`. The
 messages follow one template: what was done, where (block and port), what was
-given, what was expected, and how to fix it.
+given, what was expected, and how to fix it. What a message names is also an
+attribute (``err.block``, ``err.port``, ``err.chain``, ``err.name``, ...), so
+that tools and tests read it instead of parsing text; an attribute the raiser
+did not know is None.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 
 class BlockflowError(Exception):
     """Base class of every error raised by blockflow."""
 
 
+class BlockflowWarning(UserWarning):
+    """Base class of blockflow's warnings (e.g. a block that is evaluated one
+    sample at a time because its code does not broadcast over a batch)."""
+
+
 class WiringError(BlockflowError):
-    """A diagram is wired wrongly: unknown block or port, input wired twice."""
+    """A diagram is wired wrongly: unknown block or port, input wired twice.
+
+    Attributes
+    ----------
+    block : str or None
+        The block the error is about (hierarchical name where known).
+    port : str or None
+        The port of that block, if one is concerned.
+    """
+
+    def __init__(self, message: str = "", *, block: str | None = None, port: str | None = None) -> None:
+        super().__init__(message)
+        self.block = block
+        self.port = port
 
 
 class WidthMismatchError(WiringError):
-    """Two ports of different widths were connected."""
+    """Two ports of different widths were connected.
+
+    Attributes
+    ----------
+    source, destination : str or None
+        The two ports, ``"block.port"``.
+    source_width, destination_width : int or None
+        Their widths.
+    """
+
+    def __init__(self, message: str = "", *, source: str | None = None, destination: str | None = None,
+                 source_width: int | None = None, destination_width: int | None = None,
+                 block: str | None = None, port: str | None = None) -> None:
+        if block is None and destination is not None and "." in destination:
+            block, port = destination.rsplit(".", 1)
+        super().__init__(message, block=block, port=port)
+        self.source = source
+        self.destination = destination
+        self.source_width = source_width
+        self.destination_width = destination_width
 
 
 class DuplicateNameError(WiringError):
@@ -25,15 +67,57 @@ class DuplicateNameError(WiringError):
 
 
 class UnconnectedInputError(WiringError):
-    """An input port is not wired to anything when the diagram is compiled."""
+    """Input ports are not wired to anything when the diagram is compiled.
+
+    Attributes
+    ----------
+    inputs : list of str
+        Every unwired input, ``"block.port"`` (diagram inputs by their name).
+    block, port : str or None
+        The first of them.
+    """
+
+    def __init__(self, message: str = "", *, inputs: list[str] | None = None) -> None:
+        inputs = list(inputs or [])
+        block, port = (inputs[0].rsplit(".", 1) if inputs and "." in inputs[0] else (None, None))
+        super().__init__(message, block=block, port=port)
+        self.inputs = inputs
 
 
 class AlgebraicLoopError(BlockflowError):
-    """The diagram has a loop of direct-feedthrough ports."""
+    """The diagram has a loop of direct-feedthrough ports.
+
+    Attributes
+    ----------
+    chain : list of str
+        The ports of the loop in signal order, ``["sum.y", "gain.u", "gain.y",
+        "sum.u1"]`` (the loop closes back to the first).
+    """
+
+    def __init__(self, message: str = "", *, chain: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.chain = list(chain or [])
 
 
 class ParameterError(BlockflowError, ValueError):
-    """A block parameter (or a simulate option) has an invalid value."""
+    """A block parameter (or a simulate option) has an invalid value.
+
+    Attributes
+    ----------
+    name : str or None
+        The parameter or option (``"tau"``, ``"seed"``, ``"x0"``, ``"adapter.gamma"``).
+    value : object
+        The value that was given.
+    block : str or None
+        The block (or block class) whose parameter it is, if any.
+    """
+
+    def __init__(self, message: str = "", *, name: str | None = None, value: Any = None,
+                 block: str | None = None) -> None:
+        super().__init__(message)
+        self.name = name
+        self.value = value
+        self.block = block
 
 
 class BlockEvaluationError(BlockflowError):
@@ -47,13 +131,16 @@ class BlockEvaluationError(BlockflowError):
         The time at which it was evaluated.
     inputs : dict
         The block's inputs at that time, by port name.
+    stage : str or None
+        What was being evaluated: ``"output"``, ``"deriv"`` or ``"diffusion"``.
     """
 
-    def __init__(self, message: str, *, block: str = "", t=None, inputs=None):
+    def __init__(self, message: str, *, block: str = "", t=None, inputs=None, stage: str | None = None):
         super().__init__(message)
         self.block = block
         self.t = t
         self.inputs = dict(inputs or {})
+        self.stage = stage
 
 
 class DivergenceError(BlockflowError):
