@@ -21,7 +21,6 @@ import scipy.sparse as sp
 
 from .errors import BlockflowError
 from .plan import EvaluationPlan
-from .shapes import conform
 
 #: Matrices with more elements than this are kept sparse.
 DENSE_LIMIT = 4096
@@ -258,35 +257,27 @@ class FusedPlan(EvaluationPlan):
         # Zeros, not empty: a segment's product reads the whole buffer (with
         # zero weights for what is not computed yet, and 0 * garbage may be NaN).
         sig = np.zeros((self.n_buffer, *batch))
-        kind = item = None
-        try:
-            for kind, item in (self.items if only is None else (("call", item) for item in only)):
-                if kind == "linear":
-                    target, mx, ms, c, _ = item
-                    value = 0.0
-                    if mx is not None:
-                        value = mx @ x
-                    if ms is not None:
-                        value = value + ms @ sig
-                    if c is not None:
-                        value = value + (c.reshape(-1, *([1] * len(batch))) if batch else c)
-                    sig[target] = value
-                    continue
-                leaf, block, xs, u, fills, stores = item
-                for name, sl in fills:
-                    u[name] = sig[sl]
-                y = block.output(t, x[xs], u, params[leaf])
-                for name, sl, width in stores:
-                    value = y[name]
-                    if value.__class__ is not np.ndarray or value.shape != (width, *batch):
-                        value = conform(value, width, batch, f"block '{self.paths[leaf]}' output {name!r}")
-                    sig[sl] = value
-        except BlockflowError:
-            raise
-        except Exception as exc:
-            if kind == "call":
-                raise self._wrap(exc, _Step(item), "output", t) from exc
-            raise
+        for kind, item in (self.items if only is None else (("call", item) for item in only)):
+            if kind == "linear":
+                target, mx, ms, c, _ = item
+                value = 0.0
+                if mx is not None:
+                    value = mx @ x
+                if ms is not None:
+                    value = value + ms @ sig
+                if c is not None:
+                    value = value + (c.reshape(-1, *([1] * len(batch))) if batch else c)
+                sig[target] = value
+                continue
+            leaf, block, xs, u, fills, stores = item
+            for name, sl in fills:
+                u[name] = sig[sl]
+            y = self._evaluate(leaf, block, "output", t, x[xs], u, params[leaf], batch)
+            for name, sl, width in stores:
+                value = self._port(y, name, leaf, block, t, u)
+                if value.__class__ is not np.ndarray or value.shape != (width, *batch):
+                    value = self._conform(value, width, batch, leaf, f"output {name!r}", t, u)
+                sig[sl] = value
         return sig
 
     def outputs(self, t, x, params) -> list:
@@ -297,9 +288,13 @@ class FusedPlan(EvaluationPlan):
         if self.jacobian is not None:
             dx = self._J @ x
             if self._G is not None:
+                z = None
                 if self._sources is not None and x.ndim == 1:
-                    z = self._sources(t)
-                else:
+                    try:
+                        z = self._sources(t)
+                    except Exception:
+                        z = None     # evaluated block by block below, which names the block
+                if z is None:
                     z = self._buffer(t, x, params, only=self._calls)[self._call_cols]
                 dx += self._G @ z
             if self._k is not None:
@@ -322,10 +317,3 @@ class FusedPlan(EvaluationPlan):
 
     def _fused_diffusions(self, t, x, params, sig) -> np.ndarray:
         return self._call_steps(self._noise_calls, "diffusion", t, x, params, sig)
-
-
-class _Step:
-    """Adapts a fused call item to what ``EvaluationPlan._wrap`` reads."""
-
-    def __init__(self, item) -> None:
-        self.leaf, self.block, _, self.u, _, _ = item

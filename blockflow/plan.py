@@ -3,16 +3,17 @@
 Built once by the compiler, it evaluates every block's outputs in an order
 fixed at compile time and then every stateful block's derivative. Inputs are
 handed over through per-block dicts allocated once, signals live in one list
-indexed by integers, and nothing is looked up by string while it runs.
+indexed by integers.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import BlockEvaluationError, BlockflowError
+from .errors import BlockEvaluationError, BlockflowError, BlockflowWarning
 from .shapes import batch_shape, conform
 
 
@@ -60,6 +61,15 @@ class EvaluationPlan:
     output_steps, deriv_steps : sequences of OutputStep, DerivStep
     n_signals : int
         Number of output ports in the diagram.
+    n_noise : int
+        Number of noisy state elements.
+
+    Every block call goes through :meth:`_evaluate`: an exception inside block
+    code is re-raised as a :class:`BlockEvaluationError` naming the block,
+    ``t`` and the inputs; a value of the wrong shape is one too. A block
+    whose code does not broadcast over the batch axis (it raises on a
+    batch) is evaluated one column at a time instead, with one
+    :class:`~blockflow.errors.BlockflowWarning` naming it.
     """
 
     def __init__(self, paths, output_steps, deriv_steps, n_signals: int, n_noise: int = 0) -> None:
@@ -69,29 +79,25 @@ class EvaluationPlan:
         self.noise_steps = tuple(step for step in self.deriv_steps if step.m)
         self.n_signals = n_signals
         self.n_noise = n_noise
+        # Leaves found not to broadcast over a batch: evaluated column by column.
+        self.per_sample: set[int] = set()
 
     def outputs(self, t, x: np.ndarray, params) -> list:
         """Every output port's value, as a list indexed by signal number."""
         batch = batch_shape(x)
         sig = [None] * self.n_signals
-        step = None
-        try:
-            for step in self.output_steps:
-                u = step.u
-                for name, src in step.fills:
-                    u[name] = sig[src]
-                for name, width in step.missing:
-                    u[name] = np.full((width, *batch), np.nan)
-                y = step.block.output(t, x[step.x], u, params[step.leaf])
-                for name, idx, width in step.stores:
-                    value = y[name]
-                    if value.__class__ is not np.ndarray or value.shape != (width, *batch):
-                        value = conform(value, width, batch, f"block '{self.paths[step.leaf]}' output {name!r}")
-                    sig[idx] = value
-        except BlockflowError:
-            raise
-        except Exception as exc:
-            raise self._wrap(exc, step, "output", t) from exc
+        for step in self.output_steps:
+            u = step.u
+            for name, src in step.fills:
+                u[name] = sig[src]
+            for name, width in step.missing:
+                u[name] = np.full((width, *batch), np.nan)
+            y = self._evaluate(step.leaf, step.block, "output", t, x[step.x], u, params[step.leaf], batch)
+            for name, idx, width in step.stores:
+                value = self._port(y, name, step.leaf, step.block, t, u)
+                if value.__class__ is not np.ndarray or value.shape != (width, *batch):
+                    value = self._conform(value, width, batch, step.leaf, f"output {name!r}", t, u)
+                sig[idx] = value
         return sig
 
     def rhs(self, t, x: np.ndarray, params) -> np.ndarray:
@@ -128,42 +134,213 @@ class EvaluationPlan:
         noise = stage == "diffusion"
         if out is None:
             out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
-        step = None
+        for step in steps:
+            u = step.u
+            if sig is not None:
+                for name, src in step.fills:
+                    u[name] = sig[src]
+            d = self._evaluate(step.leaf, step.block, stage, t, x[step.x], u, params[step.leaf], batch)
+            width = step.m if noise else step.n
+            if d.__class__ is not np.ndarray or d.shape != (width, *batch):
+                d = self._conform(d, width, batch, step.leaf, stage, t, u)
+            out[step.noise if noise else step.x] = d
+        return out
+
+    # -- calling blocks -------------------------------------------------------------
+    def _evaluate(self, leaf: int, block, stage: str, t, x, u, p, batch):
+        """``block.<stage>(t, x, u, p)`` with errors named; see the class docstring."""
+        if leaf in self.per_sample and batch:
+            return self._sample_by_sample(leaf, block, stage, t, x, u, p, batch)
         try:
-            for step in steps:
-                u = step.u
-                if sig is not None:
-                    for name, src in step.fills:
-                        u[name] = sig[src]
-                d = getattr(step.block, stage)(t, x[step.x], u, params[step.leaf])
-                width = step.m if noise else step.n
-                if d.__class__ is not np.ndarray or d.shape != (width, *batch):
-                    d = conform(d, width, batch, f"block '{self.paths[step.leaf]}' {stage}")
-                out[step.noise if noise else step.x] = d
+            return getattr(block, stage)(t, x, u, p)
+        except BlockEvaluationError as exc:
+            raise self._named(exc, leaf, block, u, stage, t) from None
         except BlockflowError:
             raise
         except Exception as exc:
-            raise self._wrap(exc, step, stage, t) from exc
+            if not batch:
+                raise self._wrap(exc, leaf, block, u, stage, t) from exc
+        # The block raised on a batch: it may be code that handles one sample only.
+        result = self._sample_by_sample(leaf, block, stage, t, x, u, p, batch)
+        if leaf not in self.per_sample:
+            self.per_sample.add(leaf)
+            warnings.warn(
+                f"block '{self.paths[leaf]}' ({type(block).__name__}) raised when evaluated on a batch "
+                f"of {batch[0]} columns, so it is evaluated one sample at a time (slow): its code does not "
+                "broadcast over the trailing batch axis (float() casts, Python if on values, math.* on arrays); "
+                "blockflow.testing.check_block(block) shows where (rule 'batch')",
+                BlockflowWarning, stacklevel=2)
+        return result
+
+    def _sample_by_sample(self, leaf: int, block, stage: str, t, x, u, p, batch):
+        """Evaluate a block one batch column at a time and stack the columns."""
+        width = batch[0]
+        times = np.broadcast_to(np.asarray(t, dtype=float), (width,))
+        declared = block.params
+        columns = []
+        for b in range(width):
+            ub = {name: value[..., b] for name, value in u.items()}
+            pb = {name: (value[..., b] if np.ndim(value) > declared[name].default.ndim else value)
+                  for name, value in p.items()}
+            tb = float(times[b])
+            try:
+                columns.append(getattr(block, stage)(tb, x[:, b], ub, pb))
+            except BlockEvaluationError as exc:
+                raise self._named(exc, leaf, block, ub, stage, tb) from None
+            except BlockflowError:
+                raise
+            except Exception as exc:
+                raise self._wrap(exc, leaf, block, ub, stage, tb) from exc
+        if stage != "output":
+            n = x.shape[0] if stage == "deriv" else block.n_noise
+            return np.stack([self._conform(c, n, (), leaf, stage, float(times[b]), u)
+                             for b, c in enumerate(columns)], axis=-1)
+        out = {}
+        for name, port in block.outputs.items():
+            out[name] = np.stack([
+                self._conform(self._port(c, name, leaf, block, float(times[b]), u), port.width, (), leaf,
+                              f"output {name!r}", float(times[b]), u)
+                for b, c in enumerate(columns)], axis=-1)
         return out
 
-    def _wrap(self, exc: Exception, step, stage: str, t) -> BlockEvaluationError:
-        path = self.paths[step.leaf]
-        inputs = dict(step.u)
+    def _port(self, y, name: str, leaf: int, block, t, u):
+        """Output port ``name`` from what ``output()`` returned."""
+        try:
+            return y[name]
+        except (KeyError, TypeError, IndexError):
+            got = f"keys {list(y)}" if isinstance(y, dict) else f"a {type(y).__name__}"
+            raise BlockEvaluationError(
+                f"block '{self.paths[leaf]}' ({type(block).__name__}): output() returned {got}; it must "
+                f"return a dict with every declared output {list(block.outputs)}",
+                block=self.paths[leaf], t=t, inputs=u, stage="output") from None
+
+    def _conform(self, value, width: int, batch, leaf: int, what: str, t, u) -> np.ndarray:
+        try:
+            return conform(value, width, batch, f"block '{self.paths[leaf]}' {what}")
+        except BlockEvaluationError as exc:
+            raise BlockEvaluationError(f"{exc} at t={_short(t)}", block=self.paths[leaf], t=t, inputs=u,
+                                       stage=what.split()[0]) from None
+
+    def _named(self, exc: BlockEvaluationError, leaf: int, block, u, stage: str, t) -> BlockEvaluationError:
+        """A BlockEvaluationError raised by block code (a shape check inside a
+        library block, say), with the block's name and ``t`` added if missing."""
+        if exc.block:
+            return exc
+        path = self.paths[leaf]
+        return BlockEvaluationError(f"block '{path}' ({type(block).__name__}): {exc} at t={_short(t)}",
+                                    block=path, t=t, inputs=dict(u), stage=stage)
+
+    def _wrap(self, exc: Exception, leaf: int, block, u, stage: str, t) -> BlockEvaluationError:
+        path = self.paths[leaf]
+        inputs = dict(u)
         if isinstance(exc, KeyError) and stage == "output":
             key = exc.args[0] if exc.args else None
-            block = step.block
             if key in block.inputs:
                 return BlockEvaluationError(
                     f"block '{path}' ({type(block).__name__}): output() read input {key!r}, which no "
                     f"output lists in depends_on; add {key!r} to depends_on of the outputs that read it",
-                    block=path, t=t, inputs=inputs)
+                    block=path, t=t, inputs=inputs, stage=stage)
             if key in block.outputs:
                 return BlockEvaluationError(
                     f"block '{path}' ({type(block).__name__}): output() did not return port {key!r}; "
                     f"it must return every declared output {list(block.outputs)}",
-                    block=path, t=t, inputs=inputs)
-        shown = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4, threshold=8)}" for k, v in inputs.items())
+                    block=path, t=t, inputs=inputs, stage=stage)
+        shown = ", ".join(f"{k}={_short(v)}" for k, v in inputs.items())
         return BlockEvaluationError(
-            f"block '{path}' ({type(step.block).__name__}) raised {type(exc).__name__} in {stage}() "
-            f"at t={t!r} with inputs {{{shown}}}: {exc}",
-            block=path, t=t, inputs=inputs)
+            f"block '{path}' ({type(block).__name__}) raised {type(exc).__name__} in {stage}() "
+            f"at t={_short(t)} with inputs {{{shown}}}: {exc}",
+            block=path, t=t, inputs=inputs, stage=stage)
+
+    # -- diagnosis ------------------------------------------------------------------
+    def first_nonfinite(self, t, x: np.ndarray, params, column: int | None = None) -> NonFinite | None:
+        """Where the first non-finite value arises at ``(t, x)``: the state, or
+        the first block (in evaluation order) whose output, derivative or
+        diffusion is NaN or infinite; None when everything is finite.
+
+        ``column`` restricts the check to one batch column.
+        """
+        def bad(value) -> bool:
+            value = np.asarray(value)
+            if column is not None and value.ndim > 1:
+                value = value[..., column]
+            return not np.all(np.isfinite(value))
+
+        def pick(value):
+            value = np.asarray(value)
+            return value[..., column] if column is not None and value.ndim > 1 else value
+
+        def first_row(values, offset: int = 0) -> int:
+            values = np.asarray(values)
+            if column is not None and values.ndim > 1:
+                values = values[..., column]
+            rows = np.flatnonzero(~np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1))
+            return offset + int(rows[0])
+
+        with np.errstate(all="ignore"):
+            if bad(x):
+                return NonFinite(None, "state", None, None, {}, first_row(x))
+            sig = self.outputs(t, x, params)
+            for step in self.output_steps:
+                for name, idx, _ in step.stores:
+                    if bad(sig[idx]):
+                        inputs = {p: pick(sig[src]) for p, src in step.fills}
+                        return NonFinite(self.paths[step.leaf], "output", name, pick(sig[idx]), inputs,
+                                         self._reached_row(t, x, params, sig, bad, first_row))
+            row = self._reached_row(t, x, params, sig, bad, first_row)
+            if row is not None:
+                step = next(s for s in self.deriv_steps if s.x.start <= row < s.x.stop)
+                inputs = {p: pick(sig[src]) for p, src in step.fills}
+                return NonFinite(self.paths[step.leaf], "deriv", None, None, inputs, row)
+            if self.noise_steps and bad(self._diffusions(t, x, params, sig)):
+                g = self._diffusions(t, x, params, sig)
+                k = first_row(g)
+                step = next(s for s in self.noise_steps if s.noise.start <= k < s.noise.stop)
+                inputs = {p: pick(sig[src]) for p, src in step.fills}
+                return NonFinite(self.paths[step.leaf], "diffusion", None, None, inputs, None)
+        return None
+
+    def _reached_row(self, t, x, params, sig, bad, first_row):
+        """The first state whose derivative is not finite (None if all are)."""
+        d = self._derivatives(t, x, params, sig)
+        return first_row(d) if bad(d) else None
+
+
+@dataclass(frozen=True)
+class NonFinite:
+    """Where a non-finite value arose (see :meth:`EvaluationPlan.first_nonfinite`).
+
+    ``stage`` is ``"state"`` (the state itself), ``"output"`` (``port`` of
+    ``block``, from finite inputs), ``"deriv"`` or ``"diffusion"`` (of
+    ``block``, from finite inputs and state); ``row`` is the first state
+    element whose derivative (or value, for ``"state"``) is not finite.
+    """
+
+    block: str | None
+    stage: str
+    port: str | None
+    value: object
+    inputs: dict
+    row: int | None
+
+    def describe(self, labels) -> str:
+        """The finding in words; ``labels`` are the state labels."""
+        state = f"'{labels[self.row]}'" if self.row is not None else None
+        if self.stage == "state":
+            return f"state {state} is not finite"
+        shown = ", ".join(f"{k}={_short(v)}" for k, v in self.inputs.items())
+        given = f" for inputs {{{shown}}}" if shown else ""
+        if self.stage == "output":
+            text = f"block '{self.block}' output {self.port!r} is {_short(self.value)}{given}"
+        elif self.stage == "deriv":
+            text = f"block '{self.block}' deriv() is not finite{given}"
+        else:
+            text = f"block '{self.block}' diffusion() is not finite{given}"
+        if state is not None and self.stage != "deriv":
+            text += f"; it makes the derivative of {state} non-finite"
+        elif state is not None:
+            text += f" (the derivative of {state})"
+        return text
+
+
+def _short(value) -> str:
+    return np.array2string(np.asarray(value), precision=4, threshold=8)

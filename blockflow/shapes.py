@@ -17,12 +17,17 @@ import numpy as np
 from .errors import BlockEvaluationError, ParameterError
 
 
-def conform(value, width: int, batch: tuple[int, ...], what: str) -> np.ndarray:
-    """Return ``value`` as an array of shape ``(width, *batch)``.
+def conform(value, width: int, batch: tuple[int, ...], what: str, *, broadcast: bool = False) -> np.ndarray:
+    """Return ``value`` as an array of shape ``(width, *batch)``, or raise.
 
-    A scalar is broadcast, and so is a ``(width,)`` or ``(width, 1)`` array
-    inside a batch run (a value constant over the batch); anything else that
-    is not already of that shape raises a :class:`BlockEvaluationError` naming ``what``.
+    What a block returns must have exactly that shape: a scalar for a
+    two-element port, or a ``(width,)`` value inside a batch of ``B > 1``
+    columns, is a :class:`BlockEvaluationError` naming ``what`` (broadcasting
+    it would hide a block that computed one column, or forgot an element).
+    In a batch of one column, ``(width,)`` is taken as that column.
+    ``broadcast=True`` is the lenient rule for values a person types (test
+    inputs): a scalar, or a ``(width,)`` / ``(width, 1)`` value inside a
+    batch, is broadcast.
     """
     shape = (width, *batch)
     try:
@@ -33,14 +38,21 @@ def conform(value, width: int, batch: tuple[int, ...], what: str) -> np.ndarray:
         ) from None
     if arr.shape == shape:
         return arr
+    if batch == (1,) and arr.shape == (width,):
+        return arr.reshape(shape)     # one column: nothing is ambiguous
+    if broadcast:
+        if arr.ndim == 0:
+            return np.broadcast_to(arr, shape)
+        if batch and arr.shape in ((width,), (width, 1)):
+            return np.broadcast_to(arr.reshape(width, 1), shape)
     if arr.ndim == 0:
-        return np.broadcast_to(arr, shape)
-    if batch and arr.shape in ((width,), (width, 1)):
-        # Constant over the batch: the same value for every column.
-        return np.broadcast_to(arr.reshape(width, 1), shape)
-    raise BlockEvaluationError(
-        f"{what}: returned shape {arr.shape}, expected shape {shape} (width {width})"
-    )
+        hint = f"; a scalar is not broadcast: return {width} value{'s' if width > 1 else ''}, shape {shape}"
+    elif batch and arr.shape in ((width,), (width, 1)):
+        hint = (f"; inside a batch of {batch[0]} columns every value carries the batch axis "
+                f"(B = x.shape[-1]; a constant c becomes np.broadcast_to(c[:, None], {shape}))")
+    else:
+        hint = f" (width {width}" + (f", batch of {batch[0]} columns)" if batch else ")")
+    raise BlockEvaluationError(f"{what}: returned shape {arr.shape}, expected shape {shape}{hint}")
 
 
 def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str) -> np.ndarray:

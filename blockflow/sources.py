@@ -19,10 +19,14 @@ from .shapes import fit, probe
 
 
 def _scalar(value) -> float:
-    """A function's one-element result as a float (generated code)."""
+    """A function's one-element result as a float (generated code); anything
+    else raises, and the plain plan then names the block."""
     if isinstance(value, (float, int)):    # numpy's float64 is a float too
         return float(value)
-    return float(np.asarray(value, dtype=float).reshape(-1)[0])
+    arr = np.asarray(value, dtype=float)
+    if arr.size != 1:
+        raise ValueError(f"returned {arr.size} values, expected one")
+    return float(arr.reshape(-1)[0])
 
 
 class TimeSignal(Block):
@@ -30,8 +34,9 @@ class TimeSignal(Block):
 
     ``func`` is called with a float ``t`` during integration and, when signals
     are recomputed after a solve, with an array of times; a function that only
-    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) is then called once
-    per sample.
+    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) raises there, and
+    is then called once per sample (with a
+    :class:`~blockflow.errors.BlockflowWarning`).
 
     Ports
     -----
@@ -57,27 +62,25 @@ class TimeSignal(Block):
 
     def output(self, t, x, u, p):
         width = self._outputs["y"].width
+        value = self.func(t)
         if t.__class__ is float or np.ndim(t) == 0:
-            value = self.func(t)
-            if value.__class__ is float and width == 1:   # the common case, kept cheap
+            if value.__class__ is float and width == 1 and x.ndim == 1:   # the common case, kept cheap
                 return {"y": np.array((value,))}
-            return {"y": self._shaped(value, t, width)}
-        try:
-            value = self.func(t)
-        except (TypeError, ValueError):
-            # The function does not broadcast over t (Python if, math.sin, ...):
-            # evaluate it sample by sample instead.
-            columns = [self._shaped(self.func(float(ti)), 0.0, width) for ti in np.asarray(t)]
-            return {"y": np.stack(columns, axis=1)}
-        return {"y": self._shaped(value, t, width)}
+            y = self._shaped(value, (), width)
+            if x.ndim > 1:   # one time for a whole batch (a parameter batch, SDE paths)
+                y = np.broadcast_to(y[:, np.newaxis], (width, *x.shape[1:]))
+            return {"y": y}
+        # An array of times; a function that does not broadcast over it raises,
+        # and the engine then calls it once per time.
+        return {"y": self._shaped(value, np.shape(t), width)}
 
     def scalar_form(self, p):
         if self._outputs["y"].width != 1 or not self._scalar_valued:
             return None
         return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
 
-    def _shaped(self, value, t, width: int) -> np.ndarray:
-        return fit(value, width, np.shape(t), self._scalar_valued, f"{type(self).__name__} output 'y'")
+    def _shaped(self, value, batch: tuple[int, ...], width: int) -> np.ndarray:
+        return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 
     def describe(self) -> str:
         return getattr(self.func, "__name__", "function of t")
@@ -106,7 +109,10 @@ class ConstantSignal(Block):
         self.add_param("value", value)
 
     def output(self, t, x, u, p):
-        return {"y": p["value"]}
+        value = p["value"]
+        if x.ndim > value.ndim:   # a batch run with one value for all columns
+            value = np.broadcast_to(value[:, np.newaxis], (value.shape[0], *x.shape[1:]))
+        return {"y": value}
 
     def describe(self) -> str:
         return np.array2string(self._params["value"].default, precision=4)

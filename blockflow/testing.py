@@ -75,7 +75,8 @@ def _prepare(block: Block, t, x, params: Mapping[str, Any] | None, u: Mapping[st
     if batch and x.ndim == 1:
         x = np.broadcast_to(x[:, None], (x.shape[0], *batch))
     inputs = {
-        name: conform(arrays[name], port.width, batch, f"{type(block).__name__} input {name!r}")
+        name: conform(arrays[name], port.width, batch, f"{type(block).__name__} input {name!r}",
+                      broadcast=True)
         for name, port in block.inputs.items()
     }
     p = block.param_values()

@@ -12,6 +12,7 @@ everything computed up to that time with status ``"diverged"``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,8 @@ import scipy.sparse as sp
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import ParameterError
+from . import status as messages
+from .status import FORTRAN_CODES
 
 #: ``solve_ivp`` methods, and scipy's compiled Dormand–Prince codes (``scipy.integrate.ode``).
 ODE_METHODS = ("RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853")
@@ -79,7 +82,12 @@ def _crossing(sol, t_old: float, t_new: float, bound: float) -> float:
 
 
 def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
-    """Run a solve_ivp method step by step; return (t, y, status, message, nfev, t_stop, y_stop)."""
+    """Run a solve_ivp method step by step.
+
+    Returns ``(t, y, status, detail, nfev, t_stop, y_stop, t_good, y_good)``:
+    ``detail`` is scipy's message when the solver failed, and ``(t_good,
+    y_good)`` the last accepted finite point (where a diagnosis starts).
+    """
     solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
     ts, ys = ([t0], [y0.copy()]) if t_eval is None else ([], [])
     j = 0
@@ -88,15 +96,21 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
             ts.append(t_eval[j])
             ys.append(y0.copy())
             j += 1
-    status, message, t_stop, y_stop = "success", "integration finished", t1, None
+    status, detail, t_stop, y_stop = "success", "", t1, None
+    t_good, y_good = t0, y0.copy()
     while solver.status == "running":
-        t_old = solver.t
-        solver.step()
+        t_old, y_old = solver.t, solver.y.copy()
+        message = solver.step()
         if solver.status == "failed":
-            status, message = "failed", f"solver failed at t = {solver.t:.6g}: {solver.message}"
+            status, detail = "failed", str(message or "the solver failed")
             t_stop, y_stop = solver.t, solver.y
             break
         t_new, y_new = solver.t, solver.y
+        if not np.all(np.isfinite(y_new)):
+            # An accepted non-finite step (LSODA does that): keep what came before.
+            status, t_stop, y_stop, t_good, y_good = "nonfinite", t_old, y_old, t_old, y_old
+            break
+        t_good, y_good = t_new, y_new
         diverged = not _magnitude(y_new) < bound
         if diverged:
             sol = solver.dense_output()
@@ -122,7 +136,42 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
     y = np.array(ys).T if ys else np.zeros((y0.size, 0))
     if y_stop is None:
         y_stop = solver.y
-    return t, y, status, message, solver.nfev, float(t_stop), np.asarray(y_stop)
+    if status == "failed":
+        t_good, y_good = float(solver.t), np.array(solver.y)
+    return t, y, status, detail, solver.nfev, float(t_stop), np.asarray(y_stop), float(t_good), y_good
+
+
+def _label_of(system, batch: int):
+    def label(flat_index: int) -> str:
+        if not batch:
+            return system.layout.labels[flat_index]
+        return f"{system.layout.labels[flat_index // batch]} (variant {flat_index % batch})"
+    return label
+
+
+def _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, fun, to_x, t1, rtol, atol,
+            bound, label) -> tuple[str, str]:
+    """The final status and message of an ODE run (see :mod:`.status`)."""
+    if status == "success":
+        return "success", "integration finished"
+    if status == "diverged":
+        bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
+        return "diverged", messages.diverged(t_stop, label(bad), y_stop[bad], bound)
+    found = messages.find_nonfinite(system, fun, t_good, y_good, t1, to_x, rtol, atol)
+    if found is not None:
+        return "failed", messages.nonfinite(found[0], found[1])
+    if status == "nonfinite":
+        return "failed", messages.nonfinite(t_stop, None)
+    if "step size" in detail.lower():
+        return "failed", messages.collapsed(method, t_stop, detail.rstrip("."))
+    return "failed", messages.solver_failed(method, t_stop, detail)
+
+
+def _check_steps(first_step, max_step, span: float) -> None:
+    if first_step is not None and not (0 < first_step <= span):
+        raise ParameterError(
+            f"simulate: first_step got {first_step!r}, expected a step > 0 and at most the span {span:g}",
+            name="first_step", value=first_step)
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
@@ -130,27 +179,38 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
     """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
     A parameter batch of B variants is integrated as one ODE of ``n * B``
-    states (state-major: element ``i * B + b``), with shared steps.
+    states (state-major: element ``i * B + b``), with shared steps. ``x0``
+    is ``(n,)``, or ``(n, B)`` for one initial state per variant.
     """
     if method not in ODE_METHODS:
-        raise ParameterError(f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}")
+        raise ParameterError(f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}",
+                             name="method", value=method)
     t0, t1 = tspan
-    n, batch = system.n_states, system.param_batch
+    _check_steps(first_step, max_step, t1 - t0)
     options = {"rtol": rtol, "atol": atol, "max_step": max_step}
     if first_step is not None:
         options["first_step"] = first_step
     if np.max(np.abs(x0), initial=0.0) >= bound:
-        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}")
-    if method in _FORTRAN:
-        return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                              first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
+        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
+                             name="x0", value=x0)
+    with np.errstate(all="ignore"):
+        if method in _FORTRAN:
+            return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                                  first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
+        return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
+
+
+def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) -> ODESolution:
+    t0, t1 = tspan
+    n, batch = system.n_states, system.param_batch
     rhs = _single_sample_rhs(system)
     y0 = np.asarray(x0, dtype=float)
     if batch:
-        y0 = np.repeat(y0, batch)
+        y0 = (np.repeat(y0, batch) if y0.ndim == 1 else y0.reshape(n * batch)).copy()
 
         def rhs(t, y, _rhs=system.rhs):
             return _rhs(t, y.reshape(n, batch)).ravel()
+    plain = rhs
     if method in _IMPLICIT:
         exact = system.linear_jacobian()
         if exact is not None and not batch:
@@ -162,19 +222,15 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         def rhs(t, y, _rhs=rhs):
             progress.update(t)
             return _rhs(t, y)
-    t, y, status, message, nfev, t_stop, y_stop = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
+    t, y, status, detail, nfev, t_stop, y_stop, t_good, y_good = _step_through(
+        rhs, t0, t1, y0, method, t_eval, bound, options)
     x = y.reshape(n, batch, -1).transpose(0, 2, 1) if batch else y
 
-    def label(flat_index: int) -> str:
-        if not batch:
-            return system.layout.labels[flat_index]
-        return f"{system.layout.labels[flat_index // batch]} (variant {flat_index % batch})"
+    def to_x(flat):
+        return flat.reshape(n, batch) if batch else flat
 
-    if status == "diverged":
-        bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
-        message = (f"diverged at t = {t_stop:.6g}: |{label(bad)}| reached "
-                   f"{abs(y_stop[bad]):.3g}, past the divergence bound {bound:g} "
-                   "(results are kept up to that time; divergence_bound= sets the bound)")
+    status, message = _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, plain, to_x, t1,
+                              options["rtol"], options["atol"], bound, _label_of(system, batch))
     return ODESolution(t, x, status, message, nfev, t_stop)
 
 
@@ -186,12 +242,13 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     Without ``t_eval`` every accepted step is recorded through the codes'
     ``solout`` callback; with it, the code integrates to each requested time
     exactly (it lands its last step there). ``solout`` also stops the run at
-    the divergence bound.
+    the divergence bound. Their return codes are translated into words.
     """
     from scipy.integrate import ode
 
     if system.param_batch:
-        raise ParameterError(f"simulate: method {method!r} does not take parameter batches; use 'RK45'")
+        raise ParameterError(f"simulate: method {method!r} does not take parameter batches; use 'RK45'",
+                             name="method", value=method)
     t0, t1 = tspan
     calls = [0]
 
@@ -208,6 +265,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
 
     record = t_eval is None
     ts, ys, diverged = [], [], []
+    last_good = [t0, np.array(x0, dtype=float)]
 
     def solout(t, y):
         if progress is not None:
@@ -215,6 +273,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
         if not (y.max() < bound and -y.min() < bound):          # also true for NaN
             diverged.append((t, y.copy()))
             return -1
+        last_good[0], last_good[1] = t, y.copy()
         if record:
             ts.append(t)
             ys.append(y.copy())
@@ -228,25 +287,30 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     solver = ode(rhs).set_integrator(method, **options)
     solver.set_solout(solout)
     solver.set_initial_value(np.asarray(x0, dtype=float), t0)
-    if record:
-        solver.integrate(t1)
-    else:
-        for t in t_eval:
-            if t > solver.t:
-                solver.integrate(t)
-            if diverged or not solver.successful():
-                break
-            ts.append(t)
-            ys.append(solver.y.copy())
+    with warnings.catch_warnings():
+        # The codes warn on failure; the result's status and message say it instead.
+        warnings.simplefilter("ignore", UserWarning)
+        if record:
+            solver.integrate(t1)
+        else:
+            for t in t_eval:
+                if t > solver.t:
+                    solver.integrate(t)
+                if diverged or not solver.successful():
+                    break
+                ts.append(t)
+                ys.append(solver.y.copy())
     t_out = np.array(ts)
     y_out = np.array(ys).T if ys else np.zeros((np.size(x0), 0))
+    status, detail, t_stop, y_stop = "success", "", float(t1), None
     if diverged:
         t_stop, y_stop = diverged[0]
-        bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
-        message = (f"diverged at t = {t_stop:.6g}: |{system.layout.labels[bad]}| reached {abs(y_stop[bad]):.3g}, "
-                   f"past the divergence bound {bound:g} (results are kept up to that time)")
-        return ODESolution(t_out, y_out, "diverged", message, calls[0], float(t_stop))
-    if not solver.successful():
-        return ODESolution(t_out, y_out, "failed", f"solver failed: {method} returned code {solver.get_return_code()}",
-                           calls[0], float(solver.t))
-    return ODESolution(t_out, y_out, "success", "integration finished", calls[0], float(t1))
+        status = "diverged" if np.all(np.isfinite(y_stop)) else "nonfinite"
+        t_stop = float(t_stop if status == "diverged" else last_good[0])
+    elif not solver.successful():
+        code = solver.get_return_code()
+        status, detail, t_stop = "failed", FORTRAN_CODES.get(code, f"return code {code}"), float(last_good[0])
+        detail = f"{detail}, return code {code}"
+    status, message = _ending(system, status, detail, method, t_stop, y_stop, last_good[0], last_good[1], rhs,
+                              lambda y: y, t1, rtol, atol, bound, _label_of(system, 0))
+    return ODESolution(t_out, y_out, status, message, calls[0], float(t_stop))

@@ -34,9 +34,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ParameterError
+from . import status as messages
 from .brownian import GRID_LEVEL, BrownianTree
 
 SDE_METHODS = ("EM", "Milstein", "SRA1")
+
+#: The most fixed steps one SDE run may take (``(t1 - t0) / dt``, rounded up
+#: to a power of two): a dt far too small for its span is refused up front
+#: instead of running for days.
+MAX_FIXED_STEPS = 2**24
 
 
 @dataclass
@@ -78,26 +84,49 @@ class _Recorder:
 
 
 class _Divergence:
-    """Per-column bound checks: a column that leaves the bound is frozen."""
+    """Per-column checks: a column that leaves the bound, or whose state is no
+    longer finite, is frozen at its last value."""
 
     def __init__(self, bound: float, batch: int) -> None:
         self.bound = bound
         self.alive = np.ones(batch, dtype=bool)
         self.at = np.full(batch, np.nan)
-        self.worst: tuple[float, int, int] | None = None   # (t, state, column) of the first
+        self.nonfinite = np.zeros(batch, dtype=bool)
+        # The first column stopped: (t, state row, column, non-finite?, t_old, x_old).
+        self.worst: tuple | None = None
 
-    def check(self, t: float, x_old: np.ndarray, x_new: np.ndarray) -> None:
+    def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray) -> None:
         magnitude = np.abs(x_new)
         bad = self.alive & ~(np.all(magnitude < self.bound, axis=0))   # NaN fails the test too
         if np.any(bad):
             cols = np.flatnonzero(bad)
+            finite = np.all(np.isfinite(x_new[:, cols]), axis=0)
             self.at[cols] = t
             self.alive[cols] = False
+            self.nonfinite[cols] = ~finite
             if self.worst is None:
                 col = int(cols[0])
                 row = int(np.argmax(np.where(np.isfinite(x_new[:, col]), magnitude[:, col], np.inf)))
-                self.worst = (t, row, col)
+                self.worst = (t, row, col, not finite[0], t_old, x_old)
             x_new[:, cols] = x_old[:, cols]
+
+    def ending(self, system, batch: int) -> tuple[str, str]:
+        """Status and message from the first column that stopped."""
+        t_bad, row, col, nonfinite, t_old, x_old = self.worst
+        n_nonfinite = int(np.sum(self.nonfinite))
+        n_diverged = int(np.sum(~self.alive)) - n_nonfinite
+        which = f" (column {col} of {batch})" if batch > 1 else ""
+        parts = ([f"{n_diverged} of {batch} columns diverged"] if n_diverged else []) + (
+            [f"{n_nonfinite} of {batch} columns became non-finite"] if n_nonfinite else [])
+        also = f"; {' and '.join(parts)} and were stopped" if batch > 1 else ""
+        label = system.layout.labels[row]
+        if nonfinite:
+            finding = system.plan.first_nonfinite(t_old, x_old, system._p, column=col)
+            where = finding.describe(system.layout.labels) if finding is not None else (
+                f"the step from t = {t_old:.6g} made {label!r} non-finite")
+            return "failed", messages.nonfinite(t_bad, where + which) + also
+        return "diverged", (f"diverged at t = {t_bad:.6g}: |{label}|{which} reached the divergence bound "
+                            f"{self.bound:g}{also} (results are kept up to that time)")
 
 
 def _quantise(q: int) -> int:
@@ -132,6 +161,11 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError(f"simulate: dt got {dt!r}, expected a positive step")
         level = max(0, math.ceil(math.log2(span / dt) - 1e-9))
+        if 2**level > MAX_FIXED_STEPS:
+            raise ParameterError(
+                f"simulate: dt={dt:g} over a span of {span:g} would take {2**level:,} steps, above the limit "
+                f"blockflow.solvers.sde.MAX_FIXED_STEPS = {MAX_FIXED_STEPS:,}; use a larger dt (or the adaptive "
+                "SRA1, without dt, for additive noise)", name="dt", value=dt)
         if level > GRID_LEVEL:
             raise ParameterError(f"simulate: dt={dt:g} is below the finest Brownian grid step {span / 2**GRID_LEVEL:g}")
     if t_eval is None:
@@ -225,7 +259,7 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                     support[noise_rows] += g * root_h
                     _, g_support = evaluate(t, support)
                     x_new[noise_rows] += (g_support - g) * (dw * dw - h) / (2.0 * root_h)
-            guard.check(tb, x, x_new)
+            guard.check(t, tb, x, x_new)
             recorder.step(t, x, tb, x_new, guard.alive)
             counts["steps"] += 1
             k, t, x = b, tb, x_new
@@ -234,14 +268,8 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
             if k < tree.n_grid:
                 f, g = evaluate(t, x)
     if guard.worst is not None:
-        t_bad, row, col = guard.worst
-        n_bad = int(np.sum(~guard.alive))
-        which = f" (column {col} of {batch})" if batch > 1 else ""
-        status = "diverged"
-        message = (f"diverged at t = {t_bad:.6g}: |{system.layout.labels[row]}|{which} reached the divergence "
-                   f"bound {bound:g}" + (f"; {n_bad} of {batch} columns diverged and were stopped" if batch > 1 else "")
-                   + " (results are kept up to that time)")
-    t_stop = t if status != "diverged" or batch > 1 else float(guard.worst[0])
+        status, message = guard.ending(system, batch)
+    t_stop = t if guard.worst is None or batch > 1 else float(guard.worst[0])
     n_rec = recorder.j
     return SDESolution(recorder.t_eval[:n_rec], recorder.out[:, :n_rec], status, message, counts["nfev"], t_stop,
                        counts["steps"], counts["rejected"], None if adaptive else span / 2**level, guard.at)

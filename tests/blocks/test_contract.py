@@ -6,7 +6,7 @@ import pytest
 
 import blocks
 from blockflow import ConstantSignal, TimeSignal
-from blockflow.testing import check_block
+from blockflow.testing import BlockCheckError, check_block
 
 s = ct.tf("s")
 
@@ -28,8 +28,7 @@ CASES = {
                 (blocks.Product("/*"), {"u": {"u0": -4.0}})],
     "Sensor": [blocks.Sensor(0.005), blocks.Sensor(0.1, width=2), blocks.Sensor(0.01, noise=0.2)],
     "Sine": [blocks.Sine(), blocks.Sine(amplitude=[1.0, 2.0], omega=3.0, phase=0.5, bias=-1.0)],
-    "Source": [blocks.Source(np.cos), blocks.Source(lambda t: [np.sin(t), 1.0]),
-               blocks.Source(lambda t: 1.0 if t < 2 else 0.0)],
+    "Source": [blocks.Source(np.cos), blocks.Source(lambda t: [np.sin(t), 1.0])],
     "StateSpace": [blocks.StateSpace([[-1.0, 2.0], [0.0, -3.0]], [[1.0, 0.0], [2.0, 1.0]],
                                      [[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]]),
                    blocks.StateSpace([[0.0, 1.0], [-2.0, -3.0]], [0.0, 1.0], [1.0, 0.0], x0=[1.0, -1.0]),
@@ -62,3 +61,10 @@ def test_every_library_block_is_covered():
 @pytest.mark.parametrize(("block", "point"), list(_cases()))
 def test_check_block(block, point):
     check_block(block, **point)
+
+
+def test_a_source_with_scalar_only_code_breaks_the_batch_rule():
+    # The engine evaluates such a function once per sample (with a warning
+    # that points here); check_block says why.
+    with pytest.raises(BlockCheckError, match="rule 'batch' broken"):
+        check_block(blocks.Source(lambda t: 1.0 if t < 2 else 0.0))

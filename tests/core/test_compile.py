@@ -170,13 +170,38 @@ def test_batch_axis_through_the_plan():
     batched = s.rhs(tb, xb)
     for k in range(5):
         np.testing.assert_allclose(batched[:, k], s.rhs(tb[k], xb[:, k]), rtol=1e-15)
-    # A constant source inside a batched run is broadcast over the batch.
+    # A constant source inside a batched run gives one value per column.
     d = Diagram()
     d.add("c", Const([1.0, 2.0]))
     d.add("lag", Lag(width=2))
     d.connect("c.y", "lag.u")
     xb = rng.normal(size=(2, 3))
     np.testing.assert_allclose(compile(d).rhs(0.0, xb), np.array([[1.0], [2.0]]) - xb)
+
+
+class _Unbatched(Block):
+    """Returns its constant without the batch axis: ambiguous inside a batch."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_output("y", 2, depends_on=())
+
+    def output(self, t, x, u, p):
+        return {"y": np.array([1.0, 2.0])}
+
+
+def test_a_value_without_the_batch_axis_is_an_error_inside_a_batch():
+    d = Diagram()
+    d.add("c", _Unbatched())
+    d.add("lag", Lag(width=2))
+    d.connect("c.y", "lag.u")
+    s = compile(d)
+    np.testing.assert_allclose(s.rhs(0.0, np.zeros(2)), [1.0, 2.0])              # one sample: fine
+    np.testing.assert_allclose(s.rhs(0.0, np.zeros((2, 1))), [[1.0], [2.0]])     # one column: fine
+    with pytest.raises(BlockEvaluationError, match=r"block 'c' output 'y': returned shape \(2,\), expected "
+                       r"shape \(2, 3\); inside a batch of 3 columns") as err:
+        s.rhs(0.0, np.zeros((2, 3)))
+    assert err.value.block == "c" and err.value.stage == "output"
 
 
 def test_mixed_feedthrough_block_in_a_loop_is_staged():

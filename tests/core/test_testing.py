@@ -185,7 +185,9 @@ def test_batch_first_column_only():
             d = -x + u["w"]
             return d[:, 0] if d.ndim == 2 else d
 
-    broken("batch", r"deriv\(\) with B = 7 \(t a float\): column 1 is", FirstColumn())
+    # One column of a batch of 7: the shape check names it (the engine refuses it too).
+    broken("batch", r"deriv\(\) with batch \(7,\): returned shape \(2,\), expected shape \(2, 7\); "
+           r"inside a batch of 7 columns", FirstColumn())
 
 
 def test_batch_reduction_over_the_wrong_axis():
@@ -220,7 +222,8 @@ def test_check_batch_on_given_arrays():
         def output(self, t, x, u, p):
             return {"y": p["k"] * u["u"].mean(axis=-1, keepdims=True)}
 
-    with pytest.raises(BlockCheckError, match="column 0 is"):
+    with pytest.raises(BlockCheckError, match=r"output\(\) with batch \(4,\) port 'y': returned shape \(1, 1\), "
+                       r"expected shape \(1, 4\)"):
         check_batch(Mean(), 0.0, None, u=rng.normal(size=(1, 4)))
 
 

@@ -56,7 +56,10 @@ class Const(Block):
         self.add_param("value", value)
 
     def output(self, t, x, u, p):
-        return {"y": p["value"]}
+        value = p["value"]
+        if x.ndim > value.ndim:    # a batch: one value for every column
+            value = np.broadcast_to(value[:, None], (value.shape[0], *x.shape[1:]))
+        return {"y": value}
 
 
 class Wave(Block):
