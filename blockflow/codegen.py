@@ -14,14 +14,19 @@ floats, much as a person would by hand:
 Batched calls (ensembles, parameter batches, signals after a solve) use the
 fused plan instead. A failure inside the generated code is re-run through
 the plain plan, which raises the error with the block, ``t`` and inputs named.
+A form that does not fit its block is a :class:`~blockflow.forms.FormError`
+when the code is generated (at compile), never a silent change of path.
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import numpy as np
 
+from . import forms
+from .forms import FormError
 from .shapes import conform
 
 #: Diagrams with more state and signal elements than this keep the fused plan
@@ -49,39 +54,50 @@ def _sum(terms: list[str], constant: float = 0.0) -> str:
     return " + ".join(terms).replace("+ -", "- ") if terms else "0.0"
 
 
-def generate(leaves, wires, layout, plan, params):
-    """Source and namespace of ``rhs(t, x)`` for one sample, or None when a block
-    cannot take part (a staged schedule)."""
-    n = layout.n
-    xs = [f"x{i}" for i in range(n)]
-    sig: dict[str, list[str]] = {}           # "path.port" -> names of its elements
-    namespace = {"math": math, "_array": np.array, "_conform": conform, "_float": float}
-    lines = [f"    {', '.join(xs)}, = x.tolist()" if n else "    pass"]
-    counter = [0]
+def where(path: str, block) -> str:
+    """How messages name a block: ``block 'plant' (TransferFunction)``."""
+    return f"block '{path}' ({type(block).__name__})"
 
-    def fresh(prefix: str) -> str:
-        counter[0] += 1
-        return f"_{prefix}{counter[0]}"
 
-    def inputs_of(path, block):
+class _Writer:
+    """Writes the straight-line rhs, block by block (see :func:`generate`)."""
+
+    def __init__(self, leaves, wires, layout, params) -> None:
+        self.leaves, self.wires, self.layout, self.params = leaves, wires, layout, params
+        self.xs = [f"x{i}" for i in range(layout.n)]
+        self.sig: dict[str, list[str]] = {}           # "path.port" -> names of its elements
+        self.namespace = {"math": math, "_array": np.array, "_conform": conform, "_float": float}
+        self.lines = [f"    {', '.join(self.xs)}, = x.tolist()" if layout.n else "    pass"]
+        self.forms: dict[int, tuple] = {}
+        self.counter = 0
+
+    def fresh(self, prefix: str) -> str:
+        self.counter += 1
+        return f"_{prefix}{self.counter}"
+
+    def inputs_of(self, path, block) -> dict[str, list[str]]:
         # Only inputs computed by now: at an output step, those in depends_on.
-        sources = {port: ".".join(wires[(path, port)]) for port in block.inputs}
-        return {port: sig[src] for port, src in sources.items() if src in sig}
+        sources = {port: ".".join(self.wires[(path, port)]) for port in block.inputs}
+        return {port: self.sig[src] for port, src in sources.items() if src in self.sig}
 
-    forms = {}
-    for step in plan.output_steps:
-        path, block = leaves[step.leaf]
-        p = params[step.leaf]
-        sl = layout.blocks[path]
-        xb = xs[sl]
+    def scalar_values(self, path, block, form, u, xb) -> dict:
+        local = {key: self.fresh("n") for key in form.names}
+        self.namespace.update({local[key]: obj for key, obj in form.names.items()})
+        return forms.fields(where(path, block), block, form, u, xb, "t", local)
+
+    def outputs(self, step) -> None:
+        path, block = self.leaves[step.leaf]
+        p = self.params[step.leaf]
+        xb = self.xs[self.layout.blocks[path]]
         linear = block.linear_form(p)
         scalar = None if linear is not None else block.scalar_form(p)
-        forms[step.leaf] = (linear, scalar)
-        u = inputs_of(path, block) if linear is not None or scalar is not None else None
+        self.forms[step.leaf] = (linear, scalar)
+        u = self.inputs_of(path, block) if linear is not None or scalar is not None else None
+        values = self.scalar_values(path, block, scalar, u, xb) if scalar is not None else None
         for port, out in block.outputs.items():
-            names = [f"s{counter[0] + 1 + i}" for i in range(out.width)]
-            counter[0] += out.width
-            sig[f"{path}.{port}"] = names
+            names = [f"s{self.counter + 1 + i}" for i in range(out.width)]
+            self.counter += out.width
+            self.sig[f"{path}.{port}"] = names
             if linear is not None:
                 C = np.asarray(linear.C.get(port, np.zeros((out.width, block.n_states))), dtype=float)
                 y0 = np.asarray((linear.y0 or {}).get(port, np.zeros(out.width)), dtype=float).reshape(-1)
@@ -90,36 +106,36 @@ def generate(leaves, wires, layout, plan, params):
                     for (o, k), d in linear.D.items():
                         if o == port:
                             terms += _terms(np.asarray(d, dtype=float)[i], u[k])
-                    lines.append(f"    {name} = {_sum(terms, y0[i])}")
+                    self.lines.append(f"    {name} = {_sum(terms, y0[i])}")
             elif scalar is not None:
-                local = {key: fresh("n") for key in scalar.names}
-                namespace.update({local[key]: obj for key, obj in scalar.names.items()})
-                fields = {**u, "x": xb, "t": "t", **local}
-                for name, expr in zip(names, scalar.outputs[port], strict=True):
-                    lines.append(f"    {name} = {expr.format(**fields)}")
+                exprs = forms.render(where(path, block), scalar.outputs.get(port, ()), out.width, values,
+                                     f"output {port!r}")
+                self.lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
         if linear is None and scalar is None:
-            # A plain call: arrays in, floats out.
-            blk, prm = fresh("b"), fresh("p")
-            namespace[blk], namespace[prm] = block, p
-            reads = set().union(*(o.depends_on for o in block.outputs.values())) if block.outputs else set()
-            args = ", ".join(f"{port!r}: _array(({', '.join(sig['.'.join(wires[(path, port)])])},))"
-                             for port in block.inputs if port in reads)
-            state = f"x[{sl.start}:{sl.stop}]"
-            lines.append(f"    _y = {blk}.output(t, {state}, {{{args}}}, {prm})")
-            for port, out in block.outputs.items():
-                names = sig[f"{path}.{port}"]
-                lines.append(f"    {', '.join(names)}, = _conform(_y[{port!r}], {out.width}, (), '').tolist()")
+            self.plain_output(step.leaf, path, block, p)
 
-    ds = [f"d{i}" for i in range(n)]
-    for step in plan.deriv_steps:
-        path, block = leaves[step.leaf]
-        p = params[step.leaf]
-        sl = layout.blocks[path]
-        xb, db = xs[sl], ds[sl]
-        linear, scalar = forms.get(step.leaf) or (block.linear_form(p), None)
-        if linear is None and scalar is None and step.leaf not in forms:
+    def plain_output(self, leaf, path, block, p) -> None:
+        """A plain call: arrays in, floats out."""
+        blk, prm = self.fresh("b"), self.fresh("p")
+        self.namespace[blk], self.namespace[prm] = block, p
+        reads = set().union(*(o.depends_on for o in block.outputs.values())) if block.outputs else set()
+        args = ", ".join(f"{port!r}: _array(({', '.join(self.sig['.'.join(self.wires[(path, port)])])},))"
+                         for port in block.inputs if port in reads)
+        sl = self.layout.blocks[path]
+        self.lines.append(f"    _y = {blk}.output(t, x[{sl.start}:{sl.stop}], {{{args}}}, {prm})")
+        for port, out in block.outputs.items():
+            names = self.sig[f"{path}.{port}"]
+            self.lines.append(f"    {', '.join(names)}, = _conform(_y[{port!r}], {out.width}, (), '').tolist()")
+
+    def derivs(self, step, ds) -> None:
+        path, block = self.leaves[step.leaf]
+        p = self.params[step.leaf]
+        sl = self.layout.blocks[path]
+        xb, db = self.xs[sl], ds[sl]
+        linear, scalar = self.forms.get(step.leaf) or (block.linear_form(p), None)
+        if linear is None and scalar is None and step.leaf not in self.forms:
             scalar = block.scalar_form(p)
-        u = inputs_of(path, block)
+        u = self.inputs_of(path, block)
         if linear is not None and linear.A is not None:
             A = np.asarray(linear.A, dtype=float)
             b = np.zeros(block.n_states) if linear.x_const is None else np.asarray(linear.x_const, dtype=float)
@@ -127,22 +143,49 @@ def generate(leaves, wires, layout, plan, params):
                 terms = _terms(A[i], xb)
                 for k, B in (linear.B or {}).items():
                     terms += _terms(np.asarray(B, dtype=float)[i], u[k])
-                lines.append(f"    {name} = {_sum(terms, b[i])}")
+                self.lines.append(f"    {name} = {_sum(terms, b[i])}")
         elif scalar is not None and scalar.derivs:
-            local = {key: fresh("n") for key in scalar.names}
-            namespace.update({local[key]: obj for key, obj in scalar.names.items()})
-            fields = {**u, "x": xb, "t": "t", **local}
-            for name, expr in zip(db, scalar.derivs, strict=True):
-                lines.append(f"    {name} = {expr.format(**fields)}")
+            values = self.scalar_values(path, block, scalar, u, xb)
+            exprs = forms.render(where(path, block), scalar.derivs, block.n_states, values, "derivs")
+            self.lines.extend(f"    {name} = {expr}" for name, expr in zip(db, exprs, strict=True))
         else:
-            blk, prm = fresh("b"), fresh("p")
-            namespace[blk], namespace[prm] = block, p
+            blk, prm = self.fresh("b"), self.fresh("p")
+            self.namespace[blk], self.namespace[prm] = block, p
             args = ", ".join(f"{port!r}: _array(({', '.join(names)},))" for port, names in u.items())
-            lines.append(f"    _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, {prm})")
-            lines.append(f"    {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
-    lines.append(f"    return _array(({', '.join(ds)}{',' if n else ''}))")
-    source = "def rhs(t, x):\n" + "\n".join(lines) + "\n"
-    return source, namespace
+            self.lines.append(f"    _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, {prm})")
+            self.lines.append(f"    {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
+
+
+@contextmanager
+def _form_of(path: str, block):
+    """Name the block when its linear or scalar form does not fit its ports."""
+    try:
+        yield
+    except FormError:
+        raise
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise FormError(f"{where(path, block)}: its linear_form or scalar_form does not fit its ports "
+                        f"({type(exc).__name__}: {exc}); blockflow.testing.check_block(block) checks forms",
+                        block=path) from None
+
+
+def generate(leaves, wires, layout, plan, params):
+    """Source and namespace of ``rhs(t, x)`` for one sample.
+
+    A block whose linear or scalar form does not fit its ports raises a
+    :class:`~blockflow.forms.FormError` naming it.
+    """
+    writer = _Writer(leaves, wires, layout, params)
+    for step in plan.output_steps:
+        with _form_of(*leaves[step.leaf]):
+            writer.outputs(step)
+    ds = [f"d{i}" for i in range(layout.n)]
+    for step in plan.deriv_steps:
+        with _form_of(*leaves[step.leaf]):
+            writer.derivs(step, ds)
+    writer.lines.append(f"    return _array(({', '.join(ds)}{',' if layout.n else ''}))")
+    source = "def rhs(t, x):\n" + "\n".join(writer.lines) + "\n"
+    return source, writer.namespace
 
 
 def compile_rhs(leaves, wires, layout, plan, params):

@@ -25,6 +25,7 @@ import numpy as np
 from .block import Block
 from .diagram import Diagram
 from .errors import AlgebraicLoopError, BlockflowError, DuplicateNameError, UnconnectedInputError
+from .forms import check as check_forms
 from .layout import StateLayout
 from .plan import DerivStep, EvaluationPlan, OutputStep
 
@@ -267,6 +268,8 @@ def _compile(diagram: Diagram, inputs):
             signal_index[f"{path}.{port}"] = len(signal_index)
     for name, (b, p) in exposed_out.items():
         flat.aliases.setdefault(name, f"{b}.{p}")
+    for path, block in flat.leaves:
+        check_forms(path, block, block.param_values())
     plan = build_plan(flat.leaves, flat.wires, g, signal_index)
     layout = StateLayout.build(flat.leaves)
     x0 = np.concatenate([b.x0 for _, b in flat.leaves]) if layout.n else np.zeros(0)

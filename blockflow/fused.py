@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
+from . import forms
 from .errors import BlockflowError
 from .plan import EvaluationPlan
 
@@ -180,9 +181,11 @@ class FusedPlan(EvaluationPlan):
                 return None
             local = {key: f"_f{leaf}_{key}" for key in form.names}
             names.update({local[key]: obj for key, obj in form.names.items()})
-            for port, sl, _ in stores:
-                for row, expr in zip(range(sl.start, sl.stop), form.outputs[port], strict=True):
-                    exprs[row] = expr.format(t="t", **local)
+            where = f"block '{self.paths[leaf]}' ({type(block).__name__})"
+            values = forms.fields(where, block, form, {}, [], "t", local)
+            for port, sl, width in stores:
+                rendered = forms.render(where, form.outputs.get(port, ()), width, values, f"output {port!r}")
+                exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
         body = ", ".join(exprs[c] for c in cols)
         return eval(f"lambda t: _array(({body},))", names)   # noqa: S307 - built from the blocks' own forms
 

@@ -103,10 +103,8 @@ class System:
             fast = False
             small = self.n_states + sum(len(b.outputs) for _, b in self.leaves) <= CODEGEN_LIMIT
             if self.fuse and small and not self.param_batch and not self._staged() and not self._linear_throughout():
-                try:
-                    fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
-                except (KeyError, IndexError, ValueError):
-                    fast = False   # a block's scalar form does not fit: the fused plan serves
+                # A form that does not fit its block raises FormError naming it.
+                fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
             object.__setattr__(self, "_fast", fast)
         return self._fast
 
