@@ -25,6 +25,14 @@ def _kind(node: Node) -> str:
     return "Diagram" if isinstance(node, Diagram) else type(node).__name__
 
 
+def _check_block_name(where: str, name) -> str:
+    """A block or port name: an identifier (check_name's rule), as a WiringError."""
+    try:
+        return check_name("block" if where in ("add",) else "port", name)
+    except BlockflowError as exc:
+        raise WiringError(f"{where}: {exc}") from None
+
+
 def input_widths(node: Node) -> dict[str, int]:
     """Input port widths of a block or (exposed inputs of) a diagram."""
     if isinstance(node, Diagram):
@@ -61,16 +69,65 @@ class Diagram:
 
     # -- building ---------------------------------------------------------
     def add(self, name: str, block: Node) -> Node:
-        """Add ``block`` (a :class:`Block` or a :class:`Diagram`) under ``name``; returns it."""
-        check_name("block", name)
+        """Add ``block`` (a :class:`Block` or a :class:`Diagram`) under ``name``.
+
+        A diagram is added as an independent copy (see :meth:`copy`), so the
+        same subsystem can be added twice and later changes to either
+        (``replace("p1.plant", ...)``) or to the original touch nothing else.
+        Blocks are descriptions that nothing changes, and are shared.
+        Returns what was added (the copy, for a diagram).
+        """
+        _check_block_name("add", name)
         if name in self._nodes:
             raise DuplicateNameError(
                 f"add: a block named {name!r} already exists ({_kind(self._nodes[name])}); "
-                "choose another name, or use replace() to swap it"
+                "choose another name, or use replace() to swap it", block=name
             )
         self._check_node(name, block)
+        if isinstance(block, Diagram):
+            block = block.copy()
         self._nodes[name] = block
         return block
+
+    def copy(self) -> Diagram:
+        """An independent copy: the same blocks, wiring and exposed ports, with
+        every subsystem copied too, so that changing one never changes the other."""
+        other = Diagram()
+        other._nodes = {name: (node.copy() if isinstance(node, Diagram) else node)
+                        for name, node in self._nodes.items()}
+        other._wires = dict(self._wires)
+        other._exposed_inputs = {name: list(targets) for name, targets in self._exposed_inputs.items()}
+        other._exposed_outputs = dict(self._exposed_outputs)
+        return other
+
+    def remove(self, name: str) -> Node:
+        """Remove block ``name`` (dotted for a block inside a subsystem) with every
+        wire to or from it; returns the removed block.
+
+        A block that carries an exposed port of this diagram cannot be
+        removed (the port would dangle): :meth:`replace` it instead.
+        """
+        head, rest = self._dotted("remove", name)
+        if rest:
+            return self._subsystem("remove", head, name).remove(rest)
+        exposed = [n for n, targets in self._exposed_inputs.items() if any(b == head for b, _ in targets)]
+        exposed += [n for n, (b, _) in self._exposed_outputs.items() if b == head]
+        if exposed:
+            raise WiringError(
+                f"remove: block {head!r} carries the exposed port(s) {exposed} of this diagram; "
+                "replace() it with a block that has the same ports instead", block=head)
+        self._wires = {dst: src for dst, src in self._wires.items() if dst[0] != head and src[0] != head}
+        return self._nodes.pop(head)
+
+    def disconnect(self, dst: str) -> str:
+        """Remove the wire into input ``dst`` (``"block.port"``); returns its source."""
+        block, port = self._split("disconnect", dst)
+        self._port_width("disconnect", block, port, "input")
+        if (block, port) not in self._wires:
+            raise WiringError(f"disconnect: input '{dst}' is not wired; wired inputs of {block!r} are "
+                              f"{sorted(p for b, p in self._wires if b == block)}", block=block, port=port)
+        src = self._wires.pop((block, port))
+        return f"{src[0]}.{src[1]}"
 
     def connect(self, src: str, dst: str) -> None:
         """Wire output ``src`` (``"block.port"``) to input ``dst``."""
@@ -80,7 +137,8 @@ class Diagram:
         dwidth = self._port_width("connect", dblock, dport, "input")
         if swidth != dwidth:
             raise WidthMismatchError(
-                f"connect: width mismatch: '{src}' (width {swidth}) -> '{dst}' (width {dwidth})"
+                f"connect: width mismatch: '{src}' (width {swidth}) -> '{dst}' (width {dwidth})",
+                source=src, destination=dst, source_width=swidth, destination_width=dwidth,
             )
         self._check_free_input("connect", (dblock, dport))
         self._wires[(dblock, dport)] = (sblock, sport)
@@ -90,15 +148,12 @@ class Diagram:
         ``"feedback_loop.plant_model"``) for ``block``, keeping its wiring by
         port name. Every wired port must exist on the new block with the same
         width; the number of states may differ."""
-        head, _, rest = name.partition(".")
-        if head not in self._nodes:
-            raise WiringError(f"replace: no block {head!r}; blocks are {list(self._nodes)}")
+        head, rest = self._dotted("replace", name)
         if rest:
-            inner = self._nodes[head]
-            if not isinstance(inner, Diagram):
-                raise WiringError(f"replace: {head!r} is a {_kind(inner)}, not a subsystem; cannot replace {name!r}")
-            return inner.replace(rest, block)
+            return self._subsystem("replace", head, name).replace(rest, block)
         self._check_node(name, block)
+        if isinstance(block, Diagram):
+            block = block.copy()
         ins, outs = input_widths(block), output_widths(block)
         old_ins, old_outs = input_widths(self._nodes[name]), output_widths(self._nodes[name])
         for kind, new, old, used in (("input", ins, old_ins, self._used_inputs(name)),
@@ -107,12 +162,12 @@ class Diagram:
                 if port not in new:
                     raise WiringError(
                         f"replace: {kind} '{name}.{port}' is wired, but the new {_kind(block)} has no "
-                        f"{kind} {port!r}; its {kind}s are {list(new)}"
+                        f"{kind} {port!r}; its {kind}s are {list(new)}", block=name, port=port
                     )
                 if new[port] != old[port]:
                     raise WidthMismatchError(
                         f"replace: width mismatch at '{name}.{port}': wired with width {old[port]}, "
-                        f"the new {_kind(block)} has width {new[port]}"
+                        f"the new {_kind(block)} has width {new[port]}", block=name, port=port
                     )
         self._nodes[name] = block
         return block
@@ -120,10 +175,16 @@ class Diagram:
     def expose_input(self, name: str, targets: str | Iterable[str]) -> None:
         """Make ``name`` an input of this diagram that drives the internal
         input(s) ``targets`` (one ``"block.port"`` or several of equal width)."""
-        check_name("exposed input", name)
+        _check_block_name("expose_input", name)
         if name in self._exposed_inputs or name in self._exposed_outputs:
-            raise DuplicateNameError(f"expose_input: port name {name!r} is already exposed")
-        targets = [targets] if isinstance(targets, str) else list(targets)
+            raise DuplicateNameError(f"expose_input: port name {name!r} is already exposed", port=name)
+        if isinstance(targets, str):
+            targets = [targets]
+        elif isinstance(targets, Iterable):
+            targets = list(targets)
+        else:
+            raise WiringError(f"expose_input: targets of {name!r} got {targets!r}, expected 'block.port' or a list "
+                              "of them", port=name)
         if not targets:
             raise WiringError(f"expose_input: {name!r} needs at least one target 'block.port'")
         resolved, widths = [], set()
@@ -143,9 +204,9 @@ class Diagram:
 
     def expose_output(self, name: str, source: str) -> None:
         """Make ``name`` an output of this diagram carrying internal output ``source``."""
-        check_name("exposed output", name)
+        _check_block_name("expose_output", name)
         if name in self._exposed_inputs or name in self._exposed_outputs:
-            raise DuplicateNameError(f"expose_output: port name {name!r} is already exposed")
+            raise DuplicateNameError(f"expose_output: port name {name!r} is already exposed", port=name)
         block, port = self._split("expose_output", source)
         self._port_width("expose_output", block, port, "output")
         self._exposed_outputs[name] = (block, port)
@@ -244,35 +305,56 @@ class Diagram:
     # -- internals ----------------------------------------------------------
     def _check_node(self, name: str, node: object) -> None:
         if node is self:
-            raise WiringError(f"add: a diagram cannot contain itself (as {name!r})")
+            raise WiringError(f"add: a diagram cannot contain itself (as {name!r})", block=name)
         if isinstance(node, Diagram):
-            if node._contains(self):
-                raise WiringError(f"add: subsystem {name!r} contains this diagram; that would make a cycle")
-            return
+            return           # added as a copy: no cycle can arise
         if not isinstance(node, Block):
-            raise WiringError(
-                f"add: {name!r} is a {type(node).__name__}, expected a blockflow Block or Diagram"
-            )
+            hint = ""
+            kind = type(node).__name__
+            if type(node).__module__.split(".")[0] == "control":
+                wrapper = "TransferFunction" if "TransferFunction" in kind else "StateSpace"
+                hint = f"; wrap it in a block: blocks.{wrapper}(sys) (python-control systems are not blocks)"
+            elif type(node) is type:
+                hint = f"; {node.__name__} is a class: add an instance, {node.__name__}(...)"
+            raise WiringError(f"add: {name!r} is a {kind}, expected a blockflow Block or Diagram{hint}", block=name)
         if "_inputs" not in node.__dict__:
-            raise BlockflowError(
-                f"add: {type(node).__name__} {name!r} was not initialised; its __init__ must call super().__init__()"
+            raise WiringError(
+                f"add: {type(node).__name__} {name!r} was not initialised; its __init__ must call super().__init__()",
+                block=name,
             )
 
-    def _contains(self, other: Diagram) -> bool:
-        return any(n is other or (isinstance(n, Diagram) and n._contains(other)) for n in self._nodes.values())
+    def _dotted(self, where: str, name: str) -> tuple[str, str]:
+        if not isinstance(name, str) or not name:
+            raise WiringError(f"{where}: got {name!r}, expected a block name such as 'plant' or 'loop.plant'")
+        head, _, rest = name.partition(".")
+        if head not in self._nodes:
+            raise WiringError(f"{where}: no block {head!r}; blocks are {list(self._nodes)}", block=head)
+        return head, rest
+
+    def _subsystem(self, where: str, head: str, name: str) -> Diagram:
+        inner = self._nodes[head]
+        if not isinstance(inner, Diagram):
+            raise WiringError(f"{where}: {head!r} is a {_kind(inner)}, not a subsystem; cannot {where} {name!r}",
+                              block=head)
+        return inner
 
     def _split(self, where: str, ref: str) -> tuple[str, str]:
         if not isinstance(ref, str) or ref.count(".") != 1:
+            hint = ""
+            if isinstance(ref, str) and ref.count(".") > 1:
+                hint = ("; a port inside a subsystem is reached through the subsystem's exposed ports "
+                        "(expose_input / expose_output)")
             raise WiringError(
                 f"{where}: {ref!r} is not a port reference; expected 'block.port' (e.g. 'plant.y') "
-                "naming a block of this diagram"
+                f"naming a block of this diagram{hint}"
             )
         block, port = ref.split(".")
         return block, port
 
     def _port_width(self, where: str, block: str, port: str, kind: str) -> int:
         if block not in self._nodes:
-            raise WiringError(f"{where}: no block {block!r} in this diagram; blocks are {list(self._nodes)}")
+            raise WiringError(f"{where}: no block {block!r} in this diagram; blocks are {list(self._nodes)}",
+                              block=block, port=port)
         node = self._nodes[block]
         ports = input_widths(node) if kind == "input" else output_widths(node)
         if port not in ports:
@@ -281,7 +363,8 @@ class Diagram:
             if port in other:
                 hint = f" ('{block}.{port}' is an {'output' if kind == 'input' else 'input'}; wires go from an output to an input)"
             raise WiringError(
-                f"{where}: {_kind(node)} {block!r} has no {kind} {port!r}; its {kind}s are {list(ports)}{hint}"
+                f"{where}: {_kind(node)} {block!r} has no {kind} {port!r}; its {kind}s are {list(ports)}{hint}",
+                block=block, port=port,
             )
         return ports[port]
 
@@ -291,11 +374,12 @@ class Diagram:
             s = self._wires[dst]
             raise WiringError(
                 f"{where}: input '{ref}' is already wired from '{s[0]}.{s[1]}'; an input takes "
-                "one wire (add the signals with a Sum block)"
+                "one wire (add the signals with a Sum block, or disconnect() it first)", block=dst[0], port=dst[1]
             )
         for name, targets in self._exposed_inputs.items():
             if dst in targets:
-                raise WiringError(f"{where}: input '{ref}' is already driven by the exposed input {name!r}")
+                raise WiringError(f"{where}: input '{ref}' is already driven by the exposed input {name!r}",
+                                  block=dst[0], port=dst[1])
 
     def _used_inputs(self, name: str) -> set[str]:
         used = {port for (block, port) in self._wires if block == name}

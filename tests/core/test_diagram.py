@@ -115,8 +115,10 @@ def test_replace_inside_subsystem_by_dotted_name():
     outer.add("loop", inner)
     outer.connect("src.y", "loop.u")
     new = Lag(tau=5.0)
+    old = inner.blocks["plant_model"]
     outer.replace("loop.plant_model", new)
-    assert inner.blocks["plant_model"] is new
+    assert outer.blocks["loop"].blocks["plant_model"] is new
+    assert inner.blocks["plant_model"] is old          # the user's diagram is not changed behind their back
     with pytest.raises(WiringError, match="'src' is a Const, not a subsystem"):
         outer.replace("src.x", Lag())
 
@@ -142,10 +144,12 @@ def test_subsystem_cannot_contain_itself():
     d = Diagram()
     with pytest.raises(WiringError, match="cannot contain itself"):
         d.add("me", d)
+    # A diagram is added as a copy, so no cycle can arise: d now holds a copy
+    # of outer, whose copy of d was taken before.
     outer = Diagram()
     outer.add("inner", d)
-    with pytest.raises(WiringError, match="cycle"):
-        d.add("outer", outer)
+    d.add("outer", outer)
+    assert list(d.blocks["outer"].blocks["inner"].blocks) == []
 
 
 def test_port_graph_has_wires_and_feedthrough():

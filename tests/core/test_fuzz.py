@@ -124,7 +124,9 @@ def name(i, group):
 
 
 def build(blocks, wires, group, unfed) -> tuple[Diagram, dict]:
-    """The diagram of a spec; also the exposed inputs left unfed (leaf port -> exposed name)."""
+    """The diagram of a spec; also the exposed inputs left unfed (leaf port -> exposed name).
+
+    The subsystem is finished before it is added: adding a diagram adds a copy."""
     top, sub = Diagram(), Diagram()
 
     def inside(i):
@@ -133,11 +135,7 @@ def build(blocks, wires, group, unfed) -> tuple[Diagram, dict]:
     for i, b in enumerate(blocks):
         if inside(i):
             sub.add(f"b{i}", b)
-            if i == group.start:
-                top.add("sub", sub)
-        else:
-            top.add(f"b{i}", b)
-    exposed_out, through = {}, {}
+    exposed_out, through, top_wires = {}, {}, []
     for k, ((i, p), (j, o)) in enumerate(sorted(wires.items())):
         if inside(i) and inside(j):
             sub.connect(f"b{j}.{o}", f"b{i}.{p}")
@@ -152,10 +150,17 @@ def build(blocks, wires, group, unfed) -> tuple[Diagram, dict]:
         if inside(i):
             sub.expose_input(f"i{k}", dst)
             dst = f"sub.i{k}"
-        top.connect(src, dst)
+        top_wires.append((src, dst))
     for i, p in sorted(unfed):
         sub.expose_input(f"n{i}_{p}", f"b{i}.{p}")
         through[(i, p)] = f"sub.n{i}_{p}"
+    for i, b in enumerate(blocks):
+        if not inside(i):
+            top.add(f"b{i}", b)
+        elif i == group.start:
+            top.add("sub", sub)
+    for src, dst in top_wires:
+        top.connect(src, dst)
     return top, through
 
 
