@@ -24,10 +24,18 @@ import numpy as np
 
 from .block import Block
 from .diagram import Diagram
-from .errors import AlgebraicLoopError, BlockflowError, DuplicateNameError, UnconnectedInputError
+from .errors import (
+    AlgebraicLoopError,
+    BlockflowError,
+    DuplicateNameError,
+    ParameterError,
+    UnconnectedInputError,
+    WiringError,
+)
 from .forms import check as check_forms
 from .layout import StateLayout
 from .plan import DerivStep, EvaluationPlan, OutputStep
+from .sources import as_source
 
 
 @dataclass
@@ -101,13 +109,16 @@ def port_graph(leaves, wires) -> nx.DiGraph:
     return g
 
 
-def _loop_message(g: nx.DiGraph) -> str:
+def _loop_chain(g: nx.DiGraph) -> list[str]:
+    """The ports of one loop, starting at an output port as a reader follows a signal."""
     cycle = [u for u, _ in nx.find_cycle(g)]
-    # Start the chain at an output port, as a reader follows a signal.
     start = next((i for i, n in enumerate(cycle) if g.nodes[n]["kind"] == "output"), 0)
-    cycle = cycle[start:] + cycle[:start]
-    chain = " -> ".join(f"'{n}'" for n in cycle + cycle[:1])
-    return f"algebraic loop: {chain}; insert a block with state, or check depends_on"
+    return cycle[start:] + cycle[:start]
+
+
+def _loop_message(chain: list[str]) -> str:
+    text = " -> ".join(f"'{n}'" for n in chain + chain[:1])
+    return f"algebraic loop: {text}; insert a block with state, or check depends_on"
 
 
 def _schedule(leaves, wires, g: nx.DiGraph):
@@ -178,13 +189,6 @@ def build_plan(leaves, wires, g: nx.DiGraph, signal_index: dict[str, int]) -> Ev
     return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index), n_noise)
 
 
-def _input_block(name: str, value: Any, width: int) -> Block:
-    """A source block for a top-level exposed input given to compile/simulate."""
-    from .sources import as_source  # local: keeps compiler free of block code at import
-
-    return as_source(name, value, width)
-
-
 def compile(diagram: Diagram, inputs: Mapping[str, Block | Callable | Any] | None = None):
     """Compile ``diagram`` into an immutable :class:`~blockflow.System`.
 
@@ -223,6 +227,9 @@ def _compile(diagram: Diagram, inputs):
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"compile: expected a Diagram, got {type(diagram).__name__}")
     flat, exposed_in, exposed_out = flatten(diagram)
+    if inputs is not None and not isinstance(inputs, Mapping):
+        raise ParameterError(f"compile: inputs got {inputs!r}, expected a mapping from the diagram's input names "
+                             f"{list(exposed_in)} to sources", name="inputs", value=inputs)
     inputs = dict(inputs or {})
     unknown = sorted(set(inputs) - set(exposed_in))
     if unknown:
@@ -235,32 +242,37 @@ def _compile(diagram: Diagram, inputs):
             raise DuplicateNameError(
                 f"compile: input {name!r} would become a block {name!r}, but the diagram has one by that name"
             )
-        flat.leaves.append((name, _input_block(name, value, widths[name])))
+        flat.leaves.append((name, as_source(name, value, widths[name])))
         for leaf_in in exposed_in[name]:
             flat.wires[leaf_in] = (name, "y")
     paths = [p for p, _ in flat.leaves]
+    if not paths:
+        raise WiringError("compile: the diagram has no blocks; add blocks with Diagram.add(name, block)")
     if len(set(paths)) != len(paths):
         dup = sorted({p for p in paths if paths.count(p) > 1})
         raise DuplicateNameError(f"compile: block names {dup} occur more than once after flattening")
 
-    unwired = []
+    unwired, names = [], []
     for path, block in flat.leaves:
         for port in block.inputs:
             if (path, port) not in flat.wires:
                 via = flat.unfed.get((path, port))
                 unwired.append(f"'{path}.{port}'" + (f" (through subsystem input '{via}')" if via else ""))
+                names.append(f"{path}.{port}")
     for name in exposed_in:
         if name not in inputs:
             unwired.append(f"diagram input '{name}' (pass compile(..., inputs={{'{name}': ...}}))")
+            names.append(name)
     if unwired:
         raise UnconnectedInputError(
             f"compile: unconnected input{'s' if len(unwired) > 1 else ''} {', '.join(unwired)}; "
-            "connect each input to an output"
+            "connect each input to an output", inputs=names
         )
 
     g = port_graph(flat.leaves, flat.wires)
     if not nx.is_directed_acyclic_graph(g):
-        raise AlgebraicLoopError(_loop_message(g))
+        chain = _loop_chain(g)
+        raise AlgebraicLoopError(_loop_message(chain), chain=chain)
 
     signal_index: dict[str, int] = {}
     for path, block in flat.leaves:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import real_array
 from .compiler import compile as compile_diagram
 from .diagram import Diagram
 from .errors import BlockflowError, ParameterError
@@ -17,29 +18,82 @@ from .solvers.sde import SDE_METHODS, solve_sde
 from .system import System
 
 
-def _check_tspan(tspan) -> tuple[float, float]:
+def _real(name: str, value, expected: str) -> np.ndarray:
+    """A simulate option as a float array (bools, strings and NaN refused)."""
     try:
-        t0, t1 = (float(v) for v in tspan)
-    except (TypeError, ValueError):
-        raise ParameterError(f"simulate: tspan got {tspan!r}, expected (t0, t1)") from None
-    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
-        raise ParameterError(f"simulate: tspan got ({t0}, {t1}), expected finite t0 < t1")
-    return t0, t1
+        return real_array(value, owner="simulate", name=name, expected=expected)
+    except ParameterError as exc:
+        raise ParameterError(f"simulate: {name} {str(exc).split(': ', 1)[1]}", name=name,
+                             value=value) from None
+
+
+def _positive(name: str, value, *, finite: bool = True) -> float:
+    arr = np.asarray(value) if isinstance(value, float) and np.isinf(value) and not finite else None
+    if arr is None:
+        try:
+            arr = real_array(value, owner="simulate", name=name, expected="a number > 0", finite=finite)
+        except ParameterError as exc:
+            raise ParameterError(f"simulate: {name} {str(exc).split(': ', 1)[1]}", name=name,
+                                 value=value) from None
+    if arr.ndim != 0 or not arr > 0 or np.isnan(arr):
+        raise ParameterError(f"simulate: {name} got {value!r}, expected a number > 0", name=name, value=value)
+    return float(arr)
+
+
+def _check_tspan(tspan) -> tuple[float, float]:
+    arr = _real("tspan", tspan, "(t0, t1), two finite times")
+    if arr.shape != (2,) or not arr[1] > arr[0]:
+        raise ParameterError(f"simulate: tspan got {tspan!r}, expected (t0, t1) with t0 < t1",
+                             name="tspan", value=tspan)
+    return float(arr[0]), float(arr[1])
 
 
 def _check_t_eval(t_eval, t0: float, t1: float):
     if t_eval is None:
         return None
-    t_eval = np.asarray(t_eval, dtype=float)
-    if t_eval.ndim != 1 or t_eval.size == 0:
-        raise ParameterError(f"simulate: t_eval got shape {t_eval.shape}, expected a 1-D array of times")
-    if np.any(np.diff(t_eval) <= 0):
-        raise ParameterError("simulate: t_eval must be strictly increasing")
-    if t_eval[0] < t0 or t_eval[-1] > t1:
+    values = _real("t_eval", t_eval, "a 1-D array of finite times")
+    if values.ndim != 1 or values.size == 0:
+        raise ParameterError(f"simulate: t_eval got shape {values.shape}, expected a 1-D array of times",
+                             name="t_eval", value=t_eval)
+    if np.any(np.diff(values) <= 0):
+        raise ParameterError("simulate: t_eval must be strictly increasing", name="t_eval", value=t_eval)
+    if values[0] < t0 or values[-1] > t1:
         raise ParameterError(
-            f"simulate: t_eval spans [{t_eval[0]:g}, {t_eval[-1]:g}], expected times inside tspan [{t0:g}, {t1:g}]"
-        )
-    return t_eval
+            f"simulate: t_eval spans [{values[0]:g}, {values[-1]:g}], expected times inside tspan [{t0:g}, {t1:g}]",
+            name="t_eval", value=t_eval)
+    return values
+
+
+def _check_seed(seed):
+    if seed is None:
+        return None
+    if isinstance(seed, np.random.Generator | np.random.RandomState | np.random.SeedSequence):
+        raise ParameterError(
+            f"simulate: seed got a {type(seed).__name__}, expected an integer >= 0: each Brownian path is a "
+            "function of (seed, path, t), so the seed must be a number (e.g. seed=int(rng.integers(2**32)))",
+            name="seed", value=seed)
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ParameterError(f"simulate: seed got {seed!r}, expected None or an integer >= 0", name="seed",
+                             value=seed)
+    return int(seed)
+
+
+def _check_flag(name: str, value, allowed=(True, False)):
+    if not any(value is a or (isinstance(value, str) and value == a) for a in allowed):
+        raise ParameterError(f"simulate: {name} got {value!r}, expected one of {list(allowed)}", name=name,
+                             value=value)
+    return value
+
+
+def _check_tolerances(rtol, atol, n_states: int, batched: bool):
+    rtol = _positive("rtol", rtol)
+    atol_arr = _real("atol", atol, "a number > 0, or one per state")
+    if atol_arr.ndim == 0 or (atol_arr.shape == (n_states,) and not batched):
+        if not np.all(atol_arr > 0):
+            raise ParameterError(f"simulate: atol got {atol!r}, expected values > 0", name="atol", value=atol)
+        return rtol, (float(atol_arr) if atol_arr.ndim == 0 else atol_arr)
+    raise ParameterError(f"simulate: atol got shape {atol_arr.shape}, expected a number"
+                         + ("" if batched else f" or shape ({n_states},)"), name="atol", value=atol)
 
 
 def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol: float | None = None,
@@ -116,31 +170,41 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         system = compile_diagram(model, inputs=inputs)
     elif isinstance(model, System):
         if inputs:
-            raise ParameterError("simulate: inputs= needs a Diagram; a compiled System has its inputs already")
+            raise ParameterError("simulate: inputs= needs a Diagram; a compiled System has its inputs already",
+                                 name="inputs", value=inputs)
         system = model
     else:
         raise BlockflowError(f"simulate: expected a Diagram or System, got {type(model).__name__}")
-    if not (np.isfinite(divergence_bound) and divergence_bound > 0):
-        raise ParameterError(f"simulate: divergence_bound got {divergence_bound!r}, expected a positive number")
+    divergence_bound = _positive("divergence_bound", divergence_bound)
     if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
-        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected a positive integer")
+        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected a positive integer", name="n_paths",
+                             value=n_paths)
+    seed = _check_seed(seed)
+    _check_flag("noise", noise)
+    _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
     t_eval = _check_t_eval(t_eval, t0, t1)
     stochastic = system.has_noise and noise
     if method is None:
         method = ("SRA1" if system.is_additive else "Milstein") if stochastic else "RK45"
-    if method not in ODE_METHODS and method not in SDE_METHODS:
+    if not isinstance(method, str) or (method not in ODE_METHODS and method not in SDE_METHODS):
         raise ParameterError(
             f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}, "
-            f"SDE methods are {list(SDE_METHODS)}"
+            f"SDE methods are {list(SDE_METHODS)}", name="method", value=method
         )
     sde_defaults = method in SDE_METHODS
     rtol = (1e-3 if sde_defaults else 1e-6) if rtol is None else rtol
     atol = (1e-3 if sde_defaults else 1e-9) if atol is None else atol
-    for name, value in (("rtol", rtol), ("atol", atol), ("max_step", max_step)):
-        if not np.all(np.asarray(value, dtype=float) > 0):
-            raise ParameterError(f"simulate: {name} got {value!r}, expected a value > 0")
+    rtol, atol = _check_tolerances(rtol, atol, system.n_states, bool(system.param_batch) or sde_defaults)
+    max_step = _positive("max_step", max_step, finite=False)
+    if first_step is not None:
+        first_step = _positive("first_step", first_step)
+        if sde_defaults:
+            raise ParameterError(f"simulate: first_step is for ODE methods; {method!r} takes dt= (or is adaptive)",
+                                 name="first_step", value=first_step)
+    if dt is not None:
+        dt = _positive("dt", dt)
     batch_shape = ((system.param_batch,) if system.param_batch else ()) + ((n_paths,) if n_paths > 1 else ())
     bar = Progress.make(progress, t0, t1, f"simulate ({method})")
     try:

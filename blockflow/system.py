@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .block import Block
+from .checks import real_array
 from .errors import BlockflowError, ParameterError
 from .layout import StateLayout
 from .plan import EvaluationPlan
@@ -229,25 +230,31 @@ class System:
         64)`` for a scalar) makes a parameter batch: the system then runs B
         variants at once on the batch axis. All batched values share one B.
         """
-        if not overrides:
+        if overrides is None or (isinstance(overrides, Mapping) and not overrides):
             return self
+        if not isinstance(overrides, Mapping):
+            raise ParameterError(f"params: got {overrides!r}, expected a mapping such as {{'adapter.gamma': 3.35}}",
+                                 name="params", value=overrides)
         params = dict(self.params)
         blocks = dict(self.leaves)
         batch = {self.param_batch} - {0}
         for name, value in overrides.items():
-            if name not in params:
-                block = name.rsplit(".", 1)[0]
+            if not isinstance(name, str) or name not in params:
+                block = name.rsplit(".", 1)[0] if isinstance(name, str) else ""
                 known = [p for p in params if p.rsplit(".", 1)[0] == block] or list(params)
-                raise ParameterError(f"params: no parameter {name!r}; parameters are {known}")
+                raise ParameterError(f"params: no parameter {name!r}; parameters are {known}", name=name,
+                                     value=value)
             path, pname = name.rsplit(".", 1)
             try:
                 params[name] = blocks[path].check_param_value(pname, value, batch=True)
             except ParameterError as exc:
-                raise ParameterError(f"params: block '{path}': {exc}") from None
+                raise ParameterError(f"params: block '{path}': {exc}", name=name, value=value,
+                                     block=path) from None
             if params[name].ndim > blocks[path].params[pname].default.ndim:
                 batch.add(params[name].shape[-1])
         if len(batch) > 1:
-            raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}")
+            raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
+                                 name="params", value=overrides)
         return replace(self, params=params, param_batch=batch.pop() if batch else 0)
 
     def repeat_batch(self, n: int, *, tile: bool = False) -> System:
@@ -271,28 +278,64 @@ class System:
         return replace(self, params=params, param_batch=self.param_batch * n)
 
     def initial_state(self, x0: Any = None) -> np.ndarray:
-        """The initial state with overrides: a full vector, or a mapping from a
-        block, state or label (``"adapter"``, ``"plant.x"``, ``"plant.x[0]"``) to values."""
+        """The initial state with overrides.
+
+        ``x0`` is a full vector ``(n_states,)`` (a number when there is one
+        state), or a mapping from a block, state or label (``"adapter"``,
+        ``"plant.x"``, ``"plant.x[0]"``) to values: a scalar, the slice's
+        size, or -- in a parameter batch of B variants -- shape ``(size, B)``
+        for one initial state per variant (a full ``(n_states, B)`` array too).
+        Returns ``(n_states,)``, or ``(n_states, B)`` when some value is per variant.
+        """
         x = np.array(self.x0)
         if x0 is None:
             return x
         if not isinstance(x0, Mapping):
-            arr = np.asarray(x0, dtype=float)
-            if arr.shape != x.shape:
-                raise ParameterError(f"x0: got shape {arr.shape}, expected ({self.n_states},) or a mapping by name")
-            return arr.copy()
+            arr = self._x0_values("x0", x0)
+            if arr.ndim == 0 and self.n_states == 1:
+                arr = arr.reshape(1)
+            if arr.shape[:1] != (self.n_states,) or arr.ndim > 2:
+                raise ParameterError(f"x0: got shape {arr.shape}, expected ({self.n_states},)"
+                                     + (f" or ({self.n_states}, {self.param_batch})" if self.param_batch else "")
+                                     + " or a mapping by name", name="x0", value=x0)
+            return self._per_variant(arr, "x0", x0)
         for name, value in x0.items():
-            sl = self.layout.slice(name)
+            if not isinstance(name, str):
+                raise ParameterError(f"x0: key {name!r} is not a name; expected a block, state or label",
+                                     name="x0", value=x0)
+            try:
+                sl = self.layout.slice(name)
+            except BlockflowError as exc:
+                raise ParameterError(f"x0: {exc}", name=f"x0[{name!r}]", value=value) from None
             n = sl.stop - sl.start
-            arr = np.asarray(value, dtype=float)
+            arr = self._x0_values(f"x0[{name!r}]", value)
             if arr.ndim == 0:
                 arr = np.full(n, float(arr))
-            if arr.shape != (n,):
-                raise ParameterError(f"x0[{name!r}]: got shape {arr.shape}, expected ({n},) or a scalar")
-            x[sl] = arr
-        if not np.all(np.isfinite(x)):
-            raise ParameterError("x0: initial state has non-finite values")
+            if arr.shape[:1] != (n,) or arr.ndim > 2:
+                raise ParameterError(f"x0[{name!r}]: got shape {arr.shape}, expected ({n},) or a scalar"
+                                     + (f" or ({n}, {self.param_batch}) for one value per variant"
+                                        if self.param_batch else ""), name=f"x0[{name!r}]", value=value)
+            arr = self._per_variant(arr, f"x0[{name!r}]", value)
+            if arr.ndim == 2 and x.ndim == 1:
+                x = np.repeat(x[:, None], arr.shape[1], axis=1)
+            x[sl] = arr if arr.ndim == x.ndim else arr[:, None]
         return x
+
+    def _x0_values(self, what: str, value) -> np.ndarray:
+        try:
+            return real_array(value, owner="simulate", name=what, expected="real, finite initial values")
+        except ParameterError as exc:
+            raise ParameterError(f"{what} {str(exc).split(': ', 1)[1]}", name=what,
+                                 value=value) from None
+
+    def _per_variant(self, arr: np.ndarray, what: str, value) -> np.ndarray:
+        """Check that a 2-D initial value has one column per variant of a parameter batch."""
+        if arr.ndim == 2 and arr.shape[1] != self.param_batch:
+            expected = (f"a parameter batch of {self.param_batch} variants" if self.param_batch
+                        else "a parameter batch (params= with a trailing batch axis)")
+            raise ParameterError(f"{what}: got shape {arr.shape}: one initial value per variant needs "
+                                 f"{expected}", name=what, value=value)
+        return arr
 
     # -- structure ------------------------------------------------------------------
     def jacobian_sparsity(self) -> sp.csc_matrix:

@@ -167,6 +167,13 @@ def _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, fun,
     return "failed", messages.solver_failed(method, t_stop, detail)
 
 
+def _check_rtol(method: str, rtol: float) -> None:
+    floor = 100 * np.finfo(float).eps
+    if method not in _FORTRAN and rtol < floor:
+        raise ParameterError(f"simulate: rtol got {rtol!r}, below {floor:.3g} (100 machine epsilons), the smallest "
+                             f"that {method} accepts", name="rtol", value=rtol)
+
+
 def _check_steps(first_step, max_step, span: float) -> None:
     if first_step is not None and not (0 < first_step <= span):
         raise ParameterError(
@@ -187,6 +194,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
                              name="method", value=method)
     t0, t1 = tspan
     _check_steps(first_step, max_step, t1 - t0)
+    _check_rtol(method, rtol)
     options = {"rtol": rtol, "atol": atol, "max_step": max_step}
     if first_step is not None:
         options["first_step"] = first_step

@@ -155,7 +155,9 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     variants = system.param_batch or 1
     system = system.repeat_batch(n_paths)
     batch = variants * n_paths
-    x = np.repeat(np.asarray(x0, dtype=float)[:, None], batch, axis=1)
+    x0 = np.asarray(x0, dtype=float)
+    # One initial state, or one per variant (column v * n_paths + k is path k of variant v).
+    x = np.repeat(x0[:, None], batch, axis=1) if x0.ndim == 1 else np.repeat(x0, n_paths, axis=1)
     level = 0
     if dt is not None:
         if not (np.isfinite(dt) and dt > 0):
