@@ -3,6 +3,9 @@
 >>> from blockflow import Diagram, compile, simulate
 """
 
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
+
 from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .compiler import compile
 from .diagram import Diagram
@@ -10,6 +13,7 @@ from .errors import (
     AlgebraicLoopError,
     BlockEvaluationError,
     BlockflowError,
+    BlockflowWarning,
     DivergenceError,
     DuplicateNameError,
     ParameterError,
@@ -17,6 +21,7 @@ from .errors import (
     WidthMismatchError,
     WiringError,
 )
+from .forms import FormError
 from .layout import StateLayout
 from .linearize import linearize
 from .result import SimulationResult
@@ -24,15 +29,22 @@ from .simulate import simulate
 from .sources import ConstantSignal, TimeSignal
 from .system import System
 
+try:
+    __version__ = _version("blockflow")
+except PackageNotFoundError:   # running from a source tree that was not installed
+    __version__ = "0.0.0+unknown"
+
 __all__ = [
     "AlgebraicLoopError",
     "Block",
     "BlockEvaluationError",
     "BlockflowError",
+    "BlockflowWarning",
     "ConstantSignal",
     "Diagram",
     "DivergenceError",
     "DuplicateNameError",
+    "FormError",
     "InputPort",
     "LinearForm",
     "OutputPort",
@@ -47,6 +59,7 @@ __all__ = [
     "UnconnectedInputError",
     "WidthMismatchError",
     "WiringError",
+    "__version__",
     "compile",
     "linearize",
     "simulate",

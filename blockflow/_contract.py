@@ -247,10 +247,20 @@ class _Checker:
                 free = [o for o, out in b.outputs.items() if name not in out.depends_on]
                 if name not in self.read and not exact:
                     continue   # output() never sees it
+                # A finite bump, then NaN: the engine's placeholder for an input not computed yet
+                # (staged schedules), which must not reach an output that does not declare it. An input
+                # some output declares may be refused as NaN (a table lookup raises): that is allowed.
+                declared = any(name in out.depends_on for out in b.outputs.values())
                 bumps = [u[name] + 1.0 + np.abs(self.rng.normal(size=port.width)), np.full(port.width, np.nan)]
                 for bump in bumps:
-                    y = self.call("depends_on", "output", t, x, self.u_read({**u, name: bump}), p) \
-                        if name in self.read else base
+                    nan = not np.all(np.isfinite(bump))
+                    try:
+                        y = self.call("depends_on", "output", t, x, self.u_read({**u, name: bump}), p) \
+                            if name in self.read else base
+                    except BlockCheckError:
+                        if nan and declared:
+                            continue
+                        raise
                     for o in free:
                         if not _same(y[o], base[o]):
                             self.fail("depends_on", f"output {o!r} changed when input {name!r} was perturbed "

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import real_array
 from .errors import BlockflowError, DuplicateNameError, ParameterError
 
 
@@ -219,16 +220,20 @@ class Block:
         check_name("state", name)
         self._check_free("state", name)
         size = _check_width(f"{type(self).__name__} state {name!r}", size)
-        init = np.asarray(initial, dtype=float)
+        owner = type(self).__name__
+        init = real_array(initial, owner=owner, name="initial", finite=False,
+                          expected=f"a real initial value for state {name!r}, a scalar or shape ({size},)")
         if init.ndim == 0:
             init = np.full(size, float(init))
         if init.shape != (size,):
             raise ParameterError(
-                f"{type(self).__name__} state {name!r}: initial value has shape {init.shape}, "
-                f"expected a scalar or shape ({size},)"
+                f"{owner} state {name!r}: initial value has shape {init.shape}, "
+                f"expected a scalar or shape ({size},)",
+                name="initial", value=initial, block=owner,
             )
         if not np.all(np.isfinite(init)):
-            raise ParameterError(f"{type(self).__name__} state {name!r}: initial value {init} is not finite")
+            raise ParameterError(f"{owner} state {name!r}: initial value {init} is not finite",
+                                 name="initial", value=initial, block=owner)
         init.setflags(write=False)
         state = State(name, size, init, self._n_states)
         self._states[name] = state
@@ -280,33 +285,40 @@ class Block:
         """
         if name not in self._params:
             raise ParameterError(
-                f"{type(self).__name__}: no parameter {name!r}; parameters are {list(self._params)}"
+                f"{type(self).__name__}: no parameter {name!r}; parameters are {list(self._params)}",
+                name=name, value=value, block=type(self).__name__,
             )
         param = self._params[name]
         shape = param.default.shape
-        if batch and np.ndim(value) == len(shape) + 1 and np.shape(value)[:-1] == shape and np.shape(value)[-1]:
-            shape = np.shape(value)
+        try:
+            given = np.shape(value)
+        except ValueError:      # ragged nesting: _validated refuses it
+            given = None
+        if batch and given is not None and len(given) == len(shape) + 1 and given[:-1] == shape and given[-1]:
+            shape = given
         try:
             return self._validated(param, value, shape=shape)
         except ParameterError as exc:
             if batch and "expected shape" in str(exc):
-                raise ParameterError(f"{exc} or {(*shape, 'B')} for a batch") from None
+                raise ParameterError(f"{exc} or {(*shape, 'B')} for a batch",
+                                     name=exc.name, value=exc.value, block=exc.block) from None
             raise
 
     def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
-        where = f"{type(self).__name__} parameter {param.name!r}"
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{where}: got {value!r}, expected a real number or array") from None
+        owner = type(self).__name__
+        where = f"{owner} parameter {param.name!r}"
+        attrs = {"name": param.name, "value": value, "block": owner}
+        # Real numbers only (no bools, strings, complex, None or objects); finite is checked below,
+        # after the shape, so that a wrong shape is reported as such.
+        arr = real_array(value, owner=owner, name=param.name, finite=False)
         if shape is not None and arr.shape != shape:
-            raise ParameterError(f"{where}: got shape {arr.shape}, expected shape {shape}")
+            raise ParameterError(f"{where}: got shape {arr.shape}, expected shape {shape}", **attrs)
         if not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{where}: got {value!r}, expected finite values")
+            raise ParameterError(f"{where}: got {value!r}, expected finite values", **attrs)
         if param.positive and not np.all(arr > 0):
-            raise ParameterError(f"{where}: got {value!r}, expected a value > 0")
+            raise ParameterError(f"{where}: got {value!r}, expected a value > 0", **attrs)
         if param.nonnegative and not np.all(arr >= 0):
-            raise ParameterError(f"{where}: got {value!r}, expected a value >= 0")
+            raise ParameterError(f"{where}: got {value!r}, expected a value >= 0", **attrs)
         arr.setflags(write=False)
         return arr
 

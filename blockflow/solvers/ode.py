@@ -261,6 +261,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     calls = [0]
 
     fast = system._generated()
+    raised: list[BaseException] = []
 
     def rhs(t, y):
         calls[0] += 1
@@ -269,13 +270,23 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
                 return fast(t, y)
             except Exception:
                 pass            # re-run below: raises with the block named
-        return system.rhs(t, y)
+        if raised:
+            return np.full(y.shape, np.nan)
+        try:
+            return system.rhs(t, y)
+        except Exception as exc:
+            # An exception cannot cross the Fortran code: keep it, make the code
+            # give up (NaN derivatives), and raise it once the code has returned.
+            raised.append(exc)
+            return np.full(y.shape, np.nan)
 
     record = t_eval is None
     ts, ys, diverged = [], [], []
     last_good = [t0, np.array(x0, dtype=float)]
 
     def solout(t, y):
+        if raised:
+            return -1
         if progress is not None:
             progress.update(t)
         if not (y.max() < bound and -y.min() < bound):          # also true for NaN
@@ -308,6 +319,8 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
                     break
                 ts.append(t)
                 ys.append(solver.y.copy())
+    if raised:
+        raise raised[0]
     t_out = np.array(ts)
     y_out = np.array(ys).T if ys else np.zeros((np.size(x0), 0))
     status, detail, t_stop, y_stop = "success", "", float(t1), None

@@ -26,7 +26,7 @@ FORTRAN_CODES = {
     2: "interrupted by the divergence check",
     -1: "the input is not consistent (check rtol, atol, max_step and first_step)",
     -2: "the step count limit was reached",
-    -3: "the step size collapsed",
+    -3: "step size too small",
     -4: "the problem is probably stiff",
 }
 
