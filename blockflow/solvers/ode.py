@@ -26,6 +26,8 @@ from .status import FORTRAN_CODES
 #: ``solve_ivp`` methods, and scipy's compiled Dormand–Prince codes (``scipy.integrate.ode``).
 ODE_METHODS = ("RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853")
 _IMPLICIT = ("BDF", "Radau")
+#: Steps in a row that leave t where it was before a run is called stalled.
+_MAX_STALLED = 100
 _FORTRAN = ("dopri5", "dop853")
 
 
@@ -98,11 +100,16 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
             j += 1
     status, detail, t_stop, y_stop = "success", "", t1, None
     t_good, y_good = t0, y0.copy()
+    stalled = 0
     while solver.status == "running":
         t_old, y_old = solver.t, solver.y.copy()
         message = solver.step()
-        if solver.status == "failed":
-            status, detail = "failed", str(message or "the solver failed")
+        # LSODA can go on taking steps of size zero forever at a discontinuity.
+        stalled = stalled + 1 if solver.t == t_old else 0
+        if solver.status == "failed" or stalled > _MAX_STALLED:
+            status = "failed"
+            detail = str(message or "the solver failed") if stalled <= _MAX_STALLED else (
+                f"the step size fell to {solver.step_size:g}, and t no longer advances")
             t_stop, y_stop = solver.t, solver.y
             break
         t_new, y_new = solver.t, solver.y

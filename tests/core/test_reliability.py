@@ -56,7 +56,7 @@ def test_nonfinite_value_names_time_block_and_state(method):
     assert res.t[-1] <= t_fail and np.all(np.isfinite(res.x))   # what came before is kept, finite
 
 
-@pytest.mark.parametrize("method", ["RK45", "DOP853", "dopri5", "dop853"])
+@pytest.mark.parametrize("method", ["RK45", "RK23", "DOP853", "BDF", "Radau", "LSODA", "dopri5", "dop853"])
 def test_step_size_collapse_says_so(method):
     # A jump of 1e5 in the input at t = 0.5 that tolerances of 1e-13 cannot step across.
     d = Diagram()
