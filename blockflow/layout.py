@@ -57,6 +57,7 @@ class StateLayout:
 
     def index(self, label: str) -> int:
         """Position of one element, e.g. ``index("plant.x[2]")``."""
+        _check_name(label)
         if label not in self._index:
             raise BlockflowError(f"no state element {label!r}; {self._hint()}")
         return self._index[label]
@@ -64,6 +65,7 @@ class StateLayout:
     def slice(self, name: str) -> slice:
         """Slice for a name: a state element label, a state (``"adapter.theta"``),
         a block (``"adapter"``) or a subsystem (``"feedback_loop"``, all its states)."""
+        _check_name(name)
         if name in self.states:
             return self.states[name]
         if name in self.blocks:
@@ -85,3 +87,8 @@ class StateLayout:
     def _hint(self) -> str:
         stateful = [path for path, sl in self.blocks.items() if sl.stop > sl.start]
         return f"blocks with states are {stateful}" if stateful else "the diagram has no states"
+
+
+def _check_name(name) -> None:
+    if not isinstance(name, str):
+        raise BlockflowError(f"got {name!r} ({type(name).__name__}), expected a name such as 'plant' or 'plant.x[0]'")

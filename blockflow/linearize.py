@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .block import Block
+from .checks import real_array
 from .diagram import Diagram, input_widths
 from .errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
 
@@ -178,7 +179,8 @@ def _operating_state(system, x: Any, keep: np.ndarray, labels: list[str]) -> np.
     diagram's own states, or overrides by name."""
     if x is None or isinstance(x, Mapping):
         return system.initial_state(x)
-    arr = np.asarray(x, dtype=float)
+    arr = real_array(x, owner="linearize", name="x", expected="the operating state: a vector or a mapping by name",
+                     finite=False)
     if arr.shape != (keep.size,):
         raise ParameterError(f"linearize: x got shape {arr.shape}, expected ({keep.size},) for the states "
                              f"{labels} or a mapping by name")
@@ -260,8 +262,8 @@ class _Rebuilder:
 
 def _vector(what: str, value: Any, width: int) -> np.ndarray:
     try:
-        arr = np.broadcast_to(np.asarray(value, dtype=float), (width,)).copy()
-    except (TypeError, ValueError):
+        arr = np.broadcast_to(real_array(value, owner="linearize", name=what, finite=False), (width,)).copy()
+    except (ParameterError, ValueError):
         raise ParameterError(f"linearize: {what}: got {value!r}, expected a scalar or {width} values") from None
     if not np.all(np.isfinite(arr)):
         raise ParameterError(f"linearize: {what}: got {value!r}, expected finite values")
@@ -379,7 +381,8 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
 
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")
-    if not (np.isfinite(step) and 0 < step < 1):
+    if not (isinstance(step, (int, float, np.floating)) and not isinstance(step, bool) and np.isfinite(step)
+            and 0 < step < 1):
         raise ParameterError(f"linearize: step got {step!r}, expected a relative step between 0 and 1 (e.g. 1e-3)")
     inputs = list(diagram.exposed_inputs) if inputs is None else list(inputs)
     if isinstance(inputs, str) or len(set(inputs)) != len(inputs):
@@ -400,7 +403,7 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
         system = system.with_params(params)
     if getattr(system, "param_batch", 0):
         raise ParameterError("linearize: params must not be batched; linearise one parameter set at a time")
-    t = float(t)
+    t = float(real_array(t, owner="linearize", name="t", expected="a finite time"))
     # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
     # input is perturbing that state, with no new System per evaluation.
     layout = system.layout

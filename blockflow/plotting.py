@@ -11,7 +11,13 @@ def _prepare(result, names, ax, labels, what: str):
     """Names as a list, the figure and axes to draw on, and one label per line."""
     import matplotlib.pyplot as plt
 
-    names = [names] if isinstance(names, str) else list(names)
+    if isinstance(names, str):
+        names = [names]
+    elif isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names) and names:
+        names = list(names)
+    else:
+        raise ParameterError(f"{what}: names got {names!r}, expected a signal or state name, or a non-empty list "
+                             "of them")
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     else:

@@ -208,6 +208,9 @@ class System:
 
     def resolve_signal(self, name: str) -> str:
         """The leaf ``"block.port"`` that ``name`` (a port or an alias) refers to."""
+        if not isinstance(name, str):
+            raise BlockflowError(f"got {name!r} ({type(name).__name__}), expected an output port name "
+                                 f"'block.port'; output ports are {self.signal_names}")
         if name in self.signal_index:
             return name
         if name in self.aliases:
