@@ -4,7 +4,8 @@ The MRAC right-hand sides below are written from the equations (shared/MRAC.md),
 with plain numpy, not with blockflow: x = [xm, θr, θy, xs, xp...], r = 2,
 n = 0.5 sin(16.1 t), γ = 3.35, u = θr r + θy yp (yp = xp[0]), ŷ = xs + n,
 e = ŷ - xm. The truth plant 458/(s³ + 31 s² + 259 s + 229) is in observable
-canonical form (the realisation blockflow's TransferFunction documents).
+canonical form scaled by S = diag(1, 16, 64) (the realisation blockflow's
+TransferFunction documents; the numbers are derived in rhs_truth).
 """
 
 from __future__ import annotations
@@ -49,7 +50,14 @@ def rhs_nominal(t, x):
 
 
 def rhs_truth(t, x):
-    """S4: truth plant 458/(s³ + 31 s² + 259 s + 229), observable canonical form."""
+    """S4: truth plant 458/(s³ + 31 s² + 259 s + 229), scaled observable canonical form.
+
+    Observable canonical form w' = A_o w + b_o u, yp = w0: w0' = -31 w0 + w1,
+    w1' = -259 w0 + w2, w2' = -229 w0 + 458 u. The states here are
+    xp = S^-1 w with S = diag(1, 16, 64), so A[i, j] = A_o[i, j] s_j / s_i and
+    b[i] = b_o[i] / s_i: xp0' = -31 xp0 + 16 xp1, xp1' = -(259/16) xp0 + 4 xp2,
+    xp2' = -(229/64) xp0 + (458/64) u (powers of two: exact).
+    """
     xm, th_r, th_y, xs, xp0, xp1, xp2 = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
     n = 0.5 * np.sin(16.1 * t)
     u = th_r * R + th_y * xp0
@@ -60,9 +68,9 @@ def rhs_truth(t, x):
     d[1] = -GAMMA * e * R
     d[2] = -GAMMA * e * y_hat
     d[3] = (xp0 - xs) / 0.005
-    d[4] = -31.0 * xp0 + xp1
-    d[5] = -259.0 * xp0 + xp2
-    d[6] = -229.0 * xp0 + 458.0 * u
+    d[4] = -31.0 * xp0 + 16.0 * xp1
+    d[5] = -259.0 / 16.0 * xp0 + 4.0 * xp2
+    d[6] = -229.0 / 64.0 * xp0 + 458.0 / 64.0 * u
     return d
 
 

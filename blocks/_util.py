@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import ParameterError
+from blockflow.checks import real_array
 
 
 def fmt(value: Any) -> str:
@@ -28,10 +29,17 @@ def is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
-def check_count(owner: str, name: str, value: Any, minimum: int = 1) -> int:
-    """Return ``value`` as an int if it is an integer >= ``minimum``, else raise."""
-    if not is_int(value) or value < minimum:
-        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer >= {minimum}")
+#: The most ports a count may create one by one (``Mux(k)``, ``Sum(k)``): a larger
+#: count is a mistake, and would take that many declarations.
+MAX_PORTS = 10_000
+
+
+def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int | None = None) -> int:
+    """Return ``value`` as an int if it is an integer >= ``minimum`` (and <= ``maximum``), else raise."""
+    if not is_int(value) or value < minimum or (maximum is not None and value > maximum):
+        bound = f">= {minimum}" if maximum is None else f"from {minimum} to {maximum}"
+        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer {bound}",
+                             name=name, value=value, block=owner)
     return int(value)
 
 
@@ -39,28 +47,28 @@ def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
     """Port widths from ``value``: an int k means k ports of width 1, a
     sequence gives the width of each port."""
     if is_int(value):
-        return (1,) * check_count(owner, name, value)
+        return (1,) * check_count(owner, name, value, maximum=MAX_PORTS)
     try:
-        widths = tuple(value)
-    except TypeError:
+        widths = () if isinstance(value, (str, bytes)) else tuple(value)
+    except Exception:       # not iterable, or an object whose iteration raises (a control.TransferFunction)
         widths = ()
     if not widths or not all(is_int(w) and w >= 1 for w in widths):
         raise ParameterError(
             f"{owner} parameter {name!r}: got {value!r}, expected a positive integer "
-            "(that many width-1 ports) or a non-empty sequence of positive integer widths"
+            "(that many width-1 ports) or a non-empty sequence of positive integer widths",
+            name=name, value=value, block=owner,
         )
     return tuple(int(w) for w in widths)
 
 
 def finite_array(owner: str, name: str, value: Any, expected: str = "a real number or array") -> np.ndarray:
-    """``value`` as a float array of finite values, else raise naming the parameter."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected {expected}") from None
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected finite values")
-    return arr
+    """``value`` as a float array of finite values, else raise naming the parameter.
+
+    The rule is :func:`blockflow.checks.real_array`'s: numbers and (nested)
+    sequences of numbers; bools, strings, complex values with a nonzero
+    imaginary part, None and other objects are refused.
+    """
+    return real_array(value, owner=owner, name=name, expected=expected, finite=True)
 
 
 def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
@@ -68,7 +76,8 @@ def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
     arr = finite_array(owner, name, value)
     if arr.ndim > max_ndim or arr.size == 0:
         kinds = {0: "a scalar", 1: "a scalar or a non-empty 1-D array", 2: "a scalar, vector or matrix"}
-        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected {kinds[max_ndim]}")
+        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected {kinds[max_ndim]}",
+                             name=name, value=value, block=owner)
     return arr
 
 
@@ -79,7 +88,8 @@ def check_initial(owner: str, name: str, value: Any, size: int) -> np.ndarray:
         arr = np.full(size, float(arr))
     if arr.shape != (size,):
         raise ParameterError(
-            f"{owner} parameter {name!r}: got shape {arr.shape}, expected a scalar or shape ({size},)"
+            f"{owner} parameter {name!r}: got shape {arr.shape}, expected a scalar or shape ({size},)",
+            name=name, value=value, block=owner,
         )
     return arr
 
@@ -89,9 +99,12 @@ def common_width(owner: str, values: dict[str, np.ndarray]) -> int:
     widths = {name: v.shape[0] for name, v in values.items() if v.ndim == 1}
     if len(set(widths.values())) > 1:
         given = ", ".join(f"{name!r} of length {w}" for name, w in widths.items())
+        first = next(iter(widths.values()))
+        odd = next(name for name, w in widths.items() if w != first)   # the first that differs
         raise ParameterError(
             f"{owner}: parameters {', '.join(map(repr, values))} must be scalars or arrays of one "
-            f"length; got {given}"
+            f"length; got {given}",
+            name=odd, value=values[odd], block=owner,
         )
     return next(iter(widths.values()), 1)
 
@@ -108,14 +121,17 @@ def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("ij...,j...->i...", M, v)
 
 
-def lift(t, values: list[np.ndarray], base_ndims: list[int]) -> list[np.ndarray]:
+def lift(t, values: list[np.ndarray], base_ndims: list[int], x=None) -> list[np.ndarray]:
     """Shape parameters of base shape ``()`` or ``(w,)`` so they broadcast
     with each other and with ``t`` into ``(w,)`` or ``(w, B)``.
 
-    A value with a trailing batch axis is batched; if ``t`` is an array or any
-    value is batched, every value gets a second axis (of length 1 or B).
+    A value with a trailing batch axis is batched; if ``t`` is an array, the
+    block's state ``x`` has a batch axis (a source has ``x`` of shape ``(0, B)``
+    in a batch) or any value is batched, every value gets a second axis (of
+    length 1 or B).
     """
-    batched = np.ndim(t) > 0 or any(v.ndim > nd for v, nd in zip(values, base_ndims, strict=True))
+    batched = (np.ndim(t) > 0 or (x is not None and np.ndim(x) > 1)
+               or any(v.ndim > nd for v, nd in zip(values, base_ndims, strict=True)))
     out = []
     for v, nd in zip(values, base_ndims, strict=True):
         if nd == 0:
@@ -126,7 +142,9 @@ def lift(t, values: list[np.ndarray], base_ndims: list[int]) -> list[np.ndarray]
     return out
 
 
-def as_width(y: np.ndarray, width: int, t) -> np.ndarray:
+def as_width(y: np.ndarray, width: int, t, x=None) -> np.ndarray:
     """Broadcast a lifted result ``(1 or w,)`` / ``(1 or w, 1 or B)`` to
-    ``(w,)`` / ``(w, B)``, with ``B`` taken from the result or from ``t``."""
-    return np.broadcast_to(y, (width, *np.broadcast_shapes(y.shape[1:], np.shape(t))))
+    ``(w,)`` / ``(w, B)``, with ``B`` taken from the result, from ``t`` or
+    from the block's state ``x`` (``(n, B)`` in a batch)."""
+    batch = np.broadcast_shapes(y.shape[1:], np.shape(t), np.shape(x)[1:] if x is not None else ())
+    return np.broadcast_to(y, (width, *batch))

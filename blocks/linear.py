@@ -6,17 +6,19 @@ from typing import Any
 
 import control
 import numpy as np
+import scipy.linalg
 
 from blockflow import Block, LinearForm, ParameterError
 
 from ._util import check_count, check_initial, finite_array, fmt, matvec, unbatched
 
 
-def _continuous(owner: str, sys: control.LTI) -> None:
+def _continuous(owner: str, name: str, sys: control.LTI) -> None:
     if sys.isdtime(strict=True):
         raise ParameterError(
             f"{owner}: got a discrete-time {type(sys).__name__} (dt={sys.dt!r}), "
-            "expected a continuous-time system (dt=0)"
+            "expected a continuous-time system (dt=0)",
+            name=name, value=sys, block=owner,
         )
 
 
@@ -28,7 +30,8 @@ def _matrix(owner: str, name: str, value: Any, vector_as: str) -> np.ndarray:
     elif arr.ndim == 1:
         arr = arr.reshape(-1, 1) if vector_as == "column" else arr.reshape(1, -1)
     if arr.ndim != 2:
-        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected a 2-D matrix")
+        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected a 2-D matrix",
+                             name=name, value=value, block=owner)
     return arr
 
 
@@ -66,39 +69,48 @@ class StateSpace(Block):
             if not isinstance(A, control.StateSpace):
                 raise ParameterError(
                     f"{owner}: got a {type(A).__name__}, expected a control.StateSpace "
-                    "(use the TransferFunction block, or convert with control.ss)"
+                    "(use the TransferFunction block, or convert with control.ss)",
+                    name="A", value=A, block=owner,
                 )
-            if B is not None or C is not None or D is not None:
+            extra = next((name for name, v in (("B", B), ("C", C), ("D", D)) if v is not None), None)
+            if extra is not None:
                 raise ParameterError(
-                    f"{owner}: give either a control.StateSpace or matrices A, B, C, D, not both"
+                    f"{owner}: give either a control.StateSpace or matrices A, B, C, D, not both",
+                    name=extra, value={"B": B, "C": C, "D": D}[extra], block=owner,
                 )
-            _continuous(owner, A)
+            _continuous(owner, "A", A)
             A, B, C, D = A.A, A.B, A.C, A.D
+        given = {"A": A, "B": B, "C": C, "D": D}
+        A = _matrix(owner, "A", A, "row")
         for name, value in (("B", B), ("C", C)):
             if value is None:
                 raise ParameterError(
-                    f"{owner} parameter {name!r}: is required with matrix A (or pass a control.StateSpace)"
+                    f"{owner} parameter {name!r}: is required with matrix A (or pass a control.StateSpace)",
+                    name=name, value=None, block=owner,
                 )
-        A = _matrix(owner, "A", A, "row")
         B = _matrix(owner, "B", B, "column")
         C = _matrix(owner, "C", C, "row")
         n = A.shape[0]
         if A.shape != (n, n):
             raise ParameterError(
-                f"{owner} parameter 'A': got shape {A.shape}, expected a square (n, n) matrix"
+                f"{owner} parameter 'A': got shape {A.shape}, expected a square (n, n) matrix",
+                name="A", value=given["A"], block=owner,
             )
         if B.shape[0] != n or B.shape[1] == 0:
             raise ParameterError(
-                f"{owner} parameter 'B': got shape {B.shape}, expected shape ({n}, m) with m >= 1"
+                f"{owner} parameter 'B': got shape {B.shape}, expected shape ({n}, m) with m >= 1",
+                name="B", value=given["B"], block=owner,
             )
         if C.shape[1] != n or C.shape[0] == 0:
             raise ParameterError(
-                f"{owner} parameter 'C': got shape {C.shape}, expected shape (p, {n}) with p >= 1"
+                f"{owner} parameter 'C': got shape {C.shape}, expected shape (p, {n}) with p >= 1",
+                name="C", value=given["C"], block=owner,
             )
         m, p = B.shape[1], C.shape[0]
         D = np.zeros((p, m)) if D is None else _matrix(owner, "D", D, "row")
         if D.shape != (p, m):
-            raise ParameterError(f"{owner} parameter 'D': got shape {D.shape}, expected shape ({p}, {m})")
+            raise ParameterError(f"{owner} parameter 'D': got shape {D.shape}, expected shape ({p}, {m})",
+                                 name="D", value=given["D"], block=owner)
         x0 = check_initial(owner, "x0", x0, n)
         self._feedthrough = bool(np.any(D))
         self._shape = (n, m, p)
@@ -156,12 +168,24 @@ class StateSpace(Block):
         return f"x' = Ax + Bu, {eq} (n={n}, m={m}, p={p})"
 
 
+#: What TransferFunction accepts, for its messages.
+_TF_ACCEPTS = ("coefficient lists num and den, highest power first, e.g. TransferFunction([1], [1, 1]) "
+               "for 1/(s + 1), or one SISO continuous-time control.TransferFunction such as "
+               "control.tf([1], [1, 1])")
+
+
 def _coefficients(owner: str, name: str, value: Any) -> np.ndarray:
-    arr = np.atleast_1d(finite_array(owner, name, value, "a list of real coefficients"))
+    if isinstance(value, (str, bytes)):
+        raise ParameterError(
+            f"{owner} parameter {name!r}: got the string {value!r}; text is not parsed, expected {_TF_ACCEPTS}",
+            name=name, value=value, block=owner,
+        )
+    arr = np.atleast_1d(finite_array(owner, name, value, "a list of real coefficients, highest power first"))
     if arr.ndim != 1 or arr.size == 0:
         raise ParameterError(
             f"{owner} parameter {name!r}: got shape {arr.shape}, expected a non-empty 1-D list of "
-            "coefficients, highest power first"
+            "coefficients, highest power first",
+            name=name, value=value, block=owner,
         )
     return arr
 
@@ -189,20 +213,77 @@ def _group(c: np.ndarray) -> str:
     return f"({text})" if np.count_nonzero(c) > 1 else text
 
 
+def _scaling(den: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """The diagonal of S for the observable canonical form ``A`` of the monic
+    ``den`` (see :class:`TransferFunction`): powers of two, first entry 1."""
+    n = den.size - 1
+    if n < 2:
+        return np.ones(n)
+    a = np.abs(den[1:])
+    if a[-1] > 0:
+        omega = a[-1] ** (1.0 / n)
+    else:
+        rates = [a[k - 1] ** (1.0 / k) for k in range(1, n + 1) if a[k - 1] > 0]
+        omega = max(rates, default=1.0)
+    with np.errstate(all="ignore"):
+        scaling = 2.0 ** np.round(np.arange(n) * np.log2(omega))
+        scaled = A * scaling[np.newaxis, :] / scaling[:, np.newaxis]
+        if np.all(np.isfinite(scaled)):
+            _, (balance, _) = scipy.linalg.matrix_balance(scaled, permute=False, separate=True)
+            scaling = scaling * balance
+        scaling = 2.0 ** np.round(np.log2(scaling / scaling[0]))    # exact powers of two
+        scaled = A * scaling[np.newaxis, :] / scaling[:, np.newaxis]
+    if not (np.all(np.isfinite(scaling)) and np.all(scaling > 0) and np.all(np.isfinite(scaled))):
+        return np.ones(n)   # coefficients so extreme that scaling would overflow: leave them
+    return scaling
+
+
 class TransferFunction(StateSpace):
-    """SISO transfer function ``num(s)/den(s)``, realised in observable canonical form.
+    """SISO transfer function ``num(s)/den(s)``, realised in scaled observable canonical form.
 
     With ``den`` made monic, ``s^n + a1 s^(n-1) + ... + an``, and
-    ``num = d den + (b1 s^(n-1) + ... + bn)``::
+    ``num = d den + (b1 s^(n-1) + ... + bn)``, the observable canonical form
+    is ::
+
+        w' = A_o w + B_o u,   y = w[0] + d u
+        A_o = [[-a1, 1, 0, ..., 0],
+               [-a2, 0, 1, ..., 0],
+               ...
+               [-an, 0, 0, ..., 0]],   B_o = [b1, ..., bn]^T,   C_o = [1, 0, ..., 0]
+
+    Its states grow like ``omega^k`` for a bandwidth ``omega`` (``w[k]`` holds
+    sums of ``a_i y^(k-i)``), so a filter at 10^4 rad/s has states near 10^28
+    for an output of 1. The block's states are therefore the scaled
+    coordinates ``x = S^-1 w``, ``S = diag(s_0, ..., s_{n-1})``::
 
         x' = A x + B u,   y = x[0] + d u
-        A = [[-a1, 1, 0, ..., 0],
-             [-a2, 0, 1, ..., 0],
-             ...
-             [-an, 0, 0, ..., 0]],   B = [b1, ..., bn]^T,   C = [1, 0, ..., 0],   D = d
+        A[i, j] = A_o[i, j] s_j / s_i,   B[i] = b_(i+1) / s_i,   C = [1, 0, ..., 0],   D = d
 
-    so for a strictly proper transfer function the first state is the output.
-    A constant (``n = 0``) is the static gain ``y = d u``.
+    that is ``A[i, 0] = -a_(i+1) / s_i`` and ``A[i, i+1] = s_(i+1) / s_i``.
+    Every ``s_k`` is a power of two, so the scaling is exact in floating point
+    and the transfer function is exactly the same. ``s_0 = 1``: for a strictly
+    proper transfer function the first state is still the output. ``S`` is
+    chosen so that the entries of ``A`` are balanced (states of the size of
+    the output):
+
+    1. ``s_k = 2^round(k log2(omega))`` with ``omega = |an|^(1/n)`` (the
+       geometric mean of the pole magnitudes), or, when ``an = 0``, the
+       largest ``|ak|^(1/k)``;
+    2. then the matrix so scaled is balanced (``scipy.linalg.matrix_balance``
+       without permutation: LAPACK's radix-2 balancing, which equalises the
+       norms of each row and column) and the product of both scalings is
+       divided by its first entry.
+
+    The truth plant ``458/(s^3 + 31 s^2 + 259 s + 229)``, for example, gets
+    ``S = diag(1, 16, 64)``::
+
+        A = [[-31,       16, 0],
+             [-259/16,    0, 4],
+             [-229/64,    0, 0]],   B = [0, 0, 458/64]^T
+
+    ``scaling`` holds the diagonal of ``S`` (``w = scaling * x``). A constant
+    (``n = 0``) is the static gain ``y = d u``; with ``n = 1`` there is
+    nothing to scale (``S = [1]``).
 
     ``num`` and ``den`` are coefficient lists, highest power first, or ``num``
     is a SISO continuous-time ``control.TransferFunction`` (and ``den`` is
@@ -215,17 +296,19 @@ class TransferFunction(StateSpace):
 
     States
     ------
-    x : n = deg(den) states, ``x[0]`` is y when strictly proper
+    x : n = deg(den) states, the scaled coordinates above; ``x[0]`` is y when
+        strictly proper
 
     Parameters
     ----------
-    A, B, C : the realisation above (n > 0 only)
+    A, B, C : the scaled realisation above (n > 0 only)
     D : ``[[d]]``, only when d != 0
-    x0 : initial state in these coordinates, scalar or (n,) (constructor argument)
+    x0 : initial state in the scaled coordinates, scalar or (n,) (constructor argument)
 
     Attributes
     ----------
     num, den : the normalised coefficients (den monic, leading zeros of num removed)
+    scaling : the diagonal of ``S``, powers of two, ``scaling[0] = 1`` (shape (n,))
     """
 
     def __init__(self, num: Any, den: Any = None, x0: Any = 0.0) -> None:
@@ -234,27 +317,33 @@ class TransferFunction(StateSpace):
             if not isinstance(num, control.TransferFunction):
                 raise ParameterError(
                     f"{owner}: got a {type(num).__name__}, expected a control.TransferFunction or "
-                    "coefficient lists (use the StateSpace block for state-space models)"
+                    "coefficient lists (use the StateSpace block for state-space models)",
+                    name="num", value=num, block=owner,
                 )
             if den is not None:
                 raise ParameterError(
-                    f"{owner}: give either a control.TransferFunction or num and den, not both"
+                    f"{owner}: give either a control.TransferFunction or num and den, not both",
+                    name="den", value=den, block=owner,
                 )
             if (num.ninputs, num.noutputs) != (1, 1):
                 raise ParameterError(
                     f"{owner}: got a MIMO transfer function ({num.noutputs} outputs, {num.ninputs} inputs), "
-                    "expected SISO; use the StateSpace block for MIMO systems"
+                    "expected SISO; use the StateSpace block for MIMO systems",
+                    name="num", value=num, block=owner,
                 )
-            _continuous(owner, num)
+            _continuous(owner, "num", num)
             num, den = num.num[0][0], num.den[0][0]
-        elif den is None:
-            raise ParameterError(f"{owner} parameter 'den': is required with coefficient list num")
+        given_num, given_den = num, den
         num = _coefficients(owner, "num", num)
+        if den is None:
+            raise ParameterError(f"{owner} parameter 'den': is required with coefficient list num; "
+                                 f"expected {_TF_ACCEPTS}", name="den", value=None, block=owner)
         den = _coefficients(owner, "den", den)
         if den[0] == 0:
             raise ParameterError(
                 f"{owner} parameter 'den': got {fmt(den)}, expected a nonzero leading coefficient den[0] "
-                "(highest power first; drop leading zeros)"
+                "(highest power first; drop leading zeros)",
+                name="den", value=given_den, block=owner,
             )
         num = np.trim_zeros(num, "f")
         if num.size == 0:
@@ -262,7 +351,8 @@ class TransferFunction(StateSpace):
         if num.size > den.size:
             raise ParameterError(
                 f"{owner} parameter 'num': got degree {num.size - 1} over denominator degree "
-                f"{den.size - 1}, expected a proper transfer function (deg num <= deg den)"
+                f"{den.size - 1}, expected a proper transfer function (deg num <= deg den)",
+                name="num", value=given_num, block=owner,
             )
         self.num = num / den[0]
         self.den = den / den[0]
@@ -275,8 +365,12 @@ class TransferFunction(StateSpace):
         b = (padded - d * self.den)[1:]
         A = np.eye(n, k=1)
         A[:, :1] = -self.den[1:, np.newaxis]
+        scaling = _scaling(self.den, A)
+        A = A * scaling[np.newaxis, :] / scaling[:, np.newaxis]
+        self.scaling = scaling
+        self.scaling.setflags(write=False)
         C = np.eye(1, n)
-        super().__init__(A, b.reshape(n, 1), C, [[d]], x0=x0)
+        super().__init__(A, (b / scaling).reshape(n, 1), C, [[d]], x0=x0)
 
     def to_control(self) -> control.TransferFunction:
         """The ``control.TransferFunction`` ``num/den`` (normalised)."""

@@ -10,7 +10,7 @@ import numpy as np
 from blockflow import Block, LinearForm, ParameterError, ScalarForm
 from blockflow.shapes import fit, probe
 
-from ._util import check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
+from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
 
 
 class Gain(Block):
@@ -29,17 +29,20 @@ class Gain(Block):
 
     def __init__(self, k: Any, width: int | None = None) -> None:
         super().__init__()
+        given = k
         k = check_array("Gain", "k", k, max_ndim=2)
         if k.ndim == 1:
             raise ParameterError(
                 f"Gain parameter 'k': got shape {k.shape}, expected a scalar or an (m, n) matrix "
-                "(for an elementwise gain per channel pass np.diag(k))"
+                "(for an elementwise gain per channel pass np.diag(k))",
+                name="k", value=given, block="Gain",
             )
         if k.ndim == 2:
             n_in, n_out = k.shape[1], k.shape[0]
             if width is not None and check_count("Gain", "width", width) != n_in:
                 raise ParameterError(
-                    f"Gain parameter 'width': got {width}, expected None or {n_in} (the columns of k)"
+                    f"Gain parameter 'width': got {width}, expected None or {n_in} (the columns of k)",
+                    name="width", value=width, block="Gain",
                 )
         else:
             n_in = n_out = 1 if width is None else check_count("Gain", "width", width)
@@ -67,12 +70,13 @@ class Gain(Block):
 def _signs(owner: str, name: str, value: Any, chars: str, count_char: str, also: str = "") -> str:
     """Normalise an operator spec: a string over ``chars``, or an int k (k copies of ``count_char``)."""
     if is_int(value):
-        return count_char * check_count(owner, name, value)
+        return count_char * check_count(owner, name, value, maximum=MAX_PORTS)
     if isinstance(value, str) and value and set(value) <= set(chars):
         return value
     raise ParameterError(
         f"{owner} parameter {name!r}: got {value!r}, expected a non-empty string of "
-        f"{' and '.join(repr(c) for c in chars)}{also} or a positive integer count"
+        f"{' and '.join(repr(c) for c in chars)}{also} or a positive integer count",
+        name=name, value=value, block=owner,
     )
 
 
@@ -96,7 +100,7 @@ class Sum(Block):
         if not isinstance(signs, (str, int, np.integer)):
             try:
                 values = list(signs)
-            except TypeError:
+            except Exception:       # not iterable, or an object whose iteration raises
                 values = []
             valid = values and all(
                 not isinstance(v, (bool, np.bool_))
@@ -191,6 +195,8 @@ class DotProduct(Block):
 
     def scalar_form(self, p):
         width = self.inputs["u0"].width
+        if width > 64:      # a long sum of products is no faster as generated text than as one numpy call
+            return None
         return ScalarForm(outputs={"y": [" + ".join(f"{{u0[{i}]}} * {{u1[{i}]}}" for i in range(width))]})
 
     def describe(self) -> str:
@@ -222,7 +228,7 @@ class Function(Block):
     func : callable
     inputs : int (one port ``u``) or tuple of port widths
     width : output width, inferred when None; a single-element result is broadcast to it
-    with_time : pass ``t`` as the first argument
+    with_time : True or False: pass ``t`` as the first argument
     """
 
     def __init__(
@@ -234,7 +240,13 @@ class Function(Block):
     ) -> None:
         super().__init__()
         if not callable(func):
-            raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable")
+            raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable",
+                                 name="func", value=func, block="Function")
+        if not isinstance(with_time, (bool, np.bool_)):
+            raise ParameterError(f"Function parameter 'with_time': got {with_time!r}, expected True or False",
+                                 name="with_time", value=with_time, block="Function")
+        if width is not None:
+            check_count("Function", "width", width)
         if is_int(inputs):
             widths = {"u": check_count("Function", "inputs", inputs)}
         else:

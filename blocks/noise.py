@@ -6,7 +6,7 @@ import numpy as np
 
 from blockflow import Block
 
-from ._util import check_array, check_count, fmt
+from ._util import check_array, check_count, check_initial, fmt
 
 
 class Noise(Block):
@@ -45,7 +45,7 @@ class Noise(Block):
         check_array("Noise", "tau", tau, max_ndim=0)
         width = check_count("Noise", "width", width)
         self.add_output("y", width, depends_on=())
-        self.add_state("x", width, initial=initial)
+        self.add_state("x", width, initial=check_initial("Noise", "initial", initial, width))
         self.add_param("std", std, nonnegative=True)
         self.add_param("tau", tau, positive=True)
         self.add_noise("x", additive=True)

@@ -7,13 +7,14 @@ that are arrays give one value per output element.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from blockflow import Block, LinearForm, ScalarForm, TimeSignal
+from blockflow import Block, LinearForm, ParameterError, ScalarForm, TimeSignal
 
-from ._util import as_width, check_array, common_width, fmt, lift, unbatched
+from ._util import as_width, check_array, check_count, common_width, fmt, lift, unbatched
 
 
 class _TimeFunction(Block):
@@ -30,8 +31,8 @@ class _TimeFunction(Block):
         for name, value in arrays.items():
             self.add_param(name, value)
 
-    def _lifted(self, t, p) -> list[np.ndarray]:
-        return lift(t, [p[name] for name in self._names], self._ndims)
+    def _lifted(self, t, p, x=None) -> list[np.ndarray]:
+        return lift(t, [p[name] for name in self._names], self._ndims, x)
 
     def _default(self, name: str) -> str:
         return fmt(self.param_values()[name])
@@ -53,8 +54,8 @@ class Constant(_TimeFunction):
         super().__init__(value=value)
 
     def output(self, t, x, u, p):
-        (value,) = self._lifted(t, p)
-        return {"y": as_width(value, self._width, t)}
+        (value,) = self._lifted(t, p, x)
+        return {"y": as_width(value, self._width, t, x)}
 
     def linear_form(self, p):
         if not unbatched(self, p):
@@ -84,8 +85,8 @@ class Step(_TimeFunction):
         super().__init__(time=time, initial=initial, final=final)
 
     def output(self, t, x, u, p):
-        time, initial, final = self._lifted(t, p)
-        return {"y": as_width(np.where(t >= time, final, initial), self._width, t)}
+        time, initial, final = self._lifted(t, p, x)
+        return {"y": as_width(np.where(t >= time, final, initial), self._width, t, x)}
 
     def scalar_form(self, p):
         if self._width != 1 or not unbatched(self, p):
@@ -116,8 +117,8 @@ class Sine(_TimeFunction):
         super().__init__(amplitude=amplitude, omega=omega, phase=phase, bias=bias)
 
     def output(self, t, x, u, p):
-        amplitude, omega, phase, bias = self._lifted(t, p)
-        return {"y": as_width(bias + amplitude * np.sin(omega * t + phase), self._width, t)}
+        amplitude, omega, phase, bias = self._lifted(t, p, x)
+        return {"y": as_width(bias + amplitude * np.sin(omega * t + phase), self._width, t, x)}
 
     def scalar_form(self, p):
         if self._width != 1 or not unbatched(self, p):
@@ -151,6 +152,14 @@ class Source(TimeSignal):
     func : callable of t
     width : output width, inferred from ``func(0.0)`` when None
     """
+
+    def __init__(self, func: Callable[[Any], Any], width: int | None = None) -> None:
+        if not callable(func):
+            raise ParameterError(f"Source parameter 'func': got {func!r}, expected a callable of t",
+                                 name="func", value=func, block="Source")
+        if width is not None:
+            check_count("Source", "width", width)
+        super().__init__(func, width)
 
     def describe(self) -> str:
         return f"func={getattr(self.func, '__name__', repr(self.func))}"

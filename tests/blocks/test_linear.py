@@ -157,10 +157,41 @@ class TestTransferFunction:
         assert list(proper.params) == ["A", "B", "C", "D"]
 
     def test_realisation(self):
-        prm = TransferFunction(*self.TRUTH).param_values()
-        np.testing.assert_array_equal(prm["A"], [[-31, 1, 0], [-259, 0, 1], [-229, 0, 0]])
-        np.testing.assert_array_equal(prm["B"], [[0], [0], [458]])
+        # Observable canonical form [[-31, 1, 0], [-259, 0, 1], [-229, 0, 0]], b = [0, 0, 458],
+        # scaled by S = diag(1, 16, 64): A[i, j] * s_j / s_i, b[i] / s_i -- exact in binary.
+        block = TransferFunction(*self.TRUTH)
+        np.testing.assert_array_equal(block.scaling, [1, 16, 64])
+        prm = block.param_values()
+        np.testing.assert_array_equal(prm["A"], [[-31, 16, 0], [-16.1875, 0, 4], [-3.578125, 0, 0]])
+        np.testing.assert_array_equal(prm["B"], [[0], [0], [7.15625]])
         np.testing.assert_array_equal(prm["C"], [[1, 0, 0]])
+        # With one state there is nothing to scale: (s + 2)/(s + 1) = 1 + 1/(s + 1).
+        proper = TransferFunction([1, 2], [1, 1]).param_values()
+        np.testing.assert_array_equal(proper["A"], [[-1]])
+        np.testing.assert_array_equal(proper["B"], [[1]])
+        np.testing.assert_array_equal(proper["D"], [[1]])
+
+    def test_scaling_is_exact_and_keeps_the_transfer_function(self):
+        for num, den in [self.TRUTH, ([2, 0, 1], [1, 4, 1, 7]), ([1e16], [1, 2.6e3, 3.4e6, 2.6e9, 1e12]),
+                         ([1e4], [1, 1e4, 0, 0]), ([1], [1, 0, 0])]:
+            block = TransferFunction(num, den)
+            s = block.scaling
+            assert s[0] == 1 and np.all(np.exp2(np.round(np.log2(s))) == s)     # powers of two
+            n = len(den) - 1
+            A_o = np.eye(n, k=1)
+            A_o[:, 0] = -np.asarray(den[1:], float) / den[0]
+            np.testing.assert_array_equal(block.param_values()["A"], A_o * s[np.newaxis, :] / s[:, np.newaxis])
+
+    def test_scaling_balances_high_bandwidth(self):
+        # 4th-order Butterworth at 1e3 rad/s: observable canonical entries up to 1e12, here all near 1e3.
+        w = 1e3
+        den = np.poly(w * np.exp(1j * np.pi * (2 * np.arange(1, 5) + 3) / 8)).real
+        A = TransferFunction([w**4], den).param_values()["A"]
+        nonzero = np.abs(A[A != 0])
+        assert nonzero.max() < 4 * w and nonzero.min() > w / 8
+        # A pole at the origin (1e4/(s^2 (s + 1e4))): scaled by powers of 1e4 all the same.
+        A = TransferFunction([1e4], [1, 1e4, 0, 0]).param_values()["A"]
+        assert np.abs(A).max() < 4e4
 
     def test_output(self):
         block = TransferFunction(*self.TRUTH)
@@ -171,8 +202,8 @@ class TestTransferFunction:
 
     def test_deriv(self):
         block = TransferFunction(*self.TRUTH)
-        # x0' = -31*1 + 2, x1' = -259*1 + 3, x2' = -229*1 + 458*0.5
-        np.testing.assert_allclose(eval_deriv(block, 0.0, [1.0, 2.0, 3.0], u=0.5), [-29.0, -256.0, 0.0])
+        # x0' = -31*1 + 16*2, x1' = -(259/16)*1 + 4*3, x2' = -(229/64)*1 + (458/64)*0.5
+        np.testing.assert_allclose(eval_deriv(block, 0.0, [1.0, 2.0, 3.0], u=0.5), [1.0, -4.1875, 0.0])
         proper = TransferFunction([1, 2], [1, 1])
         np.testing.assert_allclose(eval_deriv(proper, 0.0, [0.5], u=2.0), [1.5])
 

@@ -157,7 +157,8 @@ def test_generated_code_is_straight_line_for_the_mrac_loop():
     source = system.generated_source
     # Every block of the loop has a linear or scalar form: no block call is left.
     assert ".output(" not in source and ".deriv(" not in source
-    assert "-229.0 * x4 + 458.0 * s" in source            # the truth plant's last row, coefficients written in
+    # The truth plant's last row, coefficients written in (scaled realisation: -229/64 and 458/64).
+    assert "-3.578125 * x4 + 7.15625 * s" in source
 
 
 def test_large_diagrams_keep_the_sparse_plan():

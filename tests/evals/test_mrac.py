@@ -3,7 +3,8 @@
 The reference below is written from the equations in shared/MRAC.md with
 plain numpy, not with blockflow or python-control. The truth plant
 458/(s^3 + 31 s^2 + 259 s + 229) is written in observable canonical form,
-the realisation TransferFunction documents (first state = output).
+scaled by S = diag(1, 16, 64), the realisation TransferFunction documents
+(first state = output); the numbers are derived by hand in reference_rhs.
 """
 
 import importlib.util
@@ -50,9 +51,14 @@ def reference_rhs(plant: str, r, n, gamma: float):
         if plant == "nominal":
             d[4] = -xp[0] + 2.0 * u
         else:   # (s+1)(s^2+30s+229) = s^3 + 31 s^2 + 259 s + 229, numerator 2*229 = 458
-            d[4] = -31.0 * xp[0] + xp[1]
-            d[5] = -259.0 * xp[0] + xp[2]
-            d[6] = -229.0 * xp[0] + 458.0 * u
+            # Observable canonical form w' = A_o w + b_o u, y = w[0]:
+            #   w0' = -31 w0 + w1,  w1' = -259 w0 + w2,  w2' = -229 w0 + 458 u,
+            # in the coordinates xp = S^-1 w, S = diag(1, 16, 64) (A[i, j] = A_o[i, j] s_j / s_i):
+            #   xp0' = -31 xp0 + 16 xp1,  xp1' = -(259/16) xp0 + (64/16) xp2,
+            #   xp2' = -(229/64) xp0 + (458/64) u.
+            d[4] = -31.0 * xp[0] + 16.0 * xp[1]
+            d[5] = -259.0 / 16.0 * xp[0] + 4.0 * xp[2]
+            d[6] = -229.0 / 64.0 * xp[0] + 458.0 / 64.0 * u
         return d
 
     return rhs

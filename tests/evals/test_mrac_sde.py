@@ -41,10 +41,11 @@ def hand_written_em(plant: str, n_paths: int, n_steps: int, seed: int):
         d[3] = (yp - xs) / 0.005
         if plant == "nominal":
             d[4] = -xp[0] + 2 * u
-        else:
-            d[4] = -31 * xp[0] + xp[1]
-            d[5] = -259 * xp[0] + xp[2]
-            d[6] = -229 * xp[0] + 458 * u
+        else:   # 458/(s^3 + 31 s^2 + 259 s + 229), observable canonical form w scaled to
+            # xp = S^-1 w, S = diag(1, 16, 64) (TransferFunction's realisation; yp = xp[0] = w[0])
+            d[4] = -31 * xp[0] + 16 * xp[1]
+            d[5] = -259 / 16 * xp[0] + 4 * xp[2]
+            d[6] = -229 / 64 * xp[0] + 458 / 64 * u
         x = x + h * d
         x[3] += SIGMA * np.sqrt(h) * rng.standard_normal(n_paths)
     return x[1:3]
