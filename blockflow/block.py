@@ -117,9 +117,15 @@ def check_name(kind: str, name: Any) -> str:
     return name
 
 
+#: The largest width of one port or state (elements), far above any block
+#: diagram's, so that a mistyped width fails here rather than in an allocation.
+MAX_WIDTH = 10**7
+
+
 def _check_width(what: str, width: Any) -> int:
-    if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or width < 1:
-        raise ParameterError(f"{what}: width must be a positive integer, got {width!r}")
+    if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or not 1 <= width <= MAX_WIDTH:
+        raise ParameterError(f"{what}: width must be a positive integer (at most {MAX_WIDTH:,}), got {width!r}",
+                             name="width", value=width, block=what.split()[0])
     return int(width)
 
 

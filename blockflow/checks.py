@@ -28,7 +28,7 @@ def _kind_of(value: Any) -> str | None:
     try:
         raw = np.asarray(value)
     except Exception:       # ragged nesting and the like
-        return f"a {type(value).__name__} that is not an array of numbers"
+        return f"{_article(type(value).__name__)} that is not an array of numbers"
     kind = raw.dtype.kind
     if kind in "iuf":
         return None
@@ -41,8 +41,12 @@ def _kind_of(value: Any) -> str | None:
     if kind in "US":
         return "strings"
     if kind == "O":
-        return f"a {type(value).__name__} that is not an array of numbers"
+        return f"{_article(type(value).__name__)} that is not an array of numbers"
     return f"values of dtype {raw.dtype}"
+
+
+def _article(noun: str) -> str:
+    return ("an " if noun[:1].lower() in "aeiou" else "a ") + noun
 
 
 def real_array(value: Any, *, owner: str, name: str, expected: str = "a real number or array",

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import real_array
 from .errors import BlockEvaluationError, ParameterError
 
 
@@ -112,17 +113,17 @@ def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[
     except Exception as exc:
         raise ParameterError(
             f"{owner} parameter 'func': calling {call} to check its output raised "
-            f"{type(exc).__name__}: {exc}; func must accept these arguments"
+            f"{type(exc).__name__}: {exc}; func must accept these arguments", name="func", value=func, block=owner
         ) from exc
     try:
-        arr = np.asarray(result, dtype=float)
-    except (TypeError, ValueError):
+        arr = real_array(result, owner=owner, name="func", finite=False)
+    except ParameterError:
         arr = None
     if arr is None or arr.ndim > 1 or arr.size == 0:
         got = repr(result) if arr is None else f"shape {arr.shape}"
         raise ParameterError(
             f"{owner} parameter 'func': {call} returned {got}, "
-            "expected a number or a non-empty 1-D numeric array"
+            "expected a real number or a non-empty 1-D array of real numbers", name="func", value=func, block=owner
         )
     single = arr.size == 1
     if width is None:
@@ -130,12 +131,14 @@ def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[
     width = _count(owner, width)
     if not single and arr.shape[0] != width:
         raise ParameterError(
-            f"{owner} parameter 'width': got {width}, but {call} returned {arr.shape[0]} values"
+            f"{owner} parameter 'width': got {width}, but {call} returned {arr.shape[0]} values",
+            name="width", value=width, block=owner
         )
     return width, single
 
 
 def _count(owner: str, width) -> int:
     if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or width < 1:
-        raise ParameterError(f"{owner} parameter 'width': got {width!r}, expected an integer >= 1")
+        raise ParameterError(f"{owner} parameter 'width': got {width!r}, expected an integer >= 1", name="width",
+                             value=width, block=owner)
     return int(width)

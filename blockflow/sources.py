@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .block import Block, ScalarForm
+from .checks import real_array
 from .errors import ParameterError
 from .shapes import fit, probe
 
@@ -100,11 +101,12 @@ class ConstantSignal(Block):
 
     def __init__(self, value: Any) -> None:
         super().__init__()
-        value = np.atleast_1d(np.asarray(value, dtype=float))
-        if value.ndim != 1:
+        value = np.atleast_1d(real_array(value, owner=type(self).__name__, name="value",
+                                         expected="a real number or vector"))
+        if value.ndim != 1 or value.size == 0:
             raise ParameterError(
-                f"{type(self).__name__}: parameter 'value' got shape {value.shape}, expected a scalar or a vector"
-            )
+                f"{type(self).__name__}: parameter 'value' got shape {value.shape}, expected a scalar or a vector",
+                name="value", value=value, block=type(self).__name__)
         self.add_output("y", value.size, depends_on=())
         self.add_param("value", value)
 

@@ -102,7 +102,8 @@ class System:
 
         if self._fast is None:
             fast = False
-            small = self.n_states + sum(len(b.outputs) for _, b in self.leaves) <= CODEGEN_LIMIT
+            elements = sum(o.width for _, b in self.leaves for o in b.outputs.values())
+            small = self.n_states + elements <= CODEGEN_LIMIT
             if self.fuse and small and not self.param_batch and not self._staged() and not self._linear_throughout():
                 # A form that does not fit its block raises FormError naming it.
                 fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
