@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .checks import real_array
+from .checks import MAX_WIDTH, real_array
 from .errors import BlockflowError, DuplicateNameError, ParameterError
 
 
@@ -115,11 +115,6 @@ def check_name(kind: str, name: Any) -> str:
             "such as 'plant' or 'u0' (no dots, spaces or leading digits)"
         )
     return name
-
-
-#: The largest width of one port or state (elements), far above any block
-#: diagram's, so that a mistyped width fails here rather than in an allocation.
-MAX_WIDTH = 10**7
 
 
 def _check_width(what: str, width: Any) -> int:
@@ -457,6 +452,8 @@ class Block:
         return ""
 
     def __repr__(self) -> str:
+        if "_inputs" not in self.__dict__:
+            return f"{type(self).__name__}(not initialised: its __init__ must call super().__init__())"
         ins = ", ".join(f"{p.name}[{p.width}]" for p in self._inputs.values())
         outs = ", ".join(
             f"{p.name}[{p.width}]" for p in self._outputs.values()

@@ -16,6 +16,10 @@ import numpy as np
 
 from .errors import ParameterError
 
+#: The largest width of one port or state (elements), far above any block
+#: diagram's, so that a mistyped width fails at once rather than in an allocation.
+MAX_WIDTH = 10**7
+
 
 def _kind_of(value: Any) -> str | None:
     """Why ``value`` is not a real number (array), or None if it is one."""
@@ -88,4 +92,4 @@ def is_number(value: Any) -> bool:
     return _kind_of(value) is None and np.ndim(value) == 0
 
 
-__all__ = ["is_number", "real_array"]
+__all__ = ["MAX_WIDTH", "is_number", "real_array"]

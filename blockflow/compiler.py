@@ -231,7 +231,7 @@ def _compile(diagram: Diagram, inputs):
         raise ParameterError(f"compile: inputs got {inputs!r}, expected a mapping from the diagram's input names "
                              f"{list(exposed_in)} to sources", name="inputs", value=inputs)
     inputs = dict(inputs or {})
-    unknown = sorted(set(inputs) - set(exposed_in))
+    unknown = [k for k in inputs if not isinstance(k, str) or k not in exposed_in]
     if unknown:
         raise BlockflowError(
             f"compile: inputs {unknown} are not exposed inputs of the diagram; its inputs are {list(exposed_in)}"

@@ -325,6 +325,42 @@ def _derivative(F, z0: np.ndarray, j: int, h0: float) -> np.ndarray:
     return np.where(np.isfinite(best), best, base)
 
 
+def _names(what: str, value, *, allow_none: bool = True) -> list[str] | None:
+    """A list of distinct names (strings), or None."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ParameterError(f"linearize: {what} got {value!r}, expected a list of port names such as "
+                             "['plant.u']", name=what, value=value)
+    if len(set(value)) != len(value):
+        raise ParameterError(f"linearize: {what} got {value!r}, expected distinct names", name=what, value=value)
+    return list(value)
+
+
+def _check_arguments(diagram, inputs, outputs, u, t, params, step, name):
+    """The arguments of :func:`linearize`, checked: (inputs, outputs, u, t)."""
+    if isinstance(step, bool) or not isinstance(step, (int, float, np.floating)) or not 0 < step < 1:
+        raise ParameterError(f"linearize: step got {step!r}, expected a relative step between 0 and 1 (e.g. 1e-3)",
+                             name="step", value=step)
+    if not isinstance(name, str) or not name or "." in name:
+        raise ParameterError(f"linearize: name got {name!r}, expected a system name without dots", name="name",
+                             value=name)
+    if params is not None and not isinstance(params, Mapping):
+        raise ParameterError(f"linearize: params got {params!r}, expected a mapping by 'block.param'",
+                             name="params", value=params)
+    if u is not None and not (isinstance(u, Mapping) and all(isinstance(k, str) for k in u)):
+        raise ParameterError(f"linearize: u got {u!r}, expected a mapping from input names to values",
+                             name="u", value=u)
+    inputs = _names("inputs", inputs)
+    inputs = list(diagram.exposed_inputs) if inputs is None else inputs
+    t = real_array(t, owner="linearize", name="t", expected="a finite time")
+    if t.ndim:
+        raise ParameterError(f"linearize: t got shape {t.shape}, expected one time", name="t", value=t)
+    return inputs, _names("outputs", outputs), dict(u or {}), float(t)
+
+
 def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = None, t: float = 0.0,
               inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None, *,
               params: Mapping[str, Any] | None = None, step: float = 1e-3,
@@ -381,17 +417,11 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
 
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")
-    if not (isinstance(step, (int, float, np.floating)) and not isinstance(step, bool) and np.isfinite(step)
-            and 0 < step < 1):
-        raise ParameterError(f"linearize: step got {step!r}, expected a relative step between 0 and 1 (e.g. 1e-3)")
-    inputs = list(diagram.exposed_inputs) if inputs is None else list(inputs)
-    if isinstance(inputs, str) or len(set(inputs)) != len(inputs):
-        raise ParameterError(f"linearize: inputs got {inputs!r}, expected a list of distinct port names")
+    inputs, outputs, u, t = _check_arguments(diagram, inputs, outputs, u, t, params, step, name)
     widths = {}
     for ref in inputs:
         widths[ref] = _resolve_input(diagram, ref)
     exposed = diagram.input_widths()
-    u = dict(u or {})
     unknown = sorted(set(u) - set(inputs) - set(exposed))
     if unknown:
         raise ParameterError(f"linearize: u names {unknown}, which are neither linearisation inputs {inputs} nor "
@@ -399,11 +429,10 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     rebuilder = _Rebuilder({ref for ref in inputs if "." in ref}, widths)
     copy, _ = rebuilder.build(diagram)
     system = compile_diagram(copy)
-    if params:
+    if params is not None:
         system = system.with_params(params)
     if getattr(system, "param_batch", 0):
         raise ParameterError("linearize: params must not be batched; linearise one parameter set at a time")
-    t = float(real_array(t, owner="linearize", name="t", expected="a finite time"))
     # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
     # input is perturbing that state, with no new System per evaluation.
     layout = system.layout
@@ -471,13 +500,19 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
         return np.concatenate([system.rhs(t, zz)[keep], *ys])
 
     J = np.zeros((n + len(out_labels), n + m))
-    for j in range(n + m):
-        J[:, j] = _derivative(F, z0, j, step * max(1.0, abs(z0[j])))
+    with np.errstate(all="ignore"):          # a non-finite Jacobian is reported below
+        for j in range(n + m):
+            J[:, j] = _derivative(F, z0, j, step * max(1.0, abs(z0[j])))
     if not np.all(np.isfinite(J)):
         names = [*labels, *[lbl for k in inputs for lbl in _labels(k, widths[k])]]
         bad = sorted({names[j] for j in np.nonzero(~np.isfinite(J))[1]})
         raise BlockEvaluationError(f"linearize: the Jacobian is not finite with respect to {bad} at t={t}; "
                                    "choose another operating point")
     in_labels = [lbl for k in inputs for lbl in _labels(k, widths[k])]
+    if not in_labels and 1 in (n, len(out_labels)):
+        # python-control squeezes a (1, 0) matrix to (0, 0) and then refuses it.
+        raise ParameterError(
+            "linearize: python-control cannot hold a system without inputs that has one state or one output; "
+            "name an input to linearise against, e.g. inputs=['plant.u']", name="inputs", value=inputs)
     return _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
                                             in_labels, out_labels, name)

@@ -18,14 +18,21 @@ def _prepare(result, names, ax, labels, what: str):
     else:
         raise ParameterError(f"{what}: names got {names!r}, expected a signal or state name, or a non-empty list "
                              "of them")
+    auto = [label for name in names for label in result.labels_of(name)]
+    if labels is None:
+        labels = auto
+    elif isinstance(labels, (list, tuple)) and all(isinstance(lbl, str) for lbl in labels):
+        labels = list(labels)
+    else:
+        raise ParameterError(f"{what}: labels got {labels!r}, expected a list of strings, one per line ({auto})",
+                             name="labels", value=labels)
+    if len(labels) != len(auto):
+        raise ParameterError(f"{what}: {len(labels)} labels given for {len(auto)} lines ({auto})",
+                             name="labels", value=labels)
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     else:
         fig = ax.figure
-    auto = [label for name in names for label in result.labels_of(name)]
-    labels = auto if labels is None else list(labels)
-    if len(labels) != len(auto):
-        raise ParameterError(f"{what}: {len(labels)} labels given for {len(auto)} lines ({auto})")
     return names, fig, ax, labels
 
 

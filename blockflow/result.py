@@ -6,7 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import BlockflowError
+from .checks import real_array
+from .errors import BlockflowError, ParameterError
 
 
 class SimulationResult:
@@ -128,7 +129,15 @@ class SimulationResult:
 
     def quantile(self, name: str, q) -> np.ndarray:
         """Quantile(s) ``q`` over the paths; ``q`` first if it is an array."""
-        return np.quantile(self._over_paths(name), q, axis=-1)
+        values = self._over_paths(name)
+        try:
+            qs = real_array(q, owner="quantile", name="q", expected="a number in [0, 1] or a 1-D array of them")
+        except ParameterError as exc:
+            raise ParameterError(f"quantile: {str(exc).split(': ', 1)[1]}", name="q", value=q) from None
+        if qs.ndim > 1 or not np.all((qs >= 0) & (qs <= 1)):
+            raise ParameterError(f"quantile: q got {q!r}, expected a number in [0, 1] or a 1-D array of them",
+                                 name="q", value=q)
+        return np.quantile(values, qs, axis=-1)
 
     def get(self, name: str) -> np.ndarray:
         """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t)``."""

@@ -17,6 +17,9 @@ from .solvers.ode import ODE_METHODS, solve_ode
 from .solvers.sde import SDE_METHODS, solve_sde
 from .system import System
 
+#: The most SDE paths in one run (they are integrated at once, as one array).
+MAX_PATHS = 2**24
+
 
 def _real(name: str, value, expected: str) -> np.ndarray:
     """A simulate option as a float array (bools, strings and NaN refused)."""
@@ -176,9 +179,9 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     else:
         raise BlockflowError(f"simulate: expected a Diagram or System, got {type(model).__name__}")
     divergence_bound = _positive("divergence_bound", divergence_bound)
-    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
-        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected a positive integer", name="n_paths",
-                             value=n_paths)
+    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or not 1 <= n_paths <= MAX_PATHS:
+        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected an integer from 1 to {MAX_PATHS:,}",
+                             name="n_paths", value=n_paths)
     seed = _check_seed(seed)
     _check_flag("noise", noise)
     _check_flag("progress", progress, (True, False, "auto"))

@@ -334,7 +334,7 @@ class System:
 
     def _per_variant(self, arr: np.ndarray, what: str, value) -> np.ndarray:
         """Check that a 2-D initial value has one column per variant of a parameter batch."""
-        if arr.ndim == 2 and arr.shape[1] != self.param_batch:
+        if arr.ndim == 2 and (not self.param_batch or arr.shape[1] != self.param_batch):
             expected = (f"a parameter batch of {self.param_batch} variants" if self.param_batch
                         else "a parameter batch (params= with a trailing batch axis)")
             raise ParameterError(f"{what}: got shape {arr.shape}: one initial value per variant needs "

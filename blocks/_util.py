@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import ParameterError
-from blockflow.checks import real_array
+from blockflow.checks import MAX_WIDTH, real_array
 
 
 def fmt(value: Any) -> str:
@@ -34,10 +34,11 @@ def is_int(value: Any) -> bool:
 MAX_PORTS = 10_000
 
 
-def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int | None = None) -> int:
-    """Return ``value`` as an int if it is an integer >= ``minimum`` (and <= ``maximum``), else raise."""
-    if not is_int(value) or value < minimum or (maximum is not None and value > maximum):
-        bound = f">= {minimum}" if maximum is None else f"from {minimum} to {maximum}"
+def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int = MAX_WIDTH) -> int:
+    """Return ``value`` as an int if it is an integer from ``minimum`` to ``maximum``
+    (by default :data:`blockflow.checks.MAX_WIDTH`, the most elements of a port), else raise."""
+    if not is_int(value) or value < minimum or value > maximum:
+        bound = f">= {minimum}" if maximum == MAX_WIDTH else f"from {minimum} to {maximum}"
         raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer {bound}",
                              name=name, value=value, block=owner)
     return int(value)
@@ -52,7 +53,7 @@ def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
         widths = () if isinstance(value, (str, bytes)) else tuple(value)
     except Exception:       # not iterable, or an object whose iteration raises (a control.TransferFunction)
         widths = ()
-    if not widths or not all(is_int(w) and w >= 1 for w in widths):
+    if not widths or not all(is_int(w) and 1 <= w <= MAX_WIDTH for w in widths):
         raise ParameterError(
             f"{owner} parameter {name!r}: got {value!r}, expected a positive integer "
             "(that many width-1 ports) or a non-empty sequence of positive integer widths",

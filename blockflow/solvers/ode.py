@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
-from ..errors import ParameterError
+from ..errors import BlockflowError, ParameterError
 from . import status as messages
 from .status import FORTRAN_CODES
 
@@ -28,6 +28,9 @@ ODE_METHODS = ("RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop
 _IMPLICIT = ("BDF", "Radau")
 #: Steps in a row that leave t where it was before a run is called stalled.
 _MAX_STALLED = 100
+#: The most steps one ODE run may take: a run that needs more (a span far
+#: longer than the dynamics, or a tiny max_step) ends as "failed" and says so.
+MAX_STEPS = 10**7
 _FORTRAN = ("dopri5", "dop853")
 
 
@@ -100,10 +103,20 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
             j += 1
     status, detail, t_stop, y_stop = "success", "", t1, None
     t_good, y_good = t0, y0.copy()
-    stalled = 0
+    stalled = steps = 0
     while solver.status == "running":
         t_old, y_old = solver.t, solver.y.copy()
-        message = solver.step()
+        steps += 1
+        if steps > MAX_STEPS:
+            status, detail, t_stop, y_stop = "failed", f"step limit: {_limit_text()}", t_old, y_old
+            break
+        try:
+            message = solver.step()
+        except BlockflowError:
+            raise
+        except Exception as exc:          # scipy's linear algebra giving up (a singular Newton matrix, ...)
+            status, detail, t_stop, y_stop = "failed", f"{type(exc).__name__}: {exc}", t_old, y_old
+            break
         # LSODA can go on taking steps of size zero forever at a discontinuity.
         stalled = stalled + 1 if solver.t == t_old else 0
         if solver.status == "failed" or stalled > _MAX_STALLED:
@@ -143,7 +156,7 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
     y = np.array(ys).T if ys else np.zeros((y0.size, 0))
     if y_stop is None:
         y_stop = solver.y
-    if status == "failed":
+    if status == "failed" and not detail.startswith("step limit"):
         t_good, y_good = float(solver.t), np.array(solver.y)
     return t, y, status, detail, solver.nfev, float(t_stop), np.asarray(y_stop), float(t_good), y_good
 
@@ -169,6 +182,8 @@ def _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, fun,
         return "failed", messages.nonfinite(found[0], found[1])
     if status == "nonfinite":
         return "failed", messages.nonfinite(t_stop, None)
+    if detail.startswith("step limit"):
+        return "failed", messages.solver_failed(method, t_stop, detail)
     if "step size" in detail.lower():
         return "failed", messages.collapsed(method, t_stop, detail.rstrip("."))
     return "failed", messages.solver_failed(method, t_stop, detail)
@@ -181,11 +196,22 @@ def _check_rtol(method: str, rtol: float) -> None:
                              f"that {method} accepts", name="rtol", value=rtol)
 
 
-def _check_steps(first_step, max_step, span: float) -> None:
-    if first_step is not None and not (0 < first_step <= span):
+def _limit_text() -> str:
+    return (f"the run needs more than blockflow.solvers.ode.MAX_STEPS = {MAX_STEPS:,} steps; shorten the span, "
+            "relax the tolerances or raise max_step")
+
+
+def _check_steps(first_step, max_step, tspan) -> None:
+    t0, t1 = tspan
+    span = t1 - t0
+    smallest = 4 * np.spacing(max(abs(t0), abs(t1), 1.0))
+    if first_step is not None and not (smallest <= first_step <= span):
         raise ParameterError(
-            f"simulate: first_step got {first_step!r}, expected a step > 0 and at most the span {span:g}",
-            name="first_step", value=first_step)
+            f"simulate: first_step got {first_step!r}, expected a step of at least {smallest:.3g} (the spacing of "
+            f"floating-point times here) and at most the span {span:g}", name="first_step", value=first_step)
+    if span / max_step > MAX_STEPS:
+        raise ParameterError(f"simulate: max_step={max_step:g} over a span of {span:g}: {_limit_text()}",
+                             name="max_step", value=max_step)
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
@@ -200,7 +226,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         raise ParameterError(f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}",
                              name="method", value=method)
     t0, t1 = tspan
-    _check_steps(first_step, max_step, t1 - t0)
+    _check_steps(first_step, max_step, tspan)
     _check_rtol(method, rtol)
     options = {"rtol": rtol, "atol": atol, "max_step": max_step}
     if first_step is not None:
@@ -305,7 +331,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
             ys.append(y.copy())
         return 0
 
-    options = {"rtol": rtol, "atol": atol, "nsteps": 10**9}
+    options = {"rtol": rtol, "atol": atol, "nsteps": MAX_STEPS}
     if np.isfinite(max_step):
         options["max_step"] = max_step
     if first_step is not None:
@@ -338,7 +364,7 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     elif not solver.successful():
         code = solver.get_return_code()
         status, detail, t_stop = "failed", FORTRAN_CODES.get(code, f"return code {code}"), float(last_good[0])
-        detail = f"{detail}, return code {code}"
+        detail = f"step limit: {_limit_text()}" if code == -2 else f"{detail}, return code {code}"
     status, message = _ending(system, status, detail, method, t_stop, y_stop, last_good[0], last_good[1], rhs,
                               lambda y: y, t1, rtol, atol, bound, _label_of(system, 0))
     return ODESolution(t_out, y_out, status, message, calls[0], float(t_stop))

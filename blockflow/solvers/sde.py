@@ -162,10 +162,13 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     if dt is not None:
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError(f"simulate: dt got {dt!r}, expected a positive step")
-        level = max(0, math.ceil(math.log2(span / dt) - 1e-9))
+        if not span / dt <= MAX_FIXED_STEPS:      # also for span / dt = inf
+            level = GRID_LEVEL + 1
+        else:
+            level = max(0, math.ceil(math.log2(span / dt) - 1e-9))
         if 2**level > MAX_FIXED_STEPS:
             raise ParameterError(
-                f"simulate: dt={dt:g} over a span of {span:g} would take {2**level:,} steps, above the limit "
+                f"simulate: dt={dt:g} over a span of {span:g} would take more than {MAX_FIXED_STEPS:,} steps: the limit "
                 f"blockflow.solvers.sde.MAX_FIXED_STEPS = {MAX_FIXED_STEPS:,}; use a larger dt (or the adaptive "
                 "SRA1, without dt, for additive noise)", name="dt", value=dt)
         if level > GRID_LEVEL:
@@ -215,6 +218,11 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     status, message = "success", "integration finished"
     with np.errstate(over="ignore", invalid="ignore"):
         while k < tree.n_grid and guard.alive.any():
+            if counts["steps"] + counts["rejected"] >= MAX_FIXED_STEPS:
+                status = "failed"
+                message = (f"failed at t = {t:.6g}: SRA1 needed more than {MAX_FIXED_STEPS:,} steps (the limit "
+                           "blockflow.solvers.sde.MAX_FIXED_STEPS); relax rtol/atol or give a fixed dt")
+                break
             q = _quantise(step_units) if adaptive else step_units
             b = min(k + q, tree.n_grid)
             tb = tree.time(b)

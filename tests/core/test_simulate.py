@@ -159,7 +159,7 @@ def test_simulate_a_compiled_system_and_exposed_inputs():
     d = Diagram()
     d.add("lag", Lag())
     d.expose_input("r", "lag.u")
-    res = simulate(d, (0, 2), inputs={"r": lambda t: 1.0 if t >= 1.0 else 0.0}, t_eval=[0.5, 1.5, 2.0],
+    res = simulate(d, (0, 2), inputs={"r": lambda t: np.where(t >= 1.0, 1.0, 0.0)}, t_eval=[0.5, 1.5, 2.0],
                    max_step=0.01)
     np.testing.assert_allclose(res.x[0], [0.0, 1 - np.exp(-0.5), 1 - np.exp(-1.0)], atol=1e-3)
     # The non-vectorised step function still gives signals after the solve.
