@@ -21,7 +21,7 @@ import scipy.sparse as sp
 
 from . import forms
 from .errors import BlockflowError
-from .plan import EvaluationPlan
+from .plan import EvaluationPlan, OutputStep
 
 #: Matrices with more elements than this are kept sparse.
 DENSE_LIMIT = 4096
@@ -134,7 +134,7 @@ class FusedPlan(EvaluationPlan):
         call_rows: set[int] = set()
         for kind, item in self.items:
             if kind == "call":
-                _, _, _, _, fills, stores = item
+                _, _, _, _, fills, stores, _ = item
                 if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in fills):
                     return None
                 for _, sl, _ in stores:
@@ -175,7 +175,7 @@ class FusedPlan(EvaluationPlan):
         if not cols:
             return None
         exprs, names = {}, {"math": __import__("math"), "_array": np.array}
-        for leaf, block, _, _, fills, stores in self._calls:
+        for leaf, block, _, _, fills, stores, _ in self._calls:
             form = block.scalar_form(self._params[leaf]) if not fills else None
             if form is None:
                 return None
@@ -194,7 +194,10 @@ class FusedPlan(EvaluationPlan):
         reads = set().union(*(o.depends_on for o in block.outputs.values()))
         fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs if p in reads)
         stores = tuple((o, offsets[f"{path}.{o}"], out.width) for o, out in block.outputs.items())
-        return (i, block, layout.blocks[path], {}, fills, stores)
+        u: dict = {}
+        # The last entry is the same call as an OutputStep, for EvaluationPlan._outputs_of.
+        step = OutputStep(i, block, layout.blocks[path], u, fills, (), stores)
+        return (i, block, layout.blocks[path], u, fills, stores, step)
 
     def _segment(self, members, leaves, forms, offsets, src, layout, total):
         """Matrices of one segment, with its internal wires substituted away.
@@ -272,14 +275,11 @@ class FusedPlan(EvaluationPlan):
                     value = value + (c.reshape(-1, *([1] * len(batch))) if batch else c)
                 sig[target] = value
                 continue
-            leaf, block, xs, u, fills, stores = item
-            for name, sl in fills:
-                u[name] = sig[sl]
-            y = self._evaluate(leaf, block, "output", t, x[xs], u, params[leaf], batch)
-            for name, sl, width in stores:
-                value = self._port(y, name, leaf, block, t, u)
-                if value.__class__ is not np.ndarray or value.shape != (width, *batch):
-                    value = self._conform(value, width, batch, leaf, f"output {name!r}", t, u)
+            step = item[6]
+            for name, sl in step.fills:
+                step.u[name] = sig[sl]
+            values = self._outputs_of(step, t, x[step.x], step.u, params[step.leaf], batch)
+            for (_, sl, _), value in zip(step.stores, values, strict=True):
                 sig[sl] = value
         return sig
 

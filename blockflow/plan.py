@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import BlockEvaluationError, BlockflowError, BlockflowWarning
-from .shapes import batch_shape, conform
+from .shapes import NoBatchAxis, batch_shape, conform
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,13 +92,38 @@ class EvaluationPlan:
                 u[name] = sig[src]
             for name, width in step.missing:
                 u[name] = np.full((width, *batch), np.nan)
-            y = self._evaluate(step.leaf, step.block, "output", t, x[step.x], u, params[step.leaf], batch)
-            for name, idx, width in step.stores:
-                value = self._port(y, name, step.leaf, step.block, t, u)
-                if value.__class__ is not np.ndarray or value.shape != (width, *batch):
-                    value = self._conform(value, width, batch, step.leaf, f"output {name!r}", t, u)
+            values = self._outputs_of(step, t, x[step.x], u, params[step.leaf], batch)
+            for (_, idx, _), value in zip(step.stores, values, strict=True):
                 sig[idx] = value
         return sig
+
+    def _outputs_of(self, step, t, x, u, p, batch) -> list:
+        """The checked values of ``step.stores`` (``(name, where, width)``) from ``output()``."""
+        leaf, block = step.leaf, step.block
+        try:
+            y = self._evaluate(leaf, block, "output", t, x, u, p, batch)
+        except BlockEvaluationError:
+            if not step.missing:
+                raise
+            # A staged step: the placeholders for inputs not computed yet are NaN, to show an
+            # undeclared read; a block that refuses NaN gets zeros (no output it gives reads them).
+            for name, width in step.missing:
+                u[name] = np.zeros((width, *batch))
+            y = self._evaluate(leaf, block, "output", t, x, u, p, batch)
+        try:
+            return self._checked(y, step.stores, leaf, block, batch, t, u)
+        except NoBatchAxis as exc:
+            y = self._fallback(leaf, block, "output", t, x, u, p, batch, exc)
+            return self._checked(y, step.stores, leaf, block, batch, t, u)
+
+    def _checked(self, y, stores, leaf: int, block, batch, t, u) -> list:
+        out = []
+        for name, _, width in stores:
+            value = self._port(y, name, leaf, block, t, u)
+            if value.__class__ is not np.ndarray or value.shape != (width, *batch) or value.dtype.kind == "c":
+                value = self._conform(value, width, batch, leaf, f"output {name!r}", t, u)
+            out.append(value)
+        return out
 
     def rhs(self, t, x: np.ndarray, params) -> np.ndarray:
         """The time derivative of the flat state ``x``."""
@@ -139,10 +164,14 @@ class EvaluationPlan:
             if sig is not None:
                 for name, src in step.fills:
                     u[name] = sig[src]
-            d = self._evaluate(step.leaf, step.block, stage, t, x[step.x], u, params[step.leaf], batch)
+            xs, p = x[step.x], params[step.leaf]
+            d = self._evaluate(step.leaf, step.block, stage, t, xs, u, p, batch)
             width = step.m if noise else step.n
-            if d.__class__ is not np.ndarray or d.shape != (width, *batch):
-                d = self._conform(d, width, batch, step.leaf, stage, t, u)
+            if d.__class__ is not np.ndarray or d.shape != (width, *batch) or d.dtype.kind == "c":
+                try:
+                    d = self._conform(d, width, batch, step.leaf, stage, t, u)
+                except NoBatchAxis as exc:
+                    d = self._fallback(step.leaf, step.block, stage, t, xs, u, p, batch, exc)
             out[step.noise if noise else step.x] = d
         return out
 
@@ -153,6 +182,10 @@ class EvaluationPlan:
             return self._sample_by_sample(leaf, block, stage, t, x, u, p, batch)
         try:
             return getattr(block, stage)(t, x, u, p)
+        except NoBatchAxis as exc:
+            if not batch:
+                raise self._named(exc, leaf, block, u, stage, t) from None
+            reason: Exception = exc
         except BlockEvaluationError as exc:
             raise self._named(exc, leaf, block, u, stage, t) from None
         except BlockflowError:
@@ -160,16 +193,23 @@ class EvaluationPlan:
         except Exception as exc:
             if not batch:
                 raise self._wrap(exc, leaf, block, u, stage, t) from exc
-        # The block raised on a batch: it may be code that handles one sample only.
+            reason = exc
+        # It failed on a batch: it may be code that handles one sample only.
+        return self._fallback(leaf, block, stage, t, x, u, p, batch, reason)
+
+    def _fallback(self, leaf: int, block, stage: str, t, x, u, p, batch, reason: Exception):
+        """Evaluate one column at a time from now on, saying so once."""
         result = self._sample_by_sample(leaf, block, stage, t, x, u, p, batch)
         if leaf not in self.per_sample:
             self.per_sample.add(leaf)
+            what = ("returned a value without the batch axis" if isinstance(reason, NoBatchAxis)
+                    else f"raised {type(reason).__name__}")
             warnings.warn(
-                f"block '{self.paths[leaf]}' ({type(block).__name__}) raised when evaluated on a batch "
+                f"block '{self.paths[leaf]}' ({type(block).__name__}) {what} when evaluated on a batch "
                 f"of {batch[0]} columns, so it is evaluated one sample at a time (slow): its code does not "
-                "broadcast over the trailing batch axis (float() casts, Python if on values, math.* on arrays); "
-                "blockflow.testing.check_block(block) shows where (rule 'batch')",
-                BlockflowWarning, stacklevel=2)
+                "broadcast over the trailing batch axis (float() casts, Python if on values, math.* on arrays, "
+                "reductions without axis=0); blockflow.testing.check_block(block) shows where (rule 'batch')",
+                BlockflowWarning, stacklevel=3)
         return result
 
     def _sample_by_sample(self, leaf: int, block, stage: str, t, x, u, p, batch):
@@ -217,6 +257,8 @@ class EvaluationPlan:
     def _conform(self, value, width: int, batch, leaf: int, what: str, t, u) -> np.ndarray:
         try:
             return conform(value, width, batch, f"block '{self.paths[leaf]}' {what}")
+        except NoBatchAxis:
+            raise            # the caller evaluates the block one column at a time
         except BlockEvaluationError as exc:
             raise BlockEvaluationError(f"{exc} at t={_short(t)}", block=self.paths[leaf], t=t, inputs=u,
                                        stage=what.split()[0]) from None

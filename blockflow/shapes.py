@@ -1,11 +1,15 @@
 """Shape rules for the values that flow between blocks.
 
 Every signal, state slice and derivative is ``(width,)`` for one sample or
-``(width, B)`` for a batch of ``B`` columns. Blocks may return anything that
-broadcasts to that shape (a scalar, a list, a ``(width,)`` array inside a batch
-run); :func:`conform` turns it into exactly that shape or says what is wrong.
-:func:`fit` does the same, more leniently, for what user functions return,
-and :func:`probe` finds the output width of a user function at construction.
+``(width, B)`` for a batch of ``B`` columns. :func:`conform` checks what a
+block returned against that shape; :func:`fit` is the more lenient rule for
+what user functions return (``Source``, ``Function``), and :func:`probe`
+finds the output width of a user function at construction.
+
+A value that lacks the batch axis inside a batch of B > 1 columns raises
+:class:`NoBatchAxis`: broadcasting it would hide a block that computed one
+column (or reduced over the batch), so the engine evaluates such a block one
+column at a time instead, with a warning.
 """
 
 from __future__ import annotations
@@ -18,69 +22,89 @@ from .checks import real_array
 from .errors import BlockEvaluationError, ParameterError
 
 
-def conform(value, width: int, batch: tuple[int, ...], what: str, *, broadcast: bool = False) -> np.ndarray:
-    """Return ``value`` as an array of shape ``(width, *batch)``, or raise.
+class NoBatchAxis(BlockEvaluationError):
+    """A value without the batch axis inside a batch of more than one column."""
 
-    What a block returns must have exactly that shape: a scalar for a
-    two-element port, or a ``(width,)`` value inside a batch of ``B > 1``
-    columns, is a :class:`BlockEvaluationError` naming ``what`` (broadcasting
-    it would hide a block that computed one column, or forgot an element).
-    In a batch of one column, ``(width,)`` is taken as that column.
-    ``broadcast=True`` is the lenient rule for values a person types (test
-    inputs): a scalar, or a ``(width,)`` / ``(width, 1)`` value inside a
-    batch, is broadcast.
-    """
-    shape = (width, *batch)
+
+def _as_float(value, shape, what: str) -> np.ndarray:
+    if np.iscomplexobj(value) and np.any(np.imag(value) != 0):
+        raise BlockEvaluationError(f"{what}: returned complex {value!r}, expected real values of shape {shape}")
     try:
-        arr = np.asarray(value, dtype=float)
+        return np.asarray(np.real(value) if np.iscomplexobj(value) else value, dtype=float)
     except (TypeError, ValueError):
         raise BlockEvaluationError(
             f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
         ) from None
+
+
+def _missing_axis(what: str, arr: np.ndarray, shape: tuple[int, ...]) -> NoBatchAxis:
+    return NoBatchAxis(f"{what}: returned shape {arr.shape}, expected shape {shape}; inside a batch of {shape[1]} "
+                       f"columns every value carries the batch axis (B = x.shape[-1]; a constant c becomes "
+                       f"np.broadcast_to(c[:, None], {shape}))")
+
+
+def conform(value, width: int, batch: tuple[int, ...], what: str, *, broadcast: bool = False) -> np.ndarray:
+    """Return ``value`` as an array of shape ``(width, *batch)``, or raise.
+
+    What a block returns must have that shape. Unambiguous forms are taken
+    as they are: a number for a one-element port or state, and ``(width,)``
+    in a batch of one column. A scalar for a two-element port is a
+    :class:`BlockEvaluationError` naming ``what``; a value without the batch
+    axis in a batch of B > 1 columns is a :class:`NoBatchAxis`. Complex
+    values are refused. ``broadcast=True`` is the lenient rule for values a
+    person types (test inputs): a scalar, or a ``(width,)`` / ``(width, 1)``
+    value inside a batch, is broadcast.
+    """
+    shape = (width, *batch)
+    arr = _as_float(value, shape, what)
     if arr.shape == shape:
         return arr
-    if batch == (1,) and arr.shape == (width,):
-        return arr.reshape(shape)     # one column: nothing is ambiguous
+    if (batch in ((), (1,)) and arr.shape == (width,)) or (arr.ndim == 0 and width == 1 and batch in ((), (1,))):
+        return arr.reshape(shape)     # one sample or one column: nothing is ambiguous
     if broadcast:
         if arr.ndim == 0:
             return np.broadcast_to(arr, shape)
         if batch and arr.shape in ((width,), (width, 1)):
             return np.broadcast_to(arr.reshape(width, 1), shape)
+    if batch and (arr.ndim == 0 or arr.shape in ((width,), (width, 1))):
+        raise _missing_axis(what, arr, shape)
     if arr.ndim == 0:
-        hint = f"; a scalar is not broadcast: return {width} value{'s' if width > 1 else ''}, shape {shape}"
-    elif batch and arr.shape in ((width,), (width, 1)):
-        hint = (f"; inside a batch of {batch[0]} columns every value carries the batch axis "
-                f"(B = x.shape[-1]; a constant c becomes np.broadcast_to(c[:, None], {shape}))")
+        hint = f"; a scalar is not broadcast: return {width} values, shape {shape}"
     else:
         hint = f" (width {width}" + (f", batch of {batch[0]} columns)" if batch else ")")
     raise BlockEvaluationError(f"{what}: returned shape {arr.shape}, expected shape {shape}{hint}")
 
 
-def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str) -> np.ndarray:
+def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, what: str, *,
+        constant: bool = True) -> np.ndarray:
     """Shape what a user function returned into ``(width, *batch)``.
 
-    Accepted: that shape; a scalar; a ``(width,)`` or ``(width, 1)`` value
-    constant over the batch; a list whose elements broadcast together (such
-    as ``[np.sin(t), 1.0]``); and, for a function whose value is a scalar
-    (``scalar_valued``), one value per batch column, shape ``batch``. A
-    scalar value is broadcast to every element of the port.
+    Accepted: that shape; a scalar (broadcast to every element of the
+    port); a list whose elements broadcast together (such as
+    ``[np.sin(t), 1.0]``); for a function whose value is a scalar
+    (``scalar_valued``), one value per batch column, shape ``batch``; and,
+    with ``constant=True`` (a function of time only), a value without the
+    batch axis, taken as constant over the batch. With ``constant=False`` (a
+    function of inputs, which may reduce over them) such a value in a batch
+    of B > 1 columns raises :class:`NoBatchAxis`.
     """
     shape = (width, *batch)
-    try:
-        if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple)):
+        try:
             # [np.sin(t), 1.0]: elements of different shapes, stacked after broadcasting
-            arr = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in value)))
-        else:
-            arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise BlockEvaluationError(
-            f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
-        ) from None
+            arr = np.stack(np.broadcast_arrays(*(_as_float(v, shape, what) for v in value)))
+        except ValueError:
+            raise BlockEvaluationError(f"{what}: returned {value!r}, whose elements do not broadcast together; "
+                                       f"expected shape {shape}") from None
+    else:
+        arr = _as_float(value, shape, what)
     if arr.shape == shape:
         return arr
     if scalar_valued and batch and arr.shape == batch:
-        arr = arr[np.newaxis]
-    elif batch and arr.ndim == 1:
+        return arr[np.newaxis].reshape(shape) if width == 1 else np.broadcast_to(arr[np.newaxis], shape)
+    if batch and batch != (1,) and not constant and arr.shape in ((), (width,), (1,), (width, 1)):
+        raise _missing_axis(what, arr, shape)
+    if batch and arr.ndim == 1:
         arr = arr[:, np.newaxis]
     try:
         return np.broadcast_to(arr, shape)

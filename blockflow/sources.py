@@ -24,6 +24,8 @@ def _scalar(value) -> float:
     else raises, and the plain plan then names the block."""
     if isinstance(value, (float, int)):    # numpy's float64 is a float too
         return float(value)
+    if np.iscomplexobj(value):
+        raise ValueError(f"returned complex {value!r}, expected a real number")
     arr = np.asarray(value, dtype=float)
     if arr.size != 1:
         raise ValueError(f"returned {arr.size} values, expected one")

@@ -265,7 +265,9 @@ class Function(Block):
     def output(self, t, x, u, p):
         args = [u[name] for name in self._names]
         value = self.func(t, *args) if self._with_time else self.func(*args)
-        return {"y": fit(value, self._width, args[0].shape[1:], self._single, "Function output 'y'")}
+        # constant=False: a result without the batch axis may be a reduction over it (np.linalg.norm).
+        return {"y": fit(value, self._width, args[0].shape[1:], self._single, "Function output 'y'",
+                         constant=False)}
 
     def describe(self) -> str:
         return f"func={getattr(self.func, '__name__', repr(self.func))}"

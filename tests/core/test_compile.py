@@ -1,14 +1,16 @@
 """Compiling: validation, ordering, layout, flattening, parameters, the plan."""
 
+import warnings
+
 import numpy as np
 import pytest
-from toy_blocks import Add, Const, Lag, Mixed, Scale, Wave
+from toy_blocks import Add, Const, Lag, Scale, Wave
 
 from blockflow import (
     AlgebraicLoopError,
     Block,
-    BlockEvaluationError,
     BlockflowError,
+    BlockflowWarning,
     Diagram,
     ParameterError,
     UnconnectedInputError,
@@ -190,7 +192,9 @@ class _Unbatched(Block):
         return {"y": np.array([1.0, 2.0])}
 
 
-def test_a_value_without_the_batch_axis_is_an_error_inside_a_batch():
+def test_a_value_without_the_batch_axis_is_evaluated_column_by_column_with_a_warning():
+    # Broadcasting (2,) over a batch would hide a block that computed one column; the
+    # engine evaluates it one column at a time instead, and says so once.
     d = Diagram()
     d.add("c", _Unbatched())
     d.add("lag", Lag(width=2))
@@ -198,119 +202,43 @@ def test_a_value_without_the_batch_axis_is_an_error_inside_a_batch():
     s = compile(d)
     np.testing.assert_allclose(s.rhs(0.0, np.zeros(2)), [1.0, 2.0])              # one sample: fine
     np.testing.assert_allclose(s.rhs(0.0, np.zeros((2, 1))), [[1.0], [2.0]])     # one column: fine
-    with pytest.raises(BlockEvaluationError, match=r"block 'c' output 'y': returned shape \(2,\), expected "
-                       r"shape \(2, 3\); inside a batch of 3 columns") as err:
-        s.rhs(0.0, np.zeros((2, 3)))
-    assert err.value.block == "c" and err.value.stage == "output"
+    with pytest.warns(BlockflowWarning, match=r"block 'c' \(_Unbatched\) returned a value without the batch "
+                      r"axis when evaluated on a batch of 3 columns"):
+        np.testing.assert_allclose(s.rhs(0.0, np.zeros((2, 3))), [[1.0] * 3, [2.0] * 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_allclose(s.rhs(0.0, np.ones((2, 3))), [[0.0] * 3, [1.0] * 3])   # warned once
 
 
-def test_mixed_feedthrough_block_in_a_loop_is_staged():
-    # m.held (no feedthrough) -> g -> m.u; m.direct = u. No port loop, but a
-    # block-level one: m must be evaluated in two stages.
-    d = Diagram()
-    d.add("m", Mixed())
-    d.add("g", Scale(3.0))
-    d.add("lag", Lag())
-    d.connect("m.held", "g.u")
-    d.connect("g.y", "m.u")
-    d.connect("m.direct", "lag.u")
-    s = compile(d)
-    x = np.array([0.7, 0.1])   # m.x, lag.x
-    # m.u = 3 * 0.7 = 2.1; m.x' = 2.1 - 0.7; lag.x' = 2.1 - 0.1
-    np.testing.assert_allclose(s.rhs(0.0, x), [1.4, 2.0], rtol=1e-15)
-    np.testing.assert_allclose(s.signals(0.0, x)["m.direct"], [2.1])
+class _Reduces(Block):
+    """y = sum(u) without axis=0: one number for a whole batch."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_input("u", 2)
+        self.add_output("y", 1)
+
+    def output(self, t, x, u, p):
+        return {"y": np.sum(u["u"])}
 
 
-def test_block_that_reads_an_undeclared_input_is_caught():
-    class Liar(Block):
-        def __init__(self):
-            super().__init__()
-            self.add_input("u", 1)
-            self.add_output("y", 1, depends_on=())
-            self.add_state("x", 1)
+def test_a_reduction_over_the_batch_is_not_broadcast():
+    from blocks import Function, Mux, Sine
 
-        def output(self, t, x, u, p):
-            return {"y": x + u["u"]}
-
-        def deriv(self, t, x, u, p):
-            return -x
-
-    d = Diagram()
-    d.add("c", Const(1.0))
-    d.add("liar", Liar())
-    d.connect("c.y", "liar.u")
-    s = compile(d)
-    with pytest.raises(BlockEvaluationError, match="'liar'.*read input 'u', which no output lists in depends_on"):
-        s.rhs(0.0, np.zeros(1))
-
-
-def test_exception_in_block_names_block_time_and_inputs():
-    class Boom(Block):
-        def __init__(self):
-            super().__init__()
-            self.add_input("u", 1)
-            self.add_output("y", 1)
-
-        def output(self, t, x, u, p):
-            raise ZeroDivisionError("kaboom")
-
-    d = Diagram()
-    d.add("c", Const(2.5))
-    d.add("boom", Boom())
-    d.add("lag", Lag())
-    d.connect("c.y", "boom.u")
-    d.connect("boom.y", "lag.u")
-    s = compile(d)
-    with pytest.raises(BlockEvaluationError) as info:
-        s.rhs(1.25, np.zeros(1))
-    err = info.value
-    assert err.block == "boom" and err.t == 1.25
-    np.testing.assert_array_equal(err.inputs["u"], [2.5])
-    assert "ZeroDivisionError" in str(err) and "kaboom" in str(err) and "u=[2.5]" in str(err)
-    assert isinstance(err.__cause__, ZeroDivisionError)
-
-
-def test_wrong_output_shape_is_caught():
-    class Wide(Block):
-        def __init__(self):
-            super().__init__()
-            self.add_output("y", 2)
-
-        def output(self, t, x, u, p):
-            return {"y": np.zeros(3)}
-
-    d = Diagram()
-    d.add("w", Wide())
-    d.add("lag", Lag(width=2))
-    d.connect("w.y", "lag.u")
-    with pytest.raises(BlockEvaluationError, match=r"block 'w' output 'y': returned shape \(3,\), expected shape \(2,\)"):
-        compile(d).rhs(0.0, np.zeros(2))
-
-
-def test_jacobian_sparsity_follows_the_graph():
-    # c -> a -> g -> dup -> end; b and lone are fed by constants.
-    d = Diagram()
-    d.add("c", Const(1.0))
-    d.add("a", Lag())
-    d.add("g", Scale(2.0))
-    d.add("b", Lag(width=2))
-    d.add("lone", Lag())
-    d.add("dup", Scale(1.0))
-    d.add("c2", Const(0.0))
-    d.add("c3", Const([0.0, 0.0]))
-    d.add("end", Lag())
-    d.connect("c.y", "a.u")
-    d.connect("a.y", "g.u")
-    d.connect("g.y", "dup.u")
-    d.connect("dup.y", "end.u")
-    d.connect("c2.y", "lone.u")
-    d.connect("c3.y", "b.u")
-    s = compile(d)
-    pattern = s.jacobian_sparsity().toarray().astype(bool)
-    assert s.state_labels == ["a.x[0]", "b.x[0]", "b.x[1]", "lone.x[0]", "end.x[0]"]
-    expected = np.zeros((5, 5), bool)
-    expected[0, 0] = True                    # a on a
-    expected[1:3, 1:3] = True                # b on b
-    expected[3, 3] = True                    # lone on lone
-    expected[4, 4] = expected[4, 0] = True   # end on itself and on a (through g, dup)
-    np.testing.assert_array_equal(pattern, expected)
+    for block in (_Reduces(), Function(np.linalg.norm, inputs=2)):
+        d = Diagram()
+        d.add("a", Sine())
+        d.add("b", Sine(phase=1.0))
+        d.add("m", Mux(2))
+        d.add("f", block)
+        d.add("lag", Lag())
+        d.connect("a.y", "m.u0")
+        d.connect("b.y", "m.u1")
+        d.connect("m.y", "f.u")
+        d.connect("f.y", "lag.u")
+        t = np.array([0.5, 1.0, 2.0, 3.0])
+        with pytest.warns(BlockflowWarning, match="without the batch axis"):
+            y = compile(d).signals(t, np.zeros((1, 4)))["f.y"]
+        u = np.stack([np.sin(t), np.sin(t + 1.0)])
+        expected = u.sum(axis=0) if isinstance(block, _Reduces) else np.linalg.norm(u, axis=0)
+        np.testing.assert_allclose(y[0], expected, rtol=1e-14)

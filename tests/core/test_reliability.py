@@ -451,3 +451,52 @@ def test_errors_carry_what_they_name():
 
 def test_version():
     assert isinstance(blockflow.__version__, str) and blockflow.__version__.count(".") >= 2
+
+
+def test_per_variant_x0_in_an_sde_parameter_batch_equals_separate_runs():
+    d = Diagram()
+    d.add("c", Constant(0.0))
+    d.add("s", blocks_sensor())
+    d.connect("c.y", "s.u")
+    taus = np.array([0.1, 0.2])
+    x0 = np.array([[1.0, -2.0]])
+    batch = simulate(d, (0, 1), params={"s.tau": taus}, x0={"s": x0}, n_paths=3, seed=7, method="EM", dt=1 / 256)
+    assert batch.x.shape[2:] == (2, 3)
+    for v in range(2):
+        single = simulate(d, (0, 1), params={"s.tau": taus[v]}, x0={"s": x0[0, v]}, n_paths=3, seed=7,
+                          method="EM", dt=1 / 256)
+        np.testing.assert_allclose(batch.x[:, :, v], single.x, rtol=1e-12, atol=1e-14)
+
+
+class OneElement(Block):
+    """x' = -k x with plain numbers for a one-element port and state (float casts)."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_output("y", 1, depends_on=())
+        self.add_state("x", 1, initial=1.0)
+        self.add_param("k", 2.0)
+
+    def output(self, t, x, u, p):
+        return {"y": float(x[0])}
+
+    def deriv(self, t, x, u, p):
+        return -float(p["k"]) * float(x[0])
+
+
+def test_a_number_for_a_one_element_port_or_state_is_fine_and_signals_stay_readable():
+    d = Diagram()
+    d.add("b", OneElement())
+    res = simulate(d, (0, 1), rtol=1e-10, atol=1e-12, t_eval=[0.0, 0.5, 1.0])
+    assert res.status == "success"
+    np.testing.assert_allclose(res.x[0], np.exp(-2.0 * res.t), rtol=1e-8)
+    with pytest.warns(BlockflowWarning, match="block 'b'"):
+        np.testing.assert_allclose(res.signal("b.y")[0], np.exp(-2.0 * res.t), rtol=1e-8)
+
+
+def test_a_complex_value_returned_part_way_is_an_error():
+    src = Source(lambda t: 1.0 if t < 0.5 else np.complex128(2 + 3j))
+    for method in ("RK45", "dopri5"):
+        with pytest.raises(BlockEvaluationError, match="returned complex") as e:
+            simulate(_through_lag(src), (0, 1), method=method)
+        assert e.value.block == "src"
