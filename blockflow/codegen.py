@@ -83,7 +83,7 @@ class _Writer:
     def scalar_values(self, path, block, form, u, xb) -> dict:
         local = {key: self.fresh("n") for key in form.names}
         self.namespace.update({local[key]: obj for key, obj in form.names.items()})
-        return forms.fields(where(path, block), block, form, u, xb, "t", local)
+        return forms.fields(path, block, form, u, xb, "t", local)
 
     def outputs(self, step) -> None:
         path, block = self.leaves[step.leaf]
@@ -108,7 +108,7 @@ class _Writer:
                             terms += _terms(np.asarray(d, dtype=float)[i], u[k])
                     self.lines.append(f"    {name} = {_sum(terms, y0[i])}")
             elif scalar is not None:
-                exprs = forms.render(where(path, block), scalar.outputs.get(port, ()), out.width, values,
+                exprs = forms.render(path, block, scalar.outputs.get(port, ()), out.width, values,
                                      f"output {port!r}")
                 self.lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
         if linear is None and scalar is None:
@@ -146,7 +146,7 @@ class _Writer:
                 self.lines.append(f"    {name} = {_sum(terms, b[i])}")
         elif scalar is not None and scalar.derivs:
             values = self.scalar_values(path, block, scalar, u, xb)
-            exprs = forms.render(where(path, block), scalar.derivs, block.n_states, values, "derivs")
+            exprs = forms.render(path, block, scalar.derivs, block.n_states, values, "derivs")
             self.lines.extend(f"    {name} = {expr}" for name, expr in zip(db, exprs, strict=True))
         else:
             blk, prm = self.fresh("b"), self.fresh("p")
@@ -164,7 +164,7 @@ def _form_of(path: str, block):
     except FormError:
         raise
     except (KeyError, IndexError, ValueError, TypeError) as exc:
-        raise FormError(f"{where(path, block)}: its linear_form or scalar_form does not fit its ports "
+        raise FormError(f"{where(path, block)}: code could not be generated from its linear_form or scalar_form "
                         f"({type(exc).__name__}: {exc}); blockflow.testing.check_block(block) checks forms",
                         block=path) from None
 

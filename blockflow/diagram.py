@@ -109,7 +109,12 @@ class Diagram:
         """
         head, rest = self._dotted("remove", name)
         if rest:
-            return self._subsystem("remove", head, name).remove(rest)
+            inner = self._subsystem("remove", head, name)
+            try:
+                return inner.remove(rest)
+            except WiringError as exc:
+                raise WiringError(f"{exc} (inside subsystem {head!r})", block=f"{head}.{exc.block}"
+                                  if exc.block else head) from None
         exposed = [n for n, targets in self._exposed_inputs.items() if any(b == head for b, _ in targets)]
         exposed += [n for n, (b, _) in self._exposed_outputs.items() if b == head]
         if exposed:

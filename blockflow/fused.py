@@ -181,10 +181,10 @@ class FusedPlan(EvaluationPlan):
                 return None
             local = {key: f"_f{leaf}_{key}" for key in form.names}
             names.update({local[key]: obj for key, obj in form.names.items()})
-            where = f"block '{self.paths[leaf]}' ({type(block).__name__})"
-            values = forms.fields(where, block, form, {}, [], "t", local)
+            values = forms.fields(self.paths[leaf], block, form, {}, [], "t", local)
             for port, sl, width in stores:
-                rendered = forms.render(where, form.outputs.get(port, ()), width, values, f"output {port!r}")
+                rendered = forms.render(self.paths[leaf], block, form.outputs.get(port, ()), width, values,
+                                        f"output {port!r}")
                 exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
         body = ", ".join(exprs[c] for c in cols)
         return eval(f"lambda t: _array(({body},))", names)   # noqa: S307 - built from the blocks' own forms

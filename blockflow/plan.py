@@ -333,8 +333,8 @@ class EvaluationPlan:
                 step = next(s for s in self.deriv_steps if s.x.start <= row < s.x.stop)
                 inputs = {p: pick(sig[src]) for p, src in step.fills}
                 return NonFinite(self.paths[step.leaf], "deriv", None, None, inputs, row)
-            if self.noise_steps and bad(self._diffusions(t, x, params, sig)):
-                g = self._diffusions(t, x, params, sig)
+            g = self._diffusions(t, x, params, sig) if self.noise_steps else None
+            if g is not None and bad(g):
                 k = first_row(g)
                 step = next(s for s in self.noise_steps if s.noise.start <= k < s.noise.stop)
                 inputs = {p: pick(sig[src]) for p, src in step.fills}

@@ -82,6 +82,8 @@ def _check_seed(seed):
 
 
 def _check_flag(name: str, value, allowed=(True, False)):
+    if isinstance(value, np.bool_):
+        value = bool(value)
     if not any(value is a or (isinstance(value, str) and value == a) for a in allowed):
         raise ParameterError(f"simulate: {name} got {value!r}, expected one of {list(allowed)}", name=name,
                              value=value)
@@ -183,8 +185,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected an integer from 1 to {MAX_PATHS:,}",
                              name="n_paths", value=n_paths)
     seed = _check_seed(seed)
-    _check_flag("noise", noise)
-    _check_flag("progress", progress, (True, False, "auto"))
+    noise = _check_flag("noise", noise)
+    progress = _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
     t_eval = _check_t_eval(t_eval, t0, t1)
@@ -224,10 +226,11 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
                                     n_paths=int(n_paths))
         if n_paths > 1:
             raise ParameterError(
-                f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part"
-            )
+                f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part",
+                name="n_paths", value=n_paths)
         if dt is not None:
-            raise ParameterError(f"simulate: dt is for SDE methods; {method!r} chooses its own steps (see max_step)")
+            raise ParameterError(f"simulate: dt is for SDE methods; {method!r} chooses its own steps (see max_step)",
+                                 name="dt", value=dt)
         if system.n_states == 0:
             # Nothing to integrate: a static diagram is just evaluated at the times asked for.
             t = t_eval if t_eval is not None else np.array([t0, t1])

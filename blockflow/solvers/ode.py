@@ -179,9 +179,9 @@ def _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, fun,
         return "diverged", messages.diverged(t_stop, label(bad), y_stop[bad], bound)
     found = messages.find_nonfinite(system, fun, t_good, y_good, t1, to_x, rtol, atol)
     if found is not None:
-        return "failed", messages.nonfinite(found[0], found[1])
+        return "failed", messages.nonfinite(t_good, found[1], found[0])
     if status == "nonfinite":
-        return "failed", messages.nonfinite(t_stop, None)
+        return "failed", messages.nonfinite(t_good, None)
     if detail.startswith("step limit"):
         return "failed", messages.solver_failed(method, t_stop, detail)
     if "step size" in detail.lower():
@@ -365,6 +365,6 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
         code = solver.get_return_code()
         status, detail, t_stop = "failed", FORTRAN_CODES.get(code, f"return code {code}"), float(last_good[0])
         detail = f"step limit: {_limit_text()}" if code == -2 else f"{detail}, return code {code}"
-    status, message = _ending(system, status, detail, method, t_stop, y_stop, last_good[0], last_good[1], rhs,
-                              lambda y: y, t1, rtol, atol, bound, _label_of(system, 0))
+    status, message = _ending(system, status, detail, method, t_stop, y_stop, last_good[0], last_good[1],
+                              system.rhs, lambda y: y, t1, rtol, atol, bound, _label_of(system, 0))
     return ODESolution(t_out, y_out, status, message, calls[0], float(t_stop))

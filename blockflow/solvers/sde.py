@@ -95,24 +95,35 @@ class _Divergence:
         # The first column stopped: (t, state row, column, non-finite?, t_old, x_old).
         self.worst: tuple | None = None
 
-    def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray) -> None:
+    def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray, probes=()) -> None:
+        """Stop the columns of ``x_new`` past the bound or not finite; ``probes``
+        are the step's other evaluation points ``(t, x)`` (stages), where a
+        non-finite value may have arisen."""
         magnitude = np.abs(x_new)
         bad = self.alive & ~(np.all(magnitude < self.bound, axis=0))   # NaN fails the test too
         if np.any(bad):
             cols = np.flatnonzero(bad)
             finite = np.all(np.isfinite(x_new[:, cols]), axis=0)
-            self.at[cols] = t
+            self.at[cols] = np.where(finite, t, t_old)
             self.alive[cols] = False
             self.nonfinite[cols] = ~finite
             if self.worst is None:
                 col = int(cols[0])
                 row = int(np.argmax(np.where(np.isfinite(x_new[:, col]), magnitude[:, col], np.inf)))
-                self.worst = (t, row, col, not finite[0], t_old, x_old)
+                self.worst = (t if finite[0] else t_old, row, col, not finite[0], [(t_old, x_old), *probes])
             x_new[:, cols] = x_old[:, cols]
+
+    def stop_nonfinite(self, t: float, x: np.ndarray, cols: np.ndarray, probes) -> None:
+        """Stop columns whose step could not be computed (a non-finite stage)."""
+        self.at[cols] = t
+        self.alive[cols] = False
+        self.nonfinite[cols] = True
+        if self.worst is None:
+            self.worst = (t, 0, int(cols[0]), True, [(t, x), *probes])
 
     def ending(self, system, batch: int) -> tuple[str, str]:
         """Status and message from the first column that stopped."""
-        t_bad, row, col, nonfinite, t_old, x_old = self.worst
+        t_bad, row, col, nonfinite, points = self.worst
         n_nonfinite = int(np.sum(self.nonfinite))
         n_diverged = int(np.sum(~self.alive)) - n_nonfinite
         which = f" (column {col} of {batch})" if batch > 1 else ""
@@ -121,10 +132,13 @@ class _Divergence:
         also = f"; {' and '.join(parts)} and were stopped" if batch > 1 else ""
         label = system.layout.labels[row]
         if nonfinite:
-            finding = system.plan.first_nonfinite(t_old, x_old, system._p, column=col)
-            where = finding.describe(system.layout.labels) if finding is not None else (
-                f"the step from t = {t_old:.6g} made {label!r} non-finite")
-            return "failed", messages.nonfinite(t_bad, where + which) + also
+            for t_eval, x_eval in points:
+                finding = system.plan.first_nonfinite(t_eval, x_eval, system._p, column=col)
+                if finding is not None:
+                    where = finding.describe(system.layout.labels)
+                    return "failed", messages.nonfinite(t_bad, where + which, t_eval) + also
+            return "failed", messages.nonfinite(t_bad, f"the step from t = {t_bad:.6g} made {label!r} "
+                                                f"non-finite{which}") + also
         return "diverged", (f"diverged at t = {t_bad:.6g}: |{label}|{which} reached the divergence bound "
                             f"{self.bound:g}{also} (results are kept up to that time)")
 
@@ -220,14 +234,14 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
         while k < tree.n_grid and guard.alive.any():
             if counts["steps"] + counts["rejected"] >= MAX_FIXED_STEPS:
                 status = "failed"
-                message = (f"failed at t = {t:.6g}: SRA1 needed more than {MAX_FIXED_STEPS:,} steps (the limit "
-                           "blockflow.solvers.sde.MAX_FIXED_STEPS); relax rtol/atol or give a fixed dt")
+                message = messages.step_limit(method, t, MAX_FIXED_STEPS, "blockflow.solvers.sde.MAX_FIXED_STEPS")
                 break
             q = _quantise(step_units) if adaptive else step_units
             b = min(k + q, tree.n_grid)
             tb = tree.time(b)
             h = tb - t
             dw, i10 = increments(k, b)
+            probes: list = []
             if method == "SRA1":
                 chi2 = i10 / h
                 g_b = g_at(tb, x, g)
@@ -235,6 +249,7 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                 stage = x + 0.75 * k1
                 stage[noise_rows] += 1.5 * chi2 * g_b
                 f2, _ = evaluate(t + 0.75 * h, stage)
+                probes = [(t + 0.75 * h, stage)]
                 k2 = h * f2
                 correction = chi2 * (g - g_b)
                 x_new = x + k1 / 3.0 + 2.0 * k2 / 3.0
@@ -244,9 +259,14 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                     err[noise_rows] += correction
                     scale = atol + rtol * np.maximum(np.abs(x), np.abs(x_new))
                     per_column = np.sqrt(np.mean((err / scale) ** 2, axis=0))
+                    broken = guard.alive & ~np.isfinite(per_column)
+                    if broken.any():
+                        # A stage went non-finite: no step size helps those columns; stop them.
+                        guard.stop_nonfinite(t, x, np.flatnonzero(broken), [(t + 0.75 * h, stage)])
+                        if not guard.alive.any():
+                            break
+                        continue
                     e = float(np.max(np.where(guard.alive, per_column, 0.0)))
-                    if not np.isfinite(e):
-                        e = 1e10
                     # Grow by at most 2x, and not at all right after a rejection.
                     factor = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 * e ** -0.5))
                     if e > 1.0:
@@ -254,7 +274,8 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                         counts["rejected"] += 1
                         if q <= 8:
                             status = "failed"
-                            message = f"solver failed: step size fell below {span / 2**GRID_LEVEL * 8:.3g} at t = {t:.6g}"
+                            message = messages.collapsed(
+                                "SRA1", t, f"below {span / 2**GRID_LEVEL * 8:.3g}, the finest Brownian grid")
                             break
                         step_units = max(1, int(q * factor))
                         continue
@@ -269,7 +290,8 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                     support[noise_rows] += g * root_h
                     _, g_support = evaluate(t, support)
                     x_new[noise_rows] += (g_support - g) * (dw * dw - h) / (2.0 * root_h)
-            guard.check(t, tb, x, x_new)
+                    probes = [(t, support)]
+            guard.check(t, tb, x, x_new, probes)
             recorder.step(t, x, tb, x_new, guard.alive)
             counts["steps"] += 1
             k, t, x = b, tb, x_new

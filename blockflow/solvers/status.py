@@ -36,20 +36,28 @@ def diverged(t: float, label: str, value: float, bound: float) -> str:
             f"{bound:g} (results are kept up to that time; divergence_bound= sets the bound)")
 
 
-def nonfinite(t: float, finding: str | None, label: str | None = None) -> str:
-    """A non-finite value arose at ``t``; ``finding`` says where (see
-    :meth:`~blockflow.plan.EvaluationPlan.first_nonfinite`)."""
-    where = finding or (f"the solution of {label!r} became non-finite" if label else
-                        "the solution became non-finite")
-    return (f"failed at t = {t:.6g}: non-finite value: {where} (results are kept up to the last "
-            "finite step; check the block's equations for a domain error, e.g. sqrt or log of a "
-            "negative value, or a division by zero)")
+def nonfinite(t: float, finding: str | None, t_eval: float | None = None) -> str:
+    """The run stopped after its last finite step, at ``t``; ``finding`` says
+    where the non-finite value arose (see
+    :meth:`~blockflow.plan.EvaluationPlan.first_nonfinite`), in an evaluation
+    at ``t_eval`` (a trial point just after ``t``)."""
+    where = finding or "the solution became non-finite"
+    at = f" in an evaluation at t = {t_eval:.6g}" if t_eval is not None and t_eval != t else ""
+    return (f"failed at t = {t:.6g}: non-finite value{at}: {where} (results are kept up to t = {t:.6g}, the "
+            "last finite step; check the block's equations for a domain error, e.g. sqrt or log of a negative "
+            "value, or a division by zero)")
 
 
 def collapsed(method: str, t: float, detail: str) -> str:
+    others = ", ".join(f"'{m}'" for m in ("BDF", "Radau", "LSODA") if m != method)
     return (f"failed at t = {t:.6g}: the step size of {method} collapsed ({detail}): the solution "
-            "changes faster than the solver can follow. The system may be stiff (try method='BDF', "
-            "'Radau' or 'LSODA') or have a discontinuity (results are kept up to that time)")
+            f"changes faster than the solver can follow. The system may be stiff (try method={others}) "
+            "or have a discontinuity (results are kept up to that time)")
+
+
+def step_limit(method: str, t: float, limit: int, name: str) -> str:
+    return (f"failed at t = {t:.6g}: {method} needed more than {limit:,} steps (the limit {name}); shorten "
+            "the span, relax rtol/atol, or give a fixed dt (results are kept up to that time)")
 
 
 def solver_failed(method: str, t: float, detail: str) -> str:

@@ -41,19 +41,30 @@ def sqrt_of_sine():
 
 
 # -- 1. a solver that gives up ends with a status in words --------------------------
-@pytest.mark.parametrize("method", [*ODE, "EM", "Milstein"])
-def test_nonfinite_value_names_time_block_and_state(method):
-    kw = {"dt": 1e-3} if method in ("EM", "Milstein") else {}
+def noisy_sqrt_of_sine():
+    d = sqrt_of_sine()
+    d.add("sensor", blocks_sensor())
+    d.connect("p.y", "sensor.u")
+    return d
+
+
+@pytest.mark.parametrize(("method", "noisy"), [*((m, False) for m in ODE), ("EM", False), ("Milstein", False),
+                                               (None, True), ("SRA1", True), ("EM", True), ("Milstein", True)])
+def test_nonfinite_value_names_time_block_and_state(method, noisy):
+    kw = {"dt": 1e-3} if method in ("EM", "Milstein") or (method == "SRA1") else {}
+    d = noisy_sqrt_of_sine() if noisy else sqrt_of_sine()
     with warnings.catch_warnings():
         warnings.simplefilter("error")                 # nothing printed: no RuntimeWarning, no UserWarning
-        res = simulate(sqrt_of_sine(), (0, 5), method=method, **kw)
+        res = simulate(d, (0, 5), method=method, seed=3, **kw) if noisy else simulate(d, (0, 5), method=method,
+                                                                                          **kw)
     assert res.status == "failed"
     assert "non-finite value" in res.message
     assert "block 'f' output 'y' is [nan]" in res.message
     assert "'p.x[0]'" in res.message
-    t_fail = float(res.message.split("t = ")[1].split(":")[0])
-    assert np.pi - 1e-9 < t_fail < np.pi + 0.05        # sin(t) < 0 from t = pi on
-    assert res.t[-1] <= t_fail and np.all(np.isfinite(res.x))   # what came before is kept, finite
+    t_fail = float(res.message.split("t = ")[1].split(":")[0])        # the last finite step
+    assert np.pi - 0.1 < t_fail < np.pi + 1e-3           # sin(t) < 0 from t = pi on
+    assert abs(res.t_stop - t_fail) < 1e-5 and res.t[-1] <= res.t_stop + 1e-12
+    assert np.all(np.isfinite(res.x))                     # what came before is kept, finite
 
 
 @pytest.mark.parametrize("method", ["RK45", "RK23", "DOP853", "BDF", "Radau", "LSODA", "dopri5", "dop853"])
@@ -263,7 +274,7 @@ def test_a_form_that_cannot_name_its_input_is_an_error_at_compile(port):
     with pytest.raises(FormError, match=f"block 'b' \\(PortNamedX\\): its scalar_form cannot name input port '{port}'") \
             as e:
         compile(d)
-    assert e.value.port == port and isinstance(e.value, BlockflowError)
+    assert (e.value.block, e.value.port) == ("b", port) and isinstance(e.value, BlockflowError)
 
 
 def test_other_port_names_generate_the_plain_answer():
