@@ -104,8 +104,10 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
     status, detail, t_stop, y_stop = "success", "", t1, None
     t_good, y_good = t0, y0.copy()
     stalled = steps = 0
+    # RK solvers make a new y each step; LSODA's may be written in place.
+    copy = method == "LSODA"
     while solver.status == "running":
-        t_old, y_old = solver.t, solver.y.copy()
+        t_old, y_old = solver.t, (solver.y.copy() if copy else solver.y)
         steps += 1
         if steps > MAX_STEPS:
             status, detail, t_stop, y_stop = "failed", f"step limit: {_limit_text()}", t_old, y_old
@@ -126,12 +128,12 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
             t_stop, y_stop = solver.t, solver.y
             break
         t_new, y_new = solver.t, solver.y
-        if not np.all(np.isfinite(y_new)):
+        diverged = not _magnitude(y_new) < bound          # also for NaN
+        if diverged and not np.all(np.isfinite(y_new)):
             # An accepted non-finite step (LSODA does that): keep what came before.
             status, t_stop, y_stop, t_good, y_good = "nonfinite", t_old, y_old, t_old, y_old
             break
         t_good, y_good = t_new, y_new
-        diverged = not _magnitude(y_new) < bound
         if diverged:
             sol = solver.dense_output()
             t_new = _crossing(sol, t_old, t_new, bound)
@@ -315,7 +317,6 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
 
     record = t_eval is None
     ts, ys, diverged = [], [], []
-    last_good = [t0, np.array(x0, dtype=float)]
 
     def solout(t, y):
         if raised:
@@ -325,7 +326,6 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
         if not (y.max() < bound and -y.min() < bound):          # also true for NaN
             diverged.append((t, y.copy()))
             return -1
-        last_good[0], last_good[1] = t, y.copy()
         if record:
             ts.append(t)
             ys.append(y.copy())
@@ -357,6 +357,8 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     t_out = np.array(ts)
     y_out = np.array(ys).T if ys else np.zeros((np.size(x0), 0))
     status, detail, t_stop, y_stop = "success", "", float(t1), None
+    # After a failure the codes hold their last accepted step (they never accept a NaN one).
+    last_good = [float(solver.t), np.array(solver.y)]
     if diverged:
         t_stop, y_stop = diverged[0]
         status = "diverged" if np.all(np.isfinite(y_stop)) else "nonfinite"
