@@ -185,7 +185,7 @@ class Diagram:
             raise DuplicateNameError(f"expose_input: port name {name!r} is already exposed", port=name)
         if isinstance(targets, str):
             targets = [targets]
-        elif isinstance(targets, Iterable):
+        elif isinstance(targets, (list, tuple)):
             targets = list(targets)
         else:
             raise WiringError(f"expose_input: targets of {name!r} got {targets!r}, expected 'block.port' or a list "
