@@ -117,10 +117,10 @@ def check_name(kind: str, name: Any) -> str:
     return name
 
 
-def _check_width(what: str, width: Any) -> int:
+def _check_width(owner: str, what: str, width: Any) -> int:
     if isinstance(width, (bool, np.bool_)) or not isinstance(width, (int, np.integer)) or not 1 <= width <= MAX_WIDTH:
-        raise ParameterError(f"{what}: width must be a positive integer (at most {MAX_WIDTH:,}), got {width!r}",
-                             name="width", value=width, block=what.split()[0])
+        raise ParameterError(f"{owner} {what}: width must be a positive integer (at most {MAX_WIDTH:,}), got "
+                             f"{width!r}", name="width", value=width, block=owner)
     return int(width)
 
 
@@ -180,7 +180,7 @@ class Block:
         self._declarations()
         check_name("input", name)
         self._check_free("input", name)
-        port = InputPort(name, _check_width(f"{type(self).__name__} input {name!r}", width))
+        port = InputPort(name, _check_width(type(self).__name__, f"input {name!r}", width))
         self._inputs[name] = port
         return port
 
@@ -208,7 +208,7 @@ class Block:
                     f"input(s) {unknown}; declared inputs are {list(self._inputs)} "
                     "(declare inputs before the outputs that read them)"
                 )
-        port = OutputPort(name, _check_width(f"{type(self).__name__} output {name!r}", width), deps)
+        port = OutputPort(name, _check_width(type(self).__name__, f"output {name!r}", width), deps)
         self._outputs[name] = port
         return port
 
@@ -220,7 +220,7 @@ class Block:
         self._declarations()
         check_name("state", name)
         self._check_free("state", name)
-        size = _check_width(f"{type(self).__name__} state {name!r}", size)
+        size = _check_width(type(self).__name__, f"state {name!r}", size)
         owner = type(self).__name__
         init = real_array(initial, owner=owner, name="initial", finite=False,
                           expected=f"a real initial value for state {name!r}, a scalar or shape ({size},)")

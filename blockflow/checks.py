@@ -54,7 +54,7 @@ def _article(noun: str) -> str:
 
 
 def real_array(value: Any, *, owner: str, name: str, expected: str = "a real number or array",
-               finite: bool = True) -> np.ndarray:
+               finite: bool = True, option: bool = False) -> np.ndarray:
     """``value`` as a new float array, or raise :class:`ParameterError`.
 
     Parameters
@@ -69,21 +69,25 @@ def real_array(value: Any, *, owner: str, name: str, expected: str = "a real num
         What is accepted, in words, for the message.
     finite : bool
         Also refuse NaN and infinities.
+    option : bool
+        ``name`` is an option of ``owner`` (a function such as ``simulate``),
+        not a block parameter: messages read ``"simulate: atol got ..."`` and
+        the error's ``block`` is None.
 
     Returns
     -------
     ndarray
         A float array (a copy; the caller may make it read-only).
     """
+    where = f"{owner}: {name}" if option else f"{owner} parameter {name!r}:"
+    block = None if option else owner
     why = _kind_of(value)
     if why is not None:
         got = "None" if value is None else f"{why} {value!r}"
-        raise ParameterError(f"{owner} parameter {name!r}: got {got}, expected {expected}",
-                             name=name, value=value, block=owner)
+        raise ParameterError(f"{where} got {got}, expected {expected}", name=name, value=value, block=block)
     arr = np.array(np.real(value) if np.iscomplexobj(value) else value, dtype=float)
     if finite and not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected finite values",
-                             name=name, value=value, block=owner)
+        raise ParameterError(f"{where} got {value!r}, expected finite values", name=name, value=value, block=block)
     return arr
 
 

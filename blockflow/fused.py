@@ -134,7 +134,7 @@ class FusedPlan(EvaluationPlan):
         call_rows: set[int] = set()
         for kind, item in self.items:
             if kind == "call":
-                _, _, _, _, fills, stores, _ = item
+                fills, stores = item.fills, item.stores
                 if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in fills):
                     return None
                 for _, sl, _ in stores:
@@ -175,14 +175,15 @@ class FusedPlan(EvaluationPlan):
         if not cols:
             return None
         exprs, names = {}, {"math": __import__("math"), "_array": np.array}
-        for leaf, block, _, _, fills, stores, _ in self._calls:
-            form = block.scalar_form(self._params[leaf]) if not fills else None
+        for step in self._calls:
+            leaf, block = step.leaf, step.block
+            form = block.scalar_form(self._params[leaf]) if not step.fills else None
             if form is None:
                 return None
             local = {key: f"_f{leaf}_{key}" for key in form.names}
             names.update({local[key]: obj for key, obj in form.names.items()})
             values = forms.fields(self.paths[leaf], block, form, {}, [], "t", local)
-            for port, sl, width in stores:
+            for port, sl, width in step.stores:
                 rendered = forms.render(self.paths[leaf], block, form.outputs.get(port, ()), width, values,
                                         f"output {port!r}")
                 exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
@@ -194,10 +195,8 @@ class FusedPlan(EvaluationPlan):
         reads = set().union(*(o.depends_on for o in block.outputs.values()))
         fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs if p in reads)
         stores = tuple((o, offsets[f"{path}.{o}"], out.width) for o, out in block.outputs.items())
-        u: dict = {}
-        # The last entry is the same call as an OutputStep, for EvaluationPlan._outputs_of.
-        step = OutputStep(i, block, layout.blocks[path], u, fills, (), stores)
-        return (i, block, layout.blocks[path], u, fills, stores, step)
+        # An output step whose fills and stores are slices of the signal buffer.
+        return OutputStep(i, block, layout.blocks[path], {}, fills, (), stores)
 
     def _segment(self, members, leaves, forms, offsets, src, layout, total):
         """Matrices of one segment, with its internal wires substituted away.
@@ -275,7 +274,7 @@ class FusedPlan(EvaluationPlan):
                     value = value + (c.reshape(-1, *([1] * len(batch))) if batch else c)
                 sig[target] = value
                 continue
-            step = item[6]
+            step = item           # an OutputStep over buffer slices
             for name, sl in step.fills:
                 step.u[name] = sig[sl]
             values = self._outputs_of(step, t, x[step.x], step.u, params[step.leaf], batch)

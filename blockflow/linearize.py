@@ -325,9 +325,9 @@ def _derivative(F, z0: np.ndarray, j: int, h0: float) -> np.ndarray:
     return np.where(np.isfinite(best), best, base)
 
 
-def _names(what: str, value, *, allow_none: bool = True) -> list[str] | None:
+def _names(what: str, value) -> list[str] | None:
     """A list of distinct names (strings), or None."""
-    if value is None and allow_none:
+    if value is None:
         return None
     if isinstance(value, str):
         value = [value]

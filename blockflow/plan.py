@@ -301,22 +301,16 @@ class EvaluationPlan:
 
         ``column`` restricts the check to one batch column.
         """
-        def bad(value) -> bool:
-            value = np.asarray(value)
-            if column is not None and value.ndim > 1:
-                value = value[..., column]
-            return not np.all(np.isfinite(value))
-
-        def pick(value):
+        def pick(value) -> np.ndarray:
             value = np.asarray(value)
             return value[..., column] if column is not None and value.ndim > 1 else value
 
-        def first_row(values, offset: int = 0) -> int:
-            values = np.asarray(values)
-            if column is not None and values.ndim > 1:
-                values = values[..., column]
-            rows = np.flatnonzero(~np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1))
-            return offset + int(rows[0])
+        def bad(value) -> bool:
+            return not np.all(np.isfinite(pick(value)))
+
+        def first_row(values) -> int:
+            values = pick(values)
+            return int(np.flatnonzero(~np.all(np.isfinite(values.reshape(values.shape[0], -1)), axis=1))[0])
 
         with np.errstate(all="ignore"):
             if bad(x):

@@ -130,10 +130,8 @@ class SimulationResult:
     def quantile(self, name: str, q) -> np.ndarray:
         """Quantile(s) ``q`` over the paths; ``q`` first if it is an array."""
         values = self._over_paths(name)
-        try:
-            qs = real_array(q, owner="quantile", name="q", expected="a number in [0, 1] or a 1-D array of them")
-        except ParameterError as exc:
-            raise ParameterError(f"quantile: {str(exc).split(': ', 1)[1]}", name="q", value=q) from None
+        qs = real_array(q, owner="quantile", name="q", expected="a number in [0, 1] or a 1-D array of them",
+                        option=True)
         if qs.ndim > 1 or not np.all((qs >= 0) & (qs <= 1)):
             raise ParameterError(f"quantile: q got {q!r}, expected a number in [0, 1] or a 1-D array of them",
                                  name="q", value=q)

@@ -23,22 +23,12 @@ MAX_PATHS = 2**24
 
 def _real(name: str, value, expected: str) -> np.ndarray:
     """A simulate option as a float array (bools, strings and NaN refused)."""
-    try:
-        return real_array(value, owner="simulate", name=name, expected=expected)
-    except ParameterError as exc:
-        raise ParameterError(f"simulate: {name} {str(exc).split(': ', 1)[1]}", name=name,
-                             value=value) from None
+    return real_array(value, owner="simulate", name=name, expected=expected, option=True)
 
 
 def _positive(name: str, value, *, finite: bool = True) -> float:
-    arr = np.asarray(value) if isinstance(value, float) and np.isinf(value) and not finite else None
-    if arr is None:
-        try:
-            arr = real_array(value, owner="simulate", name=name, expected="a number > 0", finite=finite)
-        except ParameterError as exc:
-            raise ParameterError(f"simulate: {name} {str(exc).split(': ', 1)[1]}", name=name,
-                                 value=value) from None
-    if arr.ndim != 0 or not arr > 0 or np.isnan(arr):
+    arr = real_array(value, owner="simulate", name=name, expected="a number > 0", finite=finite, option=True)
+    if arr.ndim != 0 or not arr > 0:          # NaN fails too
         raise ParameterError(f"simulate: {name} got {value!r}, expected a number > 0", name=name, value=value)
     return float(arr)
 

@@ -326,11 +326,7 @@ class System:
         return x
 
     def _x0_values(self, what: str, value) -> np.ndarray:
-        try:
-            return real_array(value, owner="simulate", name=what, expected="real, finite initial values")
-        except ParameterError as exc:
-            raise ParameterError(f"{what} {str(exc).split(': ', 1)[1]}", name=what,
-                                 value=value) from None
+        return real_array(value, owner="simulate", name=what, expected="real, finite initial values", option=True)
 
     def _per_variant(self, arr: np.ndarray, what: str, value) -> np.ndarray:
         """Check that a 2-D initial value has one column per variant of a parameter batch."""

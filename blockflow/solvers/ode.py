@@ -89,9 +89,10 @@ def _crossing(sol, t_old: float, t_new: float, bound: float) -> float:
 def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
     """Run a solve_ivp method step by step.
 
-    Returns ``(t, y, status, detail, nfev, t_stop, y_stop, t_good, y_good)``:
-    ``detail`` is scipy's message when the solver failed, and ``(t_good,
-    y_good)`` the last accepted finite point (where a diagnosis starts).
+    Returns ``(t, y, status, detail, nfev, t_stop, y_stop)``. ``status`` is
+    "success", "diverged" (``y_stop`` the crossing), or, with ``(t_stop,
+    y_stop)`` the last finite step (where a diagnosis starts), "nonfinite",
+    "limit" (``MAX_STEPS``) or "failed" (``detail`` says why).
     """
     solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
     ts, ys = ([t0], [y0.copy()]) if t_eval is None else ([], [])
@@ -102,7 +103,6 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
             ys.append(y0.copy())
             j += 1
     status, detail, t_stop, y_stop = "success", "", t1, None
-    t_good, y_good = t0, y0.copy()
     stalled = steps = 0
     # RK solvers make a new y each step; LSODA's may be written in place.
     copy = method == "LSODA"
@@ -110,7 +110,7 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
         t_old, y_old = solver.t, (solver.y.copy() if copy else solver.y)
         steps += 1
         if steps > MAX_STEPS:
-            status, detail, t_stop, y_stop = "failed", f"step limit: {_limit_text()}", t_old, y_old
+            status, t_stop, y_stop = "limit", t_old, y_old
             break
         try:
             message = solver.step()
@@ -131,9 +131,8 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
         diverged = not _magnitude(y_new) < bound          # also for NaN
         if diverged and not np.all(np.isfinite(y_new)):
             # An accepted non-finite step (LSODA does that): keep what came before.
-            status, t_stop, y_stop, t_good, y_good = "nonfinite", t_old, y_old, t_old, y_old
+            status, t_stop, y_stop = "nonfinite", t_old, y_old
             break
-        t_good, y_good = t_new, y_new
         if diverged:
             sol = solver.dense_output()
             t_new = _crossing(sol, t_old, t_new, bound)
@@ -158,9 +157,7 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
     y = np.array(ys).T if ys else np.zeros((y0.size, 0))
     if y_stop is None:
         y_stop = solver.y
-    if status == "failed" and not detail.startswith("step limit"):
-        t_good, y_good = float(solver.t), np.array(solver.y)
-    return t, y, status, detail, solver.nfev, float(t_stop), np.asarray(y_stop), float(t_good), y_good
+    return t, y, status, detail, solver.nfev, float(t_stop), np.array(y_stop)
 
 
 def _label_of(system, batch: int):
@@ -171,21 +168,23 @@ def _label_of(system, batch: int):
     return label
 
 
-def _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, fun, to_x, t1, rtol, atol,
+def _ending(system, status, detail, method, t_stop, y_stop, fun, to_x, t1, rtol, atol,
             bound, label) -> tuple[str, str]:
-    """The final status and message of an ODE run (see :mod:`.status`)."""
+    """The final status and message of an ODE run (see :mod:`.status`) from
+    what :func:`_step_through` returned; a failure is diagnosed from its last
+    finite step ``(t_stop, y_stop)``."""
     if status == "success":
         return "success", "integration finished"
     if status == "diverged":
         bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
         return "diverged", messages.diverged(t_stop, label(bad), y_stop[bad], bound)
-    found = messages.find_nonfinite(system, fun, t_good, y_good, t1, to_x, rtol, atol)
+    if status == "limit":
+        return "failed", messages.solver_failed(method, t_stop, f"step limit: {_limit_text()}")
+    found = messages.find_nonfinite(system, fun, t_stop, y_stop, t1, to_x, rtol, atol)
     if found is not None:
-        return "failed", messages.nonfinite(t_good, found[1], found[0])
+        return "failed", messages.nonfinite(t_stop, found[1], found[0])
     if status == "nonfinite":
-        return "failed", messages.nonfinite(t_good, None)
-    if detail.startswith("step limit"):
-        return "failed", messages.solver_failed(method, t_stop, detail)
+        return "failed", messages.nonfinite(t_stop, None)
     if "step size" in detail.lower():
         return "failed", messages.collapsed(method, t_stop, detail.rstrip("."))
     return "failed", messages.solver_failed(method, t_stop, detail)
@@ -265,14 +264,13 @@ def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) 
         def rhs(t, y, _rhs=rhs):
             progress.update(t)
             return _rhs(t, y)
-    t, y, status, detail, nfev, t_stop, y_stop, t_good, y_good = _step_through(
-        rhs, t0, t1, y0, method, t_eval, bound, options)
+    t, y, status, detail, nfev, t_stop, y_stop = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
     x = y.reshape(n, batch, -1).transpose(0, 2, 1) if batch else y
 
     def to_x(flat):
         return flat.reshape(n, batch) if batch else flat
 
-    status, message = _ending(system, status, detail, method, t_stop, y_stop, t_good, y_good, plain, to_x, t1,
+    status, message = _ending(system, status, detail, method, t_stop, y_stop, plain, to_x, t1,
                               options["rtol"], options["atol"], bound, _label_of(system, batch))
     return ODESolution(t, x, status, message, nfev, t_stop)
 
@@ -357,16 +355,14 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     t_out = np.array(ts)
     y_out = np.array(ys).T if ys else np.zeros((np.size(x0), 0))
     status, detail, t_stop, y_stop = "success", "", float(t1), None
-    # After a failure the codes hold their last accepted step (they never accept a NaN one).
-    last_good = [float(solver.t), np.array(solver.y)]
-    if diverged:
-        t_stop, y_stop = diverged[0]
-        status = "diverged" if np.all(np.isfinite(y_stop)) else "nonfinite"
-        t_stop = float(t_stop if status == "diverged" else last_good[0])
-    elif not solver.successful():
+    if diverged and np.all(np.isfinite(diverged[0][1])):
+        status, (t_stop, y_stop) = "diverged", diverged[0]
+    elif diverged or not solver.successful():
+        # The codes hold their last accepted step, which is finite (they never accept a NaN one).
         code = solver.get_return_code()
-        status, detail, t_stop = "failed", FORTRAN_CODES.get(code, f"return code {code}"), float(last_good[0])
-        detail = f"step limit: {_limit_text()}" if code == -2 else f"{detail}, return code {code}"
-    status, message = _ending(system, status, detail, method, t_stop, y_stop, last_good[0], last_good[1],
-                              system.rhs, lambda y: y, t1, rtol, atol, bound, _label_of(system, 0))
+        status = "nonfinite" if diverged else ("limit" if code == -2 else "failed")
+        detail = f"{FORTRAN_CODES.get(code, 'return code')}, return code {code}"
+        t_stop, y_stop = float(solver.t), np.array(solver.y)
+    status, message = _ending(system, status, detail, method, t_stop, y_stop, system.rhs, lambda y: y, t1,
+                              rtol, atol, bound, _label_of(system, 0))
     return ODESolution(t_out, y_out, status, message, calls[0], float(t_stop))

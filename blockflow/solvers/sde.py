@@ -92,8 +92,7 @@ class _Divergence:
         self.alive = np.ones(batch, dtype=bool)
         self.at = np.full(batch, np.nan)
         self.nonfinite = np.zeros(batch, dtype=bool)
-        # The first column stopped: (t, state row, column, non-finite?, t_old, x_old).
-        self.worst: tuple | None = None
+        self.worst: tuple | None = None       # see _stop
 
     def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray, probes=()) -> None:
         """Stop the columns of ``x_new`` past the bound or not finite; ``probes``
@@ -104,22 +103,22 @@ class _Divergence:
         if np.any(bad):
             cols = np.flatnonzero(bad)
             finite = np.all(np.isfinite(x_new[:, cols]), axis=0)
-            self.at[cols] = np.where(finite, t, t_old)
-            self.alive[cols] = False
-            self.nonfinite[cols] = ~finite
-            if self.worst is None:
-                col = int(cols[0])
-                row = int(np.argmax(np.where(np.isfinite(x_new[:, col]), magnitude[:, col], np.inf)))
-                self.worst = (t if finite[0] else t_old, row, col, not finite[0], [(t_old, x_old), *probes])
+            row = int(np.argmax(np.where(np.isfinite(x_new[:, cols[0]]), magnitude[:, cols[0]], np.inf)))
+            self._stop(cols, np.where(finite, t, t_old), ~finite, row, [(t_old, x_old), *probes])
             x_new[:, cols] = x_old[:, cols]
 
     def stop_nonfinite(self, t: float, x: np.ndarray, cols: np.ndarray, probes) -> None:
         """Stop columns whose step could not be computed (a non-finite stage)."""
-        self.at[cols] = t
+        self._stop(cols, np.full(cols.size, t), np.ones(cols.size, dtype=bool), 0, [(t, x), *probes])
+
+    def _stop(self, cols, times, nonfinite, row: int, points) -> None:
+        """Stop ``cols`` at ``times``; the first column ever stopped is kept in ``worst``
+        as (time, state row, column, non-finite?, the step's evaluation points)."""
+        self.at[cols] = times
         self.alive[cols] = False
-        self.nonfinite[cols] = True
+        self.nonfinite[cols] = nonfinite
         if self.worst is None:
-            self.worst = (t, 0, int(cols[0]), True, [(t, x), *probes])
+            self.worst = (float(times[0]), row, int(cols[0]), bool(nonfinite[0]), points)
 
     def ending(self, system, batch: int) -> tuple[str, str]:
         """Status and message from the first column that stopped."""
@@ -177,14 +176,11 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
         if not (np.isfinite(dt) and dt > 0):
             raise ParameterError(f"simulate: dt got {dt!r}, expected a positive step")
         if not span / dt <= MAX_FIXED_STEPS:      # also for span / dt = inf
-            level = GRID_LEVEL + 1
-        else:
-            level = max(0, math.ceil(math.log2(span / dt) - 1e-9))
-        if 2**level > MAX_FIXED_STEPS:
             raise ParameterError(
-                f"simulate: dt={dt:g} over a span of {span:g} would take more than {MAX_FIXED_STEPS:,} steps: the limit "
-                f"blockflow.solvers.sde.MAX_FIXED_STEPS = {MAX_FIXED_STEPS:,}; use a larger dt (or the adaptive "
-                "SRA1, without dt, for additive noise)", name="dt", value=dt)
+                f"simulate: dt={dt:g} over a span of {span:g} would take more than the {MAX_FIXED_STEPS:,} steps "
+                "allowed (blockflow.solvers.sde.MAX_FIXED_STEPS); use a larger dt (or the adaptive SRA1, without dt, "
+                "for additive noise)", name="dt", value=dt)
+        level = max(0, math.ceil(math.log2(span / dt) - 1e-9))
         if level > GRID_LEVEL:
             raise ParameterError(f"simulate: dt={dt:g} is below the finest Brownian grid step {span / 2**GRID_LEVEL:g}")
     if t_eval is None:

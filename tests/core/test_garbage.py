@@ -543,10 +543,6 @@ def test_expose_output_garbage(name, source):
     after_build(outer)
 
 
-def _not_yet(method: str):
-    return pytest.mark.xfail(not hasattr(Diagram, method), reason="not implemented yet", strict=False)
-
-
 OPERATIONS = ["add", "connect", "replace", "expose_input", "expose_output", "remove", "disconnect", "copy"]
 
 
@@ -595,7 +591,6 @@ def test_sequences_of_garbage_builder_calls(ops):
     after_build(d)
 
 
-@_not_yet("copy")
 @FEW
 @given(ops=operations())
 def test_copy_garbage(ops):
@@ -610,7 +605,6 @@ def test_copy_garbage(ops):
     after_build(d)
 
 
-@_not_yet("remove")
 @SETTINGS
 @given(name=mixed(*RICH_NAMES))
 def test_remove_garbage(name):
@@ -619,7 +613,6 @@ def test_remove_garbage(name):
     after_build(d)
 
 
-@_not_yet("disconnect")
 @SETTINGS
 @given(ref=mixed(*RICH_PORTS))
 def test_disconnect_garbage(ref):

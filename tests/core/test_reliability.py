@@ -25,9 +25,21 @@ from blockflow import (
 )
 from blockflow.errors import BlockflowWarning
 from blockflow.forms import FormError
-from blocks import Constant, Function, Gain, Sine, Source, Step, Sum, TransferFunction
+from blocks import Constant, Function, Gain, Sensor, Sine, Source, Step, Sum, TransferFunction
 
 ODE = ["RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853"]
+
+
+def _through_lag(source):
+    d = Diagram()
+    d.add("src", source)
+    d.add("lag", TransferFunction([1], [1, 1]))
+    d.connect("src.y", "lag.u")
+    return d
+
+
+def noisy_sensor():
+    return Sensor(tau=0.1, noise=0.1)
 
 
 def sqrt_of_sine():
@@ -43,7 +55,7 @@ def sqrt_of_sine():
 # -- 1. a solver that gives up ends with a status in words --------------------------
 def noisy_sqrt_of_sine():
     d = sqrt_of_sine()
-    d.add("sensor", blocks_sensor())
+    d.add("sensor", noisy_sensor())
     d.connect("p.y", "sensor.u")
     return d
 
@@ -70,10 +82,7 @@ def test_nonfinite_value_names_time_block_and_state(method, noisy):
 @pytest.mark.parametrize("method", ["RK45", "RK23", "DOP853", "BDF", "Radau", "LSODA", "dopri5", "dop853"])
 def test_step_size_collapse_says_so(method):
     # A jump of 1e5 in the input at t = 0.5 that tolerances of 1e-13 cannot step across.
-    d = Diagram()
-    d.add("s", Source(lambda t: 0.0 if t < 0.5 else 1e5))
-    d.add("p", TransferFunction([1], [1, 1]))
-    d.connect("s.y", "p.u")
+    d = _through_lag(Source(lambda t: 0.0 if t < 0.5 else 1e5))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         res = simulate(d, (0, 1), method=method, rtol=1e-13, atol=1e-13)
@@ -212,14 +221,6 @@ def test_wrong_width_output_is_an_error_on_every_path():
 
 
 # -- 5. a Source that goes wrong part way through -------------------------------------
-def _through_lag(source):
-    d = Diagram()
-    d.add("src", source)
-    d.add("lag", TransferFunction([1], [1, 1]))
-    d.connect("src.y", "lag.u")
-    return d
-
-
 def test_source_returning_the_wrong_width_part_way():
     src = Source(lambda t: 1.0 if t < 0.5 else [5.0, 6.0, 7.0])
     for method in ("RK45", "dopri5", "LSODA"):
@@ -355,18 +356,12 @@ def test_scalar_only_block_in_an_ensemble_equals_per_path_evaluation():
     d = Diagram()
     d.add("s", Sine())
     d.add("b", FloatCast())
-    d.add("sensor", blocks_sensor())
+    d.add("sensor", noisy_sensor())
     d.connect("s.y", "b.u")
     d.connect("b.y", "sensor.u")
     with pytest.warns(BlockflowWarning):
         res = simulate(d, (0, 1), n_paths=3, seed=1, method="EM", dt=1 / 64)
     assert res.status == "success" and res.x.shape[-1] == 3
-
-
-def blocks_sensor():
-    from blocks import Sensor
-
-    return Sensor(tau=0.1, noise=0.1)
 
 
 # -- 9. simulate options ------------------------------------------------------------------------
@@ -394,7 +389,7 @@ def test_bad_options_are_parameter_errors_naming_the_option(option, value, match
 
 def test_tiny_fixed_sde_step_is_refused_up_front():
     d = Diagram()
-    d.add("s", blocks_sensor())
+    d.add("s", noisy_sensor())
     d.add("c", Constant(0.0))
     d.connect("c.y", "s.u")
     with pytest.raises(ParameterError, match="MAX_FIXED_STEPS") as e:
@@ -467,7 +462,7 @@ def test_version():
 def test_per_variant_x0_in_an_sde_parameter_batch_equals_separate_runs():
     d = Diagram()
     d.add("c", Constant(0.0))
-    d.add("s", blocks_sensor())
+    d.add("s", noisy_sensor())
     d.connect("c.y", "s.u")
     taus = np.array([0.1, 0.2])
     x0 = np.array([[1.0, -2.0]])
