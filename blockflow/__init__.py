@@ -3,12 +3,14 @@
 >>> from blockflow import Diagram, compile, simulate
 """
 
+import sys as _sys
+from importlib import import_module as _import_module
 from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as _version
 
-from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
-from .compiler import compile
-from .diagram import Diagram
+from .analysis.linearize import linearize
+from .compiler.build import compile
+from .compiler.layout import StateLayout
 from .errors import (
     AlgebraicLoopError,
     BlockEvaluationError,
@@ -21,13 +23,27 @@ from .errors import (
     WidthMismatchError,
     WiringError,
 )
-from .forms import FormError
-from .layout import StateLayout
-from .linearize import linearize
-from .result import SimulationResult
+from .model.block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
+from .model.diagram import Diagram
+from .model.forms import FormError
+from .model.signals import ConstantSignal, TimeSignal
+from .results.result import SimulationResult
+from .runtime.system import System
 from .simulate import simulate
-from .sources import ConstantSignal, TimeSignal
-from .system import System
+
+# blockflow's modules were once side by side (``blockflow.drawing``, ``blockflow.checks``, ...);
+# code that imports them by those paths keeps working.
+for _old, _new in {
+    "block": "model.block", "checks": "model.checks", "diagram": "model.diagram", "forms": "model.forms",
+    "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
+    "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
+    "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",
+    "drawing": "analysis.drawing",
+}.items():
+    _module = _sys.modules.setdefault(f"{__name__}.{_old}", _import_module(f"{__name__}.{_new}"))
+    globals().setdefault(_old, _module)      # not over a public name: blockflow.linearize is the function
+
+del _old, _new, _module
 
 try:
     __version__ = _version("blockflow")

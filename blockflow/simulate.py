@@ -7,15 +7,15 @@ from typing import Any
 
 import numpy as np
 
-from .checks import real_array
-from .compiler import compile as compile_diagram
-from .diagram import Diagram
+from .compiler.build import compile as compile_diagram
 from .errors import BlockflowError, ParameterError
-from .progress import Progress
-from .result import SimulationResult
+from .model.checks import real_array
+from .model.diagram import Diagram
+from .results.progress import Progress
+from .results.result import SimulationResult
+from .runtime.system import System
 from .solvers.ode import ODE_METHODS, solve_ode
 from .solvers.sde import SDE_METHODS, solve_sde
-from .system import System
 
 #: The most SDE paths in one run (they are integrated at once, as one array).
 MAX_PATHS = 2**24

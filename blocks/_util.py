@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import ParameterError
-from blockflow.checks import MAX_WIDTH, real_array
+from blockflow.model import MAX_WIDTH, real_array
 
 
 def fmt(value: Any) -> str:
@@ -36,7 +36,7 @@ MAX_PORTS = 10_000
 
 def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int = MAX_WIDTH) -> int:
     """Return ``value`` as an int if it is an integer from ``minimum`` to ``maximum``
-    (by default :data:`blockflow.checks.MAX_WIDTH`, the most elements of a port), else raise."""
+    (by default :data:`blockflow.model.MAX_WIDTH`, the most elements of a port), else raise."""
     if not is_int(value) or value < minimum or value > maximum:
         bound = f">= {minimum}" if maximum == MAX_WIDTH else f"from {minimum} to {maximum}"
         raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer {bound}",
@@ -65,7 +65,7 @@ def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
 def finite_array(owner: str, name: str, value: Any, expected: str = "a real number or array") -> np.ndarray:
     """``value`` as a float array of finite values, else raise naming the parameter.
 
-    The rule is :func:`blockflow.checks.real_array`'s: numbers and (nested)
+    The rule is :func:`blockflow.model.real_array`'s: numbers and (nested)
     sequences of numbers; bools, strings, complex values with a nonzero
     imaginary part, None and other objects are refused.
     """

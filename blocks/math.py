@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import Block, LinearForm, ParameterError, ScalarForm
-from blockflow.shapes import fit, probe
+from blockflow.model import fit, probe
 
 from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
 

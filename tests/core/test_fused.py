@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from blockflow import Diagram, compile, simulate
-from blockflow.fused import FusedPlan
+from blockflow.runtime.fused import FusedPlan
 from blocks import (
     Constant,
     Demux,

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import BlockEvaluationError, ParameterError
 from .checks import real_array
-from .errors import BlockEvaluationError, ParameterError
 
 
 class NoBatchAxis(BlockEvaluationError):

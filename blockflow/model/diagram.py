@@ -15,8 +15,8 @@ from typing import Union
 
 import networkx as nx
 
+from ..errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
 from .block import Block, check_name
-from .errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
 
 Node = Union[Block, "Diagram"]
 
@@ -401,12 +401,12 @@ class Diagram:
              show_types: bool = True):
         """Draw the diagram with matplotlib (blocks, labelled wires, subsystems
         framed); returns the figure. See :func:`blockflow.drawing.draw`."""
-        from .drawing import draw
+        from ..analysis.drawing import draw
 
         return draw(self, ax, title=title, figsize=figsize, show_types=show_types)
 
     def to_dot(self, *, title: str | None = None, rankdir: str = "LR") -> str:
         """The diagram as Graphviz DOT text. See :func:`blockflow.drawing.to_dot`."""
-        from .drawing import to_dot
+        from ..analysis.drawing import to_dot
 
         return to_dot(self, title=title, rankdir=rankdir)

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from ._contract import RULES, BlockCheckError, _Checker
-from .block import Block
-from .errors import BlockEvaluationError, BlockflowError, ParameterError, UnconnectedInputError, WiringError
-from .shapes import conform
+from ..errors import BlockEvaluationError, BlockflowError, ParameterError, UnconnectedInputError, WiringError
+from ..model.block import Block
+from ..model.shapes import conform
+from .contract import RULES, BlockCheckError, _Checker
 
 __all__ = [
     "RULES",
@@ -223,8 +223,8 @@ def check_linear_form(block: Block, *, params: Mapping[str, Any] | None = None, 
 
 # -- one block, simulated ---------------------------------------------------------
 def _one_block_diagram(block: Block, inputs: Mapping[str, Any] | None, name: str):
-    from .diagram import Diagram
-    from .sources import as_source
+    from ..model.diagram import Diagram
+    from ..model.signals import as_source
 
     if not isinstance(block, Block):
         raise BlockflowError(f"run_block: expected a Block, got {type(block).__name__}")
@@ -291,7 +291,7 @@ def run_block(block: Block, tspan, inputs: Mapping[str, Callable | Any | Block] 
     WiringError
         ``inputs`` names a port the block does not have.
     """
-    from .simulate import simulate
+    from ..simulate import simulate
 
     d = _one_block_diagram(block, inputs, name)
     params = simulate_options.pop("params", None)
@@ -331,7 +331,7 @@ def step_response(block: Block, T: Any = None, *, rtol: float = 1e-10, atol: flo
     """
     import control
 
-    from .linearize import linearize
+    from ..analysis.linearize import linearize
 
     if not isinstance(block, Block):
         raise BlockflowError(f"step_response: expected a Block, got {type(block).__name__}")

@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .checks import real_array
-from .errors import BlockflowError, ParameterError
+from ..errors import BlockflowError, ParameterError
+from ..model.checks import real_array
 
 
 class SimulationResult:

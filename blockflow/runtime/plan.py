@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import BlockEvaluationError, BlockflowError, BlockflowWarning
-from .shapes import NoBatchAxis, batch_shape, conform
+from ..errors import BlockEvaluationError, BlockflowError, BlockflowWarning
+from ..model.shapes import NoBatchAxis, batch_shape, conform
 
 
 @dataclass(frozen=True, eq=False)

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ParameterError
 from .block import Block, ScalarForm
 from .checks import real_array
-from .errors import ParameterError
 from .shapes import fit, probe
 
 

@@ -19,8 +19,8 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from . import forms
-from .errors import BlockflowError
+from ..errors import BlockflowError
+from ..model import forms
 from .plan import EvaluationPlan, OutputStep
 
 #: Matrices with more elements than this are kept sparse.

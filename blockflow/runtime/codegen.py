@@ -25,9 +25,9 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from . import forms
-from .forms import FormError
-from .shapes import conform
+from ..model import forms
+from ..model.forms import FormError
+from ..model.shapes import conform
 
 #: Diagrams with more state and signal elements than this keep the fused plan
 #: (straight-line code grows with the diagram; sparse products do not).

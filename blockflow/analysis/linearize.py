@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from .block import Block
-from .checks import real_array
-from .diagram import Diagram, input_widths
-from .errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
+from ..errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
+from ..model.block import Block
+from ..model.checks import real_array
+from ..model.diagram import Diagram, input_widths
 
 _LINEARIZED_SYSTEM = None
 
@@ -413,7 +413,7 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     BlockEvaluationError
         The Jacobian is not finite at the operating point.
     """
-    from .compiler import compile as compile_diagram
+    from ..compiler.build import compile as compile_diagram
 
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")

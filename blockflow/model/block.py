@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import BlockflowError, DuplicateNameError, ParameterError
 from .checks import MAX_WIDTH, real_array
-from .errors import BlockflowError, DuplicateNameError, ParameterError
 
 
 @dataclass(frozen=True)

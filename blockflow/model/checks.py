@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 #: The largest width of one port or state (elements), far above any block
 #: diagram's, so that a mistyped width fails at once rather than in an allocation.

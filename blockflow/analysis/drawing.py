@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING
 
 import networkx as nx
 
-from .block import Block
-from .diagram import Diagram, input_widths, output_widths
-from .errors import BlockflowError, ParameterError
+from ..errors import BlockflowError, ParameterError
+from ..model.block import Block
+from ..model.diagram import Diagram, input_widths, output_widths
 
 if TYPE_CHECKING:   # pragma: no cover
     import matplotlib.figure

@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .errors import BlockflowError
+from ..errors import BlockflowError
 
 #: Fields a form uses for the state and time; an input port may not be named so.
 RESERVED = ("x", "t")

@@ -22,7 +22,7 @@ class Progress:
         if option is True or (option == "auto" and sys.stderr.isatty()):
             return Progress(t0, t1, label)
         if option not in (False, None, "auto"):
-            from .errors import ParameterError
+            from ..errors import ParameterError
 
             raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
         return None

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .errors import BlockflowError
+from ..errors import BlockflowError
 
 
 @dataclass(frozen=True)

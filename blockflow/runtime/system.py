@@ -16,10 +16,10 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
-from .block import Block
-from .checks import real_array
-from .errors import BlockflowError, ParameterError
-from .layout import StateLayout
+from ..compiler.layout import StateLayout
+from ..errors import BlockflowError, ParameterError
+from ..model.block import Block
+from ..model.checks import real_array
 from .plan import EvaluationPlan
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 
 def _prepare(result, names, ax, labels, what: str):

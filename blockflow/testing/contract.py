@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from .block import Block
-from .errors import BlockEvaluationError, BlockflowError
-from .shapes import conform
+from ..errors import BlockEvaluationError, BlockflowError
+from ..model.block import Block
+from ..model.shapes import conform
 
 RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form")
 

@@ -1,0 +1,139 @@
+"""Diagram -> System: flatten, validate, order, lay out, plan.
+
+Steps, each done once:
+
+1. flatten subsystems into leaf blocks with hierarchical paths and one flat
+   list of wires between leaf ports (:mod:`.flatten`);
+2. add the sources given for the diagram's exposed inputs and check that
+   every input is wired;
+3. build the port graph (networkx): nodes ``"path.port"``, edges are wires and
+   each block's ``depends_on``; reject algebraic loops with the whole chain;
+4. take the evaluation order from a topological sort (:mod:`.schedule`);
+5. lay the states out (:class:`~blockflow.compiler.layout.StateLayout`),
+   check the blocks' forms and build the
+   :class:`~blockflow.runtime.plan.EvaluationPlan`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import networkx as nx
+import numpy as np
+
+from ..errors import (
+    AlgebraicLoopError,
+    BlockflowError,
+    DuplicateNameError,
+    ParameterError,
+    UnconnectedInputError,
+    WiringError,
+)
+from ..model.block import Block
+from ..model.diagram import Diagram
+from ..model.forms import check as check_forms
+from ..model.signals import as_source
+from ..runtime.system import System
+from .flatten import Flat, flatten, port_graph
+from .layout import StateLayout
+from .schedule import build_plan, loop_chain, loop_message
+
+
+def compile(diagram: Diagram, inputs: Mapping[str, Block | Callable | Any] | None = None):
+    """Compile ``diagram`` into an immutable :class:`~blockflow.System`.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The diagram to compile. Subsystems are flattened.
+    inputs : mapping, optional
+        Signals for the diagram's own exposed inputs, by name: a source
+        :class:`Block`, a function of ``t``, or a constant value. They become
+        blocks named after the input (``"r.y"``).
+
+    Raises
+    ------
+    UnconnectedInputError
+        An input port is not wired (all of them are named).
+    AlgebraicLoopError
+        A loop of direct-feedthrough ports (the whole chain is named).
+    DuplicateNameError
+        Two blocks flatten to the same name.
+    """
+    if not isinstance(diagram, Diagram):
+        raise BlockflowError(f"compile: expected a Diagram, got {type(diagram).__name__}")
+    flat, exposed_in, exposed_out = flatten(diagram)
+    _add_inputs(diagram, flat, exposed_in, inputs)
+    _check_names(flat)
+    _check_wired(flat, exposed_in, inputs)
+    g = port_graph(flat.leaves, flat.wires)
+    if not nx.is_directed_acyclic_graph(g):
+        chain = loop_chain(g)
+        raise AlgebraicLoopError(loop_message(chain), chain=chain)
+
+    signal_index = {f"{path}.{port}": 0 for path, block in flat.leaves for port in block.outputs}
+    signal_index = {name: i for i, name in enumerate(signal_index)}
+    for name, (b, p) in exposed_out.items():
+        flat.aliases.setdefault(name, f"{b}.{p}")
+    for path, block in flat.leaves:
+        check_forms(path, block, block.param_values())
+    layout = StateLayout.build(flat.leaves)
+    plan = build_plan(flat.leaves, flat.wires, g, signal_index, layout)
+    x0 = np.concatenate([b.x0 for _, b in flat.leaves]) if layout.n else np.zeros(0)
+    params = {f"{path}.{name}": value for path, block in flat.leaves for name, value in block.param_values().items()}
+    return System(
+        leaves=tuple(flat.leaves), wires=dict(flat.wires), graph=g, plan=plan, layout=layout,
+        x0=x0, params=params, signal_index=signal_index, aliases=dict(flat.aliases),
+    )
+
+
+def _add_inputs(diagram: Diagram, flat: Flat, exposed_in: dict, inputs) -> None:
+    """Add a source block for each of the diagram's exposed inputs given in ``inputs``."""
+    if inputs is not None and not isinstance(inputs, Mapping):
+        raise ParameterError(f"compile: inputs got {inputs!r}, expected a mapping from the diagram's input names "
+                             f"{list(exposed_in)} to sources", name="inputs", value=inputs)
+    inputs = dict(inputs or {})
+    unknown = [k for k in inputs if not isinstance(k, str) or k not in exposed_in]
+    if unknown:
+        raise BlockflowError(
+            f"compile: inputs {unknown} are not exposed inputs of the diagram; its inputs are {list(exposed_in)}"
+        )
+    widths = diagram.input_widths()
+    for name, value in inputs.items():
+        if name in diagram.blocks:
+            raise DuplicateNameError(
+                f"compile: input {name!r} would become a block {name!r}, but the diagram has one by that name"
+            )
+        flat.leaves.append((name, as_source(name, value, widths[name])))
+        for leaf_in in exposed_in[name]:
+            flat.wires[leaf_in] = (name, "y")
+
+
+def _check_names(flat: Flat) -> None:
+    paths = [p for p, _ in flat.leaves]
+    if not paths:
+        raise WiringError("compile: the diagram has no blocks; add blocks with Diagram.add(name, block)")
+    if len(set(paths)) != len(paths):
+        dup = sorted({p for p in paths if paths.count(p) > 1})
+        raise DuplicateNameError(f"compile: block names {dup} occur more than once after flattening")
+
+
+def _check_wired(flat: Flat, exposed_in: dict, inputs) -> None:
+    """Every leaf input wired, every exposed input of the diagram given: else name them all."""
+    unwired, names = [], []
+    for path, block in flat.leaves:
+        for port in block.inputs:
+            if (path, port) not in flat.wires:
+                via = flat.unfed.get((path, port))
+                unwired.append(f"'{path}.{port}'" + (f" (through subsystem input '{via}')" if via else ""))
+                names.append(f"{path}.{port}")
+    for name in exposed_in:
+        if name not in (inputs or {}):
+            unwired.append(f"diagram input '{name}' (pass compile(..., inputs={{'{name}': ...}}))")
+            names.append(name)
+    if unwired:
+        raise UnconnectedInputError(
+            f"compile: unconnected input{'s' if len(unwired) > 1 else ''} {', '.join(unwired)}; "
+            "connect each input to an output", inputs=names
+        )

@@ -1,0 +1,35 @@
+"""What users build: blocks, their forms, diagrams and signals.
+
+This package is also the public toolkit of block authors (the standard
+library in ``blocks/`` uses nothing else): :func:`real_array` and
+:data:`MAX_WIDTH` check constructor arguments with the engine's rules and
+messages; :func:`fit` and :func:`probe` shape what user functions return.
+"""
+
+from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
+from .checks import MAX_WIDTH, is_number, real_array
+from .diagram import Diagram
+from .forms import FormError
+from .shapes import conform, fit, probe
+from .signals import ConstantSignal, TimeSignal, as_source
+
+__all__ = [
+    "MAX_WIDTH",
+    "Block",
+    "ConstantSignal",
+    "Diagram",
+    "FormError",
+    "InputPort",
+    "LinearForm",
+    "OutputPort",
+    "Param",
+    "ScalarForm",
+    "State",
+    "TimeSignal",
+    "as_source",
+    "conform",
+    "fit",
+    "is_number",
+    "probe",
+    "real_array",
+]
