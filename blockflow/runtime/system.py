@@ -55,10 +55,10 @@ class System:
     signal_index: dict[str, int]
     aliases: dict[str, str]
     param_batch: int = 0
-    fuse: bool = True
+    backend_kind: str = "auto"
     _p: list = field(init=False, repr=False)
-    _built: EvaluationPlan | None = field(init=False, repr=False)
-    _fast: Any = field(init=False, repr=False)
+    _fused: Any = field(init=False, repr=False)
+    _backends: dict = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         x0 = np.array(self.x0, dtype=float)
@@ -68,95 +68,133 @@ class System:
         for path, block in self.leaves:
             per_leaf.append({name: self.params[f"{path}.{name}"] for name in block.params})
         object.__setattr__(self, "_p", per_leaf)
-        object.__setattr__(self, "_built", None)
-        object.__setattr__(self, "_fast", None)
+        object.__setattr__(self, "_fused", None)
+        object.__setattr__(self, "_backends", {})
 
-    @property
-    def _run(self) -> EvaluationPlan:
-        # Built on first use, so that chains of with_params() stay cheap.
-        if self._built is None:
-            object.__setattr__(self, "_built", self._fused_plan() if self.fuse else self.plan)
-        return self._built
+    # -- backends -------------------------------------------------------------
+    def backend(self, batched: bool = False):
+        """The :class:`~blockflow.runtime.backend.Backend` that evaluates this
+        system for calls of one shape (see :func:`~blockflow.runtime.backend.choose_backend`).
+
+        ``batched`` is True when ``x`` carries a batch axis. Solvers see the
+        system only through what this returns.
+        """
+        key = bool(batched)
+        chosen = self._backends.get(key)
+        if chosen is None:
+            from .backend import choose_backend
+
+            chosen = self._backends[key] = choose_backend(self, batched=key, kind=self.backend_kind)
+        return chosen
+
+    def with_backend(self, kind: str) -> System:
+        """The same system evaluated by backend ``kind``: ``"auto"`` (the
+        default), ``"generated"``, ``"fused"`` or ``"plain"`` (block by block,
+        the reference). A backend that cannot serve the system raises
+        :class:`~blockflow.runtime.backend.BackendError` when it is first used."""
+        from .backend import BACKENDS, BackendError
+
+        if kind not in ("auto", *BACKENDS):
+            raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
+        return replace(self, backend_kind=kind)
+
+    def without_fusion(self) -> System:
+        """The same system evaluated block by block (the reference for every other backend)."""
+        return self.with_backend("plain")
+
+    def _plain_backend(self):
+        from .backend import PlanBackend
+
+        return PlanBackend("plain", self.plan, self._p)
+
+    def _fused_backend(self):
+        from .backend import PlanBackend
+
+        if self._fused is None:
+            from .fused import FusedPlan
+
+            object.__setattr__(self, "_fused", PlanBackend("fused", FusedPlan(
+                self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p), self._p))
+        return self._fused
+
+    def _generated_backend(self):
+        from .backend import GeneratedBackend
+        from .codegen import compile_rhs
+
+        function = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
+        rest = self._fused_backend() if self._has_linear_block() else self._plain_backend()
+        return GeneratedBackend(function, rest, self._plain_backend())
 
     def _staged(self) -> bool:
         """True when some block is evaluated in stages (mixed feedthrough in a loop)."""
         steps = self.plan.output_steps
         return len({s.leaf for s in steps}) < len(steps) or any(s.missing for s in steps)
 
+    def _has_linear_block(self) -> bool:
+        return any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True))
+
     def _linear_throughout(self) -> bool:
         """Every block linear, or a source without inputs or states: one matrix product serves."""
         return all(b.linear_form(p) is not None or not (b.inputs or b.n_states)
                    for (_, b), p in zip(self.leaves, self._p, strict=True))
 
-    def _fused_plan(self) -> EvaluationPlan:
-        """The plan with linear blocks folded into matrices, where that applies."""
-        from .fused import FusedPlan
+    def _why_not_fused(self) -> str:
+        """Why the fused plan cannot evaluate this system ('' when it can)."""
+        if self._staged():
+            return ("some block is evaluated in stages (an output with direct feedthrough and one without, "
+                    "inside a loop), which only the plain plan does")
+        return ""
 
-        if self._staged() or not any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True)):
-            return self.plan
-        return FusedPlan(self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p)
+    def _why_not_generated(self, batched: bool, explicit: bool) -> str:
+        """Why generated code cannot (or, unless asked for by name, should not) evaluate this system."""
+        from .codegen import CODEGEN_LIMIT
 
-    def _generated(self):
-        """The generated one-sample rhs (see :mod:`blockflow.codegen`), or False."""
-        from .codegen import CODEGEN_LIMIT, compile_rhs
-
-        if self._fast is None:
-            fast = False
-            elements = sum(o.width for _, b in self.leaves for o in b.outputs.values())
-            small = self.n_states + elements <= CODEGEN_LIMIT
-            if self.fuse and small and not self.param_batch and not self._staged() and not self._linear_throughout():
-                # A form that does not fit its block raises FormError naming it.
-                fast = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
-            object.__setattr__(self, "_fast", fast)
-        return self._fast
+        if batched:
+            return "generated code evaluates one sample at a time, not a batch or a parameter batch"
+        if explicit:
+            return ""
+        elements = sum(o.width for _, b in self.leaves for o in b.outputs.values())
+        if self.n_states + elements > CODEGEN_LIMIT:
+            return f"more than {CODEGEN_LIMIT} state and signal elements (straight-line code would be long)"
+        if self._linear_throughout():
+            return "the diagram is linear throughout: the fused plan is one matrix product"
+        return ""
 
     @property
     def generated_source(self) -> str | None:
-        """The Python source of the generated one-sample rhs, if there is one."""
+        """The Python source of the generated one-sample rhs, if the one-sample backend is generated."""
         from .codegen import generate
 
-        return generate(self.leaves, self.wires, self.layout, self.plan, self._p)[0] if self._generated() else None
+        if self.backend(False).name != "generated":
+            return None
+        return generate(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
 
     def linear_jacobian(self):
         """The exact, constant Jacobian ``d(rhs)/dx`` (sparse) when every block
         of the diagram is linear and time-invariant; else None."""
-        return getattr(self._run, "jacobian", None)
-
-    def without_fusion(self) -> System:
-        """The same system evaluated block by block (the reference for the fused plan)."""
-        return replace(self, fuse=False)
+        if self._why_not_fused():
+            return None
+        return getattr(self._fused_backend().plan, "jacobian", None)
 
     # -- the functions integrators call --------------------------------------
     def rhs(self, t, x) -> np.ndarray:
         """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
-        fast = self._fast if self._fast is not None else self._generated()
-        if fast and x.ndim == 1:
-            try:
-                return fast(t, x)
-            except Exception:
-                # Re-run block by block: raises the error with block, t and inputs named.
-                return self.plan.rhs(t, x, self._p)
-        return self._run.rhs(t, x, self._p)
-
-    def diffusion(self, t, x) -> np.ndarray:
-        """Diagonal noise intensities: ``dx_i = f_i dt + g_i dW_i``.
-
-        Returns ``g`` of the shape of ``x`` (zero for states without noise);
-        only the states in :attr:`noise_index` have a Wiener process.
-        """
-        g = np.zeros(np.shape(x))
-        g[self.noise_index] = self._run.diffusion(t, x, self._p)
-        return g
+        return self.backend(x.ndim > 1).rhs(t, x)
 
     def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
         """``(f, g_noisy)`` from one evaluation pass: ``f`` of the shape of
         ``x`` and ``g`` for the noisy elements only, ``(n_noise, ...)``."""
-        return self._run.drift_diffusion(t, x, self._p)
+        return self.backend(x.ndim > 1).drift_diffusion(t, x)
 
     def additive_diffusion(self, t, x) -> np.ndarray:
         """``g_noisy`` at ``t`` without evaluating the diagram; only for additive
         noise (see :attr:`is_additive`), after a :meth:`drift_diffusion` call."""
-        return self._run.additive_diffusion(t, x, self._p)
+        return self.backend(x.ndim > 1).additive_diffusion(t, x)
+
+    def first_nonfinite(self, t, x, column: int | None = None):
+        """Where the first non-finite value arises at ``(t, x)``, found block
+        by block (see :meth:`~blockflow.runtime.plan.EvaluationPlan.first_nonfinite`)."""
+        return self.plan.first_nonfinite(t, x, self._p, column=column)
 
     @property
     def noise_index(self) -> np.ndarray:
@@ -186,7 +224,7 @@ class System:
         alias too.
         """
         x = np.asarray(x, dtype=float)
-        values = self._run.outputs(t, x, self._p)
+        values = self.backend(x.ndim > 1).outputs(t, x)
         out = {name: values[i] for name, i in self.signal_index.items()}
         for alias, target in self.aliases.items():
             out.setdefault(alias, out[target])

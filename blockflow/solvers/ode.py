@@ -50,22 +50,6 @@ class ODESolution:
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 
 
-def _single_sample_rhs(system):
-    """The system's rhs for one sample: its generated code, called directly
-    (a failure is re-run through ``system.rhs``, which names the block)."""
-    fast = system._generated()
-    if not fast:
-        return system.rhs
-
-    def rhs(t, y):
-        try:
-            return fast(t, y)
-        except Exception:
-            return system.rhs(t, y)
-
-    return rhs
-
-
 def _magnitude(y: np.ndarray) -> float:
     """max |y|, NaN if any element is NaN."""
     return max(float(y.max()), -float(y.min())) if y.size else 0.0
@@ -245,12 +229,12 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
 def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) -> ODESolution:
     t0, t1 = tspan
     n, batch = system.n_states, system.param_batch
-    rhs = _single_sample_rhs(system)
+    rhs = system.backend(batched=False).rhs
     y0 = np.asarray(x0, dtype=float)
     if batch:
         y0 = (np.repeat(y0, batch) if y0.ndim == 1 else y0.reshape(n * batch)).copy()
 
-        def rhs(t, y, _rhs=system.rhs):
+        def rhs(t, y, _rhs=system.backend(batched=True).rhs):
             return _rhs(t, y.reshape(n, batch)).ravel()
     plain = rhs
     if method in _IMPLICIT:
@@ -293,20 +277,15 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
     t0, t1 = tspan
     calls = [0]
 
-    fast = system._generated()
+    evaluate = system.backend(batched=False).rhs
     raised: list[BaseException] = []
 
     def rhs(t, y):
         calls[0] += 1
-        if fast:
-            try:
-                return fast(t, y)
-            except Exception:
-                pass            # re-run below: raises with the block named
         if raised:
             return np.full(y.shape, np.nan)
         try:
-            return system.rhs(t, y)
+            return evaluate(t, y)
         except Exception as exc:
             # An exception cannot cross the Fortran code: keep it, make the code
             # give up (NaN derivatives), and raise it once the code has returned.

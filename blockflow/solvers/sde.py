@@ -132,7 +132,7 @@ class _Divergence:
         label = system.layout.labels[row]
         if nonfinite:
             for t_eval, x_eval in points:
-                finding = system.plan.first_nonfinite(t_eval, x_eval, system._p, column=col)
+                finding = system.first_nonfinite(t_eval, x_eval, column=col)
                 if finding is not None:
                     where = finding.describe(system.layout.labels)
                     return "failed", messages.nonfinite(t_bad, where + which, t_eval) + also

@@ -101,7 +101,7 @@ def find_nonfinite(system, fun, t0: float, y0: np.ndarray, t1: float, to_x, rtol
     if x.ndim > 1:
         d = system.rhs(t, x)
         column = int(np.flatnonzero(~np.all(np.isfinite(d), axis=0))[0])
-    finding = system.plan.first_nonfinite(t, x, system._p, column=column)
+    finding = system.first_nonfinite(t, x, column=column)
     text = finding.describe(system.layout.labels) if finding is not None else None
     if text is not None and column is not None:
         text += f" (variant {column})"

@@ -72,7 +72,8 @@ def test_fused_equals_plain_on_random_diagrams(seed):
     rng = np.random.default_rng(seed)
     system = compile(random_diagram(rng, int(rng.integers(3, 25))))
     plain = system.without_fusion()
-    assert isinstance(system._run, FusedPlan)
+    assert system.backend(batched=True).name == "fused"
+    assert isinstance(system.backend(batched=True).plan, FusedPlan)
     for _ in range(5):
         x = rng.normal(size=system.n_states)
         t = rng.uniform(0, 10)
@@ -142,14 +143,15 @@ def test_generated_and_fused_paths_each_equal_plain(seed):
     rng = np.random.default_rng(100 + seed)
     system = compile(random_diagram(rng, int(rng.integers(3, 25))))
     plain = system.without_fusion()
-    generated = system._generated()
-    assert generated and "def rhs(t, x):" in system.generated_source
+    generated = system.backend(batched=False)
+    assert generated.name == "generated" and "def rhs(" in system.generated_source
+    fused = system.with_backend("fused")
     for _ in range(5):
         x = rng.normal(size=system.n_states)
         t = float(rng.uniform(0, 10))
         expected = plain.rhs(t, x)
-        np.testing.assert_allclose(generated(t, x), expected, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(system._run.rhs(t, x, system._p), expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(generated.function(t, x), expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fused.rhs(t, x), expected, rtol=1e-12, atol=1e-12)
 
 
 def test_generated_code_is_straight_line_for_the_mrac_loop():
@@ -170,7 +172,7 @@ def test_large_diagrams_keep_the_sparse_plan():
         d.connect(previous, f"lag{i}.u")
         previous = f"lag{i}.y"
     system = compile(d)
-    assert system._generated() is False and isinstance(system._run, FusedPlan)
+    assert system.backend(batched=False).name == "fused" and isinstance(system.backend(False).plan, FusedPlan)
     # Linear throughout: one constant Jacobian, exact (x' = (u - x)/1 along the chain).
     jac = system.linear_jacobian().toarray()
     np.testing.assert_array_equal(np.diag(jac), -1.0)
