@@ -76,15 +76,16 @@ def compile(diagram: Diagram, inputs: Mapping[str, Block | Callable | Any] | Non
     signal_index = {name: i for i, name in enumerate(signal_index)}
     for name, (b, p) in exposed_out.items():
         flat.aliases.setdefault(name, f"{b}.{p}")
-    for path, block in flat.leaves:
-        check_forms(path, block, block.param_values())
+    forms = [check_forms(path, block, block.param_values()) for path, block in flat.leaves]
     layout = StateLayout.build(flat.leaves)
     plan = build_plan(flat.leaves, flat.wires, g, signal_index, layout)
     x0 = np.concatenate([b.x0 for _, b in flat.leaves]) if layout.n else np.zeros(0)
     params = {f"{path}.{name}": value for path, block in flat.leaves for name, value in block.param_values().items()}
+    # The forms were computed for the defaults: systems with these very parameters reuse them.
     return System(
         leaves=tuple(flat.leaves), wires=dict(flat.wires), graph=g, plan=plan, layout=layout,
         x0=x0, params=params, signal_index=signal_index, aliases=dict(flat.aliases),
+        _shared={"forms": forms, "params": params},
     )
 
 

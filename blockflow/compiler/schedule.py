@@ -74,7 +74,7 @@ def build_plan(leaves, wires, g: nx.DiGraph, signal_index: dict[str, int], layou
         # Inputs this block's outputs read but that are not ready at a staged step.
         missing = tuple((p, block.inputs[p].width) for p in block.inputs if p in needs and p not in ready)
         output_steps.append(OutputStep(
-            i, block, layout.blocks[path], {}, fills, missing,
+            i, block, layout.blocks[path], fills, missing,
             tuple((o, signal_index[f"{path}.{o}"], block.outputs[o].width) for o in stores)))
     deriv_steps = []
     n_noise = 0
@@ -83,7 +83,7 @@ def build_plan(leaves, wires, g: nx.DiGraph, signal_index: dict[str, int], layou
             continue
         fills = tuple((p, signal_index[".".join(wires[(path, p)])]) for p in block.inputs)
         m = block.n_noise
-        deriv_steps.append(DerivStep(i, block, layout.blocks[path], block.n_states, {}, fills,
+        deriv_steps.append(DerivStep(i, block, layout.blocks[path], block.n_states, fills,
                                      slice(n_noise, n_noise + m), m))
         n_noise += m
     return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index), n_noise)

@@ -1,25 +1,35 @@
-"""Rendering a block's :class:`~blockflow.block.ScalarForm` into Python text.
+"""A block's math stated once: its :class:`~blockflow.model.block.LinearForm`
+and :class:`~blockflow.model.block.ScalarForm`, their one evaluator and
+their one renderer.
+
+A linear form is read through :func:`linear_parts` (its matrices in one
+fixed order and shape) everywhere: the fused plan and the code generator
+take their coefficients from it, :func:`linear_values` evaluates it (for
+``check_block`` and the tests).
 
 A scalar form's expressions name inputs by port (``{u0[1]}``), the block's
-states as ``{x[i]}``, time as ``{t}`` and objects of ``names`` by key
-(``{f}``). :func:`render` fills those fields in, for the code generator,
-the fused plan's source functions and ``check_block``, and turns every way a
-form can be wrong -- a field that is not there, an index past a port's
-width, the wrong number of expressions, text that is not an expression, an
-input port that a reserved field hides -- into a :class:`FormError` naming
-the block.
+states as ``{x[i]}``, time as ``{t}``, parameters as ``{p[name]}`` (a
+scalar) or ``{p[name][i]}`` (element ``i`` of the flattened array), and
+objects of ``names`` by key (``{f}``). :func:`render` fills those fields in,
+for the code generator, the fused plan's source functions and
+:func:`scalar_values`, and turns every way a form can be wrong -- a field
+that is not there, an index past a port's width, the wrong number of
+expressions, text that is not an expression, an input port that a reserved
+field hides -- into a :class:`FormError` naming the block.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from ..errors import BlockflowError
 
-#: Fields a form uses for the state and time; an input port may not be named so.
-RESERVED = ("x", "t")
+#: Fields a form uses for the state, time and parameters; an input port may not be named so.
+RESERVED = ("x", "t", "p")
 
 
 class FormError(BlockflowError):
@@ -44,11 +54,13 @@ def _where(path: str, block) -> str:
 
 
 def fields(path: str, block, form, inputs: Mapping[str, Sequence[str]], state: Sequence[str], t: str,
-           names: Mapping[str, str]) -> dict:
-    """The format fields of ``form``: inputs by port, ``x``, ``t`` and ``names``.
+           names: Mapping[str, str], params: Mapping[str, Any] | None = None) -> dict:
+    """The format fields of ``form``: inputs by port, ``x``, ``t``, ``p`` and ``names``.
 
     ``path`` is the block's name in the diagram, for messages;
-    ``names`` maps each key of ``form.names`` to the text that stands for it.
+    ``names`` maps each key of ``form.names`` to the text that stands for it;
+    ``params`` maps each parameter to the text of a scalar or a list of texts
+    (its flattened elements), see :func:`param_fields`.
     """
     where = _where(path, block)
     hidden = sorted(set(block.inputs) & (set(RESERVED) | set(form.names)))
@@ -56,9 +68,9 @@ def fields(path: str, block, form, inputs: Mapping[str, Sequence[str]], state: S
         port = hidden[0]
         raise FormError(
             f"{where}: its scalar_form cannot name input port {port!r}: in a form {{x}} is the block's "
-            f"state, {{t}} the time and the keys of names {sorted(form.names)} are objects. Rename the "
-            "input port, or rename the key in names", block=path, port=port)
-    return {**inputs, **names, "x": list(state), "t": t}
+            f"state, {{t}} the time, {{p}} the parameters and the keys of names {sorted(form.names)} are "
+            "objects. Rename the input port, or rename the key in names", block=path, port=port)
+    return {**inputs, **names, "x": list(state), "t": t, "p": dict(params or {})}
 
 
 def render(path: str, block, expressions: Sequence[str], width: int, values: Mapping, what: str) -> list[str]:
@@ -77,9 +89,98 @@ def render(path: str, block, expressions: Sequence[str], width: int, values: Map
             raise FormError(
                 f"{where}: scalar_form expression {expr!r} for {what} cannot be used "
                 f"({type(exc).__name__}: {exc}); fields are the input ports {{port[i]}}, the state {{x[i]}}, "
-                "the time {t} and the keys of names", block=path) from None
+                "the time {t}, the parameters {p[name]} or {p[name][i]} and the keys of names",
+                block=path) from None
         out.append(text)
     return out
+
+
+def param_fields(block, p: Mapping[str, np.ndarray], name_of) -> dict:
+    """``{p[...]}`` fields: each parameter as ``name_of(param, i)`` for a
+    scalar, or a list of those for the elements of an array (flattened)."""
+    out = {}
+    for name in block.params:
+        size = int(np.size(p[name]))
+        names = [name_of(name, i) for i in range(size)]
+        out[name] = names[0] if np.ndim(p[name]) == 0 else names
+    return out
+
+
+def linear_parts(block, form) -> list[tuple[tuple, np.ndarray]]:
+    """The matrices of ``form``, each 2-D, in one fixed order:
+    ``("C", port)``, ``("y0", port)``, ``("D", (port, input))`` for each output
+    port, then ``("A", None)``, ``("B", input)``, ``("x_const", None)``.
+
+    Parts that are absent are left out; ``y0`` and ``x_const`` are columns.
+    Every user of a linear form reads it through this function.
+    """
+    n = block.n_states
+    parts = []
+    for port, out in block.outputs.items():
+        if n and port in form.C:
+            parts.append((("C", port), np.reshape(np.asarray(form.C[port], dtype=float), (out.width, n))))
+        if form.y0 is not None and port in form.y0:
+            parts.append((("y0", port), np.reshape(np.asarray(form.y0[port], dtype=float), (out.width, 1))))
+        for (o, k), d in form.D.items():
+            if o == port:
+                width = block.inputs[k].width
+                parts.append((("D", (o, k)), np.reshape(np.asarray(d, dtype=float), (out.width, width))))
+    if n and form.A is not None:
+        parts.append((("A", None), np.reshape(np.asarray(form.A, dtype=float), (n, n))))
+        for k, b in (form.B or {}).items():
+            parts.append((("B", k), np.reshape(np.asarray(b, dtype=float), (n, block.inputs[k].width))))
+        if form.x_const is not None:
+            parts.append((("x_const", None), np.reshape(np.asarray(form.x_const, dtype=float), (n, 1))))
+    return parts
+
+
+def linear_values(block, form, x: np.ndarray, u: Mapping[str, np.ndarray]) -> tuple[dict, np.ndarray | None]:
+    """``(outputs, dx)`` of a linear form at state ``x`` and inputs ``u``
+    (``dx`` None for a block without a state equation)::
+
+        y_o = C[o] x + sum_k D[(o, k)] u_k + y0[o],     x' = A x + sum_k B[k] u_k + x_const
+    """
+    x = np.asarray(x, dtype=float)
+    y = {port: np.zeros((out.width, *x.shape[1:])) for port, out in block.outputs.items()}
+    dx = np.zeros(x.shape) if block.n_states and form.A is not None else None
+    for (kind, key), m in linear_parts(block, form):
+        if kind == "C":
+            y[key] = y[key] + m @ x
+        elif kind == "y0":
+            y[key] = y[key] + (m if x.ndim > 1 else m[:, 0])
+        elif kind == "D":
+            y[key[0]] = y[key[0]] + m @ np.asarray(u[key[1]], dtype=float)
+        elif kind == "A":
+            dx = dx + m @ x
+        elif kind == "B":
+            dx = dx + m @ np.asarray(u[key], dtype=float)
+        else:
+            dx = dx + (m if x.ndim > 1 else m[:, 0])
+    return y, dx
+
+
+def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping) -> tuple[dict, np.ndarray | None]:
+    """``(outputs, dx)`` of a scalar form at one sample, by evaluating its
+    rendered expressions (``dx`` None when the form gives no ``derivs``)."""
+    env = {"math": math, "_x": [float(e) for e in np.reshape(x, -1)], "_t": float(t)}
+    inputs = {}
+    for port, value in u.items():
+        env[f"_u_{port}"] = [float(e) for e in np.reshape(value, -1)]
+        inputs[port] = [f"_u_{port}[{i}]" for i in range(np.size(value))]
+    for name in block.params:
+        env[f"_p_{name}"] = [float(e) for e in np.reshape(p[name], -1)]
+    local = {key: f"_n_{key}" for key in form.names}
+    env.update({local[key]: obj for key, obj in form.names.items()})
+    values = fields(path, block, form, inputs, [f"_x[{i}]" for i in range(block.n_states)], "_t", local,
+                    param_fields(block, p, lambda name, i: f"_p_{name}[{i}]"))
+
+    def run(exprs, width, what):
+        return np.array([eval(e, env, {}) for e in render(path, block, exprs, width, values, what)],  # noqa: S307
+                        dtype=float)
+
+    y = {port: run(form.outputs.get(port, ()), out.width, f"output {port!r}") for port, out in block.outputs.items()}
+    dx = run(form.derivs, block.n_states, "derivs") if block.n_states and form.derivs else None
+    return y, dx
 
 
 def _shape_of(where: str, path: str, what: str, value, shape: tuple[int, ...]) -> None:
@@ -88,10 +189,12 @@ def _shape_of(where: str, path: str, what: str, value, shape: tuple[int, ...]) -
         raise FormError(f"{where}: linear_form {what} has shape {tuple(got)}, expected {shape}", block=path)
 
 
-def check(path: str, block, p) -> None:
+def check(path: str, block, p) -> tuple:
     """Check ``block``'s linear and scalar forms for parameters ``p`` against
     its ports and states (at compile, so that a form that does not fit is an
-    error naming the block before anything runs)."""
+    error naming the block before anything runs); return ``(linear, scalar)``,
+    the forms (None where the block gives none; ``scalar`` is None when
+    ``linear`` is not)."""
     where = f"block '{path}' ({type(block).__name__})"
     try:
         linear = block.linear_form(p)
@@ -119,13 +222,15 @@ def check(path: str, block, p) -> None:
                 if k not in ins:
                     raise FormError(f"{where}: linear_form B names unknown input {k!r}", block=path, port=k)
                 _shape_of(where, path, f"B[{k!r}]", b, (n, ins[k].width))
-        return
+        return linear, None
     if scalar is None:
-        return
+        return None, None
     names = {key: key for key in scalar.names}
     inputs = {port: [f"u{i}" for i in range(ip.width)] for port, ip in block.inputs.items()}
-    values = fields(path, block, scalar, inputs, [f"x{i}" for i in range(n)], "t", names)
+    values = fields(path, block, scalar, inputs, [f"x{i}" for i in range(n)], "t", names,
+                    param_fields(block, p, lambda name, i: f"p{i}"))
     for port, out in block.outputs.items():
         render(path, block, scalar.outputs.get(port, ()), out.width, values, f"output {port!r}")
     if scalar.derivs:
         render(path, block, scalar.derivs, n, values, "derivs")
+    return None, scalar

@@ -5,17 +5,19 @@ plan -- dicts, small arrays, a call per block -- dwarf the arithmetic. The
 generator writes the whole right-hand side as straight-line code on Python
 floats, much as a person would by hand:
 
-* blocks with a :class:`~blockflow.block.LinearForm` become sums of products
-  with their coefficients written in;
-* blocks with a :class:`~blockflow.block.ScalarForm` contribute their
+* blocks with a :class:`~blockflow.model.block.LinearForm` become sums of
+  products with their coefficients;
+* blocks with a :class:`~blockflow.model.block.ScalarForm` contribute their
   expressions;
 * any other block is called as usual, with small arrays built for it.
 
-Batched calls (ensembles, parameter batches, signals after a solve) use the
-fused plan instead. A failure inside the generated code is re-run through
-the plain plan, which raises the error with the block, ``t`` and inputs named.
-A form that does not fit its block is a :class:`~blockflow.forms.FormError`
-when the code is generated (at compile), never a silent change of path.
+The code is written for the systems' *pattern* (see
+:mod:`~blockflow.runtime.values`), not their numbers: coefficients and
+parameters are the arguments ``k<j>`` of a factory, and each system binds
+its own values vector to it (:meth:`Generated.bind`), so a parameter change
+writes no code. Only coefficients that are exactly 1 or -1 are written in
+(they are part of the pattern). A form that does not fit its block is a
+:class:`~blockflow.model.forms.FormError` when the code is generated.
 """
 
 from __future__ import annotations
@@ -28,30 +30,11 @@ import numpy as np
 from ..model import forms
 from ..model.forms import FormError
 from ..model.shapes import conform
+from .values import _MINUS_ONE, _ONE, _ZERO, _classes
 
 #: Diagrams with more state and signal elements than this keep the fused plan
 #: (straight-line code grows with the diagram; sparse products do not).
 CODEGEN_LIMIT = 400
-
-
-def _terms(coefficients: np.ndarray, names: list[str]) -> list[str]:
-    out = []
-    for c, name in zip(coefficients, names, strict=True):
-        if c == 0:
-            continue
-        if c == 1:
-            out.append(name)
-        elif c == -1:
-            out.append(f"-{name}")
-        else:
-            out.append(f"{float(c)!r} * {name}")
-    return out
-
-
-def _sum(terms: list[str], constant: float = 0.0) -> str:
-    if constant:
-        terms = [*terms, repr(float(constant))]
-    return " + ".join(terms).replace("+ -", "- ") if terms else "0.0"
 
 
 def where(path: str, block) -> str:
@@ -59,16 +42,21 @@ def where(path: str, block) -> str:
     return f"block '{path}' ({type(block).__name__})"
 
 
+def _sum(terms: list[str]) -> str:
+    return " + ".join(terms).replace("+ -", "- ") if terms else "0.0"
+
+
 class _Writer:
     """Writes the straight-line rhs, block by block (see :func:`generate`)."""
 
-    def __init__(self, leaves, wires, layout, params) -> None:
-        self.leaves, self.wires, self.layout, self.params = leaves, wires, layout, params
+    def __init__(self, leaves, wires, layout, values, offsets) -> None:
+        self.leaves, self.wires, self.layout, self.values, self.offsets = leaves, wires, layout, values, offsets
         self.xs = [f"x{i}" for i in range(layout.n)]
         self.sig: dict[str, list[str]] = {}           # "path.port" -> names of its elements
         self.namespace = {"math": math, "_array": np.array, "_conform": conform, "_float": float}
-        self.lines = [f"    {', '.join(self.xs)}, = x.tolist()" if layout.n else "    pass"]
-        self.forms: dict[int, tuple] = {}
+        self.lines = [f"        {', '.join(self.xs)}, = x.tolist()" if layout.n else "        pass"]
+        self.used: set[int] = set()                    # positions of k that the code reads
+        self.calls: list[int] = []                     # leaves called as blocks: their p is an argument
         self.counter = 0
 
     def fresh(self, prefix: str) -> str:
@@ -80,80 +68,112 @@ class _Writer:
         sources = {port: ".".join(self.wires[(path, port)]) for port in block.inputs}
         return {port: self.sig[src] for port, src in sources.items() if src in self.sig}
 
-    def scalar_values(self, path, block, form, u, xb) -> dict:
+    def coefficients(self, leaf: int) -> dict:
+        """Each linear part of ``leaf`` as {(row, col): text of the coefficient}."""
+        out, j = {}, self.offsets[leaf]
+        for key, m in self.values.linear_parts(leaf):
+            classes = _classes(m)
+            texts = {}
+            for r, c in zip(*np.nonzero(classes != _ZERO), strict=True):
+                cls = classes[r, c]
+                texts[(r, c)] = "1.0" if cls == _ONE else "-1.0" if cls == _MINUS_ONE else f"k{j}"
+                if cls not in (_ONE, _MINUS_ONE):
+                    self.used.add(j)
+                j += 1
+            out[key] = texts
+        return out
+
+    def scalar_values(self, leaf, path, block, form, u, xb) -> dict:
         local = {key: self.fresh("n") for key in form.names}
         self.namespace.update({local[key]: obj for key, obj in form.names.items()})
-        return forms.fields(path, block, form, u, xb, "t", local)
+        start, p = self.offsets[leaf], self.values.params[leaf]
+        first = {}
+        for name in block.params:
+            first[name] = start
+            start += int(np.size(p[name]))
+
+        def name_of(name: str, i: int) -> str:
+            self.used.add(first[name] + i)
+            return f"k{first[name] + i}"
+
+        return forms.fields(path, block, form, u, xb, "t", local, forms.param_fields(block, p, name_of))
+
+    @staticmethod
+    def products(texts: dict, row: int, names: list[str]) -> list[str]:
+        out = []
+        for (r, c), coef in texts.items():
+            if r != row:
+                continue
+            out.append(names[c] if coef == "1.0" else f"-{names[c]}" if coef == "-1.0" else f"{coef} * {names[c]}")
+        return out
 
     def outputs(self, step) -> None:
         path, block = self.leaves[step.leaf]
-        p = self.params[step.leaf]
+        linear, scalar = self.values.forms(step.leaf)
         xb = self.xs[self.layout.blocks[path]]
-        linear = block.linear_form(p)
-        scalar = None if linear is not None else block.scalar_form(p)
-        self.forms[step.leaf] = (linear, scalar)
         u = self.inputs_of(path, block) if linear is not None or scalar is not None else None
-        values = self.scalar_values(path, block, scalar, u, xb) if scalar is not None else None
+        coefs = self.coefficients(step.leaf) if linear is not None else None
+        values = self.scalar_values(step.leaf, path, block, scalar, u, xb) if scalar is not None else None
         for port, out in block.outputs.items():
             names = [f"s{self.counter + 1 + i}" for i in range(out.width)]
             self.counter += out.width
             self.sig[f"{path}.{port}"] = names
             if linear is not None:
-                C = np.asarray(linear.C.get(port, np.zeros((out.width, block.n_states))), dtype=float)
-                y0 = np.asarray((linear.y0 or {}).get(port, np.zeros(out.width)), dtype=float).reshape(-1)
                 for i, name in enumerate(names):
-                    terms = _terms(C[i], xb) if block.n_states else []
-                    for (o, k), d in linear.D.items():
-                        if o == port:
-                            terms += _terms(np.asarray(d, dtype=float)[i], u[k])
-                    self.lines.append(f"    {name} = {_sum(terms, y0[i])}")
+                    terms = self.products(coefs.get(("C", port), {}), i, xb)
+                    for (kind, key), texts in coefs.items():
+                        if kind == "D" and key[0] == port:
+                            terms += self.products(texts, i, u[key[1]])
+                    terms += [c for (r, _), c in coefs.get(("y0", port), {}).items() if r == i]
+                    self.lines.append(f"        {name} = {_sum(terms)}")
             elif scalar is not None:
                 exprs = forms.render(path, block, scalar.outputs.get(port, ()), out.width, values,
                                      f"output {port!r}")
-                self.lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
+                self.lines.extend(f"        {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
         if linear is None and scalar is None:
-            self.plain_output(step.leaf, path, block, p)
+            self.plain_output(step.leaf, path, block)
 
-    def plain_output(self, leaf, path, block, p) -> None:
+    def plain_output(self, leaf, path, block) -> None:
         """A plain call: arrays in, floats out."""
-        blk, prm = self.fresh("b"), self.fresh("p")
-        self.namespace[blk], self.namespace[prm] = block, p
+        blk = self.fresh("b")
+        self.namespace[blk] = block
+        self.calls.append(leaf)
         reads = set().union(*(o.depends_on for o in block.outputs.values())) if block.outputs else set()
         args = ", ".join(f"{port!r}: _array(({', '.join(self.sig['.'.join(self.wires[(path, port)])])},))"
                          for port in block.inputs if port in reads)
         sl = self.layout.blocks[path]
-        self.lines.append(f"    _y = {blk}.output(t, x[{sl.start}:{sl.stop}], {{{args}}}, {prm})")
+        self.lines.append(f"        _y = {blk}.output(t, x[{sl.start}:{sl.stop}], {{{args}}}, p{leaf})")
         for port, out in block.outputs.items():
             names = self.sig[f"{path}.{port}"]
-            self.lines.append(f"    {', '.join(names)}, = _conform(_y[{port!r}], {out.width}, (), '').tolist()")
+            self.lines.append(f"        {', '.join(names)}, = _conform(_y[{port!r}], {out.width}, (), '').tolist()")
 
     def derivs(self, step, ds) -> None:
         path, block = self.leaves[step.leaf]
-        p = self.params[step.leaf]
+        linear, scalar = self.values.forms(step.leaf)
         sl = self.layout.blocks[path]
         xb, db = self.xs[sl], ds[sl]
-        linear, scalar = self.forms.get(step.leaf) or (block.linear_form(p), None)
-        if linear is None and scalar is None and step.leaf not in self.forms:
-            scalar = block.scalar_form(p)
         u = self.inputs_of(path, block)
         if linear is not None and linear.A is not None:
-            A = np.asarray(linear.A, dtype=float)
-            b = np.zeros(block.n_states) if linear.x_const is None else np.asarray(linear.x_const, dtype=float)
+            coefs = self.coefficients(step.leaf)
             for i, name in enumerate(db):
-                terms = _terms(A[i], xb)
-                for k, B in (linear.B or {}).items():
-                    terms += _terms(np.asarray(B, dtype=float)[i], u[k])
-                self.lines.append(f"    {name} = {_sum(terms, b[i])}")
+                terms = self.products(coefs.get(("A", None), {}), i, xb)
+                for (kind, key), texts in coefs.items():
+                    if kind == "B":
+                        terms += self.products(texts, i, u[key])
+                terms += [c for (r, _), c in coefs.get(("x_const", None), {}).items() if r == i]
+                self.lines.append(f"        {name} = {_sum(terms)}")
         elif scalar is not None and scalar.derivs:
-            values = self.scalar_values(path, block, scalar, u, xb)
+            values = self.scalar_values(step.leaf, path, block, scalar, u, xb)
             exprs = forms.render(path, block, scalar.derivs, block.n_states, values, "derivs")
-            self.lines.extend(f"    {name} = {expr}" for name, expr in zip(db, exprs, strict=True))
+            self.lines.extend(f"        {name} = {expr}" for name, expr in zip(db, exprs, strict=True))
         else:
-            blk, prm = self.fresh("b"), self.fresh("p")
-            self.namespace[blk], self.namespace[prm] = block, p
+            blk = self.fresh("b")
+            self.namespace[blk] = block
+            if step.leaf not in self.calls:
+                self.calls.append(step.leaf)
             args = ", ".join(f"{port!r}: _array(({', '.join(names)},))" for port, names in u.items())
-            self.lines.append(f"    _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, {prm})")
-            self.lines.append(f"    {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
+            self.lines.append(f"        _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, p{step.leaf})")
+            self.lines.append(f"        {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
 
 
 @contextmanager
@@ -169,13 +189,31 @@ def _form_of(path: str, block):
                         block=path) from None
 
 
-def generate(leaves, wires, layout, plan, params):
-    """Source and namespace of ``rhs(t, x)`` for one sample.
+class Generated:
+    """Generated code for one pattern: ``source`` and a factory that binds values.
+
+    ``bind(k, params)`` returns ``rhs(t, x)`` reading the coefficients
+    ``k`` (a system's values vector) and, for blocks called as such, their
+    parameter dicts ``params[leaf]``.
+    """
+
+    def __init__(self, source: str, namespace: dict, used: list[int], calls: list[int]) -> None:
+        self.source, self.used, self.calls = source, used, calls
+        exec(compile(source, "<blockflow generated rhs>", "exec"), namespace)   # noqa: S102 - our own source
+        self._make = namespace["_make"]
+        self._used = np.array(used, dtype=int)
+
+    def bind(self, k: np.ndarray, params: list):
+        return self._make(*k[self._used].tolist(), *(params[leaf] for leaf in self.calls))
+
+
+def generate(leaves, wires, layout, plan, values, offsets) -> Generated:
+    """The generated one-sample ``rhs(t, x)`` for the pattern of ``values``.
 
     A block whose linear or scalar form does not fit its ports raises a
-    :class:`~blockflow.forms.FormError` naming it.
+    :class:`~blockflow.model.forms.FormError` naming it.
     """
-    writer = _Writer(leaves, wires, layout, params)
+    writer = _Writer(leaves, wires, layout, values, offsets)
     for step in plan.output_steps:
         with _form_of(*leaves[step.leaf]):
             writer.outputs(step)
@@ -183,13 +221,9 @@ def generate(leaves, wires, layout, plan, params):
     for step in plan.deriv_steps:
         with _form_of(*leaves[step.leaf]):
             writer.derivs(step, ds)
-    writer.lines.append(f"    return _array(({', '.join(ds)}{',' if layout.n else ''}))")
-    source = "def rhs(t, x):\n" + "\n".join(writer.lines) + "\n"
-    return source, writer.namespace
-
-
-def compile_rhs(leaves, wires, layout, plan, params):
-    """The generated ``rhs(t, x)`` function, and its source (for inspection)."""
-    source, namespace = generate(leaves, wires, layout, plan, params)
-    exec(compile(source, "<blockflow generated rhs>", "exec"), namespace)   # noqa: S102 - our own source
-    return namespace["rhs"], source
+    writer.lines.append(f"        return _array(({', '.join(ds)}{',' if layout.n else ''}))")
+    used = sorted(writer.used)
+    args = [f"k{j}" for j in used] + [f"p{leaf}" for leaf in writer.calls]
+    source = (f"def _make({', '.join(args)}):\n    def rhs(t, x):\n" + "\n".join(writer.lines)
+              + "\n    return rhs\n")
+    return Generated(source, writer.namespace, used, writer.calls)

@@ -1,15 +1,25 @@
 """The fused evaluation plan: linear blocks folded into matrix products.
 
-Blocks that give a :class:`~blockflow.block.LinearForm` are gathered into
-*segments*: runs of linear blocks evaluated together as
+Blocks that give a :class:`~blockflow.model.block.LinearForm` are gathered
+into *segments*: runs of linear blocks evaluated together as
 
     sig[rows] = Mx @ x + Ms @ sig + c,
 
 where ``sig`` is one buffer holding every output port (so a nonlinear
-block's inputs are views into it) and the segment's internal wiring has been
-substituted away at build time. All linear derivatives are one more product,
-``dx = A x + B sig + b``; only nonlinear blocks are Python calls. The
-numbers equal the plain :class:`~blockflow.plan.EvaluationPlan`'s to rounding.
+block's inputs are views into it). Inside a segment a block may read an
+output of another member: with ``L`` that coupling (strictly lower
+triangular in the members' order), the members' equations
+``y = Cx + Ly + D sig + y0`` give ``Mx = T C``, ``Ms = T D``, ``c = T y0``
+with ``T = (I - L)^-1 = (I + L)(I + L^2)(I + L^4)...``. All linear
+derivatives are one more product, ``dx = A x + B sig + b``; only nonlinear
+blocks are Python calls. The numbers equal the plain
+:class:`~blockflow.runtime.plan.EvaluationPlan`'s to rounding.
+
+:class:`FusedStructure` is what depends only on the pattern of the forms
+(which entries are nonzero, which blocks are linear) and is built once;
+:meth:`FusedStructure.bind` makes the :class:`FusedPlan` of one system by
+scattering its values vector into the matrices, so a parameter change
+costs a few array operations, not a rebuild.
 """
 
 from __future__ import annotations
@@ -27,104 +37,246 @@ from .plan import EvaluationPlan, OutputStep
 DENSE_LIMIT = 4096
 
 
-def _cat(parts, dtype=float) -> np.ndarray:
-    return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
-
-
-def _matrix(m: sp.spmatrix):
+def _matrix(m):
     m = sp.csr_matrix(m)
     return m.toarray() if m.shape[0] * m.shape[1] <= DENSE_LIMIT else m
 
 
-class FusedPlan(EvaluationPlan):
-    """Built from a plain plan and the per-leaf parameters; see the module docstring."""
+class _Slot:
+    """One matrix (or vector) whose entries come from positions of the values vector ``k``.
 
-    def __init__(self, base: EvaluationPlan, leaves, wires, layout, signal_index, params) -> None:
-        super().__init__(base.paths, base.output_steps, base.deriv_steps, base.n_signals, base.n_noise)
-        forms = [block.linear_form(params[i]) for i, (_, block) in enumerate(leaves)]
-        self._params = params
-        n = layout.n
-        # Signal buffer: every output port's elements, in signal-index order.
-        widths = {}
-        for path, block in leaves:
-            for port, out in block.outputs.items():
-                widths[f"{path}.{port}"] = out.width
-        offsets, total = {}, 0
-        for name in signal_index:
-            offsets[name] = slice(total, total + widths[name])
+    Entries that fall on one place are summed (two inputs of a block wired
+    to one signal).
+    """
+
+    def __init__(self, shape: tuple[int, int]) -> None:
+        self.shape = shape
+        self.rows: list = []
+        self.cols: list = []
+        self.k: list = []
+
+    def add(self, rows, cols, k) -> None:
+        self.rows.append(np.asarray(rows, dtype=int))
+        self.cols.append(np.asarray(cols, dtype=int))
+        self.k.append(np.asarray(k, dtype=int))
+
+    def freeze(self) -> None:
+        cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0, dtype=int)  # noqa: E731
+        rows, cols, self._k = cat(self.rows), cat(self.cols), cat(self.k)
+        del self.rows, self.cols, self.k
+        self.nnz = self._k.size
+        self.dense = self.shape[0] * self.shape[1] <= DENSE_LIMIT
+        flat = rows * self.shape[1] + cols
+        if self.dense:
+            self._where = flat
+            return
+        keys, self._where = np.unique(flat, return_inverse=True)
+        self._indices = (keys % self.shape[1]).astype(np.int32)
+        self._indptr = np.searchsorted(keys // self.shape[1], np.arange(self.shape[0] + 1)).astype(np.int32)
+        self._n = keys.size
+
+    def value(self, k: np.ndarray):
+        """The matrix for values ``k`` (dense when small, CSR else), None when it has no entries."""
+        if not self.nnz:
+            return None
+        if self.dense:
+            size = self.shape[0] * self.shape[1]
+            return np.bincount(self._where, weights=k[self._k], minlength=size).reshape(self.shape)
+        data = np.bincount(self._where, weights=k[self._k], minlength=self._n)
+        return sp.csr_matrix((data, self._indices, self._indptr), shape=self.shape)
+
+
+class _Segment:
+    """The matrices of one segment: rows ``target`` of the buffer, slots for ``C``, ``D`` (from
+    outside the segment), ``y0`` and the coupling ``L`` (rows and columns local to the segment)."""
+
+    def __init__(self, rows: np.ndarray, n: int, total: int) -> None:
+        contiguous = np.array_equal(rows, np.arange(rows[0], rows[0] + rows.size))
+        # Rows as a slice where they are contiguous, which is the usual case.
+        self.target = slice(int(rows[0]), int(rows[0] + rows.size)) if contiguous else rows
+        self.local = {int(r): i for i, r in enumerate(rows)}
+        size = rows.size
+        self.C, self.D, self.y0, self.L = _Slot((size, n)), _Slot((size, total)), _Slot((size, 1)), _Slot((size, size))
+
+    def freeze(self) -> None:
+        for slot in (self.C, self.D, self.y0, self.L):
+            slot.freeze()
+
+    def matrices(self, k: np.ndarray):
+        """``(target, Mx, Ms, c)`` for values ``k``."""
+        mx, ms = self.C.value(k), self.D.value(k)
+        c = self.y0.value(k)
+        c = None if c is None else np.asarray(c.toarray() if sp.issparse(c) else c).reshape(-1)
+        if self.L.nnz:
+            t = _inverse_of_unit_lower(self.L.value(k))
+            mx = None if mx is None else _matrix(t @ sp.csr_matrix(mx))
+            ms = None if ms is None else _matrix(t @ sp.csr_matrix(ms))
+            c = None if c is None else t @ c
+        if c is not None and not np.any(c):
+            c = None
+        return self.target, mx, ms, c
+
+
+def _inverse_of_unit_lower(lower) -> sp.csr_matrix:
+    """``(I - L)^-1`` for a nilpotent ``L``, as ``(I + L)(I + L^2)(I + L^4)...``."""
+    power = sp.csr_matrix(lower)
+    eye = sp.identity(power.shape[0], format="csr")
+    out = eye + power
+    power = power @ power
+    while power.nnz:
+        out = out @ (eye + power)
+        power = power @ power
+    return out.tocsr()
+
+
+class FusedStructure:
+    """What of a fused plan depends only on the pattern: segments, calls and
+    where each value of ``k`` goes. Built from a plain plan, the leaves'
+    :class:`~blockflow.runtime.values.LeafValues` and their offsets in ``k``."""
+
+    def __init__(self, base: EvaluationPlan, leaves, wires, layout, signal_index, values, offsets) -> None:
+        self.base, self.leaves, self.layout = base, leaves, layout
+        self.n = n = layout.n
+        widths = {f"{path}.{port}": out.width for path, block in leaves for port, out in block.outputs.items()}
+        self.offsets, total = {}, 0
+        for name in signal_index:         # the buffer: every output port's elements, in signal-index order
+            self.offsets[name] = slice(total, total + widths[name])
             total += widths[name]
         self.n_buffer = total
-        self._slices = [offsets[name] for name in signal_index]
-        index = {path: i for i, (path, _) in enumerate(leaves)}
-        src = {(path, port): ".".join(wires[(path, port)]) for path, block in leaves for port in block.inputs}
+        self.slices = [self.offsets[name] for name in signal_index]
+        self.src = {(path, port): ".".join(wires[(path, port)]) for path, block in leaves for port in block.inputs}
+        linear = [values.linear(i) is not None for i in range(len(leaves))]
+        self.items = self._schedule(linear)
+        self.A, self.B, self.b = _Slot((n, n)), _Slot((n, total)), _Slot((n, 1))
+        self._place_entries(values, offsets)
+        calls = [replace(step, fills=self._buffer_fills(step.leaf)) for step in base.deriv_steps
+                 if not (linear[step.leaf] and values.linear(step.leaf).A is not None)]
+        self.deriv_calls = tuple(calls)
+        self.noise_calls = tuple(replace(step, fills=self._buffer_fills(step.leaf)) for step in base.noise_steps)
+        self.sources = None
 
-        # Order the blocks in waves: every linear block that is ready joins the
-        # current segment before the ready nonlinear blocks are called.
+    def _buffer_fills(self, leaf: int) -> tuple:
+        path, block = self.leaves[leaf]
+        return tuple((p, self.offsets[self.src[(path, p)]]) for p in block.inputs)
+
+    def _schedule(self, linear: list[bool]) -> list:
+        """Items in waves: every linear block that is ready joins the current
+        segment before the ready nonlinear blocks are called."""
+        leaves = self.leaves
+        index = {path: i for i, (path, _) in enumerate(leaves)}
         needs = {}
         for i, (path, block) in enumerate(leaves):
             if block.outputs:
                 reads = set().union(*(o.depends_on for o in block.outputs.values()))
-                needs[i] = {index[src[(path, p)].rsplit(".", 1)[0]] for p in reads}
+                needs[i] = {index[self.src[(path, p)].rsplit(".", 1)[0]] for p in reads}
         done: set[int] = set()
         pending = [i for i in range(len(leaves)) if i in needs]
         items = []
         while pending:
-            segment = []
-            progress = True
+            members, progress = [], True
             while progress:
                 progress = False
                 for i in list(pending):
-                    if forms[i] is not None and needs[i] <= done:
-                        segment.append(i)
+                    if linear[i] and needs[i] <= done:
+                        members.append(i)
                         done.add(i)
                         pending.remove(i)
                         progress = True
-            if segment:
-                items.append(("linear", self._segment(segment, leaves, forms, offsets, src, layout, total)))
-            ready = [i for i in pending if forms[i] is None and needs[i] <= done]
+            if members:
+                items.append(("linear", members))
+            ready = [i for i in pending if not linear[i] and needs[i] <= done]
             if not ready and pending:
                 raise BlockflowError("internal: fused schedule stalled")   # the port graph is acyclic
             for i in ready:
-                items.append(("call", self._call(i, leaves, offsets, src, layout)))
+                items.append(("call", self._call(i)))
                 done.add(i)
                 pending.remove(i)
-        self.items = items
+        return items
 
-        # Derivatives: linear ones as one product, the rest as calls.
-        a_rows, a_cols, a_vals, b_rows, b_cols, b_vals = [], [], [], [], [], []
-        x_const = np.zeros(n)
-        calls = []
-        for step in base.deriv_steps:
-            path, block = leaves[step.leaf]
-            form = forms[step.leaf]
-            if form is None or form.A is None:
-                fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs)
-                calls.append(replace(step, fills=fills))   # the same step, fed from the buffer
+    def _call(self, i: int) -> OutputStep:
+        path, block = self.leaves[i]
+        reads = set().union(*(o.depends_on for o in block.outputs.values()))
+        fills = tuple((p, self.offsets[self.src[(path, p)]]) for p in block.inputs if p in reads)
+        stores = tuple((o, self.offsets[f"{path}.{o}"], out.width) for o, out in block.outputs.items())
+        # An output step whose fills and stores are slices of the signal buffer.
+        return OutputStep(i, block, self.layout.blocks[path], fills, (), stores)
+
+    def _place_entries(self, values, offsets) -> None:
+        """Give every nonzero entry of every linear form its place in a slot."""
+        segments = []
+        for n_item, (kind, members) in enumerate(self.items):
+            if kind != "linear":
                 continue
-            rows = np.arange(step.x.start, step.x.stop)
-            a_mat = np.asarray(form.A, dtype=float)
-            r, c = np.nonzero(a_mat)
-            a_rows.append(rows[r]), a_cols.append(step.x.start + c), a_vals.append(a_mat[r, c])
-            for port, mat in (form.B or {}).items():
-                b_mat = np.asarray(mat, dtype=float)
-                r, c = np.nonzero(b_mat)
-                b_rows.append(rows[r]), b_cols.append(offsets[src[(path, port)]].start + c), b_vals.append(b_mat[r, c])
-            if form.x_const is not None:
-                x_const[step.x] = form.x_const
-        self._A = _matrix(sp.coo_matrix((_cat(a_vals), (_cat(a_rows, int), _cat(a_cols, int))), shape=(n, n)))
-        self._B = _matrix(sp.coo_matrix((_cat(b_vals), (_cat(b_rows, int), _cat(b_cols, int))), shape=(n, total)))
-        self._b = x_const if np.any(x_const) else None
-        self._deriv_calls = tuple(calls)
+            rows = np.concatenate([np.arange(self.offsets[f"{self.leaves[i][0]}.{p}"].start,
+                                             self.offsets[f"{self.leaves[i][0]}.{p}"].stop)
+                                   for i in members for p in self.leaves[i][1].outputs])
+            segment = _Segment(rows, self.n, self.n_buffer)
+            for i in members:
+                self._place_leaf(i, values, offsets[i], segment)
+            segment.freeze()
+            self.items[n_item] = ("linear", segment)
+            segments.append(segment)
+        for i in range(len(self.leaves)):        # stateful linear blocks of no segment (no outputs)
+            if values.linear(i) is not None and not self.leaves[i][1].outputs:
+                self._place_leaf(i, values, offsets[i], None)
+        for slot in (self.A, self.B, self.b):
+            slot.freeze()
+
+    def _place_leaf(self, i: int, values, start: int, segment) -> None:
+        path, block = self.leaves[i]
+        x0 = self.layout.blocks[path].start
+        for (kind, key), m in values.linear_parts(i):
+            r, c = np.nonzero(m)
+            k = np.arange(start, start + r.size)
+            start += r.size
+            if kind in ("C", "y0", "D"):
+                port = key if kind != "D" else key[0]
+                rows = np.array([segment.local[self.offsets[f"{path}.{port}"].start + e] for e in r], dtype=int)
+                if kind == "C":
+                    segment.C.add(rows, x0 + c, k)
+                elif kind == "y0":
+                    segment.y0.add(rows, c, k)
+                else:
+                    cols = self.offsets[self.src[(path, key[1])]].start + c
+                    inside = np.array([col in segment.local for col in cols], dtype=bool)
+                    segment.L.add(rows[inside], [segment.local[col] for col in cols[inside]], k[inside])
+                    segment.D.add(rows[~inside], cols[~inside], k[~inside])
+            elif kind == "A":
+                self.A.add(x0 + r, x0 + c, k)
+            elif kind == "B":
+                self.B.add(x0 + r, self.offsets[self.src[(path, key)]].start + c, k)
+            else:
+                self.b.add(x0 + r, c, k)
+
+    def bind(self, k: np.ndarray, values) -> FusedPlan:
+        """The fused plan of one system: its values vector ``k`` in the matrices."""
+        return FusedPlan(self, k, values)
+
+
+class FusedPlan(EvaluationPlan):
+    """A :class:`FusedStructure` with one system's values; see the module docstring."""
+
+    def __init__(self, structure: FusedStructure, k: np.ndarray, values) -> None:
+        base = structure.base
+        super().__init__(base.paths, base.output_steps, base.deriv_steps, base.n_signals, base.n_noise)
+        self.per_sample = base.per_sample     # what the plain plan learnt about blocks that do not broadcast
+        self.structure = structure
+        self.n_buffer = structure.n_buffer
+        self._slices = structure.slices
+        self.items = [(kind, item.matrices(k) if kind == "linear" else item) for kind, item in structure.items]
+        n, total = structure.n, structure.n_buffer
+        a, b = structure.A.value(k), structure.B.value(k)
+        self._A = a if a is not None else _matrix(sp.csr_matrix((n, n)))
+        self._B = b if b is not None else _matrix(sp.csr_matrix((n, total)))
+        xc = structure.b.value(k)
+        self._b = None if xc is None else np.asarray(xc.toarray() if sp.issparse(xc) else xc).reshape(-1)
+        self._deriv_calls = structure.deriv_calls
+        self._noise_calls = structure.noise_calls
         # A diagram linear throughout is one affine map: dx = J x + k.
-        self.jacobian = self._collapse(n, total) if not calls else None
-        buffer_fills = {step.leaf: step.fills for step in calls}
-        self._noise_calls = tuple(
-            replace(step, fills=buffer_fills.get(step.leaf) or tuple(
-                (p, offsets[src[(leaves[step.leaf][0], p)]]) for p in leaves[step.leaf][1].inputs))
-            for step in self.noise_steps)
+        self.jacobian = self._collapse(n, total, values, k) if not self._deriv_calls else None
 
     # -- building -------------------------------------------------------------
-    def _collapse(self, n: int, total: int):
+    def _collapse(self, n: int, total: int, values, k):
         """Compose the segments when the only calls are sources (blocks whose
         inputs, if any, come from other calls): then the buffer is
         ``Sx x + Ss sig_calls + Sc`` and ``dx = J x + G sig_calls + k``.
@@ -134,10 +286,9 @@ class FusedPlan(EvaluationPlan):
         call_rows: set[int] = set()
         for kind, item in self.items:
             if kind == "call":
-                fills, stores = item.fills, item.stores
-                if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in fills):
+                if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in item.fills):
                     return None
-                for _, sl, _ in stores:
+                for _, sl, _ in item.stores:
                     call_rows.update(range(sl.start, sl.stop))
         sx = sp.csr_matrix((total, n))
         cols = sorted(call_rows)
@@ -147,7 +298,7 @@ class FusedPlan(EvaluationPlan):
         for kind, item in self.items:
             if kind == "call":
                 continue
-            target, mx, ms, c, _names = item
+            target, mx, ms, c = item
             rows = np.arange(total)[target]
             new_x = sp.csr_matrix(mx) if mx is not None else sp.csr_matrix((rows.size, n))
             new_s = sp.csr_matrix((rows.size, total))
@@ -166,95 +317,18 @@ class FusedPlan(EvaluationPlan):
         self._calls = tuple(item for kind, item in self.items if kind == "call")
         # Only the call outputs enter through G: keep its columns for them alone.
         self._G = _matrix(g.tocsc()[:, cols]) if g.nnz else None
-        self._sources = self._source_function(cols)
+        self._sources = self._source_function(cols, values, k)
         return jac.tocsr()
 
-    def _source_function(self, cols):
+    def _source_function(self, cols, values, k):
         """For sources that all give scalar forms: one function t -> their outputs
         (in the order of ``cols``), for single-sample calls."""
+        structure = self.structure
         if not cols:
             return None
-        exprs, names = {}, {"math": __import__("math"), "_array": np.array}
-        for step in self._calls:
-            leaf, block = step.leaf, step.block
-            form = block.scalar_form(self._params[leaf]) if not step.fills else None
-            if form is None:
-                return None
-            local = {key: f"_f{leaf}_{key}" for key in form.names}
-            names.update({local[key]: obj for key, obj in form.names.items()})
-            values = forms.fields(self.paths[leaf], block, form, {}, [], "t", local)
-            for port, sl, width in step.stores:
-                rendered = forms.render(self.paths[leaf], block, form.outputs.get(port, ()), width, values,
-                                        f"output {port!r}")
-                exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
-        body = ", ".join(exprs[c] for c in cols)
-        return eval(f"lambda t: _array(({body},))", names)   # noqa: S307 - built from the blocks' own forms
-
-    def _call(self, i, leaves, offsets, src, layout):
-        path, block = leaves[i]
-        reads = set().union(*(o.depends_on for o in block.outputs.values()))
-        fills = tuple((p, offsets[src[(path, p)]]) for p in block.inputs if p in reads)
-        stores = tuple((o, offsets[f"{path}.{o}"], out.width) for o, out in block.outputs.items())
-        # An output step whose fills and stores are slices of the signal buffer.
-        return OutputStep(i, block, layout.blocks[path], {}, fills, (), stores)
-
-    def _segment(self, members, leaves, forms, offsets, src, layout, total):
-        """Matrices of one segment, with its internal wires substituted away.
-
-        Each output element is an expression: {state column: coefficient},
-        {buffer column: coefficient} and a constant. An input wired from
-        inside the segment is replaced by its source's expression.
-        """
-        n = layout.n
-        expr: dict[str, list] = {}        # output port -> one (xs, ss, c) per element
-        rows = []
-        for i in members:
-            path, block = leaves[i]
-            form = forms[i]
-            start = layout.blocks[path].start
-            for port, out in block.outputs.items():
-                c_mat = np.asarray(form.C.get(port, np.zeros((out.width, 0))), dtype=float)
-                y0 = np.asarray((form.y0 or {}).get(port, np.zeros(out.width)), dtype=float).reshape(-1)
-                elements = []
-                for r in range(out.width):
-                    xs = {start + j: v for j, v in enumerate(c_mat[r]) if v} if c_mat.size else {}
-                    elements.append([xs, {}, float(y0[r])])
-                for (o, k), d_mat in form.D.items():
-                    if o != port:
-                        continue
-                    d_mat = np.asarray(d_mat, dtype=float)
-                    source = src[(path, k)]
-                    inner = expr.get(source)
-                    for r, c in zip(*np.nonzero(d_mat), strict=True):
-                        weight = d_mat[r, c]
-                        target = elements[r]
-                        if inner is None:
-                            col = offsets[source].start + c
-                            target[1][col] = target[1].get(col, 0.0) + weight
-                        else:             # computed earlier in this segment: substitute
-                            sx, ss, sc = inner[c]
-                            for col, v in sx.items():
-                                target[0][col] = target[0].get(col, 0.0) + weight * v
-                            for col, v in ss.items():
-                                target[1][col] = target[1].get(col, 0.0) + weight * v
-                            target[2] += weight * sc
-                name = f"{path}.{port}"
-                expr[name] = elements
-                rows.extend(zip(range(offsets[name].start, offsets[name].stop), elements, strict=True))
-        order = np.array([row for row, _ in rows])
-
-        def assemble(which: int, width: int):
-            r = [k for k, (_, e) in enumerate(rows) for _ in e[which]]
-            c = [col for _, e in rows for col in e[which]]
-            v = [val for _, e in rows for val in e[which].values()]
-            m = sp.coo_matrix((v, (r, c)), shape=(len(rows), width))
-            return _matrix(m) if m.nnz else None
-
-        c = np.array([e[2] for _, e in rows])
-        # Rows as a slice where they are contiguous, which is the usual case.
-        contiguous = np.array_equal(order, np.arange(order[0], order[0] + order.size))
-        target = slice(order[0], order[0] + order.size) if contiguous else order
-        return (target, assemble(0, n), assemble(1, total), c if np.any(c) else None, [name for name in expr])
+        if structure.sources is None:
+            structure.sources = _SourceCode.build(self._calls, cols, values, self.paths) or False
+        return structure.sources.bind(k) if structure.sources else None
 
     # -- evaluation -------------------------------------------------------------
     def _buffer(self, t, x, params, only=None):
@@ -264,7 +338,7 @@ class FusedPlan(EvaluationPlan):
         sig = np.zeros((self.n_buffer, *batch))
         for kind, item in (self.items if only is None else (("call", item) for item in only)):
             if kind == "linear":
-                target, mx, ms, c, _ = item
+                target, mx, ms, c = item
                 value = 0.0
                 if mx is not None:
                     value = mx @ x
@@ -275,9 +349,8 @@ class FusedPlan(EvaluationPlan):
                 sig[target] = value
                 continue
             step = item           # an OutputStep over buffer slices
-            for name, sl in step.fills:
-                step.u[name] = sig[sl]
-            values = self._outputs_of(step, t, x[step.x], step.u, params[step.leaf], batch)
+            u = {name: sig[sl] for name, sl in step.fills}
+            values = self._outputs_of(step, t, x[step.x], u, params[step.leaf], batch)
             for (_, sl, _), value in zip(step.stores, values, strict=True):
                 sig[sl] = value
         return sig
@@ -304,9 +377,6 @@ class FusedPlan(EvaluationPlan):
             return dx
         return self._fused_derivatives(t, x, params, self._buffer(t, x, params))
 
-    def diffusion(self, t, x, params) -> np.ndarray:
-        return self._fused_diffusions(t, x, params, self._buffer(t, x, params))
-
     def drift_diffusion(self, t, x, params):
         sig = self._buffer(t, x, params)
         return self._fused_derivatives(t, x, params, sig), self._fused_diffusions(t, x, params, sig)
@@ -319,3 +389,48 @@ class FusedPlan(EvaluationPlan):
 
     def _fused_diffusions(self, t, x, params, sig) -> np.ndarray:
         return self._call_steps(self._noise_calls, "diffusion", t, x, params, sig)
+
+
+class _SourceCode:
+    """The outputs of source blocks with scalar forms as one function of ``t``,
+    written for a pattern; ``bind(k)`` reads one system's values."""
+
+    def __init__(self, source: str, namespace: dict, used: list[int]) -> None:
+        exec(compile(source, "<blockflow sources>", "exec"), namespace)   # noqa: S102 - our own source
+        self._make, self._used = namespace["_make"], np.array(used, dtype=int)
+
+    def bind(self, k: np.ndarray):
+        return self._make(*k[self._used].tolist())
+
+    @classmethod
+    def build(cls, calls, cols, values, paths) -> _SourceCode | None:
+        from .values import offsets as offsets_of
+
+        starts = offsets_of(values)
+        exprs, names, used = {}, {"math": __import__("math"), "_array": np.array}, set()
+        for step in calls:
+            leaf, block = step.leaf, step.block
+            form = values.scalar(leaf) if not step.fills else None
+            if form is None:
+                return None
+            local = {key: f"_f{leaf}_{key}" for key in form.names}
+            names.update({local[key]: obj for key, obj in form.names.items()})
+            first, start = {}, int(starts[leaf])
+            for name in block.params:
+                first[name] = start
+                start += int(np.size(values.params[leaf][name]))
+
+            def name_of(name: str, i: int, first=first) -> str:
+                used.add(first[name] + i)
+                return f"k{first[name] + i}"
+
+            fields = forms.fields(paths[leaf], block, form, {}, [], "t", local,
+                                  forms.param_fields(block, values.params[leaf], name_of))
+            for port, sl, width in step.stores:
+                rendered = forms.render(paths[leaf], block, form.outputs.get(port, ()), width, fields,
+                                        f"output {port!r}")
+                exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
+        order = sorted(used)
+        body = ", ".join(exprs[c] for c in cols)
+        source = f"def _make({', '.join(f'k{j}' for j in order)}):\n    return lambda t: _array(({body},))\n"
+        return cls(source, names, order)

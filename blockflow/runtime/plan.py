@@ -1,9 +1,10 @@
 """The evaluation plan: the hot path of a compiled diagram.
 
 Built once by the compiler, it evaluates every block's outputs in an order
-fixed at compile time and then every stateful block's derivative. Inputs are
-handed over through per-block dicts allocated once, signals live in one list
-indexed by integers.
+fixed at compile time and then every stateful block's derivative. Signals
+live in one list indexed by integers (the ports were turned into indices at
+compile time); each call builds its own input dicts, so one plan may be
+evaluated from several threads at once.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from ..model.shapes import NoBatchAxis, batch_shape, conform
 class OutputStep:
     """Evaluate one block's outputs.
 
-    ``fills`` are (input name, signal index) pairs copied into ``u`` first;
+    ``fills`` are (input name, signal index) pairs that make the block's inputs;
     ``missing`` are (input name, width) pairs of inputs not computed yet at
     this step (only in the rare staged schedules), passed as NaN; ``stores``
     are (output name, signal index, width) pairs kept from the result.
@@ -30,7 +31,6 @@ class OutputStep:
     leaf: int
     block: object
     x: slice
-    u: dict
     fills: tuple[tuple[str, int], ...]
     missing: tuple[tuple[str, int], ...]
     stores: tuple[tuple[str, int, int], ...]
@@ -45,7 +45,6 @@ class DerivStep:
     block: object
     x: slice
     n: int
-    u: dict
     fills: tuple[tuple[str, int], ...]
     noise: slice = field(default_factory=lambda: slice(0, 0))
     m: int = 0
@@ -79,7 +78,8 @@ class EvaluationPlan:
         self.noise_steps = tuple(step for step in self.deriv_steps if step.m)
         self.n_signals = n_signals
         self.n_noise = n_noise
-        # Leaves found not to broadcast over a batch: evaluated column by column.
+        # Leaves found not to broadcast over a batch: evaluated column by column from then
+        # on (a memo of a property of the block; adding to a set is atomic, so threads may share it).
         self.per_sample: set[int] = set()
 
     def outputs(self, t, x: np.ndarray, params) -> list:
@@ -87,9 +87,7 @@ class EvaluationPlan:
         batch = batch_shape(x)
         sig = [None] * self.n_signals
         for step in self.output_steps:
-            u = step.u
-            for name, src in step.fills:
-                u[name] = sig[src]
+            u = {name: sig[src] for name, src in step.fills}
             for name, width in step.missing:
                 u[name] = np.full((width, *batch), np.nan)
             values = self._outputs_of(step, t, x[step.x], u, params[step.leaf], batch)
@@ -142,7 +140,7 @@ class EvaluationPlan:
         """Noise intensities at time ``t`` without an outputs pass.
 
         Valid only for additive noise, whose ``g`` reads neither ``x`` nor
-        ``u``: the blocks get the inputs of the last evaluation.
+        ``u``: the blocks get zero inputs.
         """
         return self._call_steps(self.noise_steps, "diffusion", t, x, params, None)
 
@@ -154,16 +152,16 @@ class EvaluationPlan:
 
     def _call_steps(self, steps, stage: str, t, x, params, sig, out=None) -> np.ndarray:
         """Call ``deriv`` or ``diffusion`` of each step into one array (``out``,
-        or a new one); inputs are refilled from ``sig`` unless it is None."""
+        or a new one); inputs come from ``sig``, or are zeros when it is None."""
         batch = x.shape[1:]
         noise = stage == "diffusion"
         if out is None:
             out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
         for step in steps:
-            u = step.u
             if sig is not None:
-                for name, src in step.fills:
-                    u[name] = sig[src]
+                u = {name: sig[src] for name, src in step.fills}
+            else:
+                u = {name: np.zeros((port.width, *batch)) for name, port in step.block.inputs.items()}
             xs, p = x[step.x], params[step.leaf]
             d = self._evaluate(step.leaf, step.block, stage, t, xs, u, p, batch)
             width = step.m if noise else step.n

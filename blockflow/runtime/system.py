@@ -1,4 +1,4 @@
-"""System: a compiled diagram, immutable, ready for any integrator.
+"""System: a compiled diagram, ready for any integrator.
 
 ``system.rhs(t, x)`` is a plain function for ``scipy.integrate.solve_ivp`` (or
 your own integrator), ``system.signals(t, x)`` recomputes every output port
@@ -56,20 +56,105 @@ class System:
     aliases: dict[str, str]
     param_batch: int = 0
     backend_kind: str = "auto"
-    _p: list = field(init=False, repr=False)
-    _fused: Any = field(init=False, repr=False)
-    _backends: dict = field(init=False, repr=False)
+    #: Structures built for a pattern of forms (fused matrices' sparsity, generated code),
+    #: shared by every system derived from one compile: {kind: {pattern: structure}}.
+    _shared: dict | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         x0 = np.array(self.x0, dtype=float)
         x0.setflags(write=False)
         object.__setattr__(self, "x0", x0)
-        per_leaf = []
-        for path, block in self.leaves:
-            per_leaf.append({name: self.params[f"{path}.{name}"] for name in block.params})
-        object.__setattr__(self, "_p", per_leaf)
-        object.__setattr__(self, "_fused", None)
-        object.__setattr__(self, "_backends", {})
+        if self._shared is None:
+            object.__setattr__(self, "_shared", {})
+        # The fields are what the user sees; the rest is caches of what follows from them
+        # (a System is not changed once made: with_params and friends make new ones).
+        self._set(_per_leaf=None, _values=None, _k=None, _offsets=None, _structures={}, _fused=None,
+                  _backends={})
+
+    def _set(self, **caches) -> None:
+        for name, value in caches.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def _p(self) -> list[dict]:
+        """Each leaf's parameter dict ``p``, in leaf order."""
+        if self._per_leaf is None:
+            self._set(_per_leaf=[{name: self.params[f"{path}.{name}"] for name in block.params}
+                                 for path, block in self.leaves])
+        return self._per_leaf
+
+    @property
+    def _leaf_values(self):
+        """The :class:`~blockflow.runtime.values.LeafValues` of this system's parameters."""
+        if self._values is None:
+            from .values import LeafValues
+
+            self._set(_values=LeafValues(self.leaves, self._p, self._shared.get("forms")
+                                         if self.params is self._shared.get("params") else None))
+        return self._values
+
+    def _kvec(self) -> np.ndarray:
+        """This system's values vector (see :mod:`~blockflow.runtime.values`)."""
+        if self._k is None:
+            from .values import vector
+
+            self._set(_k=vector(self._leaf_values))
+        return self._k
+
+    def _leaf_offsets(self) -> np.ndarray:
+        if self._offsets is None:
+            from .values import offsets
+
+            self._set(_offsets=offsets(self._leaf_values))
+        return self._offsets
+
+    def _structure(self, kind: str):
+        """The fused structure or generated code for this system's pattern (built once per pattern)."""
+        found = self._structures.get(kind)
+        if found is None:
+            cache = self._shared.setdefault(kind, {})
+            key = self._leaf_values.key()
+            found = cache.get(key)
+            if found is None:
+                found = cache[key] = self._build_structure(kind)
+            self._structures[kind] = found
+        return found
+
+    def _build_structure(self, kind: str):
+        if kind == "fused":
+            from .fused import FusedStructure
+
+            return FusedStructure(self.plan, self.leaves, self.wires, self.layout, self.signal_index,
+                                  self._leaf_values, self._leaf_offsets())
+        from .codegen import generate
+
+        return generate(self.leaves, self.wires, self.layout, self.plan, self._leaf_values, self._leaf_offsets())
+
+    def _derive(self, changed: set[int] | None = None, **fields) -> System:
+        """A copy with ``fields`` replaced that keeps what still holds of the caches:
+        everything when the parameters are the same, else all but the ``changed`` leaves'."""
+        new = replace(self, **fields)
+        if "params" not in fields:
+            new._set(_per_leaf=self._per_leaf, _values=self._values, _k=self._k, _offsets=self._offsets,
+                     _structures=dict(self._structures))
+            return new
+        if changed is None:
+            return new
+        per_leaf = list(self._p)
+        for i in changed:
+            path, block = self.leaves[i]
+            per_leaf[i] = {name: new.params[f"{path}.{name}"] for name in block.params}
+        values = self._leaf_values.changed(per_leaf, changed)
+        new._set(_per_leaf=per_leaf, _values=values)
+        if all(values.pattern(i) == self._leaf_values.pattern(i) for i in changed):
+            # The same pattern: the same structures serve, with the changed leaves' values written in.
+            k = None
+            if self._k is not None:
+                k, starts = self._k.copy(), self._leaf_offsets()
+                for i in changed:
+                    k[starts[i]:starts[i + 1]] = values.values(i)
+            new._set(_k=k, _offsets=self._offsets, _structures=dict(self._structures))
+        return new
 
     # -- backends -------------------------------------------------------------
     def backend(self, batched: bool = False):
@@ -96,7 +181,7 @@ class System:
 
         if kind not in ("auto", *BACKENDS):
             raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
-        return replace(self, backend_kind=kind)
+        return self._derive(backend_kind=kind)
 
     def without_fusion(self) -> System:
         """The same system evaluated block by block (the reference for every other backend)."""
@@ -111,17 +196,14 @@ class System:
         from .backend import PlanBackend
 
         if self._fused is None:
-            from .fused import FusedPlan
-
-            object.__setattr__(self, "_fused", PlanBackend("fused", FusedPlan(
-                self.plan, self.leaves, self.wires, self.layout, self.signal_index, self._p), self._p))
+            plan = self._structure("fused").bind(self._kvec(), self._leaf_values)
+            self._set(_fused=PlanBackend("fused", plan, self._p))
         return self._fused
 
     def _generated_backend(self):
         from .backend import GeneratedBackend
-        from .codegen import compile_rhs
 
-        function = compile_rhs(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
+        function = self._structure("generated").bind(self._kvec(), self._p)
         rest = self._fused_backend() if self._has_linear_block() else self._plain_backend()
         return GeneratedBackend(function, rest, self._plain_backend())
 
@@ -131,12 +213,14 @@ class System:
         return len({s.leaf for s in steps}) < len(steps) or any(s.missing for s in steps)
 
     def _has_linear_block(self) -> bool:
-        return any(b.linear_form(p) is not None for (_, b), p in zip(self.leaves, self._p, strict=True))
+        values = self._leaf_values
+        return any(values.linear(i) is not None for i in range(len(self.leaves)))
 
     def _linear_throughout(self) -> bool:
         """Every block linear, or a source without inputs or states: one matrix product serves."""
-        return all(b.linear_form(p) is not None or not (b.inputs or b.n_states)
-                   for (_, b), p in zip(self.leaves, self._p, strict=True))
+        values = self._leaf_values
+        return all(values.linear(i) is not None or not (b.inputs or b.n_states)
+                   for i, (_, b) in enumerate(self.leaves))
 
     def _why_not_fused(self) -> str:
         """Why the fused plan cannot evaluate this system ('' when it can)."""
@@ -163,11 +247,9 @@ class System:
     @property
     def generated_source(self) -> str | None:
         """The Python source of the generated one-sample rhs, if the one-sample backend is generated."""
-        from .codegen import generate
-
         if self.backend(False).name != "generated":
             return None
-        return generate(self.leaves, self.wires, self.layout, self.plan, self._p)[0]
+        return self._structure("generated").source
 
     def linear_jacobian(self):
         """The exact, constant Jacobian ``d(rhs)/dx`` (sparse) when every block
@@ -297,7 +379,9 @@ class System:
         if len(batch) > 1:
             raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
                                  name="params", value=overrides)
-        return replace(self, params=params, param_batch=batch.pop() if batch else 0)
+        index = {path: i for i, (path, _) in enumerate(self.leaves)}
+        changed = {index[name.rsplit(".", 1)[0]] for name in overrides}
+        return self._derive(changed, params=params, param_batch=batch.pop() if batch else 0)
 
     def repeat_batch(self, n: int, *, tile: bool = False) -> System:
         """Batched parameters stretched to ``n`` times the batch.

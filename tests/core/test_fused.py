@@ -3,6 +3,8 @@
 import importlib.util
 from pathlib import Path
 
+import re
+
 import numpy as np
 import pytest
 
@@ -159,8 +161,12 @@ def test_generated_code_is_straight_line_for_the_mrac_loop():
     source = system.generated_source
     # Every block of the loop has a linear or scalar form: no block call is left.
     assert ".output(" not in source and ".deriv(" not in source
-    # The truth plant's last row, coefficients written in (scaled realisation: -229/64 and 458/64).
-    assert "-3.578125 * x4 + 7.15625 * s" in source
+    # The truth plant's last row reads its coefficients from the values vector, not from literals
+    # (scaled realisation: -229/64 and 458/64), so a parameter change writes no code.
+    found = re.search(r"d6 = k(\d+) \* x4 \+ k(\d+) \* s\d+", source)
+    assert found and "3.578125" not in source
+    k = system._kvec()
+    assert (k[int(found[1])], k[int(found[2])]) == (-229 / 64, 458 / 64)
 
 
 def test_large_diagrams_keep_the_sparse_plan():
