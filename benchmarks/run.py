@@ -28,6 +28,7 @@ import bench_chain  # noqa: E402
 import bench_compile  # noqa: E402
 import bench_ensemble  # noqa: E402
 import bench_methods  # noqa: E402
+import bench_params  # noqa: E402
 import bench_rhs  # noqa: E402
 import bench_rohrs  # noqa: E402
 from timing import Config, Section, log, machine_info, markdown_table  # noqa: E402
@@ -39,6 +40,7 @@ BENCHMARKS = {            # in the order they run and appear
     "chain": bench_chain,
     "compile": bench_compile,
     "ensemble": bench_ensemble,
+    "params": bench_params,
 }
 
 
