@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ..compiler.build import compile as compile_diagram
 from ..errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
 from ..model.block import Block
 from ..model.checks import real_array
@@ -201,6 +202,8 @@ class _Rebuilder:
         self.constants: dict[str, str] = {}     # key (input name) -> full name of its hold block
 
     def build(self, d: Diagram, prefix: str = "") -> tuple[Diagram, set[str]]:
+        """The copy of ``d`` (``prefix`` is its path, ``"loop."``), and the exposed inputs of ``d`` that
+        the copy drops because every port they drive is cut."""
         new, gone = Diagram(), {}
         used = set(d.blocks)
 
@@ -413,19 +416,58 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     BlockEvaluationError
         The Jacobian is not finite at the operating point.
     """
-    from ..compiler.build import compile as compile_diagram
-
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")
     inputs, outputs, u, t = _check_arguments(diagram, inputs, outputs, u, t, params, step, name)
-    widths = {}
-    for ref in inputs:
-        widths[ref] = _resolve_input(diagram, ref)
+    widths = _input_widths(diagram, inputs, u)
+    system, rebuilder = _compile_cut(diagram, inputs, widths, params)
+    # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
+    # input is perturbing that state, with no new System per evaluation.
+    holds = {key: system.layout.slice(path) for key, path in rebuilder.constants.items()}
+    keep, labels = _own_states(system.layout, holds)
+    zfull = _operating_state(system, x, keep, labels)
+    all_widths = {**diagram.input_widths(), **widths}
+    given = {k: _vector(f"u[{k!r}]", v, all_widths[k]) for k, v in u.items()}
+    _settle_holds(system, t, zfull, holds, given, all_widths, rebuilder.drivers)
+    if outputs is None:
+        outputs = list(diagram.exposed_outputs) or labels
+    picks, out_labels = _pick_outputs(system, outputs)
+    # Perturbed: the diagram's own states, then the hold states of the inputs in the order of ``inputs``.
+    columns = np.concatenate([keep, *[np.arange(holds[k].start, holds[k].stop) for k in inputs]]).astype(int)
+    J = _jacobian(system, t, zfull, keep, columns, picks, len(out_labels), step)
+    in_labels = [lbl for k in inputs for lbl in _labels(k, widths[k])]
+    if not np.all(np.isfinite(J)):
+        names = [*labels, *in_labels]
+        bad = sorted({names[j] for j in np.nonzero(~np.isfinite(J))[1]})
+        raise BlockEvaluationError(f"linearize: the Jacobian is not finite with respect to {bad} at t={t}; "
+                                   "choose another operating point")
+    n = keep.size
+    if not in_labels and 1 in (n, len(out_labels)):
+        # python-control squeezes a (1, 0) matrix to (0, 0) and then refuses it.
+        raise ParameterError(
+            "linearize: python-control cannot hold a system without inputs that has one state or one output; "
+            "name an input to linearise against, e.g. inputs=['plant.u']", name="inputs", value=inputs)
+    return _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
+                                            in_labels, out_labels, name)
+
+
+def _input_widths(diagram: Diagram, inputs: list[str], u: dict[str, Any]) -> dict[str, int]:
+    """The width of each linearisation input (each checked to name an input port), once ``u`` is
+    checked to name only linearisation inputs and exposed inputs of the diagram."""
+    widths = {ref: _resolve_input(diagram, ref) for ref in inputs}
     exposed = diagram.input_widths()
     unknown = sorted(set(u) - set(inputs) - set(exposed))
     if unknown:
         raise ParameterError(f"linearize: u names {unknown}, which are neither linearisation inputs {inputs} nor "
                              f"exposed inputs of the diagram {list(exposed)}")
+    return widths
+
+
+def _compile_cut(diagram: Diagram, inputs: list[str], widths: dict[str, int],
+                 params: Mapping[str, Any] | None) -> tuple[Any, _Rebuilder]:
+    """The compiled copy of ``diagram`` whose cut ports and own inputs are driven by hold blocks,
+    with ``params`` applied; and the rebuilder, which knows the hold blocks (``constants``) and
+    what drove each port (``drivers``)."""
     rebuilder = _Rebuilder({ref for ref in inputs if "." in ref}, widths)
     copy, _ = rebuilder.build(diagram)
     system = compile_diagram(copy)
@@ -433,46 +475,60 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
         system = system.with_params(params)
     if getattr(system, "param_batch", 0):
         raise ParameterError("linearize: params must not be batched; linearise one parameter set at a time")
-    # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
-    # input is perturbing that state, with no new System per evaluation.
-    layout = system.layout
-    holds = {key: layout.slice(path) for key, path in rebuilder.constants.items()}
+    return system, rebuilder
+
+
+def _own_states(layout, holds: dict[str, slice]) -> tuple[np.ndarray, list[str]]:
+    """Indices and labels of the diagram's own states (all but the hold blocks'), in its own order."""
     in_hold = np.zeros(layout.n, dtype=bool)
     for sl in holds.values():
         in_hold[sl] = True
-    keep = np.nonzero(~in_hold)[0]              # the diagram's own states, in its own order
-    labels = [layout.labels[i] for i in keep]
-    zfull = _operating_state(system, x, keep, labels)
-    all_widths = {**exposed, **widths}
-    given = {k: _vector(f"u[{k!r}]", v, all_widths[k]) for k, v in u.items()}
-    values = {k: given.get(k, np.zeros(all_widths[k])) for k in holds}
+    keep = np.nonzero(~in_hold)[0]
+    return keep, [layout.labels[i] for i in keep]
 
-    def driven(key: str, sig) -> np.ndarray:
+
+def _set_holds(z: np.ndarray, holds: dict[str, slice], values: dict[str, np.ndarray]) -> None:
+    for k, sl in holds.items():
+        z[sl] = values[k]
+
+
+def _settle_holds(system, t: float, z: np.ndarray, holds: dict[str, slice], given: dict[str, np.ndarray],
+                  widths: dict[str, int], drivers: dict[str, Any]) -> None:
+    """Write the operating value ū of every hold state into ``z``.
+
+    A value given in ``u`` is used as is. Otherwise a cut port holds what its
+    wire carries at ``(t, z)``, 0 for an unwired port, and an exposed input of
+    the diagram holds 0. What a cut wire carries may depend on the value held
+    at another cut, so the values are iterated until they stop changing; a
+    chain of cuts settles in at most one pass per hold.
+    """
+    values = {k: given.get(k, np.zeros(widths[k])) for k in holds}
+
+    def carried(key: str, sig) -> np.ndarray:
         if key in given or "." not in key:
             return values[key]
-        d = rebuilder.drivers.get(key)
-        while isinstance(d, tuple):
+        d = drivers.get(key)
+        while isinstance(d, tuple):         # ("exposed", name): driven through an exposed input
             if "." not in d[1]:
-                return values[d[1]]
-            d = rebuilder.drivers.get(d[1])
+                return values[d[1]]         # an exposed input of the diagram itself
+            d = drivers.get(d[1])
         if d is None:
-            return np.zeros(all_widths[key])
-        return np.asarray(sig[system.resolve_signal(d)], dtype=float).reshape(all_widths[key])
+            return np.zeros(widths[key])    # an unwired port
+        return np.asarray(sig[system.resolve_signal(d)], dtype=float).reshape(widths[key])
 
-    for _ in range(len(holds) + 1):     # a cut wire's value may depend on another cut's value
-        for k, sl in holds.items():
-            zfull[sl] = values[k]
-        sig = system.signals(t, zfull)
-        new = {k: driven(k, sig) for k in values}
+    for _ in range(len(holds) + 1):
+        _set_holds(z, holds, values)
+        sig = system.signals(t, z)
+        new = {k: carried(k, sig) for k in values}
         if all(np.array_equal(new[k], values[k]) for k in values):
             break
         values = new
-    for k, sl in holds.items():
-        zfull[sl] = values[k]
+    _set_holds(z, holds, values)
 
-    # Outputs: ports or states.
-    if outputs is None:
-        outputs = list(diagram.exposed_outputs) or labels
+
+def _pick_outputs(system, outputs: Sequence[str]) -> tuple[list[tuple[str, Any]], list[str]]:
+    """What each output reads, ``("signal", leaf signal)`` for a port or ``("state", slice)`` for a
+    state, and the output labels (one per element)."""
     picks, out_labels = [], []
     for ref in outputs:
         try:
@@ -481,14 +537,18 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
             out_labels += _labels(ref, system.signal_width(leaf))
         except BlockflowError as exc:
             try:
-                sl = layout.slice(ref)
+                sl = system.layout.slice(ref)
             except BlockflowError:
                 raise WiringError(f"linearize: output {ref!r}: {exc}; or name a state") from None
             picks.append(("state", sl))
-            out_labels += list(layout.labels[sl])
+            out_labels += list(system.layout.labels[sl])
+    return picks, out_labels
 
-    n, m = keep.size, sum(widths.values())
-    columns = np.concatenate([keep, *[np.arange(holds[k].start, holds[k].stop) for k in inputs]]).astype(int)
+
+def _jacobian(system, t: float, zfull: np.ndarray, keep: np.ndarray, columns: np.ndarray,
+              picks: list[tuple[str, Any]], n_outputs: int, step: float) -> np.ndarray:
+    r"""The Jacobian of :math:`F(z) = (\dot x_{keep}, y)` at ``zfull`` with respect to the entries
+    ``columns`` of the full state: rows are the own states' derivatives then the outputs."""
     z0 = zfull[columns]
 
     def F(z: np.ndarray) -> np.ndarray:
@@ -499,20 +559,8 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
               for kind, leaf in picks]
         return np.concatenate([system.rhs(t, zz)[keep], *ys])
 
-    J = np.zeros((n + len(out_labels), n + m))
-    with np.errstate(all="ignore"):          # a non-finite Jacobian is reported below
-        for j in range(n + m):
+    J = np.zeros((keep.size + n_outputs, columns.size))
+    with np.errstate(all="ignore"):          # a non-finite Jacobian is reported by linearize
+        for j in range(columns.size):
             J[:, j] = _derivative(F, z0, j, step * max(1.0, abs(z0[j])))
-    if not np.all(np.isfinite(J)):
-        names = [*labels, *[lbl for k in inputs for lbl in _labels(k, widths[k])]]
-        bad = sorted({names[j] for j in np.nonzero(~np.isfinite(J))[1]})
-        raise BlockEvaluationError(f"linearize: the Jacobian is not finite with respect to {bad} at t={t}; "
-                                   "choose another operating point")
-    in_labels = [lbl for k in inputs for lbl in _labels(k, widths[k])]
-    if not in_labels and 1 in (n, len(out_labels)):
-        # python-control squeezes a (1, 0) matrix to (0, 0) and then refuses it.
-        raise ParameterError(
-            "linearize: python-control cannot hold a system without inputs that has one state or one output; "
-            "name an input to linearise against, e.g. inputs=['plant.u']", name="inputs", value=inputs)
-    return _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
-                                            in_labels, out_labels, name)
+    return J

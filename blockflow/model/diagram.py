@@ -396,7 +396,9 @@ class Diagram:
         used |= {port for block, port in self._exposed_outputs.values() if block == name}
         return used
 
-    # -- pictures (see blockflow.drawing) ----------------------------------------------
+    # -- pictures (see blockflow.analysis.drawing) -------------------------------------
+    # Imported on use: the model does not load the analysis layer until a picture is asked for.
+    # drawing never imports this module, so the import graph stays acyclic (tests/core/test_imports.py).
     def draw(self, ax=None, *, title: str | None = None, figsize: tuple[float, float] | None = None,
              show_types: bool = True):
         """Draw the diagram with matplotlib (blocks, labelled wires, subsystems

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import time
 
+from ..errors import ParameterError
+
 
 class Progress:
     """Shows how far a run has got in simulated time, at most ~10 times a second."""
@@ -22,8 +24,6 @@ class Progress:
         if option is True or (option == "auto" and sys.stderr.isatty()):
             return Progress(t0, t1, label)
         if option not in (False, None, "auto"):
-            from ..errors import ParameterError
-
             raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
         return None
 

@@ -138,7 +138,7 @@ class SimulationResult:
         return np.quantile(values, qs, axis=-1)
 
     def get(self, name: str) -> np.ndarray:
-        """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t)``."""
+        """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t, *batch_shape)``."""
         try:
             return self.signal(name)
         except BlockflowError:
