@@ -51,10 +51,9 @@ class GradientAdapter(Block):
     def scalar_form(self, p):
         if not unbatched(self, p):
             return None
-        gamma = float(p["gamma"])
         n = self.n_states
         return ScalarForm(outputs={"theta": [f"{{x[{i}]}}" for i in range(n)]},
-                          derivs=[f"-{gamma!r} * {{e[0]}} * {{w[{i}]}}" for i in range(n)])
+                          derivs=[f"-{{p[gamma]}} * {{e[0]}} * {{w[{i}]}}" for i in range(n)])
 
     def describe(self) -> str:
         return f"theta' = -gamma e w, gamma={fmt(self.param_values()['gamma'])}"

@@ -38,6 +38,11 @@ class _TimeFunction(Block):
         return fmt(self.param_values()[name])
 
 
+def _field(p, name: str) -> str:
+    """The scalar form field of a one-element parameter: ``{p[name]}``, or ``{p[name][0]}`` for an array."""
+    return f"{{p[{name}]}}" if np.ndim(p[name]) == 0 else f"{{p[{name}][0]}}"
+
+
 class Constant(_TimeFunction):
     """Constant signal: ``y = value``.
 
@@ -91,8 +96,8 @@ class Step(_TimeFunction):
     def scalar_form(self, p):
         if self._width != 1 or not unbatched(self, p):
             return None
-        time, initial, final = (float(np.reshape(p[k], -1)[0]) for k in ("time", "initial", "final"))
-        return ScalarForm(outputs={"y": [f"({final!r} if {{t}} >= {time!r} else {initial!r})"]})
+        time, initial, final = (_field(p, k) for k in ("time", "initial", "final"))
+        return ScalarForm(outputs={"y": [f"({final} if {{t}} >= {time} else {initial})"]})
 
     def describe(self) -> str:
         return f"{self._default('initial')} -> {self._default('final')} at t={self._default('time')}"
@@ -123,8 +128,8 @@ class Sine(_TimeFunction):
     def scalar_form(self, p):
         if self._width != 1 or not unbatched(self, p):
             return None
-        a, w, ph, b = (float(np.reshape(p[k], -1)[0]) for k in ("amplitude", "omega", "phase", "bias"))
-        return ScalarForm(outputs={"y": [f"{b!r} + {a!r} * math.sin({w!r} * {{t}} + {ph!r})"]})
+        a, w, ph, b = (_field(p, k) for k in ("amplitude", "omega", "phase", "bias"))
+        return ScalarForm(outputs={"y": [f"{b} + {a} * math.sin({w} * {{t}} + {ph})"]})
 
     def describe(self) -> str:
         d = self._default

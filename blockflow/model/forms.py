@@ -106,31 +106,40 @@ def param_fields(block, p: Mapping[str, np.ndarray], name_of) -> dict:
     return out
 
 
+def _part(what, value, shape: tuple[int, int]) -> np.ndarray:
+    """``value`` as a float matrix of ``shape`` (a vector may stand for a column or a row)."""
+    m = np.asarray(value, dtype=float)
+    vector_like = m.ndim == 1 or (m.ndim == 2 and 1 in m.shape)
+    if m.shape != shape and not (vector_like and m.size == shape[0] * shape[1] and 1 in shape):
+        raise FormError(f"linear_form(): {what!r} has shape {m.shape}, expected {shape}")
+    return m.reshape(shape)
+
+
 def linear_parts(block, form) -> list[tuple[tuple, np.ndarray]]:
     """The matrices of ``form``, each 2-D, in one fixed order:
     ``("C", port)``, ``("y0", port)``, ``("D", (port, input))`` for each output
     port, then ``("A", None)``, ``("B", input)``, ``("x_const", None)``.
 
     Parts that are absent are left out; ``y0`` and ``x_const`` are columns.
-    Every user of a linear form reads it through this function.
+    Every user of a linear form reads it through this function; a matrix
+    of the wrong shape is a :class:`FormError`.
     """
     n = block.n_states
     parts = []
     for port, out in block.outputs.items():
         if n and port in form.C:
-            parts.append((("C", port), np.reshape(np.asarray(form.C[port], dtype=float), (out.width, n))))
+            parts.append((("C", port), _part(port, form.C[port], (out.width, n))))
         if form.y0 is not None and port in form.y0:
-            parts.append((("y0", port), np.reshape(np.asarray(form.y0[port], dtype=float), (out.width, 1))))
+            parts.append((("y0", port), _part(port, form.y0[port], (out.width, 1))))
         for (o, k), d in form.D.items():
             if o == port:
-                width = block.inputs[k].width
-                parts.append((("D", (o, k)), np.reshape(np.asarray(d, dtype=float), (out.width, width))))
+                parts.append((("D", (o, k)), _part((o, k), d, (out.width, block.inputs[k].width))))
     if n and form.A is not None:
-        parts.append((("A", None), np.reshape(np.asarray(form.A, dtype=float), (n, n))))
+        parts.append((("A", None), _part("A", form.A, (n, n))))
         for k, b in (form.B or {}).items():
-            parts.append((("B", k), np.reshape(np.asarray(b, dtype=float), (n, block.inputs[k].width))))
+            parts.append((("B", k), _part(k, b, (n, block.inputs[k].width))))
         if form.x_const is not None:
-            parts.append((("x_const", None), np.reshape(np.asarray(form.x_const, dtype=float), (n, 1))))
+            parts.append((("x_const", None), _part("x", form.x_const, (n, 1))))
     return parts
 
 
@@ -159,9 +168,14 @@ def linear_values(block, form, x: np.ndarray, u: Mapping[str, np.ndarray]) -> tu
     return y, dx
 
 
-def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping) -> tuple[dict, np.ndarray | None]:
+def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping, *,
+                  stage: str = "both") -> tuple[dict | None, np.ndarray | None]:
     """``(outputs, dx)`` of a scalar form at one sample, by evaluating its
-    rendered expressions (``dx`` None when the form gives no ``derivs``)."""
+    rendered expressions (``dx`` None when the form gives no ``derivs``).
+
+    ``stage`` is ``"output"`` or ``"deriv"`` to evaluate one of them only
+    (``u`` then needs only the inputs that one reads); the other is None.
+    """
     env = {"math": math, "_x": [float(e) for e in np.reshape(x, -1)], "_t": float(t)}
     inputs = {}
     for port, value in u.items():
@@ -178,8 +192,12 @@ def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping) -
         return np.array([eval(e, env, {}) for e in render(path, block, exprs, width, values, what)],  # noqa: S307
                         dtype=float)
 
-    y = {port: run(form.outputs.get(port, ()), out.width, f"output {port!r}") for port, out in block.outputs.items()}
-    dx = run(form.derivs, block.n_states, "derivs") if block.n_states and form.derivs else None
+    y = dx = None
+    if stage != "deriv":
+        y = {port: run(form.outputs.get(port, ()), out.width, f"output {port!r}")
+             for port, out in block.outputs.items()}
+    if stage != "output" and block.n_states and form.derivs:
+        dx = run(form.derivs, block.n_states, "derivs")
     return y, dx
 
 

@@ -117,6 +117,21 @@ class _Segment:
         return self.target, mx, ms, c
 
 
+def _stack(blocks, rows: int, cols: int) -> sp.csr_matrix:
+    """Row blocks ``(row indices, matrix)`` placed into one ``rows x cols`` matrix."""
+    if not blocks:
+        return sp.csr_matrix((rows, cols))
+    parts = [(where, m.tocoo()) for where, m in blocks]
+    r = np.concatenate([where[m.row] for where, m in parts])
+    c = np.concatenate([m.col for _, m in parts])
+    v = np.concatenate([m.data for _, m in parts])
+    return sp.csr_matrix((v, (r, c)), shape=(rows, cols))
+
+
+def _add(a, b):
+    return a if b is None else a + b
+
+
 def _inverse_of_unit_lower(lower) -> sp.csr_matrix:
     """``(I - L)^-1`` for a nilpotent ``L``, as ``(I + L)(I + L^2)(I + L^4)...``."""
     power = sp.csr_matrix(lower)
@@ -154,6 +169,23 @@ class FusedStructure:
         self.deriv_calls = tuple(calls)
         self.noise_calls = tuple(replace(step, fills=self._buffer_fills(step.leaf)) for step in base.noise_steps)
         self.sources = None
+
+    def call_columns(self):
+        """The buffer rows that calls write, when every call reads only what
+        calls wrote (then the diagram collapses to one affine map); else None."""
+        if not hasattr(self, "_call_columns"):
+            rows: set[int] = set()
+            found = None
+            for kind, item in self.items:
+                if kind == "call":
+                    if any(not set(range(sl.start, sl.stop)) <= rows for _, sl in item.fills):
+                        break
+                    for _, sl, _ in item.stores:
+                        rows.update(range(sl.start, sl.stop))
+            else:
+                found = np.array(sorted(rows), dtype=int)
+            self._call_columns = found
+        return self._call_columns
 
     def _buffer_fills(self, leaf: int) -> tuple:
         path, block = self.leaves[leaf]
@@ -258,8 +290,9 @@ class FusedPlan(EvaluationPlan):
 
     def __init__(self, structure: FusedStructure, k: np.ndarray, values) -> None:
         base = structure.base
-        super().__init__(base.paths, base.output_steps, base.deriv_steps, base.n_signals, base.n_noise)
-        self.per_sample = base.per_sample     # what the plain plan learnt about blocks that do not broadcast
+        # The plain plan's steps and names; per_sample is what it learnt about blocks that do not broadcast.
+        for name in ("paths", "output_steps", "deriv_steps", "noise_steps", "n_signals", "n_noise", "per_sample"):
+            setattr(self, name, getattr(base, name))
         self.structure = structure
         self.n_buffer = structure.n_buffer
         self._slices = structure.slices
@@ -279,45 +312,48 @@ class FusedPlan(EvaluationPlan):
     def _collapse(self, n: int, total: int, values, k):
         """Compose the segments when the only calls are sources (blocks whose
         inputs, if any, come from other calls): then the buffer is
-        ``Sx x + Ss sig_calls + Sc`` and ``dx = J x + G sig_calls + k``.
+        ``Sx x + Ss z + Sc`` (``z`` the call outputs) and ``dx = J x + G z + k``.
 
         Returns the constant Jacobian ``J`` (also handed to implicit solvers),
         or None when some call reads a linear signal."""
-        call_rows: set[int] = set()
-        for kind, item in self.items:
-            if kind == "call":
-                if any(not set(range(sl.start, sl.stop)) <= call_rows for _, sl in item.fills):
-                    return None
-                for _, sl, _ in item.stores:
-                    call_rows.update(range(sl.start, sl.stop))
-        sx = sp.csr_matrix((total, n))
-        cols = sorted(call_rows)
-        self._call_cols = np.array(cols, dtype=int)
-        ss = sp.csr_matrix((np.ones(len(cols)), (cols, cols)), shape=(total, total))
-        sc = np.zeros(total)
+        cols = self.structure.call_columns()
+        if cols is None:
+            return None
+        self._call_cols = cols
+        # Each segment's rows as functions of x, z and 1, substituting what earlier segments computed.
+        blocks_x, blocks_z, sc = [], [], np.zeros(total)
+        sx = None
+        z_of_rows = sp.csr_matrix((np.ones(cols.size), (cols, np.arange(cols.size))), shape=(total, cols.size))
         for kind, item in self.items:
             if kind == "call":
                 continue
             target, mx, ms, c = item
             rows = np.arange(total)[target]
-            new_x = sp.csr_matrix(mx) if mx is not None else sp.csr_matrix((rows.size, n))
-            new_s = sp.csr_matrix((rows.size, total))
+            new_x = sp.csr_matrix(mx) if mx is not None else None
+            new_z = None
             new_c = np.zeros(rows.size) if c is None else np.asarray(c, dtype=float)
             if ms is not None:
                 ms = sp.csr_matrix(ms)
-                new_x, new_s, new_c = new_x + ms @ sx, ms @ ss, new_c + ms @ sc
-            place = sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(total, rows.size))
-            sx, ss, sc = sx + place @ new_x, ss + place @ new_s, sc + place @ new_c
+                if blocks_x:
+                    sx = _stack(blocks_x, total, n)
+                    new_x = ms @ sx if new_x is None else new_x + ms @ sx
+                new_z = ms @ _add(z_of_rows, _stack(blocks_z, total, cols.size) if blocks_z else None)
+                new_c = new_c + ms @ sc
+            if new_x is not None:
+                blocks_x.append((rows, new_x))
+            if new_z is not None:
+                blocks_z.append((rows, new_z))
+            sc[rows] = new_c
         b = sp.csr_matrix(self._B)
+        sx = _stack(blocks_x, total, n)
         jac = sp.csr_matrix(self._A) + b @ sx
-        g = b @ ss
+        g = b @ _add(z_of_rows, _stack(blocks_z, total, cols.size) if blocks_z else None)
         const = b @ sc + (self._b if self._b is not None else 0.0)
         self._J = _matrix(jac)
         self._k = const if np.any(const) else None
         self._calls = tuple(item for kind, item in self.items if kind == "call")
-        # Only the call outputs enter through G: keep its columns for them alone.
-        self._G = _matrix(g.tocsc()[:, cols]) if g.nnz else None
-        self._sources = self._source_function(cols, values, k)
+        self._G = _matrix(g) if g.nnz else None
+        self._sources = self._source_function(list(cols), values, k)
         return jac.tocsr()
 
     def _source_function(self, cols, values, k):

@@ -113,7 +113,7 @@ class System:
         found = self._structures.get(kind)
         if found is None:
             cache = self._shared.setdefault(kind, {})
-            key = self._leaf_values.key()
+            key = self._leaf_values.key(code=kind == "generated")
             found = cache.get(key)
             if found is None:
                 found = cache[key] = self._build_structure(kind)
@@ -144,17 +144,33 @@ class System:
         for i in changed:
             path, block = self.leaves[i]
             per_leaf[i] = {name: new.params[f"{path}.{name}"] for name in block.params}
-        values = self._leaf_values.changed(per_leaf, changed)
+        old = self._leaf_values
+        values = old.changed(per_leaf, changed)
         new._set(_per_leaf=per_leaf, _values=values)
-        if all(values.pattern(i) == self._leaf_values.pattern(i) for i in changed):
+        if all(values.pattern(i) == old.pattern(i) for i in changed):
             # The same pattern: the same structures serve, with the changed leaves' values written in.
             k = None
             if self._k is not None:
                 k, starts = self._k.copy(), self._leaf_offsets()
                 for i in changed:
                     k[starts[i]:starts[i + 1]] = values.values(i)
-            new._set(_k=k, _offsets=self._offsets, _structures=dict(self._structures))
+            kept = {kind: v for kind, v in self._structures.items() if kind != "generated"
+                    or all(values.code_pattern(i) == old.code_pattern(i) for i in changed)}
+            new._set(_k=k, _offsets=self._offsets, _structures=kept)
         return new
+
+    def _fact(self, name: str, compute):
+        """A property of the pattern (which blocks are linear), kept with the structures."""
+        key = ("fact", name)
+        if key not in self._structures:
+            self._structures[key] = compute()
+        return self._structures[key]
+
+    def _structural(self, name: str, compute):
+        """A property of the compiled structure, shared by every derived system."""
+        if name not in self._shared:
+            self._shared[name] = compute()
+        return self._shared[name]
 
     # -- backends -------------------------------------------------------------
     def backend(self, batched: bool = False):
@@ -210,17 +226,18 @@ class System:
     def _staged(self) -> bool:
         """True when some block is evaluated in stages (mixed feedthrough in a loop)."""
         steps = self.plan.output_steps
-        return len({s.leaf for s in steps}) < len(steps) or any(s.missing for s in steps)
+        return self._structural("staged", lambda: len({s.leaf for s in steps}) < len(steps)
+                                or any(s.missing for s in steps))
 
     def _has_linear_block(self) -> bool:
         values = self._leaf_values
-        return any(values.linear(i) is not None for i in range(len(self.leaves)))
+        return self._fact("has_linear", lambda: any(values.linear(i) is not None for i in range(len(self.leaves))))
 
     def _linear_throughout(self) -> bool:
         """Every block linear, or a source without inputs or states: one matrix product serves."""
         values = self._leaf_values
-        return all(values.linear(i) is not None or not (b.inputs or b.n_states)
-                   for i, (_, b) in enumerate(self.leaves))
+        return self._fact("linear_throughout", lambda: all(
+            values.linear(i) is not None or not (b.inputs or b.n_states) for i, (_, b) in enumerate(self.leaves)))
 
     def _why_not_fused(self) -> str:
         """Why the fused plan cannot evaluate this system ('' when it can)."""
@@ -237,8 +254,9 @@ class System:
             return "generated code evaluates one sample at a time, not a batch or a parameter batch"
         if explicit:
             return ""
-        elements = sum(o.width for _, b in self.leaves for o in b.outputs.values())
-        if self.n_states + elements > CODEGEN_LIMIT:
+        elements = self._structural("elements", lambda: self.n_states + sum(
+            o.width for _, b in self.leaves for o in b.outputs.values()))
+        if elements > CODEGEN_LIMIT:
             return f"more than {CODEGEN_LIMIT} state and signal elements (straight-line code would be long)"
         if self._linear_throughout():
             return "the diagram is linear throughout: the fused plan is one matrix product"
@@ -379,7 +397,7 @@ class System:
         if len(batch) > 1:
             raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
                                  name="params", value=overrides)
-        index = {path: i for i, (path, _) in enumerate(self.leaves)}
+        index = self._structural("leaf_index", lambda: {path: i for i, (path, _) in enumerate(self.leaves)})
         changed = {index[name.rsplit(".", 1)[0]] for name in overrides}
         return self._derive(changed, params=params, param_batch=batch.pop() if batch else 0)
 

@@ -51,6 +51,7 @@ class LeafValues:
         n = len(leaves)
         self._forms = list(forms_at) if forms_at is not None else [None] * n
         self._patterns: list = [None] * n
+        self._code_patterns: list = [None] * n
         self._values: list = [None] * n
         self._parts: list = [None] * n
 
@@ -58,10 +59,11 @@ class LeafValues:
         """A copy for new parameters ``params``, where only ``leaves`` differ."""
         new = LeafValues.__new__(LeafValues)
         new.leaves, new.params = self.leaves, params
-        new._forms, new._patterns = list(self._forms), list(self._patterns)
+        new._forms, new._patterns, new._code_patterns = list(self._forms), list(self._patterns), list(
+            self._code_patterns)
         new._values, new._parts = list(self._values), list(self._parts)
         for i in leaves:
-            new._forms[i] = new._patterns[i] = new._values[i] = new._parts[i] = None
+            new._forms[i] = new._patterns[i] = new._code_patterns[i] = new._values[i] = new._parts[i] = None
         return new
 
     # -- forms --------------------------------------------------------------
@@ -89,20 +91,30 @@ class LeafValues:
 
     # -- patterns and values ------------------------------------------------
     def pattern(self, i: int) -> tuple:
-        """What a backend built for leaf ``i`` depends on, other than values."""
+        """What the fused plan built for leaf ``i`` depends on, other than values:
+        which entries of its linear form are not zero (or which expressions)."""
         found = self._patterns[i]
         if found is None:
-            linear, scalar = self.forms(i)
-            if linear is not None:
-                found = ("linear", tuple((key, m.shape, _classes(m).tobytes()) for key, m in self.linear_parts(i)))
-            elif scalar is not None:
-                names = tuple((k, id(v)) for k, v in scalar.names.items())
-                found = ("scalar", tuple((k, tuple(v)) for k, v in scalar.outputs.items()), tuple(scalar.derivs), names,
-                         tuple((k, np.shape(v)) for k, v in self.params[i].items()))
-            else:
-                found = ("call",)
-            self._patterns[i] = found
+            found = self._patterns[i] = self._pattern(i, lambda m: np.packbits(m != 0).tobytes())
         return found
+
+    def code_pattern(self, i: int) -> tuple:
+        """What generated code for leaf ``i`` depends on: its :meth:`pattern`
+        and which coefficients are exactly 1 or -1 (written in as such)."""
+        found = self._code_patterns[i]
+        if found is None:
+            found = self._code_patterns[i] = self._pattern(i, lambda m: _classes(m).tobytes())
+        return found
+
+    def _pattern(self, i: int, entries) -> tuple:
+        linear, scalar = self.forms(i)
+        if linear is not None:
+            return "linear", tuple((key, m.shape, entries(m)) for key, m in self.linear_parts(i))
+        if scalar is not None:
+            names = tuple((k, id(v)) for k, v in scalar.names.items())
+            return ("scalar", tuple((k, tuple(v)) for k, v in scalar.outputs.items()), tuple(scalar.derivs), names,
+                    tuple((k, np.shape(v)) for k, v in self.params[i].items()))
+        return ("call",)
 
     def values(self, i: int) -> np.ndarray:
         """Leaf ``i``'s values vector: the nonzero entries of its linear form's
@@ -118,9 +130,10 @@ class LeafValues:
             found = self._values[i] = np.concatenate(chunks) if chunks else np.zeros(0)
         return found
 
-    def key(self) -> tuple:
-        """The pattern of the whole system (every leaf's)."""
-        return tuple(self.pattern(i) for i in range(len(self.leaves)))
+    def key(self, code: bool = False) -> tuple:
+        """The pattern of the whole system (every leaf's :meth:`pattern`, or :meth:`code_pattern`)."""
+        of = self.code_pattern if code else self.pattern
+        return tuple(of(i) for i in range(len(self.leaves)))
 
 
 def offsets(values: LeafValues) -> np.ndarray:

@@ -9,14 +9,15 @@ would confuse every later comparison.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from ..errors import BlockEvaluationError, BlockflowError
+from ..model import forms
 from ..model.block import Block
+from ..model.forms import FormError
 from ..model.shapes import conform
 
 RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form")
@@ -399,32 +400,28 @@ class _Checker:
         if form is None:
             return
 
-        def mat(table, key, shape):
-            value = np.zeros(shape) if table is None or key not in table else np.asarray(table[key], dtype=float)
-            if value.shape != shape:
-                self.fail("linear_form", f"linear_form(): {key!r} has shape {value.shape}, expected {shape}")
-            return value
-
         n = b.n_states
         for o, k in form.D or {}:
             if o not in b.outputs or k not in b.outputs[o].depends_on:
                 self.fail("linear_form", f"linear_form(): D[({o!r}, {k!r})] is given, but {o!r} does not list {k!r} "
                           "in depends_on (or there is no such port)")
+        try:
+            forms.linear_parts(b, form)
+        except FormError as exc:
+            self.fail("linear_form", str(exc))
+        except (ValueError, KeyError, TypeError) as exc:
+            self.fail("linear_form", f"linear_form(): a matrix does not fit the ports ({type(exc).__name__}: {exc})")
         for t, x, u in pts:
             y = self.call("linear_form", "output", t, x, self.u_read(u), p)
-            for o, port in b.outputs.items():
-                want = mat(form.C, o, (port.width, n)) @ x + mat(form.y0, o, (port.width,))
-                for k, ip in b.inputs.items():
-                    want = want + mat(form.D, (o, k), (port.width, ip.width)) @ u[k]
+            want_y, want_dx = forms.linear_values(b, form, x, u)
+            for o in b.outputs:
+                want = want_y[o]
                 if not np.allclose(y[o], want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max())):
                     self.fail("linear_form", f"output {o!r} is {_fmt(y[o])} but linear_form() gives {_fmt(want)}; "
                               "the matrices must be exactly those of output()")
             if n:
                 dx = self.call("linear_form", "deriv", t, x, u, p)
-                A = np.zeros((n, n)) if form.A is None else np.asarray(form.A, dtype=float)
-                want = A @ x + mat({"x": form.x_const} if form.x_const is not None else None, "x", (n,))
-                for k, ip in b.inputs.items():
-                    want = want + mat(form.B, k, (n, ip.width)) @ u[k]
+                want = want_dx if want_dx is not None else np.zeros(np.shape(x))
                 if not np.allclose(dx, want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max())):
                     self.fail("linear_form", f"deriv() is {_fmt(dx)} but linear_form() gives {_fmt(want)}; "
                               "the matrices must be exactly those of deriv()")
@@ -439,30 +436,27 @@ class _Checker:
             self.fail("scalar_form", f"scalar_form(p) raised {type(exc).__name__}: {exc}")
         if form is None:
             return
-        env = {"math": math, **{f"_{k}": v for k, v in form.names.items()}}
-
-        def value(exprs, what, t, x, u, width):
-            if len(exprs) != width:
-                self.fail("scalar_form", f"scalar_form(): {what} has {len(exprs)} expressions, expected {width}")
-            fields = {k: [repr(float(e)) for e in v] for k, v in u.items()}
-            fields.update({k: f"_{k}" for k in form.names}, x=[repr(float(e)) for e in x], t=repr(float(t)))
+        def values(t, x, u, stage):
             try:
-                return np.array([eval(e.format(**fields), env, {}) for e in exprs], dtype=float)  # noqa: S307
+                return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage)
+            except FormError as exc:
+                self.fail("scalar_form", f"scalar_form(): {exc}")
             except Exception as exc:
-                self.fail("scalar_form", f"scalar_form(): {what} does not evaluate ({type(exc).__name__}: {exc}); "
-                          "fields are {u0[i]}, {x[i]}, {t} and the keys of names")
+                self.fail("scalar_form", f"scalar_form(): an expression does not evaluate ({type(exc).__name__}: "
+                          f"{exc}); fields are {{u0[i]}}, {{x[i]}}, {{t}}, {{p[name]}} and the keys of names")
 
         for t, x, u in pts:
             if np.ndim(t):
                 continue
             y = self.call("scalar_form", "output", t, x, self.u_read(u), p)
-            for o, port in b.outputs.items():
-                got = value(form.outputs.get(o, ()), f"output {o!r}", t, x, self.u_read(u), port.width)
+            got_y = values(t, x, self.u_read(u), "output")[0]
+            for o in b.outputs:
+                got = got_y[o]
                 if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.abs(y[o]).max())):
                     self.fail("scalar_form", f"output {o!r} is {_fmt(y[o])} but scalar_form() gives {_fmt(got)}")
             if b.n_states and form.derivs:
                 dx = self.call("scalar_form", "deriv", t, x, u, p)
-                got = value(form.derivs, "derivs", t, x, u, b.n_states)
+                got = values(t, x, u, "deriv")[1]
                 if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx).max())):
                     self.fail("scalar_form", f"deriv() is {_fmt(dx)} but scalar_form() gives {_fmt(got)}")
 

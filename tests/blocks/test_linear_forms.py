@@ -1,9 +1,12 @@
-"""Every library block's LinearForm gives exactly its output and deriv."""
+"""Every library block's LinearForm (and ScalarForm) gives exactly its output
+and deriv, evaluated by the one evaluator the backends use
+(:func:`blockflow.model.forms.linear_values`, :func:`~blockflow.model.forms.scalar_values`)."""
 
 import control as ct
 import numpy as np
 import pytest
 
+from blockflow.model import forms
 from blockflow.testing import eval_deriv, eval_output
 from blocks import (
     Constant,
@@ -48,23 +51,6 @@ NONLINEAR = {
 }
 
 
-def _apply(form, block, x, u):
-    outputs = {}
-    for port, out in block.outputs.items():
-        y = np.asarray(form.C.get(port, np.zeros((out.width, block.n_states)))) @ x
-        y = y + np.asarray((form.y0 or {}).get(port, np.zeros(out.width)))
-        for (o, k), d in form.D.items():
-            if o == port:
-                y = y + np.asarray(d) @ u[k]
-        outputs[port] = y
-    dx = None
-    if block.n_states:
-        dx = np.asarray(form.A) @ x + sum(np.asarray(b) @ u[k] for k, b in (form.B or {}).items())
-        if form.x_const is not None:
-            dx = dx + form.x_const
-    return outputs, dx
-
-
 @pytest.mark.parametrize("name", sorted(LINEAR))
 def test_linear_form_matches_output_and_deriv(name):
     block = LINEAR[name]()
@@ -74,7 +60,7 @@ def test_linear_form_matches_output_and_deriv(name):
     for _ in range(5):
         x = rng.normal(size=block.n_states)
         u = {k: rng.normal(size=p.width) for k, p in block.inputs.items()}
-        outputs, dx = _apply(form, block, x, u)
+        outputs, dx = forms.linear_values(block, form, x, u)
         y = eval_output(block, 0.0, x, **u)
         for port in block.outputs:
             np.testing.assert_allclose(outputs[port], y[port], rtol=1e-14, atol=1e-14)
@@ -107,14 +93,6 @@ SCALAR = {
 }
 
 
-def _evaluate(expressions, fields, names):
-    import math
-
-    env = {"math": math, **{f"_{k}": v for k, v in names.items()}}
-    fields = {**fields, **{k: f"_{k}" for k in names}}
-    return np.array([eval(e.format(**fields), env, {}) for e in expressions])   # noqa: S307 - test of our own forms
-
-
 @pytest.mark.parametrize("name", sorted(SCALAR))
 def test_scalar_form_matches_output_and_deriv(name):
     block = SCALAR[name]()
@@ -125,16 +103,32 @@ def test_scalar_form_matches_output_and_deriv(name):
         t = float(rng.uniform(0, 5))
         x = rng.normal(size=block.n_states)
         u = {k: rng.normal(size=p.width) for k, p in block.inputs.items()}
-        fields = {k: [repr(float(v)) for v in values] for k, values in u.items()}
-        fields.update(x=[repr(float(v)) for v in x], t=repr(t))
+        outputs, dx = forms.scalar_values(name, block, form, t, x, u, block.param_values())
         y = eval_output(block, t, x, **u)
         for port in block.outputs:
-            np.testing.assert_allclose(_evaluate(form.outputs[port], fields, form.names), y[port], rtol=1e-14)
+            np.testing.assert_allclose(outputs[port], y[port], rtol=1e-14)
         if block.n_states:
-            np.testing.assert_allclose(_evaluate(form.derivs, fields, form.names), eval_deriv(block, t, x, **u),
-                                       rtol=1e-14)
+            np.testing.assert_allclose(dx, eval_deriv(block, t, x, **u), rtol=1e-14)
 
 
 def test_batched_or_vector_valued_blocks_give_no_scalar_form():
     assert GradientAdapter(2, 1.0).scalar_form({"gamma": np.array([1.0, 2.0])}) is None
     assert Source(lambda t: [t, 2 * t]).scalar_form({}) is None
+
+
+def test_the_form_evaluators_against_hand_arithmetic():
+    """The one evaluator itself, on numbers worked out by hand."""
+    from blockflow import LinearForm, ScalarForm
+
+    block = StateSpace([[-1.0, 2.0], [0.0, -3.0]], [[1.0], [2.0]], [[1.0, 1.0]], [[4.0]])
+    form = LinearForm(C={"y": [[1.0, 1.0]]}, D={("y", "u"): [[4.0]]}, A=[[-1.0, 2.0], [0.0, -3.0]],
+                      B={"u": [[1.0], [2.0]]}, y0={"y": [0.5]}, x_const=[1.0, -1.0])
+    y, dx = forms.linear_values(block, form, np.array([1.0, 2.0]), {"u": np.array([3.0])})
+    np.testing.assert_array_equal(y["y"], [1.0 + 2.0 + 12.0 + 0.5])
+    np.testing.assert_array_equal(dx, [-1.0 + 4.0 + 3.0 + 1.0, -6.0 + 6.0 - 1.0])
+    adapter = GradientAdapter(2, 1.5)
+    scalar = ScalarForm(outputs={"theta": ["{x[0]}", "{x[1]}"]}, derivs=["-{p[gamma]} * {e[0]} * {w[0]}", "{t}"])
+    y, dx = forms.scalar_values("a", adapter, scalar, 0.25, [1.0, 2.0], {"e": [2.0], "w": [3.0, 4.0]},
+                                {"gamma": np.array(1.5)})
+    np.testing.assert_array_equal(y["theta"], [1.0, 2.0])
+    np.testing.assert_array_equal(dx, [-9.0, 0.25])
