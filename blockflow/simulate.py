@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Mapping
 from typing import Any
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from .compiler.build import compile as compile_diagram
 from .errors import BlockflowError, ParameterError
+from .model.block import Block
 from .model.checks import real_array
 from .model.diagram import Diagram
 from .results.progress import Progress
@@ -103,7 +105,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     Parameters
     ----------
     model : Diagram or System
-        What to run; a diagram is compiled first.
+        What to run; a diagram is compiled first (once: while the diagram
+        and ``inputs`` stay the same, later calls reuse that system).
     tspan : (t0, t1)
         Time span.
     method : str, optional
@@ -161,25 +164,87 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         raised as :class:`BlockflowError` subclasses.
     """
     t0, t1 = _check_tspan(tspan)
-    if isinstance(model, Diagram):
-        system = compile_diagram(model, inputs=inputs)
-    elif isinstance(model, System):
-        if inputs:
-            raise ParameterError("simulate: inputs= needs a Diagram; a compiled System has its inputs already",
-                                 name="inputs", value=inputs)
-        system = model
-    else:
-        raise BlockflowError(f"simulate: expected a Diagram or System, got {type(model).__name__}")
+    system = _system_of(model, inputs)
     divergence_bound = _positive("divergence_bound", divergence_bound)
     if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or not 1 <= n_paths <= MAX_PATHS:
         raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected an integer from 1 to {MAX_PATHS:,}",
                              name="n_paths", value=n_paths)
+    n_paths = int(n_paths)
     seed = _check_seed(seed)
     noise = _check_flag("noise", noise)
     progress = _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
     t_eval = _check_t_eval(t_eval, t0, t1)
+    method = _check_method(system, method, noise)
+    sde = method in SDE_METHODS
+    rtol = (1e-3 if sde else 1e-6) if rtol is None else rtol
+    atol = (1e-3 if sde else 1e-9) if atol is None else atol
+    rtol, atol = _check_tolerances(rtol, atol, system.n_states, bool(system.param_batch) or sde)
+    max_step = _positive("max_step", max_step, finite=False)
+    first_step = _check_first_step(first_step, method, sde)
+    dt = None if dt is None else _positive("dt", dt)
+    batch_shape = ((system.param_batch,) if system.param_batch else ()) + ((n_paths,) if n_paths > 1 else ())
+    bar = Progress.make(progress, t0, t1, f"simulate ({method})")
+    try:
+        if sde:
+            if dt is None and method != "SRA1":
+                dt = (t1 - t0) / 4096
+            return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
+                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise)
+        _check_ode_options(method, n_paths, dt)
+        return _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                        max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+#: The system compiled for each diagram, with the revision and inputs it was compiled for.
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _system_of(model, inputs) -> System:
+    """The compiled system to run: ``model`` itself, or the diagram compiled
+    (once per revision of the diagram and set of inputs)."""
+    if isinstance(model, System):
+        if inputs:
+            raise ParameterError("simulate: inputs= needs a Diagram; a compiled System has its inputs already",
+                                 name="inputs", value=inputs)
+        return model
+    if not isinstance(model, Diagram):
+        raise BlockflowError(f"simulate: expected a Diagram or System, got {type(model).__name__}")
+    key = _inputs_key(inputs)
+    if key is None:                    # inputs that may change in place (arrays, lists): compile anew
+        return compile_diagram(model, inputs=inputs)
+    revision = model.revision
+    cached = _COMPILED.get(model)
+    if cached is not None and cached[0] == revision and cached[1] == key:
+        return cached[2]
+    system = compile_diagram(model, inputs=inputs)
+    _COMPILED[model] = (revision, key, system, inputs)     # inputs kept alive: their ids are in the key
+    return system
+
+
+def _inputs_key(inputs):
+    """What identifies ``inputs`` for the compile cache, or None when a value could
+    change unseen (an array or list may be changed in place; blocks and functions may not)."""
+    if inputs is None or (isinstance(inputs, Mapping) and not inputs):
+        return ()
+    if not isinstance(inputs, Mapping):
+        return None                    # compile raises the error
+    key = []
+    for name, value in inputs.items():
+        if isinstance(value, Block) or callable(value):
+            key.append((name, "object", id(value)))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            key.append((name, "number", float(value)))
+        else:
+            return None
+    return tuple(key)
+
+
+def _check_method(system: System, method, noise: bool) -> str:
     stochastic = system.has_noise and noise
     if method is None:
         method = ("SRA1" if system.is_additive else "Milstein") if stochastic else "RK45"
@@ -188,48 +253,46 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
             f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}, "
             f"SDE methods are {list(SDE_METHODS)}", name="method", value=method
         )
-    sde_defaults = method in SDE_METHODS
-    rtol = (1e-3 if sde_defaults else 1e-6) if rtol is None else rtol
-    atol = (1e-3 if sde_defaults else 1e-9) if atol is None else atol
-    rtol, atol = _check_tolerances(rtol, atol, system.n_states, bool(system.param_batch) or sde_defaults)
-    max_step = _positive("max_step", max_step, finite=False)
-    if first_step is not None:
-        first_step = _positive("first_step", first_step)
-        if sde_defaults:
-            raise ParameterError(f"simulate: first_step is for ODE methods; {method!r} takes dt= (or is adaptive)",
-                                 name="first_step", value=first_step)
+    return method
+
+
+def _check_first_step(first_step, method: str, sde: bool):
+    if first_step is None:
+        return None
+    first_step = _positive("first_step", first_step)
+    if sde:
+        raise ParameterError(f"simulate: first_step is for ODE methods; {method!r} takes dt= (or is adaptive)",
+                             name="first_step", value=first_step)
+    return first_step
+
+
+def _check_ode_options(method: str, n_paths: int, dt) -> None:
+    if n_paths > 1:
+        raise ParameterError(
+            f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part",
+            name="n_paths", value=n_paths)
     if dt is not None:
-        dt = _positive("dt", dt)
-    batch_shape = ((system.param_batch,) if system.param_batch else ()) + ((n_paths,) if n_paths > 1 else ())
-    bar = Progress.make(progress, t0, t1, f"simulate ({method})")
-    try:
-        if method in SDE_METHODS:
-            if dt is None and method != "SRA1":
-                dt = (t1 - t0) / 4096
-            sol = solve_sde(system, (t0, t1), start, method=method, dt=dt, rtol=rtol, atol=atol, t_eval=t_eval,
-                            n_paths=int(n_paths), seed=seed, bound=divergence_bound, noise=noise, progress=bar)
-            x = sol.x.reshape(sol.x.shape[0], sol.x.shape[1], *batch_shape)
-            return SimulationResult(sol.t, x, system.repeat_batch(int(n_paths)), sol.status, sol.message,
-                                    nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
-                                    n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
-                                    diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
-                                    n_paths=int(n_paths))
-        if n_paths > 1:
-            raise ParameterError(
-                f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part",
-                name="n_paths", value=n_paths)
-        if dt is not None:
-            raise ParameterError(f"simulate: dt is for SDE methods; {method!r} chooses its own steps (see max_step)",
-                                 name="dt", value=dt)
-        if system.n_states == 0:
-            # Nothing to integrate: a static diagram is just evaluated at the times asked for.
-            t = t_eval if t_eval is not None else np.array([t0, t1])
-            return SimulationResult(t, np.zeros((0, t.size, *batch_shape)), system, "success",
-                                    "no states to integrate", method=method, batch_shape=batch_shape)
-        sol = solve_ode(system, (t0, t1), start, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                        first_step=first_step, t_eval=t_eval, bound=divergence_bound, progress=bar)
-        return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev,
-                                t_stop=sol.t_stop, method=method, batch_shape=batch_shape)
-    finally:
-        if bar is not None:
-            bar.close()
+        raise ParameterError(f"simulate: dt is for SDE methods; {method!r} chooses its own steps (see max_step)",
+                             name="dt", value=dt)
+
+
+def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, **options) -> SimulationResult:
+    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar, **options)
+    x = sol.x.reshape(sol.x.shape[0], sol.x.shape[1], *batch_shape)
+    return SimulationResult(sol.t, x, system.repeat_batch(n_paths), sol.status, sol.message,
+                            nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
+                            n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
+                            diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
+                            n_paths=n_paths)
+
+
+def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
+    if system.n_states == 0:
+        # Nothing to integrate: a static diagram is just evaluated at the times asked for.
+        t_eval = options["t_eval"]
+        t = t_eval if t_eval is not None else np.array(tspan)
+        return SimulationResult(t, np.zeros((0, t.size, *batch_shape)), system, "success",
+                                "no states to integrate", method=method, batch_shape=batch_shape)
+    sol = solve_ode(system, tspan, start, method=method, progress=bar, **options)
+    return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev,
+                            t_stop=sol.t_stop, method=method, batch_shape=batch_shape)

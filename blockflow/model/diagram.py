@@ -10,6 +10,8 @@ hierarchical names such as ``"feedback_loop.plant.x[0]"``.
 
 from __future__ import annotations
 
+import functools
+import itertools
 from collections.abc import Iterable
 from typing import Union
 
@@ -19,6 +21,21 @@ from ..errors import BlockflowError, DuplicateNameError, WidthMismatchError, Wir
 from .block import Block, check_name
 
 Node = Union[Block, "Diagram"]
+
+#: One counter for every diagram: each change takes the next number, so a
+#: diagram's revision (the largest number in it and its subsystems) grows with every change anywhere in it.
+_CHANGES = itertools.count(1)
+
+
+def _changes(method):
+    """Mark a method that changes the diagram: it gives the diagram a new revision."""
+    @functools.wraps(method)
+    def changing(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._changed = next(_CHANGES)
+    return changing
 
 
 def _kind(node: Node) -> str:
@@ -66,8 +83,20 @@ class Diagram:
         # exposed input name -> internal inputs it drives; exposed output -> internal output.
         self._exposed_inputs: dict[str, list[tuple[str, str]]] = {}
         self._exposed_outputs: dict[str, tuple[str, str]] = {}
+        self._changed = next(_CHANGES)
+
+    @property
+    def revision(self) -> int:
+        """A number that grows with every change to the diagram or its subsystems.
+
+        ``simulate(diagram)`` keeps the system compiled for one revision and
+        compiles again only when the revision has changed.
+        """
+        inner = [node.revision for node in self._nodes.values() if isinstance(node, Diagram)]
+        return max(self._changed, *inner) if inner else self._changed
 
     # -- building ---------------------------------------------------------
+    @_changes
     def add(self, name: str, block: Node) -> Node:
         """Add ``block`` (a :class:`Block` or a :class:`Diagram`) under ``name``.
 
@@ -100,6 +129,7 @@ class Diagram:
         other._exposed_outputs = dict(self._exposed_outputs)
         return other
 
+    @_changes
     def remove(self, name: str) -> Node:
         """Remove block ``name`` (dotted for a block inside a subsystem) with every
         wire to or from it; returns the removed block.
@@ -124,6 +154,7 @@ class Diagram:
         self._wires = {dst: src for dst, src in self._wires.items() if dst[0] != head and src[0] != head}
         return self._nodes.pop(head)
 
+    @_changes
     def disconnect(self, dst: str) -> str:
         """Remove the wire into input ``dst`` (``"block.port"``); returns its source."""
         block, port = self._split("disconnect", dst)
@@ -134,6 +165,7 @@ class Diagram:
         src = self._wires.pop((block, port))
         return f"{src[0]}.{src[1]}"
 
+    @_changes
     def connect(self, src: str, dst: str) -> None:
         """Wire output ``src`` (``"block.port"``) to input ``dst``."""
         sblock, sport = self._split("connect", src)
@@ -148,6 +180,7 @@ class Diagram:
         self._check_free_input("connect", (dblock, dport))
         self._wires[(dblock, dport)] = (sblock, sport)
 
+    @_changes
     def replace(self, name: str, block: Node) -> Node:
         """Swap the block at ``name`` (dotted for subsystems, e.g.
         ``"feedback_loop.plant_model"``) for ``block``, keeping its wiring by
@@ -177,6 +210,7 @@ class Diagram:
         self._nodes[name] = block
         return block
 
+    @_changes
     def expose_input(self, name: str, targets: str | Iterable[str]) -> None:
         """Make ``name`` an input of this diagram that drives the internal
         input(s) ``targets`` (one ``"block.port"`` or several of equal width)."""
@@ -207,6 +241,7 @@ class Diagram:
             raise WiringError(f"expose_input: targets of {name!r} repeat a port: {targets}")
         self._exposed_inputs[name] = resolved
 
+    @_changes
     def expose_output(self, name: str, source: str) -> None:
         """Make ``name`` an output of this diagram carrying internal output ``source``."""
         _check_block_name("expose_output", name)

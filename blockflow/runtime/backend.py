@@ -124,6 +124,7 @@ def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     if kind not in ("auto", *BACKENDS):
         raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
     batched = batched or bool(system.param_batch)
+    # Staged schedules, parameter batches: the reasons a backend cannot serve, from the system itself.
     if kind == "plain":
         return system._plain_backend()
     why_not_fused = system._why_not_fused()

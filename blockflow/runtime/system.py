@@ -250,10 +250,13 @@ class System:
         """Why generated code cannot (or, unless asked for by name, should not) evaluate this system."""
         from .codegen import CODEGEN_LIMIT
 
-        if batched:
-            return "generated code evaluates one sample at a time, not a batch or a parameter batch"
+        if self.param_batch:
+            return ("generated code evaluates one sample at a time, and this system is a parameter batch "
+                    "(every call carries the batch axis)")
         if explicit:
-            return ""
+            return ""          # asked for by name: its batched calls go to the plan it is built beside
+        if batched:
+            return "a batched call: generated code adds nothing to the fused plan there"
         elements = self._structural("elements", lambda: self.n_states + sum(
             o.width for _, b in self.leaves for o in b.outputs.values()))
         if elements > CODEGEN_LIMIT:
