@@ -238,7 +238,7 @@ def _inputs_key(inputs):
         if isinstance(value, Block) or callable(value):
             key.append((name, "object", id(value)))
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            key.append((name, "number", float(value)))
+            key.append((name, "number", value))
         else:
             return None
     return tuple(key)
