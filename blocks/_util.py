@@ -13,35 +13,20 @@ from typing import Any
 import numpy as np
 
 from blockflow import ParameterError
-from blockflow.model import MAX_WIDTH, real_array
-
-
-def fmt(value: Any) -> str:
-    """A short text for a number or array, for ``describe()``."""
-    arr = np.asarray(value)
-    if arr.ndim == 0:
-        return f"{float(arr):g}"
-    return "[" + ", ".join(f"{float(v):g}" for v in arr.ravel()) + "]"
-
-
-def is_int(value: Any) -> bool:
-    """Whether ``value`` is a Python or numpy integer (a bool is not)."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
+from blockflow.model import (  # noqa: F401  (the library's argument checks are the engine's)
+    MAX_WIDTH,
+    check_array,
+    check_count,
+    check_initial,
+    finite_array,
+    fmt,
+    is_int,
+    real_array,
+)
 
 #: The most ports a count may create one by one (``Mux(k)``, ``Sum(k)``): a larger
 #: count is a mistake, and would take that many declarations.
 MAX_PORTS = 10_000
-
-
-def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int = MAX_WIDTH) -> int:
-    """Return ``value`` as an int if it is an integer from ``minimum`` to ``maximum``
-    (by default :data:`blockflow.model.MAX_WIDTH`, the most elements of a port), else raise."""
-    if not is_int(value) or value < minimum or value > maximum:
-        bound = f">= {minimum}" if maximum == MAX_WIDTH else f"from {minimum} to {maximum}"
-        raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer {bound}",
-                             name=name, value=value, block=owner)
-    return int(value)
 
 
 def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
@@ -60,39 +45,6 @@ def check_widths(owner: str, name: str, value: Any) -> tuple[int, ...]:
             name=name, value=value, block=owner,
         )
     return tuple(int(w) for w in widths)
-
-
-def finite_array(owner: str, name: str, value: Any, expected: str = "a real number or array") -> np.ndarray:
-    """``value`` as a float array of finite values, else raise naming the parameter.
-
-    The rule is :func:`blockflow.model.real_array`'s: numbers and (nested)
-    sequences of numbers; bools, strings, complex values with a nonzero
-    imaginary part, None and other objects are refused.
-    """
-    return real_array(value, owner=owner, name=name, expected=expected, finite=True)
-
-
-def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
-    """``value`` as a finite, non-empty float array of at most ``max_ndim`` dimensions."""
-    arr = finite_array(owner, name, value)
-    if arr.ndim > max_ndim or arr.size == 0:
-        kinds = {0: "a scalar", 1: "a scalar or a non-empty 1-D array", 2: "a scalar, vector or matrix"}
-        raise ParameterError(f"{owner} parameter {name!r}: got shape {arr.shape}, expected {kinds[max_ndim]}",
-                             name=name, value=value, block=owner)
-    return arr
-
-
-def check_initial(owner: str, name: str, value: Any, size: int) -> np.ndarray:
-    """An initial state: a scalar (broadcast) or ``size`` finite values."""
-    arr = finite_array(owner, name, value)
-    if arr.ndim == 0:
-        arr = np.full(size, float(arr))
-    if arr.shape != (size,):
-        raise ParameterError(
-            f"{owner} parameter {name!r}: got shape {arr.shape}, expected a scalar or shape ({size},)",
-            name=name, value=value, block=owner,
-        )
-    return arr
 
 
 def common_width(owner: str, values: dict[str, np.ndarray]) -> int:

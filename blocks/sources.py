@@ -7,14 +7,14 @@ that are arrays give one value per output element.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from blockflow import Block, LinearForm, ParameterError, ScalarForm, TimeSignal
+from blockflow import Block, ScalarForm
+from blockflow.model import Constant, Source  # noqa: F401  (one class each, shared with the engine)
 
-from ._util import as_width, check_array, check_count, common_width, fmt, lift, unbatched
+from ._util import as_width, check_array, common_width, fmt, lift, unbatched
 
 
 class _TimeFunction(Block):
@@ -41,35 +41,6 @@ class _TimeFunction(Block):
 def _field(p, name: str) -> str:
     """The scalar form field of a one-element parameter: ``{p[name]}``, or ``{p[name][0]}`` for an array."""
     return f"{{p[{name}]}}" if np.ndim(p[name]) == 0 else f"{{p[{name}][0]}}"
-
-
-class Constant(_TimeFunction):
-    """Constant signal: ``y = value``.
-
-    Ports
-    -----
-    y : output, width 1 for a scalar ``value``, else ``len(value)``
-
-    Parameters
-    ----------
-    value : scalar or 1-D array
-    """
-
-    def __init__(self, value: Any) -> None:
-        super().__init__(value=value)
-
-    def output(self, t, x, u, p):
-        (value,) = self._lifted(t, p, x)
-        return {"y": as_width(value, self._width, t, x)}
-
-    def linear_form(self, p):
-        if not unbatched(self, p):
-            return None
-        value = np.broadcast_to(p["value"], (self._width,))
-        return LinearForm(C={"y": np.zeros((self._width, 0))}, D={}, y0={"y": np.array(value)})
-
-    def describe(self) -> str:
-        return f"value={self._default('value')}"
 
 
 class Step(_TimeFunction):
@@ -134,37 +105,3 @@ class Sine(_TimeFunction):
     def describe(self) -> str:
         d = self._default
         return f"{d('bias')} + {d('amplitude')} sin({d('omega')} t + {d('phase')})"
-
-
-class Source(TimeSignal):
-    """Any function of time: ``y = func(t)``.
-
-    ``func`` is called with a float ``t`` while integrating and with an array
-    of times of shape ``(B,)`` when signals are recomputed after a solve or in
-    batch runs. It may return a scalar (broadcast to the width), ``width``
-    values, a ``(width, B)`` array, a list such as ``[np.sin(t), 1.0]`` or,
-    for width 1, ``(B,)`` (e.g. ``np.sin(3 * t)``). A function that only
-    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) is then called once
-    per time. ``func`` is called once with ``t = 0.0`` when the block is made,
-    to infer the width when it is None. The block has no parameters.
-
-    Ports
-    -----
-    y : output, width ``width``
-
-    Parameters
-    ----------
-    func : callable of t
-    width : output width, inferred from ``func(0.0)`` when None
-    """
-
-    def __init__(self, func: Callable[[Any], Any], width: int | None = None) -> None:
-        if not callable(func):
-            raise ParameterError(f"Source parameter 'func': got {func!r}, expected a callable of t",
-                                 name="func", value=func, block="Source")
-        if width is not None:
-            check_count("Source", "width", width)
-        super().__init__(func, width)
-
-    def describe(self) -> str:
-        return f"func={getattr(self.func, '__name__', repr(self.func))}"

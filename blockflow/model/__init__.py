@@ -2,20 +2,32 @@
 
 This package is also the public toolkit of block authors (the standard
 library in ``blocks/`` uses nothing else): :func:`real_array` and
-:data:`MAX_WIDTH` check constructor arguments with the engine's rules and
+:data:`MAX_WIDTH` (and ``check_array``, ``check_count``,
+``check_initial``, ``finite_array``, ``is_int``, ``fmt``) check constructor arguments with the engine's rules and
 messages; :func:`fit` and :func:`probe` shape what user functions return.
 """
 
 from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
-from .checks import MAX_WIDTH, is_number, real_array
+from .checks import (
+    MAX_WIDTH,
+    check_array,
+    check_count,
+    check_initial,
+    finite_array,
+    fmt,
+    is_int,
+    is_number,
+    real_array,
+)
 from .diagram import Diagram
 from .forms import FormError
 from .shapes import conform, fit, probe
-from .signals import ConstantSignal, TimeSignal, as_source
+from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source
 
 __all__ = [
     "MAX_WIDTH",
     "Block",
+    "Constant",
     "ConstantSignal",
     "Diagram",
     "FormError",
@@ -24,11 +36,18 @@ __all__ = [
     "OutputPort",
     "Param",
     "ScalarForm",
+    "Source",
     "State",
     "TimeSignal",
     "as_source",
+    "check_array",
+    "check_count",
+    "check_initial",
     "conform",
+    "finite_array",
     "fit",
+    "fmt",
+    "is_int",
     "is_number",
     "probe",
     "real_array",

@@ -1,9 +1,11 @@
-"""Signals given as functions of time, and the conversion of user inputs
+"""Sources the engine needs itself, and the conversion of user inputs
 (blocks, functions of t, constants) into source blocks.
 
-:class:`TimeSignal` is the engine's own source block: it feeds a diagram's
-exposed inputs when :func:`blockflow.simulate` is given ``inputs=``, and the
-library's ``blocks.Source`` is built on it.
+:class:`Source` (any function of time) and :class:`Constant` feed a
+diagram's exposed inputs when :func:`blockflow.simulate` is given
+``inputs=``; they are the library's ``blocks.Source`` and ``blocks.Constant``
+too (one class each), and keep their old engine names ``TimeSignal`` and
+``ConstantSignal``.
 """
 
 from __future__ import annotations
@@ -14,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ParameterError
-from .block import Block, ScalarForm
-from .checks import real_array
+from .block import Block, LinearForm, ScalarForm
+from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
 
 
@@ -32,18 +34,25 @@ def _scalar(value) -> float:
     return float(arr.reshape(-1)[0])
 
 
-class TimeSignal(Block):
-    """A signal given as any function of time, ``y = func(t)``.
+class Source(Block):
+    """Any function of time: ``y = func(t)``.
 
-    ``func`` is called with a float ``t`` during integration and, when signals
-    are recomputed after a solve, with an array of times; a function that only
-    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) raises there, and
-    is then called once per sample (with a
-    :class:`~blockflow.errors.BlockflowWarning`).
+    ``func`` is called with a float ``t`` while integrating and with an array
+    of times of shape ``(B,)`` when signals are recomputed after a solve or in
+    batch runs. It may return a scalar (broadcast to the width), ``width``
+    values, a ``(width, B)`` array, a list such as ``[np.sin(t), 1.0]`` or,
+    for width 1, ``(B,)`` (e.g. ``np.sin(3 * t)``). A function that only
+    handles floats (``lambda t: 1.0 if t < 2 else 0.0``) raises on an array
+    of times, and is then called once per time (with a
+    :class:`~blockflow.errors.BlockflowWarning`). ``func`` is called once
+    with ``t = 0.0`` when the block is made, to infer the width when it is
+    None. The block has no parameters. It is ``blocks.Source`` and
+    ``blockflow.TimeSignal`` (the engine feeds a diagram's exposed inputs
+    given as functions with it).
 
     Ports
     -----
-    y : width (output; no inputs)
+    y : output, width ``width``
 
     Parameters
     ----------
@@ -57,7 +66,10 @@ class TimeSignal(Block):
         super().__init__()
         owner = type(self).__name__
         if not callable(func):
-            raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t")
+            raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t",
+                                 name="func", value=func, block=owner)
+        if width is not None:
+            check_count(owner, "width", width)
         width, scalar_valued = probe(owner, func, (0.0,), width, "func(0.0)")
         self.func = func
         self._scalar_valued = scalar_valued
@@ -86,40 +98,56 @@ class TimeSignal(Block):
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 
     def describe(self) -> str:
-        return getattr(self.func, "__name__", "function of t")
+        return f"func={getattr(self.func, '__name__', repr(self.func))}"
 
 
-class ConstantSignal(Block):
-    """A constant signal, ``y = value``.
+class Constant(Block):
+    """Constant signal: ``y = value``.
+
+    It is ``blocks.Constant`` and ``blockflow.ConstantSignal`` (the engine
+    feeds a diagram's exposed inputs given as numbers with it).
 
     Ports
     -----
-    y : len(value) (output; no inputs)
+    y : output, width 1 for a scalar ``value``, else ``len(value)``
 
     Parameters
     ----------
-    value : float or array
+    value : scalar or 1-D array
+        Overridable at simulate time (``params={"c.value": ...}``), with a
+        trailing batch axis for a parameter batch.
     """
 
     def __init__(self, value: Any) -> None:
         super().__init__()
-        value = np.atleast_1d(real_array(value, owner=type(self).__name__, name="value",
-                                         expected="a real number or vector"))
-        if value.ndim != 1 or value.size == 0:
-            raise ParameterError(
-                f"{type(self).__name__}: parameter 'value' got shape {value.shape}, expected a scalar or a vector",
-                name="value", value=value, block=type(self).__name__)
-        self.add_output("y", value.size, depends_on=())
+        value = check_array(type(self).__name__, "value", value, max_ndim=1)
+        self._width = value.size
+        self._scalar = value.ndim == 0
+        self.add_output("y", self._width, depends_on=())
         self.add_param("value", value)
 
     def output(self, t, x, u, p):
         value = p["value"]
-        if x.ndim > value.ndim:   # a batch run with one value for all columns
-            value = np.broadcast_to(value[:, np.newaxis], (value.shape[0], *x.shape[1:]))
-        return {"y": value}
+        if self._scalar:
+            value = value[np.newaxis, ...]          # (1,) or, batched, (1, B)
+        batch = np.broadcast_shapes(value.shape[1:], np.shape(t), np.shape(x)[1:])
+        if batch and value.ndim == 1:
+            value = value[:, np.newaxis]
+        return {"y": np.broadcast_to(value, (self._width, *batch))}
+
+    def linear_form(self, p):
+        if np.ndim(p["value"]) != self._params["value"].default.ndim:    # batched: no one matrix
+            return None
+        value = np.broadcast_to(p["value"], (self._width,))
+        return LinearForm(C={"y": np.zeros((self._width, 0))}, D={}, y0={"y": np.array(value)})
 
     def describe(self) -> str:
-        return np.array2string(self._params["value"].default, precision=4)
+        return f"value={fmt(self._params['value'].default)}"
+
+
+#: The names the engine's sources had before they were the library's (kept for old code).
+TimeSignal = Source
+ConstantSignal = Constant
 
 
 def as_source(name: str, value: Any, width: int) -> Block:
@@ -127,10 +155,10 @@ def as_source(name: str, value: Any, width: int) -> Block:
     if isinstance(value, Block):
         block = value
     elif callable(value):
-        block = TimeSignal(value, width=width)
+        block = Source(value, width=width)
     else:
         try:
-            block = ConstantSignal(value)
+            block = Constant(value)
         except (TypeError, ValueError):
             raise ParameterError(
                 f"input {name!r}: got {value!r}, expected a source block, a function of t or a number"
@@ -146,4 +174,4 @@ def as_source(name: str, value: Any, width: int) -> Block:
     return block
 
 
-__all__ = ["ConstantSignal", "TimeSignal", "as_source"]
+__all__ = ["Constant", "ConstantSignal", "Source", "TimeSignal", "as_source"]
