@@ -10,7 +10,7 @@ path); the notes give the time per path and θ(30) over the paths.
 from __future__ import annotations
 
 import numpy as np
-from reference import THETA, mrac_example
+from reference import THETA, mrac
 from timing import Config, Contender, Outcome, Section, fmt_time, interleaved, log, row_from
 
 import blockflow
@@ -37,8 +37,7 @@ def _run(d, n_paths: int, options: dict) -> Outcome:
 
 
 def run(cfg: Config) -> Section:
-    m = mrac_example()
-    d = m.mrac_diagram(m.NOMINAL_PLANT, sigma=0.2)
+    d = mrac.mrac_diagram(mrac.NOMINAL_PLANT, sigma=0.2)
     paths = sorted(cfg.ensemble_paths)
     log(f"  ensemble S1, paths {paths}")
     contenders = [Contender(f"{label}, {n} path{'s' if n > 1 else ''}",

@@ -1,17 +1,15 @@
 """The hand-written baselines and the scenarios every benchmark shares.
 
-The MRAC right-hand sides below are written from the equations (shared/MRAC.md),
-with plain numpy, not with blockflow: x = [xm, θr, θy, xs, xp...], r = 2,
-n = 0.5 sin(16.1 t), γ = 3.35, u = θr r + θy yp (yp = xp[0]), ŷ = xs + n,
-e = ŷ - xm. The truth plant 458/(s³ + 31 s² + 259 s + 229) is in observable
-canonical form scaled by S = diag(1, 16, 64) (the realisation blockflow's
-TransferFunction documents; the numbers are derived in rhs_truth).
+The MRAC baseline is the loop written by hand, with plain numpy, not with
+blockflow: ``examples/mrac_reference.py`` (its docstring has the equations and
+the state coordinates), the same reference the tests use. Here it is bound to
+S3/S4's inputs: r = 2, n = 0.5 sin(16.1 t), γ = 3.35.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib.util
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,66 +17,27 @@ import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 from timing import REPO, Outcome
 
+if str(REPO) not in sys.path:         # the repository root, for the examples package
+    sys.path.insert(0, str(REPO))
+
+from examples import mrac  # noqa: E402
+from examples.mrac_reference import STATE_LABELS, rohrs_rhs  # noqa: E402
+
 GAMMA = 3.35
-R = 2.0
 RTOL, ATOL = 1e-6, 1e-9
 
 
-@functools.cache
 def mrac_example():
-    """examples/mrac.py as a module (examples/ is not a package)."""
-    spec = importlib.util.spec_from_file_location("mrac_example", REPO / "examples" / "mrac.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """examples/mrac.py (kept for bench_params.py's fallback; ``from examples import mrac`` is the way)."""
+    return mrac
 
 
-def rhs_nominal(t, x):
-    """S3: nominal plant 2/(s+1)."""
-    xm, th_r, th_y, xs, xp = x[0], x[1], x[2], x[3], x[4]
-    n = 0.5 * np.sin(16.1 * t)
-    u = th_r * R + th_y * xp
-    y_hat = xs + n
-    e = y_hat - xm
-    d = np.empty_like(x)
-    d[0] = -3.0 * xm + 3.0 * R
-    d[1] = -GAMMA * e * R
-    d[2] = -GAMMA * e * y_hat
-    d[3] = (xp - xs) / 0.005
-    d[4] = -xp + 2.0 * u
-    return d
-
-
-def rhs_truth(t, x):
-    """S4: truth plant 458/(s³ + 31 s² + 259 s + 229), scaled observable canonical form.
-
-    Observable canonical form w' = A_o w + b_o u, yp = w0: w0' = -31 w0 + w1,
-    w1' = -259 w0 + w2, w2' = -229 w0 + 458 u. The states here are
-    xp = S^-1 w with S = diag(1, 16, 64), so A[i, j] = A_o[i, j] s_j / s_i and
-    b[i] = b_o[i] / s_i: xp0' = -31 xp0 + 16 xp1, xp1' = -(259/16) xp0 + 4 xp2,
-    xp2' = -(229/64) xp0 + (458/64) u (powers of two: exact).
-    """
-    xm, th_r, th_y, xs, xp0, xp1, xp2 = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
-    n = 0.5 * np.sin(16.1 * t)
-    u = th_r * R + th_y * xp0
-    y_hat = xs + n
-    e = y_hat - xm
-    d = np.empty_like(x)
-    d[0] = -3.0 * xm + 3.0 * R
-    d[1] = -GAMMA * e * R
-    d[2] = -GAMMA * e * y_hat
-    d[3] = (xp0 - xs) / 0.005
-    d[4] = -31.0 * xp0 + 16.0 * xp1
-    d[5] = -259.0 / 16.0 * xp0 + 4.0 * xp2
-    d[6] = -229.0 / 64.0 * xp0 + 458.0 / 64.0 * u
-    return d
-
+#: S3 and S4 written by hand: rhs(t, x) with x = [xm, θr, θy, xs, xp...].
+rhs_nominal = rohrs_rhs("nominal", GAMMA)
+rhs_truth = rohrs_rhs("truth", GAMMA)
 
 #: blockflow's labels for the hand-written state order (to map states for the rhs check).
-HAND_LABELS = ["reference_model.x[0]", "feedback_loop.parameter_estimates.theta[0]",
-               "feedback_loop.parameter_estimates.theta[1]", "feedback_loop.sensor.x[0]",
-               "feedback_loop.plant_model.x[0]", "feedback_loop.plant_model.x[1]",
-               "feedback_loop.plant_model.x[2]"]
+HAND_LABELS = list(STATE_LABELS)
 THETA = "feedback_loop.parameter_estimates"
 
 
@@ -103,11 +62,10 @@ class Scenario:
 
     @property
     def plant(self):
-        m = mrac_example()
-        return m.TRUTH_PLANT if self.truth else m.NOMINAL_PLANT
+        return mrac.TRUTH_PLANT if self.truth else mrac.NOMINAL_PLANT
 
     def diagram(self):
-        return mrac_example().rohrs_diagram(self.plant)
+        return mrac.rohrs_diagram(self.plant)
 
 
 S3 = Scenario("S3", truth=False, t1=100.0)

@@ -18,15 +18,19 @@ drifts, the stability margin, and θy(t) in the S4 run).
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
 from pathlib import Path
 
 import control as ct
 import numpy as np
-from mrac import NOMINAL_PLANT, TRUTH_PLANT, rohrs_diagram
 
-from blockflow import linearize, simulate
-from blocks import TransferFunction
+if __package__ in (None, ""):       # run as a script: make the repository root importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from blockflow import linearize, simulate  # noqa: E402
+from blocks import TransferFunction  # noqa: E402
+from examples.mrac import NOMINAL_PLANT, TRUTH_PLANT, rohrs_diagram  # noqa: E402
 
 ADAPTER = "feedback_loop.parameter_estimates"
 FROZEN = {f"{ADAPTER}.gamma": 0.0}          # no adaptation: θ stays where x puts it

@@ -1,10 +1,8 @@
 """Pictures of a diagram: DOT text, the matplotlib drawing, and print(d)."""
 
-import importlib.util
 import re
 import shutil
 import subprocess
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pytest
@@ -12,10 +10,7 @@ from matplotlib.patches import FancyArrowPatch
 from toy_blocks import Add, Const, Lag, Scale
 
 from blockflow import BlockflowError, Diagram, ParameterError, compile
-
-_spec = importlib.util.spec_from_file_location("mrac_example", Path(__file__).parents[2] / "examples" / "mrac.py")
-mrac = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(mrac)
+from examples import mrac
 
 
 def leaf_wires(d):

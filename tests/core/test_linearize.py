@@ -1,18 +1,12 @@
 """linearize: LTI interconnections against python-control, names, cut semantics, nonlinear Jacobians."""
 
-import importlib.util
-from pathlib import Path
-
 import control as ct
 import numpy as np
 import pytest
 
 from blockflow import BlockflowError, Diagram, ParameterError, UnconnectedInputError, WiringError, linearize
 from blocks import Constant, Function, Gain, Integrator, Product, StateSpace, Step, Sum, TransferFunction
-
-_spec = importlib.util.spec_from_file_location("mrac_example", Path(__file__).parents[2] / "examples" / "mrac.py")
-mrac = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(mrac)
+from examples import mrac, rohrs_linear_analysis
 
 
 def random_ss(rng, n, m=1, p=1, feedthrough=False, scale=1.0):
@@ -262,18 +256,13 @@ def test_errors_name_the_port():
         linearize(d, inputs=["plant.u"], outputs=["plant.y"], step=0.0)
 
 
-def test_rohrs_example_finds_the_routh_hurwitz_limit(monkeypatch):
-    examples = Path(__file__).parents[2] / "examples"
-    monkeypatch.syspath_prepend(str(examples))
-    spec = importlib.util.spec_from_file_location("rohrs_linear_analysis", examples / "rohrs_linear_analysis.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+def test_rohrs_example_finds_the_routh_hurwitz_limit():
     d = mrac.rohrs_diagram(mrac.TRUTH_PLANT)
     routh = (229.0 - 31.0 * 259.0) / 458.0       # s^3 + 31 s^2 + 259 s + 229 - 458 θy: stable iff 31 * 259 > 229 - 458 θy
-    assert abs(example.critical_theta_y(d) - routh) < 1e-5
-    gm, _, _ = example.loop_margins(d, -1.0)
+    assert abs(rohrs_linear_analysis.critical_theta_y(d) - routh) < 1e-5
+    gm, _, _ = rohrs_linear_analysis.loop_margins(d, -1.0)
     np.testing.assert_allclose(gm, routh / -1.0, rtol=1e-6)   # the gain margin shrinks as 1/|θy|
-    assert np.isnan(example.critical_theta_y(mrac.rohrs_diagram(mrac.NOMINAL_PLANT)))   # never, nominally
+    assert np.isnan(rohrs_linear_analysis.critical_theta_y(mrac.rohrs_diagram(mrac.NOMINAL_PLANT)))   # never, nominally
 
 
 def test_a_domain_edge_keeps_the_small_step():

@@ -1,14 +1,12 @@
 """The founding example, S3 and S4, against a hand-written right-hand side.
 
-The reference below is written from the equations in shared/MRAC.md with
-plain numpy, not with blockflow or python-control. The truth plant
-458/(s^3 + 31 s^2 + 259 s + 229) is written in observable canonical form,
-scaled by S = diag(1, 16, 64), the realisation TransferFunction documents
-(first state = output); the numbers are derived by hand in reference_rhs.
+The reference is ``examples/mrac_reference.py``: the loop written from the
+equations in shared/MRAC.md with plain numpy, not with blockflow or
+python-control. Its truth plant 458/(s^3 + 31 s^2 + 259 s + 229) is in
+observable canonical form scaled by S = diag(1, 16, 64), the realisation
+TransferFunction documents (first state = output); its docstring derives the
+numbers.
 """
-
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,52 +14,14 @@ from scipy.integrate import solve_ivp
 
 from blockflow import Diagram, compile, simulate
 from blocks import Constant, DotProduct, GradientAdapter, Mux, Sensor, Source, Sum, TransferFunction
-
-_spec = importlib.util.spec_from_file_location("mrac_example", Path(__file__).parents[2] / "examples" / "mrac.py")
-mrac = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(mrac)
+from examples import mrac
+from examples.mrac_reference import PLANT_STATES, STATE_LABELS, rohrs_rhs
 
 GAMMA = 3.35
 
 
-def r_const(t):
-    return 2.0
-
-
-def n_rohrs(t):
+def n_rohrs(t):         # the Source of the flat loop below
     return 0.5 * np.sin(16.1 * t)
-
-
-def reference_rhs(plant: str, r, n, gamma: float):
-    """MRAC right-hand side by hand. x = [xm, θr, θy, xs, xp...]."""
-
-    def rhs(t, x):
-        xm, th_r, th_y, xs = x[0], x[1], x[2], x[3]
-        xp = x[4:]
-        yp = xp[0]
-        rt, nt = r(t), n(t)
-        u = th_r * rt + th_y * yp
-        y_hat = xs + nt
-        e = y_hat - xm
-        d = np.empty_like(x)
-        d[0] = -3.0 * xm + 3.0 * rt
-        d[1] = -gamma * e * rt
-        d[2] = -gamma * e * y_hat
-        d[3] = (yp - xs) / 0.005
-        if plant == "nominal":
-            d[4] = -xp[0] + 2.0 * u
-        else:   # (s+1)(s^2+30s+229) = s^3 + 31 s^2 + 259 s + 229, numerator 2*229 = 458
-            # Observable canonical form w' = A_o w + b_o u, y = w[0]:
-            #   w0' = -31 w0 + w1,  w1' = -259 w0 + w2,  w2' = -229 w0 + 458 u,
-            # in the coordinates xp = S^-1 w, S = diag(1, 16, 64) (A[i, j] = A_o[i, j] s_j / s_i):
-            #   xp0' = -31 xp0 + 16 xp1,  xp1' = -(259/16) xp0 + (64/16) xp2,
-            #   xp2' = -(229/64) xp0 + (458/64) u.
-            d[4] = -31.0 * xp[0] + 16.0 * xp[1]
-            d[5] = -259.0 / 16.0 * xp[0] + 4.0 * xp[2]
-            d[6] = -229.0 / 64.0 * xp[0] + 458.0 / 64.0 * u
-        return d
-
-    return rhs
 
 
 def flat_mrac(plant_tf, r_block, n_block, gamma):
@@ -91,12 +51,9 @@ def flat_mrac(plant_tf, r_block, n_block, gamma):
 def test_compiled_rhs_equals_hand_written(plant):
     tf = mrac.NOMINAL_PLANT if plant == "nominal" else mrac.TRUTH_PLANT
     system = compile(mrac.rohrs_diagram(tf))
-    n_plant = 1 if plant == "nominal" else 3
-    assert system.state_labels == (
-        ["reference_model.x[0]", "feedback_loop.parameter_estimates.theta[0]",
-         "feedback_loop.parameter_estimates.theta[1]", "feedback_loop.sensor.x[0]"]
-        + [f"feedback_loop.plant_model.x[{i}]" for i in range(n_plant)])
-    ref = reference_rhs(plant, r_const, n_rohrs, GAMMA)
+    n_plant = PLANT_STATES[plant]
+    assert system.state_labels == list(STATE_LABELS[:4 + n_plant])
+    ref = rohrs_rhs(plant, GAMMA)
     rng = np.random.default_rng(1)
     for _ in range(50):
         x = rng.normal(scale=3.0, size=4 + n_plant)
@@ -126,7 +83,7 @@ def test_plant_swap_is_one_line_and_changes_the_state_count():
     d.replace("feedback_loop.plant_model", TransferFunction(mrac.TRUTH_PLANT))
     system = compile(d)
     assert system.n_states == 7
-    ref = reference_rhs("truth", r_const, n_rohrs, GAMMA)
+    ref = rohrs_rhs("truth", GAMMA)
     x = np.linspace(-1, 1, 7)
     np.testing.assert_allclose(system.rhs(1.3, x), ref(1.3, x), rtol=1e-12)
 
@@ -135,13 +92,12 @@ def test_gamma_override_matches_hand_written():
     system = compile(mrac.rohrs_diagram(mrac.NOMINAL_PLANT)).with_params(
         {"feedback_loop.parameter_estimates.gamma": 1.5})
     x = np.array([0.3, 1.0, -0.5, 0.2, 0.25])
-    np.testing.assert_allclose(system.rhs(0.7, x), reference_rhs("nominal", r_const, n_rohrs, 1.5)(0.7, x),
+    np.testing.assert_allclose(system.rhs(0.7, x), rohrs_rhs("nominal", gamma=1.5)(0.7, x),
                                rtol=1e-12)
 
 
 def _reference_solution(plant, t_end, t_eval):
-    n_plant = 1 if plant == "nominal" else 3
-    return solve_ivp(reference_rhs(plant, r_const, n_rohrs, GAMMA), (0, t_end), np.zeros(4 + n_plant),
+    return solve_ivp(rohrs_rhs(plant, GAMMA), (0, t_end), np.zeros(4 + PLANT_STATES[plant]),
                      method="DOP853", rtol=1e-11, atol=1e-13, t_eval=t_eval)
 
 
@@ -180,7 +136,7 @@ def test_s4_bursts_around_72_seconds_with_a_diverged_status():
     def leaves_bound(t, x):
         return 1e6 - np.max(np.abs(x))
     leaves_bound.terminal = True
-    ref = solve_ivp(reference_rhs("truth", r_const, n_rohrs, GAMMA), (0, 100), np.zeros(7), method="RK45",
+    ref = solve_ivp(rohrs_rhs("truth", GAMMA), (0, 100), np.zeros(7), method="RK45",
                     rtol=1e-8, atol=1e-10, events=leaves_bound)
     assert res.t_stop == pytest.approx(ref.t_events[0][0], abs=0.05)
     # Before the burst the output was tracking the reference model.

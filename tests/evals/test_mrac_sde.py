@@ -1,52 +1,30 @@
 """S1 and S2 (sensor noise, SDE) against a hand-written vectorised Euler–Maruyama.
 
-The reference below integrates the MRAC SDE of shared/MRAC.md with plain
-numpy: its own random numbers, its own loop over time, all paths at once.
-blockflow's ensemble must agree with it in the mean (and spread) of θ at
-t = 30 within the combined standard errors.
+The reference integrates the MRAC SDE of shared/MRAC.md with plain numpy: the
+drift is the hand-written loop of ``examples/mrac_reference.py``, with its own
+random numbers, its own loop over time, all paths at once. blockflow's
+ensemble must agree with it in the mean (and spread) of θ at t = 30 within
+the combined standard errors.
 """
-
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from blockflow import simulate
-
-_spec = importlib.util.spec_from_file_location("mrac_example", Path(__file__).parents[2] / "examples" / "mrac.py")
-mrac = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(mrac)
+from examples import mrac
+from examples.mrac_reference import PLANT_STATES, noise_drift
 
 SIGMA, GAMMA, T_END = 0.2, 1.5, 30.0
 
 
 def hand_written_em(plant: str, n_paths: int, n_steps: int, seed: int):
-    """θ(T) for every path, x = [xm, θr, θy, xs, xp...], d xs gets σ dW."""
+    """θ(T) for every path: r = sin 3t, n = 0, x = [xm, θr, θy, xs, xp...], d xs gets σ dW."""
     rng = np.random.default_rng(seed)
     h = T_END / n_steps
-    n_plant = 1 if plant == "nominal" else 3
-    x = np.zeros((4 + n_plant, n_paths))
+    drift = noise_drift(plant, GAMMA)
+    x = np.zeros((4 + PLANT_STATES[plant], n_paths))
     for j in range(n_steps):
-        t = j * h
-        xm, th_r, th_y, xs, xp = x[0], x[1], x[2], x[3], x[4:]
-        r = np.sin(3 * t)
-        yp = xp[0]
-        u = th_r * r + th_y * yp
-        e = xs - xm                       # n = 0
-        d = np.empty_like(x)
-        d[0] = -3 * xm + 3 * r
-        d[1] = -GAMMA * e * r
-        d[2] = -GAMMA * e * xs
-        d[3] = (yp - xs) / 0.005
-        if plant == "nominal":
-            d[4] = -xp[0] + 2 * u
-        else:   # 458/(s^3 + 31 s^2 + 259 s + 229), observable canonical form w scaled to
-            # xp = S^-1 w, S = diag(1, 16, 64) (TransferFunction's realisation; yp = xp[0] = w[0])
-            d[4] = -31 * xp[0] + 16 * xp[1]
-            d[5] = -259 / 16 * xp[0] + 4 * xp[2]
-            d[6] = -229 / 64 * xp[0] + 458 / 64 * u
-        x = x + h * d
+        x = x + h * drift(j * h, x)
         x[3] += SIGMA * np.sqrt(h) * rng.standard_normal(n_paths)
     return x[1:3]
 
