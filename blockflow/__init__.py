@@ -16,7 +16,6 @@ from .errors import (
     BlockEvaluationError,
     BlockflowError,
     BlockflowWarning,
-    DivergenceError,
     DuplicateNameError,
     ParameterError,
     UnconnectedInputError,
@@ -45,6 +44,20 @@ for _old, _new in {
 
 del _old, _new, _module
 
+
+
+def __getattr__(name: str):
+    if name == "DivergenceError":           # never raised; kept importable for old code
+        import warnings
+
+        from .errors import _DivergenceError
+
+        warnings.warn("blockflow.DivergenceError is never raised (simulate reports divergence as status "
+                      "'diverged') and will be removed", DeprecationWarning, stacklevel=2)
+        return _DivergenceError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 try:
     __version__ = _version("blockflow")
 except PackageNotFoundError:   # running from a source tree that was not installed
@@ -58,7 +71,6 @@ __all__ = [
     "BlockflowWarning",
     "ConstantSignal",
     "Diagram",
-    "DivergenceError",
     "DuplicateNameError",
     "FormError",
     "InputPort",

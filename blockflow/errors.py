@@ -143,6 +143,8 @@ class BlockEvaluationError(BlockflowError):
         self.stage = stage
 
 
-class DivergenceError(BlockflowError):
-    """A simulation left its bound. Raised only where a caller asks for it;
-    :func:`blockflow.simulate` reports divergence as a status instead."""
+class _DivergenceError(BlockflowError):
+    """Never raised: :func:`blockflow.simulate` reports divergence as status
+    ``"diverged"`` and keeps what it computed. ``blockflow.DivergenceError``
+    still names this class, with a DeprecationWarning, so that old code that
+    catches it keeps importing."""
