@@ -19,16 +19,7 @@ from test_fused import random_diagram
 from blockflow import Block, Diagram, LinearForm, ScalarForm, compile, simulate
 from blockflow.runtime.backend import BACKENDS, BackendError, choose_backend
 from blocks import Constant, Gain, GradientAdapter, Sensor, Sine, Source, Step, Sum, TransferFunction
-
-try:
-    from examples import mrac
-except ImportError:                      # the examples are imported from the repository root
-    import importlib.util
-    from pathlib import Path
-
-    _spec = importlib.util.spec_from_file_location("mrac", Path(__file__).parents[2] / "examples" / "mrac.py")
-    mrac = importlib.util.module_from_spec(_spec)
-    _spec.loader.exec_module(mrac)
+from examples import mrac
 
 
 def backends_of(system, batched):
@@ -148,7 +139,7 @@ def test_names_that_collide_with_the_generator(data):
     source = next(iter(d.blocks))
     previous = f"{source}.y"
     used = {source}
-    for i in range(data.draw(st.integers(1, 5), "blocks")):
+    for _ in range(data.draw(st.integers(1, 5), "blocks")):
         block_name = data.draw(names.filter(lambda n: n not in used), "block name")
         used.add(block_name)
         ports = data.draw(st.lists(names, min_size=4, max_size=4, unique=True), "ports")

@@ -1,8 +1,5 @@
 """The fused plan (linear blocks folded into matrices) against the plain plan."""
 
-import importlib.util
-from pathlib import Path
-
 import re
 
 import numpy as np
@@ -25,10 +22,7 @@ from blocks import (
     Sum,
     TransferFunction,
 )
-
-_spec = importlib.util.spec_from_file_location("mrac_example", Path(__file__).parents[2] / "examples" / "mrac.py")
-mrac = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(mrac)
+from examples import mrac
 
 
 def random_diagram(rng, n_blocks):
