@@ -1,1 +1,15 @@
-"""Integrators: scipy's ODE solvers (ode.py) and blockflow's SDE solvers."""
+"""Integrators.
+
+``ode.py``
+    The ODE loop over scipy's solvers (``solve_ivp`` methods stepped one by
+    one, and the compiled DOPRI codes).
+``sde.py``
+    The one SDE loop; the methods are step classes in ``sde_methods.py``
+    (registered in ``SDE_METHODS``), its per-column recording and
+    divergence guard in ``sde_columns.py``; the Brownian motion is
+    ``brownian.py``.
+``solution.py``
+    The one :class:`~blockflow.solvers.solution.Solution` both paths return.
+``status.py``
+    Every status and message a run can end with.
+"""

@@ -46,6 +46,17 @@ class BrownianTree:
     Use :meth:`index` to put a time on the grid, :meth:`time` for the time of
     a grid index, and :meth:`increment` for ``(ΔW, I10)`` over a step, where
     ``I10 = ∫_a^b (W_r - W_a) dr``. Arrays are ``(m, n_paths)``.
+
+    Parameters
+    ----------
+    t0, t1 : float
+        The interval.
+    m : int
+        Brownian motions per path.
+    n_paths : int
+        Paths.
+    seed : int or None
+        The seed; the same seed gives the same paths.
     """
 
     def __init__(self, t0: float, t1: float, m: int, n_paths: int, seed: int | None) -> None:
@@ -65,17 +76,35 @@ class BrownianTree:
 
     # -- grid ----------------------------------------------------------------
     def index(self, t: float) -> int:
-        """The grid index nearest to time ``t``."""
+        """The grid index nearest to time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            A time in ``[t0, t1]`` (clipped to it).
+        """
         k = int(round((t - self.t0) / self.span * self.n_grid))
         return min(max(k, 0), self.n_grid)
 
     def time(self, k: int) -> float:
-        """The time of grid index ``k``."""
+        """The time of grid index ``k``.
+
+        Parameters
+        ----------
+        k : int
+            A grid index, 0 to ``n_grid``.
+        """
         return self.t0 + self.span * (k / self.n_grid) if k < self.n_grid else self.t0 + self.span
 
     # -- values --------------------------------------------------------------
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """``W`` and ``∫_{t0} W dr`` at grid index ``k``."""
+        """``W`` and ``∫_{t0} W dr`` at grid index ``k``.
+
+        Parameters
+        ----------
+        k : int
+            A grid index, 0 to ``n_grid``.
+        """
         stack = self._stack
         while True:  # climb to the deepest remembered node that contains k
             node = stack[-1]
@@ -97,7 +126,13 @@ class BrownianTree:
             stack.append(node)
 
     def increment(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(W_b - W_a, ∫_a^b (W_r - W_a) dr)`` for grid indices ``a < b``."""
+        """``(W_b - W_a, ∫_a^b (W_r - W_a) dr)`` between two grid indices.
+
+        Parameters
+        ----------
+        a, b : int
+            Grid indices, ``a < b``.
+        """
         w_a, i_a = self.at(a)
         w_a, i_a = w_a.copy(), i_a.copy()
         w_b, i_b = self.at(b)

@@ -21,6 +21,7 @@ from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import BlockflowError, ParameterError
 from . import status as messages
+from .solution import Solution
 from .status import FORTRAN_CODES
 
 #: ``solve_ivp`` methods, and scipy's compiled Dormand–Prince codes (``scipy.integrate.ode``).
@@ -34,18 +35,8 @@ MAX_STEPS = 10**7
 _FORTRAN = ("dopri5", "dop853")
 
 
-@dataclass
-class ODESolution:
-    """What the ODE path hands back to ``simulate``; ``x`` is ``(n, n_t)``, or
-    ``(n, n_t, B)`` for a parameter batch."""
-
-    t: np.ndarray
-    x: np.ndarray
-    status: str          # "success" | "diverged" | "failed"
-    message: str
-    nfev: int
-    t_stop: float
-
+#: The one solution type (see :mod:`.solution`), by its ODE name.
+ODESolution = Solution
 
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 
@@ -70,78 +61,121 @@ def _crossing(sol, t_old: float, t_new: float, bound: float) -> float:
     return hi
 
 
-def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
-    """Run a solve_ivp method step by step.
+@dataclass
+class _End:
+    """How a run ended, before it is put in words (see :func:`_ending`).
 
-    Returns ``(t, y, status, detail, nfev, t_stop, y_stop)``. ``status`` is
-    "success", "diverged" (``y_stop`` the crossing), or, with ``(t_stop,
-    y_stop)`` the last finite step (where a diagnosis starts), "nonfinite",
-    "limit" (``MAX_STEPS``) or "failed" (``detail`` says why).
+    ``status`` is "success", "diverged" (``(t_stop, y_stop)`` the
+    crossing), or, with ``(t_stop, y_stop)`` the last finite step (where a
+    diagnosis starts), "nonfinite", "limit" (``MAX_STEPS``) or "failed"
+    (``detail`` says why).
     """
-    solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
-    ts, ys = ([t0], [y0.copy()]) if t_eval is None else ([], [])
-    j = 0
-    if t_eval is not None:
-        while j < t_eval.size and t_eval[j] <= t0:
-            ts.append(t_eval[j])
-            ys.append(y0.copy())
-            j += 1
-    status, detail, t_stop, y_stop = "success", "", t1, None
-    stalled = steps = 0
-    # RK solvers make a new y each step; LSODA's may be written in place.
-    copy = method == "LSODA"
-    while solver.status == "running":
-        t_old, y_old = solver.t, (solver.y.copy() if copy else solver.y)
-        steps += 1
-        if steps > MAX_STEPS:
-            status, t_stop, y_stop = "limit", t_old, y_old
-            break
+
+    status: str
+    detail: str
+    t_stop: float
+    y_stop: np.ndarray | None
+
+
+class _Samples:
+    """The recorded solution: every step, or the times of ``t_eval`` (from
+    each step's dense output)."""
+
+    def __init__(self, t0: float, y0: np.ndarray, t_eval) -> None:
+        self.t_eval = t_eval
+        self.ts, self.ys = ([t0], [y0.copy()]) if t_eval is None else ([], [])
+        self.j = 0
+        if t_eval is not None:
+            while self.j < t_eval.size and t_eval[self.j] <= t0:
+                self.ts.append(t_eval[self.j])
+                self.ys.append(y0.copy())
+                self.j += 1
+
+    def add(self, solver, t_new: float, y_new: np.ndarray) -> None:
+        """Record the step of ``solver`` that ended at ``t_new`` (the crossing, for a diverging step)."""
+        if self.t_eval is None:
+            self.ts.append(t_new)
+            self.ys.append(y_new.copy())
+            return
+        t_eval, j = self.t_eval, self.j
+        k = j
+        while k < t_eval.size and t_eval[k] <= t_new:
+            k += 1
+        if k > j:
+            values = solver.dense_output()(t_eval[j:k])
+            self.ts.extend(t_eval[j:k])
+            self.ys.extend(values.T)
+            self.j = k
+
+    def arrays(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``t`` ``(n_t,)`` and ``y`` ``(n, n_t)``."""
+        t = np.array(self.ts)
+        y = np.array(self.ys).T if self.ys else np.zeros((n, 0))
+        return t, y
+
+
+class _Stepper:
+    """Steps a solve_ivp solver, checking each step against the bound."""
+
+    def __init__(self, solver, bound: float, samples: _Samples, copy: bool) -> None:
+        self.solver, self.bound, self.samples = solver, bound, samples
+        self.copy = copy            # RK solvers make a new y each step; LSODA's may be written in place
+        self.attempts = self.stalled = self.accepted = 0
+
+    def step(self) -> _End | None:
+        """One step; how the run ended, or None while it goes on."""
+        solver = self.solver
+        t_old, y_old = solver.t, (solver.y.copy() if self.copy else solver.y)
+        self.attempts += 1
+        if self.attempts > MAX_STEPS:
+            return _End("limit", "", t_old, y_old)
         try:
             message = solver.step()
         except BlockflowError:
             raise
         except Exception as exc:          # scipy's linear algebra giving up (a singular Newton matrix, ...)
-            status, detail, t_stop, y_stop = "failed", f"{type(exc).__name__}: {exc}", t_old, y_old
-            break
+            return _End("failed", f"{type(exc).__name__}: {exc}", t_old, y_old)
         # LSODA can go on taking steps of size zero forever at a discontinuity.
-        stalled = stalled + 1 if solver.t == t_old else 0
-        if solver.status == "failed" or stalled > _MAX_STALLED:
-            status = "failed"
-            detail = str(message or "the solver failed") if stalled <= _MAX_STALLED else (
-                f"the step size fell to {solver.step_size:g}, and t no longer advances")
-            t_stop, y_stop = solver.t, solver.y
-            break
+        self.stalled = self.stalled + 1 if solver.t == t_old else 0
+        if solver.status == "failed" or self.stalled > _MAX_STALLED:
+            detail = str(message or "the solver failed") if self.stalled <= _MAX_STALLED else (
+                messages.stalled(solver.step_size))
+            return _End("failed", detail, solver.t, solver.y)
+        return self._check(t_old, y_old)
+
+    def _check(self, t_old: float, y_old: np.ndarray) -> _End | None:
+        """Record an accepted step; stop at the bound (at the crossing, on the step's dense output)."""
+        solver = self.solver
         t_new, y_new = solver.t, solver.y
-        diverged = not _magnitude(y_new) < bound          # also for NaN
+        diverged = not _magnitude(y_new) < self.bound          # also for NaN
         if diverged and not np.all(np.isfinite(y_new)):
             # An accepted non-finite step (LSODA does that): keep what came before.
-            status, t_stop, y_stop = "nonfinite", t_old, y_old
-            break
+            return _End("nonfinite", "", t_old, y_old)
+        self.accepted += 1
         if diverged:
             sol = solver.dense_output()
-            t_new = _crossing(sol, t_old, t_new, bound)
+            t_new = _crossing(sol, t_old, t_new, self.bound)
             y_new = sol(t_new)
-        if t_eval is None:
-            ts.append(t_new)
-            ys.append(y_new.copy())
-        else:
-            k = j
-            while k < t_eval.size and t_eval[k] <= t_new:
-                k += 1
-            if k > j:
-                sol = solver.dense_output()
-                values = sol(t_eval[j:k])
-                ts.extend(t_eval[j:k])
-                ys.extend(values.T)
-                j = k
-        if diverged:
-            status, t_stop, y_stop = "diverged", t_new, y_new
-            break
-    t = np.array(ts)
-    y = np.array(ys).T if ys else np.zeros((y0.size, 0))
-    if y_stop is None:
-        y_stop = solver.y
-    return t, y, status, detail, solver.nfev, float(t_stop), np.array(y_stop)
+        self.samples.add(solver, t_new, y_new)
+        return _End("diverged", "", t_new, y_new) if diverged else None
+
+
+def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
+    """Run a solve_ivp method step by step.
+
+    Returns ``(t, y, end, nfev, n_steps)`` with ``end`` an :class:`_End`.
+    """
+    solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
+    samples = _Samples(t0, y0, t_eval)
+    stepper = _Stepper(solver, bound, samples, copy=method == "LSODA")
+    end = None
+    while end is None and solver.status == "running":
+        end = stepper.step()
+    if end is None:
+        end = _End("success", "", t1, solver.y)
+    end.t_stop, end.y_stop = float(end.t_stop), np.array(end.y_stop)
+    t, y = samples.arrays(y0.size)
+    return t, y, end, solver.nfev, stepper.accepted
 
 
 def _label_of(system, batch: int):
@@ -152,18 +186,18 @@ def _label_of(system, batch: int):
     return label
 
 
-def _ending(system, status, detail, method, t_stop, y_stop, fun, to_x, t1, rtol, atol,
-            bound, label) -> tuple[str, str]:
+def _ending(system, end: _End, method, fun, to_x, t1, rtol, atol, bound, label) -> tuple[str, str]:
     """The final status and message of an ODE run (see :mod:`.status`) from
-    what :func:`_step_through` returned; a failure is diagnosed from its last
-    finite step ``(t_stop, y_stop)``."""
+    how it ended; a failure is diagnosed from its last finite step
+    ``(end.t_stop, end.y_stop)`` by replaying ``fun`` from there."""
+    status, detail, t_stop, y_stop = end.status, end.detail, end.t_stop, end.y_stop
     if status == "success":
         return "success", "integration finished"
     if status == "diverged":
         bad = int(np.argmax(np.where(np.isfinite(y_stop), np.abs(y_stop), np.inf)))
         return "diverged", messages.diverged(t_stop, label(bad), y_stop[bad], bound)
     if status == "limit":
-        return "failed", messages.solver_failed(method, t_stop, f"step limit: {_limit_text()}")
+        return "failed", messages.solver_failed(method, t_stop, f"step limit: {messages.ode_step_limit(MAX_STEPS)}")
     found = messages.find_nonfinite(system, fun, t_stop, y_stop, t1, to_x, rtol, atol)
     if found is not None:
         return "failed", messages.nonfinite(t_stop, found[1], found[0])
@@ -181,11 +215,6 @@ def _check_rtol(method: str, rtol: float) -> None:
                              f"that {method} accepts", name="rtol", value=rtol)
 
 
-def _limit_text() -> str:
-    return (f"the run needs more than blockflow.solvers.ode.MAX_STEPS = {MAX_STEPS:,} steps; shorten the span, "
-            "relax the tolerances or raise max_step")
-
-
 def _check_steps(first_step, max_step, tspan) -> None:
     t0, t1 = tspan
     span = t1 - t0
@@ -195,17 +224,45 @@ def _check_steps(first_step, max_step, tspan) -> None:
             f"simulate: first_step got {first_step!r}, expected a step of at least {smallest:.3g} (the spacing of "
             f"floating-point times here) and at most the span {span:g}", name="first_step", value=first_step)
     if span / max_step > MAX_STEPS:
-        raise ParameterError(f"simulate: max_step={max_step:g} over a span of {span:g}: {_limit_text()}",
+        raise ParameterError(f"simulate: max_step={max_step:g} over a span of {span:g}: "
+                             f"{messages.ode_step_limit(MAX_STEPS)}",
                              name="max_step", value=max_step)
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
-              first_step=None, t_eval=None, bound=1e6, progress=None) -> ODESolution:
+              first_step=None, t_eval=None, bound=1e6, progress=None) -> Solution:
     """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
     A parameter batch of B variants is integrated as one ODE of ``n * B``
-    states (state-major: element ``i * B + b``), with shared steps. ``x0``
-    is ``(n,)``, or ``(n, B)`` for one initial state per variant.
+    states (state-major: element ``i * B + b``), with shared steps.
+
+    Parameters
+    ----------
+    system : System
+        The compiled system.
+    tspan : (float, float)
+        ``(t0, t1)``.
+    x0 : ndarray
+        ``(n,)``, or ``(n, B)`` for one initial state per variant.
+    method : str
+        One of :data:`ODE_METHODS`.
+    rtol, atol : float or ndarray
+        The solver's tolerances.
+    max_step : float
+        The longest step.
+    first_step : float or None
+        The first step (None: the solver's choice).
+    t_eval : ndarray or None
+        The times to record (None: every step).
+    bound : float
+        The run stops as diverged where a state reaches this magnitude.
+    progress : object or None
+        Told ``update(t)`` as the run goes.
+
+    Returns
+    -------
+    Solution
+        ``x`` is ``(n, n_t)``, or ``(n, n_t, B)`` for a parameter batch.
     """
     if method not in ODE_METHODS:
         raise ParameterError(f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}",
@@ -226,15 +283,16 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
 
 
-def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) -> ODESolution:
+def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) -> Solution:
     t0, t1 = tspan
     n, batch = system.n_states, system.param_batch
     rhs = system.backend(batched=False).rhs
     y0 = np.asarray(x0, dtype=float)
     if batch:
         y0 = (np.repeat(y0, batch) if y0.ndim == 1 else y0.reshape(n * batch)).copy()
+        batched = system.backend(batched=True).rhs
 
-        def rhs(t, y, _rhs=system.backend(batched=True).rhs):
+        def rhs(t, y, _rhs=batched):
             return _rhs(t, y.reshape(n, batch)).ravel()
     plain = rhs
     if method in _IMPLICIT:
@@ -248,19 +306,112 @@ def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) 
         def rhs(t, y, _rhs=rhs):
             progress.update(t)
             return _rhs(t, y)
-    t, y, status, detail, nfev, t_stop, y_stop = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
+    t, y, end, nfev, n_steps = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
     x = y.reshape(n, batch, -1).transpose(0, 2, 1) if batch else y
 
     def to_x(flat):
         return flat.reshape(n, batch) if batch else flat
 
-    status, message = _ending(system, status, detail, method, t_stop, y_stop, plain, to_x, t1,
-                              options["rtol"], options["atol"], bound, _label_of(system, batch))
-    return ODESolution(t, x, status, message, nfev, t_stop)
+    status, message = _ending(system, end, method, plain, to_x, t1, options["rtol"], options["atol"], bound,
+                              _label_of(system, batch))
+    return Solution(t, x, status, message, nfev, end.t_stop, n_steps=n_steps)
+
+
+class _FortranCalls:
+    """The callbacks of scipy's DOPRI codes, and what they saw.
+
+    ``rhs`` counts its calls. An exception cannot cross the Fortran code: it
+    is kept, the code is made to give up (NaN derivatives), and it is raised
+    once the code has returned. ``solout``, called at the start of each
+    ``integrate`` and after every accepted step, reports progress, stops
+    the run at the divergence bound, and records each step when ``record``.
+    """
+
+    def __init__(self, evaluate, bound: float, record: bool, progress) -> None:
+        self.evaluate, self.bound, self.record, self.progress = evaluate, bound, record, progress
+        self.calls = self.steps = 0
+        self.raised: list[BaseException] = []
+        self.ts: list = []
+        self.ys: list = []
+        self.diverged: list = []
+        self.starting = True
+
+    def rhs(self, t, y):
+        self.calls += 1
+        if self.raised:
+            return np.full(y.shape, np.nan)
+        try:
+            return self.evaluate(t, y)
+        except Exception as exc:
+            self.raised.append(exc)
+            return np.full(y.shape, np.nan)
+
+    def solout(self, t, y):
+        if self.starting:
+            self.starting = False
+        else:
+            self.steps += 1
+        if self.raised:
+            return -1
+        if self.progress is not None:
+            self.progress.update(t)
+        if not (y.max() < self.bound and -y.min() < self.bound):          # also true for NaN
+            self.diverged.append((t, y.copy()))
+            return -1
+        if self.record:
+            self.ts.append(t)
+            self.ys.append(y.copy())
+        return 0
+
+    def integrate(self, solver, t: float) -> None:
+        """One run of the code, from where it is to ``t``."""
+        self.starting = True
+        solver.integrate(t)
+
+
+def _fortran_options(rtol, atol, max_step, first_step) -> dict:
+    options = {"rtol": rtol, "atol": atol, "nsteps": MAX_STEPS}
+    if np.isfinite(max_step):
+        options["max_step"] = max_step
+    if first_step is not None:
+        options["first_step"] = first_step
+    return options
+
+
+def _run_fortran(solver, calls: _FortranCalls, t1: float, t_eval) -> None:
+    """Integrate to ``t1``, recording every step, or to each time of ``t_eval``
+    in turn (the code lands its last step there)."""
+    with warnings.catch_warnings():
+        # The codes warn on failure; the result's status and message say it instead.
+        warnings.simplefilter("ignore", UserWarning)
+        if t_eval is None:
+            calls.integrate(solver, t1)
+            return
+        for t in t_eval:
+            if t > solver.t:
+                calls.integrate(solver, t)
+            if calls.diverged or not solver.successful():
+                break
+            calls.ts.append(t)
+            calls.ys.append(solver.y.copy())
+
+
+def _fortran_end(solver, diverged: list, t1: float) -> _End:
+    """How a DOPRI run ended; its return codes in words (:data:`.status.FORTRAN_CODES`)."""
+    if diverged and np.all(np.isfinite(diverged[0][1])):
+        t_stop, y_stop = diverged[0]
+        return _End("diverged", "", t_stop, y_stop)
+    if diverged or not solver.successful():
+        # The codes hold their last accepted step, which is finite (they never accept a NaN one).
+        code = solver.get_return_code()
+        status = "nonfinite" if diverged else ("limit" if code == -2 else "failed")
+        detail = f"{FORTRAN_CODES.get(code, 'return code')}, return code {code}"
+        return _End(status, detail, float(solver.t), np.array(solver.y))
+    return _End("success", "", float(t1), None)
 
 
 def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,
-                   progress) -> ODESolution:
+                   progress) -> Solution:
     """scipy's compiled DOPRI5 / DOP853 (Hairer & Wanner), whose stepping costs
     far less Python per right-hand-side call than ``solve_ivp``.
 
@@ -275,73 +426,17 @@ def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_ste
         raise ParameterError(f"simulate: method {method!r} does not take parameter batches; use 'RK45'",
                              name="method", value=method)
     t0, t1 = tspan
-    calls = [0]
-
     evaluate = system.backend(batched=False).rhs
-    raised: list[BaseException] = []
-
-    def rhs(t, y):
-        calls[0] += 1
-        if raised:
-            return np.full(y.shape, np.nan)
-        try:
-            return evaluate(t, y)
-        except Exception as exc:
-            # An exception cannot cross the Fortran code: keep it, make the code
-            # give up (NaN derivatives), and raise it once the code has returned.
-            raised.append(exc)
-            return np.full(y.shape, np.nan)
-
-    record = t_eval is None
-    ts, ys, diverged = [], [], []
-
-    def solout(t, y):
-        if raised:
-            return -1
-        if progress is not None:
-            progress.update(t)
-        if not (y.max() < bound and -y.min() < bound):          # also true for NaN
-            diverged.append((t, y.copy()))
-            return -1
-        if record:
-            ts.append(t)
-            ys.append(y.copy())
-        return 0
-
-    options = {"rtol": rtol, "atol": atol, "nsteps": MAX_STEPS}
-    if np.isfinite(max_step):
-        options["max_step"] = max_step
-    if first_step is not None:
-        options["first_step"] = first_step
-    solver = ode(rhs).set_integrator(method, **options)
-    solver.set_solout(solout)
+    calls = _FortranCalls(evaluate, bound, t_eval is None, progress)
+    solver = ode(calls.rhs).set_integrator(method, **_fortran_options(rtol, atol, max_step, first_step))
+    solver.set_solout(calls.solout)
     solver.set_initial_value(np.asarray(x0, dtype=float), t0)
-    with warnings.catch_warnings():
-        # The codes warn on failure; the result's status and message say it instead.
-        warnings.simplefilter("ignore", UserWarning)
-        if record:
-            solver.integrate(t1)
-        else:
-            for t in t_eval:
-                if t > solver.t:
-                    solver.integrate(t)
-                if diverged or not solver.successful():
-                    break
-                ts.append(t)
-                ys.append(solver.y.copy())
-    if raised:
-        raise raised[0]
-    t_out = np.array(ts)
-    y_out = np.array(ys).T if ys else np.zeros((np.size(x0), 0))
-    status, detail, t_stop, y_stop = "success", "", float(t1), None
-    if diverged and np.all(np.isfinite(diverged[0][1])):
-        status, (t_stop, y_stop) = "diverged", diverged[0]
-    elif diverged or not solver.successful():
-        # The codes hold their last accepted step, which is finite (they never accept a NaN one).
-        code = solver.get_return_code()
-        status = "nonfinite" if diverged else ("limit" if code == -2 else "failed")
-        detail = f"{FORTRAN_CODES.get(code, 'return code')}, return code {code}"
-        t_stop, y_stop = float(solver.t), np.array(solver.y)
-    status, message = _ending(system, status, detail, method, t_stop, y_stop, system.rhs, lambda y: y, t1,
-                              rtol, atol, bound, _label_of(system, 0))
-    return ODESolution(t_out, y_out, status, message, calls[0], float(t_stop))
+    _run_fortran(solver, calls, t1, t_eval)
+    if calls.raised:
+        raise calls.raised[0]
+    t_out = np.array(calls.ts)
+    y_out = np.array(calls.ys).T if calls.ys else np.zeros((np.size(x0), 0))
+    end = _fortran_end(solver, calls.diverged, t1)
+    status, message = _ending(system, end, method, evaluate, lambda y: y, t1, rtol, atol, bound,
+                              _label_of(system, 0))
+    return Solution(t_out, y_out, status, message, calls.calls, float(end.t_stop), n_steps=calls.steps)

@@ -32,15 +32,36 @@ FORTRAN_CODES = {
 
 
 def diverged(t: float, label: str, value: float, bound: float) -> str:
+    """An ODE run whose state ``label`` reached ``value``, past the bound, at ``t``.
+
+    Parameters
+    ----------
+    t : float
+        The crossing.
+    label : str
+        The state's label (``'plant.x[0]'``).
+    value : float
+        Its value there.
+    bound : float
+        The divergence bound.
+    """
     return (f"diverged at t = {t:.6g}: |{label}| reached {abs(value):.3g}, past the divergence bound "
             f"{bound:g} (results are kept up to that time; divergence_bound= sets the bound)")
 
 
 def nonfinite(t: float, finding: str | None, t_eval: float | None = None) -> str:
-    """The run stopped after its last finite step, at ``t``; ``finding`` says
-    where the non-finite value arose (see
-    :meth:`~blockflow.plan.EvaluationPlan.first_nonfinite`), in an evaluation
-    at ``t_eval`` (a trial point just after ``t``)."""
+    """A run that stopped after its last finite step, at ``t``, on a non-finite value.
+
+    Parameters
+    ----------
+    t : float
+        The last finite step.
+    finding : str or None
+        Where the non-finite value arose (a block's output, see
+        ``System.first_nonfinite``); None when that is not known.
+    t_eval : float or None
+        The time of the evaluation that made it (a trial point just after ``t``).
+    """
     where = finding or "the solution became non-finite"
     at = f" in an evaluation at t = {t_eval:.6g}" if t_eval is not None and t_eval != t else ""
     return (f"failed at t = {t:.6g}: non-finite value{at}: {where} (results are kept up to t = {t:.6g}, the "
@@ -49,6 +70,17 @@ def nonfinite(t: float, finding: str | None, t_eval: float | None = None) -> str
 
 
 def collapsed(method: str, t: float, detail: str) -> str:
+    """A run whose step size collapsed at ``t``; advice on stiff systems and discontinuities.
+
+    Parameters
+    ----------
+    method : str
+        The method.
+    t : float
+        Where it collapsed.
+    detail : str
+        The solver's words for it.
+    """
     others = ", ".join(f"'{m}'" for m in ("BDF", "Radau", "LSODA") if m != method)
     return (f"failed at t = {t:.6g}: the step size of {method} collapsed ({detail}): the solution "
             f"changes faster than the solver can follow. The system may be stiff (try method={others}) "
@@ -56,23 +88,170 @@ def collapsed(method: str, t: float, detail: str) -> str:
 
 
 def step_limit(method: str, t: float, limit: int, name: str) -> str:
+    """A run that needed more than ``limit`` steps (the limit called ``name``), stopped at ``t``.
+
+    Parameters
+    ----------
+    method : str
+        The method.
+    t : float
+        Where it stopped.
+    limit : int
+        The step limit.
+    name : str
+        Where the limit is set (``blockflow.solvers.sde.MAX_FIXED_STEPS``).
+    """
     return (f"failed at t = {t:.6g}: {method} needed more than {limit:,} steps (the limit {name}); shorten "
             "the span, relax rtol/atol, or give a fixed dt (results are kept up to that time)")
 
 
 def solver_failed(method: str, t: float, detail: str) -> str:
+    """A solver that stopped at ``t`` for a reason of its own (``detail``).
+
+    Parameters
+    ----------
+    method : str
+        The method.
+    t : float
+        Where it stopped.
+    detail : str
+        Why, in the solver's words.
+    """
     return f"failed at t = {t:.6g}: {method} stopped: {detail} (results are kept up to that time)"
+
+
+def ode_step_limit(limit: int) -> str:
+    """An ODE run that needs more than ``blockflow.solvers.ode.MAX_STEPS`` steps, and what to do.
+
+    Parameters
+    ----------
+    limit : int
+        The value of ``MAX_STEPS``.
+    """
+    return (f"the run needs more than blockflow.solvers.ode.MAX_STEPS = {limit:,} steps; shorten the span, "
+            "relax the tolerances or raise max_step")
+
+
+def stalled(step_size: float) -> str:
+    """A solver whose steps no longer move t (LSODA at a discontinuity).
+
+    Parameters
+    ----------
+    step_size : float
+        Its last step.
+    """
+    return f"the step size fell to {step_size:g}, and t no longer advances"
+
+
+def grid_floor(finest: float) -> str:
+    """An adaptive SDE step that would have to be shorter than ``finest``.
+
+    Parameters
+    ----------
+    finest : float
+        The shortest step the Brownian grid allows.
+    """
+    return f"below {finest:.3g}, the finest Brownian grid"
+
+
+# -- SDE ensembles: the first column that stopped, and how many did ----------------------
+def column(col: int, batch: int) -> str:
+    """`` (column c of B)`` for an ensemble, nothing for one column.
+
+    Parameters
+    ----------
+    col : int
+        The column.
+    batch : int
+        The number of columns.
+    """
+    return f" (column {col} of {batch})" if batch > 1 else ""
+
+
+def stopped_columns(n_diverged: int, n_nonfinite: int, batch: int) -> str:
+    """How many columns of an ensemble were stopped, and why; nothing for one column.
+
+    Parameters
+    ----------
+    n_diverged, n_nonfinite : int
+        The columns stopped at the bound, and those that became non-finite.
+    batch : int
+        The number of columns.
+    """
+    if batch <= 1:
+        return ""
+    parts = ([f"{n_diverged} of {batch} columns diverged"] if n_diverged else []) + (
+        [f"{n_nonfinite} of {batch} columns became non-finite"] if n_nonfinite else [])
+    return f"; {' and '.join(parts)} and were stopped"
+
+
+def reached_bound(t: float, label: str, bound: float, which: str = "", also: str = "") -> str:
+    """An SDE run in which a column left the bound at ``t``.
+
+    Parameters
+    ----------
+    t : float
+        When.
+    label : str
+        The state's label.
+    bound : float
+        The divergence bound.
+    which : str
+        The column (:func:`column`).
+    also : str
+        The other columns stopped (:func:`stopped_columns`).
+    """
+    return (f"diverged at t = {t:.6g}: |{label}|{which} reached the divergence bound {bound:g}{also} "
+            "(results are kept up to that time)")
+
+
+def nonfinite_step(t: float, label: str, which: str = "") -> str:
+    """The finding of :func:`nonfinite` when no block is to blame: a step made a state non-finite.
+
+    Parameters
+    ----------
+    t : float
+        The start of the step.
+    label : str
+        The state's label.
+    which : str
+        The column (:func:`column`).
+    """
+    return f"the step from t = {t:.6g} made {label!r} non-finite{which}"
 
 
 def find_nonfinite(system, fun, t0: float, y0: np.ndarray, t1: float, to_x, rtol: float, atol,
                    max_steps: int = 2000) -> tuple[float, str | None] | None:
-    """Re-integrate ``fun`` from the last good point ``(t0, y0)`` with every
-    evaluation checked, to find where it first goes non-finite.
+    """Replay a failed run from its last good point to find where it first goes non-finite.
 
     The hot path never checks for NaN (that would cost a test per call);
-    after a failure this replay, with RK45, finds the first evaluation that
-    is not finite and asks the plain plan which block made it. Returns
-    ``(t, description)``, or None when the replay meets no non-finite value.
+    after a failure this replay of ``fun`` from ``(t0, y0)``, with RK45 and
+    every evaluation checked, finds the first evaluation that is not finite
+    and asks the system which block made it.
+
+    Parameters
+    ----------
+    system : System
+        The compiled system (``first_nonfinite`` names the block).
+    fun : callable
+        ``fun(t, y)``, the right-hand side the run integrated (flat ``y``).
+    t0 : float
+        The last good time.
+    y0 : ndarray
+        The flat state there.
+    t1 : float
+        The end of the span.
+    to_x : callable
+        Flat ``y`` to ``x`` ``(n,)`` or ``(n, B)``.
+    rtol, atol : float
+        The replay's tolerances.
+    max_steps : int
+        The longest replay.
+
+    Returns
+    -------
+    tuple or None
+        ``(t, description)``, or None when the replay meets no non-finite value.
     """
     seen: list[tuple[float, np.ndarray]] = []
 
@@ -99,7 +278,7 @@ def find_nonfinite(system, fun, t0: float, y0: np.ndarray, t1: float, to_x, rtol
     x = to_x(y)
     column = None
     if x.ndim > 1:
-        d = system.rhs(t, x)
+        d = system.backend(batched=True).rhs(t, x)
         column = int(np.flatnonzero(~np.all(np.isfinite(d), axis=0))[0])
     finding = system.first_nonfinite(t, x, column=column)
     text = finding.describe(system.layout.labels) if finding is not None else None

@@ -1,0 +1,165 @@
+"""Per-column bookkeeping of the SDE loop: recording at ``t_eval`` and the
+divergence guard.
+
+Every column of ``x`` ``(n, B)`` is one path of one parameter variant; the
+steps are shared, but a column that leaves the bound (or is no longer
+finite) is stopped on its own and the others go on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import status as messages
+
+
+class Recorder:
+    """Samples the solution at ``t_eval`` by linear interpolation between steps.
+
+    Parameters
+    ----------
+    t_eval : ndarray
+        The times to record, increasing.
+    t0 : float
+        The start of the run; the times up to it get ``x0``.
+    x0 : ndarray
+        ``(n, B)`` initial state.
+    """
+
+    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray) -> None:
+        self.t_eval = t_eval
+        self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
+        self.j = 0
+        while self.j < t_eval.size and t_eval[self.j] <= t0:
+            self.out[:, self.j] = x0
+            self.j += 1
+
+    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray) -> None:
+        """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
+
+        Parameters
+        ----------
+        ta, xa : float, ndarray
+            The start of the step.
+        tb, xb : float, ndarray
+            Its end.
+        alive : ndarray
+            ``(B,)`` bool, the columns still integrated.
+        """
+        t_eval, j = self.t_eval, self.j
+        while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
+            w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
+            sample = xa + min(w, 1.0) * (xb - xa)
+            sample[:, ~alive] = np.nan
+            self.out[:, j] = sample
+            j += 1
+        self.j = j
+
+    def recorded(self) -> tuple[np.ndarray, np.ndarray]:
+        """The times recorded so far and ``x`` ``(n, n_t, B)`` at them."""
+        return self.t_eval[:self.j], self.out[:, :self.j]
+
+
+class DivergenceGuard:
+    """Per-column checks of the state: the bound, and finite values.
+
+    A column that leaves the bound, or whose state is no longer finite, is
+    frozen at its last value.
+
+    Parameters
+    ----------
+    bound : float
+        The divergence bound on ``|x|``.
+    batch : int
+        The number of columns.
+
+    Attributes
+    ----------
+    alive : ndarray
+        ``(B,)`` bool, the columns still integrated.
+    at : ndarray
+        ``(B,)`` time each column was stopped, NaN if it was not.
+    worst : tuple or None
+        The first column ever stopped, as (time, state row, column,
+        non-finite?, the step's evaluation points ``[(t, x), ...]``).
+    """
+
+    def __init__(self, bound: float, batch: int) -> None:
+        self.bound = bound
+        self.alive = np.ones(batch, dtype=bool)
+        self.at = np.full(batch, np.nan)
+        self.nonfinite = np.zeros(batch, dtype=bool)
+        self.worst: tuple | None = None
+
+    def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray, probes=()) -> None:
+        """Stop the columns of ``x_new`` past the bound or not finite.
+
+        Parameters
+        ----------
+        t_old, t : float
+            The start and the end of the step.
+        x_old, x_new : ndarray
+            ``(n, B)`` states there; stopped columns of ``x_new`` are set back to ``x_old``.
+        probes : sequence of (t, x)
+            The step's other evaluation points (stages), where a non-finite
+            value may have arisen.
+        """
+        magnitude = np.abs(x_new)
+        bad = self.alive & ~(np.all(magnitude < self.bound, axis=0))   # NaN fails the test too
+        if np.any(bad):
+            cols = np.flatnonzero(bad)
+            finite = np.all(np.isfinite(x_new[:, cols]), axis=0)
+            row = int(np.argmax(np.where(np.isfinite(x_new[:, cols[0]]), magnitude[:, cols[0]], np.inf)))
+            self._stop(cols, np.where(finite, t, t_old), ~finite, row, [(t_old, x_old), *probes])
+            x_new[:, cols] = x_old[:, cols]
+
+    def stop_nonfinite(self, t: float, x: np.ndarray, cols: np.ndarray, probes) -> None:
+        """Stop columns whose step could not be computed (a non-finite stage).
+
+        Parameters
+        ----------
+        t, x : float, ndarray
+            The start of the step.
+        cols : ndarray
+            The column indices to stop.
+        probes : sequence of (t, x)
+            The step's other evaluation points.
+        """
+        self._stop(cols, np.full(cols.size, t), np.ones(cols.size, dtype=bool), 0, [(t, x), *probes])
+
+    def _stop(self, cols, times, nonfinite, row: int, points) -> None:
+        """Stop ``cols`` at ``times``; the first column ever stopped is kept in ``worst``."""
+        self.at[cols] = times
+        self.alive[cols] = False
+        self.nonfinite[cols] = nonfinite
+        if self.worst is None:
+            self.worst = (float(times[0]), row, int(cols[0]), bool(nonfinite[0]), points)
+
+    def ending(self, system, batch: int) -> tuple[str, str]:
+        """Status and message (see :mod:`.status`) from the first column that stopped.
+
+        Parameters
+        ----------
+        system : System
+            For the state labels, and to find the block that made a value non-finite.
+        batch : int
+            The number of columns.
+
+        Returns
+        -------
+        status, message : str
+        """
+        t_bad, row, col, nonfinite, points = self.worst
+        n_nonfinite = int(np.sum(self.nonfinite))
+        n_diverged = int(np.sum(~self.alive)) - n_nonfinite
+        which = messages.column(col, batch)
+        also = messages.stopped_columns(n_diverged, n_nonfinite, batch)
+        label = system.layout.labels[row]
+        if not nonfinite:
+            return "diverged", messages.reached_bound(t_bad, label, self.bound, which, also)
+        for t_eval, x_eval in points:
+            finding = system.first_nonfinite(t_eval, x_eval, column=col)
+            if finding is not None:
+                where = finding.describe(system.layout.labels)
+                return "failed", messages.nonfinite(t_bad, where + which, t_eval) + also
+        return "failed", messages.nonfinite(t_bad, messages.nonfinite_step(t_bad, label, which)) + also

@@ -1,0 +1,50 @@
+"""The one solution type that every solver hands back to ``simulate``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Solution:
+    """What the ODE and the SDE paths hand back to ``simulate``.
+
+    Parameters
+    ----------
+    t : ndarray
+        ``(n_t,)`` times of the recorded samples.
+    x : ndarray
+        ``(n, n_t)`` states; ``(n, n_t, B)`` for a batch (an SDE run always
+        carries the batch axis, ODE runs only for a parameter batch).
+    status : str
+        ``"success"``, ``"diverged"`` or ``"failed"`` (see :mod:`.status`).
+    message : str
+        The status in words.
+    nfev : int
+        Right-hand-side (drift) evaluations.
+    t_stop : float
+        Where the run ended: ``t1``, or the time of divergence or failure.
+    n_steps : int or None
+        Accepted steps.
+    n_rejected : int or None
+        Rejected steps of an adaptive SDE run (0 with fixed steps); None
+        where the solver does not count them (the ODE solvers).
+    dt : float or None
+        The fixed SDE step; None for adaptive steps and for ODE runs.
+    diverged_at : ndarray or None
+        SDE runs: ``(B,)`` time at which each column left the bound (or
+        became non-finite), NaN where it did not; None for ODE runs.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    status: str
+    message: str
+    nfev: int
+    t_stop: float
+    n_steps: int | None = None
+    n_rejected: int | None = None
+    dt: float | None = None
+    diverged_at: np.ndarray | None = None
