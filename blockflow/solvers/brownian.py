@@ -64,7 +64,6 @@ class BrownianTree:
         self.m, self.n_paths = m, n_paths
         self.n_grid = 2**GRID_LEVEL
         key = np.random.SeedSequence(seed).generate_state(2, np.uint64)
-        self.seed_entropy = np.random.SeedSequence(seed).entropy
         self._bitgen = np.random.Philox(key=key)
         self._gen = np.random.Generator(self._bitgen)
         self._state = self._bitgen.state
