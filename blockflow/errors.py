@@ -18,12 +18,22 @@ class BlockflowError(Exception):
 
 
 class BlockflowWarning(UserWarning):
-    """Base class of blockflow's warnings (e.g. a block that is evaluated one
-    sample at a time because its code does not broadcast over a batch)."""
+    """Base class of blockflow's warnings.
+
+    For example, a block that is evaluated one sample at a time because its
+    code does not broadcast over a batch.
+    """
 
 
 class WiringError(BlockflowError):
     """A diagram is wired wrongly: unknown block or port, input wired twice.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block, port : str or None
+        Kept as the attributes of the same name.
 
     Attributes
     ----------
@@ -41,6 +51,18 @@ class WiringError(BlockflowError):
 
 class WidthMismatchError(WiringError):
     """Two ports of different widths were connected.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    source, destination : str or None
+        Kept as the attributes of the same name.
+    source_width, destination_width : int or None
+        Kept as the attributes of the same name.
+    block, port : str or None
+        As for :class:`WiringError`; by default the block and port of
+        ``destination``.
 
     Attributes
     ----------
@@ -63,11 +85,26 @@ class WidthMismatchError(WiringError):
 
 
 class DuplicateNameError(WiringError):
-    """Two blocks (or ports, states, parameters) share one name."""
+    """Two blocks (or ports, states, parameters) share one name.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block, port : str or None
+        As for :class:`WiringError`.
+    """
 
 
 class UnconnectedInputError(WiringError):
     """Input ports are not wired to anything when the diagram is compiled.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    inputs : list of str or None
+        Kept as the attribute ``inputs`` (None: an empty list).
 
     Attributes
     ----------
@@ -87,6 +124,13 @@ class UnconnectedInputError(WiringError):
 class AlgebraicLoopError(BlockflowError):
     """The diagram has a loop of direct-feedthrough ports.
 
+    Parameters
+    ----------
+    message : str
+        The message.
+    chain : list of str or None
+        Kept as the attribute ``chain`` (None: an empty list).
+
     Attributes
     ----------
     chain : list of str
@@ -101,6 +145,17 @@ class AlgebraicLoopError(BlockflowError):
 
 class ParameterError(BlockflowError, ValueError):
     """A block parameter (or a simulate option) has an invalid value.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    name : str or None
+        Kept as the attribute of the same name.
+    value : object
+        Kept as the attribute of the same name.
+    block : str or None
+        Kept as the attribute of the same name.
 
     Attributes
     ----------
@@ -122,6 +177,19 @@ class ParameterError(BlockflowError, ValueError):
 
 class BlockEvaluationError(BlockflowError):
     """Code inside a block raised, or returned a value of the wrong shape.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block : str
+        Kept as the attribute of the same name.
+    t : float or ndarray, optional
+        Kept as the attribute of the same name.
+    inputs : dict, optional
+        Kept (copied) as the attribute of the same name; None is ``{}``.
+    stage : str or None
+        Kept as the attribute of the same name.
 
     Attributes
     ----------

@@ -99,8 +99,9 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
              progress: bool | str = False) -> SimulationResult:
-    """Simulate a diagram (or a compiled system) over ``tspan``: as an ODE, or
-    as an Itô SDE when it has noise.
+    """Simulate a diagram (or a compiled system) over ``tspan``.
+
+    It runs as an ODE, or as an Itô SDE when the diagram has noise.
 
     Parameters
     ----------
@@ -188,7 +189,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     bar = Progress.make(progress, t0, t1, f"simulate ({method})")
     try:
         if sde:
-            if dt is None and method != "SRA1":
+            if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
             return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
                             t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise)

@@ -35,6 +35,58 @@ def _matrix(owner: str, name: str, value: Any, vector_as: str) -> np.ndarray:
     return arr
 
 
+def _unpack_state_space(owner: str, sys: control.LTI, B: Any, C: Any, D: Any) -> tuple:
+    """The matrices of a continuous-time ``control.StateSpace`` given as ``A`` (and no B, C, D)."""
+    if not isinstance(sys, control.StateSpace):
+        raise ParameterError(
+            f"{owner}: got a {type(sys).__name__}, expected a control.StateSpace "
+            "(use the TransferFunction block, or convert with control.ss)",
+            name="A", value=sys, block=owner,
+        )
+    extra = next((name for name, v in (("B", B), ("C", C), ("D", D)) if v is not None), None)
+    if extra is not None:
+        raise ParameterError(
+            f"{owner}: give either a control.StateSpace or matrices A, B, C, D, not both",
+            name=extra, value={"B": B, "C": C, "D": D}[extra], block=owner,
+        )
+    _continuous(owner, "A", sys)
+    return sys.A, sys.B, sys.C, sys.D
+
+
+def _shape_error(owner: str, name: str, shape: tuple, expected: str, given: Any) -> ParameterError:
+    return ParameterError(f"{owner} parameter {name!r}: got shape {shape}, expected {expected}",
+                          name=name, value=given, block=owner)
+
+
+def _state_space_matrices(owner: str, A: Any, B: Any, C: Any, D: Any) -> tuple[np.ndarray, ...]:
+    """``A, B, C, D`` as float matrices of consistent shapes ``(n, n), (n, m), (p, n), (p, m)``.
+
+    ``D`` None is zero; a 1-D ``B`` is a column and a 1-D ``A``, ``C`` or ``D`` a row.
+    """
+    given = {"A": A, "B": B, "C": C, "D": D}
+    A = _matrix(owner, "A", A, "row")
+    for name, value in (("B", B), ("C", C)):
+        if value is None:
+            raise ParameterError(
+                f"{owner} parameter {name!r}: is required with matrix A (or pass a control.StateSpace)",
+                name=name, value=None, block=owner,
+            )
+    B = _matrix(owner, "B", B, "column")
+    C = _matrix(owner, "C", C, "row")
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise _shape_error(owner, "A", A.shape, "a square (n, n) matrix", given["A"])
+    if B.shape[0] != n or B.shape[1] == 0:
+        raise _shape_error(owner, "B", B.shape, f"shape ({n}, m) with m >= 1", given["B"])
+    if C.shape[1] != n or C.shape[0] == 0:
+        raise _shape_error(owner, "C", C.shape, f"shape (p, {n}) with p >= 1", given["C"])
+    m, p = B.shape[1], C.shape[0]
+    D = np.zeros((p, m)) if D is None else _matrix(owner, "D", D, "row")
+    if D.shape != (p, m):
+        raise _shape_error(owner, "D", D.shape, f"shape ({p}, {m})", given["D"])
+    return A, B, C, D
+
+
 class StateSpace(Block):
     """Linear state-space system.
 
@@ -66,51 +118,9 @@ class StateSpace(Block):
         super().__init__()
         owner = type(self).__name__
         if isinstance(A, control.LTI):
-            if not isinstance(A, control.StateSpace):
-                raise ParameterError(
-                    f"{owner}: got a {type(A).__name__}, expected a control.StateSpace "
-                    "(use the TransferFunction block, or convert with control.ss)",
-                    name="A", value=A, block=owner,
-                )
-            extra = next((name for name, v in (("B", B), ("C", C), ("D", D)) if v is not None), None)
-            if extra is not None:
-                raise ParameterError(
-                    f"{owner}: give either a control.StateSpace or matrices A, B, C, D, not both",
-                    name=extra, value={"B": B, "C": C, "D": D}[extra], block=owner,
-                )
-            _continuous(owner, "A", A)
-            A, B, C, D = A.A, A.B, A.C, A.D
-        given = {"A": A, "B": B, "C": C, "D": D}
-        A = _matrix(owner, "A", A, "row")
-        for name, value in (("B", B), ("C", C)):
-            if value is None:
-                raise ParameterError(
-                    f"{owner} parameter {name!r}: is required with matrix A (or pass a control.StateSpace)",
-                    name=name, value=None, block=owner,
-                )
-        B = _matrix(owner, "B", B, "column")
-        C = _matrix(owner, "C", C, "row")
-        n = A.shape[0]
-        if A.shape != (n, n):
-            raise ParameterError(
-                f"{owner} parameter 'A': got shape {A.shape}, expected a square (n, n) matrix",
-                name="A", value=given["A"], block=owner,
-            )
-        if B.shape[0] != n or B.shape[1] == 0:
-            raise ParameterError(
-                f"{owner} parameter 'B': got shape {B.shape}, expected shape ({n}, m) with m >= 1",
-                name="B", value=given["B"], block=owner,
-            )
-        if C.shape[1] != n or C.shape[0] == 0:
-            raise ParameterError(
-                f"{owner} parameter 'C': got shape {C.shape}, expected shape (p, {n}) with p >= 1",
-                name="C", value=given["C"], block=owner,
-            )
-        m, p = B.shape[1], C.shape[0]
-        D = np.zeros((p, m)) if D is None else _matrix(owner, "D", D, "row")
-        if D.shape != (p, m):
-            raise ParameterError(f"{owner} parameter 'D': got shape {D.shape}, expected shape ({p}, {m})",
-                                 name="D", value=given["D"], block=owner)
+            A, B, C, D = _unpack_state_space(owner, A, B, C, D)
+        A, B, C, D = _state_space_matrices(owner, A, B, C, D)
+        n, m, p = A.shape[0], B.shape[1], C.shape[0]
         x0 = check_initial(owner, "x0", x0, n)
         self._feedthrough = bool(np.any(D))
         self._shape = (n, m, p)
@@ -238,6 +248,68 @@ def _scaling(den: np.ndarray, A: np.ndarray) -> np.ndarray:
     return scaling
 
 
+def _unpack_transfer_function(owner: str, sys: control.LTI, den: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The coefficients of a SISO continuous-time ``control.TransferFunction`` given as ``num``."""
+    if not isinstance(sys, control.TransferFunction):
+        raise ParameterError(
+            f"{owner}: got a {type(sys).__name__}, expected a control.TransferFunction or "
+            "coefficient lists (use the StateSpace block for state-space models)",
+            name="num", value=sys, block=owner,
+        )
+    if den is not None:
+        raise ParameterError(
+            f"{owner}: give either a control.TransferFunction or num and den, not both",
+            name="den", value=den, block=owner,
+        )
+    if (sys.ninputs, sys.noutputs) != (1, 1):
+        raise ParameterError(
+            f"{owner}: got a MIMO transfer function ({sys.noutputs} outputs, {sys.ninputs} inputs), "
+            "expected SISO; use the StateSpace block for MIMO systems",
+            name="num", value=sys, block=owner,
+        )
+    _continuous(owner, "num", sys)
+    return sys.num[0][0], sys.den[0][0]
+
+
+def _normalised(owner: str, num: Any, den: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``num`` and ``den`` checked and divided by ``den[0]`` (monic), leading zeros of ``num`` removed."""
+    given_num, given_den = num, den
+    num = _coefficients(owner, "num", num)
+    if den is None:
+        raise ParameterError(f"{owner} parameter 'den': is required with coefficient list num; "
+                             f"expected {_TF_ACCEPTS}", name="den", value=None, block=owner)
+    den = _coefficients(owner, "den", den)
+    if den[0] == 0:
+        raise ParameterError(
+            f"{owner} parameter 'den': got {fmt(den)}, expected a nonzero leading coefficient den[0] "
+            "(highest power first; drop leading zeros)",
+            name="den", value=given_den, block=owner,
+        )
+    num = np.trim_zeros(num, "f")
+    if num.size == 0:
+        num = np.zeros(1)
+    if num.size > den.size:
+        raise ParameterError(
+            f"{owner} parameter 'num': got degree {num.size - 1} over denominator degree "
+            f"{den.size - 1}, expected a proper transfer function (deg num <= deg den)",
+            name="num", value=given_num, block=owner,
+        )
+    return num / den[0], den / den[0]
+
+
+def _scaled_realisation(num: np.ndarray, den: np.ndarray) -> tuple:
+    """``(A, B, C, d, scaling)``: the scaled observable-canonical realisation of the monic ``num/den``."""
+    n = den.size - 1
+    padded = np.concatenate([np.zeros(n + 1 - num.size), num])
+    d = padded[0]
+    b = (padded - d * den)[1:]
+    A = np.eye(n, k=1)
+    A[:, :1] = -den[1:, np.newaxis]
+    scaling = _scaling(den, A)
+    A = A * scaling[np.newaxis, :] / scaling[:, np.newaxis]
+    return A, (b / scaling).reshape(n, 1), np.eye(1, n), d, scaling
+
+
 class TransferFunction(StateSpace):
     """SISO transfer function ``num(s)/den(s)``, realised in scaled observable canonical form.
 
@@ -289,6 +361,10 @@ class TransferFunction(StateSpace):
     is a SISO continuous-time ``control.TransferFunction`` (and ``den`` is
     left out). For MIMO systems use :class:`StateSpace`.
 
+    The block's parameters (``params={"tf.A": ...}`` at simulate time) are
+    the matrices of the scaled realisation above: ``A``, ``B``, ``C`` (n > 0
+    only) and ``D = [[d]]`` (only when d != 0).
+
     Ports
     -----
     u : input, width 1
@@ -301,8 +377,10 @@ class TransferFunction(StateSpace):
 
     Parameters
     ----------
-    A, B, C : the scaled realisation above (n > 0 only)
-    D : ``[[d]]``, only when d != 0
+    num : coefficient list, highest power first, or a SISO continuous-time
+        ``control.TransferFunction`` (constructor argument)
+    den : coefficient list, highest power first; left out with a
+        ``control.TransferFunction`` (constructor argument)
     x0 : initial state in the scaled coordinates, scalar or (n,) (constructor argument)
 
     Attributes
@@ -314,63 +392,16 @@ class TransferFunction(StateSpace):
     def __init__(self, num: Any, den: Any = None, x0: Any = 0.0) -> None:
         owner = type(self).__name__
         if isinstance(num, control.LTI):
-            if not isinstance(num, control.TransferFunction):
-                raise ParameterError(
-                    f"{owner}: got a {type(num).__name__}, expected a control.TransferFunction or "
-                    "coefficient lists (use the StateSpace block for state-space models)",
-                    name="num", value=num, block=owner,
-                )
-            if den is not None:
-                raise ParameterError(
-                    f"{owner}: give either a control.TransferFunction or num and den, not both",
-                    name="den", value=den, block=owner,
-                )
-            if (num.ninputs, num.noutputs) != (1, 1):
-                raise ParameterError(
-                    f"{owner}: got a MIMO transfer function ({num.noutputs} outputs, {num.ninputs} inputs), "
-                    "expected SISO; use the StateSpace block for MIMO systems",
-                    name="num", value=num, block=owner,
-                )
-            _continuous(owner, "num", num)
-            num, den = num.num[0][0], num.den[0][0]
-        given_num, given_den = num, den
-        num = _coefficients(owner, "num", num)
-        if den is None:
-            raise ParameterError(f"{owner} parameter 'den': is required with coefficient list num; "
-                                 f"expected {_TF_ACCEPTS}", name="den", value=None, block=owner)
-        den = _coefficients(owner, "den", den)
-        if den[0] == 0:
-            raise ParameterError(
-                f"{owner} parameter 'den': got {fmt(den)}, expected a nonzero leading coefficient den[0] "
-                "(highest power first; drop leading zeros)",
-                name="den", value=given_den, block=owner,
-            )
-        num = np.trim_zeros(num, "f")
-        if num.size == 0:
-            num = np.zeros(1)
-        if num.size > den.size:
-            raise ParameterError(
-                f"{owner} parameter 'num': got degree {num.size - 1} over denominator degree "
-                f"{den.size - 1}, expected a proper transfer function (deg num <= deg den)",
-                name="num", value=given_num, block=owner,
-            )
-        self.num = num / den[0]
-        self.den = den / den[0]
+            num, den = _unpack_transfer_function(owner, num, den)
+        num, den = _normalised(owner, num, den)
+        self.num = num
+        self.den = den
         self.num.setflags(write=False)
         self.den.setflags(write=False)
-
-        n = self.den.size - 1
-        padded = np.concatenate([np.zeros(n + 1 - self.num.size), self.num])
-        d = padded[0]
-        b = (padded - d * self.den)[1:]
-        A = np.eye(n, k=1)
-        A[:, :1] = -self.den[1:, np.newaxis]
-        scaling = _scaling(self.den, A)
-        A = A * scaling[np.newaxis, :] / scaling[:, np.newaxis]
+        A, B, C, d, scaling = _scaled_realisation(self.num, self.den)
         self.scaling = scaling
         self.scaling.setflags(write=False)
-        C = np.eye(1, n)
-        super().__init__(A, (b / scaling).reshape(n, 1), C, [[d]], x0=x0)
+        super().__init__(A, B, C, [[d]], x0=x0)
 
     def to_control(self) -> control.TransferFunction:
         """The ``control.TransferFunction`` ``num/den`` (normalised)."""

@@ -32,9 +32,9 @@ class Sensor(Block):
     Parameters
     ----------
     tau : time constant, scalar > 0
+    width : number of channels (constructor argument)
     noise : intensity sigma of the white noise on the state, scalar >= 0; a
         parameter only when given (constructor argument otherwise)
-    width : number of channels (constructor argument)
     """
 
     def __init__(self, tau: float, width: int = 1, noise: float | None = None) -> None:

@@ -370,6 +370,11 @@ def draw(diagram: _DiagramLike, ax=None, *, title: str | None = None, figsize: t
         Default: from the size of the layout.
     show_types : bool
         Show each block's type and description under its name.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure drawn into (that of ``ax`` when given).
     """
     import matplotlib.pyplot as plt  # here, not at the top: importing blockflow does not import matplotlib
 

@@ -43,6 +43,114 @@ from ..model.diagram import Diagram, input_widths
 _LINEARIZED_SYSTEM = None
 
 
+def _positions(key, index: dict, labels: list) -> list[int]:
+    """The rows (or columns) that one half of ``lin[outputs, inputs]`` selects.
+
+    ``key`` is a slice, a label, an integer (negative counts from the end) or a
+    sequence of labels and integers; ``index`` maps labels to positions.
+    """
+    if isinstance(key, slice):
+        return list(range(len(labels)))[key]
+    items = [key] if isinstance(key, (str, int, np.integer)) else list(key)
+    out = []
+    for item in items:
+        if isinstance(item, str):
+            if item not in index:
+                raise KeyError(f"no signal {item!r}; signals are {labels}")
+            out.append(index[item])
+        else:
+            out.append(int(item) % len(labels))
+    return out
+
+
+class _DottedNames:
+    """The methods of :class:`LinearizedSystem`, which adds ``control.StateSpace`` as a base on first use."""
+
+    @classmethod
+    def named(cls, A, B, C, D, states: Sequence[str], inputs: Sequence[str], outputs: Sequence[str],
+              name: str):
+        """The system ``(A, B, C, D)`` with these labels (dots allowed).
+
+        Parameters
+        ----------
+        A, B, C, D : array_like
+            The state-space matrices.
+        states : sequence of str
+            One label per state (``"plant.x[0]"``).
+        inputs, outputs : sequence of str
+            One label per input and per output (``"plant.u"``, ``"sensor.y"``).
+        name : str
+            The system's name.
+
+        Returns
+        -------
+        LinearizedSystem
+        """
+        sys = cls(A, B, C, D, states=list(states), name=name)
+        sys.input_index = {label: i for i, label in enumerate(inputs)}
+        sys.output_index = {label: i for i, label in enumerate(outputs)}
+        return sys
+
+    def plain(self):
+        """The same system as a plain ``control.StateSpace``, with '_' for '.' in signal names.
+
+        Input and output names such as ``"plant.u"`` become ``"plant_u"``, as
+        python-control requires.
+
+        Returns
+        -------
+        control.StateSpace
+        """
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, name=self.name, states=self.state_labels,
+                          inputs=[s.replace(".", "_") for s in self.input_labels],
+                          outputs=[s.replace(".", "_") for s in self.output_labels])
+
+    def frequency_response(self, omega=None, squeeze=None):
+        """As ``control.StateSpace.frequency_response``, keeping the dotted names.
+
+        Parameters
+        ----------
+        omega : array_like, optional
+            Frequencies in rad/s (default: chosen by python-control).
+        squeeze : bool, optional
+            As for ``control.StateSpace.frequency_response``.
+
+        Returns
+        -------
+        control.FrequencyResponseData
+        """
+        response = self.plain().frequency_response(omega, squeeze=squeeze)
+        response.input_index = dict(self.input_index)
+        response.output_index = dict(self.output_index)
+        return response
+
+    def sample(self, *args, **kwargs):
+        """As ``control.StateSpace.sample``, on :meth:`plain` (names with '_').
+
+        Parameters
+        ----------
+        *args, **kwargs
+            Passed on to ``control.StateSpace.sample`` (``Ts``, ``method``, ...).
+
+        Returns
+        -------
+        control.StateSpace
+            The discrete-time system.
+        """
+        return self.plain().sample(*args, **kwargs)
+
+    def __getitem__(self, key):
+        if not isinstance(key, tuple) or len(key) != 2:
+            raise IndexError("index a state-space system by [outputs, inputs]")
+        o = _positions(key[0], self.output_index, self.output_labels)
+        i = _positions(key[1], self.input_index, self.input_labels)
+        return _linearized_system_class().named(
+            self.A, self.B[:, i], self.C[o, :], self.D[np.ix_(o, i)], self.state_labels,
+            [self.input_labels[k] for k in i], [self.output_labels[k] for k in o], self.name)
+
+
 def _linearized_system_class():
     """Create the LinearizedSystem class on first use, so that importing
     blockflow does not import python-control."""
@@ -51,7 +159,7 @@ def _linearized_system_class():
         return _LINEARIZED_SYSTEM
     import control
 
-    class LinearizedSystem(control.StateSpace):
+    class LinearizedSystem(_DottedNames, control.StateSpace):
         """A ``control.StateSpace`` that keeps blockflow's dotted signal names.
 
         States are named as in the compiled diagram (``"plant.x[0]"``), inputs and
@@ -63,58 +171,6 @@ def _linearized_system_class():
         ``poles``, time responses, :meth:`frequency_response` (and so Bode plots)
         and :meth:`sample` work directly.
         """
-
-        @classmethod
-        def named(cls, A, B, C, D, states: Sequence[str], inputs: Sequence[str], outputs: Sequence[str],
-                  name: str):
-            """The system ``(A, B, C, D)`` with these labels (dots allowed)."""
-            sys = cls(A, B, C, D, states=list(states), name=name)
-            sys.input_index = {label: i for i, label in enumerate(inputs)}
-            sys.output_index = {label: i for i, label in enumerate(outputs)}
-            return sys
-
-        def plain(self) -> control.StateSpace:
-            """The same system as a plain ``control.StateSpace`` whose input and
-            output names have '.' replaced by '_' (``"plant_u"``), as python-control
-            requires."""
-            return control.ss(self.A, self.B, self.C, self.D, name=self.name, states=self.state_labels,
-                              inputs=[s.replace(".", "_") for s in self.input_labels],
-                              outputs=[s.replace(".", "_") for s in self.output_labels])
-
-        def frequency_response(self, omega=None, squeeze=None):
-            """As ``control.StateSpace.frequency_response``, keeping the dotted names."""
-            response = self.plain().frequency_response(omega, squeeze=squeeze)
-            response.input_index = dict(self.input_index)
-            response.output_index = dict(self.output_index)
-            return response
-
-        def sample(self, *args, **kwargs):
-            """As ``control.StateSpace.sample``, on :meth:`plain` (names with '_')."""
-            return self.plain().sample(*args, **kwargs)
-
-        def __getitem__(self, key):
-            if not isinstance(key, tuple) or len(key) != 2:
-                raise IndexError("index a state-space system by [outputs, inputs]")
-
-            def rows(k, index: dict, labels: list) -> list[int]:
-                if isinstance(k, slice):
-                    return list(range(len(labels)))[k]
-                items = [k] if isinstance(k, (str, int, np.integer)) else list(k)
-                out = []
-                for item in items:
-                    if isinstance(item, str):
-                        if item not in index:
-                            raise KeyError(f"no signal {item!r}; signals are {labels}")
-                        out.append(index[item])
-                    else:
-                        out.append(int(item) % len(labels))
-                return out
-
-            o = rows(key[0], self.output_index, self.output_labels)
-            i = rows(key[1], self.input_index, self.input_labels)
-            return LinearizedSystem.named(self.A, self.B[:, i], self.C[o, :], self.D[np.ix_(o, i)], self.state_labels,
-                                          [self.input_labels[k] for k in i], [self.output_labels[k] for k in o],
-                                          self.name)
 
     LinearizedSystem.__module__ = __name__
     _LINEARIZED_SYSTEM = LinearizedSystem

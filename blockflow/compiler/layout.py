@@ -17,7 +17,10 @@ from ..errors import BlockflowError
 class StateLayout:
     """Where every block's states lie in the flat state vector.
 
-    Attributes
+    The fields are the constructor's parameters and the attributes of the
+    same name; :meth:`build` makes a layout from the flattened blocks.
+
+    Parameters
     ----------
     labels : tuple of str
         One label per element, ``"block.state[i]"``.
@@ -37,7 +40,17 @@ class StateLayout:
 
     @classmethod
     def build(cls, leaves) -> StateLayout:
-        """Lay out ``leaves``, a sequence of ``(path, block)`` in order."""
+        """Lay out ``leaves``, a sequence of ``(path, block)`` in order.
+
+        Parameters
+        ----------
+        leaves : iterable of (str, Block)
+            The flattened blocks with their hierarchical paths, in state order.
+
+        Returns
+        -------
+        StateLayout
+        """
         labels: list[str] = []
         blocks: dict[str, slice] = {}
         states: dict[str, slice] = {}
@@ -56,15 +69,40 @@ class StateLayout:
         return len(self.labels)
 
     def index(self, label: str) -> int:
-        """Position of one element, e.g. ``index("plant.x[2]")``."""
+        """Position of one element, e.g. ``index("plant.x[2]")``.
+
+        Parameters
+        ----------
+        label : str
+            A state element label, ``"block.state[i]"``.
+
+        Returns
+        -------
+        int
+        """
         _check_name(label)
         if label not in self._index:
             raise BlockflowError(f"no state element {label!r}; {self._hint()}")
         return self._index[label]
 
     def slice(self, name: str) -> slice:
-        """Slice for a name: a state element label, a state (``"adapter.theta"``),
-        a block (``"adapter"``) or a subsystem (``"feedback_loop"``, all its states)."""
+        """Slice of the state vector for a name.
+
+        Parameters
+        ----------
+        name : str
+            A state element label, a state (``"adapter.theta"``), a block
+            (``"adapter"``) or a subsystem (``"feedback_loop"``, all its states).
+
+        Returns
+        -------
+        slice
+
+        Raises
+        ------
+        BlockflowError
+            If no block, subsystem or state has that name.
+        """
         _check_name(name)
         if name in self.states:
             return self.states[name]
@@ -81,7 +119,17 @@ class StateLayout:
         raise BlockflowError(f"no block, subsystem or state named {name!r}; {self._hint()}")
 
     def labels_of(self, name: str) -> list[str]:
-        """The element labels that :meth:`slice` covers for ``name``."""
+        """The element labels that :meth:`slice` covers for ``name``.
+
+        Parameters
+        ----------
+        name : str
+            As for :meth:`slice`.
+
+        Returns
+        -------
+        list of str
+        """
         return list(self.labels[self.slice(name)])
 
     def _hint(self) -> str:

@@ -29,7 +29,15 @@ from .checks import MAX_WIDTH, real_array
 
 @dataclass(frozen=True)
 class InputPort:
-    """A declared input: its name and width."""
+    """A declared input: its name and width.
+
+    Parameters
+    ----------
+    name : str
+        The port name, an identifier.
+    width : int
+        The number of elements.
+    """
 
     name: str
     width: int
@@ -37,8 +45,18 @@ class InputPort:
 
 @dataclass(frozen=True)
 class OutputPort:
-    """A declared output: name, width, and the inputs it reads at the same
-    instant (its direct feedthrough)."""
+    """A declared output: name, width, and its direct feedthrough.
+
+    Parameters
+    ----------
+    name : str
+        The port name, an identifier.
+    width : int
+        The number of elements.
+    depends_on : tuple of str
+        The inputs the output reads at the same instant (its direct
+        feedthrough).
+    """
 
     name: str
     width: int
@@ -47,8 +65,19 @@ class OutputPort:
 
 @dataclass(frozen=True, eq=False)
 class State:
-    """A declared continuous state: name, size, initial value and its offset
-    inside the block's state vector."""
+    """A declared continuous state: name, size, initial value and offset.
+
+    Parameters
+    ----------
+    name : str
+        The state name, an identifier.
+    size : int
+        The number of elements.
+    initial : ndarray
+        The initial value, ``(size,)``.
+    offset : int
+        Where the state starts inside the block's state vector.
+    """
 
     name: str
     size: int
@@ -57,12 +86,23 @@ class State:
 
     @property
     def slice(self) -> slice:
+        """Where the state lies inside the block's state vector."""
         return slice(self.offset, self.offset + self.size)
 
 
 @dataclass(frozen=True, eq=False)
 class Param:
-    """A declared parameter: name, default value and the domain it must lie in."""
+    """A declared parameter: name, default value and the domain it must lie in.
+
+    Parameters
+    ----------
+    name : str
+        The parameter name, an identifier.
+    default : ndarray
+        The default value (read-only).
+    positive, nonnegative : bool
+        The domain: every value must be > 0, or >= 0.
+    """
 
     name: str
     default: np.ndarray
@@ -72,7 +112,9 @@ class Param:
 
 @dataclass(frozen=True, eq=False)
 class LinearForm:
-    """A block's equations when they are linear and time-invariant:
+    """A block's equations when they are linear and time-invariant.
+
+    ::
 
         y_o = C[o] x + sum_k D[(o, k)] u_k + y0[o],
         x'  = A x + sum_k B[k] u_k + x_const.
@@ -80,6 +122,22 @@ class LinearForm:
     Missing entries are zero. The compiler fuses the blocks that give one into
     sparse matrices; the numbers must be exactly those of ``output`` and
     ``deriv`` (``blockflow.testing.check_linear_form`` checks it).
+
+    Parameters
+    ----------
+    C : mapping of str to ndarray
+        Output port ``o`` -> ``(width_o, n_states)`` matrix.
+    D : mapping of (str, str) to ndarray
+        ``(o, k)``, an output and an input port -> ``(width_o, width_k)``
+        matrix (direct feedthrough).
+    A : ndarray or None
+        ``(n_states, n_states)``.
+    B : mapping of str to ndarray or None
+        Input port ``k`` -> ``(n_states, width_k)`` matrix.
+    y0 : mapping of str to ndarray or None
+        Output port ``o`` -> constant offset, ``(width_o,)``.
+    x_const : ndarray or None
+        Constant term of the derivative, ``(n_states,)``.
     """
 
     C: Mapping[str, np.ndarray]
@@ -100,6 +158,15 @@ class ScalarForm:
     in ``names`` (a function, say) as ``{f}``; ``math`` may be used. Numbers
     (parameter values) are written into the text. Example, ``y = k u``:
     ``ScalarForm(outputs={"y": ["2.5 * {u[0]}"]})``.
+
+    Parameters
+    ----------
+    outputs : mapping of str to sequence of str
+        Output port -> one expression per element.
+    derivs : sequence of str
+        One expression per state element (empty for a stateless block).
+    names : mapping of str to object
+        Objects the expressions name as format fields (``{f}``).
     """
 
     outputs: Mapping[str, Sequence[str]]
@@ -108,7 +175,25 @@ class ScalarForm:
 
 
 def check_name(kind: str, name: Any) -> str:
-    """Return ``name`` if it is a valid identifier, else raise."""
+    """Return ``name`` if it is a valid identifier, else raise.
+
+    Parameters
+    ----------
+    kind : str
+        What is named (``"input"``, ``"block"``, ...), for the message.
+    name : object
+        The name to check.
+
+    Returns
+    -------
+    str
+        ``name``.
+
+    Raises
+    ------
+    BlockflowError
+        If ``name`` is not a string that is a Python identifier.
+    """
     if not isinstance(name, str) or not name.isidentifier():
         raise BlockflowError(
             f"{kind} name {name!r} is not valid; expected a Python identifier "
@@ -176,7 +261,20 @@ class Block:
             )
 
     def add_input(self, name: str, width: int) -> InputPort:
-        """Declare an input port ``name`` of ``width`` elements."""
+        """Declare an input port ``name`` of ``width`` elements.
+
+        Parameters
+        ----------
+        name : str
+            The port name, an identifier not used by another port.
+        width : int
+            The number of elements, 1 to :data:`~blockflow.model.MAX_WIDTH`.
+
+        Returns
+        -------
+        InputPort
+            The declared port.
+        """
         self._declarations()
         check_name("input", name)
         self._check_free("input", name)
@@ -187,10 +285,22 @@ class Block:
     def add_output(self, name: str, width: int, depends_on: tuple[str, ...] | list[str] | None = None) -> OutputPort:
         """Declare an output port ``name`` of ``width`` elements.
 
-        ``depends_on`` names the inputs this output reads at the same instant
-        (direct feedthrough). ``None`` (the default) is the conservative
-        choice: every input declared so far. A block whose output is a
-        function of its state only declares ``depends_on=()``.
+        Parameters
+        ----------
+        name : str
+            The port name, an identifier not used by another port.
+        width : int
+            The number of elements, 1 to :data:`~blockflow.model.MAX_WIDTH`.
+        depends_on : tuple or list of str, str or None
+            The inputs this output reads at the same instant (direct
+            feedthrough). ``None`` (the default) is the conservative choice:
+            every input declared so far. A block whose output is a function
+            of its state only declares ``depends_on=()``.
+
+        Returns
+        -------
+        OutputPort
+            The declared port.
         """
         self._declarations()
         check_name("output", name)
@@ -215,7 +325,19 @@ class Block:
     def add_state(self, name: str, size: int, initial: Any = 0.0) -> State:
         """Declare a continuous state ``name`` of ``size`` elements.
 
-        ``initial`` is a scalar (broadcast) or an array of ``size`` values.
+        Parameters
+        ----------
+        name : str
+            The state name, an identifier not used by another state.
+        size : int
+            The number of elements.
+        initial : float or array_like
+            A scalar (broadcast) or an array of ``size`` values, finite.
+
+        Returns
+        -------
+        State
+            The declared state.
         """
         self._declarations()
         check_name("state", name)
@@ -246,9 +368,16 @@ class Block:
 
         Each element of the state gets its own independent Wiener process
         (diagonal noise): ``d x_i = f_i dt + g_i dW_i``, with ``g`` returned by
-        :meth:`diffusion`. ``additive=True`` promises that ``g`` depends on
-        ``t`` and parameters only, never on ``x`` or ``u``; solvers of higher
-        order for additive noise rely on it.
+        :meth:`diffusion`.
+
+        Parameters
+        ----------
+        state : str
+            A declared state.
+        additive : bool
+            ``True`` promises that ``g`` depends on ``t`` and parameters only,
+            never on ``x`` or ``u``; solvers of higher order for additive
+            noise rely on it.
         """
         self._declarations()
         if state not in self._states:
@@ -264,8 +393,21 @@ class Block:
 
         Parameters reach :meth:`output` and :meth:`deriv` through ``p`` and
         can be overridden at simulate time (``params={"block.name": v}``).
-        ``positive`` / ``nonnegative`` declare the domain that every value,
-        the default included, is checked against.
+
+        Parameters
+        ----------
+        name : str
+            The parameter name, an identifier not used by another parameter.
+        value : float or array_like
+            The default value, real and finite.
+        positive, nonnegative : bool
+            The domain that every value, the default included, is checked
+            against: > 0, or >= 0.
+
+        Returns
+        -------
+        Param
+            The declared parameter.
         """
         self._declarations()
         check_name("parameter", name)
@@ -283,6 +425,25 @@ class Block:
         the shape of the default -- or, with ``batch=True``, that shape plus
         one trailing batch axis (a scalar swept over B values is ``(B,)``, a
         matrix ``(m, n, B)``).
+
+        Parameters
+        ----------
+        name : str
+            A declared parameter.
+        value : float or array_like
+            The override.
+        batch : bool
+            Accept one trailing batch axis.
+
+        Returns
+        -------
+        ndarray
+            The value, read-only.
+
+        Raises
+        ------
+        ParameterError
+            If there is no such parameter or the value breaks a rule.
         """
         if name not in self._params:
             raise ParameterError(
@@ -388,7 +549,13 @@ class Block:
         return {name: prm.default for name, prm in self._params.items()}
 
     def state_slice(self, name: str) -> slice:
-        """Slice of state ``name`` inside the block's state vector ``x``."""
+        """Slice of state ``name`` inside the block's state vector ``x``.
+
+        Parameters
+        ----------
+        name : str
+            A declared state.
+        """
         if name not in self._states:
             raise BlockflowError(
                 f"{type(self).__name__}: no state {name!r}; states are {list(self._states)}"
@@ -397,7 +564,26 @@ class Block:
 
     # -- the functions a block implements ----------------------------------
     def output(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Return every output port's value, ``{name: (width,) or (width, B)}``."""
+        """Return every output port's value, ``{name: (width,) or (width, B)}``.
+
+        An output reads only the inputs it declares in ``depends_on``.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The block's states, ``(n_states,)`` or ``(n_states, B)``.
+        u : mapping of str to ndarray
+            Input port -> ``(width,)`` or ``(width, B)``.
+        p : mapping of str to ndarray
+            Parameter name -> value (with a trailing batch axis in a batch).
+
+        Returns
+        -------
+        dict of str to ndarray
+            One entry per output port.
+        """
         if self._outputs:
             raise BlockflowError(
                 f"{type(self).__name__} declares outputs {list(self._outputs)} "
@@ -406,7 +592,24 @@ class Block:
         return {}
 
     def deriv(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Return the state derivative, of the shape of ``x``."""
+        """Return the state derivative, of the shape of ``x``.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The block's states, ``(n_states,)`` or ``(n_states, B)``.
+        u : mapping of str to ndarray
+            Input port -> ``(width,)`` or ``(width, B)``.
+        p : mapping of str to ndarray
+            Parameter name -> value (with a trailing batch axis in a batch).
+
+        Returns
+        -------
+        ndarray
+            ``x'``, of the shape of ``x``.
+        """
         if self._n_states:
             raise BlockflowError(
                 f"{type(self).__name__} declares states {list(self._states)} "
@@ -415,8 +618,24 @@ class Block:
         return np.zeros_like(x)
 
     def diffusion(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Noise intensity ``g`` of the noisy state elements, ``(n_noise,)`` or
-        ``(n_noise, B)``, in state order (see :meth:`add_noise`)."""
+        """Noise intensity ``g`` of the noisy state elements (see :meth:`add_noise`).
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The block's states, ``(n_states,)`` or ``(n_states, B)``.
+        u : mapping of str to ndarray
+            Input port -> ``(width,)`` or ``(width, B)``.
+        p : mapping of str to ndarray
+            Parameter name -> value (with a trailing batch axis in a batch).
+
+        Returns
+        -------
+        ndarray
+            ``(n_noise,)`` or ``(n_noise, B)``, in state order.
+        """
         if self._noise:
             raise BlockflowError(
                 f"{type(self).__name__} declares noise on {list(self.noise_states)} "
@@ -425,30 +644,51 @@ class Block:
         return np.zeros((0, *np.shape(x)[1:]))
 
     def linear_form(self, p: Mapping[str, np.ndarray]) -> LinearForm | None:
-        """The block's equations as matrices (see :class:`LinearForm`) when they
-        are linear, time-invariant and unbatched for parameters ``p``; else None.
+        """The block's equations as matrices (see :class:`LinearForm`), or None.
 
-        Optional: a block that returns one lets the compiler fuse it with its
-        linear neighbours into sparse matrix products (same numbers, fewer
-        Python calls). The default, None, always works.
+        A block gives them when its equations are linear, time-invariant and
+        unbatched for parameters ``p``. Optional: a block that returns one
+        lets the compiler fuse it with its linear neighbours into sparse
+        matrix products (same numbers, fewer Python calls). The default,
+        None, always works.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        LinearForm or None
         """
         return None
 
     def scalar_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
-        """The block's equations as scalar Python expressions (see
-        :class:`ScalarForm`) for parameters ``p``, or None.
+        """The block's equations as scalar Python expressions (see :class:`ScalarForm`), or None.
 
         Optional, like :meth:`linear_form`: the compiler turns small diagrams
         into one generated function, and a block that gives its expressions
         there costs no call. Linear blocks need not give one (their
         :meth:`linear_form` is turned into expressions).
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ScalarForm or None
         """
         return None
 
     # -- description --------------------------------------------------------
     def describe(self) -> str:
-        """One line saying what the block is (used by ``repr``); blocks with a
-        natural notation (a transfer function, a gain) override it."""
+        """One line saying what the block is (used by ``repr``).
+
+        Blocks with a natural notation (a transfer function, a gain) override
+        it; the default is ``""``.
+        """
         return ""
 
     def __repr__(self) -> str:

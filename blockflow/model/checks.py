@@ -93,12 +93,32 @@ def real_array(value: Any, *, owner: str, name: str, expected: str = "a real num
 
 
 def is_number(value: Any) -> bool:
-    """Whether ``value`` is a real scalar number (a bool is not)."""
+    """Whether ``value`` is a real scalar number (a bool is not).
+
+    Parameters
+    ----------
+    value : object
+        Anything.
+
+    Returns
+    -------
+    bool
+    """
     return _kind_of(value) is None and np.ndim(value) == 0
 
 
 def fmt(value: Any) -> str:
-    """A short text for a number or array, for ``describe()``."""
+    """A short text for a number or array, for ``describe()``.
+
+    Parameters
+    ----------
+    value : float or array_like
+        A real number or array: ``2.5`` reads ``"2.5"``, ``[1, 2]`` ``"[1, 2]"``.
+
+    Returns
+    -------
+    str
+    """
     arr = np.asarray(value)
     if arr.ndim == 0:
         return f"{float(arr):g}"
@@ -106,13 +126,46 @@ def fmt(value: Any) -> str:
 
 
 def is_int(value: Any) -> bool:
-    """Whether ``value`` is a Python or numpy integer (a bool is not)."""
+    """Whether ``value`` is a Python or numpy integer (a bool is not).
+
+    Parameters
+    ----------
+    value : object
+        Anything.
+
+    Returns
+    -------
+    bool
+    """
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def check_count(owner: str, name: str, value: Any, minimum: int = 1, maximum: int = MAX_WIDTH) -> int:
-    """Return ``value`` as an int if it is an integer from ``minimum`` to ``maximum``
-    (by default :data:`MAX_WIDTH`, the most elements of a port), else raise."""
+    """Return ``value`` as an int if it is an integer from ``minimum`` to ``maximum``, else raise.
+
+    Parameters
+    ----------
+    owner : str
+        Who takes it, for the message (``"Gain"``).
+    name : str
+        The parameter's name (``"k"``).
+    value : object
+        What the user passed.
+    minimum : int
+        The smallest value accepted.
+    maximum : int
+        The largest value accepted, by default :data:`MAX_WIDTH` (the most
+        elements of a port).
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not an integer (a bool is not) in that range.
+    """
     if not is_int(value) or value < minimum or value > maximum:
         bound = f">= {minimum}" if maximum == MAX_WIDTH else f"from {minimum} to {maximum}"
         raise ParameterError(f"{owner} parameter {name!r}: got {value!r}, expected an integer {bound}",
@@ -126,12 +179,55 @@ def finite_array(owner: str, name: str, value: Any, expected: str = "a real numb
     The rule is :func:`real_array`'s: numbers and (nested)
     sequences of numbers; bools, strings, complex values with a nonzero
     imaginary part, None and other objects are refused.
+
+    Parameters
+    ----------
+    owner : str
+        Who takes it, for the message (``"Gain"``).
+    name : str
+        The parameter's name (``"k"``).
+    value : object
+        What the user passed.
+    expected : str
+        What is accepted, in words, for the message.
+
+    Returns
+    -------
+    ndarray
+        A new float array.
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not real or not finite.
     """
     return real_array(value, owner=owner, name=name, expected=expected, finite=True)
 
 
 def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
-    """``value`` as a finite, non-empty float array of at most ``max_ndim`` dimensions."""
+    """``value`` as a finite, non-empty float array of at most ``max_ndim`` dimensions.
+
+    Parameters
+    ----------
+    owner : str
+        Who takes it, for the message (``"Gain"``).
+    name : str
+        The parameter's name (``"k"``).
+    value : object
+        What the user passed.
+    max_ndim : int
+        0 (a scalar), 1 (a scalar or a vector) or 2 (up to a matrix).
+
+    Returns
+    -------
+    ndarray
+        A new float array.
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not real and finite, is empty or has too many dimensions.
+    """
     arr = finite_array(owner, name, value)
     if arr.ndim > max_ndim or arr.size == 0:
         kinds = {0: "a scalar", 1: "a scalar or a non-empty 1-D array", 2: "a scalar, vector or matrix"}
@@ -141,7 +237,29 @@ def check_array(owner: str, name: str, value: Any, max_ndim: int) -> np.ndarray:
 
 
 def check_initial(owner: str, name: str, value: Any, size: int) -> np.ndarray:
-    """An initial state: a scalar (broadcast) or ``size`` finite values."""
+    """An initial state: a scalar (broadcast) or ``size`` finite values.
+
+    Parameters
+    ----------
+    owner : str
+        Who takes it, for the message (``"Gain"``).
+    name : str
+        The parameter's name (``"k"``).
+    value : object
+        What the user passed.
+    size : int
+        The number of state elements.
+
+    Returns
+    -------
+    ndarray
+        ``(size,)``, a new float array.
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is not real and finite or has another shape.
+    """
     arr = finite_array(owner, name, value)
     if arr.ndim == 0:
         arr = np.full(size, float(arr))

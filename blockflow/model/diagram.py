@@ -51,14 +51,36 @@ def _check_block_name(where: str, name) -> str:
 
 
 def input_widths(node: Node) -> dict[str, int]:
-    """Input port widths of a block or (exposed inputs of) a diagram."""
+    """Input port widths of a block or (exposed inputs of) a diagram.
+
+    Parameters
+    ----------
+    node : Block or Diagram
+        The block, or the diagram whose exposed inputs are read.
+
+    Returns
+    -------
+    dict of str to int
+        Port name -> width, in declaration order.
+    """
     if isinstance(node, Diagram):
         return node.input_widths()
     return {name: port.width for name, port in node.inputs.items()}
 
 
 def output_widths(node: Node) -> dict[str, int]:
-    """Output port widths of a block or (exposed outputs of) a diagram."""
+    """Output port widths of a block or (exposed outputs of) a diagram.
+
+    Parameters
+    ----------
+    node : Block or Diagram
+        The block, or the diagram whose exposed outputs are read.
+
+    Returns
+    -------
+    dict of str to int
+        Port name -> width, in declaration order.
+    """
     if isinstance(node, Diagram):
         return node.output_widths()
     return {name: port.width for name, port in node.outputs.items()}
@@ -104,7 +126,25 @@ class Diagram:
         same subsystem can be added twice and later changes to either
         (``replace("p1.plant", ...)``) or to the original touch nothing else.
         Blocks are descriptions that nothing changes, and are shared.
-        Returns what was added (the copy, for a diagram).
+
+        Parameters
+        ----------
+        name : str
+            The block's name in this diagram, an identifier not yet used.
+        block : Block or Diagram
+            What to add.
+
+        Returns
+        -------
+        Block or Diagram
+            What was added (the copy, for a diagram).
+
+        Raises
+        ------
+        DuplicateNameError
+            If a block of that name exists.
+        WiringError
+            If ``name`` is not an identifier or ``block`` is not a block or diagram.
         """
         _check_block_name("add", name)
         if name in self._nodes:
@@ -119,8 +159,11 @@ class Diagram:
         return block
 
     def copy(self) -> Diagram:
-        """An independent copy: the same blocks, wiring and exposed ports, with
-        every subsystem copied too, so that changing one never changes the other."""
+        """An independent copy: the same blocks, wiring and exposed ports.
+
+        Every subsystem is copied too, so that changing one never changes the
+        other.
+        """
         other = Diagram()
         other._nodes = {name: (node.copy() if isinstance(node, Diagram) else node)
                         for name, node in self._nodes.items()}
@@ -131,11 +174,21 @@ class Diagram:
 
     @_changes
     def remove(self, name: str) -> Node:
-        """Remove block ``name`` (dotted for a block inside a subsystem) with every
-        wire to or from it; returns the removed block.
+        """Remove block ``name`` with every wire to or from it.
 
         A block that carries an exposed port of this diagram cannot be
         removed (the port would dangle): :meth:`replace` it instead.
+
+        Parameters
+        ----------
+        name : str
+            The block, dotted for a block inside a subsystem
+            (``"feedback_loop.plant"``).
+
+        Returns
+        -------
+        Block or Diagram
+            The removed block.
         """
         head, rest = self._dotted("remove", name)
         if rest:
@@ -156,7 +209,18 @@ class Diagram:
 
     @_changes
     def disconnect(self, dst: str) -> str:
-        """Remove the wire into input ``dst`` (``"block.port"``); returns its source."""
+        """Remove the wire into input ``dst``; return its source.
+
+        Parameters
+        ----------
+        dst : str
+            A wired input, ``"block.port"``.
+
+        Returns
+        -------
+        str
+            The output that was wired to it, ``"block.port"``.
+        """
         block, port = self._split("disconnect", dst)
         self._port_width("disconnect", block, port, "input")
         if (block, port) not in self._wires:
@@ -167,7 +231,23 @@ class Diagram:
 
     @_changes
     def connect(self, src: str, dst: str) -> None:
-        """Wire output ``src`` (``"block.port"``) to input ``dst``."""
+        """Wire output ``src`` to input ``dst``.
+
+        Parameters
+        ----------
+        src : str
+            An output port, ``"block.port"``.
+        dst : str
+            An input port that is not wired yet, ``"block.port"``, of the same
+            width.
+
+        Raises
+        ------
+        WiringError
+            If a block or port is unknown or ``dst`` is already wired.
+        WidthMismatchError
+            If the two ports have different widths.
+        """
         sblock, sport = self._split("connect", src)
         dblock, dport = self._split("connect", dst)
         swidth = self._port_width("connect", sblock, sport, "output")
@@ -182,10 +262,24 @@ class Diagram:
 
     @_changes
     def replace(self, name: str, block: Node) -> Node:
-        """Swap the block at ``name`` (dotted for subsystems, e.g.
-        ``"feedback_loop.plant_model"``) for ``block``, keeping its wiring by
-        port name. Every wired port must exist on the new block with the same
-        width; the number of states may differ."""
+        """Swap the block at ``name`` for ``block``, keeping its wiring by port name.
+
+        Every wired port must exist on the new block with the same width; the
+        number of states may differ.
+
+        Parameters
+        ----------
+        name : str
+            The block to replace, dotted for subsystems
+            (``"feedback_loop.plant_model"``).
+        block : Block or Diagram
+            The new block (a diagram is added as a copy).
+
+        Returns
+        -------
+        Block or Diagram
+            What is now at ``name`` (the copy, for a diagram).
+        """
         head, rest = self._dotted("replace", name)
         if rest:
             return self._subsystem("replace", head, name).replace(rest, block)
@@ -212,8 +306,16 @@ class Diagram:
 
     @_changes
     def expose_input(self, name: str, targets: str | Iterable[str]) -> None:
-        """Make ``name`` an input of this diagram that drives the internal
-        input(s) ``targets`` (one ``"block.port"`` or several of equal width)."""
+        """Make ``name`` an input of this diagram that drives internal inputs.
+
+        Parameters
+        ----------
+        name : str
+            The exposed input's name, an identifier not yet exposed.
+        targets : str or list of str
+            The internal input(s) it drives: one ``"block.port"`` or several
+            of equal width, none of them wired.
+        """
         _check_block_name("expose_input", name)
         if name in self._exposed_inputs or name in self._exposed_outputs:
             raise DuplicateNameError(f"expose_input: port name {name!r} is already exposed", port=name)
@@ -243,7 +345,15 @@ class Diagram:
 
     @_changes
     def expose_output(self, name: str, source: str) -> None:
-        """Make ``name`` an output of this diagram carrying internal output ``source``."""
+        """Make ``name`` an output of this diagram carrying internal output ``source``.
+
+        Parameters
+        ----------
+        name : str
+            The exposed output's name, an identifier not yet exposed.
+        source : str
+            The internal output, ``"block.port"``.
+        """
         _check_block_name("expose_output", name)
         if name in self._exposed_inputs or name in self._exposed_outputs:
             raise DuplicateNameError(f"expose_output: port name {name!r} is already exposed", port=name)
@@ -281,16 +391,30 @@ class Diagram:
         return {name: self._port_width("", b, p, "output") for name, (b, p) in self._exposed_outputs.items()}
 
     def source_of(self, dst: str) -> str | None:
-        """The output wired to input ``dst`` (``"block.port"``), or None."""
+        """The output wired to input ``dst``, or None.
+
+        Parameters
+        ----------
+        dst : str
+            An input port, ``"block.port"``.
+
+        Returns
+        -------
+        str or None
+            ``"block.port"`` of the source, None when ``dst`` is not wired.
+        """
         src = self._wires.get(self._split("source_of", dst))
         return None if src is None else f"{src[0]}.{src[1]}"
 
     @property
     def graph(self) -> nx.DiGraph:
-        """This level's port graph: nodes ``"block.port"`` (attribute ``kind``
-        is ``"input"`` or ``"output"``), edges are wires and, for leaf blocks,
-        direct feedthrough (``depends_on``). Subsystems appear by their exposed
-        ports; :func:`blockflow.compile` builds the flat graph."""
+        """This level's port graph, a ``networkx.DiGraph``.
+
+        Nodes are ``"block.port"`` (attribute ``kind`` is ``"input"`` or
+        ``"output"``), edges are wires and, for leaf blocks, direct
+        feedthrough (``depends_on``). Subsystems appear by their exposed
+        ports; :func:`blockflow.compile` builds the flat graph.
+        """
         g = nx.DiGraph()
         for name, node in self._nodes.items():
             for port in input_widths(node):
@@ -305,9 +429,21 @@ class Diagram:
 
     # -- description --------------------------------------------------------
     def summary(self, indent: str = "") -> str:
-        """A readable listing: every block with its ports (name[width]),
-        states and what it computes; subsystems with their exposed ports,
-        indented; then the wires (with their widths) and the exposed ports."""
+        """A readable listing of the diagram.
+
+        Every block with its ports (name[width]), states and what it
+        computes; subsystems with their exposed ports, indented; then the
+        wires (with their widths) and the exposed ports.
+
+        Parameters
+        ----------
+        indent : str
+            Prefix of every line (subsystems are listed with a deeper one).
+
+        Returns
+        -------
+        str
+        """
         lines = []
         for name, node in self._nodes.items():
             if isinstance(node, Diagram):
@@ -436,14 +572,44 @@ class Diagram:
     # drawing never imports this module, so the import graph stays acyclic (tests/core/test_imports.py).
     def draw(self, ax=None, *, title: str | None = None, figsize: tuple[float, float] | None = None,
              show_types: bool = True):
-        """Draw the diagram with matplotlib (blocks, labelled wires, subsystems
-        framed); returns the figure. See :func:`blockflow.drawing.draw`."""
+        """Draw the diagram with matplotlib; return the figure.
+
+        Blocks, labelled wires, subsystems framed: see
+        :func:`blockflow.drawing.draw`.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw into these axes (default: a new figure).
+        title : str, optional
+            Default: ``"Diagram: N blocks, M wires"``.
+        figsize : (width, height), optional
+            Default: from the size of the layout.
+        show_types : bool
+            Show each block's type and description under its name.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from ..analysis.drawing import draw
 
         return draw(self, ax, title=title, figsize=figsize, show_types=show_types)
 
     def to_dot(self, *, title: str | None = None, rankdir: str = "LR") -> str:
-        """The diagram as Graphviz DOT text. See :func:`blockflow.drawing.to_dot`."""
+        """The diagram as Graphviz DOT text. See :func:`blockflow.drawing.to_dot`.
+
+        Parameters
+        ----------
+        title : str, optional
+            Graph label (default: none).
+        rankdir : str
+            Graphviz ``rankdir``: "LR" (signals flow left to right, default) or "TB".
+
+        Returns
+        -------
+        str
+        """
         from ..analysis.drawing import to_dot
 
         return to_dot(self, title=title, rankdir=rankdir)

@@ -35,6 +35,15 @@ RESERVED = ("x", "t", "p")
 class FormError(BlockflowError):
     """A block's linear or scalar form cannot be used as written.
 
+    Parameters
+    ----------
+    message : str
+        The message.
+    block : str
+        Kept as the attribute of the same name.
+    port : str or None
+        Kept as the attribute of the same name.
+
     Attributes
     ----------
     block : str

@@ -51,9 +51,33 @@ def conform(value, width: int, batch: tuple[int, ...], what: str, *, broadcast: 
     in a batch of one column. A scalar for a two-element port is a
     :class:`BlockEvaluationError` naming ``what``; a value without the batch
     axis in a batch of B > 1 columns is a :class:`NoBatchAxis`. Complex
-    values are refused. ``broadcast=True`` is the lenient rule for values a
-    person types (test inputs): a scalar, or a ``(width,)`` / ``(width, 1)``
-    value inside a batch, is broadcast.
+    values are refused.
+
+    Parameters
+    ----------
+    value : array_like
+        What the block returned.
+    width : int
+        The port's or state's width.
+    batch : tuple of int
+        ``()`` for one sample, ``(B,)`` for a batch.
+    what : str
+        Who returned it, for the message (``"block 'plant' output 'y'"``).
+    broadcast : bool
+        The lenient rule for values a person types (test inputs): a scalar,
+        or a ``(width,)`` / ``(width, 1)`` value inside a batch, is broadcast.
+
+    Returns
+    -------
+    ndarray
+        ``(width, *batch)``.
+
+    Raises
+    ------
+    BlockEvaluationError
+        If the value has another shape or is complex.
+    NoBatchAxis
+        If the value lacks the batch axis in a batch of B > 1 columns.
     """
     shape = (width, *batch)
     arr = _as_float(value, shape, what)
@@ -84,9 +108,29 @@ def fit(value: Any, width: int, batch: tuple[int, ...], scalar_valued: bool, wha
     ``[np.sin(t), 1.0]``); for a function whose value is a scalar
     (``scalar_valued``), one value per batch column, shape ``batch``; and,
     with ``constant=True`` (a function of time only), a value without the
-    batch axis, taken as constant over the batch. With ``constant=False`` (a
-    function of inputs, which may reduce over them) such a value in a batch
-    of B > 1 columns raises :class:`NoBatchAxis`.
+    batch axis, taken as constant over the batch.
+
+    Parameters
+    ----------
+    value : array_like
+        What the function returned.
+    width : int
+        The port's width.
+    batch : tuple of int
+        ``()`` for one sample, ``(B,)`` for a batch.
+    scalar_valued : bool
+        The function's value is a scalar (see :func:`probe`).
+    what : str
+        Who returned it, for the message.
+    constant : bool
+        ``True`` for a function of time only. With ``False`` (a function of
+        inputs, which may reduce over them) a value without the batch axis
+        in a batch of B > 1 columns raises :class:`NoBatchAxis`.
+
+    Returns
+    -------
+    ndarray
+        ``(width, *batch)`` (possibly a read-only broadcast view).
     """
     shape = (width, *batch)
     if isinstance(value, (list, tuple)):
@@ -126,10 +170,32 @@ def batch_shape(x: np.ndarray, what: str = "x") -> tuple[int, ...]:
 def probe(owner: str, func, args: tuple, width: int | None, call: str) -> tuple[int, bool]:
     """Call ``func(*args)`` once at construction to find the output width.
 
-    Returns ``(width, scalar_valued)``, where ``scalar_valued`` says the
-    result has one element (so one value per batch column, shape ``(B,)``, is
-    how it vectorises over time or inputs); raises ParameterError if the call fails
-    or its result is not a scalar or 1-D numeric array (of ``width`` if given).
+    Parameters
+    ----------
+    owner : str
+        The block class, for messages.
+    func : callable
+        The user's function.
+    args : tuple
+        Sample arguments to call it with.
+    width : int or None
+        The width the user declared, or None to take the result's.
+    call : str
+        How the call reads in messages (``"func(0.0)"``).
+
+    Returns
+    -------
+    width : int
+        The output width.
+    scalar_valued : bool
+        The result has one element (so one value per batch column, shape
+        ``(B,)``, is how it vectorises over time or inputs).
+
+    Raises
+    ------
+    ParameterError
+        If the call fails or its result is not a scalar or 1-D numeric array
+        (of ``width`` if given).
     """
     try:
         with np.errstate(all="ignore"):

@@ -151,7 +151,27 @@ ConstantSignal = Constant
 
 
 def as_source(name: str, value: Any, width: int) -> Block:
-    """Turn what a user passes for diagram input ``name`` into a source block."""
+    """Turn what a user passes for diagram input ``name`` into a source block.
+
+    Parameters
+    ----------
+    name : str
+        The diagram's exposed input, for messages.
+    value : Block, callable or array_like
+        A source block (no inputs, an output ``y``), a function of ``t``
+        (a :class:`Source`) or a number or vector (a :class:`Constant`).
+    width : int
+        The input's width, which the source's output must have.
+
+    Returns
+    -------
+    Block
+
+    Raises
+    ------
+    ParameterError
+        If ``value`` is none of these, or has another width.
+    """
     if isinstance(value, Block):
         block = value
     elif callable(value):

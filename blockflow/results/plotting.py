@@ -56,11 +56,12 @@ def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | Non
         result, k groups of thin lines, one per path or variant).
     ax : matplotlib Axes, optional
         Where to draw; a new figure is made when omitted.
-    title, ylabel : str, optional
-        Axes title (default: the names) and y label (default: the name when
-        there is one, else "value").
+    title : str, optional
+        Axes title (default: the names).
     labels : sequence of str, optional
         Legend labels, one per line, in place of the names.
+    ylabel : str, optional
+        The y label (default: the name when there is one, else "value").
     **line_options
         Passed to ``Axes.plot`` (``color``, ``linestyle``, ...).
 
@@ -91,8 +92,26 @@ def plot_band(result, names: str | Sequence[str], ax=None, *, k: float = 2.0, ti
               labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
     """Plot the ensemble mean of signals or states with a ±k·std band over the paths.
 
-    Parameters are those of :func:`plot_result`; ``k`` sets the band's width
-    in standard deviations. Needs a result with a path axis (``n_paths > 1``).
+    Needs a result with a path axis (``n_paths > 1``).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        An ensemble result (``simulate(..., n_paths=N)``).
+    names : str or sequence of str
+        What to plot; a port or state of width k gives k bands.
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure is made when omitted.
+    k : float
+        The band's half-width in standard deviations.
+    title : str, optional
+        Axes title (default: the names).
+    labels : sequence of str, optional
+        Legend labels, one per mean line, in place of the names.
+    ylabel : str, optional
+        The y label (default: the name when there is one, else "value").
+    **line_options
+        Passed to ``Axes.plot`` for the mean lines.
 
     Returns
     -------

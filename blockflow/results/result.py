@@ -13,33 +13,41 @@ from ..model.checks import real_array
 class SimulationResult:
     """The outcome of :func:`blockflow.simulate`.
 
-    Attributes
+    :func:`blockflow.simulate` makes it; every constructor argument is kept
+    as the attribute of the same name.
+
+    Parameters
     ----------
     t : ndarray, (n_t,)
         Sample times.
     x : ndarray, (n_states, n_t, *batch_shape)
         The flat state at each sample time; rows follow ``state_labels``.
-    batch_shape : tuple
-        ``()`` for one run, ``(n_paths,)`` for an SDE ensemble,
-        ``(n_variants,)`` for a parameter batch, ``(n_variants, n_paths)`` for
-        both. Every array from :meth:`state` and :meth:`signal` ends with it.
+    system : System
+        The compiled system that was integrated (with its parameters).
     status : str
         ``"success"``, ``"diverged"`` (stopped when a state left the
         divergence bound; everything up to then is kept) or ``"failed"``.
     message : str
         Why it ended, e.g. ``"diverged at t = 72.4: |plant.x[0]| reached ..."``.
-    t_stop : float
-        The time the integration reached (the divergence time if diverged).
     nfev : int
         Evaluations of the diagram (right-hand side, or drift and diffusion).
+    t_stop : float, optional
+        The time the integration reached (the divergence time if diverged);
+        by default the last sample time.
+    method : str
+        The solver method that ran (``"RK45"``, ``"SRA1"``, ...).
+    batch_shape : tuple
+        ``()`` for one run, ``(n_paths,)`` for an SDE ensemble,
+        ``(n_variants,)`` for a parameter batch, ``(n_variants, n_paths)`` for
+        both. Every array from :meth:`state` and :meth:`signal` ends with it.
     n_steps, n_rejected, dt, seed
         SDE runs: accepted and rejected steps, the fixed step (None if
         adaptive) and the seed.
     diverged_at : ndarray or None
         For a batch: the time each column left the divergence bound (NaN if
         it did not); such a column reads NaN from then on.
-    system : System
-        The compiled system that was integrated (with its parameters).
+    n_paths : int
+        The number of SDE paths, 1 for an ODE run (no path axis).
     """
 
     def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,
@@ -67,6 +75,7 @@ class SimulationResult:
 
     @property
     def state_labels(self) -> list[str]:
+        """Labels of the rows of ``x``, ``"block.state[i]"`` (the system's)."""
         return self.system.state_labels
 
     def state(self, name: str) -> np.ndarray:
@@ -74,12 +83,33 @@ class SimulationResult:
 
         ``res.state("adapter")``, ``res.state("feedback_loop")`` (every state
         inside it), ``res.state("plant.x")``, ``res.state("plant.x[0]")``.
+
+        Parameters
+        ----------
+        name : str
+            A block, a subsystem, a state ``"block.state"`` or an element
+            ``"block.state[i]"``.
+
+        Returns
+        -------
+        ndarray
+            ``(n, n_t, *batch_shape)``.
         """
         return self.x[self.system.layout.slice(name)]
 
     def signal(self, name: str) -> np.ndarray:
-        """Any output port, ``"block.port"``, recomputed at every sample time,
-        ``(width, n_t, *batch_shape)``."""
+        """Any output port, recomputed at every sample time.
+
+        Parameters
+        ----------
+        name : str
+            An output port ``"block.port"`` (or an exposed output of a subsystem).
+
+        Returns
+        -------
+        ndarray
+            ``(width, n_t, *batch_shape)``.
+        """
         leaf = self.system.resolve_signal(name)
         if self._signals is None:
             self._signals = self._recompute()
@@ -120,15 +150,52 @@ class SimulationResult:
         return self.get(name)
 
     def mean(self, name: str) -> np.ndarray:
-        """Mean over the paths of a signal or state, ``(n, n_t[, n_variants])``."""
+        """Mean over the paths of a signal or state, ``(n, n_t[, n_variants])``.
+
+        Parameters
+        ----------
+        name : str
+            A signal ``"block.port"`` or a state name, as for :meth:`get`.
+
+        Raises
+        ------
+        BlockflowError
+            If the result has no path axis (``n_paths == 1``).
+        """
         return np.mean(self._over_paths(name), axis=-1)
 
     def std(self, name: str) -> np.ndarray:
-        """Standard deviation over the paths (with ``ddof=1``), ``(n, n_t[, n_variants])``."""
+        """Standard deviation over the paths (with ``ddof=1``), ``(n, n_t[, n_variants])``.
+
+        Parameters
+        ----------
+        name : str
+            A signal ``"block.port"`` or a state name, as for :meth:`get`.
+
+        Raises
+        ------
+        BlockflowError
+            If the result has no path axis (``n_paths == 1``).
+        """
         return np.std(self._over_paths(name), axis=-1, ddof=1)
 
     def quantile(self, name: str, q) -> np.ndarray:
-        """Quantile(s) ``q`` over the paths; ``q`` first if it is an array."""
+        """Quantile(s) ``q`` over the paths; ``q`` first if it is an array.
+
+        Parameters
+        ----------
+        name : str
+            A signal ``"block.port"`` or a state name, as for :meth:`get`.
+        q : float or array_like
+            A number in [0, 1] or a 1-D array of them.
+
+        Raises
+        ------
+        BlockflowError
+            If the result has no path axis (``n_paths == 1``).
+        ParameterError
+            If ``q`` is not in [0, 1].
+        """
         values = self._over_paths(name)
         qs = real_array(q, owner="quantile", name="q", expected="a number in [0, 1] or a 1-D array of them",
                         option=True)
@@ -138,7 +205,18 @@ class SimulationResult:
         return np.quantile(values, qs, axis=-1)
 
     def get(self, name: str) -> np.ndarray:
-        """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t, *batch_shape)``."""
+        """A signal (``"block.port"``) or a state name, whichever ``name`` is; ``(n, n_t, *batch_shape)``.
+
+        Parameters
+        ----------
+        name : str
+            An output port (see :meth:`signal`) or a state name (see :meth:`state`).
+
+        Raises
+        ------
+        BlockflowError
+            If ``name`` is neither.
+        """
         try:
             return self.signal(name)
         except BlockflowError:
@@ -153,7 +231,17 @@ class SimulationResult:
             ) from None
 
     def labels_of(self, name: str) -> list[str]:
-        """Legend labels for the rows :meth:`get` returns for ``name``."""
+        """Legend labels for the rows :meth:`get` returns for ``name``.
+
+        Parameters
+        ----------
+        name : str
+            As for :meth:`get`.
+
+        Returns
+        -------
+        list of str
+        """
         try:
             width = self.system.signal_width(name)
             return [name] if width == 1 else [f"{name}[{i}]" for i in range(width)]
@@ -161,9 +249,11 @@ class SimulationResult:
             return self.system.layout.labels_of(name)
 
     def to_dict(self) -> dict[str, np.ndarray]:
-        """Plain numpy arrays by name: ``"t"``, every state label and every signal
-        (one row per element, ``"block.port[i]"`` for wider ports), each
-        ``(n_t, *batch_shape)``."""
+        """Plain numpy arrays by name, each ``(n_t, *batch_shape)``.
+
+        The keys are ``"t"``, every state label and every signal (one row
+        per element, ``"block.port[i]"`` for wider ports).
+        """
         out = {"t": self.t.copy()}
         out.update({label: self.x[i].copy() for i, label in enumerate(self.state_labels)})
         for name, value in self.signals().items():
@@ -178,6 +268,25 @@ class SimulationResult:
         """Plot signals or states against t; returns the matplotlib figure.
 
         See :func:`blockflow.plotting.plot_result`.
+
+        Parameters
+        ----------
+        names : str or sequence of str
+            What to plot: signals (``"block.port"``) or states (``"adapter"``).
+        ax : matplotlib Axes, optional
+            Where to draw; a new figure is made when omitted.
+        title : str, optional
+            Axes title (default: the names).
+        labels : sequence of str, optional
+            Legend labels, one per line, in place of the names.
+        ylabel : str, optional
+            The y label (default: the name when there is one, else "value").
+        **line_options
+            Passed to ``Axes.plot`` (``color``, ``linestyle``, ...).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
         """
         from .plotting import plot_result
 
@@ -185,7 +294,29 @@ class SimulationResult:
 
     def plot_band(self, names: str | Sequence[str], ax=None, *, k: float = 2.0, title: str | None = None,
                   labels: Sequence[str] | None = None, ylabel: str | None = None, **line_options):
-        """Plot the mean over paths with a ±k·std band; see :func:`blockflow.plotting.plot_band`."""
+        """Plot the mean over paths with a ±k·std band; see :func:`blockflow.plotting.plot_band`.
+
+        Parameters
+        ----------
+        names : str or sequence of str
+            What to plot: signals (``"block.port"``) or states (``"adapter"``).
+        ax : matplotlib Axes, optional
+            Where to draw; a new figure is made when omitted.
+        k : float
+            The band's half-width in standard deviations.
+        title : str, optional
+            Axes title (default: the names).
+        labels : sequence of str, optional
+            Legend labels, one per line, in place of the names.
+        ylabel : str, optional
+            The y label (default: the name when there is one, else "value").
+        **line_options
+            Passed to ``Axes.plot`` (``color``, ``linestyle``, ...).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from .plotting import plot_band
 
         return plot_band(self, names, ax=ax, k=k, title=title, labels=labels, ylabel=ylabel, **line_options)

@@ -49,16 +49,69 @@ class Backend(Protocol):
     name: str
 
     def outputs(self, t, x: np.ndarray) -> list:
-        """Every output port's value, as a list indexed by signal number."""
+        """Every output port's value, as a list indexed by signal number.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n,)`` or ``(n, B)``.
+
+        Returns
+        -------
+        list of ndarray
+        """
 
     def rhs(self, t, x: np.ndarray) -> np.ndarray:
-        """The time derivative of the flat state ``x``."""
+        """The time derivative of the flat state ``x``.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n,)`` or ``(n, B)``.
+
+        Returns
+        -------
+        ndarray
+            Of the shape of ``x``.
+        """
 
     def drift_diffusion(self, t, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(f, g)``: the derivative and the noisy elements' intensities, from one pass."""
+        """``(f, g)``: the derivative and the noisy elements' intensities, from one pass.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n,)`` or ``(n, B)``.
+
+        Returns
+        -------
+        f : ndarray
+            Of the shape of ``x``.
+        g : ndarray
+            ``(n_noise, ...)``.
+        """
 
     def additive_diffusion(self, t, x: np.ndarray) -> np.ndarray:
-        """The intensities of additive noise at ``t``, without an outputs pass."""
+        """The intensities of additive noise at ``t``, without an outputs pass.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n,)`` or ``(n, B)``.
+
+        Returns
+        -------
+        ndarray
+            ``(n_noise, ...)``.
+        """
 
 
 class PlanBackend:
@@ -110,11 +163,22 @@ class GeneratedBackend(PlanBackend):
 def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     """The backend that evaluates ``system`` for calls of one shape.
 
-    ``batched`` says whether ``x`` will carry a batch axis (or the system is
-    a parameter batch); ``kind`` is ``"auto"`` or one of :data:`BACKENDS`.
     ``"auto"`` takes generated code for a small nonlinear diagram evaluated
     one sample at a time, the fused plan where some block is linear, and
     the plain plan otherwise.
+
+    Parameters
+    ----------
+    system : System
+        The compiled system.
+    batched : bool
+        Whether ``x`` will carry a batch axis (a parameter batch always does).
+    kind : str
+        ``"auto"`` or one of :data:`BACKENDS`.
+
+    Returns
+    -------
+    Backend
 
     Raises
     ------

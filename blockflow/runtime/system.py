@@ -27,22 +27,37 @@ from .plan import EvaluationPlan
 class System:
     """A compiled diagram. Build it with :func:`blockflow.compile`.
 
-    Attributes
+    The fields are the constructor's parameters and the attributes of the
+    same name; a system is not changed once made (:meth:`with_params` and
+    friends make new ones).
+
+    Parameters
     ----------
     leaves : tuple of (path, Block)
         The flattened blocks, in state-layout order.
+    wires : dict
+        The flat wiring: each leaf input ``(path, port)`` -> the leaf output
+        ``(path, port)`` that drives it.
+    graph : networkx.DiGraph
+        The flat port graph (wires and direct feedthrough).
+    plan : EvaluationPlan
+        The evaluation order the backends run.
     layout : StateLayout
         Names <-> slices of the state vector.
     x0 : ndarray
-        Initial state, ``(n_states,)``.
+        Initial state, ``(n_states,)`` (kept read-only).
     params : dict
         Parameter values by ``"block.param"``.
     signal_index : dict
         ``"block.port"`` -> position in the list :meth:`signals` is built from.
     aliases : dict
         Exposed subsystem ports (``"loop.y"``) -> the leaf port they carry.
-    graph : networkx.DiGraph
-        The flat port graph (wires and direct feedthrough).
+    param_batch : int
+        The batch size B of a parameter batch (see :meth:`with_params`), 0
+        when no parameter is batched.
+    backend_kind : str
+        The backend asked for: ``"auto"``, ``"generated"``, ``"fused"`` or
+        ``"plain"`` (see :meth:`with_backend`).
     """
 
     leaves: tuple[tuple[str, Block], ...]
@@ -174,11 +189,19 @@ class System:
 
     # -- backends -------------------------------------------------------------
     def backend(self, batched: bool = False):
-        """The :class:`~blockflow.runtime.backend.Backend` that evaluates this
-        system for calls of one shape (see :func:`~blockflow.runtime.backend.choose_backend`).
+        """The :class:`~blockflow.runtime.backend.Backend` that evaluates this system for calls of one shape.
 
-        ``batched`` is True when ``x`` carries a batch axis. Solvers see the
-        system only through what this returns.
+        Solvers see the system only through what this returns (see
+        :func:`~blockflow.runtime.backend.choose_backend`).
+
+        Parameters
+        ----------
+        batched : bool
+            True for calls whose ``x`` carries a batch axis.
+
+        Returns
+        -------
+        Backend
         """
         key = bool(batched)
         chosen = self._backends.get(key)
@@ -189,10 +212,26 @@ class System:
         return chosen
 
     def with_backend(self, kind: str) -> System:
-        """The same system evaluated by backend ``kind``: ``"auto"`` (the
-        default), ``"generated"``, ``"fused"`` or ``"plain"`` (block by block,
-        the reference). A backend that cannot serve the system raises
-        :class:`~blockflow.runtime.backend.BackendError` when it is first used."""
+        """The same system evaluated by backend ``kind``.
+
+        A backend that cannot serve the system raises
+        :class:`~blockflow.runtime.backend.BackendError` when it is first used.
+
+        Parameters
+        ----------
+        kind : str
+            ``"auto"`` (the default), ``"generated"``, ``"fused"`` or
+            ``"plain"`` (block by block, the reference).
+
+        Returns
+        -------
+        System
+
+        Raises
+        ------
+        BackendError
+            If ``kind`` is not a known backend.
+        """
         from .backend import BACKENDS, BackendError
 
         if kind not in ("auto", *BACKENDS):
@@ -273,30 +312,92 @@ class System:
         return self._structure("generated").source
 
     def linear_jacobian(self):
-        """The exact, constant Jacobian ``d(rhs)/dx`` (sparse) when every block
-        of the diagram is linear and time-invariant; else None."""
+        """The exact, constant Jacobian ``d(rhs)/dx`` (sparse), or None.
+
+        It exists when every block of the diagram is linear and
+        time-invariant.
+        """
         if self._why_not_fused():
             return None
         return getattr(self._fused_backend().plan, "jacobian", None)
 
     # -- the functions integrators call --------------------------------------
     def rhs(self, t, x) -> np.ndarray:
-        """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``)."""
+        """``dx/dt`` at time ``t`` and flat state ``x`` (``(n,)`` or ``(n, B)``).
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n_states,)`` or ``(n_states, B)``.
+
+        Returns
+        -------
+        ndarray
+            Of the shape of ``x``.
+        """
         return self.backend(x.ndim > 1).rhs(t, x)
 
     def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
-        """``(f, g_noisy)`` from one evaluation pass: ``f`` of the shape of
-        ``x`` and ``g`` for the noisy elements only, ``(n_noise, ...)``."""
+        """Drift and diffusion from one evaluation pass.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n_states,)`` or ``(n_states, B)``.
+
+        Returns
+        -------
+        f : ndarray
+            The drift, of the shape of ``x``.
+        g_noisy : ndarray
+            The diffusion of the noisy elements only, ``(n_noise, ...)``.
+        """
         return self.backend(x.ndim > 1).drift_diffusion(t, x)
 
     def additive_diffusion(self, t, x) -> np.ndarray:
-        """``g_noisy`` at ``t`` without evaluating the diagram; only for additive
-        noise (see :attr:`is_additive`), after a :meth:`drift_diffusion` call."""
+        """``g_noisy`` at ``t`` without evaluating the diagram.
+
+        Only for additive noise (see :attr:`is_additive`), after a
+        :meth:`drift_diffusion` call.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n_states,)`` or ``(n_states, B)``.
+
+        Returns
+        -------
+        ndarray
+            ``(n_noise, ...)``.
+        """
         return self.backend(x.ndim > 1).additive_diffusion(t, x)
 
     def first_nonfinite(self, t, x, column: int | None = None):
-        """Where the first non-finite value arises at ``(t, x)``, found block
-        by block (see :meth:`~blockflow.runtime.plan.EvaluationPlan.first_nonfinite`)."""
+        """Where the first non-finite value arises at ``(t, x)``, found block by block.
+
+        See :meth:`~blockflow.runtime.plan.EvaluationPlan.first_nonfinite`.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The flat state, ``(n_states,)`` or ``(n_states, B)``.
+        column : int, optional
+            Check this batch column only.
+
+        Returns
+        -------
+        NonFinite or None
+            The state, or the first block (in evaluation order) whose output,
+            derivative or diffusion is not finite; None when all is finite.
+        """
         return self.plan.first_nonfinite(t, x, self._p, column=column)
 
     @property
@@ -312,6 +413,7 @@ class System:
 
     @property
     def has_noise(self) -> bool:
+        """True when some block declares noise (the system is an SDE)."""
         return self.plan.n_noise > 0
 
     @property
@@ -325,6 +427,17 @@ class System:
         ``x`` may be ``(n, n_t)`` with ``t`` of shape ``(n_t,)``: all samples
         are evaluated at once. Exposed subsystem outputs appear under their
         alias too.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float, ``(B,)`` or ``(n_t,)``.
+        x : array_like
+            The flat state, ``(n_states,)`` or with a trailing axis.
+
+        Returns
+        -------
+        dict of str to ndarray
         """
         x = np.asarray(x, dtype=float)
         values = self.backend(x.ndim > 1).outputs(t, x)
@@ -336,6 +449,7 @@ class System:
     # -- names ------------------------------------------------------------------
     @property
     def n_states(self) -> int:
+        """Length of the flat state vector."""
         return self.layout.n
 
     @property
@@ -349,7 +463,22 @@ class System:
         return [*self.signal_index, *(a for a in self.aliases if a not in self.signal_index)]
 
     def resolve_signal(self, name: str) -> str:
-        """The leaf ``"block.port"`` that ``name`` (a port or an alias) refers to."""
+        """The leaf ``"block.port"`` that ``name`` (a port or an alias) refers to.
+
+        Parameters
+        ----------
+        name : str
+            An output port or the alias of an exposed subsystem output.
+
+        Returns
+        -------
+        str
+
+        Raises
+        ------
+        BlockflowError
+            If there is no such output.
+        """
         if not isinstance(name, str):
             raise BlockflowError(f"got {name!r} ({type(name).__name__}), expected an output port name "
                                  f"'block.port'; output ports are {self.signal_names}")
@@ -364,6 +493,13 @@ class System:
         )
 
     def signal_width(self, name: str) -> int:
+        """The width of output port ``name``.
+
+        Parameters
+        ----------
+        name : str
+            An output port or an alias, as for :meth:`resolve_signal`.
+        """
         path, port = self.resolve_signal(name).rsplit(".", 1)
         return dict(self.leaves)[path].outputs[port].width
 
@@ -374,6 +510,21 @@ class System:
         A value with one extra trailing axis of length B (``np.linspace(1, 4,
         64)`` for a scalar) makes a parameter batch: the system then runs B
         variants at once on the batch axis. All batched values share one B.
+
+        Parameters
+        ----------
+        overrides : mapping of str to array_like or None
+            ``"block.param"`` -> value; None or ``{}`` gives this system.
+
+        Returns
+        -------
+        System
+
+        Raises
+        ------
+        ParameterError
+            If a name is unknown, a value breaks its parameter's rules or
+            batched values disagree on B.
         """
         if overrides is None or (isinstance(overrides, Mapping) and not overrides):
             return self
@@ -407,10 +558,20 @@ class System:
     def repeat_batch(self, n: int, *, tile: bool = False) -> System:
         """Batched parameters stretched to ``n`` times the batch.
 
-        ``tile=False``: each variant repeated for ``n`` paths (column
-        ``v * n + k`` is path ``k`` of variant ``v``); ``tile=True``: the whole
-        batch repeated ``n`` times (column ``i * B + b``, as when the signals
-        of ``n`` sample times are evaluated at once).
+        Parameters
+        ----------
+        n : int
+            The factor.
+        tile : bool
+            ``False``: each variant repeated for ``n`` paths (column
+            ``v * n + k`` is path ``k`` of variant ``v``); ``True``: the whole
+            batch repeated ``n`` times (column ``i * B + b``, as when the
+            signals of ``n`` sample times are evaluated at once).
+
+        Returns
+        -------
+        System
+            This system when it is not a parameter batch or ``n == 1``.
         """
         if not self.param_batch or n == 1:
             return self
@@ -427,12 +588,20 @@ class System:
     def initial_state(self, x0: Any = None) -> np.ndarray:
         """The initial state with overrides.
 
-        ``x0`` is a full vector ``(n_states,)`` (a number when there is one
-        state), or a mapping from a block, state or label (``"adapter"``,
-        ``"plant.x"``, ``"plant.x[0]"``) to values: a scalar, the slice's
-        size, or -- in a parameter batch of B variants -- shape ``(size, B)``
-        for one initial state per variant (a full ``(n_states, B)`` array too).
-        Returns ``(n_states,)``, or ``(n_states, B)`` when some value is per variant.
+        Parameters
+        ----------
+        x0 : array_like, mapping or None
+            None for the declared initial state; a full vector
+            ``(n_states,)`` (a number when there is one state); or a mapping
+            from a block, state or label (``"adapter"``, ``"plant.x"``,
+            ``"plant.x[0]"``) to values: a scalar, the slice's size, or -- in
+            a parameter batch of B variants -- shape ``(size, B)`` for one
+            initial state per variant (a full ``(n_states, B)`` array too).
+
+        Returns
+        -------
+        ndarray
+            ``(n_states,)``, or ``(n_states, B)`` when some value is per variant.
         """
         x = np.array(self.x0)
         if x0 is None:

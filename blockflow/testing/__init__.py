@@ -96,7 +96,31 @@ def eval_output(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, 
     Inputs are keywords by port name; a scalar is broadcast to the port width.
     Any of ``t`` (shape ``(B,)``), ``x`` (``(n, B)``) or the inputs
     (``(width, B)``) may carry the batch axis; the others are broadcast.
-    Returns every output as an array of its declared width (and batch).
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float or array_like
+        Time, a float or ``(B,)``.
+    x : array_like, optional
+        The block's state, ``(n_states,)`` or ``(n_states, B)``; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name (``{"k": 2.0}``); default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Every output as an array of its declared width (and batch).
+
+    Raises
+    ------
+    BlockflowError
+        If an input is unknown or missing, or an argument has the wrong shape.
+    BlockEvaluationError
+        If ``output`` leaves out a port or returns a wrong shape.
     """
     t, x, inputs, p, batch = _prepare(block, t, x, params, u)
     y = block.output(t, x, inputs, p)
@@ -111,7 +135,28 @@ def eval_output(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, 
 
 def eval_deriv(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, Any] | None = None,
                **u: Any) -> np.ndarray:
-    """Evaluate ``block.deriv`` at ``t``, state ``x`` (default: ``x0``) and inputs ``u``."""
+    """Evaluate ``block.deriv`` at ``t``, state ``x`` (default: ``x0``) and inputs ``u``.
+
+    The arguments are those of :func:`eval_output`.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float or array_like
+        Time, a float or ``(B,)``.
+    x : array_like, optional
+        The block's state, ``(n_states,)`` or ``(n_states, B)``; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name (``{"k": 2.0}``); default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    ndarray
+        ``(n_states,)`` or ``(n_states, B)``.
+    """
     t, x, inputs, p, batch = _prepare(block, t, x, params, u)
     dx = block.deriv(t, x, inputs, p)
     return np.array(conform(dx, block.n_states, batch, f"{type(block).__name__}.deriv"))
@@ -150,7 +195,9 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
     Parameters
     ----------
     block : Block
-    t, x, u, params : the base point; give them when the block's domain needs it
+        The block under test.
+    t, x, u, params
+        The base point; give them when the block's domain needs it
         (``u={"u1": 2.0}`` keeps a divisor away from zero). ``u`` maps input
         names to values, scalars broadcast to the width.
     n_points : int
@@ -180,8 +227,26 @@ def check_feedthrough(block: Block, t: float = 0.0, x: Any = None, *, params: Ma
                       exact: bool = False, **u: Any) -> None:
     """The ``depends_on`` rule at one point you choose (inputs as keywords).
 
-    With ``exact=True`` an output must also change when an input it declares
-    is perturbed (the declaration is not only conservative).
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float
+        Time.
+    x : array_like, optional
+        The block's state; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name.
+    exact : bool
+        An output must also change when an input it declares is perturbed
+        (the declaration is not only conservative).
+    **u
+        The inputs, by port name (default 0).
+
+    Raises
+    ------
+    BlockCheckError
+        If the rule is broken.
     """
     c = _Checker(block, t, x, u, params, 0, 1, 0, 0.0, 0.0)
     c.declarations()
@@ -191,9 +256,31 @@ def check_feedthrough(block: Block, t: float = 0.0, x: Any = None, *, params: Ma
 
 def check_batch(block: Block, t: Any, x: Any, *, params: Mapping[str, Any] | None = None,
                 rtol: float = 1e-12, atol: float = 1e-12, **u: Any) -> None:
-    """The batch rule on arrays you give: ``x`` ``(n, B)`` (or None for zeros),
-    inputs ``(width, B)`` as keywords, ``t`` a float or ``(B,)``. Each column
-    of ``output`` and ``deriv`` must equal the single-sample result."""
+    """The batch rule on arrays you give.
+
+    Each column of ``output`` and ``deriv`` must equal the single-sample
+    result.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float or array_like
+        A float or ``(B,)``.
+    x : array_like or None
+        ``(n_states, B)``, or None for zeros.
+    params : mapping, optional
+        Parameter overrides by name.
+    rtol, atol : float
+        Tolerance of the comparison.
+    **u
+        Every input, by port name, ``(width, B)`` (or without the batch axis).
+
+    Raises
+    ------
+    BlockCheckError
+        If a column differs from the single-sample result.
+    """
     c = _Checker(block, 0.0, None, {}, params, 0, 1, 0, rtol, atol)
     c.declarations()
     p = c.params()
@@ -214,8 +301,27 @@ def check_batch(block: Block, t: Any, x: Any, *, params: Mapping[str, Any] | Non
 
 def check_linear_form(block: Block, *, params: Mapping[str, Any] | None = None, n_points: int = 3,
                       seed: int = 0) -> None:
-    """The ``linear_form`` rule alone: if ``block.linear_form(p)`` returns a
-    ``LinearForm``, its matrices reproduce ``output`` and ``deriv`` at random points."""
+    """The ``linear_form`` rule alone, at random points.
+
+    If ``block.linear_form(p)`` returns a ``LinearForm``, its matrices must
+    reproduce ``output`` and ``deriv``.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    params : mapping, optional
+        Parameter overrides by name.
+    n_points : int
+        Random points.
+    seed : int
+        Seed of the random points.
+
+    Raises
+    ------
+    BlockCheckError
+        If the matrices give other numbers.
+    """
     c = _Checker(block, 0.0, None, {}, params, n_points, 1, seed, 0.0, 0.0)
     c.declarations()
     c.linear_form(c.points(), c.params())

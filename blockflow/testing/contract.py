@@ -26,6 +26,16 @@ RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion",
 class BlockCheckError(BlockflowError, AssertionError):
     """A block broke a rule of the block contract (see :func:`check_block`).
 
+    Parameters
+    ----------
+    rule : str
+        The broken rule, kept as the attribute of the same name.
+    block : str
+        The block's class name, kept as the attribute of the same name.
+    message : str
+        What is wrong and how to fix it; the error's text is
+        ``"check_block(<block>): rule '<rule>' broken: <message>"``.
+
     Attributes
     ----------
     rule : str
