@@ -41,7 +41,8 @@ def _decorate(ax, names, title, ylabel) -> None:
     ax.set_ylabel(ylabel if ylabel is not None else (names[0] if len(names) == 1 else "value"))
     ax.set_title(title if title is not None else ", ".join(names))
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
+    if ax.get_legend_handles_labels()[0]:       # a result with no samples draws no labelled line
+        ax.legend(loc="best")
 
 
 def plot_result(result, names: str | Sequence[str], ax=None, *, title: str | None = None,
