@@ -125,3 +125,21 @@ def test_old_drawing_path_draws():
     d = blockflow.Diagram()
     assert to_dot(d) == d.to_dot()
     assert draw(d).axes
+
+
+def test_the_library_uses_only_the_public_api():
+    """``blocks/`` imports from ``blockflow`` and ``blockflow.model`` only (the
+    public API of block authors), never from the engine's inner modules."""
+    public = {"blockflow", "blockflow.model"}
+    library = Path(__file__).parents[2] / "blocks"
+    found = []
+    for path in sorted(library.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            found += [f"{path.name}:{node.lineno} {name}" for name in names
+                      if name.split(".")[0] == "blockflow" and name not in public]
+    assert not found, f"the library reaches into the engine: {found}"
