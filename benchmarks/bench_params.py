@@ -49,17 +49,12 @@ CHECK_RTOL, CHECK_ATOL = 1e-8, 1e-11
 
 @functools.cache
 def _mrac():
-    """examples/mrac.py: ``from examples import mrac`` with the repository root on
-    sys.path, else loaded from its file as reference.py does."""
+    """examples/mrac.py, imported as a module (the repository root on sys.path)."""
     root = str(REPO)
     if root not in sys.path:
         sys.path.insert(0, root)
-    try:
-        from examples import mrac
-    except ImportError:
-        from reference import mrac_example
+    from examples import mrac
 
-        mrac = mrac_example()
     return mrac
 
 

@@ -27,11 +27,6 @@ GAMMA = 3.35
 RTOL, ATOL = 1e-6, 1e-9
 
 
-def mrac_example():
-    """examples/mrac.py (kept for bench_params.py's fallback; ``from examples import mrac`` is the way)."""
-    return mrac
-
-
 #: S3 and S4 written by hand: rhs(t, x) with x = [xm, θr, θy, xs, xp...].
 rhs_nominal = rohrs_rhs("nominal", GAMMA)
 rhs_truth = rohrs_rhs("truth", GAMMA)

@@ -37,7 +37,8 @@ for _old, _new in {
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",
-    "drawing": "analysis.drawing",
+    "drawing": "analysis.drawing", "fused": "runtime.fused", "codegen": "runtime.codegen",
+    "_contract": "testing.contract",
 }.items():
     _module = _sys.modules.setdefault(f"{__name__}.{_old}", _import_module(f"{__name__}.{_new}"))
     globals().setdefault(_old, _module)      # not over a public name: blockflow.linearize is the function
@@ -47,14 +48,10 @@ del _old, _new, _module
 
 
 def __getattr__(name: str):
-    if name == "DivergenceError":           # never raised; kept importable for old code
-        import warnings
+    if name == "DivergenceError":           # never raised; kept importable for old code (with a warning)
+        from . import errors
 
-        from .errors import _DivergenceError
-
-        warnings.warn("blockflow.DivergenceError is never raised (simulate reports divergence as status "
-                      "'diverged') and will be removed", DeprecationWarning, stacklevel=2)
-        return _DivergenceError
+        return errors.__getattr__(name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -216,3 +216,13 @@ class _DivergenceError(BlockflowError):
     ``"diverged"`` and keeps what it computed. ``blockflow.DivergenceError``
     still names this class, with a DeprecationWarning, so that old code that
     catches it keeps importing."""
+
+
+def __getattr__(name: str):
+    if name == "DivergenceError":           # never raised; kept importable for old code
+        import warnings
+
+        warnings.warn("blockflow.DivergenceError is never raised (simulate reports divergence as status "
+                      "'diverged') and will be removed", DeprecationWarning, stacklevel=2)
+        return _DivergenceError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Mapping
 from typing import Any
 
@@ -201,10 +200,6 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
             bar.close()
 
 
-#: The system compiled for each diagram, with the revision and inputs it was compiled for.
-_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _system_of(model, inputs) -> System:
     """The compiled system to run: ``model`` itself, or the diagram compiled
     (once per revision of the diagram and set of inputs)."""
@@ -219,17 +214,19 @@ def _system_of(model, inputs) -> System:
     if key is None:                    # inputs that may change in place (arrays, lists): compile anew
         return compile_diagram(model, inputs=inputs)
     revision = model.revision
-    cached = _COMPILED.get(model)
+    cached = model._compiled            # kept on the diagram: it lives and goes with it
     if cached is not None and cached[0] == revision and cached[1] == key:
         return cached[2]
     system = compile_diagram(model, inputs=inputs)
-    _COMPILED[model] = (revision, key, system, inputs)     # inputs kept alive: their ids are in the key
+    model._compiled = (revision, key, system, inputs)     # inputs kept alive: their ids are in the key
     return system
 
 
 def _inputs_key(inputs):
     """What identifies ``inputs`` for the compile cache, or None when a value could
-    change unseen (an array or list may be changed in place; blocks and functions may not)."""
+    change unseen (an array or list may be changed in place). A block or function is
+    identified by itself: a block's declarations are fixed once it feeds a compile,
+    and a function is called anew at every time."""
     if inputs is None or (isinstance(inputs, Mapping) and not inputs):
         return ()
     if not isinstance(inputs, Mapping):
@@ -237,7 +234,7 @@ def _inputs_key(inputs):
     key = []
     for name, value in inputs.items():
         if isinstance(value, Block) or callable(value):
-            key.append((name, "object", id(value)))
+            key.append((name, "object", id(value), getattr(value, "_changed", None)))
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             key.append((name, "number", value))
         else:

@@ -17,6 +17,7 @@ Nothing is written to ``self`` while a diagram runs.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -174,6 +175,11 @@ class ScalarForm:
     names: Mapping[str, Any] = field(default_factory=dict)
 
 
+#: One counter for every block and diagram: each change takes the next number, so a diagram's
+#: revision (the largest number in it, its blocks and its subsystems) grows with every change in it.
+CHANGES = itertools.count(1)
+
+
 def check_name(kind: str, name: Any) -> str:
     """Return ``name`` if it is a valid identifier, else raise.
 
@@ -240,6 +246,7 @@ class Block:
         self._params: dict[str, Param] = {}
         self._n_states = 0
         self._noise: dict[str, bool] = {}   # noisy state name -> additive
+        self._changed = next(CHANGES)
 
     # -- declarations -----------------------------------------------------
     def _declarations(self) -> None:
@@ -248,6 +255,8 @@ class Block:
                 f"{type(self).__name__}.__init__ must call super().__init__() "
                 "before declaring ports, states or parameters"
             )
+        # A declaration changes the block: a diagram holding it has a new revision (see Diagram.revision).
+        self._changed = next(CHANGES)
 
     def _check_free(self, kind: str, name: str) -> None:
         # Ports share one namespace (so 'block.name' is never ambiguous);

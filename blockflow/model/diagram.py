@@ -11,21 +11,15 @@ hierarchical names such as ``"feedback_loop.plant.x[0]"``.
 from __future__ import annotations
 
 import functools
-import itertools
 from collections.abc import Iterable
 from typing import Union
 
 import networkx as nx
 
 from ..errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
-from .block import Block, check_name
+from .block import CHANGES, Block, check_name
 
 Node = Union[Block, "Diagram"]
-
-#: One counter for every diagram: each change takes the next number, so a
-#: diagram's revision (the largest number in it and its subsystems) grows with every change anywhere in it.
-_CHANGES = itertools.count(1)
-
 
 def _changes(method):
     """Mark a method that changes the diagram: it gives the diagram a new revision."""
@@ -34,7 +28,7 @@ def _changes(method):
         try:
             return method(self, *args, **kwargs)
         finally:
-            self._changed = next(_CHANGES)
+            self._changed = next(CHANGES)
     return changing
 
 
@@ -105,17 +99,20 @@ class Diagram:
         # exposed input name -> internal inputs it drives; exposed output -> internal output.
         self._exposed_inputs: dict[str, list[tuple[str, str]]] = {}
         self._exposed_outputs: dict[str, tuple[str, str]] = {}
-        self._changed = next(_CHANGES)
+        self._changed = next(CHANGES)
+        # simulate() keeps here the system it compiled: (revision, inputs key, system, inputs).
+        self._compiled = None
 
     @property
     def revision(self) -> int:
-        """A number that grows with every change to the diagram or its subsystems.
+        """A number that grows with every change to the diagram, its subsystems or its blocks.
 
         ``simulate(diagram)`` keeps the system compiled for one revision and
         compiles again only when the revision has changed.
         """
-        inner = [node.revision for node in self._nodes.values() if isinstance(node, Diagram)]
-        return max(self._changed, *inner) if inner else self._changed
+        inner = (node.revision if isinstance(node, Diagram) else getattr(node, "_changed", 0)
+                 for node in self._nodes.values())
+        return max(self._changed, max(inner, default=0))
 
     # -- building ---------------------------------------------------------
     @_changes

@@ -58,7 +58,8 @@ class FormError(BlockflowError):
         self.port = port
 
 
-def _where(path: str, block) -> str:
+def where(path: str, block) -> str:
+    """How messages name a block: ``block 'plant' (TransferFunction)``."""
     return f"block '{path}' ({type(block).__name__})"
 
 
@@ -71,12 +72,12 @@ def fields(path: str, block, form, inputs: Mapping[str, Sequence[str]], state: S
     ``params`` maps each parameter to the text of a scalar or a list of texts
     (its flattened elements), see :func:`param_fields`.
     """
-    where = _where(path, block)
+    named = where(path, block)
     hidden = sorted(set(block.inputs) & (set(RESERVED) | set(form.names)))
     if hidden:
         port = hidden[0]
         raise FormError(
-            f"{where}: its scalar_form cannot name input port {port!r}: in a form {{x}} is the block's "
+            f"{named}: its scalar_form cannot name input port {port!r}: in a form {{x}} is the block's "
             f"state, {{t}} the time, {{p}} the parameters and the keys of names {sorted(form.names)} are "
             "objects. Rename the input port, or rename the key in names", block=path, port=port)
     return {**inputs, **names, "x": list(state), "t": t, "p": dict(params or {})}
@@ -84,10 +85,10 @@ def fields(path: str, block, form, inputs: Mapping[str, Sequence[str]], state: S
 
 def render(path: str, block, expressions: Sequence[str], width: int, values: Mapping, what: str) -> list[str]:
     """Fill ``values`` into each expression; exactly ``width`` are expected."""
-    where = _where(path, block)
+    named = where(path, block)
     expressions = list(expressions)
     if len(expressions) != width:
-        raise FormError(f"{where}: scalar_form gives {len(expressions)} expressions for {what}, "
+        raise FormError(f"{named}: scalar_form gives {len(expressions)} expressions for {what}, "
                         f"expected {width} (one per element)", block=path)
     out = []
     for expr in expressions:
@@ -96,7 +97,7 @@ def render(path: str, block, expressions: Sequence[str], width: int, values: Map
             compile(text, "<scalar form>", "eval")
         except (KeyError, IndexError, ValueError, AttributeError, TypeError, SyntaxError) as exc:
             raise FormError(
-                f"{where}: scalar_form expression {expr!r} for {what} cannot be used "
+                f"{named}: scalar_form expression {expr!r} for {what} cannot be used "
                 f"({type(exc).__name__}: {exc}); fields are the input ports {{port[i]}}, the state {{x[i]}}, "
                 "the time {t}, the parameters {p[name]} or {p[name][i]} and the keys of names",
                 block=path) from None
@@ -222,33 +223,41 @@ def check(path: str, block, p) -> tuple:
     error naming the block before anything runs); return ``(linear, scalar)``,
     the forms (None where the block gives none; ``scalar`` is None when
     ``linear`` is not)."""
-    where = f"block '{path}' ({type(block).__name__})"
+    named = where(path, block)
     try:
         linear = block.linear_form(p)
         scalar = None if linear is not None else block.scalar_form(p)
     except BlockflowError:
         raise
     except Exception as exc:
-        raise FormError(f"{where}: linear_form(p) or scalar_form(p) raised {type(exc).__name__}: {exc}",
+        raise FormError(f"{named}: linear_form(p) or scalar_form(p) raised {type(exc).__name__}: {exc}",
                         block=path) from exc
     n = block.n_states
     if linear is not None:
         ins, outs = block.inputs, block.outputs
         for port, c in linear.C.items():
             if port not in outs:
-                raise FormError(f"{where}: linear_form C names unknown output {port!r}", block=path, port=port)
+                raise FormError(f"{named}: linear_form C names unknown output {port!r}", block=path, port=port)
             if n:
-                _shape_of(where, path, f"C[{port!r}]", c, (outs[port].width, n))
+                _shape_of(named, path, f"C[{port!r}]", c, (outs[port].width, n))
         for (o, k), d in linear.D.items():
             if o not in outs or k not in ins:
-                raise FormError(f"{where}: linear_form D names unknown ports ({o!r}, {k!r})", block=path)
-            _shape_of(where, path, f"D[({o!r}, {k!r})]", d, (outs[o].width, ins[k].width))
+                raise FormError(f"{named}: linear_form D names unknown ports ({o!r}, {k!r})", block=path)
+            if k not in outs[o].depends_on:
+                # The schedule evaluates o before k's source may be known: the form would read a stale value.
+                raise FormError(f"{named}: linear_form D[({o!r}, {k!r})] is given, but output {o!r} does not "
+                                f"list {k!r} in depends_on; add it there or drop the entry", block=path, port=o)
+            _shape_of(named, path, f"D[({o!r}, {k!r})]", d, (outs[o].width, ins[k].width))
         if n and linear.A is not None:
-            _shape_of(where, path, "A", linear.A, (n, n))
+            _shape_of(named, path, "A", linear.A, (n, n))
             for k, b in (linear.B or {}).items():
                 if k not in ins:
-                    raise FormError(f"{where}: linear_form B names unknown input {k!r}", block=path, port=k)
-                _shape_of(where, path, f"B[{k!r}]", b, (n, ins[k].width))
+                    raise FormError(f"{named}: linear_form B names unknown input {k!r}", block=path, port=k)
+                _shape_of(named, path, f"B[{k!r}]", b, (n, ins[k].width))
+        try:
+            linear_parts(block, linear)           # y0 and x_const too, by the rule every user reads them with
+        except FormError as exc:
+            raise FormError(f"{named}: {exc}", block=path) from None
         return linear, None
     if scalar is None:
         return None, None

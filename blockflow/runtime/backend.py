@@ -136,28 +136,81 @@ class PlanBackend:
         return f"<blockflow backend {self.name!r}>"
 
 
-class GeneratedBackend(PlanBackend):
+#: What Python float arithmetic raises where numpy gives inf or NaN
+#: (``1.0 / 0.0``, ``math.sqrt(-1.0)``, ``math.exp(1e3)``).
+FLOAT_ERRORS = (ArithmeticError, ValueError)
+
+
+def checked_again(exc: Exception, what: str, t, again):
+    """The value of ``again()`` (the same call, evaluated block by block) after
+    generated code raised ``exc``.
+
+    A block that raises there is named by that evaluation. If nothing raises
+    and ``exc`` is float arithmetic (:data:`FLOAT_ERRORS`), numpy's value is
+    the result; any other exception means the generated code and the blocks
+    disagree, which is a :class:`BackendError`, never a silent change of path.
+    """
+    value = again()
+    if isinstance(exc, FLOAT_ERRORS):
+        return value
+    raise BackendError(
+        f"{what} raised {type(exc).__name__}: {exc} at t={t}, where the blocks' own code did not: some block's "
+        "scalar_form or linear_form does not match its output() or deriv() "
+        "(blockflow.testing.check_block(block) finds which); System.with_backend('plain') runs without "
+        "generated code") from exc
+
+
+class GeneratedBackend:
     """The generated one-sample rhs, beside the fused plan that serves everything else.
 
     Generated code computes on Python floats, where ``1.0 / 0.0`` or
     ``math.sqrt(-1.0)`` raise instead of giving inf or NaN as numpy does.
-    Such a call is evaluated again by the plain plan: a block that raises
-    there is named in a :class:`~blockflow.errors.BlockEvaluationError`,
-    otherwise numpy's value (inf, NaN) is the result, as with every other
-    backend.
+    A call that raises is evaluated again by the plain plan: a block that
+    raises there is named in a :class:`~blockflow.errors.BlockEvaluationError`;
+    otherwise numpy's value (inf, NaN) is the result for float arithmetic, as
+    with every other backend, and any other exception is a
+    :class:`BackendError` (see :func:`checked_again`).
     """
 
-    def __init__(self, function, rest: PlanBackend, reference: PlanBackend) -> None:
-        super().__init__("generated", rest.plan, rest.params)
+    name = "generated"
+
+    def __init__(self, function, rest_of, reference: PlanBackend) -> None:
         self.function, self.reference = function, reference
+        self._rest_of, self._rest = rest_of, None
+
+    @property
+    def rest(self) -> PlanBackend:
+        """The plan that serves everything but the one-sample rhs (built on first use:
+        a run that only calls rhs never needs it)."""
+        if self._rest is None:
+            self._rest = self._rest_of()
+        return self._rest
+
+    @property
+    def plan(self):
+        """The plan of :attr:`rest`."""
+        return self.rest.plan
+
+    @property
+    def params(self) -> list:
+        """Each leaf's parameter dict."""
+        return self.rest.params
+
+    def outputs(self, t, x):
+        return self.rest.outputs(t, x)
+
+    def drift_diffusion(self, t, x):
+        return self.rest.drift_diffusion(t, x)
+
+    def additive_diffusion(self, t, x):
+        return self.rest.additive_diffusion(t, x)
 
     def rhs(self, t, x):
-        if x.ndim != 1:
-            return self.plan.rhs(t, x, self.params)
+        # One sample only: choose_backend gives batched calls to ``rest``.
         try:
             return self.function(t, x)
-        except Exception:
-            return self.reference.rhs(t, x)
+        except Exception as exc:
+            return checked_again(exc, "generated code", t, lambda: self.reference.rhs(t, x))
 
 
 def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
@@ -200,7 +253,9 @@ def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     if kind == "generated":
         if why_not_generated:
             raise BackendError(f"backend 'generated' cannot evaluate this system: {why_not_generated}")
-        return system._generated_backend()
+        generated = system._generated_backend()
+        # Batched calls go to the plan generated code is built beside (it computes one sample).
+        return generated.rest if batched else generated
     if not why_not_generated:
         return system._generated_backend()
     if not why_not_fused and system._has_linear_block():

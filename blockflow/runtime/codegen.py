@@ -28,7 +28,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..model import forms
-from ..model.forms import FormError
+from ..model.forms import FormError, where
 from ..model.shapes import conform
 from .values import _MINUS_ONE, _ONE, _ZERO, _classes
 
@@ -37,13 +37,42 @@ from .values import _MINUS_ONE, _ONE, _ZERO, _classes
 CODEGEN_LIMIT = 400
 
 
-def where(path: str, block) -> str:
-    """How messages name a block: ``block 'plant' (TransferFunction)``."""
-    return f"block '{path}' ({type(block).__name__})"
-
-
 def _sum(terms: list[str]) -> str:
     return " + ".join(terms).replace("+ -", "- ") if terms else "0.0"
+
+
+class Arguments:
+    """The factory arguments of generated code: positions of the values vector
+    ``k`` it reads and the ``names`` objects of scalar forms (both values of a
+    system, not of the pattern, so both are bound, never written in)."""
+
+    def __init__(self) -> None:
+        self.used: set[int] = set()
+        self.names: dict[tuple[int, str], str] = {}        # (leaf, key) -> argument name
+
+    def scalar_fields(self, leaf: int, path: str, block, form, p, start: int, inputs, state) -> dict:
+        """The format fields of ``form`` in generated code: parameters as ``k<j>``
+        (``start`` is the leaf's place in ``k``), names as arguments."""
+        local = {}
+        for key in form.names:
+            local[key] = self.names.setdefault((leaf, key), f"n{leaf}_{key}")
+        first = {}
+        for name in block.params:
+            first[name] = start
+            start += int(np.size(p[name]))
+
+        def name_of(name: str, i: int) -> str:
+            self.used.add(first[name] + i)
+            return f"k{first[name] + i}"
+
+        return forms.fields(path, block, form, inputs, state, "t", local, forms.param_fields(block, p, name_of))
+
+    def signature(self, *more: str) -> list[str]:
+        return [f"k{j}" for j in sorted(self.used)] + list(more) + list(self.names.values())
+
+    def values(self, k: np.ndarray, values) -> list:
+        """The arguments' values for one system: its ``k`` and its forms' names objects."""
+        return [*k[sorted(self.used)].tolist()], [values.scalar(leaf).names[key] for leaf, key in self.names]
 
 
 class _Writer:
@@ -55,7 +84,7 @@ class _Writer:
         self.sig: dict[str, list[str]] = {}           # "path.port" -> names of its elements
         self.namespace = {"math": math, "_array": np.array, "_conform": conform, "_float": float}
         self.lines = [f"        {', '.join(self.xs)}, = x.tolist()" if layout.n else "        pass"]
-        self.used: set[int] = set()                    # positions of k that the code reads
+        self.args = Arguments()                        # k positions and names objects the code reads
         self.calls: list[int] = []                     # leaves called as blocks: their p is an argument
         self.counter = 0
 
@@ -78,25 +107,13 @@ class _Writer:
                 cls = classes[r, c]
                 texts[(r, c)] = "1.0" if cls == _ONE else "-1.0" if cls == _MINUS_ONE else f"k{j}"
                 if cls not in (_ONE, _MINUS_ONE):
-                    self.used.add(j)
+                    self.args.used.add(j)
                 j += 1
             out[key] = texts
         return out
 
     def scalar_values(self, leaf, path, block, form, u, xb) -> dict:
-        local = {key: self.fresh("n") for key in form.names}
-        self.namespace.update({local[key]: obj for key, obj in form.names.items()})
-        start, p = self.offsets[leaf], self.values.params[leaf]
-        first = {}
-        for name in block.params:
-            first[name] = start
-            start += int(np.size(p[name]))
-
-        def name_of(name: str, i: int) -> str:
-            self.used.add(first[name] + i)
-            return f"k{first[name] + i}"
-
-        return forms.fields(path, block, form, u, xb, "t", local, forms.param_fields(block, p, name_of))
+        return self.args.scalar_fields(leaf, path, block, form, self.values.params[leaf], self.offsets[leaf], u, xb)
 
     @staticmethod
     def products(texts: dict, row: int, names: list[str]) -> list[str]:
@@ -192,19 +209,19 @@ def _form_of(path: str, block):
 class Generated:
     """Generated code for one pattern: ``source`` and a factory that binds values.
 
-    ``bind(k, params)`` returns ``rhs(t, x)`` reading the coefficients
-    ``k`` (a system's values vector) and, for blocks called as such, their
-    parameter dicts ``params[leaf]``.
+    ``bind(k, values)`` returns ``rhs(t, x)`` reading the coefficients
+    ``k`` (a system's values vector), the names objects of its scalar forms
+    and, for blocks called as such, their parameter dicts.
     """
 
-    def __init__(self, source: str, namespace: dict, used: list[int], calls: list[int]) -> None:
-        self.source, self.used, self.calls = source, used, calls
+    def __init__(self, source: str, namespace: dict, args: Arguments, calls: list[int]) -> None:
+        self.source, self.args, self.calls = source, args, calls
         exec(compile(source, "<blockflow generated rhs>", "exec"), namespace)   # noqa: S102 - our own source
         self._make = namespace["_make"]
-        self._used = np.array(used, dtype=int)
 
-    def bind(self, k: np.ndarray, params: list):
-        return self._make(*k[self._used].tolist(), *(params[leaf] for leaf in self.calls))
+    def bind(self, k: np.ndarray, values):
+        coefficients, names = self.args.values(k, values)
+        return self._make(*coefficients, *(values.params[leaf] for leaf in self.calls), *names)
 
 
 def generate(leaves, wires, layout, plan, values, offsets) -> Generated:
@@ -222,8 +239,7 @@ def generate(leaves, wires, layout, plan, values, offsets) -> Generated:
         with _form_of(*leaves[step.leaf]):
             writer.derivs(step, ds)
     writer.lines.append(f"        return _array(({', '.join(ds)}{',' if layout.n else ''}))")
-    used = sorted(writer.used)
-    args = [f"k{j}" for j in used] + [f"p{leaf}" for leaf in writer.calls]
+    args = writer.args.signature(*(f"p{leaf}" for leaf in writer.calls))
     source = (f"def _make({', '.join(args)}):\n    def rhs(t, x):\n" + "\n".join(writer.lines)
               + "\n    return rhs\n")
-    return Generated(source, writer.namespace, used, writer.calls)
+    return Generated(source, writer.namespace, writer.args, writer.calls)

@@ -31,6 +31,7 @@ import scipy.sparse as sp
 
 from ..errors import BlockflowError
 from ..model import forms
+from .backend import checked_again
 from .plan import EvaluationPlan, OutputStep
 
 #: Matrices with more elements than this are kept sparse.
@@ -138,10 +139,14 @@ def _inverse_of_unit_lower(lower) -> sp.csr_matrix:
     eye = sp.identity(power.shape[0], format="csr")
     out = eye + power
     power = power @ power
-    while power.nnz:
+    for _ in range(power.shape[0].bit_length()):      # L^(2^k) = 0 once 2^k exceeds the longest chain
+        if not power.nnz:
+            return out.tocsr()
         out = out @ (eye + power)
         power = power @ power
-    return out.tocsr()
+    # Only a coupling through a later member (a form reading an input not in depends_on) gets here,
+    # and the compile-time form check refuses that.
+    raise BlockflowError("internal: a segment's coupling is not acyclic")
 
 
 class FusedStructure:
@@ -150,7 +155,7 @@ class FusedStructure:
     :class:`~blockflow.runtime.values.LeafValues` and their offsets in ``k``."""
 
     def __init__(self, base: EvaluationPlan, leaves, wires, layout, signal_index, values, offsets) -> None:
-        self.base, self.leaves, self.layout = base, leaves, layout
+        self.base, self.leaves, self.layout, self.leaf_offsets = base, leaves, layout, offsets
         self.n = n = layout.n
         widths = {f"{path}.{port}": out.width for path, block in leaves for port, out in block.outputs.items()}
         self.offsets, total = {}, 0
@@ -363,8 +368,9 @@ class FusedPlan(EvaluationPlan):
         if not cols:
             return None
         if structure.sources is None:
-            structure.sources = _SourceCode.build(self._calls, cols, values, self.paths) or False
-        return structure.sources.bind(k) if structure.sources else None
+            structure.sources = _SourceCode.build(self._calls, cols, values, structure.leaf_offsets,
+                                                  self.paths) or False
+        return structure.sources.bind(k, values) if structure.sources else None
 
     # -- evaluation -------------------------------------------------------------
     def _buffer(self, t, x, params, only=None):
@@ -399,19 +405,22 @@ class FusedPlan(EvaluationPlan):
         if self.jacobian is not None:
             dx = self._J @ x
             if self._G is not None:
-                z = None
                 if self._sources is not None and x.ndim == 1:
                     try:
                         z = self._sources(t)
-                    except Exception:
-                        z = None     # evaluated block by block below, which names the block
-                if z is None:
-                    z = self._buffer(t, x, params, only=self._calls)[self._call_cols]
+                    except Exception as exc:
+                        z = checked_again(exc, "the sources' generated code", t, lambda: self._calls_at(t, x, params))
+                else:
+                    z = self._calls_at(t, x, params)
                 dx += self._G @ z
             if self._k is not None:
                 dx += self._k.reshape(-1, *([1] * (x.ndim - 1)))
             return dx
         return self._fused_derivatives(t, x, params, self._buffer(t, x, params))
+
+    def _calls_at(self, t, x, params) -> np.ndarray:
+        """The outputs of the calls (the sources) at ``(t, x)``, block by block."""
+        return self._buffer(t, x, params, only=self._calls)[self._call_cols]
 
     def drift_diffusion(self, t, x, params):
         sig = self._buffer(t, x, params)
@@ -429,44 +438,32 @@ class FusedPlan(EvaluationPlan):
 
 class _SourceCode:
     """The outputs of source blocks with scalar forms as one function of ``t``,
-    written for a pattern; ``bind(k)`` reads one system's values."""
+    written for a pattern; ``bind(k, values)`` reads one system's values."""
 
-    def __init__(self, source: str, namespace: dict, used: list[int]) -> None:
+    def __init__(self, source: str, namespace: dict, args) -> None:
         exec(compile(source, "<blockflow sources>", "exec"), namespace)   # noqa: S102 - our own source
-        self._make, self._used = namespace["_make"], np.array(used, dtype=int)
+        self._make, self._args = namespace["_make"], args
 
-    def bind(self, k: np.ndarray):
-        return self._make(*k[self._used].tolist())
+    def bind(self, k: np.ndarray, values):
+        coefficients, names = self._args.values(k, values)
+        return self._make(*coefficients, *names)
 
     @classmethod
-    def build(cls, calls, cols, values, paths) -> _SourceCode | None:
-        from .values import offsets as offsets_of
+    def build(cls, calls, cols, values, offsets, paths) -> _SourceCode | None:
+        from .codegen import Arguments
 
-        starts = offsets_of(values)
-        exprs, names, used = {}, {"math": __import__("math"), "_array": np.array}, set()
+        exprs, args = {}, Arguments()
         for step in calls:
             leaf, block = step.leaf, step.block
             form = values.scalar(leaf) if not step.fills else None
             if form is None:
                 return None
-            local = {key: f"_f{leaf}_{key}" for key in form.names}
-            names.update({local[key]: obj for key, obj in form.names.items()})
-            first, start = {}, int(starts[leaf])
-            for name in block.params:
-                first[name] = start
-                start += int(np.size(values.params[leaf][name]))
-
-            def name_of(name: str, i: int, first=first) -> str:
-                used.add(first[name] + i)
-                return f"k{first[name] + i}"
-
-            fields = forms.fields(paths[leaf], block, form, {}, [], "t", local,
-                                  forms.param_fields(block, values.params[leaf], name_of))
+            fields = args.scalar_fields(leaf, paths[leaf], block, form, values.params[leaf], int(offsets[leaf]),
+                                        {}, [])
             for port, sl, width in step.stores:
                 rendered = forms.render(paths[leaf], block, form.outputs.get(port, ()), width, fields,
                                         f"output {port!r}")
                 exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
-        order = sorted(used)
         body = ", ".join(exprs[c] for c in cols)
-        source = f"def _make({', '.join(f'k{j}' for j in order)}):\n    return lambda t: _array(({body},))\n"
-        return cls(source, names, order)
+        source = f"def _make({', '.join(args.signature())}):\n    return lambda t: _array(({body},))\n"
+        return cls(source, {"math": __import__("math"), "_array": np.array}, args)

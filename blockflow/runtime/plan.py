@@ -127,10 +127,6 @@ class EvaluationPlan:
         """The time derivative of the flat state ``x``."""
         return self._derivatives(t, x, params, self.outputs(t, x, params))
 
-    def diffusion(self, t, x: np.ndarray, params) -> np.ndarray:
-        """Noise intensities of the noisy state elements, ``(n_noise,)`` or ``(n_noise, B)``."""
-        return self._diffusions(t, x, params, self.outputs(t, x, params))
-
     def drift_diffusion(self, t, x: np.ndarray, params) -> tuple[np.ndarray, np.ndarray]:
         """Both, from one pass over the outputs."""
         sig = self.outputs(t, x, params)

@@ -22,6 +22,9 @@ from ..model.block import Block
 from ..model.checks import real_array
 from .plan import EvaluationPlan
 
+#: Structures kept per kind for one compile (one per pattern of forms; the oldest goes first).
+_PATTERNS_KEPT = 32
+
 
 @dataclass(frozen=True, eq=False)
 class System:
@@ -131,6 +134,8 @@ class System:
             key = self._leaf_values.key(code=kind == "generated")
             found = cache.get(key)
             if found is None:
+                if len(cache) >= _PATTERNS_KEPT:        # forms that write numbers in make a pattern per value
+                    cache.pop(next(iter(cache)))
                 found = cache[key] = self._build_structure(kind)
             self._structures[kind] = found
         return found
@@ -151,7 +156,7 @@ class System:
         new = replace(self, **fields)
         if "params" not in fields:
             new._set(_per_leaf=self._per_leaf, _values=self._values, _k=self._k, _offsets=self._offsets,
-                     _structures=dict(self._structures))
+                     _structures=dict(self._structures))      # a copy in one step (threads may add to it)
             return new
         if changed is None:
             return new
@@ -169,7 +174,8 @@ class System:
                 k, starts = self._k.copy(), self._leaf_offsets()
                 for i in changed:
                     k[starts[i]:starts[i + 1]] = values.values(i)
-            kept = {kind: v for kind, v in self._structures.items() if kind != "generated"
+            # dict() copies in one step: another thread may be adding to the structures meanwhile.
+            kept = {kind: v for kind, v in dict(self._structures).items() if kind != "generated"
                     or all(values.code_pattern(i) == old.code_pattern(i) for i in changed)}
             new._set(_k=k, _offsets=self._offsets, _structures=kept)
         return new
@@ -238,6 +244,11 @@ class System:
             raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
         return self._derive(backend_kind=kind)
 
+    @property
+    def fuse(self) -> bool:
+        """False when the system is evaluated block by block (``with_backend("plain")``)."""
+        return self.backend_kind != "plain"
+
     def without_fusion(self) -> System:
         """The same system evaluated block by block (the reference for every other backend)."""
         return self.with_backend("plain")
@@ -258,9 +269,9 @@ class System:
     def _generated_backend(self):
         from .backend import GeneratedBackend
 
-        function = self._structure("generated").bind(self._kvec(), self._p)
-        rest = self._fused_backend() if self._has_linear_block() else self._plain_backend()
-        return GeneratedBackend(function, rest, self._plain_backend())
+        function = self._structure("generated").bind(self._kvec(), self._leaf_values)
+        return GeneratedBackend(function, lambda: self._fused_backend() if self._has_linear_block()
+                                else self._plain_backend(), self._plain_backend())
 
     def _staged(self) -> bool:
         """True when some block is evaluated in stages (mixed feedthrough in a loop)."""
@@ -337,7 +348,8 @@ class System:
         ndarray
             Of the shape of ``x``.
         """
-        return self.backend(x.ndim > 1).rhs(t, x)
+        chosen = self._backends.get(x.ndim > 1)          # the hot path: one lookup once chosen
+        return (chosen or self.backend(x.ndim > 1)).rhs(t, x)
 
     def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
         """Drift and diffusion from one evaluation pass.
@@ -361,8 +373,9 @@ class System:
     def additive_diffusion(self, t, x) -> np.ndarray:
         """``g_noisy`` at ``t`` without evaluating the diagram.
 
-        Only for additive noise (see :attr:`is_additive`), after a
-        :meth:`drift_diffusion` call.
+        Only for additive noise (see :attr:`is_additive`), whose intensity
+        depends on ``t`` and the parameters alone: the noisy blocks get zero
+        inputs (``check_block``'s ``diffusion`` rule checks the promise).
 
         Parameters
         ----------
@@ -532,8 +545,8 @@ class System:
             raise ParameterError(f"params: got {overrides!r}, expected a mapping such as {{'adapter.gamma': 3.35}}",
                                  name="params", value=overrides)
         params = dict(self.params)
-        blocks = dict(self.leaves)
-        batch = {self.param_batch} - {0}
+        blocks = self._structural("blocks", lambda: dict(self.leaves))
+        batch = set()
         for name, value in overrides.items():
             if not isinstance(name, str) or name not in params:
                 block = name.rsplit(".", 1)[0] if isinstance(name, str) else ""
@@ -548,6 +561,11 @@ class System:
                                      block=path) from None
             if params[name].ndim > blocks[path].params[pname].default.ndim:
                 batch.add(params[name].shape[-1])
+        if self.param_batch:        # batched values not overridden stay batched; overridden ones may not be
+            for name, value in params.items():
+                path, pname = name.rsplit(".", 1)
+                if name not in overrides and value.ndim > blocks[path].params[pname].default.ndim:
+                    batch.add(value.shape[-1])
         if len(batch) > 1:
             raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
                                  name="params", value=overrides)

@@ -111,7 +111,7 @@ class LeafValues:
         if linear is not None:
             return "linear", tuple((key, m.shape, entries(m)) for key, m in self.linear_parts(i))
         if scalar is not None:
-            names = tuple((k, id(v)) for k, v in scalar.names.items())
+            names = tuple(scalar.names)           # keys only: the objects are bound as values
             return ("scalar", tuple((k, tuple(v)) for k, v in scalar.outputs.items()), tuple(scalar.derivs), names,
                     tuple((k, np.shape(v)) for k, v in self.params[i].items()))
         return ("call",)

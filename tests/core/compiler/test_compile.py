@@ -242,3 +242,54 @@ def test_a_reduction_over_the_batch_is_not_broadcast():
         u = np.stack([np.sin(t), np.sin(t + 1.0)])
         expected = u.sum(axis=0) if isinstance(block, _Reduces) else np.linalg.norm(u, axis=0)
         np.testing.assert_allclose(y[0], expected, rtol=1e-14)
+
+
+def test_a_linear_form_that_reads_an_input_outside_depends_on_is_refused_at_compile():
+    from blockflow import Block, Diagram, FormError, LinearForm, compile
+    from blocks import Gain, Integrator
+
+    class Bad(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_input("u", 1)
+            self.add_output("y", 1, depends_on=())
+
+        def output(self, t, x, u, p):
+            return {"y": np.zeros((1, *np.shape(x)[1:]))}
+
+        def linear_form(self, p):
+            return LinearForm(C={"y": np.zeros((1, 0))}, D={("y", "u"): np.ones((1, 1))})
+
+    d = Diagram()
+    d.add("a", Bad())
+    d.add("g", Gain(2.0))
+    d.add("i", Integrator())
+    d.connect("a.y", "g.u")
+    d.connect("g.y", "a.u")
+    d.connect("g.y", "i.u")
+    with pytest.raises(FormError, match=r"block 'a' \(Bad\).*D\[\('y', 'u'\)\].*depends_on"):
+        compile(d)
+
+
+def test_a_linear_form_with_a_wrong_y0_is_refused_at_compile():
+    from blockflow import Block, Diagram, FormError, LinearForm, compile
+    from blocks import Integrator
+
+    class Offset(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_output("y", 1)
+
+        def output(self, t, x, u, p):
+            return {"y": np.ones((1, *np.shape(x)[1:]))}
+
+        def linear_form(self, p):
+            return LinearForm(C={"y": np.zeros((1, 0))}, D={}, y0={"y": [1.0, 2.0]})
+
+    d = Diagram()
+    d.add("c", Offset())
+    d.add("i", Integrator())
+    d.connect("c.y", "i.u")
+    with pytest.raises(FormError, match=r"block 'c' \(Offset\).*has shape \(2,\), expected \(1, 1\)") as info:
+        compile(d)
+    assert info.value.block == "c"

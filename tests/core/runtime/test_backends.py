@@ -39,8 +39,13 @@ def assert_backends_agree(system, rng, n_samples=4, batch=5):
         for _ in range(n_samples):
             x = rng.normal(size=system.n_states)
             t = float(rng.uniform(0, 10))
-            np.testing.assert_allclose(backend.rhs(t, x), reference.rhs(t, x), rtol=1e-12, atol=1e-12,
-                                       err_msg=f"{name} rhs")
+            want = reference.rhs(t, x)
+            np.testing.assert_allclose(backend.rhs(t, x), want, rtol=1e-12, atol=1e-12, err_msg=f"{name} rhs")
+            if name == "generated":       # the generated function itself, not a re-run after an exception
+                np.testing.assert_allclose(backend.function(t, x), want, rtol=1e-12, atol=1e-12)
+            sources = getattr(backend.plan, "_sources", None)
+            if sources is not None:       # the sources' generated function against their blocks
+                np.testing.assert_allclose(sources(t), backend.plan._calls_at(t, x, backend.params), rtol=1e-14)
             for got, want in zip(backend.outputs(t, x), reference.outputs(t, x), strict=True):
                 np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"{name} outputs")
     xb = rng.normal(size=(system.n_states, batch))
@@ -392,3 +397,115 @@ def test_inputs_that_may_change_in_place_are_compiled_each_time():
     a, b = simulate(d, (0, 1), inputs={"r": 2.0}), simulate(d, (0, 1), inputs={"r": 2.0})
     assert a.system is b.system
     assert simulate(d, (0, 1), inputs={"r": 5.0}).system is not a.system
+
+
+def test_a_block_changed_after_it_was_added_invalidates_the_cache():
+    class Lag(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_input("u", 1)
+            self.add_output("y", 1, depends_on=())
+            self.add_state("x", 1)
+
+        def output(self, t, x, u, p):
+            return {"y": x}
+
+        def deriv(self, t, x, u, p):
+            return u["u"] - x
+
+        def diffusion(self, t, x, u, p):
+            return 0.5 * np.ones_like(x)
+
+    d = Diagram()
+    d.add("c", Constant(1.0))
+    d.add("lag", Lag())
+    d.connect("c.y", "lag.u")
+    assert simulate(d, (0, 1)).method == "RK45"
+    d.blocks["lag"].add_noise("x")                         # the block itself changed
+    assert simulate(d, (0, 1), seed=1).method == "SRA1"
+
+
+def test_the_cache_does_not_keep_a_diagram_alive():
+    import gc
+    import weakref
+
+    class Controller:
+        def __init__(self, diagram):
+            self.diagram = diagram                          # an input that refers to its diagram
+
+        def __call__(self, t):
+            return 1.0
+
+    d = Diagram()
+    d.add("lag", Sensor(1.0))
+    d.expose_input("r", "lag.u")
+    simulate(d, (0, 1), inputs={"r": Controller(d)})
+    ref = weakref.ref(d)
+    del d
+    gc.collect()
+    assert ref() is None
+
+
+def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
+    from blockflow import BlockflowError
+
+    class Typo(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_input("u", 1)
+            self.add_output("y", 1)
+
+        def output(self, t, x, u, p):
+            return {"y": np.tanh(u["u"])}
+
+        def scalar_form(self, p):
+            return ScalarForm(outputs={"y": ["math.tahn({u[0]})"]})      # misspelt: fails when run
+
+    d = Diagram()
+    d.add("src", Sine())
+    d.add("f", Typo())
+    d.add("i", TransferFunction([1.0], [1.0, 1.0]))
+    d.connect("src.y", "f.u")
+    d.connect("f.y", "i.u")
+    system = compile(d)
+    assert system.backend(False).name == "generated"
+    with pytest.raises(BlockflowError, match="generated code.*AttributeError.*check_block"):
+        system.rhs(0.5, np.array([0.1]))
+    np.testing.assert_allclose(system.with_backend("plain").rhs(0.5, np.array([0.1])),
+                               [np.tanh(np.sin(0.5)) - 0.1])
+
+
+def test_the_sources_function_of_a_linear_diagram_equals_its_blocks():
+    d = Diagram()
+    d.add("a", Sine(amplitude=2.0, omega=3.0, phase=0.5, bias=1.0))
+    d.add("b", Step(time=0.5, initial=-1.0, final=2.0))
+    d.add("s", Sum("+-"))
+    d.add("lag", Sensor(0.5))
+    for src, dst in [("a.y", "s.u0"), ("b.y", "s.u1"), ("s.y", "lag.u")]:
+        d.connect(src, dst)
+    system = compile(d)
+    backend = system.backend(False)
+    assert backend.name == "fused" and backend.plan._sources is not None
+    x = np.array([0.3])
+    for t in (0.0, 0.25, 0.5, 2.0):
+        np.testing.assert_allclose(backend.plan._sources(t), backend.plan._calls_at(t, x, backend.params), rtol=1e-15)
+        u = 1.0 + 2.0 * np.sin(3.0 * t + 0.5) - (2.0 if t >= 0.5 else -1.0)      # written out by hand
+        np.testing.assert_allclose(system.rhs(t, x), [(u - 0.3) / 0.5], rtol=1e-14)
+    changed = system.with_params({"a.amplitude": -1.0, "b.final": 5.0})
+    assert changed._structure("fused") is system._structure("fused")
+    u = 1.0 - np.sin(3.0 * 2.0 + 0.5) - 5.0
+    np.testing.assert_allclose(changed.rhs(2.0, x), [(u - 0.3) / 0.5], rtol=1e-14)
+
+
+def test_unbatching_a_parameter_ends_the_batch():
+    loop = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
+    name = "feedback_loop.parameter_estimates.gamma"
+    batch = loop.with_params({name: [0.5, 1.0, 2.0]})
+    assert batch.param_batch == 3
+    single = batch.with_params({name: 2.0})
+    assert single.param_batch == 0 and single.backend(False).name == "generated"
+    assert single.with_params({name: [1.0, 2.0]}).param_batch == 2
+    x = np.linspace(-1, 1, loop.n_states)
+    np.testing.assert_allclose(single.rhs(0.2, x), loop.with_params({name: 2.0}).with_backend("plain").rhs(0.2, x),
+                               rtol=1e-14)
+    assert simulate(single, (0, 1)).x.ndim == 2
