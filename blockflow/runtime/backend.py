@@ -178,6 +178,16 @@ class GeneratedBackend:
         self.function, self.reference = function, reference
         self._rest_of, self._rest = rest_of, None
 
+        def rhs(t, x):
+            # One sample only (choose_backend gives batched calls to ``rest``); a plain function,
+            # not a method, since solvers call it once per evaluation.
+            try:
+                return function(t, x)
+            except Exception as exc:
+                return checked_again(exc, "generated code", t, lambda: reference.rhs(t, x))
+
+        self.rhs = rhs
+
     @property
     def rest(self) -> PlanBackend:
         """The plan that serves everything but the one-sample rhs (built on first use:
@@ -205,12 +215,6 @@ class GeneratedBackend:
     def additive_diffusion(self, t, x):
         return self.rest.additive_diffusion(t, x)
 
-    def rhs(self, t, x):
-        # One sample only: choose_backend gives batched calls to ``rest``.
-        try:
-            return self.function(t, x)
-        except Exception as exc:
-            return checked_again(exc, "generated code", t, lambda: self.reference.rhs(t, x))
 
 
 def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:

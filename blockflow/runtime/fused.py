@@ -76,6 +76,10 @@ class _Slot:
         self._indptr = np.searchsorted(keys // self.shape[1], np.arange(self.shape[0] + 1)).astype(np.int32)
         self._n = keys.size
 
+    def columns(self) -> np.ndarray:
+        """The columns that have entries."""
+        return self._indices if not self.dense else np.unique(self._where % self.shape[1])
+
     def value(self, k: np.ndarray):
         """The matrix for values ``k`` (dense when small, CSR else), None when it has no entries."""
         if not self.nnz:
@@ -191,6 +195,25 @@ class FusedStructure:
                 found = np.array(sorted(rows), dtype=int)
             self._call_columns = found
         return self._call_columns
+
+    def call_selection(self) -> sp.csr_matrix:
+        """The buffer rows the calls write, as a ``(buffer, calls)`` selection matrix."""
+        if not hasattr(self, "_call_selection"):
+            cols = self.call_columns()
+            self._call_selection = sp.csr_matrix((np.ones(cols.size), (cols, np.arange(cols.size))),
+                                                 shape=(self.n_buffer, cols.size))
+        return self._call_selection
+
+    def reads_linear(self) -> list[bool]:
+        """For each item: whether a segment reads buffer rows that linear blocks write."""
+        if not hasattr(self, "_reads_linear"):
+            linear_rows = np.zeros(self.n_buffer, dtype=bool)
+            for kind, item in self.items:
+                if kind == "linear":
+                    linear_rows[item.target] = True
+            self._reads_linear = [kind == "linear" and bool(np.any(linear_rows[item.D.columns()]))
+                                  for kind, item in self.items]
+        return self._reads_linear
 
     def _buffer_fills(self, leaf: int) -> tuple:
         path, block = self.leaves[leaf]
@@ -327,9 +350,8 @@ class FusedPlan(EvaluationPlan):
         self._call_cols = cols
         # Each segment's rows as functions of x, z and 1, substituting what earlier segments computed.
         blocks_x, blocks_z, sc = [], [], np.zeros(total)
-        sx = None
-        z_of_rows = sp.csr_matrix((np.ones(cols.size), (cols, np.arange(cols.size))), shape=(total, cols.size))
-        for kind, item in self.items:
+        z_of_rows = self.structure.call_selection()
+        for (kind, item), reads_linear in zip(self.items, self.structure.reads_linear(), strict=True):
             if kind == "call":
                 continue
             target, mx, ms, c = item
@@ -339,7 +361,7 @@ class FusedPlan(EvaluationPlan):
             new_c = np.zeros(rows.size) if c is None else np.asarray(c, dtype=float)
             if ms is not None:
                 ms = sp.csr_matrix(ms)
-                if blocks_x:
+                if blocks_x and reads_linear:            # it reads rows earlier segments computed
                     sx = _stack(blocks_x, total, n)
                     new_x = ms @ sx if new_x is None else new_x + ms @ sx
                 new_z = ms @ _add(z_of_rows, _stack(blocks_z, total, cols.size) if blocks_z else None)
@@ -350,16 +372,15 @@ class FusedPlan(EvaluationPlan):
                 blocks_z.append((rows, new_z))
             sc[rows] = new_c
         b = sp.csr_matrix(self._B)
-        sx = _stack(blocks_x, total, n)
-        jac = sp.csr_matrix(self._A) + b @ sx
+        jac = (sp.csr_matrix(self._A) + b @ _stack(blocks_x, total, n)).tocsr()
         g = b @ _add(z_of_rows, _stack(blocks_z, total, cols.size) if blocks_z else None)
         const = b @ sc + (self._b if self._b is not None else 0.0)
-        self._J = _matrix(jac)
+        self._J = jac.toarray() if n * n <= DENSE_LIMIT else jac
         self._k = const if np.any(const) else None
         self._calls = tuple(item for kind, item in self.items if kind == "call")
         self._G = _matrix(g) if g.nnz else None
         self._sources = self._source_function(list(cols), values, k)
-        return jac.tocsr()
+        return jac
 
     def _source_function(self, cols, values, k):
         """For sources that all give scalar forms: one function t -> their outputs

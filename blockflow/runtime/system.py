@@ -87,7 +87,7 @@ class System:
         # The fields are what the user sees; the rest is caches of what follows from them
         # (a System is not changed once made: with_params and friends make new ones).
         self._set(_per_leaf=None, _values=None, _k=None, _offsets=None, _structures={}, _fused=None,
-                  _backends={})
+                  _backends={}, _one_sample_rhs=None)
 
     def _set(self, **caches) -> None:
         for name, value in caches.items():
@@ -215,6 +215,8 @@ class System:
             from .backend import choose_backend
 
             chosen = self._backends[key] = choose_backend(self, batched=key, kind=self.backend_kind)
+            if not key:         # generated code without its error handling: rhs() re-runs a call that raises
+                self._set(_one_sample_rhs=getattr(chosen, "function", chosen.rhs))
         return chosen
 
     def with_backend(self, kind: str) -> System:
@@ -348,8 +350,14 @@ class System:
         ndarray
             Of the shape of ``x``.
         """
-        chosen = self._backends.get(x.ndim > 1)          # the hot path: one lookup once chosen
-        return (chosen or self.backend(x.ndim > 1)).rhs(t, x)
+        if x.ndim == 1:
+            one = self._one_sample_rhs                     # the hot path, once the backend is chosen
+            if one is not None:
+                try:
+                    return one(t, x)
+                except Exception:
+                    pass        # the backend's own rhs says what went wrong (it names the block)
+        return self.backend(x.ndim > 1).rhs(t, x)
 
     def drift_diffusion(self, t, x) -> tuple[np.ndarray, np.ndarray]:
         """Drift and diffusion from one evaluation pass.
