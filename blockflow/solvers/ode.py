@@ -328,23 +328,32 @@ class _FortranCalls:
     """
 
     def __init__(self, evaluate, bound: float, record: bool, progress) -> None:
-        self.evaluate, self.bound, self.record, self.progress = evaluate, bound, record, progress
-        self.calls = self.steps = 0
+        self.bound, self.record, self.progress = bound, record, progress
+        self.steps = 0
         self.raised: list[BaseException] = []
         self.ts: list = []
         self.ys: list = []
         self.diverged: list = []
         self.starting = True
+        count, raised = self._count, self.raised = [0], self.raised
 
-    def rhs(self, t, y):
-        self.calls += 1
-        if self.raised:
-            return np.full(y.shape, np.nan)
-        try:
-            return self.evaluate(t, y)
-        except Exception as exc:
-            self.raised.append(exc)
-            return np.full(y.shape, np.nan)
+        def rhs(t, y):
+            # A closure, not a method: the codes call it once per evaluation.
+            count[0] += 1
+            if raised:
+                return np.full(y.shape, np.nan)
+            try:
+                return evaluate(t, y)
+            except Exception as exc:
+                raised.append(exc)
+                return np.full(y.shape, np.nan)
+
+        self.rhs = rhs
+
+    @property
+    def calls(self) -> int:
+        """Right-hand-side evaluations so far."""
+        return self._count[0]
 
     def solout(self, t, y):
         if self.starting:
