@@ -10,7 +10,7 @@ compile(diagram)`` compiled once, outside the timing (target <= 1.1x): the
 chain of 1000 lags and the MRAC loop, both on [0, 1]. (c) One parameter
 change on the chain of 2000 lags, [0, 10]: ``simulate(system, params={"lag1000.tau":
 v})``, v cycling through 0.8, 0.9, 1.1, 1.25 (a different value each call),
-against ``simulate(system)`` (target <= 1.2x); both start with lag 1000's
+20 calls per timed run, against ``simulate(system)`` 20 times (target <= 1.2x); both start with lag 1000's
 state at 1 (``x0=``), so that the change shows in the result. Every
 contender gets one untimed warm-up call first (a cache filled by the first
 call is the steady state "repeated" means here). Checked: every run
@@ -219,17 +219,25 @@ def _one_param_section(cfg: Config, rows: list, summary: list) -> float | None:
     x0[system.state_labels.index(f"lag{mid}.x[0]")] = 1.0
     taus = itertools.cycle(TAUS)
 
+    # Each timed run is N_CALLS calls (one call of ~7 ms is too short to time on a shared machine).
     def plain() -> Outcome:
-        res = _ok(blockflow.simulate(system, (0.0, T_PARAM_CHAIN), x0=x0))
-        return Outcome(res.nfev, _final(res))
+        nfev = 0
+        for _ in range(N_CALLS):
+            res = _ok(blockflow.simulate(system, (0.0, T_PARAM_CHAIN), x0=x0))
+            nfev += res.nfev
+        return Outcome(nfev, _final(res))
 
     def changed() -> Outcome:
-        v = next(taus)
-        res = _ok(blockflow.simulate(system, (0.0, T_PARAM_CHAIN), x0=x0, params={key: v}))
-        return Outcome(res.nfev, (v, _final(res)))
+        nfev = 0
+        for _ in range(N_CALLS):
+            v = next(taus)
+            res = _ok(blockflow.simulate(system, (0.0, T_PARAM_CHAIN), x0=x0, params={key: v}))
+            nfev += res.nfev
+        return Outcome(nfev, (v, _final(res)))
 
-    contenders = [Contender("simulate(system)", plain, cfg.repeats, warmup=True),
-                  Contender(f"simulate(system, params={{'{key}': v}})", changed, cfg.repeats, warmup=True)]
+    contenders = [Contender(f"simulate(system) x{N_CALLS}", plain, cfg.repeats, warmup=True),
+                  Contender(f"simulate(system, params={{'{key}': v}}) x{N_CALLS}", changed, cfg.repeats,
+                            warmup=True)]
     measured = interleaved(contenders)
     base, m = (measured[c.name] for c in contenders)
     rows.append(row_from(bench, base, base, f"{key} = {float(system.params[key]):g}; x0: lag{mid} at 1"
@@ -255,7 +263,7 @@ def _one_param_section(cfg: Config, rows: list, summary: list) -> float | None:
     elif not close:
         notes.append(f"⚠ **{key}={v:g} differs from a fresh compile with that value** by {diff:.3g}")
         ok = False
-    if m.outcome.nfev != base.outcome.nfev:
+    if m.outcome.nfev != base.outcome.nfev:        # summed over the calls (the values cycle)
         notes.append(f"nfev {m.outcome.nfev} vs {base.outcome.nfev}: time per rhs call ratio "
                      f"{(m.median / m.outcome.nfev) / (base.median / base.outcome.nfev):.3g}x")
     if not ok:

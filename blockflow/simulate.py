@@ -234,7 +234,7 @@ def _inputs_key(inputs):
     key = []
     for name, value in inputs.items():
         if isinstance(value, Block) or callable(value):
-            key.append((name, "object", id(value), getattr(value, "_changed", None)))
+            key.append((name, "object", id(value)))
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             key.append((name, "number", value))
         else:

@@ -175,9 +175,12 @@ class ScalarForm:
     names: Mapping[str, Any] = field(default_factory=dict)
 
 
-#: One counter for every block and diagram: each change takes the next number, so a diagram's
-#: revision (the largest number in it, its blocks and its subsystems) grows with every change in it.
+#: One counter for every diagram change: each takes the next number, so a diagram's revision
+#: (the largest number in it and its subsystems) grows with every change in it.
 CHANGES = itertools.count(1)
+#: The number of the last declaration made on a block that is already in a diagram (rare: blocks
+#: are declared in their constructor); every diagram's revision includes it.
+ADDED_BLOCK_CHANGED = [0]
 
 
 def check_name(kind: str, name: Any) -> str:
@@ -246,7 +249,7 @@ class Block:
         self._params: dict[str, Param] = {}
         self._n_states = 0
         self._noise: dict[str, bool] = {}   # noisy state name -> additive
-        self._changed = next(CHANGES)
+        self._added = False                  # set once a diagram holds the block
 
     # -- declarations -----------------------------------------------------
     def _declarations(self) -> None:
@@ -255,8 +258,9 @@ class Block:
                 f"{type(self).__name__}.__init__ must call super().__init__() "
                 "before declaring ports, states or parameters"
             )
-        # A declaration changes the block: a diagram holding it has a new revision (see Diagram.revision).
-        self._changed = next(CHANGES)
+        # A declaration on a block a diagram holds changes that diagram (see Diagram.revision).
+        if self.__dict__.get("_added"):
+            ADDED_BLOCK_CHANGED[0] = next(CHANGES)
 
     def _check_free(self, kind: str, name: str) -> None:
         # Ports share one namespace (so 'block.name' is never ambiguous);

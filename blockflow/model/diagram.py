@@ -17,7 +17,7 @@ from typing import Union
 import networkx as nx
 
 from ..errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
-from .block import CHANGES, Block, check_name
+from .block import ADDED_BLOCK_CHANGED, CHANGES, Block, check_name
 
 Node = Union[Block, "Diagram"]
 
@@ -94,6 +94,7 @@ class Diagram:
 
     def __init__(self) -> None:
         self._nodes: dict[str, Node] = {}
+        self._subsystems: set[str] = set()      # names of the nodes that are diagrams
         # destination (block, port) -> source (block, port); one wire per input.
         self._wires: dict[tuple[str, str], tuple[str, str]] = {}
         # exposed input name -> internal inputs it drives; exposed output -> internal output.
@@ -110,9 +111,8 @@ class Diagram:
         ``simulate(diagram)`` keeps the system compiled for one revision and
         compiles again only when the revision has changed.
         """
-        inner = (node.revision if isinstance(node, Diagram) else getattr(node, "_changed", 0)
-                 for node in self._nodes.values())
-        return max(self._changed, max(inner, default=0))
+        inner = [self._nodes[name].revision for name in self._subsystems]
+        return max(self._changed, ADDED_BLOCK_CHANGED[0], *inner)
 
     # -- building ---------------------------------------------------------
     @_changes
@@ -152,8 +152,17 @@ class Diagram:
         self._check_node(name, block)
         if isinstance(block, Diagram):
             block = block.copy()
-        self._nodes[name] = block
+        self._hold(name, block)
         return block
+
+    def _hold(self, name: str, node: Node) -> None:
+        """Keep ``node`` under ``name``, noting what revision() has to look at."""
+        self._nodes[name] = node
+        if isinstance(node, Diagram):
+            self._subsystems.add(name)
+        else:
+            self._subsystems.discard(name)
+            node._added = True
 
     def copy(self) -> Diagram:
         """An independent copy: the same blocks, wiring and exposed ports.
@@ -164,6 +173,7 @@ class Diagram:
         other = Diagram()
         other._nodes = {name: (node.copy() if isinstance(node, Diagram) else node)
                         for name, node in self._nodes.items()}
+        other._subsystems = set(self._subsystems)
         other._wires = dict(self._wires)
         other._exposed_inputs = {name: list(targets) for name, targets in self._exposed_inputs.items()}
         other._exposed_outputs = dict(self._exposed_outputs)
@@ -202,6 +212,7 @@ class Diagram:
                 f"remove: block {head!r} carries the exposed port(s) {exposed} of this diagram; "
                 "replace() it with a block that has the same ports instead", block=head)
         self._wires = {dst: src for dst, src in self._wires.items() if dst[0] != head and src[0] != head}
+        self._subsystems.discard(head)
         return self._nodes.pop(head)
 
     @_changes
@@ -298,7 +309,7 @@ class Diagram:
                         f"replace: width mismatch at '{name}.{port}': wired with width {old[port]}, "
                         f"the new {_kind(block)} has width {new[port]}", block=name, port=port
                     )
-        self._nodes[name] = block
+        self._hold(name, block)
         return block
 
     @_changes
