@@ -509,3 +509,37 @@ def test_unbatching_a_parameter_ends_the_batch():
     np.testing.assert_allclose(single.rhs(0.2, x), loop.with_params({name: 2.0}).with_backend("plain").rhs(0.2, x),
                                rtol=1e-14)
     assert simulate(single, (0, 1)).x.ndim == 2
+
+
+def test_a_scalar_form_that_makes_its_names_objects_per_call_builds_one_structure():
+    import functools
+
+    class Table(Block):
+        """y = gain * interp(u, xp, fp), its function built anew by every scalar_form call."""
+
+        def __init__(self):
+            super().__init__()
+            self.add_input("u", 1)
+            self.add_output("y", 1)
+            self.add_param("gain", 1.0)
+
+        def output(self, t, x, u, p):
+            return {"y": p["gain"] * np.interp(u["u"], [0.0, 1.0], [0.0, 2.0])}
+
+        def scalar_form(self, p):
+            f = functools.partial(np.interp, xp=[0.0, 1.0], fp=[0.0, 2.0])
+            return ScalarForm(outputs={"y": ["{p[gain]} * float({f}({u[0]}))"]}, names={"f": f})
+
+    d = Diagram()
+    d.add("src", Sine())
+    d.add("tab", Table())
+    d.add("lag", Sensor(0.5))
+    d.connect("src.y", "tab.u")
+    d.connect("tab.y", "lag.u")
+    system = compile(d)
+    x = np.array([0.2])
+    assert system.backend(False).name == "generated"
+    for gain in np.linspace(0.5, 3.0, 12):
+        changed = system.with_params({"tab.gain": gain})
+        np.testing.assert_allclose(changed.rhs(0.7, x), changed.with_backend("plain").rhs(0.7, x), rtol=1e-14)
+    assert len(system._shared["generated"]) == 1          # one pattern: the names objects are values
