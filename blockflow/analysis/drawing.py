@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import networkx as nx
 
 from ..errors import BlockflowError, ParameterError
-from ..model.block import Block
+from ..model.block import Block, input_widths, output_widths
 
 if TYPE_CHECKING:   # pragma: no cover
     import matplotlib.figure
@@ -64,21 +64,6 @@ def _is_subsystem(node: Block | _DiagramLike) -> bool:
     return not isinstance(node, Block)
 
 
-def _input_widths(node: Block | _DiagramLike) -> dict[str, int]:
-    """Input port widths of a block, or exposed input widths of a subsystem (as
-    :func:`blockflow.model.diagram.input_widths`, which this module does not import)."""
-    if _is_subsystem(node):
-        return node.input_widths()
-    return {name: port.width for name, port in node.inputs.items()}
-
-
-def _output_widths(node: Block | _DiagramLike) -> dict[str, int]:
-    """Output port widths of a block, or exposed output widths of a subsystem."""
-    if _is_subsystem(node):
-        return node.output_widths()
-    return {name: port.width for name, port in node.outputs.items()}
-
-
 # -- DOT ------------------------------------------------------------------------------
 def _esc(text: str) -> str:
     """Escape text for a record label."""
@@ -100,8 +85,8 @@ def _port_text(name: str, width: int) -> str:
 
 
 def _record(path: str, block: Block) -> str:
-    ins = "|".join(f"<{p}> {_esc(_port_text(p, w))}" for p, w in _input_widths(block).items())
-    outs = "|".join(f"<{p}> {_esc(_port_text(p, w))}" for p, w in _output_widths(block).items())
+    ins = "|".join(f"<{p}> {_esc(_port_text(p, w))}" for p, w in input_widths(block).items())
+    outs = "|".join(f"<{p}> {_esc(_port_text(p, w))}" for p, w in output_widths(block).items())
     body = [path.rsplit(".", 1)[-1], type(block).__name__]
     if block.describe():
         body.append(_short(block.describe()))
@@ -181,7 +166,7 @@ def _dot_wires(d: _DiagramLike, prefix: str, lines: list[str], ind: str) -> None
     """The wires of one level, labelled with their signal, and dashed edges from and to its exposed ports."""
     widths = {}
     for name, node in d.blocks.items():
-        widths.update({f"{name}.{p}": w for p, w in _output_widths(node).items()})
+        widths.update({f"{name}.{p}": w for p, w in output_widths(node).items()})
     for src, dst in d.wires:
         label = src + (f" [{widths[src]}]" if widths[src] > 1 else "")
         lines.append(f"{ind}{_end(d, prefix, src, 'output')} -> {_end(d, prefix, dst, 'input')} [label={_q(label)}];")
@@ -222,7 +207,7 @@ class _Flat:
                 self.groups[path] = []
                 self._level(node, path + ".", (*group, path))
             else:
-                self.nodes[path] = {"kind": "block", "ins": _input_widths(node), "outs": _output_widths(node),
+                self.nodes[path] = {"kind": "block", "ins": input_widths(node), "outs": output_widths(node),
                                     "group": group, "block": node, "label": name}
                 for g in group:
                     self.groups[g].append(path)

@@ -718,3 +718,39 @@ class Block:
         if what:
             parts.insert(0, what)
         return f"{type(self).__name__}({'; '.join(parts)})"
+
+
+def input_widths(node) -> dict[str, int]:
+    """Input port widths of a block or (exposed inputs of) a diagram.
+
+    Parameters
+    ----------
+    node : Block or Diagram
+        The block, or the diagram whose exposed inputs are read.
+
+    Returns
+    -------
+    dict of str to int
+        Port name -> width, in declaration order.
+    """
+    if not isinstance(node, Block):       # a diagram (not imported here: diagrams import this module)
+        return node.input_widths()
+    return {name: port.width for name, port in node.inputs.items()}
+
+
+def output_widths(node) -> dict[str, int]:
+    """Output port widths of a block or (exposed outputs of) a diagram.
+
+    Parameters
+    ----------
+    node : Block or Diagram
+        The block, or the diagram whose exposed outputs are read.
+
+    Returns
+    -------
+    dict of str to int
+        Port name -> width, in declaration order.
+    """
+    if not isinstance(node, Block):
+        return node.output_widths()
+    return {name: port.width for name, port in node.outputs.items()}

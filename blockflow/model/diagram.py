@@ -17,7 +17,7 @@ from typing import Union
 import networkx as nx
 
 from ..errors import BlockflowError, DuplicateNameError, WidthMismatchError, WiringError
-from .block import ADDED_BLOCK_CHANGED, CHANGES, Block, check_name
+from .block import ADDED_BLOCK_CHANGED, CHANGES, Block, check_name, input_widths, output_widths
 
 Node = Union[Block, "Diagram"]
 
@@ -44,40 +44,6 @@ def _check_block_name(where: str, name) -> str:
         raise WiringError(f"{where}: {exc}") from None
 
 
-def input_widths(node: Node) -> dict[str, int]:
-    """Input port widths of a block or (exposed inputs of) a diagram.
-
-    Parameters
-    ----------
-    node : Block or Diagram
-        The block, or the diagram whose exposed inputs are read.
-
-    Returns
-    -------
-    dict of str to int
-        Port name -> width, in declaration order.
-    """
-    if isinstance(node, Diagram):
-        return node.input_widths()
-    return {name: port.width for name, port in node.inputs.items()}
-
-
-def output_widths(node: Node) -> dict[str, int]:
-    """Output port widths of a block or (exposed outputs of) a diagram.
-
-    Parameters
-    ----------
-    node : Block or Diagram
-        The block, or the diagram whose exposed outputs are read.
-
-    Returns
-    -------
-    dict of str to int
-        Port name -> width, in declaration order.
-    """
-    if isinstance(node, Diagram):
-        return node.output_widths()
-    return {name: port.width for name, port in node.outputs.items()}
 
 
 class Diagram:

@@ -116,11 +116,11 @@ def param_fields(block, p: Mapping[str, np.ndarray], name_of) -> dict:
     return out
 
 
-def _part(what, value, shape: tuple[int, int]) -> np.ndarray:
-    """``value`` as a float matrix of ``shape`` (a vector may stand for a column or a row)."""
+def _part(what, value, shape: tuple[int, int], *, column: bool = False) -> np.ndarray:
+    """``value`` as a float matrix of exactly ``shape``; a ``column`` (``y0``,
+    ``x_const``) may also be given as a vector."""
     m = np.asarray(value, dtype=float)
-    vector_like = m.ndim == 1 or (m.ndim == 2 and 1 in m.shape)
-    if m.shape != shape and not (vector_like and m.size == shape[0] * shape[1] and 1 in shape):
+    if m.shape != shape and not (column and m.shape == shape[:1]):
         raise FormError(f"linear_form(): {what!r} has shape {m.shape}, expected {shape}")
     return m.reshape(shape)
 
@@ -140,7 +140,7 @@ def linear_parts(block, form) -> list[tuple[tuple, np.ndarray]]:
         if n and port in form.C:
             parts.append((("C", port), _part(port, form.C[port], (out.width, n))))
         if form.y0 is not None and port in form.y0:
-            parts.append((("y0", port), _part(port, form.y0[port], (out.width, 1))))
+            parts.append((("y0", port), _part(port, form.y0[port], (out.width, 1), column=True)))
         for (o, k), d in form.D.items():
             if o == port:
                 parts.append((("D", (o, k)), _part((o, k), d, (out.width, block.inputs[k].width))))
@@ -149,7 +149,7 @@ def linear_parts(block, form) -> list[tuple[tuple, np.ndarray]]:
         for k, b in (form.B or {}).items():
             parts.append((("B", k), _part(k, b, (n, block.inputs[k].width))))
         if form.x_const is not None:
-            parts.append((("x_const", None), _part("x", form.x_const, (n, 1))))
+            parts.append((("x_const", None), _part("x", form.x_const, (n, 1), column=True)))
     return parts
 
 
@@ -211,12 +211,6 @@ def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping, *
     return y, dx
 
 
-def _shape_of(where: str, path: str, what: str, value, shape: tuple[int, ...]) -> None:
-    got = np.shape(value)
-    if tuple(got) != shape and not (len(shape) == 1 and tuple(got) in ((shape[0], 1), (1, shape[0]))):
-        raise FormError(f"{where}: linear_form {what} has shape {tuple(got)}, expected {shape}", block=path)
-
-
 def check(path: str, block, p) -> tuple:
     """Check ``block``'s linear and scalar forms for parameters ``p`` against
     its ports and states (at compile, so that a form that does not fit is an
@@ -235,27 +229,21 @@ def check(path: str, block, p) -> tuple:
     n = block.n_states
     if linear is not None:
         ins, outs = block.inputs, block.outputs
-        for port, c in linear.C.items():
+        for port in linear.C:
             if port not in outs:
                 raise FormError(f"{named}: linear_form C names unknown output {port!r}", block=path, port=port)
-            if n:
-                _shape_of(named, path, f"C[{port!r}]", c, (outs[port].width, n))
-        for (o, k), d in linear.D.items():
+        for o, k in linear.D:
             if o not in outs or k not in ins:
                 raise FormError(f"{named}: linear_form D names unknown ports ({o!r}, {k!r})", block=path)
             if k not in outs[o].depends_on:
                 # The schedule evaluates o before k's source may be known: the form would read a stale value.
                 raise FormError(f"{named}: linear_form D[({o!r}, {k!r})] is given, but output {o!r} does not "
                                 f"list {k!r} in depends_on; add it there or drop the entry", block=path, port=o)
-            _shape_of(named, path, f"D[({o!r}, {k!r})]", d, (outs[o].width, ins[k].width))
-        if n and linear.A is not None:
-            _shape_of(named, path, "A", linear.A, (n, n))
-            for k, b in (linear.B or {}).items():
-                if k not in ins:
-                    raise FormError(f"{named}: linear_form B names unknown input {k!r}", block=path, port=k)
-                _shape_of(named, path, f"B[{k!r}]", b, (n, ins[k].width))
+        for k in (linear.B or {}) if n and linear.A is not None else ():      # B is read only with A
+            if k not in ins:
+                raise FormError(f"{named}: linear_form B names unknown input {k!r}", block=path, port=k)
         try:
-            linear_parts(block, linear)           # y0 and x_const too, by the rule every user reads them with
+            linear_parts(block, linear)           # the shapes, by the rule every user reads the form with
         except FormError as exc:
             raise FormError(f"{named}: {exc}", block=path) from None
         return linear, None

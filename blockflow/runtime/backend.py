@@ -34,6 +34,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import BlockflowError
+from .codegen import CODEGEN_LIMIT
 
 #: The backends by name, in the order :func:`choose_backend` prefers them for one sample.
 BACKENDS = ("generated", "fused", "plain")
@@ -248,12 +249,12 @@ def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     # Staged schedules, parameter batches: the reasons a backend cannot serve, from the system itself.
     if kind == "plain":
         return system._plain_backend()
-    why_not_fused = system._why_not_fused()
+    why_not_fused = _why_not_fused(system)
     if kind == "fused":
         if why_not_fused:
             raise BackendError(f"backend 'fused' cannot evaluate this system: {why_not_fused}")
         return system._fused_backend()
-    why_not_generated = why_not_fused or system._why_not_generated(batched, explicit=kind == "generated")
+    why_not_generated = why_not_fused or _why_not_generated(system, batched, explicit=kind == "generated")
     if kind == "generated":
         if why_not_generated:
             raise BackendError(f"backend 'generated' cannot evaluate this system: {why_not_generated}")
@@ -265,3 +266,29 @@ def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     if not why_not_fused and system._has_linear_block():
         return system._fused_backend()
     return system._plain_backend()
+
+
+def _why_not_fused(system) -> str:
+    """Why the fused plan cannot evaluate ``system`` ('' when it can)."""
+    if system._staged():
+        return ("some block is evaluated in stages (an output with direct feedthrough and one without, "
+                "inside a loop), which only the plain plan does")
+    return ""
+
+
+def _why_not_generated(system, batched: bool, explicit: bool) -> str:
+    """Why generated code cannot (or, unless asked for by name, should not) evaluate ``system``."""
+    if system.param_batch:
+        return ("generated code evaluates one sample at a time, and this system is a parameter batch "
+                "(every call carries the batch axis)")
+    if explicit:
+        return ""          # asked for by name: its batched calls go to the plan it is built beside
+    if batched:
+        return "a batched call: generated code adds nothing to the fused plan there"
+    elements = system._structural("elements", lambda: system.n_states + sum(
+        o.width for _, b in system.leaves for o in b.outputs.values()))
+    if elements > CODEGEN_LIMIT:
+        return f"more than {CODEGEN_LIMIT} state and signal elements (straight-line code would be long)"
+    if system._linear_throughout():
+        return "the diagram is linear throughout: the fused plan is one matrix product"
+    return ""

@@ -70,9 +70,10 @@ class Arguments:
     def signature(self, *more: str) -> list[str]:
         return [f"k{j}" for j in sorted(self.used)] + list(more) + list(self.names.values())
 
-    def values(self, k: np.ndarray, values) -> list:
-        """The arguments' values for one system: its ``k`` and its forms' names objects."""
-        return [*k[sorted(self.used)].tolist()], [values.scalar(leaf).names[key] for leaf, key in self.names]
+    def values(self, k: np.ndarray, values) -> tuple[list, list]:
+        """The arguments' values for one system: the coefficients it reads from its
+        ``k``, and its forms' names objects (in :meth:`signature` order)."""
+        return k[sorted(self.used)].tolist(), [values.scalar(leaf).names[key] for leaf, key in self.names]
 
 
 class _Writer:

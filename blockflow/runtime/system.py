@@ -291,32 +291,6 @@ class System:
         return self._fact("linear_throughout", lambda: all(
             values.linear(i) is not None or not (b.inputs or b.n_states) for i, (_, b) in enumerate(self.leaves)))
 
-    def _why_not_fused(self) -> str:
-        """Why the fused plan cannot evaluate this system ('' when it can)."""
-        if self._staged():
-            return ("some block is evaluated in stages (an output with direct feedthrough and one without, "
-                    "inside a loop), which only the plain plan does")
-        return ""
-
-    def _why_not_generated(self, batched: bool, explicit: bool) -> str:
-        """Why generated code cannot (or, unless asked for by name, should not) evaluate this system."""
-        from .codegen import CODEGEN_LIMIT
-
-        if self.param_batch:
-            return ("generated code evaluates one sample at a time, and this system is a parameter batch "
-                    "(every call carries the batch axis)")
-        if explicit:
-            return ""          # asked for by name: its batched calls go to the plan it is built beside
-        if batched:
-            return "a batched call: generated code adds nothing to the fused plan there"
-        elements = self._structural("elements", lambda: self.n_states + sum(
-            o.width for _, b in self.leaves for o in b.outputs.values()))
-        if elements > CODEGEN_LIMIT:
-            return f"more than {CODEGEN_LIMIT} state and signal elements (straight-line code would be long)"
-        if self._linear_throughout():
-            return "the diagram is linear throughout: the fused plan is one matrix product"
-        return ""
-
     @property
     def generated_source(self) -> str | None:
         """The Python source of the generated one-sample rhs, if the one-sample backend is generated."""
@@ -330,7 +304,7 @@ class System:
         It exists when every block of the diagram is linear and
         time-invariant.
         """
-        if self._why_not_fused():
+        if self._staged():
             return None
         return getattr(self._fused_backend().plan, "jacobian", None)
 

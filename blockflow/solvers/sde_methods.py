@@ -28,6 +28,7 @@ References
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -153,7 +154,7 @@ class SDEModel:
         return self._batched.additive_diffusion(t, x) if self.noisy else g_now
 
 
-class SDEMethod:
+class SDEMethod(ABC):
     """One step of an SDE method; subclasses are the methods.
 
     Parameters
@@ -183,8 +184,9 @@ class SDEMethod:
         self.model = model
         self.adaptive = adaptive
 
+    @abstractmethod
     def step(self, start: Start, inc: Increment) -> Trial:
-        """The end point of one step; every method overrides this.
+        """The end point of one step; every method defines it.
 
         Parameters
         ----------
@@ -199,7 +201,6 @@ class SDEMethod:
             The end point, the step's other evaluation points and, when
             :attr:`adaptive`, the embedded error estimate.
         """
-        raise NotImplementedError(f"{type(self).__name__} does not define step()")
 
 
 #: The SDE methods by name, in the order they were registered: ``simulate``
