@@ -78,14 +78,20 @@ def build_plan(leaves, wires, g: nx.DiGraph, signal_index: dict[str, int], layou
             tuple((o, signal_index[f"{path}.{o}"], block.outputs[o].width) for o in stores)))
     deriv_steps = []
     n_noise = 0
+    discrete = False
     for i, (path, block) in enumerate(leaves):
-        if not block.n_states:
+        n = block.n_continuous
+        discrete = discrete or n != block.n_states
+        if not n:
             continue
         fills = tuple((p, signal_index[".".join(wires[(path, p)])]) for p in block.inputs)
         m = block.n_noise
-        deriv_steps.append(DerivStep(i, block, layout.blocks[path], block.n_states, fills,
-                                     slice(n_noise, n_noise + m), m))
+        sl = layout.blocks[path]
+        # A block with discrete states writes its derivative into its continuous elements only.
+        out = sl if n == block.n_states else sl.start + block.continuous_index()
+        deriv_steps.append(DerivStep(i, block, sl, n, fills, slice(n_noise, n_noise + m), m, out))
         n_noise += m
-    return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index), n_noise)
+    return EvaluationPlan([p for p, _ in leaves], output_steps, deriv_steps, len(signal_index), n_noise,
+                          discrete=discrete)
 
 

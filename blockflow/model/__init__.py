@@ -7,7 +7,7 @@ library in ``blocks/`` uses nothing else): :func:`real_array` and
 messages; :func:`fit` and :func:`probe` shape what user functions return.
 """
 
-from .block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
+from .block import Block, Event, InputPort, LinearForm, OutputPort, Param, SampleTime, ScalarForm, State
 from .checks import (
     MAX_WIDTH,
     check_array,
@@ -30,11 +30,13 @@ __all__ = [
     "Constant",
     "ConstantSignal",
     "Diagram",
+    "Event",
     "FormError",
     "InputPort",
     "LinearForm",
     "OutputPort",
     "Param",
+    "SampleTime",
     "ScalarForm",
     "Source",
     "State",

@@ -66,7 +66,7 @@ class OutputPort:
 
 @dataclass(frozen=True, eq=False)
 class State:
-    """A declared continuous state: name, size, initial value and offset.
+    """A declared state: name, size, initial value, offset and kind.
 
     Parameters
     ----------
@@ -78,12 +78,16 @@ class State:
         The initial value, ``(size,)``.
     offset : int
         Where the state starts inside the block's state vector.
+    discrete : bool
+        True for a discrete state (:meth:`Block.add_discrete_state`):
+        constant between the block's sample hits and events.
     """
 
     name: str
     size: int
     initial: np.ndarray
     offset: int
+    discrete: bool = False
 
     @property
     def slice(self) -> slice:
@@ -109,6 +113,42 @@ class Param:
     default: np.ndarray
     positive: bool = False
     nonnegative: bool = False
+
+
+@dataclass(frozen=True)
+class SampleTime:
+    """When a discrete block runs: its hits are ``offset + k * period``.
+
+    Parameters
+    ----------
+    period : float
+        The sample period, > 0.
+    offset : float
+        The time of hit ``k = 0``, ``0 <= offset < period``.
+    """
+
+    period: float
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Event:
+    """A declared state event (zero crossing of a guard).
+
+    Parameters
+    ----------
+    name : str
+        The event name, an identifier; ``guards`` returns its guard by it.
+    direction : int
+        ``+1`` fires when the guard rises through zero, ``-1`` when it
+        falls, ``0`` both ways.
+    terminal : bool
+        True ends the run (in a batch: that column) at the event.
+    """
+
+    name: str
+    direction: int = 0
+    terminal: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,6 +289,8 @@ class Block:
         self._params: dict[str, Param] = {}
         self._n_states = 0
         self._noise: dict[str, bool] = {}   # noisy state name -> additive
+        self._events: dict[str, Event] = {}
+        self._sample_time: SampleTime | None = None
         self._added = False                  # set once a diagram holds the block
 
     # -- declarations -----------------------------------------------------
@@ -266,7 +308,7 @@ class Block:
         # Ports share one namespace (so 'block.name' is never ambiguous);
         # states and parameters each have their own.
         tables = {"input": (self._inputs, self._outputs), "output": (self._inputs, self._outputs),
-                  "state": (self._states,), "parameter": (self._params,)}[kind]
+                  "state": (self._states,), "parameter": (self._params,), "event": (self._events,)}[kind]
         if any(name in table for table in tables):
             raise DuplicateNameError(
                 f"{type(self).__name__}: {kind} name {name!r} is already declared; "
@@ -352,6 +394,35 @@ class Block:
         State
             The declared state.
         """
+        return self._add_state(name, size, initial, discrete=False)
+
+    def add_discrete_state(self, name: str, size: int, initial: Any = 0.0) -> State:
+        """Declare a discrete state ``name`` of ``size`` elements.
+
+        A discrete state is constant between the instants where the block
+        changes it: its sample hits (:meth:`update`, with
+        :meth:`set_sample_time`) and its events (:meth:`on_event`). A mode
+        (the active branch of a saturation, a relay's on/off) is one. It is
+        part of the block's ``x``, in declaration order with the continuous
+        states, so ``res.state`` and ``x0=`` treat both kinds alike.
+
+        Parameters
+        ----------
+        name : str
+            The state name, an identifier not used by another state.
+        size : int
+            The number of elements.
+        initial : float or array_like
+            A scalar (broadcast) or an array of ``size`` values, finite.
+
+        Returns
+        -------
+        State
+            The declared state.
+        """
+        return self._add_state(name, size, initial, discrete=True)
+
+    def _add_state(self, name: str, size: int, initial: Any, *, discrete: bool) -> State:
         self._declarations()
         check_name("state", name)
         self._check_free("state", name)
@@ -371,10 +442,82 @@ class Block:
             raise ParameterError(f"{owner} state {name!r}: initial value {init} is not finite",
                                  name="initial", value=initial, block=owner)
         init.setflags(write=False)
-        state = State(name, size, init, self._n_states)
+        state = State(name, size, init, self._n_states, discrete)
         self._states[name] = state
         self._n_states += size
         return state
+
+    def set_sample_time(self, period: float, offset: float = 0.0) -> SampleTime:
+        """Make the block discrete: it runs at ``t_k = offset + k * period``.
+
+        At each hit ``t_k`` inside the time span, with every input at its
+        value there, the engine evaluates ``y[k] = output(t_k, x[k], u[k], p)``
+        and then ``x[k+1] = update(t_k, x[k], u[k], p)``. The outputs are
+        held at ``y[k]`` until the next hit (Simulink's and python-control's
+        convention). Hit times come from the integer ``k``, so the
+        millionth is as exact as the first. A discrete block has discrete
+        states only (or none: a zero-order hold).
+
+        Parameters
+        ----------
+        period : float
+            The sample period, finite and > 0.
+        offset : float
+            The time of the hit ``k = 0``, ``0 <= offset < period``.
+
+        Returns
+        -------
+        SampleTime
+        """
+        self._declarations()
+        owner = type(self).__name__
+        per = real_array(period, owner=owner, name="period", finite=False, expected="a sample period > 0")
+        off = real_array(offset, owner=owner, name="offset", finite=False, expected="an offset >= 0")
+        if per.ndim != 0 or not (np.isfinite(per) and per > 0):
+            raise ParameterError(f"{owner}: sample period got {period!r}, expected a finite number > 0",
+                                 name="period", value=period, block=owner)
+        if off.ndim != 0 or not (np.isfinite(off) and 0 <= off < per):
+            raise ParameterError(f"{owner}: sample offset got {offset!r}, expected 0 <= offset < period "
+                                 f"({float(per):g})", name="offset", value=offset, block=owner)
+        self._sample_time = SampleTime(float(per), float(off))
+        return self._sample_time
+
+    def add_event(self, name: str, direction: int = 0, terminal: bool = False) -> Event:
+        """Declare a state event: a zero crossing of the guard ``name``.
+
+        The block returns the guard from :meth:`guards` and, where the event
+        changes its state, the new state from :meth:`on_event`. Within a
+        solver step discrete states (modes) are frozen; after each accepted
+        step the guards are checked, the earliest crossing is located on the
+        step's dense output, and the run restarts there after
+        :meth:`on_event`. Every event is recorded in ``res.events``.
+
+        Parameters
+        ----------
+        name : str
+            The event name, an identifier not used by another event.
+        direction : int
+            ``+1``: the guard rises through zero; ``-1``: it falls; ``0``: either.
+        terminal : bool
+            True ends the run (in a batch, that column) at the event.
+
+        Returns
+        -------
+        Event
+        """
+        self._declarations()
+        check_name("event", name)
+        self._check_free("event", name)
+        owner = type(self).__name__
+        if isinstance(direction, bool) or direction not in (-1, 0, 1):
+            raise ParameterError(f"{owner} event {name!r}: direction got {direction!r}, expected -1, 0 or +1",
+                                 name="direction", value=direction, block=owner)
+        if not isinstance(terminal, bool | np.bool_):
+            raise ParameterError(f"{owner} event {name!r}: terminal got {terminal!r}, expected True or False",
+                                 name="terminal", value=terminal, block=owner)
+        event = Event(name, int(direction), bool(terminal))
+        self._events[name] = event
+        return event
 
     def add_noise(self, state: str, *, additive: bool = True) -> None:
         """Declare that state ``state`` is driven by white noise.
@@ -397,6 +540,9 @@ class Block:
             raise BlockflowError(
                 f"{type(self).__name__}: add_noise names unknown state {state!r}; states are {list(self._states)}"
             )
+        if self._states[state].discrete:
+            raise BlockflowError(f"{type(self).__name__}: add_noise names discrete state {state!r}; "
+                                 "only continuous states take noise")
         if state in self._noise:
             raise DuplicateNameError(f"{type(self).__name__}: noise on state {state!r} is already declared")
         self._noise[state] = bool(additive)
@@ -536,6 +682,42 @@ class Block:
         return [f"{s.name}[{i}]" for s in self._states.values() for i in range(s.size)]
 
     @property
+    def sample_time(self) -> SampleTime | None:
+        """The block's sample time (see :meth:`set_sample_time`), None for a continuous block."""
+        return self._sample_time
+
+    @property
+    def events(self) -> Mapping[str, Event]:
+        """Declared state events by name, in declaration order (see :meth:`add_event`)."""
+        return dict(self._events)
+
+    @property
+    def n_continuous(self) -> int:
+        """Number of continuous state elements (the length of what :meth:`deriv` returns)."""
+        return sum(s.size for s in self._states.values() if not s.discrete)
+
+    def continuous_index(self) -> np.ndarray:
+        """Positions in ``x`` of the continuous elements, in the order :meth:`deriv` returns them."""
+        parts = [np.arange(s.offset, s.offset + s.size) for s in self._states.values() if not s.discrete]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
+
+    @property
+    def is_hybrid(self) -> bool:
+        """True when the solver must stop for the block: a sample time, discrete states, events, breakpoints or restarts."""
+        return (self._sample_time is not None or bool(self._events) or self.n_continuous != self._n_states
+                or self.has_breakpoints or self.has_restart)
+
+    @property
+    def has_breakpoints(self) -> bool:
+        """True when the block implements :meth:`breakpoints`."""
+        return type(self).breakpoints is not Block.breakpoints
+
+    @property
+    def has_restart(self) -> bool:
+        """True when the block implements :meth:`on_restart`."""
+        return type(self).on_restart is not Block.on_restart
+
+    @property
     def noise_states(self) -> tuple[str, ...]:
         """States driven by noise (declared with :meth:`add_noise`), in state order."""
         return tuple(name for name in self._states if name in self._noise)
@@ -623,12 +805,138 @@ class Block:
         ndarray
             ``x'``, of the shape of ``x``.
         """
-        if self._n_states:
+        if self.n_continuous:
             raise BlockflowError(
                 f"{type(self).__name__} declares states {list(self._states)} "
                 "but does not implement deriv(t, x, u, p)"
             )
-        return np.zeros_like(x)
+        return np.zeros((0, *np.shape(x)[1:]))
+
+    def update(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
+        """At a sample hit: the block's new state vector ``x[k+1]``.
+
+        Called at every hit ``t_k`` (see :meth:`set_sample_time`) after the
+        outputs ``y[k]``, with the inputs ``u[k]`` sampled at ``t_k``.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            The hit time ``t_k``.
+        x : ndarray
+            The block's states ``x[k]``, ``(n_states,)`` or ``(n_states, B)``.
+        u : mapping of str to ndarray
+            Input port -> its value at ``t_k``.
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ndarray
+            ``x[k+1]``, of the shape of ``x`` (every state, unchanged ones as they were).
+        """
+        if self._sample_time is not None and self._n_states:
+            raise BlockflowError(f"{type(self).__name__} declares a sample time and states "
+                                 f"{list(self._states)} but does not implement update(t, x, u, p)")
+        return x
+
+    def guards(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The guard of every declared event, ``{name: g}``: an event fires where ``g`` crosses zero.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            Time, a float or ``(B,)``.
+        x : ndarray
+            The block's states, ``(n_states,)`` or ``(n_states, B)``.
+        u : mapping of str to ndarray
+            Input port -> ``(width,)`` or ``(width, B)``.
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Event name -> a scalar, or ``(B,)`` in a batch.
+        """
+        if self._events:
+            raise BlockflowError(f"{type(self).__name__} declares events {list(self._events)} "
+                                 "but does not implement guards(t, x, u, p)")
+        return {}
+
+    def on_event(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+        """At event ``name``: the block's new state vector ``x⁺``.
+
+        Called at the located crossing ``t*`` (just past it, where the
+        guard has changed sign). The default changes nothing: the event is
+        only recorded (or ends the run, when terminal).
+
+        Parameters
+        ----------
+        t : float or ndarray
+            The event time.
+        x : ndarray
+            The block's states just before the event.
+        u : mapping of str to ndarray
+            Input port -> its value at ``t``.
+        p : mapping of str to ndarray
+            Parameter name -> value.
+        name : str
+            The event that fired.
+
+        Returns
+        -------
+        ndarray
+            ``x⁺``, of the shape of ``x``.
+        """
+        return x
+
+    def on_restart(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Make the block's modes agree with its inputs; return ``x⁺``.
+
+        Optional. A block that implements it is called at the start of the
+        run and at every instant where the integration restarts (after a
+        sample hit, a breakpoint or an event), in the graph's order, so
+        that a mode (a saturation's active branch) follows an input that
+        jumped. Continuous states should be returned unchanged.
+
+        Parameters
+        ----------
+        t : float or ndarray
+            The restart time.
+        x : ndarray
+            The block's states.
+        u : mapping of str to ndarray
+            Input port -> its value at ``t``.
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ndarray
+            ``x⁺``, of the shape of ``x``.
+        """
+        return x
+
+    def breakpoints(self, t0: float, t1: float, p: Mapping[str, np.ndarray]):
+        """The times in ``(t0, t1]`` where the block's output jumps (time events).
+
+        A source with known discontinuities (a step, a pulse train)
+        declares them: the solver lands on each and restarts there, so a
+        short pulse is never stepped over.
+
+        Parameters
+        ----------
+        t0, t1 : float
+            The time span.
+        p : mapping of str to ndarray
+            Parameter name -> value (with a trailing batch axis in a batch:
+            return the times of every variant).
+
+        Returns
+        -------
+        array_like of float
+        """
+        return ()
 
     def diffusion(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
         """Noise intensity ``g`` of the noisy state elements (see :meth:`add_noise`).

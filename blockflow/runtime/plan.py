@@ -38,8 +38,9 @@ class OutputStep:
 
 @dataclass(frozen=True, eq=False)
 class DerivStep:
-    """Evaluate one stateful block's derivative into ``dx[x]`` and, for a
-    noisy block, its diffusion into ``g[noise]`` (``m`` noisy elements)."""
+    """Evaluate one stateful block's derivative (``n`` continuous elements)
+    into ``dx[out]`` (``out`` is ``x`` unless the block has discrete states)
+    and, for a noisy block, its diffusion into ``g[noise]`` (``m`` noisy elements)."""
 
     leaf: int
     block: object
@@ -48,10 +49,18 @@ class DerivStep:
     fills: tuple[tuple[str, int], ...]
     noise: slice = field(default_factory=lambda: slice(0, 0))
     m: int = 0
+    out: slice | np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.out is None:
+            object.__setattr__(self, "out", self.x)
 
 
 class EvaluationPlan:
     """Evaluates a flattened diagram at ``(t, x)``.
+
+    ``discrete`` is True when some state is discrete: its derivative is
+    zero (only a hybrid plan has them).
 
     Parameters
     ----------
@@ -71,8 +80,12 @@ class EvaluationPlan:
     :class:`~blockflow.errors.BlockflowWarning` naming it.
     """
 
-    def __init__(self, paths, output_steps, deriv_steps, n_signals: int, n_noise: int = 0) -> None:
+    discrete = False
+
+    def __init__(self, paths, output_steps, deriv_steps, n_signals: int, n_noise: int = 0,
+                 discrete: bool = False) -> None:
         self.paths = list(paths)
+        self.discrete = discrete           # some states are discrete: their derivative is zero
         self.output_steps = tuple(output_steps)
         self.deriv_steps = tuple(deriv_steps)
         self.noise_steps = tuple(step for step in self.deriv_steps if step.m)
@@ -152,7 +165,9 @@ class EvaluationPlan:
         batch = x.shape[1:]
         noise = stage == "diffusion"
         if out is None:
-            out = np.empty(((self.n_noise if noise else x.shape[0]), *batch))
+            # Discrete states have no derivative: zeros there (only a hybrid plan has them).
+            make = np.zeros if self.discrete and not noise else np.empty
+            out = make(((self.n_noise if noise else x.shape[0]), *batch))
         for step in steps:
             if sig is not None:
                 u = {name: sig[src] for name, src in step.fills}
@@ -166,7 +181,7 @@ class EvaluationPlan:
                     d = self._conform(d, width, batch, step.leaf, stage, t, u)
                 except NoBatchAxis as exc:
                     d = self._fallback(step.leaf, step.block, stage, t, xs, u, p, batch, exc)
-            out[step.noise if noise else step.x] = d
+            out[step.noise if noise else step.out] = d
         return out
 
     # -- calling blocks -------------------------------------------------------------
@@ -226,7 +241,7 @@ class EvaluationPlan:
             except Exception as exc:
                 raise self._wrap(exc, leaf, block, ub, stage, tb) from exc
         if stage != "output":
-            n = x.shape[0] if stage == "deriv" else block.n_noise
+            n = block.n_continuous if stage == "deriv" else block.n_noise
             return np.stack([self._conform(c, n, (), leaf, stage, float(times[b]), u)
                              for b, c in enumerate(columns)], axis=-1)
         out = {}
