@@ -15,6 +15,7 @@ from .model.diagram import Diagram
 from .results.progress import Progress
 from .results.result import SimulationResult
 from .runtime.system import System
+from .solvers.hybrid import solve_hybrid
 from .solvers.ode import ODE_METHODS, solve_ode
 from .solvers.sde import SDE_METHODS, solve_sde
 
@@ -58,6 +59,17 @@ def _check_t_eval(t_eval, t0: float, t1: float):
     return values
 
 
+def _check_tstops(tstops, t0: float, t1: float) -> np.ndarray:
+    if tstops is None:
+        return np.zeros(0)
+    values = _real("tstops", tstops, "a 1-D array of finite times")
+    if values.ndim > 1:
+        raise ParameterError(f"simulate: tstops got shape {values.shape}, expected a 1-D array of times",
+                             name="tstops", value=tstops)
+    values = np.unique(values.ravel())
+    return values[(values > t0) & (values < t1)]
+
+
 def _check_seed(seed):
     if seed is None:
         return None
@@ -97,7 +109,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              t_eval=None, x0: Any = None, params: Mapping[str, Any] | None = None,
              inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
-             progress: bool | str = False) -> SimulationResult:
+             progress: bool | str = False, tstops=None) -> SimulationResult:
     """Simulate a diagram (or a compiled system) over ``tspan``.
 
     It runs as an ODE, or as an Itô SDE when the diagram has noise.
@@ -153,6 +165,11 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         False runs the deterministic part of a noisy diagram.
     progress : bool or "auto"
         Show a progress bar in simulated time on stderr; "auto" only on a terminal.
+    tstops : array_like, optional
+        Extra times the solver must land on and restart at (a user's
+        ``Source`` that jumps there). Blocks' own breakpoints, sample hits
+        and events need no listing: see ``HYBRID.md`` and
+        :mod:`blockflow.solvers.hybrid`.
 
     Returns
     -------
@@ -176,6 +193,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     system = system.with_params(params)
     start = system.initial_state(x0)
     t_eval = _check_t_eval(t_eval, t0, t1)
+    tstops = _check_tstops(tstops, t0, t1)
     method = _check_method(system, method, noise)
     sde = method in SDE_METHODS
     rtol = (1e-3 if sde else 1e-6) if rtol is None else rtol
@@ -191,8 +209,13 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
             return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
-                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise)
+                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
+                            tstops=tstops)
         _check_ode_options(method, n_paths, dt)
+        if system.hybrid is not None or tstops.size:
+            return _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                               max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
+                               tstops=tstops)
         return _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
                         max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound)
     finally:
@@ -277,11 +300,25 @@ def _check_ode_options(method: str, n_paths: int, dt) -> None:
 def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, **options) -> SimulationResult:
     sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar, **options)
     x = sol.x.reshape(sol.x.shape[0], sol.x.shape[1], *batch_shape)
+    held = None if sol.held is None else sol.held.reshape(sol.held.shape[0], sol.held.shape[1], *batch_shape)
     return SimulationResult(sol.t, x, system.repeat_batch(n_paths), sol.status, sol.message,
                             nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
                             n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
                             diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
-                            n_paths=n_paths)
+                            n_paths=n_paths, held=held, events=sol.events)
+
+
+def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
+    """A hybrid ODE run: sample hits, breakpoints, tstops and events (:mod:`.solvers.hybrid`)."""
+    from .runtime.backend import BackendError
+
+    if system.hybrid is not None and system.hybrid.needs_plan and system.backend_kind not in ("auto", "plain"):
+        raise BackendError(f"backend {system.backend_kind!r} cannot evaluate this system: it is hybrid (discrete "
+                           "states, sample times, events or restarts), and hybrid systems run on the plain plan")
+    sol = solve_hybrid(system, tspan, start, method=method, progress=bar, **options)
+    return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev, t_stop=sol.t_stop,
+                            method=method, batch_shape=batch_shape, n_steps=sol.n_steps, held=sol.held,
+                            events=sol.events)
 
 
 def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:

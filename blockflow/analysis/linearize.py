@@ -456,10 +456,18 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     name : str
         The system's name.
 
+    Hybrid diagrams: a diagram with discrete (sampled) blocks is refused
+    (a sampled-data loop has no continuous-time linearisation; the message
+    says what to do instead). The modes of blocks with events (the active
+    branch of a ``Saturation``, a ``Relay``'s state) are first made
+    consistent with the operating point (their ``on_restart``) and then
+    frozen: they are not states of the linear model, and the model is that
+    of the active branches (a saturated actuator has zero gain).
+
     Returns
     -------
     LinearizedSystem
-        A ``control.StateSpace``; ``state_labels`` are the diagram's state
+        A ``control.StateSpace``; ``state_labels`` are the diagram's continuous state
         labels, ``input_labels``/``output_labels`` the names above
         (``"name[i]"`` for each element of a wider port).
 
@@ -480,11 +488,13 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     # The cut ports are driven by hold blocks (a state v with v' = 0, y = v): perturbing an
     # input is perturbing that state, with no new System per evaluation.
     holds = {key: system.layout.slice(path) for key, path in rebuilder.constants.items()}
+    _refuse_sampled(system)
     keep, labels = _own_states(system.layout, holds)
     zfull = _operating_state(system, x, keep, labels)
     all_widths = {**diagram.input_widths(), **widths}
     given = {k: _vector(f"u[{k!r}]", v, all_widths[k]) for k, v in u.items()}
     _settle_holds(system, t, zfull, holds, given, all_widths, rebuilder.drivers)
+    zfull, keep, labels = _freeze_modes(system, t, zfull, keep, labels)
     if outputs is None:
         outputs = list(diagram.exposed_outputs) or labels
     picks, out_labels = _pick_outputs(system, outputs)
@@ -541,6 +551,34 @@ def _own_states(layout, holds: dict[str, slice]) -> tuple[np.ndarray, list[str]]
         in_hold[sl] = True
     keep = np.nonzero(~in_hold)[0]
     return keep, [layout.labels[i] for i in keep]
+
+
+def _refuse_sampled(system) -> None:
+    """A diagram with sample times has no continuous-time linearisation: say what to do instead."""
+    if system.hybrid is None or not system.hybrid.sampled:
+        return
+    named = [f"'{system.leaves[i][0]}' (period {st.period:g})" for i, st in system.hybrid.sampled]
+    raise BlockflowError(
+        f"linearize: blocks {', '.join(named)} are discrete (sampled): a sampled-data loop has no "
+        "continuous-time linearisation; linearise the continuous part alone (a diagram without the discrete "
+        "blocks: the plant by itself, or a copy with them removed), discretise it with "
+        "control.sample_system(lin, period), "
+        "and close the loop with the discrete blocks' own models (e.g. DiscreteStateSpace.to_control())")
+
+
+def _freeze_modes(system, t: float, z: np.ndarray, keep: np.ndarray, labels: list[str]):
+    """Modes made consistent with the operating point (``on_restart``), then dropped from the
+    perturbed states: the linear model is that of the active branches."""
+    info = system.hybrid
+    if info is None or not info.n_discrete:
+        return z, keep, labels
+    from ..runtime.hybrid import HybridModel
+
+    z = HybridModel(system).restart(t, z, np.zeros(0))
+    continuous = np.zeros(system.n_states, dtype=bool)
+    continuous[info.continuous] = True
+    mask = continuous[keep]
+    return z, keep[mask], [label for label, m in zip(labels, mask, strict=True) if m]
 
 
 def _set_holds(z: np.ndarray, holds: dict[str, slice], values: dict[str, np.ndarray]) -> None:

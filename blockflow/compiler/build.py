@@ -35,6 +35,7 @@ from ..model.block import Block
 from ..model.diagram import Diagram
 from ..model.forms import check as check_forms
 from ..model.signals import as_source
+from ..runtime.hybrid import analyse as analyse_hybrid
 from ..runtime.system import System
 from .flatten import Flat, flatten, port_graph
 from .layout import StateLayout
@@ -100,7 +101,7 @@ def _compile(diagram: Diagram, inputs) -> System:
     return System(
         leaves=tuple(flat.leaves), wires=dict(flat.wires), graph=g, plan=plan, layout=layout,
         x0=x0, params=params, signal_index=signal_index, aliases=dict(flat.aliases),
-        _shared={"forms": forms, "params": params},
+        hybrid=analyse_hybrid(flat.leaves, plan, layout), _shared={"forms": forms, "params": params},
     )
 
 

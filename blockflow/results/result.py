@@ -48,12 +48,21 @@ class SimulationResult:
         it did not); such a column reads NaN from then on.
     n_paths : int
         The number of SDE paths, 1 for an ODE run (no path axis).
+    held : ndarray or None
+        A hybrid run: the held outputs of its discrete blocks at each
+        sample time, ``(n_held, n_t, *batch_shape)`` (what :meth:`signal`
+        reads for them); None otherwise.
+    events : list
+        Every event of a hybrid run in time order, as records with ``t``,
+        ``name`` (``"ball.impact"``) and ``index`` (the column in a batch,
+        None for one run); empty otherwise.
     """
 
     def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,
                  t_stop: float | None = None, method: str = "", batch_shape: tuple[int, ...] = (),
                  n_steps: int | None = None, n_rejected: int = 0, dt: float | None = None,
-                 seed: int | None = None, diverged_at=None, n_paths: int = 1) -> None:
+                 seed: int | None = None, diverged_at=None, n_paths: int = 1, held=None,
+                 events=None) -> None:
         self.t = np.asarray(t, dtype=float)
         self.x = np.asarray(x, dtype=float)
         self.system = system
@@ -66,6 +75,8 @@ class SimulationResult:
         self.n_steps, self.n_rejected, self.dt, self.seed = n_steps, n_rejected, dt, seed
         self.diverged_at = diverged_at
         self.n_paths = n_paths
+        self.held = None if held is None else np.asarray(held, dtype=float)
+        self.events = list(events or [])
         self._signals: dict[str, np.ndarray] | None = None
 
     @property
@@ -130,11 +141,12 @@ class SimulationResult:
         if self.batch_shape:
             # Every (time, column) pair is one column of a single batched evaluation.
             x = self.x.reshape(self.x.shape[0], n_t * size)
+            held = None if self.held is None else self.held.reshape(self.held.shape[0], n_t * size)
             t = np.repeat(self.t, size)
             system = self.system.repeat_batch(n_t, tile=True)
         else:
-            x, t, system = self.x, self.t, self.system
-        values = system.signals(t, x)
+            x, held, t, system = self.x, self.held, self.t, self.system
+        values = system.signals(t, x) if held is None else system.signals(t, x, held=held)
         out = {}
         for name in self.system.signal_index:
             value = np.broadcast_to(values[name], (values[name].shape[0], n_t * size))

@@ -273,6 +273,9 @@ def _why_not_fused(system) -> str:
     if system._staged():
         return ("some block is evaluated in stages (an output with direct feedthrough and one without, "
                 "inside a loop), which only the plain plan does")
+    if system.hybrid is not None and system.hybrid.needs_plan:
+        return ("the system is hybrid (discrete states, sample times, events or restarts), and hybrid "
+                "systems run on the plain plan")
     return ""
 
 

@@ -61,6 +61,10 @@ class System:
     backend_kind : str
         The backend asked for: ``"auto"``, ``"generated"``, ``"fused"`` or
         ``"plain"`` (see :meth:`with_backend`).
+    hybrid : Hybrid or None
+        The hybrid structure (sample times, discrete states, events,
+        breakpoints; see :mod:`~blockflow.runtime.hybrid`), None for a
+        purely continuous diagram.
     """
 
     leaves: tuple[tuple[str, Block], ...]
@@ -74,6 +78,7 @@ class System:
     aliases: dict[str, str]
     param_batch: int = 0
     backend_kind: str = "auto"
+    hybrid: Any = None
     #: Structures built for a pattern of forms (fused matrices' sparsity, generated code),
     #: shared by every system derived from one compile: {kind: {pattern: structure}}.
     _shared: dict | None = field(default=None, repr=False, compare=False)
@@ -416,7 +421,7 @@ class System:
         """True when the noise intensity depends on t and parameters only."""
         return all(block.noise_additive for _, block in self.leaves)
 
-    def signals(self, t, x) -> dict[str, np.ndarray]:
+    def signals(self, t, x, held=None) -> dict[str, np.ndarray]:
         """Every output port at ``(t, x)``, by ``"block.port"``.
 
         ``x`` may be ``(n, n_t)`` with ``t`` of shape ``(n_t,)``: all samples
@@ -429,13 +434,27 @@ class System:
             Time, a float, ``(B,)`` or ``(n_t,)``.
         x : array_like
             The flat state, ``(n_states,)`` or with a trailing axis.
+        held : array_like, optional
+            The held outputs of the discrete blocks (a hybrid run's
+            ``res.held``), with the trailing axes of ``x``. Without it a
+            discrete block's outputs are computed at ``(t, x)``, as at a hit.
 
         Returns
         -------
         dict of str to ndarray
         """
         x = np.asarray(x, dtype=float)
-        values = self.backend(x.ndim > 1).outputs(t, x)
+        if self.hybrid is not None and self.hybrid.sampled:
+            from .hybrid import HybridModel
+
+            model = HybridModel(self)
+            if held is None:
+                values = model.outputs(t, x, np.zeros((self.hybrid.n_held, *x.shape[1:])),
+                                       live=frozenset(self.hybrid.held))
+            else:
+                values = model.outputs(t, x, np.asarray(held, dtype=float))
+        else:
+            values = self.backend(x.ndim > 1).outputs(t, x)
         out = {name: values[i] for name, i in self.signal_index.items()}
         for alias, target in self.aliases.items():
             out.setdefault(alias, out[target])

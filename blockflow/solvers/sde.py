@@ -39,6 +39,7 @@ from ..errors import ParameterError
 from . import status as messages
 from .brownian import GRID_LEVEL, BrownianTree
 from .sde_columns import DivergenceGuard, Recorder
+from .sde_hybrid import HybridSDEModel, HybridSteps
 from .sde_methods import SDE_METHODS, Increment, SDEMethod, SDEModel, Start, Trial, register
 from .solution import Solution
 
@@ -187,10 +188,15 @@ class _SDERun:
     """One integration: the loop's state between steps, and the loop."""
 
     def __init__(self, method: SDEMethod, control, tree: BrownianTree, increments: _Increments,
-                 guard: DivergenceGuard, recorder: Recorder, t0: float, x: np.ndarray, progress) -> None:
+                 guard: DivergenceGuard, recorder: Recorder, t0: float, x: np.ndarray, progress,
+                 hybrid: HybridSteps | None = None) -> None:
         self.method, self.model, self.control = method, method.model, control
         self.tree, self.increments, self.guard, self.recorder = tree, increments, guard, recorder
         self.progress = progress
+        self.hybrid = hybrid
+        if hybrid is not None:
+            x = hybrid.instant(t0, x)
+            self.recorder.overwrite(t0, self._ext(x))
         self.k, self.t, self.x = 0, t0, x
         self.f, self.g = self.model.drift_diffusion(t0, x)
         self.steps = 0
@@ -210,6 +216,13 @@ class _SDERun:
         q = self.control.proposal()
         b = min(self.k + q, self.tree.n_grid)
         tb = self.tree.time(b)
+        boundary = None
+        if self.hybrid is not None:
+            # Sample hits, breakpoints and tstops end a step (at the nearest grid point; blocks see the exact time).
+            k_stop, t_stop = self.hybrid.next_boundary(self.t)
+            if k_stop <= b:
+                b, boundary = k_stop, t_stop
+                tb = t_stop if k_stop < self.tree.n_grid else self.tree.time(b)
         inc = Increment(tb - self.t, tb, *self.increments.between(self.k, b))
         trial = self.method.step(Start(self.t, self.x, self.f, self.g), inc)
         verdict = self.control.judge(q, self.t, self.x, trial, self.guard)
@@ -217,14 +230,27 @@ class _SDERun:
             finest = self.tree.span / 2**GRID_LEVEL * _FINEST_UNITS
             return self._fail(messages.collapsed(name, self.t, messages.grid_floor(finest)))
         if verdict == _ACCEPT:
-            self._accept(b, tb, trial)
+            self._accept(b, tb, trial, boundary)
         return True
 
-    def _accept(self, b: int, tb: float, trial: Trial) -> None:
+    def _ext(self, x: np.ndarray) -> np.ndarray:
+        """What is recorded: ``x``, and the held outputs of a hybrid run under it."""
+        return x if self.hybrid is None else np.concatenate([x, self.model.h])
+
+    def _accept(self, b: int, tb: float, trial: Trial, boundary: float | None = None) -> None:
         self.guard.check(self.t, tb, self.x, trial.x, trial.probes)
-        self.recorder.step(self.t, self.x, tb, trial.x, self.guard.alive)
+        x_new, stops = trial.x, None
+        if self.hybrid is not None:
+            alive = self.guard.alive.copy()
+            x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, alive)
+            self.guard.alive &= ~np.isfinite(stops)          # a terminal event stops its column
+        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new),
+                           self.guard.alive | np.isfinite(stops) if stops is not None else self.guard.alive, stops)
         self.steps += 1
-        self.k, self.t, self.x = b, tb, trial.x
+        self.k, self.t, self.x = b, tb, x_new
+        if boundary is not None:
+            self.x = self.hybrid.instant(boundary, self.x)
+            self.recorder.overwrite(tb, self._ext(self.x))
         if self.progress is not None:
             self.progress.update(self.t)
         if self.k < self.tree.n_grid:
@@ -236,7 +262,7 @@ class _SDERun:
 
 
 def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, atol: float,
-              t_eval, n_paths: int, seed, bound: float, noise: bool = True, progress=None) -> Solution:
+              t_eval, n_paths: int, seed, bound: float, noise: bool = True, progress=None, tstops=()) -> Solution:
     """Integrate ``system`` as an SDE with one of :data:`SDE_METHODS`.
 
     Parameters
@@ -266,6 +292,9 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
         False integrates the deterministic part.
     progress : object or None
         Told ``update(t)`` after each step.
+    tstops : sequence of float
+        Extra step boundaries (see :mod:`.sde_hybrid`, which also runs
+        sample hits, breakpoints and events).
 
     Returns
     -------
@@ -290,12 +319,38 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     control = _AdaptiveSteps(_quantise(tree.n_grid // 1000), rtol, atol) if adaptive else (
         _FixedSteps(tree.n_grid >> level))
     guard = DivergenceGuard(bound, batch)
-    run = _SDERun(kind(SDEModel(system, batch, noisy), adaptive=adaptive), control, tree,
-                  _Increments(tree, variants), guard, Recorder(np.asarray(t_eval, dtype=float), t0, x), t0, x,
-                  progress)
+    hybrid = None
+    if system.hybrid is not None or len(tstops):
+        from ..runtime.hybrid import HybridModel
+
+        plan_model = HybridModel(system)
+        sde_model = HybridSDEModel(system, batch, noisy, plan_model, plan_model.initial_held(t0, x)
+                                   if system.hybrid is not None else np.zeros((0, batch)))
+        hybrid = HybridSteps(system, sde_model, tree, n_paths, np.asarray(tstops, dtype=float))
+    else:
+        sde_model = SDEModel(system, batch, noisy)
+    start = x if hybrid is None else np.concatenate([x, sde_model.h])
+    run = _SDERun(kind(sde_model, adaptive=adaptive), control, tree, _Increments(tree, variants), guard,
+                  Recorder(np.asarray(t_eval, dtype=float), t0, start), t0, x, progress, hybrid)
     run.run()
     status, message = guard.ending(system, batch) if guard.worst is not None else (run.status, run.message)
     t_stop = run.t if guard.worst is None or batch > 1 else float(guard.worst[0])
     t_out, x_out = run.recorder.recorded()
+    held = events = None
+    if hybrid is not None:
+        n = system.n_states
+        x_out, held = x_out[:n], x_out[n:]
+        events = sorted(hybrid.events, key=lambda r: (r.t, r.index))
+        if hybrid.zeno_columns and status == "success":
+            status = "zeno"
+            message = (f"{len(hybrid.zeno_columns)} path(s) stopped as Zeno; the first: {hybrid.zeno_columns[0][1]}")
+        elif status == "success":
+            stopped = int(np.sum(~guard.alive & np.isnan(guard.at)))      # stopped, not diverged: terminal events
+            if stopped == batch:
+                status = "terminated"
+                message = f"every one of the {batch} columns was stopped by a terminal event; the last at " \
+                          f"t = {max(e.t for e in events):.6g}"
+            elif stopped:
+                message = f"integration finished; {stopped} of {batch} columns were stopped by terminal events"
     return Solution(t_out, x_out, status, message, run.model.nfev, t_stop, run.steps, control.rejected,
-                    None if adaptive else span / 2**level, guard.at)
+                    None if adaptive else span / 2**level, guard.at, held=held, events=events)

@@ -34,7 +34,7 @@ class Recorder:
             self.out[:, self.j] = x0
             self.j += 1
 
-    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray) -> None:
+    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None) -> None:
         """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
 
         Parameters
@@ -45,15 +45,26 @@ class Recorder:
             Its end.
         alive : ndarray
             ``(B,)`` bool, the columns still integrated.
+        stops : ndarray or None
+            ``(B,)`` times inside the step where a column stopped (a terminal
+            event), NaN elsewhere: later samples of that column are NaN.
         """
         t_eval, j = self.t_eval, self.j
         while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
             w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
             sample = xa + min(w, 1.0) * (xb - xa)
             sample[:, ~alive] = np.nan
+            if stops is not None:
+                sample[:, t_eval[j] > stops] = np.nan
             self.out[:, j] = sample
             j += 1
         self.j = j
+
+    def overwrite(self, t: float, x: np.ndarray) -> None:
+        """Record ``x`` again at ``t`` if ``t`` was the last time recorded (values just after a jump)."""
+        if self.j and self.t_eval[self.j - 1] == t:
+            keep = np.isnan(self.out[:, self.j - 1])
+            self.out[:, self.j - 1] = np.where(keep, np.nan, x)
 
     def recorded(self) -> tuple[np.ndarray, np.ndarray]:
         """The times recorded so far and ``x`` ``(n, n_t, B)`` at them."""

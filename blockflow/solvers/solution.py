@@ -36,6 +36,12 @@ class Solution:
     diverged_at : ndarray or None
         SDE runs: ``(B,)`` time at which each column left the bound (or
         became non-finite), NaN where it did not; None for ODE runs.
+    held : ndarray or None
+        Hybrid runs: the held outputs of discrete blocks at the recorded
+        times, ``(n_held, n_t, ...)``; None otherwise.
+    events : list or None
+        Hybrid runs: every event, in time order (see
+        :class:`~blockflow.solvers.hybrid.EventRecord`).
     """
 
     t: np.ndarray
@@ -48,3 +54,5 @@ class Solution:
     n_rejected: int | None = None
     dt: float | None = None
     diverged_at: np.ndarray | None = None
+    held: np.ndarray | None = None
+    events: list | None = None

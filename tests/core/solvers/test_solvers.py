@@ -271,7 +271,7 @@ class Narrow:
     """A System reduced to what the solvers may use."""
 
     ALLOWED = ("backend", "n_states", "param_batch", "layout", "noise_index", "n_noise", "has_noise",
-               "is_additive", "linear_jacobian", "jacobian_sparsity", "first_nonfinite")
+               "is_additive", "linear_jacobian", "jacobian_sparsity", "first_nonfinite", "hybrid")
 
     def __init__(self, system):
         self._system = system

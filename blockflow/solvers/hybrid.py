@@ -1,0 +1,755 @@
+"""The hybrid ODE loop: sample hits, time events and state events (see ``HYBRID.md``).
+
+The continuous states are integrated in *segments* by scipy's solvers; a
+segment ends at the next sample hit, breakpoint, ``tstops`` time or the end
+of the span, where the solver lands exactly, and a new solver starts after
+whatever jumped there (RK methods cache their last derivative and BDF a
+history: both are stale after a jump). Inside a segment discrete states
+(modes) and held outputs are constants, and blocks are evaluated at
+``t < t_b`` only (at ``nextafter(t_b, -inf)`` for ``t_b`` itself), so a
+source that jumps at ``t_b`` is seen before its jump.
+
+The order of one instant ``t`` (the start, a hit, a breakpoint, an event):
+
+1. the events located at ``t`` (``on_event``, all from the signals before them);
+2. ``on_restart`` of every block that has one, in the graph's order;
+3. the sample hits due at ``t``, every rate at once: outputs ``y[k]``
+   (held from now on), then updates ``x[k+1]``;
+4. ``on_restart`` again, for what the hits changed.
+
+Hit times are ``offset + k * period`` from the integer ``k``; hits of
+several rates closer than a few rounding units are one instant.
+
+After every accepted step the guards are evaluated at the step's end and
+at interior points of its dense output; in the first sub-interval where
+some guard crossed zero (in its direction), each crossing is located on the
+dense output by bracketing (Illinois steps, bisection as the fallback) to a
+few rounding units, the earliest one cuts the step, and the loop restarts
+there, just past the crossing. A guard exactly zero at the start of a
+segment is not armed until it has left zero. Accumulating events end the
+run with status ``"zeno"`` (see :data:`ZENO_SHRINKING`, :data:`ZENO_BURST`);
+a terminal event ends it with status ``"terminated"`` -- or, in a
+parameter batch, freezes only its column, which reads NaN from then on.
+
+Recorded samples are right-continuous at jumps: a time of ``t_eval`` that
+falls on an instant gets the values just after it. Without ``t_eval``
+every step is recorded, and an instant where something jumped twice: just
+before and just after.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
+
+from ..errors import BlockflowError, ParameterError
+from ..runtime.hybrid import HybridModel
+from . import status as messages
+from .ode import _check_rtol, _check_steps
+from .solution import Solution
+
+_SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
+#: The compiled DOPRI codes run as their Python twins inside the hybrid loop (same method and
+#: step control; scipy's ``ode`` codes offer no dense output to locate events on).
+_TWINS = {"dopri5": "RK45", "dop853": "DOP853"}
+
+#: Where guards are checked in each accepted step, as fractions of it (all at once, as one batched
+#: evaluation): ten even points, its end among them (SciML's ``interp_points`` takes 10 too), and
+#: points close to its start, where a guard that has just fired may cross twice (a ball bouncing
+#: back), so that two crossings inside one step are not missed.
+GUARD_FRACTIONS = np.array([1e-3, 3e-3, 1e-2, 3e-2, *np.arange(1, 11) / 10])
+#: Zeno (accumulation): this many events of one event in one column in a row, each interval
+#: shorter than the one before, the last one below ZENO_FRACTION of the span, end the run.
+ZENO_SHRINKING = 10
+ZENO_FRACTION = 1e-6
+#: Chattering: this many events in a row inside ZENO_WINDOW (a fraction of the span) end the run.
+ZENO_BURST = 100
+ZENO_WINDOW = 1e-9
+#: The most steps one run may take, as for the smooth ODE path.
+MAX_STEPS = 10**7
+#: The most instants (hits, breakpoints, events) one run may take.
+MAX_INSTANTS = 10**7
+
+
+@dataclass
+class EventRecord:
+    """One event of a run (an entry of ``res.events``).
+
+    Parameters
+    ----------
+    t : float
+        When it fired (just past the located crossing).
+    name : str
+        ``"block.event"``.
+    index : int or None
+        The column (variant, or path of an ensemble) in a batch; None for one run.
+    """
+
+    t: float
+    name: str
+    index: int | None = None
+
+
+def _tolerance(t: float) -> float:
+    """Times closer than this are one instant."""
+    return 8 * np.spacing(max(abs(t), 1.0))
+
+
+class ZenoWatch:
+    """Tells accumulating events apart (see :data:`ZENO_SHRINKING` and :data:`ZENO_BURST`).
+
+    Parameters
+    ----------
+    span : float
+        The length of the run's time span.
+    """
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self.history: dict[tuple[int, int], list[float]] = {}
+        self.recent: list[float] = []
+        self.text = ""
+
+    def add(self, e: int, c: int, t: float, name: str) -> bool:
+        """Note event ``e`` of column ``c`` (-1 for one run) at ``t``; True (with
+        :attr:`text` saying why) when the events accumulate."""
+        times = self.history.setdefault((e, c), [])
+        times.append(t)
+        del times[:-(ZENO_SHRINKING + 1)]
+        where = "" if c < 0 else f" (column {c})"
+        if len(times) == ZENO_SHRINKING + 1:
+            gaps = np.diff(times)
+            if np.all(np.diff(gaps) < 0) and gaps[-1] < ZENO_FRACTION * self.span:
+                self.text = (f"Zeno behaviour at t = {t:.9g}: event '{name}'{where} fired {ZENO_SHRINKING} "
+                             f"times in a row at ever shorter intervals, the last {gaps[-1]:.3g} s; the events "
+                             "accumulate, so the run stops here (everything up to now is kept)")
+                return True
+        self.recent.append(t)
+        del self.recent[:-ZENO_BURST]
+        if len(self.recent) == ZENO_BURST and self.recent[-1] - self.recent[0] < ZENO_WINDOW * self.span:
+            self.text = (f"Zeno behaviour (chattering) at t = {t:.9g}: {ZENO_BURST} events within "
+                         f"{self.recent[-1] - self.recent[0]:.3g} s, the last '{name}'{where}; the run stops "
+                         "here (everything up to now is kept)")
+            return True
+        return False
+
+
+class SampleClock:
+    """The sample hits of every rate, from integer counters.
+
+    Parameters
+    ----------
+    sampled : sequence of (int, SampleTime)
+        The sampled leaves in the graph's order.
+    t0, t1 : float
+        The span; hits in ``[t0, t1]`` are made.
+    paths : sequence of str, optional
+        The leaves' names, for messages.
+    """
+
+    def __init__(self, sampled, t0: float, t1: float, paths=None) -> None:
+        groups: dict[tuple[float, float], list[int]] = {}
+        for leaf, st in sampled:
+            groups.setdefault((st.period, st.offset), []).append(leaf)
+        self.order = {leaf: i for i, (leaf, _) in enumerate(sampled)}
+        self.t1 = t1
+        for (period, _), leaves in groups.items():
+            if (t1 - t0) / period > MAX_INSTANTS:
+                raise ParameterError(
+                    f"simulate: a sample period of {period:g} gives {(t1 - t0) / period:.3g} hits over the span "
+                    f"({t0:g}, {t1:g}), more than the {MAX_INSTANTS:,} a run may take (blocks with that period: "
+                    f"{[paths[i] for i in leaves] if paths else leaves}); use a longer period or a shorter span", name="period", value=period)
+        self.groups = []
+        for (period, offset), leaves in groups.items():
+            k = math.ceil((t0 - offset) / period)
+            while offset + (k - 1) * period >= t0 - _tolerance(t0):
+                k -= 1
+            while offset + k * period < t0 - _tolerance(t0):
+                k += 1
+            self.groups.append([period, offset, k, leaves])
+
+    def next_time(self) -> float:
+        """The next hit time (inf when none is left in the span)."""
+        best = math.inf
+        for period, offset, k, _ in self.groups:
+            t = offset + k * period
+            if t <= self.t1 + _tolerance(self.t1):
+                best = min(best, t)
+        return best
+
+    def due(self, t: float) -> list[int]:
+        """The leaves with a hit at ``t`` (in the graph's order); their counters advance."""
+        leaves = []
+        tol = _tolerance(t)
+        for group in self.groups:
+            period, offset, k, members = group
+            if offset + k * period <= t + tol:
+                leaves.extend(members)
+                group[2] = k + 1
+        return sorted(leaves, key=self.order.__getitem__)
+
+
+@dataclass
+class _Recorder:
+    """Samples of ``[x; h]`` (rows) at recorded times."""
+
+    t_eval: np.ndarray | None
+    ts: list = field(default_factory=list)
+    cols: list = field(default_factory=list)
+    j: int = 0
+
+    def add(self, t: float, ext: np.ndarray) -> None:
+        self.ts.append(t)
+        self.cols.append(ext.copy())
+
+    def due_before(self, t: float, inclusive: bool) -> np.ndarray:
+        """The requested times not recorded yet up to ``t``."""
+        te, j = self.t_eval, self.j
+        k = j
+        while k < te.size and (te[k] < t or (inclusive and te[k] <= t)):
+            k += 1
+        return te[j:k]
+
+    def take(self, times: np.ndarray, values) -> None:
+        for tt, v in zip(times, values, strict=True):
+            self.add(float(tt), v)
+        self.j += len(times)
+
+
+#: Without continuous states, guards that move with time (a source into a Saturation) are
+#: checked on steps of 1/STILL_STEPS of the span (or max_step), with the points of GUARD_FRACTIONS.
+STILL_STEPS = 1000
+
+
+class _Still:
+    """The "solver" of a segment without continuous states: steps in time only."""
+
+    def __init__(self, t: float, t_bound: float, step: float) -> None:
+        self.t, self.t_bound, self.h = t, t_bound, step
+        self.y = np.zeros(0)
+        self.status = "running"
+        self.nfev = 0
+
+    def step(self) -> None:
+        self.t = min(self.t + self.h, self.t_bound)
+        if self.t >= self.t_bound:
+            self.status = "finished"
+
+    def dense_output(self):
+        return lambda t: np.zeros((0, *np.shape(t)))
+
+
+class HybridRun:
+    """One hybrid ODE run (see the module docstring)."""
+
+    def __init__(self, system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,
+                 tstops, progress) -> None:
+        self.system = system
+        self.t0, self.t1 = tspan
+        self.method = _TWINS.get(method, method)
+        self.method_name = method
+        self.options = {"rtol": rtol, "atol": atol, "max_step": max_step}
+        self.first_step = first_step
+        self.bound = bound
+        self.progress = progress
+        self.info = system.hybrid
+        self.model = HybridModel(system) if self.info is not None and self.info.needs_plan else None
+        self.batch = system.param_batch
+        n = system.n_states
+        x = np.asarray(x0, dtype=float)
+        if self.batch:
+            x = np.repeat(x[:, None], self.batch, axis=1) if x.ndim == 1 else x.copy()
+        self.x = x.copy()
+        self.cont = self.info.continuous if self.info is not None else np.arange(n)
+        self.h = (self.model.initial_held(self.t0, self.x) if self.model is not None
+                  else np.zeros((0, *x.shape[1:])))
+        self.alive = np.ones(self.batch, dtype=bool) if self.batch else None
+        self.stopped_at = np.full(self.batch, np.nan) if self.batch else None
+        self.events: list[EventRecord] = []
+        self.zeno: list[tuple[int, str]] = []          # batch columns stopped as Zeno, with why
+        self.watch = ZenoWatch(self.t1 - self.t0)
+        self.clock = SampleClock(self.info.sampled if self.info is not None else (), self.t0, self.t1,
+                                 [path for path, _ in system.leaves])
+        stops = list(tstops)
+        if self.model is not None and self.info.breakpoint_leaves:
+            stops.extend(self.model.breakpoints(self.t0, self.t1))
+        elif self.info is not None and self.info.breakpoint_leaves:
+            stops.extend(HybridModel(system).breakpoints(self.t0, self.t1))
+        stops = np.unique(np.asarray([s for s in stops if self.t0 < s < self.t1] + [self.t1], dtype=float))
+        self.stops = stops
+        self.rec = _Recorder(t_eval)
+        self._tiled: dict[int, HybridModel] = {}
+        self.nfev = self.steps = self.instants = 0
+        self.last_step = first_step
+        self.status, self.message, self.t_stop = "success", "integration finished", self.t1
+        self._rhs = None if self.model is not None else system.backend(batched=bool(self.batch)).rhs
+
+    # -- evaluation of the continuous part ----------------------------------------------------
+    def _full(self, y: np.ndarray) -> np.ndarray:
+        """The whole state from the integrated continuous part ``y``."""
+        x = self.x.copy()
+        x[self.cont] = y.reshape(self.cont.size, *self.x.shape[1:])
+        return x
+
+    def _derivative(self, t, x: np.ndarray) -> np.ndarray:
+        if self.model is not None:
+            return self.model.rhs(t, x, self.h)
+        return self._rhs(t, x)
+
+    def _segment_fun(self, t_b: float):
+        """The right-hand side of the continuous part inside a segment ending at ``t_b``."""
+        left = np.nextafter(t_b, -np.inf)
+        cont, alive = self.cont, self.alive
+
+        def fun(t, y):
+            if t >= t_b:
+                t = left
+            dx = self._derivative(t, self._full(y))[cont]
+            if alive is not None and not alive.all():
+                dx[:, ~alive] = 0.0           # a column stopped by a terminal event stays where it is
+            return dx.ravel()
+
+        return fun
+
+    def _guards(self, t, x: np.ndarray) -> np.ndarray:
+        return self.model.guards(t, x, self.h)
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self) -> None:
+        with np.errstate(all="ignore"):
+            t = self.t0
+            self._record_start()
+            if not self._instant(t, events=(), first=True):
+                return
+            while t < self.t1:
+                t_b = min(self._next_stop(t), self.clock.next_time())
+                t_b = min(t_b, self.t1)
+                t, outcome = self._integrate(t, t_b)
+                if outcome != "instant":
+                    if outcome == "end":
+                        return
+                    continue          # an event was handled at t: a new segment starts there
+                if not self._instant(t, events=()):
+                    return
+                if t >= self.t1 - _tolerance(self.t1):
+                    break
+            self._record_end()
+
+    def _next_stop(self, t: float) -> float:
+        i = np.searchsorted(self.stops, t + _tolerance(t), side="right")
+        return float(self.stops[i]) if i < self.stops.size else self.t1
+
+    def _record_start(self) -> None:
+        if self.rec.t_eval is None:
+            self.rec.add(self.t0, self._ext())
+
+    def _record_end(self) -> None:
+        if self.rec.t_eval is not None:
+            rest = self.rec.due_before(self.t1, inclusive=True)
+            self.rec.take(rest, [self._ext()] * len(rest))
+        elif self.rec.ts[-1] < self.t1:             # a run without steps (no continuous states) ends at t1 too
+            self.rec.add(self.t1, self._ext())
+
+    def _ext(self, x: np.ndarray | None = None) -> np.ndarray:
+        x = self.x if x is None else x
+        return np.concatenate([x, self.h]) if self.h.shape[0] else x.copy()
+
+    def _instant(self, t: float, events, first: bool = False) -> bool:
+        """Process the instant ``t`` (see the module docstring); False ends the run."""
+        self.instants += 1
+        if self.instants > MAX_INSTANTS:
+            self._end("failed", f"more than {MAX_INSTANTS:,} sample hits, breakpoints and events", t)
+            return False
+        before = self._ext()
+        model = self.model
+        if model is not None:
+            x = self.x
+            if events:
+                x = model.fire(t, x, self.h, events)
+            x = model.restart(t, x, self.h)
+            due = self.clock.due(t)
+            if due:
+                x, self.h = model.hit(t, x, self.h, due)
+                x = model.restart(t, x, self.h)
+            self.x = x
+        else:
+            self.clock.due(t)
+        after = self._ext()
+        if self.rec.t_eval is None:
+            if first:
+                self.rec.cols[-1] = after.copy()
+            elif not np.array_equal(before, after, equal_nan=True):
+                if self.rec.ts[-1] < t:                # the value just before, when no step ended here
+                    self.rec.add(t, before)
+                self.rec.add(t, after)
+        else:
+            times = self.rec.due_before(t, inclusive=True)
+            self.rec.take(times, [after] * len(times))
+        if not np.all(np.isfinite(self.x)):
+            self._end("failed", messages.nonfinite(t, None), t)
+            return False
+        if not np.max(np.abs(self.x), initial=0.0) < self.bound:        # a discrete state past the bound
+            flat = self.x.ravel()
+            bad = int(np.argmax(np.abs(flat)))
+            self._end("diverged", messages.diverged(t, self._label(bad), flat[bad], self.bound), t)
+            return False
+        return True
+
+    def _label(self, flat_index: int) -> str:
+        if not self.batch:
+            return self.system.layout.labels[flat_index]
+        return f"{self.system.layout.labels[flat_index // self.batch]} (variant {flat_index % self.batch})"
+
+    def _new_solver(self, t: float, t_b: float):
+        if self.cont.size == 0:
+            return _Still(t, t_b, min(self.options["max_step"], (self.t1 - self.t0) / STILL_STEPS))
+        y = self.x[self.cont].ravel()
+        options = dict(self.options)
+        span = t_b - t
+        if self.last_step is not None and np.isfinite(self.last_step):
+            options["first_step"] = min(float(self.last_step), span)
+        if self.method in ("BDF", "Radau"):
+            options["jac_sparsity"] = self._sparsity()
+        return _SOLVERS[self.method](self._segment_fun(t_b), t, y, t_b, vectorized=False, **options)
+
+    def _sparsity(self):
+        import scipy.sparse as sp
+
+        pattern = self.system.jacobian_sparsity()[self.cont][:, self.cont]
+        return sp.kron(pattern, sp.identity(self.batch), format="csc") if self.batch else sp.csc_matrix(pattern)
+
+    def _integrate(self, t: float, t_b: float) -> tuple[float, str]:
+        """Integrate from ``t`` towards ``t_b``: returns ``(t, "instant")`` at ``t_b``,
+        ``(t*, "event")`` after an event was handled, or ``(t, "end")`` when the run ended."""
+        still = self.cont.size == 0 and not (self.model is not None and self.info.events)
+        if t_b - t <= _tolerance(t_b) or still:
+            if self.rec.t_eval is not None:           # nothing moves before t_b
+                times = self.rec.due_before(t_b, inclusive=False)
+                self.rec.take(times, [self._ext()] * len(times))
+            return t_b, "instant"
+        solver = self._new_solver(t, t_b)
+        self._left = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
+        armed, g_last = self._arm(t)
+        stalled = 0
+        while solver.status == "running":
+            t_old = solver.t
+            y_old = solver.y.copy()
+            self.steps += 1
+            if self.steps > MAX_STEPS:
+                self._end("failed", messages.solver_failed(self.method_name, t_old, "step limit: "
+                                                           + messages.ode_step_limit(MAX_STEPS)), t_old)
+                return t_old, "end"
+            try:
+                msg = solver.step()
+            except BlockflowError:
+                raise
+            except Exception as exc:
+                self._end("failed", messages.solver_failed(self.method_name, t_old, f"{type(exc).__name__}: {exc}"),
+                          t_old)
+                return t_old, "end"
+            stalled = stalled + 1 if solver.t == t_old else 0
+            if solver.status == "failed" or stalled > 100:
+                detail = str(msg or "the solver failed")
+                self.nfev += solver.nfev
+                text = (messages.collapsed(self.method_name, t_old, detail.rstrip("."))
+                        if "step size" in detail.lower() else messages.solver_failed(self.method_name, t_old, detail))
+                self._end("failed", text, t_old)
+                return t_old, "end"
+            if self.progress is not None:
+                self.progress.update(solver.t)
+            self.last_step = solver.t - t_old
+            y_new = solver.y
+            if not np.all(np.isfinite(y_new)):
+                self.nfev += solver.nfev
+                self.x = self._full(y_old)
+                self._end("failed", messages.nonfinite(t_old, None), t_old)
+                return t_old, "end"
+            dense = solver.dense_output()
+            found = None
+            if armed is not None:
+                found, armed, g_last = self._crossing(t_old, solver.t, dense, armed, g_last)
+            if found is not None:
+                t_star, fired = found
+                self.nfev += solver.nfev
+                return self._event(t_old, t_star, dense, fired)
+            if not np.max(np.abs(y_new), initial=0.0) < self.bound:
+                self.nfev += solver.nfev
+                return self._diverge(t_old, solver.t, dense)
+            self._record_step(t_old, solver.t, dense, y_new, end=solver.t >= t_b)
+            self.x = self._full(y_new)
+        self.nfev += solver.nfev
+        self.x = self._full(solver.y)
+        return t_b, "instant"
+
+    def _record_step(self, t_old, t_new, dense, y_new, end: bool) -> None:
+        if self.rec.t_eval is None:
+            self.rec.add(t_new, self._ext(self._full(y_new)))
+            return
+        times = self.rec.due_before(t_new, inclusive=not end)
+        if times.size:
+            values = dense(times).reshape(-1, times.size)
+            self.rec.take(times, [self._ext(self._full(values[:, i])) for i in range(times.size)])
+
+    # -- events ---------------------------------------------------------------------------------
+    def _arm(self, t: float):
+        """Guards at the segment start; one exactly zero there is not armed yet."""
+        if self.model is None or not self.info.events:
+            return None, None
+        g = self._guards(t, self.x)
+        armed = g != 0
+        if self.alive is not None:
+            armed &= self.alive
+        return armed, g
+
+    def _crossing(self, t_old: float, t_new: float, dense, armed, g_last):
+        """``(found, armed, g)``: the earliest crossing in ``(t_old, t_new]`` as ``(t*, fired)``
+        (or None), and the guards' arming and last nonzero values at ``t_new``."""
+        points = t_old + (t_new - t_old) * GUARD_FRACTIONS
+        points[-1] = t_new
+        values = self._guards_at(points, dense)
+        lo_t, g_lo, armed = t_old, g_last, armed.copy()
+        for tp, g in zip(points, values, strict=True):
+            tp = float(tp)
+            crossed = armed & self._crossed(g_lo, g)
+            if crossed.any():
+                return self._locate(lo_t, tp, dense, g_lo, g, crossed), armed, g_lo
+            # A guard that was exactly zero is armed once it has left zero.
+            newly = ~armed & (g != 0)
+            if self.alive is not None:
+                newly &= self.alive
+            armed = armed | newly
+            g_lo = np.where(armed & (g != 0), g, g_lo)
+            lo_t = tp
+        return None, armed, g_lo
+
+    def _guards_at(self, points: np.ndarray, dense) -> np.ndarray:
+        """The guards at every time of ``points`` in one batched evaluation: ``(k, n_events, *batch)``."""
+        k = points.size
+        y = dense(points).reshape(self.cont.size, max(self.batch, 1), k)          # (n_c, B or 1, k)
+        points = np.minimum(points, self._left)
+        if not self.batch:
+            x = np.repeat(self.x[:, None], k, axis=1)
+            x[self.cont] = y[:, 0, :]
+            h = np.repeat(self.h[:, None], k, axis=1)
+            g = self.model.guards(points, x, h)                      # (n_ev, k)
+            return np.moveaxis(g, 1, 0)
+        model = self._tiled.get(k)
+        if model is None:
+            model = self._tiled[k] = HybridModel(self.system.repeat_batch(k, tile=True))
+        # Column j * B + b is variant b at the point j (the layout of a tiled repeat).
+        x = np.tile(self.x, (1, k))
+        x[self.cont] = np.transpose(y, (0, 2, 1)).reshape(self.cont.size, k * self.batch)
+        g = model.guards(np.repeat(points, self.batch), x, np.tile(self.h, (1, k)))
+        return np.moveaxis(g.reshape(g.shape[0], k, self.batch), 1, 0)
+
+    def _directions(self) -> np.ndarray:
+        d = np.array([e.direction for _, _, e in self.info.events], dtype=float)
+        return d.reshape(-1, *([1] * (self.x.ndim - 1)))
+
+    def _crossed(self, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
+        """Where the guard went from ``ga`` (nonzero) to the other side of zero (or onto it), in its direction."""
+        d = self._directions()
+        rising = (ga < 0) & (gb >= 0)
+        falling = (ga > 0) & (gb <= 0)
+        return np.where(d > 0, rising, np.where(d < 0, falling, rising | falling))
+
+    def _locate(self, a: float, b: float, dense, ga, gb, crossed):
+        """Locate every crossing in ``(a, b]`` (vectorised over columns); the earliest fires."""
+        n_ev = crossed.shape[0]
+        shape = crossed.shape[1:]
+        t_hit = np.full(crossed.shape, np.inf)
+        for e in range(n_ev):
+            cols = crossed[e]
+            if not np.any(cols):
+                continue
+            t_hit[e] = np.where(cols, self._bracket(e, a, b, dense, ga[e], gb[e], cols), np.inf)
+        t_star = float(np.min(t_hit))
+        tol = _tolerance(t_star)
+        fired = []
+        for e in range(n_ev):
+            at = t_hit[e] <= t_star + tol
+            if np.any(at):
+                fired.append((e, at if shape else None))
+        return t_star, fired
+
+    def _bracket(self, e: int, a: float, b: float, dense, ga, gb, cols):
+        """The crossing of guard ``e``: the right end of a bracket a few rounding units wide."""
+        batched = bool(np.ndim(cols))
+        lo = np.full(np.shape(cols), a, dtype=float)
+        hi = np.full(np.shape(cols), b, dtype=float)
+        glo, ghi = np.array(ga, dtype=float), np.array(gb, dtype=float)
+        direction = self.info.events[e][2].direction
+        side_lo = np.sign(glo)
+        for it in range(200):
+            width = hi - lo
+            done = width <= 4 * np.spacing(np.maximum(np.abs(hi), 1.0))
+            if np.all(done | ~cols):
+                break
+            # Illinois-style secant steps, and a bisection every third step so the bracket always shrinks.
+            if it % 3 == 2:
+                mid = 0.5 * (lo + hi)
+            else:
+                with np.errstate(all="ignore"):
+                    mid = hi - ghi * (hi - lo) / (ghi - glo)
+                bad = ~np.isfinite(mid) | (mid <= lo) | (mid >= hi)
+                mid = np.where(bad, 0.5 * (lo + hi), mid)
+            mid = np.where(done, hi, mid)
+            g = self._guard_at(e, mid, dense, batched)
+            past = (g == 0) | (np.sign(g) != side_lo) if direction == 0 else (
+                (g >= 0) if direction > 0 else (g <= 0))
+            past = past & ~done
+            keep = ~done & ~past
+            # Illinois: the end that stays has its weight halved, so the secant does not stall.
+            hi = np.where(past, mid, hi)
+            ghi = np.where(past, g, np.where(keep, 0.5 * ghi, ghi))
+            lo = np.where(keep, mid, lo)
+            glo = np.where(keep, g, np.where(past, 0.5 * glo, glo))
+        return hi
+
+    def _guard_at(self, e: int, t, dense, batched: bool) -> np.ndarray:
+        """Guard ``e`` with each column at its own time ``t`` (``(B,)`` in a batch)."""
+        if not batched:
+            tt = float(t)
+            return self._guards(min(tt, self._left), self._full(dense(tt)))[e]
+        times = np.asarray(t, dtype=float)
+        values = dense(times).reshape(self.cont.size, self.batch, self.batch)      # (n_c, B, at B times)
+        y = values[:, np.arange(self.batch), np.arange(self.batch)]
+        return self._guards(np.minimum(times, self._left), self._full(y))[e]
+
+    def _event(self, t_old: float, t_star: float, dense, fired) -> tuple[float, str]:
+        """Cut the step at ``t*``, record up to it, fire the events and restart there."""
+        x_star = self._full(dense(t_star))
+        if self.rec.t_eval is None:
+            self.rec.add(t_star, self._ext(x_star))
+        else:
+            times = self.rec.due_before(t_star, inclusive=False)
+            if times.size:
+                values = dense(times).reshape(-1, times.size)
+                self.rec.take(times, [self._ext(self._full(values[:, i])) for i in range(times.size)])
+        self.x = x_star
+        terminal = []
+        for e, cols in fired:
+            leaf, name, event = self.info.events[e]
+            columns = [None] if cols is None else list(np.flatnonzero(cols))
+            for c in columns:
+                self.events.append(EventRecord(t_star, name, None if c is None else int(c)))
+                if self.watch.add(e, -1 if c is None else int(c), t_star, name):
+                    if c is None:
+                        self._end("zeno", self.watch.text, t_star)
+                        return t_star, "end"
+                    self.zeno.append((int(c), self.watch.text))      # in a batch: only that column stops
+                    terminal.append((name, np.arange(self.batch) == c))
+            if event.terminal:
+                terminal.append((name, cols))
+        if not self._instant(t_star, fired):
+            return t_star, "end"
+        for name, cols in terminal:
+            if cols is None:
+                self._end("terminated", f"terminated at t = {t_star:.6g} by event '{name}'", t_star)
+                return t_star, "end"
+            newly = cols & self.alive
+            self.stopped_at[newly] = t_star
+            self.alive &= ~cols
+        if self.alive is not None and not self.alive.any():
+            names = sorted({name for name, _ in terminal})
+            self._end("terminated", f"every column stopped by events ({', '.join(names)}); the last at "
+                                    f"t = {t_star:.6g}", t_star)
+            return t_star, "end"
+        self.last_step = None          # after an event the solver picks its first step afresh (see _new_solver)
+        return t_star, "event"
+
+    # -- endings --------------------------------------------------------------------------------
+    def _diverge(self, t_old: float, t_new: float, dense) -> tuple[float, str]:
+        lo, hi = t_old, t_new
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            y = dense(mid)
+            if np.max(np.abs(y), initial=0.0) < self.bound:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+                break
+        self._record_step(t_old, hi, dense, dense(hi), end=False)
+        self.x = self._full(dense(hi))
+        flat = self.x.ravel()
+        bad = int(np.argmax(np.where(np.isfinite(flat), np.abs(flat), np.inf)))
+        self._end("diverged", messages.diverged(hi, self._label(bad), flat[bad], self.bound), hi)
+        return hi, "end"
+
+    def _end(self, status: str, message: str, t: float) -> None:
+        self.status, self.message, self.t_stop = status, message, float(t)
+
+    def _batch_ending(self) -> None:
+        """The status of a batch whose columns stopped on their own (terminal events, Zeno)."""
+        if self.zeno and self.status in ("success", "terminated"):
+            first = self.zeno[0][1]
+            self.status = "zeno"
+            self.message = (f"{len(self.zeno)} column(s) stopped as Zeno {sorted(c for c, _ in self.zeno)}; "
+                            f"the first: {first}")
+        elif self.status == "success" and self.alive is not None and not self.alive.all():
+            stopped = np.flatnonzero(~self.alive).tolist()
+            self.message = f"integration finished; columns {stopped} were stopped by terminal events"
+
+    def solution(self) -> Solution:
+        if self.batch:
+            self._batch_ending()
+        n_ext = self.system.n_states + self.h.shape[0]
+        t = np.array(self.rec.ts)
+        if self.rec.cols:
+            ext = np.stack(self.rec.cols, axis=1)
+        else:
+            ext = np.zeros((n_ext, 0, *self.x.shape[1:]))
+        if self.batch and self.stopped_at is not None:
+            late = t[:, None] > self.stopped_at[None, :]        # a stopped column reads NaN after its stop
+            ext = np.where(late[None], np.nan, ext)
+        n = self.system.n_states
+        events = sorted(self.events, key=lambda r: (r.t, -1 if r.index is None else r.index))
+        return Solution(t, ext[:n], self.status, self.message, self.nfev, self.t_stop, n_steps=self.steps,
+                        held=ext[n:], events=events)
+
+
+def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=None,
+                 t_eval=None, bound=1e6, tstops=(), progress=None) -> Solution:
+    """Integrate a hybrid ``system`` over ``tspan`` (see the module docstring).
+
+    Parameters
+    ----------
+    system : System
+        The compiled system (with ``system.hybrid``, or only ``tstops``).
+    tspan : (float, float)
+        ``(t0, t1)``.
+    x0 : ndarray
+        ``(n,)``, or ``(n, B)`` for a parameter batch.
+    method : str
+        A ``solve_ivp`` method, or "dopri5" / "dop853" (run as RK45 / DOP853).
+    rtol, atol, max_step, first_step
+        The solver's options.
+    t_eval : ndarray or None
+        Times to record (None: every step, and both sides of each jump).
+    bound : float
+        The divergence bound.
+    tstops : sequence of float
+        Extra times to land on and restart at.
+    progress : object or None
+        Told ``update(t)`` as the run goes.
+
+    Returns
+    -------
+    Solution
+        With ``held`` (the held outputs at the recorded times) and ``events``.
+    """
+    if method not in (*_SOLVERS, *_TWINS):
+        raise ParameterError(f"simulate: method {method!r} is not an ODE method", name="method", value=method)
+    _check_steps(first_step, max_step, tspan)
+    _check_rtol(_TWINS.get(method, method), rtol)
+    if np.max(np.abs(x0), initial=0.0) >= bound:
+        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
+                             name="x0", value=x0)
+    run = HybridRun(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                    first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress)
+    run.run()
+    return run.solution()
