@@ -20,16 +20,26 @@ from blockflow import Block, ParameterError
 
 #: Valid keyword arguments for every constructor argument of every block.
 VALID = {
+    "Clock": {},
     "Constant": {"value": 1.0},
     "Demux": {"outputs": 2},
+    "DiscreteIntegrator": {"period": 0.1, "gain": 1.0, "initial": 0.0, "width": 1, "method": "forward",
+                           "offset": 0.0},
+    "DiscretePID": {"kp": 1.0, "ki": 0.5, "kd": 0.1, "period": 0.1, "limits": (-1.0, 1.0), "width": 1, "offset": 0.0},
+    "DiscreteStateSpace": {"A": [[0.5]], "B": [[1.0]], "C": [[1.0]], "D": [[0.5]], "period": 0.1, "x0": 0.0,
+                           "offset": 0.0},
+    "DiscreteTransferFunction": {"num": [1.0], "den": [1.0, -0.5], "period": 0.1, "x0": 0.0, "offset": 0.0},
     "DotProduct": {"width": 2},
     "Function": {"func": np.sin, "inputs": 1, "width": 1, "with_time": False},
     "Gain": {"k": 2.0, "width": 1},
     "GradientAdapter": {"n": 2, "gamma": 1.0, "initial": 0.0},
     "Integrator": {"width": 1, "initial": 0.0},
+    "LookupTable": {"breakpoints": [0.0, 1.0, 2.0], "values": [0.0, 1.0, 4.0], "width": 1},
     "Mux": {"inputs": 2},
     "Noise": {"std": 0.3, "tau": 0.2, "width": 1, "initial": 0.0},
     "Product": {"ops": "**", "width": 1},
+    "Pulse": {"amplitude": 1.0, "period": 1.0, "width": 0.5, "delay": 0.0},
+    "Ramp": {"slope": 1.0, "start": 0.0, "initial": 0.0},
     "Sensor": {"tau": 0.1, "width": 1, "noise": 0.2},
     "Sine": {"amplitude": 1.0, "omega": 2.0, "phase": 0.1, "bias": 0.5},
     "Source": {"func": np.cos, "width": 1},
@@ -37,11 +47,13 @@ VALID = {
     "Step": {"time": 1.0, "initial": 0.0, "final": 1.0},
     "Sum": {"signs": "+-", "width": 1},
     "TransferFunction": {"num": [1.0], "den": [1.0, 1.0], "x0": 0.0},
+    "UnitDelay": {"period": 0.1, "initial": 0.0, "width": 1, "offset": 0.0},
+    "ZeroOrderHold": {"period": 0.1, "offset": 0.0, "width": 1},
 }
 
 #: Arguments for which None is a valid value (a documented default).
 NONE_IS_VALID = {("Function", "width"), ("Gain", "width"), ("Sensor", "noise"), ("Source", "width"),
-                 ("StateSpace", "D")}
+                 ("StateSpace", "D"), ("DiscreteStateSpace", "D"), ("DiscretePID", "limits")}
 #: Arguments for which a bool is valid.
 BOOL_IS_VALID = {("Function", "with_time")}
 
@@ -101,7 +113,9 @@ def test_garbage_argument_is_a_parameter_error(cls_name, arg, value):
 
 COUNTS = [("DotProduct", "width"), ("Demux", "outputs"), ("Function", "inputs"), ("Function", "width"),
           ("Gain", "width"), ("GradientAdapter", "n"), ("Integrator", "width"), ("Mux", "inputs"),
-          ("Noise", "width"), ("Product", "width"), ("Sensor", "width"), ("Source", "width"), ("Sum", "width")]
+          ("Noise", "width"), ("Product", "width"), ("Sensor", "width"), ("Source", "width"), ("Sum", "width"),
+          ("DiscreteIntegrator", "width"), ("DiscretePID", "width"), ("UnitDelay", "width"),
+          ("ZeroOrderHold", "width"), ("LookupTable", "width")]
 
 
 @pytest.mark.parametrize("value", [False, 2.0, np.float64(1.0), 1.5, 0, -1], ids=repr)
