@@ -1,12 +1,15 @@
 """The block test harness: test one block on its own, without building a diagram.
 
 * :func:`eval_output`, :func:`eval_deriv` -- evaluate a block at one point
-  (one-line unit tests);
+  (one-line unit tests); for the hybrid contract :func:`eval_update`,
+  :func:`eval_guards`, :func:`eval_event`, :func:`eval_restart` and
+  :func:`eval_breakpoints`;
 * :func:`check_block` -- run every contract check on a block (declarations,
-  shapes, ``depends_on``, the batch axis, purity, diffusion, linear form)
-  and fail with a :class:`BlockCheckError` that names the broken rule and how
-  to fix it; :func:`check_feedthrough`, :func:`check_batch` and
-  :func:`check_linear_form` are three of its checks on their own;
+  shapes, ``depends_on``, the batch axis, purity, diffusion, linear and
+  scalar forms, the hybrid methods) and fail with a :class:`BlockCheckError`
+  that names the broken rule and how to fix it; :func:`check_feedthrough`,
+  :func:`check_batch` and :func:`check_linear_form` are three of its checks
+  on their own;
 * :func:`run_block` -- simulate one block alone, driven by given input signals;
 * :func:`step_response` -- the unit step response of a SISO block, laid out as
   python-control's ``step_response(...).time`` and ``.outputs``.
@@ -27,7 +30,7 @@ import numpy as np
 from ..errors import BlockEvaluationError, BlockflowError, ParameterError, UnconnectedInputError, WiringError
 from ..model.block import Block
 from ..model.shapes import conform
-from .contract import RULES, BlockCheckError, _Checker
+from .contract import RULES, BlockCheckError, _Checker, _guard_value
 
 __all__ = [
     "RULES",
@@ -36,8 +39,13 @@ __all__ = [
     "check_block",
     "check_feedthrough",
     "check_linear_form",
+    "eval_breakpoints",
     "eval_deriv",
+    "eval_event",
+    "eval_guards",
     "eval_output",
+    "eval_restart",
+    "eval_update",
     "run_block",
     "step_response",
 ]
@@ -155,25 +163,198 @@ def eval_deriv(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, A
     Returns
     -------
     ndarray
-        ``(n_states,)`` or ``(n_states, B)``.
+        The derivatives of the continuous states (``x`` holds every state,
+        discrete ones included), ``(n_continuous,)`` or ``(n_continuous, B)``.
     """
     t, x, inputs, p, batch = _prepare(block, t, x, params, u)
     dx = block.deriv(t, x, inputs, p)
-    return np.array(conform(dx, block.n_states, batch, f"{type(block).__name__}.deriv"))
+    return np.array(conform(dx, block.n_continuous, batch, f"{type(block).__name__}.deriv"))
+
+
+def _new_state(block: Block, method: str, t, x, params, u, event: str | None = None) -> np.ndarray:
+    t, x, inputs, p, batch = _prepare(block, t, x, params, u)
+    fn = getattr(block, method)
+    value = fn(t, x, inputs, p, event) if method == "on_event" else fn(t, x, inputs, p)
+    return np.array(conform(value, block.n_states, batch, f"{type(block).__name__}.{method}"))
+
+
+def eval_update(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, Any] | None = None,
+                **u: Any) -> np.ndarray:
+    """Evaluate ``block.update`` (a sample hit): the new state vector ``x[k+1]``.
+
+    The arguments are those of :func:`eval_output`; ``t`` is the hit ``t_k``
+    and ``u`` the inputs sampled there. ``eval_output`` at the same point
+    gives ``y[k]``.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test (one with a sample time).
+    t : float or array_like
+        The hit time, a float or ``(B,)``.
+    x : array_like, optional
+        ``x[k]``, ``(n_states,)`` or ``(n_states, B)``; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name; default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    ndarray
+        ``x[k+1]``, ``(n_states,)`` or ``(n_states, B)``.
+    """
+    return _new_state(block, "update", t, x, params, u)
+
+
+def eval_guards(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, Any] | None = None,
+                **u: Any) -> dict[str, np.ndarray]:
+    """Evaluate ``block.guards``: one guard per declared event, as the engine reads it.
+
+    The arguments are those of :func:`eval_output`.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float or array_like
+        Time, a float or ``(B,)``.
+    x : array_like, optional
+        The block's state, ``(n_states,)`` or ``(n_states, B)``; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name; default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Event name -> guard, shape ``()`` (or ``(B,)`` in a batch).
+
+    Raises
+    ------
+    BlockEvaluationError
+        If ``guards`` leaves out a declared event, names an undeclared one,
+        or returns a guard of another shape (or a boolean).
+    """
+    t, x, inputs, p, batch = _prepare(block, t, x, params, u)
+    g = block.guards(t, x, inputs, p)
+    name = type(block).__name__
+    if not isinstance(g, Mapping) or sorted(g) != sorted(block.events):
+        got = list(g) if isinstance(g, Mapping) else type(g).__name__
+        raise BlockEvaluationError(f"{name}.guards returned {got}, expected one guard per declared event "
+                                   f"{list(block.events)}")
+    return {ev: np.array(_guard_value(g[ev], batch, f"{name}.guards {ev!r}")) for ev in block.events}
+
+
+def eval_event(block: Block, event: str, t: Any = 0.0, x: Any = None, params: Mapping[str, Any] | None = None,
+               **u: Any) -> np.ndarray:
+    """Evaluate ``block.on_event`` for the event ``event``: the new state vector ``x⁺``.
+
+    The other arguments are those of :func:`eval_output`.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    event : str
+        A declared event (see :meth:`~blockflow.Block.add_event`).
+    t : float or array_like
+        The event time, a float or ``(B,)``.
+    x : array_like, optional
+        The state just before the event; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name; default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    ndarray
+        ``x⁺``, ``(n_states,)`` or ``(n_states, B)``.
+
+    Raises
+    ------
+    BlockflowError
+        If the block declares no event ``event``.
+    """
+    if event not in block.events:
+        raise BlockflowError(f"{type(block).__name__}: no event {event!r}; events are {list(block.events)}")
+    return _new_state(block, "on_event", t, x, params, u, event)
+
+
+def eval_restart(block: Block, t: Any = 0.0, x: Any = None, params: Mapping[str, Any] | None = None,
+                 **u: Any) -> np.ndarray:
+    """Evaluate ``block.on_restart``: the state with its modes made to agree with the inputs.
+
+    The arguments are those of :func:`eval_output`.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t : float or array_like
+        The restart time, a float or ``(B,)``.
+    x : array_like, optional
+        The block's state; default ``x0``.
+    params : mapping, optional
+        Parameter overrides by name; default the declared values.
+    **u
+        The inputs, by port name; a scalar is broadcast to the port width.
+
+    Returns
+    -------
+    ndarray
+        ``x⁺``, ``(n_states,)`` or ``(n_states, B)``.
+    """
+    return _new_state(block, "on_restart", t, x, params, u)
+
+
+def eval_breakpoints(block: Block, t0: float, t1: float, params: Mapping[str, Any] | None = None) -> np.ndarray:
+    """Evaluate ``block.breakpoints(t0, t1, p)``: the times in ``(t0, t1]`` where its output jumps.
+
+    Parameters
+    ----------
+    block : Block
+        The block under test.
+    t0, t1 : float
+        The span, ``t0 < t1``.
+    params : mapping, optional
+        Parameter overrides by name; default the declared values.
+
+    Returns
+    -------
+    ndarray
+        The distinct times, sorted, 1-D.
+
+    Raises
+    ------
+    BlockCheckError
+        If the block returns something other than finite times inside
+        ``(t0, t1]`` (the ``hybrid`` rule of :func:`check_block`).
+    """
+    c = _Checker(block, 0.0, None, {}, params, 0, 1, 0, 0.0, 0.0)
+    return np.unique(c.breaks("hybrid", float(t0), float(t1), c.params()))
 
 
 # -- the contract ------------------------------------------------------------------
 def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, Any] | None = None,
-                params: Mapping[str, Any] | None = None, n_points: int = 3, batch: int = 7, seed: int = 0,
-                rtol: float = 1e-10, atol: float = 1e-12, rules: tuple[str, ...] = RULES) -> None:
+                params: Mapping[str, Any] | None = None, discrete: Mapping[str, Any] | None = None,
+                n_points: int = 3, batch: int = 7, seed: int = 0, rtol: float = 1e-10, atol: float = 1e-12,
+                rules: tuple[str, ...] = RULES) -> None:
     """Check that ``block`` keeps the block contract; raise on the first broken rule.
 
     The rules (:data:`RULES`), each failing with what was seen and how to fix it:
 
-    * ``declarations``: ports, widths, states and parameters are consistent,
-      and ``output``/``deriv`` are implemented where outputs/states are declared;
+    * ``declarations``: ports, widths, states, events, the sample time and
+      parameters are consistent; ``output``/``deriv`` are implemented where
+      outputs/continuous states are declared; a block with a sample time
+      has discrete states only and implements ``update`` when it has any;
+      a block with events implements ``guards``; a discrete state can
+      change (a sample time, an event with ``on_event``, or ``on_restart``);
     * ``shapes``: ``output`` returns exactly the declared ports, each
-      ``(width,)``; ``deriv`` ``(n_states,)``; ``diffusion`` ``(n_noise,)``;
+      ``(width,)``; ``deriv`` the continuous states' derivatives,
+      ``(n_continuous,)``; ``diffusion`` ``(n_noise,)``;
     * ``depends_on``: ``output`` works when given only the inputs its ports
       declare (as the engine calls it), and an output does not change when an
       input outside its ``depends_on`` is perturbed (also to NaN);
@@ -186,11 +367,26 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
     * ``scalar_form``: a block's optional ``scalar_form(p)`` expressions give
       the numbers of ``output`` and ``deriv``;
     * ``linear_form``: a block's optional ``linear_form(p)`` matrices give
-      exactly the numbers of ``output`` and ``deriv``.
+      exactly the numbers of ``output`` and ``deriv``;
+    * ``hybrid``: ``update`` (a block with a sample time), ``on_event``
+      (called with each declared event) and ``on_restart`` return the
+      block's whole state vector, ``(n_states,)``; ``guards`` returns
+      exactly the declared events, each a finite scalar; ``on_restart``
+      keeps the continuous states and is idempotent; ``breakpoints(t0, t1,
+      p)`` (asked about ``(t - 5, t + 10]``) returns a 1-D array of finite
+      times inside ``(t0, t1]``, a sub-span the same times, and ``output``
+      jumps at each one (the value before the jump for every time below it,
+      the value after at it), not beside it.
+
+    ``purity`` and ``batch`` cover the hybrid methods too, and the two form
+    rules refuse a form on a block with discrete states, a sample time or
+    events (such blocks run on the plain plan).
 
     The block is evaluated at a base point (``t``, ``x`` (default ``x0``),
     inputs ``u`` (default 0)) and ``n_points`` random points around it (``t``
-    up to 5 later, ``x`` and ``u`` plus standard normal noise).
+    up to 5 later, continuous states and ``u`` plus standard normal noise;
+    discrete states keep their base value unless ``discrete`` gives the
+    values to draw from).
 
     Parameters
     ----------
@@ -200,6 +396,10 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
         The base point; give them when the block's domain needs it
         (``u={"u1": 2.0}`` keeps a divisor away from zero). ``u`` maps input
         names to values, scalars broadcast to the width.
+    discrete : mapping, optional
+        Discrete state name -> the values its elements take at the random
+        points, drawn independently (``{"mode": (-1, 0, 1)}``); by default a
+        discrete state (a mode, a counter) keeps its base value there.
     n_points : int
         Random points besides the base point.
     batch : int
@@ -209,7 +409,8 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
     rtol, atol : float
         Tolerance of the batch comparison (the other rules compare exactly).
     rules : tuple of str
-        The rules to run (``declarations`` and ``shapes`` always run).
+        The rules to run (``declarations``, ``shapes`` and ``hybrid`` always
+        run: the others rely on them).
 
     Raises
     ------
@@ -220,7 +421,7 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
     unknown = [r for r in rules if r not in RULES]
     if unknown:
         raise BlockflowError(f"check_block: unknown rule(s) {unknown}; rules are {list(RULES)}")
-    _Checker(block, t, x, u, params, n_points, batch, seed, rtol, atol).run(rules)
+    _Checker(block, t, x, u, params, n_points, batch, seed, rtol, atol, discrete).run(rules)
 
 
 def check_feedthrough(block: Block, t: float = 0.0, x: Any = None, *, params: Mapping[str, Any] | None = None,
@@ -258,8 +459,9 @@ def check_batch(block: Block, t: Any, x: Any, *, params: Mapping[str, Any] | Non
                 rtol: float = 1e-12, atol: float = 1e-12, **u: Any) -> None:
     """The batch rule on arrays you give.
 
-    Each column of ``output`` and ``deriv`` must equal the single-sample
-    result.
+    Each column of ``output`` and ``deriv`` (and of ``update``, ``guards``,
+    ``on_event`` and ``on_restart`` where the block has them) must equal the
+    single-sample result.
 
     Parameters
     ----------

@@ -5,10 +5,17 @@ broken rule raises :class:`BlockCheckError`, an ``AssertionError`` (pytest
 reports it as a test failure) whose message names the rule, what was seen
 and how to fix it. Purity runs right after the shape checks: an impure block
 would confuse every later comparison.
+
+The hybrid contract (``update``, ``guards``, ``on_event``, ``on_restart``,
+``breakpoints``; see ``HYBRID.md``) is checked by the same rules: its
+declarations by ``declarations``, its shapes by ``hybrid`` (which, like
+``shapes``, always runs), and ``purity`` and ``batch`` cover the new methods
+as they cover ``output`` and ``deriv``.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -20,7 +27,14 @@ from ..model.block import Block
 from ..model.forms import FormError
 from ..model.shapes import conform
 
-RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form")
+RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form",
+         "hybrid")
+
+#: The methods that return the block's whole new state vector.
+STATE_METHODS = ("update", "on_event", "on_restart")
+_STATE_FIX = ("return the block's whole new state vector (every state, continuous and discrete, unchanged ones "
+              "as they were), shape (n_states,) for one sample and (n_states, B) when the arguments carry the "
+              "batch axis")
 
 
 class BlockCheckError(BlockflowError, AssertionError):
@@ -84,12 +98,76 @@ def _overrides(cls: type, method: str) -> bool:
     return getattr(cls, method, None) is not getattr(Block, method, None)
 
 
+def _what(method: str, event: str | None = None) -> str:
+    return f"on_event(t, x, u, p, {event!r})" if method == "on_event" else f"{method}()"
+
+
+def _guard_value(g, batch: tuple[int, ...], what: str) -> np.ndarray:
+    """One guard as the engine reads it: shape ``()``, or ``(B,)`` in a batch; else raise.
+
+    Accepted: a scalar or ``(1,)`` for one sample; ``(B,)`` or ``(1, B)`` in
+    a batch of B columns (and a scalar or ``(1,)`` in a batch of one).
+
+    Parameters
+    ----------
+    g : array_like
+        What ``guards`` returned for one event.
+    batch : tuple of int
+        ``()`` for one sample, ``(B,)`` for a batch.
+    what : str
+        Who returned it, for the message.
+
+    Returns
+    -------
+    ndarray
+        ``batch``-shaped float array.
+
+    Raises
+    ------
+    BlockEvaluationError
+        A boolean, complex or non-numeric guard, or another shape.
+    """
+    arr = np.asarray(g)
+    if arr.dtype == bool:
+        raise BlockEvaluationError(f"{what}: returned a boolean; a guard is a number whose sign changes at the "
+                                   "event (g = x[0] - level), not a condition")
+    if np.iscomplexobj(arr) or arr.dtype == object:
+        raise BlockEvaluationError(f"{what}: returned {type(g).__name__} {g!r}, expected a real number")
+    try:
+        arr = np.asarray(arr, dtype=float)
+    except (TypeError, ValueError):
+        raise BlockEvaluationError(f"{what}: returned {type(g).__name__} {g!r}, expected a real number") from None
+    ok = {(), (1,)} if batch in ((), (1,)) else set()
+    if batch:
+        ok |= {batch, (1, *batch)}
+    if arr.shape not in ok:
+        expected = (f"shape ({batch[0]},) (or (1, {batch[0]})) inside a batch of {batch[0]} columns" if batch
+                    else "a scalar (shape () or (1,))")
+        raise BlockEvaluationError(f"{what}: returned shape {arr.shape}, expected {expected}")
+    return arr.reshape(batch)
+
+
+def _gap(values: dict, a: str, c: str) -> float:
+    return float(np.max(np.abs(values[a] - values[c]), initial=0.0))
+
+
+def _missing_times(a: np.ndarray, b: np.ndarray, rtol: float) -> np.ndarray:
+    """The times of ``a`` that no time of ``b`` matches (to ``rtol``, relative to max(1, |t|))."""
+    if a.size == 0 or b.size == 0:
+        return a
+    b = np.sort(b)
+    i = np.searchsorted(b, a)
+    near = np.minimum(np.abs(a - b[np.clip(i - 1, 0, b.size - 1)]), np.abs(a - b[np.clip(i, 0, b.size - 1)]))
+    return a[near > rtol * np.maximum(1.0, np.abs(a))]
+
+
 class _Checker:
     """Runs the rules on one block; see the module docstring."""
 
     def __init__(self, block: Block, t, x, u, params, n_points: int, batch: int, seed: int,
-                 rtol: float, atol: float) -> None:
+                 rtol: float, atol: float, discrete: Mapping[str, Any] | None = None) -> None:
         self.block = block
+        self.discrete = dict(discrete or {})
         self.name = type(block).__name__
         self.rng = np.random.default_rng(seed)
         self.rtol, self.atol = rtol, atol
@@ -137,10 +215,44 @@ class _Checker:
         cls = type(b)
         if b.outputs and not _overrides(cls, "output"):
             self.fail(rule, f"declares outputs {list(b.outputs)} but does not implement output(t, x, u, p)")
-        if b.n_states and not _overrides(cls, "deriv"):
-            self.fail(rule, f"declares states {list(b.states)} but does not implement deriv(t, x, u, p)")
+        continuous = [s.name for s in b.states.values() if not s.discrete]
+        if b.n_continuous and not _overrides(cls, "deriv"):
+            self.fail(rule, f"declares states {continuous} but does not implement deriv(t, x, u, p)")
+        self.hybrid_declarations(continuous)
         if not isinstance(b.describe(), str):
             self.fail(rule, f"describe() returned {type(b.describe()).__name__}, expected a str")
+
+    def hybrid_declarations(self, continuous: list[str]) -> None:
+        """Sample time, discrete states and events fit together (the hybrid contract)."""
+        b, rule, cls = self.block, "declarations", type(self.block)
+        discrete = [s.name for s in b.states.values() if s.discrete]
+        for key, ev in b.events.items():
+            if key != ev.name or ev.direction not in (-1, 0, 1) or not isinstance(ev.terminal, bool):
+                self.fail(rule, f"event {key!r} is declared as {ev!r}; declare events with add_event "
+                          "(direction -1, 0 or +1, terminal True or False), never by editing the tables")
+        st = b.sample_time
+        if st is not None:
+            if not (np.isfinite(st.period) and st.period > 0 and 0 <= st.offset < st.period):
+                self.fail(rule, f"sample time {st!r} is not a period > 0 with 0 <= offset < period; declare it "
+                          "with set_sample_time(period, offset)")
+            if continuous:
+                self.fail(rule, f"declares a sample time (period {st.period:g}) and continuous state(s) "
+                          f"{continuous}: a discrete block has discrete states only. Fix: declare them with "
+                          "add_discrete_state (updated by update() at every hit), or put the continuous part "
+                          "in a block of its own")
+            if discrete and not _overrides(cls, "update"):
+                self.fail(rule, f"declares a sample time and discrete states {discrete} but does not implement "
+                          "update(t, x, u, p), which gives x[k+1] at every hit")
+        if b.events and not _overrides(cls, "guards"):
+            self.fail(rule, f"declares events {list(b.events)} but does not implement guards(t, x, u, p)")
+        if discrete and st is None and not b.has_restart:
+            if not b.events:
+                self.fail(rule, f"discrete state {discrete[0]!r} never changes: declare set_sample_time or "
+                          "add_event (a discrete state changes only at sample hits, events and restarts), or "
+                          "make it a parameter")
+            if not _overrides(cls, "on_event"):
+                self.fail(rule, f"discrete state {discrete[0]!r} never changes: events {list(b.events)} are "
+                          "declared but on_event(t, x, u, p, name) is not implemented (nor on_restart)")
 
     # -- points ---------------------------------------------------------------------
     def points(self) -> list[tuple[Any, np.ndarray, dict[str, np.ndarray]]]:
@@ -154,10 +266,29 @@ class _Checker:
         unknown = sorted(set(u0) - set(b.inputs))
         if unknown:
             raise BlockflowError(f"check_block: {self.name} has no input(s) {unknown}; inputs are {list(b.inputs)}")
+        # Discrete states (modes, counters) keep their base value at the random points, unless the
+        # caller gives the values to draw from (a mode's -1, 0, +1): a mode of 0.37 means nothing.
+        drawn = {}
+        for name, values in self.discrete.items():
+            state = b.states.get(name)
+            if state is None or not state.discrete:
+                raise BlockflowError(f"check_block: {self.name} has no discrete state {name!r}; discrete states "
+                                     f"are {[s.name for s in b.states.values() if s.discrete]}")
+            vals = np.asarray(values, dtype=float).ravel()
+            if not vals.size or not np.all(np.isfinite(vals)):
+                raise BlockflowError(f"check_block: discrete={{{name!r}: ...}} must give finite values to draw "
+                                     f"from, got {values!r}")
+            drawn[name] = (state.slice, vals)
+        frozen = np.zeros(b.n_states, dtype=bool)
+        for s in b.states.values():
+            frozen[s.slice] = s.discrete
         pts = [(t0, xb.copy(), ub)]
         for _ in range(self.n_points):
-            pts.append((t0 + float(self.rng.uniform(0.0, 5.0)), xb + self.rng.normal(size=xb.shape),
-                        {n: v + self.rng.normal(size=v.shape) for n, v in ub.items()}))
+            t, dx = t0 + float(self.rng.uniform(0.0, 5.0)), self.rng.normal(size=xb.shape)
+            us = {n: v + self.rng.normal(size=v.shape) for n, v in ub.items()}
+            pts.append((t, xb + np.where(frozen, 0.0, dx), us))
+            for sl, vals in drawn.values():
+                pts[-1][1][sl] = self.rng.choice(vals, size=sl.stop - sl.start)
         return pts
 
     def params(self) -> dict[str, np.ndarray]:
@@ -175,22 +306,27 @@ class _Checker:
         return {d for out in self.block.outputs.values() for d in out.depends_on}
 
     # -- calling the block ----------------------------------------------------------
-    def call(self, rule: str, method: str, t, x, u, p, batch: tuple[int, ...] = (), label: str = ""):
-        """Call ``method`` and shape its result; any error is reported under ``rule``."""
+    def invoke(self, method: str, t, x, u, p, event: str | None = None):
+        fn = getattr(self.block, method)
+        return fn(t, x, u, p, event) if method == "on_event" else fn(t, x, u, p)
+
+    def call(self, rule: str, method: str, t, x, u, p, batch: tuple[int, ...] = (), label: str = "",
+             event: str | None = None):
+        """Call ``method`` (``on_event`` with ``event``) and shape its result; errors are reported under ``rule``."""
         b = self.block
         try:
             with np.errstate(all="ignore"):
-                value = getattr(b, method)(t, x, u, p)
+                value = self.invoke(method, t, x, u, p, event)
         except KeyError as exc:
             key = exc.args[0] if exc.args else None
             if method == "output" and key in b.inputs and key not in u:
                 self.fail("depends_on", f"output() read input {key!r}, which no output lists in depends_on "
                           f"(declared: {self._deps()}); the engine passes output() only the declared inputs. "
                           f"Fix: add {key!r} to depends_on of the outputs that read it")
-            self._raised(rule, method, exc, t, x, u, batch, label)
+            self._raised(rule, _what(method, event), exc, t, x, u, batch, label)
         except Exception as exc:
-            self._raised(rule, method, exc, t, x, u, batch, label)
-        what = f"{method}()" + (f" with batch {batch}" if batch else "")
+            self._raised(rule, _what(method, event), exc, t, x, u, batch, label)
+        what = _what(method, event) + (f" with batch {batch}" if batch else "")
         if method == "output":
             if not isinstance(value, Mapping):
                 self.fail(rule, f"{what} returned a {type(value).__name__}, expected a dict {{port: array}}")
@@ -201,15 +337,38 @@ class _Checker:
                           + (f"; missing {missing}" if missing else "") + (f"; undeclared {extra}" if extra else ""))
             return {n: self.shaped(rule, what + f" port {n!r}", value[n], port.width, batch)
                     for n, port in b.outputs.items()}
-        size = b.n_states if method == "deriv" else self.n_noise
+        if method == "guards":
+            return self.guarded(rule, what, value, batch)
+        if method in STATE_METHODS:
+            return self.shaped(rule, what, value, b.n_states, batch, _STATE_FIX)
+        size = b.n_continuous if method == "deriv" else self.n_noise
         return self.shaped(rule, what, value, size, batch)
 
-    def shaped(self, rule, what, value, width, batch) -> np.ndarray:
+    def shaped(self, rule, what, value, width, batch, fix: str | None = None) -> np.ndarray:
         try:
             return np.array(conform(value, width, batch, what))
         except BlockEvaluationError as exc:
-            self.fail(rule, f"{exc}. Fix: return one value per element, shape (width,) for one sample and "
-                      "(width, B) when the arguments carry the batch axis")
+            self.fail(rule, f"{exc}. Fix: " + (fix or "return one value per element, shape (width,) for one "
+                      "sample and (width, B) when the arguments carry the batch axis"))
+
+    def guarded(self, rule, what, value, batch) -> dict[str, np.ndarray]:
+        events = list(self.block.events)
+        if not isinstance(value, Mapping):
+            self.fail(rule, f"{what} returned a {type(value).__name__}, expected a dict {{event name: guard}}")
+        missing = [n for n in events if n not in value]
+        extra = [n for n in value if n not in events]
+        if missing or extra:
+            self.fail(rule, f"{what} returned guards {list(value)}, expected exactly the declared events {events}"
+                      + (f"; missing {missing}" if missing else "") + (f"; undeclared {extra}" if extra else "")
+                      + ". Fix: one guard per event declared with add_event, by its name")
+        out = {}
+        for name in events:
+            try:
+                out[name] = np.array(_guard_value(value[name], batch, f"{what} guard {name!r}"))
+            except BlockEvaluationError as exc:
+                self.fail(rule, f"{exc}. Fix: a guard is one number per sample: index a width-1 signal, "
+                          "g = x[0] or u['u'][0] (a scalar for one sample, (B,) in a batch)")
+        return out
 
     def _raised(self, rule, method, exc, t, x, u, batch, label=""):
         where = f"t={_fmt(t)}, x={_fmt(x)}" + "".join(f", u[{k!r}]={_fmt(v)}" for k, v in u.items())
@@ -219,7 +378,7 @@ class _Checker:
                     "over a trailing batch axis: no float() casts, no Python if on values (use np.where), "
                     "index x[i] rather than x[i, 0], reduce with axis=0")
             rule = "batch"
-        self.fail(rule, f"{method}() raised {type(exc).__name__}: {exc} at {where}{hint}")
+        self.fail(rule, f"{method} raised {type(exc).__name__}: {exc} at {where}{hint}")
 
     def _deps(self) -> str:
         return ", ".join(f"{n}: {out.depends_on}" for n, out in self.block.outputs.items())
@@ -238,7 +397,19 @@ class _Checker:
 
     def methods(self) -> list[str]:
         b = self.block
-        return ["output"] + (["deriv"] if b.n_states else []) + (["diffusion"] if self.noisy else [])
+        return ["output"] + (["deriv"] if b.n_continuous else []) + (["diffusion"] if self.noisy else [])
+
+    def hybrid_methods(self) -> list[tuple[str, str | None]]:
+        """(method, event) of the hybrid contract the engine calls on this block."""
+        b = self.block
+        calls: list[tuple[str, str | None]] = [("update", None)] if b.sample_time is not None else []
+        if b.events or _overrides(type(b), "guards"):
+            calls.append(("guards", None))
+        calls += [("on_event", name) for name in b.events]
+        return calls + ([("on_restart", None)] if b.has_restart else [])
+
+    def calls(self) -> list[tuple[str, str | None]]:
+        return [(m, None) for m in self.methods()] + self.hybrid_methods()
 
     def args(self, method, u):
         return self.u_read(u) if method == "output" else u
@@ -248,6 +419,118 @@ class _Checker:
         for t, x, u in pts:
             for method in self.methods():
                 self.call("shapes", method, t, x, self.args(method, u), p)
+
+    # -- rule: hybrid ----------------------------------------------------------------
+    @property
+    def span(self) -> tuple[float, float]:
+        """The span breakpoints() is asked about: (t - 5, t + 10] around the base time."""
+        t = float(self.base[0])
+        return t - 5.0, t + 10.0
+
+    @property
+    def tol(self) -> float:
+        return max(self.rtol, 1e-12)
+
+    def hybrid(self, pts, p) -> None:
+        """update, on_event (every event) and on_restart give whole state vectors; guards one finite
+        number per declared event; on_restart keeps continuous states and is idempotent; breakpoints."""
+        b = self.block
+        cont = b.continuous_index()
+        for t, x, u in pts:
+            for method, event in self.hybrid_methods():
+                value = self.call("hybrid", method, t, x, u, p, event=event)
+                if method == "guards":
+                    for name, g in value.items():
+                        if not np.all(np.isfinite(g)):
+                            self.fail("hybrid", f"guard {name!r} is {_fmt(g)} at t={_fmt(t)}, x={_fmt(x)}"
+                                      + "".join(f", u[{k!r}]={_fmt(v)}" for k, v in u.items())
+                                      + ": the engine finds a crossing by the sign of a finite guard. Fix: keep "
+                                      "guards finite (np.where(mode == m, g_m, 1.0) for a guard without a "
+                                      "crossing in some mode)")
+                elif method == "on_restart":
+                    if not _same(value[cont], x[cont]):
+                        self.fail("hybrid", f"on_restart() changed the continuous states ({_fmt(x[cont])} -> "
+                                  f"{_fmt(value[cont])}). Fix: on_restart sets modes (discrete states) from the "
+                                  "inputs and returns continuous states unchanged; a jump of a continuous state "
+                                  "belongs in on_event")
+                    again = self.call("hybrid", "on_restart", t, value, u, p)
+                    if not np.allclose(again, value, rtol=self.rtol, atol=self.atol, equal_nan=True):
+                        self.fail("hybrid", f"on_restart() is not idempotent: at x={_fmt(x)} it gave "
+                                  f"{_fmt(value)}, and on that {_fmt(again)} (the engine may restart more than "
+                                  "once at one instant). Fix: set a mode from the inputs where they are strictly "
+                                  "beyond a switching surface (keep it on a tie), never advance it from the "
+                                  "current mode: that is on_event's job")
+        if b.has_breakpoints:
+            self.hybrid_breakpoints(pts[0], p)
+
+    def breaks(self, rule: str, t0: float, t1: float, p, label: str = "") -> np.ndarray:
+        """Call breakpoints(t0, t1, p): a 1-D array of finite times inside (t0, t1], or fail."""
+        what = f"breakpoints({t0!r}, {t1!r}, p){label}"
+        try:
+            with np.errstate(all="ignore"):
+                value = self.block.breakpoints(t0, t1, p)
+        except Exception as exc:
+            self.fail(rule, f"{what} raised {type(exc).__name__}: {exc}")
+        arr = np.asarray(value) if not isinstance(value, (str, bytes, Mapping)) else np.asarray(None)
+        if np.iscomplexobj(arr) or arr.dtype.kind not in "iuf":
+            self.fail(rule, f"{what} returned {type(value).__name__} {value!r}, expected a 1-D array of times")
+        arr = arr.astype(float)
+        if arr.ndim != 1:
+            self.fail(rule, f"{what} returned shape {arr.shape}, expected a 1-D array of times (with swept "
+                      "parameters: the times of every variant in one flat array)")
+        if not np.all(np.isfinite(arr)):
+            self.fail(rule, f"{what} returned {_fmt(arr)}: the times must be finite")
+        outside = arr[(arr <= t0) | (arr > t1)]
+        if outside.size:
+            self.fail(rule, f"{what} returned {_fmt(outside)}, outside the span (t0, t1]. Fix: return only the "
+                      "times t0 < t_b <= t1 (open at t0: a jump at t0 is already behind the solver)")
+        return arr
+
+    def hybrid_breakpoints(self, point, p) -> None:
+        """Sub-spans give the same times, and output() jumps at a breakpoint, not beside it."""
+        t0, t1 = self.span
+        bs = np.unique(self.breaks("hybrid", t0, t1, p))
+        if not bs.size:
+            return
+        for a, c in ((t0, float(bs[0])), (float(bs[0]), t1)):
+            sub = self.breaks("hybrid", a, c, p)
+            want = bs[(bs > a) & (bs <= c)]
+            if _missing_times(want, sub, self.tol).size or _missing_times(sub, want, self.tol).size:
+                self.fail("hybrid", f"breakpoints({a!r}, {c!r}, p) gave {_fmt(np.unique(sub))}, but "
+                          f"breakpoints({t0!r}, {t1!r}, p) has {_fmt(want)} in that span. Fix: the span is "
+                          "(t0, t1], open at t0 and closed at t1; compute the times from integer counters "
+                          "(k from ceil/floor of (t - offset) / period) so that every span gives the same times")
+        _, x, u = point
+        for tb in bs[:5]:
+            self.jump_at(float(tb), bs, x, u, p)
+
+    def jump_at(self, tb: float, bs: np.ndarray, x, u, p) -> None:
+        """output(t) is the pre-jump value for t < tb (down to nextafter(tb, -inf)), the post-jump one at tb."""
+        d = 1e-9 * max(1.0, abs(tb))
+        if np.any((np.abs(bs - tb) <= 3 * d) & (bs != tb)):
+            return      # another breakpoint too close to tell the two apart
+        times = {"-2d": tb - 2 * d, "-d": tb - d, "prev": float(np.nextafter(tb, -np.inf)), "tb": tb,
+                 "+d": tb + d, "+2d": tb + 2 * d}
+        ys = {k: self.call("hybrid", "output", s, x, self.u_read(u), p) for k, s in times.items()}
+        for port in self.block.outputs:
+            v = {k: y[port] for k, y in ys.items()}
+            if not all(np.all(np.isfinite(a)) for a in v.values()):
+                continue
+            gap = functools.partial(_gap, v)
+            size = max(float(np.max(np.abs(a), initial=0.0)) for a in v.values())
+            slack = 10.0 * max(gap("-2d", "-d"), gap("+d", "+2d")) + 1e-12 * (1.0 + size)
+            where = None
+            if gap("-d", "prev") > slack:
+                where = (f"before it (between t_b - {d:.0e} and the float just below t_b, where the engine "
+                         "evaluates the end of the segment and expects the value before the jump)")
+            elif gap("tb", "+d") > slack:
+                where = (f"just after it (between t_b and t_b + {d:.0e}; at t_b itself the engine expects the "
+                         "value after the jump)")
+            if where:
+                self.fail("hybrid", f"output {port!r} jumps near the breakpoint t_b = {tb!r}, but {where}: "
+                          f"{_fmt(v['prev'])} at nextafter(t_b, -inf), {_fmt(v['tb'])} at t_b, {_fmt(v['+d'])} "
+                          "at t_b + d. Fix: compute the edges in output() exactly as breakpoints() does "
+                          "(y = np.where(t >= t_b, after, before), periodic edges from integer counters)")
 
     # -- rule: depends_on ------------------------------------------------------------
     def depends_on(self, pts, p, exact: bool = False) -> None:
@@ -302,24 +585,42 @@ class _Checker:
                                  sweep, [{n: v[..., j] for n, v in sweep.items()} for j in range(B)]))
             for label, T, ts, P, ps in variants:
                 self.compare_batch(T, X, U, P, ts, ps, f"B = {B} ({label})")
+            if p and b.has_breakpoints:
+                self.batch_breakpoints(variants[-1][3], variants[-1][4], f"B = {B} (parameters swept)")
+
+    def batch_breakpoints(self, P, ps, label: str) -> None:
+        """With swept parameters, breakpoints() gives the times of every variant: their union."""
+        t0, t1 = self.span
+        got = self.breaks("batch", t0, t1, P, f" with {label}")
+        want = np.concatenate([self.breaks("batch", t0, t1, pj) for pj in ps])
+        missing, extra = _missing_times(want, got, self.tol), _missing_times(got, want, self.tol)
+        if missing.size or extra.size:
+            self.fail("batch", f"breakpoints({t0!r}, {t1!r}, p) with {label} gave {_fmt(np.sort(got))}, but the "
+                      f"variants one by one give {_fmt(np.unique(want))}" + (f"; missing {_fmt(missing)}" if
+                      missing.size else "") + (f"; not a variant's {_fmt(extra)}" if extra.size else "")
+                      + ". Fix: with a trailing batch axis on p, return the times of every variant in one "
+                      "flat array (np.unique of them all)")
 
     def compare_batch(self, T, X, U, P, ts, ps, label: str) -> None:
         """Each column of a batched call equals the call on that column alone."""
         B = X.shape[1]
-        for method in self.methods():
-            res = self.call("batch", method, T, X, self.args(method, U), P, (B,), label)
+        for method, event in self.calls():
+            res = self.call("batch", method, T, X, self.args(method, U), P, (B,), label, event=event)
             for j in range(B):
                 single = self.call("batch", method, ts[j], X[:, j].copy(),
-                                   self.args(method, {n: v[:, j].copy() for n, v in U.items()}), ps[j])
-                for key, col, one in self._pairs(res, single, j):
+                                   self.args(method, {n: v[:, j].copy() for n, v in U.items()}), ps[j], event=event)
+                for key, col, one in self._pairs(method, res, single, j):
                     if not np.allclose(col, one, rtol=self.rtol, atol=self.atol, equal_nan=True):
-                        self.fail("batch", f"{method}(){key} with {label}: column {j} is {_fmt(col)}, but one "
+                        what = _what(method, event)
+                        self.fail("batch", f"{what}{key} with {label}: column {j} is {_fmt(col)}, but one "
                                   f"sample alone gives {_fmt(one)}. Fix: treat the last axis as independent "
                                   "samples (elementwise math, matrix products that keep the last axis, "
                                   "reductions over axis=0)")
 
     @staticmethod
-    def _pairs(res, single, j):
+    def _pairs(method, res, single, j):
+        if method == "guards":
+            return [(f" guard {n!r}", res[n][j], single[n]) for n in res]
         if isinstance(res, dict):
             return [(f" port {n!r}", res[n][:, j], single[n]) for n in res]
         return [("", res[:, j], single)]
@@ -328,34 +629,48 @@ class _Checker:
     def purity(self, pts, p) -> None:
         b = self.block
         for t, x, u in pts:
-            for method in self.methods():
+            for method, event in self.calls():
+                what = _what(method, event)
                 before = {k: _snapshot(v) for k, v in vars(b).items()}
-                self.read_only(method, t, x, self.args(method, u), p)
+                self.read_only(method, t, x, self.args(method, u), p, event)
                 results = []
                 for _ in range(2):
                     xa, ua, pa = x.copy(), {n: v.copy() for n, v in self.args(method, u).items()}, dict(p)
-                    results.append(self.call("purity", method, t, xa, ua, pa))
+                    results.append(self.call("purity", method, t, xa, ua, pa, event=event))
                     if not _same(xa, x):
-                        self.fail("purity", f"{method}() modified its argument x in place ({_fmt(x)} -> "
+                        self.fail("purity", f"{what} modified its argument x in place ({_fmt(x)} -> "
                                   f"{_fmt(xa)}). Fix: compute new arrays (x + dx), never x += ... or x[i] = ...")
                     for n, v in ua.items():
                         if not _same(v, u[n]):
-                            self.fail("purity", f"{method}() modified its input u[{n!r}] in place ({_fmt(u[n])} -> "
+                            self.fail("purity", f"{what} modified its input u[{n!r}] in place ({_fmt(u[n])} -> "
                                       f"{_fmt(v)}). Fix: compute new arrays, never u[{n!r}] += ... or u[{n!r}][i] = ...")
-                    if pa.keys() != p.keys() or any(pa[n] is not p[n] for n in p):
-                        self.fail("purity", f"{method}() changed its parameter mapping p. Fix: read parameters, "
-                                  "never assign into p")
-                    self.unchanged(before, f"{method}()")
+                    self.same_params(what, pa, p)
+                    self.unchanged(before, what)
                 first, second = results
-                pairs = ([(f" for port {n!r}", first[n], second[n]) for n in first] if isinstance(first, dict)
+                word = "guard" if method == "guards" else "port"
+                pairs = ([(f" for {word} {n!r}", first[n], second[n]) for n in first] if isinstance(first, dict)
                          else [("", first, second)])
                 for key, a, c in pairs:
                     if not _same(a, c):
-                        self.fail("purity", f"two calls of {method}() with the same arguments gave {_fmt(a)} and "
+                        self.fail("purity", f"two calls of {what} with the same arguments gave {_fmt(a)} and "
                                   f"{_fmt(c)}{key}. Fix: a block is a pure function of (t, x, u, p): no random "
                                   "numbers (noise is declared with add_noise), no state kept on self")
+        if b.has_breakpoints:
+            t0, t1 = self.span
+            before = {k: _snapshot(v) for k, v in vars(b).items()}
+            pa = dict(p)
+            first, second = self.breaks("purity", t0, t1, pa), self.breaks("purity", t0, t1, pa)
+            self.same_params("breakpoints()", pa, p)
+            self.unchanged(before, "breakpoints()")
+            if not _same(first, second):
+                self.fail("purity", f"two calls of breakpoints({t0!r}, {t1!r}, p) gave {_fmt(first)} and "
+                          f"{_fmt(second)}. Fix: the times are a pure function of (t0, t1, p)")
 
-    def read_only(self, method, t, x, u, p) -> None:
+    def same_params(self, what: str, pa: dict, p: dict) -> None:
+        if pa.keys() != p.keys() or any(pa[n] is not p[n] for n in p):
+            self.fail("purity", f"{what} changed its parameter mapping p. Fix: read parameters, never assign into p")
+
+    def read_only(self, method, t, x, u, p, event: str | None = None) -> None:
         """Call with read-only arguments: an in-place write raises, whatever the values."""
         def frozen(v):
             v = np.array(v)
@@ -365,11 +680,12 @@ class _Checker:
         for name, (xa, ua) in (("x", (frozen(x), dict(u))), ("u", (x.copy(), {n: frozen(v) for n, v in u.items()}))):
             try:
                 with np.errstate(all="ignore"):
-                    getattr(self.block, method)(t, xa, ua, p)
+                    self.invoke(method, t, xa, ua, p, event)
             except ValueError as exc:
                 if "read-only" in str(exc):
                     which = "x" if name == "x" else "an input u[...]"
-                    self.fail("purity", f"{method}() wrote into {which} in place ({exc}). Fix: compute new arrays "
+                    what = _what(method, event)
+                    self.fail("purity", f"{what} wrote into {which} in place ({exc}). Fix: compute new arrays "
                               f"(y = u['u'] + 1, np.where(...)), never +=, [i] = or out= on x, u or p")
             except Exception:
                 pass     # reported by the regular calls
@@ -398,6 +714,16 @@ class _Checker:
                               f"({_fmt(g)} at point 0, {_fmt(g2)} at point {k}). Fix: declare "
                               "add_noise(state, additive=False), or make the intensity depend on t and p only")
 
+    def no_form(self, rule: str) -> None:
+        """Hybrid blocks run on the plain plan: a form would bypass update, guards and modes."""
+        b = self.block
+        why = ((["discrete states"] if b.n_continuous != b.n_states else [])
+               + (["a sample time"] if b.sample_time is not None else []) + (["events"] if b.events else []))
+        if why:
+            self.fail(rule, f"{rule}(p) gives a form, but the block has {' and '.join(why)}: diagrams with such "
+                      "blocks run on the plain plan (output, deriv, update, guards and modes), which a form "
+                      f"would bypass. Fix: return None from {rule}(p) for this block")
+
     # -- rule: linear_form ----------------------------------------------------------
     def linear_form(self, pts, p) -> None:
         """A block's optional ``linear_form(p)`` gives exactly the numbers of output and deriv."""
@@ -409,7 +735,7 @@ class _Checker:
             self.fail("linear_form", f"linear_form(p) raised {type(exc).__name__}: {exc}")
         if form is None:
             return
-
+        self.no_form("linear_form")
         n = b.n_states
         for o, k in form.D or {}:
             if o not in b.outputs or k not in b.outputs[o].depends_on:
@@ -446,6 +772,8 @@ class _Checker:
             self.fail("scalar_form", f"scalar_form(p) raised {type(exc).__name__}: {exc}")
         if form is None:
             return
+        self.no_form("scalar_form")
+
         def values(t, x, u, stage):
             try:
                 return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage)
@@ -474,11 +802,13 @@ class _Checker:
         before = {k: _snapshot(v) for k, v in vars(self.block).items()} if isinstance(self.block, Block) else {}
         self.declarations()
         pts, p = self.points(), self.params()
-        steps = {"shapes": self.shapes, "depends_on": self.depends_on, "batch": self.batched,
-                 "purity": self.purity, "diffusion": self.diffusion, "linear_form": self.linear_form,
-                 "scalar_form": self.scalar_form}
-        # Purity first: an impure block would confuse every later comparison.
-        for rule in ("shapes", "purity", "depends_on", "batch", "diffusion", "linear_form", "scalar_form"):
-            if rule == "shapes" or rule in rules:
+        steps = {"shapes": self.shapes, "hybrid": self.hybrid, "depends_on": self.depends_on,
+                 "batch": self.batched, "purity": self.purity, "diffusion": self.diffusion,
+                 "linear_form": self.linear_form, "scalar_form": self.scalar_form}
+        # The shape rules always run (the others rely on them); purity next: an impure block would
+        # confuse every later comparison.
+        for rule in ("shapes", "hybrid", "purity", "depends_on", "batch", "diffusion", "linear_form",
+                     "scalar_form"):
+            if rule in ("shapes", "hybrid") or rule in rules:
                 steps[rule](pts, p)
         self.unchanged(before, "check_block's calls")

@@ -9,6 +9,7 @@ from toy_blocks import Lag, Mixed, Scale
 
 from blockflow import Block, BlockflowError, ParameterError, UnconnectedInputError, WiringError
 from blockflow.testing import (
+    RULES,
     BlockCheckError,
     check_batch,
     check_block,
@@ -331,6 +332,31 @@ def test_unknown_rule_and_subset():
 
     with pytest.raises(BlockCheckError, match="set a new attribute 'n'"):
         check_block(Counter(), rules=("declarations", "shapes"))   # still caught by the final check
+
+
+def test_check_block_docstring_lists_every_rule():
+    doc = check_block.__doc__
+    for rule in RULES:
+        assert f"* ``{rule}``" in doc, f"check_block's docstring does not describe rule {rule!r}"
+    assert RULES[-1] == "hybrid"        # new rules are added at the end
+
+
+def test_hybrid_shapes_run_whatever_rules_are_asked():
+    class Counter(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_output("y", 1, depends_on=())
+            self.add_discrete_state("x", 2)
+            self.set_sample_time(0.5)
+
+        def output(self, t, x, u, p):
+            return {"y": x[:1]}
+
+        def update(self, t, x, u, p):
+            return x[:1] + 1.0          # the whole state vector is (2,)
+
+    with pytest.raises(BlockCheckError, match=r"rule 'hybrid' broken: update\(\): returned shape \(1,\)"):
+        check_block(Counter(), rules=("declarations", "shapes"))
 
 
 def test_base_point_for_a_domain():
