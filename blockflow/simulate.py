@@ -208,11 +208,11 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         if sde:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
-            return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
-                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
-                            tstops=tstops)
+            return _run_sde(system if _hybrid_run(system, t0, t1, tstops) else _smooth(system), (t0, t1), start,
+                            method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol, t_eval=t_eval, n_paths=n_paths,
+                            seed=seed, bound=divergence_bound, noise=noise, tstops=tstops)
         _check_ode_options(method, n_paths, dt)
-        if system.hybrid is not None or tstops.size:
+        if _hybrid_run(system, t0, t1, tstops):
             return _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
                                max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
                                tstops=tstops)
@@ -308,13 +308,34 @@ def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, *
                             n_paths=n_paths, held=held, events=sol.events)
 
 
+def _hybrid_run(system: System, t0: float, t1: float, tstops: np.ndarray) -> bool:
+    """Whether the run needs the hybrid loop: sample hits, events, modes, tstops, or a breakpoint
+    inside the span (a Step before the span, or at its start, changes nothing: the smooth path runs,
+    as fast as ever)."""
+    info = system.hybrid
+    if tstops.size or (info is not None and info.needs_plan):
+        return True
+    if info is None:
+        return False
+    from .runtime.hybrid import HybridModel
+
+    return HybridModel(system).breakpoints(t0, t1).size > 0
+
+
+def _smooth(system: System) -> System:
+    """The system for the smooth SDE path: breakpoints outside the span are no hybrid structure."""
+    from dataclasses import replace
+
+    return system if system.hybrid is None else replace(system, hybrid=None)
+
+
 def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
     """A hybrid ODE run: sample hits, breakpoints, tstops and events (:mod:`.solvers.hybrid`)."""
     from .runtime.backend import BackendError
 
-    if system.hybrid is not None and system.hybrid.needs_plan and system.backend_kind not in ("auto", "plain"):
-        raise BackendError(f"backend {system.backend_kind!r} cannot evaluate this system: it is hybrid (discrete "
-                           "states, sample times, events or restarts), and hybrid systems run on the plain plan")
+    if system.hybrid is not None and system.hybrid.sampled and system.backend_kind not in ("auto", "plain"):
+        raise BackendError(f"backend {system.backend_kind!r} cannot evaluate this system: it has discrete (sampled) "
+                           "blocks, whose held outputs only the plain plan evaluates")
     sol = solve_hybrid(system, tspan, start, method=method, progress=bar, **options)
     return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev, t_stop=sol.t_stop,
                             method=method, batch_shape=batch_shape, n_steps=sol.n_steps, held=sol.held,

@@ -401,10 +401,14 @@ class RateLimiter(_Elementwise):
 
 
 def _relay_initial(owner: str, value: Any, width: int) -> np.ndarray:
-    arr = np.asarray(value)
-    if arr.dtype == bool:
-        arr = arr.astype(float)
-    arr = check_initial(owner, "initial", arr, width)
+    try:
+        booleans = np.asarray(value).dtype == bool           # False/True read as off/on
+    except (TypeError, ValueError):
+        booleans = False
+    try:
+        arr = check_initial(owner, "initial", np.asarray(value, dtype=float) if booleans else value, width)
+    except ParameterError as exc:                            # the message and error name what was given
+        raise ParameterError(str(exc), name="initial", value=value, block=owner) from None
     if not np.all((arr == 0) | (arr == 1)):
         raise ParameterError(f"{owner} parameter 'initial': got {value!r}, expected False/True (0/1: off/on), "
                              "a scalar or one per element", name="initial", value=value, block=owner)

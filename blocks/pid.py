@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import Block, BlockflowError, LinearForm, ParameterError
+from blockflow.model import real_array
 
 from ._util import check_array, fmt, unbatched
 from .nonlinear import _band_event, _band_guards, _band_mode
@@ -19,14 +20,12 @@ def _scalar(name: str, value: Any) -> float:
 def _limits(value: Any) -> tuple[float, float] | None:
     if value is None:
         return None
-    try:
-        pair = tuple(value)
-    except TypeError:
-        pair = ()
-    if len(pair) != 2:
-        raise ParameterError(f"PID parameter 'limits': got {value!r}, expected None or a pair (lower, upper) "
-                             "with lower < upper", name="limits", value=value, block="PID")
-    lo, hi = (_scalar("limits", v) for v in pair)
+    expected = "None or a pair (lower, upper) with lower < upper"
+    pair = real_array(value, owner="PID", name="limits", finite=True, expected=expected)
+    if pair.shape != (2,):
+        raise ParameterError(f"PID parameter 'limits': got {value!r}, expected {expected}",
+                             name="limits", value=value, block="PID")
+    lo, hi = float(pair[0]), float(pair[1])
     if not lo < hi:
         raise ParameterError(f"PID parameter 'limits': got ({lo:g}, {hi:g}), expected lower < upper",
                              name="limits", value=value, block="PID")

@@ -456,14 +456,6 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     name : str
         The system's name.
 
-    Hybrid diagrams: a diagram with discrete (sampled) blocks is refused
-    (a sampled-data loop has no continuous-time linearisation; the message
-    says what to do instead). The modes of blocks with events (the active
-    branch of a ``Saturation``, a ``Relay``'s state) are first made
-    consistent with the operating point (their ``on_restart``) and then
-    frozen: they are not states of the linear model, and the model is that
-    of the active branches (a saturated actuator has zero gain).
-
     Returns
     -------
     LinearizedSystem
@@ -479,6 +471,18 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
         The diagram (with the cut wires) does not compile.
     BlockEvaluationError
         The Jacobian is not finite at the operating point.
+    BlockflowError
+        The diagram has discrete (sampled) blocks.
+
+    Notes
+    -----
+    Hybrid diagrams: a diagram with discrete (sampled) blocks is refused
+    (a sampled-data loop has no continuous-time linearisation; the message
+    says what to do instead). The modes of blocks with events (the active
+    branch of a ``Saturation``, a ``Relay``'s state) are first made
+    consistent with the operating point (their ``on_restart``) and then
+    frozen: they are not states of the linear model, and the model is that
+    of the active branches (a saturated actuator has zero gain).
     """
     if not isinstance(diagram, Diagram):
         raise BlockflowError(f"linearize: expected a Diagram, got {type(diagram).__name__}")

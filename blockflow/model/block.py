@@ -4,7 +4,10 @@ A block declares its ports, states and parameters in ``__init__`` and
 implements pure functions of ``(t, x, u, p)``:
 
 * ``output(t, x, u, p) -> {port: array}`` -- one entry per output port;
-* ``deriv(t, x, u, p) -> array`` -- the time derivative of its states.
+* ``deriv(t, x, u, p) -> array`` -- the time derivative of its continuous states;
+* for hybrid blocks (``HYBRID.md``): ``update`` at its sample hits,
+  ``guards`` and ``on_event`` for its events, ``on_restart`` for its modes,
+  ``breakpoints`` for the times its output jumps.
 
 ``x`` is the block's own slice of the flat state vector (all its states, in
 declaration order), ``u`` maps input port names to arrays and ``p`` maps
@@ -704,8 +707,9 @@ class Block:
     @property
     def is_hybrid(self) -> bool:
         """True when the solver must stop for the block: a sample time, discrete states, events, breakpoints or restarts."""
-        return (self._sample_time is not None or bool(self._events) or self.n_continuous != self._n_states
-                or self.has_breakpoints or self.has_restart)
+        discrete = self.n_continuous != self._n_states
+        # on_restart changes discrete states only: without them it is no reason to stop.
+        return (self._sample_time is not None or bool(self._events) or discrete or self.has_breakpoints)
 
     @property
     def has_breakpoints(self) -> bool:
@@ -787,7 +791,7 @@ class Block:
         return {}
 
     def deriv(self, t, x, u: Mapping[str, np.ndarray], p: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Return the state derivative, of the shape of ``x``.
+        """Return the derivative of the continuous states (all of ``x`` unless some are discrete).
 
         Parameters
         ----------
@@ -803,7 +807,9 @@ class Block:
         Returns
         -------
         ndarray
-            ``x'``, of the shape of ``x``.
+            ``x'`` of the continuous states, in order: of the shape of ``x``
+            when the block has no discrete states, ``(n_continuous, ...)``
+            otherwise (see :meth:`continuous_index`).
         """
         if self.n_continuous:
             raise BlockflowError(

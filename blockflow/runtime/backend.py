@@ -273,14 +273,16 @@ def _why_not_fused(system) -> str:
     if system._staged():
         return ("some block is evaluated in stages (an output with direct feedthrough and one without, "
                 "inside a loop), which only the plain plan does")
-    if system.hybrid is not None and system.hybrid.needs_plan:
-        return ("the system is hybrid (discrete states, sample times, events or restarts), and hybrid "
-                "systems run on the plain plan")
+    if system.hybrid is not None and system.hybrid.sampled:
+        return ("the system has discrete (sampled) blocks, whose held outputs only the plain plan "
+                "(blockflow.runtime.hybrid) evaluates")
     return ""
 
 
 def _why_not_generated(system, batched: bool, explicit: bool) -> str:
     """Why generated code cannot (or, unless asked for by name, should not) evaluate ``system``."""
+    if system.hybrid is not None and system.hybrid.n_discrete:
+        return "some block has discrete states (modes), which generated code does not lay out"
     if system.param_batch:
         return ("generated code evaluates one sample at a time, and this system is a parameter batch "
                 "(every call carries the batch axis)")

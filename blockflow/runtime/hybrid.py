@@ -100,7 +100,8 @@ def analyse(leaves, plan, layout) -> Hybrid | None:
         held[i] = slots
     events = tuple((i, f"{leaves[i][0]}.{name}", event) for i in order for name, event in leaves[i][1].events.items())
     info = Hybrid(continuous=continuous.astype(int), sampled=tuple(sampled), held=held, held_labels=tuple(labels),
-                  events=events, restarts=tuple(i for i in order if leaves[i][1].has_restart),
+                  events=events, restarts=tuple(i for i in order if leaves[i][1].has_restart
+                                                  and leaves[i][1].n_continuous != leaves[i][1].n_states),
                   breakpoint_leaves=tuple(i for i in order if leaves[i][1].has_breakpoints), n_states=layout.n)
     return info
 
@@ -131,10 +132,15 @@ class HybridModel:
         self.leaves = system.leaves
         self.blocks = system.layout.blocks
         self.nfev = 0
+        # Without held outputs the signals are those of any backend: the fastest one serves
+        # the guards, events and restarts (the fused plan, where blocks are linear).
+        self._signals = None if self.info is None or self.info.sampled else system.backend(batched=True).outputs
 
     # -- evaluation with held outputs ------------------------------------------------
     def outputs(self, t, x: np.ndarray, h: np.ndarray, live=frozenset()) -> list:
         """Every output port's value; a sampled block not in ``live`` gives its held outputs."""
+        if self._signals is not None:
+            return self._signals(t, x)
         plan, held = self.plan, self.info.held
         batch = x.shape[1:]
         sig = [None] * plan.n_signals

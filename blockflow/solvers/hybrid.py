@@ -47,6 +47,7 @@ from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import BlockflowError, ParameterError
 from ..runtime.hybrid import HybridModel
+from . import ode as _ode
 from . import status as messages
 from .ode import _check_rtol, _check_steps
 from .solution import Solution
@@ -68,8 +69,6 @@ ZENO_FRACTION = 1e-6
 #: Chattering: this many events in a row inside ZENO_WINDOW (a fraction of the span) end the run.
 ZENO_BURST = 100
 ZENO_WINDOW = 1e-9
-#: The most steps one run may take, as for the smooth ODE path.
-MAX_STEPS = 10**7
 #: The most instants (hits, breakpoints, events) one run may take.
 MAX_INSTANTS = 10**7
 
@@ -96,6 +95,14 @@ class EventRecord:
 def _tolerance(t: float) -> float:
     """Times closer than this are one instant."""
     return 8 * np.spacing(max(abs(t), 1.0))
+
+
+def crossed(directions: np.ndarray, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
+    """Where a guard went from ``ga`` (nonzero) to the other side of zero, or onto it, in its
+    event's direction (+1 rising, -1 falling, 0 either; ``directions`` broadcasts against ``ga``)."""
+    rising = (ga < 0) & (gb >= 0)
+    falling = (ga > 0) & (gb <= 0)
+    return np.where(directions > 0, rising, np.where(directions < 0, falling, rising | falling))
 
 
 class ZenoWatch:
@@ -285,7 +292,10 @@ class HybridRun:
         self.nfev = self.steps = self.instants = 0
         self.last_step = first_step
         self.status, self.message, self.t_stop = "success", "integration finished", self.t1
-        self._rhs = None if self.model is not None else system.backend(batched=bool(self.batch)).rhs
+        # Held outputs need the hybrid evaluation; modes alone (discrete states changed by events)
+        # do not: the fastest backend that serves the system evaluates the right-hand side then.
+        self._rhs = None if self.info is not None and self.info.sampled else (
+            system.backend(batched=bool(self.batch)).rhs)
 
     # -- evaluation of the continuous part ----------------------------------------------------
     def _full(self, y: np.ndarray) -> np.ndarray:
@@ -295,7 +305,7 @@ class HybridRun:
         return x
 
     def _derivative(self, t, x: np.ndarray) -> np.ndarray:
-        if self.model is not None:
+        if self._rhs is None:
             return self.model.rhs(t, x, self.h)
         return self._rhs(t, x)
 
@@ -438,9 +448,9 @@ class HybridRun:
             t_old = solver.t
             y_old = solver.y.copy()
             self.steps += 1
-            if self.steps > MAX_STEPS:
+            if self.steps > _ode.MAX_STEPS:           # the one step limit of every ODE run
                 self._end("failed", messages.solver_failed(self.method_name, t_old, "step limit: "
-                                                           + messages.ode_step_limit(MAX_STEPS)), t_old)
+                                                           + messages.ode_step_limit(_ode.MAX_STEPS)), t_old)
                 return t_old, "end"
             try:
                 msg = solver.step()
@@ -510,6 +520,17 @@ class HybridRun:
         points = t_old + (t_new - t_old) * GUARD_FRACTIONS
         points[-1] = t_new
         values = self._guards_at(points, dense)
+        if armed.all():
+            # The usual case, at once: the first pair of neighbouring points where a guard crossed.
+            g = np.concatenate([g_last[None], values])
+            crossed = self._crossed(g[:-1], g[1:])
+            where = np.flatnonzero(crossed.reshape(points.size, -1).any(axis=1))
+            if where.size:
+                i = int(where[0])
+                lo_t = t_old if i == 0 else float(points[i - 1])
+                return self._locate(lo_t, float(points[i]), dense, g[i], g[i + 1], crossed[i]), armed, g[i]
+            if np.all(values[-1] != 0):
+                return None, armed, values[-1]
         lo_t, g_lo, armed = t_old, g_last, armed.copy()
         for tp, g in zip(points, values, strict=True):
             tp = float(tp)
@@ -550,11 +571,7 @@ class HybridRun:
         return d.reshape(-1, *([1] * (self.x.ndim - 1)))
 
     def _crossed(self, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
-        """Where the guard went from ``ga`` (nonzero) to the other side of zero (or onto it), in its direction."""
-        d = self._directions()
-        rising = (ga < 0) & (gb >= 0)
-        falling = (ga > 0) & (gb <= 0)
-        return np.where(d > 0, rising, np.where(d < 0, falling, rising | falling))
+        return crossed(self._directions(), ga, gb)
 
     def _locate(self, a: float, b: float, dense, ga, gb, crossed):
         """Locate every crossing in ``(a, b]`` (vectorised over columns); the earliest fires."""

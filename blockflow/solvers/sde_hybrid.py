@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..runtime.hybrid import HybridModel
-from .hybrid import EventRecord, SampleClock, ZenoWatch, _tolerance
+from .hybrid import EventRecord, SampleClock, ZenoWatch, _tolerance, crossed
 from .sde_methods import SDEModel
 
 
@@ -134,14 +134,14 @@ class HybridSteps:
         h = self.sde.h
         g_b = self.model.guards(t_b, x_b, h)
         armed = self.armed & alive
-        crossed = armed & _crossed(self._directions(), self.g_last, g_b)
-        if not crossed.any():
+        crossing = armed & crossed(self._directions(), self.g_last, g_b)
+        if not crossing.any():
             self.armed = self.armed | (g_b != 0)
             self.g_last = np.where(g_b != 0, g_b, self.g_last)
             return x_b, stops
-        s_hit = np.full(crossed.shape, np.inf)
-        for e in np.flatnonzero(crossed.any(axis=1)):
-            s_hit[e] = np.where(crossed[e], self._bisect(e, t_a, x_a, t_b, x_b, crossed[e]), np.inf)
+        s_hit = np.full(crossing.shape, np.inf)
+        for e in np.flatnonzero(crossing.any(axis=1)):
+            s_hit[e] = np.where(crossing[e], self._bisect(e, t_a, x_a, t_b, x_b, crossing[e]), np.inf)
         s_star = s_hit.min(axis=0)                         # (B,): each column's earliest crossing
         cols = np.flatnonzero(np.isfinite(s_star))
         t_star = t_a + s_star * (t_b - t_a)
@@ -149,7 +149,7 @@ class HybridSteps:
         x_star = x_a + np.where(np.isfinite(s_star), s_star, 1.0) * (x_b - x_a)
         fired = []
         terminal = np.zeros(batch, dtype=bool)
-        for e in range(crossed.shape[0]):
+        for e in range(crossing.shape[0]):
             at = np.isfinite(s_hit[e]) & (s_hit[e] <= s_star + 4 * np.finfo(float).eps)
             if not at.any():
                 continue
@@ -212,8 +212,3 @@ class HybridSteps:
             out[rows] += g[:, cols] * dw
         return out
 
-
-def _crossed(d: np.ndarray, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
-    rising = (ga < 0) & (gb >= 0)
-    falling = (ga > 0) & (gb <= 0)
-    return np.where(d > 0, rising, np.where(d < 0, falling, rising | falling))

@@ -20,6 +20,17 @@ from blockflow import Block, ParameterError
 
 #: Valid keyword arguments for every constructor argument of every block.
 VALID = {
+    "Abs": {"width": 1},
+    "DeadZone": {"lower": -1.0, "upper": 1.0, "width": 1},
+    "MinMax": {"kind": "max", "n": 2, "width": 1},
+    "PID": {"kp": 1.0, "ki": 0.5, "kd": 0.1, "tf": 0.01, "limits": (-1.0, 1.0), "kb": 1.0},
+    "Quantizer": {"step": 0.5, "width": 1},
+    "RateLimiter": {"rising": 1.0, "falling": -1.0, "td": 0.001, "width": 1, "initial": 0.0},
+    "Relay": {"on_threshold": 1.0, "off_threshold": 0.0, "on_value": 1.0, "off_value": 0.0, "width": 1,
+              "initial": False},
+    "Saturation": {"lower": -1.0, "upper": 1.0, "width": 1},
+    "Sign": {"width": 1},
+    "Switch": {"threshold": 0.0, "width": 1},
     "Clock": {},
     "Constant": {"value": 1.0},
     "Demux": {"outputs": 2},
@@ -53,9 +64,10 @@ VALID = {
 
 #: Arguments for which None is a valid value (a documented default).
 NONE_IS_VALID = {("Function", "width"), ("Gain", "width"), ("Sensor", "noise"), ("Source", "width"),
-                 ("StateSpace", "D"), ("DiscreteStateSpace", "D"), ("DiscretePID", "limits")}
+                 ("StateSpace", "D"), ("DiscreteStateSpace", "D"), ("DiscretePID", "limits"),
+                 ("PID", "limits"), ("PID", "kb"), ("RateLimiter", "falling")}
 #: Arguments for which a bool is valid.
-BOOL_IS_VALID = {("Function", "with_time")}
+BOOL_IS_VALID = {("Function", "with_time"), ("Relay", "initial")}
 
 GARBAGE = {
     "True": True,
@@ -115,7 +127,9 @@ COUNTS = [("DotProduct", "width"), ("Demux", "outputs"), ("Function", "inputs"),
           ("Gain", "width"), ("GradientAdapter", "n"), ("Integrator", "width"), ("Mux", "inputs"),
           ("Noise", "width"), ("Product", "width"), ("Sensor", "width"), ("Source", "width"), ("Sum", "width"),
           ("DiscreteIntegrator", "width"), ("DiscretePID", "width"), ("UnitDelay", "width"),
-          ("ZeroOrderHold", "width"), ("LookupTable", "width")]
+          ("ZeroOrderHold", "width"), ("LookupTable", "width"), ("Abs", "width"), ("DeadZone", "width"),
+          ("MinMax", "n"), ("MinMax", "width"), ("Quantizer", "width"), ("RateLimiter", "width"),
+          ("Relay", "width"), ("Saturation", "width"), ("Sign", "width"), ("Switch", "width")]
 
 
 @pytest.mark.parametrize("value", [False, 2.0, np.float64(1.0), 1.5, 0, -1], ids=repr)

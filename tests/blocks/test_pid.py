@@ -10,6 +10,7 @@ import control as ct
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.linalg import expm
 
 from blockflow import Diagram, ParameterError, simulate
 from blockflow.testing import check_block, check_linear_form, eval_deriv, eval_output
@@ -202,13 +203,28 @@ def test_pid_loop_without_limits_matches_scipy():
         e = 1.0 - x
         return [ki * e, (e - z) / tf, -x + kp * e + integ + kd * (e - z) / tf]
 
-    ref = solve_ivp(rhs, (0.0, 8.0), [0.0, 0.0, 0.0], t_eval=t, **REF).y
-    res = loop(PID(kp, ki, kd, tf), t)
-    # Both runs carry a global error of about 1e-12 of each trajectory's scale (a decaying component
-    # is not known to 1e-10 of its own small late values): compare to 1e-10 of the scale.
-    for got, want in ((res.state("pid.i")[0], ref[0]), (res.state("pid.d")[0], ref[1]),
-                      (res.state("plant")[0], ref[2])):
+    # The loop is linear: its exact solution (matrix exponential) is the reference. At rtol 1e-12
+    # DOP853's global error is 2e-11 to 1.3e-10 here (scipy's hand-written rhs: 6e-11), at the
+    # level of the comparison, so both runs use rtol 1e-13; the scipy run must agree too.
+    a = np.array([[0.0, 0.0, -ki], [0.0, -1 / tf, -1 / tf], [1.0, -kd / tf, -1.0 - kp - kd / tf]])
+    b = np.array([ki, 1 / tf, kp + kd / tf])
+    rest = -np.linalg.solve(a, b)
+    exact = np.array([rest - expm(a * tt) @ rest for tt in t]).T
+    tight = {"method": "DOP853", "rtol": 1e-13, "atol": 1e-15}
+    ref = solve_ivp(rhs, (0.0, 8.0), [0.0, 0.0, 0.0], t_eval=t, **tight).y
+    d = Diagram()
+    d.add("r", Constant(1.0))
+    d.add("err", Sum("+-"))
+    d.add("pid", PID(kp, ki, kd, tf))
+    d.add("plant", StateSpace([[-1.0]], [[1.0]], [[1.0]]))
+    for u, v in [("r.y", "err.u0"), ("err.y", "pid.u"), ("pid.y", "plant.u"), ("plant.y", "err.u1")]:
+        d.connect(u, v)
+    res = simulate(d, (0.0, 8.0), t_eval=t, **tight)
+    assert res.status == "success", res.message
+    for got, want, scipy_run in ((res.state("pid.i")[0], exact[0], ref[0]), (res.state("pid.d")[0], exact[1], ref[1]),
+                                 (res.state("plant")[0], exact[2], ref[2])):
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
+        np.testing.assert_allclose(scipy_run, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
     e = 1.0 - ref[2]
     y = kp * e + ref[0] + kd * (e - ref[1]) / tf
     np.testing.assert_allclose(res.signal("pid.y")[0], y, rtol=1e-10, atol=1e-10 * (1 + kd / tf) * np.abs(y).max())
