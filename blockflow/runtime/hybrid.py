@@ -84,8 +84,14 @@ def analyse(leaves, plan, layout) -> Hybrid | None:
     order = [step.leaf for step in plan.output_steps]
     seen = set(order)
     order = list(dict.fromkeys(order)) + [i for i in range(len(leaves)) if i not in seen]
-    continuous = np.concatenate([layout.blocks[path].start + block.continuous_index() for path, block in leaves]
-                                ) if leaves else np.zeros(0, dtype=int)
+    # Every element is continuous but the discrete states of the (few) blocks that have them.
+    mask = np.ones(layout.n, dtype=bool)
+    for path, block in leaves:
+        if block.n_continuous != block.n_states:
+            sl = layout.blocks[path]
+            mask[sl] = False
+            mask[sl.start + block.continuous_index()] = True
+    continuous = np.flatnonzero(mask)
     held, labels, sampled = {}, [], []
     for i in order:
         path, block = leaves[i]
@@ -99,7 +105,7 @@ def analyse(leaves, plan, layout) -> Hybrid | None:
             labels.extend(f"{path}.{name}[{k}]" for k in range(port.width))
         held[i] = slots
     events = tuple((i, f"{leaves[i][0]}.{name}", event) for i in order for name, event in leaves[i][1].events.items())
-    info = Hybrid(continuous=continuous.astype(int), sampled=tuple(sampled), held=held, held_labels=tuple(labels),
+    info = Hybrid(continuous=continuous, sampled=tuple(sampled), held=held, held_labels=tuple(labels),
                   events=events, restarts=tuple(i for i in order if leaves[i][1].has_restart
                                                   and leaves[i][1].n_continuous != leaves[i][1].n_states),
                   breakpoint_leaves=tuple(i for i in order if leaves[i][1].has_breakpoints), n_states=layout.n)
