@@ -15,7 +15,7 @@ from .model.diagram import Diagram
 from .results.progress import Progress
 from .results.result import SimulationResult
 from .runtime.system import System
-from .solvers.hybrid import solve_hybrid
+from .solvers.hybrid import needs_hybrid_loop, solve_hybrid
 from .solvers.ode import ODE_METHODS, solve_ode
 from .solvers.sde import SDE_METHODS, solve_sde
 
@@ -208,11 +208,11 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         if sde:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
-            return _run_sde(system if _hybrid_run(system, t0, t1, tstops) else _smooth(system), (t0, t1), start,
-                            method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol, t_eval=t_eval, n_paths=n_paths,
-                            seed=seed, bound=divergence_bound, noise=noise, tstops=tstops)
+            return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
+                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
+                            tstops=tstops)
         _check_ode_options(method, n_paths, dt)
-        if _hybrid_run(system, t0, t1, tstops):
+        if needs_hybrid_loop(system, t0, t1, tstops):
             return _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
                                max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
                                tstops=tstops)
@@ -306,27 +306,6 @@ def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, *
                             n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
                             diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
                             n_paths=n_paths, held=held, events=sol.events)
-
-
-def _hybrid_run(system: System, t0: float, t1: float, tstops: np.ndarray) -> bool:
-    """Whether the run needs the hybrid loop: sample hits, events, modes, tstops, or a breakpoint
-    inside the span (a Step before the span, or at its start, changes nothing: the smooth path runs,
-    as fast as ever)."""
-    info = system.hybrid
-    if tstops.size or (info is not None and info.needs_plan):
-        return True
-    if info is None:
-        return False
-    from .runtime.hybrid import HybridModel
-
-    return HybridModel(system).breakpoints(t0, t1).size > 0
-
-
-def _smooth(system: System) -> System:
-    """The system for the smooth SDE path: breakpoints outside the span are no hybrid structure."""
-    from dataclasses import replace
-
-    return system if system.hybrid is None else replace(system, hybrid=None)
 
 
 def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:

@@ -71,6 +71,12 @@ class Hybrid:
         states, events or restarts); False when only breakpoints make the system hybrid."""
         return bool(self.sampled or self.events or self.restarts) or self.n_discrete > 0
 
+    @classmethod
+    def none(cls, n_states: int) -> Hybrid:
+        """The structure of a system with no hybrid block (runs with ``tstops`` only)."""
+        return cls(continuous=np.arange(n_states), sampled=(), held={}, held_labels=(), events=(), restarts=(),
+                   breakpoint_leaves=(), n_states=n_states)
+
     @property
     def n_discrete(self) -> int:
         """Number of discrete state elements."""
@@ -133,14 +139,19 @@ class HybridModel:
     def __init__(self, system) -> None:
         self.system = system
         self.plan = system.plan
-        self.info: Hybrid = system.hybrid
+        self.info: Hybrid = system.hybrid if system.hybrid is not None else Hybrid.none(system.n_states)
         self.params = system._p
         self.leaves = system.leaves
         self.blocks = system.layout.blocks
         self.nfev = 0
+        self._sources: dict[int, tuple] = {}
+        groups: dict[int, list[str]] = {}
+        for leaf, _, event in self.info.events:
+            groups.setdefault(leaf, []).append(event.name)
+        self._by_block = list(groups.items())
         # Without held outputs the signals are those of any backend: the fastest one serves
         # the guards, events and restarts (the fused plan, where blocks are linear).
-        self._signals = None if self.info is None or self.info.sampled else system.backend(batched=True).outputs
+        self._signals = None if self.info.sampled else system.backend(batched=True).outputs
 
     # -- evaluation with held outputs ------------------------------------------------
     def outputs(self, t, x: np.ndarray, h: np.ndarray, live=frozenset()) -> list:
@@ -177,10 +188,14 @@ class HybridModel:
         return self.plan._derivatives(t, x, self.params, sig), self.plan._diffusions(t, x, self.params, sig)
 
     def inputs_of(self, leaf: int, sig: list) -> dict:
-        path, block = self.leaves[leaf]
-        wires = self.system.wires
-        index = self.system.signal_index
-        return {port: sig[index[".".join(wires[(path, port)])]] for port in block.inputs}
+        """The inputs of ``leaf`` from the signals ``sig``."""
+        sources = self._sources.get(leaf)
+        if sources is None:                   # where each input comes from, looked up once per leaf
+            path, block = self.leaves[leaf]
+            index, wires = self.system.signal_index, self.system.wires
+            sources = self._sources[leaf] = tuple((port, index[".".join(wires[(path, port)])])
+                                                  for port in block.inputs)
+        return {port: sig[i] for port, i in sources}
 
     # -- the held vector at the start ---------------------------------------------------
     def initial_held(self, t, x: np.ndarray) -> np.ndarray:
@@ -241,13 +256,7 @@ class HybridModel:
 
     def _event_blocks(self):
         """``(leaf, event names)`` in the order of ``Hybrid.events``."""
-        found = self.__dict__.get("_by_block")
-        if found is None:
-            groups: dict[int, list[str]] = {}
-            for leaf, _, event in self.info.events:
-                groups.setdefault(leaf, []).append(event.name)
-            found = self._by_block = list(groups.items())
-        return found
+        return self._by_block
 
     def _guard_value(self, leaf, name, value, batch, t, u) -> np.ndarray:
         path, block = self.leaves[leaf]

@@ -259,42 +259,36 @@ class HybridRun:
         self.method = _TWINS.get(method, method)
         self.method_name = method
         self.options = {"rtol": rtol, "atol": atol, "max_step": max_step}
-        self.first_step = first_step
         self.bound = bound
         self.progress = progress
-        self.info = system.hybrid
-        self.model = HybridModel(system) if self.info is not None and self.info.needs_plan else None
+        self.model = HybridModel(system)
+        self.info = self.model.info            # an empty structure when only tstops stop the run
         self.batch = system.param_batch
-        n = system.n_states
         x = np.asarray(x0, dtype=float)
         if self.batch:
             x = np.repeat(x[:, None], self.batch, axis=1) if x.ndim == 1 else x.copy()
         self.x = x.copy()
-        self.cont = self.info.continuous if self.info is not None else np.arange(n)
-        self.h = (self.model.initial_held(self.t0, self.x) if self.model is not None
-                  else np.zeros((0, *x.shape[1:])))
+        self.cont = self.info.continuous
+        self.h = self.model.initial_held(self.t0, self.x)
         self.alive = np.ones(self.batch, dtype=bool) if self.batch else None
         self.stopped_at = np.full(self.batch, np.nan) if self.batch else None
         self.events: list[EventRecord] = []
         self.zeno: list[tuple[int, str]] = []          # batch columns stopped as Zeno, with why
         self.watch = ZenoWatch(self.t1 - self.t0)
-        self.clock = SampleClock(self.info.sampled if self.info is not None else (), self.t0, self.t1,
+        self.clock = SampleClock(self.info.sampled, self.t0, self.t1,
                                  [path for path, _ in system.leaves])
-        stops = list(tstops)
-        if self.model is not None and self.info.breakpoint_leaves:
-            stops.extend(self.model.breakpoints(self.t0, self.t1))
-        elif self.info is not None and self.info.breakpoint_leaves:
-            stops.extend(HybridModel(system).breakpoints(self.t0, self.t1))
+        stops = [*tstops, *self.model.breakpoints(self.t0, self.t1)]
         stops = np.unique(np.asarray([s for s in stops if self.t0 < s < self.t1] + [self.t1], dtype=float))
         self.stops = stops
         self.rec = _Recorder(t_eval)
         self._tiled: dict[int, HybridModel] = {}
+        self._label = _ode._label_of(system, self.batch)
         self.nfev = self.steps = self.instants = 0
         self.last_step = first_step
         self.status, self.message, self.t_stop = "success", "integration finished", self.t1
         # Held outputs need the hybrid evaluation; modes alone (discrete states changed by events)
         # do not: the fastest backend that serves the system evaluates the right-hand side then.
-        self._rhs = None if self.info is not None and self.info.sampled else (
+        self._rhs = None if self.info.sampled else (
             system.backend(batched=bool(self.batch)).rhs)
 
     # -- evaluation of the continuous part ----------------------------------------------------
@@ -374,19 +368,15 @@ class HybridRun:
             self._end("failed", f"more than {MAX_INSTANTS:,} sample hits, breakpoints and events", t)
             return False
         before = self._ext()
-        model = self.model
-        if model is not None:
-            x = self.x
-            if events:
-                x = model.fire(t, x, self.h, events)
+        model, x = self.model, self.x
+        if events:
+            x = model.fire(t, x, self.h, events)
+        x = model.restart(t, x, self.h)
+        due = self.clock.due(t)
+        if due:
+            x, self.h = model.hit(t, x, self.h, due)
             x = model.restart(t, x, self.h)
-            due = self.clock.due(t)
-            if due:
-                x, self.h = model.hit(t, x, self.h, due)
-                x = model.restart(t, x, self.h)
-            self.x = x
-        else:
-            self.clock.due(t)
+        self.x = x
         after = self._ext()
         if self.rec.t_eval is None:
             if first:
@@ -407,11 +397,6 @@ class HybridRun:
             self._end("diverged", messages.diverged(t, self._label(bad), flat[bad], self.bound), t)
             return False
         return True
-
-    def _label(self, flat_index: int) -> str:
-        if not self.batch:
-            return self.system.layout.labels[flat_index]
-        return f"{self.system.layout.labels[flat_index // self.batch]} (variant {flat_index % self.batch})"
 
     def _new_solver(self, t: float, t_b: float):
         if self.cont.size == 0:
@@ -434,7 +419,7 @@ class HybridRun:
     def _integrate(self, t: float, t_b: float) -> tuple[float, str]:
         """Integrate from ``t`` towards ``t_b``: returns ``(t, "instant")`` at ``t_b``,
         ``(t*, "event")`` after an event was handled, or ``(t, "end")`` when the run ended."""
-        still = self.cont.size == 0 and not (self.model is not None and self.info.events)
+        still = self.cont.size == 0 and not self.info.events
         if t_b - t <= _tolerance(t_b) or still:
             if self.rec.t_eval is not None:           # nothing moves before t_b
                 times = self.rec.due_before(t_b, inclusive=False)
@@ -506,7 +491,7 @@ class HybridRun:
     # -- events ---------------------------------------------------------------------------------
     def _arm(self, t: float):
         """Guards at the segment start; one exactly zero there is not armed yet."""
-        if self.model is None or not self.info.events:
+        if not self.info.events:
             return None, None
         g = self._guards(t, self.x)
         armed = g != 0
@@ -680,16 +665,7 @@ class HybridRun:
 
     # -- endings --------------------------------------------------------------------------------
     def _diverge(self, t_old: float, t_new: float, dense) -> tuple[float, str]:
-        lo, hi = t_old, t_new
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            y = dense(mid)
-            if np.max(np.abs(y), initial=0.0) < self.bound:
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-12 * max(1.0, abs(hi)):
-                break
+        hi = _ode._crossing(dense, t_old, t_new, self.bound)      # as on the smooth path
         self._record_step(t_old, hi, dense, dense(hi), end=False)
         self.x = self._full(dense(hi))
         flat = self.x.ravel()
@@ -727,6 +703,32 @@ class HybridRun:
         events = sorted(self.events, key=lambda r: (r.t, -1 if r.index is None else r.index))
         return Solution(t, ext[:n], self.status, self.message, self.nfev, self.t_stop, n_steps=self.steps,
                         held=ext[n:], events=events)
+
+
+def needs_hybrid_loop(system, t0: float, t1: float, tstops) -> bool:
+    """Whether a run over ``(t0, t1)`` needs the hybrid loop (ODE or SDE).
+
+    Sample hits, events, modes and ``tstops`` do; breakpoints only when
+    one lies inside the span (a ``Step`` at ``t0`` changes nothing, so the
+    smooth path runs, as fast as ever).
+
+    Parameters
+    ----------
+    system : System
+        The compiled system.
+    t0, t1 : float
+        The span.
+    tstops : sequence of float
+        Extra stops asked for.
+
+    Returns
+    -------
+    bool
+    """
+    info = system.hybrid
+    if len(tstops) or (info is not None and info.needs_plan):
+        return True
+    return info is not None and HybridModel(system).breakpoints(t0, t1).size > 0
 
 
 def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=None,

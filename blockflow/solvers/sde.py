@@ -36,8 +36,10 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
+from ..runtime.hybrid import HybridModel
 from . import status as messages
 from .brownian import GRID_LEVEL, BrownianTree
+from .hybrid import needs_hybrid_loop
 from .sde_columns import DivergenceGuard, Recorder
 from .sde_hybrid import HybridSDEModel, HybridSteps
 from .sde_methods import SDE_METHODS, Increment, SDEMethod, SDEModel, Start, Trial, register
@@ -240,12 +242,12 @@ class _SDERun:
     def _accept(self, b: int, tb: float, trial: Trial, boundary: float | None = None) -> None:
         self.guard.check(self.t, tb, self.x, trial.x, trial.probes)
         x_new, stops = trial.x, None
+        recorded = self.guard.alive                           # the columns alive through this step
         if self.hybrid is not None:
-            alive = self.guard.alive.copy()
-            x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, alive)
-            self.guard.alive &= ~np.isfinite(stops)          # a terminal event stops its column
-        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new),
-                           self.guard.alive | np.isfinite(stops) if stops is not None else self.guard.alive, stops)
+            recorded = recorded.copy()
+            x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, recorded)
+            self.guard.alive &= ~np.isfinite(stops)           # a terminal event stops its column (after t*)
+        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new), recorded, stops)
         self.steps += 1
         self.k, self.t, self.x = b, tb, x_new
         if boundary is not None:
@@ -320,12 +322,9 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
         _FixedSteps(tree.n_grid >> level))
     guard = DivergenceGuard(bound, batch)
     hybrid = None
-    if system.hybrid is not None or len(tstops):
-        from ..runtime.hybrid import HybridModel
-
+    if needs_hybrid_loop(system, t0, t1, tstops):
         plan_model = HybridModel(system)
-        sde_model = HybridSDEModel(system, batch, noisy, plan_model, plan_model.initial_held(t0, x)
-                                   if system.hybrid is not None else np.zeros((0, batch)))
+        sde_model = HybridSDEModel(system, batch, noisy, plan_model, plan_model.initial_held(t0, x))
         hybrid = HybridSteps(system, sde_model, tree, n_paths, np.asarray(tstops, dtype=float))
     else:
         sde_model = SDEModel(system, batch, noisy)

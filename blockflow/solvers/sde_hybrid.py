@@ -86,17 +86,17 @@ class HybridSteps:
     def __init__(self, system, model: HybridSDEModel, tree, n_paths: int, tstops) -> None:
         self.system, self.sde, self.tree, self.n_paths = system, model, tree, n_paths
         self.model: HybridModel = model.model
-        self.info = system.hybrid
+        self.info = self.model.info
         t0, t1 = tree.t0, tree.t0 + tree.span
-        self.clock = SampleClock(self.info.sampled if self.info is not None else (), t0, t1,
+        self.clock = SampleClock(self.info.sampled, t0, t1,
                                  [path for path, _ in system.leaves])
         stops = list(tstops)
-        if self.info is not None and self.info.breakpoint_leaves:
+        if self.info.breakpoint_leaves:
             stops.extend(self.model.breakpoints(t0, t1))
         self.stops = np.unique(np.asarray([s for s in stops if t0 < s < t1], dtype=float))
         self.events: list[EventRecord] = []
         self.watch = ZenoWatch(tree.span)
-        self.has_events = bool(self.info is not None and self.info.events)
+        self.has_events = bool(self.info.events)
         self.zeno_columns: list[tuple[int, str]] = []
         self.armed = self.g_last = None
 
@@ -174,7 +174,8 @@ class HybridSteps:
             x_new[:, go_on] = self._rest_of_step(t_cols, x_plus, k_b, t_b, go_on)
         g_new = self.model.guards(t_b, x_new, h)
         self.g_last = np.where(g_new != 0, g_new, self.g_last)
-        self.armed = (self.armed | (g_new != 0)) & ~go_on | (go_on & (g_new != 0))
+        # A column that fired is armed again where its guard has left zero by the step's end.
+        self.armed = np.where(go_on, g_new != 0, self.armed | (g_new != 0))
         return x_new, stops
 
     def _directions(self) -> np.ndarray:

@@ -169,3 +169,15 @@ def test_events_of_an_ensemble_are_in_time_order_and_repeat_with_the_seed():
     b = simulate(first_passage_diagram(), (0.0, 20.0), method="EM", dt=1e-3, n_paths=30, seed=4)
     assert [e.t for e in a.events] == sorted(e.t for e in a.events)
     assert [(e.t, e.index) for e in a.events] == [(e.t, e.index) for e in b.events]
+
+
+def test_tstops_on_a_diagram_without_hybrid_blocks_change_no_path():
+    # tstops alone make the run stop there; 0.5 lies on the Brownian grid, so the path is the same.
+    d = Diagram()
+    d.add("n", blocks.Noise(0.1, 0.2))
+    d.add("i", blocks.Integrator())
+    d.connect("n.y", "i.u")
+    plain = simulate(d, (0.0, 1.0), method="EM", dt=1e-3, seed=1)
+    stopped = simulate(d, (0.0, 1.0), method="EM", dt=1e-3, seed=1, tstops=[0.5])
+    assert stopped.status == "success" and stopped.events == []
+    np.testing.assert_array_equal(stopped.x[:, -1], plain.x[:, -1])
