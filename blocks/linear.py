@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import control
@@ -10,7 +11,7 @@ import scipy.linalg
 
 from blockflow import Block, LinearForm, ParameterError
 
-from ._util import check_count, check_initial, finite_array, fmt, matvec, unbatched
+from ._util import check_count, check_initial, finite_array, fmt, matvec, real_array, unbatched
 
 
 def _continuous(owner: str, name: str, sys: control.LTI) -> None:
@@ -310,6 +311,37 @@ def _scaled_realisation(num: np.ndarray, den: np.ndarray) -> tuple:
     return A, (b / scaling).reshape(n, 1), np.eye(1, n), d, scaling
 
 
+#: The parameters of TransferFunction's realisation and its coefficients: two descriptions of one
+#: system, kept consistent by TransferFunction.derived_params.
+_REALISATION = ("A", "B", "C", "D")
+_COEFFICIENTS = ("num", "den")
+
+
+def _lifted(value: np.ndarray, base_ndim: int, batched: bool) -> np.ndarray:
+    """``value`` with a trailing batch axis (of length 1 when it has none) in a batched computation."""
+    return value[..., np.newaxis] if batched and value.ndim == base_ndim else value
+
+
+def _charpoly(M: np.ndarray) -> np.ndarray:
+    """The characteristic polynomial ``det(sI - M)``, highest power first, of ``M`` (n, n) or (n, n, B):
+    coefficients (n + 1,) or (n + 1, B), from the eigenvalues (as ``np.poly``), vectorised over B."""
+    n = M.shape[0]
+    roots = np.linalg.eigvals(np.moveaxis(M, (0, 1), (-2, -1)))      # (n,) or (B, n)
+    c = np.ones((1, *roots.shape[:-1]), dtype=complex)
+    for k in range(n):                                                   # c(s) <- c(s) (s - r_k)
+        c = np.concatenate([c, np.zeros_like(c[:1])]) - roots[..., k] * np.concatenate([np.zeros_like(c[:1]), c])
+    return c.real   # complex roots come in conjugate pairs: the imaginary parts are rounding
+
+
+def _variants(mask: np.ndarray) -> str:
+    """Where ``mask`` (a scalar, or one flag per batch column) is true, for a message."""
+    if mask.ndim == 0:
+        return ""
+    cols = np.flatnonzero(mask)
+    shown = ", ".join(map(str, cols[:8])) + (", ..." if cols.size > 8 else "")
+    return f" in batch column(s) {shown}"
+
+
 class TransferFunction(StateSpace):
     """SISO transfer function ``num(s)/den(s)``, realised in scaled observable canonical form.
 
@@ -361,9 +393,46 @@ class TransferFunction(StateSpace):
     is a SISO continuous-time ``control.TransferFunction`` (and ``den`` is
     left out). For MIMO systems use :class:`StateSpace`.
 
-    The block's parameters (``params={"tf.A": ...}`` at simulate time) are
-    the matrices of the scaled realisation above: ``A``, ``B``, ``C`` (n > 0
-    only) and ``D = [[d]]`` (only when d != 0).
+    The block's parameters (``params={"plant.den": ...}`` at simulate time)
+    describe the system twice, and an override of one description sets the
+    other (:meth:`derived_params`). Both in one call are taken as given when
+    they agree (a system's own ``params`` passed back, or sliced by batch
+    column: their realisations in the coordinates below equal to ``1e-8``
+    of their largest entry) and refused with a ``ParameterError`` otherwise:
+
+    * ``num``, ``den``: the coefficients, highest power first, each of
+      ``n + 1``: ``den`` as normalised (monic), ``num`` padded with leading
+      zeros (``[0, 0, 0, 458]`` for the truth plant above). An override
+      keeps the degree: ``den`` is ``(n + 1,)``, or ``(n + 1, B)`` for a
+      batch, with ``den[0] != 0`` in every variant (not necessarily 1);
+      ``num`` is ``(n + 1,)`` or ``(n + 1, B)``, and fewer coefficients
+      are padded with leading zeros where that cannot be misread as a
+      sweep of a scalar: one number (``params={"plant.num": 916}``) and
+      ``(k, B)`` with ``k <= n + 1`` (a gain sweep: ``(1, B)``). A block
+      built strictly proper has no D path (``y`` does not depend on ``u``),
+      so its ``num[0]`` stays 0. Every variant ``j`` gets the realisation
+      of ``num/den`` in the block's coordinates::
+
+          a = den[1:] / den[0],   c = num / den[0],   d = c[0],   b = c[1:] - d a
+          A[i, 0] = -a_(i+1) / s_i,   A[i, i+1] = s_(i+1) / s_i,   B[i] = b_(i+1) / s_i,
+          C = [1, 0, ..., 0],   D = [[d]]
+
+      ``S`` is the block's own, chosen at construction for its ``den``, so
+      ``x0`` and the states keep their meaning (``w = S x``) in every
+      variant; a block built with a variant's coefficients may choose
+      another ``S`` (the same transfer function and output ``y = x[0]``,
+      other coordinates for ``x[1:]``). A den far from the block's leaves
+      its states less well balanced.
+    * ``A``, ``B``, ``C`` (n > 0 only) and ``D = [[d]]`` (only when d != 0
+      at construction): the matrices of the realisation. Override them
+      and ``num``, ``den`` follow (``den`` monic)::
+
+          den = det(sI - A),   num = det(sI - A + B C) - den + d den
+
+      read off exactly while ``A`` and ``C`` keep the form above (only
+      ``A[:, 0]``, ``B`` and ``D`` changed), from the eigenvalues otherwise
+      (to rounding). A later ``num`` or ``den`` override then realises the
+      transfer function in the form above again.
 
     Ports
     -----
@@ -378,14 +447,17 @@ class TransferFunction(StateSpace):
     Parameters
     ----------
     num : coefficient list, highest power first, or a SISO continuous-time
-        ``control.TransferFunction`` (constructor argument)
+        ``control.TransferFunction`` (constructor argument); also a
+        parameter, (n + 1,), beside A, B, C, D (see above)
     den : coefficient list, highest power first; left out with a
-        ``control.TransferFunction`` (constructor argument)
+        ``control.TransferFunction`` (constructor argument); also a
+        parameter, (n + 1,), monic by default (see above)
     x0 : initial state in the scaled coordinates, scalar or (n,) (constructor argument)
 
     Attributes
     ----------
-    num, den : the normalised coefficients (den monic, leading zeros of num removed)
+    num, den : the normalised coefficients the block was built with (den monic, leading zeros of num
+        removed); ``params`` holds the values of a run
     scaling : the diagonal of ``S``, powers of two, ``scaling[0] = 1`` (shape (n,))
     """
 
@@ -402,6 +474,212 @@ class TransferFunction(StateSpace):
         self.scaling = scaling
         self.scaling.setflags(write=False)
         super().__init__(A, B, C, [[d]], x0=x0)
+        self.add_param("num", np.concatenate([np.zeros(den.size - num.size), num]))
+        self.add_param("den", den)
+
+    # -- the coefficients as parameters ----------------------------------------------------
+    def check_param_value(self, name: str, value: Any, *, batch: bool = False) -> np.ndarray:
+        """Validate an override; ``num`` and ``den`` by the rules of the class docstring.
+
+        ``den``: ``(n + 1,)``, or ``(n + 1, B)`` for a batch, with ``den[0] != 0``
+        in every variant. ``num``: ``(n + 1,)`` or ``(n + 1, B)``, with
+        ``num[0] = 0`` in every variant when the block was built strictly
+        proper; fewer coefficients are padded with leading zeros where that
+        cannot be misread as a sweep of a scalar: one number (a constant
+        numerator) and ``(k, B)`` with ``k <= n + 1``. Other parameters:
+        :meth:`Block.check_param_value`.
+
+        Parameters
+        ----------
+        name : str
+            A declared parameter.
+        value : float or array_like
+            The override.
+        batch : bool
+            Accept one trailing batch axis.
+
+        Returns
+        -------
+        ndarray
+            The value, read-only; ``num`` padded to ``n + 1`` rows.
+
+        Raises
+        ------
+        ParameterError
+            If there is no such parameter or the value breaks a rule.
+        """
+        if name not in _COEFFICIENTS:
+            return super().check_param_value(name, value, batch=batch)
+        owner, n = type(self).__name__, self._shape[0]
+        where, attrs = f"{owner} parameter {name!r}", {"name": name, "value": value, "block": owner}
+        arr = real_array(value, owner=owner, name=name, finite=False,
+                         expected="a list of real coefficients, highest power first")
+        if name == "num" and arr.size == 1 and arr.ndim <= 1:
+            arr = arr.reshape(1)                        # one number: a constant numerator
+        fits = 1 <= arr.ndim <= (2 if batch else 1) and 0 not in arr.shape
+        if fits:
+            rows = arr.shape[0]
+            fits = rows == n + 1 if name == "den" or (arr.ndim == 1 and rows > 1) else rows <= n + 1
+        if not fits:
+            raise ParameterError(f"{where}: got shape {arr.shape}, expected {self._coefficient_shapes(name, batch)}",
+                                 **attrs)
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(f"{where}: got {value!r}, expected finite values", **attrs)
+        if name == "den":
+            zero = arr[0] == 0
+            if np.any(zero):
+                raise ParameterError(f"{where}: got {value!r}, whose leading coefficient den[0] is 0"
+                                     f"{_variants(zero)}; expected a nonzero den[0] (den of degree {n}, the "
+                                     "degree the block was built with)", **attrs)
+        else:
+            arr = np.concatenate([np.zeros((n + 1 - arr.shape[0], *arr.shape[1:])), arr])
+            improper = arr[0] != 0
+            if not self._feedthrough and np.any(improper):
+                raise ParameterError(
+                    f"{where}: got {value!r}, whose coefficient of s^{n} (num[0] of the {n + 1}) is not 0"
+                    f"{_variants(improper)}; expected 0: the block was built strictly proper (y does not depend "
+                    "on u, there is no D path), so "
+                    + (f"num may have degree at most {n - 1}" if n else "num stays 0")
+                    + ". Build it with a biproper num to sweep its feedthrough", **attrs)
+        arr.setflags(write=False)
+        return arr
+
+    def _coefficient_shapes(self, name: str, batch: bool) -> str:
+        """What ``num`` or ``den`` may be, for a message."""
+        size = self._shape[0] + 1
+        if name == "den":
+            return (f"({size},)" + (f" or ({size}, B) for a batch" if batch else "")
+                    + f": the coefficients of a den of degree {size - 1}, highest power first (the degree the "
+                    "block was built with: its number of states is fixed)")
+        return (f"({size},)" + (f" or (k, B) with k <= {size} for a batch" if batch else "")
+                + f", or one number: at most {size} coefficients, highest power first (deg num <= deg den = "
+                f"{size - 1}, a proper transfer function); pad a shorter list with leading zeros "
+                f"({[0] * (size - 1) + [1]} for 1)")
+
+    def derived_params(self, p: Mapping[str, np.ndarray], changed: set[str]) -> dict[str, np.ndarray]:
+        """The other description of the system: the realisation of new coefficients, or the reverse.
+
+        ``num`` or ``den`` changed: ``A``, ``B``, ``C``, ``D`` of their
+        realisation in the block's scaled coordinates; ``A``, ``B``, ``C``
+        or ``D`` changed: ``num`` and ``den`` of the transfer function they
+        realise (equations in the class docstring). Vectorised over a batch.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Every parameter of the block, the overrides included.
+        changed : set of str
+            The names overridden.
+
+        Returns
+        -------
+        dict of str to ndarray
+
+        Raises
+        ------
+        ParameterError
+            If coefficients and matrices overridden in one call describe
+            different transfer functions.
+        """
+        coefficients = sorted(changed & set(_COEFFICIENTS))
+        realisation = [name for name in _REALISATION if name in changed]
+        if coefficients and realisation:
+            # Both descriptions given: accepted as they are when they agree (a system's own params passed
+            # back, or sliced into chunks for workers); refused when they describe two systems.
+            contradicting = self._contradicting(p)
+            if np.any(contradicting):
+                owner = type(self).__name__
+                raise ParameterError(
+                    f"{owner}: got overrides of {' and '.join(coefficients)} and of {', '.join(realisation)} in "
+                    f"one call that describe different transfer functions{_variants(contradicting)}; expected "
+                    "one description or the other (num and den determine A, B, C, D, and those determine num "
+                    "and den), or both as a system's params give them",
+                    name=realisation[0], value=p[realisation[0]], block=owner)
+            return {}
+        if coefficients:
+            return self._realisation_of(p["num"], p["den"])
+        if realisation:
+            return self._coefficients_of(p)
+        return {}
+
+    def _contradicting(self, p: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Where (a flag, or one per variant) ``p``'s ``num/den`` is not the transfer function ``p``'s
+        ``A, B, C, D`` realise.
+
+        Both are compared as realisations in the block's scaled coordinates, whose entries ``S`` makes of
+        one size: to ``1e-8`` of the largest (the eigenvalue route to the coefficients of a general ``A``
+        rounds at about ``1e-15`` of it).
+        """
+        derived = self._coefficients_of(p)
+        given, implied = self._realisation_of(p["num"], p["den"]), self._realisation_of(derived["num"], derived["den"])
+        parts = [(given[name], implied[name]) for name in given if name != "C"]    # C is [1, 0, ...] in both
+        size = max((v.shape[-1] for pair in parts for v in pair if v.ndim > 2), default=0)
+        diff = scale = np.zeros(max(size, 1))
+        for a, b in parts:
+            a, b = (np.broadcast_to(_lifted(v, 2, True), (*v.shape[:2], max(size, 1))) for v in (a, b))
+            diff = np.maximum(diff, np.abs(a - b).max(axis=(0, 1)))
+            scale = np.maximum(scale, np.maximum(np.abs(a), np.abs(b)).max(axis=(0, 1)))
+        bad = diff > 1e-8 * scale
+        return bad if size else bad[0]
+
+    def _realisation_of(self, num: np.ndarray, den: np.ndarray) -> dict[str, np.ndarray]:
+        """``A, B, C, D`` of ``num/den`` (each (n + 1,) or (n + 1, B)) in the block's scaled coordinates.
+
+        Every variant is normalised by its own ``den[0]``; the operations are the constructor's, so a
+        variant gives the same bits as a block built with its coefficients (when that one gets the same
+        scaling).
+        """
+        n = self._shape[0]
+        batched = num.ndim > 1 or den.ndim > 1
+        lead = den[0]
+        c = _lifted(num, 1, batched) / _lifted(den, 1, batched)[0]             # num / den[0]
+        d = c[0]
+        out = {}
+        if n:
+            a = den[1:] / lead                                                  # den / den[0], without the 1
+            s = self.scaling.reshape(n, *(1,) * (a.ndim - 1))
+            A = np.zeros((n, n, *a.shape[1:]))
+            A[:, 1:] = _lifted(self._params["A"].default[:, 1:], 2, a.ndim > 1)   # s_(i+1)/s_i, fixed
+            A[:, 0] = -a / s
+            a = _lifted(a, 1, batched)
+            b = c[1:] - d * a
+            out.update(A=A, B=(b / _lifted(self.scaling, 1, batched))[:, np.newaxis], C=np.eye(1, n))
+        if self._feedthrough:
+            out["D"] = d.reshape(1, 1, *d.shape)
+        return out
+
+    def _coefficients_of(self, p: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``num`` and ``den`` (den monic) of ``C (sI - A)^-1 B + D``, vectorised over a batch.
+
+        Where ``A`` and ``C`` keep the block's scaled observable canonical structure (only the first
+        column of ``A``, ``B`` and ``D`` changed), the coefficients are read off exactly; otherwise
+        ``den = det(sI - A)`` and ``num = det(sI - A + B C) - den + D den`` from eigenvalues.
+        """
+        n = self._shape[0]
+        params = self._params
+        batched = any(p[name].ndim > params[name].default.ndim for name in _REALISATION if name in params)
+        d = _lifted(p["D"], 2, batched)[0, 0] if self._feedthrough else np.zeros(())
+        if not n:
+            return {"num": d[np.newaxis], "den": np.ones(1)}
+        A, B, C = p["A"], p["B"], p["C"]
+        s = self.scaling
+        template, first = params["A"].default, np.eye(1, n)
+        if (np.array_equal(A[:, 1:], _lifted(template[:, 1:], 2, A.ndim > 2) + np.zeros_like(A[:, 1:]))
+                and np.all(C == _lifted(first, 2, C.ndim > 2))):
+            a = -A[:, 0] * s.reshape(n, *(1,) * (A.ndim - 2))                # exact: powers of two
+            den = np.concatenate([np.ones((1, *a.shape[1:])), a])
+            b = _lifted(B[:, 0], 1, batched) * _lifted(s, 1, batched)
+        else:
+            den = _charpoly(A)
+            A_l, B_l, C_l = (_lifted(v, 2, batched) for v in (A, B, C))
+            closed = A_l - B_l * C_l                                           # A - B C: (n, 1) times (1, n)
+            b = (_charpoly(closed) - _lifted(den, 1, batched))[1:]
+        num = d * _lifted(den, 1, batched) + np.concatenate([np.zeros_like(b[:1]), b])     # [d, b + d a]
+        if batched:     # every variant, also where only a parameter num does not read (C above) is batched
+            size = next(p[name].shape[-1] for name in _REALISATION
+                        if name in params and p[name].ndim > params[name].default.ndim)
+            num = np.broadcast_to(num, (n + 1, size)).copy()
+        return {"num": num, "den": den}
 
     def to_control(self) -> control.TransferFunction:
         """The ``control.TransferFunction`` ``num/den`` (normalised)."""

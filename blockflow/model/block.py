@@ -628,6 +628,36 @@ class Block:
                                      name=exc.name, value=exc.value, block=exc.block) from None
             raise
 
+    def derived_params(self, p: Mapping[str, np.ndarray], changed: set[str]) -> dict[str, Any]:
+        """The parameters that follow from those just overridden (default: none).
+
+        :meth:`System.with_params <blockflow.System.with_params>` calls it
+        for every block with overrides, after checking each one with
+        :meth:`check_param_value`. A block whose parameters describe one
+        thing in two ways (a transfer function's coefficients and the
+        matrices of its realisation) keeps them consistent here; the values
+        returned replace those in ``p`` and are checked the same way.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Every parameter of the block, the overrides included (values may
+            carry a trailing batch axis).
+        changed : set of str
+            The names overridden in this call.
+
+        Returns
+        -------
+        dict of str to array_like
+            Parameter name -> its new value; ``{}`` when nothing follows.
+
+        Raises
+        ------
+        ParameterError
+            If the overrides contradict each other.
+        """
+        return {}
+
     def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
         owner = type(self).__name__
         where = f"{owner} parameter {param.name!r}"

@@ -525,6 +525,12 @@ class System:
         64)`` for a scalar) makes a parameter batch: the system then runs B
         variants at once on the batch axis. All batched values share one B.
 
+        After the overrides are checked, each block with overrides gives the
+        parameters that follow from them
+        (:meth:`~blockflow.model.block.Block.derived_params`: a
+        ``TransferFunction``'s ``A``, ``B``, ``C``, ``D`` from ``num`` and
+        ``den``, for instance); those replace their values too.
+
         Parameters
         ----------
         overrides : mapping of str to array_like or None
@@ -537,8 +543,9 @@ class System:
         Raises
         ------
         ParameterError
-            If a name is unknown, a value breaks its parameter's rules or
-            batched values disagree on B.
+            If a name is unknown, a value breaks its parameter's rules,
+            batched values disagree on B or a block refuses the combination
+            (``num`` and ``A`` of one ``TransferFunction`` that disagree).
         """
         if overrides is None or (isinstance(overrides, Mapping) and not overrides):
             return self
@@ -562,7 +569,11 @@ class System:
                                      block=path) from None
             if params[name].ndim > blocks[path].params[pname].default.ndim:
                 batch.add(params[name].shape[-1])
-        if self.param_batch:        # batched values not overridden stay batched; overridden ones may not be
+        if len(batch) > 1:
+            raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
+                                 name="params", value=overrides)
+        derived = self._derived_params(overrides, params, blocks)
+        if self.param_batch or derived:     # batched values not overridden stay batched; overridden ones may not be
             for name, value in params.items():
                 path, pname = name.rsplit(".", 1)
                 if name not in overrides and value.ndim > blocks[path].params[pname].default.ndim:
@@ -573,6 +584,36 @@ class System:
         index = self._structural("leaf_index", lambda: {path: i for i, (path, _) in enumerate(self.leaves)})
         changed = {index[name.rsplit(".", 1)[0]] for name in overrides}
         return self._derive(changed, params=params, param_batch=batch.pop() if batch else 0)
+
+    @staticmethod
+    def _derived_params(overrides: Mapping[str, Any], params: dict, blocks: dict) -> bool:
+        """Write into ``params`` what follows from the (checked) ``overrides`` by each block's
+        :meth:`~blockflow.model.block.Block.derived_params`; True when some block gave values."""
+        changed: dict[str, set[str]] = {}
+        for name in overrides:
+            path, pname = name.rsplit(".", 1)
+            changed.setdefault(path, set()).add(pname)
+        derived = False
+        for path, names in changed.items():
+            block = blocks[path]
+            if type(block).derived_params is Block.derived_params:
+                continue
+            declared = block.params
+            p = {pname: params[f"{path}.{pname}"] for pname in declared}
+            # A value batched before this call meets the new ones here: the block computes with both.
+            sizes = {v.shape[-1] for pname, v in p.items() if v.ndim > declared[pname].default.ndim}
+            if len(sizes) > 1:
+                raise ParameterError(f"params: block '{path}': batched parameters have different batch sizes "
+                                     f"{sorted(sizes)}", name="params", value=overrides, block=path)
+            try:
+                for pname, value in block.derived_params(p, names).items():
+                    params[f"{path}.{pname}"] = block.check_param_value(pname, value, batch=True)
+                    derived = True
+            except ParameterError as exc:
+                name = f"{path}.{exc.name}" if exc.name else "params"
+                raise ParameterError(f"params: block '{path}': {exc}", name=name, value=exc.value,
+                                     block=path) from None
+        return derived
 
     def repeat_batch(self, n: int, *, tile: bool = False) -> System:
         """Batched parameters stretched to ``n`` times the batch.

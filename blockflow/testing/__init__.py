@@ -94,6 +94,9 @@ def _prepare(block: Block, t, x, params: Mapping[str, Any] | None, u: Mapping[st
                 f"{type(block).__name__}: no parameter {name!r}; parameters are {list(p)}"
             )
         p[name] = block.check_param_value(name, value)
+    # Parameters that follow from those given (a TransferFunction's A, B, C from num, den), as with_params does.
+    for name, value in block.derived_params(p, set(params or {})).items():
+        p[name] = block.check_param_value(name, value)
     return t, x, inputs, p, batch
 
 

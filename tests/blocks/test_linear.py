@@ -151,10 +151,10 @@ class TestTransferFunction:
         assert list(block.outputs) == ["y"] and block.outputs["y"].width == 1
         assert block.outputs["y"].depends_on == ()
         assert block.state_labels == ["x[0]", "x[1]", "x[2]"]
-        assert list(block.params) == ["A", "B", "C"]
+        assert list(block.params) == ["A", "B", "C", "num", "den"]
         proper = TransferFunction([1, 2], [1, 1])
         assert proper.outputs["y"].depends_on == ("u",)
-        assert list(proper.params) == ["A", "B", "C", "D"]
+        assert list(proper.params) == ["A", "B", "C", "D", "num", "den"]
 
     def test_realisation(self):
         # Observable canonical form [[-31, 1, 0], [-259, 0, 1], [-229, 0, 0]], b = [0, 0, 458],
@@ -263,11 +263,11 @@ class TestTransferFunction:
 
     def test_static_gain(self):
         block = TransferFunction([3], [2])
-        assert block.n_states == 0 and list(block.params) == ["D"]
+        assert block.n_states == 0 and list(block.params) == ["D", "num", "den"]
         assert block.outputs["y"].depends_on == ("u",)
         np.testing.assert_allclose(eval_output(block, 0.0, u=2.0)["y"], [3.0])
         zero = TransferFunction([0], [1])
-        assert zero.outputs["y"].depends_on == () and zero.params == {}
+        assert zero.outputs["y"].depends_on == () and list(zero.params) == ["num", "den"]
         np.testing.assert_array_equal(eval_output(zero, 0.0, u=2.0)["y"], [0.0])
 
     def test_x0(self):
