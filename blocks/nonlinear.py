@@ -723,7 +723,7 @@ class MinMax(_Elementwise):
 
     def __init__(self, kind: str, n: int, width: int = 1) -> None:
         super().__init__()
-        if kind not in ("min", "max"):
+        if not isinstance(kind, str) or kind not in ("min", "max"):     # an array's `in` would be elementwise
             raise ParameterError(f"MinMax parameter 'kind': got {kind!r}, expected 'min' or 'max'",
                                  name="kind", value=kind, block="MinMax")
         self.kind = kind
