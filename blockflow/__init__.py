@@ -17,11 +17,13 @@ from .errors import (
     BlockflowError,
     BlockflowWarning,
     DuplicateNameError,
+    OptionalDependencyError,
     ParameterError,
     UnconnectedInputError,
     WidthMismatchError,
     WiringError,
 )
+from .grid import Grid, grid
 from .model.block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .model.diagram import Diagram
 from .model.forms import FormError
@@ -70,10 +72,12 @@ __all__ = [
     "Diagram",
     "DuplicateNameError",
     "FormError",
+    "Grid",
     "InputPort",
     "LinearForm",
     "OutputPort",
     "Param",
+    "OptionalDependencyError",
     "ParameterError",
     "ScalarForm",
     "SimulationResult",
@@ -86,6 +90,7 @@ __all__ = [
     "WiringError",
     "__version__",
     "compile",
+    "grid",
     "linearize",
     "simulate",
 ]

@@ -226,3 +226,10 @@ def __getattr__(name: str):
                       "'diverged') and will be removed", DeprecationWarning, stacklevel=2)
         return _DivergenceError
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+class OptionalDependencyError(BlockflowError, ImportError):
+    """An optional dependency is not installed; the message says which extra to install.
+
+    It is an ``ImportError`` too, so ``except ImportError`` guards still catch it.
+    """

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -109,7 +109,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              t_eval=None, x0: Any = None, params: Mapping[str, Any] | None = None,
              inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
-             progress: bool | str = False, tstops=None) -> SimulationResult:
+             progress: bool | str = False, tstops=None, executor: Any = None, chunk_size: int | None = None,
+             keep: str | Sequence[str] | None = None, first_path: int = 0) -> SimulationResult:
     """Simulate a diagram (or a compiled system) over ``tspan``.
 
     It runs as an ODE, or as an Itô SDE when the diagram has noise.
@@ -142,10 +143,14 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     x0 : array or mapping, optional
         Initial state: a full vector, or overrides by block, state or label
         (``{"adapter": [1.5, -1.0]}``).
-    params : mapping, optional
+    params : mapping or Grid, optional
         Parameter overrides by ``"block.param"`` (``{"adapter.gamma": 3.35}``).
         A value with an extra trailing axis of length B
-        (``np.linspace(1, 4, 64)``) runs B variants at once.
+        (``np.linspace(1, 4, 64)``) runs B variants at once;
+        ``grid({"r.value": amplitudes, "n.omega": freqs})`` runs the outer
+        product, and the result's batch axes are the grid's
+        (see :func:`blockflow.grid`). Every variant integrates on its own
+        adaptive steps (see :mod:`blockflow.solvers.ode_columns`).
     inputs : mapping, optional
         Signals for the diagram's exposed inputs: source blocks, functions of
         ``t`` or constants (only with a Diagram).
@@ -164,12 +169,28 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     noise : bool
         False runs the deterministic part of a noisy diagram.
     progress : bool or "auto"
-        Show a progress bar in simulated time on stderr; "auto" only on a terminal.
+        Show a progress bar on stderr (simulated time; chunks done / total
+        with an ``executor``); "auto" only on a terminal.
     tstops : array_like, optional
         Extra times the solver must land on and restart at (a user's
         ``Source`` that jumps there). Blocks' own breakpoints, sample hits
         and events need no listing: see ``HYBRID.md`` and
         :mod:`blockflow.solvers.hybrid`.
+    executor : dask.distributed.Client or concurrent.futures.Executor, optional
+        Run the batch on it, split into chunks; each chunk is an ordinary
+        batched run on a worker and the result is assembled into one (the
+        same, to rounding, whatever the executor, chunk size or worker
+        count; SDE paths bit for bit). See :mod:`blockflow.distributed`.
+    chunk_size : int, optional
+        Columns (variants x paths) per chunk with an ``executor`` (default:
+        a few chunks per worker).
+    keep : str or sequence of str, optional
+        Keep only these blocks, states or signals (computed where the run
+        happened: on the workers with an ``executor``); see
+        :meth:`SimulationResult.select`.
+    first_path : int
+        SDE runs: the paths are the seed's paths ``first_path`` ..
+        ``first_path + n_paths - 1`` (a slice of a larger ensemble, bit for bit).
 
     Returns
     -------
@@ -181,12 +202,24 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         raised as :class:`BlockflowError` subclasses.
     """
     t0, t1 = _check_tspan(tspan)
+    params, grid = _flat_params(params)
+    first_path = _check_count("first_path", first_path, 0)
+    if executor is not None:
+        from .distributed import run_distributed
+
+        n_paths = _check_count("n_paths", n_paths, 1, MAX_PATHS)
+        options = {"method": method, "rtol": rtol, "atol": atol, "max_step": max_step, "first_step": first_step,
+                   "t_eval": t_eval, "x0": x0, "inputs": inputs, "divergence_bound": divergence_bound, "dt": dt,
+                   "noise": noise, "tstops": tstops}
+        return run_distributed(model, tspan, executor=executor, chunk_size=chunk_size, params=params, grid=grid,
+                               n_paths=n_paths, first_path=first_path, seed=_check_seed(seed), keep=keep,
+                               progress=_check_flag("progress", progress, (True, False, "auto")), options=options)
+    if chunk_size is not None:
+        raise ParameterError(f"simulate: chunk_size={chunk_size!r} splits a batch over an executor; pass executor=",
+                             name="chunk_size", value=chunk_size)
     system = _system_of(model, inputs)
     divergence_bound = _positive("divergence_bound", divergence_bound)
-    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or not 1 <= n_paths <= MAX_PATHS:
-        raise ParameterError(f"simulate: n_paths got {n_paths!r}, expected an integer from 1 to {MAX_PATHS:,}",
-                             name="n_paths", value=n_paths)
-    n_paths = int(n_paths)
+    n_paths = _check_count("n_paths", n_paths, 1, MAX_PATHS)
     seed = _check_seed(seed)
     noise = _check_flag("noise", noise)
     progress = _check_flag("progress", progress, (True, False, "auto"))
@@ -202,25 +235,52 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     max_step = _positive("max_step", max_step, finite=False)
     first_step = _check_first_step(first_step, method, sde)
     dt = None if dt is None else _positive("dt", dt)
-    batch_shape = ((system.param_batch,) if system.param_batch else ()) + ((n_paths,) if n_paths > 1 else ())
+    variant_shape = grid.shape if grid is not None else ((system.param_batch,) if system.param_batch else ())
+    batch_shape = variant_shape + ((n_paths,) if n_paths > 1 else ())
     bar = Progress.make(progress, t0, t1, f"simulate ({method})")
     try:
         if sde:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
-            return _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
-                            t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
-                            tstops=tstops)
-        _check_ode_options(method, n_paths, dt)
-        if needs_hybrid_loop(system, t0, t1, tstops):
-            return _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
-                               max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
-                               tstops=tstops)
-        return _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
-                        max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound)
+            result = _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
+                              t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
+                              tstops=tstops, first_path=first_path)
+        else:
+            _check_ode_options(method, n_paths, dt, first_path)
+            if needs_hybrid_loop(system, t0, t1, tstops):
+                result = _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                                     max_step=max_step, first_step=first_step, t_eval=t_eval,
+                                     bound=divergence_bound, tstops=tstops)
+            else:
+                result = _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                                  max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound)
     finally:
         if bar is not None:
             bar.close()
+    if grid is not None:
+        result.grid = grid
+        result._check_batch_axes()
+    return result if keep is None else result.select(keep)
+
+
+def _flat_params(params):
+    """``(params, grid)``: a :class:`~blockflow.grid.Grid` as its flat batch
+    (the point index on a trailing axis, C order) and the grid itself;
+    anything else as it is, with no grid."""
+    from .grid import Grid
+
+    if isinstance(params, Grid):
+        return params.flat(), params
+    return params, None
+
+
+def _check_count(name: str, value, lowest: int, highest: int | None = None) -> int:
+    """An integer option from ``lowest`` to ``highest`` (bools refused)."""
+    if (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lowest
+            or (highest is not None and value > highest)):
+        expected = f"an integer from {lowest} to {highest:,}" if highest is not None else f"an integer >= {lowest}"
+        raise ParameterError(f"simulate: {name} got {value!r}, expected {expected}", name=name, value=value)
+    return int(value)
 
 
 def _system_of(model, inputs) -> System:
@@ -287,7 +347,10 @@ def _check_first_step(first_step, method: str, sde: bool):
     return first_step
 
 
-def _check_ode_options(method: str, n_paths: int, dt) -> None:
+def _check_ode_options(method: str, n_paths: int, dt, first_path: int = 0) -> None:
+    if first_path:
+        raise ParameterError(f"simulate: first_path={first_path} picks SDE paths; {method!r} runs no paths",
+                             name="first_path", value=first_path)
     if n_paths > 1:
         raise ParameterError(
             f"simulate: n_paths={n_paths} needs an SDE method; {method!r} integrates the deterministic part",
@@ -297,15 +360,28 @@ def _check_ode_options(method: str, n_paths: int, dt) -> None:
                              name="dt", value=dt)
 
 
-def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, **options) -> SimulationResult:
-    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar, **options)
-    x = sol.x.reshape(sol.x.shape[0], sol.x.shape[1], *batch_shape)
-    held = None if sol.held is None else sol.held.reshape(sol.held.shape[0], sol.held.shape[1], *batch_shape)
-    return SimulationResult(sol.t, x, system.repeat_batch(n_paths), sol.status, sol.message,
-                            nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
+def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, first_path, **options):
+    extra = {"first_path": first_path} if first_path else {}
+    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar, **options,
+                    **extra)
+    return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system.repeat_batch(n_paths), sol.status,
+                            sol.message, nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
                             n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
                             diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
-                            n_paths=n_paths, held=held, events=sol.events)
+                            n_paths=n_paths, held=_shaped(sol.held, batch_shape), events=sol.events,
+                            **({"first_path": first_path} if first_path else {}))
+
+
+def _shaped(values, batch_shape):
+    """``(rows, n_t, B)`` solver output (or ``(rows, n_t)`` for one run) with its batch axis as ``batch_shape``."""
+    if values is None:
+        return None
+    return values.reshape(values.shape[0], values.shape[1], *batch_shape)
+
+
+def _diverged_at(sol, batch_shape):
+    at = getattr(sol, "diverged_at", None)
+    return None if at is None or not batch_shape else np.asarray(at).reshape(batch_shape)
 
 
 def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
@@ -316,9 +392,10 @@ def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> Si
         raise BackendError(f"backend {system.backend_kind!r} cannot evaluate this system: it has discrete (sampled) "
                            "blocks, whose held outputs only the plain plan evaluates")
     sol = solve_hybrid(system, tspan, start, method=method, progress=bar, **options)
-    return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev, t_stop=sol.t_stop,
-                            method=method, batch_shape=batch_shape, n_steps=sol.n_steps, held=sol.held,
-                            events=sol.events)
+    return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system, sol.status, sol.message, nfev=sol.nfev,
+                            t_stop=sol.t_stop, method=method, batch_shape=batch_shape, n_steps=sol.n_steps,
+                            held=_shaped(sol.held, batch_shape), events=sol.events,
+                            diverged_at=_diverged_at(sol, batch_shape))
 
 
 def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
@@ -329,5 +406,6 @@ def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> Simul
         return SimulationResult(t, np.zeros((0, t.size, *batch_shape)), system, "success",
                                 "no states to integrate", method=method, batch_shape=batch_shape)
     sol = solve_ode(system, tspan, start, method=method, progress=bar, **options)
-    return SimulationResult(sol.t, sol.x, system, sol.status, sol.message, nfev=sol.nfev,
-                            t_stop=sol.t_stop, method=method, batch_shape=batch_shape)
+    return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system, sol.status, sol.message, nfev=sol.nfev,
+                            t_stop=sol.t_stop, method=method, batch_shape=batch_shape, n_steps=sol.n_steps,
+                            diverged_at=_diverged_at(sol, batch_shape))
