@@ -21,6 +21,7 @@ from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import BlockflowError, ParameterError
 from . import status as messages
+from .ode_columns import COLUMN_METHODS, solve_columns
 from .solution import Solution
 from .status import FORTRAN_CODES
 
@@ -233,8 +234,13 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
               first_step=None, t_eval=None, bound=1e6, progress=None) -> Solution:
     """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
-    A parameter batch of B variants is integrated as one ODE of ``n * B``
-    states (state-major: element ``i * B + b``), with shared steps.
+    A parameter batch of B variants runs every variant on its own adaptive
+    steps with ``RK45``, ``RK23`` and ``DOP853`` (:mod:`.ode_columns`: each
+    column follows the steps of a separate run of it, stops on its own and
+    reads NaN after; without ``t_eval`` it is recorded at 1001 times). The
+    other ``solve_ivp`` methods integrate a batch as one ODE of ``n * B``
+    states (state-major: element ``i * B + b``) with shared steps: the worst
+    variant sets the step, and the first to diverge stops them all.
 
     Parameters
     ----------
@@ -280,6 +286,10 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         if method in _FORTRAN:
             return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                                   first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
+        if system.param_batch and method in COLUMN_METHODS:
+            return solve_columns(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                                 first_step=first_step, t_eval=t_eval, bound=bound, progress=progress,
+                                 max_steps=MAX_STEPS)
         return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
 
 
