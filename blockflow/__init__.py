@@ -11,6 +11,7 @@ from importlib.metadata import version as _version
 from .analysis.linearize import linearize
 from .compiler.build import compile
 from .compiler.layout import StateLayout
+from .distributed import DistributedError, VariantError
 from .errors import (
     AlgebraicLoopError,
     BlockEvaluationError,
@@ -70,6 +71,7 @@ __all__ = [
     "BlockflowWarning",
     "ConstantSignal",
     "Diagram",
+    "DistributedError",
     "DuplicateNameError",
     "FormError",
     "Grid",
@@ -86,6 +88,7 @@ __all__ = [
     "System",
     "TimeSignal",
     "UnconnectedInputError",
+    "VariantError",
     "WidthMismatchError",
     "WiringError",
     "__version__",

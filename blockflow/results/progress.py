@@ -46,3 +46,75 @@ class Progress:
         self.update(self.t1)
         self.stream.write("\n")
         self.stream.flush()
+
+
+class ChunkProgress:
+    """Shows how many chunks of a distributed run are done, at most ~10 times a second.
+
+    The look of :class:`Progress`, counted in chunks instead of simulated time:
+    ``simulate (dask, 2 workers) [#######   ] 12 / 32 chunks  (3.1 s)``.
+
+    Parameters
+    ----------
+    total : int
+        The number of chunks.
+    label : str
+        What runs, written before the bar.
+    stream : file, optional
+        Where to write (default: stderr).
+    """
+
+    def __init__(self, total: int, label: str = "simulate", stream=None) -> None:
+        self.total, self.label = max(int(total), 1), label
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.monotonic()
+        self.last = 0.0
+        self.done = 0
+
+    @staticmethod
+    def make(option, total: int, label: str) -> ChunkProgress | None:
+        """``progress=True`` always shows, ``"auto"`` only on a terminal, ``False`` never.
+
+        Parameters
+        ----------
+        option : bool or "auto"
+            simulate's ``progress``.
+        total : int
+            The number of chunks.
+        label : str
+            What runs.
+
+        Returns
+        -------
+        ChunkProgress or None
+        """
+        if option is True or (option == "auto" and sys.stderr.isatty()):
+            return ChunkProgress(total, label)
+        if option not in (False, None, "auto"):
+            raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
+        return None
+
+    def update(self, done: int) -> None:
+        """Tell the bar that ``done`` chunks are finished.
+
+        Parameters
+        ----------
+        done : int
+            Chunks finished so far.
+        """
+        self.done = min(max(int(done), 0), self.total)
+        now = time.monotonic()
+        if now - self.last < 0.1 and self.done < self.total:
+            return
+        self.last = now
+        bar = "#" * int(30 * self.done / self.total)
+        self.stream.write(f"\r{self.label} [{bar:<30}] {self.done} / {self.total} chunks  "
+                          f"({now - self.start:.1f} s)")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Show the last count and end the line."""
+        self.last = 0.0
+        self.update(self.done)
+        self.stream.write("\n")
+        self.stream.flush()
