@@ -111,7 +111,8 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
                    t_eval=None, x0: Any = None, params=None, inputs: Mapping[str, Any] | None = None,
                    divergence_bound: float = 1e6, dt: float | None = None, seed: int | None = None,
                    n_paths: int = 1, noise: bool = True, progress: bool | str = False, tstops=None,
-                   keep: str | Sequence[str] | None = None, first_path: int = 0) -> SimulationResult:
+                   keep: str | Sequence[str] | None = None, first_path: int = 0,
+                   lockstep: bool = False) -> SimulationResult:
     """:func:`blockflow.simulate` in this process (no executor): the same
     arguments, less ``executor`` and ``chunk_size``. Each chunk of a
     distributed run is one such call on a worker."""
@@ -123,6 +124,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     n_paths = _check_count("n_paths", n_paths, 1, MAX_PATHS)
     seed = _check_seed(seed)
     noise = _check_flag("noise", noise)
+    lockstep = _check_flag("lockstep", lockstep)
     progress = _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
@@ -154,7 +156,8 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
                                      bound=divergence_bound, tstops=tstops)
             else:
                 result = _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
-                                  max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound)
+                                  max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
+                                  lockstep=lockstep)
     finally:
         if bar is not None:
             bar.close()

@@ -30,7 +30,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
              progress: bool | str = False, tstops=None, executor: Any = None, chunk_size: int | None = None,
-             keep: str | Sequence[str] | None = None, first_path: int = 0) -> SimulationResult:
+             keep: str | Sequence[str] | None = None, first_path: int = 0, lockstep: bool = False
+             ) -> SimulationResult:
     """Simulate a diagram (or a compiled system) over ``tspan``.
 
     It runs as an ODE, or as an Itô SDE when the diagram has noise.
@@ -70,7 +71,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         ``grid({"r.value": amplitudes, "n.omega": freqs})`` runs the outer
         product, and the result's batch axes are the grid's
         (see :func:`blockflow.grid`). Every variant integrates on its own
-        adaptive steps (see :mod:`blockflow.solvers.ode_columns`).
+        adaptive steps (see :mod:`blockflow.solvers.ode_columns`), unless
+        ``lockstep``.
     inputs : mapping, optional
         Signals for the diagram's exposed inputs: source blocks, functions of
         ``t`` or constants (only with a Diagram).
@@ -111,6 +113,13 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     first_path : int
         SDE runs: the paths are the seed's paths ``first_path`` ..
         ``first_path + n_paths - 1`` (a slice of a larger ensemble, bit for bit).
+    lockstep : bool
+        ODE batches with RK45, RK23 or DOP853: True integrates the batch as one
+        ODE with shared steps (the worst variant sets the step; the first to
+        diverge stops them all), which is 10-25 % faster when every variant
+        lives and needs similar steps (``benchmarks/bench_scale.py``); False
+        (the default) gives every variant its own steps. The implicit
+        methods, LSODA and the hybrid loop always step a batch together.
 
     Returns
     -------
@@ -125,14 +134,15 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         return _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path, seed, keep, progress,
                             {"method": method, "rtol": rtol, "atol": atol, "max_step": max_step,
                              "first_step": first_step, "t_eval": t_eval, "x0": x0, "inputs": inputs,
-                             "divergence_bound": divergence_bound, "dt": dt, "noise": noise, "tstops": tstops})
+                             "divergence_bound": divergence_bound, "dt": dt, "noise": noise, "tstops": tstops,
+                             "lockstep": lockstep})
     if chunk_size is not None:
         raise ParameterError(f"simulate: chunk_size={chunk_size!r} splits a batch over an executor; pass executor=",
                              name="chunk_size", value=chunk_size)
     return simulate_local(model, tspan, method=method, rtol=rtol, atol=atol, max_step=max_step,
                           first_step=first_step, t_eval=t_eval, x0=x0, params=params, inputs=inputs,
                           divergence_bound=divergence_bound, dt=dt, seed=seed, n_paths=n_paths, noise=noise,
-                          progress=progress, tstops=tstops, keep=keep, first_path=first_path)
+                          progress=progress, tstops=tstops, keep=keep, first_path=first_path, lockstep=lockstep)
 
 
 def _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path, seed, keep, progress, options):

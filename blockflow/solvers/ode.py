@@ -231,7 +231,7 @@ def _check_steps(first_step, max_step, tspan) -> None:
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
-              first_step=None, t_eval=None, bound=1e6, progress=None) -> Solution:
+              first_step=None, t_eval=None, bound=1e6, progress=None, lockstep: bool = False) -> Solution:
     """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
     A parameter batch of B variants runs every variant on its own adaptive
@@ -240,7 +240,8 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
     reads NaN after; without ``t_eval`` it is recorded at 1001 times). The
     other ``solve_ivp`` methods integrate a batch as one ODE of ``n * B``
     states (state-major: element ``i * B + b``) with shared steps: the worst
-    variant sets the step, and the first to diverge stops them all.
+    variant sets the step, and the first to diverge stops them all (so do
+    the RK methods with ``lockstep=True``).
 
     Parameters
     ----------
@@ -264,6 +265,8 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         The run stops as diverged where a state reaches this magnitude.
     progress : object or None
         Told ``update(t)`` as the run goes.
+    lockstep : bool
+        A batch with RK45, RK23 or DOP853 on shared steps (see above).
 
     Returns
     -------
@@ -286,7 +289,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         if method in _FORTRAN:
             return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                                   first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
-        if system.param_batch and method in COLUMN_METHODS:
+        if system.param_batch and method in COLUMN_METHODS and not lockstep:
             return solve_columns(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                                  first_step=first_step, t_eval=t_eval, bound=bound, progress=progress,
                                  max_steps=MAX_STEPS)

@@ -696,6 +696,11 @@ SIMULATE_KEYWORDS = {
     "n_paths": mixed(1, 2, 3, 0, -1, 2.0, True, np.int64(2), np.uint8(2), 10**30, 2**63, 2**64),
     "noise": mixed(True, False, None, 0, 1, "no", np.bool_(False), np.array([True, False])),
     "progress": mixed(True, False, "auto", None, "yes", 0, 1, np.array([1, 2]), [True]),
+    "keep": mixed(None, [], "x", ["x", "x"], "nope", ["nope"], 1, [1], [None], np.array(["x"]), ("x",), {"x": 1}),
+    "first_path": mixed(0, 1, 3, -1, 2.5, True, None, 2**64, "1", np.int64(2)),
+    "chunk_size": mixed(None, 1, 0, -1, 2.5, "a", True),
+    "lockstep": mixed(True, False, None, 0, 1, "yes", np.bool_(True), [True]),
+    "executor": mixed(None, 1, "local", object(), [None]),
 }
 
 

@@ -258,3 +258,22 @@ def test_a_diverging_column_reports_its_crossing(growth):
     assert sol.status == "diverged" and sol.t_stop == pytest.approx(np.log(1e2))     # no column reached t1
     np.testing.assert_allclose(sol.diverged_at, np.log(1e2) / np.array([1.0, 2.0]), rtol=1e-9)
     assert sol.message.startswith(f"diverged at t = {np.log(1e2) / 2:.6g}: |x.x[0] (variant 1)|")
+
+
+def test_simulate_gives_every_variant_its_own_steps_unless_lockstep(growth):
+    """simulate's default: per-column steps (each variant stops alone); ``lockstep=True`` is the
+    named shared-step mode: one ODE of n * B states, stopped as a whole at the first divergence."""
+    from blockflow import simulate
+
+    k = np.array([-1.0, 0.5, 2.0])
+    t_eval = np.linspace(0.0, 20.0, 81)
+    tight = {"rtol": 1e-10, "atol": 1e-12, "divergence_bound": 1e3}
+    own = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, **tight)
+    np.testing.assert_allclose(own.diverged_at[1:], np.log(1e3) / k[1:], rtol=1e-8)
+    assert np.isnan(own.diverged_at[0]) and own.t.size == t_eval.size
+    shared = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, lockstep=True, **tight)
+    assert shared.status == "diverged"
+    np.testing.assert_allclose(shared.t_stop, np.log(1e3) / 2.0, rtol=1e-8)     # the fastest stops them all
+    assert shared.t[-1] <= shared.t_stop and shared.t.size < t_eval.size
+    with pytest.raises(ParameterError, match="lockstep"):
+        simulate(growth, (0.0, 1.0), params={"g.k": k}, lockstep="yes")
