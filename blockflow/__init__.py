@@ -11,16 +11,17 @@ from importlib.metadata import version as _version
 from .analysis.linearize import linearize
 from .compiler.build import compile
 from .compiler.layout import StateLayout
-from .distributed import DistributedError, VariantError
 from .errors import (
     AlgebraicLoopError,
     BlockEvaluationError,
     BlockflowError,
     BlockflowWarning,
+    DistributedError,
     DuplicateNameError,
     OptionalDependencyError,
     ParameterError,
     UnconnectedInputError,
+    VariantError,
     WidthMismatchError,
     WiringError,
 )

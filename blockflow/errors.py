@@ -233,3 +233,78 @@ class OptionalDependencyError(BlockflowError, ImportError):
 
     It is an ``ImportError`` too, so ``except ImportError`` guards still catch it.
     """
+
+
+class DistributedError(BlockflowError):
+    """A run could not be distributed: the model cannot be sent, or a chunk was lost.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block : str or None
+        Kept as the attribute of the same name.
+    chunk : int or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    block : str or None
+        The block that cannot be pickled (hierarchical name), if that is the reason.
+    chunk : int or None
+        The number of the chunk that was lost, if that is the reason (the message says its variants).
+    """
+
+    def __init__(self, message: str = "", *, block: str | None = None, chunk: int | None = None):
+        super().__init__(message)
+        self.block = block
+        self.chunk = chunk
+
+
+class DistributedExtraError(BlockflowError, ImportError):
+    """dask (``distributed``) is needed and not installed; the message says how to install it."""
+
+
+class VariantError(BlockflowError):
+    """One column of a distributed batch raised (a block's code, for that variant or path).
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    index : int or None
+        Kept as the attribute of the same name.
+    path : int or None
+        Kept as the attribute of the same name.
+    grid_index : tuple of int or None
+        Kept as the attribute of the same name.
+    params : dict or None
+        Kept as the attribute of the same name (None: ``{}``).
+    error : Exception or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    index : int or None
+        The flat variant index (the trailing batch axis of ``params``, the
+        grid's C order); None when no parameter is batched.
+    path : int or None
+        The SDE path (its global number, ``first_path`` included); None
+        without an ensemble.
+    grid_index : tuple of int or None
+        ``grid.index(index)`` for a grid sweep.
+    params : dict
+        The variant's values of the swept parameters, ``{"r.value": 2.5}``.
+    error : Exception or None
+        What the worker raised (also the ``__cause__``).
+    """
+
+    def __init__(self, message: str = "", *, index: int | None = None, path: int | None = None,
+                 grid_index: tuple[int, ...] | None = None, params: dict | None = None,
+                 error: Exception | None = None) -> None:
+        super().__init__(message)
+        self.index = index
+        self.path = path
+        self.grid_index = grid_index
+        self.params = dict(params or {})
+        self.error = error
