@@ -105,7 +105,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         count; SDE paths bit for bit). See :mod:`blockflow.distributed`.
     chunk_size : int, optional
         Columns (variants x paths) per chunk with an ``executor`` (default:
-        a few chunks per worker).
+        one chunk per worker: each chunk pays the loop's fixed cost per step).
     keep : str or sequence of str, optional
         Keep only these blocks, states or signals (computed where the run
         happened: on the workers with an ``executor``); see

@@ -17,9 +17,11 @@ import numpy as np
 #: per step (the Python loop, the calls) and one per column; for Rohrs' loop (7 states) c0 / c1 is about
 #: 130 columns, so a chunk much smaller than that spends most of its time on the loop, not the columns.
 MIN_CHUNK = 64
-#: Default chunks per worker: the executor hands the next chunk to the first worker free, so a worker
-#: whose chunks end early (their columns diverged) takes more of them.
-CHUNKS_PER_WORKER = 4
+#: Default chunks per worker. Every chunk runs as many loop iterations as its slowest column takes, each
+#: at the fixed cost c0, so a sweep split into K chunks per worker pays that cost K times over: on the 48 x 48
+#: Rohrs map (2 workers) one chunk per worker took 28.5 s, two 39.8 s. More chunks balance the load and
+#: make a lost worker cheaper to redo; ask for them with ``chunk_size=``.
+CHUNKS_PER_WORKER = 1
 
 
 @dataclass(frozen=True)

@@ -237,9 +237,10 @@ def test_chunks_are_ranges_in_column_order():
                                                                  "chunk 1 (variant 0, paths 4 to 6)"]
 
 
-def test_default_chunk_size_balances_but_keeps_a_floor():
-    assert default_chunk_size(10_000, 2) == 1250          # 4 chunks per worker
-    assert default_chunk_size(2304, 2) == 288              # the 48 x 48 map
+def test_default_chunk_size_is_one_chunk_per_worker_above_a_floor():
+    assert default_chunk_size(10_000, 2) == 5000          # one chunk per worker
+    assert default_chunk_size(2304, 2) == 1152             # the 48 x 48 map
+    assert default_chunk_size(2305, 2) == 1153             # rounded up: never a third, tiny chunk
     assert default_chunk_size(100, 2) == MIN_CHUNK         # few columns: not below the floor
     assert default_chunk_size(5, 8) == MIN_CHUNK
 
