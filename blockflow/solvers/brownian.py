@@ -1,51 +1,226 @@
 """A virtual Brownian tree: W(t) and its time integral as a deterministic
-function of (seed, path, t).
+function of (seed, path, t), every path at a time of its own.
 
 The interval ``[t0, t1]`` is bisected recursively. Each node ``[s, u]`` of
-length ``h`` holds ``W_s``, ``W_u``, the running integral ``∫_{t0}^s W dr`` and
-the space-time Lévy area
+length ``h`` holds ``W_s``, ``W_u``, the running integrals ``∫_{t0}^s W dr``,
+``∫_{t0}^u W dr`` and the space-time Lévy area
 
     H_{s,u} = (1/h) ∫_s^u (W_r - W_s - (r - s)/h W_{s,u}) dr  ~  N(0, h/12),
 
-which is independent of ``W_{s,u}``. Splitting a node at its midpoint ``t``
-draws ``Z ~ N(0, h/16)`` and ``D ~ N(0, h/48)`` (Gaussian conditioning, cf.
-Foster 2020, Thm 6.1.6):
+which is independent of ``W_{s,u}``; so ``∫_s^u W dr = h (H_{s,u} + (W_s + W_u)/2)``.
+The root draws ``W_{t1} ~ N(0, h)`` and ``H ~ N(0, h/12)``. Splitting a node at
+its midpoint ``t`` draws ``Z ~ N(0, h/16)`` and ``D ~ N(0, h/48)`` (Gaussian
+conditioning, cf. Foster 2020, Thm 6.1.6):
 
     W_{s,t} = W_{s,u}/2 + 3/2 H_{s,u} + Z,
     H_{s,t} = H_{s,u}/4 - Z/2 + D,      H_{t,u} = H_{s,u}/4 - Z/2 - D.
 
-The normals of node (level, index) come from a Philox stream keyed by the seed
-whose counter names the node, drawn path by path: so the value at any time is
-the same whatever the order of queries (a rejected step re-queries a shorter
-one, and the path stays consistent: "rejection sampling with memory" for free),
-and path k does not depend on the number of paths. Times are on the dyadic
-grid of ``[t0, t1]`` at level :data:`GRID_LEVEL`; queries at coarse dyadic times
-(fixed steps of ``(t1 - t0)/2^k``, the quantised adaptive steps) need few
-bisections, and the stack of the last query's ancestors is reused.
+Each value at a point of the grid is computed once, by the split that makes
+the point (and then inherited by the children), so it is one function of
+(seed, path, grid index) whatever the order of queries: a rejected step
+re-queries a shorter one and the path stays consistent ("rejection sampling
+with memory" for free).
+
+The normals are a counter-based stream: Philox4x32-10 (Salmon et al. 2011),
+keyed by the seed, of the counter ``(j, path, node index, node level and
+kind)``, turned into two uniforms of 53 bits and, by Box–Muller, into two
+independent standard normals. So the normals of path k are a pure function
+of (seed, k, node), independent of how many paths a tree holds and of which
+it starts from (``first_path``): a chunk of paths is the same slice of the
+ensemble, and every path can be at its own node.
+
+Times are on the dyadic grid of ``[t0, t1]`` at level :data:`GRID_LEVEL`.
+Every column (path) keeps the chain of ancestors of its last query, level by
+level in arrays ``(level, column)`` (``41 * 5 * m`` floats a column); a query
+descends from the deepest ancestor that still contains the new point, all
+columns at once, each at its own grid index. Three routes give the same
+values: columns at points of their own (passes over the columns that need a
+split, the last few split by split), one index for all columns (fixed steps,
+hybrid runs: the chains stay alike and every split works on contiguous rows,
+with the normals of the next nodes of a level drawn ahead), and a tree of one
+column (Python floats).
+
+Cost: the normals dominate (Philox4x32-10 and Box–Muller in numpy, about
+80 ns a node for each path against about 10 ns for numpy's ziggurat), and an
+adaptive step of a path makes about four new nodes.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from ..errors import ParameterError
 
 #: Resolution of the time grid: (t1 - t0) / 2**GRID_LEVEL.
 GRID_LEVEL = 40
 
+# -- the counter-based generator -------------------------------------------------------------
+_MULTIPLIERS = np.array([[0xD2511F53], [0xCD9E8D57]], dtype=np.uint64)
+_WEYL = np.array([[0x9E3779B9], [0xBB67AE85]], dtype=np.uint64)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_SHIFT32 = np.uint64(32)
 
-class _Node:
-    __slots__ = ("level", "index", "w_s", "w_u", "i_s", "h_area")
 
-    def __init__(self, level, index, w_s, w_u, i_s, h_area):
-        self.level, self.index = level, index
-        self.w_s, self.w_u, self.i_s, self.h_area = w_s, w_u, i_s, h_area
+def philox4x32(counter, key, rounds: int = 10) -> np.ndarray:
+    """Philox4x32-R, the counter-based generator of Salmon et al. (2011), vectorised.
+
+    Each round multiplies words 0 and 2 by the two Philox multipliers (32 x 32 -> 64
+    bits, exact in uint64) and mixes:
+    ``(c0, c1, c2, c3) <- (hi(M1 c2) ^ c1 ^ k0, lo(M1 c2), hi(M0 c0) ^ c3 ^ k1, lo(M0 c0))``;
+    the key is bumped by the Weyl constants between rounds.
+
+    Parameters
+    ----------
+    counter : array_like
+        ``(4, N)`` 32-bit words (any integer dtype), one counter per column.
+    key : sequence of int
+        Two 32-bit words.
+    rounds : int
+        Rounds (10 is the standard Philox4x32-10).
+
+    Returns
+    -------
+    ndarray
+        ``(4, N)`` uint64 holding the 32-bit output words.
+    """
+    return _philox_rounds(np.asarray(counter, dtype=np.uint64), _round_key_array(_round_keys(key, rounds)))
+
+
+def _round_keys(key, rounds: int = 10) -> list[tuple[int, int]]:
+    """The key of each round: ``key + r (W0, W1)`` mod 2^32."""
+    w0, w1 = int(_WEYL[0, 0]), int(_WEYL[1, 0])
+    return [((int(key[0]) + r * w0) & 0xFFFFFFFF, (int(key[1]) + r * w1) & 0xFFFFFFFF) for r in range(rounds)]
+
+
+def _round_key_array(round_keys) -> np.ndarray:
+    return np.array(round_keys, dtype=np.uint64)[:, :, None]
+
+
+def _philox_rounds(words: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """:func:`philox4x32` of uint64 words ``(4, N)`` with the round keys ``(R, 2, 1)``."""
+    even, odd = words[0::2].copy(), words[1::2].copy()        # (c0, c2) and (c1, c3)
+    high = np.empty_like(even)
+    for r in range(keys.shape[0]):
+        np.bitwise_xor(odd, keys[r], out=odd)                   # (c1 ^ k0, c3 ^ k1)
+        np.multiply(even, _MULTIPLIERS, out=even)               # (M0 c0, M1 c2)
+        np.right_shift(even, _SHIFT32, out=high)
+        np.bitwise_and(even, _LOW32, out=even)
+        np.bitwise_xor(odd, high[::-1], out=odd)                # (hi(M1 c2) ^ c1 ^ k0, hi(M0 c0) ^ c3 ^ k1)
+        even, odd = odd, even[::-1]                             # the new (c0, c2) and (lo(M1 c2), lo(M0 c0))
+    out = np.empty((4, words.shape[1]), dtype=np.uint64)
+    out[0::2], out[1::2] = even, odd
+    return out
+
+
+def uniforms(words: np.ndarray) -> np.ndarray:
+    """Two uniforms on ``[0, 1)`` with 53 random bits each from four 32-bit words.
+
+    ``u = (2^26 (w_0 >> 5) + (w_1 >> 6)) 2^-53``, and likewise from ``w_2, w_3``.
+
+    Parameters
+    ----------
+    words : ndarray
+        ``(4, N)`` uint64 (the output of :func:`philox4x32`).
+
+    Returns
+    -------
+    ndarray
+        ``(2, N)`` float.
+    """
+    high = (words[0::2] >> np.uint64(5)) << np.uint64(26)
+    high |= words[1::2] >> np.uint64(6)
+    return high.astype(float) * 2.0**-53
+
+
+def standard_normals(counter, key) -> np.ndarray:
+    """Two independent standard normals per counter: Philox4x32-10, then Box–Muller.
+
+    With the two uniforms ``u_1, u_2`` of :func:`uniforms`,
+    ``z_1 = r cos(2π u_2)``, ``z_2 = r sin(2π u_2)``, ``r = sqrt(-2 log(1 - u_1))``
+    (``1 - u_1`` lies in ``(0, 1]``). Exact: no rejection, so every counter
+    yields exactly two normals.
+
+    Parameters
+    ----------
+    counter : array_like
+        ``(4, N)`` 32-bit words.
+    key : sequence of int
+        Two 32-bit words.
+
+    Returns
+    -------
+    ndarray
+        ``(2, N)`` float.
+    """
+    return _box_muller(uniforms(philox4x32(counter, key)))
+
+
+def _box_muller(u: np.ndarray) -> np.ndarray:
+    """Two standard normals ``(2, N)`` from two uniforms ``(2, N)`` (see :func:`standard_normals`)."""
+    radius = np.sqrt(-2.0 * np.log(1.0 - u[0]))
+    angle = (2.0 * np.pi) * u[1]
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle)])
+
+
+#: What a counter names: the root's draws, or a split's.
+_ROOT, _SPLIT = 0, 1
+#: A node's quantities, in the order of the chain's stores: W and ∫W at both ends, the Lévy area.
+_W_S, _W_U, _I_S, _I_U, _AREA = range(5)
+#: Up to this many counters, Philox runs on Python ints (the same words, without numpy's per-call cost).
+_SMALL = 12
+#: A pass of a descent over at most this many columns is done column by column on Python floats.
+_NARROW = 8
+#: Splits of one level node after node (fixed steps) draw the normals of this many nodes at once.
+_AHEAD = 16
+
+
+def _philox_small(counter: np.ndarray, round_keys) -> np.ndarray:
+    """:func:`philox4x32` on Python ints, for a few counters (the same words)."""
+    out = np.empty(counter.shape, dtype=np.uint64)
+    m0, m1 = int(_MULTIPLIERS[0, 0]), int(_MULTIPLIERS[1, 0])
+    for n, (c0, c1, c2, c3) in enumerate(counter.T.tolist()):
+        for k0, k1 in round_keys:
+            p0, p1 = m0 * c0, m1 * c2
+            c0, c1, c2, c3 = (p1 >> 32) ^ c1 ^ k0, p1 & 0xFFFFFFFF, (p0 >> 32) ^ c3 ^ k1, p0 & 0xFFFFFFFF
+        out[:, n] = (c0, c1, c2, c3)
+    return out
+
+
+def _split(w_s, w_u, i_s, area, big_z, small_d, half):
+    """Split a node (floats or arrays alike): ``W`` and ``∫W`` at its midpoint, and the
+    children's Lévy areas ``base + D`` (left) and ``base - D`` (right)."""
+    w_mid = 0.5 * (w_s + w_u) + 1.5 * area + big_z
+    base = 0.25 * area - 0.5 * big_z
+    area_left = base + small_d
+    # ∫_{t0}^{mid} W = ∫_{t0}^{s} W + (h/2) (H_{s,mid} + (W_s + W_mid)/2)
+    i_mid = i_s + half * (area_left + 0.5 * (w_s + w_mid))
+    return w_mid, i_mid, base, area_left
+
+
+def _split_into_child(node: list, big_z: list, small_d: list, half: float, right: bool) -> None:
+    """:func:`_split` on Python floats, turning ``node`` ``[w_s, w_u, i_s, i_u, area]`` (lists of
+    one float per noise) into its child on the side of ``right``; the same operations as the
+    passes over many columns, so the same values."""
+    w_s, w_u, i_s, i_u, area = node
+    for j, (z, d) in enumerate(zip(big_z, small_d, strict=True)):
+        w_mid, i_mid, base, area_left = _split(w_s[j], w_u[j], i_s[j], area[j], z, d, half)
+        if right:
+            w_s[j], i_s[j], area[j] = w_mid, i_mid, base - d
+        else:
+            w_u[j], i_u[j], area[j] = w_mid, i_mid, area_left
 
 
 class BrownianTree:
     """``m`` independent Brownian motions for each of ``n_paths`` paths on ``[t0, t1]``.
 
     Use :meth:`index` to put a time on the grid, :meth:`time` for the time of
-    a grid index, and :meth:`increment` for ``(ΔW, I10)`` over a step, where
-    ``I10 = ∫_a^b (W_r - W_a) dr``. Arrays are ``(m, n_paths)``.
+    a grid index, :meth:`at` for ``W`` and ``∫_{t0} W dr`` at a grid index and
+    :meth:`increment` for ``(ΔW, I10)`` over a step, where
+    ``I10 = ∫_a^b (W_r - W_a) dr``. Arrays are ``(m, n_columns)``; grid
+    indices are ints (every column at the same index) or ``(n_columns,)``
+    int arrays (one per column).
 
     Parameters
     ----------
@@ -57,109 +232,387 @@ class BrownianTree:
         Paths.
     seed : int or None
         The seed; the same seed gives the same paths.
+    first_path : int
+        The tree's paths are the global paths ``first_path ... first_path + n_paths - 1``
+        of the seed's ensemble: a chunk of an ensemble is the slice of it.
+    variants : int
+        Columns per path: the tree answers for ``variants * n_paths`` columns, column
+        ``v * n_paths + k`` being path ``first_path + k`` (each at its own time).
+
+    Attributes
+    ----------
+    n_columns : int
+        ``variants * n_paths``.
+    paths : ndarray
+        ``(n_columns,)`` the global path of each column.
     """
 
-    def __init__(self, t0: float, t1: float, m: int, n_paths: int, seed: int | None) -> None:
+    def __init__(self, t0: float, t1: float, m: int, n_paths: int, seed: int | None, first_path: int = 0,
+                 *, variants: int = 1) -> None:
+        if isinstance(first_path, bool) or not isinstance(first_path, (int, np.integer)) or not (
+                0 <= first_path and first_path + n_paths <= 2**32):
+            raise ParameterError(f"simulate: first_path got {first_path!r}, expected an int >= 0 with "
+                                 f"first_path + n_paths <= 2**32", name="first_path", value=first_path)
+        first_path = int(first_path)
         self.t0, self.span = float(t0), float(t1) - float(t0)
-        self.m, self.n_paths = m, n_paths
+        self.m, self.n_paths, self.first_path, self.variants = m, n_paths, first_path, variants
         self.n_grid = 2**GRID_LEVEL
-        key = np.random.SeedSequence(seed).generate_state(2, np.uint64)
-        self._bitgen = np.random.Philox(key=key)
-        self._gen = np.random.Generator(self._bitgen)
-        self._state = self._bitgen.state
-        self._key = key
-        z = self._normals(0, 0, kind=0)
-        zero = np.zeros((m, n_paths))
-        root = _Node(0, 0, zero, np.sqrt(self.span) * z[0], zero, np.sqrt(self.span / 12.0) * z[1])
-        self._stack = [root]
+        self.n_columns = columns = n_paths * variants
+        self.paths = np.tile(np.arange(first_path, first_path + n_paths, dtype=np.int64), variants)
+        self._key = tuple(int(w) for w in np.random.SeedSequence(seed).generate_state(2, np.uint32))
+        self._round_keys = _round_keys(self._key)
+        self._round_key_array = _round_key_array(self._round_keys)
+        self._all = np.arange(columns)
+        # While every query asked one index of all columns, the chains are the same for every
+        # column (the same nodes, each column's own values) and a query works on contiguous rows.
+        self._together = True
+        # Together: the normals drawn ahead for the next nodes of a level, and the last node split there.
+        self._ahead: dict[int, tuple[int, np.ndarray]] = {}
+        self._last_split: dict[int, int] = {}
+        # Per level: sqrt(h/16), sqrt(h/48) and h/2 of a node's length h (exact powers of two of the span).
+        h = self.span * np.ldexp(1.0, -np.arange(GRID_LEVEL + 1))
+        self._sd_z, self._sd_d, self._half = np.sqrt(h / 16.0), np.sqrt(h / 48.0), 0.5 * h
+        self._sd_z_list, self._sd_d_list = self._sd_z.tolist(), self._sd_d.tolist()
+        self._half_list = self._half.tolist()
+        # The chain of each column: its node at every level down to _depth, flat by (level, column, noise):
+        # the node index, W and ∫W at both ends, and the Lévy area.
+        size = (GRID_LEVEL + 1) * columns * m
+        self._index = np.zeros((GRID_LEVEL + 1) * columns, dtype=np.int64)
+        self._depth = np.zeros(columns, dtype=np.int64)
+        self._stores = tuple(np.zeros(size) for _ in range(5))
+        self._w_s, self._w_u, self._i_s, self._i_u, self._area = self._stores
+        zero = np.zeros(columns, dtype=np.int64)
+        z = self._normals(self._all, zero, zero, _ROOT)
+        w_u = np.sqrt(self.span) * z[0]
+        area = np.sqrt(self.span / 12.0) * z[1]
+        root = slice(0, columns * m)
+        self._w_u[root], self._area[root] = w_u.ravel(), area.ravel()
+        self._i_u[root] = (self.span * (area + 0.5 * w_u)).ravel()     # h (H + (W_s + W_u)/2), W_s = 0
 
     # -- grid ----------------------------------------------------------------
-    def index(self, t: float) -> int:
+    def index(self, t):
         """The grid index nearest to time ``t``.
 
         Parameters
         ----------
-        t : float
-            A time in ``[t0, t1]`` (clipped to it).
-        """
-        k = int(round((t - self.t0) / self.span * self.n_grid))
-        return min(max(k, 0), self.n_grid)
+        t : float or ndarray
+            Times in ``[t0, t1]`` (clipped to it).
 
-    def time(self, k: int) -> float:
+        Returns
+        -------
+        int or ndarray
+            An int for a float ``t``, an int64 array for an array.
+        """
+        if np.ndim(t) == 0:
+            k = int(round((t - self.t0) / self.span * self.n_grid))
+            return min(max(k, 0), self.n_grid)
+        k = np.rint((np.asarray(t, dtype=float) - self.t0) / self.span * self.n_grid)
+        return np.clip(k, 0, self.n_grid).astype(np.int64)
+
+    def time(self, k):
         """The time of grid index ``k``.
 
         Parameters
         ----------
-        k : int
-            A grid index, 0 to ``n_grid``.
+        k : int or ndarray
+            Grid indices, 0 to ``n_grid``.
+
+        Returns
+        -------
+        float or ndarray
         """
-        return self.t0 + self.span * (k / self.n_grid) if k < self.n_grid else self.t0 + self.span
+        if isinstance(k, int) or np.ndim(k) == 0:
+            return self.t0 + self.span * (k / self.n_grid) if k < self.n_grid else self.t0 + self.span
+        k = np.asarray(k)
+        return np.where(k < self.n_grid, self.t0 + self.span * (k / self.n_grid), self.t0 + self.span)
 
     # -- values --------------------------------------------------------------
-    def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def at(self, k) -> tuple[np.ndarray, np.ndarray]:
         """``W`` and ``∫_{t0} W dr`` at grid index ``k``.
 
         Parameters
         ----------
-        k : int
-            A grid index, 0 to ``n_grid``.
-        """
-        stack = self._stack
-        while True:  # climb to the deepest remembered node that contains k
-            node = stack[-1]
-            width = self.n_grid >> node.level
-            start = node.index * width
-            if start <= k <= start + width:
-                break
-            stack.pop()
-        while True:
-            width = self.n_grid >> node.level
-            start = node.index * width
-            h = self.span * width / self.n_grid
-            if k == start:
-                return node.w_s, node.i_s
-            if k == start + width:
-                return node.w_u, node.i_s + h * (node.h_area + 0.5 * (node.w_u + node.w_s))
-            left, right = self._split(node, h)
-            node = left if k < start + width // 2 else right
-            stack.append(node)
+        k : int or ndarray
+            A grid index for every column, or ``(n_columns,)`` indices, 0 to ``n_grid``.
 
-    def increment(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        Returns
+        -------
+        w, integral : ndarray
+            ``(m, n_columns)`` each.
+        """
+        if self.n_columns == 1:
+            return self._at_one(k)
+        if self._together and (isinstance(k, int) or np.ndim(k) == 0):
+            return self._at_together(int(k))
+        k = self._grid_indices(k)
+        self._together = False
+        level = self._end_level(k)
+        self._descend(k, level)
+        rows = level * self.n_columns + self._all
+        at_start = (k == self._index.take(rows) << (GRID_LEVEL - level))[:, None]
+        cells = self._cells(rows)
+        w = np.where(at_start, self._w_s.take(cells), self._w_u.take(cells))
+        integral = np.where(at_start, self._i_s.take(cells), self._i_u.take(cells))
+        return np.ascontiguousarray(w.T), np.ascontiguousarray(integral.T)
+
+    def increment(self, a, b) -> tuple[np.ndarray, np.ndarray]:
         """``(W_b - W_a, ∫_a^b (W_r - W_a) dr)`` between two grid indices.
 
         Parameters
         ----------
-        a, b : int
-            Grid indices, ``a < b``.
+        a, b : int or ndarray
+            Grid indices (each an int or ``(n_columns,)``), ``a <= b``.
+
+        Returns
+        -------
+        dw, i10 : ndarray
+            ``(m, n_columns)`` each.
         """
         w_a, i_a = self.at(a)
-        w_a, i_a = w_a.copy(), i_a.copy()
         w_b, i_b = self.at(b)
         h = self.time(b) - self.time(a)
         return w_b - w_a, i_b - i_a - h * w_a
 
     # -- internals -------------------------------------------------------------
-    def _normals(self, level: int, index: int, kind: int) -> np.ndarray:
-        """Two standard normal arrays (m, n_paths) for one node, drawn path by path."""
-        state = self._state
-        state["state"]["counter"] = np.array([0, kind, index, level], dtype=np.uint64)
-        state["state"]["key"] = self._key
-        state["buffer_pos"] = 4
-        state["has_uint32"] = 0
-        self._bitgen.state = state
-        z = self._gen.standard_normal((self.n_paths, 2, self.m))
-        return z.transpose(1, 2, 0)
+    def _grid_indices(self, k) -> np.ndarray:
+        """``k`` as ``(n_columns,)`` int64, checked against the grid."""
+        k = np.asarray(k)
+        if k.ndim == 0:
+            k = np.full(self.n_columns, int(k), dtype=np.int64)
+        elif k.shape != (self.n_columns,):
+            raise ValueError(f"BrownianTree: got grid indices of shape {k.shape}, "
+                             f"expected () or ({self.n_columns},)")
+        else:
+            k = k.astype(np.int64, copy=False)
+        if k.size and (k.min() < 0 or k.max() > self.n_grid):
+            raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
+        return k
 
-    def _split(self, node: _Node, h: float) -> tuple[_Node, _Node]:
-        z = self._normals(node.level, node.index, kind=1)
-        big_z = np.sqrt(h / 16.0) * z[0]
-        small_d = np.sqrt(h / 48.0) * z[1]
-        w_mid = 0.5 * (node.w_s + node.w_u) + 1.5 * node.h_area + big_z
-        h_left = 0.25 * node.h_area - 0.5 * big_z + small_d
-        h_right = 0.25 * node.h_area - 0.5 * big_z - small_d
-        # ∫_{t0}^{mid} W = ∫_{t0}^{s} W + (h/2) (H_{s,mid} + (W_s + W_mid)/2)
-        i_mid = node.i_s + 0.5 * h * (h_left + 0.5 * (node.w_s + w_mid))
-        level = node.level + 1
-        left = _Node(level, 2 * node.index, node.w_s, w_mid, node.i_s, h_left)
-        right = _Node(level, 2 * node.index + 1, w_mid, node.w_u, i_mid, h_right)
-        return left, right
+    def _cells(self, rows: np.ndarray) -> np.ndarray:
+        """Flat positions ``(len(rows), m)`` of the noises of chain rows ``level * n_columns + column``."""
+        return rows[:, None] if self.m == 1 else rows[:, None] * self.m + np.arange(self.m)
+
+    @staticmethod
+    def _end_level(k: np.ndarray) -> np.ndarray:
+        """The level at which ``k`` is first a node's end point: ``GRID_LEVEL - trailing_zeros(k)``
+        (0 for the two ends of the interval)."""
+        zeros = np.frexp((k & -k).astype(float))[1] - 1          # k & -k = 2^trailing_zeros, exact as a float
+        return np.where((k == 0) | (zeros >= GRID_LEVEL), 0, GRID_LEVEL - zeros).astype(np.int64)
+
+    def _descend(self, k: np.ndarray, level: np.ndarray) -> None:
+        """Split nodes until every column's chain holds the node at ``level`` that ends at ``k``.
+
+        Each column descends from the deepest node of its chain that contains ``k``, one
+        level per pass; the columns are sorted by the number of splits they need, so the
+        columns of each pass are a prefix and every pass works on slices.
+        """
+        n_columns, depth = self.n_columns, self._depth
+        node = self._index.take(np.minimum(level, depth) * n_columns + self._all)
+        # Held where the chain's node at `level` starts or ends at k: k >> shift is node or node + 1.
+        past = ((k >> (GRID_LEVEL - level)) - node).view(np.uint64)
+        need = np.flatnonzero((level > depth) | (past > 1))
+        if need.size == 0:
+            return
+        k_need, d = k[need], depth[need]
+        # The deepest node of the chain that contains k: where k and the deepest node's start
+        # stop sharing their leading bits, cut at the chain's depth.
+        start = self._index.take(d * n_columns + need) << (GRID_LEVEL - d)
+        differ = np.frexp((start ^ k_need).astype(float))[1]            # bit length of the xor
+        top = np.minimum(d, GRID_LEVEL - differ)
+        splits = level[need] - top                                      # >= 1
+        order = np.argsort((GRID_LEVEL - splits).astype(np.uint8), kind="stable")   # most splits first
+        need, k_need, top, splits = need[order], k_need[order], top[order], splits[order]
+        passes = int(splits[0])
+        active = np.searchsorted(-splits, -np.arange(passes), side="left")   # columns in each pass
+        offset = np.cumsum(active) - active
+        # Every split of the descent at once, pass by pass (entry e: pass p, column `pos`).
+        total = int(active.sum())
+        p = np.repeat(np.arange(passes), active)
+        pos = np.arange(total) - offset[p]
+        lev, k_e, col = top[pos] + p, k_need[pos], need[pos]
+        z = self._normals(col, lev, k_e >> (GRID_LEVEL - lev), _SPLIT)          # (2, total, m)
+        big_z = self._sd_z[lev][:, None] * z[0]
+        small_d = self._sd_d[lev][:, None] * z[1]
+        half = self._half[lev][:, None]
+        right = ((k_e >> (GRID_LEVEL - 1 - lev)) & 1).astype(bool)            # k lies in the right half
+        # The nodes at `top` (W, ∫W at both ends, area), then their children pass by pass.
+        top_cells = self._cells(top * n_columns + need)
+        state = np.stack([store.take(top_cells) for store in self._stores])             # (5, A, m)
+        kept = np.empty((5, total, self.m))
+        signed_d = np.where(right[:, None], -small_d, small_d)                 # base - D right, base + D left
+        # The midpoint replaces the start (right child) or the end (left child) of the node.
+        end = (~right) * need.size + pos
+        flat = state.reshape(-1)
+        w_cells, i_cells = self._cells(end), self._cells(end + 2 * need.size)
+        wide = int(np.count_nonzero(active > _NARROW))
+        for q in range(wide):
+            n, s = int(active[q]), slice(int(offset[q]), int(offset[q] + active[q]))
+            w_mid, i_mid, base, _ = _split(state[_W_S, :n], state[_W_U, :n], state[_I_S, :n],
+                                           state[_AREA, :n], big_z[s], small_d[s], half[s])
+            np.add(base, signed_d[s], out=state[_AREA, :n])
+            flat[w_cells[s]] = w_mid                      # in W_S or W_U
+            flat[i_cells[s]] = i_mid                      # in I_S or I_U
+            kept[:, s] = state[:, :n]
+        if wide < passes:
+            # The last few columns (the deepest descents) split by split on Python floats.
+            first = int(offset[wide])
+            nodes = state[:, :int(active[wide])].transpose(1, 0, 2).tolist()
+            children = []
+            entries = zip(pos[first:].tolist(), big_z[first:].tolist(), small_d[first:].tolist(),
+                          half[first:, 0].tolist(), right[first:].tolist(), strict=True)
+            for at, z_e, d_e, h_e, r_e in entries:
+                _split_into_child(nodes[at], z_e, d_e, h_e, r_e)
+                children.append([list(v) for v in nodes[at]])
+            kept[:, first:] = np.array(children).transpose(1, 0, 2)
+        rows = (lev + 1) * n_columns + col
+        self._index[rows] = k_e >> (GRID_LEVEL - 1 - lev)
+        cells = self._cells(rows)
+        for store, values in zip(self._stores, kept, strict=True):
+            store[cells] = values
+        depth[need] = level[need]
+
+    def _at_one(self, k) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at` for a tree of one column, on Python ints and floats: the same operations
+        in the same order as the passes over many columns, so the same values, at a fraction
+        of numpy's per-call cost."""
+        k = int(k) if np.ndim(k) == 0 else int(self._grid_indices(k)[0])
+        if not 0 <= k <= self.n_grid:
+            raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
+        level = 0 if k in (0, self.n_grid) else GRID_LEVEL + 1 - (k & -k).bit_length()
+        depth = int(self._depth[0])
+        node = int(self._index[min(level, depth)])
+        shift = GRID_LEVEL - level
+        if not (level <= depth and k in (node << shift, (node + 1) << shift)):
+            self._descend_column(k, level, depth)
+            node = int(self._index[level])
+        m = self.m
+        cells = slice(level * m, (level + 1) * m)
+        at_start = node << shift == k
+        w = (self._w_s if at_start else self._w_u)[cells]
+        integral = (self._i_s if at_start else self._i_u)[cells]
+        return w.reshape(m, 1).copy(), integral.reshape(m, 1).copy()
+
+    def _descend_column(self, k: int, level: int, depth: int) -> None:
+        """:meth:`_descend` of the one column of a one-column tree, split by split."""
+        m = self.m
+        start = int(self._index[depth]) << (GRID_LEVEL - depth)
+        top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
+        levels = range(top, level)
+        path = int(self.paths[0])
+        nodes = [k >> (GRID_LEVEL - lev) for lev in levels]
+        counters = [(j, path, node & 0xFFFFFFFF, (node >> 32) | (lev << 8) | (_SPLIT << 16))
+                    for lev, node in zip(levels, nodes, strict=True) for j in range(m)]
+        z_big, z_small = self._normals_of(counters)
+        node = [store[top * m:(top + 1) * m].tolist() for store in self._stores]
+        kept = []
+        for q, lev in enumerate(levels):
+            sd_z, sd_d = self._sd_z_list[lev], self._sd_d_list[lev]
+            noises = slice(q * m, (q + 1) * m)
+            _split_into_child(node, [sd_z * v for v in z_big[noises]], [sd_d * v for v in z_small[noises]],
+                              self._half_list[lev], bool((k >> (GRID_LEVEL - 1 - lev)) & 1))
+            kept.append([list(v) for v in node])
+            self._index[lev + 1] = k >> (GRID_LEVEL - 1 - lev)
+        cells = slice((top + 1) * m, (level + 1) * m)
+        for store, values in zip(self._stores, zip(*kept, strict=True), strict=True):
+            store[cells] = np.ravel(values)
+        self._depth[0] = level
+
+    def _at_together(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at` of one index for every column while their chains are the same: the
+        chain's levels are found once, and every split works on contiguous rows (the same
+        operations as :meth:`_descend`, so the same values)."""
+        if not 0 <= k <= self.n_grid:
+            raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
+        columns, m = self.n_columns, self.m
+        width = columns * m                                  # one level of a store
+        level = 0 if k in (0, self.n_grid) else GRID_LEVEL + 1 - (k & -k).bit_length()
+        depth = int(self._depth[0])
+        node = int(self._index[min(level, depth) * columns])
+        shift = GRID_LEVEL - level
+        if not (level <= depth and k in (node << shift, (node + 1) << shift)):
+            start = int(self._index[depth * columns]) << (GRID_LEVEL - depth)
+            top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
+            z = self._split_normals(k, range(top, level))
+            w_s, w_u, i_s, i_u, area = (store[top * width:(top + 1) * width].reshape(columns, m)
+                                        for store in self._stores)
+            for lev in range(top, level):
+                big_z, small_d = self._sd_z[lev] * z[lev][0], self._sd_d[lev] * z[lev][1]
+                w_mid, i_mid, base, area_left = _split(w_s, w_u, i_s, area, big_z, small_d, self._half[lev])
+                if (k >> (GRID_LEVEL - 1 - lev)) & 1:
+                    w_s, i_s, area = w_mid, i_mid, base - small_d
+                else:
+                    w_u, i_u, area = w_mid, i_mid, area_left
+                rows = slice((lev + 1) * width, (lev + 2) * width)
+                for store, values in zip(self._stores, (w_s, w_u, i_s, i_u, area), strict=True):
+                    store[rows] = values.reshape(-1)
+                self._index[(lev + 1) * columns:(lev + 2) * columns] = k >> (GRID_LEVEL - 1 - lev)
+            self._depth[:] = level
+            node = int(self._index[level * columns])
+        rows = slice(level * width, (level + 1) * width)
+        w, integral = (self._w_s, self._i_s) if node << shift == k else (self._w_u, self._i_u)
+        return w[rows].reshape(columns, m).T.copy(), integral[rows].reshape(columns, m).T.copy()
+
+    def _split_normals(self, k: int, levels) -> dict:
+        """The normals ``(2, n_columns, m)`` of the splits on the way to ``k`` at ``levels``, while the
+        columns go together. Where the splits of a level go node after node (fixed steps), the
+        normals of the next :data:`_AHEAD` nodes of that level are drawn with them, in one call."""
+        columns, m = self.n_columns, self.m
+        found, wanted = {}, []
+        for lev in levels:
+            node = k >> (GRID_LEVEL - lev)
+            first, ahead = self._ahead.get(lev, (0, None))
+            if ahead is not None and first <= node < first + ahead.shape[1]:
+                found[lev] = ahead[:, node - first]
+            else:
+                count = min(_AHEAD if self._last_split.get(lev) == node - 1 else 1, (1 << lev) - node)
+                wanted.append((lev, node, count))
+            self._last_split[lev] = node
+        if wanted:
+            levels_w = np.repeat([lev for lev, _, count in wanted], [count * columns for _, _, count in wanted])
+            nodes_w = np.concatenate([np.repeat(np.arange(node, node + count), columns)
+                                      for _, node, count in wanted])
+            total = levels_w.size // columns
+            z = self._normals(np.tile(self._all, total), levels_w, nodes_w, _SPLIT)
+            z = z.reshape(2, total, columns, m)
+            at = 0
+            for lev, node, count in wanted:
+                self._ahead[lev] = (node, z[:, at:at + count])
+                found[lev] = z[:, at]
+                at += count
+        return found
+
+    def _normals_of(self, counters: list) -> tuple[list, list]:
+        """The two normals of each counter ``(c0, c1, c2, c3)`` (Python ints), as two lists: what
+        :meth:`_normals` gives, with numpy only where it must be (log, cos, sin: numpy's own)."""
+        if not counters:                                      # no noise (m = 0)
+            return [], []
+        counter = np.array(counters, dtype=np.uint64).T
+        words = (_philox_small(counter, self._round_keys) if len(counters) <= _SMALL
+                 else _philox_rounds(counter, self._round_key_array)).tolist()
+        first = [((a >> 5) << 26 | b >> 6) * 2.0**-53 for a, b in zip(words[0], words[1], strict=True)]
+        second = [((a >> 5) << 26 | b >> 6) * 2.0**-53 for a, b in zip(words[2], words[3], strict=True)]
+        logs = np.log(np.array([1.0 - u for u in first])).tolist()
+        angles = np.array([(2.0 * np.pi) * u for u in second])
+        radii = [math.sqrt(-2.0 * v) for v in logs]
+        return ([r * c for r, c in zip(radii, np.cos(angles).tolist(), strict=True)],
+                [r * c for r, c in zip(radii, np.sin(angles).tolist(), strict=True)])
+
+    def _normals(self, cols: np.ndarray, levels: np.ndarray, indices: np.ndarray, kind: int) -> np.ndarray:
+        """Two standard normals ``(2, N, m)`` for each of N nodes (column, level, index):
+        counter ``(j, path, index mod 2^32, index div 2^32 | level << 8 | kind << 16)`` for noise j."""
+        n, m = cols.size, self.m
+        counter = np.empty((4, n, m), dtype=np.uint64)
+        if m == 1:
+            counter[0] = 0
+            counter[1, :, 0] = self.paths.take(cols)
+            counter[2, :, 0] = indices & 0xFFFFFFFF
+            counter[3, :, 0] = (indices >> 32) | (levels << 8) | (kind << 16)
+        else:
+            counter[0] = np.arange(m, dtype=np.uint64)
+            counter[1] = self.paths[cols][:, None]
+            counter[2] = (indices & 0xFFFFFFFF)[:, None]
+            counter[3] = ((indices >> 32) | (levels << 8) | (kind << 16))[:, None]
+        counter = counter.reshape(4, n * m)
+        words = (_philox_small(counter, self._round_keys) if n * m <= _SMALL
+                 else _philox_rounds(counter, self._round_key_array))
+        return _box_muller(uniforms(words)).reshape(2, n, m)

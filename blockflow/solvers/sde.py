@@ -1,9 +1,23 @@
 """Stochastic integrators for ``dx = f(t, x) dt + g(t, x) dW`` (Itô, diagonal noise).
 
 All paths of an ensemble (and all variants of a parameter batch) are
-integrated at once on the trailing batch axis; the steps are shared. The
+integrated at once on the trailing batch axis, in one vectorised loop. The
 Brownian motion comes from :class:`~blockflow.solvers.brownian.BrownianTree`,
-a deterministic function of (seed, path, t).
+a deterministic function of (seed, path, t); column ``v * n_paths + k`` is
+path ``first_path + k`` of variant v.
+
+Adaptive runs put every column on steps of its own (:class:`_ColumnRun`):
+each iteration every running column tries one step from its own time, and
+accepts or rejects it by its own error estimate; a column that is done,
+diverged or failed is frozen while the others go on. So each column is the
+run it would be on its own (to rounding; bit for bit where the evaluation of
+one column does not depend on the others, as with the plain and fused
+plans), its steps do not depend on the number of paths, and a column that
+diverges or whose step collapses stops alone. The other runs share their
+steps (:class:`_SDERun`): fixed steps (the same for every column anyway),
+a single column (the same rule on scalars, cheaper), and hybrid runs
+(sample hits, breakpoints and events, :mod:`.sde_hybrid`), whose adaptive
+steps the worst column sets.
 
 Every method is one step class in :mod:`.sde_methods` (its docstring has
 its update formula), registered in :data:`SDE_METHODS`, and every one runs
@@ -40,7 +54,7 @@ from ..runtime.hybrid import HybridModel
 from . import status as messages
 from .brownian import GRID_LEVEL, BrownianTree
 from .hybrid import needs_hybrid_loop
-from .sde_columns import DivergenceGuard, Recorder
+from .sde_columns import ColumnRecorder, DivergenceGuard, Recorder
 from .sde_hybrid import HybridSDEModel, HybridSteps
 from .sde_methods import SDE_METHODS, Increment, SDEMethod, SDEModel, Start, Trial, register
 from .solution import Solution
@@ -65,6 +79,21 @@ def _quantise(q: int) -> int:
     q = max(int(q), 1)
     e = q.bit_length() - 3
     return (q >> e) << e if e > 0 else q
+
+
+def _quantise_columns(q: np.ndarray) -> np.ndarray:
+    """:func:`_quantise` of every column's step ``(B,)`` (int64)."""
+    q = np.maximum(q, 1)
+    e = np.maximum(np.frexp(q.astype(float))[1] - 3, 0)        # bit_length - 3 (exact below 2^53)
+    return (q >> e) << e
+
+
+def _column_rms(a: np.ndarray) -> np.ndarray:
+    """``sqrt(mean(a², axis=0))`` per column, summed row after row whatever the number of
+    columns: numpy sums a single column pairwise (another rounding), so it gets a twin."""
+    if a.shape[1] == 1:
+        return _column_rms(np.concatenate([a, a], axis=1))[:1]
+    return np.sqrt(np.mean(a * a, axis=0))
 
 
 # -- what to integrate, and on which grid ------------------------------------------------
@@ -116,13 +145,20 @@ def _initial_columns(x0, variants: int, n_paths: int) -> np.ndarray:
 
 
 class _Increments:
-    """``(ΔW, I10)`` between grid indices, the same paths for every parameter variant."""
+    """``(ΔW, I10)`` between grid indices of the shared steps, the same paths for every
+    parameter variant. The tree's values at the last two points are kept (a step starts
+    where the last one ended, or is retried from where the rejected one started)."""
 
     def __init__(self, tree: BrownianTree, variants: int) -> None:
         self.tree, self.variants = tree, variants
+        self._known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def between(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        dw, i10 = self.tree.increment(a, b)
+        w_a, i_a = self._known[a] if a in self._known else self.tree.at(a)
+        w_b, i_b = self._known[b] if b in self._known else self.tree.at(b)
+        self._known = {a: (w_a, i_a), b: (w_b, i_b)}
+        h = self.tree.time(b) - self.tree.time(a)
+        dw, i10 = w_b - w_a, i_b - i_a - h * w_a
         if self.variants > 1:
             dw, i10 = np.tile(dw, (1, self.variants)), np.tile(i10, (1, self.variants))
         return dw, i10
@@ -148,10 +184,10 @@ class _FixedSteps:
 
 
 class _AdaptiveSteps:
-    """Steps from the embedded error estimate of a :class:`Trial`: its RMS
-    norm per column, scaled by ``atol + rtol max(|x|, |x_new|)``, the worst
-    column alive deciding. The step grows by at most 2x, and not at all
-    right after a rejection."""
+    """Shared adaptive steps (hybrid runs, and a run of one column) from the embedded error estimate of a
+    :class:`Trial`: its RMS norm per column, scaled by ``atol + rtol max(|x|, |x_new|)``,
+    the worst column alive deciding. The step grows by at most 2x, and not at all
+    right after a rejection (the rule of :class:`_ColumnSteps`, for one column)."""
 
     def __init__(self, units: int, rtol: float, atol: float) -> None:
         self.units, self.rtol, self.atol = units, rtol, atol
@@ -166,13 +202,13 @@ class _AdaptiveSteps:
         non-finite stage were stopped: no step size helps those) or
         ``_COLLAPSED`` (rejected at the finest step)."""
         scale = self.atol + self.rtol * np.maximum(np.abs(x), np.abs(trial.x))
-        per_column = np.sqrt(np.mean((trial.error / scale) ** 2, axis=0))
+        per_column = _column_rms(trial.error / scale)
         broken = guard.alive & ~np.isfinite(per_column)
         if broken.any():
             guard.stop_nonfinite(t, x, np.flatnonzero(broken), trial.probes)
             return _RETRY
         e = float(np.max(np.where(guard.alive, per_column, 0.0)))
-        factor = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 * e ** -0.5))
+        factor = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 / math.sqrt(e)))
         if e > 1.0:
             self.just_rejected = True
             self.rejected += 1
@@ -263,8 +299,172 @@ class _SDERun:
         return False
 
 
+class _ColumnSteps:
+    """Adaptive steps of every column on its own, from the embedded error estimate of a
+    :class:`Trial`: its RMS norm ``e`` per column, scaled by ``atol + rtol max(|x|, |x_new|)``.
+    ``e <= 1`` accepts the column's step, else it is retried shorter; the next step is
+    ``q min(2, max(0.2, 0.9 / sqrt(e)))``, and does not grow right after a rejection.
+
+    Attributes
+    ----------
+    units : ndarray
+        ``(B,)`` the next step of each column, in grid units (before :func:`_quantise_columns`).
+    just_rejected : ndarray
+        ``(B,)`` bool.
+    rejected : ndarray
+        ``(B,)`` rejected steps of each column.
+    """
+
+    def __init__(self, batch: int, units: int, rtol: float, atol) -> None:
+        self.rtol, self.atol = rtol, atol
+        self.units = np.full(batch, units, dtype=np.int64)
+        self.just_rejected = np.zeros(batch, dtype=bool)
+        self.rejected = np.zeros(batch, dtype=np.int64)
+
+    def judge(self, q: np.ndarray, running: np.ndarray, x: np.ndarray, trial: Trial):
+        """The verdict of each running column on its trial step.
+
+        Returns
+        -------
+        accepted, rejected, broken : ndarray
+            ``(B,)`` bool: the step stands; it is retried shorter (``units`` updated); the
+            column's error is not finite (no step size helps it).
+        """
+        scale = self.atol + self.rtol * np.maximum(np.abs(x), np.abs(trial.x))
+        e = _column_rms(trial.error / scale)
+        broken = running & ~np.isfinite(e)
+        going = running & ~broken
+        e = np.where(going, e, 0.0)
+        # The rule of _AdaptiveSteps, in the same operations (a column alone runs through it).
+        factor = np.minimum(2.0, np.maximum(0.2, 0.9 / np.sqrt(e)))        # 2 where e == 0
+        rejected = going & (e > 1.0)
+        accepted = going & ~rejected
+        grow = np.where(self.just_rejected, np.minimum(factor, 1.0), factor)
+        units = np.maximum(1, (q * np.where(rejected, factor, grow)).astype(np.int64))
+        self.units = np.where(going, units, self.units)
+        self.just_rejected = (self.just_rejected | rejected) & ~accepted
+        self.rejected += rejected
+        return accepted, rejected, broken
+
+
+class _ColumnRun:
+    """An adaptive run with every column on its own steps: per-column grid index ``k``,
+    time ``t`` and step, all columns advanced in one vectorised loop.
+
+    Each iteration every running column (alive, not failed, not at the end) tries one
+    step; the others take a step of no consequence, whose result is dropped. A column
+    whose step collapses (rejected at the finest step) or that needs more than
+    :data:`MAX_FIXED_STEPS` steps fails alone; one that diverges is stopped by the guard.
+
+    Attributes
+    ----------
+    accepted : ndarray
+        ``(B,)`` accepted steps of each column.
+    iterations : int
+        Passes of the loop (the most steps tried by any column).
+    failures : list of (int, float, str)
+        Columns that failed: column, time, message (in the order they failed).
+    """
+
+    def __init__(self, method: SDEMethod, tree: BrownianTree, guard: DivergenceGuard,
+                 recorder: ColumnRecorder, control: _ColumnSteps, t0: float, x: np.ndarray, progress) -> None:
+        self.method, self.model, self.tree = method, method.model, tree
+        self.guard, self.recorder, self.control, self.progress = guard, recorder, control, progress
+        batch = x.shape[1]
+        self.k = np.zeros(batch, dtype=np.int64)
+        self.t = np.full(batch, float(t0))
+        self.x = x
+        self.w, self.integral = tree.at(self.k)              # W and ∫W where each column is
+        self.f, self.g = self.model.drift_diffusion(self.t, x)
+        self.accepted = np.zeros(batch, dtype=np.int64)
+        self.failed = np.zeros(batch, dtype=bool)
+        self.failures: list[tuple[int, float, str]] = []
+        self.iterations = 0
+
+    def run(self) -> None:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            running = self._running()
+            while running.any():
+                running = self._iterate(running)
+
+    def _running(self) -> np.ndarray:
+        """The columns still to integrate: alive, not failed, not at the end."""
+        return self.guard.alive & ~self.failed & (self.k < self.tree.n_grid)
+
+    def _iterate(self, running: np.ndarray) -> np.ndarray:
+        """One step tried by every running column; the columns running after it."""
+        tree, name = self.tree, self.method.name
+        if self.iterations >= MAX_FIXED_STEPS:         # else no column has tried that many steps
+            over = running & (self.accepted + self.control.rejected >= MAX_FIXED_STEPS)
+            self._fail(over, lambda t: messages.step_limit(name, t, MAX_FIXED_STEPS,
+                                                           "blockflow.solvers.sde.MAX_FIXED_STEPS"))
+            running = running & ~over
+            if not running.any():
+                return running
+        q = _quantise_columns(self.control.units)
+        b = np.where(running, np.minimum(self.k + q, tree.n_grid), self.k)
+        tb = tree.time(b)
+        h = np.where(running, tb - self.t, 1.0)              # frozen columns: a step of no consequence
+        w_b, i_b = tree.at(b)
+        inc = Increment(h, tb, w_b - self.w, i_b - self.integral - h * self.w)
+        trial = self.method.step(Start(self.t, self.x, self.f, self.g), inc)
+        accepted, rejected, broken = self.control.judge(q, running, self.x, trial)
+        if broken.any():
+            self.guard.stop_nonfinite(self.t, self.x, np.flatnonzero(broken), trial.probes)
+        collapsed = rejected & (q <= _FINEST_UNITS)
+        if collapsed.any():
+            finest = messages.grid_floor(tree.span / 2**GRID_LEVEL * _FINEST_UNITS)
+            self._fail(collapsed, lambda t: messages.collapsed(name, t, finest))
+        self.iterations += 1
+        if accepted.any():
+            return self._accept(accepted, b, tb, trial, w_b, i_b)
+        return self._running()
+
+    def _accept(self, accepted: np.ndarray, b: np.ndarray, tb: np.ndarray, trial: Trial, w_b, i_b) -> np.ndarray:
+        """Move the accepted columns to the ends of their steps; the columns running after it."""
+        x_new = np.where(accepted, trial.x, self.x)
+        self.guard.check(self.t, tb, self.x, x_new, trial.probes, columns=accepted)
+        moved = accepted & self.guard.alive
+        self.recorder.step(self.t, self.x, tb, x_new, moved)
+        self.k = np.where(moved, b, self.k)
+        self.t = np.where(moved, tb, self.t)
+        self.x = x_new
+        self.w, self.integral = np.where(moved, w_b, self.w), np.where(moved, i_b, self.integral)
+        self.accepted += accepted              # the step that crossed the bound was accepted, as in _SDERun
+        running = self._running()
+        if self.progress is not None:        # the time every column has reached
+            self.progress.update(float(self.t[running].min()) if running.any() else self.tree.t0 + self.tree.span)
+        if running.any():
+            self.f, self.g = self.model.drift_diffusion(self.t, self.x)
+        return running
+
+    def _fail(self, cols: np.ndarray, message) -> None:
+        """Columns ``cols`` (bool) fail: frozen where they are, NaN after."""
+        self.failed |= cols
+        for c in np.flatnonzero(cols):
+            self.failures.append((int(c), float(self.t[c]), message(float(self.t[c]))))
+
+    def ending(self, system, batch: int) -> tuple[str, str, float]:
+        """Status, message and the time the run got to (see :mod:`.status`)."""
+        guard = self.guard
+        t_stop = float(self.t.max()) if batch > 1 else float(self.t[0])
+        if guard.worst is not None and batch == 1:
+            t_stop = float(guard.worst[0])
+        if not self.failures:
+            if guard.worst is None:
+                return "success", "integration finished", t_stop
+            return (*guard.ending(system, batch), t_stop)
+        col, _, text = self.failures[0]
+        if batch > 1:
+            n_nonfinite = int(np.sum(guard.nonfinite))
+            text += (f"; in column {col} of {batch}, the first of {len(self.failures)} that failed alone"
+                     + messages.stopped_columns(int(np.sum(~guard.alive)) - n_nonfinite, n_nonfinite, batch))
+        return "failed", text, t_stop
+
+
 def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, atol: float,
-              t_eval, n_paths: int, seed, bound: float, noise: bool = True, progress=None, tstops=()) -> Solution:
+              t_eval, n_paths: int, seed, bound: float, noise: bool = True, progress=None, tstops=(),
+              first_path: int = 0, lockstep: bool = False) -> Solution:
     """Integrate ``system`` as an SDE with one of :data:`SDE_METHODS`.
 
     Parameters
@@ -297,11 +497,24 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     tstops : sequence of float
         Extra step boundaries (see :mod:`.sde_hybrid`, which also runs
         sample hits, breakpoints and events).
+    first_path : int
+        The run's paths are the seed's global paths ``first_path ... first_path + n_paths - 1``:
+        a run of a chunk of paths gives those paths of the whole ensemble.
+    lockstep : bool
+        Adaptive runs: True shares the steps between the columns (the worst column sets
+        each step, as the hybrid loop does), False (the default) gives every column its own.
+        Shared steps are shorter than most columns need, but each costs less than a pass of
+        the per-column loop; a column is then not the run it would be alone, and a chunk of
+        paths is not the slice of the ensemble.
 
     Returns
     -------
     Solution
-        ``x`` is ``(n, n_t, V * n_paths)``.
+        ``x`` is ``(n, n_t, V * n_paths)``. An adaptive run with a step per column
+        counts, in ``n_steps`` and ``n_rejected``, the most accepted and rejected steps
+        of any column (a column's own counts are those of its run alone), and carries
+        them per column as the attributes ``steps_per_column`` and ``rejected_per_column``
+        ``(V * n_paths,)``, with ``iterations``, the passes of its loop.
     """
     noisy = noise and system.has_noise
     kind = _method_class(method, system, noisy)
@@ -317,12 +530,17 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     level = _grid_level(span, dt)
     if t_eval is None:
         t_eval = _default_t_eval(t0, t1, level, adaptive)
-    tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed)
-    control = _AdaptiveSteps(_quantise(tree.n_grid // 1000), rtol, atol) if adaptive else (
-        _FixedSteps(tree.n_grid >> level))
     guard = DivergenceGuard(bound, batch)
+    first_units = _quantise(2**GRID_LEVEL // 1000)
+    hybrid_loop = needs_hybrid_loop(system, t0, t1, tstops)
+    if adaptive and not hybrid_loop and batch > 1 and not lockstep:
+        control = _ColumnSteps(batch, first_units, rtol, atol)
+        return _solve_per_column(system, kind, (t0, t1), x, t_eval, (n_paths, variants, seed, first_path), noisy,
+                                 guard, control, progress)
+    tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path)
+    control = _AdaptiveSteps(first_units, rtol, atol) if adaptive else _FixedSteps(tree.n_grid >> level)
     hybrid = None
-    if needs_hybrid_loop(system, t0, t1, tstops):
+    if hybrid_loop:
         plan_model = HybridModel(system)
         sde_model = HybridSDEModel(system, batch, noisy, plan_model, plan_model.initial_held(t0, x))
         hybrid = HybridSteps(system, sde_model, tree, n_paths, np.asarray(tstops, dtype=float))
@@ -351,5 +569,32 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
                           f"t = {max(e.t for e in events):.6g}"
             elif stopped:
                 message = f"integration finished; {stopped} of {batch} columns were stopped by terminal events"
-    return Solution(t_out, x_out, status, message, run.model.nfev, t_stop, run.steps, control.rejected,
-                    None if adaptive else span / 2**level, guard.at, held=held, events=events)
+    solution = Solution(t_out, x_out, status, message, run.model.nfev, t_stop, run.steps, control.rejected,
+                        None if adaptive else span / 2**level, guard.at, held=held, events=events)
+    if adaptive and batch == 1:          # one column: its own steps, as in a run of many (see _ColumnRun)
+        solution.steps_per_column = np.array([run.steps])
+        solution.rejected_per_column = np.array([control.rejected])
+        solution.iterations = run.steps + control.rejected
+    return solution
+
+
+def _solve_per_column(system, kind: type[SDEMethod], tspan, x: np.ndarray, t_eval, paths, noisy: bool,
+                      guard: DivergenceGuard, control: _ColumnSteps, progress) -> Solution:
+    """:func:`solve_sde` for an adaptive run without hybrid blocks: every column on its own steps.
+    ``paths`` is ``(n_paths, variants, seed, first_path)``."""
+    t0, t1 = tspan
+    n_paths, variants, seed, first_path = paths
+    batch = x.shape[1]
+    tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
+    sde_model = SDEModel(system, batch, noisy)
+    recorder = ColumnRecorder(np.asarray(t_eval, dtype=float), t0, x)
+    run = _ColumnRun(kind(sde_model, adaptive=True), tree, guard, recorder, control, t0, x, progress)
+    run.run()
+    status, message, t_stop = run.ending(system, batch)
+    t_out, x_out = run.recorder.recorded()
+    solution = Solution(t_out, x_out, status, message, sde_model.nfev, t_stop, int(run.accepted.max()),
+                        int(control.rejected.max()), None, guard.at)
+    solution.steps_per_column = run.accepted
+    solution.rejected_per_column = control.rejected
+    solution.iterations = run.iterations
+    return solution

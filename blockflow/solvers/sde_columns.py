@@ -1,9 +1,12 @@
 """Per-column bookkeeping of the SDE loop: recording at ``t_eval`` and the
 divergence guard.
 
-Every column of ``x`` ``(n, B)`` is one path of one parameter variant; the
-steps are shared, but a column that leaves the bound (or is no longer
-finite) is stopped on its own and the others go on.
+Every column of ``x`` ``(n, B)`` is one path of one parameter variant. In a
+run with shared steps (:class:`Recorder`) every column is at the same time;
+in an adaptive run every column is on steps of its own, at a time of its own
+(:class:`ColumnRecorder`, and the guard takes ``(B,)`` times). Either way a
+column that leaves the bound (or is no longer finite) is stopped on its own
+and the others go on.
 """
 
 from __future__ import annotations
@@ -71,6 +74,73 @@ class Recorder:
         return self.t_eval[:self.j], self.out[:, :self.j]
 
 
+class ColumnRecorder:
+    """:class:`Recorder` for columns on steps of their own: each column keeps its own
+    place in ``t_eval``, and samples it by linear interpolation between its steps.
+
+    Parameters
+    ----------
+    t_eval : ndarray
+        The times to record, increasing.
+    t0 : float
+        The start of the run; the times up to it get ``x0``.
+    x0 : ndarray
+        ``(n, B)`` initial state.
+    """
+
+    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray) -> None:
+        self.t_eval = t_eval
+        self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
+        first = int(np.searchsorted(t_eval, t0, side="right"))      # the times <= t0
+        self.out[:, :first] = x0[:, None, :]
+        self.j = np.full(x0.shape[1], first)
+        # The next time each column records (inf when it has recorded them all), widened as the
+        # test of a step's end is (a step that ends a rounding short of a time records it).
+        self._next = np.full(x0.shape[1], t_eval[first] if first < t_eval.size else np.inf)
+
+    def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray) -> None:
+        """Record, for each column that moved, the times of ``t_eval`` in its step ``(ta, tb]``.
+
+        The same interpolation as :meth:`Recorder.step`, column by column; a column
+        that did not move (rejected, stopped, done) records nothing, so a stopped
+        column reads NaN after its last step.
+
+        Parameters
+        ----------
+        ta, xa : ndarray
+            ``(B,)`` and ``(n, B)``: the start of each column's step.
+        tb, xb : ndarray
+            Their ends.
+        moved : ndarray
+            ``(B,)`` bool, the columns that took their step.
+        """
+        reach = tb * (1 + 1e-14) + 1e-300
+        cols = np.flatnonzero(moved & (self._next <= reach))
+        if cols.size == 0:
+            return
+        t_eval = self.t_eval
+        end = np.searchsorted(t_eval, reach[cols], side="right")
+        count = np.maximum(end - self.j[cols], 0)                 # samples in each column's step
+        total = int(count.sum())
+        if total:
+            owner = np.repeat(np.arange(cols.size), count)
+            c = cols[owner]
+            j = self.j[c] + (np.arange(total) - (np.cumsum(count) - count)[owner])
+            a, b = ta[c], tb[c]
+            w = np.where(b == a, 1.0, (t_eval[j] - a) / np.where(b == a, 1.0, b - a))
+            x_a = xa.take(c, axis=1)
+            self.out[:, j, c] = x_a + np.minimum(w, 1.0) * (xb.take(c, axis=1) - x_a)
+            self.j[cols] += count
+            last = self.j[cols]
+            self._next[cols] = np.where(last < t_eval.size, t_eval[np.minimum(last, t_eval.size - 1)], np.inf)
+
+    def recorded(self) -> tuple[np.ndarray, np.ndarray]:
+        """The times recorded by any column and ``x`` ``(n, n_t, B)`` at them (NaN where a column
+        did not get there)."""
+        last = int(self.j.max()) if self.j.size else 0
+        return self.t_eval[:last], self.out[:, :last]
+
+
 class DivergenceGuard:
     """Per-column checks of the state: the bound, and finite values.
 
@@ -102,26 +172,31 @@ class DivergenceGuard:
         self.nonfinite = np.zeros(batch, dtype=bool)
         self.worst: tuple | None = None
 
-    def check(self, t_old: float, t: float, x_old: np.ndarray, x_new: np.ndarray, probes=()) -> None:
+    def check(self, t_old, t, x_old: np.ndarray, x_new: np.ndarray, probes=(), columns=None) -> None:
         """Stop the columns of ``x_new`` past the bound or not finite.
 
         Parameters
         ----------
-        t_old, t : float
-            The start and the end of the step.
+        t_old, t : float or ndarray
+            The start and the end of the step (``(B,)`` when every column has its own).
         x_old, x_new : ndarray
             ``(n, B)`` states there; stopped columns of ``x_new`` are set back to ``x_old``.
         probes : sequence of (t, x)
             The step's other evaluation points (stages), where a non-finite
             value may have arisen.
+        columns : ndarray or None
+            ``(B,)`` bool: check only these columns (those that took a step); None checks all.
         """
         magnitude = np.abs(x_new)
         bad = self.alive & ~(np.all(magnitude < self.bound, axis=0))   # NaN fails the test too
+        if columns is not None:
+            bad &= columns
         if np.any(bad):
             cols = np.flatnonzero(bad)
             finite = np.all(np.isfinite(x_new[:, cols]), axis=0)
             row = int(np.argmax(np.where(np.isfinite(x_new[:, cols[0]]), magnitude[:, cols[0]], np.inf)))
-            self._stop(cols, np.where(finite, t, t_old), ~finite, row, [(t_old, x_old), *probes])
+            self._stop(cols, np.where(finite, self._at(t, cols), self._at(t_old, cols)), ~finite, row,
+                       [(t_old, x_old), *probes])
             x_new[:, cols] = x_old[:, cols]
 
     def stop_nonfinite(self, t: float, x: np.ndarray, cols: np.ndarray, probes) -> None:
@@ -129,14 +204,18 @@ class DivergenceGuard:
 
         Parameters
         ----------
-        t, x : float, ndarray
-            The start of the step.
+        t, x : float or ndarray, ndarray
+            The start of the step (``t`` ``(B,)`` when every column has its own).
         cols : ndarray
             The column indices to stop.
         probes : sequence of (t, x)
             The step's other evaluation points.
         """
-        self._stop(cols, np.full(cols.size, t), np.ones(cols.size, dtype=bool), 0, [(t, x), *probes])
+        self._stop(cols, self._at(t, cols), np.ones(cols.size, dtype=bool), 0, [(t, x), *probes])
+
+    def _at(self, t, cols: np.ndarray) -> np.ndarray:
+        """The times of ``cols``: ``t`` is one time for every column, or ``(B,)``."""
+        return np.full(cols.size, t, dtype=float) if np.ndim(t) == 0 else np.asarray(t, dtype=float)[cols]
 
     def _stop(self, cols, times, nonfinite, row: int, points) -> None:
         """Stop ``cols`` at ``times``; the first column ever stopped is kept in ``worst``."""
@@ -172,5 +251,6 @@ class DivergenceGuard:
             finding = system.first_nonfinite(t_eval, x_eval, column=col)
             if finding is not None:
                 where = finding.describe(system.layout.labels)
-                return "failed", messages.nonfinite(t_bad, where + which, t_eval) + also
+                t_col = float(t_eval) if np.ndim(t_eval) == 0 else float(t_eval[col])
+                return "failed", messages.nonfinite(t_bad, where + which, t_col) + also
         return "failed", messages.nonfinite(t_bad, messages.nonfinite_step(t_bad, label, which)) + also

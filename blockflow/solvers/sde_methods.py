@@ -27,7 +27,6 @@ References
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from typing import ClassVar, NamedTuple
 
@@ -35,9 +34,13 @@ import numpy as np
 
 
 class Start(NamedTuple):
-    """The start of a step: time, state ``(n, B)``, and ``f``, ``g`` there."""
+    """The start of a step: time, state ``(n, B)``, and ``f``, ``g`` there.
 
-    t: float
+    ``t`` is a float when the columns share their steps, and ``(B,)`` when every
+    column is on steps of its own (the adaptive loop); every method takes both.
+    """
+
+    t: float | np.ndarray
     x: np.ndarray
     f: np.ndarray
     g: np.ndarray
@@ -48,10 +51,12 @@ class Increment(NamedTuple):
 
     ``t_next`` is on the Brownian grid; ``t + h`` may differ from it in the
     last bit. ``dw`` is ``ΔW`` and ``i10`` is ``I10``, each ``(n_noise, B)``.
+    ``h`` and ``t_next`` are floats, or ``(B,)`` when every column has its own
+    step (a column that does not step this time gets a step of no consequence).
     """
 
-    h: float
-    t_next: float
+    h: float | np.ndarray
+    t_next: float | np.ndarray
     dw: np.ndarray
     i10: np.ndarray
 
@@ -111,13 +116,13 @@ class SDEModel:
         self._one = system.backend(batched=False).rhs if self._single else None
         self._batched = system.backend(batched=True) if noisy or not self._single else None
 
-    def drift_diffusion(self, t: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def drift_diffusion(self, t, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``f(t, x)`` and ``g(t, x)``: one evaluation, counted in :attr:`nfev`.
 
         Parameters
         ----------
-        t : float
-            The time.
+        t : float or ndarray
+            The time, or ``(B,)`` times (one per column).
         x : ndarray
             ``(n, B)`` states.
 
@@ -128,19 +133,19 @@ class SDEModel:
         """
         self.nfev += 1
         if self._single:
-            f = self._one(t, x[:, 0])[:, None]
+            f = self._one(t if np.ndim(t) == 0 else float(t[0]), x[:, 0])[:, None]
             g = self._batched.additive_diffusion(t, x) if self.noisy else np.zeros((self._n_noise, 1))
             return f, g
         f, g = self._batched.drift_diffusion(t, x)
         return f, (g if self.noisy else np.zeros_like(g))
 
-    def diffusion_at(self, t: float, x: np.ndarray, g_now: np.ndarray) -> np.ndarray:
+    def diffusion_at(self, t, x: np.ndarray, g_now: np.ndarray) -> np.ndarray:
         """Additive noise: ``g(t)`` without an evaluation pass (not counted in :attr:`nfev`).
 
         Parameters
         ----------
-        t : float
-            The time.
+        t : float or ndarray
+            The time, or ``(B,)`` times.
         x : ndarray
             ``(n, B)`` states (additive noise does not depend on them).
         g_now : ndarray
@@ -281,7 +286,7 @@ class Milstein(EM):
             return trial
         t, x, f, g = start
         h, dw = inc.h, inc.dw
-        root_h = math.sqrt(h)
+        root_h = np.sqrt(h)
         support = x + h * f
         support[model.noise_rows] += g * root_h
         _, g_support = model.drift_diffusion(t, support)

@@ -42,6 +42,11 @@ class Solution:
     events : list or None
         Hybrid runs: every event, in time order (see
         :class:`~blockflow.solvers.hybrid.EventRecord`).
+    steps_per_column, rejected_per_column : ndarray or None
+        Adaptive SDE runs: ``(B,)`` accepted and rejected steps of each
+        column (``n_steps`` / ``n_rejected`` are their maxima); None otherwise.
+    iterations : int or None
+        Adaptive SDE runs: passes of the loop (the most steps tried by any column).
     """
 
     t: np.ndarray
@@ -56,3 +61,6 @@ class Solution:
     diverged_at: np.ndarray | None = None
     held: np.ndarray | None = None
     events: list | None = None
+    steps_per_column: np.ndarray | None = None
+    rejected_per_column: np.ndarray | None = None
+    iterations: int | None = None
