@@ -147,7 +147,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
                 dt = (t1 - t0) / 4096
             result = _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
                               t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
-                              tstops=tstops, first_path=first_path)
+                              tstops=tstops, first_path=first_path, lockstep=lockstep)
         else:
             _check_ode_options(method, n_paths, dt, first_path)
             if needs_hybrid_loop(system, t0, t1, tstops):
@@ -265,15 +265,21 @@ def _check_ode_options(method: str, n_paths: int, dt, first_path: int = 0) -> No
 
 
 def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, first_path, **options):
-    extra = {"first_path": first_path} if first_path else {}
-    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar, **options,
-                    **extra)
+    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar,
+                    first_path=first_path, **options)
     return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system.repeat_batch(n_paths), sol.status,
                             sol.message, nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
                             n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
                             diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
                             n_paths=n_paths, held=_shaped(sol.held, batch_shape), events=sol.events,
-                            **({"first_path": first_path} if first_path else {}))
+                            first_path=first_path, steps_per_column=_per_column(sol.steps_per_column, batch_shape))
+
+
+def _per_column(values, batch_shape):
+    """A ``(B,)`` count per column shaped ``batch_shape`` (None for one run, or when there is none)."""
+    if values is None or not batch_shape:
+        return None
+    return np.asarray(values).reshape(batch_shape)
 
 
 def _shaped(values, batch_shape):

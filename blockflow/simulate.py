@@ -120,6 +120,9 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         lives and needs similar steps (``benchmarks/bench_scale.py``); False
         (the default) gives every variant its own steps. The implicit
         methods, LSODA and the hybrid loop always step a batch together.
+        Adaptive SDE ensembles: True shares the steps (the worst path sets
+        them), a little faster in wall time for S1 with 1000 paths, but a
+        path is then not its own run and a chunk not the ensemble's slice.
 
     Returns
     -------

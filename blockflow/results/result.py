@@ -98,6 +98,10 @@ class SimulationResult:
         The global index of the first SDE path (``simulate(...,
         first_path=)``): path axis entry ``k`` is path ``first_path + k`` of
         the seed.
+    steps_per_column : ndarray or None
+        Adaptive SDE runs of a batch: the accepted steps of each column (each
+        path and variant on its own steps), shaped ``batch_shape``; None
+        otherwise (``n_steps`` is their maximum).
     """
 
     def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,
@@ -105,7 +109,7 @@ class SimulationResult:
                  n_steps: int | None = None, n_rejected: int = 0, dt: float | None = None,
                  seed: int | None = None, diverged_at=None, n_paths: int = 1, held=None,
                  events=None, grid: Grid | None = None, kept: Kept | None = None,
-                 first_path: int = 0) -> None:
+                 first_path: int = 0, steps_per_column=None) -> None:
         self.t = np.asarray(t, dtype=float)
         self.x = np.asarray(x, dtype=float)
         self.system = system
@@ -123,6 +127,7 @@ class SimulationResult:
         self.grid = grid
         self.kept = kept
         self.first_path = int(first_path)
+        self.steps_per_column = steps_per_column
         self._signals: dict[str, np.ndarray] | None = None
         self._check_batch_axes()
         if kept is not None:
@@ -446,7 +451,7 @@ class SimulationResult:
             method=self.method, batch_shape=self.batch_shape, n_steps=self.n_steps,
             n_rejected=self.n_rejected, dt=self.dt, seed=self.seed, diverged_at=self.diverged_at,
             n_paths=self.n_paths, held=None, events=self.events, grid=self.grid, kept=Kept(labels, signals),
-            first_path=self.first_path)
+            first_path=self.first_path, steps_per_column=self.steps_per_column)
 
     def _resolve_keep(self, name: str) -> tuple[list[str], list[str]]:
         """The state labels and leaf signals that ``name`` stands for, among those this result holds."""
