@@ -31,6 +31,7 @@ import bench_methods  # noqa: E402
 import bench_params  # noqa: E402
 import bench_rhs  # noqa: E402
 import bench_rohrs  # noqa: E402
+import bench_scale  # noqa: E402
 from timing import Config, Section, log, machine_info, markdown_table  # noqa: E402
 
 BENCHMARKS = {            # in the order they run and appear
@@ -41,6 +42,7 @@ BENCHMARKS = {            # in the order they run and appear
     "compile": bench_compile,
     "ensemble": bench_ensemble,
     "params": bench_params,
+    "scale": bench_scale,
 }
 
 
