@@ -86,8 +86,7 @@ def _map_run(executor, n: int) -> Outcome:
 def _sde_steps(n_paths: int) -> Outcome:
     d = mrac.mrac_diagram(mrac.NOMINAL_PLANT, sigma=0.2)
     res = blockflow.simulate(d, (0.0, 30.0), n_paths=n_paths, seed=1, method="SRA1")
-    steps = np.asarray(getattr(res, "steps_per_column", None) if getattr(res, "steps_per_column", None) is not None
-                       else [res.n_steps])
+    steps = np.asarray(res.steps_per_column if res.steps_per_column is not None else [res.n_steps])
     return Outcome(res.nfev, steps, f"steps per path: mean {steps.mean():,.0f}, max {steps.max():,}")
 
 

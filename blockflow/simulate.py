@@ -10,10 +10,8 @@ import numpy as np
 from .errors import ParameterError
 from .local_run import (
     MAX_PATHS,
-    _check_count,
     _check_flag,
     _check_seed,
-    _check_tspan,
     _flat_params,
     simulate_local,
 )
@@ -152,10 +150,7 @@ def _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path
     """The batch split into chunks on ``executor`` (:mod:`blockflow.distributed`)."""
     from .distributed import run_distributed
 
-    _check_tspan(tspan)
-    params, grid = _flat_params(params)
+    params, grid = _flat_params(params)      # run_distributed checks the span, n_paths and first_path
     return run_distributed(model, tspan, executor=executor, chunk_size=chunk_size, params=params, grid=grid,
-                           n_paths=_check_count("n_paths", n_paths, 1, MAX_PATHS),
-                           first_path=_check_count("first_path", first_path, 0), seed=_check_seed(seed),
-                           keep=keep, progress=_check_flag("progress", progress, (True, False, "auto")),
-                           options=options)
+                           n_paths=n_paths, first_path=first_path, seed=_check_seed(seed), keep=keep,
+                           progress=_check_flag("progress", progress, (True, False, "auto")), options=options)

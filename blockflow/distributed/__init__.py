@@ -73,27 +73,25 @@ from typing import Any
 import numpy as np
 
 from ..errors import DistributedError, DistributedExtraError, ParameterError, VariantError
+from ..local_run import MAX_PATHS, _check_count, _check_tspan, _system_of
 from ..model.diagram import Diagram
 from ..results.progress import ChunkProgress
 from ..results.result import SimulationResult
 from ..runtime.system import System
+from ..solvers.ode_columns import DEFAULT_SAMPLES
 from ..solvers.sde import SDE_METHODS
 from .assemble import _assemble, _ColumnNames, _raised
 from .chunks import CHUNKS_PER_WORKER, MIN_CHUNK, Chunk, default_chunk_size, plan_chunks
 from .executors import DISTRIBUTED_EXTRA, RETRIES, _runner_for, local_cluster, require_distributed
 from .pickling import _payload
 from .worker import _SYSTEMS as _SYSTEMS  # the worker's compiled models (tests read them on the workers)
-from .worker import SYSTEMS_KEPT, _engine, _Record, _Task, run_chunk
+from .worker import SYSTEMS_KEPT, _Record, _Task, run_chunk
 
 __all__ = [
     "CHUNKS_PER_WORKER", "DEFAULT_SAMPLES", "DISTRIBUTED_EXTRA", "MIN_CHUNK", "RETRIES", "SYSTEMS_KEPT", "Chunk",
     "DistributedError", "DistributedExtraError", "VariantError", "default_chunk_size", "local_cluster",
     "plan_chunks", "require_distributed", "run_chunk", "run_distributed",
 ]
-
-#: Default report times of an ODE run on chunks (every chunk reports at the same times).
-DEFAULT_SAMPLES = 1001
-
 
 def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int | None = None,
                     params: Mapping[str, Any] | None = None, grid=None, n_paths: int = 1, first_path: int = 0,
@@ -158,16 +156,15 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
     VariantError
         A variant (or path) whose blocks raise.
     """
-    engine = _engine()
     options = dict(options or {})
     inputs, x0 = options.pop("inputs", None), options.pop("x0", None)
     options.pop("progress", None)
     runner = _runner_for(executor)
     chunk_size = _check_chunk_size(chunk_size)
-    n_paths = _check_int("n_paths", n_paths, 1)
-    first_path = _check_int("first_path", first_path, 0)
-    t0, t1 = engine._check_tspan(tspan)
-    local = engine._system_of(model, inputs)     # with the diagram's compile cache
+    n_paths = _check_count("n_paths", n_paths, 1, MAX_PATHS)
+    first_path = _check_count("first_path", first_path, 0)
+    t0, t1 = _check_tspan(tspan)
+    local = _system_of(model, inputs)     # with the diagram's compile cache
     full = local.with_params(params)
     batched = _batched_names(full)
     n_variants = full.param_batch or 1
@@ -224,13 +221,6 @@ def _check_chunk_size(chunk_size) -> int | None:
         raise ParameterError(f"simulate: chunk_size got {chunk_size!r}, expected None or an integer >= 1 "
                              "(columns, variants x paths, per chunk)", name="chunk_size", value=chunk_size)
     return int(chunk_size)
-
-
-def _check_int(name: str, value, lowest: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lowest:
-        raise ParameterError(f"simulate: {name} got {value!r}, expected an integer >= {lowest}", name=name,
-                             value=value)
-    return int(value)
 
 
 def _batched_names(system: System) -> tuple[str, ...]:

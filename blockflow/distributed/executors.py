@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 
 from ..errors import DistributedError, DistributedExtraError, ParameterError
@@ -63,7 +64,7 @@ def local_cluster(n_workers: int | None = None, threads_per_worker: int = 1, **o
 
 
 # -- executors --------------------------------------------------------------------------------------------
-class _Runner:
+class _Runner(ABC):
     """How chunks reach an executor's workers and come back."""
 
     label = "executor"           # in sentences: "a dask Client (2 workers)"
@@ -71,8 +72,9 @@ class _Runner:
     workers = 1
     pickler: str | None = "pickle"
 
+    @abstractmethod
     def run(self, payload: _Payload, tasks: list[_Task], done: Callable[[_Record], None]) -> None:
-        raise NotImplementedError
+        """Run every task; hand each chunk's record to ``done`` as it comes back."""
 
 
 class _DaskRunner(_Runner):

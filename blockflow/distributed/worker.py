@@ -14,13 +14,13 @@ import threading
 import traceback
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
 from ..compiler.build import compile as compile_diagram
 from ..errors import BlockflowError, DistributedError, ParameterError
+from ..local_run import simulate_local
 from ..results.result import SimulationResult
 from ..runtime.system import System
 from ..solvers.sde import SDE_METHODS
@@ -86,14 +86,6 @@ class _Record:
 
 
 # -- on the worker -------------------------------------------------------------------------------------------
-def _engine():
-    """The local run (:func:`~blockflow.local_run.simulate_local` and its checks): a chunk is an
-    ordinary run in the worker's process."""
-    from ..local_run import _check_tspan, _system_of, simulate_local
-
-    return SimpleNamespace(simulate=simulate_local, _check_tspan=_check_tspan, _system_of=_system_of)
-
-
 _SYSTEMS: OrderedDict[str, System] = OrderedDict()
 _SYSTEMS_LOCK = threading.Lock()         # a dask worker may run several chunks at once, in threads
 
@@ -167,7 +159,7 @@ def _failed(task: _Task, exc: Exception, column: int | None = None) -> _Record:
 
 def _simulate(system: System, task: _Task, column: int | None) -> SimulationResult:
     """The chunk's ``simulate`` call, or that of its column ``column`` alone (a batch of one)."""
-    simulate = _engine().simulate
+    simulate = simulate_local         # a chunk is an ordinary run in the worker's process
     chunk = task.chunk
     params, x0 = task.params, task.x0
     n_paths, first_path = chunk.n_chunk_paths, task.first_path
