@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .compiled import BACKENDS, prepare
 from .compiler.build import compile as compile_diagram
 from .errors import BlockflowError, ParameterError
 from .model.block import Block
@@ -112,7 +113,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
                    divergence_bound: float = 1e6, dt: float | None = None, seed: int | None = None,
                    n_paths: int = 1, noise: bool = True, progress: bool | str = False, tstops=None,
                    keep: str | Sequence[str] | None = None, first_path: int = 0,
-                   lockstep: bool = False) -> SimulationResult:
+                   lockstep: bool = False, backend: str = "python") -> SimulationResult:
     """:func:`blockflow.simulate` in this process (no executor): the same
     arguments, less ``executor`` and ``chunk_size``. Each chunk of a
     distributed run is one such call on a worker."""
@@ -125,6 +126,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     seed = _check_seed(seed)
     noise = _check_flag("noise", noise)
     lockstep = _check_flag("lockstep", lockstep)
+    backend = _check_flag("backend", backend, BACKENDS)
     progress = _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
@@ -141,23 +143,29 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     variant_shape = grid.shape if grid is not None else ((system.param_batch,) if system.param_batch else ())
     batch_shape = variant_shape + ((n_paths,) if n_paths > 1 else ())
     bar = Progress.make(progress, t0, t1, f"simulate ({method})")
+    if not sde:
+        _check_ode_options(method, n_paths, dt, first_path)
+    hybrid = needs_hybrid_loop(system, t0, t1, tstops)
+    compiled = prepare(system, backend, method, lockstep=lockstep, hybrid=hybrid) if system.n_states else None
     try:
         if sde:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps
                 dt = (t1 - t0) / 4096
             result = _run_sde(system, (t0, t1), start, method, batch_shape, bar, dt=dt, rtol=rtol, atol=atol,
                               t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
-                              tstops=tstops, first_path=first_path, lockstep=lockstep)
+                              tstops=tstops, first_path=first_path, lockstep=lockstep, compiled=compiled)
+        elif compiled is not None:
+            result = _run_compiled_ode(compiled, system, (t0, t1), start, method, batch_shape, bar, hybrid,
+                                       rtol=rtol, atol=atol, max_step=max_step, first_step=first_step,
+                                       t_eval=t_eval, bound=divergence_bound, tstops=tstops)
+        elif hybrid:
+            result = _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                                 max_step=max_step, first_step=first_step, t_eval=t_eval,
+                                 bound=divergence_bound, tstops=tstops)
         else:
-            _check_ode_options(method, n_paths, dt, first_path)
-            if needs_hybrid_loop(system, t0, t1, tstops):
-                result = _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
-                                     max_step=max_step, first_step=first_step, t_eval=t_eval,
-                                     bound=divergence_bound, tstops=tstops)
-            else:
-                result = _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
-                                  max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
-                                  lockstep=lockstep)
+            result = _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
+                              max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
+                              lockstep=lockstep)
     finally:
         if bar is not None:
             bar.close()
@@ -264,9 +272,17 @@ def _check_ode_options(method: str, n_paths: int, dt, first_path: int = 0) -> No
                              name="dt", value=dt)
 
 
-def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, first_path, **options):
-    sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar,
-                    first_path=first_path, **options)
+def _run_sde(system, tspan, start, method, batch_shape, bar, *, n_paths, seed, first_path, compiled=None,
+             **options):
+    if compiled is not None:
+        from .compiled.sde_run import solve_sde_compiled
+
+        options.pop("tstops")
+        sol = solve_sde_compiled(compiled, system, tspan, start, method=method, n_paths=n_paths, seed=seed,
+                                 progress=bar, first_path=first_path, **options)
+    else:
+        sol = solve_sde(system, tspan, start, method=method, n_paths=n_paths, seed=seed, progress=bar,
+                        first_path=first_path, **options)
     return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system.repeat_batch(n_paths), sol.status,
                             sol.message, nfev=sol.nfev, t_stop=sol.t_stop, method=method, batch_shape=batch_shape,
                             n_steps=sol.n_steps, n_rejected=sol.n_rejected, dt=sol.dt, seed=seed,
@@ -306,6 +322,17 @@ def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> Si
                             t_stop=sol.t_stop, method=method, batch_shape=batch_shape, n_steps=sol.n_steps,
                             held=_shaped(sol.held, batch_shape), events=sol.events,
                             diverged_at=_diverged_at(sol, batch_shape))
+
+
+def _run_compiled_ode(compiled, system, tspan, start, method, batch_shape, bar, hybrid: bool,
+                      **options) -> SimulationResult:
+    """An ODE run on the compiled backend (:mod:`.compiled.ode_run`); breakpoints and tstops as the hybrid loop."""
+    from .compiled.ode_run import solve_ode_compiled
+
+    sol = solve_ode_compiled(compiled, system, tspan, start, method=method, progress=bar, **options)
+    return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system, sol.status, sol.message, nfev=sol.nfev,
+                            t_stop=sol.t_stop, method=method, batch_shape=batch_shape, n_steps=sol.n_steps,
+                            diverged_at=_diverged_at(sol, batch_shape), events=[] if hybrid else None)
 
 
 def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:

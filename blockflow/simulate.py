@@ -28,8 +28,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              inputs: Mapping[str, Any] | None = None, divergence_bound: float = 1e6,
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
              progress: bool | str = False, tstops=None, executor: Any = None, chunk_size: int | None = None,
-             keep: str | Sequence[str] | None = None, first_path: int = 0, lockstep: bool = False
-             ) -> SimulationResult:
+             keep: str | Sequence[str] | None = None, first_path: int = 0, lockstep: bool = False,
+             backend: str = "python") -> SimulationResult:
     """Simulate a diagram (or a compiled system) over ``tspan``.
 
     It runs as an ODE, or as an Itô SDE when the diagram has noise.
@@ -121,6 +121,14 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         Adaptive SDE ensembles: True shares the steps (the worst path sets
         them), a little faster in wall time for S1 with 1000 paths, but a
         path is then not its own run and a chunk not the ensemble's slice.
+    backend : {"python", "numba", "auto"}
+        "python" (the default): scipy's solvers and blockflow's own SDE loop
+        on numpy. "numba": the whole loop in machine code
+        (:mod:`blockflow.compiled`; methods RK45, DOP853, EM, Milstein,
+        SRA1), the same steps and paths; what it cannot compile is refused
+        with :class:`~blockflow.compiled.NotCompilable` naming the block or
+        option. "auto": numba where it can, else the Python backend with a
+        one-line warning. Needs the ``fast`` extra (``pip install -e ".[fast]"``).
 
     Returns
     -------
@@ -136,14 +144,15 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
                             {"method": method, "rtol": rtol, "atol": atol, "max_step": max_step,
                              "first_step": first_step, "t_eval": t_eval, "x0": x0, "inputs": inputs,
                              "divergence_bound": divergence_bound, "dt": dt, "noise": noise, "tstops": tstops,
-                             "lockstep": lockstep})
+                             "lockstep": lockstep, "backend": backend})
     if chunk_size is not None:
         raise ParameterError(f"simulate: chunk_size={chunk_size!r} splits a batch over an executor; pass executor=",
                              name="chunk_size", value=chunk_size)
     return simulate_local(model, tspan, method=method, rtol=rtol, atol=atol, max_step=max_step,
                           first_step=first_step, t_eval=t_eval, x0=x0, params=params, inputs=inputs,
                           divergence_bound=divergence_bound, dt=dt, seed=seed, n_paths=n_paths, noise=noise,
-                          progress=progress, tstops=tstops, keep=keep, first_path=first_path, lockstep=lockstep)
+                          progress=progress, tstops=tstops, keep=keep, first_path=first_path, lockstep=lockstep,
+                          backend=backend)
 
 
 def _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path, seed, keep, progress, options):

@@ -269,5 +269,13 @@ class Function(Block):
         return {"y": fit(value, self._width, args[0].shape[1:], self._single, "Function output 'y'",
                          constant=False)}
 
+    def compiled_form(self, p):
+        # func called from compiled code on arrays of the inputs (numba compiles it).
+        ins = ", ".join(f"np.array([{', '.join(f'{{{name}[{i}]}}' for i in range(self.inputs[name].width))}])"
+                        for name in self._names)
+        call = "{f}(" + ("{t}, " if self._with_time else "") + ins + ")"
+        return ScalarForm(outputs={"y": [f"_element({call}, {0 if self._single else i})"
+                                         for i in range(self._width)]}, names={"f": self.func})
+
     def describe(self) -> str:
         return f"func={getattr(self.func, '__name__', repr(self.func))}"

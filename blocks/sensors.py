@@ -66,6 +66,9 @@ class Sensor(Block):
     def diffusion(self, t, x, u, p):
         return np.broadcast_to(p["noise"], x.shape)
 
+    def diffusion_form(self, p):
+        return ["{p[noise]}"] * self.n_states if "noise" in self.params else None
+
     def describe(self) -> str:
         values = self.param_values()
         text = f"1/(tau s + 1), tau={fmt(values['tau'])}"

@@ -1039,6 +1039,50 @@ class Block:
         """
         return None
 
+    def compiled_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
+        """The block's equations for compiled code only (``simulate(..., backend="numba")``), or None.
+
+        The compiled backend (:mod:`blockflow.compiled`) takes a block's
+        :meth:`linear_form`, else this, else its :meth:`scalar_form`. Give
+        one when the block's math is a Python function that numba can
+        compile but that the Python backends should keep calling on arrays
+        (``Source``, ``Function``): a :class:`ScalarForm` whose ``names``
+        hold the function (plain Python functions are compiled with
+        ``numba.njit``; numba dispatchers are used as they are) and whose
+        expressions call it, e.g.
+        ``ScalarForm(outputs={"y": ["_element({f}({t}), 0)"]}, names={"f": func})``
+        (``_element(v, i)``: element ``i`` of a number or an array).
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ScalarForm or None
+        """
+        return None
+
+    def diffusion_form(self, p: Mapping[str, np.ndarray]) -> Sequence[str] | None:
+        """The noise intensities as scalar expressions, for compiled code, or None.
+
+        One expression per noisy state element (the rows of :meth:`diffusion`,
+        in state order), with the fields of a :class:`ScalarForm`
+        (``{x[i]}``, ``{t}``, ``{p[name]}``, input ports). A block that
+        declares noise needs one to run with ``backend="numba"``.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        sequence of str or None
+        """
+        return None
+
     # -- description --------------------------------------------------------
     def describe(self) -> str:
         """One line saying what the block is (used by ``repr``).

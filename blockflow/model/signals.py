@@ -94,6 +94,12 @@ class Source(Block):
             return None
         return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
 
+    def compiled_form(self, p):
+        # func called from compiled code (numba compiles it): y_i = func(t)[i].
+        width = self._outputs["y"].width
+        return ScalarForm(outputs={"y": [f"_element({{f}}({{t}}), {0 if self._scalar_valued else i})"
+                                         for i in range(width)]}, names={"f": self.func})
+
     def _shaped(self, value, batch: tuple[int, ...], width: int) -> np.ndarray:
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 

@@ -180,8 +180,9 @@ class System:
                 for i in changed:
                     k[starts[i]:starts[i + 1]] = values.values(i)
             # dict() copies in one step: another thread may be adding to the structures meanwhile.
-            kept = {kind: v for kind, v in dict(self._structures).items() if kind != "generated"
-                    or all(values.code_pattern(i) == old.code_pattern(i) for i in changed)}
+            # The compiled backend's model ("numba") holds its values: it is made anew for new parameters.
+            kept = {kind: v for kind, v in dict(self._structures).items() if kind != "numba" and (
+                kind != "generated" or all(values.code_pattern(i) == old.code_pattern(i) for i in changed))}
             new._set(_k=k, _offsets=self._offsets, _structures=kept)
         return new
 

@@ -1,0 +1,193 @@
+"""The compiled backend: ``simulate(..., backend="numba")``.
+
+The whole simulation loop runs in machine code: the diagram's right-hand
+side, drift and noise intensities are generated as numba functions from
+the blocks' forms (:mod:`.writer`), and the integration loops
+(:mod:`.kernels`: Dormand–Prince 5(4) taking the steps of scipy's RK45,
+DOP853, Euler–Maruyama, Milstein and SRA1 on the Brownian tree of the
+Python backend) are compiled into the same module (:mod:`.module`), cached
+on disk and keyed by the diagram's structure. Parameters are arguments of
+the compiled functions: a new value, batch or grid never recompiles.
+Batches (variants, paths, grids) run their columns in parallel, each on
+its own steps.
+
+How a block takes part: its :meth:`~blockflow.Block.linear_form`, else its
+:meth:`~blockflow.Block.compiled_form`, else its
+:meth:`~blockflow.Block.scalar_form`; a noisy block also gives
+:meth:`~blockflow.Block.diffusion_form`. ``Source`` and ``Function`` give a
+compiled form that calls their Python function, which numba compiles (a
+function numba cannot compile is refused, naming the block).
+
+``backend="numba"`` refuses what it cannot run (:class:`NotCompilable`,
+naming the block or option and the reason); ``backend="auto"`` runs such a
+diagram on the Python backend with a one-line :class:`~blockflow.BlockflowWarning`.
+Without numba, ``backend="numba"`` raises
+:class:`~blockflow.errors.OptionalDependencyError` naming the extra
+(``pip install -e ".[fast]"``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import BlockflowWarning, OptionalDependencyError
+from .writer import ModelCode, NotCompilable, write_model
+
+__all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "compile_stats", "prepare"]
+
+#: simulate's ``backend=`` values.
+BACKENDS = ("python", "numba", "auto")
+#: The methods the compiled loops implement.
+COMPILED_METHODS = ("RK45", "DOP853", "EM", "Milstein", "SRA1")
+_EXTRA = 'pip install -e ".[fast]"'
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _require_numba() -> None:
+    if not numba_available():
+        raise OptionalDependencyError(f"backend='numba' needs numba, an optional dependency of blockflow: {_EXTRA} "
+                                      "(or pip install numba); backend='python' runs without it")
+
+
+@dataclass
+class CompiledModel:
+    """A system's generated module and the values its compiled functions read.
+
+    Attributes
+    ----------
+    module : module
+        The generated module (model functions and kernels, see :mod:`.module`).
+    k : ndarray
+        ``(V, nk)`` parameter values, one row per variant (V = 1 without a batch).
+    noise_index : ndarray
+        ``(n_noise,)`` int64, the state rows of the noisy elements.
+    code : ModelCode
+        What :func:`.writer.write_model` wrote.
+    """
+
+    module: object
+    k: np.ndarray
+    noise_index: np.ndarray
+    code: ModelCode
+
+
+def compile_stats() -> dict:
+    """What numba compiled in this process (see :func:`.module.compile_stats`)."""
+    from .module import compile_stats as stats
+
+    return stats()
+
+
+def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
+    """Why the compiled loops cannot run this (system, method) ('' when they can)."""
+    if method not in COMPILED_METHODS:
+        return f"method {method!r} has no compiled loop (compiled methods are {list(COMPILED_METHODS)})"
+    if lockstep:
+        return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
+    info = system.hybrid
+    if info is not None and info.needs_plan:
+        return ("the diagram has sample hits, events, discrete states or restarts, which the compiled loops do "
+                "not evaluate yet (only breakpoints and tstops)")
+    if hybrid and method not in ("RK45", "DOP853"):
+        return "breakpoints and tstops in an SDE run are handled by the Python backend"
+    return ""
+
+
+def prepare(system, backend: str, method: str, *, lockstep: bool = False, hybrid: bool = False):
+    """The :class:`CompiledModel` that runs ``system`` with ``method``, or None for the Python backend.
+
+    Parameters
+    ----------
+    system : System
+        The compiled system (parameters set).
+    backend : str
+        One of :data:`BACKENDS`.
+    method : str
+        The integration method.
+    lockstep, hybrid : bool
+        simulate's ``lockstep``; whether the run has breakpoints or tstops.
+
+    Returns
+    -------
+    CompiledModel or None
+        None for ``backend="python"``, and for ``"auto"`` when the system
+        cannot be compiled (after a one-line warning saying why).
+
+    Raises
+    ------
+    NotCompilable
+        ``backend="numba"`` and the system or method cannot be compiled.
+    OptionalDependencyError
+        ``backend="numba"`` without numba.
+    """
+    if backend == "python":
+        return None
+    if backend == "auto" and not numba_available():
+        return None
+    _require_numba()
+    why = _why_not(system, method, lockstep=lockstep, hybrid=hybrid)
+    try:
+        if why:
+            raise NotCompilable(f"backend='numba' cannot run this: {why}; backend='python' (or 'auto') runs it")
+        return _model_of(system)
+    except NotCompilable as exc:
+        if backend == "numba":
+            raise
+        warnings.warn(f"backend='auto': running on the Python backend: {exc}", BlockflowWarning, stacklevel=4)
+        return None
+
+
+def _model_of(system) -> CompiledModel:
+    """The generated module of ``system``'s structure, with its names bound and its values
+    (kept with the system: a System never changes, and ``with_params`` makes a new one)."""
+    found = system._structures.get("numba")
+    if found is None:
+        found = system._structures["numba"] = _new_model(system)
+    return found
+
+
+def _new_model(system) -> CompiledModel:
+    from .module import load
+
+    code = write_model(system)
+    module = load(code.source)
+    _bind_names(module, code)
+    return CompiledModel(module, code.k, np.asarray(system.noise_index, dtype=np.int64), code)
+
+
+def _bind_names(module, code: ModelCode) -> None:
+    """Give the module the Python objects its code calls (compiled by numba where they are plain functions)."""
+    import numba
+
+    for name, obj in code.names.items():
+        if getattr(module, name, None) is not None:
+            continue
+        compiled = obj if hasattr(obj, "py_func") else numba.njit(obj)
+        setattr(module, name, compiled)
+
+
+def call(model: CompiledModel, kernel, *args):
+    """``kernel(*args)``; numba failing to compile the model (a user's function it cannot type) is a
+    :class:`NotCompilable` naming the blocks whose Python functions the model calls."""
+    from numba.core.errors import NumbaError
+
+    try:
+        return kernel(*args)
+    except NumbaError as exc:
+        owners = sorted(set(model.code.owners.values()))
+        first = " ".join(str(exc).strip().splitlines()[:2])
+        hint = (f"; the model calls the Python functions of {owners}: numba must compile them "
+                "(numpy and math on floats and arrays, no Python objects)") if owners else ""
+        raise NotCompilable(f"backend='numba': numba could not compile this diagram ({type(exc).__name__}: "
+                            f"{first}){hint}; backend='python' runs it", block=owners[0] if owners else None) from None

@@ -1,0 +1,322 @@
+"""The model's functions as numba source, from the blocks' forms.
+
+For a compiled :class:`~blockflow.System` this writes straight-line code
+(as :mod:`blockflow.runtime.codegen` does for Python floats) for::
+
+    rhs(t, x, k, dx)                 # dx = f(t, x)
+    drift_diffusion(t, x, k, dx, g)  # and g, the intensities of the noisy elements
+
+Every block contributes its equations through one of its forms, tried in
+this order: :meth:`~blockflow.model.block.Block.linear_form` (sums of
+products), :meth:`~blockflow.model.block.Block.compiled_form` (a scalar
+form for compiled code only, which may call a Python function numba
+compiles: ``Source``, ``Function``), :meth:`~blockflow.model.block.Block.scalar_form`
+(its expressions); a noisy block gives its noise
+intensities by :meth:`~blockflow.model.block.Block.diffusion_form`. A
+block with none of them cannot be compiled (:class:`NotCompilable` names
+it).
+
+Parameters are data: every coefficient of a linear form and every
+parameter of a scalar form is read from ``k`` (``k[j]``), never written
+in, so the text depends only on the diagram's structure and a new value,
+batch or grid reuses the compiled code. For a parameter batch each
+variant's forms are taken at its own parameters; a linear coefficient
+that is nonzero in any variant has a place in ``k`` (:attr:`ModelCode.k`
+is ``(V, nk)``, one row per variant).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import BlockflowError
+from ..model import forms
+from ..model.forms import FormError, where
+
+
+class NotCompilable(BlockflowError):
+    """A diagram (a block of it) that the compiled backend cannot evaluate; the message says which and why.
+
+    Attributes
+    ----------
+    block : str or None
+        The block's name, where one block is the reason.
+    """
+
+    def __init__(self, message: str, *, block: str | None = None) -> None:
+        super().__init__(message)
+        self.block = block
+
+
+@dataclass
+class ModelCode:
+    """The generated model source of one system and its parameter values.
+
+    Attributes
+    ----------
+    source : str
+        The functions' text (``N_STATES``, ``N_NOISE``, ``rhs``, ``drift_diffusion``).
+    k : ndarray
+        ``(V, nk)``: the values every variant's code reads (V = 1 without a batch).
+    names : dict
+        Global name -> Python object the code calls (a ``Source``'s
+        function, say), bound into the module before it compiles.
+    owners : dict
+        Global name -> the block it belongs to (for messages).
+    """
+
+    source: str
+    k: np.ndarray
+    names: dict
+    owners: dict
+
+
+def _variant_params(system) -> list[list[dict]]:
+    """Each leaf's ``p`` for each variant (one entry per variant, or one for an unbatched system)."""
+    per_leaf = system._p
+    V = system.param_batch or 1
+    out = []
+    for (_, block), p in zip(system.leaves, per_leaf, strict=True):
+        declared = block.params
+        batched = {name for name, v in p.items() if np.ndim(v) > declared[name].default.ndim}
+        if not batched:
+            out.append([p] * V)
+        else:
+            out.append([{name: (v[..., j] if name in batched else v) for name, v in p.items()} for j in range(V)])
+    return out
+
+
+def _form(path: str, block, p):
+    """``("linear", parts)``, ``("scalar", form)`` or ``("none", None)`` for parameters ``p``."""
+    linear, scalar = forms.check(path, block, p)
+    if linear is not None:
+        return "linear", forms.linear_parts(block, linear)
+    try:
+        compiled = block.compiled_form(p)
+    except BlockflowError:
+        raise
+    except Exception as exc:
+        raise FormError(f"{where(path, block)}: compiled_form(p) raised {type(exc).__name__}: {exc}",
+                        block=path) from exc
+    scalar = compiled if compiled is not None else scalar
+    if scalar is not None:
+        return "scalar", scalar
+    return "none", None
+
+
+def _fingerprint(obj) -> str:
+    """What identifies a Python function for the disk cache: its code and the values it closes over."""
+    code = getattr(obj, "__code__", None)
+    py = getattr(obj, "py_func", None)          # a numba dispatcher: its Python function
+    if code is None and py is not None:
+        code, obj = py.__code__, py
+    if code is None:
+        return repr(obj)
+    cells = tuple(repr(c.cell_contents) for c in (obj.__closure__ or ()))
+    glob = getattr(obj, "__globals__", {})
+    used = tuple((name, repr(glob[name])) for name in code.co_names
+                 if isinstance(glob.get(name), int | float | complex | tuple | str))
+    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, getattr(obj, "__qualname__", "")))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class _Writer:
+    def __init__(self, system) -> None:
+        self.system = system
+        self.leaves, self.wires, self.layout = system.leaves, system.wires, system.layout
+        self.params = _variant_params(system)
+        self.V = system.param_batch or 1
+        self.sig: dict[str, list[str]] = {}
+        self.out_lines: list[str] = []
+        self.deriv_lines: list[str] = []
+        self.noise_lines: list[str] = []
+        self.columns: list[np.ndarray] = []          # each (V,) column of k, in order
+        self.names: dict[str, object] = {}
+        self.owners: dict[str, str] = {}
+        self.comments: list[str] = []
+        self.counter = 0
+        self.forms: dict[int, tuple] = {}
+        self.xs = [f"x{i}" for i in range(self.layout.n)]
+
+    def k_of(self, values) -> str:
+        """A new place in ``k`` holding ``values`` (one per variant)."""
+        self.columns.append(np.broadcast_to(np.asarray(values, dtype=float), (self.V,)))
+        return f"k[{len(self.columns) - 1}]"
+
+    # -- forms ------------------------------------------------------------------------------
+    def form(self, leaf: int):
+        """The leaf's form, the same in every variant (else :class:`NotCompilable`)."""
+        found = self.forms.get(leaf)
+        if found is not None:
+            return found
+        path, block = self.leaves[leaf]
+        ps = self.params[leaf]
+        first = _form(path, block, ps[0])
+        kinds = [first] + ([_form(path, block, p) for p in ps[1:]] if ps[1:] and ps[1] is not ps[0] else [])
+        if first[0] == "none":
+            raise NotCompilable(
+                f"{where(path, block)} gives no linear_form, scalar_form or compiled_form, so the compiled "
+                "backend cannot evaluate it; give the block one of them (see blockflow.compiled), or run it with "
+                "backend='auto', which runs such a diagram on the Python backend", block=path)
+        if any(kind[0] != first[0] for kind in kinds):
+            raise NotCompilable(f"{where(path, block)}: its variants give different kinds of forms (linear in "
+                                "some, not in others); the compiled backend needs one structure for a batch",
+                                block=path)
+        if first[0] == "linear":
+            keys = [key for key, _ in first[1]]
+            stacks = {}
+            for kind in kinds:
+                if [key for key, _ in kind[1]] != keys:
+                    raise NotCompilable(f"{where(path, block)}: its variants give linear forms of different "
+                                        "parts", block=path)
+            for i, key in enumerate(keys):
+                stacks[key] = np.stack([kind[1][i][1] for kind in kinds], axis=-1)      # (r, c, V')
+            found = ("linear", stacks)
+        else:
+            found = ("scalar", [kind[1] for kind in kinds])
+        self.forms[leaf] = found
+        return found
+
+    def linear_terms(self, stack, names_in, row: int) -> list[str]:
+        """``sum_c M[row, c] * names_in[c]`` over the entries nonzero in some variant."""
+        terms = []
+        for c in np.flatnonzero(np.any(stack[row] != 0, axis=-1)):
+            terms.append(f"{self.k_of(self._per_variant(stack[row, c]))} * {names_in[c]}")
+        return terms
+
+    def _per_variant(self, values: np.ndarray) -> np.ndarray:
+        return values if values.size == self.V else np.broadcast_to(values[0], (self.V,))
+
+    def scalar_fields(self, leaf: int, form_list, u, xb) -> dict:
+        """Format fields of a scalar form: parameters as places of ``k``, names as globals."""
+        path, block = self.leaves[leaf]
+        ps = self.params[leaf]
+        local = {}
+        for key, obj in form_list[0].names.items():
+            name = f"n{leaf}_{key}"
+            objs = [f.names.get(key) for f in form_list]
+            if any(o is not obj for o in objs):
+                raise NotCompilable(f"{where(path, block)}: its variants' forms name different objects for "
+                                    f"{key!r}", block=path)
+            self.names[name] = obj
+            self.owners[name] = path
+            self.comments.append(f"# {name}: {_fingerprint(obj)}")
+            local[key] = name
+        params = {}
+        for pname in block.params:
+            values = np.stack([np.reshape(np.asarray(p[pname], dtype=float), -1) for p in ps], axis=-1)  # (s, V')
+            texts = [self.k_of(self._per_variant(values[i])) for i in range(values.shape[0])]
+            params[pname] = texts[0] if np.ndim(ps[0][pname]) == 0 else texts
+        return forms.fields(path, block, form_list[0], u, xb, "t", local, params)
+
+    def render(self, leaf, form_list, exprs_of, width, values, what) -> list[str]:
+        path, block = self.leaves[leaf]
+        texts = forms.render(path, block, exprs_of(form_list[0]), width, values, what)
+        for other in form_list[1:]:
+            if list(exprs_of(other)) != list(exprs_of(form_list[0])):
+                raise NotCompilable(f"{where(path, block)}: its variants give different scalar_form expressions "
+                                    f"for {what}; the compiled backend needs one structure for a batch", block=path)
+        return texts
+
+    # -- code -----------------------------------------------------------------------------------
+    def inputs_of(self, path, block) -> dict[str, list[str]]:
+        sources = {port: ".".join(self.wires[(path, port)]) for port in block.inputs}
+        return {port: self.sig[src] for port, src in sources.items() if src in self.sig}
+
+    def outputs(self, step) -> None:
+        path, block = self.leaves[step.leaf]
+        kind, data = self.form(step.leaf)
+        xb = self.xs[self.layout.blocks[path]]
+        u = self.inputs_of(path, block)
+        values = self.scalar_fields(step.leaf, data, u, xb) if kind == "scalar" else None
+        for port, out in block.outputs.items():
+            names = [f"s{self.counter + i}" for i in range(out.width)]
+            self.counter += out.width
+            self.sig[f"{path}.{port}"] = names
+            if kind == "linear":
+                for i, name in enumerate(names):
+                    terms = self.linear_terms(data[("C", port)], xb, i) if ("C", port) in data else []
+                    for key, stack in data.items():
+                        if key[0] == "D" and key[1][0] == port:
+                            terms += self.linear_terms(stack, u[key[1][1]], i)
+                    if ("y0", port) in data:
+                        terms += [self.k_of(self._per_variant(data[("y0", port)][i, 0]))]
+                    self.out_lines.append(f"    {name} = {' + '.join(terms) if terms else '0.0'}")
+            else:
+                exprs = self.render(step.leaf, data, lambda f, port=port: f.outputs.get(port, ()), out.width,
+                                    values, f"output {port!r}")
+                self.out_lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
+
+    def derivs(self, step) -> None:
+        path, block = self.leaves[step.leaf]
+        kind, data = self.form(step.leaf)
+        sl = self.layout.blocks[path]
+        xb = self.xs[sl]
+        u = self.inputs_of(path, block)
+        targets = [f"dx[{i}]" for i in range(sl.start, sl.stop)]
+        if kind == "linear":
+            if ("A", None) not in data and block.n_states:
+                raise NotCompilable(f"{where(path, block)}: its linear_form has states but no A", block=path)
+            for i, target in enumerate(targets):
+                terms = self.linear_terms(data[("A", None)], xb, i)
+                for key, stack in data.items():
+                    if key[0] == "B":
+                        terms += self.linear_terms(stack, u[key[1]], i)
+                if ("x_const", None) in data:
+                    terms += [self.k_of(self._per_variant(data[("x_const", None)][i, 0]))]
+                self.deriv_lines.append(f"    {target} = {' + '.join(terms) if terms else '0.0'}")
+        else:
+            if not data[0].derivs:
+                raise NotCompilable(f"{where(path, block)}: its form gives no derivs for its {block.n_states} "
+                                    "states", block=path)
+            values = self.scalar_fields(step.leaf, data, u, xb)
+            exprs = self.render(step.leaf, data, lambda f: f.derivs, block.n_states, values, "derivs")
+            self.deriv_lines.extend(f"    {target} = {expr}" for target, expr in zip(targets, exprs, strict=True))
+        if step.m:
+            self.noise(step, path, block, u, xb)
+
+    def noise(self, step, path, block, u, xb) -> None:
+        ps = self.params[step.leaf]
+        exprs = [block.diffusion_form(p) for p in (ps if ps[1:] and ps[1] is not ps[0] else ps[:1])]
+        if exprs[0] is None:
+            raise NotCompilable(f"{where(path, block)} declares noise but gives no diffusion_form, so the compiled "
+                                "backend cannot evaluate its noise intensities; give it one (see blockflow.compiled)",
+                                block=path)
+        from ..model.block import ScalarForm
+
+        forms_ = [ScalarForm(outputs={}, derivs=list(e)) for e in exprs]
+        values = self.scalar_fields(step.leaf, forms_, u, xb)
+        texts = self.render(step.leaf, forms_, lambda f: f.derivs, step.m, values, "diffusion_form")
+        start = step.noise.start
+        self.noise_lines.extend(f"    g[{start + i}] = {text}" for i, text in enumerate(texts))
+
+
+def write_model(system) -> ModelCode:
+    """The generated model source and values of ``system`` (see the module docstring).
+
+    Raises
+    ------
+    NotCompilable
+        A block gives no form the compiled backend can use, or a batch's
+        variants differ in structure.
+    """
+    if system._staged():
+        raise NotCompilable("some block is evaluated in stages (an output with direct feedthrough and one "
+                            "without, inside a loop); the compiled backend writes each block once")
+    w = _Writer(system)
+    plan = system.plan
+    for step in plan.output_steps:
+        w.outputs(step)
+    for step in plan.deriv_steps:
+        w.derivs(step)
+    n, m = system.n_states, system.n_noise
+    unpack = [f"    {name} = x[{i}]" for i, name in enumerate(w.xs)]
+    body = unpack + w.out_lines + w.deriv_lines
+    lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", "", "",
+             "@njit(cache=True)", "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
+             "@njit(cache=True)", "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), ""]
+    k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
+    return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners)

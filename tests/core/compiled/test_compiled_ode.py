@@ -1,0 +1,298 @@
+"""The compiled backend's ODE path against the Python backend and independent references.
+
+Same steps and nfev as scipy's RK45 on the Python backend, trajectories
+within 1e-9 relative (at t_eval: the recorded step times themselves differ
+in the last bits), the divergence stop, breakpoints and tstops, batches
+variant by variant, parameters that do not recompile, and the refusals.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import control as ct
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from blockflow import Block, BlockflowWarning, Diagram, ParameterError, compile, simulate  # noqa: E402
+from blockflow.compiled import NotCompilable, compile_stats  # noqa: E402
+from blockflow.errors import OptionalDependencyError  # noqa: E402
+from blocks import Gain, Integrator, Source, Step, Sum, TransferFunction, ZeroOrderHold  # noqa: E402
+from examples import mrac  # noqa: E402
+
+
+def rel(a, b):
+    """The largest difference relative to the largest magnitude of the reference."""
+    return float(np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b)))
+
+
+@pytest.fixture(scope="module", params=["S1", "S2", "S3", "S4"])
+def scenario(request):
+    """The MRAC scenarios, deterministic (the ODE of S1/S2 without the sensor noise)."""
+    name = request.param
+    plant = mrac.TRUTH_PLANT if name in ("S2", "S4") else mrac.NOMINAL_PLANT
+    d = mrac.rohrs_diagram(plant) if name in ("S3", "S4") else mrac.mrac_diagram(plant)
+    return name, compile(d), (70.0 if name == "S4" else 100.0 if name == "S3" else 30.0)
+
+
+def test_rk45_takes_scipys_steps_and_nfev_on_the_mrac_scenarios(scenario):
+    name, system, t1 = scenario
+    python = simulate(system, (0, t1))
+    numba = simulate(system, (0, t1), backend="numba")
+    assert numba.status == python.status == "success"
+    # The issue's ±1 %: an accept/reject decision on the edge can go the other way with other rounding
+    # (on S2 the Python backend's plain plan takes 1813 steps, its fused plan 1814; numba 1813).
+    assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
+    assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
+    plain = simulate(system.with_backend("plain"), (0, t1))
+    assert numba.n_steps in (python.n_steps, plain.n_steps)
+
+
+def test_trajectories_agree_to_1e9_relative_at_t_eval(scenario):
+    name, system, t1 = scenario
+    t_eval = np.linspace(0, t1, 201)
+    numba = simulate(system, (0, t1), t_eval=t_eval, backend="numba")
+    # Against the Python evaluation that takes the same steps (see the test above): with one step
+    # more or less the two differ by the integration error (~rtol), not by rounding.
+    runs = [simulate(system.with_backend(b), (0, t1), t_eval=t_eval) for b in ("auto", "plain")]
+    python = next(r for r in runs if r.n_steps == numba.n_steps)
+    np.testing.assert_array_equal(numba.t, t_eval)
+    assert rel(numba.x, python.x) < 1e-9
+    # The signals are computed after the run from the states, as for the Python backend.
+    u_numba, u_python = numba.signal("feedback_loop.control.y"), python.signal("feedback_loop.control.y")
+    assert rel(u_numba, u_python) < 1e-8
+
+
+def test_s4_diverges_where_the_python_backend_does():
+    system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
+    python = simulate(system, (0, 100), rtol=1e-8, atol=1e-10)
+    numba = simulate(system, (0, 100), rtol=1e-8, atol=1e-10, backend="numba")
+    assert python.status == numba.status == "diverged"
+    assert abs(numba.t_stop - python.t_stop) < 1e-6 * python.t_stop
+    assert numba.t[-1] == numba.t_stop
+    assert numba.message.split(":")[0] == python.message.split(":")[0]
+    assert numba.n_steps == python.n_steps
+
+
+def test_exponential_growth_stops_at_ln_bound():
+    d = Diagram()
+    d.add("i", Integrator(initial=1.0))
+    d.add("g", Gain(1.0))
+    d.connect("i.y", "g.u")
+    d.connect("g.y", "i.u")
+    res = simulate(d, (0, 20), divergence_bound=1e3, rtol=1e-10, atol=1e-12, backend="numba")
+    python = simulate(d, (0, 20), divergence_bound=1e3, rtol=1e-10, atol=1e-12)
+    assert res.status == "diverged"
+    assert abs(res.t_stop - np.log(1e3)) < 1e-9
+    assert abs(res.t_stop - python.t_stop) < 2e-12 * res.t_stop       # the bisection's resolution: 1e-12 t
+
+
+def lti_loop(seed):
+    """A random stable feedback loop (as tests/evals/test_lti_loops.py) and its closed loop."""
+    rng = np.random.default_rng(100 + seed)
+    while True:
+        poles = -rng.uniform(0.5, 4.0, size=2)
+        g2 = ct.tf([rng.uniform(0.5, 2.0)], np.poly(poles))
+        g1 = ct.tf([1.0, rng.uniform(0.5, 2.0)], [1.0, rng.uniform(1.0, 3.0)])
+        k = rng.uniform(0.2, 1.5)
+        closed = ct.feedback(ct.series(g1, g2), k)
+        if np.all(np.real(ct.poles(closed)) < -0.1):
+            break
+    d = Diagram()
+    d.add("step", Step())
+    d.add("error", Sum("+-"))
+    d.add("g1", TransferFunction(g1))
+    d.add("g2", TransferFunction(g2))
+    d.add("k", Gain(k))
+    d.connect("step.y", "error.u0")
+    d.connect("error.y", "g1.u")
+    d.connect("g1.y", "g2.u")
+    d.connect("g2.y", "k.u")
+    d.connect("k.y", "error.u1")
+    return d, closed
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_lti_feedback_loops_match_python_control(seed):
+    d, closed = lti_loop(seed)
+    t = np.linspace(0, 8, 81)
+    res = simulate(d, (0, 8), rtol=1e-10, atol=1e-12, t_eval=t, backend="numba")
+    assert res.status == "success"
+    np.testing.assert_allclose(res.signal("g2.y")[0], ct.step_response(closed, T=t).outputs, atol=1e-7)
+
+
+def test_breakpoints_and_tstops_restart_as_the_hybrid_loop_does():
+    d = Diagram()
+    d.add("step", Step(time=1.0, final=2.0))
+    d.add("lag", TransferFunction([1.0], [0.5, 1.0]))
+    d.connect("step.y", "lag.u")
+    t_eval = np.linspace(0, 3, 31)          # 1.0 is on it: the value just after the breakpoint
+    for options in ({}, {"t_eval": t_eval}, {"tstops": [0.5, 2.25]}, {"t_eval": t_eval, "tstops": [2.0]}):
+        python = simulate(d, (0, 3), **options)
+        numba = simulate(d, (0, 3), backend="numba", **options)
+        assert numba.n_steps == python.n_steps and numba.nfev == python.nfev, options
+        np.testing.assert_allclose(numba.t, python.t, rtol=1e-9)
+        assert rel(numba.x, python.x) < 1e-9
+    exact = np.where(t_eval < 1, 0.0, 2.0 * (1 - np.exp(-(t_eval - 1) / 0.5)))
+    res = simulate(d, (0, 3), t_eval=t_eval, rtol=1e-10, atol=1e-12, backend="numba")
+    np.testing.assert_allclose(res.signal("lag.y")[0], exact, atol=1e-8)
+
+
+def test_a_parameter_batch_runs_each_variant_on_its_own_steps():
+    system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
+    gammas = np.linspace(1.0, 5.0, 5)
+    t_eval = np.linspace(0, 100, 101)
+    python = simulate(system, (0, 100), t_eval=t_eval, params={"feedback_loop.parameter_estimates.gamma": gammas})
+    numba = simulate(system, (0, 100), t_eval=t_eval, backend="numba",
+                     params={"feedback_loop.parameter_estimates.gamma": gammas})
+    assert numba.status == python.status
+    np.testing.assert_array_equal(np.isnan(numba.diverged_at), np.isnan(python.diverged_at))
+    alive = ~np.isnan(python.diverged_at)
+    np.testing.assert_allclose(numba.diverged_at[alive], python.diverged_at[alive], rtol=1e-6)
+    both = np.isfinite(python.x) & np.isfinite(numba.x)
+    np.testing.assert_array_equal(np.isfinite(python.x), np.isfinite(numba.x))
+    assert rel(numba.x[both], python.x[both]) < 1e-8
+    for j, gamma in enumerate(gammas[:2]):      # a column is a separate run of its variant
+        one = simulate(system, (0, 100), t_eval=t_eval, backend="numba",
+                       params={"feedback_loop.parameter_estimates.gamma": gamma})
+        np.testing.assert_allclose(numba.x[..., j], one.x, rtol=1e-12, atol=1e-12)
+
+
+def test_a_new_parameter_value_or_batch_compiles_nothing():
+    system = compile(mrac.rohrs_diagram(mrac.NOMINAL_PLANT))
+    name = "feedback_loop.parameter_estimates.gamma"
+    simulate(system, (0, 5), backend="numba")
+    simulate(system, (0, 5), backend="numba", params={name: np.array([1.0, 2.0])})
+    before = compile_stats()
+    for params in ({name: 2.0}, {name: np.linspace(1, 3, 7)}, {"feedback_loop.plant_model.num": [3.0],
+                                                               name: 1.0}):
+        res = simulate(system, (0, 5), backend="numba", params=params)
+        assert res.status == "success"
+    after = compile_stats()
+    assert after["compiled"] == before["compiled"]
+    assert after["modules"] == before["modules"]
+
+
+def test_a_new_plant_value_gives_the_new_trajectory():
+    system = compile(mrac.rohrs_diagram(mrac.NOMINAL_PLANT))
+    t_eval = np.linspace(0, 10, 11)
+    params = {"feedback_loop.plant_model.num": [3.0]}
+    python = simulate(system, (0, 10), t_eval=t_eval, params=params)
+    numba = simulate(system, (0, 10), t_eval=t_eval, params=params, backend="numba")
+    assert rel(numba.x, python.x) < 1e-9
+
+
+class Opaque(Block):
+    """A lag with only output() and deriv(): no form the compiled backend can use."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_input("u", 1)
+        self.add_output("y", 1, depends_on=())
+        self.add_state("x", 1)
+
+    def output(self, t, x, u, p):
+        return {"y": x}
+
+    def deriv(self, t, x, u, p):
+        return u["u"] - x
+
+
+def opaque_loop():
+    d = Diagram()
+    d.add("r", Step())
+    d.add("lag", Opaque())
+    d.connect("r.y", "lag.u")
+    return d
+
+
+def test_a_block_without_forms_is_refused_by_name_and_runs_with_auto():
+    with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\).*linear_form, scalar_form or compiled_form"):
+        simulate(opaque_loop(), (0, 1), backend="numba")
+    with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
+        res = simulate(opaque_loop(), (0, 1), backend="auto")
+    np.testing.assert_allclose(res.x[0, -1], 1 - np.exp(-1), rtol=1e-5)
+
+
+def test_a_function_numba_cannot_compile_is_refused_naming_the_block():
+    names = {"a": 1.0}
+    d = Diagram()
+    d.add("r", Source(lambda t: names["a"] * t))          # a dict lookup: not numba
+    d.add("lag", TransferFunction([1.0], [1.0, 1.0]))
+    d.connect("r.y", "lag.u")
+    with pytest.raises(NotCompilable, match=r"numba could not compile.*\['r'\]"):
+        simulate(d, (0, 1), backend="numba")
+
+
+@pytest.mark.parametrize("options, words", [
+    ({"method": "LSODA"}, "method 'LSODA' has no compiled loop"),
+    ({"method": "RK45", "lockstep": True, "params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}},
+     "lockstep=True"),
+])
+def test_options_without_a_compiled_loop_are_refused(options, words):
+    d = Diagram()
+    d.add("r", Step())
+    d.add("lag", TransferFunction([1.0], [1.0, 1.0]))
+    d.connect("r.y", "lag.u")
+    with pytest.raises(NotCompilable, match=words):
+        simulate(d, (0, 1), backend="numba", **options)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(d, (0, 1), backend="auto", **options)
+    assert res.status == "success"
+    assert len([w for w in caught if issubclass(w.category, BlockflowWarning)]) == 1
+
+
+def test_sample_hits_are_refused_not_run_wrongly():
+    d = Diagram()
+    d.add("r", Step())
+    d.add("zoh", ZeroOrderHold(0.1))
+    d.add("lag", TransferFunction([1.0], [1.0, 1.0]))
+    d.connect("r.y", "zoh.u")
+    d.connect("zoh.y", "lag.u")
+    with pytest.raises(NotCompilable, match="sample hits"):
+        simulate(d, (0, 1), backend="numba")
+
+
+def test_an_unknown_backend_is_a_parameter_error():
+    with pytest.raises(ParameterError, match="backend got 'fortran'"):
+        simulate(opaque_loop(), (0, 1), backend="fortran")
+
+
+def test_without_numba_the_message_names_the_extra(monkeypatch):
+    import blockflow.compiled as compiled
+
+    monkeypatch.setattr(compiled, "numba_available", lambda: False)
+    with pytest.raises(OptionalDependencyError, match=r'pip install -e "\.\[fast\]"'):
+        simulate(opaque_loop(), (0, 1), backend="numba")
+    res = simulate(opaque_loop(), (0, 1), backend="auto")       # auto: the Python backend, silently
+    assert res.status == "success"
+
+
+def test_a_second_process_loads_the_compiled_code_from_the_disk_cache(tmp_path):
+    script = textwrap.dedent("""
+        import json
+        from blockflow import Diagram, simulate
+        from blockflow.compiled import compile_stats
+        from blocks import Step, TransferFunction
+        d = Diagram()
+        d.add("r", Step())
+        d.add("lag", TransferFunction([1.0], [0.25, 1.0]))
+        d.connect("r.y", "lag.u")
+        res = simulate(d, (0, 2), backend="numba")
+        print(json.dumps({**compile_stats(), "x": float(res.x[0, -1])}))
+    """)
+    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": str(tmp_path)}
+    runs = [subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+            for _ in range(2)]
+    import json
+
+    first, second = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
+    assert first["compiled"] > 0
+    assert second["compiled"] == 0 and second["cache_hits"] > 0
+    assert first["x"] == second["x"]
+    np.testing.assert_allclose(first["x"], 1 - np.exp(-8), rtol=1e-5)
