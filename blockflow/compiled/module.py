@@ -21,6 +21,7 @@ new value, batch or grid never changes the text.
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import importlib.util
@@ -41,13 +42,24 @@ Do not edit: the file is named by the hash of its text and rewritten when missin
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import overload
 
 
-@njit(cache=True)
 def _element(v, i):
-    """Element ``i`` of a number or an array (a user's function may return either)."""
-    return np.asarray(v, dtype=np.float64).ravel()[i]
+    """Element ``i`` of what a user's function returned: a number, an array, a tuple or a list."""
+
+
+@overload(_element)
+def _element_typed(v, i):
+    # Chosen by the type at compile time: a number costs nothing (no array made for it).
+    if isinstance(v, types.Number):
+        return lambda v, i: float(v)
+    if isinstance(v, types.Array):
+        if v.ndim == 0:
+            return lambda v, i: float(v[()])
+        return lambda v, i: float(v.flat[i])
+    return lambda v, i: float(v[i])
 
 '''
 
@@ -75,8 +87,33 @@ def kernel_source(name: str) -> str:
     return "\n".join(line for line in text.splitlines() if not line.rstrip().endswith(_MARK)) + "\n"
 
 
+def _defined(text: str) -> set[str]:
+    """The names a module's text defines at its top level (functions, classes, constants)."""
+    names = set()
+    for node in ast.parse(text).body:
+        if isinstance(node, ast.FunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign):
+            names.update(t.id for target in node.targets for t in ast.walk(target) if isinstance(t, ast.Name))
+    return names
+
+
+@functools.cache
+def check_kernels() -> None:
+    """Every kernel's top-level names are its own: in the generated module they share one namespace,
+    where a second definition would silently replace the first."""
+    seen: dict[str, str] = {}
+    for name in KERNELS:
+        for defined in _defined(kernel_source(name)):
+            if defined in seen:
+                raise RuntimeError(f"blockflow.compiled.kernels: {defined!r} is defined by both {seen[defined]!r} "
+                                   f"and {name!r}; kernels share one namespace in the generated module")
+            seen[defined] = name
+
+
 def module_text(model_source: str) -> str:
     """The whole generated module for ``model_source``: header, model, kernels."""
+    check_kernels()
     kernels = "\n\n".join(f"# ---- kernel {name} ----\n{_without_future(kernel_source(name))}" for name in KERNELS
                           if (Path(__file__).parent / "kernels" / f"{name}.py").exists())  # TODO(dev): all
     return f"{_HEADER}# ---- model ----\n{model_source}\n\n{kernels}"

@@ -285,9 +285,7 @@ class _Writer:
             raise NotCompilable(f"{where(path, block)} declares noise but gives no diffusion_form, so the compiled "
                                 "backend cannot evaluate its noise intensities; give it one (see blockflow.compiled)",
                                 block=path)
-        from ..model.block import ScalarForm
-
-        forms_ = [ScalarForm(outputs={}, derivs=list(e)) for e in exprs]
+        forms_ = [forms.ScalarFormLike(outputs={}, derivs=list(e)) for e in exprs]
         values = self.scalar_fields(step.leaf, forms_, u, xb)
         texts = self.render(step.leaf, forms_, lambda f: f.derivs, step.m, values, "diffusion_form")
         start = step.noise.start

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -178,15 +179,33 @@ def linear_values(block, form, x: np.ndarray, u: Mapping[str, np.ndarray]) -> tu
     return y, dx
 
 
+def element(value, i: int) -> float:
+    """Element ``i`` of a number or an array: ``_element`` of compiled forms, in Python."""
+    return float(np.asarray(value, dtype=float).ravel()[i])
+
+
+@dataclass(frozen=True)
+class ScalarFormLike:
+    """Expressions read as a scalar form's (``diffusion_form``: its expressions as ``derivs``)."""
+
+    outputs: Mapping[str, Sequence[str]]
+    derivs: Sequence[str] = ()
+    names: Mapping[str, Any] = field(default_factory=dict)
+
+
 def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping, *,
-                  stage: str = "both") -> tuple[dict | None, np.ndarray | None]:
+                  stage: str = "both", width: int | None = None) -> tuple[dict | None, np.ndarray | None]:
     """``(outputs, dx)`` of a scalar form at one sample, by evaluating its
     rendered expressions (``dx`` None when the form gives no ``derivs``).
 
     ``stage`` is ``"output"`` or ``"deriv"`` to evaluate one of them only
     (``u`` then needs only the inputs that one reads); the other is None.
+    ``width`` is the number of ``derivs`` expected (default: the block's
+    states). Expressions may use ``math``, ``np`` and ``_element`` (the
+    helpers compiled forms use).
     """
-    env = {"math": math, "_x": [float(e) for e in np.reshape(x, -1)], "_t": float(t)}
+    env = {"math": math, "np": np, "_element": element, "_x": [float(e) for e in np.reshape(x, -1)],
+           "_t": float(t)}
     inputs = {}
     for port, value in u.items():
         env[f"_u_{port}"] = [float(e) for e in np.reshape(value, -1)]
@@ -207,7 +226,7 @@ def scalar_values(path: str, block, form, t: float, x, u: Mapping, p: Mapping, *
         y = {port: run(form.outputs.get(port, ()), out.width, f"output {port!r}")
              for port, out in block.outputs.items()}
     if stage != "output" and block.n_states and form.derivs:
-        dx = run(form.derivs, block.n_states, "derivs")
+        dx = run(form.derivs, block.n_states if width is None else width, "derivs")
     return y, dx
 
 

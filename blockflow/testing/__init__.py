@@ -371,6 +371,11 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       the numbers of ``output`` and ``deriv``;
     * ``linear_form``: a block's optional ``linear_form(p)`` matrices give
       exactly the numbers of ``output`` and ``deriv``;
+    * ``compiled_form``: a block's optional ``compiled_form(p)`` (the form
+      the compiled backend uses, :mod:`blockflow.compiled`) gives the
+      numbers of ``output`` and ``deriv``, evaluated in Python;
+    * ``diffusion_form``: a noisy block's optional ``diffusion_form(p)``
+      gives the numbers of ``diffusion``;
     * ``hybrid``: ``update`` (a block with a sample time), ``on_event``
       (called with each declared event) and ``on_restart`` return the
       block's whole state vector, ``(n_states,)``; ``guards`` returns

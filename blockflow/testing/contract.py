@@ -28,7 +28,7 @@ from ..model.forms import FormError
 from ..model.shapes import conform
 
 RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form",
-         "hybrid")
+         "compiled_form", "diffusion_form", "hybrid")
 
 #: The methods that return the block's whole new state vector.
 STATE_METHODS = ("update", "on_event", "on_restart")
@@ -762,41 +762,74 @@ class _Checker:
                     self.fail("linear_form", f"deriv() is {_fmt(dx)} but linear_form() gives {_fmt(want)}; "
                               "the matrices must be exactly those of deriv()")
 
-    # -- rule: scalar_form ----------------------------------------------------------
-    def scalar_form(self, pts, p) -> None:
-        """A block's optional ``scalar_form(p)`` expressions give the numbers of output and deriv."""
+    # -- rules: scalar_form, compiled_form ------------------------------------------
+    def scalar_form(self, pts, p, rule: str = "scalar_form") -> None:
+        """A block's optional ``scalar_form(p)`` (or ``compiled_form(p)``, for ``rule="compiled_form"``)
+        expressions give the numbers of output and deriv."""
         b = self.block
         try:
-            form = b.scalar_form(p) if isinstance(b, Block) else None
+            form = getattr(b, rule)(p) if isinstance(b, Block) else None
         except Exception as exc:
-            self.fail("scalar_form", f"scalar_form(p) raised {type(exc).__name__}: {exc}")
+            self.fail(rule, f"{rule}(p) raised {type(exc).__name__}: {exc}")
         if form is None:
             return
-        self.no_form("scalar_form")
+        self.no_form(rule)
 
         def values(t, x, u, stage):
             try:
                 return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage)
             except FormError as exc:
-                self.fail("scalar_form", f"scalar_form(): {exc}")
+                self.fail(rule, f"{rule}(): {exc}")
             except Exception as exc:
-                self.fail("scalar_form", f"scalar_form(): an expression does not evaluate ({type(exc).__name__}: "
+                self.fail(rule, f"{rule}(): an expression does not evaluate ({type(exc).__name__}: "
                           f"{exc}); fields are {{u0[i]}}, {{x[i]}}, {{t}}, {{p[name]}} and the keys of names")
 
         for t, x, u in pts:
             if np.ndim(t):
                 continue
-            y = self.call("scalar_form", "output", t, x, self.u_read(u), p)
+            y = self.call(rule, "output", t, x, self.u_read(u), p)
             got_y = values(t, x, self.u_read(u), "output")[0]
             for o in b.outputs:
                 got = got_y[o]
                 if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.abs(y[o]).max())):
-                    self.fail("scalar_form", f"output {o!r} is {_fmt(y[o])} but scalar_form() gives {_fmt(got)}")
+                    self.fail(rule, f"output {o!r} is {_fmt(y[o])} but {rule}() gives {_fmt(got)}")
             if b.n_states and form.derivs:
-                dx = self.call("scalar_form", "deriv", t, x, u, p)
+                dx = self.call(rule, "deriv", t, x, u, p)
                 got = values(t, x, u, "deriv")[1]
                 if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx).max())):
-                    self.fail("scalar_form", f"deriv() is {_fmt(dx)} but scalar_form() gives {_fmt(got)}")
+                    self.fail(rule, f"deriv() is {_fmt(dx)} but {rule}() gives {_fmt(got)}")
+
+    def compiled_form(self, pts, p) -> None:
+        """A block's optional ``compiled_form(p)`` gives the numbers of output and deriv."""
+        self.scalar_form(pts, p, rule="compiled_form")
+
+    # -- rule: diffusion_form -------------------------------------------------------
+    def diffusion_form(self, pts, p) -> None:
+        """A noisy block's optional ``diffusion_form(p)`` gives the numbers of ``diffusion``."""
+        b = self.block
+        try:
+            exprs = b.diffusion_form(p) if isinstance(b, Block) else None
+        except Exception as exc:
+            self.fail("diffusion_form", f"diffusion_form(p) raised {type(exc).__name__}: {exc}")
+        if exprs is None:
+            return
+        if not self.noisy:
+            self.fail("diffusion_form", "diffusion_form(p) gives expressions, but the block declares no noise; "
+                      "return None, or declare it with add_noise")
+        form = forms.ScalarFormLike(outputs={}, derivs=list(exprs))
+        for t, x, u in pts:
+            if np.ndim(t):
+                continue
+            g = self.call("diffusion_form", "diffusion", t, x, u, p)
+            try:
+                got = forms.scalar_values(self.name, b, form, t, x, u, p, stage="deriv", width=b.n_noise)[1]
+            except FormError as exc:
+                self.fail("diffusion_form", f"diffusion_form(): {exc}")
+            except Exception as exc:
+                self.fail("diffusion_form", f"diffusion_form(): an expression does not evaluate "
+                          f"({type(exc).__name__}: {exc})")
+            if not np.allclose(got, g, rtol=1e-12, atol=1e-12 * (1 + np.abs(g).max())):
+                self.fail("diffusion_form", f"diffusion() is {_fmt(g)} but diffusion_form() gives {_fmt(got)}")
 
     def run(self, rules) -> None:
         before = {k: _snapshot(v) for k, v in vars(self.block).items()} if isinstance(self.block, Block) else {}
@@ -804,11 +837,12 @@ class _Checker:
         pts, p = self.points(), self.params()
         steps = {"shapes": self.shapes, "hybrid": self.hybrid, "depends_on": self.depends_on,
                  "batch": self.batched, "purity": self.purity, "diffusion": self.diffusion,
-                 "linear_form": self.linear_form, "scalar_form": self.scalar_form}
+                 "linear_form": self.linear_form, "scalar_form": self.scalar_form,
+                 "compiled_form": self.compiled_form, "diffusion_form": self.diffusion_form}
         # The shape rules always run (the others rely on them); purity next: an impure block would
         # confuse every later comparison.
         for rule in ("shapes", "hybrid", "purity", "depends_on", "batch", "diffusion", "linear_form",
-                     "scalar_form"):
+                     "scalar_form", "compiled_form", "diffusion_form"):
             if rule in ("shapes", "hybrid") or rule in rules:
                 steps[rule](pts, p)
         self.unchanged(before, "check_block's calls")

@@ -61,7 +61,7 @@ def rms_norm(v):
 
 
 @njit(cache=True)
-def evaluate(t, x, k, dx, t_limit):
+def ode_evaluate(t, x, k, dx, t_limit):
     """The model's derivative at ``min(t, t_limit)``."""
     rhs(t if t < t_limit else t_limit, x, k, dx)
 
@@ -100,7 +100,7 @@ def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
     for i in range(n):
         y1[i] = y0[i] + h0 * f0[i]
     f1 = np.empty(n)
-    evaluate(t0 + h0, y1, k, f1, t_limit)
+    ode_evaluate(t0 + h0, y1, k, f1, t_limit)
     s2 = 0.0
     for i in range(n):
         scale = atol[i] + abs(y0[i]) * rtol
@@ -114,32 +114,32 @@ def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
 
 
 @njit(cache=True)
-def _stages(t, y, f, h, k, K, y_new, t_limit):
-    """One Dormand–Prince step from ``(t, y)`` with ``f = y'(t)``: ``K`` rows 0..6, ``y_new``.
+def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
+    """One Dormand–Prince step from ``(t, y)`` with ``f = y'(t)``: ``K`` rows 0..6, ``y_new``
+    (``ys`` is scratch for the stages' states).
 
     Each sum runs in tableau order, as scipy's ``np.dot(K[:s].T, a[:s]) * h``.
     """
     n = y.size
-    ys = np.empty(n)
     K[0, :] = f
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A21) * h
-    evaluate(t + C2 * h, ys, k, K[1], t_limit)
+    ode_evaluate(t + C2 * h, ys, k, K[1], t_limit)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A31 + K[1, i] * A32) * h
-    evaluate(t + C3 * h, ys, k, K[2], t_limit)
+    ode_evaluate(t + C3 * h, ys, k, K[2], t_limit)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A41 + K[1, i] * A42 + K[2, i] * A43) * h
-    evaluate(t + C4 * h, ys, k, K[3], t_limit)
+    ode_evaluate(t + C4 * h, ys, k, K[3], t_limit)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A51 + K[1, i] * A52 + K[2, i] * A53 + K[3, i] * A54) * h
-    evaluate(t + C5 * h, ys, k, K[4], t_limit)
+    ode_evaluate(t + C5 * h, ys, k, K[4], t_limit)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A61 + K[1, i] * A62 + K[2, i] * A63 + K[3, i] * A64 + K[4, i] * A65) * h
-    evaluate(t + h, ys, k, K[5], t_limit)
+    ode_evaluate(t + h, ys, k, K[5], t_limit)
     for i in range(n):
         y_new[i] = y[i] + h * (K[0, i] * B1 + K[2, i] * B3 + K[3, i] * B4 + K[4, i] * B5 + K[5, i] * B6)
-    evaluate(t + h, y_new, k, K[6], t_limit)
+    ode_evaluate(t + h, y_new, k, K[6], t_limit)
 
 
 @njit(cache=True)
@@ -219,7 +219,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     n = x0.size
     y = x0.copy()
     f = np.empty(n)
-    evaluate(t0, y, k, f, t_limit)
+    ode_evaluate(t0, y, k, f, t_limit)
     nfev = 1
     if first_step > 0.0:
         h_abs = first_step
@@ -278,7 +278,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 t_new = t1
             h = t_new - t
             h_abs = abs(h)
-            _stages(t, y, f, h, k, K, y_new, t_limit)
+            _stages(t, y, f, h, k, K, y_new, point, t_limit)
             nfev += 6
             err = _error_norm(K, h, y, y_new, rtol, atol)
             if err < 1:
