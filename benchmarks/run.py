@@ -26,6 +26,7 @@ matplotlib.use("Agg")                    # a peer may try to open a window
 
 import bench_chain  # noqa: E402
 import bench_compile  # noqa: E402
+import bench_compiled  # noqa: E402
 import bench_ensemble  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_params  # noqa: E402
@@ -43,6 +44,7 @@ BENCHMARKS = {            # in the order they run and appear
     "ensemble": bench_ensemble,
     "params": bench_params,
     "scale": bench_scale,
+    "compiled": bench_compiled,
 }
 
 

@@ -130,19 +130,22 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="figures", help="folder for the PNG figures (default: figures/)")
     parser.add_argument("--paths", type=int, default=200, help="paths in the S1/S2 ensembles (default: 200)")
+    parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
+                        help="simulate's backend: numba runs the whole loop compiled (pip install -e '.[fast]')")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    options = dict(rtol=1e-8, atol=1e-10)
+    backend = args.backend
+    options = dict(rtol=1e-8, atol=1e-10, backend=backend)
 
     for name, plant, title in (("s1_nominal_noise", NOMINAL_PLANT, "S1: nominal plant, sensor noise σ = 0.2"),
                                ("s2_truth_noise", TRUTH_PLANT, "S2: truth plant, sensor noise σ = 0.2")):
         d = mrac_diagram(plant, sigma=0.2)            # sin 3t, γ = 1.5: an SDE, integrated as one
-        one = simulate(d, (0, 30), seed=1)
+        one = simulate(d, (0, 30), seed=1, backend=backend)
         theta = one.state("feedback_loop.parameter_estimates")[:, -1]
         print(f"{name[:2].upper()} one path ({one.method}):  {one.status}; θ(30) = ({theta[0]:.3f}, {theta[1]:.3f})")
         plot_scenario(one, f"{title} (one path)", out / f"{name}.png")
-        many = simulate(d, (0, 30), method="EM", dt=1e-3, n_paths=args.paths, seed=1)
+        many = simulate(d, (0, 30), method="EM", dt=1e-3, n_paths=args.paths, seed=1, backend=backend)
         mean, std = (f(many, "feedback_loop.parameter_estimates")[:, -1] for f in (SimulationResult.mean,
                                                                                     SimulationResult.std))
         print(f"{name[:2].upper()} {args.paths} paths (EM, dt = {many.dt:.3g}): θ(30) = ({mean[0]:.3f} ± {std[0]:.3f}, "

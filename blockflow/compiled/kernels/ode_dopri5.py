@@ -60,13 +60,13 @@ def rms_norm(v):
     return math.sqrt(s) / math.sqrt(v.size)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def ode_evaluate(t, x, k, dx, t_limit):
     """The model's derivative at ``min(t, t_limit)``."""
     rhs(t if t < t_limit else t_limit, x, k, dx)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def magnitude(y):
     """max |y| (NaN when some element is NaN)."""
     m = 0.0
@@ -77,7 +77,7 @@ def magnitude(y):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
     """scipy's ``select_initial_step``; returns ``(h, nfev)``."""
     n = y0.size
@@ -113,7 +113,7 @@ def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
     return min(100 * h0, h1, span, max_step), 1
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
     """One Dormand–Prince step from ``(t, y)`` with ``f = y'(t)``: ``K`` rows 0..6, ``y_new``
     (``ys`` is scratch for the stages' states).
@@ -142,7 +142,7 @@ def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
     ode_evaluate(t + h, y_new, k, K[6], t_limit)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def _error_norm(K, h, y, y_new, rtol, atol):
     """scipy's RK45 error norm: ``rms(h K^T E / scale)``."""
     n = y.size
@@ -155,7 +155,7 @@ def _error_norm(K, h, y, y_new, rtol, atol):
     return math.sqrt(s) / math.sqrt(n)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def dense_coefficients(K, Q):
     """``Q = K^T P``, the dense output's coefficients ``(n, 4)`` (row 2 of P is zero)."""
     for i in range(K.shape[1]):
@@ -165,7 +165,7 @@ def dense_coefficients(K, Q):
         Q[i, 3] = K[0, i] * P14 + K[2, i] * P34 + K[3, i] * P44 + K[4, i] * P54 + K[5, i] * P64 + K[6, i] * P74
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def dense_value(t_old, h, y_old, Q, t, out):
     """The dense output at ``t``: ``y_old + h Q [x, x^2, x^3, x^4]``, ``x = (t - t_old) / h``."""
     x = (t - t_old) / h
@@ -177,7 +177,7 @@ def dense_value(t_old, h, y_old, Q, t, out):
         out[i] = y_old[i] + h * (Q[i, 0] * p1 + Q[i, 1] * p2 + Q[i, 2] * p3 + Q[i, 3] * p4)
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def crossing(t_old, t_new, h, y_old, Q, bound, out):
     """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` on the dense output."""
     lo, hi = t_old, t_new
@@ -194,7 +194,7 @@ def crossing(t_old, t_new, h, y_old, Q, bound, out):
     return hi
 
 
-@njit(cache=True)
+@njit(cache=True, no_cpython_wrapper=True)
 def grow(ts, ys, need):
     """The record's buffers with room for ``need`` rows (doubled)."""
     if need <= ts.size:
