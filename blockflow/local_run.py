@@ -155,9 +155,9 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
                               t_eval=t_eval, n_paths=n_paths, seed=seed, bound=divergence_bound, noise=noise,
                               tstops=tstops, first_path=first_path, lockstep=lockstep, compiled=compiled)
         elif compiled is not None:
-            result = _run_compiled_ode(compiled, system, (t0, t1), start, method, batch_shape, bar, hybrid,
-                                       rtol=rtol, atol=atol, max_step=max_step, first_step=first_step,
-                                       t_eval=t_eval, bound=divergence_bound, tstops=tstops)
+            result = _run_compiled_ode(compiled, system, (t0, t1), start, method, batch_shape, bar, rtol=rtol,
+                                       atol=atol, max_step=max_step, first_step=first_step, t_eval=t_eval,
+                                       bound=divergence_bound, tstops=tstops)
         elif hybrid:
             result = _run_hybrid(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
                                  max_step=max_step, first_step=first_step, t_eval=t_eval,
@@ -324,15 +324,16 @@ def _run_hybrid(system, tspan, start, method, batch_shape, bar, **options) -> Si
                             diverged_at=_diverged_at(sol, batch_shape))
 
 
-def _run_compiled_ode(compiled, system, tspan, start, method, batch_shape, bar, hybrid: bool,
-                      **options) -> SimulationResult:
-    """An ODE run on the compiled backend (:mod:`.compiled.ode_run`); breakpoints and tstops as the hybrid loop."""
+def _run_compiled_ode(compiled, system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:
+    """An ODE run on the compiled backend (:mod:`.compiled.ode_run`); sample hits, breakpoints and tstops
+    in the hybrid loop, with compiled segments."""
     from .compiled.ode_run import solve_ode_compiled
 
     sol = solve_ode_compiled(compiled, system, tspan, start, method=method, progress=bar, **options)
     return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system, sol.status, sol.message, nfev=sol.nfev,
                             t_stop=sol.t_stop, method=method, batch_shape=batch_shape, n_steps=sol.n_steps,
-                            diverged_at=_diverged_at(sol, batch_shape), events=[] if hybrid else None)
+                            diverged_at=_diverged_at(sol, batch_shape), held=_shaped(sol.held, batch_shape),
+                            events=sol.events)
 
 
 def _run_ode(system, tspan, start, method, batch_shape, bar, **options) -> SimulationResult:

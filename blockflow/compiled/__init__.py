@@ -96,11 +96,19 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
     if lockstep:
         return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
     info = system.hybrid
-    if info is not None and info.needs_plan:
-        return ("the diagram has sample hits, events, discrete states or restarts, which the compiled loops do "
-                "not evaluate yet (only breakpoints and tstops)")
     if hybrid and method not in ("RK45", "DOP853"):
-        return "breakpoints and tstops in an SDE run are handled by the Python backend"
+        return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
+    if info is None:
+        return ""
+    if info.events or info.restarts:
+        return ("the diagram has state events or restarts (a Relay, a Saturation with modes, ...), which the "
+                "compiled loops do not locate yet; sample hits, breakpoints and tstops they do")
+    sampled = {leaf for leaf, _ in info.sampled}
+    modes = [path for i, (path, b) in enumerate(system.leaves) if b.n_states != b.n_continuous and i not in sampled]
+    if modes:
+        return f"block {modes[0]!r} has discrete states (modes) outside a sample time"
+    if info.sampled and system.param_batch:
+        return "a parameter batch with sample hits runs on the Python backend"
     return ""
 
 

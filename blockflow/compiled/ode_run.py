@@ -1,10 +1,9 @@
 """The compiled ODE run: the kernels of :mod:`.kernels.ode_dopri5` / ``ode_dop853`` behind the
 same :class:`~blockflow.solvers.solution.Solution` as the Python path.
 
-One run is one kernel call, or, with breakpoints and ``tstops``, one call
-per segment as in the hybrid loop (:mod:`blockflow.solvers.hybrid`): each
-segment starts a new solver (its first step the last accepted one, cut to
-the segment) and sees its blocks before the jump at its end. A parameter
+One run is one kernel call; with sample hits, breakpoints or ``tstops`` it
+is the hybrid loop with one kernel call per segment
+(:mod:`.hybrid_run`). A parameter
 batch runs every variant on its own steps in parallel, recorded at
 ``t_eval`` (default: :data:`~blockflow.solvers.ode_columns.DEFAULT_SAMPLES`
 times), as :func:`~blockflow.solvers.ode_columns.solve_columns` does; the
@@ -18,7 +17,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..solvers import ode as _ode
 from ..solvers import ode_columns as _columns
-from ..solvers.hybrid import HybridModel
+from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 
@@ -30,14 +29,6 @@ _END_WORDS = ("success", "diverged", "failed", "limit")
 def _kernels(model: CompiledModel, method: str):
     m = model.module
     return (m.dopri5_column, m.dopri5_batch) if method == "RK45" else (m.dop853_column, m.dop853_batch)
-
-
-def _stops(system, t0: float, t1: float, tstops) -> np.ndarray:
-    """The segment ends: breakpoints and tstops inside the span, then t1 (empty: one smooth run)."""
-    info = system.hybrid
-    inside = list(tstops) + (list(HybridModel(system).breakpoints(t0, t1)) if info is not None else [])
-    inside = [s for s in inside if t0 < s < t1]
-    return np.unique(np.asarray(inside + [t1], dtype=float)) if inside else np.zeros(0)
 
 
 def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9,
@@ -57,69 +48,38 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
         raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}", name="x0", value=x0)
     n = system.n_states
     atol_vec = np.broadcast_to(np.asarray(atol, dtype=float), (n,)).copy()
-    stops = _stops(system, t0, t1, tstops)
+    if needs_hybrid_loop(system, t0, t1, tstops):
+        if system.param_batch:
+            raise ParameterError("simulate: backend='numba' runs a parameter batch without breakpoints, tstops "
+                                 "or sample hits; backend='python' runs it", name="backend", value="numba")
+        from .hybrid_run import solve_hybrid_compiled
+
+        return solve_hybrid_compiled(model, system, tspan, x0, method=method, rtol=rtol, atol=atol,
+                                     max_step=max_step, first_step=first_step, t_eval=t_eval, bound=bound,
+                                     tstops=tstops, progress=progress)
     if system.param_batch:
-        if stops.size:
-            raise ParameterError("simulate: backend='numba' runs a parameter batch without breakpoints or tstops; "
-                                 "backend='python' runs it", name="backend", value="numba")
         return _batch(model, system, (t0, t1), x0, method, rtol, atol_vec, max_step, first_step, t_eval, bound,
                       progress)
     column = _kernels(model, method)[0]
     k = np.ascontiguousarray(model.k[0])
     h0 = -1.0 if first_step is None else float(first_step)
     times = np.zeros(0) if t_eval is None else np.asarray(t_eval, dtype=float)
-    if not stops.size:
-        out = call(model, column, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times, t_eval is None, bound,
-                   np.inf, _ode.MAX_STEPS)
-        runs = [out]
-    else:
-        runs = _segments(model, column, t0, x0, k, rtol, atol_vec, max_step, h0, t_eval, bound, stops)
+    out = call(model, column, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times, t_eval is None, bound, np.inf,
+               _ode.MAX_STEPS)
     if progress is not None:
         progress.update(t1)
-    return _solution(system, runs, method, t_eval, x0, t1, rtol, atol, bound)
+    return _solution(system, out, method, t1, rtol, atol, bound)
 
 
-def _segments(model, column, t0, x0, k, rtol, atol, max_step, h0, t_eval, bound, stops) -> list:
-    """One kernel call per segment ``[t, t_b]``; a t_eval time on a stop is the state there."""
-    runs, t, x, first = [], t0, x0, h0
-    for t_b in stops:
-        if t_eval is None:
-            times = np.zeros(0)
-        else:
-            inside = (t_eval < t_b) & ((t_eval >= t0) if t == t0 else (t_eval > t))
-            times = np.ascontiguousarray(t_eval[inside])
-        h = first if first <= 0 else min(first, t_b - t)
-        out = call(model, column, t, float(t_b), x, k, rtol, atol, max_step, h, times, t_eval is None, bound,
-                   float(np.nextafter(t_b, -np.inf)), _ode.MAX_STEPS)
-        ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last = out
-        if t_eval is not None and status == 0:
-            on = t_eval[t_eval == t_b]            # recorded at the instant: the state at t_b
-            ts = np.concatenate([ts[:n_rec], on])
-            ys = np.concatenate([ys[:n_rec], np.repeat(x_stop[None], on.size, axis=0)])
-            out = (ts, ys, ts.size, *out[3:])
-        elif t != t0 and t_eval is None:          # the segment's first row is the last one's end
-            out = (ts[1:n_rec], ys[1:n_rec], n_rec - 1, *out[3:])
-        runs.append(out)
-        if status != 0:
-            break
-        t, x = float(t_b), x_stop.copy()
-        if h_last > 0:
-            first = h_last
-    return runs
-
-
-def _solution(system, runs, method, t_eval, x0, t1, rtol, atol, bound) -> Solution:
-    ts = np.concatenate([r[0][:r[2]] for r in runs])
-    ys = np.concatenate([r[1][:r[2]] for r in runs])
-    last = runs[-1]
-    status, t_stop, x_stop = int(last[3]), float(last[4]), np.array(last[5])
-    nfev = int(sum(r[6] for r in runs))
-    n_steps = int(sum(r[7] for r in runs))
-    end = _ode._End(_END_WORDS[status], "step size too small" if status == 2 else "", t_stop, x_stop)
+def _solution(system, out, method, t1, rtol, atol, bound) -> Solution:
+    """The Solution of one column kernel's ``out`` (status and message as :func:`.solvers.ode._ending`)."""
+    ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, _ = out
+    end = _ode._End(_END_WORDS[status], "step size too small" if status == 2 else "", float(t_stop), x_stop)
     rhs = system.backend(batched=False).rhs
     words, message = _ode._ending(system, end, method, rhs, lambda y: y, t1, rtol, atol, bound,
                                   _ode._label_of(system, 0))
-    return Solution(ts, ys.T.copy(), words, message, nfev, t_stop if status else t1, n_steps=n_steps)
+    return Solution(ts[:n_rec].copy(), ys[:n_rec].T.copy(), words, message, int(nfev),
+                    float(t_stop) if status else t1, n_steps=int(n_steps))
 
 
 def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t_eval, bound, progress) -> Solution:

@@ -66,12 +66,17 @@ class ModelCode:
         function, say), bound into the module before it compiles.
     owners : dict
         Global name -> the block it belongs to (for messages).
+    held_slots : ndarray
+        Places in ``k`` that hold the held outputs of sampled blocks, one per
+        element of the hybrid loop's held vector ``h`` (a segment writes ``h``
+        there: held outputs are constants between sample hits).
     """
 
     source: str
     k: np.ndarray
     names: dict
     owners: dict
+    held_slots: np.ndarray
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -139,7 +144,13 @@ class _Writer:
         self.comments: list[str] = []
         self.counter = 0
         self.forms: dict[int, tuple] = {}
-        self.xs = [f"x{i}" for i in range(self.layout.n)]
+        info = system.hybrid
+        self.held = dict(info.held) if info is not None else {}
+        self.held_slots = np.full(info.n_held if info is not None else 0, -1, dtype=np.int64)
+        # The compiled functions see the continuous states only (discrete ones are the hybrid loop's).
+        continuous = info.continuous if info is not None else np.arange(self.layout.n)
+        self.position = {int(i): j for j, i in enumerate(continuous)}
+        self.xs = [f"x{self.position[i]}" if i in self.position else "_discrete" for i in range(self.layout.n)]
 
     def k_of(self, values) -> str:
         """A new place in ``k`` holding ``values`` (one per variant)."""
@@ -228,6 +239,9 @@ class _Writer:
 
     def outputs(self, step) -> None:
         path, block = self.leaves[step.leaf]
+        if step.leaf in self.held:
+            self.held_outputs(step.leaf, path, block)
+            return
         kind, data = self.form(step.leaf)
         xb = self.xs[self.layout.blocks[path]]
         u = self.inputs_of(path, block)
@@ -250,13 +264,26 @@ class _Writer:
                                     values, f"output {port!r}")
                 self.out_lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
 
+    def held_outputs(self, leaf, path, block) -> None:
+        """A sampled block's outputs are held between its hits: places of ``k`` the hybrid loop fills."""
+        for port in block.outputs:
+            rows = range(*self.held[leaf][port].indices(self.held_slots.size))
+            names = []
+            for row in rows:
+                place = self.k_of(np.zeros(self.V))
+                self.held_slots[row] = len(self.columns) - 1
+                names.append(place)
+            self.sig[f"{path}.{port}"] = names
+
     def derivs(self, step) -> None:
         path, block = self.leaves[step.leaf]
+        if step.n == 0:               # a block with discrete states only: nothing moves between its hits
+            return
         kind, data = self.form(step.leaf)
         sl = self.layout.blocks[path]
         xb = self.xs[sl]
         u = self.inputs_of(path, block)
-        targets = [f"dx[{i}]" for i in range(sl.start, sl.stop)]
+        targets = [f"dx[{self.position[i]}]" for i in range(sl.start, sl.stop)]
         if kind == "linear":
             if ("A", None) not in data and block.n_states:
                 raise NotCompilable(f"{where(path, block)}: its linear_form has states but no A", block=path)
@@ -310,11 +337,11 @@ def write_model(system) -> ModelCode:
         w.outputs(step)
     for step in plan.deriv_steps:
         w.derivs(step)
-    n, m = system.n_states, system.n_noise
-    unpack = [f"    {name} = x[{i}]" for i, name in enumerate(w.xs)]
+    n, m = len(w.position), system.n_noise
+    unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
     lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", "", "",
              "@njit(cache=True)", "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
              "@njit(cache=True)", "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), ""]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
-    return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners)
+    return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots)

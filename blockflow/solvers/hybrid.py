@@ -732,7 +732,7 @@ def needs_hybrid_loop(system, t0: float, t1: float, tstops) -> bool:
 
 
 def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=None,
-                 t_eval=None, bound=1e6, tstops=(), progress=None) -> Solution:
+                 t_eval=None, bound=1e6, tstops=(), progress=None, run_class=HybridRun) -> Solution:
     """Integrate a hybrid ``system`` over ``tspan`` (see the module docstring).
 
     Parameters
@@ -755,6 +755,9 @@ def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_
         Extra times to land on and restart at.
     progress : object or None
         Told ``update(t)`` as the run goes.
+    run_class : callable
+        Makes the run (:class:`HybridRun`; the compiled backend passes one whose
+        segments run in compiled code, :mod:`blockflow.compiled.hybrid_run`).
 
     Returns
     -------
@@ -768,7 +771,7 @@ def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_
     if np.max(np.abs(x0), initial=0.0) >= bound:
         raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
                              name="x0", value=x0)
-    run = HybridRun(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+    run = run_class(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                     first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress)
     run.run()
     return run.solution()

@@ -21,7 +21,19 @@ pytest.importorskip("numba")
 from blockflow import Block, BlockflowWarning, Diagram, ParameterError, compile, simulate  # noqa: E402
 from blockflow.compiled import NotCompilable, compile_stats  # noqa: E402
 from blockflow.errors import OptionalDependencyError  # noqa: E402
-from blocks import Gain, Integrator, Source, Step, Sum, TransferFunction, ZeroOrderHold  # noqa: E402
+from blocks import (  # noqa: E402
+    Constant,
+    DiscreteTransferFunction,
+    Gain,
+    Integrator,
+    Saturation,
+    Sine,
+    Source,
+    Step,
+    Sum,
+    TransferFunction,
+    ZeroOrderHold,
+)
 from examples import mrac  # noqa: E402
 
 
@@ -247,14 +259,61 @@ def test_options_without_a_compiled_loop_are_refused(options, words):
     assert len([w for w in caught if issubclass(w.category, BlockflowWarning)]) == 1
 
 
-def test_sample_hits_are_refused_not_run_wrongly():
+PERIOD, N_HITS = 0.1, 80
+PLANT = ct.tf([1.0], [1.0, 0.6, 1.0])                         # lightly damped second order
+CONTROLLER = ct.tf([0.8, -0.6], [1.0, -1.0], PERIOD)          # a discrete PI: (0.8 z - 0.6)/(z - 1)
+
+
+def digital_loop():
+    """The digital loop of tests/evals/test_hybrid_refs.py: a discrete PI, a ZOH and a continuous plant."""
     d = Diagram()
-    d.add("r", Step())
-    d.add("zoh", ZeroOrderHold(0.1))
+    d.add("r", Constant(1.0))
+    d.add("e", Sum("+-"))
+    d.add("ctrl", DiscreteTransferFunction(CONTROLLER))
+    d.add("zoh", ZeroOrderHold(PERIOD))
+    d.add("plant", TransferFunction(PLANT))
+    d.connect("r.y", "e.u0")
+    d.connect("plant.y", "e.u1")
+    d.connect("e.y", "ctrl.u")
+    d.connect("ctrl.y", "zoh.u")
+    d.connect("zoh.y", "plant.u")
+    return d
+
+
+def test_a_digital_loop_matches_python_control_sample_for_sample():
+    tk = np.arange(N_HITS) * PERIOD
+    res = simulate(digital_loop(), (0.0, tk[-1]), t_eval=tk, rtol=1e-10, atol=1e-12, backend="numba")
+    assert res.status == "success"
+    plant_d = ct.sample_system(PLANT, PERIOD, method="zoh")  # exact for a piecewise-constant input
+    y_ref = ct.forced_response(ct.feedback(CONTROLLER * plant_d, 1), T=tk, U=np.ones(N_HITS)).outputs
+    u_ref = ct.forced_response(ct.feedback(CONTROLLER, plant_d), T=tk, U=np.ones(N_HITS)).outputs
+    np.testing.assert_allclose(res.signal("plant.y")[0], y_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.signal("zoh.y")[0], u_ref, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("t_eval", [None, np.linspace(0, 3, 61)])
+def test_sample_hits_run_as_the_python_hybrid_loop(t_eval):
+    python = simulate(digital_loop(), (0.0, 3.0), t_eval=t_eval)
+    numba = simulate(digital_loop(), (0.0, 3.0), t_eval=t_eval, backend="numba")
+    assert numba.status == python.status == "success"
+    assert numba.n_steps == python.n_steps and numba.nfev == python.nfev
+    # Both sides of each hit are recorded at the same instants; the step times between them come from the
+    # error estimate, a difference of nearly equal sums whose rounding moves them by ~1e-8 relative.
+    hits = np.isin(python.t, np.arange(31) * PERIOD)
+    np.testing.assert_array_equal(np.isin(numba.t, np.arange(31) * PERIOD), hits)
+    np.testing.assert_allclose(numba.t, python.t, rtol=1e-7)
+    assert rel(numba.x[:, hits], python.x[:, hits]) < 1e-9
+    np.testing.assert_allclose(numba.held, python.held, rtol=1e-9, atol=1e-12)
+
+
+def test_state_events_are_refused_not_run_wrongly():
+    d = Diagram()
+    d.add("r", Sine(amplitude=2.0))
+    d.add("sat", Saturation(-1.0, 1.0))
     d.add("lag", TransferFunction([1.0], [1.0, 1.0]))
-    d.connect("r.y", "zoh.u")
-    d.connect("zoh.y", "lag.u")
-    with pytest.raises(NotCompilable, match="sample hits"):
+    d.connect("r.y", "sat.u")
+    d.connect("sat.y", "lag.u")
+    with pytest.raises(NotCompilable, match="state events"):
         simulate(d, (0, 1), backend="numba")
 
 
