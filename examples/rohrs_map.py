@@ -137,10 +137,10 @@ def _param(d: Diagram, block: str, name: str):
     return node.param_values()[name]
 
 
-def sweep(r0s, omegas, *, t1: float = 100.0, executor=None, progress=False, diagram: Diagram | None = None
-          ) -> SimulationResult:
+def sweep(r0s, omegas, *, t1: float = 100.0, executor=None, progress=False, diagram: Diagram | None = None,
+          backend: str = "python") -> SimulationResult:
     """Run the loop at every (r0, ω_n) of the grid ``r0s x omegas`` over ``(0, t1)``, as one batched run
-    (every point on its own steps), or in chunks on ``executor``.
+    (every point on its own steps), or in chunks on ``executor``; ``backend="numba"`` runs it compiled.
 
     Keeps the error and θ, sampled every ``SAMPLE`` s; the result's batch
     axes are ``(len(r0s), len(omegas))``.
@@ -151,7 +151,7 @@ def sweep(r0s, omegas, *, t1: float = 100.0, executor=None, progress=False, diag
     extra = {} if executor is None else {"executor": executor}
     params = grid({R_VALUE: r0s, N_OMEGA: omegas})
     return simulate(d, (0.0, t1), params=params, t_eval=t_eval, keep=[ERROR, ADAPTER], progress=progress,
-                    **extra, **OPTIONS)
+                    backend=backend, **extra, **OPTIONS)
 
 
 def _diverged_at(res: SimulationResult) -> np.ndarray:
@@ -518,6 +518,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="figures", help="folder for rohrs_map.png (default: figures/)")
     parser.add_argument("--n", type=int, default=48, help="grid points per axis (default: 48)")
     parser.add_argument("--t1", type=float, default=100.0, help="simulated time per point, s (default: 100)")
+    parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
+                        help="simulate's backend: numba runs the sweep compiled (pip install -e '.[fast]')")
     cluster = parser.add_mutually_exclusive_group()
     cluster.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster at ADDRESS")
     cluster.add_argument("--workers", type=int, metavar="K", help="start a LocalCluster of K worker processes")
@@ -537,10 +539,10 @@ def main(argv=None) -> int:
 
     client, close = _executor(args.scheduler, args.workers)
     where = (f"on {args.scheduler}" if args.scheduler else f"on a LocalCluster of {args.workers} workers"
-             if args.workers else "locally")
+             if args.workers else "locally") + f" ({args.backend} backend)"
     try:
         start = time.perf_counter()
-        res = sweep(r0s, omegas, t1=args.t1, executor=client, progress="auto")
+        res = sweep(r0s, omegas, t1=args.t1, executor=client, progress="auto", backend=args.backend)
         wall = time.perf_counter() - start
     finally:
         close()

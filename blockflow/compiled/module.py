@@ -114,8 +114,7 @@ def check_kernels() -> None:
 def module_text(model_source: str) -> str:
     """The whole generated module for ``model_source``: header, model, kernels."""
     check_kernels()
-    kernels = "\n\n".join(f"# ---- kernel {name} ----\n{_without_future(kernel_source(name))}" for name in KERNELS
-                          if (Path(__file__).parent / "kernels" / f"{name}.py").exists())  # TODO(dev): all
+    kernels = "\n\n".join(f"# ---- kernel {name} ----\n{_without_future(kernel_source(name))}" for name in KERNELS)
     return f"{_HEADER}# ---- model ----\n{model_source}\n\n{kernels}"
 
 

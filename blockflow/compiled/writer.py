@@ -36,6 +36,9 @@ from ..errors import BlockflowError
 from ..model import forms
 from ..model.forms import FormError, where
 
+#: numpy's error model: 1/0 is inf and sqrt(-1) NaN, as on the Python backend (not an exception).
+_DECORATOR = '@njit(cache=True, error_model="numpy")'
+
 
 class NotCompilable(BlockflowError):
     """A diagram (a block of it) that the compiled backend cannot evaluate; the message says which and why.
@@ -341,7 +344,7 @@ def write_model(system) -> ModelCode:
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
     lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", "", "",
-             "@njit(cache=True)", "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
-             "@njit(cache=True)", "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), ""]
+             _DECORATOR, "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
+             _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), ""]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots)

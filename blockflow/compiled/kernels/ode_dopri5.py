@@ -51,33 +51,26 @@ P72, P73, P74 = 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423
 CROSSING_STEPS = 60
 
 
-@njit(cache=True)
-def rms_norm(v):
-    """``||v||_2 / sqrt(len(v))``, scipy's ``norm``."""
-    s = 0.0
-    for i in range(v.size):
-        s += v[i] * v[i]
-    return math.sqrt(s) / math.sqrt(v.size)
-
-
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def ode_evaluate(t, x, k, dx, t_limit):
     """The model's derivative at ``min(t, t_limit)``."""
     rhs(t if t < t_limit else t_limit, x, k, dx)
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def magnitude(y):
     """max |y| (NaN when some element is NaN)."""
     m = 0.0
     for i in range(y.size):
         a = abs(y[i])
-        if not a <= m:          # NaN propagates
+        if a != a:
+            return a
+        if a > m:
             m = a
     return m
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
     """scipy's ``select_initial_step``; returns ``(h, nfev)``."""
     n = y0.size
@@ -113,7 +106,7 @@ def initial_step(t0, y0, t1, max_step, f0, order, rtol, atol, k, t_limit):
     return min(100 * h0, h1, span, max_step), 1
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
     """One Dormand–Prince step from ``(t, y)`` with ``f = y'(t)``: ``K`` rows 0..6, ``y_new``
     (``ys`` is scratch for the stages' states).
@@ -142,7 +135,7 @@ def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
     ode_evaluate(t + h, y_new, k, K[6], t_limit)
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _error_norm(K, h, y, y_new, rtol, atol):
     """scipy's RK45 error norm: ``rms(h K^T E / scale)``."""
     n = y.size
@@ -155,7 +148,7 @@ def _error_norm(K, h, y, y_new, rtol, atol):
     return math.sqrt(s) / math.sqrt(n)
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def dense_coefficients(K, Q):
     """``Q = K^T P``, the dense output's coefficients ``(n, 4)`` (row 2 of P is zero)."""
     for i in range(K.shape[1]):
@@ -165,7 +158,7 @@ def dense_coefficients(K, Q):
         Q[i, 3] = K[0, i] * P14 + K[2, i] * P34 + K[3, i] * P44 + K[4, i] * P54 + K[5, i] * P64 + K[6, i] * P74
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def dense_value(t_old, h, y_old, Q, t, out):
     """The dense output at ``t``: ``y_old + h Q [x, x^2, x^3, x^4]``, ``x = (t - t_old) / h``."""
     x = (t - t_old) / h
@@ -177,7 +170,7 @@ def dense_value(t_old, h, y_old, Q, t, out):
         out[i] = y_old[i] + h * (Q[i, 0] * p1 + Q[i, 1] * p2 + Q[i, 2] * p3 + Q[i, 3] * p4)
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def crossing(t_old, t_new, h, y_old, Q, bound, out):
     """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` on the dense output."""
     lo, hi = t_old, t_new
@@ -194,7 +187,7 @@ def crossing(t_old, t_new, h, y_old, Q, bound, out):
     return hi
 
 
-@njit(cache=True, no_cpython_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def grow(ts, ys, need):
     """The record's buffers with room for ``need`` rows (doubled)."""
     if need <= ts.size:
@@ -207,7 +200,7 @@ def grow(ts, ys, need):
     return ts2, ys2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
                   max_steps):
     """One run of RK45 from ``(t0, x0)`` to ``t1`` (see the module docstring).
@@ -270,7 +263,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         h = 0.0
         t_new = t
         while not accepted:
-            if h_abs < min_step:
+            if not h_abs >= min_step:         # also a NaN step (scipy would loop on it for ever)
                 failed = True
                 break
             t_new = t + h_abs
@@ -333,7 +326,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     return ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def dopri5_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound, t_limit, max_steps):
     """Every column ``b`` (initial state ``X0[b]``, values ``K[b]``) on its own RK45 steps, in parallel.
 
@@ -351,7 +344,8 @@ def dopri5_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
     nfev = np.zeros(B, dtype=np.int64)
     n_steps = np.zeros(B, dtype=np.int64)
     for b in prange(B):
-        out = dopri5_column(t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, False, bound,
+        # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
+        out = dopri5_column(t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
                             t_limit, max_steps)
         r = out[2]
         YS[b, :r] = out[1][:r]

@@ -79,6 +79,24 @@ def test_trajectories_agree_to_1e9_relative_at_t_eval(scenario):
     assert rel(u_numba, u_python) < 1e-8
 
 
+@pytest.mark.parametrize("name", ["S3", "S4"])
+def test_dop853_takes_scipys_steps_too(name):
+    plant = mrac.TRUTH_PLANT if name == "S4" else mrac.NOMINAL_PLANT
+    system = compile(mrac.rohrs_diagram(plant))
+    t_eval = np.linspace(0, 70, 141)
+    options = dict(method="DOP853", rtol=1e-10, atol=1e-12, t_eval=t_eval)
+    python = simulate(system, (0, 70), **options)
+    numba = simulate(system, (0, 70), backend="numba", **options)
+    assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
+    assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
+    # DOP853's error estimate cancels nine digits or more, so the last bit of a sum (numpy's dot against
+    # tableau order) moves its steps: the Python backend's own two plans differ by ~5e-8 here. The compiled
+    # run must be as close to the Python backend as that backend is to itself.
+    plain = simulate(system.with_backend("plain"), (0, 70), **options)
+    assert rel(numba.x, python.x) <= 2 * rel(plain.x, python.x) + 1e-9
+    assert rel(numba.x, python.x) < 1e-7
+
+
 def test_s4_diverges_where_the_python_backend_does():
     system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
     python = simulate(system, (0, 100), rtol=1e-8, atol=1e-10)
@@ -132,7 +150,7 @@ def lti_loop(seed):
 def test_lti_feedback_loops_match_python_control(seed):
     d, closed = lti_loop(seed)
     t = np.linspace(0, 8, 81)
-    res = simulate(d, (0, 8), rtol=1e-10, atol=1e-12, t_eval=t, backend="numba")
+    res = simulate(d, (0, 8), method="DOP853", rtol=1e-10, atol=1e-12, t_eval=t, backend="numba")
     assert res.status == "success"
     np.testing.assert_allclose(res.signal("g2.y")[0], ct.step_response(closed, T=t).outputs, atol=1e-7)
 
