@@ -100,15 +100,9 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
     if info is None:
         return ""
-    if info.events or info.restarts:
-        return ("the diagram has state events or restarts (a Relay, a Saturation with modes, ...), which the "
-                "compiled loops do not locate yet; sample hits, breakpoints and tstops they do")
-    sampled = {leaf for leaf, _ in info.sampled}
-    modes = [path for i, (path, b) in enumerate(system.leaves) if b.n_states != b.n_continuous and i not in sampled]
-    if modes:
-        return f"block {modes[0]!r} has discrete states (modes) outside a sample time"
-    if info.sampled and system.param_batch:
-        return "a parameter batch with sample hits runs on the Python backend"
+    if info.needs_plan and system.param_batch:
+        return ("a parameter batch with sample hits, events or modes runs on the Python backend (its columns "
+                "share the hybrid loop's instants)")
     return ""
 
 

@@ -1,18 +1,22 @@
-"""The hybrid loop with compiled segments: sample hits, breakpoints and tstops on the compiled backend.
+"""The hybrid loop with compiled segments: sample hits, events, breakpoints and tstops on the compiled backend.
 
 :class:`~blockflow.solvers.hybrid.HybridRun` keeps what happens *at* an
-instant -- sample hits (held outputs, discrete updates), breakpoints,
-``tstops``, the recording of both sides of a jump -- exactly as on the
-Python backend (``HYBRID.md``); between two instants the continuous states
-are integrated by one call of a compiled kernel instead of a scipy solver:
-the same method and step control, a new solver at every instant (its
-first step the last accepted one, cut to the segment), the blocks seen
-before the jump at the segment's end (``t_limit = nextafter(t_b, -inf)``),
-and the held outputs written into the places of ``k`` that the generated
-code reads for them (:attr:`~blockflow.compiled.writer.ModelCode.held_slots`).
+instant -- sample hits (held outputs, discrete updates), events fired,
+restarts, breakpoints, ``tstops``, the recording of both sides of a jump
+-- exactly as on the Python backend (``HYBRID.md``); between two instants
+the continuous states are integrated by compiled kernel calls instead of a
+scipy solver: the same method and step control, a new solver at every
+instant (its first step the last accepted one, cut to the segment), the
+blocks seen before the jump at the segment's end (``t_limit =
+nextafter(t_b, -inf)``), held outputs and modes written into the places
+of ``k`` the generated code reads for them
+(:attr:`~blockflow.compiled.writer.ModelCode.held_slots`, ``mode_slots``).
 
-State events and restarts are not located in compiled code (such a
-diagram is refused when the backend is chosen).
+With events the kernel checks every accepted step's guards as the hybrid
+loop does (the same points of the step, arming and directions) and stops
+at the first step where one crossed; the loop then locates the crossing
+on that step's dense output and fires the event, with its own code
+(:meth:`~blockflow.solvers.hybrid.HybridRun._crossing`, ``_event``).
 """
 
 from __future__ import annotations
@@ -26,7 +30,30 @@ from ..solvers.hybrid import HybridRun, _tolerance
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 
-_SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT = range(4)
+_SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT, _EVENT = range(5)
+
+
+class StepDense:
+    """The dense output of one kernel step, as a callable of ``t`` (a float or an array of times).
+
+    RK45: ``y_old + h Q [x, x^2, x^3, x^4]``; DOP853: scipy's nested
+    polynomial in ``x`` and ``1 - x`` with coefficients ``F``.
+    """
+
+    def __init__(self, method: str, t_old: float, t_new: float, y_old: np.ndarray, coefficients: np.ndarray) -> None:
+        self.method, self.t_old, self.h = method, t_old, t_new - t_old
+        self.y_old, self.c = y_old.copy(), coefficients.copy()
+
+    def __call__(self, t):
+        x = (np.asarray(t, dtype=float) - self.t_old) / self.h
+        if self.method == "RK45":
+            powers = np.stack([x, x**2, x**3, x**4])                       # (4, ...)
+            y = self.h * np.tensordot(self.c, powers, axes=(1, 0))
+        else:
+            y = np.zeros((self.y_old.size, *x.shape))
+            for i, f in enumerate(self.c[::-1]):
+                y = (y + f.reshape(-1, *([1] * x.ndim))) * (x if i % 2 == 0 else 1 - x)
+        return y + self.y_old.reshape(-1, *([1] * x.ndim))
 
 
 class CompiledHybridRun(HybridRun):
@@ -39,29 +66,51 @@ class CompiledHybridRun(HybridRun):
         self.kernel = module.dopri5_column if self.method == "RK45" else module.dop853_column
         self.k = np.ascontiguousarray(model.k[0])
         self.atol = np.broadcast_to(np.asarray(self.options["atol"], dtype=float), (self.cont.size,)).copy()
+        self.directions = np.array([e.direction for _, _, e in self.info.events], dtype=float)
+        self.dense_shape = (self.cont.size, 4) if self.method == "RK45" else (7, self.cont.size)
+
+    def _values(self) -> np.ndarray:
+        """``k`` with the held outputs and the modes of now (constants until the next instant)."""
+        k = self.k.copy()
+        code = self.compiled.code
+        if code.held_slots.size:
+            k[code.held_slots] = self.h
+        modes = code.mode_slots >= 0
+        if modes.any():
+            k[code.mode_slots[modes]] = self.x[modes]
+        return k
 
     def _integrate(self, t: float, t_b: float) -> tuple[float, str]:
         if t_b - t <= _tolerance(t_b) or self.cont.size == 0:
             return super()._integrate(t, t_b)          # nothing to integrate: the loop's own bookkeeping
-        k = self.k.copy()
-        slots = self.compiled.code.held_slots
-        if slots.size:
-            k[slots] = self.h                           # held outputs: constants until the next hit
+        self._left = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
+        armed, g_last = self._arm(t)
+        armed = np.zeros(0, dtype=bool) if armed is None else np.array(armed, dtype=bool)
+        g_last = np.zeros(0) if g_last is None else np.array(g_last, dtype=float)
+        k = self._values()
         first = -1.0
         if self.last_step is not None and np.isfinite(self.last_step):
             first = min(float(self.last_step), t_b - t)
+        while True:
+            outcome = self._run_kernel(t, t_b, k, first, armed, g_last)
+            if outcome is not None:
+                return outcome
+            t = self._t_resume                         # a guard the kernel saw cross, that the loop did not
+            first = self.last_step
+
+    def _run_kernel(self, t, t_b, k, first, armed, g_last):
         every_step = self.rec.t_eval is None
         times = np.zeros(0) if every_step else np.ascontiguousarray(self.rec.due_before(t_b, inclusive=False))
-        y0 = np.ascontiguousarray(self.x[self.cont])
+        dense_out, event_step = np.empty(self.dense_shape), np.empty(2)
         ts, ys, n_rec, status, t_stop, y_stop, nfev, n_steps, h_last = call(
-            self.compiled, self.kernel, t, t_b, y0, k, self.options["rtol"], self.atol, self.options["max_step"],
-            first, times, every_step, self.bound, float(np.nextafter(t_b, -np.inf)), _ode.MAX_STEPS - self.steps)
+            self.compiled, self.kernel, t, t_b, np.ascontiguousarray(self.x[self.cont]), k, self.options["rtol"],
+            self.atol, self.options["max_step"], first, times, every_step, self.bound, self._left,
+            _ode.MAX_STEPS - self.steps, self.directions, armed, g_last, dense_out, event_step)
         self.nfev += int(nfev)
         self.steps += int(n_steps)
         if n_steps:
             self.last_step = float(h_last)
-        rows = range(1, n_rec) if every_step else range(n_rec)      # row 0 of a step record is the start
-        for i in rows:
+        for i in range(1, n_rec) if every_step else range(n_rec):      # row 0 of a step record is the start
             value = self._ext(self._full(ys[i]))
             if every_step:
                 self.rec.add(float(ts[i]), value)
@@ -73,6 +122,8 @@ class CompiledHybridRun(HybridRun):
         if status == _SUCCESS:
             return t_b, "instant"
         t_stop = float(t_stop)
+        if status == _EVENT:
+            return self._on_event(float(event_step[0]), float(event_step[1]), y_stop, dense_out, t_b, armed, g_last)
         if status == _DIVERGED:
             flat = self.x.ravel()
             bad = int(np.argmax(np.where(np.isfinite(flat), np.abs(flat), np.inf)))
@@ -84,6 +135,22 @@ class CompiledHybridRun(HybridRun):
             self._end("failed", messages.solver_failed(self.method_name, t_stop, "step limit: "
                                                        + messages.ode_step_limit(_ode.MAX_STEPS)), t_stop)
         return t_stop, "end"
+
+    def _on_event(self, t_old, t_new, y_old, coefficients, t_b, armed, g_last):
+        """The step where the kernel saw a guard cross: the loop's own location and firing."""
+        dense = StepDense(self.method, t_old, t_new, y_old, coefficients)
+        found, armed_now, g_now = self._crossing(t_old, t_new, dense, armed, g_last)
+        if found is not None:
+            t_star, fired = found
+            return self._event(t_old, t_star, dense, fired)
+        # The loop's guards (numpy) and the kernel's (compiled) differ in the last bit on a touch of zero:
+        # take the step as the loop would and go on from its end.
+        y_new = dense(t_new)
+        self._record_step(t_old, t_new, dense, y_new, end=t_new >= t_b)
+        self.x = self._full(y_new)
+        armed[:], g_last[:] = armed_now, g_now
+        self._t_resume = t_new
+        return None
 
 
 def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rtol, atol, max_step, first_step,

@@ -1,8 +1,8 @@
 """The compiled ODE run: the kernels of :mod:`.kernels.ode_dopri5` / ``ode_dop853`` behind the
 same :class:`~blockflow.solvers.solution.Solution` as the Python path.
 
-One run is one kernel call; with sample hits, breakpoints or ``tstops`` it
-is the hybrid loop with one kernel call per segment
+One run is one kernel call; with sample hits, events, breakpoints or
+``tstops`` it is the hybrid loop with one kernel call per segment
 (:mod:`.hybrid_run`). A parameter
 batch runs every variant on its own steps in parallel, recorded at
 ``t_eval`` (default: :data:`~blockflow.solvers.ode_columns.DEFAULT_SAMPLES`
@@ -50,8 +50,8 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     atol_vec = np.broadcast_to(np.asarray(atol, dtype=float), (n,)).copy()
     if needs_hybrid_loop(system, t0, t1, tstops):
         if system.param_batch:
-            raise ParameterError("simulate: backend='numba' runs a parameter batch without breakpoints, tstops "
-                                 "or sample hits; backend='python' runs it", name="backend", value="numba")
+            raise ParameterError("simulate: backend='numba' runs a parameter batch without breakpoints, tstops, "
+                                 "sample hits or events; backend='python' runs it", name="backend", value="numba")
         from .hybrid_run import solve_hybrid_compiled
 
         return solve_hybrid_compiled(model, system, tspan, x0, method=method, rtol=rtol, atol=atol,
@@ -64,8 +64,9 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     k = np.ascontiguousarray(model.k[0])
     h0 = -1.0 if first_step is None else float(first_step)
     times = np.zeros(0) if t_eval is None else np.asarray(t_eval, dtype=float)
+    no_events = (np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((7, n)), np.empty(2))
     out = call(model, column, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times, t_eval is None, bound, np.inf,
-               _ode.MAX_STEPS)
+               _ode.MAX_STEPS, *no_events)
     if progress is not None:
         progress.update(t1)
     return _solution(system, out, method, t1, rtol, atol, bound)

@@ -73,6 +73,10 @@ class ModelCode:
         Places in ``k`` that hold the held outputs of sampled blocks, one per
         element of the hybrid loop's held vector ``h`` (a segment writes ``h``
         there: held outputs are constants between sample hits).
+    mode_slots : ndarray
+        ``(n_states,)``: the place in ``k`` of each discrete state (a mode,
+        constant between events) of a block without a sample time, -1 for
+        the others (a segment writes the modes there).
     """
 
     source: str
@@ -80,6 +84,7 @@ class ModelCode:
     names: dict
     owners: dict
     held_slots: np.ndarray
+    mode_slots: np.ndarray
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -153,7 +158,17 @@ class _Writer:
         # The compiled functions see the continuous states only (discrete ones are the hybrid loop's).
         continuous = info.continuous if info is not None else np.arange(self.layout.n)
         self.position = {int(i): j for j, i in enumerate(continuous)}
-        self.xs = [f"x{self.position[i]}" if i in self.position else "_discrete" for i in range(self.layout.n)]
+        self.mode_slots = np.full(self.layout.n, -1, dtype=np.int64)
+        sampled = {leaf for leaf, _ in info.sampled} if info is not None else set()
+        self.xs = []
+        for i in range(self.layout.n):
+            if i in self.position:
+                self.xs.append(f"x{self.position[i]}")
+                continue
+            self.xs.append(self.k_of(np.zeros(self.V)))          # a mode: constant between events
+            self.mode_slots[i] = len(self.columns) - 1
+        self.sampled = sampled
+        self.guard_lines: list[str] = []
 
     def k_of(self, values) -> str:
         """A new place in ``k`` holding ``values`` (one per variant)."""
@@ -322,6 +337,30 @@ class _Writer:
         self.noise_lines.extend(f"    g[{start + i}] = {text}" for i, text in enumerate(texts))
 
 
+def _guards(w: _Writer, system) -> None:
+    """The guard expressions of every event, in the order of ``Hybrid.events`` (``g[e]``)."""
+    info = system.hybrid
+    if info is None or not info.events:
+        return
+    written: dict[int, dict] = {}
+    for e, (leaf, name, _) in enumerate(info.events):
+        path, block = w.leaves[leaf]
+        if leaf not in written:
+            ps = w.params[leaf]
+            exprs = [block.guard_form(p) for p in (ps if ps[1:] and ps[1] is not ps[0] else ps[:1])]
+            if exprs[0] is None:
+                raise NotCompilable(f"{where(path, block)} has events but gives no guard_form, so the compiled "
+                                    "backend cannot locate them; give it one (see blockflow.Block.guard_form), or "
+                                    "run it with backend='auto'", block=path)
+            names = list(block.events)
+            form_list = [forms.ScalarFormLike(outputs={}, derivs=[ex[n] for n in names]) for ex in exprs]
+            values = w.scalar_fields(leaf, form_list, w.inputs_of(path, block), w.xs[w.layout.blocks[path]])
+            texts = w.render(leaf, form_list, lambda f: f.derivs, len(names), values, "guard_form")
+            written[leaf] = dict(zip(names, texts, strict=True))
+        short = name.rsplit(".", 1)[1]
+        w.guard_lines.append(f"    g[{e}] = {written[leaf][short]}")
+
+
 def write_model(system) -> ModelCode:
     """The generated model source and values of ``system`` (see the module docstring).
 
@@ -340,11 +379,15 @@ def write_model(system) -> ModelCode:
         w.outputs(step)
     for step in plan.deriv_steps:
         w.derivs(step)
+    _guards(w, system)
     n, m = len(w.position), system.n_noise
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
-    lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", "", "",
+    n_guards = len(system.hybrid.events) if system.hybrid is not None else 0
+    lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", "", "",
              _DECORATOR, "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
-             _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), ""]
+             _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), "", "",
+             _DECORATOR, "def guards(t, x, k, g):", *(unpack + w.out_lines + w.guard_lines or ["    pass"]), ""]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
-    return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots)
+    return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
+                     w.mode_slots)

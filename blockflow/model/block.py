@@ -1043,8 +1043,10 @@ class Block:
         """The block's equations for compiled code only (``simulate(..., backend="numba")``), or None.
 
         The compiled backend (:mod:`blockflow.compiled`) takes a block's
-        :meth:`linear_form`, else this, else its :meth:`scalar_form`. Give
-        one when the block's math is a Python function that numba can
+        :meth:`linear_form`, else this, else its :meth:`scalar_form`. A block
+        with events or discrete states (modes) may give one too: ``{x[i]}``
+        then reads its whole state vector, where a discrete state is a
+        constant between events (see :meth:`guard_form`). Give one when the block's math is a Python function that numba can
         compile but that the Python backends should keep calling on arrays
         (``Source``, ``Function``): a :class:`ScalarForm` whose ``names``
         hold the function (plain Python functions are compiled with
@@ -1061,6 +1063,27 @@ class Block:
         Returns
         -------
         ScalarForm or None
+        """
+        return None
+
+    def guard_form(self, p: Mapping[str, np.ndarray]) -> Mapping[str, str] | None:
+        """The guards of the block's events as scalar expressions, for compiled code, or None.
+
+        Event name -> one expression giving the value :meth:`guards` returns for
+        it, with the fields of a :class:`ScalarForm` (``{x[i]}`` reads the
+        block's whole state vector, continuous and discrete states in
+        declaration order; a discrete state is a constant between events). A
+        block with events needs one (and a :meth:`compiled_form` for its
+        outputs) to run with ``backend="numba"``.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        mapping of str to str or None
         """
         return None
 

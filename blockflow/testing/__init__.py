@@ -376,6 +376,8 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       numbers of ``output`` and ``deriv``, evaluated in Python;
     * ``diffusion_form``: a noisy block's optional ``diffusion_form(p)``
       gives the numbers of ``diffusion``;
+    * ``guard_form``: a block's optional ``guard_form(p)`` gives one
+      expression per event, with the numbers of ``guards``;
     * ``hybrid``: ``update`` (a block with a sample time), ``on_event``
       (called with each declared event) and ``on_restart`` return the
       block's whole state vector, ``(n_states,)``; ``guards`` returns
@@ -386,9 +388,11 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       jumps at each one (the value before the jump for every time below it,
       the value after at it), not beside it.
 
-    ``purity`` and ``batch`` cover the hybrid methods too, and the two form
-    rules refuse a form on a block with discrete states, a sample time or
-    events (such blocks run on the plain plan).
+    ``purity`` and ``batch`` cover the hybrid methods too, and the
+    ``linear_form`` and ``scalar_form`` rules refuse a form on a block with
+    discrete states, a sample time or events (such blocks run on the plain
+    plan); ``compiled_form`` refuses one only with a sample time (compiled
+    code holds modes constant between events).
 
     The block is evaluated at a base point (``t``, ``x`` (default ``x0``),
     inputs ``u`` (default 0)) and ``n_points`` random points around it (``t``

@@ -28,7 +28,7 @@ from ..model.forms import FormError
 from ..model.shapes import conform
 
 RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form",
-         "compiled_form", "diffusion_form", "hybrid")
+         "compiled_form", "diffusion_form", "guard_form", "hybrid")
 
 #: The methods that return the block's whole new state vector.
 STATE_METHODS = ("update", "on_event", "on_restart")
@@ -773,7 +773,8 @@ class _Checker:
             self.fail(rule, f"{rule}(p) raised {type(exc).__name__}: {exc}")
         if form is None:
             return
-        self.no_form(rule)
+        if rule == "scalar_form" or b.sample_time is not None:
+            self.no_form(rule)          # compiled code holds modes constant between events: compiled_form may
 
         def values(t, x, u, stage):
             try:
@@ -802,6 +803,37 @@ class _Checker:
     def compiled_form(self, pts, p) -> None:
         """A block's optional ``compiled_form(p)`` gives the numbers of output and deriv."""
         self.scalar_form(pts, p, rule="compiled_form")
+
+    # -- rule: guard_form -----------------------------------------------------------
+    def guard_form(self, pts, p) -> None:
+        """A block's optional ``guard_form(p)`` gives the numbers of ``guards``."""
+        b = self.block
+        try:
+            exprs = b.guard_form(p) if isinstance(b, Block) else None
+        except Exception as exc:
+            self.fail("guard_form", f"guard_form(p) raised {type(exc).__name__}: {exc}")
+        if exprs is None:
+            return
+        if set(exprs) != set(b.events):
+            self.fail("guard_form", f"guard_form(p) gives {sorted(exprs)}, expected one expression for each event "
+                      f"{sorted(b.events)}")
+        names = list(exprs)
+        form = forms.ScalarFormLike(outputs={}, derivs=[exprs[n] for n in names])
+        for t, x, u in pts:
+            if np.ndim(t):
+                continue
+            g = self.call("guard_form", "guards", t, x, self.u_read(u), p)
+            try:
+                got = forms.scalar_values(self.name, b, form, t, x, u, p, stage="deriv", width=len(names))[1]
+            except FormError as exc:
+                self.fail("guard_form", f"guard_form(): {exc}")
+            except Exception as exc:
+                self.fail("guard_form", f"guard_form(): an expression does not evaluate ({type(exc).__name__}: "
+                          f"{exc})")
+            for name, value in zip(names, got, strict=True):
+                want = float(np.asarray(g[name], dtype=float))
+                if not np.isclose(value, want, rtol=1e-12, atol=1e-300) and not (value == want):
+                    self.fail("guard_form", f"guards()[{name!r}] is {want!r} but guard_form() gives {value!r}")
 
     # -- rule: diffusion_form -------------------------------------------------------
     def diffusion_form(self, pts, p) -> None:
@@ -838,11 +870,12 @@ class _Checker:
         steps = {"shapes": self.shapes, "hybrid": self.hybrid, "depends_on": self.depends_on,
                  "batch": self.batched, "purity": self.purity, "diffusion": self.diffusion,
                  "linear_form": self.linear_form, "scalar_form": self.scalar_form,
-                 "compiled_form": self.compiled_form, "diffusion_form": self.diffusion_form}
+                 "compiled_form": self.compiled_form, "diffusion_form": self.diffusion_form,
+                 "guard_form": self.guard_form}
         # The shape rules always run (the others rely on them); purity next: an impure block would
         # confuse every later comparison.
         for rule in ("shapes", "hybrid", "purity", "depends_on", "batch", "diffusion", "linear_form",
-                     "scalar_form", "compiled_form", "diffusion_form"):
+                     "scalar_form", "compiled_form", "diffusion_form", "guard_form"):
             if rule in ("shapes", "hybrid") or rule in rules:
                 steps[rule](pts, p)
         self.unchanged(before, "check_block's calls")

@@ -10,9 +10,10 @@ on its velocity, so that a kernel module imports (and runs) on its own::
 
 from numba import njit
 
-#: The number of states and of noisy state elements.
+#: The number of states, of noisy state elements and of event guards.
 N_STATES = 2
 N_NOISE = 1
+N_GUARDS = 0
 
 
 @njit(cache=True)
@@ -27,3 +28,8 @@ def drift_diffusion(t, x, k, dx, g):
     """Write the drift into ``dx`` and the noise intensities of the noisy elements into ``g``."""
     rhs(t, x, k, dx)
     g[0] = k[2]
+
+
+@njit(cache=True)
+def guards(t, x, k, g):
+    """Write the events' guards into ``g`` (this model has none)."""

@@ -57,6 +57,8 @@ from numba import njit, prange
 # isort: off
 from .ode_dopri5 import DIVERGED, MAX_FACTOR, MIN_FACTOR, SAFETY, STEP_LIMIT, SUCCESS, TOO_SMALL_STEP  # <generated>
 from .ode_dopri5 import grow, initial_step, magnitude, ode_evaluate  # <generated>
+from .ode_dopri5 import EVENT, N_FRACTIONS, guard_points, guard_scan  # <generated>
+from ._model import N_GUARDS  # <generated>
 # isort: on
 
 #: The order of the error estimator (scipy's error_estimator_order).
@@ -309,7 +311,7 @@ def dop853_crossing(t_old, t_new, h, y_old, F, bound, out):
 
 @njit(cache=True, error_model="numpy")
 def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
-                  max_steps):
+                  max_steps, directions, armed, g_last, dense_out, event_step):
     """One run of DOP853 from ``(t0, x0)`` to ``t1``, the steps of scipy's ``DOP853``.
 
     Parameters
@@ -339,6 +341,12 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     max_steps : int
         The most steps (scipy ``step()`` calls); a run that needs more stops
         with ``STEP_LIMIT``.
+    directions, armed, g_last : ndarray
+        ``(N_GUARDS,)`` the events' directions, arming and last nonzero
+        guards, updated step by step (see ``ode_dopri5.guard_scan``).
+    dense_out, event_step : ndarray
+        ``(7, n)`` and ``(2,)``: the dense coefficients ``F`` and
+        ``(t_old, t_new)`` of a step that stops with ``EVENT``.
 
     Returns
     -------
@@ -440,11 +448,26 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
             break
         n_steps += 1
         h_last = h
+        dense = False
+        if N_GUARDS > 0:                    # the hybrid loop reads every step's dense output for its guards
+            dop853_dense_coefficients(t, h, y, y_new, k, K, F, point, t_limit)
+            nfev += DOP853_DENSE_EVALUATIONS
+            dense = True
+            points = guard_points(t, t_new)
+            Y = np.empty((N_FRACTIONS, n))
+            for jj in range(N_FRACTIONS):
+                dop853_dense_value(t, h, y, F, points[jj], Y[jj])
+            if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+                status, t_stop = EVENT, t
+                x_stop[:] = y
+                dense_out[:, :] = F
+                event_step[0], event_step[1] = t, t_new
+                break
         diverged = not magnitude(y_new) < bound
         t_rec = t_new
         # The extra stages cost 3 evaluations: only for a step whose dense output is read (as scipy's
         # dense_output() in blockflow's Python path).
-        if diverged or (not record_steps and j < t_eval.size and t_eval[j] <= t_new):
+        if not dense and (diverged or (not record_steps and j < t_eval.size and t_eval[j] <= t_new)):
             dop853_dense_coefficients(t, h, y, y_new, k, K, F, point, t_limit)
             nfev += DOP853_DENSE_EVALUATIONS
         if diverged:
@@ -498,7 +521,8 @@ def dop853_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
     for b in prange(B):
         # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
         out = dop853_column(t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
-                            t_limit, max_steps)
+                            t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
+                            np.empty((7, n)), np.empty(2))
         r = out[2]
         YS[b, :r] = out[1][:r]
         X_stop[b] = out[5]

@@ -15,8 +15,16 @@ divergence bound at the crossing (bisection on the step's dense output, as
 ``min(t, t_limit)`` (a segment that ends at a breakpoint ``t_b`` sees its
 blocks before the jump, at ``nextafter(t_b, -inf)``).
 
+With state events (``N_GUARDS > 0``) every accepted step's guards are
+evaluated at :data:`GUARD_FRACTIONS` of it on its dense output, exactly as
+:meth:`blockflow.solvers.hybrid.HybridRun._crossing` does (the same
+points, arming and directions); at the first step where a guard crossed
+the run stops with :data:`EVENT`, leaving the step (``event_step``: its
+start and end) and its dense coefficients (``dense_out``) for the hybrid
+loop, which locates the crossing and fires the event.
+
 Status codes: :data:`SUCCESS`, :data:`DIVERGED`, :data:`TOO_SMALL_STEP`,
-:data:`STEP_LIMIT`.
+:data:`STEP_LIMIT`, :data:`EVENT`.
 """
 
 from __future__ import annotations
@@ -26,9 +34,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ._model import rhs  # <generated>
+from ._model import N_GUARDS, guards, rhs  # <generated>
 
-SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT = 0, 1, 2, 3
+SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT, EVENT = 0, 1, 2, 3, 4
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
 
 # The tableau as plain numbers (numba writes each in as a constant; arrays built from tuples cost
@@ -49,6 +57,67 @@ P62, P63, P64 = -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 82
 P72, P73, P74 = 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423
 #: Bisection steps for the divergence crossing (as blockflow.solvers.ode._crossing).
 CROSSING_STEPS = 60
+#: Where the guards are checked in each step, as fractions of it (blockflow.solvers.hybrid.GUARD_FRACTIONS).
+GUARD_FRACTIONS = (1e-3, 3e-3, 1e-2, 3e-2, 1 / 10, 2 / 10, 3 / 10, 4 / 10, 5 / 10, 6 / 10, 7 / 10, 8 / 10, 9 / 10,
+                   10 / 10)
+N_FRACTIONS = 14
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def guard_points(t_old, t_new):
+    """The times where a step's guards are checked (the last one ``t_new`` itself)."""
+    points = np.empty(N_FRACTIONS)
+    for j in range(N_FRACTIONS):
+        points[j] = t_old + (t_new - t_old) * GUARD_FRACTIONS[j]
+    points[N_FRACTIONS - 1] = t_new
+    return points
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _crossed(direction, ga, gb):
+    """A guard went from ``ga`` (nonzero) to the other side of zero, or onto it, in its direction."""
+    rising = ga < 0 and gb >= 0
+    falling = ga > 0 and gb <= 0
+    return rising if direction > 0 else falling if direction < 0 else (rising or falling)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+    """Whether a guard crossed in the step whose states at ``points`` are ``Y`` (the logic of
+    ``HybridRun._crossing``); without a crossing, ``armed`` and ``g_last`` move to the step's end."""
+    G = directions.size
+    values = np.empty((N_FRACTIONS, G))
+    for j in range(N_FRACTIONS):
+        tp = points[j]
+        guards(tp if tp < t_limit else t_limit, Y[j], k, values[j])
+    every = True
+    for e in range(G):
+        every = every and armed[e]
+    if every:
+        for j in range(N_FRACTIONS):
+            for e in range(G):
+                before = g_last[e] if j == 0 else values[j - 1, e]
+                if _crossed(directions[e], before, values[j, e]):
+                    return True
+        settled = True
+        for e in range(G):
+            settled = settled and values[N_FRACTIONS - 1, e] != 0
+        if settled:
+            g_last[:] = values[N_FRACTIONS - 1]
+            return False
+    arm = armed.copy()
+    lo = g_last.copy()
+    for j in range(N_FRACTIONS):
+        for e in range(G):
+            if arm[e] and _crossed(directions[e], lo[e], values[j, e]):
+                return True
+        for e in range(G):
+            if values[j, e] != 0:
+                arm[e] = True           # a guard that was exactly zero is armed once it has left zero
+                lo[e] = values[j, e]
+    armed[:] = arm
+    g_last[:] = lo
+    return False
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -202,12 +271,16 @@ def grow(ts, ys, need):
 
 @njit(cache=True, error_model="numpy")
 def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
-                  max_steps):
+                  max_steps, directions, armed, g_last, dense_out, event_step):
     """One run of RK45 from ``(t0, x0)`` to ``t1`` (see the module docstring).
 
     Returns ``(ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last)``:
     rows ``[:n_rec]`` of ``ts`` / ``ys`` are the record; ``h_last`` is the
     last accepted step (the next segment's first step after a breakpoint).
+    ``directions``, ``armed``, ``g_last`` ``(N_GUARDS,)`` are the events'
+    directions, arming and last nonzero guards (updated step by step);
+    ``dense_out`` ``(n, 4)`` and ``event_step`` ``(2,)`` receive the dense
+    coefficients and ``(t_old, t_new)`` of a step that stops on an event.
     """
     n = x0.size
     y = x0.copy()
@@ -297,6 +370,18 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
             break
         n_steps += 1
         h_last = h
+        if N_GUARDS > 0:
+            dense_coefficients(K, Q)
+            points = guard_points(t, t_new)
+            Y = np.empty((N_FRACTIONS, n))
+            for jj in range(N_FRACTIONS):
+                dense_value(t, h, y, Q, points[jj], Y[jj])
+            if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+                status, t_stop = EVENT, t
+                x_stop[:] = y
+                dense_out[:, :] = Q
+                event_step[0], event_step[1] = t, t_new
+                break
         diverged = not magnitude(y_new) < bound
         t_rec = t_new
         if diverged or not record_steps:
@@ -346,7 +431,8 @@ def dopri5_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
     for b in prange(B):
         # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
         out = dopri5_column(t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
-                            t_limit, max_steps)
+                            t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
+                            np.empty((n, 4)), np.empty(2))
         r = out[2]
         YS[b, :r] = out[1][:r]
         X_stop[b] = out[5]

@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("numba")
 
-from blockflow import Block, BlockflowWarning, Diagram, ParameterError, compile, simulate  # noqa: E402
+from blockflow import Block, BlockflowWarning, Diagram, ParameterError, ScalarForm, compile, simulate  # noqa: E402
 from blockflow.compiled import NotCompilable, compile_stats  # noqa: E402
 from blockflow.errors import OptionalDependencyError  # noqa: E402
 from blocks import (  # noqa: E402
@@ -26,8 +26,6 @@ from blocks import (  # noqa: E402
     DiscreteTransferFunction,
     Gain,
     Integrator,
-    Saturation,
-    Sine,
     Source,
     Step,
     Sum,
@@ -324,15 +322,94 @@ def test_sample_hits_run_as_the_python_hybrid_loop(t_eval):
     np.testing.assert_allclose(numba.held, python.held, rtol=1e-9, atol=1e-12)
 
 
-def test_state_events_are_refused_not_run_wrongly():
+G, DRAG, E, H0 = 9.81, 0.3, 0.8, 10.0
+
+
+class DragBall(Block):
+    """The ball with quadratic drag of tests/evals/test_hybrid_refs.py, with its compiled and guard forms."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_output("h", 1, depends_on=())
+        self.add_state("x", 2, initial=[H0, 0.0])
+        self.add_param("g", G)
+        self.add_param("c", DRAG)
+        self.add_param("e", E)
+        self.add_event("impact", direction=-1)
+
+    def output(self, t, x, u, p):
+        return {"h": x[:1]}
+
+    def deriv(self, t, x, u, p):
+        return np.stack([x[1], -p["g"] - p["c"] * x[1] * np.abs(x[1])])
+
+    def guards(self, t, x, u, p):
+        return {"impact": x[0]}
+
+    def on_event(self, t, x, u, p, name):
+        return np.stack([x[0], -p["e"] * x[1]])
+
+    def compiled_form(self, p):
+        return ScalarForm(outputs={"h": ["{x[0]}"]}, derivs=["{x[1]}", "-{p[g]} - {p[c]} * {x[1]} * abs({x[1]})"])
+
+    def guard_form(self, p):
+        return {"impact": "{x[0]}"}
+
+
+def drag_ball_impacts(t_end):
+    """Impact times from scipy's own event location, restarted by hand after each impact."""
+    from scipy.integrate import solve_ivp
+
+    def ground(t, y):
+        return y[0]
+
+    ground.terminal, ground.direction = True, -1
+    t, y, impacts = 0.0, [H0, 0.0], []
+    while True:
+        sol = solve_ivp(lambda t, y: [y[1], -G - DRAG * y[1] * abs(y[1])], (t, t_end), y, method="DOP853",
+                        rtol=1e-13, atol=1e-14, events=ground)
+        if not sol.t_events[0].size:
+            return np.array(impacts)
+        t = float(sol.t_events[0][0])
+        impacts.append(t)
+        y = [0.0, -E * sol.y_events[0][0][1]]
+
+
+def test_the_ball_model_keeps_the_block_contract():
+    from blockflow.testing import check_block
+
+    check_block(DragBall())
+
+
+@pytest.mark.parametrize("method", ["RK45", "DOP853"])
+def test_state_events_are_located_where_scipy_and_the_python_loop_locate_them(method):
     d = Diagram()
-    d.add("r", Sine(amplitude=2.0))
-    d.add("sat", Saturation(-1.0, 1.0))
-    d.add("lag", TransferFunction([1.0], [1.0, 1.0]))
-    d.connect("r.y", "sat.u")
-    d.connect("sat.y", "lag.u")
-    with pytest.raises(NotCompilable, match="state events"):
-        simulate(d, (0, 1), backend="numba")
+    d.add("ball", DragBall())
+    options = dict(method=method, rtol=1e-10, atol=1e-12, t_eval=np.linspace(0.0, 2.75, 56))
+    python = simulate(d, (0.0, 2.75), **options)
+    numba = simulate(d, (0.0, 2.75), backend="numba", **options)
+    assert numba.status == python.status == "success"
+    impacts = [ev.t for ev in numba.events]
+    np.testing.assert_allclose(impacts, [ev.t for ev in python.events], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(impacts, drag_ball_impacts(2.75), rtol=0, atol=1e-9)
+    assert rel(numba.x, python.x) < 1e-9
+    # Falling freely, the ball's derivatives are nearly equal at every stage: the error estimate is mostly
+    # rounding, and DOP853's (which cancels more digits) moves a decision or two (38 steps against 36).
+    if method == "RK45":
+        assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
+    else:
+        assert abs(numba.n_steps - python.n_steps) <= 3
+
+
+def test_a_block_with_events_but_no_guard_form_is_refused_by_name():
+    class NoGuardForm(DragBall):
+        def guard_form(self, p):
+            return None
+
+    d = Diagram()
+    d.add("ball", NoGuardForm())
+    with pytest.raises(NotCompilable, match=r"block 'ball' \(NoGuardForm\) has events but gives no guard_form"):
+        simulate(d, (0.0, 1.0), backend="numba")
 
 
 def test_an_unknown_backend_is_a_parameter_error():

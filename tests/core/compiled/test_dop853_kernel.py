@@ -38,6 +38,7 @@ OSCILLATOR, VAN_DER_POL, GROWTH, BLOW_UP, STEP_INPUT = 0.0, 1.0, 2.0, 3.0, 4.0
 MODEL_SOURCE = '''
 N_STATES = 2
 N_NOISE = 0
+N_GUARDS = 0
 
 
 @njit(cache=True)
@@ -63,7 +64,17 @@ def rhs(t, x, k, dx):
 @njit(cache=True)
 def drift_diffusion(t, x, k, dx, g):
     rhs(t, x, k, dx)
+
+
+@njit(cache=True)
+def guards(t, x, k, g):
+    pass
 '''
+
+
+def no_events(n):
+    """The kernel's event arguments for a model without events."""
+    return np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((7, n)), np.empty(2)
 
 
 def numpy_rhs(k):
@@ -156,7 +167,7 @@ def run_kernel(compiled, k, x0, t1, *, t0=0.0, rtol=1e-6, atol=1e-9, max_step=np
     ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, _ = compiled.dop853_column(
         t0, t1, x0, np.asarray(k, dtype=float), rtol, np.full(x0.size, atol), max_step, first_step,
         np.empty(0) if t_eval is None else np.asarray(t_eval, dtype=float), t_eval is None, bound, t_limit,
-        max_steps)
+        max_steps, *no_events(x0.size))
     return ts[:n_rec], ys[:n_rec].T, status, t_stop, x_stop, nfev, n_steps
 
 
@@ -376,7 +387,7 @@ def test_batch_equals_columns(compiled):
                             ode_dop853.SUCCESS]
     for b in range(K.shape[0]):
         ts, ys, r, s, stop, x_stop, fe, st, _ = compiled.dop853_column(
-            0.0, 12.0, X0[b], K[b], 1e-7, atol, np.inf, 0.0, t_eval, False, 1e20, np.inf, 10**7)
+            0.0, 12.0, X0[b], K[b], 1e-7, atol, np.inf, 0.0, t_eval, False, 1e20, np.inf, 10**7, *no_events(2))
         assert (n_rec[b], status[b], t_stop[b], nfev[b], n_steps[b]) == (r, s, stop, fe, st)
         np.testing.assert_array_equal(YS[b, :r], ys[:r])
         np.testing.assert_array_equal(X_stop[b], x_stop)
