@@ -450,3 +450,17 @@ def test_a_second_process_loads_the_compiled_code_from_the_disk_cache(tmp_path):
     assert second["compiled"] == 0 and second["cache_hits"] > 0
     assert first["x"] == second["x"]
     np.testing.assert_allclose(first["x"], 1 - np.exp(-8), rtol=1e-5)
+
+
+def test_a_distributed_batch_runs_compiled_on_the_workers():
+    from concurrent.futures import ThreadPoolExecutor
+
+    system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
+    params = {"feedback_loop.parameter_estimates.gamma": np.linspace(1.0, 5.0, 6)}
+    t_eval = np.linspace(0, 100, 51)
+    local = simulate(system, (0, 100), t_eval=t_eval, params=params, backend="numba")
+    with ThreadPoolExecutor(2) as pool:
+        spread = simulate(system, (0, 100), t_eval=t_eval, params=params, backend="numba", executor=pool,
+                          chunk_size=3)
+    np.testing.assert_array_equal(spread.x, local.x)
+    np.testing.assert_array_equal(spread.diverged_at, local.diverged_at)
