@@ -301,7 +301,7 @@ class _Writer:
         sl = self.layout.blocks[path]
         xb = self.xs[sl]
         u = self.inputs_of(path, block)
-        targets = [f"dx[{self.position[i]}]" for i in range(sl.start, sl.stop)]
+        targets = [f"dx[{self.position[i]}]" for i in range(sl.start, sl.stop) if i in self.position]
         if kind == "linear":
             if ("A", None) not in data and block.n_states:
                 raise NotCompilable(f"{where(path, block)}: its linear_form has states but no A", block=path)
@@ -315,10 +315,10 @@ class _Writer:
                 self.deriv_lines.append(f"    {target} = {' + '.join(terms) if terms else '0.0'}")
         else:
             if not data[0].derivs:
-                raise NotCompilable(f"{where(path, block)}: its form gives no derivs for its {block.n_states} "
-                                    "states", block=path)
+                raise NotCompilable(f"{where(path, block)}: its form gives no derivs for its {block.n_continuous} "
+                                    "continuous states", block=path)
             values = self.scalar_fields(step.leaf, data, u, xb)
-            exprs = self.render(step.leaf, data, lambda f: f.derivs, block.n_states, values, "derivs")
+            exprs = self.render(step.leaf, data, lambda f: f.derivs, block.n_continuous, values, "derivs")
             self.deriv_lines.extend(f"    {target} = {expr}" for target, expr in zip(targets, exprs, strict=True))
         if step.m:
             self.noise(step, path, block, u, xb)

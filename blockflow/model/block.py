@@ -208,7 +208,8 @@ class ScalarForm:
     outputs : mapping of str to sequence of str
         Output port -> one expression per element.
     derivs : sequence of str
-        One expression per state element (empty for a stateless block).
+        One expression per continuous state element, the rows of ``deriv``
+        (empty for a stateless block).
     names : mapping of str to object
         Objects the expressions name as format fields (``{f}``).
     """

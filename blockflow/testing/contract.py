@@ -778,7 +778,7 @@ class _Checker:
 
         def values(t, x, u, stage):
             try:
-                return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage)
+                return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage, width=b.n_continuous)
             except FormError as exc:
                 self.fail(rule, f"{rule}(): {exc}")
             except Exception as exc:
@@ -794,7 +794,7 @@ class _Checker:
                 got = got_y[o]
                 if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.abs(y[o]).max())):
                     self.fail(rule, f"output {o!r} is {_fmt(y[o])} but {rule}() gives {_fmt(got)}")
-            if b.n_states and form.derivs:
+            if b.n_continuous and form.derivs:
                 dx = self.call(rule, "deriv", t, x, u, p)
                 got = values(t, x, u, "deriv")[1]
                 if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx).max())):
@@ -822,7 +822,7 @@ class _Checker:
         for t, x, u in pts:
             if np.ndim(t):
                 continue
-            g = self.call("guard_form", "guards", t, x, self.u_read(u), p)
+            g = self.call("guard_form", "guards", t, x, u, p)
             try:
                 got = forms.scalar_values(self.name, b, form, t, x, u, p, stage="deriv", width=len(names))[1]
             except FormError as exc:
@@ -832,7 +832,9 @@ class _Checker:
                           f"{exc})")
             for name, value in zip(names, got, strict=True):
                 want = float(np.asarray(g[name], dtype=float))
-                if not np.isclose(value, want, rtol=1e-12, atol=1e-300) and not (value == want):
+                # The sign matters on a surface: a tie is read as +-tiny on the mode's side.
+                if not (value == want or (np.sign(value) == np.sign(want)
+                                          and np.isclose(value, want, rtol=1e-12, atol=1e-300))):
                     self.fail("guard_form", f"guards()[{name!r}] is {want!r} but guard_form() gives {value!r}")
 
     # -- rule: diffusion_form -------------------------------------------------------

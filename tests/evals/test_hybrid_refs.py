@@ -38,6 +38,28 @@ from blocks import (
 TIGHT = {"rtol": 1e-11, "atol": 1e-13}
 
 
+@pytest.fixture(autouse=True, params=["python", "numba"])
+def backend(request, monkeypatch):
+    """Every reference on both backends: the compiled one runs the hybrid loop with compiled segments
+    (``backend="auto"``: a run it does not compile -- the ball without forms, a batch with events -- says so
+    in a warning and runs on the Python backend)."""
+    if request.param == "numba":
+        pytest.importorskip("numba")
+        import warnings
+
+        from blockflow import BlockflowWarning
+
+        python = simulate
+
+        def compiled(*args, **options):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", BlockflowWarning)
+                return python(*args, backend="auto", **options)
+
+        monkeypatch.setitem(globals(), "simulate", compiled)
+    return request.param
+
+
 # ----------------------------------------------------------------------------------------
 # Relay thermostat
 # ----------------------------------------------------------------------------------------
