@@ -290,6 +290,11 @@ class BrownianTree:
         self._i_u[root] = (self.span * (area + 0.5 * w_u)).ravel()     # h (H + (W_s + W_u)/2), W_s = 0
 
     # -- grid ----------------------------------------------------------------
+    @property
+    def key(self) -> tuple[int, int]:
+        """The two Philox key words of the seed (the compiled backend evaluates the same tree)."""
+        return self._key
+
     def index(self, t):
         """The grid index nearest to time ``t``.
 

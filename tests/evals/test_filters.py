@@ -23,6 +23,12 @@ import scipy.signal as sig
 from blockflow import Diagram, simulate
 from blocks import Step, TransferFunction
 
+
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every eval on both backends (see tests/evals/conftest.py)."""
+    on_backend(globals())
+
 ORDERS = (2, 3, 4, 5, 8)           # odd and even (cheby2 of even order is biproper), up to 8
 CUTOFFS = [1.0, 10.0, 100.0, 1e3, 1e4]
 DESIGNS = {

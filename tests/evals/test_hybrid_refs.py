@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from blockflow import Block, Diagram, simulate
+from blockflow import Block, Diagram, ScalarForm, simulate
 from blocks import (
     Constant,
     DiscreteTransferFunction,
@@ -38,26 +38,11 @@ from blocks import (
 TIGHT = {"rtol": 1e-11, "atol": 1e-13}
 
 
-@pytest.fixture(autouse=True, params=["python", "numba"])
-def backend(request, monkeypatch):
-    """Every reference on both backends: the compiled one runs the hybrid loop with compiled segments
-    (``backend="auto"``: a run it does not compile -- the ball without forms, a batch with events -- says so
-    in a warning and runs on the Python backend)."""
-    if request.param == "numba":
-        pytest.importorskip("numba")
-        import warnings
-
-        from blockflow import BlockflowWarning
-
-        python = simulate
-
-        def compiled(*args, **options):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", BlockflowWarning)
-                return python(*args, backend="auto", **options)
-
-        monkeypatch.setitem(globals(), "simulate", compiled)
-    return request.param
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every reference on both backends: the compiled one runs the hybrid loop with compiled segments (a
+    run it does not compile -- the ball without forms, a batch with events -- runs on the Python backend)."""
+    on_backend(globals())
 
 
 # ----------------------------------------------------------------------------------------
@@ -169,6 +154,12 @@ class DragBall(Block):
 
     def on_event(self, t, x, u, p, name):
         return np.stack([x[0], -p["e"] * x[1]])
+
+    def compiled_form(self, p):          # for the compiled backend: its outputs and derivative, its guard
+        return ScalarForm(outputs={"h": ["{x[0]}"]}, derivs=["{x[1]}", "-{p[g]} - {p[c]} * {x[1]} * abs({x[1]})"])
+
+    def guard_form(self, p):
+        return {"impact": "{x[0]}"}
 
 
 def drag_ball_reference(t_end, g=G, c=DRAG):

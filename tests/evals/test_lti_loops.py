@@ -8,6 +8,12 @@ from blockflow import Diagram, simulate
 from blocks import Gain, StateSpace, Step, Sum, TransferFunction
 
 
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every eval on both backends (see tests/evals/conftest.py)."""
+    on_backend(globals())
+
+
 def random_tf(rng, order, proper=False):
     """A random stable SISO transfer function of the given order."""
     poles = -rng.uniform(0.5, 4.0, size=order)

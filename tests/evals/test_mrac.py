@@ -17,6 +17,12 @@ from blocks import Constant, DotProduct, GradientAdapter, Mux, Sensor, Source, S
 from examples import mrac
 from examples.mrac_reference import PLANT_STATES, STATE_LABELS, rohrs_rhs
 
+
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every eval on both backends (see tests/evals/conftest.py)."""
+    on_backend(globals())
+
 GAMMA = 3.35
 
 

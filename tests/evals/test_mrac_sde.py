@@ -14,6 +14,12 @@ from blockflow import simulate
 from examples import mrac
 from examples.mrac_reference import PLANT_STATES, noise_drift
 
+
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every eval on both backends (the compiled one: the same Brownian paths for a seed)."""
+    on_backend(globals())
+
 SIGMA, GAMMA, T_END = 0.2, 1.5, 30.0
 
 

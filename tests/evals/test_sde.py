@@ -6,9 +6,15 @@ import functools
 import numpy as np
 import pytest
 
-from blockflow import Block, Diagram, ParameterError, simulate
+from blockflow import Block, Diagram, ParameterError, ScalarForm, simulate
 from blockflow.solvers.brownian import BrownianTree
 from blocks import Constant, Noise, Sensor
+
+
+@pytest.fixture(autouse=True)
+def both_backends(on_backend):
+    """Every eval on both backends (the compiled one: the same Brownian paths for a seed)."""
+    on_backend(globals())
 
 TAU, SIGMA, LEVEL = 0.5, 0.4, 1.0
 
@@ -38,6 +44,12 @@ class GBM(Block):
 
     def deriv(self, t, x, u, p):
         return p["mu"] * x
+
+    def scalar_form(self, p):          # the compiled backend's form (and the generated Python code's)
+        return ScalarForm(outputs={"y": ["{x[0]}"]}, derivs=["{p[mu]} * {x[0]}"])
+
+    def diffusion_form(self, p):
+        return ["{p[sigma]} * {x[0]}"]
 
     def diffusion(self, t, x, u, p):
         return p["sigma"] * x
@@ -130,6 +142,12 @@ class SineDrift(Block):
 
     def deriv(self, t, x, u, p):
         return -4.0 * np.sin(x)
+
+    def scalar_form(self, p):
+        return ScalarForm(outputs={"y": ["{x[0]}"]}, derivs=["-4.0 * math.sin({x[0]})"])
+
+    def diffusion_form(self, p):
+        return ["3.0"]
 
     def diffusion(self, t, x, u, p):
         return np.full_like(x, 3.0)

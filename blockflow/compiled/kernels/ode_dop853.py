@@ -58,6 +58,7 @@ from numba import njit, prange
 from .ode_dopri5 import DIVERGED, MAX_FACTOR, MIN_FACTOR, SAFETY, STEP_LIMIT, SUCCESS, TOO_SMALL_STEP  # <generated>
 from .ode_dopri5 import grow, initial_step, magnitude, ode_evaluate  # <generated>
 from .ode_dopri5 import EVENT, N_FRACTIONS, guard_points, guard_scan  # <generated>
+from .ode_dopri5 import copy_into, copy_rows  # <generated>
 from ._model import N_GUARDS  # <generated>
 # isort: on
 
@@ -146,7 +147,7 @@ def dop853_stages(t, y, f, h, k, K, y_new, ys, t_limit):
     ``K_12 = f(t + h, y_new)``. ``ys`` is scratch for the stages' states.
     """
     n = y.size
-    K[0, :] = f
+    copy_into(K[0], f)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A853_1_0) * h
     ode_evaluate(t + C853_1 * h, ys, k, K[1], t_limit)
@@ -382,7 +383,7 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     else:
         while j < t_eval.size and t_eval[j] <= t0:
             ts[n_rec] = t_eval[j]
-            ys[n_rec] = y
+            copy_into(ys[n_rec], y)
             n_rec += 1
             j += 1
     K = np.empty((16, n))                   # the 12 stages, f at the step's end, the 3 dense-output stages
@@ -401,7 +402,7 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         attempts += 1
         if attempts > max_steps:
             status, t_stop = STEP_LIMIT, t
-            x_stop[:] = y
+            copy_into(x_stop, y)
             break
         min_step = 10 * abs(np.nextafter(t, np.inf) - t)
         if h_abs > max_step:
@@ -444,7 +445,7 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 rejected = True
         if failed:
             status, t_stop = TOO_SMALL_STEP, t
-            x_stop[:] = y
+            copy_into(x_stop, y)
             break
         n_steps += 1
         h_last = h
@@ -459,8 +460,8 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 dop853_dense_value(t, h, y, F, points[jj], Y[jj])
             if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
                 status, t_stop = EVENT, t
-                x_stop[:] = y
-                dense_out[:, :] = F
+                copy_into(x_stop, y)
+                copy_rows(dense_out, F, F.shape[0])
                 event_step[0], event_step[1] = t, t_new
                 break
         diverged = not magnitude(y_new) < bound
@@ -475,7 +476,7 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         if record_steps:
             ts, ys = grow(ts, ys, n_rec + 1)
             ts[n_rec] = t_rec
-            ys[n_rec] = point if diverged else y_new
+            copy_into(ys[n_rec], point if diverged else y_new)
             n_rec += 1
         else:
             while j < t_eval.size and t_eval[j] <= t_rec:
@@ -485,13 +486,13 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 j += 1
         if diverged:
             status, t_stop = DIVERGED, t_rec
-            x_stop[:] = point
+            copy_into(x_stop, point)
             break
         t = t_new
-        y[:] = y_new
-        f[:] = K[12]
+        copy_into(y, y_new)
+        copy_into(f, K[12])
     if status == SUCCESS:
-        x_stop[:] = y
+        copy_into(x_stop, y)
     return ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last
 
 
@@ -524,7 +525,7 @@ def dop853_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
                             t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
                             np.empty((7, n)), np.empty(2))
         r = out[2]
-        YS[b, :r] = out[1][:r]
-        X_stop[b] = out[5]
+        copy_rows(YS[b], out[1], r)
+        copy_into(X_stop[b], out[5])
         n_rec[b], status[b], t_stop[b], nfev[b], n_steps[b] = r, out[3], out[4], out[6], out[7]
     return YS, n_rec, status, t_stop, X_stop, nfev, n_steps

@@ -64,6 +64,21 @@ N_FRACTIONS = 14
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def copy_into(dst, src):
+    """``dst[:] = src`` for 1-D arrays, as a loop (a slice assignment costs seconds of compile time)."""
+    for i in range(dst.size):
+        dst[i] = src[i]
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def copy_rows(dst, src, rows):
+    """``dst[:rows] = src[:rows]`` for 2-D arrays, as a loop."""
+    for r in range(rows):
+        for c in range(src.shape[1]):
+            dst[r, c] = src[r, c]
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def guard_points(t_old, t_new):
     """The times where a step's guards are checked (the last one ``t_new`` itself)."""
     points = np.empty(N_FRACTIONS)
@@ -103,7 +118,7 @@ def guard_scan(points, Y, k, t_limit, directions, armed, g_last):
         for e in range(G):
             settled = settled and values[N_FRACTIONS - 1, e] != 0
         if settled:
-            g_last[:] = values[N_FRACTIONS - 1]
+            copy_into(g_last, values[N_FRACTIONS - 1])
             return False
     arm = armed.copy()
     lo = g_last.copy()
@@ -115,8 +130,8 @@ def guard_scan(points, Y, k, t_limit, directions, armed, g_last):
             if values[j, e] != 0:
                 arm[e] = True           # a guard that was exactly zero is armed once it has left zero
                 lo[e] = values[j, e]
-    armed[:] = arm
-    g_last[:] = lo
+    copy_into(armed, arm)
+    copy_into(g_last, lo)
     return False
 
 
@@ -183,7 +198,7 @@ def _stages(t, y, f, h, k, K, y_new, ys, t_limit):
     Each sum runs in tableau order, as scipy's ``np.dot(K[:s].T, a[:s]) * h``.
     """
     n = y.size
-    K[0, :] = f
+    copy_into(K[0], f)
     for i in range(n):
         ys[i] = y[i] + (K[0, i] * A21) * h
     ode_evaluate(t + C2 * h, ys, k, K[1], t_limit)
@@ -264,8 +279,8 @@ def grow(ts, ys, need):
     cap = max(2 * ts.size, need)
     ts2 = np.empty(cap)
     ys2 = np.empty((cap, ys.shape[1]))
-    ts2[:ts.size] = ts
-    ys2[:ts.size] = ys
+    copy_into(ts2[:ts.size], ts)
+    copy_rows(ys2, ys, ts.size)
     return ts2, ys2
 
 
@@ -304,7 +319,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     else:
         while j < t_eval.size and t_eval[j] <= t0:
             ts[n_rec] = t_eval[j]
-            ys[n_rec] = y
+            copy_into(ys[n_rec], y)
             n_rec += 1
             j += 1
     K = np.empty((7, n))
@@ -323,7 +338,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         attempts += 1
         if attempts > max_steps:
             status, t_stop = STEP_LIMIT, t
-            x_stop[:] = y
+            copy_into(x_stop, y)
             break
         min_step = 10 * abs(np.nextafter(t, np.inf) - t)
         if h_abs > max_step:
@@ -366,7 +381,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 rejected = True
         if failed:
             status, t_stop = TOO_SMALL_STEP, t
-            x_stop[:] = y
+            copy_into(x_stop, y)
             break
         n_steps += 1
         h_last = h
@@ -378,8 +393,8 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 dense_value(t, h, y, Q, points[jj], Y[jj])
             if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
                 status, t_stop = EVENT, t
-                x_stop[:] = y
-                dense_out[:, :] = Q
+                copy_into(x_stop, y)
+                copy_rows(dense_out, Q, Q.shape[0])
                 event_step[0], event_step[1] = t, t_new
                 break
         diverged = not magnitude(y_new) < bound
@@ -391,7 +406,7 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         if record_steps:
             ts, ys = grow(ts, ys, n_rec + 1)
             ts[n_rec] = t_rec
-            ys[n_rec] = point if diverged else y_new
+            copy_into(ys[n_rec], point if diverged else y_new)
             n_rec += 1
         else:
             while j < t_eval.size and t_eval[j] <= t_rec:
@@ -401,13 +416,13 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
                 j += 1
         if diverged:
             status, t_stop = DIVERGED, t_rec
-            x_stop[:] = point
+            copy_into(x_stop, point)
             break
         t = t_new
-        y[:] = y_new
-        f[:] = K[6]
+        copy_into(y, y_new)
+        copy_into(f, K[6])
     if status == SUCCESS:
-        x_stop[:] = y
+        copy_into(x_stop, y)
     return ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last
 
 
@@ -434,7 +449,7 @@ def dopri5_batch(t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
                             t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
                             np.empty((n, 4)), np.empty(2))
         r = out[2]
-        YS[b, :r] = out[1][:r]
-        X_stop[b] = out[5]
+        copy_rows(YS[b], out[1], r)
+        copy_into(X_stop[b], out[5])
         n_rec[b], status[b], t_stop[b], nfev[b], n_steps[b] = r, out[3], out[4], out[6], out[7]
     return YS, n_rec, status, t_stop, X_stop, nfev, n_steps

@@ -1,0 +1,377 @@
+"""The SDE loops of :mod:`blockflow.solvers.sde`, compiled: every column (path x variant) on its own.
+
+For ``dx = f(t, x) dt + g(t, x) dW`` (Itô, diagonal noise on the rows
+``noise_index``), with ``h`` the step, ``ΔW`` and ``I10 = ∫_t^{t+h} (W_r - W_t) dr``
+from the column's Brownian tree (:mod:`.brownian`), the steps of
+:mod:`blockflow.solvers.sde_methods`, in the same operations:
+
+``EM``        ``x + f h + g ΔW``
+``Milstein``  adds ``(g(Υ) - g(x)) (ΔW² - h) / (2 √h)``, ``Υ = x + f h + g √h`` (multiplicative noise)
+``SRA1``      ``k1 = h f(t, x)``, ``k2 = h f(t + ¾h, x + ¾ k1 + 3/2 χ g1)``, ``χ = I10 / h``,
+              ``x + k1/3 + 2 k2/3 + χ (g0 - g1) + g1 ΔW``; error estimate ``⅔ (k2 - k1) + χ (g0 - g1)``
+
+and the loops: fixed steps of ``units`` grid units (:func:`sde_fixed_column`), and adaptive SRA1
+(:func:`sde_adaptive_column`): steps quantised to 3 significant bits of grid units, the RMS of
+``error / (atol + rtol max(|x|, |x_new|))`` deciding, the next step ``q min(2, max(0.2, 0.9/√e))``
+(no growth right after a rejection), a rejected step retried on the same Brownian path.
+
+Each column records its states at ``t_eval`` (linear interpolation between its steps), and its
+counts and its stop (the divergence guard: ``|x| >= bound`` or not finite) in ``ints`` and
+``floats`` (indices below), so that the caller can rebuild the Python loop's ending, message and
+counts from the columns (:mod:`blockflow.compiled.sde_run`). The batch loops run the columns in
+``prange``; a column reads row ``c`` of ``X0`` ``(B, n)`` and of ``K`` ``(B, nk)``.
+
+The helpers that allocate nothing are compiled with ``_nrt=False`` (numba's option that leaves
+out reference counting): else every call counts each array argument up and down atomically,
+which took about half the time of a tree query.
+
+Arrays are written element by element: a slice assignment (``a[:] = b``) costs seconds of
+numba's compile time in each function that has one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ._model import drift_diffusion  # <generated>
+from .brownian import GRID_LEVEL, bit_length, grid_time, tree_at, tree_chain, tree_root  # <generated>
+
+#: The methods, as the kernels name them.
+EM, MILSTEIN, SRA1 = 0, 1, 2
+#: blockflow.solvers.sde.MAX_FIXED_STEPS: the most steps (tried steps, adaptive) of one column.
+MAX_FIXED_STEPS = 2**24
+#: blockflow.solvers.sde._FINEST_UNITS: a step rejected at this many grid units or fewer ends the column.
+FINEST_UNITS = 8
+
+# Per-column counts (ints, (B, N_INTS)):
+STEPS = 0            # accepted steps (the one that crossed the bound included)
+REJECTED = 1         # rejected steps
+RECORDED = 2         # samples of t_eval recorded (or passed, NaN)
+ATTEMPTS = 3         # steps tried (adaptive): the passes of the Python loop this column took part in
+STOP_ITER = 4        # the step (fixed) or try (adaptive) at which the guard stopped the column; -1: never
+STOP_ORDER = 5       # 0: a try whose error is not finite; 1: an accepted step out of bounds
+STOP_ROW = 6         # the state row the guard names
+STOP_NONFINITE = 7   # 1 when the column stopped on a non-finite value
+FAIL_ITER = 8        # the try at which the column failed (adaptive); -1: never
+FAIL_KIND = 9        # FAIL_STEP_LIMIT or FAIL_COLLAPSED
+LAST_END = 10        # the grid index where the last accepted step ended
+N_INTS = 11
+FAIL_STEP_LIMIT, FAIL_COLLAPSED = 1, 2
+# Per-column times (floats, (B, N_FLOATS)):
+T_END = 0            # where the column is (its last step's end; where it stopped or failed)
+STOP_T = 1           # the guard's time (diverged_at), NaN if it did not stop the column
+POINT_T = 2          # the times of the stopping step's evaluation points: its start, and its stage
+PROBE_T = 3          # (NaN for EM, which has none)
+N_FLOATS = 4
+
+
+@njit(cache=True, _nrt=False)
+def evaluate(t, x, k, noisy, dx, g):
+    """``f`` and ``g`` at ``(t, x)`` into ``dx``, ``g``; ``g = 0`` when the noise is off."""
+    drift_diffusion(t, x, k, dx, g)
+    if not noisy:
+        for j in range(g.size):
+            g[j] = 0.0
+
+
+@njit(cache=True, _nrt=False)
+def sde_step(method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, multiplicative,
+             x_new, error, probe, f_work, g_work, g_next):
+    """One step of ``method`` from ``(t, x)`` with ``f``, ``g`` there into ``x_new`` (and ``error``, SRA1).
+
+    ``probe`` gets the step's stage (Milstein's support, SRA1's second stage).
+
+    Returns
+    -------
+    evaluations : int
+        Evaluations of the model counted as the Python loop counts them (its ``nfev``).
+    t_probe : float
+        The time of ``probe``; NaN where the step has no stage.
+    """
+    n = x.size
+    if method == SRA1:
+        if noisy:                     # g at the end of the step (additive noise: not counted)
+            drift_diffusion(t_next, x, k, f_work, g_next)
+        else:
+            for j in range(g.size):
+                g_next[j] = g[j]
+        for i in range(n):
+            probe[i] = x[i] + 0.75 * (h * f[i])
+        for j in range(noise_index.size):
+            probe[noise_index[j]] += 1.5 * (i10[j] / h) * g_next[j]
+        t_probe = t + 0.75 * h
+        evaluate(t_probe, probe, k, noisy, f_work, g_work)
+        for i in range(n):
+            k1, k2 = h * f[i], h * f_work[i]
+            x_new[i] = x[i] + k1 / 3.0 + 2.0 * k2 / 3.0
+            error[i] = (2.0 / 3.0) * (k2 - k1)
+        for j in range(noise_index.size):
+            row = noise_index[j]
+            correction = (i10[j] / h) * (g[j] - g_next[j])
+            x_new[row] += correction + dw[j] * g_next[j]
+            error[row] += correction
+        return 1, t_probe
+    for i in range(n):
+        x_new[i] = x[i] + h * f[i]
+    for j in range(noise_index.size):
+        x_new[noise_index[j]] += g[j] * dw[j]
+    if method == MILSTEIN and noisy and multiplicative:
+        root_h = math.sqrt(h)
+        for i in range(n):
+            probe[i] = x[i] + h * f[i]
+        for j in range(noise_index.size):
+            probe[noise_index[j]] += g[j] * root_h
+        evaluate(t, probe, k, noisy, f_work, g_work)
+        for j in range(noise_index.size):
+            x_new[noise_index[j]] += (g_work[j] - g[j]) * (dw[j] * dw[j] - h) / (2.0 * root_h)
+        return 1, t
+    return 0, np.nan
+
+
+@njit(cache=True, _nrt=False)
+def quantise(q):
+    """A step of ``q`` grid units rounded down to 3 significant bits (at least 1)."""
+    q = max(q, 1)
+    e = bit_length(q) - 3
+    return (q >> e) << e if e > 0 else q
+
+
+@njit(cache=True, _nrt=False)
+def record_start(t_eval, t0, x0, out):
+    """``x0`` at the times of ``t_eval`` up to ``t0``; the number of them."""
+    j = 0
+    while j < t_eval.size and t_eval[j] <= t0:
+        for i in range(x0.size):
+            out[j, i] = x0[i]
+        j += 1
+    return j
+
+
+@njit(cache=True, _nrt=False)
+def record_step(t_eval, j, ta, xa, tb, xb, out):
+    """The samples of ``t_eval`` in ``(ta, tb]`` (widened by a rounding) from ``j`` on, linearly
+    interpolated; the next ``j``."""
+    reach = tb * (1 + 1e-14) + 1e-300
+    while j < t_eval.size and t_eval[j] <= reach:
+        w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
+        w = min(w, 1.0)
+        for i in range(xa.size):
+            out[j, i] = xa[i] + w * (xb[i] - xa[i])
+        j += 1
+    return j
+
+
+@njit(cache=True, _nrt=False)
+def pass_step(t_eval, j, tb):
+    """:func:`record_step` of a column stopped in its step: its samples stay NaN; the next ``j``."""
+    reach = tb * (1 + 1e-14) + 1e-300
+    while j < t_eval.size and t_eval[j] <= reach:
+        j += 1
+    return j
+
+
+@njit(cache=True, _nrt=False)
+def out_of_bounds(x, bound):
+    """Whether some ``|x_i|`` is not below ``bound`` (NaN is not)."""
+    for i in range(x.size):
+        if not abs(x[i]) < bound:
+            return True
+    return False
+
+
+@njit(cache=True, _nrt=False)
+def guard_row(x):
+    """The row the guard names: the first non-finite one, else the first of largest magnitude."""
+    best, row = -1.0, 0
+    for i in range(x.size):
+        m = abs(x[i]) if math.isfinite(x[i]) else np.inf
+        if m > best:
+            best, row = m, i
+    return row
+
+
+@njit(cache=True, _nrt=False)
+def all_finite(x):
+    """Whether every entry of ``x`` is finite."""
+    for i in range(x.size):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True, _nrt=False)
+def stop(ints, floats, points, iteration, order, t_stop, nonfinite, row, t, x, t_probe, probe):
+    """The guard stops the column at ``t_stop``; the step's evaluation points are kept for its message."""
+    ints[STOP_ITER], ints[STOP_ORDER], ints[STOP_ROW] = iteration, order, row
+    ints[STOP_NONFINITE] = 1 if nonfinite else 0
+    floats[STOP_T], floats[POINT_T], floats[PROBE_T] = t_stop, t, t_probe
+    for i in range(x.size):
+        points[0, i], points[1, i] = x[i], probe[i]
+
+
+@njit(cache=True)
+def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multiplicative, path, key0, key1,
+                     bound, t_eval, out, ints, floats, points):
+    """One column on fixed steps of ``units`` grid units (``span / 2^level``), every one accepted.
+
+    A step that leaves the bound stops the column at its end (at its start if not finite), frozen at
+    its start, and its samples stay NaN, as the shared Recorder does. ``out`` ``(n_t, n)`` starts NaN.
+    """
+    n, m = x0.size, noise_index.size
+    n_grid = 1 << GRID_LEVEL
+    x, x_new, f, error, probe, f_work = x0.copy(), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        probe[i] = np.nan
+    g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
+    dw, i10 = np.zeros(m), np.zeros(m)
+    w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    drawn = noisy and m > 0
+    index, values = tree_chain(m)
+    if drawn:
+        tree_root(index, values, path, span, key0, key1)
+    evaluate(t0, x, k, noisy, f, g)
+    j = record_start(t_eval, t0, x, out)
+    ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
+    floats[STOP_T] = np.nan
+    at, t, steps = 0, t0, 0
+    while at < n_grid:
+        b = min(at + units, n_grid)
+        tb = grid_time(b, t0, span)
+        h = tb - t
+        if drawn:
+            tree_at(b, index, values, path, span, key0, key1, w_b, i_b)
+            for q in range(m):
+                dw[q] = w_b[q] - w_a[q]
+                i10[q] = i_b[q] - i_a[q] - h * w_a[q]
+        _, t_probe = sde_step(method, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, multiplicative,
+                              x_new, error, probe, f_work, g_work, g_next)
+        steps += 1
+        if out_of_bounds(x_new, bound):
+            finite = all_finite(x_new)
+            stop(ints, floats, points, steps - 1, 1, tb if finite else t, not finite, guard_row(x_new),
+                 t, x, t_probe, probe)
+            j = pass_step(t_eval, j, tb)
+            at, t = b, tb
+            break
+        j = record_step(t_eval, j, t, x, tb, x_new, out)
+        at, t = b, tb
+        x, x_new = x_new, x
+        w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
+        if at < n_grid:
+            evaluate(t, x, k, noisy, f, g)
+    ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = steps, 0, j, steps, at
+    floats[T_END] = t
+
+
+@njit(cache=True)
+def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
+                        t_eval, nan_through_stop, out, ints, floats, points, accepted_at):
+    """One column of adaptive SRA1 on steps of its own (the rule of ``_ColumnSteps``).
+
+    A try whose error is not finite stops the column at its start; a try rejected at
+    :data:`FINEST_UNITS` or fewer grid units, or past :data:`MAX_FIXED_STEPS` tries, fails it
+    there. An accepted step that leaves the bound stops the column (frozen at the step's start);
+    its samples stay NaN and are passed over when ``nan_through_stop`` (the shared Recorder of a
+    run of one column), else they are not recorded (the ColumnRecorder). ``accepted_at[i] = 1``
+    for each try ``i`` accepted (tries past its length are not marked).
+    """
+    n, m = x0.size, noise_index.size
+    n_grid = 1 << GRID_LEVEL
+    x, x_new, f, error, probe, f_work = x0.copy(), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
+    dw, i10 = np.zeros(m), np.zeros(m)
+    w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    drawn = noisy and m > 0
+    index, values = tree_chain(m)
+    if drawn:
+        tree_root(index, values, path, span, key0, key1)
+    evaluate(t0, x, k, noisy, f, g)
+    j = record_start(t_eval, t0, x, out)
+    ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
+    floats[STOP_T] = np.nan
+    at, t, units, just_rejected = 0, t0, first_units, False
+    accepted = rejected = tries = last_end = 0
+    while at < n_grid:
+        if tries >= MAX_FIXED_STEPS:
+            ints[FAIL_ITER], ints[FAIL_KIND] = tries, FAIL_STEP_LIMIT
+            break
+        q = quantise(units)
+        b = min(at + q, n_grid)
+        tb = grid_time(b, t0, span)
+        h = tb - t
+        if drawn:
+            tree_at(b, index, values, path, span, key0, key1, w_b, i_b)
+            for r in range(m):
+                dw[r] = w_b[r] - w_a[r]
+                i10[r] = i_b[r] - i_a[r] - h * w_a[r]
+        _, t_probe = sde_step(SRA1, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, False,
+                              x_new, error, probe, f_work, g_work, g_next)
+        tries += 1
+        total = 0.0
+        for i in range(n):
+            a, c = abs(x[i]), abs(x_new[i])
+            larger = a if a > c else c
+            if a != a or c != c:
+                larger = np.nan            # np.maximum propagates NaN
+            ratio = error[i] / (atol[i] + rtol * larger)
+            total += ratio * ratio
+        e = math.sqrt(total / n)
+        if not math.isfinite(e):
+            stop(ints, floats, points, tries - 1, 0, t, True, 0, t, x, t_probe, probe)
+            break
+        factor = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 / math.sqrt(e)))
+        if e > 1.0:
+            rejected += 1
+            if q <= FINEST_UNITS:
+                ints[FAIL_ITER], ints[FAIL_KIND] = tries - 1, FAIL_COLLAPSED
+                break
+            units = max(1, int(q * factor))
+            just_rejected = True
+            continue
+        units = max(1, int(q * (min(factor, 1.0) if just_rejected else factor)))
+        just_rejected = False
+        accepted += 1
+        last_end = b
+        if tries - 1 < accepted_at.size:
+            accepted_at[tries - 1] = 1
+        if out_of_bounds(x_new, bound):
+            finite = all_finite(x_new)
+            stop(ints, floats, points, tries - 1, 1, tb if finite else t, not finite, guard_row(x_new),
+                 t, x, t_probe, probe)
+            if nan_through_stop:
+                j = pass_step(t_eval, j, tb)
+            break
+        j = record_step(t_eval, j, t, x, tb, x_new, out)
+        at, t = b, tb
+        x, x_new = x_new, x
+        w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
+        if at < n_grid:
+            evaluate(t, x, k, noisy, f, g)
+    ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = accepted, rejected, j, tries, last_end
+    floats[T_END] = t
+
+
+@njit(cache=True, parallel=True)
+def sde_fixed_batch(method, t0, span, units, X0, K, noise_index, noisy, multiplicative, paths, key0, key1,
+                    bound, t_eval, out, ints, floats, points):
+    """:func:`sde_fixed_column` of every column ``c`` (``X0[c]``, ``K[c]``, global path ``paths[c]``)
+    in parallel; ``out`` ``(B, n_t, n)`` (NaN), ``ints`` ``(B, N_INTS)``, ``floats`` ``(B, N_FLOATS)``,
+    ``points`` ``(B, 2, n)``."""
+    for c in prange(X0.shape[0]):
+        sde_fixed_column(method, t0, span, units, X0[c], K[c], noise_index, noisy, multiplicative, paths[c],
+                         key0, key1, bound, t_eval, out[c], ints[c], floats[c], points[c])
+
+
+@njit(cache=True, parallel=True)
+def sde_adaptive_batch(t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
+                       t_eval, nan_through_stop, out, ints, floats, points, accepted_at):
+    """:func:`sde_adaptive_column` of every column in parallel (see :func:`sde_fixed_batch`);
+    ``accepted_at`` is shared: a try index is marked by any column that accepted its try there
+    (every write is a 1)."""
+    for c in prange(X0.shape[0]):
+        sde_adaptive_column(t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
+                            rtol, atol, t_eval, nan_through_stop, out[c], ints[c], floats[c], points[c],
+                            accepted_at)

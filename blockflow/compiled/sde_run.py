@@ -1,0 +1,251 @@
+"""An SDE run on the compiled kernels: :func:`solve_sde_compiled`, the twin of
+:func:`blockflow.solvers.sde.solve_sde`.
+
+The kernels (:mod:`.kernels.sde`) run every column (path x variant) on its
+own, in parallel, on the same Brownian paths as the Python backend (the
+virtual Brownian tree of :mod:`blockflow.solvers.brownian`, same seed, same
+global path numbers, same grid). Each column hands back its record, its
+counts and its stop; this module rebuilds from them what the Python loop
+reports: the ending and message of its divergence guard (the first column
+stopped, by step and column), the failures of the per-column adaptive loop,
+the shared step count of a fixed-step run, ``nfev`` counted as the Python
+loop counts its (batched) evaluations, and the recorded samples.
+
+Not compiled: shared adaptive steps (``lockstep=True`` with several
+columns) and hybrid runs (sample hits, breakpoints, events); both raise
+:class:`~blockflow.runtime.backend.BackendError`.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..runtime.backend import BackendError
+from ..solvers import sde
+from ..solvers import status as messages
+from ..solvers.brownian import GRID_LEVEL, BrownianTree
+from ..solvers.hybrid import needs_hybrid_loop
+from ..solvers.sde_columns import DivergenceGuard
+from ..solvers.solution import Solution
+from .kernels import sde as kernel
+
+#: The kernels' names of the methods.
+_METHOD_CODES = {"EM": kernel.EM, "Milstein": kernel.MILSTEIN, "SRA1": kernel.SRA1}
+#: Tries of the adaptive loop whose acceptance is marked at first (for nfev); a longer run is run again.
+_FIRST_TRY_MARKS = 2**20
+
+
+def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | None, rtol: float, atol,
+                       t_eval, n_paths: int, seed, bound: float, noise: bool = True, first_path: int = 0,
+                       lockstep: bool = False, progress=None) -> Solution:
+    """Integrate ``system`` as an SDE on the compiled kernels of ``model``.
+
+    The arguments and the :class:`~blockflow.solvers.solution.Solution` are those of
+    :func:`blockflow.solvers.sde.solve_sde` (without ``tstops``).
+
+    Parameters
+    ----------
+    model : object
+        The compiled model: ``module`` (the generated module, with ``N_STATES``, ``N_NOISE``
+        and the kernels), ``k`` ``(V, nk)`` float64, one row of parameter values per variant,
+        and ``noise_index`` ``(n_noise,)`` the rows of the noisy states.
+    system : System
+        The compiled system (its noise, labels and parameter batch; its evaluation is used
+        only to name the block of a non-finite value).
+    tspan, x0, method, dt, rtol, atol, t_eval, n_paths, seed, bound, noise, first_path, lockstep
+        As for :func:`~blockflow.solvers.sde.solve_sde`.
+    progress : object or None
+        Told ``update(t)`` once, at the end.
+
+    Returns
+    -------
+    Solution
+        As :func:`~blockflow.solvers.sde.solve_sde` returns it.
+
+    Raises
+    ------
+    BackendError
+        ``lockstep=True`` for an adaptive run of several columns, or a hybrid system: these
+        run on the Python backend.
+    """
+    noisy = bool(noise and system.has_noise)
+    kind = sde._method_class(method, system, noisy)
+    adaptive = kind.embedded and dt is None
+    if dt is None and not adaptive:
+        raise ParameterError(f"simulate: method {method!r} takes fixed steps; pass dt=...")
+    if method not in _METHOD_CODES:
+        raise BackendError(f"backend 'numba' cannot run the SDE method {method!r} (compiled: {list(_METHOD_CODES)})")
+    t0, t1 = float(tspan[0]), float(tspan[1])
+    span = t1 - t0
+    if needs_hybrid_loop(system, t0, t1, ()):
+        raise BackendError("backend 'numba' cannot run this SDE: it has sample hits, breakpoints or events, "
+                           "which only the Python backend's hybrid loop runs")
+    variants = system.param_batch or 1
+    batch = variants * n_paths
+    if adaptive and batch > 1 and lockstep:
+        raise BackendError("backend 'numba' runs every column of an adaptive SDE on its own steps; lockstep=True "
+                           "(steps shared by the columns) runs on the Python backend")
+    repeated = system.repeat_batch(n_paths)
+    x = sde._initial_columns(x0, variants, n_paths)                 # (n, B)
+    level = sde._grid_level(span, dt)
+    if t_eval is None:
+        t_eval = sde._default_t_eval(t0, t1, level, adaptive)
+    t_eval = np.ascontiguousarray(t_eval, dtype=float)
+    # The tree checks first_path, and knows the seed's key and each column's global path.
+    tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
+    columns = _Columns(model, x, t_eval, n_paths, tree)
+    if adaptive:
+        solution = _adaptive(columns, repeated, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
+    else:
+        solution = _fixed(columns, repeated, kind.name, (t0, span), level, bound, noisy, system.is_additive, batch)
+    if progress is not None:
+        progress.update(solution.t_stop)
+    return solution
+
+
+class _Columns:
+    """The kernels' inputs and outputs, one row per column (``c = v * n_paths + p``)."""
+
+    def __init__(self, model, x: np.ndarray, t_eval: np.ndarray, n_paths: int, tree: BrownianTree) -> None:
+        self.module = model.module
+        n, batch = x.shape
+        self.n, self.batch, self.t_eval = n, batch, t_eval
+        self.X0 = np.ascontiguousarray(x.T)
+        self.K = np.ascontiguousarray(np.repeat(np.asarray(model.k, dtype=float), n_paths, axis=0))
+        self.noise_index = np.ascontiguousarray(model.noise_index, dtype=np.int64)
+        self.paths = np.ascontiguousarray(tree.paths, dtype=np.int64)
+        self.tree = tree
+        self.key = tree.key                   # the seed's two Philox key words
+        self.out = np.full((batch, t_eval.size, n), np.nan)
+        self.ints = np.zeros((batch, kernel.N_INTS), dtype=np.int64)
+        self.floats = np.zeros((batch, kernel.N_FLOATS))
+        self.points = np.zeros((batch, 2, n))
+
+    def recorded(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``count`` times of ``t_eval`` and ``x`` ``(n, count, B)`` there."""
+        return self.t_eval[:count], np.ascontiguousarray(self.out[:, :count].transpose(2, 1, 0))
+
+    def guard(self, bound: float) -> DivergenceGuard:
+        """The divergence guard as the Python loop leaves it: who stopped, when, and the first column
+        stopped (by step, then stage before bound, then column) with its step's evaluation points."""
+        ints, floats = self.ints, self.floats
+        guard = DivergenceGuard(bound, self.batch)
+        stopped = ints[:, kernel.STOP_ITER] >= 0
+        guard.alive = ~stopped
+        guard.at = floats[:, kernel.STOP_T].copy()
+        guard.nonfinite = stopped & (ints[:, kernel.STOP_NONFINITE] == 1)
+        if stopped.any():
+            cols = np.flatnonzero(stopped)
+            order = np.lexsort((cols, ints[cols, kernel.STOP_ORDER], ints[cols, kernel.STOP_ITER]))
+            col = int(cols[order[0]])
+            points = [(float(floats[col, kernel.POINT_T]), self._everywhere(self.points[col, 0]))]
+            if np.isfinite(floats[col, kernel.PROBE_T]):
+                points.append((float(floats[col, kernel.PROBE_T]), self._everywhere(self.points[col, 1])))
+            guard.worst = (float(floats[col, kernel.STOP_T]), int(ints[col, kernel.STOP_ROW]), col,
+                           bool(guard.nonfinite[col]), points)
+        return guard
+
+    def _everywhere(self, x: np.ndarray) -> np.ndarray:
+        """One column's state as ``(n, B)`` (the guard's message checks only that column)."""
+        return np.repeat(x[:, None], self.batch, axis=1)
+
+
+def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float, noisy: bool, additive: bool,
+           batch: int) -> Solution:
+    """Fixed steps of ``span / 2^level``: the columns share them in the Python loop, which goes on
+    while a column is alive; so its step count is the most steps of any column."""
+    t0, span = start
+    units = (1 << GRID_LEVEL) >> level
+    multiplicative = noisy and not additive
+    c = columns
+    c.module.sde_fixed_batch(_METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy, multiplicative,
+                             c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
+    n_steps = int(c.ints[:, kernel.STEPS].max())
+    guard = c.guard(bound)
+    status, message = (guard.ending(system, batch) if guard.worst is not None
+                       else ("success", "integration finished"))
+    end = min(n_steps * units, 1 << GRID_LEVEL)
+    t_stop = c.tree.time(end) if guard.worst is None or batch > 1 else guard.worst[0]
+    # One evaluation at the start and after every step but the last one of the span, and one
+    # per step where the step has a stage (SRA1, Milstein with multiplicative noise).
+    staged = name == "SRA1" or (name == "Milstein" and multiplicative)
+    nfev = 1 + n_steps * int(staged) + n_steps - int(end == 1 << GRID_LEVEL)
+    t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))
+    return Solution(t_out, x_out, status, message, nfev, t_stop, n_steps, 0, span / 2**level, guard.at)
+
+
+def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bound: float, noisy: bool,
+              batch: int) -> Solution:
+    """Adaptive SRA1, every column on its own steps (one column: the shared loop of one column,
+    which differs only in what it records and counts after a stop)."""
+    t0, span = start
+    c = columns
+    atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)))
+    first_units = sde._quantise(2**GRID_LEVEL // 1000)
+    marks = _FIRST_TRY_MARKS
+    while True:
+        accepted_at = np.zeros(marks, dtype=np.uint8)
+        c.out[:] = np.nan
+        c.module.sde_adaptive_batch(t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths, c.key[0],
+                                    c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints,
+                                    c.floats, c.points, accepted_at)
+        tries = c.ints[:, kernel.ATTEMPTS]
+        iterations = int(tries.max())
+        if iterations <= marks or batch == 1:
+            break
+        marks = iterations                 # rare: a run of more tries than marked, run again (the same run)
+    steps, rejected = c.ints[:, kernel.STEPS].copy(), c.ints[:, kernel.REJECTED].copy()
+    guard = c.guard(bound)
+    t_end = c.floats[:, kernel.T_END].copy()
+    failures = _failures(c, name, span)
+    n_grid = 1 << GRID_LEVEL
+    if batch == 1:
+        # The loop of one column: a stage per try, and an evaluation after every accepted step that
+        # does not end the span (the one that crossed the bound too).
+        nfev = 1 + iterations + int(steps[0]) - int(c.ints[0, kernel.LAST_END] == n_grid)
+        if guard.worst is not None:
+            status, message = guard.ending(system, batch)
+        elif failures:
+            status, message = "failed", failures[0][2]
+        else:
+            status, message = "success", "integration finished"
+        t_stop = float(t_end[0]) if guard.worst is None else guard.worst[0]
+        iterations = int(steps[0] + rejected[0])
+    else:
+        # The per-column loop: one stage evaluation per pass, and one after every pass in which some
+        # column accepted its step, unless it was the last pass.
+        nfev = 1 + iterations + int(np.count_nonzero(accepted_at[:max(iterations - 1, 0)]))
+        ending = sde._ColumnRun.ending(SimpleNamespace(guard=guard, t=t_end, failures=failures), system, batch)
+        status, message, t_stop = ending
+    t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))
+    solution = Solution(t_out, x_out, status, message, nfev, t_stop, int(steps.max()), int(rejected.max()), None,
+                        guard.at)
+    solution.steps_per_column = steps
+    solution.rejected_per_column = rejected
+    solution.iterations = iterations
+    return solution
+
+
+def _failures(columns: _Columns, name: str, span: float) -> list[tuple[int, float, str]]:
+    """The columns that failed, as ``_ColumnRun.failures``: in the order of the pass in which they
+    failed (the step limit, checked first in a pass, before a collapse), then of column."""
+    ints, floats = columns.ints, columns.floats
+    cols = np.flatnonzero(ints[:, kernel.FAIL_ITER] >= 0)
+    if cols.size == 0:
+        return []
+    kinds = ints[cols, kernel.FAIL_KIND]
+    order = np.lexsort((cols, kinds != kernel.FAIL_STEP_LIMIT, ints[cols, kernel.FAIL_ITER]))
+    finest = messages.grid_floor(span / 2**GRID_LEVEL * kernel.FINEST_UNITS)
+    failures = []
+    for col, fail in zip(cols[order].tolist(), kinds[order].tolist(), strict=True):
+        t = float(floats[col, kernel.T_END])
+        if fail == kernel.FAIL_STEP_LIMIT:
+            text = messages.step_limit(name, t, sde.MAX_FIXED_STEPS, "blockflow.solvers.sde.MAX_FIXED_STEPS")
+        else:
+            text = messages.collapsed(name, t, finest)
+        failures.append((col, t, text))
+    return failures
+
