@@ -121,7 +121,8 @@ def _form(path: str, block, p):
 
 
 def _fingerprint(obj) -> str:
-    """What identifies a Python function for the disk cache: its code and the values it closes over."""
+    """What identifies a Python function for the disk cache: its code, the values it closes over and its
+    module."""
     code = getattr(obj, "__code__", None)
     py = getattr(obj, "py_func", None)          # a numba dispatcher: its Python function
     if code is None and py is not None:
@@ -132,7 +133,9 @@ def _fingerprint(obj) -> str:
     glob = getattr(obj, "__globals__", {})
     used = tuple((name, repr(glob[name])) for name in code.co_names
                  if isinstance(glob.get(name), int | float | complex | tuple | str))
-    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, getattr(obj, "__qualname__", "")))
+    # The module too: numba's cache of code that calls the function refers to it by its module.
+    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, getattr(obj, "__qualname__", ""),
+                 getattr(obj, "__module__", "")))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

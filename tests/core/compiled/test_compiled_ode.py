@@ -464,3 +464,17 @@ def test_a_distributed_batch_runs_compiled_on_the_workers():
                           chunk_size=3)
     np.testing.assert_array_equal(spread.x, local.x)
     np.testing.assert_array_equal(spread.diverged_at, local.diverged_at)
+
+
+def test_a_functions_cache_key_holds_its_code_closure_and_module():
+    from blockflow.compiled.writer import _fingerprint
+
+    def make(a):
+        return lambda t: a * np.sin(t)
+
+    one, same, other = make(1.0), make(1.0), make(2.0)
+    assert _fingerprint(one) == _fingerprint(same)
+    assert _fingerprint(one) != _fingerprint(other)          # the closed-over value is in the key
+    moved = make(1.0)
+    moved.__module__ = "__main__"                            # numba's cache refers to a function by module
+    assert _fingerprint(moved) != _fingerprint(one)
