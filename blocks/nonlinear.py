@@ -243,7 +243,7 @@ class _Band(_Elementwise):
         return f"{{x[{i}]}}", f"{{u[{i}]}}", self._param_text(p, "lower", i), self._param_text(p, "upper", i)
 
     def guard_form(self, p):
-        """``_band_guards`` per element: ``u - upper`` (ties above where m > 0), ``u - lower`` (m >= 0)."""
+        # ``_band_guards`` per element: ``u - upper`` (ties above where m > 0), ``u - lower`` (m >= 0).
         if not unbatched(self, p):
             return None
         texts = [self._band_texts(p, i) for i in range(self._width)]
@@ -292,7 +292,7 @@ class Saturation(_Band):
         return {"y": self._full(np.where(m > 0, hi, np.where(m < 0, lo, v)), m, v)}
 
     def compiled_form(self, p):
-        """``y = upper`` (m > 0), ``lower`` (m < 0), ``u`` (m = 0), per element."""
+        # ``y = upper`` (m > 0), ``lower`` (m < 0), ``u`` (m = 0), per element.
         if not unbatched(self, p):
             return None
         texts = (self._band_texts(p, i) for i in range(self._width))
@@ -339,7 +339,7 @@ class DeadZone(_Band):
         return {"y": self._full(np.where(m > 0, v - hi, np.where(m < 0, v - lo, 0.0)), m, v)}
 
     def compiled_form(self, p):
-        """``y = u - upper`` (m > 0), ``u - lower`` (m < 0), 0 (m = 0), per element."""
+        # ``y = u - upper`` (m > 0), ``u - lower`` (m < 0), 0 (m = 0), per element.
         if not unbatched(self, p):
             return None
         texts = (self._band_texts(p, i) for i in range(self._width))
@@ -464,11 +464,9 @@ class RateLimiter(_Elementwise):
         return f"{{x[{self._width + i}]}}", rate, rising, falling
 
     def compiled_form(self, p):
-        """``y`` is the state; ``y' = rising`` (m > 0), ``falling`` (m < 0), ``(u - y)/td`` (m = 0).
-
-        ``derivs`` has one expression per continuous state (the rows of ``deriv``), the modes being
-        constants between events.
-        """
+        # ``y`` is the state; ``y' = rising`` (m > 0), ``falling`` (m < 0), ``(u - y)/td`` (m = 0). ``derivs``
+        # has one expression per continuous state (the rows of ``deriv``), the modes being constants between
+        # events.
         if not unbatched(self, p):
             return None
         w = self._width
@@ -478,7 +476,7 @@ class RateLimiter(_Elementwise):
                                   for m, rate, rise, fall in texts])
 
     def guard_form(self, p):
-        """``rate - rising`` (ties: above where m > 0) and ``rate - falling`` (where m >= 0), per element."""
+        # ``rate - rising`` (ties: above where m > 0) and ``rate - falling`` (where m >= 0), per element.
         if not unbatched(self, p):
             return None
         texts = [self._rate_texts(p, i) for i in range(self._width)]
@@ -587,7 +585,7 @@ class Relay(_Elementwise):
         return self._full(np.where(v > on, 1.0, np.where(v < off, 0.0, m)), m, v)
 
     def compiled_form(self, p):
-        """``y = on_value`` while on (m > 0.5), else ``off_value``."""
+        # ``y = on_value`` while on (m > 0.5), else ``off_value``.
         if not unbatched(self, p):
             return None
         values = [(self._param_text(p, "on_value", i), self._param_text(p, "off_value", i))
@@ -596,8 +594,8 @@ class Relay(_Elementwise):
                                          for i, (on, off) in enumerate(values)]})
 
     def guard_form(self, p):
-        """``on``: ``u - on_threshold`` while off (ties below), -1 while on; ``off``: ``u - off_threshold``
-        while on (ties above), +1 while off."""
+        # ``on``: ``u - on_threshold`` while off (ties below), -1 while on; ``off``: ``u - off_threshold``
+        # while on (ties above), +1 while off.
         if not unbatched(self, p):
             return None
         on, off = [], []
@@ -682,14 +680,14 @@ class Switch(_Elementwise):
         return self._full(np.where(g > 0, 1.0, np.where(g < 0, 0.0, m)), g)
 
     def compiled_form(self, p):
-        """``y = u0`` (m > 0.5) or ``u2``, per element."""
+        # ``y = u0`` (m > 0.5) or ``u2``, per element.
         if not unbatched(self, p):
             return None
         return ScalarForm(outputs={"y": [f"({{u0[{i}]}} if {{x[{i}]}} > 0.5 else {{u2[{i}]}})"
                                          for i in range(self._width)]})
 
     def guard_form(self, p):
-        """``u1 - threshold``, ties on the side of the mode (above where m > 0.5), per element."""
+        # ``u1 - threshold``, ties on the side of the mode (above where m > 0.5), per element.
         if not unbatched(self, p):
             return None
         return self._guard_texts("threshold", [
@@ -725,7 +723,7 @@ class _SignMode(_Elementwise):
         return self._full(np.where(v > 0, 1.0, np.where(v < 0, -1.0, m)), v)
 
     def guard_form(self, p):
-        """``tiny - |u|`` in mode 0, else ``u`` with ties on the mode's side, per element."""
+        # ``tiny - |u|`` in mode 0, else ``u`` with ties on the mode's side, per element.
         tiny = repr(float(TINY))
         return self._guard_texts("zero", [
             f"(({tiny} - abs({{u[{i}]}})) if {{x[{i}]}} == 0 else "
@@ -767,7 +765,7 @@ class Abs(_SignMode):
         return {"y": m * v}
 
     def compiled_form(self, p):
-        """``y = s u``, per element."""
+        # ``y = s u``, per element.
         return ScalarForm(outputs={"y": [f"({{x[{i}]}} * {{u[{i}]}})" for i in range(self._width)]})
 
     def on_event(self, t, x, u, p, name):
@@ -818,7 +816,7 @@ class Sign(_SignMode):
         return {"y": x}
 
     def compiled_form(self, p):
-        """``y = s``, per element."""
+        # ``y = s``, per element.
         return ScalarForm(outputs={"y": [f"{{x[{i}]}}" for i in range(self._width)]})
 
     def on_event(self, t, x, u, p, name):
@@ -927,11 +925,11 @@ class MinMax(_Elementwise):
         return text
 
     def compiled_form(self, p):
-        """``y = u_k``, ``k`` the mode, per element."""
+        # ``y = u_k``, ``k`` the mode, per element.
         return ScalarForm(outputs={"y": [self._active_text(i) for i in range(self._width)]})
 
     def guard_form(self, p):
-        """How far each input is beyond the active one (``u_j - u_k``, ``u_k - u_j`` for min), ties below."""
+        # How far each input is beyond the active one (``u_j - u_k``, ``u_k - u_j`` for min), ties below.
         out = {}
         for name in self._inputs_names:
             leads = []
@@ -1023,14 +1021,14 @@ class Quantizer(_Elementwise):
         return self._full(np.where(beyond, level, k), v)
 
     def compiled_form(self, p):
-        """``y = k step``, per element."""
+        # ``y = k step``, per element.
         if not unbatched(self, p):
             return None
         return ScalarForm(outputs={"y": [f"({{x[{i}]}} * {self._param_text(p, 'step', i)})"
                                          for i in range(self._width)]})
 
     def guard_form(self, p):
-        """``u - (k + 1/2) step`` (ties below) and ``u - (k - 1/2) step`` (ties above), per element."""
+        # ``u - (k + 1/2) step`` (ties below) and ``u - (k - 1/2) step`` (ties above), per element.
         if not unbatched(self, p):
             return None
         up, down = [], []
