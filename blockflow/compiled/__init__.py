@@ -165,7 +165,22 @@ def _new_model(system) -> CompiledModel:
     code = write_model(system)
     module = load(code.source)
     _bind_names(module, code)
-    return CompiledModel(module, code.k, np.asarray(system.noise_index, dtype=np.int64), code)
+    model = CompiledModel(module, code.k, np.asarray(system.noise_index, dtype=np.int64), code)
+    _probe(model)
+    return model
+
+
+def _probe(model: CompiledModel) -> None:
+    """Compile (or load) the model's right-hand side now, so that a user's function numba cannot compile
+    is refused when the backend is chosen (and ``backend="auto"`` can still run on the Python backend)."""
+    module = model.module
+    n = module.N_STATES
+    try:
+        call(model, module.rhs, 0.0, np.zeros(n), np.ascontiguousarray(model.k[0]), np.empty(n))
+    except NotCompilable:
+        raise
+    except Exception:         # a value error at zeros is the run's business, not the compile's  # noqa: S110
+        pass
 
 
 def _bind_names(module, code: ModelCode) -> None:

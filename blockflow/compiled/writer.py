@@ -162,7 +162,6 @@ class _Writer:
         continuous = info.continuous if info is not None else np.arange(self.layout.n)
         self.position = {int(i): j for j, i in enumerate(continuous)}
         self.mode_slots = np.full(self.layout.n, -1, dtype=np.int64)
-        sampled = {leaf for leaf, _ in info.sampled} if info is not None else set()
         self.xs = []
         for i in range(self.layout.n):
             if i in self.position:
@@ -170,7 +169,6 @@ class _Writer:
                 continue
             self.xs.append(self.k_of(np.zeros(self.V)))          # a mode: constant between events
             self.mode_slots[i] = len(self.columns) - 1
-        self.sampled = sampled
         self.guard_lines: list[str] = []
 
     def k_of(self, values) -> str:

@@ -254,6 +254,9 @@ def test_a_function_numba_cannot_compile_is_refused_naming_the_block():
     d.connect("r.y", "lag.u")
     with pytest.raises(NotCompilable, match=r"numba could not compile.*\['r'\]"):
         simulate(d, (0, 1), backend="numba")
+    with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
+        res = simulate(d, (0, 1), backend="auto")
+    np.testing.assert_allclose(res.x[0, -1], np.exp(-1.0), rtol=1e-5)      # x' = t - x from 0: t - 1 + e^-t
 
 
 @pytest.mark.parametrize("options, words", [
