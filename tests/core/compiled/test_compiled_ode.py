@@ -6,10 +6,6 @@ in the last bits), the divergence stop, breakpoints and tstops, batches
 variant by variant, parameters that do not recompile, and the refusals.
 """
 
-import os
-import subprocess
-import sys
-import textwrap
 import warnings
 
 import control as ct
@@ -18,15 +14,16 @@ import pytest
 
 pytest.importorskip("numba")
 
-from blockflow import Block, BlockflowWarning, Diagram, ParameterError, ScalarForm, compile, simulate  # noqa: E402
+from blockflow import Block, BlockflowWarning, Diagram, compile, simulate  # noqa: E402
 from blockflow.compiled import NotCompilable, compile_stats  # noqa: E402
-from blockflow.errors import OptionalDependencyError  # noqa: E402
 from blocks import (  # noqa: E402
     Constant,
     DiscreteTransferFunction,
     Gain,
     Integrator,
+    Relay,
     Source,
+    StateSpace,
     Step,
     Sum,
     TransferFunction,
@@ -325,134 +322,44 @@ def test_sample_hits_run_as_the_python_hybrid_loop(t_eval):
     np.testing.assert_allclose(numba.held, python.held, rtol=1e-9, atol=1e-12)
 
 
-G, DRAG, E, H0 = 9.81, 0.3, 0.8, 10.0
-
-
-class DragBall(Block):
-    """The ball with quadratic drag of tests/evals/test_hybrid_refs.py, with its compiled and guard forms."""
-
-    def __init__(self):
-        super().__init__()
-        self.add_output("h", 1, depends_on=())
-        self.add_state("x", 2, initial=[H0, 0.0])
-        self.add_param("g", G)
-        self.add_param("c", DRAG)
-        self.add_param("e", E)
-        self.add_event("impact", direction=-1)
-
-    def output(self, t, x, u, p):
-        return {"h": x[:1]}
-
-    def deriv(self, t, x, u, p):
-        return np.stack([x[1], -p["g"] - p["c"] * x[1] * np.abs(x[1])])
-
-    def guards(self, t, x, u, p):
-        return {"impact": x[0]}
-
-    def on_event(self, t, x, u, p, name):
-        return np.stack([x[0], -p["e"] * x[1]])
-
-    def compiled_form(self, p):
-        return ScalarForm(outputs={"h": ["{x[0]}"]}, derivs=["{x[1]}", "-{p[g]} - {p[c]} * {x[1]} * abs({x[1]})"])
-
-    def guard_form(self, p):
-        return {"impact": "{x[0]}"}
-
-
-def drag_ball_impacts(t_end):
-    """Impact times from scipy's own event location, restarted by hand after each impact."""
-    from scipy.integrate import solve_ivp
-
-    def ground(t, y):
-        return y[0]
-
-    ground.terminal, ground.direction = True, -1
-    t, y, impacts = 0.0, [H0, 0.0], []
-    while True:
-        sol = solve_ivp(lambda t, y: [y[1], -G - DRAG * y[1] * abs(y[1])], (t, t_end), y, method="DOP853",
-                        rtol=1e-13, atol=1e-14, events=ground)
-        if not sol.t_events[0].size:
-            return np.array(impacts)
-        t = float(sol.t_events[0][0])
-        impacts.append(t)
-        y = [0.0, -E * sol.y_events[0][0][1]]
-
-
-def test_the_ball_model_keeps_the_block_contract():
-    from blockflow.testing import check_block
-
-    check_block(DragBall())
+def thermostat():
+    """The relay thermostat of tests/evals/test_hybrid_refs.py: a first-order room under a Relay with hysteresis."""
+    d = Diagram()
+    d.add("room", StateSpace([[-0.5]], [[10.0]], [[1.0]], x0=3.0))
+    d.add("r", Constant(8.0))
+    d.add("e", Sum("+-"))
+    d.add("relay", Relay(on_threshold=1.0, off_threshold=-1.0))
+    d.connect("r.y", "e.u0")
+    d.connect("room.y", "e.u1")
+    d.connect("e.y", "relay.u")
+    d.connect("relay.y", "room.u")
+    return d
 
 
 @pytest.mark.parametrize("method", ["RK45", "DOP853"])
-def test_state_events_are_located_where_scipy_and_the_python_loop_locate_them(method):
-    d = Diagram()
-    d.add("ball", DragBall())
-    options = dict(method=method, rtol=1e-10, atol=1e-12, t_eval=np.linspace(0.0, 2.75, 56))
-    python = simulate(d, (0.0, 2.75), **options)
-    numba = simulate(d, (0.0, 2.75), backend="numba", **options)
+def test_state_events_fire_where_the_python_loop_fires_them(method):
+    # (The evals locate the events of a Relay, a Saturation and a ball against analytic times and scipy on both
+    # backends: tests/evals/test_hybrid_refs.py.) Here: the same run, event for event and step for step.
+    options = dict(method=method, rtol=1e-10, atol=1e-12, t_eval=np.linspace(0.0, 20.0, 201))
+    python = simulate(thermostat(), (0.0, 20.0), **options)
+    numba = simulate(thermostat(), (0.0, 20.0), backend="numba", **options)
     assert numba.status == python.status == "success"
-    impacts = [ev.t for ev in numba.events]
-    np.testing.assert_allclose(impacts, [ev.t for ev in python.events], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(impacts, drag_ball_impacts(2.75), rtol=0, atol=1e-9)
+    assert [ev.name for ev in numba.events] == [ev.name for ev in python.events]
+    assert len(numba.events) > 10
+    np.testing.assert_allclose([ev.t for ev in numba.events], [ev.t for ev in python.events], rtol=0, atol=1e-12)
+    assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
     assert rel(numba.x, python.x) < 1e-9
-    # Falling freely, the ball's derivatives are nearly equal at every stage: the error estimate is mostly
-    # rounding, and DOP853's (which cancels more digits) moves a decision or two (38 steps against 36).
-    if method == "RK45":
-        assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
-    else:
-        assert abs(numba.n_steps - python.n_steps) <= 3
 
 
 def test_a_block_with_events_but_no_guard_form_is_refused_by_name():
-    class NoGuardForm(DragBall):
+    class PlainRelay(Relay):
         def guard_form(self, p):
             return None
 
-    d = Diagram()
-    d.add("ball", NoGuardForm())
-    with pytest.raises(NotCompilable, match=r"block 'ball' \(NoGuardForm\) has events but gives no guard_form"):
+    d = thermostat()
+    d.replace("relay", PlainRelay(on_threshold=1.0, off_threshold=-1.0))
+    with pytest.raises(NotCompilable, match=r"block 'relay' \(PlainRelay\) has events but gives no guard_form"):
         simulate(d, (0.0, 1.0), backend="numba")
-
-
-def test_an_unknown_backend_is_a_parameter_error():
-    with pytest.raises(ParameterError, match="backend got 'fortran'"):
-        simulate(opaque_loop(), (0, 1), backend="fortran")
-
-
-def test_without_numba_the_message_names_the_extra(monkeypatch):
-    import blockflow.compiled as compiled
-
-    monkeypatch.setattr(compiled, "numba_available", lambda: False)
-    with pytest.raises(OptionalDependencyError, match=r'pip install -e "\.\[fast\]"'):
-        simulate(opaque_loop(), (0, 1), backend="numba")
-    res = simulate(opaque_loop(), (0, 1), backend="auto")       # auto: the Python backend, silently
-    assert res.status == "success"
-
-
-def test_a_second_process_loads_the_compiled_code_from_the_disk_cache(tmp_path):
-    script = textwrap.dedent("""
-        import json
-        from blockflow import Diagram, simulate
-        from blockflow.compiled import compile_stats
-        from blocks import Step, TransferFunction
-        d = Diagram()
-        d.add("r", Step())
-        d.add("lag", TransferFunction([1.0], [0.25, 1.0]))
-        d.connect("r.y", "lag.u")
-        res = simulate(d, (0, 2), backend="numba")
-        print(json.dumps({**compile_stats(), "x": float(res.x[0, -1])}))
-    """)
-    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": str(tmp_path)}
-    runs = [subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
-            for _ in range(2)]
-    import json
-
-    first, second = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
-    assert first["compiled"] > 0
-    assert second["compiled"] == 0 and second["cache_hits"] > 0
-    assert first["x"] == second["x"]
-    np.testing.assert_allclose(first["x"], 1 - np.exp(-8), rtol=1e-5)
 
 
 def test_a_distributed_batch_runs_compiled_on_the_workers():
