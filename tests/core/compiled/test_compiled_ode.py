@@ -275,13 +275,14 @@ def test_options_without_a_compiled_loop_are_refused(options, words):
     assert len([w for w in caught if issubclass(w.category, BlockflowWarning)]) == 1
 
 
-PERIOD, N_HITS = 0.1, 80
+PERIOD = 0.1
 PLANT = ct.tf([1.0], [1.0, 0.6, 1.0])                         # lightly damped second order
 CONTROLLER = ct.tf([0.8, -0.6], [1.0, -1.0], PERIOD)          # a discrete PI: (0.8 z - 0.6)/(z - 1)
 
 
 def digital_loop():
-    """The digital loop of tests/evals/test_hybrid_refs.py: a discrete PI, a ZOH and a continuous plant."""
+    """The digital loop of tests/evals/test_hybrid_refs.py (which checks it against python-control on both
+    backends): a discrete PI, a ZOH and a continuous plant."""
     d = Diagram()
     d.add("r", Constant(1.0))
     d.add("e", Sum("+-"))
@@ -294,17 +295,6 @@ def digital_loop():
     d.connect("ctrl.y", "zoh.u")
     d.connect("zoh.y", "plant.u")
     return d
-
-
-def test_a_digital_loop_matches_python_control_sample_for_sample():
-    tk = np.arange(N_HITS) * PERIOD
-    res = simulate(digital_loop(), (0.0, tk[-1]), t_eval=tk, rtol=1e-10, atol=1e-12, backend="numba")
-    assert res.status == "success"
-    plant_d = ct.sample_system(PLANT, PERIOD, method="zoh")  # exact for a piecewise-constant input
-    y_ref = ct.forced_response(ct.feedback(CONTROLLER * plant_d, 1), T=tk, U=np.ones(N_HITS)).outputs
-    u_ref = ct.forced_response(ct.feedback(CONTROLLER, plant_d), T=tk, U=np.ones(N_HITS)).outputs
-    np.testing.assert_allclose(res.signal("plant.y")[0], y_ref, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(res.signal("zoh.y")[0], u_ref, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("t_eval", [None, np.linspace(0, 3, 61)])
