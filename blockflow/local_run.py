@@ -146,7 +146,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     if not sde:
         _check_ode_options(method, n_paths, dt, first_path)
     hybrid = needs_hybrid_loop(system, t0, t1, tstops)
-    compiled = prepare(system, backend, method, lockstep=lockstep, hybrid=hybrid) if system.n_states else None
+    compiled = prepare(system, backend, method, lockstep=lockstep, hybrid=hybrid)
     try:
         if sde:
             if dt is None and not SDE_METHODS[method].embedded:    # a method without an error estimate takes fixed steps

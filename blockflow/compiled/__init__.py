@@ -28,6 +28,8 @@ Without numba, ``backend="numba"`` raises
 
 from __future__ import annotations
 
+import inspect
+import re
 import warnings
 from dataclasses import dataclass
 
@@ -100,6 +102,9 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
     if info is None:
         return ""
+    if hybrid and system.param_batch:
+        return ("a parameter batch with breakpoints, tstops, sample hits or events runs on the Python backend "
+                "(its columns share the hybrid loop's instants)")
     if info.needs_plan and system.param_batch:
         return ("a parameter batch with sample hits, events or modes runs on the Python backend (its columns "
                 "share the hybrid loop's instants)")
@@ -138,6 +143,8 @@ def prepare(system, backend: str, method: str, *, lockstep: bool = False, hybrid
     if backend == "auto" and not numba_available():
         return None
     _require_numba()
+    if not system.n_states:
+        return None                   # nothing to integrate: the signals are evaluated as on every backend
     why = _why_not(system, method, lockstep=lockstep, hybrid=hybrid)
     try:
         if why:
@@ -189,9 +196,16 @@ def _bind_names(module, code: ModelCode) -> None:
 
     for name, obj in code.names.items():
         if getattr(module, name, None) is not None:
-            continue
-        compiled = obj if hasattr(obj, "py_func") else numba.njit(obj)
-        setattr(module, name, compiled)
+            continue                  # the same text: the same fingerprints, so the same objects
+        if inspect.isfunction(obj):
+            try:
+                obj = numba.njit(obj)
+            except Exception as exc:
+                raise NotCompilable(f"backend='numba': block {code.owners[name]!r}: numba cannot take its function "
+                                    f"({type(exc).__name__}: {exc}); backend='python' runs it",
+                                    block=code.owners[name]) from None
+        # Dispatchers, ufuncs, math's builtins, numbers and arrays are globals numba resolves itself.
+        setattr(module, name, obj)
 
 
 def call(model: CompiledModel, kernel, *args):
@@ -203,7 +217,10 @@ def call(model: CompiledModel, kernel, *args):
         return kernel(*args)
     except NumbaError as exc:
         owners = sorted(set(model.code.owners.values()))
-        first = " ".join(str(exc).strip().splitlines()[:2])
+        text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        # numba's message: a stage line, then the cause ("Untyped global name 'f'", "No implementation ...").
+        first = " ".join(lines[:3])
         hint = (f"; the model calls the Python functions of {owners}: numba must compile them "
                 "(numpy and math on floats and arrays, no Python objects)") if owners else ""
         raise NotCompilable(f"backend='numba': numba could not compile this diagram ({type(exc).__name__}: "

@@ -28,6 +28,7 @@ is ``(V, nk)``, one row per variant).
 from __future__ import annotations
 
 import hashlib
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,9 @@ from ..errors import BlockflowError
 from ..model import forms
 from ..model.forms import FormError, where
 
+#: Matrices of a linear form with at most this many entries are written whole, zeros too: a parameter
+#: that becomes 0 (a gain swept through it) then changes no code. Larger ones keep their sparsity.
+DENSE_PART = 64
 #: numpy's error model: 1/0 is inf and sqrt(-1) NaN, as on the Python backend (not an exception).
 _DECORATOR = '@njit(cache=True, error_model="numpy")'
 
@@ -120,22 +124,41 @@ def _form(path: str, block, p):
     return "none", None
 
 
-def _fingerprint(obj) -> str:
-    """What identifies a Python function for the disk cache: its code, the values it closes over and its
-    module."""
-    code = getattr(obj, "__code__", None)
+def _value_key(value, depth: int) -> str:
+    """A stable text for a value a user's function reads (numba freezes it into the compiled code)."""
+    if isinstance(value, bool | int | float | complex | str | bytes | type(None)):
+        return repr(value)
+    if isinstance(value, np.ndarray):
+        return f"array{value.dtype}{value.shape}:{hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()}"
+    if isinstance(value, tuple | list):
+        return f"{type(value).__name__}({', '.join(_value_key(v, depth) for v in value)})"
+    if isinstance(value, types.ModuleType):
+        return f"module {value.__name__}"
+    if callable(value) and depth < 8:
+        return _fingerprint(value, depth + 1)
+    return f"object {id(value)}"                     # no stable value: this process only
+
+
+def _fingerprint(obj, depth: int = 0) -> str:
+    """What identifies a Python function for the disk cache: its code, its defaults, the values it closes
+    over and the globals it reads (arrays by their bytes, functions by their own fingerprint), and its
+    module (numba's cache of code that calls the function refers to it there). Anything else (a callable
+    object, a ``functools.partial``) is keyed by its identity: correct, but cached for this process only."""
     py = getattr(obj, "py_func", None)          # a numba dispatcher: its Python function
-    if code is None and py is not None:
-        code, obj = py.__code__, py
+    if py is not None:
+        obj = py
+    code = getattr(obj, "__code__", None)
     if code is None:
-        return repr(obj)
-    cells = tuple(repr(c.cell_contents) for c in (obj.__closure__ or ()))
+        if isinstance(obj, np.ufunc | types.BuiltinFunctionType):
+            return f"{getattr(obj, '__module__', '')}.{obj.__name__}"
+        return f"object {id(obj)}"
+    cells = tuple(_value_key(c.cell_contents, depth) for c in (obj.__closure__ or ()))
     glob = getattr(obj, "__globals__", {})
-    used = tuple((name, repr(glob[name])) for name in code.co_names
-                 if isinstance(glob.get(name), int | float | complex | tuple | str))
-    # The module too: numba's cache of code that calls the function refers to it by its module.
-    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, getattr(obj, "__qualname__", ""),
-                 getattr(obj, "__module__", "")))
+    used = tuple((name, _value_key(glob[name], depth)) for name in code.co_names if name in glob)
+    defaults = (_value_key(obj.__defaults__ or (), depth), _value_key(sorted((obj.__kwdefaults__ or {}).items()),
+                                                                        depth))
+    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, defaults,
+                 getattr(obj, "__qualname__", ""), getattr(obj, "__module__", "")))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -211,9 +234,14 @@ class _Writer:
         return found
 
     def linear_terms(self, stack, names_in, row: int) -> list[str]:
-        """``sum_c M[row, c] * names_in[c]`` over the entries nonzero in some variant."""
+        """``sum_c M[row, c] * names_in[c]``: every entry of a small matrix (so that a coefficient that
+        becomes 0 changes no code), the entries nonzero in some variant of a large one."""
+        if stack.shape[0] * stack.shape[1] <= DENSE_PART:
+            columns = range(stack.shape[1])
+        else:
+            columns = np.flatnonzero(np.any(stack[row] != 0, axis=-1))
         terms = []
-        for c in np.flatnonzero(np.any(stack[row] != 0, axis=-1)):
+        for c in columns:
             terms.append(f"{self.k_of(self._per_variant(stack[row, c]))} * {names_in[c]}")
         return terms
 

@@ -6,6 +6,11 @@ in the last bits), the divergence stop, breakpoints and tstops, batches
 variant by variant, parameters that do not recompile, and the refusals.
 """
 
+import math
+import os
+import subprocess
+import sys
+import textwrap
 import warnings
 
 import control as ct
@@ -14,8 +19,9 @@ import pytest
 
 pytest.importorskip("numba")
 
-from blockflow import Block, BlockflowWarning, Diagram, compile, simulate  # noqa: E402
+from blockflow import Block, BlockflowWarning, Diagram, ParameterError, compile, simulate  # noqa: E402
 from blockflow.compiled import NotCompilable, compile_stats  # noqa: E402
+from blockflow.errors import OptionalDependencyError  # noqa: E402
 from blocks import (  # noqa: E402
     Constant,
     DiscreteTransferFunction,
@@ -352,6 +358,46 @@ def test_a_block_with_events_but_no_guard_form_is_refused_by_name():
         simulate(d, (0.0, 1.0), backend="numba")
 
 
+def test_an_unknown_backend_is_a_parameter_error():
+    with pytest.raises(ParameterError, match="backend got 'fortran'"):
+        simulate(opaque_loop(), (0, 1), backend="fortran")
+
+
+def test_without_numba_the_message_names_the_extra(monkeypatch):
+    import blockflow.compiled as compiled
+
+    monkeypatch.setattr(compiled, "numba_available", lambda: False)
+    with pytest.raises(OptionalDependencyError, match=r'pip install -e "\.\[fast\]"'):
+        simulate(opaque_loop(), (0, 1), backend="numba")
+    res = simulate(opaque_loop(), (0, 1), backend="auto")       # auto: the Python backend, silently
+    assert res.status == "success"
+
+
+def test_a_second_process_loads_the_compiled_code_from_the_disk_cache(tmp_path):
+    script = textwrap.dedent("""
+        import json
+        from blockflow import Diagram, simulate
+        from blockflow.compiled import compile_stats
+        from blocks import Step, TransferFunction
+        d = Diagram()
+        d.add("r", Step())
+        d.add("lag", TransferFunction([1.0], [0.25, 1.0]))
+        d.connect("r.y", "lag.u")
+        res = simulate(d, (0, 2), backend="numba")
+        print(json.dumps({**compile_stats(), "x": float(res.x[0, -1])}))
+    """)
+    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": str(tmp_path)}
+    runs = [subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+            for _ in range(2)]
+    import json
+
+    first, second = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
+    assert first["compiled"] > 0
+    assert second["compiled"] == 0 and second["cache_hits"] > 0
+    assert first["x"] == second["x"]
+    np.testing.assert_allclose(first["x"], 1 - np.exp(-8), rtol=1e-5)
+
+
 def test_a_distributed_batch_runs_compiled_on_the_workers():
     from concurrent.futures import ThreadPoolExecutor
 
@@ -378,3 +424,62 @@ def test_a_functions_cache_key_holds_its_code_closure_and_module():
     moved = make(1.0)
     moved.__module__ = "__main__"                            # numba's cache refers to a function by module
     assert _fingerprint(moved) != _fingerprint(one)
+
+
+def integrated(func):
+    """∫ func: a Source into an Integrator."""
+    d = Diagram()
+    d.add("s", Source(func))
+    d.add("i", Integrator())
+    d.connect("s.y", "i.u")
+    return d
+
+
+def test_functions_that_differ_only_in_defaults_globals_or_big_arrays_do_not_share_compiled_code():
+    # A default argument (the loop-lambda idiom), a closed-over array longer than numpy's repr shows, a helper:
+    table_a, table_b = np.zeros(2000), np.zeros(2000)
+    table_a[1500], table_b[1500] = 1.0, 3.0
+    cases = [(lambda t, w=w: np.sin(w * t)) for w in (1.0, 3.0)]
+    cases += [(lambda t, tb=tb: tb[1500] * np.sin(t)) for tb in (table_a, table_b)]
+    for func in cases:
+        python = simulate(integrated(func), (0, 2), t_eval=[2.0], rtol=1e-10, atol=1e-12)
+        numba = simulate(integrated(func), (0, 2), t_eval=[2.0], rtol=1e-10, atol=1e-12, backend="numba")
+        np.testing.assert_allclose(numba.x, python.x, rtol=1e-9)
+
+
+def test_numpy_ufuncs_and_math_builtins_run_as_sources():
+    for func in (np.sin, math.cos):
+        python = simulate(integrated(func), (0, 2), t_eval=[2.0], rtol=1e-10, atol=1e-12)
+        numba = simulate(integrated(func), (0, 2), t_eval=[2.0], rtol=1e-10, atol=1e-12, backend="numba")
+        np.testing.assert_allclose(numba.x, python.x, rtol=1e-9)
+
+
+def test_a_gain_swept_through_zero_compiles_nothing_new():
+    d = Diagram()
+    d.add("s", Step())
+    d.add("g", Gain(2.0))
+    d.add("i", Integrator())
+    d.connect("s.y", "g.u")
+    d.connect("g.y", "i.u")
+    system = compile(d)
+    simulate(system, (0.5, 2), backend="numba")
+    before = compile_stats()
+    for k in (0.0, -1.0, 1.0):
+        res = simulate(system, (0.5, 2), backend="numba", params={"g.k": k})
+        np.testing.assert_allclose(res.x[0, -1], 1.5 * k, atol=1e-9)
+    assert compile_stats()["modules"] == before["modules"]
+    assert compile_stats()["compiled"] == before["compiled"]
+
+
+def test_a_batch_with_breakpoints_is_refused_and_runs_with_auto():
+    d = Diagram()
+    d.add("s", Step(time=1.0))
+    d.add("g", Gain(1.0))
+    d.add("i", Integrator())
+    d.connect("s.y", "g.u")
+    d.connect("g.y", "i.u")
+    with pytest.raises(NotCompilable, match="parameter batch with breakpoints"):
+        simulate(d, (0, 2), backend="numba", params={"g.k": np.array([1.0, 2.0])})
+    with pytest.warns(BlockflowWarning):
+        res = simulate(d, (0, 2), backend="auto", params={"g.k": np.array([1.0, 2.0])}, t_eval=[2.0])
+    np.testing.assert_allclose(res.x[0, -1], [1.0, 2.0], rtol=1e-6)
