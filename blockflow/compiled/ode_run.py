@@ -44,8 +44,7 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     _ode._check_steps(first_step, max_step, tspan)
     _ode._check_rtol(method, rtol)
     x0 = np.asarray(x0, dtype=float)
-    if np.max(np.abs(x0), initial=0.0) >= bound:
-        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}", name="x0", value=x0)
+    _ode.check_start(x0, bound)
     n = system.n_states
     atol_vec = np.broadcast_to(np.asarray(atol, dtype=float), (n,)).copy()
     if needs_hybrid_loop(system, t0, t1, tstops):

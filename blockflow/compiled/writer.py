@@ -106,6 +106,11 @@ def _variant_params(system) -> list[list[dict]]:
     return out
 
 
+def _distinct(ps: list[dict]) -> list[dict]:
+    """A leaf's parameters per variant, or just the one when they are not batched (every entry the same dict)."""
+    return ps if ps[1:] and ps[1] is not ps[0] else ps[:1]
+
+
 def _form(path: str, block, p):
     """``("linear", parts)``, ``("scalar", form)`` or ``("none", None)`` for parameters ``p``."""
     linear, scalar = forms.check(path, block, p)
@@ -207,8 +212,8 @@ class _Writer:
             return found
         path, block = self.leaves[leaf]
         ps = self.params[leaf]
-        first = _form(path, block, ps[0])
-        kinds = [first] + ([_form(path, block, p) for p in ps[1:]] if ps[1:] and ps[1] is not ps[0] else [])
+        kinds = [_form(path, block, p) for p in _distinct(ps)]
+        first = kinds[0]
         if first[0] == "none":
             raise NotCompilable(
                 f"{where(path, block)} gives no linear_form, scalar_form or compiled_form, so the compiled "
@@ -354,7 +359,7 @@ class _Writer:
 
     def noise(self, step, path, block, u, xb) -> None:
         ps = self.params[step.leaf]
-        exprs = [block.diffusion_form(p) for p in (ps if ps[1:] and ps[1] is not ps[0] else ps[:1])]
+        exprs = [block.diffusion_form(p) for p in _distinct(ps)]
         if exprs[0] is None:
             raise NotCompilable(f"{where(path, block)} declares noise but gives no diffusion_form, so the compiled "
                                 "backend cannot evaluate its noise intensities; give it one (see blockflow.compiled)",
@@ -376,7 +381,7 @@ def _guards(w: _Writer, system) -> None:
         path, block = w.leaves[leaf]
         if leaf not in written:
             ps = w.params[leaf]
-            exprs = [block.guard_form(p) for p in (ps if ps[1:] and ps[1] is not ps[0] else ps[:1])]
+            exprs = [block.guard_form(p) for p in _distinct(ps)]
             if exprs[0] is None:
                 raise NotCompilable(f"{where(path, block)} has events but gives no guard_form, so the compiled "
                                     "backend cannot locate them; give it one (see blockflow.Block.guard_form), or "

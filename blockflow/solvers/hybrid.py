@@ -768,9 +768,7 @@ def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_
         raise ParameterError(f"simulate: method {method!r} is not an ODE method", name="method", value=method)
     _check_steps(first_step, max_step, tspan)
     _check_rtol(_TWINS.get(method, method), rtol)
-    if np.max(np.abs(x0), initial=0.0) >= bound:
-        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
-                             name="x0", value=x0)
+    _ode.check_start(x0, bound)
     run = run_class(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
                     first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress)
     run.run()

@@ -216,6 +216,13 @@ def _check_rtol(method: str, rtol: float) -> None:
                              f"that {method} accepts", name="rtol", value=rtol)
 
 
+def check_start(x0, bound: float) -> None:
+    """Refuse an initial state already at or past the divergence bound (every ODE path checks it)."""
+    if np.max(np.abs(x0), initial=0.0) >= bound:
+        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
+                             name="x0", value=x0)
+
+
 def _check_steps(first_step, max_step, tspan) -> None:
     t0, t1 = tspan
     span = t1 - t0
@@ -282,9 +289,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
     options = {"rtol": rtol, "atol": atol, "max_step": max_step}
     if first_step is not None:
         options["first_step"] = first_step
-    if np.max(np.abs(x0), initial=0.0) >= bound:
-        raise ParameterError(f"x0: initial state already exceeds the divergence bound {bound:g}",
-                             name="x0", value=x0)
+    check_start(x0, bound)
     with np.errstate(all="ignore"):
         if method in _FORTRAN:
             return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,

@@ -390,6 +390,9 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     F = np.empty((7, n))
     y_new = np.empty(n)
     point = np.empty(n)
+    points = np.empty(N_FRACTIONS)                      # the guards' points of a step, and the states there
+    Y = np.empty((N_FRACTIONS, n))
+    values = np.empty((N_FRACTIONS, N_GUARDS))
     t = t0
     attempts = 0
     n_steps = 0
@@ -454,11 +457,10 @@ def dop853_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
             dop853_dense_coefficients(t, h, y, y_new, k, K, F, point, t_limit)
             nfev += DOP853_DENSE_EVALUATIONS
             dense = True
-            points = guard_points(t, t_new)
-            Y = np.empty((N_FRACTIONS, n))
+            guard_points(t, t_new, points)
             for jj in range(N_FRACTIONS):
                 dop853_dense_value(t, h, y, F, points[jj], Y[jj])
-            if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+            if guard_scan(points, Y, values, k, t_limit, directions, armed, g_last):
                 status, t_stop = EVENT, t
                 copy_into(x_stop, y)
                 copy_rows(dense_out, F, F.shape[0])

@@ -79,13 +79,11 @@ def copy_rows(dst, src, rows):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def guard_points(t_old, t_new):
-    """The times where a step's guards are checked (the last one ``t_new`` itself)."""
-    points = np.empty(N_FRACTIONS)
+def guard_points(t_old, t_new, points):
+    """Write the times where a step's guards are checked into ``points`` (the last one ``t_new`` itself)."""
     for j in range(N_FRACTIONS):
         points[j] = t_old + (t_new - t_old) * GUARD_FRACTIONS[j]
     points[N_FRACTIONS - 1] = t_new
-    return points
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -97,11 +95,11 @@ def _crossed(direction, ga, gb):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+def guard_scan(points, Y, values, k, t_limit, directions, armed, g_last):
     """Whether a guard crossed in the step whose states at ``points`` are ``Y`` (the logic of
-    ``HybridRun._crossing``); without a crossing, ``armed`` and ``g_last`` move to the step's end."""
+    ``HybridRun._crossing``; ``values`` ``(N_FRACTIONS, N_GUARDS)`` is scratch for the guards); without
+    a crossing, ``armed`` and ``g_last`` move to the step's end."""
     G = directions.size
-    values = np.empty((N_FRACTIONS, G))
     for j in range(N_FRACTIONS):
         tp = points[j]
         guards(tp if tp < t_limit else t_limit, Y[j], k, values[j])
@@ -326,6 +324,9 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
     Q = np.empty((n, 4))
     y_new = np.empty(n)
     point = np.empty(n)
+    points = np.empty(N_FRACTIONS)                      # the guards' points of a step, and the states there
+    Y = np.empty((N_FRACTIONS, n))
+    values = np.empty((N_FRACTIONS, N_GUARDS))
     t = t0
     attempts = 0
     n_steps = 0
@@ -387,11 +388,10 @@ def dopri5_column(t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, recor
         h_last = h
         if N_GUARDS > 0:
             dense_coefficients(K, Q)
-            points = guard_points(t, t_new)
-            Y = np.empty((N_FRACTIONS, n))
+            guard_points(t, t_new, points)
             for jj in range(N_FRACTIONS):
                 dense_value(t, h, y, Q, points[jj], Y[jj])
-            if guard_scan(points, Y, k, t_limit, directions, armed, g_last):
+            if guard_scan(points, Y, values, k, t_limit, directions, armed, g_last):
                 status, t_stop = EVENT, t
                 copy_into(x_stop, y)
                 copy_rows(dense_out, Q, Q.shape[0])
