@@ -113,6 +113,7 @@ class _Columns:
         self.module = model.module
         n, batch = x.shape
         self.n, self.batch, self.t_eval = n, batch, t_eval
+        self.eval_index = np.ascontiguousarray(tree.index(t_eval), dtype=np.int64)    # for the Brownian bridge
         self.X0 = np.ascontiguousarray(x.T)
         self.K = np.ascontiguousarray(np.repeat(np.asarray(model.k, dtype=float), n_paths, axis=0))
         self.noise_index = np.ascontiguousarray(model.noise_index, dtype=np.int64)
@@ -162,7 +163,8 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     multiplicative = noisy and not additive
     c = columns
     c.module.sde_fixed_batch(_METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy, multiplicative,
-                             c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
+                             c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out, c.ints, c.floats,
+                             c.points)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
     status, message = (guard.ending(system, batch) if guard.worst is not None
@@ -190,7 +192,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
         c.module.sde_adaptive_batch(t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths, c.key[0],
-                                    c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints,
+                                    c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out, c.ints,
                                     c.floats, c.points, accepted_at)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())

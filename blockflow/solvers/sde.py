@@ -54,7 +54,7 @@ from ..runtime.hybrid import HybridModel
 from . import status as messages
 from .brownian import GRID_LEVEL, BrownianTree
 from .hybrid import needs_hybrid_loop
-from .sde_columns import ColumnRecorder, DivergenceGuard, Recorder
+from .sde_columns import BrownianBridge, ColumnRecorder, DivergenceGuard, Recorder
 from .sde_hybrid import HybridSDEModel, HybridSteps
 from .sde_methods import SDE_METHODS, Increment, SDEMethod, SDEModel, Start, Trial, register
 from .solution import Solution
@@ -163,6 +163,11 @@ class _Increments:
             dw, i10 = np.tile(dw, (1, self.variants)), np.tile(i10, (1, self.variants))
         return dw, i10
 
+    def w_at(self, k: int) -> np.ndarray:
+        """``W`` ``(m, B)`` at grid index ``k``, for every column (the ends of the last step without a query)."""
+        w = self._known[k][0] if k in self._known else self.tree.at(k)[0]
+        return np.tile(w, (1, self.variants)) if self.variants > 1 else w
+
 
 # -- step sizes: what to try next, and whether a trial step stands ------------------------
 _ACCEPT, _REJECT, _RETRY, _COLLAPSED = "accept", "reject", "retry", "collapsed"
@@ -216,7 +221,8 @@ class _AdaptiveSteps:
                 return _COLLAPSED
             self.units = max(1, int(q * factor))
             return _REJECT
-        self.units = max(1, int(q * (min(factor, 1.0) if self.just_rejected else factor)))
+        # At most the whole grid: steps cut short by hits or events would else double it past any float.
+        self.units = min(max(1, int(q * (min(factor, 1.0) if self.just_rejected else factor))), 2**GRID_LEVEL)
         self.just_rejected = False
         return _ACCEPT
 
@@ -283,7 +289,10 @@ class _SDERun:
             recorded = recorded.copy()
             x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, recorded)
             self.guard.alive &= ~np.isfinite(stops)           # a terminal event stops its column (after t*)
-        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new), recorded, stops)
+        noise = None
+        if self.recorder.bridge is not None:
+            noise = (self.k, b, self.increments.w_at(self.k), self.increments.w_at(b), self.g)
+        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new), recorded, stops, noise)
         self.steps += 1
         self.k, self.t, self.x = b, tb, x_new
         if boundary is not None:
@@ -425,7 +434,8 @@ class _ColumnRun:
         x_new = np.where(accepted, trial.x, self.x)
         self.guard.check(self.t, tb, self.x, x_new, trial.probes, columns=accepted)
         moved = accepted & self.guard.alive
-        self.recorder.step(self.t, self.x, tb, x_new, moved)
+        noise = None if self.recorder.bridge is None else (self.k, b, self.w, w_b, self.g)
+        self.recorder.step(self.t, self.x, tb, x_new, moved, noise)
         self.k = np.where(moved, b, self.k)
         self.t = np.where(moved, tb, self.t)
         self.x = x_new
@@ -547,8 +557,10 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     else:
         sde_model = SDEModel(system, batch, noisy)
     start = x if hybrid is None else np.concatenate([x, sde_model.h])
-    run = _SDERun(kind(sde_model, adaptive=adaptive), control, tree, _Increments(tree, variants), guard,
-                  Recorder(np.asarray(t_eval, dtype=float), t0, start), t0, x, progress, hybrid)
+    increments = _Increments(tree, variants)
+    bridge = BrownianBridge(tree, sde_model.noise_rows, increments.w_at) if noisy and system.n_noise else None
+    run = _SDERun(kind(sde_model, adaptive=adaptive), control, tree, increments, guard,
+                  Recorder(np.asarray(t_eval, dtype=float), t0, start, bridge), t0, x, progress, hybrid)
     run.run()
     status, message = guard.ending(system, batch) if guard.worst is not None else (run.status, run.message)
     t_stop = run.t if guard.worst is None or batch > 1 else float(guard.worst[0])
@@ -587,7 +599,8 @@ def _solve_per_column(system, kind: type[SDEMethod], tspan, x: np.ndarray, t_eva
     batch = x.shape[1]
     tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
     sde_model = SDEModel(system, batch, noisy)
-    recorder = ColumnRecorder(np.asarray(t_eval, dtype=float), t0, x)
+    bridge = BrownianBridge(tree, sde_model.noise_rows, lambda k: tree.at(k)[0]) if noisy and system.n_noise else None
+    recorder = ColumnRecorder(np.asarray(t_eval, dtype=float), t0, x, bridge)
     run = _ColumnRun(kind(sde_model, adaptive=True), tree, guard, recorder, control, t0, x, progress)
     run.run()
     status, message, t_stop = run.ending(system, batch)

@@ -1,6 +1,11 @@
 """Per-column bookkeeping of the SDE loop: recording at ``t_eval`` and the
 divergence guard.
 
+A time of ``t_eval`` inside a step is recorded on the path's own Brownian
+motion (:class:`BrownianBridge`), never on a straight line between the
+step's ends: the line has the right mean but too small a variance (for
+``dX = μ dt + σ dW`` on a step of length ``h`` it misses ``σ² θ (1 - θ) h``).
+
 Every column of ``x`` ``(n, B)`` is one path of one parameter variant. In a
 run with shared steps (:class:`Recorder`) every column is at the same time;
 in an adaptive run every column is on steps of its own, at a time of its own
@@ -16,8 +21,69 @@ import numpy as np
 from . import status as messages
 
 
+class BrownianBridge:
+    """The state at a time ``s`` inside a step ``[t_a, t_b]``, on the run's Brownian paths.
+
+    With ``θ = (s - t_a) / (t_b - t_a)`` and ``g_a`` the diffusion at the step's start,
+
+        x(s) = x_a + θ (x_b - x_a) + g_a (W_s - W_a - θ (W_b - W_a)),
+
+    the line between the step's ends plus the Brownian bridge of the path's own ``W``
+    (the virtual tree gives ``W`` at any grid point). For Euler–Maruyama this is
+    exactly the step from ``t_a`` to ``s``; for the other methods it differs from
+    their step to ``s`` by their local error. So a recorded value has the law of the
+    SDE at ``s`` (to the method's order), and recording changes no step and no path.
+
+    Parameters
+    ----------
+    tree : BrownianTree
+        The run's paths.
+    noise_rows : ndarray
+        The rows of ``x`` the diffusion's rows act on.
+    w_at : callable
+        ``w_at(k)``: ``W`` ``(m, B)`` at grid index ``k`` (an int, or ``(B,)`` per column).
+    """
+
+    def __init__(self, tree, noise_rows: np.ndarray, w_at) -> None:
+        self.tree, self.rows, self.w_at = tree, noise_rows, w_at
+
+    def add(self, sample: np.ndarray, s, theta, noise, columns=None) -> np.ndarray:
+        """``sample`` (the line's value, ``(n, C)``) plus ``g_a`` times the bridge at ``s``.
+
+        Parameters
+        ----------
+        sample : ndarray
+            ``(n, C)`` the linear interpolant at ``s``: of every column (``columns`` None) or of ``columns``.
+        s, theta : float or ndarray
+            The time (one, or ``(C,)``) and its fraction of the step.
+        noise : tuple
+            ``(ka, kb, w_a, w_b, g)``: the grid indices of the step's ends (one, or ``(B,)`` per
+            column), ``W`` there and the diffusion at the start (each ``(m, B)``).
+        columns : ndarray or None
+            ``(C,)`` the columns of ``sample``; None: every column, sharing one ``s``.
+        """
+        ka, kb, w_a, w_b, g = noise
+        ks = self.tree.index(s)
+        if columns is None:
+            if not ka < ks < kb:               # s rounds onto a node: the line is the value there
+                return sample
+            sample[self.rows] += g * ((self.w_at(ks) - w_a) - theta * (w_b - w_a))
+            return sample
+        inside = (ka[columns] < ks) & (ks < kb[columns])
+        if not inside.any():
+            return sample
+        query = kb.copy()                      # every other column re-reads the end of its step (no split)
+        query[columns[inside]] = ks[inside]
+        w_s = self.w_at(query)[:, columns]
+        w_a, w_b = w_a[:, columns], w_b[:, columns]
+        bridge = (w_s - w_a) - theta * (w_b - w_a)
+        sample[np.ix_(self.rows, np.flatnonzero(inside))] += (g[:, columns] * bridge)[:, inside]
+        return sample
+
+
 class Recorder:
-    """Samples the solution at ``t_eval`` by linear interpolation between steps.
+    """Samples the solution at ``t_eval`` between steps: linearly, plus the Brownian
+    bridge of the run's paths where there is noise (:class:`BrownianBridge`).
 
     Parameters
     ----------
@@ -27,17 +93,21 @@ class Recorder:
         The start of the run; the times up to it get ``x0``.
     x0 : ndarray
         ``(n, B)`` initial state.
+    bridge : BrownianBridge or None
+        The run's Brownian paths; None records the line (no noise).
     """
 
-    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray) -> None:
+    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray, bridge: BrownianBridge | None = None) -> None:
         self.t_eval = t_eval
+        self.bridge = bridge
         self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
         self.j = 0
         while self.j < t_eval.size and t_eval[self.j] <= t0:
             self.out[:, self.j] = x0
             self.j += 1
 
-    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None) -> None:
+    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None,
+             noise=None) -> None:
         """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
 
         Parameters
@@ -51,11 +121,15 @@ class Recorder:
         stops : ndarray or None
             ``(B,)`` times inside the step where a column stopped (a terminal
             event), NaN elsewhere: later samples of that column are NaN.
+        noise : tuple or None
+            ``(ka, kb, w_a, w_b, g)`` of the step, for the bridge (see :meth:`BrownianBridge.add`).
         """
         t_eval, j = self.t_eval, self.j
         while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
-            w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
-            sample = xa + min(w, 1.0) * (xb - xa)
+            w = min(1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta), 1.0)
+            sample = xa + w * (xb - xa)
+            if noise is not None and self.bridge is not None:
+                sample = self.bridge.add(sample, t_eval[j], w, noise)
             sample[:, ~alive] = np.nan
             if stops is not None:
                 sample[:, t_eval[j] > stops] = np.nan
@@ -86,10 +160,13 @@ class ColumnRecorder:
         The start of the run; the times up to it get ``x0``.
     x0 : ndarray
         ``(n, B)`` initial state.
+    bridge : BrownianBridge or None
+        The run's Brownian paths; None records the line (no noise).
     """
 
-    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray) -> None:
+    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray, bridge: BrownianBridge | None = None) -> None:
         self.t_eval = t_eval
+        self.bridge = bridge
         self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
         first = int(np.searchsorted(t_eval, t0, side="right"))      # the times <= t0
         self.out[:, :first] = x0[:, None, :]
@@ -98,7 +175,8 @@ class ColumnRecorder:
         # test of a step's end is (a step that ends a rounding short of a time records it).
         self._next = np.full(x0.shape[1], t_eval[first] if first < t_eval.size else np.inf)
 
-    def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray) -> None:
+    def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray,
+             noise=None) -> None:
         """Record, for each column that moved, the times of ``t_eval`` in its step ``(ta, tb]``.
 
         The same interpolation as :meth:`Recorder.step`, column by column; a column
@@ -113,6 +191,9 @@ class ColumnRecorder:
             Their ends.
         moved : ndarray
             ``(B,)`` bool, the columns that took their step.
+        noise : tuple or None
+            ``(ka, kb, w_a, w_b, g)`` of the columns' steps (indices ``(B,)``), for the bridge
+            (see :meth:`BrownianBridge.add`).
         """
         reach = tb * (1 + 1e-14) + 1e-300
         cols = np.flatnonzero(moved & (self._next <= reach))
@@ -129,7 +210,15 @@ class ColumnRecorder:
             a, b = ta[c], tb[c]
             w = np.where(b == a, 1.0, (t_eval[j] - a) / np.where(b == a, 1.0, b - a))
             x_a = xa.take(c, axis=1)
-            self.out[:, j, c] = x_a + np.minimum(w, 1.0) * (xb.take(c, axis=1) - x_a)
+            w = np.minimum(w, 1.0)
+            sample = x_a + w * (xb.take(c, axis=1) - x_a)
+            if noise is not None and self.bridge is not None:
+                # One tree query per column at a time: the r-th sample of every step that has one.
+                rank = np.arange(total) - (np.cumsum(count) - count)[owner]
+                for r in range(int(count.max())):
+                    at = np.flatnonzero(rank == r)
+                    sample[:, at] = self.bridge.add(sample[:, at], t_eval[j[at]], w[at], noise, c[at])
+            self.out[:, j, c] = sample
             self.j[cols] += count
             last = self.j[cols]
             self._next[cols] = np.where(last < t_eval.size, t_eval[np.minimum(last, t_eval.size - 1)], np.inf)

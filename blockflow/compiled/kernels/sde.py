@@ -15,7 +15,8 @@ and the loops: fixed steps of ``units`` grid units (:func:`sde_fixed_column`), a
 ``error / (atol + rtol max(|x|, |x_new|))`` deciding, the next step ``q min(2, max(0.2, 0.9/√e))``
 (no growth right after a rejection), a rejected step retried on the same Brownian path.
 
-Each column records its states at ``t_eval`` (linear interpolation between its steps), and its
+Each column records its states at ``t_eval`` (between its steps: the line plus the Brownian bridge of
+its own path, as ``BrownianBridge`` of the Python loop), and its
 counts and its stop (the divergence guard: ``|x| >= bound`` or not finite) in ``ints`` and
 ``floats`` (indices below), so that the caller can rebuild the Python loop's ending, message and
 counts from the columns (:mod:`blockflow.compiled.sde_run`). The batch loops run the columns in
@@ -153,13 +154,34 @@ def record_start(t_eval, t0, x0, out):
 @njit(cache=True, _nrt=False)
 def record_step(t_eval, j, ta, xa, tb, xb, out):
     """The samples of ``t_eval`` in ``(ta, tb]`` (widened by a rounding) from ``j`` on, linearly
-    interpolated; the next ``j``."""
+    interpolated (no noise); the next ``j``."""
     reach = tb * (1 + 1e-14) + 1e-300
     while j < t_eval.size and t_eval[j] <= reach:
         w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
         w = min(w, 1.0)
         for i in range(xa.size):
             out[j, i] = xa[i] + w * (xb[i] - xa[i])
+        j += 1
+    return j
+
+
+@njit(cache=True, _nrt=False)
+def record_noisy_step(t_eval, eval_index, j, ta, xa, tb, xb, out, ka, kb, w_a, w_b, g, noise_index,
+                      index, values, path, span, k0, k1, w_s, i_s):
+    """:func:`record_step` on the column's Brownian path (``BrownianBridge`` of the Python loop): a
+    time ``s`` inside the step, at grid index ``eval_index[j]``, gets
+    ``x_a + θ (x_b - x_a) + g_a (W_s - W_a - θ (W_b - W_a))``; the next ``j``."""
+    reach = tb * (1 + 1e-14) + 1e-300
+    while j < t_eval.size and t_eval[j] <= reach:
+        w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
+        w = min(w, 1.0)
+        for i in range(xa.size):
+            out[j, i] = xa[i] + w * (xb[i] - xa[i])
+        ks = eval_index[j]
+        if ka < ks and ks < kb:
+            tree_at(ks, index, values, path, span, k0, k1, w_s, i_s)
+            for r in range(noise_index.size):
+                out[j, noise_index[r]] += g[r] * ((w_s[r] - w_a[r]) - w * (w_b[r] - w_a[r]))
         j += 1
     return j
 
@@ -214,7 +236,7 @@ def stop(ints, floats, points, iteration, order, t_stop, nonfinite, row, t, x, t
 
 @njit(cache=True)
 def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multiplicative, path, key0, key1,
-                     bound, t_eval, out, ints, floats, points):
+                     bound, t_eval, eval_index, out, ints, floats, points):
     """One column on fixed steps of ``units`` grid units (``span / 2^level``), every one accepted.
 
     A step that leaves the bound stops the column at its end (at its start if not finite), frozen at
@@ -228,6 +250,7 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
     g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
     dw, i10 = np.zeros(m), np.zeros(m)
     w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    w_s, i_s = np.zeros(m), np.zeros(m)
     drawn = noisy and m > 0
     index, values = tree_chain(m)
     if drawn:
@@ -256,7 +279,11 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
             j = pass_step(t_eval, j, tb)
             at, t = b, tb
             break
-        j = record_step(t_eval, j, t, x, tb, x_new, out)
+        if drawn:
+            j = record_noisy_step(t_eval, eval_index, j, t, x, tb, x_new, out, at, b, w_a, w_b, g, noise_index,
+                                  index, values, path, span, key0, key1, w_s, i_s)
+        else:
+            j = record_step(t_eval, j, t, x, tb, x_new, out)
         at, t = b, tb
         x, x_new = x_new, x
         w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
@@ -268,7 +295,7 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
 
 @njit(cache=True)
 def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
-                        t_eval, nan_through_stop, out, ints, floats, points, accepted_at):
+                        t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
     """One column of adaptive SRA1 on steps of its own (the rule of ``_ColumnSteps``).
 
     A try whose error is not finite stops the column at its start; a try rejected at
@@ -284,6 +311,7 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
     g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
     dw, i10 = np.zeros(m), np.zeros(m)
     w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    w_s, i_s = np.zeros(m), np.zeros(m)
     drawn = noisy and m > 0
     index, values = tree_chain(m)
     if drawn:
@@ -344,7 +372,11 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
             if nan_through_stop:
                 j = pass_step(t_eval, j, tb)
             break
-        j = record_step(t_eval, j, t, x, tb, x_new, out)
+        if drawn:
+            j = record_noisy_step(t_eval, eval_index, j, t, x, tb, x_new, out, at, b, w_a, w_b, g, noise_index,
+                                  index, values, path, span, key0, key1, w_s, i_s)
+        else:
+            j = record_step(t_eval, j, t, x, tb, x_new, out)
         at, t = b, tb
         x, x_new = x_new, x
         w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
@@ -356,22 +388,22 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
 
 @njit(cache=True, parallel=True)
 def sde_fixed_batch(method, t0, span, units, X0, K, noise_index, noisy, multiplicative, paths, key0, key1,
-                    bound, t_eval, out, ints, floats, points):
+                    bound, t_eval, eval_index, out, ints, floats, points):
     """:func:`sde_fixed_column` of every column ``c`` (``X0[c]``, ``K[c]``, global path ``paths[c]``)
     in parallel; ``out`` ``(B, n_t, n)`` (NaN), ``ints`` ``(B, N_INTS)``, ``floats`` ``(B, N_FLOATS)``,
     ``points`` ``(B, 2, n)``."""
     for c in prange(X0.shape[0]):
         sde_fixed_column(method, t0, span, units, X0[c], K[c], noise_index, noisy, multiplicative, paths[c],
-                         key0, key1, bound, t_eval, out[c], ints[c], floats[c], points[c])
+                         key0, key1, bound, t_eval, eval_index, out[c], ints[c], floats[c], points[c])
 
 
 @njit(cache=True, parallel=True)
 def sde_adaptive_batch(t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
-                       t_eval, nan_through_stop, out, ints, floats, points, accepted_at):
+                       t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
     """:func:`sde_adaptive_column` of every column in parallel (see :func:`sde_fixed_batch`);
     ``accepted_at`` is shared: a try index is marked by any column that accepted its try there
     (every write is a 1)."""
     for c in prange(X0.shape[0]):
         sde_adaptive_column(t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
-                            rtol, atol, t_eval, nan_through_stop, out[c], ints[c], floats[c], points[c],
+                            rtol, atol, t_eval, eval_index, nan_through_stop, out[c], ints[c], floats[c], points[c],
                             accepted_at)
