@@ -117,7 +117,8 @@ class ZenoWatch:
     def __init__(self, span: float) -> None:
         self.span = span
         self.history: dict[tuple[int, int], list[float]] = {}
-        self.recent: list[float] = []
+        # The last events of each column: a burst is one path chattering, not many paths firing at once.
+        self.recent: dict[int, list[float]] = {}
         self.text = ""
 
     def add(self, e: int, c: int, t: float, name: str) -> bool:
@@ -134,11 +135,12 @@ class ZenoWatch:
                              f"times in a row at ever shorter intervals, the last {gaps[-1]:.3g} s; the events "
                              "accumulate, so the run stops here (everything up to now is kept)")
                 return True
-        self.recent.append(t)
-        del self.recent[:-ZENO_BURST]
-        if len(self.recent) == ZENO_BURST and self.recent[-1] - self.recent[0] < ZENO_WINDOW * self.span:
+        recent = self.recent.setdefault(c, [])
+        recent.append(t)
+        del recent[:-ZENO_BURST]
+        if len(recent) == ZENO_BURST and recent[-1] - recent[0] < ZENO_WINDOW * self.span:
             self.text = (f"Zeno behaviour (chattering) at t = {t:.9g}: {ZENO_BURST} events within "
-                         f"{self.recent[-1] - self.recent[0]:.3g} s, the last '{name}'{where}; the run stops "
+                         f"{recent[-1] - recent[0]:.3g} s, the last '{name}'{where}; the run stops "
                          "here (everything up to now is kept)")
             return True
         return False

@@ -284,15 +284,17 @@ class _SDERun:
     def _accept(self, b: int, tb: float, trial: Trial, boundary: float | None = None) -> None:
         self.guard.check(self.t, tb, self.x, trial.x, trial.probes)
         x_new, stops = trial.x, None
+        noise = None
+        if self.recorder.bridge is not None:      # the step's Brownian path, for what lies between its ends
+            noise = (self.k, b, self.increments.w_at(self.k), self.increments.w_at(b), self.g)
         recorded = self.guard.alive                           # the columns alive through this step
+        x_path, jump = x_new, None                            # the step's path, before any event in it
         if self.hybrid is not None:
             recorded = recorded.copy()
-            x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, recorded)
+            x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, recorded, noise)
+            jump = self.hybrid.jump
             self.guard.alive &= ~np.isfinite(stops)           # a terminal event stops its column (after t*)
-        noise = None
-        if self.recorder.bridge is not None:
-            noise = (self.k, b, self.increments.w_at(self.k), self.increments.w_at(b), self.g)
-        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_new), recorded, stops, noise)
+        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_path), recorded, stops, noise, jump)
         self.steps += 1
         self.k, self.t, self.x = b, tb, x_new
         if boundary is not None:

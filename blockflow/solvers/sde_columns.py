@@ -107,7 +107,7 @@ class Recorder:
             self.j += 1
 
     def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None,
-             noise=None) -> None:
+             noise=None, jump=None) -> None:
         """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
 
         Parameters
@@ -123,6 +123,10 @@ class Recorder:
             event), NaN elsewhere: later samples of that column are NaN.
         noise : tuple or None
             ``(ka, kb, w_a, w_b, g)`` of the step, for the bridge (see :meth:`BrownianBridge.add`).
+        jump : AfterEvent or None
+            Columns where an event fired inside the step without stopping them: ``xb`` is the
+            step's path before it, and the times after it are recorded on the rest of the step
+            (see :class:`~.sde_hybrid.AfterEvent`).
         """
         t_eval, j = self.t_eval, self.j
         while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
@@ -130,12 +134,26 @@ class Recorder:
             sample = xa + w * (xb - xa)
             if noise is not None and self.bridge is not None:
                 sample = self.bridge.add(sample, t_eval[j], w, noise)
+            if jump is not None:
+                self._after_event(sample, t_eval[j], jump)
             sample[:, ~alive] = np.nan
             if stops is not None:
                 sample[:, t_eval[j] > stops] = np.nan
             self.out[:, j] = sample
             j += 1
         self.j = j
+
+    def _after_event(self, sample: np.ndarray, s: float, jump) -> None:
+        """Columns of ``sample`` whose event fired before ``s``: the rest of their step at ``s``."""
+        cols = np.flatnonzero(jump.t < s)
+        if cols.size == 0:
+            return
+        n = jump.x.shape[0]
+        value = jump.x[:, cols] + jump.f[:, cols] * (s - jump.t[cols])
+        if jump.w is not None and self.bridge is not None:
+            w_s = self.bridge.w_at(self.bridge.tree.index(s))
+            value[self.bridge.rows] += jump.g[:, cols] * (w_s - jump.w)[:, cols]
+        sample[:n, cols] = value
 
     def overwrite(self, t: float, x: np.ndarray) -> None:
         """Record ``x`` again at ``t`` if ``t`` was the last time recorded (values just after a jump)."""

@@ -6,9 +6,11 @@ The one SDE loop of :mod:`.sde`, with what ``HYBRID.md`` asks of it:
   step before it is cut there, at the nearest point of the Brownian grid,
   2^-40 of the span away at most); the instant is processed as in the ODE
   loop (restarts, hits, restarts) with blocks seeing the exact time;
-* after every accepted step the guards are evaluated per path; where one
-  crossed zero, the crossing is located on the step's linear interpolant
-  by bisection, per column at its own time;
+* after every accepted step the guards are evaluated per path, and the
+  first crossing inside the step is searched for on the path's own
+  Brownian bridge (:mod:`.sde_crossings`: a path can cross and come back
+  between the steps' ends), down to a short interval, on whose line it is
+  located by bisection, per column at its own time;
 * there ``on_event`` (and ``on_restart``) apply to the columns that fired;
   a terminal event stops its column (NaN from then on); otherwise the rest
   of the step, from ``t*`` to its end, is one Euler–Maruyama step on the
@@ -21,10 +23,13 @@ step method leaves them as they are between instants.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..runtime.hybrid import HybridModel
 from .hybrid import EventRecord, SampleClock, ZenoWatch, _tolerance, crossed
+from .sde_crossings import EVENT_RESOLUTION, BridgeSearch
 from .sde_methods import SDEModel
 
 
@@ -99,6 +104,8 @@ class HybridSteps:
         self.has_events = bool(self.info.events)
         self.zeno_columns: list[tuple[int, str]] = []
         self.armed = self.g_last = None
+        self.event_units = max(1, int(tree.n_grid * EVENT_RESOLUTION))
+        self.jump: AfterEvent | None = None      # the last step's events that did not stop their column
 
     # -- boundaries ------------------------------------------------------------------------
     def next_boundary(self, t: float) -> tuple[int, float]:
@@ -124,29 +131,45 @@ class HybridSteps:
         return x
 
     # -- events ----------------------------------------------------------------------------
-    def after_step(self, t_a: float, x_a: np.ndarray, k_b: int, t_b: float, x_b: np.ndarray, alive: np.ndarray):
+    def after_step(self, t_a: float, x_a: np.ndarray, k_b: int, t_b: float, x_b: np.ndarray, alive: np.ndarray,
+                   noise=None):
         """Events of the step ``t_a -> t_b``: returns ``(x_b, stops)`` with ``stops`` the
-        ``(B,)`` times where a terminal event (or Zeno) stopped a column (NaN elsewhere)."""
+        ``(B,)`` times where a terminal event (or Zeno) stopped a column (NaN elsewhere).
+
+        ``noise`` is ``(k_a, k_b, w_a, w_b, g)`` of the step (its grid indices, ``W`` there and the
+        diffusion at its start) when it has noise: a crossing is then searched for on the path's
+        Brownian bridge (:mod:`.sde_crossings`), else on the line between the step's ends."""
         batch = x_b.shape[1]
         stops = np.full(batch, np.nan)
+        self.jump = None
         if not self.has_events:
             return x_b, stops
         h = self.sde.h
         g_b = self.model.guards(t_b, x_b, h)
         armed = self.armed & alive
-        crossing = armed & crossed(self._directions(), self.g_last, g_b)
-        if not crossing.any():
+        directions = self._directions()
+        if noise is None:
+            found = np.any(armed & crossed(directions, self.g_last, g_b), axis=0)
+            ends = (t_a, x_a, self.g_last, t_b, x_b, g_b)
+        else:
+            search = BridgeSearch(lambda t, x: self.model.guards(t, x, h), self._w_columns, self.sde.noise_rows,
+                                  directions, self.event_units)
+            found, ends = search.first((t_a, x_a, t_b, x_b, noise), self.g_last, g_b, armed, armed.any(axis=0))
+        if not found.any():
             self.armed = self.armed | (g_b != 0)
             self.g_last = np.where(g_b != 0, g_b, self.g_last)
             return x_b, stops
-        s_hit = np.full(crossing.shape, np.inf)
+        t_s, x_s, g_s, t_u, x_u, g_u = ends
+        crossing = armed & crossed(directions, g_s, g_u) & found
+        s_hit = np.full(crossing.shape, np.inf)          # fractions of the crossing interval [t_s, t_u]
         for e in np.flatnonzero(crossing.any(axis=1)):
-            s_hit[e] = np.where(crossing[e], self._bisect(e, t_a, x_a, t_b, x_b, crossing[e]), np.inf)
+            s_hit[e] = np.where(crossing[e], self._bisect(e, (t_s, x_s, t_u, x_u), g_s[e], crossing[e]), np.inf)
         s_star = s_hit.min(axis=0)                         # (B,): each column's earliest crossing
         cols = np.flatnonzero(np.isfinite(s_star))
-        t_star = t_a + s_star * (t_b - t_a)
+        at_star = np.where(np.isfinite(s_star), s_star, 1.0)
+        t_star = t_s + at_star * (t_u - t_s)
         t_cols = np.where(np.isfinite(s_star), t_star, t_b)
-        x_star = x_a + np.where(np.isfinite(s_star), s_star, 1.0) * (x_b - x_a)
+        x_star = x_s + at_star * (x_u - x_s)
         fired = []
         terminal = np.zeros(batch, dtype=bool)
         for e in range(crossing.shape[0]):
@@ -181,35 +204,53 @@ class HybridSteps:
     def _directions(self) -> np.ndarray:
         return np.array([e.direction for _, _, e in self.info.events], dtype=float)[:, None]
 
-    def _bisect(self, e: int, t_a, x_a, t_b, x_b, cols) -> np.ndarray:
-        """The fraction ``s`` of the step where guard ``e`` crossed, per column, on the linear interpolant."""
+    def _bisect(self, e: int, interval, g_start: np.ndarray, cols) -> np.ndarray:
+        """The fraction ``s`` of ``interval = (t_s, x_s, t_u, x_u)`` where guard ``e`` crossed, per
+        column, on the line between its ends (``g_start``: the guard at ``t_s``)."""
+        t_s, x_s, t_u, x_u = interval
         direction = self.info.events[e][2].direction
         lo = np.zeros(cols.size)
         hi = np.ones(cols.size)
-        side = np.sign(self.g_last[e])
+        side = np.sign(g_start)
         for _ in range(60):
             if np.all((hi - lo <= 4 * np.finfo(float).eps) | ~cols):
                 break
             mid = 0.5 * (lo + hi)
-            t = t_a + mid * (t_b - t_a)
-            g = self.model.guards(t, x_a + mid * (x_b - x_a), self.sde.h)[e]
+            t = t_s + mid * (t_u - t_s)
+            g = self.model.guards(t, x_s + mid * (x_u - x_s), self.sde.h)[e]
             past = ((g == 0) | (np.sign(g) != side)) if direction == 0 else ((g >= 0) if direction > 0 else (g <= 0))
             hi = np.where(past & cols, mid, hi)
             lo = np.where(~past & cols, mid, lo)
         return hi
 
+    def _w_columns(self, k: np.ndarray) -> np.ndarray:
+        """``W`` ``(m, B)`` at grid indices ``k`` ``(B,)``, one per column (column ``c`` is path ``c % n_paths``)."""
+        n = self.n_paths
+        return np.concatenate([self.tree.at(k[v * n:(v + 1) * n])[0] for v in range(k.size // n)], axis=1)
+
     def _rest_of_step(self, t_star: np.ndarray, x_plus: np.ndarray, k_b: int, t_b: float, cols) -> np.ndarray:
-        """One Euler–Maruyama step from ``(t*, x⁺)`` to ``t_b`` for ``cols``, on the run's Brownian paths."""
+        """One Euler–Maruyama step from ``(t*, x⁺)`` to ``t_b`` for ``cols``, on the run's Brownian paths;
+        :attr:`jump` keeps it, for the values recorded inside it."""
         f, g = self.sde.drift_diffusion(t_star, x_plus)
         out = x_plus[:, cols] + f[:, cols] * (t_b - t_star[cols])
         rows = self.sde.noise_rows
+        w_star = None
         if rows.size and self.sde.noisy:
-            w_b = self.tree.at(k_b)[0].copy()
-            dw = np.empty((rows.size, int(cols.sum())))
-            for j, c in enumerate(np.flatnonzero(cols)):
-                path = c % self.n_paths
-                w_star = self.tree.at(self.tree.index(float(t_star[c])))[0]
-                dw[:, j] = w_b[:, path] - w_star[:, path]
-            out[rows] += g[:, cols] * dw
+            w_b = self._w_columns(np.full(cols.size, k_b, dtype=np.int64))
+            w_star = self._w_columns(np.where(cols, self.tree.index(t_star), k_b))
+            out[rows] += g[:, cols] * (w_b - w_star)[:, cols]
+        self.jump = AfterEvent(np.where(cols, t_star, np.nan), x_plus, f, g, w_star)
         return out
+
+
+class AfterEvent(NamedTuple):
+    """The rest of a step after an event fired inside it, per column: from ``(t, x⁺)`` on, ``f`` and
+    ``g`` there and ``W`` there (``w``, None without noise); ``t`` is NaN for a column without one.
+    A time ``s`` of it is recorded as the Euler–Maruyama step ``x⁺ + f (s - t) + g (W_s - W_t)``."""
+
+    t: np.ndarray
+    x: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+    w: np.ndarray | None
 
