@@ -131,8 +131,10 @@ def _joined(t: np.ndarray, records: list[_Record], columns: list[np.ndarray], pa
         return parts[0]
     out = np.full((parts[0].shape[0], t.size, sum(p.shape[2] for p in parts)), np.nan)
     for r, p, cols in zip(records, parts, columns, strict=True):
-        rows = slice(None) if r.t.shape == t.shape and np.array_equal(r.t, t) else np.searchsorted(t, r.t)
-        out[:, rows, cols] = p
+        if r.t.shape == t.shape and np.array_equal(r.t, t):
+            out[:, :, cols] = p
+        else:       # a chunk that stopped early reports fewer times: rows crossed with columns (np.ix_)
+            out[:, *np.ix_(np.searchsorted(t, r.t), cols)] = p
     return out
 
 
