@@ -47,13 +47,21 @@ Faults
   the first column that raises (once the chunks before its chunk are in;
   those after it are cancelled, nothing waits for them).
 * An invalid option (``rtol=-1``) raises the same ParameterError as a
-  local run.
+  local run; so does an executor that is shut down (a pool after
+  ``shutdown()``, a closed Client), saying so.
+* A dask cluster with no workers: a :class:`~blockflow.errors.BlockflowWarning`
+  says so, and the run waits for the workers the cluster may add (``scale``,
+  adaptive clusters); the progress display says it is waiting.
+* Chunks that stop early (Zeno, divergence) report fewer times than the
+  others; their columns read NaN at the times after their end, as in a
+  local batch.
 
 Progress
 --------
 ``progress=True`` shows chunks done / total on stderr
-(:class:`~blockflow.results.progress.ChunkProgress`); the workers' runs never
-show their own.
+(:class:`~blockflow.results.progress.ChunkProgress`), and "waiting: the
+cluster has no workers" until the first chunk is back from a cluster that
+had none; the workers' runs never show their own.
 
 Modules
 -------
@@ -150,11 +158,17 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
     Raises
     ------
     ParameterError
-        An executor or chunk size not accepted, or an invalid value.
+        An executor or chunk size not accepted (an executor that is shut
+        down too), or an invalid value.
     DistributedError
         A model that cannot be sent to the workers; a chunk lost on the cluster.
     VariantError
         A variant (or path) whose blocks raise.
+
+    Warns
+    -----
+    BlockflowWarning
+        A dask cluster with no workers (the run waits for them).
     """
     options = dict(options or {})
     inputs, x0 = options.pop("inputs", None), options.pop("x0", None)
@@ -191,9 +205,14 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
 
     failures: dict[int, _Record] = {}
 
+    if bar is not None and runner.waiting:          # said at once, until the first chunk is back
+        bar.note = "waiting: the cluster has no workers"
+        bar.update(0)
+
     def done(record: _Record) -> None:
         (records if record.failure is None else failures)[record.number] = record
         if bar is not None:
+            bar.note = ""
             bar.update(len(records) + len(failures))
         # The first chunk (in column order) that raised, once every chunk before it is in: the first
         # column that raises, whatever the order the chunks end in; the chunks after it are cancelled.

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
-from ..errors import DistributedError, DistributedExtraError, ParameterError
+from ..errors import BlockflowWarning, DistributedError, DistributedExtraError, ParameterError
 from .chunks import Chunk
 from .worker import _Payload, _Record, _Task, run_chunk
 
@@ -70,6 +71,7 @@ class _Runner(ABC):
     label = "executor"           # in sentences: "a dask Client (2 workers)"
     name = "executor"            # on the progress bar: "dask, 2 workers"
     workers = 1
+    waiting = False              # True: no workers yet (a dask cluster may add them)
     pickler: str | None = "pickle"
 
     @abstractmethod
@@ -82,7 +84,17 @@ class _DaskRunner(_Runner):
 
     def __init__(self, client) -> None:
         self.client = client
+        status = getattr(client, "status", "running")
+        if status in ("closing", "closed"):         # its nthreads() would fail on the missing scheduler
+            raise ParameterError(f"simulate: executor got a dask Client that is {status} (shut down), expected a "
+                                 "running one: make a new Client (of the cluster, or its scheduler address)",
+                                 name="executor", value=client)
         nthreads = client.nthreads()
+        self.waiting = not nthreads
+        if self.waiting:        # a cluster may add workers later (scale, adapt): warn, but wait for them
+            warnings.warn("simulate: executor=a dask Client whose cluster has no workers; the chunks wait until "
+                          "it has some (cluster.scale(n), an adaptive cluster, or dask-worker SCHEDULER_ADDRESS)",
+                          BlockflowWarning, stacklevel=6)     # the caller of simulate()
         self.workers = sum(nthreads.values()) or os.cpu_count() or 1
         self.label = f"a dask Client ({len(nthreads)} workers)"
         self.name = f"dask, {len(nthreads)} workers"
@@ -139,8 +151,7 @@ class _FuturesRunner(_Runner):
             if fresh is not None:
                 fresh.shutdown(wait=True, cancel_futures=True)
 
-    @staticmethod
-    def _run_on(pool: cf.Executor, payload, tasks, done) -> list[_Task]:
+    def _run_on(self, pool: cf.Executor, payload, tasks, done) -> list[_Task]:
         """Run ``tasks`` on ``pool``; the tasks lost to a broken pool come back."""
         futures, lost = {}, []
         try:
@@ -150,6 +161,11 @@ class _FuturesRunner(_Runner):
                 except cf.BrokenExecutor:           # broken before (or while) we submit: everything left is lost
                     lost.extend(t for t in tasks if t not in futures.values())
                     break
+                except RuntimeError as exc:         # "cannot schedule new futures after shutdown"
+                    raise ParameterError(
+                        f"simulate: executor got {self.label}, which is shut down ({exc}); expected a running "
+                        "executor: make a new one, or call simulate inside its with block",
+                        name="executor", value=self.executor) from None
             for future in cf.as_completed(futures):
                 try:
                     record = future.result()

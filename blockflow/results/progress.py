@@ -62,6 +62,12 @@ class ChunkProgress:
         What runs, written before the bar.
     stream : file, optional
         Where to write (default: stderr).
+
+    Attributes
+    ----------
+    note : str
+        Written after the count while it is not empty (``"waiting: the
+        cluster has no workers"``).
     """
 
     def __init__(self, total: int, label: str = "simulate", stream=None) -> None:
@@ -70,6 +76,8 @@ class ChunkProgress:
         self.start = time.monotonic()
         self.last = 0.0
         self.done = 0
+        self.note = ""          # said after the count, e.g. "waiting for workers"
+        self.width = 0          # of the last line written (a shorter one must cover it)
 
     @staticmethod
     def make(option, total: int, label: str) -> ChunkProgress | None:
@@ -95,7 +103,7 @@ class ChunkProgress:
         return None
 
     def update(self, done: int) -> None:
-        """Tell the bar that ``done`` chunks are finished.
+        """Tell the bar that ``done`` chunks are finished (and show ``note``, if any, after the count).
 
         Parameters
         ----------
@@ -108,8 +116,11 @@ class ChunkProgress:
             return
         self.last = now
         bar = "#" * int(30 * self.done / self.total)
-        self.stream.write(f"\r{self.label} [{bar:<30}] {self.done} / {self.total} chunks  "
-                          f"({now - self.start:.1f} s)")
+        line = f"{self.label} [{bar:<30}] {self.done} / {self.total} chunks  ({now - self.start:.1f} s)"
+        if self.note:
+            line += f"  {self.note}"
+        self.stream.write(f"\r{line:<{self.width}}")
+        self.width = len(line)
         self.stream.flush()
 
     def close(self) -> None:

@@ -8,13 +8,16 @@ not the speed, are what is tested.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import re
+import threading
+import warnings
 from functools import cache
 
 import numpy as np
 import pytest
 
-from blockflow import Diagram, simulate
+from blockflow import BlockflowWarning, Diagram, ParameterError, simulate
 from blocks import Gain, Integrator, Saturation, Sensor, Sine
 from examples.bouncing_ball import ball_diagram
 
@@ -144,3 +147,66 @@ def test_a_diverging_em_path_is_the_local_run_bit_for_bit(client, k, n_paths, ch
     res = simulate(d, (0.0, 5.0), params=params, n_paths=n_paths, executor=client, chunk_size=chunk_size, **EM)
     assert_same_run(res, ref)
     np.testing.assert_array_equal(res.x, ref.x)
+
+
+# -- item 7: executors that are shut down ------------------------------------------------------------------------
+SWEEP = {"params": {"ball.e": np.array([0.5, 0.6])}, "t_eval": np.linspace(0.0, 1.0, 11)}
+
+
+@pytest.mark.parametrize("kind", [cf.ThreadPoolExecutor, cf.ProcessPoolExecutor])
+def test_a_pool_after_shutdown_is_refused_saying_so(kind):
+    pool = kind(1)
+    pool.shutdown()
+    with pytest.raises(ParameterError, match="shut down") as info:
+        simulate(ball_diagram(), (0.0, 1.0), executor=pool, **SWEEP)
+    assert info.value.name == "executor" and info.value.value is pool
+    assert kind.__name__ in str(info.value)
+
+
+def test_a_closed_dask_client_is_refused_saying_so():
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0")
+    closed = distributed.Client(cluster)
+    closed.close()
+    try:
+        with pytest.raises(ParameterError, match="shut down") as info:
+            simulate(ball_diagram(), (0.0, 1.0), executor=closed, **SWEEP)
+        assert info.value.name == "executor" and "dask Client" in str(info.value)
+    finally:
+        cluster.close()
+
+
+# -- item 15: a cluster with no workers ----------------------------------------------------------------------------
+def test_a_cluster_without_workers_warns_shows_it_and_runs_once_one_joins(capsys):
+    cluster = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=":0")
+    client = distributed.Client(cluster)
+
+    def add_a_worker():
+        # Once the chunks are waiting on the scheduler (or after a minute, so that nothing hangs).
+        for _ in range(600):
+            if cluster.scheduler.tasks:
+                break
+            threading.Event().wait(0.1)
+        cluster.scale(1)
+
+    helper = threading.Thread(target=add_a_worker, daemon=True)
+    try:
+        ref = simulate(ball_diagram(), (0.0, 1.0), **SWEEP)
+        helper.start()
+        with pytest.warns(BlockflowWarning, match="no workers") as caught:
+            res = simulate(ball_diagram(), (0.0, 1.0), executor=client, chunk_size=1, progress=True, **SWEEP)
+        assert caught[0].filename == __file__          # it points at the call
+        assert_same_run(res, ref)
+        err = capsys.readouterr().err
+        assert "dask, 0 workers" in err and "waiting: the cluster has no workers" in err
+        assert "2 / 2 chunks" in err
+    finally:
+        helper.join(timeout=70)
+        client.close()
+        cluster.close()
+
+
+def test_a_cluster_with_workers_does_not_warn(client, capsys):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BlockflowWarning)
+        simulate(ball_diagram(), (0.0, 1.0), executor=client, chunk_size=1, progress=True, **SWEEP)
+    assert "waiting" not in capsys.readouterr().err
