@@ -143,7 +143,10 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
         ``t_eval``, ``x0``, ``inputs``, ``divergence_bound``, ``dt``,
         ``noise``, ``max_step``, ``first_step``, ``tstops``). ``t_eval`` of an
         ODE batch defaults to :data:`DEFAULT_SAMPLES` even times, as a local
-        batch's (every chunk must report at the same times).
+        batch's (every chunk must report at the same times; a local hybrid
+        batch records its shared steps instead, which no split can repeat:
+        give ``t_eval`` to compare the two). A chunk that stops early reports
+        only the times up to its end; its columns read NaN after it.
 
     Returns
     -------

@@ -125,6 +125,17 @@ def test_a_sweep_whose_every_chunk_stops_early_is_the_local_run(client):
     assert_same_run(simulate(d, BALL_SPAN, params=params, executor=client, chunk_size=1, **BALL), ref)
 
 
+def test_kept_signals_of_chunks_that_stop_early_are_the_local_run(client):
+    d = ball_diagram()
+    params = {"ball.e": np.array([0.5, 0.8, 0.9])}
+    ref = simulate(d, BALL_SPAN, params=params, keep=["ball.h"], **BALL)
+    res = simulate(d, BALL_SPAN, params=params, keep=["ball.h"], executor=client, chunk_size=1, **BALL)
+    assert_same_run(res, ref)
+    h, h_ref = res.signal("ball.h"), ref.signal("ball.h")
+    np.testing.assert_array_equal(np.isnan(h), np.isnan(h_ref))
+    np.testing.assert_allclose(h, h_ref, rtol=1e-6, atol=1e-8, equal_nan=True)
+
+
 @pytest.mark.parametrize("chunk_size", [1, 2])
 def test_a_diverging_variant_beside_a_saturation_is_the_local_run(client, chunk_size):
     if chunk_size == 1 and not hybrid_columns_stop_alone():
