@@ -36,14 +36,15 @@ def client():
 
 
 def assert_same_run(res, ref):
-    """``res`` (distributed) equals ``ref`` (local) field by field: t, x, status, message, diverged_at,
-    events, held."""
+    """``res`` (distributed) equals ``ref`` (local) field by field: t, x, status, t_stop, message,
+    diverged_at, events, held."""
     assert res.batch_shape == ref.batch_shape
     np.testing.assert_array_equal(res.t, ref.t)
     assert res.x.shape == ref.x.shape
     np.testing.assert_array_equal(np.isnan(res.x), np.isnan(ref.x))      # the same columns stopped, as early
     np.testing.assert_allclose(res.x, ref.x, rtol=1e-6, atol=1e-8, equal_nan=True)
     assert res.status == ref.status
+    assert res.t_stop == pytest.approx(ref.t_stop, rel=1e-9)
     if res.message != ref.message:
         # Several chunks: the run's message counts the columns and names the first one; what that
         # chunk said follows, with the same time as the local run's first stop.
