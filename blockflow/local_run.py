@@ -130,6 +130,8 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     progress = _check_flag("progress", progress, (True, False, "auto"))
     system = system.with_params(params)
     start = system.initial_state(x0)
+    if start.ndim == 2 and not system.param_batch:     # a batch of initial states is a batch by itself
+        system = system.with_batch(start.shape[1])
     t_eval = _check_t_eval(t_eval, t0, t1)
     tstops = _check_tstops(tstops, t0, t1)
     method = _check_method(system, method, noise)

@@ -61,7 +61,11 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         solution is interpolated linearly.
     x0 : array or mapping, optional
         Initial state: a full vector, or overrides by block, state or label
-        (``{"adapter": [1.5, -1.0]}``).
+        (``{"adapter": [1.5, -1.0]}``). A value with a trailing axis of B
+        columns (``(n_states, B)``, or ``(size, B)`` for one block) gives
+        one initial state per variant: a batch of B variants by itself, or
+        with a parameter batch of the same B (see
+        :meth:`~blockflow.runtime.system.System.initial_state`).
     params : mapping or Grid, optional
         Parameter overrides by ``"block.param"`` (``{"adapter.gamma": 3.35}``).
         A value with an extra trailing axis of length B

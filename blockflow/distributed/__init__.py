@@ -166,12 +166,14 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
     t0, t1 = _check_tspan(tspan)
     local = _system_of(model, inputs)     # with the diagram's compile cache
     full = local.with_params(params)
+    start = full.initial_state(x0) if x0 is not None else None
+    if start is not None and start.ndim == 2:    # a batch of initial states is a batch by itself
+        full = full.with_batch(start.shape[1])
     batched = _batched_names(full)
     n_variants = full.param_batch or 1
     if grid is not None and grid.size != n_variants:
         raise ParameterError(f"simulate: the grid has {grid.size} points but params carry {n_variants} "
                              "variants; pass params=grid.flat() with grid=grid", name="grid", value=grid)
-    start = full.initial_state(x0) if x0 is not None else None
     method, noise = options.get("method"), options.get("noise", True)
     sde = method in SDE_METHODS or (method is None and full.has_noise and bool(noise))
     if sde and seed is None:            # one seed for every chunk, or their paths would not be one ensemble's

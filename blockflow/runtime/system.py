@@ -655,14 +655,22 @@ class System:
             None for the declared initial state; a full vector
             ``(n_states,)`` (a number when there is one state); or a mapping
             from a block, state or label (``"adapter"``, ``"plant.x"``,
-            ``"plant.x[0]"``) to values: a scalar, the slice's size, or -- in
-            a parameter batch of B variants -- shape ``(size, B)`` for one
-            initial state per variant (a full ``(n_states, B)`` array too).
+            ``"plant.x[0]"``) to values: a scalar, the slice's size, or
+            shape ``(size, B)`` for one initial state per variant (a full
+            ``(n_states, B)`` array too). B is the parameter batch's, or on a
+            system without one any B shared by the values: such an ``x0`` is
+            a batch of B variants by itself (see :meth:`with_batch`).
 
         Returns
         -------
         ndarray
             ``(n_states,)``, or ``(n_states, B)`` when some value is per variant.
+
+        Raises
+        ------
+        ParameterError
+            A value of the wrong shape, or batches of initial states that
+            disagree with each other or with the parameter batch.
         """
         x = np.array(self.x0)
         if x0 is None:
@@ -672,10 +680,11 @@ class System:
             if arr.ndim == 0 and self.n_states == 1:
                 arr = arr.reshape(1)
             if arr.shape[:1] != (self.n_states,) or arr.ndim > 2:
-                raise ParameterError(f"x0: got shape {arr.shape}, expected ({self.n_states},)"
-                                     + (f" or ({self.n_states}, {self.param_batch})" if self.param_batch else "")
-                                     + " or a mapping by name", name="x0", value=x0)
-            return self._per_variant(arr, "x0", x0)
+                raise ParameterError(f"x0: got shape {arr.shape}, expected ({self.n_states},) or "
+                                     f"({self.n_states}, {self.param_batch or 'B'}) or a mapping by name",
+                                     name="x0", value=x0)
+            return self._per_variant(arr, "x0", x0, self.param_batch, None)
+        first = None              # (what, B) of the first value per variant
         for name, value in x0.items():
             if not isinstance(name, str):
                 raise ParameterError(f"x0: key {name!r} is not a name; expected a block, state or label",
@@ -689,26 +698,71 @@ class System:
             if arr.ndim == 0:
                 arr = np.full(n, float(arr))
             if arr.shape[:1] != (n,) or arr.ndim > 2:
-                raise ParameterError(f"x0[{name!r}]: got shape {arr.shape}, expected ({n},) or a scalar"
-                                     + (f" or ({n}, {self.param_batch}) for one value per variant"
-                                        if self.param_batch else ""), name=f"x0[{name!r}]", value=value)
-            arr = self._per_variant(arr, f"x0[{name!r}]", value)
-            if arr.ndim == 2 and x.ndim == 1:
-                x = np.repeat(x[:, None], arr.shape[1], axis=1)
+                raise ParameterError(f"x0[{name!r}]: got shape {arr.shape}, expected ({n},) or a scalar or "
+                                     f"({n}, {self.param_batch or 'B'}) for one value per variant",
+                                     name=f"x0[{name!r}]", value=value)
+            arr = self._per_variant(arr, f"x0[{name!r}]", value, self.param_batch, first)
+            if arr.ndim == 2:
+                first = first or (f"x0[{name!r}]", arr.shape[1])
+                if x.ndim == 1:
+                    x = np.repeat(x[:, None], arr.shape[1], axis=1)
             x[sl] = arr if arr.ndim == x.ndim else arr[:, None]
         return x
 
     def _x0_values(self, what: str, value) -> np.ndarray:
         return real_array(value, owner="simulate", name=what, expected="real, finite initial values", option=True)
 
-    def _per_variant(self, arr: np.ndarray, what: str, value) -> np.ndarray:
-        """Check that a 2-D initial value has one column per variant of a parameter batch."""
-        if arr.ndim == 2 and (not self.param_batch or arr.shape[1] != self.param_batch):
-            expected = (f"a parameter batch of {self.param_batch} variants" if self.param_batch
-                        else "a parameter batch (params= with a trailing batch axis)")
-            raise ParameterError(f"{what}: got shape {arr.shape}: one initial value per variant needs "
-                                 f"{expected}", name=what, value=value)
+    @staticmethod
+    def _per_variant(arr: np.ndarray, what: str, value, param_batch: int, first) -> np.ndarray:
+        """Check that a 2-D initial value has one column per variant: of the parameter batch, or
+        of the ``first`` value per variant ``(what, B)`` before it."""
+        if arr.ndim < 2:
+            return arr
+        if arr.shape[1] == 0:
+            raise ParameterError(f"{what}: got shape {arr.shape}, expected at least one column (one per variant)",
+                                 name=what, value=value)
+        if param_batch and arr.shape[1] != param_batch:
+            raise ParameterError(f"{what}: got shape {arr.shape}, a batch of {arr.shape[1]} initial states, "
+                                 f"but params= make a batch of {param_batch} variants; expected "
+                                 f"{param_batch} columns", name=what, value=value)
+        if first is not None and arr.shape[1] != first[1]:
+            raise ParameterError(f"{what}: got shape {arr.shape}, a batch of {arr.shape[1]} initial states, "
+                                 f"but {first[0]} has {first[1]}; expected {first[1]} columns",
+                                 name=what, value=value)
         return arr
+
+    def with_batch(self, n: int) -> System:
+        """A copy that runs ``n`` variants of the same parameters at once.
+
+        This is the batch an ``(n_states, n)`` initial state makes by itself
+        (:func:`~blockflow.simulate` with ``x0`` per variant and no parameter
+        batch): column ``v`` of every state and signal is the run from
+        column ``v`` of ``x0``, as if it had been simulated alone.
+
+        Parameters
+        ----------
+        n : int
+            The number of variants, >= 1.
+
+        Returns
+        -------
+        System
+            This system when it is already a batch of ``n`` variants.
+
+        Raises
+        ------
+        ParameterError
+            If this system is a parameter batch of another size.
+        """
+        if self.param_batch == n:
+            return self
+        if self.param_batch:
+            raise ParameterError(f"a batch of {n} variants asked of a parameter batch of {self.param_batch}",
+                                 name="x0", value=n)
+        new = self._derive(param_batch=n)
+        # The compiled model holds one column of values per variant: it is made anew for n of them.
+        new._set(_structures={kind: v for kind, v in new._structures.items() if kind != "numba"})
+        return new
 
     # -- structure ------------------------------------------------------------------
     def jacobian_sparsity(self) -> sp.csc_matrix:

@@ -406,8 +406,11 @@ def test_scalar_x0_for_one_state_and_per_variant_x0():
     for k in range(3):
         single = simulate(lag_diagram(), (0, 1), x0=x0[0, k], t_eval=[0.0, 1.0])
         np.testing.assert_allclose(batch.x[:, :, k], single.x, rtol=1e-6, atol=1e-9)
-    with pytest.raises(ParameterError, match="one initial value per variant needs a parameter batch"):
-        simulate(lag_diagram(), (0, 1), x0={"lag": x0})
+    # Without params= the initial states are the batch by themselves (tests/core/test_x0_batch.py).
+    alone = simulate(lag_diagram(), (0, 1), x0={"lag": x0}, t_eval=[0.0, 1.0])
+    np.testing.assert_allclose(alone.x, batch.x, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ParameterError, match="batch of 3 initial states, but params= make a batch of 2"):
+        simulate(lag_diagram(), (0, 1), params={"lag.A": np.full((1, 1, 2), -1.0)}, x0={"lag": x0})
     with pytest.raises(ParameterError, match="x0"):
         simulate(lag_diagram(), (0, 1), x0=[1.0, 2.0])
 
