@@ -156,23 +156,29 @@ class ParameterError(BlockflowError, ValueError):
         Kept as the attribute of the same name.
     block : str or None
         Kept as the attribute of the same name.
+    variant : int or None
+        Kept as the attribute of the same name.
 
     Attributes
     ----------
     name : str or None
         The parameter or option (``"tau"``, ``"seed"``, ``"x0"``, ``"adapter.gamma"``).
     value : object
-        The value that was given.
+        The value that was given (in a batch: the refused variant's).
     block : str or None
         The block (or block class) whose parameter it is, if any.
+    variant : int or None
+        In a parameter batch (or grid), the flat index of the first variant
+        whose value breaks the rule; None otherwise.
     """
 
     def __init__(self, message: str = "", *, name: str | None = None, value: Any = None,
-                 block: str | None = None) -> None:
+                 block: str | None = None, variant: int | None = None) -> None:
         super().__init__(message)
         self.name = name
         self.value = value
         self.block = block
+        self.variant = variant
 
 
 class BlockEvaluationError(BlockflowError):

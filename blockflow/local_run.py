@@ -128,7 +128,7 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
     lockstep = _check_flag("lockstep", lockstep)
     backend = _check_flag("backend", backend, BACKENDS)
     progress = _check_flag("progress", progress, (True, False, "auto"))
-    system = system.with_params(params)
+    system = _with_params(system, params, grid)
     start = system.initial_state(x0)
     if start.ndim == 2 and not system.param_batch:     # a batch of initial states is a batch by itself
         system = system.with_batch(start.shape[1])
@@ -186,6 +186,19 @@ def _flat_params(params):
     if isinstance(params, Grid):
         return params.flat(), params
     return params, None
+
+
+def _with_params(system: System, params, grid) -> System:
+    """``system.with_params(params)``; a variant refused in a grid sweep is named by its grid point too."""
+    try:
+        return system.with_params(params)
+    except ParameterError as exc:
+        if grid is None or exc.variant is None:
+            raise
+        point = ", ".join(f"{name}={value:g}" if isinstance(value, float) else f"{name}={value.tolist()}"
+                          for name, value in grid.point(exc.variant).items())
+        raise ParameterError(f"{exc} (grid point {grid.index(exc.variant)}: {point})", name=exc.name,
+                             value=exc.value, block=exc.block, variant=exc.variant) from None
 
 
 def _check_count(name: str, value, lowest: int, highest: int | None = None) -> int:

@@ -515,7 +515,8 @@ def _limits(owner: str, limits: Any) -> tuple[float, float]:
         raise ParameterError(f"{owner} parameter 'limits': got {limits!r}, expected {expected}",
                              name="limits", value=limits, block=owner)
     lo, hi = float(pair[0]), float(pair[1])
-    if not lo < hi or lo == np.inf or hi == -np.inf:
+    if not lo < hi and not (np.isfinite(lo) and np.isfinite(hi)):
+        # Two finite bounds are the parameters lower and upper, held in order by DiscretePID.check_params.
         raise ParameterError(
             f"{owner} parameter 'limits': got lower {lo:g} >= upper {hi:g}, expected lower < upper",
             name="limits", value=limits, block=owner,
@@ -588,8 +589,14 @@ class DiscretePID(Block):
             self.add_param("lower", lower)
         if self._upper:
             self.add_param("upper", upper)
+        self.check_params(self.param_values())
         self._T = _set_timing(self, owner, period, offset)
         self._width = width
+
+    def check_params(self, p):
+        if self._lower and self._upper:
+            self.require_params(p, p["lower"] < p["upper"], ("lower", "upper"),
+                                "lower < upper (limits=(lower, upper))")
 
     def _unclipped(self, x, e, p) -> tuple[np.ndarray, np.ndarray]:
         w = self._width

@@ -37,9 +37,9 @@ Conventions shared by every block here:
 * Parameters (bounds, thresholds, rates, values) are scalars or arrays of
   ``width`` values, one per element, and can be swept like every parameter.
   Their domains are checked when the block is made (``lower < upper``, a
-  positive ``td`` or ``step``); a positive parameter stays checked when it
-  is overridden, but an order between two parameters (``lower < upper``) is
-  the sweep's to keep.
+  positive ``td`` or ``step``), and by the same rules when they are
+  overridden (one value, a batch, a grid): ``check_params`` holds the orders
+  between two parameters, and a refusal names the variant.
 * Compiled forms. For ``backend="numba"`` each block gives ``compiled_form``
   (output, and deriv for :class:`RateLimiter`) and ``guard_form``: per
   element, the branch its mode selects as one scalar expression, with the
@@ -141,6 +141,14 @@ class _Elementwise(Block):
         return (np.ndim(x) > 1 or any(np.ndim(v) > 1 for v in u.values())
                 or any(np.ndim(p[name]) > nd for name, nd in self._ndims.items()))
 
+    def _ordered(self, p, low: str, high: str, *, strict: bool = True) -> None:
+        """Refuse ``p[low] >= p[high]`` (``>`` unless ``strict``) in any element or variant: the
+        constructor's rule, and that of every override (see :meth:`~blockflow.Block.check_params`)."""
+        b = any(np.ndim(p[name]) > self._ndims[name] for name in (low, high))
+        lo, hi = self._param(p, low, b), self._param(p, high, b)
+        ok, rel = (lo < hi, "<") if strict else (lo <= hi, "<=")
+        self.require_params(p, ok, (low, high), f"{low} {rel} {high} (element by element)")
+
     def _param(self, p, name: str, batched: bool) -> np.ndarray:
         """Parameter ``name`` shaped ``(1 or width,)``, or ``(1 or width, 1 or B)`` in a batch."""
         v = np.asarray(p[name], dtype=float)
@@ -193,29 +201,23 @@ class _Elementwise(Block):
         return dict(zip(self._names[surface], texts, strict=True))
 
 
-def _ordered(owner: str, low: str, lo: np.ndarray, high: str, hi: np.ndarray, given, strict: bool = True) -> None:
-    bad = np.any(lo >= hi) if strict else np.any(lo > hi)
-    if bad:
-        rel = "<" if strict else "<="
-        raise ParameterError(f"{owner}: got {low}={fmt(lo)} and {high}={fmt(hi)}, expected {low} {rel} {high} "
-                             "(element by element)", name=high, value=given, block=owner)
-
-
 class _Band(_Elementwise):
     """A clip of ``u`` to ``[lower, upper]`` with mode -1 / 0 / +1 (below, inside, above)."""
 
     def __init__(self, lower: Any, upper: Any, width: int) -> None:
         super().__init__()
-        owner = type(self).__name__
         arrays = self._setup(width, lower=lower, upper=upper)
-        _ordered(owner, "lower", arrays["lower"], "upper", arrays["upper"], upper)
         w = self._width
         self.add_input("u", w)
         self.add_output("y", w, depends_on=("u",))
         self.add_discrete_state("m", w, initial=0.0)
         self.add_param("lower", arrays["lower"])
         self.add_param("upper", arrays["upper"])
+        self.check_params(self.param_values())
         self._add_events([("upper", 0), ("lower", 0)])
+
+    def check_params(self, p):
+        self._ordered(p, "lower", "upper")
 
     def _parts(self, x, u, p):
         b = self._batched(x, u, p)
@@ -408,8 +410,6 @@ class RateLimiter(_Elementwise):
         values = {"rising": rising, "td": td} if falling is None else {"rising": rising, "falling": falling, "td": td}
         arrays = self._setup(width, **values)
         self._symmetric = falling is None
-        low = -arrays["rising"] if self._symmetric else arrays["falling"]
-        _ordered(owner, "falling", low, "rising", arrays["rising"], rising)
         w = self._width
         self.add_input("u", w)
         self.add_output("y", w, depends_on=())
@@ -419,7 +419,16 @@ class RateLimiter(_Elementwise):
         if not self._symmetric:
             self.add_param("falling", arrays["falling"])
         self.add_param("td", arrays["td"], positive=True)
+        self.check_params(self.param_values())
         self._add_events([("rising", 0), ("falling", 0)])
+
+    def check_params(self, p):
+        if not self._symmetric:
+            self._ordered(p, "falling", "rising")
+            return
+        b = np.ndim(p["rising"]) > self._ndims["rising"]
+        self.require_params(p, self._param(p, "rising", b) > 0, ("rising",),
+                            "rising > 0 (falling is -rising: falling < rising, element by element)")
 
     def _parts(self, x, u, p):
         b = self._batched(x, u, p)
@@ -548,15 +557,17 @@ class Relay(_Elementwise):
         owner = type(self).__name__
         arrays = self._setup(width, on_threshold=on_threshold, off_threshold=off_threshold, on_value=on_value,
                              off_value=off_value)
-        _ordered(owner, "off_threshold", arrays["off_threshold"], "on_threshold", arrays["on_threshold"],
-                 on_threshold, strict=False)
         w = self._width
         self.add_input("u", w)
         self.add_output("y", w, depends_on=())
         self.add_discrete_state("m", w, initial=_relay_initial(owner, initial, w))
         for name, arr in arrays.items():
             self.add_param(name, arr)
+        self.check_params(self.param_values())
         self._add_events([("on", 1), ("off", -1)])
+
+    def check_params(self, p):
+        self._ordered(p, "off_threshold", "on_threshold", strict=False)
 
     def _parts(self, x, u, p):
         b = self._batched(x, u, p)

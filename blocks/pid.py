@@ -25,11 +25,7 @@ def _limits(value: Any) -> tuple[float, float] | None:
     if pair.shape != (2,):
         raise ParameterError(f"PID parameter 'limits': got {value!r}, expected {expected}",
                              name="limits", value=value, block="PID")
-    lo, hi = float(pair[0]), float(pair[1])
-    if not lo < hi:
-        raise ParameterError(f"PID parameter 'limits': got ({lo:g}, {hi:g}), expected lower < upper",
-                             name="limits", value=value, block="PID")
-    return lo, hi
+    return float(pair[0]), float(pair[1])          # lower < upper: PID.check_params
 
 
 class PID(Block):
@@ -54,8 +50,10 @@ class PID(Block):
     time ``Tt = sqrt(Ti Td)``, ``Ti = kp/ki``, ``Td = kd/kp``, which is
     ``kb = sqrt(|ki/kd|)``; with ``kd = 0``, ``Tt = Ti``, so ``kb = |ki/kp|``.
     It is computed from the current ``kp``, ``ki``, ``kd``, so it follows a
-    sweep of the gains (a sweep to ``kp = 0`` with ``kd = 0`` leaves it
-    undefined: give ``kb`` then).
+    sweep of the gains; an override that leaves it undefined (``kp = 0``
+    without a derivative term, ``kd = 0`` with one) is refused, as the
+    constructor refuses ``kp = 0``: give ``kb`` then. Overrides of ``lower``
+    and ``upper`` keep ``lower < upper``.
 
     A gain given as 0 removes its term: ``ki = 0`` declares no integral state,
     no ``ki`` parameter and no anti-windup; ``kd = 0`` no filter state and no
@@ -117,9 +115,6 @@ class PID(Block):
                 raise ParameterError("PID parameter 'kb': back-calculation needs output limits and an integral "
                                      f"term; got limits={limits!r}, ki={ki:g} (drop kb, or give both)",
                                      name="kb", value=kb, block="PID")
-        elif self._has_lim and self._has_i and not self._has_d and kp == 0:
-            raise ParameterError("PID parameter 'kb': the default kb = |ki/kp| (tracking time Ti = kp/ki) is "
-                                 "undefined for kp = 0; give kb", name="kb", value=kb, block="PID")
         self._given_kb = kb is not None
 
         self.add_input("u", 1)
@@ -147,6 +142,19 @@ class PID(Block):
                 self.add_param("kb", kb, nonnegative=True)
             self.add_event("upper", direction=0)
             self.add_event("lower", direction=0)
+        self.check_params(self.param_values())
+
+    def check_params(self, p):
+        if not self._has_lim:
+            return
+        self.require_params(p, p["lower"] < p["upper"], ("lower", "upper"), "lower < upper (limits=(lower, upper))")
+        if self._has_i and not self._given_kb:      # the default kb of the docstring must exist
+            if self._has_d:
+                self.require_params(p, p["kd"] != 0, ("kd",), "kd != 0: the default kb = sqrt(|ki/kd|) is "
+                                    "undefined for kd = 0; give kb")
+            else:
+                self.require_params(p, p["kp"] != 0, ("kp",), "kp != 0: the default kb = |ki/kp| (tracking "
+                                    "time Ti = kp/ki) is undefined for kp = 0; give kb")
 
     # -- pieces ----------------------------------------------------------------
     def _parts(self, x, u, p):

@@ -241,18 +241,12 @@ class Pulse(_TimeFunction):
 
     def __init__(self, amplitude: Any, period: Any, width: Any, delay: Any = 0.0) -> None:
         super().__init__(amplitude=amplitude, period=period, width=width, delay=delay)
-        values = self.param_values()
-        self._check_widths(values["period"], values["width"], given=width)
+        self.check_params(self.param_values())
 
-    @staticmethod
-    def _check_widths(period, width, given) -> None:
-        period, width = np.broadcast_arrays(np.asarray(period, dtype=float), np.asarray(width, dtype=float))
-        if np.any(width >= period):
-            raise ParameterError(
-                f"Pulse parameter 'width': got {given!r} with period {fmt(period)}, expected "
-                "0 < width < period (width is the pulse duration in seconds)",
-                name="width", value=given, block="Pulse",
-            )
+    def check_params(self, p):
+        _, period, width, _ = self._lifted(0.0, p)
+        self.require_params(p, width < period, ("period", "width"),
+                            "0 < width < period (width is the pulse duration in seconds)")
 
     def output(self, t, x, u, p):
         amplitude, period, width, delay = self._lifted(t, p, x)
@@ -262,8 +256,8 @@ class Pulse(_TimeFunction):
         return {"y": as_width(np.where(on, amplitude, 0.0), self._width, t, x)}
 
     def breakpoints(self, t0, t1, p):
+        self.check_params(p)            # breakpoints may be asked with any p
         _, period, width, delay = np.broadcast_arrays(*self._lifted(0.0, p))
-        self._check_widths(period, width, given=p["width"])
         # One list of edges per distinct (period, width, delay): a batch that sweeps only the amplitude
         # has one.
         timings = np.unique(np.stack([period.ravel(), width.ravel(), delay.ravel()], axis=1), axis=0)

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BlockflowError, DuplicateNameError, ParameterError
-from .checks import MAX_WIDTH, real_array
+from .checks import MAX_WIDTH, fmt, real_array
 
 
 @dataclass(frozen=True)
@@ -619,15 +619,81 @@ class Block:
             given = np.shape(value)
         except ValueError:      # ragged nesting: _validated refuses it
             given = None
-        if batch and given is not None and len(given) == len(shape) + 1 and given[:-1] == shape and given[-1]:
+        batched = batch and given is not None and len(given) == len(shape) + 1 and given[:-1] == shape and given[-1]
+        if batched:
             shape = given
         try:
-            return self._validated(param, value, shape=shape)
+            return self._validated(param, value, shape=shape, batched=bool(batched))
         except ParameterError as exc:
             if batch and "expected shape" in str(exc):
                 raise ParameterError(f"{exc} or {(*shape, 'B')} for a batch",
                                      name=exc.name, value=exc.value, block=exc.block) from None
             raise
+
+    def check_params(self, p: Mapping[str, np.ndarray]) -> None:
+        """Refuse parameter values that break the block's rules between parameters (default: none).
+
+        A block whose parameters must keep an order (a saturation's
+        ``lower < upper``) or otherwise hold together writes the rule here,
+        once, and calls this method from its constructor on its own values
+        (``self.check_params(self.param_values())``);
+        :meth:`System.with_params <blockflow.System.with_params>` calls it
+        for every block with overrides -- one value, a batch, a grid -- after
+        each value has passed :meth:`check_param_value`, so that an override
+        is held to the constructor's rules. Report a broken rule with
+        :meth:`require_params`, which names the variant of a batch.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Every parameter of the block. In a batch the batched values carry
+            a trailing batch axis of B variants (scalars ``(B,)``, arrays
+            ``(*shape, B)``); the others have their declared shape. The rule
+            must broadcast over that axis, as the block's math does.
+
+        Raises
+        ------
+        ParameterError
+            If the values break a rule (in some variant).
+        """
+
+    def require_params(self, p: Mapping[str, np.ndarray], ok: Any, names: Sequence[str], expected: str) -> None:
+        """Raise a :class:`ParameterError` unless ``ok`` holds everywhere: the tool of :meth:`check_params`.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            The block's parameters, as :meth:`check_params` got them.
+        ok : array_like of bool
+            The rule, element by element. When one of ``names`` is batched
+            in ``p``, the last axis of ``ok`` is the batch axis.
+        names : sequence of str
+            The parameters the rule reads; the message shows their values
+            (those of the first variant that breaks it, in a batch) and the
+            error's ``name`` is the last of them.
+        expected : str
+            What the rule asks, for the message (``"lower < upper"``).
+
+        Raises
+        ------
+        ParameterError
+            ``"Saturation: got lower=2 and upper=1 in variant 3, expected
+            lower < upper"``, with ``variant`` the flat variant index (None
+            outside a batch).
+        """
+        ok = np.asarray(ok, dtype=bool)
+        if ok.all():
+            return
+        owner = type(self).__name__
+        batched = {n for n in names if np.ndim(p[n]) > self._params[n].default.ndim}
+        variant = None
+        if batched and ok.ndim:
+            variant = int(np.flatnonzero(~ok.reshape(-1, ok.shape[-1]).all(axis=0))[0])
+        values = {n: (p[n] if variant is None or n not in batched else p[n][..., variant]) for n in names}
+        got = " and ".join(f"{n}={fmt(v)}" for n, v in values.items())
+        where = "" if variant is None else f" in variant {variant}"
+        raise ParameterError(f"{owner}: got {got}{where}, expected {expected}", name=names[-1],
+                             value=values[names[-1]], block=owner, variant=variant)
 
     def derived_params(self, p: Mapping[str, np.ndarray], changed: set[str]) -> dict[str, Any]:
         """The parameters that follow from those just overridden (default: none).
@@ -659,7 +725,10 @@ class Block:
         """
         return {}
 
-    def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None) -> np.ndarray:
+    def _validated(self, param: Param, value: Any, shape: tuple[int, ...] | None,
+                   batched: bool = False) -> np.ndarray:
+        """``value`` checked against ``param``'s domain; ``batched``: its last axis is a batch's (the
+        message then names the first variant that breaks the rule)."""
         owner = type(self).__name__
         where = f"{owner} parameter {param.name!r}"
         attrs = {"name": param.name, "value": value, "block": owner}
@@ -668,12 +737,17 @@ class Block:
         arr = real_array(value, owner=owner, name=param.name, finite=False)
         if shape is not None and arr.shape != shape:
             raise ParameterError(f"{where}: got shape {arr.shape}, expected shape {shape}", **attrs)
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{where}: got {value!r}, expected finite values", **attrs)
-        if param.positive and not np.all(arr > 0):
-            raise ParameterError(f"{where}: got {value!r}, expected a value > 0", **attrs)
-        if param.nonnegative and not np.all(arr >= 0):
-            raise ParameterError(f"{where}: got {value!r}, expected a value >= 0", **attrs)
+        with np.errstate(invalid="ignore"):
+            rules = [(np.isfinite(arr), "finite values"), (arr > 0 if param.positive else None, "a value > 0"),
+                     (arr >= 0 if param.nonnegative else None, "a value >= 0")]
+        for ok, expected in rules:
+            if ok is None or np.all(ok):
+                continue
+            if not batched:
+                raise ParameterError(f"{where}: got {value!r}, expected {expected}", **attrs)
+            v = int(np.flatnonzero(~ok.reshape(-1, ok.shape[-1]).all(axis=0))[0])
+            raise ParameterError(f"{where}: got {fmt(arr[..., v])} in variant {v}, expected {expected}",
+                                 **{**attrs, "value": arr[..., v]}, variant=v)
         arr.setflags(write=False)
         return arr
 

@@ -546,7 +546,10 @@ class System:
         ParameterError
             If a name is unknown, a value breaks its parameter's rules,
             batched values disagree on B or a block refuses the combination
-            (``num`` and ``A`` of one ``TransferFunction`` that disagree).
+            (``num`` and ``A`` of one ``TransferFunction`` that disagree, a
+            ``Saturation``'s ``lower >= upper``: the constructor's rules,
+            :meth:`~blockflow.model.block.Block.check_params`); in a batch
+            the error's ``variant`` is the first variant refused.
         """
         if overrides is None or (isinstance(overrides, Mapping) and not overrides):
             return self
@@ -567,7 +570,7 @@ class System:
                 params[name] = blocks[path].check_param_value(pname, value, batch=True)
             except ParameterError as exc:
                 raise ParameterError(f"params: block '{path}': {exc}", name=name, value=value,
-                                     block=path) from None
+                                     block=path, variant=exc.variant) from None
             if params[name].ndim > blocks[path].params[pname].default.ndim:
                 batch.add(params[name].shape[-1])
         if len(batch) > 1:
@@ -582,6 +585,7 @@ class System:
         if len(batch) > 1:
             raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
                                  name="params", value=overrides)
+        self._check_rules(overrides, params, blocks)
         index = self._structural("leaf_index", lambda: {path: i for i, (path, _) in enumerate(self.leaves)})
         changed = {index[name.rsplit(".", 1)[0]] for name in overrides}
         return self._derive(changed, params=params, param_batch=batch.pop() if batch else 0)
@@ -613,8 +617,23 @@ class System:
             except ParameterError as exc:
                 name = f"{path}.{exc.name}" if exc.name else "params"
                 raise ParameterError(f"params: block '{path}': {exc}", name=name, value=exc.value,
-                                     block=path) from None
+                                     block=path, variant=exc.variant) from None
         return derived
+
+    @staticmethod
+    def _check_rules(overrides: Mapping[str, Any], params: dict, blocks: dict) -> None:
+        """Hold each block with overrides to its own rules between parameters
+        (:meth:`~blockflow.model.block.Block.check_params`), every variant of a batch at once."""
+        for path in dict.fromkeys(name.rsplit(".", 1)[0] for name in overrides):
+            block = blocks[path]
+            if type(block).check_params is Block.check_params:
+                continue
+            try:
+                block.check_params({pname: params[f"{path}.{pname}"] for pname in block.params})
+            except ParameterError as exc:
+                raise ParameterError(f"params: block '{path}': {exc}",
+                                     name=f"{path}.{exc.name}" if exc.name else "params", value=exc.value,
+                                     block=path, variant=exc.variant) from None
 
     def repeat_batch(self, n: int, *, tile: bool = False) -> System:
         """Batched parameters stretched to ``n`` times the batch.

@@ -355,6 +355,7 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       has discrete states only and implements ``update`` when it has any;
       a block with events implements ``guards``; a discrete state can
       change (a sample time, an event with ``on_event``, or ``on_restart``);
+      ``check_params`` accepts the defaults, alone and as a batch;
     * ``shapes``: ``output`` returns exactly the declared ports, each
       ``(width,)``; ``deriv`` the continuous states' derivatives,
       ``(n_continuous,)``; ``diffusion`` ``(n_noise,)``;

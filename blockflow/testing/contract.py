@@ -212,6 +212,7 @@ class _Checker:
                 b.check_param_value(name, default)
             except BlockflowError as exc:
                 self.fail(rule, f"parameter {name!r}: its default does not pass its own check: {exc}")
+        self.param_rules(rule)
         cls = type(b)
         if b.outputs and not _overrides(cls, "output"):
             self.fail(rule, f"declares outputs {list(b.outputs)} but does not implement output(t, x, u, p)")
@@ -221,6 +222,18 @@ class _Checker:
         self.hybrid_declarations(continuous)
         if not isinstance(b.describe(), str):
             self.fail(rule, f"describe() returned {type(b.describe()).__name__}, expected a str")
+
+    def param_rules(self, rule: str) -> None:
+        """``check_params`` accepts the block's defaults, alone and as a batch of two variants."""
+        b = self.block
+        defaults = b.param_values()
+        batch = {name: np.stack([v, v], axis=-1) for name, v in defaults.items()}
+        for p, what in ((defaults, "its default parameters"), (batch, "its defaults as a batch of 2 variants")):
+            try:
+                b.check_params(p)
+            except Exception as exc:     # noqa: BLE001 -- any failure of the hook is the finding
+                self.fail(rule, f"check_params refuses {what}: {type(exc).__name__}: {exc}; its rules must "
+                          "accept the values the constructor accepted, with or without a trailing batch axis")
 
     def hybrid_declarations(self, continuous: list[str]) -> None:
         """Sample time, discrete states and events fit together (the hybrid contract)."""

@@ -640,8 +640,8 @@ class TestDiscretePID:
     @pytest.mark.parametrize(
         ("kwargs", "match"),
         [
-            ({"limits": (1.0, -1.0)}, r"'limits'.*lower 1 >= upper -1"),
-            ({"limits": (1.0, 1.0)}, r"'limits'.*lower < upper"),
+            ({"limits": (1.0, -1.0)}, r"DiscretePID: got lower=1 and upper=-1, expected lower < upper"),
+            ({"limits": (1.0, 1.0)}, r"DiscretePID: got lower=1 and upper=1, expected lower < upper"),
             ({"limits": (1.0,)}, r"'limits'.*pair"),
             ({"limits": (None, None)}, r"'limits'"),
             ({"limits": "ab"}, r"'limits'"),

@@ -251,7 +251,7 @@ class TestRateLimiter:
         assert RateLimiter(2.0, td=0.1).describe() == "rate in [-2, 2], td=0.1"
 
     @pytest.mark.parametrize(("args", "kwargs", "match"), [
-        ((0.0,), {}, r"RateLimiter: got falling=-0 and rising=0, expected falling < rising"),
+        ((0.0,), {}, r"RateLimiter: got rising=0, expected rising > 0 \(falling is -rising: falling < rising"),
         ((-1.0,), {}, r"falling < rising"),
         ((1.0, 1.0), {}, r"falling < rising"),
         ((1.0,), {"td": 0.0}, r"RateLimiter parameter 'td'.*> 0"),

@@ -62,7 +62,7 @@ class TestDeclarations:
         ((1.0,), {"ki": "a"}, r"PID parameter 'ki'"),
         ((1.0,), {"kd": 1.0, "tf": 0.0}, r"PID parameter 'tf': got 0, expected a value > 0"),
         ((1.0,), {"tf": -1.0}, r"PID parameter 'tf'"),
-        ((1.0,), {"limits": (1.0, 1.0)}, r"PID parameter 'limits': got \(1, 1\), expected lower < upper"),
+        ((1.0,), {"limits": (1.0, 1.0)}, r"PID: got lower=1 and upper=1, expected lower < upper \(limits=\(lower, upper\)\)"),
         ((1.0,), {"limits": (2.0, 1.0)}, r"lower < upper"),
         ((1.0,), {"limits": 1.0}, r"PID parameter 'limits'.*a pair"),
         ((1.0,), {"limits": (0.0, 1.0, 2.0)}, r"PID parameter 'limits'.*a pair"),
@@ -70,7 +70,7 @@ class TestDeclarations:
         ((1.0, 1.0), {"limits": (-1, 1), "kb": -1.0}, r"PID parameter 'kb': got -1, expected a value >= 0"),
         ((1.0, 1.0), {"kb": 1.0}, r"PID parameter 'kb': back-calculation needs output limits"),
         ((1.0,), {"limits": (-1, 1), "kb": 1.0}, r"needs output limits and an integral term"),
-        ((0.0, 1.0), {"limits": (-1, 1)}, r"PID parameter 'kb'.*undefined for kp = 0; give kb"),
+        ((0.0, 1.0), {"limits": (-1, 1)}, r"PID: got kp=0, expected kp != 0: the default kb.*undefined for kp = 0; give kb"),
     ])
     def test_rejects_bad_params(self, args, kwargs, match):
         with pytest.raises(ParameterError, match=match):

@@ -476,8 +476,9 @@ class TestPulse:
             ({"period": 0.0}, r"Pulse parameter 'period'.*> 0"),
             ({"period": -1.0}, r"Pulse parameter 'period'.*> 0"),
             ({"width": 0.0}, r"Pulse parameter 'width'.*> 0"),
-            ({"width": 1.0}, r"Pulse parameter 'width'.*0 < width < period"),
-            ({"width": [0.5, 2.0], "amplitude": [1.0, 1.0]}, r"Pulse parameter 'width'.*0 < width < period"),
+            ({"width": 1.0}, r"Pulse: got period=1 and width=1, expected 0 < width < period"),
+            ({"width": [0.5, 2.0], "amplitude": [1.0, 1.0]},
+             r"Pulse: got period=1 and width=\[0.5, 2\], expected 0 < width < period"),
             ({"delay": "soon"}, r"Pulse parameter 'delay'"),
             ({"amplitude": [1, 2], "period": [1, 2, 3]}, r"Pulse: .*'amplitude' of length 2, 'period' of length 3"),
         ],
@@ -490,9 +491,9 @@ class TestPulse:
 
     def test_an_override_wider_than_the_period_is_refused_by_breakpoints(self):
         block = Pulse(1.0, 1.0, 0.5)
-        with pytest.raises(ParameterError, match=r"'width'.*0 < width < period") as info:
+        with pytest.raises(ParameterError, match=r"width=1.5 in variant 1, expected 0 < width < period") as info:
             block.breakpoints(0.0, 5.0, dict(block.param_values(), width=np.array([0.5, 1.5])))
-        assert info.value.name == "width"
+        assert info.value.name == "width" and info.value.variant == 1
 
 
 class TestClock:
