@@ -582,6 +582,9 @@ class System:
                 path, pname = name.rsplit(".", 1)
                 if name not in overrides and value.ndim > blocks[path].params[pname].default.ndim:
                     batch.add(value.shape[-1])
+        if self.param_batch and not any(value.ndim > blocks[name.rsplit(".", 1)[0]].params[name.rsplit(".", 1)[1]]
+                                        .default.ndim for name, value in self.params.items()):
+            batch.add(self.param_batch)     # a batch of initial states (with_batch) stays one
         if len(batch) > 1:
             raise ParameterError(f"params: batched parameters have different batch sizes {sorted(batch)}",
                                  name="params", value=overrides)

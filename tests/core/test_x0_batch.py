@@ -180,3 +180,15 @@ def test_on_an_executor_the_batch_of_initial_states_is_chunked_like_a_parameter_
         spread = simulate(oscillator(), (0, 5), x0={"vdp": STARTS}, t_eval=T_EVAL, executor=pool, chunk_size=1)
     assert spread.batch_shape == (4,)
     np.testing.assert_allclose(spread.x, local.x, rtol=1e-12, atol=1e-12)
+
+
+def test_a_system_made_a_batch_keeps_its_size_through_parameter_overrides():
+    from blockflow import compile
+
+    batch = compile(oscillator()).with_batch(4)
+    assert batch.with_params({"vdp.mu": 2.0}).param_batch == 4
+    assert batch.with_params({"vdp.mu": np.linspace(1, 2, 4)}).param_batch == 4
+    with pytest.raises(ParameterError, match=r"different batch sizes \[3, 4\]"):
+        batch.with_params({"vdp.mu": np.linspace(1, 2, 3)})
+    with pytest.raises(ParameterError, match="a batch of 3 variants asked of a parameter batch of 4"):
+        batch.with_batch(3)
