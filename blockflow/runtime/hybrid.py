@@ -126,6 +126,11 @@ def _check_discrete_block(path: str, block) -> None:
             "a discrete block has discrete states only (declare them with add_discrete_state)")
 
 
+def _time(t) -> str:
+    """``t`` for a message: a time, or the first of a batch's times."""
+    return f"{float(np.ravel(t)[0]):.9g}"
+
+
 class HybridModel:
     """The diagram of one run evaluated at ``(t, x, h)``: ``h`` holds the
     outputs of the discrete blocks (see the module docstring).
@@ -254,6 +259,23 @@ class HybridModel:
                 k += 1
         return out
 
+    def check_guards(self, g: np.ndarray, t: float, alive=None) -> None:
+        """Raise where a guard of ``g`` (``(n_events, *batch)`` at ``t``) is NaN in a live column: a NaN
+        guard (a ``sqrt`` gone negative) compares false with zero and would never fire, in silence."""
+        bad = np.isnan(g)
+        if alive is not None:
+            bad &= alive
+        if not bad.any():
+            return
+        e, *column = (int(i) for i in np.argwhere(bad)[0])
+        leaf, name, _ = self.info.events[e]
+        path, block = self.leaves[leaf]
+        where = f" (variant {column[0]})" if column else ""
+        raise BlockEvaluationError(
+            f"block '{path}' ({type(block).__name__}): guards() returned NaN for event {name.split('.')[-1]!r} at "
+            f"t={float(t):.9g}{where}; a guard must be a number (one that is NaN never fires)", block=path, t=float(t),
+            stage="guards")
+
     def _event_blocks(self):
         """``(leaf, event names)`` in the order of ``Hybrid.events``."""
         return self._by_block
@@ -321,6 +343,11 @@ class HybridModel:
         """A new state vector from ``update``, ``on_event`` or ``on_restart``, shape-checked."""
         value = self._call(leaf, stage, t, xs, u, *extra)
         path, block = self.leaves[leaf]
+        if value is None:
+            raise BlockEvaluationError(
+                f"block '{path}' ({type(block).__name__}): {stage}() returned None at t={_time(t)}, expected the "
+                f"block's whole new state vector ({xs.shape[0]} values{', batch ' + str(xs.shape[1:]) if xs.ndim > 1 else ''}); "
+                "is a return missing?", block=path, t=t, inputs=u, stage=stage)
         try:
             return conform(value, xs.shape[0], xs.shape[1:], f"block '{path}' {stage}()")
         except BlockEvaluationError as exc:

@@ -50,6 +50,7 @@ from ..runtime.hybrid import HybridModel
 from . import ode as _ode
 from . import status as messages
 from .ode import _check_rtol, _check_steps
+from .ode_columns import stopped_variants
 from .solution import Solution
 
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
@@ -272,6 +273,7 @@ class HybridRun:
         self.h = self.model.initial_held(self.t0, self.x)
         self.alive = np.ones(self.batch, dtype=bool) if self.batch else None
         self.stopped_at = np.full(self.batch, np.nan) if self.batch else None
+        self.broken: list[tuple[int, float, str]] = []     # batch columns stopped alone: (column, t, "diverged"/"failed")
         self.events: list[EventRecord] = []
         self.zeno: list[tuple[int, str]] = []          # batch columns stopped as Zeno, with why
         self.watch = ZenoWatch(self.t1 - self.t0)
@@ -293,9 +295,13 @@ class HybridRun:
 
     # -- evaluation of the continuous part ----------------------------------------------------
     def _full(self, y: np.ndarray) -> np.ndarray:
-        """The whole state from the integrated continuous part ``y``."""
+        """The whole state from the integrated continuous part ``y`` (a stopped column of a batch
+        stays where it stopped)."""
         x = self.x.copy()
-        x[self.cont] = y.reshape(self.cont.size, *self.x.shape[1:])
+        y = y.reshape(self.cont.size, *self.x.shape[1:])
+        if self.alive is not None and not self.alive.all():
+            y = np.where(self.alive, y, self.x[self.cont])
+        x[self.cont] = y
         return x
 
     def _derivative(self, t, x: np.ndarray) -> np.ndarray:
@@ -331,16 +337,41 @@ class HybridRun:
             while t < self.t1:
                 t_b = min(self._next_stop(t), self.clock.next_time())
                 t_b = min(t_b, self.t1)
+                t_a = t
                 t, outcome = self._integrate(t, t_b)
                 if outcome != "instant":
                     if outcome == "end":
                         return
                     continue          # an event was handled at t: a new segment starts there
-                if not self._instant(t, events=()):
+                if not self._arrive(t_a, t):
                     return
                 if t >= self.t1 - _tolerance(self.t1):
                     break
             self._record_end()
+
+    def _arrive(self, t_a: float, t: float) -> bool:
+        """The instant ``t`` that ends the segment from ``t_a``, with the events of the guards that
+        reach zero exactly there (step 1 of the instant); False ends the run."""
+        fired = self._fired_at(t) if t - t_a > _tolerance(t) else []
+        if not fired:
+            return self._instant(t, events=())
+        return self._fire(t, fired)[1] != "end"
+
+    def _fired_at(self, t: float) -> list:
+        """The events whose guard crosses zero (in its direction) at the instant ``t`` itself.
+
+        Inside a segment blocks are seen before its end (``nextafter(t, -inf)``), so a guard
+        that reaches zero at ``t`` (``g = t - 1`` at a hit at 1) is still on its old side at the
+        segment's last point; here it is compared with its value at ``t``, before anything jumps."""
+        if not self.info.events:
+            return []
+        g_before = self._guards(np.nextafter(t, -np.inf), self.x)
+        g_at = self._guards(t, self.x)
+        self.model.check_guards(g_at, t, self.alive)
+        found = self._crossed(g_before, g_at)
+        if self.alive is not None:
+            found &= self.alive
+        return [(e, None if self.alive is None else found[e]) for e in range(found.shape[0]) if found[e].any()]
 
     def _next_stop(self, t: float) -> float:
         i = np.searchsorted(self.stops, t + _tolerance(t), side="right")
@@ -388,6 +419,8 @@ class HybridRun:
         else:
             times = self.rec.due_before(t, inclusive=True)
             self.rec.take(times, [after] * len(times))
+        if self.batch:
+            return self._check_columns(t, before)
         if not np.all(np.isfinite(self.x)):
             self._end("failed", messages.nonfinite(t, None), t)
             return False
@@ -457,12 +490,19 @@ class HybridRun:
                 self.progress.update(solver.t)
             self.last_step = solver.t - t_old
             y_new = solver.y
-            if not np.all(np.isfinite(y_new)):
+            dense = solver.dense_output()
+            broke = bool(self.batch) and self._break_columns(t_old, solver.t, dense, y_old)
+            if broke:
+                y_new = self._full(y_new)[self.cont].ravel()        # the stopped columns where they stopped
+                armed = None if armed is None else armed & self.alive
+                if not self.alive.any():
+                    self.nfev += solver.nfev
+                    return self._all_broken()
+            if not self.batch and not np.all(np.isfinite(y_new)):
                 self.nfev += solver.nfev
                 self.x = self._full(y_old)
                 self._end("failed", messages.nonfinite(t_old, None), t_old)
                 return t_old, "end"
-            dense = solver.dense_output()
             found = None
             if armed is not None:
                 found, armed, g_last = self._crossing(t_old, solver.t, dense, armed, g_last)
@@ -470,13 +510,15 @@ class HybridRun:
                 t_star, fired = found
                 self.nfev += solver.nfev
                 return self._event(t_old, t_star, dense, fired)
-            if not np.max(np.abs(y_new), initial=0.0) < self.bound:
+            if not self.batch and not np.max(np.abs(y_new), initial=0.0) < self.bound:
                 self.nfev += solver.nfev
                 return self._diverge(t_old, solver.t, dense)
             self._record_step(t_old, solver.t, dense, y_new, end=solver.t >= t_b)
             self.x = self._full(y_new)
+            if broke and solver.status == "running":
+                self.nfev += solver.nfev
+                return solver.t, "event"          # a new solver, without the stopped columns' last step
         self.nfev += solver.nfev
-        self.x = self._full(solver.y)
         return t_b, "instant"
 
     def _record_step(self, t_old, t_new, dense, y_new, end: bool) -> None:
@@ -494,6 +536,7 @@ class HybridRun:
         if not self.info.events:
             return None, None
         g = self._guards(t, self.x)
+        self.model.check_guards(g, t, self.alive)
         armed = g != 0
         if self.alive is not None:
             armed &= self.alive
@@ -510,6 +553,7 @@ class HybridRun:
             g = np.concatenate([g_last[None], values])
             crossed = self._crossed(g[:-1], g[1:])
             where = np.flatnonzero(crossed.reshape(points.size, -1).any(axis=1))
+            self._check_points(points, values, int(where[0]) if where.size else points.size - 1)
             if where.size:
                 i = int(where[0])
                 lo_t = t_old if i == 0 else float(points[i - 1])
@@ -519,6 +563,7 @@ class HybridRun:
         lo_t, g_lo, armed = t_old, g_last, armed.copy()
         for tp, g in zip(points, values, strict=True):
             tp = float(tp)
+            self.model.check_guards(g, tp, self.alive)
             crossed = armed & self._crossed(g_lo, g)
             if crossed.any():
                 return self._locate(lo_t, tp, dense, g_lo, g, crossed), armed, g_lo
@@ -530,6 +575,11 @@ class HybridRun:
             g_lo = np.where(armed & (g != 0), g, g_lo)
             lo_t = tp
         return None, armed, g_lo
+
+    def _check_points(self, points: np.ndarray, values: np.ndarray, last: int) -> None:
+        """NaN guards at the points of a step up to ``last`` (those after the first crossing are past its cut)."""
+        for j in range(last + 1):
+            self.model.check_guards(values[j], float(points[j]), self.alive)
 
     def _guards_at(self, points: np.ndarray, dense) -> np.ndarray:
         """The guards at every time of ``points`` in one batched evaluation: ``(k, n_events, *batch)``."""
@@ -632,6 +682,10 @@ class HybridRun:
                 values = dense(times).reshape(-1, times.size)
                 self.rec.take(times, [self._ext(self._full(values[:, i])) for i in range(times.size)])
         self.x = x_star
+        return self._fire(t_star, fired)
+
+    def _fire(self, t_star: float, fired) -> tuple[float, str]:
+        """Record the events ``fired`` at ``t*``, process the instant and stop what they terminate."""
         terminal = []
         for e, cols in fired:
             leaf, name, event = self.info.events[e]
@@ -664,6 +718,63 @@ class HybridRun:
         return t_star, "event"
 
     # -- endings --------------------------------------------------------------------------------
+    def _break_columns(self, t_old: float, t_new: float, dense, y_old: np.ndarray) -> bool:
+        """In a batch, stop alone every live column that the step took past the bound or made
+        non-finite (as the smooth path's columns): at its own crossing of the bound, or at the
+        step's start; its state stays there. True when some column stopped."""
+        n, batch = self.cont.size, self.batch
+        y = dense(t_new).reshape(n, batch)
+        bad = self.alive & ~(np.max(np.abs(y), axis=0, initial=0.0) < self.bound)     # NaN is past the bound too
+        for c in np.flatnonzero(bad):
+            hi = _ode._crossing(lambda s, c=c: dense(s).reshape(n, batch)[:, c], t_old, t_new, self.bound)
+            y_c = dense(hi).reshape(n, batch)[:, c]
+            if np.all(np.isfinite(y_c)):
+                self._stop_column(int(c), hi, "diverged", y_c)
+            else:
+                self._stop_column(int(c), t_old, "failed", y_old.reshape(n, batch)[:, c])
+        return bool(bad.any())
+
+    def _stop_column(self, c: int, t: float, why: str, y_c=None) -> None:
+        """Column ``c`` of a batch stops at ``t`` (NaN from then on), with its continuous part at ``y_c``."""
+        if y_c is not None:
+            self.x[self.cont, c] = y_c
+        self.alive[c] = False
+        self.stopped_at[c] = t
+        self.broken.append((c, float(t), why))
+
+    def _check_columns(self, t: float, before: np.ndarray) -> bool:
+        """After the instant ``t`` of a batch: a column whose state is non-finite or past the bound
+        stops alone (its state as before the instant); False when every column has stopped."""
+        x = self.x.reshape(self.x.shape[0], self.batch)
+        finite = np.all(np.isfinite(x), axis=0)
+        over = ~(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), axis=0, initial=0.0) < self.bound)
+        for c in np.flatnonzero(self.alive & (~finite | over)):
+            if not finite[c]:
+                self.x[:, c] = before[:self.x.shape[0], c]
+            self._stop_column(int(c), t, "diverged" if finite[c] else "failed")
+        if self.alive.any():
+            return True
+        self._all_broken()
+        return False
+
+    def _all_broken(self) -> tuple[float, str]:
+        """Every column of a batch has stopped: the run ends."""
+        self._end(*self._broken_status(), float(np.nanmax(self.stopped_at)))
+        return self.t_stop, "end"
+
+    def _broken_status(self) -> tuple[str, str]:
+        """The status and message of a batch with columns stopped alone (divergence, non-finite)."""
+        failed = [(t, c) for c, t, why in self.broken if why == "failed"]
+        diverged = [(t, c) for c, t, why in self.broken if why == "diverged"]
+        also = stopped_variants(len(diverged), len(failed), self.batch, self.t1)
+        if failed:
+            t, c = min(failed)
+            return "failed", f"variant {c}: " + messages.nonfinite(t, None) + also
+        t, c = min(diverged)
+        col = self.x[:, c]
+        row = int(np.argmax(np.abs(col)))
+        return "diverged", messages.diverged(t, self._label(row * self.batch + c), col[row], self.bound) + also
+
     def _diverge(self, t_old: float, t_new: float, dense) -> tuple[float, str]:
         hi = _ode._crossing(dense, t_old, t_new, self.bound)      # as on the smooth path
         self._record_step(t_old, hi, dense, dense(hi), end=False)
@@ -677,8 +788,11 @@ class HybridRun:
         self.status, self.message, self.t_stop = status, message, float(t)
 
     def _batch_ending(self) -> None:
-        """The status of a batch whose columns stopped on their own (terminal events, Zeno)."""
-        if self.zeno and self.status in ("success", "terminated"):
+        """The status of a batch whose columns stopped on their own (terminal events, Zeno,
+        divergence, non-finite values)."""
+        if self.broken and self.status in ("success", "terminated"):
+            self.status, self.message = self._broken_status()
+        elif self.zeno and self.status in ("success", "terminated"):
             first = self.zeno[0][1]
             self.status = "zeno"
             self.message = (f"{len(self.zeno)} column(s) stopped as Zeno {sorted(c for c, _ in self.zeno)}; "
@@ -701,8 +815,13 @@ class HybridRun:
             ext = np.where(late[None], np.nan, ext)
         n = self.system.n_states
         events = sorted(self.events, key=lambda r: (r.t, -1 if r.index is None else r.index))
+        diverged_at = None
+        if self.batch:
+            diverged_at = np.full(self.batch, np.nan)
+            for c, t_c, _ in self.broken:
+                diverged_at[c] = t_c
         return Solution(t, ext[:n], self.status, self.message, self.nfev, self.t_stop, n_steps=self.steps,
-                        held=ext[n:], events=events)
+                        held=ext[n:], events=events, diverged_at=diverged_at)
 
 
 def needs_hybrid_loop(system, t0: float, t1: float, tstops) -> bool:

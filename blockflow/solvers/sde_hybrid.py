@@ -133,6 +133,7 @@ class HybridSteps:
             return x_b, stops
         h = self.sde.h
         g_b = self.model.guards(t_b, x_b, h)
+        self.model.check_guards(g_b, t_b, alive)
         armed = self.armed & alive
         crossing = armed & crossed(self._directions(), self.g_last, g_b)
         if not crossing.any():
