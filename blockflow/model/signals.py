@@ -50,6 +50,15 @@ class Source(Block):
     ``blockflow.TimeSignal`` (the engine feeds a diagram's exposed inputs
     given as functions with it).
 
+    A function that jumps (a pulse written as a lambda, a table of steps)
+    says where with ``breakpoints``: the solver lands on each of those times
+    and restarts there, as at a ``Step``, so a short pulse is never stepped
+    over and the values recorded on each side of the jump are the function's
+    own. Without them an adaptive step may cross a 50 ms pulse without ever
+    evaluating inside it. As for ``Step``, ``func`` at a breakpoint gives the
+    value after the jump (``1.0 if 2 <= t < 2.05 else 0.0`` jumps at 2 and
+    2.05).
+
     Ports
     -----
     y : output, width ``width``
@@ -60,9 +69,13 @@ class Source(Block):
         ``func(t)`` returns a scalar (broadcast to ``width``) or ``width`` values.
     width : int, optional
         Output width; inferred from ``func(0.0)`` when omitted.
+    breakpoints : sequence of float or callable, optional
+        The times where ``func`` jumps: finite times, or a function
+        ``breakpoints(t0, t1)`` giving those of the span ``(t0, t1]`` (for a
+        periodic signal). None (the default): ``func`` is continuous.
     """
 
-    def __init__(self, func: Callable[[Any], Any], width: int | None = None) -> None:
+    def __init__(self, func: Callable[[Any], Any], width: int | None = None, breakpoints: Any = None) -> None:
         super().__init__()
         owner = type(self).__name__
         if not callable(func):
@@ -73,7 +86,22 @@ class Source(Block):
         width, scalar_valued = probe(owner, func, (0.0,), width, "func(0.0)")
         self.func = func
         self._scalar_valued = scalar_valued
+        self._breakpoints = _check_breakpoints(owner, breakpoints)
         self.add_output("y", int(width), depends_on=())
+
+    @property
+    def has_breakpoints(self) -> bool:
+        """True when the source was given ``breakpoints``."""
+        return self._breakpoints is not None
+
+    def breakpoints(self, t0, t1, p):
+        """The given times in ``(t0, t1]`` (or what the given function returns for the span)."""
+        found = self._breakpoints
+        if callable(found):
+            return found(t0, t1)
+        if found is None:
+            return np.zeros(0)
+        return found[(found > t0) & (found <= t1)]
 
     def output(self, t, x, u, p):
         width = self._outputs["y"].width
@@ -104,7 +132,29 @@ class Source(Block):
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 
     def describe(self) -> str:
-        return f"func={getattr(self.func, '__name__', repr(self.func))}"
+        text = f"func={getattr(self.func, '__name__', repr(self.func))}"
+        if self._breakpoints is not None:
+            found = self._breakpoints
+            text += f", breakpoints={getattr(found, '__name__', 'given') if callable(found) else fmt(found)}"
+        return text
+
+
+def _check_breakpoints(owner: str, value: Any):
+    """``breakpoints`` as given: None, a callable of the span, or a sorted 1-D array of finite times."""
+    if value is None or callable(value):
+        return value
+    expected = "a sequence of finite times, or a function breakpoints(t0, t1) giving the times in (t0, t1]"
+    try:
+        if isinstance(value, (str, bytes, dict)) or np.iscomplexobj(value):
+            raise TypeError
+        times = np.atleast_1d(np.asarray(value, dtype=float))
+    except (TypeError, ValueError):
+        raise ParameterError(f"{owner} parameter 'breakpoints': got {value!r}, expected {expected}",
+                             name="breakpoints", value=value, block=owner) from None
+    if times.ndim != 1 or not np.all(np.isfinite(times)):
+        raise ParameterError(f"{owner} parameter 'breakpoints': got {value!r}, expected {expected}",
+                             name="breakpoints", value=value, block=owner)
+    return np.unique(times)
 
 
 class Constant(Block):

@@ -253,20 +253,32 @@ class SimulationResult:
             raise BlockflowError(f"this result's system runs {self.system.param_batch} variants, but its "
                                  f"batch shape {self.batch_shape} has {size} columns: its signals cannot be "
                                  "computed")
+        times = self._evaluation_times()
         if self.batch_shape:
             # Every (time, column) pair is one column of a single batched evaluation.
             x = self.x.reshape(self.x.shape[0], n_t * size)
             held = None if self.held is None else self.held.reshape(self.held.shape[0], n_t * size)
-            t = np.repeat(self.t, size)
+            t = np.repeat(times, size)
             system = self.system.repeat_batch(n_t, tile=True)
         else:
-            x, held, t, system = self.x, self.held, self.t, self.system
+            x, held, t, system = self.x, self.held, times, self.system
         values = system.signals(t, x) if held is None else system.signals(t, x, held=held)
         out = {}
         for name in self.system.signal_index:
             value = np.broadcast_to(values[name], (values[name].shape[0], n_t * size))
             out[name] = np.array(value).reshape(value.shape[0], n_t, *self.batch_shape)
         return out
+
+    def _evaluation_times(self) -> np.ndarray:
+        """The times the signals are computed at: ``t``, but ``nextafter(t, -inf)`` for the first of
+        two samples at one time (a hybrid run without ``t_eval`` records both sides of a jump, the
+        values before it first): that record is computed from the side before the jump throughout --
+        its states, modes and held outputs, and sources that jump there (a ``Step``) too."""
+        t = self.t.copy()
+        if t.size > 1:
+            left = np.flatnonzero(t[:-1] == t[1:])
+            t[left] = np.nextafter(t[left], -np.inf)
+        return t
 
     def _over_paths(self, name: str) -> np.ndarray:
         if self.n_paths == 1:

@@ -11,7 +11,9 @@ source that jumps at ``t_b`` is seen before its jump.
 
 The order of one instant ``t`` (the start, a hit, a breakpoint, an event):
 
-1. the events located at ``t`` (``on_event``, all from the signals before them);
+1. the events located at ``t`` (``on_event``, all from the signals before them): a crossing
+   located inside a step, or a guard that reaches zero at the hit, breakpoint or tstop ``t``
+   itself (compared between ``nextafter(t, -inf)`` and ``t``, see :meth:`HybridRun._fired_at`);
 2. ``on_restart`` of every block that has one, in the graph's order;
 3. the sample hits due at ``t``, every rate at once: outputs ``y[k]``
    (held from now on), then updates ``x[k+1]``;
@@ -29,12 +31,17 @@ there, just past the crossing. A guard exactly zero at the start of a
 segment is not armed until it has left zero. Accumulating events end the
 run with status ``"zeno"`` (see :data:`ZENO_SHRINKING`, :data:`ZENO_BURST`);
 a terminal event ends it with status ``"terminated"`` -- or, in a
-parameter batch, freezes only its column, which reads NaN from then on.
+parameter batch, freezes only its column, which reads NaN from then on. So
+does, in a batch, a column that reaches the divergence bound (at its own
+crossing, ``diverged_at``) or turns non-finite, as on the smooth path. A
+guard that is NaN (it would never fire) is a ``BlockEvaluationError``.
 
 Recorded samples are right-continuous at jumps: a time of ``t_eval`` that
 falls on an instant gets the values just after it. Without ``t_eval``
 every step is recorded, and an instant where something jumped twice: just
-before and just after.
+before and just after (``res.signal`` computes the first at ``nextafter(t,
+-inf)``, so that sources are on the same side as the states, modes and held
+outputs recorded there).
 """
 
 from __future__ import annotations
@@ -461,30 +468,11 @@ class HybridRun:
         solver = self._new_solver(t, t_b)
         self._left = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
         armed, g_last = self._arm(t)
-        stalled = 0
+        self._stalled = 0
         while solver.status == "running":
             t_old = solver.t
             y_old = solver.y.copy()
-            self.steps += 1
-            if self.steps > _ode.MAX_STEPS:           # the one step limit of every ODE run
-                self._end("failed", messages.solver_failed(self.method_name, t_old, "step limit: "
-                                                           + messages.ode_step_limit(_ode.MAX_STEPS)), t_old)
-                return t_old, "end"
-            try:
-                msg = solver.step()
-            except BlockflowError:
-                raise
-            except Exception as exc:
-                self._end("failed", messages.solver_failed(self.method_name, t_old, f"{type(exc).__name__}: {exc}"),
-                          t_old)
-                return t_old, "end"
-            stalled = stalled + 1 if solver.t == t_old else 0
-            if solver.status == "failed" or stalled > 100:
-                detail = str(msg or "the solver failed")
-                self.nfev += solver.nfev
-                text = (messages.collapsed(self.method_name, t_old, detail.rstrip("."))
-                        if "step size" in detail.lower() else messages.solver_failed(self.method_name, t_old, detail))
-                self._end("failed", text, t_old)
+            if not self._step(solver):
                 return t_old, "end"
             if self.progress is not None:
                 self.progress.update(solver.t)
@@ -520,6 +508,31 @@ class HybridRun:
                 return solver.t, "event"          # a new solver, without the stopped columns' last step
         self.nfev += solver.nfev
         return t_b, "instant"
+
+    def _step(self, solver) -> bool:
+        """One step of ``solver``; False (the run ended, saying why) when it failed or past the step limit."""
+        t_old = solver.t
+        self.steps += 1
+        if self.steps > _ode.MAX_STEPS:           # the one step limit of every ODE run
+            self._end("failed", messages.solver_failed(self.method_name, t_old, "step limit: "
+                                                       + messages.ode_step_limit(_ode.MAX_STEPS)), t_old)
+            return False
+        try:
+            msg = solver.step()
+        except BlockflowError:
+            raise
+        except Exception as exc:
+            self._end("failed", messages.solver_failed(self.method_name, t_old, f"{type(exc).__name__}: {exc}"), t_old)
+            return False
+        self._stalled = self._stalled + 1 if solver.t == t_old else 0
+        if solver.status == "failed" or self._stalled > 100:
+            detail = str(msg or "the solver failed")
+            self.nfev += solver.nfev
+            text = (messages.collapsed(self.method_name, t_old, detail.rstrip("."))
+                    if "step size" in detail.lower() else messages.solver_failed(self.method_name, t_old, detail))
+            self._end("failed", text, t_old)
+            return False
+        return True
 
     def _record_step(self, t_old, t_new, dense, y_new, end: bool) -> None:
         if self.rec.t_eval is None:

@@ -258,6 +258,96 @@ class TestSource:
             eval_output(block, T4, batch_state(4))
 
 
+def short_pulse(t):
+    """1 for 2 <= t < 2.05, else 0 (a 50 ms pulse written by hand, for floats only)."""
+    return 1.0 if 2.0 <= t < 2.05 else 0.0
+
+
+def pulse_edges(t0, t1):
+    """The edges of a pulse of 50 ms every second from t = 0.5, in (t0, t1]."""
+    k = np.arange(np.floor(t0) - 1, np.ceil(t1) + 1)
+    edges = np.concatenate([k + 0.5, k + 0.55])
+    return np.sort(edges[(edges > t0) & (edges <= t1)])
+
+
+def periodic_pulse(t):
+    """1 for k + 0.5 <= t < k + 0.55 (k = 0, 1, ...), else 0: the edges computed as pulse_edges computes them,
+    so that at an edge the value is the one after it, to the last bit."""
+    t = np.asarray(t, dtype=float)
+    k = np.floor(t - 0.5)
+    return np.where((k >= 0) & (t >= k + 0.5) & (t < k + 0.55), 1.0, 0.0)
+
+
+def vector_pulse(t):
+    """short_pulse for arrays of times too."""
+    t = np.asarray(t, dtype=float)
+    return np.where((t >= 2.0) & (t < 2.05), 1.0, 0.0)
+
+
+class TestSourceBreakpoints:
+    def test_times_given_are_the_breakpoints_in_the_span(self):
+        block = Source(short_pulse, breakpoints=[2.05, 2.0, 2.0])
+        assert block.has_breakpoints and block.is_hybrid
+        np.testing.assert_array_equal(block.breakpoints(0.0, 10.0, {}), [2.0, 2.05])
+        np.testing.assert_array_equal(block.breakpoints(2.0, 10.0, {}), [2.05])    # (t0, t1]
+        np.testing.assert_array_equal(block.breakpoints(0.0, 2.0, {}), [2.0])
+        assert "breakpoints=" in block.describe()
+
+    def test_a_function_of_the_span_gives_them(self):
+        block = Source(periodic_pulse, breakpoints=pulse_edges)
+        np.testing.assert_allclose(block.breakpoints(0.0, 2.0, {}), [0.5, 0.55, 1.5, 1.55])
+
+    def test_without_breakpoints_a_source_stays_smooth(self):
+        block = Source(np.sin)
+        assert not block.has_breakpoints and not block.is_hybrid
+
+    @pytest.mark.parametrize("breakpoints", [[2.0, 2.05], pulse_edges])
+    def test_the_contract_holds(self, breakpoints):
+        func = vector_pulse if isinstance(breakpoints, list) else periodic_pulse
+        check_block(Source(func, breakpoints=breakpoints), t=1.0)
+
+    @pytest.mark.parametrize("backend", ["python", "numba"])
+    def test_a_50_ms_pulse_is_integrated_exactly(self, backend):
+        # Without breakpoints the adaptive steps cross the pulse without evaluating inside it (area 0); with
+        # them the run lands on both edges: the area is the pulse's width.
+        def area(**kwargs):
+            d = Diagram()
+            d.add("p", Source(short_pulse, **kwargs))
+            d.add("area", Integrator())
+            d.connect("p.y", "area.u")
+            return simulate(d, (0.0, 10.0), backend=backend).state("area")[0, -1]
+
+        assert area() == 0.0
+        assert area(breakpoints=[2.0, 2.05]) == pytest.approx(0.05, abs=1e-12)
+        assert area(breakpoints=lambda t0, t1: [2.0, 2.05]) == pytest.approx(0.05, abs=1e-12)
+
+    def test_a_periodic_pulse_with_a_function_of_the_span(self):
+        d = Diagram()
+        d.add("p", Source(periodic_pulse, breakpoints=pulse_edges))
+        d.add("area", Integrator())
+        d.connect("p.y", "area.u")
+        res = simulate(d, (0.0, 100.0))
+        assert res.state("area")[0, -1] == pytest.approx(100 * 0.05, abs=1e-9)      # 100 pulses, none missed
+
+    @pytest.mark.parametrize(
+        "breakpoints",
+        ["2.0", [1.0, np.nan], [[1.0, 2.0]], [1.0, np.inf], {"t": 1.0}, [1 + 2j], object()],
+    )
+    def test_rejects_bad_breakpoints(self, breakpoints):
+        with pytest.raises(ParameterError, match=r"Source parameter 'breakpoints'.*expected a sequence of finite "
+                                                 r"times, or a function"):
+            Source(short_pulse, breakpoints=breakpoints)
+
+    def test_a_function_giving_garbage_is_an_error_at_the_run(self):
+        d = Diagram()
+        d.add("p", Source(short_pulse, breakpoints=lambda t0, t1: [np.nan]))
+        d.add("area", Integrator())
+        d.connect("p.y", "area.u")
+        with pytest.raises(BlockEvaluationError, match=r"block 'p' \(Source\): breakpoints\(\) returned non-finite"):
+            simulate(d, (0.0, 10.0))
+
+
+
 class TestRamp:
     def test_ports(self):
         check_source_ports(Ramp(1.0), 1, ["slope", "start", "initial"])

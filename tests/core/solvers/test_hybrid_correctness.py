@@ -389,3 +389,79 @@ def test_an_update_without_return_is_an_error_naming_the_block():
                                                    r"at t=0,") as info:
         simulate(d, (0.0, 1.0))
     assert info.value.stage == "update" and info.value.t == 0.0
+
+
+# ----------------------------------------------------------------------------------------
+# 16. Values recorded at a jump are values the system takes
+# ----------------------------------------------------------------------------------------
+def clipped_step(final=10.0):
+    """Step(0.5 -> final at t = 1) -> Saturation(-1, 1) -> Integrator."""
+    from blocks import Saturation
+
+    d = Diagram()
+    d.add("step", Step(time=1.0, initial=0.5, final=final))
+    d.add("sat", Saturation(-1.0, 1.0))
+    d.add("area", Integrator())
+    d.connect("step.y", "sat.u")
+    d.connect("sat.y", "area.u")
+    return d
+
+
+def at_one(res, name):
+    """The two records of ``name`` at t = 1 (before the jump, after it)."""
+    k = np.flatnonzero(res.t == 1.0)
+    assert k.size == 2
+    return res.signal(name)[0, k]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_both_records_of_a_breakpoint_are_each_from_one_side(backend):
+    res = simulate(clipped_step(), (0.0, 2.0), backend=backend, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(at_one(res, "step.y"), [0.5, 10.0])
+    np.testing.assert_array_equal(at_one(res, "sat.y"), [0.5, 1.0])       # never 10: the clip's input before, mode before
+    np.testing.assert_array_equal(at_one(res, "area.y"), at_one(res, "area.y")[[0, 0]])  # continuous
+    assert res.state("area")[0, -1] == pytest.approx(0.5 + 1.0, abs=1e-9)
+    assert np.all(np.abs(res.signal("sat.y")) <= 1.0)
+
+
+def test_both_records_of_a_breakpoint_in_a_batch():
+    res = simulate(clipped_step(), (0.0, 2.0), params={"step.final": np.array([10.0, -10.0])})
+    k = np.flatnonzero(res.t == 1.0)
+    np.testing.assert_array_equal(res.signal("sat.y")[0, k], [[0.5, 0.5], [1.0, -1.0]])
+    np.testing.assert_allclose(res.state("area")[0, -1], [1.5, -0.5], atol=1e-6)
+
+
+def test_both_records_of_a_hit_hold_the_value_of_their_side():
+    # The hold samples a ramp y = t every 0.5 s; at the hit t = 1 the left record holds y[1] = 0.5, the right
+    # one y[2] = 1, and the clip reads them on the same sides.
+    from blocks import Ramp, Saturation
+
+    d = Diagram()
+    d.add("ramp", Ramp(slope=1.0))
+    d.add("zoh", ZeroOrderHold(0.5))
+    d.add("sat", Saturation(-0.75, 0.75))
+    d.add("area", Integrator())
+    d.connect("ramp.y", "zoh.u")
+    d.connect("zoh.y", "sat.u")
+    d.connect("sat.y", "area.u")
+    res = simulate(d, (0.0, 2.0))
+    np.testing.assert_array_equal(at_one(res, "zoh.y"), [0.5, 1.0])
+    np.testing.assert_array_equal(at_one(res, "sat.y"), [0.5, 0.75])
+    assert res.state("area")[0, -1] == pytest.approx(0.0 * 0.5 + 0.5 * 0.5 + 0.75 * 0.5 + 0.75 * 0.5, abs=1e-9)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_pulse_source_with_breakpoints_records_both_sides(backend):
+    from blocks import Saturation, Source
+
+    d = Diagram()
+    d.add("pulse", Source(lambda t: np.where((t >= 1.0) & (t < 1.05), 5.0, 0.0), breakpoints=[1.0, 1.05]))
+    d.add("sat", Saturation(-1.0, 1.0))
+    d.add("area", Integrator())
+    d.connect("pulse.y", "sat.u")
+    d.connect("sat.y", "area.u")
+    res = simulate(d, (0.0, 2.0), backend=backend)
+    np.testing.assert_array_equal(at_one(res, "sat.y"), [0.0, 1.0])
+    k = np.flatnonzero(res.t == 1.05)
+    np.testing.assert_array_equal(res.signal("sat.y")[0, k], [1.0, 0.0])
+    assert res.state("area")[0, -1] == pytest.approx(0.05, abs=1e-12)
