@@ -95,7 +95,20 @@ class Source(Block):
         return self._breakpoints is not None
 
     def breakpoints(self, t0, t1, p):
-        """The given times in ``(t0, t1]`` (or what the given function returns for the span)."""
+        """The given times in ``(t0, t1]`` (or what the given function returns for the span).
+
+        Parameters
+        ----------
+        t0, t1 : float
+            The span.
+        p : mapping
+            The parameters (a Source has none).
+
+        Returns
+        -------
+        ndarray
+            The times where ``func`` jumps.
+        """
         found = self._breakpoints
         if callable(found):
             return found(t0, t1)

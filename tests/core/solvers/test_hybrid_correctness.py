@@ -166,6 +166,32 @@ def test_the_compiled_backend_refuses_an_event_batch_and_auto_runs_it(instant):
     assert sorted((ev.index, ev.t) for ev in auto.events) == [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
 
 
+class NoisyAlarm(Alarm):
+    """:class:`Alarm` as an SDE (noise of intensity 0 on ``c``, so that the answer is exact)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.add_noise("c")
+
+    def diffusion(self, t, x, u, p):
+        return 0.0 * x
+
+
+@pytest.mark.parametrize("instant", INSTANTS)
+@pytest.mark.parametrize("direction", [0, 1, -1])
+@pytest.mark.parametrize("n_paths", [1, 2])
+def test_an_sde_event_at_a_coincident_instant_fires_there(instant, direction, n_paths):
+    d = alarm_diagram(NoisyAlarm(direction=direction), instant)
+    res = simulate(d, (0.0, 2.0), method="EM", dt=1e-3, seed=0, n_paths=n_paths,
+                   tstops=[1.0] if instant == "tstop" else ())
+    if direction >= 0:
+        assert sorted(ev.t for ev in res.events) == [pytest.approx(1.0, abs=1e-12)] * n_paths
+        np.testing.assert_allclose(res.state("alarm")[0, -1], 12.0, atol=1e-9)
+    else:
+        assert res.events == []
+        np.testing.assert_allclose(res.state("alarm")[0, -1], 2.0, atol=1e-9)
+
+
 def test_an_event_at_a_hit_is_processed_before_the_hit():
     # HYBRID.md, one instant: the events at t, then the hits. The hold at t = 1 samples the clock after its
     # jump (11), and the held value before it (0.75) is the one of the hit at 0.75.
