@@ -147,9 +147,10 @@ def test_each_variant_of_a_batch_fires_at_a_coincident_instant(instant):
         np.testing.assert_allclose(res.state("alarm")[0, :, b], one.state("alarm")[0], atol=1e-9)
 
 
-def test_a_terminal_event_at_a_coincident_instant_stops_only_its_variant():
+@pytest.mark.parametrize("instant", INSTANTS)
+def test_a_terminal_event_at_a_coincident_instant_stops_only_its_variant(instant):
     at = np.array([1.0, 1.5])
-    res = run_alarm(Alarm(terminal=True), "hit", params={"alarm.at": at}, t_eval=np.linspace(0, 2, 5))
+    res = run_alarm(Alarm(terminal=True), instant, params={"alarm.at": at}, t_eval=np.linspace(0, 2, 5))
     assert [(ev.index, ev.t) for ev in res.events] == [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
     c = res.state("alarm")[0]
     np.testing.assert_allclose(c[:3, 0], [0.0, 0.5, 11.0], atol=1e-9)     # stopped at 1 (after its jump)
@@ -337,6 +338,12 @@ class Tank(Block):
         if not self.forget_return:
             return x + 1.0
 
+    def compiled_form(self, p):
+        return ScalarForm(outputs={"v": ["{x[0]}"]}, derivs=["-1.0"])
+
+    def guard_form(self, p):
+        return {"low": "math.sqrt({x[0]} - {p[floor]}) + {p[offset]}"}
+
 
 class ForgetfulCounter(Block):
     """A discrete counter every 0.1 s whose ``update`` forgets its ``return``."""
@@ -360,13 +367,16 @@ def tank(**kwargs):
     return d
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("instant", [None, "tstop"])
-def test_a_guard_that_turns_nan_is_an_error_naming_the_block_the_event_and_t(instant):
+def test_a_guard_that_turns_nan_is_an_error_naming_the_block_the_event_and_t(instant, backend):
+    # The Python loop sees the NaN at the first point of a step where the guard is looked at; the compiled
+    # segments check guards in compiled code, and the loop sees it at the segment's end (here t = 3).
     from blockflow import BlockEvaluationError
 
     with pytest.raises(BlockEvaluationError, match=r"block 'tank' \(Tank\): guards\(\) returned NaN for event "
                                                    r"'low' at t=") as info:
-        simulate(tank(), (0.0, 3.0), tstops=[0.5] if instant else ())
+        simulate(tank(), (0.0, 3.0), tstops=[0.5] if instant else (), backend=backend)
     assert info.value.block == "tank" and info.value.stage == "guards"
     assert 1.0 < info.value.t <= 3.0                    # the level is below 0 after t = 1
 
@@ -491,3 +501,10 @@ def test_a_pulse_source_with_breakpoints_records_both_sides(backend):
     k = np.flatnonzero(res.t == 1.05)
     np.testing.assert_array_equal(res.signal("sat.y")[0, k], [1.0, 0.0])
     assert res.state("area")[0, -1] == pytest.approx(0.05, abs=1e-12)
+
+
+def test_an_on_event_without_return_names_the_block_on_the_compiled_backend_too():
+    from blockflow import BlockEvaluationError
+
+    with pytest.raises(BlockEvaluationError, match=r"block 'tank' \(Tank\): on_event\(\) returned None at t=0\.75"):
+        simulate(tank(offset=-0.5, forget_return=True), (0.0, 3.0), backend="numba")
