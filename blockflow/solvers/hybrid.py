@@ -303,13 +303,14 @@ class HybridRun:
             system.backend(batched=bool(self.batch)).rhs)
 
     # -- evaluation of the continuous part ----------------------------------------------------
-    def _full(self, y: np.ndarray) -> np.ndarray:
+    def _full(self, y: np.ndarray, alive=None) -> np.ndarray:
         """The whole state from the integrated continuous part ``y`` (a stopped column of a batch
-        stays where it stopped)."""
+        stays where it stopped; ``alive``: the columns taken from ``y``, by default those alive)."""
         x = self.x.copy()
         y = y.reshape(self.cont.size, *self.x.shape[1:])
-        if self.alive is not None and not self.alive.all():
-            y = np.where(self.alive, y, self.x[self.cont])
+        alive = self.alive if alive is None else alive
+        if alive is not None and not alive.all():
+            y = np.where(alive, y, self.x[self.cont])
         x[self.cont] = y
         return x
 
@@ -481,13 +482,18 @@ class HybridRun:
             self.last_step = solver.t - t_old
             y_new = solver.y
             dense = solver.dense_output()
+            alive_before = None if self.alive is None else self.alive.copy()
             broke = bool(self.batch) and self._break_columns(t_old, solver.t, dense, y_old)
             if broke:
+                if not self.alive.any():
+                    # What the step computed up to each column's crossing is kept, as on a run of one (the
+                    # samples after a column's stop read NaN in the end).
+                    self.nfev += solver.nfev
+                    self._record_step(t_old, float(np.nanmax(self.stopped_at)), dense, y_new, end=False,
+                                      alive=alive_before)
+                    return self._all_broken()
                 y_new = self._full(y_new)[self.cont].ravel()        # the stopped columns where they stopped
                 armed = None if armed is None else armed & self.alive
-                if not self.alive.any():
-                    self.nfev += solver.nfev
-                    return self._all_broken()
             if not self.batch and not np.all(np.isfinite(y_new)):
                 self.nfev += solver.nfev
                 self.x = self._full(y_old)
@@ -503,7 +509,7 @@ class HybridRun:
             if not self.batch and not np.max(np.abs(y_new), initial=0.0) < self.bound:
                 self.nfev += solver.nfev
                 return self._diverge(t_old, solver.t, dense)
-            self._record_step(t_old, solver.t, dense, y_new, end=solver.t >= t_b)
+            self._record_step(t_old, solver.t, dense, y_new, end=solver.t >= t_b, alive=alive_before if broke else None)
             self.x = self._full(y_new)
             if broke and solver.status == "running":
                 self.nfev += solver.nfev
@@ -536,14 +542,16 @@ class HybridRun:
             return False
         return True
 
-    def _record_step(self, t_old, t_new, dense, y_new, end: bool) -> None:
+    def _record_step(self, t_old, t_new, dense, y_new, end: bool, alive=None) -> None:
+        """Record the step's samples; ``alive``: the columns recorded from the step (by default those
+        alive; the columns alive at its start when some stopped in it: each up to its crossing)."""
         if self.rec.t_eval is None:
             self.rec.add(t_new, self._ext(self._full(y_new)))
             return
         times = self.rec.due_before(t_new, inclusive=not end)
         if times.size:
             values = dense(times).reshape(-1, times.size)
-            self.rec.take(times, [self._ext(self._full(values[:, i])) for i in range(times.size)])
+            self.rec.take(times, [self._ext(self._full(values[:, i], alive)) for i in range(times.size)])
 
     # -- events ---------------------------------------------------------------------------------
     def _arm(self, t: float):

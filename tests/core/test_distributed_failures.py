@@ -54,7 +54,9 @@ def assert_same_run(res, ref):
     if ref.diverged_at is None:
         assert res.diverged_at is None
     else:
-        np.testing.assert_array_equal(res.diverged_at, ref.diverged_at)
+        # A chunk of a hybrid batch takes steps of its own (the batch steps together): its crossing of
+        # the bound agrees to the integration's error (rtol 1e-10); the EM tests check x bit for bit.
+        np.testing.assert_allclose(res.diverged_at, ref.diverged_at, rtol=1e-9)
     # Each column's events in order (columns whose events coincide may come in either order: their
     # times are equal only to rounding).
     mine, local = (sorted(r.events, key=lambda e: (-1 if e.index is None else e.index, e.t)) for r in (res, ref))
@@ -85,7 +87,9 @@ def growth_diagram() -> Diagram:
 
 
 GROWTH_SPAN = (0.0, 10.0)
-GROWTH = {"t_eval": np.linspace(*GROWTH_SPAN, 101)}
+# Tight tolerances: a chunk of one variant takes other steps than the batch of two (the hybrid loop
+# steps a batch together), so the two agree to the integration's error, here well below the test's 1e-6.
+GROWTH = {"t_eval": np.linspace(*GROWTH_SPAN, 101), "rtol": 1e-10, "atol": 1e-12}
 
 
 def noisy_growth() -> Diagram:

@@ -275,6 +275,21 @@ def test_a_hybrid_batch_whose_every_variant_diverges_ends_at_the_last(extra):
     assert np.all(np.isnan(x[14:, 0]))
 
 
+@pytest.mark.parametrize("extra", ["saturation", "zoh"])
+def test_a_batch_of_one_diverging_variant_keeps_its_last_step_as_a_run_of_one(extra):
+    # The step that crossed the bound is kept up to the crossing, batch or not (the samples at
+    # t = 6 and 7 < T_BOUND were lost when the last column of a batch stopped).
+    one = simulate(growth_diagram(extra), (0.0, 20.0), t_eval=T_EVAL, params={"g.k": 2.0}, rtol=1e-10, atol=1e-12)
+    batch = simulate(growth_diagram(extra), (0.0, 20.0), t_eval=T_EVAL, params={"g.k": np.array([2.0])},
+                     rtol=1e-10, atol=1e-12)
+    assert one.status == batch.status == "diverged"
+    alive = T_EVAL <= T_BOUND
+    np.testing.assert_array_equal(batch.t, T_EVAL[alive])           # every time before the crossing, as one
+    np.testing.assert_array_equal(one.t, T_EVAL[alive])
+    np.testing.assert_allclose(batch.state("g")[0, :, 0], np.exp(2 * T_EVAL[alive]), rtol=1e-7)
+    np.testing.assert_allclose(batch.state("g")[0, :, 0], one.state("g")[0], rtol=1e-12)
+
+
 def test_a_diverging_variant_without_t_eval_keeps_the_others_steps():
     res = simulate(growth_diagram("zoh"), (0.0, 20.0), params={"g.k": np.array([-1.0, 2.0])})
     assert res.t[-1] == 20.0
