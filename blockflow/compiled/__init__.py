@@ -183,7 +183,7 @@ def _probe(model: CompiledModel) -> None:
     module = model.module
     n = module.N_STATES
     try:
-        call(model, module.rhs, 0.0, np.zeros(n), np.ascontiguousarray(model.k[0]), np.empty(n))
+        call(model, module.rhs, 0.0, np.zeros(n), model.k[0].copy(), np.empty(n))
     except NotCompilable:
         raise
     except Exception:         # a value error at zeros is the run's business, not the compile's  # noqa: S110
@@ -192,14 +192,14 @@ def _probe(model: CompiledModel) -> None:
 
 def _bind_names(module, code: ModelCode) -> None:
     """Give the module the Python objects its code calls (compiled by numba where they are plain functions)."""
-    import numba
+    from .userfunc import compile_user
 
     for name, obj in code.names.items():
         if getattr(module, name, None) is not None:
             continue                  # the same text: the same fingerprints, so the same objects
-        if inspect.isfunction(obj):
+        if inspect.isfunction(obj) or hasattr(obj, "py_func"):
             try:
-                obj = numba.njit(obj)
+                obj = compile_user(obj)       # Python's error model and bounds checks (see .userfunc)
             except Exception as exc:
                 raise NotCompilable(f"backend='numba': block {code.owners[name]!r}: numba cannot take its function "
                                     f"({type(exc).__name__}: {exc}); backend='python' runs it",

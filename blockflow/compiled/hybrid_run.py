@@ -29,6 +29,7 @@ from ..solvers import status as messages
 from ..solvers.hybrid import HybridRun, _tolerance
 from ..solvers.solution import Solution
 from . import CompiledModel, call
+from .failures import raise_failure
 
 _SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT, _EVENT = range(5)
 
@@ -64,7 +65,7 @@ class CompiledHybridRun(HybridRun):
         self.compiled = model
         module = model.module
         self.kernel = module.dopri5_column if self.method == "RK45" else module.dop853_column
-        self.k = np.ascontiguousarray(model.k[0])
+        self.k = model.k[0].copy()
         self.atol = np.broadcast_to(np.asarray(self.options["atol"], dtype=float), (self.cont.size,)).copy()
         self.directions = np.array([e.direction for _, _, e in self.info.events], dtype=float)
         self.dense_shape = (self.cont.size, 4) if self.method == "RK45" else (7, self.cont.size)
@@ -106,6 +107,7 @@ class CompiledHybridRun(HybridRun):
             self.compiled, self.kernel, t, t_b, np.ascontiguousarray(self.x[self.cont]), k, self.options["rtol"],
             self.atol, self.options["max_step"], first, times, every_step, self.bound, self._left,
             _ode.MAX_STEPS - self.steps, self.directions, armed, g_last, dense_out, event_step)
+        raise_failure(self.compiled, self.system, k)
         self.nfev += int(nfev)
         self.steps += int(n_steps)
         if n_steps:

@@ -61,6 +61,16 @@ def _element_typed(v, i):
         return lambda v, i: float(v.flat[i])
     return lambda v, i: float(v[i])
 
+
+@njit(cache=True)
+def _failed(t, x, k, slot, at):
+    """A user's function raised: the column's first failure, kept in its ``k`` (block, t, x)."""
+    if k[slot] == 0.0:
+        k[slot] = at + 1.0
+        k[slot + 1] = t
+        for i in range(x.size):
+            k[slot + 2 + i] = x[i]
+
 '''
 
 _loaded: dict[str, types.ModuleType] = {}

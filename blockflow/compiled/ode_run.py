@@ -20,6 +20,7 @@ from ..solvers import ode_columns as _columns
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
 from . import CompiledModel, call
+from .failures import raise_failure
 
 #: The kernels' codes as :mod:`~blockflow.solvers.ode_columns` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
@@ -60,12 +61,13 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
         return _batch(model, system, (t0, t1), x0, method, rtol, atol_vec, max_step, first_step, t_eval, bound,
                       progress)
     column = _kernels(model, method)[0]
-    k = np.ascontiguousarray(model.k[0])
+    k = model.k[0].copy()                    # a failure of a user's function is written in it
     h0 = -1.0 if first_step is None else float(first_step)
     times = np.zeros(0) if t_eval is None else np.asarray(t_eval, dtype=float)
     no_events = (np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((7, n)), np.empty(2))
     out = call(model, column, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times, t_eval is None, bound, np.inf,
                _ode.MAX_STEPS, *no_events)
+    raise_failure(model, system, k)
     if progress is not None:
         progress.update(t1)
     return _solution(system, out, method, t1, rtol, atol, bound)
@@ -88,11 +90,12 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
     n, batch = system.n_states, system.param_batch
     X0 = np.ascontiguousarray(np.repeat(x0[None], batch, axis=0) if x0.ndim == 1 else x0.reshape(n, batch).T)
     times = np.linspace(t0, t1, _columns.DEFAULT_SAMPLES) if t_eval is None else np.asarray(t_eval, dtype=float)
-    K = np.ascontiguousarray(model.k)
+    K = model.k.copy()
     h0 = -1.0 if first_step is None else float(first_step)
     YS, n_rec, status, t_stop, X_stop, nfev, n_steps = call(
         model, _kernels(model, method)[1], t0, t1, X0, K, rtol, atol, max_step, h0, times, bound, np.inf,
         _ode.MAX_STEPS)
+    raise_failure(model, system, K)
     if progress is not None:
         progress.update(t1)
     ended = np.asarray(_ENDINGS)[status]

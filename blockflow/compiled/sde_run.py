@@ -30,6 +30,7 @@ from ..solvers.brownian import GRID_LEVEL, BrownianTree
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
+from .failures import raise_failure
 from .kernels import sde as kernel
 
 #: The kernels' names of the methods.
@@ -110,6 +111,7 @@ class _Columns:
     """The kernels' inputs and outputs, one row per column (``c = v * n_paths + p``)."""
 
     def __init__(self, model, x: np.ndarray, t_eval: np.ndarray, n_paths: int, tree: BrownianTree) -> None:
+        self.model = model
         self.module = model.module
         n, batch = x.shape
         self.n, self.batch, self.t_eval = n, batch, t_eval
@@ -163,6 +165,7 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     c = columns
     c.module.sde_fixed_batch(_METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy, multiplicative,
                              c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
+    raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
     status, message = (guard.ending(system, batch) if guard.worst is not None
@@ -192,6 +195,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
         c.module.sde_adaptive_batch(t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths, c.key[0],
                                     c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints,
                                     c.floats, c.points, accepted_at)
+        raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())
         if iterations <= marks or batch == 1:

@@ -27,8 +27,7 @@ is ``(V, nk)``, one row per variant).
 
 from __future__ import annotations
 
-import hashlib
-import types
+import inspect
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +35,8 @@ import numpy as np
 from ..errors import BlockflowError
 from ..model import forms
 from ..model.forms import FormError, where
+from . import failures
+from .userfunc import fingerprint as _fingerprint
 
 #: Matrices of a linear form with at most this many entries are written whole, zeros too: a parameter
 #: that becomes 0 (a gain swept through it) then changes no code. Larger ones keep their sparsity.
@@ -81,6 +82,10 @@ class ModelCode:
         ``(n_states,)``: the place in ``k`` of each discrete state (a mode,
         constant between events) of a block without a sample time, -1 for
         the others (a segment writes the modes there).
+    fail_slot : int
+        Where a user's function raising is recorded in ``k``, -1 when no
+        block calls one (see :func:`write_model`): ``k[fail_slot]`` is the
+        failing leaf + 1 (0: none), then ``t`` and the continuous states.
     """
 
     source: str
@@ -89,6 +94,7 @@ class ModelCode:
     owners: dict
     held_slots: np.ndarray
     mode_slots: np.ndarray
+    fail_slot: int = -1
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -129,44 +135,6 @@ def _form(path: str, block, p):
     return "none", None
 
 
-def _value_key(value, depth: int) -> str:
-    """A stable text for a value a user's function reads (numba freezes it into the compiled code)."""
-    if isinstance(value, bool | int | float | complex | str | bytes | type(None)):
-        return repr(value)
-    if isinstance(value, np.ndarray):
-        return f"array{value.dtype}{value.shape}:{hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()}"
-    if isinstance(value, tuple | list):
-        return f"{type(value).__name__}({', '.join(_value_key(v, depth) for v in value)})"
-    if isinstance(value, types.ModuleType):
-        return f"module {value.__name__}"
-    if callable(value) and depth < 8:
-        return _fingerprint(value, depth + 1)
-    return f"object {id(value)}"                     # no stable value: this process only
-
-
-def _fingerprint(obj, depth: int = 0) -> str:
-    """What identifies a Python function for the disk cache: its code, its defaults, the values it closes
-    over and the globals it reads (arrays by their bytes, functions by their own fingerprint), and its
-    module (numba's cache of code that calls the function refers to it there). Anything else (a callable
-    object, a ``functools.partial``) is keyed by its identity: correct, but cached for this process only."""
-    py = getattr(obj, "py_func", None)          # a numba dispatcher: its Python function
-    if py is not None:
-        obj = py
-    code = getattr(obj, "__code__", None)
-    if code is None:
-        if isinstance(obj, np.ufunc | types.BuiltinFunctionType):
-            return f"{getattr(obj, '__module__', '')}.{obj.__name__}"
-        return f"object {id(obj)}"
-    cells = tuple(_value_key(c.cell_contents, depth) for c in (obj.__closure__ or ()))
-    glob = getattr(obj, "__globals__", {})
-    used = tuple((name, _value_key(glob[name], depth)) for name in code.co_names if name in glob)
-    defaults = (_value_key(obj.__defaults__ or (), depth), _value_key(sorted((obj.__kwdefaults__ or {}).items()),
-                                                                        depth))
-    text = repr((code.co_code, code.co_consts, code.co_names, cells, used, defaults,
-                 getattr(obj, "__qualname__", ""), getattr(obj, "__module__", "")))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 class _Writer:
     def __init__(self, system) -> None:
         self.system = system
@@ -198,6 +166,12 @@ class _Writer:
             self.xs.append(self.k_of(np.zeros(self.V)))          # a mode: constant between events
             self.mode_slots[i] = len(self.columns) - 1
         self.guard_lines: list[str] = []
+        self.users: dict[str, int] = {}             # global name -> leaf of every user's Python function
+
+    def mark(self, leaf: int, lines: list[str]) -> None:
+        # Which block a failure inside the model's functions came from (see write_model).
+        if leaf in self.users.values():
+            lines.append(f"    at = {leaf}")
 
     def k_of(self, values) -> str:
         """A new place in ``k`` holding ``values`` (one per variant)."""
@@ -266,6 +240,8 @@ class _Writer:
                                     f"{key!r}", block=path)
             self.names[name] = obj
             self.owners[name] = path
+            if inspect.isfunction(obj) or hasattr(obj, "py_func"):
+                self.users[name] = leaf
             self.comments.append(f"# {name}: {_fingerprint(obj)}")
             local[key] = name
         params = {}
@@ -298,6 +274,7 @@ class _Writer:
         xb = self.xs[self.layout.blocks[path]]
         u = self.inputs_of(path, block)
         values = self.scalar_fields(step.leaf, data, u, xb) if kind == "scalar" else None
+        self.mark(step.leaf, self.out_lines)
         for port, out in block.outputs.items():
             names = [f"s{self.counter + i}" for i in range(out.width)]
             self.counter += out.width
@@ -352,6 +329,7 @@ class _Writer:
                 raise NotCompilable(f"{where(path, block)}: its form gives no derivs for its {block.n_continuous} "
                                     "continuous states", block=path)
             values = self.scalar_fields(step.leaf, data, u, xb)
+            self.mark(step.leaf, self.deriv_lines)
             exprs = self.render(step.leaf, data, lambda f: f.derivs, block.n_continuous, values, "derivs")
             self.deriv_lines.extend(f"    {target} = {expr}" for target, expr in zip(targets, exprs, strict=True))
         if step.m:
@@ -366,6 +344,7 @@ class _Writer:
                                 block=path)
         forms_ = [forms.ScalarFormLike(outputs={}, derivs=list(e)) for e in exprs]
         values = self.scalar_fields(step.leaf, forms_, u, xb)
+        self.mark(step.leaf, self.noise_lines)
         texts = self.render(step.leaf, forms_, lambda f: f.derivs, step.m, values, "diffusion_form")
         start = step.noise.start
         self.noise_lines.extend(f"    g[{start + i}] = {text}" for i, text in enumerate(texts))
@@ -392,6 +371,7 @@ def _guards(w: _Writer, system) -> None:
             texts = w.render(leaf, form_list, lambda f: f.derivs, len(names), values, "guard_form")
             written[leaf] = dict(zip(names, texts, strict=True))
         short = name.rsplit(".", 1)[1]
+        w.mark(leaf, w.guard_lines)
         w.guard_lines.append(f"    g[{e}] = {written[leaf][short]}")
 
 
@@ -418,10 +398,30 @@ def write_model(system) -> ModelCode:
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
     n_guards = len(system.hybrid.events) if system.hybrid is not None else 0
-    lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", "", "",
-             _DECORATOR, "def rhs(t, x, k, dx):", *(body or ["    pass"]), "", "",
-             _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *(body + w.noise_lines or ["    pass"]), "", "",
-             _DECORATOR, "def guards(t, x, k, g):", *(unpack + w.out_lines + w.guard_lines or ["    pass"]), ""]
+    fail, wrappers = -1, []
+    if w.users:                     # a user's function: its raise is caught (see .failures)
+        fail = len(w.columns)
+        for _ in range(2 + n):
+            w.k_of(np.zeros(w.V))
+        wrappers = [failures.wrapper_text(name) for name in w.users]
+    guard = _plain if fail < 0 else _user_guard(w)
+    lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", f"FAIL_SLOT = {fail}",
+             "", "", *wrappers, "", _DECORATOR, "def rhs(t, x, k, dx):", *guard(body, ["dx"]), "", "",
+             _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *guard(body + w.noise_lines, ["dx", "g"]), "", "",
+             _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), ""]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots)
+                     w.mode_slots, fail)
+
+
+def _plain(lines: list[str], outputs: list[str]) -> list[str]:
+    return lines or ["    pass"]
+
+
+def _user_guard(w: _Writer):
+    """A model function's body with its user's function calls wrapped (see :mod:`.failures`)."""
+    def guard(lines: list[str], outputs: list[str]) -> list[str]:
+        wrapped = [failures.wrap_calls(line, w.users) for line in lines]
+        whole = any(left for _, left in wrapped)
+        return failures.guarded_body([line for line, _ in wrapped], outputs, whole)
+    return guard
