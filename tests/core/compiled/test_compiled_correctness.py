@@ -1,6 +1,11 @@
 """The compiled backend fails as the Python backend does, is never stale, survives a damaged cache
 and stops on Ctrl-C (issue 19, items 4, 5, 6 and 10)."""
 
+import os
+import subprocess
+import sys
+import types
+
 import numpy as np
 import pytest
 
@@ -94,3 +99,89 @@ def test_a_user_function_called_directly_by_a_compiled_form_fails_as_in_python()
     assert numba.block == python.block == "src" and str(numba) == str(python)
     d.replace("src", Doubled(lambda t: t))
     np.testing.assert_allclose(simulate(d, (0, 1), backend="numba").x[0, -1], 1.0, rtol=1e-6)
+
+
+# -- item 4: compiled code is never stale ------------------------------------------------------------
+MYLIB = """
+from numba import njit
+
+SCALE = {scale}
+
+
+@njit
+def h(t):
+    return SCALE * t
+
+
+@njit
+def g(t):
+    return h(t) + 1.0
+"""
+
+SCRIPT = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import mylib
+from blockflow import Diagram, simulate
+from blocks import Integrator, Source
+
+
+def f(t):
+    return mylib.g(t)
+
+
+d = Diagram()
+d.add("src", Source(f))
+d.add("int", Integrator())
+d.connect("src.y", "int.u")
+from blockflow.compiled import compile_stats
+numba = simulate(d, (0, 1), backend="numba").x[0, -1]
+print(numba, simulate(d, (0, 1)).x[0, -1], compile_stats()["compiled"])
+"""
+
+
+def _run(tmp_path, cache) -> tuple[float, float, int]:
+    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": str(cache), "PYTHONDONTWRITEBYTECODE": "1",
+           "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], env=env, capture_output=True, text=True,
+                         timeout=600, check=True)
+    numba, python, compiled = out.stdout.split()
+    return float(numba), float(python), int(compiled)
+
+
+def test_an_edited_module_function_is_compiled_anew_in_the_next_process(tmp_path):
+    cache = tmp_path / "cache"
+    (tmp_path / "mylib.py").write_text(MYLIB.format(scale=2.0))
+    first = _run(tmp_path, cache)
+    assert first[0] == pytest.approx(first[1], rel=1e-9) == pytest.approx(2.0)      # ∫ 2 t + 1 over [0, 1]
+    again = _run(tmp_path, cache)
+    assert again[:2] == first[:2] and again[2] == 0                                   # the same: from the cache
+    # An edit two calls away (g -> h -> SCALE) and nothing else: a new key, so a new compile.
+    (tmp_path / "mylib.py").write_text(MYLIB.format(scale=40.0))
+    edited = _run(tmp_path, cache)
+    assert edited[0] == pytest.approx(edited[1], rel=1e-9) == pytest.approx(21.0)
+    assert edited[2] > 0
+
+
+def test_the_key_follows_module_attributes_and_dispatchers():
+    from blockflow.compiled.userfunc import fingerprint
+
+    lib = types.ModuleType("lib_for_the_key")
+    lib.c = 1.0
+
+    def f(t):
+        return lib.c * t
+
+    before = fingerprint(f)
+    lib.c = 2.0
+    assert fingerprint(f) != before
+    numba = pytest.importorskip("numba")
+    lib.c = numba.njit(lambda t: t)
+    one = fingerprint(f)
+    lib.c = numba.njit(lambda t: t + 1)
+    assert fingerprint(f) != one
+
+    def recursive(t):
+        return recursive(t - 1) if t > 0 else np.sin(t)
+
+    assert fingerprint(recursive) == fingerprint(recursive)        # a cycle ends
