@@ -210,11 +210,14 @@ def _bind_names(module, code: ModelCode) -> None:
 
 def call(model: CompiledModel, kernel, *args):
     """``kernel(*args)``; numba failing to compile the model (a user's function it cannot type) is a
-    :class:`NotCompilable` naming the blocks whose Python functions the model calls."""
+    :class:`NotCompilable` naming the blocks whose Python functions the model calls, and a damaged cache
+    is discarded and compiled anew (:func:`.module.repairing`)."""
     from numba.core.errors import NumbaError
 
+    from .module import repairing
+
     try:
-        return kernel(*args)
+        return repairing(model.module, kernel, *args)
     except NumbaError as exc:
         owners = sorted(set(model.code.owners.values()))
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()

@@ -30,7 +30,11 @@ import sys
 import tempfile
 import threading
 import types
+import warnings
 from pathlib import Path
+
+from ..errors import BlockflowWarning
+from .writer import NotCompilable
 
 #: The kernels, in the order they are appended (a kernel may call those before it).
 KERNELS = ("brownian", "ode_dopri5", "ode_dop853", "sde")
@@ -156,14 +160,13 @@ def load(model_source: str) -> types.ModuleType:
         if found is not None:
             return found
         folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"bf_{digest}.py"
-        if not path.exists() or path.read_text() != text:
-            # Write then rename: another process may be reading the same file.
-            fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            os.replace(tmp, path)
+        try:
+            _write(folder, path, text)
+        except OSError as exc:
+            raise CacheUnusable(f"backend='numba': the cache directory {str(folder)!r} cannot be used "
+                                f"({type(exc).__name__}: {exc}); set BLOCKFLOW_CACHE_DIR to a writable "
+                                "directory, or run backend='python'", folder=folder) from None
         name = f"blockflow_generated_{digest}"
         spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(spec)
@@ -171,6 +174,74 @@ def load(model_source: str) -> types.ModuleType:
         spec.loader.exec_module(module)
         _loaded[digest] = module
         return module
+
+
+def _write(folder: Path, path: Path, text: str) -> None:
+    """``text`` into ``path`` unless it holds it already (a read-only cache that holds it is fine)."""
+    if path.is_file() and path.read_text() == text:
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    # Write then rename: another process may be reading the same file.
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+class CacheUnusable(NotCompilable):
+    """The cache directory cannot hold the generated module (a file, read-only, ...).
+
+    Attributes
+    ----------
+    folder : Path
+        The directory.
+    """
+
+    def __init__(self, message: str, *, folder: Path) -> None:
+        super().__init__(message)
+        self.folder = folder
+
+
+def _from_cache(exc: BaseException) -> bool:
+    """Whether ``exc`` (or an exception it chains) was raised while numba read its cache files."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        tb = exc.__traceback__
+        while tb is not None:
+            if Path(tb.tb_frame.f_code.co_filename).as_posix().endswith("numba/core/caching.py"):
+                return True
+            tb = tb.tb_next
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def discard_cache(module: types.ModuleType) -> int:
+    """Remove numba's cache files of the generated ``module`` (index and data); how many were removed."""
+    stem = Path(module.__file__).stem
+    folders = {Path(value._cache._cache_path) for value in vars(module).values()
+               if hasattr(getattr(value, "_cache", None), "_cache_path")}
+    removed = 0
+    for folder in folders:
+        for file in folder.glob(f"{stem}.*.nb[ic]"):
+            file.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+def repairing(module: types.ModuleType, kernel, *args):
+    """``kernel(*args)``; where numba's cache of ``module`` is damaged (a truncated data file, a junk
+    index), its files are discarded, with a :class:`~blockflow.BlockflowWarning`, and the call is made
+    again: the functions are compiled anew and cached again."""
+    try:
+        return kernel(*args)
+    except Exception as exc:
+        if not _from_cache(exc):
+            raise
+        removed = discard_cache(module)
+        warnings.warn(f"blockflow.compiled: numba's cache of {module.__file__} is damaged ({type(exc).__name__}: "
+                      f"{exc}); removed its {removed} files, compiling anew", BlockflowWarning, stacklevel=3)
+    return kernel(*args)
 
 
 def compile_stats() -> dict:

@@ -30,6 +30,7 @@ from ..solvers.brownian import GRID_LEVEL, BrownianTree
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
+from . import call
 from .failures import raise_failure
 from .kernels import sde as kernel
 
@@ -163,8 +164,8 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     units = (1 << GRID_LEVEL) >> level
     multiplicative = noisy and not additive
     c = columns
-    c.module.sde_fixed_batch(_METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy, multiplicative,
-                             c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
+    call(c.model, c.module.sde_fixed_batch, _METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy,
+         multiplicative, c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
     raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
@@ -192,9 +193,9 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     while True:
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
-        c.module.sde_adaptive_batch(t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths, c.key[0],
-                                    c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints,
-                                    c.floats, c.points, accepted_at)
+        call(c.model, c.module.sde_adaptive_batch, t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths,
+             c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints, c.floats,
+             c.points, accepted_at)
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())

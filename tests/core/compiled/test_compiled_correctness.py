@@ -185,3 +185,78 @@ def test_the_key_follows_module_attributes_and_dispatchers():
         return recursive(t - 1) if t > 0 else np.sin(t)
 
     assert fingerprint(recursive) == fingerprint(recursive)        # a cycle ends
+
+
+# -- item 5: a damaged or unusable cache -------------------------------------------------------------
+SMALL = """
+import warnings
+from blockflow import Diagram, simulate
+from blocks import Constant, Integrator
+d = Diagram()
+d.add("c", Constant(3.0))
+d.add("i1", Integrator())
+d.add("i2", Integrator())
+d.connect("c.y", "i1.u")
+d.connect("i1.y", "i2.u")
+print(simulate(d, (0, 1), backend="{backend}").x[1, -1])
+"""
+
+
+def _small(cache, backend="numba") -> subprocess.CompletedProcess:
+    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": str(cache), "PYTHONPATH": os.pathsep.join(sys.path)}
+    return subprocess.run([sys.executable, "-c", SMALL.format(backend=backend)], env=env, capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.mark.parametrize("damage", ["truncated data", "empty data", "junk index"])
+def test_a_damaged_cache_is_discarded_and_compiled_anew(tmp_path, damage):
+    first = _small(tmp_path)
+    assert first.returncode == 0 and float(first.stdout) == pytest.approx(1.5)
+    files = sorted((tmp_path / "__pycache__").glob("*.nbi" if damage == "junk index" else "*.nbc"))
+    assert files
+    for file in files:
+        if damage == "junk index":
+            file.write_bytes(b"not a pickle")
+        else:
+            file.write_bytes(file.read_bytes()[:10 if damage == "truncated data" else 0])
+    for backend in ("numba", "auto"):
+        run = _small(tmp_path, backend)
+        assert run.returncode == 0, run.stderr
+        assert float(run.stdout) == pytest.approx(1.5)
+        assert ("is damaged" in run.stderr) == (backend == "numba")      # repaired by the first run
+    assert "is damaged" not in _small(tmp_path).stderr
+
+
+def _unique_diagram():
+    # A structure no other test loads in this process (a loaded module is not looked for on disk again).
+    d = Diagram()
+    d.add("src", Source(lambda t: 0.25 * t))
+    for i in range(5):
+        d.add(f"i{i}", Integrator())
+        d.connect("src.y" if i == 0 else f"i{i - 1}.y", f"i{i}.u")
+    return d
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file", "read-only"])
+def test_an_unusable_cache_directory_is_refused_by_numba_and_skipped_by_auto(tmp_path, monkeypatch, where):
+    from blockflow import BlockflowWarning
+    from blockflow.compiled import NotCompilable
+    from blockflow.compiled import module as generated
+
+    (tmp_path / "file").write_text("")
+    folder = {"a file": tmp_path / "file", "under a file": tmp_path / "file" / "cache",
+              "read-only": tmp_path / "ro"}[where]
+    if where == "read-only":
+        # Root writes into a chmod-ed directory: what a read-only one raises is made here.
+        def refuse(*args, **kwargs):
+            raise PermissionError(13, "Permission denied", str(folder))
+
+        monkeypatch.setattr(generated.tempfile, "mkstemp", refuse)
+    monkeypatch.setenv("BLOCKFLOW_CACHE_DIR", str(folder))
+    d = _unique_diagram()
+    with pytest.raises(NotCompilable, match="cache directory") as info:
+        simulate(d, (0, 1), backend="numba")
+    assert str(folder) in str(info.value) and info.value.folder == folder
+    with pytest.warns(BlockflowWarning, match="running on the Python backend.*cache directory"):
+        auto = simulate(d, (0, 1), backend="auto")
+    np.testing.assert_allclose(auto.x[0, -1], 0.125, rtol=1e-6)
