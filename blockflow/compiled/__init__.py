@@ -211,13 +211,16 @@ def _bind_names(module, code: ModelCode) -> None:
 def call(model: CompiledModel, kernel, *args):
     """``kernel(*args)``; numba failing to compile the model (a user's function it cannot type) is a
     :class:`NotCompilable` naming the blocks whose Python functions the model calls, and a damaged cache
-    is discarded and compiled anew (:func:`.module.repairing`)."""
+    is discarded and compiled anew (:func:`.module.repairing`); a Ctrl-C during the call is raised when
+    it returns (:func:`.slices.sigint_deferred`)."""
     from numba.core.errors import NumbaError
 
     from .module import repairing
+    from .slices import sigint_deferred
 
     try:
-        return repairing(model.module, kernel, *args)
+        with sigint_deferred():
+            return repairing(model.module, kernel, *args)
     except NumbaError as exc:
         owners = sorted(set(model.code.owners.values()))
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()

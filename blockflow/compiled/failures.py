@@ -77,7 +77,8 @@ def raise_failure(model, system, K) -> None:
     """Raise the first failure of a user's function that a run recorded in its ``k`` rows ``K`` (see
     :func:`.writer.write_model`), as the :class:`~blockflow.errors.BlockEvaluationError` of the Python
     backend; nothing when none raised."""
-    slot = model.code.fail_slot
+    code = getattr(model, "code", None)          # a hand-written model (the kernels' tests) has none
+    slot = -1 if code is None else code.fail_slot
     if slot < 0:
         return
     K = np.atleast_2d(K)

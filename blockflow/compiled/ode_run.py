@@ -21,6 +21,7 @@ from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
+from .slices import run_sliced
 
 #: The kernels' codes as :mod:`~blockflow.solvers.ode_columns` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
@@ -92,9 +93,14 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
     times = np.linspace(t0, t1, _columns.DEFAULT_SAMPLES) if t_eval is None else np.asarray(t_eval, dtype=float)
     K = model.k.copy()
     h0 = -1.0 if first_step is None else float(first_step)
-    YS, n_rec, status, t_stop, X_stop, nfev, n_steps = call(
-        model, _kernels(model, method)[1], t0, t1, X0, K, rtol, atol, max_step, h0, times, bound, np.inf,
-        _ode.MAX_STEPS)
+    kernel = _kernels(model, method)[1]
+
+    def run(a, b):          # columns [a, b) (in slices: Ctrl-C stops the run between two)
+        return call(model, kernel, t0, t1, X0[a:b], K[a:b], rtol, atol, max_step, h0, times, bound, np.inf,
+                    _ode.MAX_STEPS)
+
+    parts = run_sliced(batch, run)
+    YS, n_rec, status, t_stop, X_stop, nfev, n_steps = (np.concatenate(p) for p in zip(*parts, strict=True))
     raise_failure(model, system, K)
     if progress is not None:
         progress.update(t1)

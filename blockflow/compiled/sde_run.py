@@ -33,6 +33,7 @@ from ..solvers.solution import Solution
 from . import call
 from .failures import raise_failure
 from .kernels import sde as kernel
+from .slices import run_sliced
 
 #: The kernels' names of the methods.
 _METHOD_CODES = {"EM": kernel.EM, "Milstein": kernel.MILSTEIN, "SRA1": kernel.SRA1}
@@ -164,8 +165,11 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     units = (1 << GRID_LEVEL) >> level
     multiplicative = noisy and not additive
     c = columns
-    call(c.model, c.module.sde_fixed_batch, _METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy,
-         multiplicative, c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.out, c.ints, c.floats, c.points)
+    code = _METHOD_CODES[name]
+    run_sliced(batch, lambda a, b: call(c.model, c.module.sde_fixed_batch, code, t0, span, units, c.X0[a:b], c.K[a:b],
+                                        c.noise_index, noisy, multiplicative, c.paths[a:b], c.key[0], c.key[1],
+                                        float(bound), c.t_eval, c.out[a:b], c.ints[a:b], c.floats[a:b],
+                                        c.points[a:b]))
     raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
@@ -193,9 +197,10 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     while True:
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
-        call(c.model, c.module.sde_adaptive_batch, t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths,
-             c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out, c.ints, c.floats,
-             c.points, accepted_at)
+        run_sliced(batch, lambda a, b, marks=accepted_at: call(
+            c.model, c.module.sde_adaptive_batch, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
+            c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, batch == 1, c.out[a:b],
+            c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())

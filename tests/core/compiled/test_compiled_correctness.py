@@ -2,8 +2,10 @@
 and stops on Ctrl-C (issue 19, items 4, 5, 6 and 10)."""
 
 import os
+import signal
 import subprocess
 import sys
+import time
 import types
 
 import numpy as np
@@ -260,3 +262,52 @@ def test_an_unusable_cache_directory_is_refused_by_numba_and_skipped_by_auto(tmp
     with pytest.warns(BlockflowWarning, match="running on the Python backend.*cache directory"):
         auto = simulate(d, (0, 1), backend="auto")
     np.testing.assert_allclose(auto.x[0, -1], 0.125, rtol=1e-6)
+
+
+# -- item 6: Ctrl-C stops a compiled run ----------------------------------------------------------
+LONG = """
+import sys, threading, time
+import numpy as np
+from blockflow import Diagram, simulate
+from blocks import Gain, Integrator, Noise
+
+d = Diagram()
+if sys.argv[1] == "ensemble":
+    d.add("n", Noise(std=1.0, tau=0.5))
+    d.add("i", Integrator())
+    d.connect("n.y", "i.u")
+    run = dict(method="EM", n_paths=4096, seed=1, t_eval=[0.0, 100.0])
+    short, long = dict(run, dt=1e-2, n_paths=4), dict(run, dt=1e-4)
+else:
+    d.add("g", Gain(-1.0))
+    d.add("i", Integrator(initial=1.0))
+    d.connect("i.y", "g.u")
+    d.connect("g.y", "i.u")
+    run = dict(params={"g.k": -np.linspace(0.5, 1.5, 4096)}, max_step=1e-3, t_eval=[0.0, 100.0])
+    short, long = dict(run, max_step=1.0), run
+simulate(d, (0, 100), backend="numba", **short)             # compiled (or loaded) before the clock starts
+print("ready", flush=True)
+try:
+    simulate(d, (0, 100), backend="numba", **long)          # minutes on two cores
+except KeyboardInterrupt:
+    print("interrupted", threading.active_count(), flush=True)
+    raise
+print("finished", flush=True)
+"""
+
+
+@pytest.mark.parametrize("kind", ["ensemble", "batch"])
+def test_ctrl_c_stops_a_compiled_batch(tmp_path, kind):
+    env = {**os.environ, "BLOCKFLOW_CACHE_DIR": os.environ.get("BLOCKFLOW_CACHE_DIR", str(tmp_path)),
+           "PYTHONPATH": os.pathsep.join(sys.path)}
+    child = subprocess.Popen([sys.executable, "-c", LONG, kind], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(1.0)                                     # inside the long run's kernel
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=30)            # uninterrupted, the run takes minutes
+    finally:
+        child.kill()
+    assert out.split() == ["interrupted", "1"]              # a KeyboardInterrupt, no Python thread left
+    assert child.returncode != 0 and "KeyboardInterrupt" in err and "SystemError" not in err
