@@ -16,7 +16,11 @@ How a block takes part: its :meth:`~blockflow.Block.linear_form`, else its
 :meth:`~blockflow.Block.scalar_form`; a noisy block also gives
 :meth:`~blockflow.Block.diffusion_form`. ``Source`` and ``Function`` give a
 compiled form that calls their Python function, which numba compiles (a
-function numba cannot compile is refused, naming the block).
+function numba cannot compile is refused, naming the block) to fail as it
+does in Python (:mod:`.userfunc`, :mod:`.failures`); its cache key covers
+everything it reads. A damaged disk cache is compiled anew, an unusable
+cache directory refused (:mod:`.module`), and Ctrl-C stops a run
+(:mod:`.slices`).
 
 ``backend="numba"`` refuses what it cannot run (:class:`NotCompilable`,
 naming the block or option and the reason); ``backend="auto"`` runs such a
@@ -204,7 +208,7 @@ def _bind_names(module, code: ModelCode) -> None:
                 raise NotCompilable(f"backend='numba': block {code.owners[name]!r}: numba cannot take its function "
                                     f"({type(exc).__name__}: {exc}); backend='python' runs it",
                                     block=code.owners[name]) from None
-        # Dispatchers, ufuncs, math's builtins, numbers and arrays are globals numba resolves itself.
+        # Ufuncs, math's builtins, numbers and arrays are globals numba resolves itself.
         setattr(module, name, obj)
 
 

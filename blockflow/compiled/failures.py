@@ -111,5 +111,6 @@ def _failure(system, leaf: int, t: float, x: np.ndarray):
             return BlockEvaluationError(f"{head} raised {type(exc).__name__} in output() at t={_short(t)} with "
                                         f"inputs {{}}: {exc}", block=path, t=t, stage="output")
     return BlockEvaluationError(
-        f"{head}: its function raised in compiled code at t={_short(t)} (numba runs it with Python's error model, "
-        "bounds checks and a checked int()); backend='python' shows what it raises there", block=path, t=t)
+        f"{head}: its function raised in compiled code at t={_short(t)}, where numba runs it with Python's error "
+        "model (a division by zero raises, as on Python numbers; on numpy numbers the Python backend gives inf or "
+        "NaN), bounds checks and a checked int(); backend='python' runs it", block=path, t=t)

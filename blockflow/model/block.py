@@ -1050,8 +1050,9 @@ class Block:
         constant between events (see :meth:`guard_form`). Give one when the block's math is a Python function that numba can
         compile but that the Python backends should keep calling on arrays
         (``Source``, ``Function``): a :class:`ScalarForm` whose ``names``
-        hold the function (plain Python functions are compiled with
-        ``numba.njit``; numba dispatchers are used as they are) and whose
+        hold the function (a plain Python function or a numba dispatcher's
+        Python function is compiled with Python's error model and bounds
+        checks, see :mod:`blockflow.compiled.userfunc`) and whose
         expressions call it, e.g.
         ``ScalarForm(outputs={"y": ["_element({f}({t}), 0)"]}, names={"f": func})``
         (``_element(v, i)``: element ``i`` of a number or an array).
