@@ -50,8 +50,10 @@ def _value_key(value, depth: int, seen: frozenset) -> str:
         return f"{type(value).__name__}({', '.join(_value_key(v, depth, seen) for v in value)})"
     if isinstance(value, types.ModuleType):
         return f"module {value.__name__}"            # what the code reads of it: by its attribute chains
-    if isinstance(value, np.ufunc | types.BuiltinFunctionType) or (_trusted(value) and hasattr(value, "__qualname__")):
-        return f"{getattr(value, '__module__', '')}.{value.__qualname__ if hasattr(value, '__qualname__') else value}"
+    if isinstance(value, np.ufunc | types.BuiltinFunctionType):
+        return f"{getattr(value, '__module__', '')}.{value.__name__}"
+    if _trusted(value) and hasattr(value, "__qualname__"):        # numba's own implementation (np.linspace)
+        return f"{value.__module__}.{value.__qualname__}"
     if callable(value) and depth < _MAX_DEPTH:
         return _key(value, depth + 1, seen)
     return f"object {id(value)}"                     # no stable value: this process only
