@@ -16,7 +16,11 @@ How a block takes part: its :meth:`~blockflow.Block.linear_form`, else its
 :meth:`~blockflow.Block.scalar_form`; a noisy block also gives
 :meth:`~blockflow.Block.diffusion_form`. ``Source`` and ``Function`` give a
 compiled form that calls their Python function, which numba compiles (a
-function numba cannot compile is refused, naming the block).
+function numba cannot compile is refused, naming the block) to fail as it
+does in Python (:mod:`.userfunc`, :mod:`.failures`); its cache key covers
+everything it reads. A damaged disk cache is compiled anew, an unusable
+cache directory refused (:mod:`.module`), and Ctrl-C stops a run
+(:mod:`.slices`).
 
 ``backend="numba"`` refuses what it cannot run (:class:`NotCompilable`,
 naming the block or option and the reason); ``backend="auto"`` runs such a
@@ -183,7 +187,7 @@ def _probe(model: CompiledModel) -> None:
     module = model.module
     n = module.N_STATES
     try:
-        call(model, module.rhs, 0.0, np.zeros(n), np.ascontiguousarray(model.k[0]), np.empty(n))
+        call(model, module.rhs, 0.0, np.zeros(n), model.k[0].copy(), np.empty(n))
     except NotCompilable:
         raise
     except Exception:         # a value error at zeros is the run's business, not the compile's  # noqa: S110
@@ -192,29 +196,35 @@ def _probe(model: CompiledModel) -> None:
 
 def _bind_names(module, code: ModelCode) -> None:
     """Give the module the Python objects its code calls (compiled by numba where they are plain functions)."""
-    import numba
+    from .userfunc import compile_user
 
     for name, obj in code.names.items():
         if getattr(module, name, None) is not None:
             continue                  # the same text: the same fingerprints, so the same objects
-        if inspect.isfunction(obj):
+        if inspect.isfunction(obj) or hasattr(obj, "py_func"):
             try:
-                obj = numba.njit(obj)
+                obj = compile_user(obj)       # Python's error model and bounds checks (see .userfunc)
             except Exception as exc:
                 raise NotCompilable(f"backend='numba': block {code.owners[name]!r}: numba cannot take its function "
                                     f"({type(exc).__name__}: {exc}); backend='python' runs it",
                                     block=code.owners[name]) from None
-        # Dispatchers, ufuncs, math's builtins, numbers and arrays are globals numba resolves itself.
+        # Ufuncs, math's builtins, numbers and arrays are globals numba resolves itself.
         setattr(module, name, obj)
 
 
 def call(model: CompiledModel, kernel, *args):
     """``kernel(*args)``; numba failing to compile the model (a user's function it cannot type) is a
-    :class:`NotCompilable` naming the blocks whose Python functions the model calls."""
+    :class:`NotCompilable` naming the blocks whose Python functions the model calls, and a damaged cache
+    is discarded and compiled anew (:func:`.module.repairing`); a Ctrl-C during the call is raised when
+    it returns (:func:`.slices.sigint_deferred`)."""
     from numba.core.errors import NumbaError
 
+    from .module import repairing
+    from .slices import sigint_deferred
+
     try:
-        return kernel(*args)
+        with sigint_deferred():
+            return repairing(model.module, kernel, *args)
     except NumbaError as exc:
         owners = sorted(set(model.code.owners.values()))
         text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()

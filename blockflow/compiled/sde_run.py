@@ -30,7 +30,10 @@ from ..solvers.brownian import GRID_LEVEL, BrownianTree
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
+from . import call
+from .failures import raise_failure
 from .kernels import sde as kernel
+from .slices import run_sliced
 
 #: The kernels' names of the methods.
 _METHOD_CODES = {"EM": kernel.EM, "Milstein": kernel.MILSTEIN, "SRA1": kernel.SRA1}
@@ -110,6 +113,7 @@ class _Columns:
     """The kernels' inputs and outputs, one row per column (``c = v * n_paths + p``)."""
 
     def __init__(self, model, x: np.ndarray, t_eval: np.ndarray, n_paths: int, tree: BrownianTree) -> None:
+        self.model = model
         self.module = model.module
         n, batch = x.shape
         self.n, self.batch, self.t_eval = n, batch, t_eval
@@ -162,9 +166,12 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     units = (1 << GRID_LEVEL) >> level
     multiplicative = noisy and not additive
     c = columns
-    c.module.sde_fixed_batch(_METHOD_CODES[name], t0, span, units, c.X0, c.K, c.noise_index, noisy, multiplicative,
-                             c.paths, c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out, c.ints, c.floats,
-                             c.points)
+    code = _METHOD_CODES[name]
+    run_sliced(batch, lambda a, b: call(c.model, c.module.sde_fixed_batch, code, t0, span, units, c.X0[a:b], c.K[a:b],
+                                        c.noise_index, noisy, multiplicative, c.paths[a:b], c.key[0], c.key[1],
+                                        float(bound), c.t_eval, c.eval_index, c.out[a:b], c.ints[a:b], c.floats[a:b],
+                                        c.points[a:b]))
+    raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
     status, message = (guard.ending(system, batch) if guard.worst is not None
@@ -191,9 +198,11 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     while True:
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
-        c.module.sde_adaptive_batch(t0, span, first_units, c.X0, c.K, c.noise_index, noisy, c.paths, c.key[0],
-                                    c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out, c.ints,
-                                    c.floats, c.points, accepted_at)
+        run_sliced(batch, lambda a, b, marks=accepted_at: call(
+            c.model, c.module.sde_adaptive_batch, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
+            c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b],
+            c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
+        raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())
         if iterations <= marks or batch == 1:

@@ -6,6 +6,7 @@ import warnings
 import control as ct
 import numpy as np
 import pytest
+from blockflow.forms import FormError
 from toy_blocks import Lag
 
 import blockflow
@@ -24,7 +25,6 @@ from blockflow import (
     simulate,
 )
 from blockflow.errors import BlockflowWarning
-from blockflow.forms import FormError
 from blocks import Constant, Function, Gain, Sensor, Sine, Source, Step, Sum, TransferFunction
 
 ODE = ["RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853"]
