@@ -152,15 +152,22 @@ def record_start(t_eval, t0, x0, out):
 
 
 @njit(cache=True, _nrt=False)
+def record_line(t_eval, j, ta, xa, tb, xb, out):
+    """Sample ``j`` of ``t_eval`` on the line between the step's ends; its fraction of the step."""
+    w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
+    w = min(w, 1.0)
+    for i in range(xa.size):
+        out[j, i] = xa[i] + w * (xb[i] - xa[i])
+    return w
+
+
+@njit(cache=True, _nrt=False)
 def record_step(t_eval, j, ta, xa, tb, xb, out):
     """The samples of ``t_eval`` in ``(ta, tb]`` (widened by a rounding) from ``j`` on, linearly
     interpolated (no noise); the next ``j``."""
     reach = tb * (1 + 1e-14) + 1e-300
     while j < t_eval.size and t_eval[j] <= reach:
-        w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
-        w = min(w, 1.0)
-        for i in range(xa.size):
-            out[j, i] = xa[i] + w * (xb[i] - xa[i])
+        record_line(t_eval, j, ta, xa, tb, xb, out)
         j += 1
     return j
 
@@ -173,10 +180,7 @@ def record_noisy_step(t_eval, eval_index, j, ta, xa, tb, xb, out, ka, kb, w_a, w
     ``x_a + θ (x_b - x_a) + g_a (W_s - W_a - θ (W_b - W_a))``; the next ``j``."""
     reach = tb * (1 + 1e-14) + 1e-300
     while j < t_eval.size and t_eval[j] <= reach:
-        w = 1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta)
-        w = min(w, 1.0)
-        for i in range(xa.size):
-            out[j, i] = xa[i] + w * (xb[i] - xa[i])
+        w = record_line(t_eval, j, ta, xa, tb, xb, out)
         ks = eval_index[j]
         if ka < ks and ks < kb:
             tree_at(ks, index, values, path, span, k0, k1, w_s, i_s)
