@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import BlockflowError
 from ..model import forms
 from ..model.forms import FormError, where
-from . import failures
+from .failures import guarded_body, wrap_calls, wrapper_text
 from .userfunc import fingerprint as _fingerprint
 
 #: Matrices of a linear form with at most this many entries are written whole, zeros too: a parameter
@@ -403,7 +403,7 @@ def write_model(system) -> ModelCode:
         fail = len(w.columns)
         for _ in range(2 + n):
             w.k_of(np.zeros(w.V))
-        wrappers = [failures.wrapper_text(name) for name in w.users]
+        wrappers = [wrapper_text(name) for name in w.users]
     guard = _plain if fail < 0 else _user_guard(w)
     lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", f"FAIL_SLOT = {fail}",
              "", "", *wrappers, "", _DECORATOR, "def rhs(t, x, k, dx):", *guard(body, ["dx"]), "", "",
@@ -421,7 +421,7 @@ def _plain(lines: list[str], outputs: list[str]) -> list[str]:
 def _user_guard(w: _Writer):
     """A model function's body with its user's function calls wrapped (see :mod:`.failures`)."""
     def guard(lines: list[str], outputs: list[str]) -> list[str]:
-        wrapped = [failures.wrap_calls(line, w.users) for line in lines]
+        wrapped = [wrap_calls(line, w.users) for line in lines]
         whole = any(left for _, left in wrapped)
-        return failures.guarded_body([line for line, _ in wrapped], outputs, whole)
+        return guarded_body([line for line, _ in wrapped], outputs, whole)
     return guard

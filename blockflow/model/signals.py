@@ -158,8 +158,8 @@ def _check_breakpoints(owner: str, value: Any):
         return value
     expected = "a sequence of finite times, or a function breakpoints(t0, t1) giving the times in (t0, t1]"
     try:
-        if isinstance(value, (str, bytes, dict)) or np.iscomplexobj(value):
-            raise TypeError
+        if isinstance(value, (str, bytes, dict)) or np.iscomplexobj(value) or np.asarray(value).dtype == bool:
+            raise TypeError                  # True is no time
         times = np.atleast_1d(np.asarray(value, dtype=float))
     except (TypeError, ValueError):
         raise ParameterError(f"{owner} parameter 'breakpoints': got {value!r}, expected {expected}",

@@ -378,7 +378,11 @@ class HybridRun:
         g_before = self._guards(np.nextafter(t, -np.inf), self.x)
         g_at = self._guards(t, self.x)
         self.model.check_guards(g_at, t, self.alive)
-        found = self._crossed(g_before, g_at)
+        # Only a guard that moves continuously onto zero crosses here (over one rounding of t it changes
+        # by a rounding); one that a source's jump at t throws across zero is no event: the restart
+        # after the jump sets the modes (a PID's set point stepping past its limit).
+        continuous = np.abs(g_at - g_before) <= 1e-9 * np.maximum(1.0, np.maximum(np.abs(g_before), np.abs(g_at)))
+        found = self._crossed(g_before, g_at) & continuous
         if self.alive is not None:
             found &= self.alive
         return [(e, None if self.alive is None else found[e]) for e in range(found.shape[0]) if found[e].any()]

@@ -53,7 +53,7 @@ VALID = {
     "Ramp": {"slope": 1.0, "start": 0.0, "initial": 0.0},
     "Sensor": {"tau": 0.1, "width": 1, "noise": 0.2},
     "Sine": {"amplitude": 1.0, "omega": 2.0, "phase": 0.1, "bias": 0.5},
-    "Source": {"func": np.cos, "width": 1},
+    "Source": {"func": np.cos, "width": 1, "breakpoints": ()},
     "StateSpace": {"A": [[-1.0]], "B": [[1.0]], "C": [[1.0]], "D": [[0.5]], "x0": 0.0},
     "Step": {"time": 1.0, "initial": 0.0, "final": 1.0},
     "Sum": {"signs": "+-", "width": 1},
@@ -64,6 +64,7 @@ VALID = {
 
 #: Arguments for which None is a valid value (a documented default).
 NONE_IS_VALID = {("Function", "width"), ("Gain", "width"), ("Sensor", "noise"), ("Source", "width"),
+                 ("Source", "breakpoints"),
                  ("StateSpace", "D"), ("DiscreteStateSpace", "D"), ("DiscretePID", "limits"),
                  ("PID", "limits"), ("PID", "kb"), ("RateLimiter", "falling")}
 #: Arguments for which a bool is valid.
