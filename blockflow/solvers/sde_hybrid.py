@@ -1,6 +1,6 @@
 """Hybrid SDE runs: sample hits as step boundaries, per-path guards and events.
 
-The one SDE loop of :mod:`.sde`, with what ``HYBRID.md`` asks of it:
+The one SDE loop of :mod:`.sde`, with the hybrid semantics (the README's "Hybrid systems"):
 
 * every sample hit, breakpoint and ``tstops`` time is a step boundary (the
   step before it is cut there, at the nearest point of the Brownian grid,
@@ -149,13 +149,7 @@ class HybridSteps:
         self.model.check_guards(g_b, t_b, alive)
         armed = self.armed & alive
         directions = self._directions()
-        if noise is None:
-            found = np.any(armed & crossed(directions, self.g_last, g_b), axis=0)
-            ends = (t_a, x_a, self.g_last, t_b, x_b, g_b)
-        else:
-            search = BridgeSearch(lambda t, x: self.model.guards(t, x, h), self._w_columns, self.sde.noise_rows,
-                                  directions, self.event_units)
-            found, ends = search.first((t_a, x_a, t_b, x_b, noise), self.g_last, g_b, armed, armed.any(axis=0))
+        found, ends = self._first_interval((t_a, x_a, t_b, x_b, noise), g_b, armed, directions)
         if not found.any():
             self.armed = self.armed | (g_b != 0)
             self.g_last = np.where(g_b != 0, g_b, self.g_last)
@@ -201,6 +195,18 @@ class HybridSteps:
         # A column that fired is armed again where its guard has left zero by the step's end.
         self.armed = np.where(go_on, g_new != 0, self.armed | (g_new != 0))
         return x_new, stops
+
+    def _first_interval(self, step, g_b: np.ndarray, armed: np.ndarray, directions: np.ndarray):
+        """``(found, ends)`` of :meth:`.sde_crossings.BridgeSearch.first` for the step ``(t_a, x_a, t_b,
+        x_b, noise)``: on its Brownian bridge, or without noise the whole step (its line)."""
+        t_a, x_a, t_b, x_b, noise = step
+        if noise is None:
+            found = np.any(armed & crossed(directions, self.g_last, g_b), axis=0)
+            return found, (t_a, x_a, self.g_last, t_b, x_b, g_b)
+        h = self.sde.h
+        search = BridgeSearch(lambda t, x: self.model.guards(t, x, h), self._w_columns, self.sde.noise_rows,
+                              directions, self.event_units)
+        return search.first(step, self.g_last, g_b, armed, armed.any(axis=0))
 
     def _directions(self) -> np.ndarray:
         return np.array([e.direction for _, _, e in self.info.events], dtype=float)[:, None]
