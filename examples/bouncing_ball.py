@@ -1,4 +1,5 @@
 """A bouncing ball: state events with a reset, and the Zeno accumulation of its impacts.
+=====================================================================================
 
 The ball of the hybrid issue (a ``Block`` with ``add_event``): height h and
 velocity v, h'' = -g, and at every impact (h falls through 0) v <- -e v,
@@ -182,4 +183,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)

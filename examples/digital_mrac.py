@@ -1,4 +1,5 @@
 """Digital MRAC: Rohrs' S4 with the control and adaptation laws sampled every h and an actuator limit.
+===================================================================================================
 
 The loop is the founding example's (``examples/mrac.py``, ``shared/MRAC.md``),
 taken from ``rohrs_diagram(TRUTH_PLANT)`` and edited, never rewritten:
@@ -12,16 +13,16 @@ taken from ``rohrs_diagram(TRUTH_PLANT)`` and edited, never rewritten:
 
   (the gradient law sampled with forward Euler): a digital controller;
 * limited: ``Saturation(-10, 10)`` in front of the plant (after the hold),
-  |u| <= 10, ten times the steady-state control u = 1 and below the peaks
-  |u| ≈ 17 of the adaptation transient, so it acts both early and at the
+  ``|u| <= 10``, ten times the steady-state control u = 1 and below the peaks
+  ``|u| ≈ 17`` of the adaptation transient, so it acts both early and at the
   burst.
 
 Rohrs' S4 (r = 2, n = 0.5 sin 16.1t, γ = 3.35) is run for the continuous
 loop and for h = 0.01 and 0.05, each with and without the limit. The burst
 time is the criterion of ``examples/rohrs_linear_analysis.py``: the first
 time after the initial transient (t > 10 s) that tracking is lost,
-|e| = |ŷ - ym| > 1; a run that diverges before t = 10 bursts in the
-transient (its divergence time), and one whose |e| still exceeds 1 in
+``|e| = |ŷ - ym| > 1``; a run that diverges before t = 10 bursts in the
+transient (its divergence time), and one whose ``|e|`` still exceeds 1 in
 [5, 10] never tracks. For each sample period the table also gives θy*(h),
 the θy below which the loop with θ frozen is unstable (the truth plant
 discretised with a ZOH, ``control.sample_system``, in positive feedback
@@ -261,4 +262,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)

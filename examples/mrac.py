@@ -1,4 +1,5 @@
 """Model-reference adaptive control and Rohrs' example, built from blocks.
+=======================================================================
 
 The loop (see ``shared/MRAC.md``): a reference model 3/(s+3), a plant, a
 first-order sensor, the control law u = θᵀ[r, yp] and the gradient
@@ -170,4 +171,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)

@@ -1,4 +1,5 @@
 """The MRAC loop of ``examples/mrac.py`` written by hand: the independent reference.
+=================================================================================
 
 This is the one hand-written right-hand side of the loop (shared/MRAC.md);
 the tests in ``tests/evals/`` and the baselines in ``benchmarks/`` import it

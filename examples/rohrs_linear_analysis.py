@@ -1,4 +1,5 @@
 """Rohrs' example, linearised: why the adaptive loop with the truth plant bursts.
+==============================================================================
 
 Freeze the adaptation (γ = 0) with θ at a drifted value and linearise the
 MRAC diagram of ``examples/mrac.py``: what is left is the fixed-gain loop
@@ -178,4 +179,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)

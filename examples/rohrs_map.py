@@ -1,4 +1,5 @@
 """Rohrs' stability map: when does the adaptive loop burst, over reference amplitude and noise frequency?
+======================================================================================================
 
 The loop is S4's (``examples/mrac.py``, shared/MRAC.md): the truth plant
 P(s) = 458/(s³ + 31 s² + 259 s + 229), the sensor S(s) = 1/(0.005 s + 1), the
@@ -10,7 +11,7 @@ until the frozen loop is unstable (θy < θy* ≈ -17, ``rohrs_linear_analysis.p
 and the loop bursts at t ≈ 71 s. This example runs that loop over a grid of
 (r0, ω_n), 100 s each, as one batched sweep (``--scheduler`` / ``--workers``:
 on a Dask cluster), and records the burst time: the first t > 10 s with
-|e| > 1 (as ``burst()`` in ``rohrs_linear_analysis.py``), or the time the run
+``|e| > 1`` (as ``burst()`` in ``rohrs_linear_analysis.py``), or the time the run
 diverged if that comes first.
 
 **What averaging predicts.** With θ frozen the loop is linear and time
@@ -26,14 +27,14 @@ and the error's sinusoid is n filtered by the *adaptive* sensitivity
 which is the adaptation law linearised about the frozen θ: a perturbation of
 θ moves along v = [r0, 2ȳ - r0] (δθ' = -γ v δe) and enters the control as
 c·δθ with c = [r0, ȳ], a loop of gain γ k around S H / s. Averaging θ' = -γ <e [r, ŷ]>
-over a period of the noise (Åström 1983; Anderson et al. 1986; Rohrs et al. 1985):
+over a period of the noise (Åström 1983; Anderson et al. 1986; Rohrs et al. 1985)::
 
     θr' = -γ r0 ē,      θy' = -γ (ē ȳ + a² |E(jω_n)|² / 2),      a = 0.5.
 
 Once ym = r0, θy' - θr' = -γ e² exactly, so the drift never stops: θr settles
 on the operating line ȳ = r0 (θr = (1 - P0 θy)/P0) and θy slides down it at
-γ a² |E|² / 4. The prediction is therefore *when* θy reaches θy* (the frozen
-loop's instability, Rohrs' burst). At low ω_n, |E| is small (the adaptation
+``γ a² |E|² / 4``. The prediction is therefore *when* θy reaches θy* (the frozen
+loop's instability, Rohrs' burst). At low ω_n, ``|E|`` is small (the adaptation
 follows the slow noise): θy drifts slowly and does not get there by 100 s.
 The same linearisation gives the operating point's own stability
 (characteristic equation s + 2 γ r0² S(s) H(s) = 0, the adaptation closing a
@@ -578,4 +579,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)

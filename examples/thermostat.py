@@ -1,4 +1,5 @@
 """A relay thermostat with hysteresis: state events of a library block, against the analytic switching times.
+==========================================================================================================
 
 A room loses heat to the outside and is heated by an on/off heater:
 
@@ -182,4 +183,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Exit with main()'s status when it is not 0: the docs' gallery runs this file as __main__
+    # inside the Sphinx build, where a SystemExit(0) would end the build.
+    if status := main():
+        raise SystemExit(status)
