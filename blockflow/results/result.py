@@ -50,7 +50,7 @@ class SimulationResult:
     ----------
     t : ndarray, (n_t,)
         Sample times.
-    x : ndarray, (n_states, n_t, *batch_shape)
+    x : ndarray, shape (n_states, n_t) + batch_shape
         The flat state at each sample time; rows follow ``state_labels``.
     system : System
         The compiled system that was integrated (with its parameters).

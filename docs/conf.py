@@ -1,0 +1,159 @@
+"""Sphinx configuration of blockflow's documentation site.
+
+Build it from the repository root with ``sphinx-build docs docs/_build/html``
+(``-W --keep-going`` as the tests do, to turn every warning into an error).
+Pages are Markdown (myst-parser), the references are generated from the
+numpydoc docstrings (autodoc + numpydoc), and the example gallery is built by
+sphinx-gallery from ``examples/``, executing the fast examples only.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import sys
+import warnings
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+# autodoc imports blockflow and blocks, the gallery imports examples: the repository root first.
+sys.path.insert(0, str(ROOT))
+
+import blockflow  # noqa: E402
+
+project = "blockflow"
+author = "the blockflow authors"
+copyright = "the blockflow authors"
+release = blockflow.__version__
+version = release
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.mathjax",
+    "numpydoc",
+    "myst_parser",
+    "sphinx_gallery.gen_gallery",
+]
+
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+root_doc = "index"
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "gallery/*.ipynb", "gallery/*.py", "gallery/*.zip",
+                    "gallery/*.json"]
+myst_heading_anchors = 3
+
+html_theme = "furo"
+html_title = "blockflow"
+html_static_path: list[str] = []
+
+# -- autodoc and numpydoc -------------------------------------------------------------------------
+autodoc_default_options = {"members": False}
+autodoc_member_order = "bysource"
+autodoc_typehints = "none"          # the numpydoc Parameters sections give the types, in words
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+
+# -- the example gallery --------------------------------------------------------------------------
+#: The examples the gallery executes: each runs in a few seconds (measured with ``--out``: bouncing_ball
+#: 2.7 s, thermostat 3.5 s, rohrs_linear_analysis 5.9 s on the 2-core CI machine). mrac.py (21 s),
+#: digital_mrac.py (36 s) and rohrs_map.py (minutes) are shown without running; their figures are the
+#: committed ones in docs/figures/, on the pages that discuss them.
+EXECUTED = ("bouncing_ball", "thermostat", "rohrs_linear_analysis")
+
+
+def example_argv(gallery_conf: dict, script_vars: dict) -> list[str]:
+    """The command line an executed example gets: its figures go under the build directory.
+
+    sphinx-gallery runs each example as ``__main__`` in ``examples/``, where
+    ``--out figures`` (the examples' default) would write into the source
+    tree; ``--out`` points into the build's output folder instead. It also
+    blanks the module's ``__doc__`` (the examples' ``argparse`` description
+    reads it) and leaves ``__file__`` undefined (``rohrs_linear_analysis``
+    reads it): both are given back, as Python gives them to a script.
+    """
+    src = Path(script_vars["src_file"])
+    script_vars["example_globals"]["__doc__"] = ast.get_docstring(ast.parse(src.read_text())) or ""
+    script_vars["example_globals"]["__file__"] = str(src)
+    return ["--out", str(Path(_OUTDIR[0]) / "_example_figures" / src.stem)]
+
+
+_OUTDIR: list[str] = []
+
+sphinx_gallery_conf = {
+    "examples_dirs": str(ROOT / "examples"),
+    "gallery_dirs": "gallery",
+    "filename_pattern": "/(" + "|".join(map(re.escape, EXECUTED)) + r")\.py$",
+    "ignore_pattern": r"__init__\.py",
+    "reset_argv": example_argv,
+    "download_all_examples": False,
+    "remove_config_comments": True,
+    "show_memory": False,
+    "show_signature": False,
+    "within_subsection_order": "FileNameSortKey",
+    "abort_on_example_error": False,
+    "only_warn_on_example_error": False,
+    "write_computation_times": False,       # no sg_execution_times.rst in the source tree
+}
+# sphinx_gallery_conf holds a function (reset_argv), so Sphinx cannot pickle the configuration: every
+# build starts afresh, which is what the tests want anyway.
+suppress_warnings = ["config.cache"]
+# numpydoc warns (Python warnings, not Sphinx's) about the sections it does not know, before
+# ports_and_states below has turned them into rubrics for the page.
+warnings.filterwarnings("ignore", message=r"Unknown section (Ports|States)", category=UserWarning)
+
+# -- Ports and States ----------------------------------------------------------------------------
+_EXTRA_SECTIONS = ("Ports", "States")
+
+
+def ports_and_states(app, what, name, obj, options, lines: list[str]) -> None:
+    """Render the block library's ``Ports`` and ``States`` sections, which numpydoc does not know.
+
+    numpydoc drops sections it does not know. Before it runs, each such
+    section is cut out and put back as a rubric with a bullet list at the end
+    of the extended summary (before the first numpydoc section), where
+    numpydoc keeps rst as written.
+    """
+    sections, rest, i = [], [], 0
+    while i < len(lines):
+        if (lines[i].strip() in _EXTRA_SECTIONS and i + 1 < len(lines)
+                and set(lines[i + 1].strip()) == {"-"} and not lines[i].startswith(" ")):
+            title, i = lines[i].strip(), i + 2
+            body = []
+            while i < len(lines) and not (i + 1 < len(lines) and lines[i].strip() and not lines[i].startswith(" ")
+                                          and set(lines[i + 1].strip() or "x") == {"-"}):
+                body.append(lines[i])
+                i += 1
+            sections.append((title, body))
+        else:
+            rest.append(lines[i])
+            i += 1
+    if not sections:
+        return
+    first = next((k for k in range(len(rest) - 1) if rest[k].strip() and not rest[k].startswith(" ")
+                  and set(rest[k + 1].strip() or "x") == {"-"}), len(rest))
+    rendered: list[str] = []
+    for title, body in sections:
+        rendered += [f".. rubric:: {title}", ""]
+        for line in body:
+            if not line.strip():
+                continue
+            if line.startswith(" "):            # a description's next line: under the bullet's text
+                rendered.append("  " + line.strip())
+            else:
+                entry, _, text = line.partition(" : ")
+                rendered.append(f"* **{entry.strip()}** : {text.strip()}" if text else f"* {line.strip()}")
+        rendered.append("")
+    lines[:] = rest[:first] + [""] + rendered + rest[first:]
+
+
+def _remember_outdir(app) -> None:
+    _OUTDIR[:] = [app.outdir]
+
+
+def setup(app):
+    # Before sphinx-gallery's builder-inited handler, which executes the examples.
+    app.connect("builder-inited", _remember_outdir, priority=100)
+    # Before numpydoc's handler (priority 500), which would drop the sections.
+    app.connect("autodoc-process-docstring", ports_and_states, priority=400)
+    return {"parallel_read_safe": True}
