@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import re
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -55,11 +56,12 @@ numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = False
 
 # -- the example gallery --------------------------------------------------------------------------
-#: The examples the gallery executes: each runs in a few seconds (measured with ``--out``: bouncing_ball
-#: 2.7 s, thermostat 3.5 s, rohrs_linear_analysis 5.9 s on the 2-core CI machine). mrac.py (21 s),
-#: digital_mrac.py (36 s) and rohrs_map.py (minutes) are shown without running; their figures are the
-#: committed ones in docs/figures/, on the pages that discuss them.
-EXECUTED = ("bouncing_ball", "thermostat", "rohrs_linear_analysis")
+#: The examples the gallery executes, measured (``python examples/NAME.py --out DIR`` on the shared
+#: 2-core machine, process start included; inside the build): bouncing_ball 2.7 s (0.7 s), thermostat
+#: 3.5 s (0.4 s), rohrs_linear_analysis 5.9 s (2.8 s) and the flagship mrac 21 s (20 s). Not executed,
+#: shown as code: digital_mrac.py (36 s), rohrs_map.py (minutes) and mrac_reference.py (a module, no
+#: script); their figures are the committed ones in docs/figures/, on the pages that discuss them.
+EXECUTED = ("bouncing_ball", "thermostat", "rohrs_linear_analysis", "mrac")
 
 
 def example_argv(gallery_conf: dict, script_vars: dict) -> list[str]:
@@ -80,12 +82,31 @@ def example_argv(gallery_conf: dict, script_vars: dict) -> list[str]:
 
 _OUTDIR: list[str] = []
 
+
+def example_figures(block, block_vars: dict, gallery_conf: dict) -> str:
+    """An image scraper: the PNG files an executed example wrote into its ``--out`` folder.
+
+    The examples save their figures and close them, so sphinx-gallery's
+    matplotlib scraper finds none; this one shows what the script wrote
+    (copied where sphinx-gallery keeps the gallery's images).
+    """
+    from sphinx_gallery.scrapers import figure_rst
+
+    out = Path(_OUTDIR[0]) / "_example_figures" / Path(block_vars["src_file"]).stem
+    shown = []
+    # The iterator makes as many image paths as asked for: the files decide.
+    for png, target in zip(sorted(out.glob("*.png")), block_vars["image_path_iterator"], strict=False):
+        shutil.copyfile(png, target)
+        shown.append(target)
+    return figure_rst(shown, gallery_conf["src_dir"])
+
 sphinx_gallery_conf = {
     "examples_dirs": str(ROOT / "examples"),
     "gallery_dirs": "gallery",
     "filename_pattern": "/(" + "|".join(map(re.escape, EXECUTED)) + r")\.py$",
     "ignore_pattern": r"__init__\.py",
     "reset_argv": example_argv,
+    "image_scrapers": (example_figures,),
     "download_all_examples": False,
     "remove_config_comments": True,
     "show_memory": False,
