@@ -98,7 +98,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     tstops : array_like, optional
         Extra times the solver must land on and restart at (a user's
         ``Source`` that jumps there). Blocks' own breakpoints, sample hits
-        and events need no listing: see the README's "Hybrid systems" and
+        and events need no listing: see the "Hybrid systems" chapter of the docs
+        (``docs/hybrid.md``) and
         :mod:`blockflow.solvers.hybrid`.
     executor : dask.distributed.Client or concurrent.futures.Executor, optional
         Run the batch on it, split into chunks; each chunk is an ordinary

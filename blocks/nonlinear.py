@@ -3,7 +3,7 @@ Relay, Switch, Abs, Sign, MinMax, Quantizer.
 
 Each block keeps its active branch as a *mode*, a discrete state with one
 element per signal element, and declares a guard on every switching surface
-(see ``HYBRID.md``). Within a solver step the mode is frozen, so the block is
+(see ``docs/hybrid.md``). Within a solver step the mode is frozen, so the block is
 one smooth function there: the output is computed from the mode, never from a
 comparison of the raw input, and an integrator behind the block integrates
 each branch exactly, the kink located by the engine's event search instead of

@@ -1,7 +1,7 @@
 """Digital MRAC: Rohrs' S4 with the control and adaptation laws sampled every h and an actuator limit.
 ===================================================================================================
 
-The loop is the founding example's (``examples/mrac.py``, ``shared/MRAC.md``),
+The loop is the founding example's (``examples/mrac.py``, ``docs/mrac.md``),
 taken from ``rohrs_diagram(TRUTH_PLANT)`` and edited, never rewritten:
 
 * sampled: ``ZeroOrderHold(h)`` blocks on the plant input and on the two

@@ -1,7 +1,7 @@
 """Model-reference adaptive control and Rohrs' example, built from blocks.
 =======================================================================
 
-The loop (see ``shared/MRAC.md``): a reference model 3/(s+3), a plant, a
+The loop (see ``docs/mrac.md``): a reference model 3/(s+3), a plant, a
 first-order sensor, the control law u = θᵀ[r, yp] and the gradient
 adaptation θ' = -γ e [r, ŷ] with e = ŷ - ym. Swapping the nominal plant
 2/(s+1) for the truth plant with unmodelled dynamics is one line

@@ -1,7 +1,7 @@
 """The MRAC loop of ``examples/mrac.py`` written by hand: the independent reference.
 =================================================================================
 
-This is the one hand-written right-hand side of the loop (shared/MRAC.md);
+This is the one hand-written right-hand side of the loop (``docs/mrac.md``);
 the tests in ``tests/evals/`` and the baselines in ``benchmarks/`` import it
 from here. It uses plain numpy only -- never blockflow, python-control or
 ``examples/mrac.py`` -- so that it is a reference, not a second copy of the
@@ -45,7 +45,7 @@ and the plant, either
 With sensor noise (S1, S2) the sensor state is an SDE,
 d xs = (yp - xs) / 0.005 dt + σ dW; ``mrac_rhs`` is its drift.
 
-The inputs are those of MRAC.md's scenarios, each a constant or a sine:
+The inputs are those of the founding example's scenarios (``docs/mrac.md``), each a constant or a sine:
 S3/S4 have r = 2, n = 0.5 sin(16.1 t), γ = 3.35 (``rohrs_rhs``); S1/S2 have
 r = sin 3t, n = 0, γ = 1.5 (``noise_drift``).
 """

@@ -1,7 +1,7 @@
 """Rohrs' stability map: when does the adaptive loop burst, over reference amplitude and noise frequency?
 ======================================================================================================
 
-The loop is S4's (``examples/mrac.py``, shared/MRAC.md): the truth plant
+The loop is S4's (``examples/mrac.py``, ``docs/mrac.md``): the truth plant
 P(s) = 458/(s³ + 31 s² + 259 s + 229), the sensor S(s) = 1/(0.005 s + 1), the
 control law u = θr r + θy yp, the measurement ŷ = S yp + n, the error
 e = ŷ - ym and the gradient law θ' = -γ e [r, ŷ] with γ = 3.35 and θ(0) = 0,
@@ -234,7 +234,7 @@ class AveragedLoop:
 
     @cached_property
     def dc_gain(self) -> float:
-        """P(0), the plant's DC gain (2 for both plants of MRAC.md)."""
+        """P(0), the plant's DC gain (2 for both plants of the founding example)."""
         return float(-self.C_plant @ np.linalg.solve(self.A, self.B))
 
     def operating_theta_r(self, theta_y):

@@ -3,7 +3,7 @@
 :class:`~blockflow.solvers.hybrid.HybridRun` keeps what happens *at* an
 instant -- sample hits (held outputs, discrete updates), events fired,
 restarts, breakpoints, ``tstops``, the recording of both sides of a jump
--- exactly as on the Python backend (the README's "Hybrid systems"); between two instants
+-- exactly as on the Python backend (the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``); between two instants
 the continuous states are integrated by compiled kernel calls instead of a
 scipy solver: the same method and step control, a new solver at every
 instant (its first step the last accepted one, cut to the segment), the

@@ -5,7 +5,7 @@ implements pure functions of ``(t, x, u, p)``:
 
 * ``output(t, x, u, p) -> {port: array}`` -- one entry per output port;
 * ``deriv(t, x, u, p) -> array`` -- the time derivative of its continuous states;
-* for hybrid blocks (the README's "Hybrid systems"): ``update`` at its sample hits,
+* for hybrid blocks (the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``): ``update`` at its sample hits,
   ``guards`` and ``on_event`` for its events, ``on_restart`` for its modes,
   ``breakpoints`` for the times its output jumps.
 

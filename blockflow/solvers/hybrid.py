@@ -1,4 +1,4 @@
-"""The hybrid ODE loop: sample hits, time events and state events (see the README's "Hybrid systems").
+"""The hybrid ODE loop: sample hits, time events and state events (see ``docs/hybrid.md``).
 
 The continuous states are integrated in *segments* by scipy's solvers; a
 segment ends at the next sample hit, breakpoint, ``tstops`` time or the end

@@ -1,6 +1,6 @@
 """Hybrid SDE runs: sample hits as step boundaries, per-path guards and events.
 
-The one SDE loop of :mod:`.sde`, with the hybrid semantics (the README's "Hybrid systems"):
+The one SDE loop of :mod:`.sde`, with the hybrid semantics (the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``):
 
 * every sample hit, breakpoint and ``tstops`` time is a step boundary (the
   step before it is cut there, at the nearest point of the Brownian grid,

@@ -7,7 +7,7 @@ and how to fix it. Purity runs right after the shape checks: an impure block
 would confuse every later comparison.
 
 The hybrid contract (``update``, ``guards``, ``on_event``, ``on_restart``,
-``breakpoints``; see the README's "Hybrid systems") is checked by the same rules: its
+``breakpoints``; see the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``) is checked by the same rules: its
 declarations by ``declarations``, its shapes by ``hybrid`` (which, like
 ``shapes``, always runs), and ``purity`` and ``batch`` cover the new methods
 as they cover ``output`` and ``deriv``.

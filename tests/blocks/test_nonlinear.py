@@ -513,7 +513,7 @@ class TestQuantizer:
 
 
 # =====================================================================================
-# Simulations against analytic answers (the hybrid engine: HYBRID.md)
+# Simulations against analytic answers (the hybrid engine: docs/hybrid.md)
 # =====================================================================================
 OPTIONS = {"method": "DOP853", "rtol": 1e-10, "atol": 1e-12}
 TOL = 1e-8      # the kinks are located to a few rounding units: only the smooth pieces' error is left

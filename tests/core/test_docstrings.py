@@ -34,7 +34,7 @@ The rules
 1. There is a docstring, and it opens with a one-line summary: a non-empty
    first line followed by a blank line (or nothing).
 2. Every section header is a known numpydoc section (or the block library's
-   ``Ports`` and ``States``, ``STYLE.md`` item 13), appears once, and is
+   ``Ports`` and ``States``), appears once, and is
    underlined by dashes as long as the header.
 3. If a function or method takes parameters, its ``Parameters`` section (with
    ``Other Parameters``, if any, after it) lists exactly the parameters of its

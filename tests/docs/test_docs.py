@@ -160,3 +160,21 @@ def test_page_code_runs(page: Path, tmp_path, monkeypatch) -> None:
     check = CHECKS.get(_page_id(page))
     if check is not None:
         check(namespace)
+
+
+# -- users see only the repository -----------------------------------------------------------------
+
+#: Design notes that live outside the repository; nothing in it may point at them.
+OUTSIDE = re.compile(r"HYBRID\.md|DESIGN\.md|STYLE\.md|MRAC\.md|seed-mrac|\.\./shared|shared/")
+
+
+def test_nothing_points_outside_the_repository() -> None:
+    """Docstrings, comments, pages and tests point at the docs, never at notes users do not have."""
+    files = [ROOT / "README.md", *ROOT.glob("*.toml")]
+    for folder in ("blockflow", "blocks", "examples", "tests", "docs", "benchmarks"):
+        files += [p for p in (ROOT / folder).rglob("*") if p.suffix in {".py", ".md", ".rst", ".txt"}
+                  and not {"_build", "gallery"} & set(p.relative_to(ROOT).parts)]
+    found = [f"{p.relative_to(ROOT)}:{n}: {line.strip()}"
+             for p in files if p != Path(__file__)
+             for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1) if OUTSIDE.search(line)]
+    assert not found, "references to files outside the repository:\n" + "\n".join(found)

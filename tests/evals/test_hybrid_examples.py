@@ -1,7 +1,7 @@
 """The hybrid examples (digital MRAC, bouncing ball, thermostat): their main functions run, and their claims hold.
 
 Each example's ``main(["--quick", ...])`` runs and writes its figure; the
-numbers the README states are checked against references written without
+numbers the docs state (``docs/hybrid.md``) are checked against references written without
 blockflow:
 
 * digital MRAC: the sampled loop in closed form -- between hits the
@@ -189,7 +189,7 @@ def test_sampling_at_h_001_advances_the_burst_to_27_seconds():
     _, _, _, fine, _ = sampled_loop(0.01, None, 28.0)
     assert v.burst.kind == "tracking lost"
     assert v.burst.t == pytest.approx(reference_burst(fine), abs=0.005)
-    assert v.burst.t == pytest.approx(27.14, abs=0.01)       # the README's number; continuous: 71.06
+    assert v.burst.t == pytest.approx(27.14, abs=0.01)       # the docs' number; continuous: 71.06
 
 
 # -- bouncing ball -----------------------------------------------------------------------------

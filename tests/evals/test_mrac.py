@@ -1,7 +1,7 @@
 """The founding example, S3 and S4, against a hand-written right-hand side.
 
 The reference is ``examples/mrac_reference.py``: the loop written from the
-equations in shared/MRAC.md with plain numpy, not with blockflow or
+equations in docs/mrac.md with plain numpy, not with blockflow or
 python-control. Its truth plant 458/(s^3 + 31 s^2 + 259 s + 229) is in
 observable canonical form scaled by S = diag(1, 16, 64), the realisation
 TransferFunction documents (first state = output); its docstring derives the

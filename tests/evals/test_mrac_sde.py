@@ -1,6 +1,6 @@
 """S1 and S2 (sensor noise, SDE) against a hand-written vectorised Euler–Maruyama.
 
-The reference integrates the MRAC SDE of shared/MRAC.md with plain numpy: the
+The reference integrates the MRAC SDE of docs/mrac.md with plain numpy: the
 drift is the hand-written loop of ``examples/mrac_reference.py``, with its own
 random numbers, its own loop over time, all paths at once. blockflow's
 ensemble must agree with it in the mean (and spread) of θ at t = 30 within

@@ -1,5 +1,5 @@
 """The hybrid solver loop (``blockflow.solvers.hybrid``, ``blockflow.runtime.hybrid``)
-against independent answers, one semantic of ``HYBRID.md`` per test.
+against independent answers, one semantic of ``docs/hybrid.md`` per test.
 
 Every block is written here (small, with its equations in its docstring), so
 a failure points at the engine, not at the library. The references are

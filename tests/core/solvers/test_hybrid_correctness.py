@@ -4,7 +4,7 @@ Each test is a reproducer built as a new user would build it, checked
 against an analytic answer or an independent run:
 
 * a state event at an instant that is also a sample hit, a breakpoint or a
-  ``tstops`` time fires there (``HYBRID.md``: the events located at ``t``
+  ``tstops`` time fires there (``docs/hybrid.md``: the events located at ``t``
   come first in the order of one instant);
 * a diverging variant of a hybrid batch stops only itself;
 * a guard that is NaN, or an ``on_event`` / ``update`` that returns None, is
@@ -194,7 +194,7 @@ def test_an_sde_event_at_a_coincident_instant_fires_there(instant, direction, n_
 
 
 def test_an_event_at_a_hit_is_processed_before_the_hit():
-    # HYBRID.md, one instant: the events at t, then the hits. The hold at t = 1 samples the clock after its
+    # docs/hybrid.md, one instant: the events at t, then the hits. The hold at t = 1 samples the clock after its
     # jump (11), and the held value before it (0.75) is the one of the hit at 0.75.
     res = run_alarm(Alarm(), "hit", t_eval=[0.99, 1.0, 1.2])
     np.testing.assert_allclose(res.signal("zoh.y")[0], [0.75, 11.0, 11.0], atol=1e-9)

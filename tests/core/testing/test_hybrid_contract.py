@@ -1,5 +1,5 @@
 """check_block and the eval_* helpers on the hybrid contract: discrete states, sample times, events,
-restarts and breakpoints (HYBRID.md). Good hybrid blocks pass; one broken block per rule and check,
+restarts and breakpoints (docs/hybrid.md). Good hybrid blocks pass; one broken block per rule and check,
 each failing with the rule named."""
 
 import numpy as np
