@@ -1,7 +1,8 @@
 """Sphinx configuration of blockflow's documentation site.
 
 Build it from the repository root with ``sphinx-build docs docs/_build/html``
-(``-W --keep-going`` as the tests do, to turn every warning into an error).
+(``-W --keep-going`` as the tests do, to turn every warning into an error;
+``-D plot_gallery=0`` to show the examples without running them).
 Pages are Markdown (myst-parser), the references are generated from the
 numpydoc docstrings (autodoc + numpydoc), and the example gallery is built by
 sphinx-gallery from ``examples/``, executing the fast examples only.
@@ -48,7 +49,6 @@ html_title = "blockflow"
 html_static_path: list[str] = []
 
 # -- autodoc and numpydoc -------------------------------------------------------------------------
-autodoc_default_options = {"members": False}
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"          # the numpydoc Parameters sections give the types, in words
 numpydoc_show_class_members = False
