@@ -100,6 +100,7 @@ def example_figures(block, block_vars: dict, gallery_conf: dict) -> str:
         shown.append(target)
     return figure_rst(shown, gallery_conf["src_dir"])
 
+
 sphinx_gallery_conf = {
     "examples_dirs": str(ROOT / "examples"),
     "gallery_dirs": "gallery",
@@ -127,6 +128,12 @@ warnings.filterwarnings("ignore", message=r"Unknown section (Ports|States)", cat
 _EXTRA_SECTIONS = ("Ports", "States")
 
 
+def _is_header(lines: list[str], k: int) -> bool:
+    """A numpydoc section header at line ``k``: a title at the left margin, dashes under it."""
+    return (k + 1 < len(lines) and bool(lines[k].strip()) and not lines[k].startswith(" ")
+            and bool(lines[k + 1].strip()) and set(lines[k + 1].strip()) == {"-"})
+
+
 def ports_and_states(app, what, name, obj, options, lines: list[str]) -> None:
     """Render the block library's ``Ports`` and ``States`` sections, which numpydoc does not know.
 
@@ -137,12 +144,10 @@ def ports_and_states(app, what, name, obj, options, lines: list[str]) -> None:
     """
     sections, rest, i = [], [], 0
     while i < len(lines):
-        if (lines[i].strip() in _EXTRA_SECTIONS and i + 1 < len(lines)
-                and set(lines[i + 1].strip()) == {"-"} and not lines[i].startswith(" ")):
+        if _is_header(lines, i) and lines[i].strip() in _EXTRA_SECTIONS:
             title, i = lines[i].strip(), i + 2
             body = []
-            while i < len(lines) and not (i + 1 < len(lines) and lines[i].strip() and not lines[i].startswith(" ")
-                                          and set(lines[i + 1].strip() or "x") == {"-"}):
+            while i < len(lines) and not _is_header(lines, i):
                 body.append(lines[i])
                 i += 1
             sections.append((title, body))
@@ -151,8 +156,7 @@ def ports_and_states(app, what, name, obj, options, lines: list[str]) -> None:
             i += 1
     if not sections:
         return
-    first = next((k for k in range(len(rest) - 1) if rest[k].strip() and not rest[k].startswith(" ")
-                  and set(rest[k + 1].strip() or "x") == {"-"}), len(rest))
+    first = next((k for k in range(len(rest)) if _is_header(rest, k)), len(rest))
     rendered: list[str] = []
     for title, body in sections:
         rendered += [f".. rubric:: {title}", ""]
