@@ -93,8 +93,10 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     noise : bool
         False runs the deterministic part of a noisy diagram.
     progress : bool or "auto"
-        Show a progress bar on stderr (simulated time; chunks done / total
-        with an ``executor``); "auto" only on a terminal.
+        Show a progress bar (simulated time; chunks done / total with an
+        ``executor``): on stderr, or in a Jupyter notebook a ``tqdm.auto``
+        bar when tqdm is installed (``pip install -e ".[notebook]"``);
+        "auto" only on a terminal or in a notebook.
     tstops : array_like, optional
         Extra times the solver must land on and restart at (a user's
         ``Source`` that jumps there). Blocks' own breakpoints, sample hits

@@ -1,4 +1,11 @@
-"""A small progress bar in simulated time, written to stderr."""
+"""Progress bars: in simulated time (one run), or in chunks (a distributed run).
+
+On a terminal the bar is blockflow's own, one line on stderr. In a Jupyter
+kernel (where stderr is no terminal) ``progress=True`` or ``"auto"`` shows a
+``tqdm.auto`` bar -- a widget when ipywidgets is installed -- if tqdm is
+installed (``pip install -e ".[notebook]"``), and blockflow's own bar
+otherwise. ``progress=False`` shows nothing and imports nothing.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +13,110 @@ import sys
 import time
 
 from ..errors import ParameterError
+
+
+def in_notebook() -> bool:
+    """True inside a Jupyter kernel (an IPython shell run by ``IPKernelApp``).
+
+    IPython is not imported: a process that never imported it is no kernel.
+    The test is tqdm's own (``tqdm.autonotebook``), so that blockflow and
+    ``tqdm.auto`` agree on where they run.
+
+    Returns
+    -------
+    bool
+    """
+    ipython = sys.modules.get("IPython")
+    get_ipython = getattr(ipython, "get_ipython", None)
+    if get_ipython is None:
+        return False
+    try:
+        shell = get_ipython()
+        return shell is not None and "IPKernelApp" in shell.config
+    except Exception:       # an odd shell or a half-imported IPython: no kernel
+        return False
+
+
+def _shown(option) -> bool:
+    """Whether simulate's ``progress`` option shows a bar here (``"auto"``: on a terminal or in a notebook)."""
+    if option is True:
+        return True
+    if option == "auto":
+        return sys.stderr.isatty() or in_notebook()
+    if option not in (False, None):
+        raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'",
+                             name="progress", value=option)
+    return False
+
+
+def _notebook_tqdm():
+    """``tqdm.auto.tqdm`` in a Jupyter kernel when tqdm is installed, else None (the own bar)."""
+    if not in_notebook():
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return None
+    return tqdm
+
+
+class NotebookProgress:
+    """A ``tqdm.auto`` bar behind the interface of :class:`Progress` and :class:`ChunkProgress`.
+
+    ``update(value)`` moves the bar to ``value``: a time in ``[t0, t1]``
+    (written after the bar as ``t = 12.5 / 100``), or a number of chunks
+    done of ``total``. ``note`` is written after that while it is not empty.
+    A run that stops early (diverged, failed) leaves the bar where it
+    stopped, which a notebook widget shows in red.
+
+    Parameters
+    ----------
+    tqdm : type
+        The tqdm class (``tqdm.auto.tqdm``).
+    label : str
+        What runs, written before the bar.
+    t0, t1 : float
+        The span of simulated time the bar covers.
+    chunks : int or None
+        Count chunks (``t0, t1`` are then ignored) instead of time.
+    """
+
+    def __init__(self, tqdm, label: str, t0: float = 0.0, t1: float = 1.0, *, chunks: int | None = None) -> None:
+        self.chunks = chunks
+        self.t0, self.t1 = (0.0, float(chunks)) if chunks is not None else (float(t0), float(t1))
+        self.span = (self.t1 - self.t0) or 1.0
+        self.value, self.next_value, self.note = self.t0, self.t0, ""
+        counts = "{n:.0f} / {total:.0f} chunks" if chunks is not None else "{percentage:3.0f}%"
+        self.bar = tqdm(total=chunks if chunks is not None else 1000, desc=label, leave=True, mininterval=0.1,
+                        bar_format="{desc} |{bar}| " + counts + " [{elapsed}{postfix}]")
+
+    def update(self, value: float) -> None:
+        """Move the bar to ``value`` (a time, or a number of chunks done).
+
+        Parameters
+        ----------
+        value : float
+        """
+        value = min(max(float(value), self.t0), self.t1)
+        if value < self.next_value and value < self.t1:      # solvers call once a step: most calls end here
+            return
+        self.value = value
+        self.next_value = value if self.chunks is not None else value + self.span / 1000
+        self._show(refresh=False)
+
+    def _show(self, refresh: bool) -> None:
+        # n is set exactly, not added up: a bar one rounding short of its total would read as unfinished.
+        n = round(self.value) if self.chunks is not None else round(1000 * (self.value - self.t0) / self.span)
+        where = "" if self.chunks is not None else f"t = {self.value:.4g} / {self.t1:.4g}"
+        self.bar.set_postfix_str("  ".join(part for part in (where, self.note) if part), refresh=False)
+        self.bar.update(n - self.bar.n)
+        if refresh:
+            self.bar.refresh()
+
+    def close(self) -> None:
+        """Show the last value and end the bar."""
+        self._show(refresh=True)
+        self.bar.close()
 
 
 class Progress:
@@ -19,13 +130,32 @@ class Progress:
         self.next_t = t0
 
     @staticmethod
-    def make(option, t0: float, t1: float, label: str) -> Progress | None:
-        """``progress=True`` always shows, ``"auto"`` only on a terminal, ``False`` never."""
-        if option is True or (option == "auto" and sys.stderr.isatty()):
-            return Progress(t0, t1, label)
-        if option not in (False, None, "auto"):
-            raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
-        return None
+    def make(option, t0: float, t1: float, label: str) -> Progress | NotebookProgress | None:
+        """The bar for simulate's ``progress`` option, or None.
+
+        ``True`` always shows, ``"auto"`` on a terminal or in a notebook,
+        ``False`` never. In a Jupyter kernel with tqdm installed the bar is a
+        :class:`NotebookProgress`.
+
+        Parameters
+        ----------
+        option : bool or "auto"
+            simulate's ``progress``.
+        t0, t1 : float
+            The time span.
+        label : str
+            What runs.
+
+        Returns
+        -------
+        Progress or NotebookProgress or None
+        """
+        if not _shown(option):
+            return None
+        tqdm = _notebook_tqdm()
+        if tqdm is not None:
+            return NotebookProgress(tqdm, label, t0, t1)
+        return Progress(t0, t1, label)
 
     def update(self, t: float) -> None:
         if t < self.next_t:
@@ -80,8 +210,12 @@ class ChunkProgress:
         self.width = 0          # of the last line written (a shorter one must cover it)
 
     @staticmethod
-    def make(option, total: int, label: str) -> ChunkProgress | None:
-        """``progress=True`` always shows, ``"auto"`` only on a terminal, ``False`` never.
+    def make(option, total: int, label: str) -> ChunkProgress | NotebookProgress | None:
+        """The bar for simulate's ``progress`` option, or None.
+
+        ``True`` always shows, ``"auto"`` on a terminal or in a notebook,
+        ``False`` never. In a Jupyter kernel with tqdm installed the bar is a
+        :class:`NotebookProgress`.
 
         Parameters
         ----------
@@ -94,13 +228,14 @@ class ChunkProgress:
 
         Returns
         -------
-        ChunkProgress or None
+        ChunkProgress or NotebookProgress or None
         """
-        if option is True or (option == "auto" and sys.stderr.isatty()):
-            return ChunkProgress(total, label)
-        if option not in (False, None, "auto"):
-            raise ParameterError(f"simulate: progress got {option!r}, expected True, False or 'auto'")
-        return None
+        if not _shown(option):
+            return None
+        tqdm = _notebook_tqdm()
+        if tqdm is not None:
+            return NotebookProgress(tqdm, label, chunks=max(int(total), 1))
+        return ChunkProgress(total, label)
 
     def update(self, done: int) -> None:
         """Tell the bar that ``done`` chunks are finished (and show ``note``, if any, after the count).
