@@ -1191,6 +1191,12 @@ class Block:
         """
         return ""
 
+    def _repr_html_(self) -> str:
+        """The block as HTML tables, what Jupyter shows (:func:`blockflow.results.notebook.block_html`)."""
+        from ..results.notebook import block_html
+
+        return block_html(self)
+
     def __repr__(self) -> str:
         if "_inputs" not in self.__dict__:
             return f"{type(self).__name__}(not initialised: its __init__ must call super().__init__())"

@@ -21,6 +21,9 @@ from .block import ADDED_BLOCK_CHANGED, CHANGES, Block, check_name, input_widths
 
 Node = Union[Block, "Diagram"]
 
+#: The most leaf blocks a notebook draws (Diagram._repr_svg_); a bigger diagram shows its repr.
+SVG_MAX_BLOCKS = 60
+
 def _changes(method):
     """Mark a method that changes the diagram: it gives the diagram a new revision."""
     @functools.wraps(method)
@@ -569,6 +572,24 @@ class Diagram:
         from ..analysis.drawing import draw
 
         return draw(self, ax, title=title, figsize=figsize, show_types=show_types)
+
+    def _repr_svg_(self) -> str | None:
+        """The drawing (:meth:`draw`) as SVG, what Jupyter shows for a diagram.
+
+        Up to ``SVG_MAX_BLOCKS`` (60) leaf blocks; above that it returns
+        None, so that Jupyter shows the one-line ``repr`` instead of a slow,
+        huge picture (``d.draw()`` still draws it, ``print(d.summary())``
+        lists it). Made by :func:`blockflow.analysis.drawing.to_svg`, on a
+        figure pyplot never sees: no second (PNG) picture, no open figure.
+        """
+        if self._n_leaves() > SVG_MAX_BLOCKS:
+            return None
+        from ..analysis.drawing import to_svg
+
+        return to_svg(self)
+
+    def _n_leaves(self) -> int:
+        return sum(n._n_leaves() if isinstance(n, Diagram) else 1 for n in self._nodes.values())
 
     def to_dot(self, *, title: str | None = None, rankdir: str = "LR") -> str:
         """The diagram as Graphviz DOT text. See :func:`blockflow.drawing.to_dot`.

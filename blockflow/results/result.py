@@ -586,6 +586,12 @@ class SimulationResult:
 
         return plot_band(self, names, ax=ax, k=k, title=title, labels=labels, ylabel=ylabel, **line_options)
 
+    def _repr_html_(self) -> str:
+        """The result as HTML, what Jupyter shows (:func:`blockflow.results.notebook.result_html`)."""
+        from .notebook import result_html
+
+        return result_html(self)
+
     def __repr__(self) -> str:
         batch = f", batch {self.batch_shape}" if self.batch_shape else ""
         if self.grid is not None:

@@ -819,6 +819,12 @@ class System:
         r, c = np.concatenate(rows), np.concatenate(cols)
         return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
 
+    def _repr_html_(self) -> str:
+        """The system as HTML tables, what Jupyter shows (:func:`blockflow.results.notebook.system_html`)."""
+        from ..results.notebook import system_html
+
+        return system_html(self)
+
     def __repr__(self) -> str:
         return (f"System({len(self.leaves)} blocks, {self.n_states} states, "
                 f"{len(self.signal_index)} signals, {len(self.params)} parameters)")
