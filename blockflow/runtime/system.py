@@ -826,5 +826,8 @@ class System:
         return system_html(self)
 
     def __repr__(self) -> str:
+        more = "".join([f", {self.param_batch} variants" if self.param_batch else "",
+                        ", hybrid" if self.hybrid is not None else "",
+                        f", backend {self.backend_kind!r}" if self.backend_kind != "auto" else ""])
         return (f"System({len(self.leaves)} blocks, {self.n_states} states, "
-                f"{len(self.signal_index)} signals, {len(self.params)} parameters)")
+                f"{len(self.signal_index)} signals, {len(self.params)} parameters{more})")

@@ -444,3 +444,18 @@ def test_the_notebook_plots_and_shows_progress(executed):
     assert sum("image/png" in out.get("data", {}) for out in outputs(nb)) == 2      # S1 and S4
     widgets = [out for out in outputs(nb) if "application/vnd.jupyter.widget-view+json" in out.get("data", {})]
     assert len(widgets) == 1 and "simulate (SRA1)" in widgets[0].data["text/plain"]   # tqdm's widget
+
+
+def test_plain_reprs_stay_one_informative_line():
+    system = compile(loop())
+    assert repr(system) == "System(4 blocks, 1 states, 4 signals, 3 parameters)"
+    assert repr(system.with_params({"lag.tau": [0.5, 1.0]})).endswith("3 parameters, 2 variants)")
+    assert repr(system.with_backend("plain")).endswith(", backend 'plain')")
+    d = Diagram()
+    d.add("src", Const(1.0))
+    d.add("hold", UnitDelay(0.5))
+    d.connect("src.y", "hold.u")
+    assert repr(compile(d)).endswith(", hybrid)")
+    res = simulate(loop(gain=3.0), (0, 100))
+    assert repr(res).startswith("SimulationResult(status='diverged', method='RK45', t=[0, ")
+    assert repr(Sensor(0.005, noise=0.2)) == "Sensor(1/(tau s + 1), tau=0.005, noise sigma=0.2; u[1] -> y[1]; states x[1])"
