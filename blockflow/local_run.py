@@ -168,6 +168,8 @@ def simulate_local(model: Diagram | System, tspan, *, method: str | None = None,
             result = _run_ode(system, (t0, t1), start, method, batch_shape, bar, rtol=rtol, atol=atol,
                               max_step=max_step, first_step=first_step, t_eval=t_eval, bound=divergence_bound,
                               lockstep=lockstep)
+        if bar is not None:         # the bar ends where the run did: t1, or where it diverged or failed
+            bar.update(result.t_stop)
     finally:
         if bar is not None:
             bar.close()

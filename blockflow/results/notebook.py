@@ -116,12 +116,12 @@ def result_html(result, *, max_rows: int = MAX_ROWS) -> str:
 
 
 def _result_facts(result) -> list[tuple[str, object]]:
-    t0 = float(result.t[0]) if result.t.size else 0.0
+    t0 = f"{float(result.t[0]):g}" if result.t.size else "-"
+    t_stop = "-" if result.t_stop is None else f"{float(result.t_stop):g}"
     facts: list[tuple[str, object]] = []
     if result.status != "success":
         facts.append(("message", result.message))
-    facts += [("method", result.method or "-"), ("span", f"t = {t0:g} ... {float(result.t_stop):g}"),
-              ("samples", result.t.size)]
+    facts += [("method", result.method or "-"), ("span", f"t = {t0} ... {t_stop}"), ("samples", result.t.size)]
     if result.n_steps is not None:
         facts.append(("steps", f"{result.n_steps}"
                       + (f" accepted, {result.n_rejected} rejected" if result.n_rejected else "")))

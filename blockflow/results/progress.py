@@ -97,10 +97,9 @@ class NotebookProgress:
         ----------
         value : float
         """
-        value = min(max(float(value), self.t0), self.t1)
+        self.value = value = min(max(float(value), self.t0), self.t1)     # close() shows it in any case
         if value < self.next_value and value < self.t1:      # solvers call once a step: most calls end here
             return
-        self.value = value
         self.next_value = value if self.chunks is not None else value + self.span / 1000
         self._show(refresh=False)
 
@@ -120,7 +119,20 @@ class NotebookProgress:
 
 
 class Progress:
-    """Shows how far a run has got in simulated time, at most ~10 times a second."""
+    """Shows how far a run has got in simulated time, at most ~10 times a second.
+
+    It ends (:meth:`close`) at the last time it was told: ``t1``, or where a
+    run that diverged or failed stopped.
+
+    Parameters
+    ----------
+    t0, t1 : float
+        The span of simulated time.
+    label : str
+        What runs, written before the bar.
+    stream : file, optional
+        Where to write (default: stderr).
+    """
 
     def __init__(self, t0: float, t1: float, label: str = "simulate", stream=None) -> None:
         self.t0, self.t1, self.label = t0, t1, label
@@ -128,6 +140,7 @@ class Progress:
         self.start = time.monotonic()
         self.last = 0.0
         self.next_t = t0
+        self.reached = t0       # the last time told, shown by close() even if update() skipped it
 
     @staticmethod
     def make(option, t0: float, t1: float, label: str) -> Progress | NotebookProgress | None:
@@ -158,6 +171,13 @@ class Progress:
         return Progress(t0, t1, label)
 
     def update(self, t: float) -> None:
+        """Tell the bar that the run has reached ``t`` (shown at most ~10 times a second).
+
+        Parameters
+        ----------
+        t : float
+        """
+        self.reached = t
         if t < self.next_t:
             return
         now = time.monotonic()
@@ -172,8 +192,9 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
+        """Show the last time reached and end the line."""
         self.next_t, self.last = self.t0, 0.0
-        self.update(self.t1)
+        self.update(self.reached)
         self.stream.write("\n")
         self.stream.flush()
 

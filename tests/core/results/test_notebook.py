@@ -18,7 +18,7 @@ import pytest
 from nbclient import NotebookClient
 from toy_blocks import Add, Const, Lag, Scale
 
-from blockflow import Block, Diagram, SimulationResult, compile, simulate
+from blockflow import Block, Diagram, SimulationResult, compile, grid, simulate
 from blockflow.model.diagram import SVG_MAX_BLOCKS
 from blockflow.results import progress
 from blockflow.results.notebook import block_html, result_html, system_html
@@ -158,6 +158,18 @@ def test_result_html_of_a_batch_shows_mean_and_std():
     assert rows["gain.y"] == ["signal", f"{np.mean(gain):.6g} ± {np.std(gain, ddof=1):.3g}"]
 
 
+def test_result_html_of_a_grid_names_its_axes_and_counts_diverged_columns():
+    res = simulate(loop(), (0, 5), params=grid({"gain.k": [-2.0, 3.0], "lag.tau": [0.5, 1.0, 2.0]}))
+    rows = html_rows(res._repr_html_())
+    assert rows["batch shape"] == ["2 x 3 (gain.k x lag.tau)"]
+    assert rows["diverged columns"] == [f"{np.count_nonzero(np.isfinite(res.diverged_at))} of 6"]
+    final = res.x[0, -1].ravel()
+    ok = final[np.isfinite(final)]
+    assert 0 < ok.size < 6                                          # gain 3 diverges: those columns read NaN
+    assert rows["lag.x[0]"] == ["state", f"{np.mean(ok):.6g} ± {np.std(ok, ddof=1):.3g} "
+                                         f"({6 - ok.size} of 6 NaN)"]
+
+
 def test_result_html_of_an_ensemble_names_paths_and_seed():
     d = mrac.mrac_diagram(sigma=0.2)
     res = simulate(d, (0, 0.5), method="EM", dt=1e-2, n_paths=4, seed=3)
@@ -184,6 +196,14 @@ def test_result_html_escapes_messages():
     assert "<input>" not in html and "&lt;input&gt; &amp; &#x27;more&#x27;" in html
     assert html_rows(html)["message"] == ["bad <input> & 'more'"]
     assert ">failed<" in html
+
+
+def test_result_html_of_a_result_without_samples():
+    res = SimulationResult([], np.zeros((1, 0)), compile(loop()), "failed", "no step was taken")
+    html = res._repr_html_()
+    rows = html_rows(html)
+    assert rows["span"] == ["t = - ... -"] and rows["samples"] == ["0"]
+    assert "no samples were recorded" in html and "lag.x[0]" not in rows
 
 
 def test_result_html_of_a_kept_result_reads_the_kept_signals():
@@ -459,3 +479,12 @@ def test_plain_reprs_stay_one_informative_line():
     res = simulate(loop(gain=3.0), (0, 100))
     assert repr(res).startswith("SimulationResult(status='diverged', method='RK45', t=[0, ")
     assert repr(Sensor(0.005, noise=0.2)) == "Sensor(1/(tau s + 1), tau=0.005, noise sigma=0.2; u[1] -> y[1]; states x[1])"
+
+
+def test_the_own_bar_ends_where_the_run_stopped(capsys):
+    res = simulate(loop(gain=3.0), (0, 100), progress=True)
+    last = capsys.readouterr().err.rstrip("\n").split("\r")[-1]
+    assert res.status == "diverged"
+    assert f"t = {res.t_stop:.4g} / 100" in last
+    simulate(loop(), (0, 2), method="LSODA", progress=True)      # LSODA's last call may be short of t1
+    assert "t = 2 / 2" in capsys.readouterr().err.rstrip("\n").split("\r")[-1]
