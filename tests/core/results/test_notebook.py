@@ -399,6 +399,8 @@ def executed(tmp_path_factory):
     checkout's code (PYTHONPATH), with the inline backend (MPLBACKEND, set by the test run, removed)."""
     nb = nbformat.read(NOTEBOOK, as_version=4)
     committed = json.loads(NOTEBOOK.read_text())
+    # One more cell (in memory only) tells which interpreter and which blockflow the kernel ran.
+    nb.cells.append(nbformat.v4.new_code_cell("import sys, blockflow\nprint(sys.executable)\nprint(blockflow.__file__)"))
     tmp = tmp_path_factory.mktemp("nb")
     spec = tmp / "jupyter" / "kernels" / "python3"
     spec.mkdir(parents=True)
@@ -423,6 +425,13 @@ def executed(tmp_path_factory):
 
 def outputs(nb):
     return [out for cell in nb.cells if cell.cell_type == "code" for out in cell.outputs]
+
+
+def test_the_kernel_ran_this_interpreter_on_this_checkout(executed):
+    _, nb = executed
+    executable, package = nb.cells[-1].outputs[0].text.split()
+    assert Path(executable) == Path(sys.executable)
+    assert Path(package) == ROOT / "blockflow" / "__init__.py"
 
 
 def test_the_notebook_is_committed_without_outputs(executed):
