@@ -381,39 +381,19 @@ def draw(diagram: _DiagramLike, ax=None, *, title: str | None = None, figsize: t
     return fig
 
 
-def to_svg(diagram: _DiagramLike, *, title: str | None = None, show_types: bool = True) -> str:
-    """The drawing of :func:`draw` as SVG text.
-
-    The figure is a bare ``matplotlib.figure.Figure``, never registered with
-    pyplot: nothing is left open, and a notebook shows no second picture.
-    Text stays text (``svg.fonttype = "none"``): the block names can be
-    searched and selected, and the file is smaller.
+def figure_size(diagram: _DiagramLike) -> tuple[float, float]:
+    """The size in inches :func:`draw` gives a new figure of ``diagram``.
 
     Parameters
     ----------
     diagram : Diagram
-    title : str, optional
-        Default: ``"Diagram: N blocks, M wires"``.
-    show_types : bool
-        Show each block's type and description under its name.
 
     Returns
     -------
-    str
-        An SVG document.
+    (float, float)
     """
-    import io
-
-    import matplotlib
-    from matplotlib.figure import Figure
-
-    _check_diagram("to_svg", diagram)
-    fig = Figure(figsize=_default_size(*_layout(_Flat(diagram))), layout="constrained")
-    draw(diagram, fig.add_subplot(), title=title, show_types=show_types)
-    out = io.StringIO()
-    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "blockflow"}):
-        fig.savefig(out, format="svg", metadata={"Date": None})   # no date: the same diagram, the same text
-    return out.getvalue()
+    _check_diagram("figure_size", diagram)
+    return _default_size(*_layout(_Flat(diagram)))
 
 
 def _default_size(pos: dict[str, tuple[int, int]], feedback: set) -> tuple[float, float]:

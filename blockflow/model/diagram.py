@@ -579,12 +579,12 @@ class Diagram:
         Up to ``SVG_MAX_BLOCKS`` (60) leaf blocks; above that it returns
         None, so that Jupyter shows the one-line ``repr`` instead of a slow,
         huge picture (``d.draw()`` still draws it, ``print(d.summary())``
-        lists it). Made by :func:`blockflow.analysis.drawing.to_svg`, on a
+        lists it). Made by :func:`blockflow.analysis.svg.to_svg`, on a
         figure pyplot never sees: no second (PNG) picture, no open figure.
         """
         if self._n_leaves() > SVG_MAX_BLOCKS:
             return None
-        from ..analysis.drawing import to_svg
+        from ..analysis.svg import to_svg
 
         return to_svg(self)
 

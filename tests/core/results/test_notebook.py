@@ -18,7 +18,8 @@ import pytest
 from nbclient import NotebookClient
 from toy_blocks import Add, Const, Lag, Scale
 
-from blockflow import Block, Diagram, SimulationResult, compile, grid, simulate
+from blockflow import Block, BlockflowError, Diagram, SimulationResult, compile, grid, simulate
+from blockflow.analysis.svg import to_svg
 from blockflow.model.diagram import SVG_MAX_BLOCKS
 from blockflow.results import progress
 from blockflow.results.notebook import block_html, result_html, system_html
@@ -108,6 +109,13 @@ def test_svg_escapes_markup_in_descriptions():
 
 def test_svg_is_the_same_text_each_time():
     assert loop()._repr_svg_() == loop()._repr_svg_()
+
+
+def test_to_svg_takes_draws_options_and_refuses_what_is_no_diagram():
+    texts = svg_texts(to_svg(loop(), title="a loop", show_types=False))
+    assert "a loop" in texts and "lag" in texts and "Lag" not in texts
+    with pytest.raises(BlockflowError, match="to_svg: expected a Diagram, got Lag"):
+        to_svg(Lag())
 
 
 def test_a_big_diagram_shows_its_repr_instead():
