@@ -381,6 +381,21 @@ def draw(diagram: _DiagramLike, ax=None, *, title: str | None = None, figsize: t
     return fig
 
 
+def figure_size(diagram: _DiagramLike) -> tuple[float, float]:
+    """The size in inches :func:`draw` gives a new figure of ``diagram``.
+
+    Parameters
+    ----------
+    diagram : Diagram
+
+    Returns
+    -------
+    (float, float)
+    """
+    _check_diagram("figure_size", diagram)
+    return _default_size(*_layout(_Flat(diagram)))
+
+
 def _default_size(pos: dict[str, tuple[int, int]], feedback: set) -> tuple[float, float]:
     """Figure size for the layout: wide enough for its columns, tall enough for its rows and feedback lanes."""
     n_cols = max((c for c, _ in pos.values()), default=0) + 1
