@@ -1,0 +1,1 @@
+"""Diagram files, the block registry and the command line."""
