@@ -18,6 +18,7 @@ from .errors import (
     BlockflowWarning,
     DistributedError,
     DuplicateNameError,
+    FileFormatError,
     OptionalDependencyError,
     ParameterError,
     UnconnectedInputError,
@@ -26,6 +27,9 @@ from .errors import (
     WiringError,
 )
 from .grid import Grid, grid
+from .io.expressions import Expression, expression
+from .io.files import load, save
+from .io.registry import register_block, register_function
 from .model.block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .model.diagram import Diagram
 from .model.forms import FormError
@@ -74,6 +78,8 @@ __all__ = [
     "Diagram",
     "DistributedError",
     "DuplicateNameError",
+    "Expression",
+    "FileFormatError",
     "FormError",
     "Grid",
     "InputPort",
@@ -94,7 +100,12 @@ __all__ = [
     "WiringError",
     "__version__",
     "compile",
+    "expression",
     "grid",
     "linearize",
+    "load",
+    "register_block",
+    "register_function",
+    "save",
     "simulate",
 ]

@@ -314,3 +314,29 @@ class VariantError(BlockflowError):
         self.grid_index = grid_index
         self.params = dict(params or {})
         self.error = error
+
+
+class FileFormatError(BlockflowError, ValueError):
+    """A diagram file (or the dict read from one) that cannot be loaded or written.
+
+    Raised for a bad or hostile file -- an unknown block type, an expression
+    outside blockflow's small language, a wrong ``format``, a missing key, a
+    wire to an unknown port -- and by ``save`` for a block that cannot be
+    written (a lambda). Loading never executes code from the file.
+
+    Parameters
+    ----------
+    message : str
+        The message; it starts with the place in the file.
+    place : str or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    place : str or None
+        Where in the file: ``"blocks.plant.args.num[2]"``, ``"wires[3]"``.
+    """
+
+    def __init__(self, message: str = "", *, place: str | None = None) -> None:
+        super().__init__(message)
+        self.place = place

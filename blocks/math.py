@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, LinearForm, ParameterError, ScalarForm
+from blockflow import Block, Expression, FileFormatError, LinearForm, ParameterError, ScalarForm, expression
 from blockflow.model import fit, probe
 
 from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
@@ -225,7 +225,10 @@ class Function(Block):
 
     Parameters
     ----------
-    func : callable
+    func : callable or str
+        A string is an expression of the inputs (``u``, or ``u0``, ``u1``, ...;
+        and ``t`` with ``with_time``) in blockflow's small language, e.g.
+        ``"u[0]*u[1]"``: it can be saved to a file and runs compiled.
     inputs : int (one port ``u``) or tuple of port widths
     width : output width, inferred when None; a single-element result is broadcast to it
     with_time : True or False: pass ``t`` as the first argument
@@ -239,18 +242,25 @@ class Function(Block):
         with_time: bool = False,
     ) -> None:
         super().__init__()
-        if not callable(func):
-            raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable",
-                                 name="func", value=func, block="Function")
         if not isinstance(with_time, (bool, np.bool_)):
             raise ParameterError(f"Function parameter 'with_time': got {with_time!r}, expected True or False",
                                  name="with_time", value=with_time, block="Function")
-        if width is not None:
-            check_count("Function", "width", width)
         if is_int(inputs):
             widths = {"u": check_count("Function", "inputs", inputs)}
         else:
             widths = {f"u{i}": w for i, w in enumerate(check_widths("Function", "inputs", inputs))}
+        if isinstance(func, str | Expression):   # an expression of the inputs (and t), which a file can hold
+            names = (("t",) if with_time else ()) + tuple(widths)
+            try:
+                func = func.with_args(names) if isinstance(func, Expression) else expression(func, names)
+            except FileFormatError as exc:
+                raise ParameterError(f"Function parameter 'func': {exc}", name="func", value=func,
+                                     block="Function") from None
+        if not callable(func):
+            raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable or an expression "
+                                 "string such as 'u[0]*u[1]'", name="func", value=func, block="Function")
+        if width is not None:
+            check_count("Function", "width", width)
         self.func = func
         self._with_time = bool(with_time)
         self._names = tuple(widths)
@@ -270,6 +280,13 @@ class Function(Block):
                          constant=False)}
 
     def compiled_form(self, p):
+        if isinstance(self.func, Expression):      # the checked expression written out as scalar code
+            widths = {**({"t": None} if self._with_time else {}),
+                      **{name: self.inputs[name].width for name in self._names}}
+            texts = self.func.scalar_texts(widths)
+            if texts is None or len(texts) not in (1, self._width):
+                return None
+            return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(self._width)]})
         # func called from compiled code on arrays of the inputs (numba compiles it).
         ins = ", ".join(f"np.array([{', '.join(f'{{{name}[{i}]}}' for i in range(self.inputs[name].width))}])"
                         for name in self._names)
@@ -278,4 +295,6 @@ class Function(Block):
                                          for i in range(self._width)]}, names={"f": self.func})
 
     def describe(self) -> str:
+        if isinstance(self.func, Expression):
+            return f"y = {self.func.text}"
         return f"func={getattr(self.func, '__name__', repr(self.func))}"

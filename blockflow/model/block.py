@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BlockflowError, DuplicateNameError, ParameterError
+from .arguments import POSITIONAL_ONLY, recording
 from .checks import MAX_WIDTH, fmt, real_array
 
 
@@ -286,6 +287,11 @@ class Block:
     ...         return (u["u"] - x) / p["tau"]
     """
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:        # record the constructor's arguments (see arguments())
+            cls.__init__ = recording(cls.__dict__["__init__"])
+
     def __init__(self) -> None:
         self._inputs: dict[str, InputPort] = {}
         self._outputs: dict[str, OutputPort] = {}
@@ -296,6 +302,63 @@ class Block:
         self._events: dict[str, Event] = {}
         self._sample_time: SampleTime | None = None
         self._added = False                  # set once a diagram holds the block
+
+    def arguments(self) -> dict[str, Any]:
+        """The constructor's keyword arguments that rebuild the block: ``type(b)(**b.arguments())``.
+
+        Recorded for every Block subclass as the block is made (the
+        arguments given to the outermost ``__init__``, by name; defaults
+        that were not given are left out). A diagram file stores them
+        (:func:`blockflow.save`). A block whose constructor keeps something
+        the call does not show overrides this method.
+
+        Returns
+        -------
+        dict of str to object
+            A new dict each call.
+
+        Raises
+        ------
+        BlockflowError
+            If the constructor was called with arguments that cannot be
+            passed by keyword (``*args``): override ``arguments()``.
+        """
+        found = self.__dict__.get("_arguments", {})
+        if found is POSITIONAL_ONLY:
+            raise BlockflowError(
+                f"{type(self).__name__}.arguments(): the block was made with positional-only or *args "
+                "arguments, which cannot be given by keyword; override arguments() to return keyword "
+                "arguments that rebuild it")
+        return dict(found)
+
+    def _replace_defaults(self, params: Mapping[str, Any], initial: Mapping[str, Any]) -> None:
+        """Make ``params`` the parameters' defaults and ``initial`` the states' initial values.
+
+        For a block just built (a loaded file's edited values); each value is
+        checked as an override is (:meth:`check_param_value`, :meth:`check_params`,
+        :meth:`derived_params`) and an initial value as ``add_state`` checks it.
+        """
+        if params:
+            values = {name: self.check_param_value(name, value) for name, value in params.items()}
+            p = {**self.param_values(), **values}
+            derived = self.derived_params(p, set(values))
+            p.update({name: self.check_param_value(name, value) for name, value in derived.items()})
+            self.check_params(p)
+            for name, value in p.items():
+                old = self._params[name]
+                self._params[name] = Param(name, value, old.positive, old.nonnegative)
+        for name, value in initial.items():
+            if name not in self._states:
+                raise BlockflowError(f"{type(self).__name__}: no state {name!r}; states are {list(self._states)}")
+            old = self._states[name]
+            owner = type(self).__name__
+            init = real_array(value, owner=owner, name="initial", finite=False,
+                              expected=f"a real initial value for state {name!r} of shape ({old.size},)")
+            if init.shape != (old.size,) or not np.all(np.isfinite(init)):
+                raise ParameterError(f"{owner} state {name!r}: initial value {value!r}, expected {old.size} finite "
+                                     "values", name="initial", value=value, block=owner)
+            init.setflags(write=False)
+            self._states[name] = State(name, old.size, init, old.offset, old.discrete)
 
     # -- declarations -----------------------------------------------------
     def _declarations(self) -> None:

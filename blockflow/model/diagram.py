@@ -10,6 +10,7 @@ hierarchical names such as ``"feedback_loop.plant.x[0]"``.
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Iterable
 from typing import Union
@@ -69,6 +70,8 @@ class Diagram:
         self._changed = next(CHANGES)
         # simulate() keeps here the system it compiled: (revision, inputs key, system, inputs).
         self._compiled = None
+        #: Run settings a file stored with the diagram (see to_dict); simulate() never reads them itself.
+        self.settings: dict = {}
 
     @property
     def revision(self) -> int:
@@ -143,7 +146,60 @@ class Diagram:
         other._wires = dict(self._wires)
         other._exposed_inputs = {name: list(targets) for name, targets in self._exposed_inputs.items()}
         other._exposed_outputs = dict(self._exposed_outputs)
+        other.settings = copy.deepcopy(self.settings)
         return other
+
+    # -- files (see blockflow.io) ----------------------------------------------------------
+    def to_dict(self, settings: dict | None = None) -> dict:
+        """The diagram as a dict of plain JSON data: what :func:`blockflow.save` writes.
+
+        Holds a top-level ``"format"`` version, every block (its registered
+        type name, constructor arguments, parameters and initial states) in
+        insertion order, subsystems as nested dicts, the wires in the order
+        they were made, the exposed ports and the run settings. See the
+        documentation's chapter on files.
+
+        Parameters
+        ----------
+        settings : dict, optional
+            Run settings to store (``tspan``, ``method``, ``rtol``, ...);
+            default: :attr:`settings`.
+
+        Returns
+        -------
+        dict
+
+        Raises
+        ------
+        FileFormatError
+            If a block cannot be written: a lambda (write it as an expression
+            string), an unregistered block class or function.
+        """
+        from ..io.format import to_dict
+
+        return to_dict(self, settings)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Diagram:
+        """The diagram of a dict made by :meth:`to_dict` (or read from a file); runs no code from it.
+
+        Parameters
+        ----------
+        data : dict
+
+        Returns
+        -------
+        Diagram
+            With :attr:`settings` from the data (``{}`` when it has none).
+
+        Raises
+        ------
+        FileFormatError
+            For anything else, naming the place (``blocks.plant.args.num[2]``).
+        """
+        from ..io.format import from_dict
+
+        return from_dict(data, cls)
 
     @_changes
     def remove(self, name: str) -> Node:

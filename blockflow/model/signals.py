@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import FileFormatError, ParameterError
+from ..io.expressions import Expression
 from .block import Block, LinearForm, ScalarForm
 from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
@@ -65,8 +66,11 @@ class Source(Block):
 
     Parameters
     ----------
-    func : callable
+    func : callable or str
         ``func(t)`` returns a scalar (broadcast to ``width``) or ``width`` values.
+        A string is an expression of ``t`` in blockflow's small language
+        (``"0.5*sin(16.1*t)"``, see :mod:`blockflow.io.expressions`): it can
+        be saved to a file, and it runs compiled with ``backend="numba"``.
     width : int, optional
         Output width; inferred from ``func(0.0)`` when omitted.
     breakpoints : sequence of float or callable, optional
@@ -75,12 +79,18 @@ class Source(Block):
         periodic signal). None (the default): ``func`` is continuous.
     """
 
-    def __init__(self, func: Callable[[Any], Any], width: int | None = None, breakpoints: Any = None) -> None:
+    def __init__(self, func: Callable[[Any], Any] | str, width: int | None = None, breakpoints: Any = None) -> None:
         super().__init__()
         owner = type(self).__name__
+        if isinstance(func, str | Expression):     # an expression of t, which a file can hold
+            try:
+                func = func.with_args(("t",)) if isinstance(func, Expression) else Expression(func, ("t",))
+            except FileFormatError as exc:
+                raise ParameterError(f"{owner} parameter 'func': {exc}", name="func", value=func,
+                                     block=owner) from None
         if not callable(func):
-            raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t",
-                                 name="func", value=func, block=owner)
+            raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t or an "
+                                 "expression string such as '0.5*sin(16.1*t)'", name="func", value=func, block=owner)
         if width is not None:
             check_count(owner, "width", width)
         width, scalar_valued = probe(owner, func, (0.0,), width, "func(0.0)")
@@ -138,6 +148,11 @@ class Source(Block):
     def compiled_form(self, p):
         # func called from compiled code (numba compiles it): y_i = func(t)[i].
         width = self._outputs["y"].width
+        if isinstance(self.func, Expression):      # the checked expression written out as scalar code
+            texts = self.func.scalar_texts({"t": None})
+            if texts is None or len(texts) not in (1, width):
+                return None
+            return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(width)]})
         return ScalarForm(outputs={"y": [f"_element({{f}}({{t}}), {0 if self._scalar_valued else i})"
                                          for i in range(width)]}, names={"f": self.func})
 
@@ -145,7 +160,10 @@ class Source(Block):
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 
     def describe(self) -> str:
-        text = f"func={getattr(self.func, '__name__', repr(self.func))}"
+        if isinstance(self.func, Expression):
+            text = f"y = {self.func.text}"
+        else:
+            text = f"func={getattr(self.func, '__name__', repr(self.func))}"
         if self._breakpoints is not None:
             found = self._breakpoints
             text += f", breakpoints={getattr(found, '__name__', 'given') if callable(found) else fmt(found)}"
