@@ -30,12 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from blockflow import Block, Diagram, SimulationResult, simulate
+from blockflow import Block, Diagram, SimulationResult, register_block, simulate
 
 H0, E, G = 1.0, 0.8, 9.81
 OPTIONS = dict(rtol=1e-10, atol=1e-12)
 
 
+@register_block          # a file may name it: blockflow.save / load
 class Ball(Block):
     """A ball bouncing on the ground: ``h'' = -g``; at ``h = 0`` falling, ``v <- -e v``.
 

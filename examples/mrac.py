@@ -76,9 +76,11 @@ def mrac_diagram(plant=NOMINAL_PLANT, *, r=None, n=None, gamma: float = 1.5, sig
 
     ``r`` and ``n`` are source blocks (default: r = sin 3t, n = 0); ``sigma``
     is the intensity of the white noise on the sensor state (None: no noise).
+    The sources are expressions (``Source("sin(3*t)")``), not lambdas, so
+    that the diagram can be saved to a file (``blockflow.save``).
     """
     d = Diagram()
-    d.add("r", r if r is not None else Source(lambda t: np.sin(3 * t)))
+    d.add("r", r if r is not None else Source("sin(3*t)"))
     d.add("n", n if n is not None else Constant(0.0))
     d.add("reference_model", TransferFunction(REFERENCE_MODEL))
     d.add("feedback_loop", feedback_loop(plant, gamma, sigma))
@@ -91,7 +93,7 @@ def mrac_diagram(plant=NOMINAL_PLANT, *, r=None, n=None, gamma: float = 1.5, sig
 
 def rohrs_diagram(plant=NOMINAL_PLANT) -> Diagram:
     """S3/S4 inputs: constant r = 2 and measurement 'noise' n = 0.5 sin(16.1 t), γ = 3.35."""
-    return mrac_diagram(plant, r=Constant(2.0), n=Source(lambda t: 0.5 * np.sin(16.1 * t)), gamma=3.35)
+    return mrac_diagram(plant, r=Constant(2.0), n=Source("0.5*sin(16.1*t)"), gamma=3.35)
 
 
 def plot_scenario(res, title: str, path: Path):

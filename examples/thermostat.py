@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from blockflow import Block, Diagram, SimulationResult, simulate
+from blockflow import Block, Diagram, SimulationResult, register_block, simulate
 from blocks import Constant, Relay, Sum
 
 T_OUT, TAU, K = 5.0, 2.0, 12.5      # °C, h, °C/h
@@ -40,6 +40,7 @@ T_END = 8.0                         # h
 OPTIONS = dict(rtol=1e-10, atol=1e-12)
 
 
+@register_block          # a file may name it: blockflow.save / load
 class Room(Block):
     """A room as a first-order thermal model: ``T' = (T_out - T) / tau + k q``.
 

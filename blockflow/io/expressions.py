@@ -160,6 +160,8 @@ class _Builder:
         return chain
 
     def _Call(self, node, depth):
+        if isinstance(node.func, ast.Attribute):
+            self.build(node.func, depth)            # refused, with the attribute's own hint
         if not isinstance(node.func, ast.Name):
             raise self.fail(node, "only the language's functions may be called, by name")
         name = node.func.id
@@ -177,6 +179,8 @@ class _Builder:
         return lambda a: func(*[f(a) for f in parts])
 
     def _Subscript(self, node, depth):
+        if isinstance(node.value, ast.Name) and node.value.id not in self.index:
+            self.build(node.value, depth)           # an unknown name, named as such
         if not (isinstance(node.value, ast.Name) and node.value.id in self.index and node.value.id != "t"):
             raise self.fail(node, "only an input may be indexed, by a constant, e.g. u[0]")
         index = node.slice
