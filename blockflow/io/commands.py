@@ -234,7 +234,8 @@ def run_run(args) -> int:
 
         print(f"wrote {write_result(res, args.out)}")
     if args.plot is not None:
-        save_plot(res, names, args.plot, title=f"{Path(args.file).name}: {res.status}")
+        changed = "".join(f", {item.strip()}" for item in args.set or [])
+        save_plot(res, names, args.plot, title=f"{Path(args.file).name}{changed}: {res.status}")
         print(f"wrote {args.plot}")
     return 0 if res.status == "success" else 1
 
