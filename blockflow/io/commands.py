@@ -197,6 +197,26 @@ def _t_eval_over(t_eval: np.ndarray, t0: float, t1: float) -> np.ndarray:
     return inside if inside.size and inside[-1] == t1 else np.append(inside, t1)
 
 
+def check_folder(path: str, option: str) -> None:
+    """Refuse an output path whose folder does not exist, before any work is done.
+
+    Parameters
+    ----------
+    path : str
+        The file to write.
+    option : str
+        The option that named it, for the message.
+
+    Raises
+    ------
+    BlockflowError
+        If the folder is missing.
+    """
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise BlockflowError(f"{option} {path!r}: the folder {str(folder)!r} does not exist; create it first")
+
+
 # -- run -----------------------------------------------------------------------------------
 def run_run(args) -> int:
     """``blockflow run``: load, simulate with the file's settings and the options, report, write.
@@ -219,6 +239,9 @@ def run_run(args) -> int:
                              f"{', '.join(SUFFIXES)}")
     if args.plot is not None:
         figure_format(args.plot, "--plot")
+    for option, path in (("--out", args.out), ("--plot", args.plot)):
+        if path is not None:
+            check_folder(path, option)
     diagram = load_file(args.file)
     options = run_options(getattr(diagram, "settings", None) or {}, t_end=args.t_end, method=args.method,
                           sets=parse_sets(args.set or []), progress=args.progress)
@@ -379,6 +402,7 @@ def run_draw(args) -> int:
     import matplotlib.pyplot as plt
 
     fmt = figure_format(args.output, "-o")
+    check_folder(args.output, "-o")
     diagram = load_file(args.file)
     fig = diagram.draw()
     try:
@@ -493,14 +517,16 @@ def run_convert(args) -> int:
     int
         0.
     """
+    if args.output is not None and Path(args.output).suffix != ".py":
+        raise BlockflowError(f"-o {args.output!r}: expected a Python file name ending in .py")
+    if args.output is not None:
+        check_folder(args.output, "-o")
     from .convert import to_python
 
     source = to_python(load_file(args.file))
     if args.output is None:
         sys.stdout.write(source if source.endswith("\n") else source + "\n")
         return 0
-    if Path(args.output).suffix != ".py":
-        raise BlockflowError(f"-o {args.output!r}: expected a Python file name ending in .py")
     Path(args.output).write_text(source if source.endswith("\n") else source + "\n")
     print(f"wrote {args.output}")
     return 0

@@ -65,6 +65,7 @@ def files(tmp_path_factory):
     blockflow.save(unwired, where / "unwired.json", settings={"tspan": [0.0, 1.0]})
     text = (where / "loop.json").read_text().replace('"TransferFunction"', '"__import__"', 1)
     (where / "hostile.json").write_text(text)
+    (where / "bad.json").write_text('{"format": 1, "blocks": {')
     return where
 
 
@@ -244,10 +245,13 @@ def test_errors_are_one_line_and_exit_2(files, args, message):
     (["run", "{loop}", "--plot", "s.png", "--signals", "plant.nope"], "'plant.nope' is neither"),
     (["run", "{runaway}", "--t-end", "-1"], "--t-end -1.0: expected a finite time after"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
+    (["run", "{loop}", "--out", "nowhere/res.csv"], "the folder 'nowhere' does not exist"),
+    (["run", "{loop}", "--method", "Foo"], "method 'Foo' is not known"),
+    (["run", "{bad}"], "not valid JSON"),
     (["convert", "{loop}", "-o", "script.txt"], "expected a Python file name ending in .py"),
 ])
 def test_usage_errors_in_process(files, args, message, capsys):
-    args = [a.format(loop=files / "loop.json", runaway=files / "runaway.json") for a in args]
+    args = [a.format(loop=files / "loop.json", runaway=files / "runaway.json", bad=files / "bad.json") for a in args]
     assert main(args) == 2
     assert message in one_error_line(capsys.readouterr().err)
 
