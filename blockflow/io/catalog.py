@@ -186,6 +186,11 @@ def default_instance(cls: type):
         return None
 
 
+def _plain(text: str) -> str:
+    """Text for a terminal: rst literals in single backquotes (````y = k u```` reads ```y = k u```)."""
+    return text.replace("``", "`")
+
+
 def _names(entries: list[Entry], kinds: bool = False) -> str:
     return ", ".join(e.names + (f" ({e.kind})" if kinds and e.kind else "") for e in entries) or "-"
 
@@ -201,12 +206,13 @@ def one_entry(info: BlockInfo) -> str:
     -------
     str
     """
-    lines = [f"{info.name}: {info.summary or '(no docstring)'}", f"    {info.signature}"]
+    lines = [f"{info.name}: {_plain(info.summary) or '(no docstring)'}", f"    {info.signature}"]
     sections = info.sections
     if "Ports" in sections or "States" in sections or "Parameters" in sections:
         lines.append(f"    ports: {_names(sections.get('Ports', []), kinds=True)}")
-        if sections.get("States"):
-            lines.append(f"    states: {_names(sections['States'])}")
+        states = [e for e in sections.get("States", []) if e.names != "none"]     # "none" says so in words
+        if states:
+            lines.append(f"    states: {_names(states)}")
         lines.append(f"    arguments: {_names(sections.get('Parameters', []))}")
     else:
         block = default_instance(info.cls)
@@ -227,15 +233,16 @@ def details(info: BlockInfo) -> str:
     str
     """
     module = getattr(info.cls, "__module__", "?")
-    lines = [f"{info.name} ({module}.{info.cls.__qualname__})", f"    {info.summary or '(no docstring)'}", "",
-             f"    {info.signature}"]
+    lines = [f"{info.name} ({module}.{info.cls.__qualname__})", f"    {_plain(info.summary) or '(no docstring)'}",
+             "", f"    {info.signature}"]
     if info.body:
-        lines += ["", textwrap.indent(info.body, "    ")]
+        lines += ["", textwrap.indent(_plain(info.body), "    ")]
     for title in _SECTIONS:
         entries = info.sections.get(title)
         if entries:
             lines += ["", f"{title}:"]
-            lines += [textwrap.fill(f"{e.names} : {e.text}", width=100, initial_indent="    ",
+            lines += [textwrap.fill(_plain(f"{e.names} : {e.text}" if e.text else e.names), width=100,
+                                    initial_indent="    ",
                                     subsequent_indent="        ") for e in entries]
     block = default_instance(info.cls)
     if block is not None:

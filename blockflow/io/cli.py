@@ -20,6 +20,7 @@ suffix). Errors are one line on stderr starting with ``blockflow: error:``;
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -140,6 +141,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
+    except BrokenPipeError:               # the reader went away (blockflow blocks | head): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except (BlockflowError, OSError) as err:
         if args.debug:
             raise

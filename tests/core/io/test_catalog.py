@@ -23,7 +23,7 @@ def test_every_library_block_is_described(name):
     documented = [n.strip() for e in info.sections.get("Parameters", []) for n in e.names.split(",")]
     assert documented == list(inspect.signature(cls).parameters)
     text = one_entry(info)
-    assert text.splitlines()[0] == f"{name}: {info.summary}"
+    assert text.splitlines()[0] == f"{name}: {info.summary.replace('``', '`')}"
     assert "ports: " in text and "arguments: " in text
     assert details(info).startswith(f"{name} ({cls.__module__}.{cls.__qualname__})")
 

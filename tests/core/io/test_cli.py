@@ -204,7 +204,7 @@ def test_blocks_lists_the_registry(files):
 def test_blocks_name_in_detail_and_unknown(capsys):
     assert main(["blocks", "Sum"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("Sum (blocks.math.Sum)") and "u0 ... u{k-1} : inputs" in out
+    assert out.startswith("Sum (blocks.math.Sum)") and "u0 ... u{k-1} : inputs, width `width`" in out
     assert "ports: u0[1] (input), u1[1] (input), y[1] (output)" in out
     assert main(["blocks", "TransferFuncton"]) == 2
     assert "did you mean TransferFunction, " in one_error_line(capsys.readouterr().err)
