@@ -295,3 +295,22 @@ def test_the_example_file_is_the_rohrs_example():
     assert loaded.settings == settings
     assert loaded.to_dict() == rohrs_diagram(TRUTH_PLANT).to_dict(settings=settings)
 
+
+
+def test_run_reads_yaml_and_a_set_list_runs_a_batch(tmp_path, capsys):
+    pytest.importorskip("yaml")
+    blockflow.save(lag_loop(), tmp_path / "loop.yaml", settings=SETTINGS)
+    assert main(["run", str(tmp_path / "loop.yaml"), "--set", "gain.k=[1, 2, 5]", "--out",
+                 str(tmp_path / "batch.npz")]) == 0
+    assert "31 samples, batch (3,)" in capsys.readouterr().out
+    with np.load(tmp_path / "batch.npz") as data:
+        final = data["plant.x[0]"][-1]
+    np.testing.assert_allclose(final, [k / (1 + k) * (1 - np.exp(-(1 + k) * 3)) for k in (1, 2, 5)], rtol=1e-6)
+
+
+def test_the_console_script_is_main():
+    import tomllib
+
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"blockflow": "blockflow.io.cli:main"}
+    assert "blockflow.io" in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
