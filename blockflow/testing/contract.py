@@ -805,12 +805,15 @@ class _Checker:
             got_y = values(t, x, self.u_read(u), "output")[0]
             for o in b.outputs:
                 got = got_y[o]
-                if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.abs(y[o]).max())):
+                # NaN on both sides agrees (sqrt of a negative input at a random point)
+                if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.nanmax(np.abs(y[o]), initial=0)),
+                                   equal_nan=True):
                     self.fail(rule, f"output {o!r} is {_fmt(y[o])} but {rule}() gives {_fmt(got)}")
             if b.n_continuous and form.derivs:
                 dx = self.call(rule, "deriv", t, x, u, p)
                 got = values(t, x, u, "deriv")[1]
-                if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.abs(dx).max())):
+                if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.nanmax(np.abs(dx), initial=0)),
+                                   equal_nan=True):
                     self.fail(rule, f"deriv() is {_fmt(dx)} but {rule}() gives {_fmt(got)}")
 
     def compiled_form(self, pts, p) -> None:

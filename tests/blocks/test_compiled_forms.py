@@ -40,6 +40,17 @@ def test_a_wrong_compiled_form_is_caught():
         check_block(f, rules=FORM_RULES)
 
 
+def test_nan_on_both_sides_agrees_and_on_one_side_is_caught():
+    # check_block draws random inputs: sqrt of a negative one is NaN in output() and in the form alike
+    with np.errstate(invalid="ignore"):
+        check_block(Function(lambda u: np.sqrt(u)), rules=FORM_RULES)
+        check_block(Function("sqrt(u[0])"), rules=FORM_RULES)
+        f = Function(lambda u: np.sqrt(np.abs(u)))
+        f.compiled_form = lambda p: ScalarForm(outputs={"y": ["np.sqrt({u[0]})"]})
+        with pytest.raises(BlockCheckError, match=r"rule 'compiled_form' broken.*nan"):
+            check_block(f, rules=FORM_RULES, u={"u": -1.0})
+
+
 def test_a_sensor_without_noise_has_no_diffusion_form():
     assert Sensor(0.1).diffusion_form({"tau": np.array(0.1)}) is None
 
