@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                            epilog=f"example:\n  {example}", formatter_class=argparse.RawDescriptionHelpFormatter)
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the traceback of an error")
+        p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                       help="import this Python module first (repeatable): one that registers its own blocks "
+                       "or functions (blockflow.register_block), e.g. --import examples.thermostat")
         return p
 
     p = command("run")
@@ -140,6 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
+        commands.import_modules(args.imports)
         return args.func(args)
     except BrokenPipeError:               # the reader went away (blockflow blocks | head): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -19,6 +19,39 @@ from .run_options import parse_sets, run_options
 
 
 # -- reading the file ------------------------------------------------------------------
+def import_modules(names) -> None:
+    """Import the modules ``--import`` names, so that the blocks and functions they register are known.
+
+    This is code the user asks for on the command line, never code a file
+    names (loading a file imports nothing). The working folder is searched
+    first, as ``python -m`` does, also when run as the ``blockflow`` script.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Module names, ``"examples.thermostat"`` or ``"myblocks"``.
+
+    Raises
+    ------
+    BlockflowError
+        If a module cannot be imported (the reason is named).
+    """
+    if not names:
+        return
+    import importlib
+    import os
+
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError as err:
+            raise BlockflowError(f"--import {name!r}: cannot import it ({type(err).__name__}: {err}); expected a "
+                                 "module on the Python path or in the working folder, e.g. --import myblocks for "
+                                 "myblocks.py") from None
+
+
 def load_file(path: str) -> Diagram:
     """The diagram in ``path`` (JSON or YAML, see :func:`blockflow.load`).
 

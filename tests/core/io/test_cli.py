@@ -314,3 +314,24 @@ def test_the_console_script_is_main():
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     assert scripts == {"blockflow": "blockflow.io.cli:main"}
     assert "blockflow.io" in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+
+
+def test_import_registers_a_users_blocks(tmp_path):
+    """A user block (the thermostat's Room) runs from a file once --import has registered it."""
+    from examples.thermostat import thermostat_diagram
+
+    blockflow.save(thermostat_diagram(), tmp_path / "thermostat.json", settings={"tspan": [0.0, 5.0]})
+    done = cli("run", "thermostat.json", "--out", "thermo.npz", cwd=tmp_path)
+    assert done.returncode == 2 and "no block type 'Room' is registered" in one_error_line(done.stderr)
+    done = cli("run", "thermostat.json", "--import", "examples.thermostat", "--out", "thermo.npz", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    res = expected(tmp_path / "thermostat.json")          # this process imported examples.thermostat above
+    with np.load(tmp_path / "thermo.npz") as data:
+        assert list(data.files) == list(res.to_dict())
+        for name, value in res.to_dict().items():
+            np.testing.assert_array_equal(data[name], value)
+
+
+def test_import_of_a_missing_module_is_a_usage_error(files, capsys):
+    assert main(["check", str(files / "loop.json"), "--import", "no_such_module_here"]) == 2
+    assert "--import 'no_such_module_here': cannot import it" in one_error_line(capsys.readouterr().err)
