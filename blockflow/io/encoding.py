@@ -213,6 +213,8 @@ def _decode_system(kind: str, data: Any, place: str):
     parts = []
     for k in keys:
         value = decode(data[k], f"{place}.{k}")
+        if kind == "tf" and isinstance(value, list):
+            _check_numbers(value, "float", f"{place}.{k}")    # numbers only, named where they are not
         try:
             parts.append(np.asarray(value, dtype=float) if kind == "ss" or _flat(value) else value)
         except (TypeError, ValueError):

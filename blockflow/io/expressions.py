@@ -160,8 +160,8 @@ class _Builder:
         return chain
 
     def _Call(self, node, depth):
-        if isinstance(node.func, ast.Attribute):
-            self.build(node.func, depth)            # refused, with the attribute's own hint
+        if not isinstance(node.func, ast.Name):
+            self.build(node.func, depth)            # an attribute, a lambda: refused with its own hint
         if not isinstance(node.func, ast.Name):
             raise self.fail(node, "only the language's functions may be called, by name")
         name = node.func.id
@@ -179,8 +179,8 @@ class _Builder:
         return lambda a: func(*[f(a) for f in parts])
 
     def _Subscript(self, node, depth):
-        if isinstance(node.value, ast.Name) and node.value.id not in self.index:
-            self.build(node.value, depth)           # an unknown name, named as such
+        if not isinstance(node.value, ast.Name) or node.value.id not in self.index:
+            self.build(node.value, depth)           # an attribute, an unknown name: refused as such
         if not (isinstance(node.value, ast.Name) and node.value.id in self.index and node.value.id != "t"):
             raise self.fail(node, "only an input may be indexed, by a constant, e.g. u[0]")
         index = node.slice
@@ -303,7 +303,12 @@ class Expression:
         self.text = text
         self.args = args
         self._tree = tree.body
-        self._call = _Builder(text.strip(), args).build(tree.body)
+        builder = _Builder(text.strip(), args)
+        # Dunder names first: '__import__' is named as such, not the attribute chain around it.
+        for node in ast.walk(tree.body):
+            if isinstance(node, ast.Name) and node.id.startswith("__"):
+                raise builder.fail(node, f"{node.id!r} is not a name of the language")
+        self._call = builder.build(tree.body)
 
     def __call__(self, *values: Any) -> Any:
         if len(values) != len(self.args):

@@ -48,8 +48,7 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict:
     found: dict[str, Any] = {}
     for key, value in pairs:
         if key in found:
-            raise FileFormatError(f"the key {key!r} appears twice in one object; each name may appear once",
-                                  place=key)
+            raise FileFormatError(f"the key {key!r} appears twice in one object; each name may appear once")
         found[key] = value
     return found
 

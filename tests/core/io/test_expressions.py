@@ -76,7 +76,7 @@ def test_wrong_number_of_arguments_is_a_type_error():
 
 
 @pytest.mark.parametrize("text, match", [
-    ("__import__('os')", r"'__import__' is not a function of the language"),
+    ("__import__('os')", r"'__import__' is not a name of the language"),
     ("np.sin(t)", r"attribute access is not part of the language"),
     ("t.real", r"'t.real' at column 1: attribute access"),
     ("sin.__globals__", r"attribute access"),
