@@ -335,3 +335,21 @@ def test_import_registers_a_users_blocks(tmp_path):
 def test_import_of_a_missing_module_is_a_usage_error(files, capsys):
     assert main(["check", str(files / "loop.json"), "--import", "no_such_module_here"]) == 2
     assert "--import 'no_such_module_here': cannot import it" in one_error_line(capsys.readouterr().err)
+
+
+def test_check_passes_every_library_block_and_example_as_a_file(tmp_path, capsys):
+    """No false alarms: `blockflow check` on each library block (file_cases.BLOCKS) and each example diagram."""
+    from file_cases import BLOCKS, examples, one_block
+
+    diagrams = {name: one_block(make()) for name, make in BLOCKS.items()}
+    diagrams.update({name: make() for name, (make, _) in examples().items()})
+    failed = {}
+    for k, (name, d) in enumerate(diagrams.items()):
+        path = tmp_path / f"case{k}.json"
+        blockflow.save(d, path)
+        code = main(["check", str(path)])
+        out = capsys.readouterr().out
+        if code != 0 or "FAIL" in out:
+            failed[name] = out
+    assert not failed
+    assert len(diagrams) >= 45
