@@ -137,8 +137,55 @@ def _keys(data: dict, allowed: tuple[str, ...], place: str) -> None:
                    f"unknown key {unknown[0]!r}; expected {', '.join(allowed)}")
 
 
-def _edited(block: Block, data: dict, place: str) -> None:
-    """Make the file's parameters and initial states that differ from the constructor's the defaults."""
+def with_defaults(block: Block, *, params: Mapping[str, Any] | None = None,
+                  states: Mapping[str, Any] | None = None) -> Block:
+    """``block`` with new default parameter values and initial states (a file's edited values).
+
+    Each parameter value is checked as an override is (the block's
+    ``check_param_value`` and ``check_params``; parameters that follow from
+    it, such as a transfer function's realisation, are updated); each
+    initial value must have the state's size. Use it on a block just made,
+    before it is added to a diagram (the scripts of
+    :func:`blockflow.io.convert.to_python` do).
+
+    Parameters
+    ----------
+    block : Block
+    params : mapping of str to array_like, optional
+        Parameter name -> its new default.
+    states : mapping of str to array_like, optional
+        State name -> its new initial value.
+
+    Returns
+    -------
+    Block
+        ``block`` itself.
+
+    Raises
+    ------
+    BlockflowError
+        If a name is unknown or a value breaks the block's rules.
+    """
+    block._replace_defaults(dict(params or {}), dict(states or {}))
+    return block
+
+
+def edits(block: Block, data: Mapping[str, Any], place: str) -> dict[str, dict]:
+    """The parameters and initial states in a file's block ``data`` that differ from ``block``'s.
+
+    Parameters
+    ----------
+    block : Block
+        The block as its constructor made it.
+    data : mapping
+        Its dict in the file (``"params"``, ``"states"``).
+    place : str
+
+    Returns
+    -------
+    dict
+        ``{"params": {name: value}, "states": {name: value}}``.
+    """
     edits = {}
     for section, declared, current in (("params", block.params, lambda d: d.default),
                                        ("states", block.states, lambda d: d.initial)):
@@ -157,8 +204,14 @@ def _edited(block: Block, data: dict, place: str) -> None:
             if arr.shape != old.shape or not np.array_equal(arr, old):
                 changed[name] = value
         edits[section] = changed
+    return edits
+
+
+def _edited(block: Block, data: dict, place: str) -> None:
+    """Make the file's parameters and initial states that differ from the constructor's the defaults."""
+    changed = edits(block, data, place)
     try:
-        block._replace_defaults(edits["params"], edits["states"])
+        with_defaults(block, params=changed["params"], states=changed["states"])
     except BlockflowError as exc:
         raise fail(place, f"{type(block).__name__}: {exc}") from None
 
@@ -307,4 +360,5 @@ def from_dict(data: Any, factory: Callable):
     return diagram
 
 
-__all__ = ["FORMAT", "SETTINGS", "FileFormatError", "decode_settings", "encode_settings", "from_dict", "to_dict"]
+__all__ = ["FORMAT", "SETTINGS", "FileFormatError", "decode_settings", "edits", "encode_settings", "from_dict", "to_dict",
+           "with_defaults"]
