@@ -353,3 +353,13 @@ def test_check_passes_every_library_block_and_example_as_a_file(tmp_path, capsys
             failed[name] = out
     assert not failed
     assert len(diagrams) >= 45
+
+
+def test_convert_without_output_prints_the_script_and_draw_writes_png(files, capsys):
+    assert main(["convert", str(files / "loop.json")]) == 0
+    source = capsys.readouterr().out
+    namespace: dict = {"__name__": "converted"}
+    exec(compile(source, "converted", "exec"), namespace)
+    assert namespace["d"].to_dict() == blockflow.load(files / "loop.json").to_dict()
+    assert main(["draw", str(files / "loop.json"), "-o", str(files / "loop.png")]) == 0
+    assert (files / "loop.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
