@@ -9,6 +9,9 @@
     blockflow blocks [NAME]
     blockflow convert FILE [-o script.py]
 
+Every command also takes ``--import MODULE`` (import a module that registers
+its own blocks first) and ``--debug``.
+
 Exit codes: 0 ok; 1 a check failed or the simulation did not finish
 (diverged, failed, or a block raised while it ran); 2 a usage or file error
 (a missing or bad file, an unknown block or parameter in ``--set``, a wrong
@@ -31,8 +34,8 @@ EXAMPLE_FILE = "examples/files/rohrs.json"
 
 _COMMANDS = {
     "run": ("simulate a diagram file with its run settings; print a summary, write results and plots",
-            f"blockflow run {EXAMPLE_FILE} --t-end 50 --set feedback_loop.parameter_estimates.gamma=1.0 "
-            "--out rohrs.csv --plot rohrs.png --signals reference_model.y,feedback_loop.yp"),
+            f"blockflow run {EXAMPLE_FILE} --t-end 50 --set feedback_loop.parameter_estimates.gamma=1.0 \\\n"
+            "      --out rohrs.csv --plot rohrs.png --signals reference_model.y,feedback_loop.yp"),
     "check": ("compile a diagram file and run check_block on every block; exit code 1 on a failure",
               f"blockflow check {EXAMPLE_FILE}"),
     "draw": ("draw a diagram file to a picture (.svg, .png, .pdf, ...)",
