@@ -91,10 +91,10 @@ def parse(text: str, kind: str, where: str = "load") -> Any:
     -------
     object
     """
+    yaml = _yaml(where) if kind == "yaml" else None
     try:
-        if kind == "json":
+        if yaml is None:
             return json.loads(text, object_pairs_hook=_no_duplicates)
-        yaml = _yaml(where)
         return yaml.load(text, Loader=_safe_loader(yaml))          # a SafeLoader: safe_load's rules
     except FileFormatError as exc:
         raise FileFormatError(f"{where}: {exc}", place=exc.place) from None
@@ -103,7 +103,7 @@ def parse(text: str, kind: str, where: str = "load") -> Any:
     except json.JSONDecodeError as exc:
         raise FileFormatError(f"{where}: not valid JSON: {exc}") from None
     except Exception as exc:
-        if kind == "yaml" and isinstance(exc, importlib.import_module("yaml").YAMLError):
+        if yaml is not None and isinstance(exc, yaml.YAMLError):
             raise FileFormatError(f"{where}: not a safe YAML diagram file: {exc}") from None
         raise
 
