@@ -152,3 +152,21 @@ def test_scalar_texts_for_compiled_code():
                                         "np.minimum(np.maximum({u[1]}, (-1.0)), math.inf)"]
     assert expression("2*u", ("u",)).scalar_texts({"u": 2}) is None      # a whole vector: no scalar text
     assert expression("2*u", ("u",)).scalar_texts({"u": 1}) == ["(2.0 * {u[0]})"]
+
+
+def test_expressions_run_compiled_as_the_functions_they_stand_for():
+    pytest.importorskip("numba")
+
+    def run(source, function):
+        d = Diagram()
+        d.add("r", source)
+        d.add("f", function)
+        d.add("i", blocks.Integrator())
+        d.connect("r.y", "f.u")
+        d.connect("f.y", "i.u")
+        return simulate(d, (0, 3), rtol=1e-9, atol=1e-12, backend="numba")    # raises if it cannot compile
+
+    a = run(blocks.Source("0.5*sin(16.1*t) + clip(t, 0, 1)"), blocks.Function("where(u[0] > 0, u[0]*u[0], -u[0])"))
+    b = run(blocks.Source(lambda t: 0.5 * np.sin(16.1 * t) + min(max(t, 0.0), 1.0)),
+            blocks.Function(lambda u: u[0] * u[0] if u[0] > 0 else -u[0]))
+    assert np.array_equal(a.t, b.t) and np.array_equal(a.x, b.x) and a.nfev == b.nfev
