@@ -124,9 +124,29 @@ def dumps(data: Mapping[str, Any], kind: str, where: str = "save") -> str:
     str
     """
     if kind == "json":
-        return json.dumps(data, indent=2, allow_nan=False) + "\n"
+        return _json(data, 0) + "\n"
     yaml = _yaml(where)
     return yaml.safe_dump(dict(data), sort_keys=False, allow_unicode=True, default_flow_style=None, width=100)
+
+
+#: JSON lines are kept under this width: a value that fits is written on one line.
+_WIDTH = 110
+
+
+def _json(value: Any, indent: int, lead: int = 0) -> str:
+    """Indented JSON in which every value that fits in its line is written on one line (readable files);
+    ``lead``: the characters before the value on its line."""
+    flat = json.dumps(value, allow_nan=False)
+    if lead + len(flat) <= _WIDTH or not isinstance(value, dict | list) or not value:
+        return flat
+    pad = " " * (indent + 2)
+    if isinstance(value, list):
+        items = [pad + _json(v, indent + 2, indent + 2) for v in value]
+    else:
+        items = [f"{pad}{json.dumps(k)}: {_json(v, indent + 2, indent + 4 + len(json.dumps(k)))}"
+                 for k, v in value.items()]
+    opening, closing = "[]" if isinstance(value, list) else "{}"
+    return opening + "\n" + ",\n".join(items) + "\n" + " " * indent + closing
 
 
 def save(diagram: Diagram, path: str | Path, *, settings: Mapping[str, Any] | None = None) -> None:

@@ -217,3 +217,16 @@ def test_yaml_is_readable_text(tmp_path):
     text = (tmp_path / "d.yaml").read_text()
     assert text.startswith("format: 1\nblocks:\n  r:\n    type: Step\n")
     assert "settings:\n  tspan: [0, 5]\n" in text and "!!" not in text
+
+
+def test_json_is_indented_with_short_values_on_one_line(tmp_path):
+    from examples.mrac import rohrs_diagram
+
+    d = rohrs_diagram()
+    save(d, tmp_path / "r.json")
+    text = (tmp_path / "r.json").read_text()
+    assert json.loads(text) == d.to_dict()
+    lines = text.splitlines()
+    assert lines[:3] == ['{', '  "format": 1,', '  "blocks": {']
+    assert '    "n": {"type": "Source", "args": {"func": "0.5*sin(16.1*t)"}},' in lines
+    assert max(len(line) for line in lines) <= 110
