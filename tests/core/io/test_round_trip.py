@@ -19,6 +19,9 @@ def same_run(a: Diagram, b: Diagram, tspan, **options):
     assert ra.t.shape == rb.t.shape and np.array_equal(ra.t, rb.t)
     assert ra.x.shape == rb.x.shape and np.array_equal(ra.x, rb.x, equal_nan=True)
     assert ra.nfev == rb.nfev
+    sa, sb = ra.signals(), rb.signals()             # every output, recomputed by each side's blocks
+    assert sa.keys() == sb.keys()
+    assert all(np.array_equal(sa[k], sb[k], equal_nan=True) for k in sa)
     return ra
 
 
@@ -45,7 +48,7 @@ def test_library_block(name, suffix, tmp_path):
     d = one_block(BLOCKS[name]())
     back = round_trip(d, tmp_path / f"block{suffix}")
     assert type(back.blocks["b"]) is type(d.blocks["b"])
-    same_run(d, back, (0, 2), rtol=1e-8, atol=1e-10)
+    same_run(d, back, (0, 2), rtol=1e-8, atol=1e-10, t_eval=np.linspace(0, 2, 201))
 
 
 EXAMPLES = examples()
