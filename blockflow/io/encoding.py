@@ -188,7 +188,7 @@ def _decode_array(data: dict, place: str) -> np.ndarray:
             return np.zeros(shape, dtype=_DTYPES[dtype])
         _check_numbers(values, dtype, f"{place}.array")
         return np.array(values, dtype=_DTYPES[dtype])
-    except ValueError as exc:
+    except (ValueError, OverflowError) as exc:          # ragged nesting, an integer beyond int64
         raise fail(f"{place}.array", f"not a rectangular array of numbers ({exc})") from None
 
 
@@ -257,10 +257,11 @@ def decode(data: Any, place: str) -> Any:
         return [decode(v, f"{place}[{i}]") for i, v in enumerate(data)]
     if not isinstance(data, dict):
         raise fail(place, f"got a {type(data).__name__}, expected JSON data")
-    tag = next(iter(data), None)
-    if tag not in TAGS or (len(data) != 1 and tag != "array"):
+    tags = [key for key in data if key in TAGS]
+    tag = tags[0] if len(tags) == 1 else None
+    if tag is None or (len(data) != 1 and tag != "array"):        # an array also has "dtype" (and "shape")
         raise fail(place, f"a dict with the keys {list(data)!r:.80} is no value a file holds; expected one of the "
-                          f"tags {list(TAGS)} (e.g. {{'expr': 'sin(t)'}}) ")
+                          f"tags {list(TAGS)} (e.g. {{'expr': 'sin(t)'}})")
     value = data[tag]
     where = f"{place}.{tag}"
     if tag == "float":
@@ -322,5 +323,7 @@ def build_block(call: Any, place: str) -> Block:
                                     f"{list(inspect.signature(cls).parameters)}") from None
     try:
         return cls(**values)
-    except (BlockflowError, TypeError, ValueError) as exc:      # the constructor's own checks
+    except BlockflowError as exc:                   # the constructor's own checks
         raise fail(f"{place}.args", f"{name}: {exc}") from None
+    except Exception as exc:                        # a block class's own failure, named with its type
+        raise fail(f"{place}.args", f"{name}({', '.join(values)}) raised {type(exc).__name__}: {exc}") from exc

@@ -100,8 +100,8 @@ def parse(text: str, kind: str, where: str = "load") -> Any:
         raise FileFormatError(f"{where}: {exc}", place=exc.place) from None
     except RecursionError:
         raise FileFormatError(f"{where}: the file is nested too deeply to be a diagram") from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(f"{where}: not valid JSON: {exc}") from None
+    except ValueError as exc:        # JSONDecodeError, or an integer of more than 4300 digits
+        raise FileFormatError(f"{where}: not valid {'JSON' if yaml is None else 'YAML'}: {exc}") from None
     except Exception as exc:
         if yaml is not None and isinstance(exc, yaml.YAMLError):
             raise FileFormatError(f"{where}: not a safe YAML diagram file: {exc}") from None

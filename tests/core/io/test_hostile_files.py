@@ -124,3 +124,14 @@ def test_a_valid_file_loads(tmp_path):
     path.write_text(json.dumps(base()))
     d = load(path)
     assert list(d.blocks) == ["r", "k"] and d.settings == {}
+
+
+def test_numbers_too_big_for_a_file(tmp_path):
+    path = tmp_path / "big.json"
+    path.write_text('{"format": 1, "blocks": {"c": {"type": "Constant", "args": {"value": ' + "9" * 5000 + "}}}}")
+    with pytest.raises(FileFormatError, match="not valid JSON"):
+        load(path)
+    path.write_text(json.dumps({"format": 1, "blocks": {"c": {"type": "Constant", "args": {
+        "value": {"dtype": "int", "array": [10**30]}}}}}))
+    with pytest.raises(FileFormatError, match=r"blocks.c.args.value.array: not a rectangular array of numbers"):
+        load(path)
