@@ -74,8 +74,10 @@ def _system(value, place: str) -> dict:
                        "den": encode(np.asarray(den, dtype=float).tolist() if siso else
                                      [[np.asarray(c, dtype=float).tolist() for c in row] for row in den], place),
                        "dt": dt}}
-    return {"ss": {**{k: _array(np.asarray(getattr(value, k), dtype=float), f"{place}.{k}") for k in "ABCD"},
-                   "dt": dt}}
+    matrices = {k: np.asarray(getattr(value, k), dtype=float) for k in "ABCD"}
+    # Nested lists; an empty matrix (no states) as an array, which keeps its shape.
+    return {"ss": {**{k: _array(m, f"{place}.{k}") if m.size == 0 else encode(m.tolist(), f"{place}.{k}")
+                      for k, m in matrices.items()}, "dt": dt}}
 
 
 def _refused(value: Any, place: str) -> FileFormatError:
