@@ -199,6 +199,8 @@ def load(path: str | Path) -> Diagram:
         in the file (``blocks.plant.args.num[2]``).
     OptionalDependencyError
         For YAML without PyYAML (the extra ``yaml``).
+    OSError
+        If the file cannot be read (``FileNotFoundError``, ...), as ``open`` raises it.
     """
     path = Path(path)
     where = f"load {str(path)!r}"
