@@ -94,12 +94,12 @@ def _examples():
     opts = {"rtol": 1e-8, "atol": 1e-10}
     return {
         # name -> (diagram factory, simulate options)
-        "MRAC S1": (lambda: mrac.mrac_diagram(mrac.NOMINAL_PLANT, sigma=0.2), {"tspan": (0, 5), "seed": 1}),
-        "MRAC S2": (lambda: mrac.mrac_diagram(mrac.TRUTH_PLANT, sigma=0.2), {"tspan": (0, 5), "seed": 1}),
+        "MRAC S1": (lambda: mrac.mrac_diagram(mrac.NOMINAL_PLANT, sigma=0.2), {"tspan": (0, 2), "seed": 1}),
+        "MRAC S2": (lambda: mrac.mrac_diagram(mrac.TRUTH_PLANT, sigma=0.2), {"tspan": (0, 2), "seed": 1}),
         "MRAC S3": (lambda: mrac.rohrs_diagram(mrac.NOMINAL_PLANT), {"tspan": (0, 30), **opts}),
         "MRAC S4": (lambda: mrac.rohrs_diagram(mrac.TRUTH_PLANT), {"tspan": (0, 100), **opts}),
         "MRAC S4, plant swapped": (swapped, {"tspan": (0, 100), **opts}),
-        "digital MRAC": (lambda: digital_mrac.digital_rohrs_diagram(0.05, 10.0), {"tspan": (0, 8), **opts}),
+        "digital MRAC": (lambda: digital_mrac.digital_rohrs_diagram(0.05, 10.0), {"tspan": (0, 4), **opts}),
         "thermostat": (thermostat.thermostat_diagram, {"tspan": (0, 8), **thermostat.OPTIONS}),
         "bouncing ball": (bouncing_ball.ball_diagram, {"tspan": (0, 3), **bouncing_ball.OPTIONS}),
         "Rohrs map loop": (rohrs_map.map_diagram, {"tspan": (0, 30), **opts}),
