@@ -69,6 +69,8 @@ NONE_IS_VALID = {("Function", "width"), ("Gain", "width"), ("Sensor", "noise"), 
                  ("PID", "limits"), ("PID", "kb"), ("RateLimiter", "falling")}
 #: Arguments for which a bool is valid.
 BOOL_IS_VALID = {("Function", "with_time"), ("Relay", "initial")}
+#: Arguments for which a string is valid: an expression ('2' is the constant 2; see test_expressions.py).
+STR_IS_VALID = {("Source", "func"), ("Function", "func")}
 
 GARBAGE = {
     "True": True,
@@ -108,6 +110,8 @@ def _cases():
                 if value is None and (cls_name, arg) in NONE_IS_VALID:
                     continue
                 if isinstance(value, (bool, np.bool_)) and (cls_name, arg) in BOOL_IS_VALID:
+                    continue
+                if isinstance(value, str) and (cls_name, arg) in STR_IS_VALID:
                     continue
                 yield pytest.param(cls_name, arg, value, id=f"{cls_name}-{arg}-{label}")
 

@@ -123,8 +123,9 @@ def test_source_and_function_accept_strings():
     assert fn.func.args == ("t", "u0", "u1") and fn.outputs["y"].width == 1
     two = blocks.Function("[u[1], -u[0]]", inputs=2)
     assert two.outputs["y"].width == 2
-    with pytest.raises(ParameterError, match=r"Source parameter 'func': expression 'sin\(u\)'.*unknown name 'u'"):
+    with pytest.raises(ParameterError, match=r"Source parameter 'func': expression 'sin\(u\)'.*unknown name 'u'") as info:
         blocks.Source("sin(u)")
+    assert (info.value.name, info.value.value, info.value.block) == ("func", "sin(u)", "Source")
     with pytest.raises(ParameterError, match=r"Function parameter 'func': .*unknown name 'u'; the language has "
                                              r"numbers, the names u0, u1"):
         blocks.Function("u[0]", inputs=(1, 1))
