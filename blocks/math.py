@@ -283,7 +283,7 @@ class Function(Block):
         if isinstance(self.func, Expression):      # the checked expression written out as scalar code
             widths = {**({"t": None} if self._with_time else {}),
                       **{name: self.inputs[name].width for name in self._names}}
-            texts = self.func.scalar_texts(widths)
+            texts = self.func.scalar_texts(widths, self._width)
             if texts is None or len(texts) not in (1, self._width):
                 return None
             return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(self._width)]})

@@ -201,8 +201,9 @@ class _Builder:
 class _Texts:
     """The checked tree as numba-compilable scalar text (ScalarForm fields ``{t}``, ``{u[0]}``)."""
 
-    def __init__(self, widths: Mapping[str, int | None]) -> None:
+    def __init__(self, widths: Mapping[str, int | None], element: int | None = None) -> None:
         self.widths = widths
+        self.element = element          # a whole vector input stands for this element of it (elementwise math)
 
     def text(self, node: ast.AST) -> str | None:
         method = getattr(self, f"_{type(node).__name__}")
@@ -217,7 +218,11 @@ class _Texts:
             width = self.widths[node.id]
             if width is None:
                 return f"{{{node.id}}}"
-            return f"{{{node.id}[0]}}" if width == 1 else None   # a whole vector is no scalar
+            if width == 1:
+                return f"{{{node.id}[0]}}"
+            if self.element is None or self.element >= width:
+                return None                                     # a whole vector is no scalar
+            return f"{{{node.id}[{self.element}]}}"
         value = CONSTANTS[node.id]
         return "math.inf" if value == np.inf else repr(value)
 
@@ -335,24 +340,36 @@ class Expression:
         """True when the expression is a list ``[a, b, ...]`` (one value per element)."""
         return isinstance(self._tree, ast.List | ast.Tuple)
 
-    def scalar_texts(self, widths: Mapping[str, int | None]) -> list[str] | None:
+    def scalar_texts(self, widths: Mapping[str, int | None], width: int = 1) -> list[str] | None:
         """The expression as scalar text for compiled code: one string per output element.
+
+        Every operation of the language is elementwise, so element ``i`` of
+        an expression of whole vector inputs (``2*u``) is the expression of
+        their elements ``i`` (``2*u[i]``).
 
         Parameters
         ----------
         widths : mapping of str to int or None
             Each argument's width (None for the scalar ``t``). The texts use
             the :class:`~blockflow.ScalarForm` fields ``{t}`` and ``{u[0]}``.
+        width : int
+            The output's width.
 
         Returns
         -------
         list of str or None
-            None when the expression reads a whole vector input (no scalar
-            form; the block then runs on the Python backend).
+            ``width`` texts, or one (a scalar, broadcast); None when the
+            expression has no scalar form of that width (a list of vectors):
+            the block then runs on the Python backend.
         """
-        writer = _Texts(widths)
-        nodes = list(self._tree.elts) if self.is_vector else [self._tree]
-        texts = [writer.text(n) for n in nodes]
+        if self.is_vector:
+            writer = _Texts(widths)
+            texts = [writer.text(n) for n in self._tree.elts]
+            return None if any(t is None for t in texts) or len(texts) != width else texts
+        scalar = _Texts(widths).text(self._tree)
+        if scalar is not None:
+            return [scalar]
+        texts = [_Texts(widths, i).text(self._tree) for i in range(width)]
         return None if any(t is None for t in texts) else texts
 
     def __eq__(self, other: object) -> bool:

@@ -149,7 +149,7 @@ class Source(Block):
         # func called from compiled code (numba compiles it): y_i = func(t)[i].
         width = self._outputs["y"].width
         if isinstance(self.func, Expression):      # the checked expression written out as scalar code
-            texts = self.func.scalar_texts({"t": None})
+            texts = self.func.scalar_texts({"t": None}, width)
             if texts is None or len(texts) not in (1, width):
                 return None
             return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(width)]})

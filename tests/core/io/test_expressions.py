@@ -149,25 +149,35 @@ def test_a_string_source_simulates_as_the_lambda_does():
 def test_scalar_texts_for_compiled_code():
     assert expression("0.5*sin(16.1*t)").scalar_texts({"t": None}) == ["(0.5 * np.sin((16.1 * {t})))"]
     f = expression("[where(u[0] > 1, u[1], 0), clip(u[1], -1, 1e999)]", ("u",))
-    assert f.scalar_texts({"u": 2}) == ["({u[1]} if ({u[0]} > 1.0) else 0.0)",
+    assert f.scalar_texts({"u": 2}, 2) == ["({u[1]} if ({u[0]} > 1.0) else 0.0)",
                                         "np.minimum(np.maximum({u[1]}, (-1.0)), math.inf)"]
-    assert expression("2*u", ("u",)).scalar_texts({"u": 2}) is None      # a whole vector: no scalar text
     assert expression("2*u", ("u",)).scalar_texts({"u": 1}) == ["(2.0 * {u[0]})"]
+    # Elementwise: element i of an expression of whole vectors is the expression of their elements i.
+    assert expression("2*u + t", ("t", "u")).scalar_texts({"t": None, "u": 2}, 2) == [
+        "((2.0 * {u[0]}) + {t})", "((2.0 * {u[1]}) + {t})"]
+    assert expression("[u, u]", ("u",)).scalar_texts({"u": 2}, 4) is None      # a list of vectors: none
 
 
 def test_expressions_run_compiled_as_the_functions_they_stand_for():
     pytest.importorskip("numba")
 
-    def run(source, function):
+    def run(source, function, vector, elementwise):
         d = Diagram()
         d.add("r", source)
         d.add("f", function)
         d.add("i", blocks.Integrator())
+        d.add("v", vector)
+        d.add("g", elementwise)
+        d.add("j", blocks.Integrator(width=2))
         d.connect("r.y", "f.u")
         d.connect("f.y", "i.u")
+        d.connect("v.y", "g.u")
+        d.connect("g.y", "j.u")
         return simulate(d, (0, 3), rtol=1e-9, atol=1e-12, backend="numba")    # raises if it cannot compile
 
-    a = run(blocks.Source("0.5*sin(16.1*t) + clip(t, 0, 1)"), blocks.Function("where(u[0] > 0, u[0]*u[0], -u[0])"))
+    a = run(blocks.Source("0.5*sin(16.1*t) + clip(t, 0, 1)"), blocks.Function("where(u[0] > 0, u[0]*u[0], -u[0])"),
+            blocks.Source("[sin(t), 2*t]"), blocks.Function("u*u + 1", inputs=2))
     b = run(blocks.Source(lambda t: 0.5 * np.sin(16.1 * t) + min(max(t, 0.0), 1.0)),
-            blocks.Function(lambda u: u[0] * u[0] if u[0] > 0 else -u[0]))
+            blocks.Function(lambda u: u[0] * u[0] if u[0] > 0 else -u[0]),
+            blocks.Source(lambda t: [np.sin(t), 2 * t]), blocks.Function(lambda u: u * u + 1, inputs=2))
     assert np.array_equal(a.t, b.t) and np.array_equal(a.x, b.x) and a.nfev == b.nfev
