@@ -11,10 +11,13 @@ equivalent block.
 
 from __future__ import annotations
 
+import copy
 import functools
 import inspect
 import threading
 from typing import Any
+
+import numpy as np
 
 #: Ids of the blocks whose outermost constructor is running, per thread (an inner ``__init__`` of a
 #: base class records nothing).
@@ -46,7 +49,9 @@ def _bound(signature: inspect.Signature, args: tuple, kwargs: dict) -> dict[str,
             return POSITIONAL_ONLY
         else:
             found[param.name] = value
-    return found
+    # Arrays and lists the caller may change later are kept as they were at the call.
+    return {k: v.copy() if isinstance(v, np.ndarray) else copy.deepcopy(v) if isinstance(v, list | dict) else v
+            for k, v in found.items()}
 
 
 def recording(init):

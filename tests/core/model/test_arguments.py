@@ -86,3 +86,10 @@ def test_a_failed_constructor_records_nothing_and_does_not_leak():
         blocks.Gain(np.nan)
     ok = blocks.Gain(1.0)                 # the next block is recorded as usual
     assert ok.arguments() == {"k": 1.0}
+
+
+def test_arrays_and_lists_are_kept_as_they_were_at_the_call():
+    A, k = np.array([[-1.0]]), [[2.0]]
+    ss, g = blocks.StateSpace(A, [[1.0]], [[1.0]]), blocks.Gain(k)
+    A[0, 0], k[0][0] = 5.0, 7.0                 # the caller changes its own objects afterwards
+    assert ss.arguments()["A"].tolist() == [[-1.0]] and g.arguments() == {"k": [[2.0]]}
