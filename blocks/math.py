@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from blockflow import Block, Expression, FileFormatError, LinearForm, ParameterError, ScalarForm, expression
-from blockflow.model import fit, probe
+from blockflow import Block, Expression, LinearForm, ParameterError, ScalarForm
+from blockflow.model import block_function, fit, probe
 
 from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
 
@@ -232,6 +232,10 @@ class Function(Block):
     inputs : int (one port ``u``) or tuple of port widths
     width : output width, inferred when None; a single-element result is broadcast to it
     with_time : True or False: pass ``t`` as the first argument
+    params : dict of str to float, optional
+        Scalar parameters that an expression ``func`` names:
+        ``Function("k*u[0]**2", params={"k": 0.3})`` has the parameter ``k``,
+        overridable and sweepable at simulate time and written to files.
     """
 
     def __init__(
@@ -240,6 +244,7 @@ class Function(Block):
         inputs: int | tuple[int, ...] = 1,
         width: int | None = None,
         with_time: bool = False,
+        params: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(with_time, (bool, np.bool_)):
@@ -249,13 +254,9 @@ class Function(Block):
             widths = {"u": check_count("Function", "inputs", inputs)}
         else:
             widths = {f"u{i}": w for i, w in enumerate(check_widths("Function", "inputs", inputs))}
-        if isinstance(func, str | Expression):   # an expression of the inputs (and t), which a file can hold
-            names = (("t",) if with_time else ()) + tuple(widths)
-            try:
-                func = func.with_args(names) if isinstance(func, Expression) else expression(func, names)
-            except FileFormatError as exc:
-                raise ParameterError(f"Function parameter 'func': {exc}", name="func", value=func,
-                                     block="Function") from None
+        # A string is an expression of the inputs (and t, and the parameters it names), which a file can hold.
+        func, self._param_names = block_function("Function", func, (("t",) if with_time else ()) + tuple(widths),
+                                                 params)
         if not callable(func):
             raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable or an expression "
                                  "string such as 'u[0]*u[1]'", name="func", value=func, block="Function")
@@ -264,9 +265,15 @@ class Function(Block):
         self.func = func
         self._with_time = bool(with_time)
         self._names = tuple(widths)
+        for name in self._param_names:
+            check_array("Function", name, params[name], max_ndim=0)
+            self.add_param(name, params[name])
+        defaults = tuple(self.params[name].default for name in self._param_names)
         args = tuple(np.zeros(w) for w in widths.values())
-        call = "func(" + ("0.0, " if self._with_time else "") + ", ".join("zeros" for _ in args) + ")"
-        width, self._single = probe("Function", func, ((0.0,) if self._with_time else ()) + args, width, call)
+        call = ("func(" + ", ".join(["0.0"] * self._with_time + ["zeros"] * len(args) + list(self._param_names))
+                + ")")
+        width, self._single = probe("Function", func, ((0.0,) if self._with_time else ()) + args + defaults,
+                                    width, call)
         for name, w in widths.items():
             self.add_input(name, w)
         self.add_output("y", width)
@@ -274,16 +281,19 @@ class Function(Block):
 
     def output(self, t, x, u, p):
         args = [u[name] for name in self._names]
-        value = self.func(t, *args) if self._with_time else self.func(*args)
+        values = [p[name] for name in self._param_names]
+        value = self.func(t, *args, *values) if self._with_time else self.func(*args, *values)
+        batch = np.broadcast_shapes(args[0].shape[1:], *(np.shape(v) for v in values))
         # constant=False: a result without the batch axis may be a reduction over it (np.linalg.norm).
-        return {"y": fit(value, self._width, args[0].shape[1:], self._single, "Function output 'y'",
-                         constant=False)}
+        return {"y": fit(value, self._width, batch, self._single, "Function output 'y'", constant=False)}
 
     def compiled_form(self, p):
+        if any(np.ndim(p[name]) for name in self._param_names):    # a parameter batch: the numpy path
+            return None
         if isinstance(self.func, Expression):      # the checked expression written out as scalar code
             widths = {**({"t": None} if self._with_time else {}),
                       **{name: self.inputs[name].width for name in self._names}}
-            texts = self.func.scalar_texts(widths, self._width)
+            texts = self.func.scalar_texts(widths, self._width, self._param_names)
             if texts is None or len(texts) not in (1, self._width):
                 return None
             return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(self._width)]})
@@ -296,5 +306,6 @@ class Function(Block):
 
     def describe(self) -> str:
         if isinstance(self.func, Expression):
-            return f"y = {self.func.text}"
+            given = ", ".join(f"{n}={fmt(self.params[n].default)}" for n in self._param_names)
+            return f"y = {self.func.text}" + (f" with {given}" if given else "")
         return f"func={getattr(self.func, '__name__', repr(self.func))}"

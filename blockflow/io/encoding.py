@@ -178,7 +178,7 @@ def _decode_array(data: dict, place: str) -> np.ndarray:
     if unknown:
         raise fail(place, f"unknown key(s) {sorted(unknown)} in an array; expected 'array', 'dtype' and 'shape'")
     dtype = data.get("dtype", "float")
-    if dtype not in _DTYPES:
+    if not isinstance(dtype, str) or dtype not in _DTYPES:      # a list or dict is not even hashable
         raise fail(f"{place}.dtype", f"got {dtype!r}, expected one of {list(_DTYPES)}")
     values = decode(data["array"], f"{place}.array")
     try:

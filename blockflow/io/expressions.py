@@ -7,6 +7,9 @@ expression such as ``"0.5*sin(16.1*t)"`` or ``"u[0]*u[1]"``. The language:
 * numbers (``2``, ``0.5``, ``1e-3``) -- every number is a float;
 * the names of the arguments (``t``, and a block's inputs ``u`` or
   ``u0``, ``u1``, ...), an input element by a constant index (``u[0]``);
+* the block's scalar parameters, named in its ``params``
+  (``Source("a*sin(w*t)", params={"a": 0.5, "w": 16.1})``; see
+  :func:`block_function`);
 * the constants ``pi``, ``e`` and ``inf``;
 * ``+ - * / // % **``, unary ``-`` and ``+``, comparisons
   (``< <= > >= == !=``, chains included);
@@ -32,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FileFormatError
+from ..errors import FileFormatError, ParameterError
 
 #: The longest expression text accepted, in characters.
 MAX_LENGTH = 10_000
@@ -201,8 +204,10 @@ class _Builder:
 class _Texts:
     """The checked tree as numba-compilable scalar text (ScalarForm fields ``{t}``, ``{u[0]}``)."""
 
-    def __init__(self, widths: Mapping[str, int | None], element: int | None = None) -> None:
+    def __init__(self, widths: Mapping[str, int | None], element: int | None = None,
+                 params: Sequence[str] = ()) -> None:
         self.widths = widths
+        self.params = frozenset(params)     # the block's parameters: the ScalarForm field {p[name]}
         self.element = element          # a whole vector input stands for this element of it (elementwise math)
 
     def text(self, node: ast.AST) -> str | None:
@@ -214,6 +219,8 @@ class _Texts:
         return "math.inf" if value == np.inf else repr(value)          # 1e999 is inf
 
     def _Name(self, node):
+        if node.id in self.params:
+            return f"{{p[{node.id}]}}"
         if node.id in self.widths:
             width = self.widths[node.id]
             if width is None:
@@ -246,7 +253,7 @@ class _Texts:
         return None if any(a is None for a in args) else _TEXTS[node.func.id](*args)
 
     def _Subscript(self, node):
-        width = self.widths[node.value.id]
+        width = self.widths.get(node.value.id)
         k = node.slice.value
         return f"{{{node.value.id}[{k}]}}" if width is not None and k < width else None
 
@@ -340,7 +347,8 @@ class Expression:
         """True when the expression is a list ``[a, b, ...]`` (one value per element)."""
         return isinstance(self._tree, ast.List | ast.Tuple)
 
-    def scalar_texts(self, widths: Mapping[str, int | None], width: int = 1) -> list[str] | None:
+    def scalar_texts(self, widths: Mapping[str, int | None], width: int = 1,
+                     params: Sequence[str] = ()) -> list[str] | None:
         """The expression as scalar text for compiled code: one string per output element.
 
         Every operation of the language is elementwise, so element ``i`` of
@@ -354,6 +362,9 @@ class Expression:
             the :class:`~blockflow.ScalarForm` fields ``{t}`` and ``{u[0]}``.
         width : int
             The output's width.
+        params : sequence of str
+            The names that are the block's (scalar) parameters: written as the
+            field ``{p[name]}``.
 
         Returns
         -------
@@ -363,13 +374,13 @@ class Expression:
             the block then runs on the Python backend.
         """
         if self.is_vector:
-            writer = _Texts(widths)
+            writer = _Texts(widths, params=params)
             texts = [writer.text(n) for n in self._tree.elts]
             return None if any(t is None for t in texts) or len(texts) != width else texts
-        scalar = _Texts(widths).text(self._tree)
+        scalar = _Texts(widths, params=params).text(self._tree)
         if scalar is not None:
             return [scalar]
-        texts = [_Texts(widths, i).text(self._tree) for i in range(width)]
+        texts = [_Texts(widths, i, params).text(self._tree) for i in range(width)]
         return None if any(t is None for t in texts) else texts
 
     def __eq__(self, other: object) -> bool:
@@ -412,3 +423,65 @@ def expression(text: str, args: Sequence[str] = ("t",)) -> Expression:
         If the text is not an expression of the language.
     """
     return Expression(text, args)
+
+
+def block_function(owner: str, func: Any, args: Sequence[str], params: Mapping[str, Any] | None
+                   ) -> tuple[Any, tuple[str, ...]]:
+    """A ``Source``'s or ``Function``'s ``func`` as the block calls it, and the names of its parameters.
+
+    A string (or an :class:`Expression`) becomes an expression of ``args``
+    followed by the parameter names, so ``"a*sin(w*t)"`` with
+    ``params={"a": 0.5, "w": 16.1}`` reads the block's parameters ``a`` and
+    ``w`` (overridable at simulate time, swept like any other parameter).
+    A callable is returned as it is; it takes no parameters.
+
+    Parameters
+    ----------
+    owner : str
+        The block class, for messages.
+    func : callable, str or Expression
+        What the user gave.
+    args : sequence of str
+        The names the block passes first, in call order (``t``, its inputs).
+    params : mapping of str to float, or None
+        The expression's parameters by name.
+
+    Returns
+    -------
+    func : callable
+        The callable, or an :class:`Expression` of ``(*args, *names)``.
+    names : tuple of str
+        The parameter names, in the order they follow ``args``.
+
+    Raises
+    ------
+    ParameterError
+        If a parameter name is not an identifier, is taken by an argument, a
+        constant or a function of the language, or parameters are given with
+        a callable; or if the expression is not one of the language.
+    """
+    names: tuple[str, ...] = ()
+    if params is not None:
+        if not isinstance(params, Mapping):
+            raise ParameterError(f"{owner} parameter 'params': got {params!r}, expected a dict of names to "
+                                 "numbers, e.g. {'a': 0.5, 'w': 16.1}", name="params", value=params, block=owner)
+        names = tuple(params)
+        for name in names:
+            taken = name in args or name in CONSTANTS or name in FUNCTIONS
+            if not isinstance(name, str) or not name.isidentifier() or name.startswith("__") or taken:
+                raise ParameterError(
+                    f"{owner} parameter 'params': the name {name!r} "
+                    + ("is taken by an argument, a constant or a function of the expression language"
+                       if taken else "is not an identifier") + "; choose another", name="params", value=name,
+                    block=owner)
+    if isinstance(func, str | Expression):
+        try:
+            text = func.text if isinstance(func, Expression) else func
+            return Expression(text, (*args, *names)), names
+        except FileFormatError as exc:
+            raise ParameterError(f"{owner} parameter 'func': {exc}", name="func", value=func, block=owner) from None
+    if names:
+        raise ParameterError(f"{owner} parameter 'params': parameters are read by an expression func, got the "
+                             f"callable {func!r}; write func as an expression string such as 'a*sin(w*t)'",
+                             name="params", value=params, block=owner)
+    return func, names

@@ -4,9 +4,12 @@ This package is also the public toolkit of block authors (the standard
 library in ``blocks/`` uses nothing else): :func:`real_array` and
 :data:`MAX_WIDTH` (and ``check_array``, ``check_count``,
 ``check_initial``, ``finite_array``, ``is_int``, ``fmt``) check constructor arguments with the engine's rules and
-messages; :func:`fit` and :func:`probe` shape what user functions return.
+messages; :func:`fit` and :func:`probe` shape what user functions return;
+:func:`block_function` turns a ``func`` given as an expression string (and
+the ``params`` it names) into the callable a block calls.
 """
 
+from ..io.expressions import block_function
 from .block import Block, Event, InputPort, LinearForm, OutputPort, Param, SampleTime, ScalarForm, State
 from .checks import (
     MAX_WIDTH,
@@ -26,6 +29,7 @@ from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source
 
 __all__ = [
     "MAX_WIDTH",
+    "block_function",
     "Block",
     "Constant",
     "ConstantSignal",

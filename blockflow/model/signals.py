@@ -10,13 +10,13 @@ too (one class each), and keep their old engine names ``TimeSignal`` and
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from ..errors import FileFormatError, ParameterError
-from ..io.expressions import Expression
+from ..errors import ParameterError
+from ..io.expressions import Expression, block_function
 from .block import Block, LinearForm, ScalarForm
 from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
@@ -47,7 +47,8 @@ class Source(Block):
     of times, and is then called once per time (with a
     :class:`~blockflow.errors.BlockflowWarning`). ``func`` is called once
     with ``t = 0.0`` when the block is made, to infer the width when it is
-    None. The block has no parameters. It is ``blocks.Source`` and
+    None. Its parameters are those an expression ``func`` names
+    (``params``); a callable ``func`` has none. It is ``blocks.Source`` and
     ``blockflow.TimeSignal`` (the engine feeds a diagram's exposed inputs
     given as functions with it).
 
@@ -77,23 +78,30 @@ class Source(Block):
         The times where ``func`` jumps: finite times, or a function
         ``breakpoints(t0, t1)`` giving those of the span ``(t0, t1]`` (for a
         periodic signal). None (the default): ``func`` is continuous.
+    params : dict of str to float, optional
+        Scalar parameters that an expression ``func`` names:
+        ``Source("a*sin(w*t)", params={"a": 0.5, "w": 16.1})`` has the
+        parameters ``a`` and ``w``, overridable and sweepable at simulate
+        time like any other (``params={"n.w": 16.1}``) and written to files.
     """
 
-    def __init__(self, func: Callable[[Any], Any] | str, width: int | None = None, breakpoints: Any = None) -> None:
+    def __init__(self, func: Callable[[Any], Any] | str, width: int | None = None, breakpoints: Any = None,
+                 params: Mapping[str, Any] | None = None) -> None:
         super().__init__()
         owner = type(self).__name__
-        if isinstance(func, str | Expression):     # an expression of t, which a file can hold
-            try:
-                func = func.with_args(("t",)) if isinstance(func, Expression) else Expression(func, ("t",))
-            except FileFormatError as exc:
-                raise ParameterError(f"{owner} parameter 'func': {exc}", name="func", value=func,
-                                     block=owner) from None
+        # A string is an expression of t (and of the parameters it names), which a file can hold.
+        func, self._param_names = block_function(owner, func, ("t",), params)
         if not callable(func):
             raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t or an "
                                  "expression string such as '0.5*sin(16.1*t)'", name="func", value=func, block=owner)
         if width is not None:
             check_count(owner, "width", width)
-        width, scalar_valued = probe(owner, func, (0.0,), width, "func(0.0)")
+        for name in self._param_names:
+            check_array(owner, name, params[name], max_ndim=0)
+            self.add_param(name, params[name])
+        defaults = tuple(self.params[name].default for name in self._param_names)
+        call = "func(0.0" + "".join(f", {name}" for name in self._param_names) + ")"
+        width, scalar_valued = probe(owner, func, (0.0, *defaults), width, call)
         self.func = func
         self._scalar_valued = scalar_valued
         self._breakpoints = _check_breakpoints(owner, breakpoints)
@@ -128,6 +136,8 @@ class Source(Block):
 
     def output(self, t, x, u, p):
         width = self._outputs["y"].width
+        if self._param_names:
+            return {"y": self._with_params(t, x, p, width)}
         value = self.func(t)
         if t.__class__ is float or np.ndim(t) == 0:
             if value.__class__ is float and width == 1 and x.ndim == 1:   # the common case, kept cheap
@@ -140,16 +150,32 @@ class Source(Block):
         # and the engine then calls it once per time.
         return {"y": self._shaped(value, np.shape(t), width)}
 
+    def _with_params(self, t, x, p, width: int) -> np.ndarray:
+        # func(t, a, w, ...): a parameter batch (B,) broadcasts like an array of times.
+        values = [p[name] for name in self._param_names]
+        batch = np.broadcast_shapes(np.shape(t), *(np.shape(v) for v in values))
+        y = self._shaped(self.func(t, *values), batch, width)
+        if x.ndim > y.ndim:      # one time and one parameter value for a whole batch (SDE paths)
+            y = np.broadcast_to(y.reshape(width, *(1,) * (x.ndim - 1)), (width, *x.shape[1:]))
+        return y
+
     def scalar_form(self, p):
         if self._outputs["y"].width != 1 or not self._scalar_valued:
             return None
+        if self._param_names:
+            if any(np.ndim(p[name]) for name in self._param_names):     # a parameter batch: the numpy path
+                return None
+            call = "{f}({t}" + "".join(f", {{p[{name}]}}" for name in self._param_names) + ")"
+            return ScalarForm(outputs={"y": ["{scalar}(" + call + ")"]}, names={"f": self.func, "scalar": _scalar})
         return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
 
     def compiled_form(self, p):
         # func called from compiled code (numba compiles it): y_i = func(t)[i].
         width = self._outputs["y"].width
+        if any(np.ndim(p[name]) for name in self._param_names):
+            return None
         if isinstance(self.func, Expression):      # the checked expression written out as scalar code
-            texts = self.func.scalar_texts({"t": None}, width)
+            texts = self.func.scalar_texts({"t": None}, width, self._param_names)
             if texts is None or len(texts) not in (1, width):
                 return None
             return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(width)]})
@@ -162,6 +188,8 @@ class Source(Block):
     def describe(self) -> str:
         if isinstance(self.func, Expression):
             text = f"y = {self.func.text}"
+            if self._param_names:
+                text += " with " + ", ".join(f"{n}={fmt(self.params[n].default)}" for n in self._param_names)
         else:
             text = f"func={getattr(self.func, '__name__', repr(self.func))}"
         if self._breakpoints is not None:

@@ -41,7 +41,7 @@ VALID = {
                            "offset": 0.0},
     "DiscreteTransferFunction": {"num": [1.0], "den": [1.0, -0.5], "period": 0.1, "x0": 0.0, "offset": 0.0},
     "DotProduct": {"width": 2},
-    "Function": {"func": np.sin, "inputs": 1, "width": 1, "with_time": False},
+    "Function": {"func": np.sin, "inputs": 1, "width": 1, "with_time": False, "params": {}},
     "Gain": {"k": 2.0, "width": 1},
     "GradientAdapter": {"n": 2, "gamma": 1.0, "initial": 0.0},
     "Integrator": {"width": 1, "initial": 0.0},
@@ -53,7 +53,7 @@ VALID = {
     "Ramp": {"slope": 1.0, "start": 0.0, "initial": 0.0},
     "Sensor": {"tau": 0.1, "width": 1, "noise": 0.2},
     "Sine": {"amplitude": 1.0, "omega": 2.0, "phase": 0.1, "bias": 0.5},
-    "Source": {"func": np.cos, "width": 1, "breakpoints": ()},
+    "Source": {"func": np.cos, "width": 1, "breakpoints": (), "params": {}},
     "StateSpace": {"A": [[-1.0]], "B": [[1.0]], "C": [[1.0]], "D": [[0.5]], "x0": 0.0},
     "Step": {"time": 1.0, "initial": 0.0, "final": 1.0},
     "Sum": {"signs": "+-", "width": 1},
@@ -64,7 +64,7 @@ VALID = {
 
 #: Arguments for which None is a valid value (a documented default).
 NONE_IS_VALID = {("Function", "width"), ("Gain", "width"), ("Sensor", "noise"), ("Source", "width"),
-                 ("Source", "breakpoints"),
+                 ("Source", "breakpoints"), ("Source", "params"), ("Function", "params"),
                  ("StateSpace", "D"), ("DiscreteStateSpace", "D"), ("DiscretePID", "limits"),
                  ("PID", "limits"), ("PID", "kb"), ("RateLimiter", "falling")}
 #: Arguments for which a bool is valid.

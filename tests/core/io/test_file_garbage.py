@@ -3,6 +3,7 @@
 import copy
 import json
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -73,3 +74,11 @@ def test_a_valid_file_with_one_place_replaced(place, garbage):
         node = node[key]
     node[place[-1]] = garbage
     accepted_or_refused(data)
+
+
+def test_an_array_tag_with_an_unhashable_dtype_is_refused_with_its_place():
+    """Found by the test above: ``{"array": None, "dtype": []}`` once raised a bare TypeError."""
+    data = copy.deepcopy(valid())
+    data["blocks"]["r"]["args"]["func"] = {"array": None, "dtype": []}
+    with pytest.raises(FileFormatError, match=r"blocks\.r\.args\.func\.dtype"):
+        Diagram.from_dict(data)
