@@ -255,8 +255,7 @@ class Function(Block):
         else:
             widths = {f"u{i}": w for i, w in enumerate(check_widths("Function", "inputs", inputs))}
         # A string is an expression of the inputs (and t, and the parameters it names), which a file can hold.
-        func, self._param_names = block_function("Function", func, (("t",) if with_time else ()) + tuple(widths),
-                                                 params)
+        func, self._param_names = block_function(self, func, (("t",) if with_time else ()) + tuple(widths), params)
         if not callable(func):
             raise ParameterError(f"Function parameter 'func': got {func!r}, expected a callable or an expression "
                                  "string such as 'u[0]*u[1]'", name="func", value=func, block="Function")
@@ -265,9 +264,6 @@ class Function(Block):
         self.func = func
         self._with_time = bool(with_time)
         self._names = tuple(widths)
-        for name in self._param_names:
-            check_array("Function", name, params[name], max_ndim=0)
-            self.add_param(name, params[name])
         defaults = tuple(self.params[name].default for name in self._param_names)
         args = tuple(np.zeros(w) for w in widths.values())
         call = ("func(" + ", ".join(["0.0"] * self._with_time + ["zeros"] * len(args) + list(self._param_names))
@@ -283,7 +279,9 @@ class Function(Block):
         args = [u[name] for name in self._names]
         values = [p[name] for name in self._param_names]
         value = self.func(t, *args, *values) if self._with_time else self.func(*args, *values)
-        batch = np.broadcast_shapes(args[0].shape[1:], *(np.shape(v) for v in values))
+        batch = args[0].shape[1:]
+        if values:          # a parameter batch (B,) makes a batch of an unbatched input too
+            batch = np.broadcast_shapes(batch, *(np.shape(v) for v in values))
         # constant=False: a result without the batch axis may be a reduction over it (np.linalg.norm).
         return {"y": fit(value, self._width, batch, self._single, "Function output 'y'", constant=False)}
 

@@ -9,7 +9,7 @@ expression such as ``"0.5*sin(16.1*t)"`` or ``"u[0]*u[1]"``. The language:
   ``u0``, ``u1``, ...), an input element by a constant index (``u[0]``);
 * the block's scalar parameters, named in its ``params``
   (``Source("a*sin(w*t)", params={"a": 0.5, "w": 16.1})``; see
-  :func:`block_function`);
+  :func:`blockflow.model.block_function`);
 * the constants ``pi``, ``e`` and ``inf``;
 * ``+ - * / // % **``, unary ``-`` and ``+``, comparisons
   (``< <= > >= == !=``, chains included);
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FileFormatError, ParameterError
+from ..errors import FileFormatError
 
 #: The longest expression text accepted, in characters.
 MAX_LENGTH = 10_000
@@ -424,64 +424,3 @@ def expression(text: str, args: Sequence[str] = ("t",)) -> Expression:
     """
     return Expression(text, args)
 
-
-def block_function(owner: str, func: Any, args: Sequence[str], params: Mapping[str, Any] | None
-                   ) -> tuple[Any, tuple[str, ...]]:
-    """A ``Source``'s or ``Function``'s ``func`` as the block calls it, and the names of its parameters.
-
-    A string (or an :class:`Expression`) becomes an expression of ``args``
-    followed by the parameter names, so ``"a*sin(w*t)"`` with
-    ``params={"a": 0.5, "w": 16.1}`` reads the block's parameters ``a`` and
-    ``w`` (overridable at simulate time, swept like any other parameter).
-    A callable is returned as it is; it takes no parameters.
-
-    Parameters
-    ----------
-    owner : str
-        The block class, for messages.
-    func : callable, str or Expression
-        What the user gave.
-    args : sequence of str
-        The names the block passes first, in call order (``t``, its inputs).
-    params : mapping of str to float, or None
-        The expression's parameters by name.
-
-    Returns
-    -------
-    func : callable
-        The callable, or an :class:`Expression` of ``(*args, *names)``.
-    names : tuple of str
-        The parameter names, in the order they follow ``args``.
-
-    Raises
-    ------
-    ParameterError
-        If a parameter name is not an identifier, is taken by an argument, a
-        constant or a function of the language, or parameters are given with
-        a callable; or if the expression is not one of the language.
-    """
-    names: tuple[str, ...] = ()
-    if params is not None:
-        if not isinstance(params, Mapping):
-            raise ParameterError(f"{owner} parameter 'params': got {params!r}, expected a dict of names to "
-                                 "numbers, e.g. {'a': 0.5, 'w': 16.1}", name="params", value=params, block=owner)
-        names = tuple(params)
-        for name in names:
-            taken = name in args or name in CONSTANTS or name in FUNCTIONS
-            if not isinstance(name, str) or not name.isidentifier() or name.startswith("__") or taken:
-                raise ParameterError(
-                    f"{owner} parameter 'params': the name {name!r} "
-                    + ("is taken by an argument, a constant or a function of the expression language"
-                       if taken else "is not an identifier") + "; choose another", name="params", value=name,
-                    block=owner)
-    if isinstance(func, str | Expression):
-        try:
-            text = func.text if isinstance(func, Expression) else func
-            return Expression(text, (*args, *names)), names
-        except FileFormatError as exc:
-            raise ParameterError(f"{owner} parameter 'func': {exc}", name="func", value=func, block=owner) from None
-    if names:
-        raise ParameterError(f"{owner} parameter 'params': parameters are read by an expression func, got the "
-                             f"callable {func!r}; write func as an expression string such as 'a*sin(w*t)'",
-                             name="params", value=params, block=owner)
-    return func, names

@@ -9,7 +9,6 @@ messages; :func:`fit` and :func:`probe` shape what user functions return;
 the ``params`` it names) into the callable a block calls.
 """
 
-from ..io.expressions import block_function
 from .block import Block, Event, InputPort, LinearForm, OutputPort, Param, SampleTime, ScalarForm, State
 from .checks import (
     MAX_WIDTH,
@@ -25,7 +24,7 @@ from .checks import (
 from .diagram import Diagram
 from .forms import FormError
 from .shapes import conform, fit, probe
-from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source
+from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function
 
 __all__ = [
     "MAX_WIDTH",

@@ -10,13 +10,13 @@ too (one class each), and keep their old engine names ``TimeSignal`` and
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from ..errors import ParameterError
-from ..io.expressions import Expression, block_function
+from ..errors import FileFormatError, ParameterError
+from ..io.expressions import CONSTANTS, FUNCTIONS, Expression
 from .block import Block, LinearForm, ScalarForm
 from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
@@ -33,6 +33,73 @@ def _scalar(value) -> float:
     if arr.size != 1:
         raise ValueError(f"returned {arr.size} values, expected one")
     return float(arr.reshape(-1)[0])
+
+
+def block_function(block: Block, func: Any, args: Sequence[str], params: Mapping[str, Any] | None
+                   ) -> tuple[Any, tuple[str, ...]]:
+    """A ``Source``'s or ``Function``'s ``func`` as the block calls it; the parameters it names, declared.
+
+    A string (or an :class:`~blockflow.Expression`) becomes an expression of
+    ``args`` followed by the parameter names, so ``"a*sin(w*t)"`` with
+    ``params={"a": 0.5, "w": 16.1}`` reads the block's parameters ``a`` and
+    ``w`` (overridable at simulate time, swept like any other parameter),
+    which are declared on ``block`` here. A callable is returned as it is;
+    it takes no parameters.
+
+    Parameters
+    ----------
+    block : Block
+        The block being constructed; its parameters are added to it.
+    func : callable, str or Expression
+        What the user gave.
+    args : sequence of str
+        The names the block passes first, in call order (``t``, its inputs).
+    params : mapping of str to float, or None
+        The expression's scalar parameters by name.
+
+    Returns
+    -------
+    func : callable
+        The callable, or an :class:`~blockflow.Expression` of ``(*args, *names)``.
+    names : tuple of str
+        The parameter names, in the order they follow ``args``.
+
+    Raises
+    ------
+    ParameterError
+        If a parameter name is not an identifier, is taken by an argument, a
+        constant or a function of the language, or its value is not a real
+        scalar; if parameters are given with a callable; or if the expression
+        is not one of the language.
+    """
+    owner = type(block).__name__
+    names: tuple[str, ...] = ()
+    if params is not None:
+        if not isinstance(params, Mapping):
+            raise ParameterError(f"{owner} parameter 'params': got {params!r}, expected a dict of names to "
+                                 "numbers, e.g. {'a': 0.5, 'w': 16.1}", name="params", value=params, block=owner)
+        names = tuple(params)
+        for name in names:
+            taken = name in args or name in CONSTANTS or name in FUNCTIONS
+            if not isinstance(name, str) or not name.isidentifier() or name.startswith("__") or taken:
+                raise ParameterError(
+                    f"{owner} parameter 'params': the name {name!r} "
+                    + ("is taken by an argument, a constant or a function of the expression language"
+                       if taken else "is not an identifier") + "; choose another", name="params", value=name,
+                    block=owner)
+    if isinstance(func, str | Expression):
+        try:
+            func = Expression(func.text if isinstance(func, Expression) else func, (*args, *names))
+        except FileFormatError as exc:
+            raise ParameterError(f"{owner} parameter 'func': {exc}", name="func", value=func, block=owner) from None
+    elif names:
+        raise ParameterError(f"{owner} parameter 'params': parameters are read by an expression func, got the "
+                             f"callable {func!r}; write func as an expression string such as 'a*sin(w*t)'",
+                             name="params", value=params, block=owner)
+    for name in names:
+        check_array(owner, name, params[name], max_ndim=0)
+        block.add_param(name, params[name])
+    return func, names
 
 
 class Source(Block):
@@ -90,15 +157,12 @@ class Source(Block):
         super().__init__()
         owner = type(self).__name__
         # A string is an expression of t (and of the parameters it names), which a file can hold.
-        func, self._param_names = block_function(owner, func, ("t",), params)
+        func, self._param_names = block_function(self, func, ("t",), params)
         if not callable(func):
             raise ParameterError(f"{owner} parameter 'func': got {func!r}, expected a callable of t or an "
                                  "expression string such as '0.5*sin(16.1*t)'", name="func", value=func, block=owner)
         if width is not None:
             check_count(owner, "width", width)
-        for name in self._param_names:
-            check_array(owner, name, params[name], max_ndim=0)
-            self.add_param(name, params[name])
         defaults = tuple(self.params[name].default for name in self._param_names)
         call = "func(0.0" + "".join(f", {name}" for name in self._param_names) + ")"
         width, scalar_valued = probe(owner, func, (0.0, *defaults), width, call)

@@ -16,6 +16,20 @@ def ramp_up(t):
 
 register_function("tests.ramp_up", ramp_up)
 
+
+def lag_loop() -> Diagram:
+    """r -> error -> gain -> plant 1/(s+1), fed back: one state (the command line's tests run it)."""
+    d = Diagram()
+    d.add("r", blocks.Constant(1.0))
+    d.add("error", blocks.Sum("+-"))
+    d.add("gain", blocks.Gain(2.0))
+    d.add("plant", blocks.TransferFunction([1.0], [1.0, 1.0]))
+    d.connect("r.y", "error.u0")
+    d.connect("plant.y", "error.u1")
+    d.connect("error.y", "gain.u")
+    d.connect("gain.y", "plant.u")
+    return d
+
 S = ct.tf("s")
 
 #: name -> a block made with representative constructor arguments (control objects, expression strings,

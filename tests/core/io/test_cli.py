@@ -10,13 +10,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import file_cases
 import numpy as np
 import pytest
 
 import blockflow
 from blockflow import Block, Diagram, simulate
 from blockflow.io.cli import main
-from blocks import Constant, Gain, Integrator, Sum, TransferFunction
+from blocks import Constant, Gain, Integrator, TransferFunction
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -31,16 +32,8 @@ def cli(*args, cwd):
 
 
 def lag_loop() -> Diagram:
-    """r -> error -> gain -> plant 1/(s+1), fed back; the plant's output exposed as y."""
-    d = Diagram()
-    d.add("r", Constant(1.0))
-    d.add("error", Sum("+-"))
-    d.add("gain", Gain(2.0))
-    d.add("plant", TransferFunction([1.0], [1.0, 1.0]))
-    d.connect("r.y", "error.u0")
-    d.connect("plant.y", "error.u1")
-    d.connect("error.y", "gain.u")
-    d.connect("gain.y", "plant.u")
+    """file_cases' lag loop with the plant's output exposed as y."""
+    d = file_cases.lag_loop()
     d.expose_output("y", "plant.y")
     return d
 

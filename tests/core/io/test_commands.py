@@ -1,24 +1,11 @@
 """The pieces of the command line, in process: the summary, plot names, check's walk."""
 
 import pytest
+from file_cases import lag_loop
 
 from blockflow import BlockflowError, Diagram, simulate
 from blockflow.io.commands import leaf_blocks, plot_names, summary
-from blocks import Constant, Gain, Integrator, Sum, TransferFunction
-
-
-def lag_loop() -> Diagram:
-    """r -> error -> gain -> plant 1/(s+1), fed back: one state."""
-    d = Diagram()
-    d.add("r", Constant(1.0))
-    d.add("error", Sum("+-"))
-    d.add("gain", Gain(2.0))
-    d.add("plant", TransferFunction([1.0], [1.0, 1.0]))
-    d.connect("r.y", "error.u0")
-    d.connect("plant.y", "error.u1")
-    d.connect("error.y", "gain.u")
-    d.connect("gain.y", "plant.u")
-    return d
+from blocks import Constant, Integrator
 
 
 def test_summary_names_status_span_steps_and_nfev():
