@@ -9,14 +9,19 @@
                 ...},
      "wires": [["r.y", "loop.r"], ...],
      "inputs": {...}, "outputs": {...},
-     "settings": {"tspan": [0, 100], "rtol": 1e-08}}
+     "settings": {"tspan": [0, 100], "rtol": 1e-08},
+     "layout": {"positions": {"r": [40, 120], "loop.plant": [420, 80]}, "collapsed": ["loop"]}}
 
 Blocks are in insertion order (the state layout follows it) and wires in
 the order they were made. A block is its registered type name and its
 constructor arguments (see :mod:`blockflow.io.encoding`), then its
 parameters and initial states: on load, a value there that differs from
 what the constructor gives becomes the block's default, checked as an
-override is. This module does not import the Diagram class (the Diagram
+override is. The optional ``layout`` is where an editor (``blockflow
+serve``) drew the blocks: ``positions`` maps a block's hierarchical name to
+its ``[x, y]`` (pixels, finite numbers), ``collapsed`` lists the subsystems
+drawn as one block; nothing else reads it, and :func:`to_dict` drops the
+entries of blocks that are gone. This module does not import the Diagram class (the Diagram
 imports it); :func:`from_dict` is given the class to build.
 """
 
@@ -37,7 +42,8 @@ from .registry import DIAGRAM_TYPE
 FORMAT = 1
 #: The run settings a file may hold (``simulate``'s options of the same names).
 SETTINGS = ("tspan", "method", "rtol", "atol", "t_eval", "params", "keep", "dt", "seed", "n_paths", "x0")
-_TOP = ("format", "description", "blocks", "wires", "inputs", "outputs", "settings")
+_TOP = ("format", "description", "blocks", "wires", "inputs", "outputs", "settings", "layout")
+_LAYOUT = ("positions", "collapsed")
 _SUBSYSTEM = ("type", "blocks", "wires", "inputs", "outputs")
 _BLOCK = ("type", "args", "params", "states")
 
@@ -120,7 +126,116 @@ def to_dict(diagram, settings: Mapping[str, Any] | None = None) -> dict:
     data: dict[str, Any] = {"format": FORMAT, **_body(diagram, "")}
     if settings:
         data["settings"] = encode_settings(settings)
+    layout = encode_layout(getattr(diagram, "layout", None) or {}, diagram)
+    if layout:
+        data["layout"] = layout
     return data
+
+
+# -- the layout section ---------------------------------------------------------------------------------
+def block_paths(diagram, prefix: str = "") -> dict[str, bool]:
+    """Every block's hierarchical name (depth first, insertion order) -> whether it is a subsystem.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    prefix : str
+        Prepended to the names.
+
+    Returns
+    -------
+    dict of str to bool
+    """
+    out: dict[str, bool] = {}
+    for name, node in diagram.blocks.items():
+        inner = not isinstance(node, Block)
+        out[f"{prefix}{name}"] = inner
+        if inner:
+            out.update(block_paths(node, f"{prefix}{name}."))
+    return out
+
+
+def _position(value: Any, place: str) -> list[float]:
+    ok = (isinstance(value, list | tuple) and len(value) == 2
+          and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value))
+    if not ok:
+        raise fail(place, f"got {value!r:.60}, expected a position [x, y] of two finite numbers")
+    return [float(value[0]), float(value[1])]
+
+
+def _check_layout(layout: Any, paths: dict[str, bool], place: str, *, drop_unknown: bool) -> dict:
+    layout = _mapping(layout, place, "a dict with 'positions' and/or 'collapsed'")
+    _keys(layout, _LAYOUT, place)
+    out: dict[str, Any] = {}
+    positions = _mapping(layout.get("positions", {}), f"{place}.positions", "a dict of block name -> [x, y]")
+    kept = {}
+    for name, value in positions.items():
+        if name not in paths:
+            if drop_unknown:
+                continue
+            raise fail(f"{place}.positions.{name}", f"no block {name!r} in the diagram; blocks are "
+                                                   f"{list(paths)[:12]}")
+        kept[name] = _position(value, f"{place}.positions.{name}")
+    collapsed = layout.get("collapsed", [])
+    if not isinstance(collapsed, list) or not all(isinstance(c, str) for c in collapsed):
+        raise fail(f"{place}.collapsed", f"got {collapsed!r:.60}, expected a list of subsystem names")
+    folded = []
+    for name in collapsed:
+        if not paths.get(name, False):
+            if drop_unknown and name not in paths:
+                continue
+            raise fail(f"{place}.collapsed", f"{name!r} is not a subsystem of the diagram; subsystems are "
+                                             f"{[p for p, inner in paths.items() if inner]}")
+        folded.append(name)
+    if kept:
+        out["positions"] = kept
+    if folded:
+        out["collapsed"] = folded
+    return out
+
+
+def encode_layout(layout: Mapping[str, Any], diagram) -> dict:
+    """A diagram's ``layout`` as file data, without the entries of blocks it no longer has.
+
+    Parameters
+    ----------
+    layout : mapping
+        ``{"positions": {name: [x, y]}, "collapsed": [name, ...]}``.
+    diagram : Diagram
+
+    Returns
+    -------
+    dict
+        Empty when there is nothing to store.
+
+    Raises
+    ------
+    FileFormatError
+        A position that is not two finite numbers, a collapsed name that is a
+        leaf block.
+    """
+    return _check_layout(dict(layout), block_paths(diagram), "layout", drop_unknown=True)
+
+
+def decode_layout(data: Any, diagram, place: str = "layout") -> dict:
+    """The ``layout`` section of a file, checked against the diagram it belongs to.
+
+    Parameters
+    ----------
+    data : object
+    diagram : Diagram
+    place : str
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    FileFormatError
+        An unknown key or block name, a position that is not ``[x, y]``.
+    """
+    return _check_layout(data, block_paths(diagram), place, drop_unknown=False)
 
 
 # -- reading ------------------------------------------------------------------------------------------
@@ -357,8 +472,9 @@ def from_dict(data: Any, factory: Callable):
     _keys(data, _TOP, "")
     diagram = _build_body(data, "", factory)
     diagram.settings = decode_settings(data["settings"]) if "settings" in data else {}
+    diagram.layout = decode_layout(data["layout"], diagram) if "layout" in data else {}
     return diagram
 
 
-__all__ = ["FORMAT", "SETTINGS", "FileFormatError", "decode_settings", "edits", "encode_settings", "from_dict", "to_dict",
-           "with_defaults"]
+__all__ = ["FORMAT", "SETTINGS", "FileFormatError", "block_paths", "decode_layout", "decode_settings", "edits",
+           "encode_layout", "encode_settings", "from_dict", "to_dict", "with_defaults"]

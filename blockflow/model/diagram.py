@@ -75,6 +75,8 @@ class Diagram:
         self._compiled = None
         #: Run settings a file stored with the diagram (see to_dict); simulate() never reads them itself.
         self.settings: dict = {}
+        #: Where an editor drew the blocks (the file's optional ``layout`` section); simulate() never reads it.
+        self.layout: dict = {}
 
     @property
     def revision(self) -> int:
@@ -150,6 +152,7 @@ class Diagram:
         other._exposed_inputs = {name: list(targets) for name, targets in self._exposed_inputs.items()}
         other._exposed_outputs = dict(self._exposed_outputs)
         other.settings = copy.deepcopy(self.settings)
+        other.layout = copy.deepcopy(self.layout)
         return other
 
     # -- files (see blockflow.io) ----------------------------------------------------------
