@@ -8,6 +8,7 @@
     blockflow draw FILE -o diagram.svg
     blockflow blocks [NAME]
     blockflow convert FILE [-o script.py]
+    blockflow serve FILE [--port N] [--open]
 
 Every command also takes ``--import MODULE`` (import a module that registers
 its own blocks first) and ``--debug``.
@@ -15,7 +16,7 @@ its own blocks first) and ``--debug``.
 Exit codes: 0 ok; 1 a check failed or the simulation did not finish
 (diverged, failed, or a block raised while it ran); 2 a usage or file error
 (a missing or bad file, an unknown block or parameter in ``--set``, a wrong
-suffix). Errors are one line on stderr starting with ``blockflow: error:``;
+suffix, a port in use). ``serve`` runs until Ctrl-C, then exits with 0. Errors are one line on stderr starting with ``blockflow: error:``;
 ``--debug`` shows the traceback instead. What each command does is in
 :mod:`blockflow.io.commands`.
 """
@@ -44,6 +45,8 @@ _COMMANDS = {
                "blockflow blocks TransferFunction"),
     "convert": ("write the Python script that builds the same diagram (with its run settings)",
                 f"blockflow convert {EXAMPLE_FILE} -o rohrs.py"),
+    "serve": ("open a diagram file in the browser: edit it, run it, plot the results (on this machine only)",
+              f"blockflow serve {EXAMPLE_FILE} --port 8050"),
 }
 
 
@@ -72,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
 
     parser = _Parser(prog="blockflow", description="Block diagrams of dynamical systems from files: run, check, "
-                     "draw, list blocks, convert to Python.",
+                     "draw, list blocks, convert to Python, serve to a browser.",
                      epilog="exit codes: 0 ok, 1 a check failed or the simulation did not finish, "
                      "2 a usage or file error. 'blockflow COMMAND --help' explains each command.")
     parser.add_argument("--version", action="version", version=f"blockflow {__version__}")
@@ -120,6 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="the diagram file")
     p.add_argument("-o", "--output", metavar="SCRIPT", help="the Python file to write (default: print it)")
     p.set_defaults(func=commands.run_convert)
+
+    p = command("serve")
+    p.add_argument("file", help="the diagram file (Save writes it back)")
+    p.add_argument("--port", type=int, default=0, metavar="N", help="the port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.set_defaults(func=commands.run_serve)
     return parser
 
 

@@ -412,3 +412,27 @@ def run_convert(args) -> int:
     Path(args.output).write_text(source if source.endswith("\n") else source + "\n")
     print(f"wrote {args.output}")
     return 0
+
+
+# -- serve --------------------------------------------------------------------------------------------
+def run_serve(args) -> int:
+    """``blockflow serve FILE [--port N] [--open]``: the diagram in the browser until Ctrl-C.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``file``, ``port`` and ``open``.
+
+    Returns
+    -------
+    int
+        0 once stopped with Ctrl-C.
+    """
+    from .serve import serve
+
+    load_file(args.file)                 # a missing or bad file: exit code 2 before anything listens
+    try:
+        serve(args.file, args.port, open_browser=args.open)
+    except KeyboardInterrupt:
+        print("blockflow serve: stopped")
+    return 0
