@@ -197,7 +197,7 @@ def remove_block(data: dict, path: str) -> dict:
     return _result(diagram, data)
 
 
-def _same_level(src: str, dst: str, where: str) -> tuple[str, str, str]:
+def _same_level(src: str, dst: str, where: str, hint: str) -> tuple[str, str, str]:
     """The subsystem both ends live in and their names there; refuse a wire across a boundary."""
     for ref in (src, dst):
         _request(ref, str, "'block.port'", where)
@@ -207,8 +207,7 @@ def _same_level(src: str, dst: str, where: str) -> tuple[str, str, str]:
     (s_parent, s_name), (d_parent, d_name) = _split_path(sb), _split_path(db)
     if s_parent != d_parent:
         raise WiringError(f"{where}: '{src}' and '{dst}' are in different subsystems ({s_parent or 'top'!r} and "
-                          f"{d_parent or 'top'!r}); a wire joins blocks of one diagram: expose the port of the "
-                          "subsystem (in Python: expose_input / expose_output) and wire that")
+                          f"{d_parent or 'top'!r}); {hint}")
     return s_parent, f"{s_name}.{sp}", f"{d_name}.{dp}"
 
 
@@ -230,7 +229,8 @@ def connect(data: dict, src: str, dst: str) -> dict:
         Unknown ports, a width mismatch, an input already wired: the
         message of :meth:`Diagram.connect`.
     """
-    parent, s, d = _same_level(src, dst, "connect")
+    parent, s, d = _same_level(src, dst, "connect", "a wire joins blocks of one diagram: expose the port of the "
+                               "subsystem (in Python: expose_input / expose_output) and wire that")
     diagram = Diagram.from_dict(data)
     _level(diagram, parent, "connect").connect(s, d)
     return _result(diagram, data)
@@ -254,7 +254,8 @@ def disconnect(data: dict, src: str, dst: str) -> dict:
         No such wire, or one that passes a subsystem's boundary (collapse
         the subsystem to remove its outer part).
     """
-    parent, s, d = _same_level(src, dst, "disconnect")
+    parent, s, d = _same_level(src, dst, "disconnect", "the wire passes a subsystem's boundary and is stored as "
+                               "the wire to its exposed port: collapse the subsystem and remove that one")
     diagram = Diagram.from_dict(data)
     level = _level(diagram, parent, "disconnect")
     if level.source_of(d) != s:

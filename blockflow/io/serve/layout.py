@@ -25,7 +25,8 @@ def _back_edges(nodes: Sequence[str], succ: Mapping[str, list[str]], preds: Mapp
 
     Sinks go to the right end of an order and sources to the left, repeatedly;
     when neither is left, the block with the most outgoing minus incoming
-    wires goes left. The edges that point leftwards in that order are the
+    wires goes left (of equals, the one that blocks already placed drive, so
+    that a loop is entered where its input comes in). The edges that point leftwards in that order are the
     feedback wires: in a control loop usually one (the wire that closes it).
     """
     left: list[str] = []
@@ -44,7 +45,8 @@ def _back_edges(nodes: Sequence[str], succ: Mapping[str, list[str]], preds: Mapp
             left += sources
             taken = set(sinks) | set(sources)
         else:
-            best = max(rest, key=lambda n: degree(n, succ) - degree(n, preds))
+            placed = set(left)          # a tie goes to the block the blocks already placed drive
+            best = max(rest, key=lambda n: (degree(n, succ) - degree(n, preds), len(preds[n] & placed)))
             left.append(best)
             taken = {best}
         rest = [n for n in rest if n not in taken]
