@@ -146,14 +146,16 @@ function drawGroups() {
     group.className = "bf-group";
     group.dataset.path = sub.path;
     Object.assign(group.style, { left: x0 + "px", top: y0 + "px", width: (x1 - x0) + "px", height: (y1 - y0) + "px" });
+    // The title is the canvas's own child, above the wires (the box is below them), so that it can be clicked.
     const title = document.createElement("div");
-    title.className = "bf-group-title";
+    title.className = "bf-group bf-group-title";
     title.textContent = sub.path;
+    Object.assign(title.style, { left: (x0 + 8) + "px", top: (y0 - 22) + "px" });
     const fold = document.createElement("button");
     fold.type = "button"; fold.textContent = "collapse"; fold.dataset.collapse = sub.path;
     title.appendChild(fold);
-    group.appendChild(title);
     canvas.insertBefore(group, canvas.firstChild);
+    canvas.appendChild(title);
   }
 }
 
@@ -211,6 +213,11 @@ function setupEditor() {
   editor.zoom_min = 0.3;
   editor.start();
   page.editor = editor;
+  // Drawflow listens for Delete on its container, but its mousedown handler keeps the focus from moving
+  // there: give it the focus, unless the click is in a field of a block.
+  $("drawflow").addEventListener("mousedown", (event) => {
+    if (!["INPUT", "TEXTAREA", "SELECT", "BUTTON"].includes(event.target.tagName)) $("drawflow").focus();
+  }, true);
   editor.on("nodeMoved", () => positionsChanged());
   editor.on("nodeSelected", (id) => inspect(page.pathOf[id]));
   editor.on("nodeRemoved", (id) => {
