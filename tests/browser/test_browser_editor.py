@@ -33,6 +33,8 @@ def test_the_mrac_file_shows_11_blocks_and_15_wires(page, tmp_path):
     labels = page.eval_on_selector_all(f"#node-{adapter} .bf-port", "els => els.map(e => e.textContent)")
     assert labels == ["e", "w [2]", "theta [2]"]
     assert page.text_content(".bf-group-title").startswith("feedback_loop")
+    select_block(page, ADAPTER)                 # its parameters, states and arguments in the inspector
+    assert page.input_value("#value-params-gamma") == "3.35"
     save_figure(page, tmp_path / "diagram.png", "serve_diagram.png")
 
 

@@ -190,14 +190,14 @@ class Session:
             record = {"id": run_id, "state": "running", "t": None, "t1": float(options["tspan"][1]),
                       "started": time.perf_counter(), "worker": self.worker}
             self.runs = {run_id: record}          # the page shows one run; older ones are dropped
-        threading.Thread(target=self._run, args=(record, data, options, names), daemon=True).start()
+        threading.Thread(target=self._run, args=(record, data, request), daemon=True).start()
         return {"run": run_id}
 
-    def _run(self, record: dict, data: dict, options: dict, names: list[str]) -> None:
+    def _run(self, record: dict, data: dict, request: dict) -> None:
         def progress(t: float, t1: float) -> None:
             record["t"], record["t1"] = t, t1
 
-        outcome = record["worker"].run(data, options, names, progress)
+        outcome = record["worker"].run(data, request, progress)
         record["server_s"] = time.perf_counter() - record["started"]
         if outcome[0] == "done":
             record.update(state="done", reply=outcome[1])

@@ -1,8 +1,9 @@
 """Runs for the page: the request checked as data, the simulation in a worker process, the reply.
 
 ``simulate`` has no progress callback and no way to stop a run from outside,
-so the server runs it in a separate process (:class:`Worker`, started ahead
-of time so that the imports are paid once): progress comes back through a
+so the server runs it in a separate process (:class:`Worker`, a fresh Python
+started ahead of time so that the imports are paid once; jobs and replies
+are JSON lines on its stdin and stdout): progress comes back on the same
 pipe (the worker's ``progress=True`` bar is read from its stderr), and
 *Cancel* terminates the process, after which a fresh one is started. The
 server's own process never runs a model, and a diverging or slow run does
@@ -12,11 +13,11 @@ not block it.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import re
 import sys
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -147,94 +148,170 @@ def result_reply(res, names: list[str], options: dict) -> dict:
 class _BarReader:
     """The worker's stderr: each progress bar line is sent to the server as the time it reached."""
 
-    def __init__(self, conn) -> None:
-        self.conn = conn
+    def __init__(self, send) -> None:
+        self.send = send
 
     def write(self, text: str) -> int:
         found = _BAR.findall(text)
         if found:
-            self.conn.send(("progress", float(found[-1][0]), float(found[-1][1])))
+            self.send({"progress": [float(found[-1][0]), float(found[-1][1])]})
         return len(text)
 
     def flush(self) -> None:
         pass
 
 
-def _serve_runs(conn) -> None:
-    """The worker process's loop: a job in, progress and one reply out (or the error's text)."""
-    from ...model.diagram import Diagram
-    from ...simulate import simulate
+#: The worker's last diagram: (its data as canonical JSON, the Diagram), so that runs of an unchanged diagram
+#: reuse its compiled system (simulate keeps it on the Diagram).
+_last: list = [None, None]
 
-    sys.stderr = _BarReader(conn)
-    while True:
-        job = conn.recv()
-        if job is None:
-            return
-        data, options, names = job
-        start = time.perf_counter()
+
+def _diagram(data: dict):
+    import json
+
+    from ...model.diagram import Diagram
+
+    key = json.dumps(data, sort_keys=True)
+    if _last[0] != key:
+        _last[:] = [key, Diagram.from_dict(data)]
+    return _last[1]
+
+
+def _job(job: dict) -> dict:
+    """One run in the worker: the request checked again (it is data), simulated, the reply."""
+    from ...simulate import simulate
+    from .view import plot_names
+
+    start = time.perf_counter()
+    try:
+        diagram = _diagram(job["data"])
+        options, names = run_request(job["request"], diagram.settings, plot_names(diagram))
+        res = simulate(diagram, **{**options, "progress": True})
+        reply = result_reply(res, names, options)
+        reply["simulate_s"] = time.perf_counter() - start
+        return {"done": reply}
+    except BlockflowError as exc:
+        return {"error": [type(exc).__name__, " ".join(str(exc).split())]}
+    except Exception as exc:            # a block's own bug: reported, and the worker lives on
+        return {"error": [type(exc).__name__, f"{type(exc).__name__}: {exc}"]}
+
+
+def worker_main() -> None:
+    """The worker process (``python -m blockflow.io.serve.runs MODULE ...``): JSON lines in, JSON lines out.
+
+    The modules named on the command line are imported first: those that
+    registered the server's own blocks and functions. Anything a block
+    prints goes to stderr; stdout carries the replies only.
+    """
+    import importlib
+    import json
+    import os
+
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "w", encoding="utf-8")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+
+    def send(message: dict) -> None:
+        out.write(json.dumps(message, allow_nan=False) + "\n")
+        out.flush()
+
+    for name in sys.argv[1:]:
         try:
-            res = simulate(Diagram.from_dict(data), **{**options, "progress": True})
-            reply = result_reply(res, names, options)
-            reply["simulate_s"] = time.perf_counter() - start
-            conn.send(("done", reply))
-        except BlockflowError as exc:
-            conn.send(("error", type(exc).__name__, " ".join(str(exc).split())))
-        except Exception as exc:            # a block's own bug: reported, and the worker lives on
-            conn.send(("error", type(exc).__name__, f"{type(exc).__name__}: {exc}"))
+            importlib.import_module(name)
+        except ImportError as exc:           # its blocks stay unknown; a file that needs them says so
+            print(f"blockflow serve: worker: cannot import {name}: {exc}", file=sys.stderr)
+    import blocks  # noqa: F401  (the library, imported before the first job)
+
+    sys.stderr = _BarReader(send)
+    for line in sys.stdin:
+        send(_job(json.loads(line)))
+
+
+def _user_modules() -> list[str]:
+    """The modules that registered blocks or functions beyond blockflow's library (the worker imports them)."""
+    from .. import registry
+
+    found = {cls.__module__ for cls in registry.registered_blocks().values()}
+    found |= {getattr(f, "__module__", None) or "" for f in registry._functions.values()}
+    return sorted(m for m in found if m and m != "__main__" and m.split(".")[0] not in ("blockflow", "blocks"))
 
 
 class Worker:
     """One process that runs simulations for the server, one at a time; :meth:`cancel` ends it.
 
-    Start it early: the process imports blockflow (seconds) before its
-    first job.
+    It is a fresh Python (``python -m blockflow.io.serve.runs``) on the
+    server's ``sys.path``, which imports blockflow and the modules that
+    registered the server's own blocks, then reads jobs as JSON lines. Start
+    it early: the imports take seconds.
     """
 
     def __init__(self) -> None:
-        context = multiprocessing.get_context("spawn")   # no fork of a threaded server
-        self.conn, child = context.Pipe()
-        self.process = context.Process(target=_serve_runs, args=(child,), daemon=True, name="blockflow-run")
-        self.process.start()
-        child.close()
+        import os
+        import subprocess
 
-    def run(self, data: dict, options: dict, names: list[str], on_progress) -> tuple[str, Any]:
-        """Run one job; call ``on_progress(t, t1)`` as it goes; return ``("done", reply)`` or ``("error", kind,
-        message)``, or ``("cancelled", None)`` when :meth:`cancel` ended it.
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in [str(Path(__file__).resolve().parents[3]), *sys.path] if p)
+        self.process = subprocess.Popen([sys.executable, "-m", "blockflow.io.serve.runs", *_user_modules()],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, text=True,
+                                        encoding="utf-8")
+
+    def run(self, data: dict, request: dict, on_progress) -> tuple[str, Any]:
+        """Run one job; call ``on_progress(t, t1)`` as it goes.
 
         Parameters
         ----------
         data : dict
-        options : dict
-        names : list of str
+            The diagram as file data.
+        request : dict
+            The Run request (see :func:`run_request`).
         on_progress : callable
 
         Returns
         -------
         tuple
+            ``("done", reply)``, ``("error", kind, message)``, or
+            ``("cancelled", None)`` when :meth:`cancel` ended the process.
         """
+        import json
+
         try:
-            self.conn.send((data, options, names))
-            while True:
-                message = self.conn.recv()
-                if message[0] == "progress":
-                    on_progress(message[1], message[2])
+            self.process.stdin.write(json.dumps({"data": data, "request": request}) + "\n")
+            self.process.stdin.flush()
+            for line in self.process.stdout:
+                message = json.loads(line)
+                if "progress" in message:
+                    on_progress(*message["progress"])
+                elif "done" in message:
+                    return ("done", message["done"])
                 else:
-                    return message
-        except (EOFError, OSError, BrokenPipeError):
-            return ("cancelled", None)
+                    return ("error", *message["error"])
+        except (OSError, ValueError):      # the pipe closed under us: the process was ended
+            pass
+        return ("cancelled", None)
 
     def cancel(self) -> None:
         """End the process (and with it a run in progress)."""
-        if self.process.is_alive():
+        if self.process.poll() is None:
             self.process.terminate()
-        self.process.join(timeout=5)
-        self.conn.close()
+            try:
+                self.process.wait(timeout=5)
+            except Exception:
+                self.process.kill()
+                self.process.wait()
+        for stream in (self.process.stdin, self.process.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
 
     def close(self) -> None:
-        """Stop the process when it is idle, or end it."""
+        """Stop the process: end of input when it is idle, else it is ended."""
         try:
-            self.conn.send(None)
-            self.process.join(timeout=2)
-        except (OSError, BrokenPipeError):
+            self.process.stdin.close()
+            self.process.wait(timeout=2)
+        except Exception:
             pass
         self.cancel()
+
+
+if __name__ == "__main__":
+    worker_main()

@@ -71,11 +71,12 @@ def worker():
 
 def test_the_worker_runs_reports_progress_and_matches_simulate(worker):
     data = rohrs_data()
-    options, names = run_request({"t_end": 100, "signals": [f"{ADAPTER}.theta"]}, SETTINGS, NAMES)
+    request = {"t_end": 100, "signals": [f"{ADAPTER}.theta"]}
     seen = []
-    outcome = worker.run(data, options, names, lambda t, t1: seen.append((t, t1)))
+    outcome = worker.run(data, request, lambda t, t1: seen.append((t, t1)))
     assert outcome[0] == "done"
     reply = outcome[1]
+    options, _ = run_request(request, SETTINGS, NAMES)
     res = blockflow.simulate(blockflow.Diagram.from_dict(data), **options)
     assert reply["series"][1]["values"] == res.get(f"{ADAPTER}.theta")[1].tolist()
     assert seen and all(t1 == 100 for _, t1 in seen) and seen[-1][0] == pytest.approx(reply["t_stop"], abs=0.01)
@@ -83,11 +84,23 @@ def test_the_worker_runs_reports_progress_and_matches_simulate(worker):
 
 def test_the_worker_reports_a_failing_run_and_lives_on(worker):
     data = rohrs_data()
-    options, names = run_request({"t_end": 1, "method": "NoSuchMethod"}, SETTINGS, NAMES)
-    outcome = worker.run(data, options, names, lambda t, t1: None)
+    outcome = worker.run(data, {"t_end": 1, "method": "NoSuchMethod"}, lambda t, t1: None)
     assert outcome[0] == "error" and "NoSuchMethod" in outcome[2]
-    options, names = run_request({"t_end": 1}, SETTINGS, NAMES)
-    assert worker.run(data, options, names, lambda t, t1: None)[0] == "done"
+    assert worker.run(data, {"t_end": 1}, lambda t, t1: None)[0] == "done"
+
+
+def test_the_worker_imports_the_modules_of_registered_blocks():
+    from blockflow.io.serve.runs import _user_modules
+    from examples.thermostat import thermostat_diagram  # registers its own block types
+
+    assert "examples.thermostat" in _user_modules()
+    assert not any(m.split(".")[0] in ("blockflow", "blocks") for m in _user_modules())
+    w = Worker()                         # a fresh one: it imports examples.thermostat before its first job
+    try:
+        outcome = w.run(thermostat_diagram().to_dict(), {"t_end": 2}, lambda t, t1: None)
+    finally:
+        w.close()
+    assert outcome[0] == "done" and outcome[1]["status"] == "success"
 
 
 def test_cancel_ends_a_run_in_progress():
@@ -95,16 +108,16 @@ def test_cancel_ends_a_run_in_progress():
 
     w = Worker()
     data = rohrs_data()
+    data["settings"] = {"tspan": [0, 100], "rtol": 1e-12, "atol": 1e-14}
     # A sweep of many variants at tight tolerance: long enough to be cancelled mid-way.
-    options, names = run_request({"t_end": 100, "sweep": {f"{ADAPTER}.gamma": list(np.linspace(0.1, 3, 200))}},
-                                 {"rtol": 1e-12, "atol": 1e-14}, NAMES)
+    request = {"t_end": 100, "sweep": {f"{ADAPTER}.gamma": list(np.linspace(0.1, 3, 200))}}
     outcome = {}
     started = threading.Event()
-    thread = threading.Thread(target=lambda: outcome.setdefault("r", w.run(data, options, names,
+    thread = threading.Thread(target=lambda: outcome.setdefault("r", w.run(data, request,
                                                                            lambda t, t1: started.set())))
     thread.start()
     assert started.wait(120)
     w.cancel()
     thread.join(30)
     assert outcome["r"] == ("cancelled", None)
-    assert not w.process.is_alive()
+    assert w.process.poll() is not None
