@@ -28,20 +28,29 @@ from typing import Any
 from ...errors import BlockflowError
 from ...model.diagram import Diagram
 from ..files import dumps, load
-from . import edits
+from .edits import (
+    add_block,
+    clear_positions,
+    connect,
+    disconnect,
+    remove_block,
+    set_args,
+    set_layout,
+    set_value,
+)
 from .runs import Worker, run_request
 from .view import graph_view, plot_names
 
 #: Edit operations: the request keys each takes (``op`` aside), and the function.
 EDITS = {
-    "set_value": (("path", "section", "name", "value"), edits.set_value),
-    "set_args": (("path", "args"), edits.set_args),
-    "add": (("parent", "name", "type", "args"), edits.add_block),
-    "remove": (("path",), edits.remove_block),
-    "connect": (("src", "dst"), edits.connect),
-    "disconnect": (("src", "dst"), edits.disconnect),
-    "layout": (("positions", "collapsed"), edits.set_layout),
-    "relayout": ((), edits.clear_positions),
+    "set_value": (("path", "section", "name", "value"), set_value),
+    "set_args": (("path", "args"), set_args),
+    "add": (("parent", "name", "type", "args"), add_block),
+    "remove": (("path",), remove_block),
+    "connect": (("src", "dst"), connect),
+    "disconnect": (("src", "dst"), disconnect),
+    "layout": (("positions", "collapsed"), set_layout),
+    "relayout": ((), clear_positions),
 }
 _SUFFIXES = (".json", ".yaml", ".yml")
 

@@ -121,3 +121,13 @@ def test_cancel_ends_a_run_in_progress():
     thread.join(30)
     assert outcome["r"] == ("cancelled", None)
     assert w.process.poll() is not None
+
+
+def test_the_reply_lists_a_hybrid_runs_events():
+    from examples.thermostat import thermostat_diagram
+
+    res = blockflow.simulate(thermostat_diagram(), (0, 8))
+    reply = result_reply(res, [], {})
+    assert reply["events"] and len(reply["events"]) == len(res.events)
+    assert [e["t"] for e in reply["events"]] == [float(e.t) for e in res.events]
+    assert all(0 < e["t"] <= 8 and e["name"] for e in reply["events"])
