@@ -141,7 +141,7 @@ function drawGroups() {
     const boxes = inside.map((b) => nodeBox(b.path));
     const depth = 18;
     const x0 = Math.min(...boxes.map((b) => b.x)) - depth, y0 = Math.min(...boxes.map((b) => b.y)) - depth - 8;
-    const x1 = Math.max(...boxes.map((b) => b.x + b.w)) + depth, y1 = Math.max(...boxes.map((b) => b.y + b.h)) + depth;
+    const x1 = Math.max(...boxes.map((b) => b.x + b.w)) + depth, y1 = Math.max(...boxes.map((b) => b.y + b.h)) + depth + 36;
     const group = document.createElement("div");
     group.className = "bf-group";
     group.dataset.path = sub.path;
@@ -178,7 +178,7 @@ function fit() {
   if (!blocks.length) return;
   const boxes = blocks.map((b) => nodeBox(b.path));
   const x0 = Math.min(...boxes.map((b) => b.x)) - 70, y0 = Math.min(...boxes.map((b) => b.y)) - 50;
-  const x1 = Math.max(...boxes.map((b) => b.x + b.w)) + 70, y1 = Math.max(...boxes.map((b) => b.y + b.h)) + 30;
+  const x1 = Math.max(...boxes.map((b) => b.x + b.w)) + 70, y1 = Math.max(...boxes.map((b) => b.y + b.h)) + 70;
   const W = e.precanvas.clientWidth, H = e.precanvas.clientHeight;
   const z = Math.min(1, W / (x1 - x0), H / (y1 - y0));
   // The canvas scales about its centre (Drawflow's transform origin): screen = T + c + z (p - c).
@@ -211,6 +211,15 @@ function setupEditor() {
   editor.reroute = false;
   editor.curvature = 0.35;
   editor.zoom_min = 0.3;
+  // A wire that runs backwards (a feedback wire: its input left of its output) is drawn below the blocks,
+  // out of the output to the right, under, and into the input from the left, so that the loop shows.
+  const curve = editor.createCurvature.bind(editor);
+  editor.createCurvature = (sx, sy, ex, ey, value, type) => {
+    if (type !== "openclose" || ex > sx - 10) return curve(sx, sy, ex, ey, value, type);
+    const low = Math.max(sy, ey) + 48, r = 36;
+    return ` M ${sx} ${sy} C ${sx + r} ${sy} ${sx + r} ${low} ${sx} ${low} L ${ex} ${low}` +
+      ` C ${ex - r} ${low} ${ex - r} ${ey} ${ex} ${ey}`;
+  };
   editor.start();
   page.editor = editor;
   // Drawflow listens for Delete on its container, but its mousedown handler keeps the focus from moving
