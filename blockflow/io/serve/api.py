@@ -159,7 +159,13 @@ class Session:
 
     # -- the diagram ---------------------------------------------------------------------------
     def view(self) -> dict:
-        """The view of the current diagram, with the file's name and whether it has unsaved edits."""
+        """The view of the current diagram, with the file's name and whether it has unsaved edits.
+
+        Returns
+        -------
+        dict
+            :func:`~blockflow.io.serve.view.graph_view` plus ``file``, ``folder`` and ``dirty``.
+        """
         with self.lock:
             data = self.data
         out = graph_view(data)
@@ -167,13 +173,33 @@ class Session:
         return out
 
     def edit(self, request: Any) -> dict:
-        """Apply an edit (see :func:`edit`) and return the new view."""
+        """Apply an edit (see :func:`edit`) and return the new view.
+
+        Parameters
+        ----------
+        request : dict
+
+        Returns
+        -------
+        dict
+            The view (:meth:`view`); a refused edit raises and changes nothing.
+        """
         with self.lock:
             self.data = edit(self.data, request)
         return self.view()
 
     def save(self, request: Any) -> dict:
-        """Write the diagram: ``{"name": None}`` to its file, ``{"name": "new.json"}`` beside it."""
+        """Write the diagram: ``{"name": None}`` to its file, ``{"name": "new.json"}`` beside it.
+
+        Parameters
+        ----------
+        request : dict
+
+        Returns
+        -------
+        dict
+            ``saved`` (the path written) and ``file`` (its name, now the served file).
+        """
         if not isinstance(request, dict) or set(request) - {"name"}:
             raise BlockflowError("save: expected {\"name\": a new file name, or null for the served file}")
         target = save_path(self.path, request.get("name"))
@@ -186,7 +212,23 @@ class Session:
 
     # -- runs ----------------------------------------------------------------------------------
     def start_run(self, request: Any) -> dict:
-        """Check a Run request and start it in the worker; return its id."""
+        """Check a Run request and start it in the worker.
+
+        Parameters
+        ----------
+        request : dict
+            See :func:`~blockflow.io.serve.runs.run_request`.
+
+        Returns
+        -------
+        dict
+            ``{"run": id}``.
+
+        Raises
+        ------
+        BlockflowError
+            A bad request (nothing runs), or a run already in progress.
+        """
         with self.lock:
             data = copy.deepcopy(self.data)
             if any(r["state"] == "running" for r in self.runs.values()):
@@ -216,7 +258,18 @@ class Session:
             record.update(state="cancelled")
 
     def run_state(self, run_id: int) -> dict:
-        """The state of run ``run_id``: ``running`` (with ``t``), ``done`` (with ``reply``), ``error``, ``cancelled``."""
+        """The state of run ``run_id``.
+
+        Parameters
+        ----------
+        run_id : int
+
+        Returns
+        -------
+        dict
+            ``state``: ``running`` (with ``t``, ``t1``, ``elapsed_s``), ``done``
+            (with ``reply`` and ``server_s``), ``error`` (with ``error``) or ``cancelled``.
+        """
         record = self.runs.get(run_id)
         if record is None:
             raise BlockflowError(f"run {run_id}: no such run (the page shows the latest run only)")
@@ -226,7 +279,17 @@ class Session:
         return out
 
     def cancel(self, run_id: int) -> dict:
-        """End run ``run_id`` (its worker process is ended; a fresh one is started for the next run)."""
+        """End run ``run_id``: its worker process is ended, and a fresh one started for the next run.
+
+        Parameters
+        ----------
+        run_id : int
+
+        Returns
+        -------
+        dict
+            ``{"state": ...}``: ``cancelled``, or the state of a run that had already ended.
+        """
         record = self.runs.get(run_id)
         if record is None:
             raise BlockflowError(f"cancel {run_id}: no such run")
