@@ -178,3 +178,16 @@ def test_a_client_from_another_address_is_refused():
         Handler._check(fake, "GET")
     fake.client_address = ("127.0.0.1", 5555)
     Handler._check(fake, "GET")
+
+
+def test_a_yaml_file_is_served_and_saved_as_yaml(tmp_path):
+    pytest.importorskip("yaml")
+    blockflow.save(blockflow.load(ROHRS), tmp_path / "rohrs.yaml")
+    s = Session(tmp_path / "rohrs.yaml", worker=False)
+    s.edit({"op": "set_value", "path": ADAPTER, "section": "params", "name": "gamma", "value": 2.0})
+    s.save({"name": None})
+    s.save({"name": "copy.json"})
+    for name in ("rohrs.yaml", "copy.json"):
+        d = blockflow.load(tmp_path / name)
+        assert float(d.blocks["feedback_loop"].blocks["parameter_estimates"].params["gamma"].default) == 2.0
+    assert (tmp_path / "rohrs.yaml").read_text().lstrip().startswith("format:")
