@@ -32,7 +32,7 @@ from .io.files import load, save
 from .io.registry import register_block, register_function
 from .model.block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .model.diagram import Diagram
-from .model.forms import FormError
+from .errors import FormError
 from .model.signals import ConstantSignal, TimeSignal
 from .results.result import SimulationResult
 from .runtime.system import System
@@ -41,7 +41,7 @@ from .simulate import simulate
 # blockflow's modules were once side by side (``blockflow.drawing``, ``blockflow.checks``, ...);
 # code that imports them by those paths keeps working.
 for _old, _new in {
-    "block": "model.block", "checks": "model.checks", "diagram": "model.diagram", "forms": "model.forms",
+    "block": "model.block", "checks": "model.checks", "diagram": "model.diagram",
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",

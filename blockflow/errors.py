@@ -340,3 +340,33 @@ class FileFormatError(BlockflowError, ValueError):
     def __init__(self, message: str = "", *, place: str | None = None) -> None:
         super().__init__(message)
         self.place = place
+
+
+class FormError(BlockflowError):
+    """A block's traced math cannot be used as written: an output that reads
+    an input its port does not list in ``depends_on``.
+
+    (Before blockflow traced the numpy methods, blocks restated their math
+    as linear and scalar forms; this error named a form that did not fit.)
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block : str
+        Kept as the attribute of the same name.
+    port : str or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    block : str
+        The block (hierarchical name where known).
+    port : str or None
+        The port concerned, if any.
+    """
+
+    def __init__(self, message: str, *, block: str = "", port: str | None = None) -> None:
+        super().__init__(message)
+        self.block = block
+        self.port = port

@@ -1,28 +1,26 @@
-"""The model's functions as numba source, from the blocks' forms.
+"""The model's functions as numba source, from the blocks' traced graphs.
 
 For a compiled :class:`~blockflow.System` this writes straight-line code
 (as :mod:`blockflow.runtime.codegen` does for Python floats) for::
 
     rhs(t, x, k, dx)                 # dx = f(t, x)
     drift_diffusion(t, x, k, dx, g)  # and g, the intensities of the noisy elements
+    guards(t, x, k, g)               # every event's guard
 
-Every block contributes its equations through one of its forms, tried in
-this order: :meth:`~blockflow.model.block.Block.linear_form` (sums of
-products), :meth:`~blockflow.model.block.Block.compiled_form` (a scalar
-form for compiled code only, which may call a Python function numba
-compiles: ``Source``, ``Function``), :meth:`~blockflow.model.block.Block.scalar_form`
-(its expressions); a noisy block gives its noise
-intensities by :meth:`~blockflow.model.block.Block.diffusion_form`. A
-block with none of them cannot be compiled (:class:`NotCompilable` names
-it).
+Every block contributes the graph its numpy methods traced to
+(:mod:`blockflow.compiler.tracer`: ``output``, ``deriv``, ``diffusion``,
+``guards``), written out by :func:`blockflow.runtime.emit.emit` in numba's
+dialect: the float operations of the numpy methods, in their order. A
+user's function inside a block (``Source``, ``Function``) is one opaque
+call, compiled by numba. A block whose methods do not trace cannot be
+compiled (:class:`NotCompilable` names it, the method and the line where
+tracing stopped).
 
-Parameters are data: every coefficient of a linear form and every
-parameter of a scalar form is read from ``k`` (``k[j]``), never written
-in, so the text depends only on the diagram's structure and a new value,
-batch or grid reuses the compiled code. For a parameter batch each
-variant's forms are taken at its own parameters; a linear coefficient
-that is nonzero in any variant has a place in ``k`` (:attr:`ModelCode.k`
-is ``(V, nk)``, one row per variant).
+Parameters are data: every parameter element a graph reads is a place in
+``k`` (``k[j]``), never written in, so the text depends only on the
+diagram's structure and a new value, batch or grid reuses the compiled
+code. :attr:`ModelCode.k` is ``(V, nk)``, one row per variant of a
+parameter batch.
 """
 
 from __future__ import annotations
@@ -33,8 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlockflowError
-from ..model import forms
-from ..model.forms import FormError, where
+from ..runtime.emit import emit
 from .failures import guarded_body, wrap_calls, wrapper_text
 from .userfunc import fingerprint as _fingerprint
 
@@ -86,6 +83,13 @@ class ModelCode:
         Where a user's function raising is recorded in ``k``, -1 when no
         block calls one (see :func:`write_model`): ``k[fail_slot]`` is the
         failing leaf + 1 (0: none), then ``t`` and the continuous states.
+    instants : dict
+        The compiled instants (see :func:`_instants`): ``("update", leaf)``,
+        ``("on_event", leaf, name)`` and ``("on_restart", leaf)`` -> the name of
+        the module's function ``f(t, xb, u, k, out)`` that writes the block's
+        new states into ``out`` from its states ``xb``, its inputs ``u``
+        (flattened in port order) and the variant's ``k``. A hook that does
+        not trace has no entry.
     """
 
     source: str
@@ -95,6 +99,11 @@ class ModelCode:
     held_slots: np.ndarray
     mode_slots: np.ndarray
     fail_slot: int = -1
+    instants: dict = None
+
+    def __post_init__(self) -> None:
+        if self.instants is None:
+            self.instants = {}
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -117,24 +126,6 @@ def _distinct(ps: list[dict]) -> list[dict]:
     return ps if ps[1:] and ps[1] is not ps[0] else ps[:1]
 
 
-def _form(path: str, block, p):
-    """``("linear", parts)``, ``("scalar", form)`` or ``("none", None)`` for parameters ``p``."""
-    linear, scalar = forms.check(path, block, p)
-    if linear is not None:
-        return "linear", forms.linear_parts(block, linear)
-    try:
-        compiled = block.compiled_form(p)
-    except BlockflowError:
-        raise
-    except Exception as exc:
-        raise FormError(f"{where(path, block)}: compiled_form(p) raised {type(exc).__name__}: {exc}",
-                        block=path) from exc
-    scalar = compiled if compiled is not None else scalar
-    if scalar is not None:
-        return "scalar", scalar
-    return "none", None
-
-
 class _Writer:
     def __init__(self, system) -> None:
         self.system = system
@@ -150,7 +141,8 @@ class _Writer:
         self.owners: dict[str, str] = {}
         self.comments: list[str] = []
         self.counter = 0
-        self.forms: dict[int, tuple] = {}
+        self.param_places: dict[tuple, str] = {}        # (leaf, param, element) -> its place in k
+        self.counter_s = 0
         info = system.hybrid
         self.held = dict(info.held) if info is not None else {}
         self.held_slots = np.full(info.n_held if info is not None else 0, -1, dtype=np.int64)
@@ -178,87 +170,58 @@ class _Writer:
         self.columns.append(np.broadcast_to(np.asarray(values, dtype=float), (self.V,)))
         return f"k[{len(self.columns) - 1}]"
 
-    # -- forms ------------------------------------------------------------------------------
-    def form(self, leaf: int):
-        """The leaf's form, the same in every variant (else :class:`NotCompilable`)."""
-        found = self.forms.get(leaf)
-        if found is not None:
-            return found
+    # -- the traced graphs ---------------------------------------------------------------------
+    def traced(self, leaf: int, hook: str):
+        """The leaf's traced ``hook`` (its nodes), or :class:`NotCompilable` saying why it did not trace."""
         path, block = self.leaves[leaf]
-        ps = self.params[leaf]
-        kinds = [_form(path, block, p) for p in _distinct(ps)]
-        first = kinds[0]
-        if first[0] == "none":
+        trace = self.system._traces()[leaf]
+        nodes = getattr(trace, hook)
+        if nodes is None:
+            why = trace.failures.get(hook)
             raise NotCompilable(
-                f"{where(path, block)} gives no linear_form, scalar_form or compiled_form, so the compiled "
-                "backend cannot evaluate it; give the block one of them (see blockflow.compiled), or run it with "
-                "backend='auto', which runs such a diagram on the Python backend", block=path)
-        if any(kind[0] != first[0] for kind in kinds):
-            raise NotCompilable(f"{where(path, block)}: its variants give different kinds of forms (linear in "
-                                "some, not in others); the compiled backend needs one structure for a batch",
-                                block=path)
-        if first[0] == "linear":
-            keys = [key for key, _ in first[1]]
-            stacks = {}
-            for kind in kinds:
-                if [key for key, _ in kind[1]] != keys:
-                    raise NotCompilable(f"{where(path, block)}: its variants give linear forms of different "
-                                        "parts", block=path)
-            for i, key in enumerate(keys):
-                stacks[key] = np.stack([kind[1][i][1] for kind in kinds], axis=-1)      # (r, c, V')
-            found = ("linear", stacks)
-        else:
-            found = ("scalar", [kind[1] for kind in kinds])
-        self.forms[leaf] = found
-        return found
+                f"{where(path, block)}: the compiled backend runs the traced graph of a block's methods, and "
+                f"{hook} does not trace ({why if why is not None else 'no trace'}); make the method follow the "
+                "batch rule (no float(), no Python if on values, no in-place writes into inputs), or run "
+                "the diagram with backend='python'", block=path)
+        return nodes
 
-    def linear_terms(self, stack, names_in, row: int) -> list[str]:
-        """``sum_c M[row, c] * names_in[c]``: every entry of a small matrix (so that a coefficient that
-        becomes 0 changes no code), the entries nonzero in some variant of a large one."""
-        if stack.shape[0] * stack.shape[1] <= DENSE_PART:
-            columns = range(stack.shape[1])
-        else:
-            columns = np.flatnonzero(np.any(stack[row] != 0, axis=-1))
-        terms = []
-        for c in columns:
-            terms.append(f"{self.k_of(self._per_variant(stack[row, c]))} * {names_in[c]}")
-        return terms
+    def param_text(self, leaf: int, name: str, i: int) -> str:
+        """The place in ``k`` of element ``i`` of parameter ``name`` of ``leaf`` (one value per variant)."""
+        key = (leaf, name, i)
+        found = self.param_places.get(key)
+        if found is None:
+            values = [np.ravel(np.asarray(p[name], dtype=float))[i] for p in _distinct(self.params[leaf])]
+            found = self.param_places[key] = self.k_of(self._per_variant(np.array(values)))
+        return found
 
     def _per_variant(self, values: np.ndarray) -> np.ndarray:
         return values if values.size == self.V else np.broadcast_to(values[0], (self.V,))
 
-    def scalar_fields(self, leaf: int, form_list, u, xb) -> dict:
-        """Format fields of a scalar form: parameters as places of ``k``, names as globals."""
-        path, block = self.leaves[leaf]
-        ps = self.params[leaf]
-        local = {}
-        for key, obj in form_list[0].names.items():
-            name = f"n{leaf}_{key}"
-            objs = [f.names.get(key) for f in form_list]
-            if any(o is not obj for o in objs):
-                raise NotCompilable(f"{where(path, block)}: its variants' forms name different objects for "
-                                    f"{key!r}", block=path)
+    def write(self, leaf: int, nodes, targets: list[str], u, xb, lines: list[str]) -> None:
+        """``targets = nodes`` of ``leaf`` as numba statements into ``lines``."""
+        path, _ = self.leaves[leaf]
+
+        def name_of(sym: tuple) -> str:
+            kind = sym[0]
+            if kind == "t":
+                return "t"
+            if kind == "x":
+                return xb[sym[1]]
+            if kind == "u":
+                return u[sym[1]][sym[2]]
+            return self.param_text(leaf, sym[1], sym[2])
+
+        self.counter += 1
+        code = emit(nodes, name_of, prefix=f"_e{self.counter}_", dialect="numba")
+        for name, obj in code.globals.items():
             self.names[name] = obj
             self.owners[name] = path
             if inspect.isfunction(obj) or hasattr(obj, "py_func"):
                 self.users[name] = leaf
-            self.comments.append(f"# {name}: {_fingerprint(obj)}")
-            local[key] = name
-        params = {}
-        for pname in block.params:
-            values = np.stack([np.reshape(np.asarray(p[pname], dtype=float), -1) for p in ps], axis=-1)  # (s, V')
-            texts = [self.k_of(self._per_variant(values[i])) for i in range(values.shape[0])]
-            params[pname] = texts[0] if np.ndim(ps[0][pname]) == 0 else texts
-        return forms.fields(path, block, form_list[0], u, xb, "t", local, params)
-
-    def render(self, leaf, form_list, exprs_of, width, values, what) -> list[str]:
-        path, block = self.leaves[leaf]
-        texts = forms.render(path, block, exprs_of(form_list[0]), width, values, what)
-        for other in form_list[1:]:
-            if list(exprs_of(other)) != list(exprs_of(form_list[0])):
-                raise NotCompilable(f"{where(path, block)}: its variants give different scalar_form expressions "
-                                    f"for {what}; the compiled backend needs one structure for a batch", block=path)
-        return texts
+                self.comments.append(f"# {name}: {_fingerprint(obj)}")
+        self.mark(leaf, lines)
+        lines.extend(f"    {line}" for line in code.lines)
+        lines.extend(f"    {target} = {text}" for target, text in zip(targets, code.results, strict=True))
 
     # -- code -----------------------------------------------------------------------------------
     def inputs_of(self, path, block) -> dict[str, list[str]]:
@@ -270,28 +233,17 @@ class _Writer:
         if step.leaf in self.held:
             self.held_outputs(step.leaf, path, block)
             return
-        kind, data = self.form(step.leaf)
+        nodes = self.traced(step.leaf, "outputs")
         xb = self.xs[self.layout.blocks[path]]
-        u = self.inputs_of(path, block)
-        values = self.scalar_fields(step.leaf, data, u, xb) if kind == "scalar" else None
-        self.mark(step.leaf, self.out_lines)
+        targets = []
         for port, out in block.outputs.items():
-            names = [f"s{self.counter + i}" for i in range(out.width)]
-            self.counter += out.width
+            names = [f"s{self.counter_s + i}" for i in range(out.width)]
+            self.counter_s += out.width
             self.sig[f"{path}.{port}"] = names
-            if kind == "linear":
-                for i, name in enumerate(names):
-                    terms = self.linear_terms(data[("C", port)], xb, i) if ("C", port) in data else []
-                    for key, stack in data.items():
-                        if key[0] == "D" and key[1][0] == port:
-                            terms += self.linear_terms(stack, u[key[1][1]], i)
-                    if ("y0", port) in data:
-                        terms += [self.k_of(self._per_variant(data[("y0", port)][i, 0]))]
-                    self.out_lines.append(f"    {name} = {' + '.join(terms) if terms else '0.0'}")
-            else:
-                exprs = self.render(step.leaf, data, lambda f, port=port: f.outputs.get(port, ()), out.width,
-                                    values, f"output {port!r}")
-                self.out_lines.extend(f"    {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
+            targets += names
+        ports = list(block.outputs)
+        self.write(step.leaf, [n for port in ports for n in nodes[port]], targets, self.inputs_of(path, block), xb,
+                   self.out_lines)
 
     def held_outputs(self, leaf, path, block) -> None:
         """A sampled block's outputs are held between its hits: places of ``k`` the hybrid loop fills."""
@@ -308,46 +260,21 @@ class _Writer:
         path, block = self.leaves[step.leaf]
         if step.n == 0:               # a block with discrete states only: nothing moves between its hits
             return
-        kind, data = self.form(step.leaf)
+        nodes = self.traced(step.leaf, "deriv")
         sl = self.layout.blocks[path]
         xb = self.xs[sl]
         u = self.inputs_of(path, block)
         targets = [f"dx[{self.position[i]}]" for i in range(sl.start, sl.stop) if i in self.position]
-        if kind == "linear":
-            if ("A", None) not in data and block.n_states:
-                raise NotCompilable(f"{where(path, block)}: its linear_form has states but no A", block=path)
-            for i, target in enumerate(targets):
-                terms = self.linear_terms(data[("A", None)], xb, i)
-                for key, stack in data.items():
-                    if key[0] == "B":
-                        terms += self.linear_terms(stack, u[key[1]], i)
-                if ("x_const", None) in data:
-                    terms += [self.k_of(self._per_variant(data[("x_const", None)][i, 0]))]
-                self.deriv_lines.append(f"    {target} = {' + '.join(terms) if terms else '0.0'}")
-        else:
-            if not data[0].derivs:
-                raise NotCompilable(f"{where(path, block)}: its form gives no derivs for its {block.n_continuous} "
-                                    "continuous states", block=path)
-            values = self.scalar_fields(step.leaf, data, u, xb)
-            self.mark(step.leaf, self.deriv_lines)
-            exprs = self.render(step.leaf, data, lambda f: f.derivs, block.n_continuous, values, "derivs")
-            self.deriv_lines.extend(f"    {target} = {expr}" for target, expr in zip(targets, exprs, strict=True))
+        self.write(step.leaf, nodes, targets, u, xb, self.deriv_lines)
         if step.m:
-            self.noise(step, path, block, u, xb)
+            noise = self.traced(step.leaf, "diffusion")
+            start = step.noise.start
+            self.write(step.leaf, noise, [f"g[{start + i}]" for i in range(step.m)], u, xb, self.noise_lines)
 
-    def noise(self, step, path, block, u, xb) -> None:
-        ps = self.params[step.leaf]
-        exprs = [block.diffusion_form(p) for p in _distinct(ps)]
-        if exprs[0] is None:
-            raise NotCompilable(f"{where(path, block)} declares noise but gives no diffusion_form, so the compiled "
-                                "backend cannot evaluate its noise intensities; give it one (see blockflow.compiled)",
-                                block=path)
-        forms_ = [forms.ScalarFormLike(outputs={}, derivs=list(e)) for e in exprs]
-        values = self.scalar_fields(step.leaf, forms_, u, xb)
-        self.mark(step.leaf, self.noise_lines)
-        texts = self.render(step.leaf, forms_, lambda f: f.derivs, step.m, values, "diffusion_form")
-        start = step.noise.start
-        self.noise_lines.extend(f"    g[{start + i}] = {text}" for i, text in enumerate(texts))
+
+def where(path: str, block) -> str:
+    """How messages name a block: ``block 'plant' (TransferFunction)``."""
+    return f"block '{path}' ({type(block).__name__})"
 
 
 def _guards(w: _Writer, system) -> None:
@@ -355,24 +282,49 @@ def _guards(w: _Writer, system) -> None:
     info = system.hybrid
     if info is None or not info.events:
         return
-    written: dict[int, dict] = {}
+    by_leaf: dict[int, list[tuple[int, str]]] = {}
     for e, (leaf, name, _) in enumerate(info.events):
+        by_leaf.setdefault(leaf, []).append((e, name.rsplit(".", 1)[1]))
+    for leaf, events in by_leaf.items():
         path, block = w.leaves[leaf]
-        if leaf not in written:
-            ps = w.params[leaf]
-            exprs = [block.guard_form(p) for p in _distinct(ps)]
-            if exprs[0] is None:
-                raise NotCompilable(f"{where(path, block)} has events but gives no guard_form, so the compiled "
-                                    "backend cannot locate them; give it one (see blockflow.Block.guard_form), or "
-                                    "run it with backend='auto'", block=path)
-            names = list(block.events)
-            form_list = [forms.ScalarFormLike(outputs={}, derivs=[ex[n] for n in names]) for ex in exprs]
-            values = w.scalar_fields(leaf, form_list, w.inputs_of(path, block), w.xs[w.layout.blocks[path]])
-            texts = w.render(leaf, form_list, lambda f: f.derivs, len(names), values, "guard_form")
-            written[leaf] = dict(zip(names, texts, strict=True))
-        short = name.rsplit(".", 1)[1]
-        w.mark(leaf, w.guard_lines)
-        w.guard_lines.append(f"    g[{e}] = {written[leaf][short]}")
+        guards = w.traced(leaf, "guards")
+        w.write(leaf, [guards[short] for _, short in events], [f"g[{e}]" for e, _ in events],
+                w.inputs_of(path, block), w.xs[w.layout.blocks[path]], w.guard_lines)
+
+
+def _instants(w: _Writer, system) -> tuple[list[str], dict]:
+    """The hybrid blocks' instants as numba functions ``f(t, xb, u, k, out)`` (see :attr:`ModelCode.instants`).
+
+    At a sample hit, an event or a restart the engine calls the block with its own states ``xb`` and its
+    inputs at that instant; the function writes ``x+`` (every state, unchanged ones as they were).
+    """
+    lines, found = [], {}
+    info = system.hybrid
+    if info is None:
+        return lines, found
+    traces = system._traces()
+    for leaf, (path, block) in enumerate(w.leaves):
+        hooks = []
+        if block.sample_time is not None and block.n_states:
+            hooks.append((("update", leaf), traces[leaf].update, f"update_{leaf}"))
+        for j, name in enumerate(block.events):
+            nodes = traces[leaf].on_event.get(name) if traces[leaf].on_event is not None else None
+            hooks.append((("on_event", leaf, name), nodes, f"on_event_{leaf}_{j}"))
+        if block.has_restart:
+            hooks.append((("on_restart", leaf), traces[leaf].on_restart, f"on_restart_{leaf}"))
+        widths = [(port, ip.width) for port, ip in block.inputs.items()]
+        starts = np.cumsum([0] + [width for _, width in widths])
+        u = {port: [f"u[{starts[i] + j}]" for j in range(width)] for i, (port, width) in enumerate(widths)}
+        xb = [f"xb[{i}]" for i in range(block.n_states)]
+        for key, nodes, fname in hooks:
+            if nodes is None:
+                continue
+            body: list[str] = []
+            w.write(leaf, nodes, [f"out[{i}]" for i in range(block.n_states)], u, xb, body)
+            lines += ["", _DECORATOR, f"def {fname}(t, xb, u, k, out):", *[ln for ln in body if "at = " not in ln]
+                      or ["    pass"]]
+            found[key] = fname
+    return lines, found
 
 
 def write_model(system) -> ModelCode:
@@ -381,8 +333,7 @@ def write_model(system) -> ModelCode:
     Raises
     ------
     NotCompilable
-        A block gives no form the compiled backend can use, or a batch's
-        variants differ in structure.
+        A block whose output, deriv, diffusion or guards does not trace.
     """
     if system._staged():
         raise NotCompilable("some block is evaluated in stages (an output with direct feedthrough and one "
@@ -394,6 +345,7 @@ def write_model(system) -> ModelCode:
     for step in plan.deriv_steps:
         w.derivs(step)
     _guards(w, system)
+    instant_lines, instants = _instants(w, system)
     n, m = len(w.position), system.n_noise
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
@@ -408,10 +360,11 @@ def write_model(system) -> ModelCode:
     lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", f"FAIL_SLOT = {fail}",
              "", "", *wrappers, "", _DECORATOR, "def rhs(t, x, k, dx):", *guard(body, ["dx"]), "", "",
              _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *guard(body + w.noise_lines, ["dx", "g"]), "", "",
-             _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), ""]
+             _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), "",
+             *instant_lines]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots, fail)
+                     w.mode_slots, fail, instants)
 
 
 def _plain(lines: list[str], outputs: list[str]) -> list[str]:

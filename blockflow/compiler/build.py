@@ -9,8 +9,9 @@ Steps, each done once:
 3. build the port graph (networkx): nodes ``"path.port"``, edges are wires and
    each block's ``depends_on``; reject algebraic loops with the whole chain;
 4. take the evaluation order from a topological sort (:mod:`.schedule`);
-5. lay the states out (:class:`~blockflow.compiler.layout.StateLayout`),
-   check the blocks' forms and build the
+5. trace every block's methods once per structure (:mod:`.tracer`; parameters
+   as symbols), lay the states out
+   (:class:`~blockflow.compiler.layout.StateLayout`) and build the
    :class:`~blockflow.runtime.plan.EvaluationPlan`.
 """
 
@@ -33,11 +34,13 @@ from ..errors import (
 )
 from ..model.block import Block
 from ..model.diagram import Diagram
-from ..model.forms import check as check_forms
 from ..model.signals import as_source
 from ..runtime.hybrid import analyse as analyse_hybrid
 from ..runtime.system import System
+from ..runtime.values import check_reads
+from .deprecated_forms import warn_forms
 from .flatten import Flat, flatten, port_graph
+from .tracer import trace_block
 from .layout import StateLayout
 from .schedule import build_plan, loop_chain, loop_message
 
@@ -92,16 +95,18 @@ def _compile(diagram: Diagram, inputs) -> System:
     signal_index = {name: i for i, name in enumerate(signal_index)}
     for name, (b, p) in exposed_out.items():
         flat.aliases.setdefault(name, f"{b}.{p}")
-    forms = [check_forms(path, block, block.param_values()) for path, block in flat.leaves]
+    traces = [trace_block(block) for _, block in flat.leaves]
+    for (path, block), trace in zip(flat.leaves, traces, strict=True):
+        warn_forms(block)
+        check_reads(path, block, trace)
     layout = StateLayout.build(flat.leaves)
     plan = build_plan(flat.leaves, flat.wires, g, signal_index, layout)
     x0 = np.concatenate([b.x0 for _, b in flat.leaves]) if layout.n else np.zeros(0)
     params = {f"{path}.{name}": value for path, block in flat.leaves for name, value in block.param_values().items()}
-    # The forms were computed for the defaults: systems with these very parameters reuse them.
     return System(
         leaves=tuple(flat.leaves), wires=dict(flat.wires), graph=g, plan=plan, layout=layout,
         x0=x0, params=params, signal_index=signal_index, aliases=dict(flat.aliases),
-        hybrid=analyse_hybrid(flat.leaves, plan, layout), _shared={"forms": forms, "params": params},
+        hybrid=analyse_hybrid(flat.leaves, plan, layout), _shared={"traces": traces},
     )
 
 

@@ -22,7 +22,7 @@ from .checks import (
     real_array,
 )
 from .diagram import Diagram
-from .forms import FormError
+from ..errors import FormError
 from .shapes import conform, fit, probe
 from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function
 

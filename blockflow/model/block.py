@@ -157,16 +157,17 @@ class Event:
 
 @dataclass(frozen=True, eq=False)
 class LinearForm:
-    """A block's equations when they are linear and time-invariant.
+    """Deprecated: a block's equations when they are linear and time-invariant.
+
+    Not read any more: the compiler traces the numpy methods and finds the
+    affine structure itself. Kept so that code that builds one still runs.
 
     ::
 
         y_o = C[o] x + sum_k D[(o, k)] u_k + y0[o],
         x'  = A x + sum_k B[k] u_k + x_const.
 
-    Missing entries are zero. The compiler fuses the blocks that give one into
-    sparse matrices; the numbers must be exactly those of ``output`` and
-    ``deriv`` (``blockflow.testing.check_linear_form`` checks it).
+    Missing entries are zero.
 
     Parameters
     ----------
@@ -195,7 +196,10 @@ class LinearForm:
 
 @dataclass(frozen=True, eq=False)
 class ScalarForm:
-    """A block's equations as Python expressions on scalars, for code generation.
+    """Deprecated: a block's equations as Python expressions on scalars.
+
+    Not read any more: the compiler traces the numpy methods and writes the
+    code from the traced graph. Kept so that code that builds one still runs.
 
     ``outputs[port]`` holds one expression per element of the port and
     ``derivs`` one per state element. Expressions name inputs, states and
@@ -1138,114 +1142,31 @@ class Block:
             )
         return np.zeros((0, *np.shape(x)[1:]))
 
+    # -- forms: deprecated ---------------------------------------------------------------
+    # Blocks once restated their math for the fast paths. The numpy methods above are now traced
+    # (blockflow.compiler.tracer) and every backend runs the traced graph; these hooks are not read,
+    # and a class that defines one gets a DeprecationWarning at compile.
+
     def linear_form(self, p: Mapping[str, np.ndarray]) -> LinearForm | None:
-        """The block's equations as matrices (see :class:`LinearForm`), or None.
-
-        A block gives them when its equations are linear, time-invariant and
-        unbatched for parameters ``p``. Optional: a block that returns one
-        lets the compiler fuse it with its linear neighbours into sparse
-        matrix products (same numbers, fewer Python calls). The default,
-        None, always works.
-
-        Parameters
-        ----------
-        p : mapping of str to ndarray
-            Parameter name -> value.
-
-        Returns
-        -------
-        LinearForm or None
-        """
+        """Deprecated, not read: the traced numpy methods give the affine structure. Returns None."""
         return None
 
     def scalar_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
-        """The block's equations as scalar Python expressions (see :class:`ScalarForm`), or None.
-
-        Optional, like :meth:`linear_form`: the compiler turns small diagrams
-        into one generated function, and a block that gives its expressions
-        there costs no call. Linear blocks need not give one (their
-        :meth:`linear_form` is turned into expressions).
-
-        Parameters
-        ----------
-        p : mapping of str to ndarray
-            Parameter name -> value.
-
-        Returns
-        -------
-        ScalarForm or None
-        """
+        """Deprecated, not read: the traced numpy methods give the generated code. Returns None."""
         return None
 
     def compiled_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
-        """The block's equations for compiled code only (``simulate(..., backend="numba")``), or None.
-
-        The compiled backend (:mod:`blockflow.compiled`) takes a block's
-        :meth:`linear_form`, else this, else its :meth:`scalar_form`. A block
-        with events or discrete states (modes) may give one too: ``{x[i]}``
-        then reads its whole state vector, where a discrete state is a
-        constant between events (see :meth:`guard_form`). Give one when the block's math is a Python function that numba can
-        compile but that the Python backends should keep calling on arrays
-        (``Source``, ``Function``): a :class:`ScalarForm` whose ``names``
-        hold the function (a plain Python function or a numba dispatcher's
-        Python function is compiled with Python's error model and bounds
-        checks, see :mod:`blockflow.compiled.userfunc`) and whose
-        expressions call it, e.g.
-        ``ScalarForm(outputs={"y": ["_element({f}({t}), 0)"]}, names={"f": func})``
-        (``_element(v, i)``: element ``i`` of a number or an array).
-
-        Parameters
-        ----------
-        p : mapping of str to ndarray
-            Parameter name -> value.
-
-        Returns
-        -------
-        ScalarForm or None
-        """
+        """Deprecated, not read: the traced numpy methods give the compiled code. Returns None."""
         return None
 
     def guard_form(self, p: Mapping[str, np.ndarray]) -> Mapping[str, str] | None:
-        """The guards of the block's events as scalar expressions, for compiled code, or None.
-
-        Event name -> one expression giving the value :meth:`guards` returns for
-        it, with the fields of a :class:`ScalarForm` (``{x[i]}`` reads the
-        block's whole state vector, continuous and discrete states in
-        declaration order; a discrete state is a constant between events). A
-        block with events needs one (and a :meth:`compiled_form` for its
-        outputs) to run with ``backend="numba"``.
-
-        Parameters
-        ----------
-        p : mapping of str to ndarray
-            Parameter name -> value.
-
-        Returns
-        -------
-        mapping of str to str or None
-        """
+        """Deprecated, not read: the traced :meth:`guards` give the compiled guards. Returns None."""
         return None
 
     def diffusion_form(self, p: Mapping[str, np.ndarray]) -> Sequence[str] | None:
-        """The noise intensities as scalar expressions, for compiled code, or None.
-
-        One expression per noisy state element (the rows of :meth:`diffusion`,
-        in state order), with the fields of a :class:`ScalarForm`
-        (``{x[i]}``, ``{t}``, ``{p[name]}``, input ports). A block that
-        declares noise needs one to run with ``backend="numba"``.
-
-        Parameters
-        ----------
-        p : mapping of str to ndarray
-            Parameter name -> value.
-
-        Returns
-        -------
-        sequence of str or None
-        """
+        """Deprecated, not read: the traced :meth:`diffusion` gives the compiled noise. Returns None."""
         return None
 
-    # -- description --------------------------------------------------------
     def describe(self) -> str:
         """One line saying what the block is (used by ``repr``).
 

@@ -3,89 +3,87 @@
 For one sample (``x`` of shape ``(n,)``, float ``t``) the per-call costs of a
 plan -- dicts, small arrays, a call per block -- dwarf the arithmetic. The
 generator writes the whole right-hand side as straight-line code on Python
-floats, much as a person would by hand:
+floats, much as a person would by hand: every block whose methods trace
+contributes its traced graph (:mod:`blockflow.compiler.tracer`), written out
+by :func:`blockflow.runtime.emit.emit` -- the float operations of its numpy
+methods, in their order -- and a block that does not trace is called as
+usual, with small arrays built for it.
 
-* blocks with a :class:`~blockflow.model.block.LinearForm` become sums of
-  products with their coefficients;
-* blocks with a :class:`~blockflow.model.block.ScalarForm` contribute their
-  expressions;
-* any other block is called as usual, with small arrays built for it.
-
-The code is written for the systems' *pattern* (see
-:mod:`~blockflow.runtime.values`), not their numbers: coefficients and
-parameters are the arguments ``k<j>`` of a factory, and each system binds
-its own values vector to it (:meth:`Generated.bind`), so a parameter change
-writes no code. Only coefficients that are exactly 1 or -1 are written in
-(they are part of the pattern). A form that does not fit its block is a
-:class:`~blockflow.model.forms.FormError` when the code is generated.
+The code depends only on the diagram's structure: parameters are symbols
+in the traces, so they are the arguments ``k<j>`` of a factory (``j`` the
+place of the element in the system's parameter vector, see
+:class:`ParamArguments`), and each system binds its own values to it
+(:meth:`Generated.bind`): a parameter change writes no code.
 """
 
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 
 import numpy as np
 
-from ..model import forms
-from ..model.forms import FormError, where
 from ..model.shapes import conform
-from .values import _MINUS_ONE, _ONE, _ZERO, _classes
+from .emit import emit
+from .values import param_offsets
 
 #: Diagrams with more state and signal elements than this keep the fused plan
 #: (straight-line code grows with the diagram; sparse products do not).
 CODEGEN_LIMIT = 400
 
 
-def _sum(terms: list[str]) -> str:
-    return " + ".join(terms).replace("+ -", "- ") if terms else "0.0"
+class ParamArguments:
+    """Parameters as factory arguments: element ``i`` of parameter ``name`` of leaf ``leaf`` is
+    ``k<j>``, ``j`` its place in the concatenation of every leaf's parameter vector."""
+
+    def __init__(self, leaves, values) -> None:
+        self.values = values
+        self.leaf_start: list[int] = []
+        self.starts: list[dict[str, int]] = []        # per leaf: where each parameter starts in its vector
+        start = 0
+        for i, (_, block) in enumerate(leaves):
+            self.leaf_start.append(start)
+            self.starts.append(param_offsets(block, values.params[i]))
+            start += values.param_vector(i).size
+        self.used: dict[int, tuple[int, int]] = {}           # j -> (leaf, place in the leaf's vector)
+
+    def name_of(self, leaf: int, name: str, i: int) -> str:
+        at = self.starts[leaf][name] + i
+        j = self.leaf_start[leaf] + at
+        self.used[j] = (leaf, at)
+        return f"k{j}"
+
+    def signature(self) -> list[str]:
+        return [f"k{j}" for j in sorted(self.used)]
+
+    def bind_values(self, values) -> list[float]:
+        """The arguments' values for one system (in :meth:`signature` order)."""
+        return [float(values.param_vector(leaf)[at]) for _, (leaf, at) in sorted(self.used.items())]
 
 
-class Arguments:
-    """The factory arguments of generated code: positions of the values vector
-    ``k`` it reads and the ``names`` objects of scalar forms (both values of a
-    system, not of the pattern, so both are bound, never written in)."""
-
-    def __init__(self) -> None:
-        self.used: set[int] = set()
-        self.names: dict[tuple[int, str], str] = {}        # (leaf, key) -> argument name
-
-    def scalar_fields(self, leaf: int, path: str, block, form, p, start: int, inputs, state) -> dict:
-        """The format fields of ``form`` in generated code: parameters as ``k<j>``
-        (``start`` is the leaf's place in ``k``), names as arguments."""
-        local = {}
-        for key in form.names:
-            local[key] = self.names.setdefault((leaf, key), f"n{leaf}_{key}")
-        first = {}
-        for name in block.params:
-            first[name] = start
-            start += int(np.size(p[name]))
-
-        def name_of(name: str, i: int) -> str:
-            self.used.add(first[name] + i)
-            return f"k{first[name] + i}"
-
-        return forms.fields(path, block, form, inputs, state, "t", local, forms.param_fields(block, p, name_of))
-
-    def signature(self, *more: str) -> list[str]:
-        return [f"k{j}" for j in sorted(self.used)] + list(more) + list(self.names.values())
-
-    def values(self, k: np.ndarray, values) -> tuple[list, list]:
-        """The arguments' values for one system: the coefficients it reads from its
-        ``k``, and its forms' names objects (in :meth:`signature` order)."""
-        return k[sorted(self.used)].tolist(), [values.scalar(leaf).names[key] for leaf, key in self.names]
+def leaf_names(leaf: int, xs, inputs, params: ParamArguments):
+    """``name_of`` for :func:`~blockflow.runtime.emit.emit`: a block-local leaf's text."""
+    def name_of(sym: tuple) -> str:
+        kind = sym[0]
+        if kind == "t":
+            return "t"
+        if kind == "x":
+            return xs[sym[1]]
+        if kind == "u":
+            return inputs[sym[1]][sym[2]]
+        return params.name_of(leaf, sym[1], sym[2])
+    return name_of
 
 
 class _Writer:
     """Writes the straight-line rhs, block by block (see :func:`generate`)."""
 
-    def __init__(self, leaves, wires, layout, values, offsets) -> None:
-        self.leaves, self.wires, self.layout, self.values, self.offsets = leaves, wires, layout, values, offsets
+    def __init__(self, leaves, wires, layout, values) -> None:
+        self.leaves, self.wires, self.layout, self.values = leaves, wires, layout, values
         self.xs = [f"x{i}" for i in range(layout.n)]
         self.sig: dict[str, list[str]] = {}           # "path.port" -> names of its elements
         self.namespace = {"math": math, "_array": np.array, "_conform": conform, "_float": float}
         self.lines = [f"        {', '.join(self.xs)}, = x.tolist()" if layout.n else "        pass"]
-        self.args = Arguments()                        # k positions and names objects the code reads
+        self.params = ParamArguments(leaves, values)
         self.calls: list[int] = []                     # leaves called as blocks: their p is an argument
         self.counter = 0
 
@@ -98,58 +96,28 @@ class _Writer:
         sources = {port: ".".join(self.wires[(path, port)]) for port in block.inputs}
         return {port: self.sig[src] for port, src in sources.items() if src in self.sig}
 
-    def coefficients(self, leaf: int) -> dict:
-        """Each linear part of ``leaf`` as {(row, col): text of the coefficient}."""
-        out, j = {}, self.offsets[leaf]
-        for key, m in self.values.linear_parts(leaf):
-            classes = _classes(m)
-            texts = {}
-            for r, c in zip(*np.nonzero(classes != _ZERO), strict=True):
-                cls = classes[r, c]
-                texts[(r, c)] = "1.0" if cls == _ONE else "-1.0" if cls == _MINUS_ONE else f"k{j}"
-                if cls not in (_ONE, _MINUS_ONE):
-                    self.args.used.add(j)
-                j += 1
-            out[key] = texts
-        return out
-
-    def scalar_values(self, leaf, path, block, form, u, xb) -> dict:
-        return self.args.scalar_fields(leaf, path, block, form, self.values.params[leaf], self.offsets[leaf], u, xb)
-
-    @staticmethod
-    def products(texts: dict, row: int, names: list[str]) -> list[str]:
-        out = []
-        for (r, c), coef in texts.items():
-            if r != row:
-                continue
-            out.append(names[c] if coef == "1.0" else f"-{names[c]}" if coef == "-1.0" else f"{coef} * {names[c]}")
-        return out
+    def write(self, leaf: int, nodes, targets: list[str], xb, u) -> None:
+        """``targets = nodes`` of leaf ``leaf`` as statements."""
+        code = emit(nodes, leaf_names(leaf, xb, u, self.params), prefix=self.fresh("e") + "_")
+        self.namespace.update(code.globals)
+        self.lines.extend(f"        {line}" for line in code.lines)
+        self.lines.extend(f"        {name} = {text}" for name, text in zip(targets, code.results, strict=True))
 
     def outputs(self, step) -> None:
         path, block = self.leaves[step.leaf]
-        linear, scalar = self.values.forms(step.leaf)
-        xb = self.xs[self.layout.blocks[path]]
-        u = self.inputs_of(path, block) if linear is not None or scalar is not None else None
-        coefs = self.coefficients(step.leaf) if linear is not None else None
-        values = self.scalar_values(step.leaf, path, block, scalar, u, xb) if scalar is not None else None
+        trace = self.values.trace(step.leaf)
+        names = {}
         for port, out in block.outputs.items():
-            names = [f"s{self.counter + 1 + i}" for i in range(out.width)]
+            names[port] = [f"s{self.counter + 1 + i}" for i in range(out.width)]
             self.counter += out.width
-            self.sig[f"{path}.{port}"] = names
-            if linear is not None:
-                for i, name in enumerate(names):
-                    terms = self.products(coefs.get(("C", port), {}), i, xb)
-                    for (kind, key), texts in coefs.items():
-                        if kind == "D" and key[0] == port:
-                            terms += self.products(texts, i, u[key[1]])
-                    terms += [c for (r, _), c in coefs.get(("y0", port), {}).items() if r == i]
-                    self.lines.append(f"        {name} = {_sum(terms)}")
-            elif scalar is not None:
-                exprs = forms.render(path, block, scalar.outputs.get(port, ()), out.width, values,
-                                     f"output {port!r}")
-                self.lines.extend(f"        {name} = {expr}" for name, expr in zip(names, exprs, strict=True))
-        if linear is None and scalar is None:
+            self.sig[f"{path}.{port}"] = names[port]
+        if trace.outputs is None:
             self.plain_output(step.leaf, path, block)
+            return
+        xb = self.xs[self.layout.blocks[path]]
+        ports = list(block.outputs)
+        self.write(step.leaf, [n for port in ports for n in trace.outputs[port]],
+                   [name for port in ports for name in names[port]], xb, self.inputs_of(path, block))
 
     def plain_output(self, leaf, path, block) -> None:
         """A plain call: arrays in, floats out."""
@@ -167,80 +135,49 @@ class _Writer:
 
     def derivs(self, step, ds) -> None:
         path, block = self.leaves[step.leaf]
-        linear, scalar = self.values.forms(step.leaf)
+        trace = self.values.trace(step.leaf)
         sl = self.layout.blocks[path]
         xb, db = self.xs[sl], ds[sl]
         u = self.inputs_of(path, block)
-        if linear is not None and linear.A is not None:
-            coefs = self.coefficients(step.leaf)
-            for i, name in enumerate(db):
-                terms = self.products(coefs.get(("A", None), {}), i, xb)
-                for (kind, key), texts in coefs.items():
-                    if kind == "B":
-                        terms += self.products(texts, i, u[key])
-                terms += [c for (r, _), c in coefs.get(("x_const", None), {}).items() if r == i]
-                self.lines.append(f"        {name} = {_sum(terms)}")
-        elif scalar is not None and scalar.derivs:
-            values = self.scalar_values(step.leaf, path, block, scalar, u, xb)
-            exprs = forms.render(path, block, scalar.derivs, block.n_states, values, "derivs")
-            self.lines.extend(f"        {name} = {expr}" for name, expr in zip(db, exprs, strict=True))
-        else:
-            blk = self.fresh("b")
-            self.namespace[blk] = block
-            if step.leaf not in self.calls:
-                self.calls.append(step.leaf)
-            args = ", ".join(f"{port!r}: _array(({', '.join(names)},))" for port, names in u.items())
-            self.lines.append(f"        _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, p{step.leaf})")
-            self.lines.append(f"        {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
-
-
-@contextmanager
-def _form_of(path: str, block):
-    """Name the block when its linear or scalar form does not fit its ports."""
-    try:
-        yield
-    except FormError:
-        raise
-    except (KeyError, IndexError, ValueError, TypeError) as exc:
-        raise FormError(f"{where(path, block)}: code could not be generated from its linear_form or scalar_form "
-                        f"({type(exc).__name__}: {exc}); blockflow.testing.check_block(block) checks forms",
-                        block=path) from None
+        if trace.deriv is not None:
+            self.write(step.leaf, trace.deriv, db, xb, u)
+            return
+        blk = self.fresh("b")
+        self.namespace[blk] = block
+        if step.leaf not in self.calls:
+            self.calls.append(step.leaf)
+        args = ", ".join(f"{port!r}: _array(({', '.join(names)},))" for port, names in u.items())
+        self.lines.append(f"        _d = {blk}.deriv(t, x[{sl.start}:{sl.stop}], {{{args}}}, p{step.leaf})")
+        self.lines.append(f"        {', '.join(db)}, = _conform(_d, {block.n_states}, (), '').tolist()")
 
 
 class Generated:
-    """Generated code for one pattern: ``source`` and a factory that binds values.
+    """Generated code for one structure: ``source`` and a factory that binds values.
 
-    ``bind(k, values)`` returns ``rhs(t, x)`` reading the coefficients
-    ``k`` (a system's values vector), the names objects of its scalar forms
-    and, for blocks called as such, their parameter dicts.
+    ``bind(values)`` returns ``rhs(t, x)`` reading one system's parameters
+    (:class:`~blockflow.runtime.values.LeafValues`) and, for blocks called as
+    such, their parameter dicts.
     """
 
-    def __init__(self, source: str, namespace: dict, args: Arguments, calls: list[int]) -> None:
-        self.source, self.args, self.calls = source, args, calls
+    def __init__(self, source: str, namespace: dict, params: ParamArguments, calls: list[int]) -> None:
+        self.source, self.params, self.calls = source, params, calls
         exec(compile(source, "<blockflow generated rhs>", "exec"), namespace)   # noqa: S102 - our own source
         self._make = namespace["_make"]
 
-    def bind(self, k: np.ndarray, values):
-        coefficients, names = self.args.values(k, values)
-        return self._make(*coefficients, *(values.params[leaf] for leaf in self.calls), *names)
+    def bind(self, values):
+        return self._make(*self.params.bind_values(values), *(values.params[leaf] for leaf in self.calls))
 
 
-def generate(leaves, wires, layout, plan, values, offsets) -> Generated:
-    """The generated one-sample ``rhs(t, x)`` for the pattern of ``values``.
-
-    A block whose linear or scalar form does not fit its ports raises a
-    :class:`~blockflow.model.forms.FormError` naming it.
-    """
-    writer = _Writer(leaves, wires, layout, values, offsets)
+def generate(leaves, wires, layout, plan, values) -> Generated:
+    """The generated one-sample ``rhs(t, x)`` for the structure of ``values``."""
+    writer = _Writer(leaves, wires, layout, values)
     for step in plan.output_steps:
-        with _form_of(*leaves[step.leaf]):
-            writer.outputs(step)
+        writer.outputs(step)
     ds = [f"d{i}" for i in range(layout.n)]
     for step in plan.deriv_steps:
-        with _form_of(*leaves[step.leaf]):
-            writer.derivs(step, ds)
+        writer.derivs(step, ds)
     writer.lines.append(f"        return _array(({', '.join(ds)}{',' if layout.n else ''}))")
-    args = writer.args.signature(*(f"p{leaf}" for leaf in writer.calls))
+    args = writer.params.signature() + [f"p{leaf}" for leaf in writer.calls]
     source = (f"def _make({', '.join(args)}):\n    def rhs(t, x):\n" + "\n".join(writer.lines)
               + "\n    return rhs\n")
-    return Generated(source, writer.namespace, writer.args, writer.calls)
+    return Generated(source, writer.namespace, writer.params, writer.calls)

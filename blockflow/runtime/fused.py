@@ -1,6 +1,6 @@
 """The fused evaluation plan: linear blocks folded into matrix products.
 
-Blocks that give a :class:`~blockflow.model.block.LinearForm` are gathered
+Blocks whose traced math is affine (:mod:`~blockflow.runtime.linear_parts`) are gathered
 into *segments*: runs of linear blocks evaluated together as
 
     sig[rows] = Mx @ x + Ms @ sig + c,
@@ -15,8 +15,8 @@ derivatives are one more product, ``dx = A x + B sig + b``; only nonlinear
 blocks are Python calls. The numbers equal the plain
 :class:`~blockflow.runtime.plan.EvaluationPlan`'s to rounding.
 
-:class:`FusedStructure` is what depends only on the pattern of the forms
-(which entries are nonzero, which blocks are linear) and is built once;
+:class:`FusedStructure` is what depends only on the structure of the traces
+(which entries exist, which blocks are linear) and is built once;
 :meth:`FusedStructure.bind` makes the :class:`FusedPlan` of one system by
 scattering its values vector into the matrices, so a parameter change
 costs a few array operations, not a rebuild.
@@ -30,7 +30,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import BlockflowError
-from ..model import forms
 from .backend import checked_again
 from .plan import EvaluationPlan, OutputStep
 
@@ -174,7 +173,7 @@ class FusedStructure:
         self.A, self.B, self.b = _Slot((n, n)), _Slot((n, total)), _Slot((n, 1))
         self._place_entries(values, offsets)
         calls = [replace(step, fills=self._buffer_fills(step.leaf)) for step in base.deriv_steps
-                 if not (linear[step.leaf] and values.linear(step.leaf).A is not None)]
+                 if not (linear[step.leaf] and values.linear(step.leaf).has_A)]
         self.deriv_calls = tuple(calls)
         self.noise_calls = tuple(replace(step, fills=self._buffer_fills(step.leaf)) for step in base.noise_steps)
         self.sources = None
@@ -285,8 +284,7 @@ class FusedStructure:
     def _place_leaf(self, i: int, values, start: int, segment) -> None:
         path, block = self.leaves[i]
         x0 = self.layout.blocks[path].start
-        for (kind, key), m in values.linear_parts(i):
-            r, c = np.nonzero(m)
+        for (kind, key), r, c, _ in values.linear(i).groups:
             k = np.arange(start, start + r.size)
             start += r.size
             if kind in ("C", "y0", "D"):
@@ -383,15 +381,14 @@ class FusedPlan(EvaluationPlan):
         return jac
 
     def _source_function(self, cols, values, k):
-        """For sources that all give scalar forms: one function t -> their outputs
+        """For sources whose methods all trace: one function t -> their outputs
         (in the order of ``cols``), for single-sample calls."""
         structure = self.structure
         if not cols:
             return None
         if structure.sources is None:
-            structure.sources = _SourceCode.build(self._calls, cols, values, structure.leaf_offsets,
-                                                  self.paths) or False
-        return structure.sources.bind(k, values) if structure.sources else None
+            structure.sources = _SourceCode.build(self._calls, cols, values, structure.leaves) or False
+        return structure.sources.bind(values) if structure.sources else None
 
     # -- evaluation -------------------------------------------------------------
     def _buffer(self, t, x, params, only=None):
@@ -458,33 +455,33 @@ class FusedPlan(EvaluationPlan):
 
 
 class _SourceCode:
-    """The outputs of source blocks with scalar forms as one function of ``t``,
-    written for a pattern; ``bind(k, values)`` reads one system's values."""
+    """The outputs of source blocks (no inputs) whose methods trace, as one function of ``t``,
+    written for a structure; ``bind(values)`` reads one system's parameters."""
 
-    def __init__(self, source: str, namespace: dict, args) -> None:
+    def __init__(self, source: str, namespace: dict, params) -> None:
         exec(compile(source, "<blockflow sources>", "exec"), namespace)   # noqa: S102 - our own source
-        self._make, self._args = namespace["_make"], args
+        self._make, self._params = namespace["_make"], params
 
-    def bind(self, k: np.ndarray, values):
-        coefficients, names = self._args.values(k, values)
-        return self._make(*coefficients, *names)
+    def bind(self, values):
+        return self._make(*self._params.bind_values(values))
 
     @classmethod
-    def build(cls, calls, cols, values, offsets, paths) -> _SourceCode | None:
-        from .codegen import Arguments
+    def build(cls, calls, cols, values, leaves) -> _SourceCode | None:
+        from .codegen import ParamArguments, leaf_names
+        from .emit import emit
 
-        exprs, args = {}, Arguments()
+        exprs, params, lines, namespace = {}, ParamArguments(leaves, values), [], {"_array": np.array}
         for step in calls:
-            leaf, block = step.leaf, step.block
-            form = values.scalar(leaf) if not step.fills else None
-            if form is None:
+            trace = values.trace(step.leaf)
+            if step.fills or trace.outputs is None:
                 return None
-            fields = args.scalar_fields(leaf, paths[leaf], block, form, values.params[leaf], int(offsets[leaf]),
-                                        {}, [])
-            for port, sl, width in step.stores:
-                rendered = forms.render(paths[leaf], block, form.outputs.get(port, ()), width, fields,
-                                        f"output {port!r}")
-                exprs.update(zip(range(sl.start, sl.stop), rendered, strict=True))
-        body = ", ".join(exprs[c] for c in cols)
-        source = f"def _make({', '.join(args.signature())}):\n    return lambda t: _array(({body},))\n"
-        return cls(source, {"math": __import__("math"), "_array": np.array}, args)
+            nodes = [n for port, _, _ in step.stores for n in trace.outputs[port]]
+            code = emit(nodes, leaf_names(step.leaf, [], {}, params), prefix=f"_e{step.leaf}_")
+            namespace.update(code.globals)
+            lines += code.lines
+            rows = [r for _, sl, _ in step.stores for r in range(sl.start, sl.stop)]
+            exprs.update(zip(rows, code.results, strict=True))
+        body = "".join(f"        {line}\n" for line in lines)
+        source = (f"def _make({', '.join(params.signature())}):\n    def sources(t):\n" + body
+                  + f"        return _array(({', '.join(exprs[c] for c in cols)},))\n    return sources\n")
+        return cls(source, namespace, params)

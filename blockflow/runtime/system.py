@@ -22,7 +22,7 @@ from ..model.block import Block
 from ..model.checks import real_array
 from .plan import EvaluationPlan
 
-#: Structures kept per kind for one compile (one per pattern of forms; the oldest goes first).
+#: Structures kept per kind for one compile (one per pattern: which leaves are folded; the oldest goes first).
 _PATTERNS_KEPT = 32
 
 
@@ -79,7 +79,7 @@ class System:
     param_batch: int = 0
     backend_kind: str = "auto"
     hybrid: Any = None
-    #: Structures built for a pattern of forms (fused matrices' sparsity, generated code),
+    #: Structures built for a pattern (fused matrices' sparsity, generated code),
     #: shared by every system derived from one compile: {kind: {pattern: structure}}.
     _shared: dict | None = field(default=None, repr=False, compare=False)
 
@@ -112,9 +112,17 @@ class System:
         if self._values is None:
             from .values import LeafValues
 
-            self._set(_values=LeafValues(self.leaves, self._p, self._shared.get("forms")
-                                         if self.params is self._shared.get("params") else None))
+            self._set(_values=LeafValues(self.leaves, self._p, self._traces()))
         return self._values
+
+    def _traces(self) -> list:
+        """Every leaf's :class:`~blockflow.compiler.tracer.BlockTrace` (structure: traced at compile)."""
+        found = self._shared.get("traces")
+        if found is None:
+            from ..compiler.tracer import trace_block
+
+            found = self._shared["traces"] = [trace_block(block) for _, block in self.leaves]
+        return found
 
     def _kvec(self) -> np.ndarray:
         """This system's values vector (see :mod:`~blockflow.runtime.values`)."""
@@ -136,10 +144,10 @@ class System:
         found = self._structures.get(kind)
         if found is None:
             cache = self._shared.setdefault(kind, {})
-            key = self._leaf_values.key(code=kind == "generated")
+            key = self._leaf_values.key()
             found = cache.get(key)
             if found is None:
-                if len(cache) >= _PATTERNS_KEPT:        # forms that write numbers in make a pattern per value
+                if len(cache) >= _PATTERNS_KEPT:        # batch axes on and off make a pattern each
                     cache.pop(next(iter(cache)))
                 found = cache[key] = self._build_structure(kind)
             self._structures[kind] = found
@@ -153,7 +161,7 @@ class System:
                                   self._leaf_values, self._leaf_offsets())
         from .codegen import generate
 
-        return generate(self.leaves, self.wires, self.layout, self.plan, self._leaf_values, self._leaf_offsets())
+        return generate(self.leaves, self.wires, self.layout, self.plan, self._leaf_values)
 
     def _derive(self, changed: set[int] | None = None, **fields) -> System:
         """A copy with ``fields`` replaced that keeps what still holds of the caches:
@@ -181,8 +189,7 @@ class System:
                     k[starts[i]:starts[i + 1]] = values.values(i)
             # dict() copies in one step: another thread may be adding to the structures meanwhile.
             # The compiled backend's model ("numba") holds its values: it is made anew for new parameters.
-            kept = {kind: v for kind, v in dict(self._structures).items() if kind != "numba" and (
-                kind != "generated" or all(values.code_pattern(i) == old.code_pattern(i) for i in changed))}
+            kept = {kind: v for kind, v in dict(self._structures).items() if kind != "numba"}
             new._set(_k=k, _offsets=self._offsets, _structures=kept)
         return new
 
@@ -277,7 +284,7 @@ class System:
     def _generated_backend(self):
         from .backend import GeneratedBackend
 
-        function = self._structure("generated").bind(self._kvec(), self._leaf_values)
+        function = self._structure("generated").bind(self._leaf_values)
         return GeneratedBackend(function, lambda: self._fused_backend() if self._has_linear_block()
                                 else self._plain_backend(), self._plain_backend())
 

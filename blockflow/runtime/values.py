@@ -1,148 +1,144 @@
-"""Parameter values as runtime data: what of a compiled system changes with ``params``.
+"""Parameter values as runtime data, over the structure the leaves' traces give.
 
-A :class:`~blockflow.System` is structure (the plan, the fused matrices'
-sparsity, the generated code) plus values. The values live here, per leaf
-block: its parameters ``p``, its linear or scalar form for those
-parameters, the form's *pattern* (which entries are zero, one, minus one or
-another number; which expressions) and its *values vector* (the nonzero
-coefficients of a linear form, the parameters of a scalar form).
+A :class:`~blockflow.System` is structure (the plan, every leaf's trace, the
+fused matrices' sparsity, the generated code) plus values. Structure comes
+from the traces (:mod:`blockflow.compiler.tracer`), where parameters are
+symbols, so it never depends on a parameter's value; the values live here,
+per leaf:
 
-Backends are built for a pattern and read the values vector when they are
-bound to a system, so a parameter change that keeps every pattern
-(the usual case: a gain, a time constant, an adaptation rate) refills one
-vector and rebuilds nothing. :meth:`LeafValues.changed` recomputes only the
-leaves whose parameters changed.
+* its parameters ``p``;
+* its :class:`~blockflow.runtime.linear_parts.LinearParts` (when its traced
+  outputs and derivative are affine and its parameters carry no batch axis)
+  and their *coefficients* at ``p``, read by the fused plan;
+* its *parameter vector* (``p`` flattened, in declaration order), read by
+  generated code.
+
+A parameter change refills vectors and rebuilds nothing, unless it adds or
+removes a batch axis (which decides whether a leaf is folded into the
+fused matrices). :meth:`LeafValues.changed` recomputes only the leaves
+whose parameters changed.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..model import forms
+from ..compiler import graph
+from ..errors import FormError
+from .linear_parts import linear_parts
 
-#: Entry classes of a linear form's pattern: code writes 1 and -1 as such.
-_ZERO, _ONE, _MINUS_ONE, _OTHER = 0, 1, 2, 3
 
+def check_reads(path: str, block, trace) -> None:
+    """Refuse a traced output that reads an input its port does not list in ``depends_on``.
 
-def _classes(m: np.ndarray) -> np.ndarray:
-    out = np.full(m.shape, _OTHER, dtype=np.int8)
-    out[m == 0] = _ZERO
-    out[m == 1] = _ONE
-    out[m == -1] = _MINUS_ONE
-    return out
+    The schedule evaluates such an output before the input's source may be
+    known, so it would read a stale value.
+
+    Raises
+    ------
+    FormError
+        Naming the block, the output port and the input.
+    """
+    if trace.outputs is None:
+        return
+    for port, nodes in trace.outputs.items():
+        read = {leaf[1] for leaf in graph.leaves(nodes) if leaf[0] == "u"}
+        extra = sorted(read - set(block.outputs[port].depends_on))
+        if extra:
+            raise FormError(f"block '{path}' ({type(block).__name__}): its output {port!r} reads input "
+                            f"{extra[0]!r}, which {port!r} does not list in depends_on; add it there (the "
+                            "schedule would give the output a stale value of the input)", block=path, port=port)
 
 
 class LeafValues:
-    """Per-leaf parameters, forms, patterns and values vectors of one system.
+    """Per-leaf parameters, traces, linear parts and vectors of one system.
 
     Parameters
     ----------
     leaves : sequence of (path, Block)
     params : list of dict
         Each leaf's ``p``.
-    forms_at : list of (linear, scalar) or None
-        Forms already known (from the compile's form check); None entries
-        are computed on first use.
+    traces : list of BlockTrace
+        Each leaf's trace (structure: shared by every system of one compile).
     """
 
-    def __init__(self, leaves, params: list, forms_at: list | None = None) -> None:
-        self.leaves = leaves
-        self.params = params
+    def __init__(self, leaves, params: list, traces: list) -> None:
+        self.leaves, self.params, self.traces = leaves, params, traces
         n = len(leaves)
-        self._forms = list(forms_at) if forms_at is not None else [None] * n
-        self._patterns: list = [None] * n
-        self._code_patterns: list = [None] * n
-        self._values: list = [None] * n
-        self._parts: list = [None] * n
+        self._linear: list = [None] * n
+        self._coefficients: list = [None] * n
+        self._vectors: list = [None] * n
 
     def changed(self, params: list, leaves: set[int]) -> LeafValues:
         """A copy for new parameters ``params``, where only ``leaves`` differ."""
         new = LeafValues.__new__(LeafValues)
-        new.leaves, new.params = self.leaves, params
-        new._forms, new._patterns, new._code_patterns = list(self._forms), list(self._patterns), list(
-            self._code_patterns)
-        new._values, new._parts = list(self._values), list(self._parts)
+        new.leaves, new.params, new.traces = self.leaves, params, self.traces
+        new._linear, new._coefficients, new._vectors = list(self._linear), list(self._coefficients), list(
+            self._vectors)
         for i in leaves:
-            new._forms[i] = new._patterns[i] = new._code_patterns[i] = new._values[i] = new._parts[i] = None
+            new._linear[i] = new._coefficients[i] = new._vectors[i] = None
         return new
 
-    # -- forms --------------------------------------------------------------
-    def forms(self, i: int) -> tuple:
-        """``(linear, scalar)`` of leaf ``i`` (scalar only where linear is None)."""
-        found = self._forms[i]
-        if found is None:
-            path, block = self.leaves[i]
-            found = self._forms[i] = forms.check(path, block, self.params[i])
-        return found
+    def trace(self, i: int):
+        """Leaf ``i``'s :class:`~blockflow.compiler.tracer.BlockTrace`."""
+        return self.traces[i]
+
+    def batched(self, i: int) -> bool:
+        """Whether some parameter of leaf ``i`` carries a batch axis."""
+        block = self.leaves[i][1]
+        return any(np.ndim(self.params[i][name]) > prm.default.ndim for name, prm in block.params.items())
 
     def linear(self, i: int):
-        return self.forms(i)[0]
-
-    def scalar(self, i: int):
-        return self.forms(i)[1]
-
-    def linear_parts(self, i: int) -> list:
-        """The linear form's matrices (:func:`~blockflow.model.forms.linear_parts`), [] if not linear."""
-        found = self._parts[i]
+        """Leaf ``i``'s :class:`~blockflow.runtime.linear_parts.LinearParts`, or None (not affine,
+        hybrid, not traced, or batched parameters: the fused matrices hold one value per entry)."""
+        found = self._linear[i]
         if found is None:
-            linear = self.linear(i)
-            found = self._parts[i] = forms.linear_parts(self.leaves[i][1], linear) if linear is not None else []
-        return found
-
-    # -- patterns and values ------------------------------------------------
-    def pattern(self, i: int) -> tuple:
-        """What the fused plan built for leaf ``i`` depends on, other than values:
-        which entries of its linear form are not zero (or which expressions)."""
-        found = self._patterns[i]
-        if found is None:
-            found = self._patterns[i] = self._pattern(i, lambda m: np.packbits(m != 0).tobytes())
-        return found
-
-    def code_pattern(self, i: int) -> tuple:
-        """What generated code for leaf ``i`` depends on: its :meth:`pattern`
-        and which coefficients are exactly 1 or -1 (written in as such)."""
-        found = self._code_patterns[i]
-        if found is None:
-            found = self._code_patterns[i] = self._pattern(i, lambda m: _classes(m).tobytes())
-        return found
-
-    def _pattern(self, i: int, entries) -> tuple:
-        linear, scalar = self.forms(i)
-        if linear is not None:
-            return "linear", tuple((key, m.shape, entries(m)) for key, m in self.linear_parts(i))
-        if scalar is not None:
-            names = tuple(scalar.names)           # keys only: the objects are bound as values
-            return ("scalar", tuple((k, tuple(v)) for k, v in scalar.outputs.items()), tuple(scalar.derivs), names,
-                    tuple((k, np.shape(v)) for k, v in self.params[i].items()))
-        return ("call",)
+            parts = None if self.batched(i) else linear_parts(self.leaves[i][1], self.traces[i])
+            found = self._linear[i] = parts if parts is not None else False
+        return found or None
 
     def values(self, i: int) -> np.ndarray:
-        """Leaf ``i``'s values vector: the nonzero entries of its linear form's
-        parts in order (row-major), or its parameters flattened, in declaration order."""
-        found = self._values[i]
+        """Leaf ``i``'s coefficients (its linear parts' entries at its parameters), empty if not linear."""
+        found = self._coefficients[i]
         if found is None:
-            if self.linear(i) is not None:
-                chunks = [m[m != 0] for _, m in self.linear_parts(i)]
-            elif self.scalar(i) is not None:
-                chunks = [np.ravel(v).astype(float) for v in self.params[i].values()]
-            else:
-                chunks = []
-            found = self._values[i] = np.concatenate(chunks) if chunks else np.zeros(0)
+            parts = self.linear(i)
+            found = self._coefficients[i] = parts.coefficients(self.params[i]) if parts is not None else np.zeros(0)
         return found
 
+    def param_vector(self, i: int) -> np.ndarray:
+        """Leaf ``i``'s parameters flattened, in declaration order (unbatched)."""
+        found = self._vectors[i]
+        if found is None:
+            chunks = [np.ravel(v).astype(float) for v in self.params[i].values()]
+            found = self._vectors[i] = np.concatenate(chunks) if chunks else np.zeros(0)
+        return found
+
+    def pattern(self, i: int) -> tuple:
+        """What the structures built for leaf ``i`` depend on: its trace's structure and whether it is
+        folded into the fused matrices (which a batch axis of a parameter decides)."""
+        return self.traces[i].key, self.linear(i) is not None
+
     def key(self, code: bool = False) -> tuple:
-        """The pattern of the whole system (every leaf's :meth:`pattern`, or :meth:`code_pattern`)."""
-        of = self.code_pattern if code else self.pattern
-        return tuple(of(i) for i in range(len(self.leaves)))
+        """The pattern of the whole system (every leaf's :meth:`pattern`)."""
+        return tuple(self.pattern(i) for i in range(len(self.leaves)))
+
+
+def param_offsets(block, p) -> dict[str, int]:
+    """Where each parameter of ``block`` starts in its parameter vector (see :meth:`LeafValues.param_vector`)."""
+    out, start = {}, 0
+    for name in block.params:
+        out[name] = start
+        start += int(np.size(p[name]))
+    return out
 
 
 def offsets(values: LeafValues) -> np.ndarray:
-    """Start of each leaf's values vector in the system's one vector ``k`` (and its length last)."""
+    """Start of each leaf's coefficients in the system's one vector ``k`` (and its length last)."""
     sizes = [values.values(i).size for i in range(len(values.leaves))]
     return np.concatenate([[0], np.cumsum(sizes)]).astype(int)
 
 
 def vector(values: LeafValues) -> np.ndarray:
-    """The system's values vector ``k``: every leaf's, concatenated."""
+    """The system's coefficient vector ``k``: every leaf's, concatenated."""
     parts = [values.values(i) for i in range(len(values.leaves))]
     return np.concatenate(parts) if parts else np.zeros(0)
