@@ -37,6 +37,40 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import BlockflowError
+
+
+class NotTraceable(BlockflowError):
+    """A traced value was used where tracing cannot follow it (a Python ``if``, ``float()``, ...).
+
+    The tracer (:mod:`blockflow.compiler.tracer`) turns it into a ``TraceError``
+    naming the block, the method and the line.
+
+    Parameters
+    ----------
+    reason : str
+        What the code did and how to write it instead; kept as the attribute ``reason``.
+    """
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+#: Why a traced value cannot be a Python bool, float, int or index (shared with the tracer's arrays).
+REASONS = {
+    "bool": ("reads a traced value as a Python bool (an `if`, `and`/`or`, `not`, `bool()`, `min()`/`max()` of "
+             "numbers, or numpy turning an array of traced values into bools); use np.where(condition, a, b), "
+             "np.minimum/np.maximum or np.logical_and/or"),
+    "float": ("converts a traced value to a float (`np.asarray(v, dtype=float)`, `.astype(float)`, `float()`, or "
+              "storing it into a float array such as np.zeros(n)); drop dtype=float: inputs and parameters are "
+              "float arrays already, and make new arrays from them (np.zeros_like(x), np.stack, np.concatenate, "
+              "x.copy())"),
+    "int": ("converts a traced value to an int or uses it as an index (`int()`, `range()`, `a[i]` with a "
+            "traced i); indices must come from the block's constructor (static), not from signals or "
+            "parameters: select with np.where or np.select"),
+}
+
 
 @dataclass(frozen=True, eq=False)
 class Opaque:
@@ -65,7 +99,10 @@ class Node:
         return self._hash
 
     def __eq__(self, other) -> bool:        # identity: nodes are hash-consed (see apply)
-        return self is other
+        if isinstance(other, Node) or other is None:
+            return self is other
+        raise NotTraceable("compares a traced value with == or != as a Python bool; compare arrays "
+                           "(np.equal(a, b), a == b on the traced arrays) or use np.where")
 
     def __repr__(self) -> str:
         if self.op == "const":
@@ -78,6 +115,38 @@ class Node:
     @property
     def is_const(self) -> bool:
         return self.op == "const"
+
+    # -- numbers: a node left alone (an element of a plain object array, ``.item()``) still traces --------
+    # Comparisons with == and != keep identity (nodes are keys of dicts and sets); compare a node
+    # with a number through numpy (np.equal) or a traced array instead: == with a number raises.
+    def __ne__(self, other) -> bool:
+        return not self.__eq__(other)
+
+    def __bool__(self):
+        raise NotTraceable(REASONS["bool"])
+
+    def __float__(self):
+        raise NotTraceable(REASONS["float"])
+
+    def __int__(self):
+        raise NotTraceable(REASONS["int"])
+
+    __index__ = __int__
+    __complex__ = __float__
+
+    def __round__(self, ndigits=None):
+        if ndigits:
+            raise NotTraceable("rounds a traced value to decimals: only round(v) (to an integer) traces")
+        return apply("rint", self)
+
+    def __floor__(self):
+        return apply("floor", self)
+
+    def __ceil__(self):
+        return apply("ceil", self)
+
+    def __trunc__(self):
+        return apply("trunc", self)
 
 
 def _value_key(value):
@@ -269,3 +338,70 @@ def _element(result, i: int):
         return np.asarray(result[i], dtype=float) if not isinstance(result[i], float) else result[i]
     arr = np.asarray(result, dtype=float)
     return arr.reshape(-1)[i] if arr.ndim <= 1 else arr.reshape(-1, arr.shape[-1])[i]
+
+
+def power(a, b) -> Node:
+    """``a ** b`` as numpy computes it on float arrays: a constant exponent 2, 0.5 or -1 is
+    ``square``, ``sqrt`` or ``reciprocal`` (numpy's fast paths, which differ from ``pow`` at -0 and -inf)."""
+    b = as_node(b)
+    if b.op == "const" and b.value in (2.0, 0.5, -1.0):
+        return apply({2.0: "square", 0.5: "sqrt", -1.0: "reciprocal"}[b.value], a)
+    return apply("power", a, b)
+
+
+def _binary(op: str, reflected: bool = False):
+    def method(self, other):
+        if not isinstance(other, (Node, bool, int, float, np.bool_, np.integer, np.floating)):
+            return NotImplemented           # arrays: numpy (or the traced array) takes it
+        return apply(op, other, self) if reflected else apply(op, self, other)
+    method.__name__ = op
+    return method
+
+
+def _unary(op: str):
+    def method(self):
+        return apply(op, self)
+    method.__name__ = op
+    return method
+
+
+def _boolean(op: str, reflected: bool = False):
+    def method(self, other):
+        if not isinstance(other, (Node, bool, np.bool_)):
+            return NotImplemented
+        return apply(op, other, self) if reflected else apply(op, self, other)
+    return method
+
+
+def _power(self, other):
+    if not isinstance(other, (Node, bool, int, float, np.bool_, np.integer, np.floating)):
+        return NotImplemented
+    return power(self, other)
+
+
+def _rpower(self, other):
+    if not isinstance(other, (Node, bool, int, float, np.bool_, np.integer, np.floating)):
+        return NotImplemented
+    return power(other, self)
+
+
+# The operators and the methods numpy's object loops call (``np.sin`` on an object array calls
+# each element's ``sin()``): a node that lost its array (``np.asarray(traced)``) traces on.
+for _dunder, _op in (("add", "add"), ("sub", "subtract"), ("mul", "multiply"), ("truediv", "divide"),
+                     ("floordiv", "floor_divide"), ("mod", "remainder")):
+    setattr(Node, f"__{_dunder}__", _binary(_op))
+    setattr(Node, f"__r{_dunder}__", _binary(_op, reflected=True))
+for _dunder, _op in (("lt", "less"), ("le", "less_equal"), ("gt", "greater"), ("ge", "greater_equal")):
+    setattr(Node, f"__{_dunder}__", _binary(_op))
+for _dunder, _op in (("and", "logical_and"), ("or", "logical_or"), ("xor", "logical_xor")):
+    setattr(Node, f"__{_dunder}__", _boolean(_op))
+    setattr(Node, f"__r{_dunder}__", _boolean(_op, reflected=True))
+Node.__pow__, Node.__rpow__ = _power, _rpower
+Node.__neg__, Node.__pos__, Node.__abs__ = _unary("negative"), _unary("positive"), _unary("absolute")
+Node.__invert__ = _unary("logical_not")
+for _op, (_arity, _) in OPS.items():
+    if _arity == 1:
+        setattr(Node, _op, _unary(_op))
+    elif _arity == 2:
+        setattr(Node, _op, _binary(_op))
+del _dunder, _op, _arity
