@@ -83,6 +83,26 @@ class Traced(np.ndarray):
     __index__ = __int__
     __complex__ = __float__
 
+    def __floor__(self):
+        return ufunc_call("floor", (self,), {})
+
+    def __ceil__(self):
+        return ufunc_call("ceil", (self,), {})
+
+    def __trunc__(self):
+        return ufunc_call("trunc", (self,), {})
+
+    def __round__(self, ndigits=None):
+        if ndigits:
+            raise NotTraceable("rounds a traced value to decimals with round(v, n); use np.round(v, n)")
+        return ufunc_call("rint", (self,), {})
+
+    def __repr__(self) -> str:              # the plain array's repr: indexing here would wrap each element
+        return f"Traced({np.ndarray.__repr__(self.view(np.ndarray))})"
+
+    def __str__(self) -> str:
+        return np.ndarray.__str__(self.view(np.ndarray))
+
     # -- indexing: a single element is a 0-d array, so numpy's protocols still see it ---
     def __getitem__(self, key):
         check_key(key)
