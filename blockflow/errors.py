@@ -340,3 +340,26 @@ class FileFormatError(BlockflowError, ValueError):
     def __init__(self, message: str = "", *, place: str | None = None) -> None:
         super().__init__(message)
         self.place = place
+
+
+class GraphError(BlockflowError, ValueError):
+    """A form derived from an expression graph (``blockflow.compiler.affine``, ``.derivative``,
+    ``blockflow.runtime.emit``) was asked for with a bad argument: an output that is not a node,
+    a leaf name of the wrong shape, an unknown dialect, a parameter value missing.
+
+    Parameters
+    ----------
+    message : str
+        The message: the function, the value given, what was expected.
+    where : str or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    where : str or None
+        The function and argument: ``"affine(variables=...)"``, ``"emit(dialect=...)"``.
+    """
+
+    def __init__(self, message: str = "", *, where: str | None = None) -> None:
+        super().__init__(message)
+        self.where = where
