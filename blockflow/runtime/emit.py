@@ -1,0 +1,479 @@
+"""An expression graph written out as straight-line scalar code (Python or numba).
+
+:func:`emit` turns the output nodes of a traced hook into the text of
+statements ``name = expression`` (for the subexpressions used more than
+once) and one expression per output, in one of two dialects:
+
+* ``"python"``: plain Python on floats (and bools), run by the
+  interpreter;
+* ``"numba"``: the same shape of code, to be placed inside a function
+  compiled with ``numba.njit(error_model="numpy")``.
+
+A node used once is written inline in its user's text; a node used more
+than once (or by a template that names its argument more than once), an
+opaque call, and a node whose inline text would nest deeper than
+:data:`MAX_DEPTH` get a temporary ``{prefix}{k}``. Leaves are written as
+``name_of(leaf)``, constants as their exact ``repr`` (``inf``/``nan`` as
+names bound in ``globals``). Everything else the text names is bound in
+:attr:`Emitted.globals` under ``{prefix}_{what}`` (helpers, numpy's
+functions) or ``{prefix}f{k}`` (opaque functions).
+
+The value of the emitted code is what :func:`graph.evaluate` gives on
+float64 scalars, bit for bit (signed zeros included, any NaN for NaN):
+
+* ``+ - *``, comparisons: the operators (IEEE); truth values are Python
+  bools, used as 1/0 in arithmetic like numpy's; ``where(c, a, b)`` is
+  ``(a if c else b)`` (``c`` true when nonzero, NaN included);
+  ``logical_*`` on ``(v != 0)``;
+* ``a / b``: the operator; at ``b == 0`` (Python raises) numpy's value,
+  ``nan`` for ``0/0`` and ``nan/0``, else ``+-inf`` by the signs;
+  numba's ``error_model="numpy"`` gives the same itself;
+* ``floor_divide``/``remainder``: Python's float ``//`` and ``%`` are
+  numpy's (the same algorithm: ``fmod`` and a sign correction); at
+  ``b == 0`` numpy's ``a / b`` and ``nan``; ``fmod``: ``math.fmod``,
+  ``nan`` where it raises;
+* ``maximum``/``minimum``: NaN propagates, a tie gives the second
+  argument (numpy's rule, so ``maximum(0.0, -0.0)`` is ``-0.0``);
+  ``fmax``/``fmin``: a NaN is ignored, a tie gives the first argument
+  (numpy's scalar rule; numpy's SIMD array loop gives the second, which
+  differs only for ``0.0`` against ``-0.0``);
+* ``absolute``, ``copysign``, ``sqrt`` (``nan`` below 0, ``-0.0`` kept),
+  ``square`` (``a * a``), ``reciprocal`` (``1 / a``), ``sign`` (``nan`` for
+  NaN, ``0.0`` for both zeros), ``heaviside``, ``isnan``/``isinf``/
+  ``isfinite``, ``deg2rad``/``rad2deg`` (numpy's ``a * (pi/180)``):
+  exact formulas; ``floor``/``ceil``/``trunc``/``rint``: exact (the
+  sign of a zero result that of the argument, as numpy);
+* an operation on truth values only (``True + True`` is ``True`` in
+  numpy, ``sin(True)`` a float16): its value for each combination of the
+  arguments, computed by numpy, selected by the arguments;
+* the transcendental functions (``exp`` ... ``arctanh``, ``cbrt``,
+  ``power``, ``arctan2``, ``hypot``): in the ``"python"`` dialect numpy's
+  own scalar function (``float(np.sin(a))``), so the value is numpy's by
+  construction -- numpy's loops are not the C library's where numpy uses
+  its own SIMD code (SVML on AVX-512 machines: ``math.exp`` differs from
+  ``np.exp`` in the last bit on a few percent of arguments there);
+  numpy's warnings (``log(-1)``, ``exp(1000)``) then follow
+  ``np.errstate``, as in :func:`graph.evaluate`, so run the code under
+  ``np.errstate(all="ignore")``. In the ``"numba"`` dialect numba's
+  ``np.sin`` is the C library's: equal to numpy's where numpy calls the C
+  library, otherwise within each library's error bound of the correctly
+  rounded value (numpy's float64 SIMD functions: 1 ulp, ``cbrt``/``tanh``
+  2; glibc: at most 2), so a few ulp apart -- measured: up to 3 ulp
+  (``tanh``, ``cbrt``) on an AVX-512 machine;
+* an opaque call: its function bound in ``globals``, called with the
+  arguments' texts, each result indexed (``_ef0(x0, x1)[0]`` through a
+  temporary). In the ``"numba"`` dialect a Python function (or numba
+  dispatcher) is compiled with :func:`blockflow.compiled.userfunc.compile_user`
+  (Python's error model, as a block's function in the compiled backend)
+  and its result read with an ``_item`` helper that accepts a number, an
+  array or a tuple.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import string
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..compiler import graph
+from ..compiler.graph import BOOLEAN, OPS, Node
+from ..errors import GraphError, OptionalDependencyError
+
+#: Deepest nesting of an inline expression before a temporary is made (Python's parser has limits).
+MAX_DEPTH = 24
+DIALECTS = ("python", "numba")
+
+_FIELDS: dict[str, list[str]] = {}          # template -> its named fields (helpers)
+_LOGICAL = frozenset({"logical_and", "logical_or", "logical_xor", "logical_not"})
+_COMPARE = frozenset({"less", "less_equal", "greater", "greater_equal", "equal", "not_equal"})
+#: Functions the python dialect computes with numpy's own scalar function (numba: its np.* function).
+_NUMPY = ("exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "sin", "cos", "tan", "arcsin",
+          "arccos", "arctan", "sinh", "cosh", "tanh", "arcsinh", "arccosh", "arctanh", "cbrt",
+          "power", "arctan2", "hypot")
+
+def _F(name) -> str:
+    """The format field ``{name}`` of a template."""
+    return "{" + str(name) + "}"
+
+
+def _call_text(op: str) -> str:
+    """``{np_op}({0}, ...)``: numpy's function of ``op`` called with its arguments."""
+    return _F("np_" + op) + "(" + ", ".join(_F(k) for k in range(OPS[op][0])) + ")"
+
+
+_BOTH = {
+    "add": "({0} + {1})", "subtract": "({0} - {1})", "multiply": "({0} * {1})",
+    "maximum": "({0} if {0} > {1} or {0} != {0} else {1})",
+    "minimum": "({0} if {0} < {1} or {0} != {0} else {1})",
+    "fmax": "({0} if {0} >= {1} or {1} != {1} else {1})",
+    "fmin": "({0} if {0} <= {1} or {1} != {1} else {1})",
+    "copysign": "{copysign}({0}, {1})",
+    "heaviside": "(0.0 if {0} < 0.0 else 1.0 if {0} > 0.0 else {1} if {0} == 0.0 else {0})",
+    "less": "({0} < {1})", "less_equal": "({0} <= {1})", "greater": "({0} > {1})",
+    "greater_equal": "({0} >= {1})", "equal": "({0} == {1})", "not_equal": "({0} != {1})",
+    "logical_and": "({0} and {1})", "logical_or": "({0} or {1})", "logical_xor": "({0} != {1})",
+    "logical_not": "(not {0})",
+    "negative": "(-{0})", "positive": "{0}", "absolute": "abs({0})",
+    "sign": "(1.0 if {0} > 0.0 else -1.0 if {0} < 0.0 else 0.0 if {0} == 0.0 else {0})",
+    "square": "({0} * {0})",
+    "deg2rad": "({0} * " + repr(math.pi / 180.0) + ")", "rad2deg": "({0} * " + repr(180.0 / math.pi) + ")",
+    "isnan": "({0} != {0})", "isinf": "(abs({0}) == {inf})", "isfinite": "({0} - {0} == 0.0)",
+    "where": "({1} if {0} else {2})",
+}
+
+_PYTHON = {
+    **_BOTH,
+    "divide": "({0} / {1} if {1} else {div0}({0}, {1}))",
+    "reciprocal": "(1.0 / {0} if {0} else {div0}(1.0, {0}))",
+    "floor_divide": "({0} // {1} if {1} else {div0}({0}, {1}))",
+    "remainder": "({0} % {1} if {1} else {nan})",
+    "fmod": "{fmod}({0}, {1})",
+    "sqrt": "({sqrt}({0}) if {0} >= 0.0 else {nan})",
+    **{op: _F(op) + "({0})" for op in ("floor", "ceil", "trunc", "rint")},
+    **{op: "float(" + _call_text(op) + ")" for op in _NUMPY},
+}
+
+_NUMBA = {
+    **_BOTH,
+    "divide": "({0} / {1})", "reciprocal": "(1.0 / {0})",
+    **{op: _call_text(op) for op in (*_NUMPY, "floor_divide", "remainder", "fmod", "sqrt",
+                                     "floor", "ceil", "trunc", "rint")},
+}
+
+
+# -- the python dialect's helpers -----------------------------------------------------------------
+with np.errstate(all="ignore"):
+    #: The NaN the hardware makes (0/0; negative on x86), as numpy's operations give it: its sign
+    #: shows through copysign, so the code's own NaNs are this one.
+    NAN = float(np.float64(0.0) / np.float64(0.0))
+
+
+def _div0(a, b):
+    """``a / b`` for ``b == 0``, as numpy (Python raises): NaN for 0/0 and NaN/0, else +-inf."""
+    if a != a or a == 0:
+        return NAN
+    return math.copysign(math.inf, a) * math.copysign(1.0, b)
+
+
+def _fmod(a, b):
+    """``math.fmod`` (exact, as C's and numpy's), NaN where Python raises (``fmod(inf, b)``, ``fmod(a, 0)``)."""
+    try:
+        return math.fmod(a, b)
+    except ValueError:
+        return NAN
+
+
+_BIG = 2.0 ** 52          # from here on every float is an integer
+
+
+def _rounder(to_int: Callable[[float], int], name: str) -> Callable[[float], float]:
+    def rounded(a):
+        if -_BIG < a < _BIG:
+            r = float(to_int(a))
+            return r if r else math.copysign(0.0, a)   # a zero result keeps the argument's sign (numpy)
+        return a                                         # an integer already, inf or NaN
+    rounded.__name__ = name
+    rounded.__doc__ = f"numpy's {name} of a float, exactly (Python's rounding functions give ints)."
+    return rounded
+
+
+#: Operations whose result on float16 (int8) values is exact, so computed as on floats.
+_EXACT = frozenset({"where", "maximum", "minimum", "fmax", "fmin", "negative", "positive", "absolute",
+                    "copysign", "heaviside", "sign", "floor", "ceil", "trunc", "rint"})
+
+_PY_HELPERS = {
+    "inf": math.inf, "nan": NAN, "div0": _div0, "fmod": _fmod, "sqrt": math.sqrt,
+    "copysign": math.copysign, "floor": _rounder(math.floor, "floor"), "ceil": _rounder(math.ceil, "ceil"),
+    "trunc": _rounder(math.trunc, "trunc"), "rint": _rounder(round, "rint"),
+    **{f"np_{op}": fn for op, (_, fn) in OPS.items()}, "f16": np.float16,
+}
+_NB_HELPERS = {
+    "inf": math.inf, "nan": NAN, "copysign": math.copysign,
+    **{f"np_{op}": getattr(np, op) for op in (*_NUMPY, "floor_divide", "remainder", "fmod", "sqrt",
+                                              "floor", "ceil", "trunc", "rint")},
+}
+
+
+@dataclass
+class Emitted:
+    """The code of a graph (see :func:`emit`).
+
+    Attributes
+    ----------
+    lines : list of str
+        Statements ``name = expression``, in order, without indentation.
+    results : list of str
+        One expression per output (a name, a leaf's text, a literal, or a
+        small expression), valid after ``lines``.
+    globals : dict of str to object
+        The names the text refers to besides the leaves (helpers, numpy
+        functions, opaque functions), to put in the code's namespace.
+    """
+
+    lines: list[str]
+    results: list[str]
+    globals: dict[str, Any] = field(default_factory=dict)
+
+
+def emit(outputs: Sequence[Node], name_of: Callable[[tuple], str], *, prefix: str = "_e",
+         dialect: str = "python") -> Emitted:
+    """Straight-line code computing ``outputs`` (rules and exactness in the module docstring).
+
+    Parameters
+    ----------
+    outputs : sequence of Node
+        The nodes to compute.
+    name_of : callable
+        ``name_of(leaf_name) -> str``: the text of a leaf (``"x3"``,
+        ``"k[12]"``, ``"t"``); it must be an atom (a name, an indexed name).
+    prefix : str
+        The start of every name the code makes (temporaries ``{prefix}3``,
+        globals ``{prefix}_nan``, ``{prefix}f0``); an identifier that the
+        leaves' texts do not start with.
+    dialect : {"python", "numba"}
+        Plain Python, or code for a ``numba.njit(error_model="numpy")``
+        function.
+
+    Returns
+    -------
+    Emitted
+        ``lines``, ``results`` and ``globals``.
+
+    Raises
+    ------
+    GraphError
+        An output that is not a node, a bad prefix or dialect.
+    OptionalDependencyError
+        The numba dialect with an opaque call, without numba installed.
+    """
+    outputs = list(outputs)
+    for i, n in enumerate(outputs):
+        if not isinstance(n, Node):
+            raise GraphError(f"emit: outputs[{i}] is {type(n).__name__} {n!r}, expected a graph Node",
+                             where="emit(outputs=...)")
+    if dialect not in DIALECTS:
+        raise GraphError(f"emit: dialect={dialect!r}, expected one of {DIALECTS}", where="emit(dialect=...)")
+    if not (isinstance(prefix, str) and prefix.isidentifier()):
+        raise GraphError(f"emit: prefix={prefix!r}, expected an identifier such as '_e'", where="emit(prefix=...)")
+    return _Writer(name_of, prefix, dialect).write(outputs)
+
+
+class _Writer:
+    def __init__(self, name_of, prefix: str, dialect: str) -> None:
+        self.name_of, self.prefix, self.dialect = name_of, prefix, dialect
+        self.templates = _PYTHON if dialect == "python" else _NUMBA
+        self.helpers = _PY_HELPERS if dialect == "python" else _NB_HELPERS
+        self.globals: dict[str, Any] = {}
+        self.lines: list[str] = []
+        self.count = itertools.count()
+        self.calls = itertools.count()
+
+    def write(self, outputs: list[Node]) -> Emitted:
+        nodes = graph.order(outputs)
+        plan, kind, uses = {}, {}, {}
+        for n in outputs:
+            uses[id(n)] = uses.get(id(n), 0) + 1
+        for node in nodes:              # pass 1: a template per node, and how often each node is named
+            if node.op in ("const", "sym"):
+                continue
+            plan[id(node)], kind[id(node)] = self._plan(node, kind)
+            for k, a in enumerate(node.args):
+                uses[id(a)] = uses.get(id(a), 0) + plan[id(node)][0].count(_F(k))
+        text, depth = {}, {}
+        for node in nodes:              # pass 2: the texts, temporaries where needed
+            nid = id(node)
+            if node.op == "const":
+                text[nid], depth[nid] = self._literal(node.value), 0
+                continue
+            if node.op == "sym":
+                text[nid], depth[nid] = str(self.name_of(node.value)), 0
+                continue
+            template, coerce = plan[nid]
+            args = [f"float({text[id(a)]})" if c else text[id(a)] for a, c in zip(node.args, coerce, strict=True)]
+            t = self._fill(template, args)
+            d = 1 + max((depth[id(a)] for a in node.args), default=0)
+            if uses.get(nid, 0) > 1 or d > MAX_DEPTH or node.op == "call":
+                name = f"{self.prefix}{next(self.count)}"
+                self.lines.append(f"{name} = {t}")
+                t, d = name, 0
+            text[nid], depth[nid] = t, d
+        return Emitted(self.lines, [text[id(n)] for n in outputs], self.globals)
+
+    # -- pass 1 ------------------------------------------------------------------------------------
+    def _plan(self, node: Node, kind: dict) -> tuple[tuple[str, tuple], str]:
+        """``((template, coerce flags), kind)``: ``kind`` the numpy dtype character of the node's value
+        in :func:`graph.evaluate` ("d" float64, "?" a truth value, "e" float16 ...)."""
+        op, args = node.op, node.args
+        kinds = [kind.get(id(a), "d") for a in args]
+        if op == "call":
+            return (self._call(node), (False,) * len(args)), "call"
+        if op == "item":
+            item = f"{{0}}[{node.value}]" if self.dialect == "python" else f"{{item}}({{0}}, {node.value})"
+            return (item, (False,)), "d"
+        if all(k == "?" for k in kinds):
+            table = _table(op, len(args), self._literal)
+            if table is not None:
+                return (table[0], (False,) * len(args)), table[1]
+        if op in _LOGICAL:
+            truth = [_F(k) if kinds[k] == "?" else f"({_F(k)} != 0.0)" for k in range(len(args))]
+            return (self.templates[op].format(*truth), (False,) * len(args)), "?"
+        if op in BOOLEAN:
+            return (self.templates[op], (False,) * len(args)), "?"
+        values = kinds[1:] if op == "where" else kinds
+        if op == "where" and values == ["?", "?"]:
+            return (self.templates[op], (False,) * 3), "?"
+        coerce = tuple(k == "?" and (op != "where" or i > 0) for i, k in enumerate(kinds))
+        if self.dialect == "python" and any(k not in "?d" for k in values):
+            result = _numpy_kind(op, kinds)
+            if result is not None and result != "d":
+                return self._narrow(op, kinds, coerce, result)
+        template = self.templates[op]
+        if op == "divide" and self.dialect == "python" and args[1].op == "const" and args[1].value != 0.0:
+            template = "({0} / {1})"       # a nonzero constant divisor cannot raise
+        return (template, coerce), "d"
+
+    def _narrow(self, op: str, kinds: list[str], coerce: tuple, result: str):
+        """numpy computes on float16 (or int8) values in that type (``sin(True)`` is a float16): so does
+        the code, with numpy's function on the values cast back, except where the value is exact in any
+        precision (a selection, a sign, a rounding). The value is held as a Python float (int, bool)."""
+        if op in _EXACT:
+            return (self.templates[op], coerce), result
+        cast = [_F("as_" + np.dtype(k).name) + "(" + _F(i) + ")" for i, k in enumerate(kinds)]
+        back = "bool" if result == "?" else "float" if np.dtype(result).kind == "f" else "int"
+        return (f"{back}({_F('np_' + op)}({', '.join(cast)}))", (False,) * len(kinds)), result
+
+    def _call(self, node: Node) -> str:
+        name = f"{self.prefix}f{next(self.calls)}"
+        self.globals[name] = _callable(node.value, self.dialect)
+        if self.dialect == "numba":
+            self.globals[f"{self.prefix}_item"] = _numba_item()
+        return name + "(" + ", ".join(_F(k) for k in range(len(node.args))) + ")"
+
+    # -- pass 2 ------------------------------------------------------------------------------------
+    def _fill(self, template: str, args: list[str]) -> str:
+        fields = _FIELDS.get(template)
+        if fields is None:
+            fields = _FIELDS[template] = [f for _, f, _, _ in string.Formatter().parse(template)
+                                          if f and not f.isdigit()]
+        return template.format(*args, **{f: self._global(f) for f in fields})
+
+    def _global(self, what: str) -> str:
+        name = f"{self.prefix}_{what}"
+        if name not in self.globals:
+            self.globals[name] = (_numba_item() if what == "item" else np.dtype(what[3:]).type
+                                  if what.startswith("as_") else self.helpers[what])
+        return name
+
+    def _literal(self, value: float) -> str:
+        if value != value:            # the sign of a NaN shows through copysign: kept
+            same = math.copysign(1.0, value) == math.copysign(1.0, NAN)
+            return self._global("nan") if same else f"(-{self._global('nan')})"
+        if math.isinf(value):
+            return self._global("inf") if value > 0 else f"(-{self._global('inf')})"
+        text = repr(float(value))
+        return f"({text})" if text.startswith("-") else text
+
+
+def _numpy_kind(op: str, kinds: list[str]) -> str | None:
+    """The dtype character of numpy's result of ``op`` on values of the dtypes ``kinds`` (None: numpy
+    has no loop for them, and raises, as evaluate does)."""
+    try:
+        with np.errstate(all="ignore"):
+            return np.asarray(OPS[op][1](*(np.ones((), dtype=k)[()] for k in kinds))).dtype.char
+    except TypeError:
+        return None
+
+
+def _table(op: str, arity: int, literal: Callable[[float], str]) -> tuple[str, str] | None:
+    """``(template, kind)`` of ``op`` on truth values only: numpy's value for each combination,
+    selected by the arguments; None where numpy has no such loop (it raises, as evaluate does)."""
+    if op in ("where", "call", "item") or op in _LOGICAL or op in _COMPARE:
+        return None
+    fn = OPS[op][1]
+    values = {}
+    with np.errstate(all="ignore"):
+        for combo in itertools.product((True, False), repeat=arity):
+            try:
+                values[combo] = fn(*(np.bool_(c) for c in combo))
+            except TypeError:
+                return None
+    dtypes = {np.asarray(v).dtype.char for v in values.values()}
+    if len(dtypes) != 1:
+        return None
+    (kind,) = dtypes
+    texts = {c: (repr(bool(v)) if kind == "?" else literal(float(v))) for c, v in values.items()}
+    if arity == 1:
+        return _pick("{0}", texts[(True,)], texts[(False,)]), kind
+    inner = {a: _pick("{1}", texts[(a, True)], texts[(a, False)]) for a in (True, False)}
+    return _pick("{0}", inner[True], inner[False]), kind
+
+
+def _pick(cond: str, yes: str, no: str) -> str:
+    """``(yes if cond else no)``, or ``yes`` where both are the same text."""
+    return yes if yes == no else f"({yes} if {cond} else {no})"
+
+
+def _callable(opaque: graph.Opaque, dialect: str):
+    """What the code calls for an opaque function: in Python a wrapper giving a flat list of floats,
+    in numba the function compiled (as a block's function in the compiled backend)."""
+    func, size = opaque.func, opaque.size
+    if dialect == "python":
+        def flat(*args):
+            return np.asarray(func(*args), dtype=float).reshape(-1)[:size].tolist()
+        flat.__name__ = f"flat_{opaque.label}"
+        return flat
+    _require_numba(f"emit(dialect='numba') of the opaque function {opaque.label!r}")
+    import inspect
+
+    from ..compiled.userfunc import compile_user
+    numba_form = getattr(func, "numba_form", None)
+    if numba_form is not None:
+        return numba_form()
+    if inspect.isfunction(func) or hasattr(func, "py_func"):
+        return compile_user(func)
+    if isinstance(func, np.ufunc):
+        return func
+    raise GraphError(f"emit(dialect='numba'): the opaque function {opaque.label!r} is a "
+                     f"{type(func).__name__}, which numba cannot compile; give a plain Python function, "
+                     "or use dialect='python'", where="emit(dialect=...)")
+
+
+def _require_numba(what: str) -> None:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        raise OptionalDependencyError(f"{what} needs numba, an optional dependency of blockflow: "
+                                      'pip install -e ".[fast]" (or pip install numba)') from None
+
+
+_item_func = None
+
+
+def _numba_item():
+    """``_item(v, i)``: element ``i`` of what an opaque function returned (a number, an array, a
+    tuple), as a float, in numba code; chosen by the type at compile time."""
+    global _item_func
+    if _item_func is None:
+        from numba import types
+        from numba.extending import overload
+
+        def item(v, i):
+            """Element ``i`` of a number, an array or a tuple, as a float (numba only)."""
+            raise NotImplementedError("called from numba-compiled code only")
+
+        @overload(item)
+        def _item_typed(v, i):
+            if isinstance(v, types.Number):
+                return lambda v, i: float(v)
+            if isinstance(v, types.Array):
+                if v.ndim == 0:
+                    return lambda v, i: float(v[()])
+                return lambda v, i: float(v.flat[i])
+            return lambda v, i: float(v[i])
+        _item_func = item
+    return _item_func
