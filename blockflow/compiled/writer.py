@@ -321,8 +321,8 @@ def _instants(w: _Writer, system) -> tuple[list[str], dict]:
                 continue
             body: list[str] = []
             w.write(leaf, nodes, [f"out[{i}]" for i in range(block.n_states)], u, xb, body)
-            lines += ["", _DECORATOR, f"def {fname}(t, xb, u, k, out):", *[ln for ln in body if "at = " not in ln]
-                      or ["    pass"]]
+            body = [ln for ln in body if not ln.startswith("    at = ")] or ["    pass"]
+            lines += ["", _DECORATOR, f"def {fname}(t, xb, u, k, out):", *body]
             found[key] = fname
     return lines, found
 

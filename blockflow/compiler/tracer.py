@@ -526,6 +526,13 @@ def opaque(func: Callable, *args, size: int, label: str):
             k += n
         return func(*rebuilt)
 
+    def numba_form():
+        from ..compiled.userfunc import regrouped
+
+        return regrouped(func, shapes, int(size))
+
+    flat.numba_form = numba_form                # what the compiled model calls (see blockflow.runtime.emit)
+    flat.__blockflow_target__ = func
     nodes = graph.call(Opaque(flat, int(size), label), [n for a in arrays for n in a.flat])
     return traced_array(nodes)
 
