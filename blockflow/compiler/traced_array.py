@@ -412,11 +412,16 @@ def reduce(name: str, a, axis=0, dtype=None, out=None, keepdims: bool = False, i
     kept = moved.shape[:len(rest)]
     rows = moved.reshape(*kept, -1)
     # numpy sums a contiguous run of axes (the last ones, or all) pairwise, any other axis in order
-    pairwise = name == "add" and initial is None and axes == tuple(range(arr.ndim - len(axes), arr.ndim))
+    # (after the initial value, if any: numpy's inner loop adds the pairwise sum to it)
+    pairwise = name == "add" and axes == tuple(range(arr.ndim - len(axes), arr.ndim))
     result = np.empty(kept, dtype=object)
     for index in np.ndindex(*kept):
         items = list(rows[index])
-        result[index] = pairwise_sum(items) if pairwise else _fold(name, items, initial)
+        if pairwise:
+            total = pairwise_sum(items)
+            result[index] = total if initial is None else apply("add", as_node(initial), total)
+        else:
+            result[index] = _fold(name, items, initial)
     if keepdims:
         result = result.reshape([1 if d in axes else s for d, s in enumerate(arr.shape)])
     if out is not None:

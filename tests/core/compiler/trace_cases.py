@@ -7,10 +7,11 @@ import numpy as np
 from blockflow.compiler.graph import evaluate
 
 
-def leaf_values(block, rng, batch=(), scale=1.0):
+def leaf_values(block, rng, batch=(), scale=1.0, perturb=True):
     """Random values of every leaf of ``block`` and the numpy arguments ``t, x, u, p`` holding them.
 
-    Parameters are the defaults perturbed (so a trace that read the defaults instead would fail).
+    Parameters are the defaults, perturbed unless ``perturb`` is False (so that a trace that read
+    the defaults instead of ``p`` would fail).
     """
     values = {("t",): rng.uniform(0.0, 2.0, batch)}
     x = rng.standard_normal((block.n_states, *batch)) * scale
@@ -24,9 +25,11 @@ def leaf_values(block, rng, batch=(), scale=1.0):
     p = {}
     for name, prm in block.params.items():
         base = prm.default
-        value = base * rng.uniform(0.5, 1.5, base.shape) + 0.01 * rng.standard_normal(base.shape)
-        if prm.positive or prm.nonnegative:
-            value = np.abs(value) + 1e-3
+        value = base
+        if perturb:
+            value = base * rng.uniform(0.5, 1.5, base.shape) + 0.01 * rng.standard_normal(base.shape)
+            if prm.positive or prm.nonnegative:
+                value = np.abs(value) + 1e-3
         value = np.asarray(value, dtype=float)
         p[name] = value
         for i, v in enumerate(value.reshape(-1)):
