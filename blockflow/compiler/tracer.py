@@ -40,7 +40,7 @@ from .traced_array import Traced, objects, scalar, traced_array
 
 __all__ = ["BlockTrace", "TraceError", "Traced", "opaque", "structure_key", "trace_block", "traced_inputs"]
 
-#: Hook name -> the rule for when it applies to a block.
+#: The hooks a trace covers, in the order of :meth:`BlockTrace.hooks`.
 HOOKS = ("output", "deriv", "diffusion", "guards", "update", "on_event", "on_restart")
 #: How many traces the cache keeps (least recently used first out).
 CACHE_SIZE = 4096
@@ -61,6 +61,8 @@ class TraceError(BlockflowError):
         ``"file:lineno: text"``, the line of the block's source where tracing stopped.
     reason : str
         What the code did and how to write it so that it traces.
+    kind : str
+        The block's class name (for :meth:`named`).
 
     Attributes
     ----------
@@ -225,6 +227,12 @@ def _fingerprint(value):
         return (kind, tuple(_fingerprint(v) for v in value))
     if kind is dict:
         return (dict, tuple((k, _fingerprint(v)) for k, v in value.items()))
+    if kind is slice:
+        return (slice, _fingerprint(value.start), _fingerprint(value.stop), _fingerprint(value.step))
+    if kind is range:
+        return (range, value.start, value.stop, value.step)
+    if kind in (set, frozenset):
+        return (kind, frozenset(_fingerprint(v) for v in value))
     if isinstance(value, np.generic):
         return (kind, value.tobytes())
     if kind.__eq__ is object.__eq__:
@@ -331,7 +339,7 @@ def _trace(block: Block, key: tuple) -> BlockTrace:
         if hook == "on_event":
             found = {}
             for name in block.events:
-                value = run(hook, lambda uu, pp, name=name: _state_nodes(
+                value = run(hook, lambda uu, pp, name=name: _conform(
                     block.on_event(t, x, uu, pp, name), block.n_states, f"on_event({name!r})"),
                     f"on_event (event {name!r})")
                 if value is None:
@@ -353,7 +361,7 @@ def _outputs(block, t, x):
 def _vector(method: str, size: Callable[[Block], int]):
     def make(block, t, x):
         def call(u, p):
-            return _state_nodes(getattr(block, method)(t, x, u, p), size(block), f"{method}()")
+            return _conform(getattr(block, method)(t, x, u, p), size(block), f"{method}()")
         return call
     return make
 
@@ -390,10 +398,6 @@ def _conform(value, width: int, what: str) -> list[Node]:
         return [arr[()]]
     hint = (f"; a scalar is not broadcast: return {width} values" if arr.ndim == 0 else f" (width {width})")
     raise NotTraceable(f"{what} returned shape {arr.shape}, expected shape ({width},){hint}")
-
-
-def _state_nodes(value, n: int, what: str) -> list[Node]:
-    return _conform(value, n, what)
 
 
 def _output_nodes(block: Block, y) -> dict[str, list[Node]]:

@@ -7,7 +7,7 @@ import pytest
 from file_cases import BLOCKS
 from trace_cases import as_rows, evaluated, leaf_values
 
-from blockflow.compiler.tracer import TraceError, trace_block
+from blockflow.compiler.tracer import TraceError, structure_key, trace_block
 
 RNG = np.random.default_rng(2020)
 
@@ -49,3 +49,9 @@ def test_library_block_traces_or_says_why(name):
             got = evaluated(nodes, values)
             # numpy's float @ runs through BLAS (its own order, fused multiply-adds): equal to rounding
             assert np.allclose(got, expected, rtol=1e-14, atol=1e-14), what
+
+
+@pytest.mark.parametrize("name", list(BLOCKS))
+def test_library_blocks_built_alike_share_a_key(name):
+    assert structure_key(BLOCKS[name]()) == structure_key(BLOCKS[name]())
+    assert trace_block(BLOCKS[name]()) is trace_block(BLOCKS[name]())
