@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BlockflowError, ParameterError
+from ..errors import BlockEvaluationError, BlockflowError, ParameterError
 from ..model.block import Block
 from . import graph
 from .graph import Node, NotTraceable, Opaque, sym
@@ -522,21 +522,38 @@ def opaque(func: Callable, *args, size: int, label: str):
     arrays = [objects(a) for a in args]
     shapes = [a.shape for a in arrays]
 
+    size = int(size)
+
     def flat(*elements):
+        batch = np.broadcast_shapes(*(np.shape(e) for e in elements))
         rebuilt, k = [], 0
         for shape in shapes:
             n = math.prod(shape)
-            rebuilt.append(_assemble(elements[k:k + n], shape))
+            rebuilt.append(_assemble(elements[k:k + n], shape, batch))
             k += n
-        return func(*rebuilt)
+        return _result(func(*rebuilt), size, batch, label)
 
-    nodes = graph.call(Opaque(flat, int(size), label), [n for a in arrays for n in a.flat])
+    nodes = graph.call(Opaque(flat, size, label), [n for a in arrays for n in a.flat])
     return traced_array(nodes)
 
 
-def _assemble(parts, shape: tuple[int, ...]):
-    """Elements (floats, or arrays of one batch shape) back into an argument of ``shape`` (batch last)."""
-    batch = np.broadcast_shapes(*(np.shape(e) for e in parts)) if parts else ()
-    arr = np.stack([np.broadcast_to(np.asarray(e, dtype=float), batch) for e in parts]) if parts \
-        else np.zeros((0, *batch))
+def _assemble(parts, shape: tuple[int, ...], batch: tuple[int, ...]) -> np.ndarray:
+    """Elements (floats, or arrays of the batch shape) back into an argument of ``shape`` (batch last)."""
+    if not parts:
+        return np.zeros(shape + batch)
+    arr = np.stack([np.broadcast_to(np.asarray(e, dtype=float), batch) for e in parts])
     return arr.reshape(shape + batch)
+
+
+def _result(value, size: int, batch: tuple[int, ...], label: str) -> np.ndarray:
+    """What an opaque function returned, as ``(size, *batch)``: one value per batch column for a
+    one-value function, a value without the batch axis taken as the same for every column."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (size, *batch):
+        return arr
+    if size == 1 and batch and arr.shape == batch:
+        return arr[np.newaxis]
+    if arr.size == size and arr.ndim <= 1:
+        return np.broadcast_to(arr.reshape(size, *(1,) * len(batch)), (size, *batch))
+    raise BlockEvaluationError(f"opaque function {label!r} returned shape {arr.shape}, expected {size} values "
+                               f"(shape {(size, *batch)})")

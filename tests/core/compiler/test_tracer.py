@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from trace_cases import as_rows, evaluated, leaf_values
 
-from blockflow import Block, ParameterError
+from blockflow import Block, BlockflowError, ParameterError
 from blockflow.compiler import tracer
 from blockflow.compiler.graph import evaluate, leaves
 from blockflow.compiler.tracer import (
@@ -460,6 +460,31 @@ def test_opaque_is_one_call_node_evaluated_with_numpy():
     for batch in ((), (5,)):
         values, args = leaf_values(block, RNG, batch=batch)
         _check_outputs(block, values, args, batch)
+
+
+def test_opaque_results_take_the_batch_shape():
+    class Norm(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_input("u", 3)
+            self.add_output("y", 1)
+            self.add_output("z", 2)
+
+        def output(self, t, x, u, p):
+            n = opaque(lambda v: np.sqrt(np.sum(v * v, axis=0)), u["u"], size=1, label="norm")     # (B,)
+            return {"y": n * 2.0, "z": u["u"][:2] - n}
+
+    block = Norm()
+    for batch in ((), (4,)):
+        values, args = leaf_values(block, RNG, batch=batch)
+        _check_outputs(block, values, args, batch)
+    t, x, u, p = traced_inputs(block)
+    const = opaque(lambda v: np.array([1.0, 2.0]), u["u"][0], size=2, label="const")   # no batch axis
+    call = const.view(np.ndarray)[0].args[0].value
+    assert np.array_equal(call.func(np.zeros(4)), [[1.0] * 4, [2.0] * 4])
+    bad = trace_block(Table()).outputs["y"][0].args[0].args[0].value
+    with pytest.raises(BlockflowError, match="opaque function 'table' returned shape"):
+        bad.func(np.zeros(3), np.zeros(3))
 
 
 def test_opaque_outside_tracing_is_the_call():
