@@ -482,9 +482,9 @@ def test_opaque_results_take_the_batch_shape():
     const = opaque(lambda v: np.array([1.0, 2.0]), u["u"][0], size=2, label="const")   # no batch axis
     call = const.view(np.ndarray)[0].args[0].value
     assert np.array_equal(call.func(np.zeros(4)), [[1.0] * 4, [2.0] * 4])
-    bad = trace_block(Table()).outputs["y"][0].args[0].args[0].value
-    with pytest.raises(BlockflowError, match="opaque function 'table' returned shape"):
-        bad.func(np.zeros(3), np.zeros(3))
+    wrong = opaque(lambda v: np.zeros(3), u["u"][0], size=2, label="wrong")
+    with pytest.raises(BlockflowError, match=r"opaque function 'wrong' returned shape \(3,\), expected 2 values"):
+        wrong.view(np.ndarray)[0].args[0].value.func(0.5)
 
 
 def test_opaque_outside_tracing_is_the_call():
