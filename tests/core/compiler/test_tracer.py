@@ -1,4 +1,4 @@
-"""The tracer: block methods traced into graphs, what does not trace, opaque calls, the cache, the key."""
+"""The tracer: block methods traced into graphs, what does not trace, the cache, the structure key."""
 
 from __future__ import annotations
 
@@ -7,16 +7,15 @@ import math
 
 import numpy as np
 import pytest
-from trace_cases import as_rows, evaluated, leaf_values
+from trace_cases import check_outputs, evaluated, leaf_values
 
-from blockflow import Block, BlockflowError, ParameterError
+from blockflow import Block
 from blockflow.compiler import tracer
 from blockflow.compiler.graph import evaluate, leaves
 from blockflow.compiler.tracer import (
     BlockTrace,
     Traced,
     TraceError,
-    opaque,
     structure_key,
     trace_block,
     traced_inputs,
@@ -163,33 +162,20 @@ def _math_inputs(rng, batch=()):
     return {"u": uu, "a": a, "b": b}
 
 
-def _check_outputs(block, values, args, batch=()):
-    trace = trace_block(block)
-    assert not trace.failures, trace.failures
-    t, x, u, p = args
-    y = block.output(t, x, u, p)
-    for name, port in block.outputs.items():
-        got = evaluated(trace.outputs[name], values, batch)
-        assert np.array_equal(got, as_rows(y[name], port.width, batch)), name
-    if block.n_continuous:
-        got = evaluated(trace.deriv, values, batch)
-        assert np.array_equal(got, as_rows(block.deriv(t, x, u, p), block.n_continuous, batch))
-
-
 # -- traced graphs equal the numpy methods --------------------------------------------------------------
 @pytest.mark.parametrize("make", [Gain, Saturation, Routing, Reductions], ids=lambda f: f.__name__)
 def test_graph_equals_the_numpy_method_bit_for_bit(make):
     block = make()
     for _ in range(20):
         values, args = leaf_values(block, RNG)
-        _check_outputs(block, values, args)
+        check_outputs(block, values, args)
 
 
 @pytest.mark.parametrize("make", [Gain, Saturation, Routing], ids=lambda f: f.__name__)
 def test_graph_on_a_batch_equals_the_method_on_a_batch(make):
     block = make()
     values, args = leaf_values(block, RNG, batch=(7,))
-    _check_outputs(block, values, args, batch=(7,))
+    check_outputs(block, values, args, batch=(7,))
 
 
 def test_every_math_ufunc_traces_bit_for_bit():
@@ -198,7 +184,7 @@ def test_every_math_ufunc_traces_bit_for_bit():
         for _ in range(5):
             u = _math_inputs(RNG, batch)
             values = {("u", port, i): v[i] for port, v in u.items() for i in range(v.shape[0])}
-            _check_outputs(block, values, (0.0, np.zeros((0, *batch)), u, {}), batch)
+            check_outputs(block, values, (0.0, np.zeros((0, *batch)), u, {}), batch)
 
 
 def test_matmul_is_the_sum_of_products_in_order():
@@ -307,7 +293,7 @@ def test_object_arrays_that_lost_the_subclass_still_trace():
 
     block = Loose()
     values, args = leaf_values(block, RNG)
-    _check_outputs(block, values, args)
+    check_outputs(block, values, args)
 
 
 # -- what does not trace ------------------------------------------------------------------------------
@@ -434,67 +420,6 @@ def test_events_and_other_hooks_fail_on_their_own():
     assert trace.failures["on_event"].method == "on_event (event 'b')"
 
 
-# -- opaque calls ---------------------------------------------------------------------------------------------
-class Table(Block):
-    """A lookup that does not trace, wrapped in opaque(), between traced arithmetic."""
-
-    def __init__(self):
-        super().__init__()
-        self.add_input("u", 2)
-        self.add_output("y", 2)
-        self.add_param("k", 2.0)
-        self.grid = np.array([-1.0, 0.0, 2.0])
-        self.table = np.array([1.0, -1.0, 3.0])
-
-    def output(self, t, x, u, p):
-        looked = opaque(lambda v: np.interp(v, self.grid, self.table), u["u"] * p["k"], size=2, label="table")
-        return {"y": looked + u["u"]}
-
-
-def test_opaque_is_one_call_node_evaluated_with_numpy():
-    block = Table()
-    trace = trace_block(block)
-    assert not trace.failures
-    calls = {n for out in trace.outputs["y"] for n in [out.args[0].args[0]]}
-    assert len(calls) == 1 and next(iter(calls)).op == "call" and next(iter(calls)).value.label == "table"
-    for batch in ((), (5,)):
-        values, args = leaf_values(block, RNG, batch=batch)
-        _check_outputs(block, values, args, batch)
-
-
-def test_opaque_results_take_the_batch_shape():
-    class Norm(Block):
-        def __init__(self):
-            super().__init__()
-            self.add_input("u", 3)
-            self.add_output("y", 1)
-            self.add_output("z", 2)
-
-        def output(self, t, x, u, p):
-            n = opaque(lambda v: np.sqrt(np.sum(v * v, axis=0)), u["u"], size=1, label="norm")     # (B,)
-            return {"y": n * 2.0, "z": u["u"][:2] - n}
-
-    block = Norm()
-    for batch in ((), (4,)):
-        values, args = leaf_values(block, RNG, batch=batch)
-        _check_outputs(block, values, args, batch)
-    t, x, u, p = traced_inputs(block)
-    const = opaque(lambda v: np.array([1.0, 2.0]), u["u"][0], size=2, label="const")   # no batch axis
-    call = const.view(np.ndarray)[0].args[0].value
-    assert np.array_equal(call.func(np.zeros(4)), [[1.0] * 4, [2.0] * 4])
-    wrong = opaque(lambda v: np.zeros(3), u["u"][0], size=2, label="wrong")
-    with pytest.raises(BlockflowError, match=r"opaque function 'wrong' returned shape \(3,\), expected 2 values"):
-        wrong.view(np.ndarray)[0].args[0].value.func(0.5)
-
-
-def test_opaque_outside_tracing_is_the_call():
-    assert opaque(np.add, 1.0, 2.0, size=1, label="add") == 3.0
-    with pytest.raises(ParameterError, match="size got 0"):
-        opaque(np.add, 1.0, 2.0, size=0, label="add")
-    with pytest.raises(ParameterError, match="expected a callable"):
-        opaque(3.0, 1.0, size=1, label="x")
-
-
 # -- the cache and the key ---------------------------------------------------------------------------------
 def test_same_structure_same_trace_other_config_other_trace():
     a, b = Saturation(-1.0, 1.0), Saturation(-0.2, 0.3)
@@ -502,9 +427,9 @@ def test_same_structure_same_trace_other_config_other_trace():
     assert trace_block(a) is trace_block(b)
     assert isinstance(trace_block(a), BlockTrace) and trace_block(a).key == structure_key(a)
     assert trace_block(Bad("if")) is not trace_block(Bad("float"))       # a static attribute differs
-    c = Table()
-    c.table = np.array([1.0, -1.0, 4.0])
-    assert structure_key(c) != structure_key(Table())
+    c, d = Saturation(), Saturation()
+    c.table, d.table = np.array([1.0, -1.0, 3.0]), np.array([1.0, -1.0, 4.0])
+    assert structure_key(c) != structure_key(d)
 
 
 def test_structure_key_reads_structure_not_values():

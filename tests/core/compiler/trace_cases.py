@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from blockflow.compiler.graph import evaluate
+from blockflow.compiler.tracer import trace_block
 
 
 def leaf_values(block, rng, batch=(), scale=1.0, perturb=True):
@@ -47,3 +48,17 @@ def evaluated(nodes, values, batch=()):
 def as_rows(value, n, batch=()):
     """What a numpy method returned, as a float array ``(n, *batch)``."""
     return np.asarray(value, dtype=float).reshape(n, *batch)
+
+
+def check_outputs(block, values, args, batch=()):
+    """Assert that ``block``'s traced outputs (and derivatives) equal its numpy methods on ``args``."""
+    trace = trace_block(block)
+    assert not trace.failures, trace.failures
+    t, x, u, p = args
+    y = block.output(t, x, u, p)
+    for name, port in block.outputs.items():
+        got = evaluated(trace.outputs[name], values, batch)
+        assert np.array_equal(got, as_rows(y[name], port.width, batch)), name
+    if block.n_continuous:
+        got = evaluated(trace.deriv, values, batch)
+        assert np.array_equal(got, as_rows(block.deriv(t, x, u, p), block.n_continuous, batch))
