@@ -16,6 +16,18 @@ and the line of its source where tracing stopped.
 Traces are cached by :func:`structure_key`: blocks of one structure (type,
 ports, states, events, sample time, noise, parameter shapes and static
 configuration) share one trace, whatever their parameter values.
+
+``t`` is a 0-d traced array rather than a bare node, so that numpy's
+dispatch sees it (``np.where(t < 1, a, b)``); indexing one element of a
+traced array gives a 0-d traced array for the same reason. A call the tracer
+cannot follow can be wrapped in :func:`opaque` (from
+:mod:`blockflow.compiler.opaque`, re-exported here).
+
+Sums follow numpy's order on an unbatched float array: a reduction over the
+last axes (or all) is numpy's pairwise summation, any other axis in order;
+products of matrices (``@``, ``dot``, ``einsum``) are ``a0*b0 + a1*b1 + ...``
+left to right, which numpy's BLAS-backed float products equal only to
+rounding.
 """
 
 from __future__ import annotations
