@@ -280,6 +280,43 @@ def test_a_scalar_output_for_a_one_element_port():
     assert str(trace_block(One()).outputs["y"][0]) == "multiply(u['u'][0], u['u'][1])"
 
 
+def test_lists_numbers_and_plain_arrays_are_returned_as_nodes():
+    class Plain(Block):
+        def __init__(self):
+            super().__init__()
+            self.add_output("y", 1)
+            self.add_output("z", 2)
+            self.add_state("x", 2)
+
+        def output(self, t, x, u, p):
+            return {"y": 1.5, "z": np.zeros(2)}
+
+        def deriv(self, t, x, u, p):
+            return [x[1], -x[0]]
+
+    trace = trace_block(Plain())
+    assert [str(n) for n in trace.outputs["y"] + trace.outputs["z"]] == ["1.5", "0.0", "0.0"]
+    assert [str(n) for n in trace.deriv] == ["x[1]", "negative(x[0])"]
+
+
+def test_a_deriv_of_the_wrong_length_or_none_is_named():
+    class Short(Block):
+        def __init__(self, give):
+            super().__init__()
+            self.give = give
+            self.add_output("y", 1)
+            self.add_state("x", 3)
+
+        def output(self, t, x, u, p):
+            return {"y": x[:1]}
+
+        def deriv(self, t, x, u, p):
+            return x[:2] if self.give else None
+
+    assert "deriv() returned shape (2,), expected shape (3,)" in trace_block(Short(True)).failures["deriv"].reason
+    assert "deriv() returned None; is a return missing?" in trace_block(Short(False)).failures["deriv"].reason
+
+
 def test_object_arrays_that_lost_the_subclass_still_trace():
     class Loose(Block):
         def __init__(self):
