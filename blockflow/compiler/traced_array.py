@@ -10,8 +10,10 @@ numbers mix in as constants. What cannot be followed (a value read as a
 Python bool, a cast to float, a traced index, a numpy function with no rule
 here) raises :class:`~blockflow.compiler.graph.NotTraceable` with the reason.
 
-The array functions live in :mod:`blockflow.compiler.traced_functions`; this
-module holds the array class, the ufuncs and the reductions.
+The rules for numpy's array functions live in
+:mod:`blockflow.compiler.traced_functions`, which registers them in
+:data:`FUNCTIONS` when imported (:mod:`blockflow.compiler.tracer` imports it);
+this module holds the array class, the ufuncs and the reductions.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ REDUCE = {"add": 0.0, "multiply": 1.0, "maximum": None, "minimum": None, "fmax":
           "logical_and": True, "logical_or": False}
 #: numpy's block of its pairwise summation (``PW_BLOCKSIZE``).
 _PW_BLOCK = 128
+#: numpy function -> its rule for traced arrays; :mod:`blockflow.compiler.traced_functions` fills it
+#: when imported (the tracer imports it).
+FUNCTIONS: dict = {}
 
 
 class Traced(np.ndarray):
@@ -61,8 +66,6 @@ class Traced(np.ndarray):
         return result
 
     def __array_function__(self, func, types, args, kwargs):
-        from .traced_functions import FUNCTIONS
-
         impl = FUNCTIONS.get(func)
         if impl is None:
             raise NotTraceable(f"calls np.{_qualname(func)}, which the tracer does not follow (no rule for it); "
@@ -295,9 +298,7 @@ def ufunc_call(name: str, inputs: tuple, kwargs: dict) -> Traced:
         raise NotTraceable(f"calls np.{name}(..., where=mask): write np.where(mask, np.{name}(...), other)")
     name = ALIASES.get(name, name)
     if name == "matmul":
-        from .traced_functions import matmul
-
-        return matmul(*inputs)
+        return FUNCTIONS[np.matmul](*inputs)
     if name == "clip":
         return clip3(*inputs)
     if name == "power":

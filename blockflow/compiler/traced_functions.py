@@ -1,7 +1,7 @@
 """The numpy functions a :class:`~blockflow.compiler.traced_array.Traced` array follows.
 
-:data:`FUNCTIONS` maps a numpy function to its rule, for
-``Traced.__array_function__``. Three kinds:
+:data:`~blockflow.compiler.traced_array.FUNCTIONS` maps a numpy function to its rule, for
+``Traced.__array_function__``; importing this module fills it. Three kinds:
 
 * data movement (``concatenate``, ``stack``, ``reshape``, ``take``, ...):
   numpy's own function runs on the plain object arrays of nodes;
@@ -17,14 +17,23 @@ A numpy function absent from the table is refused by name.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
 
 import numpy as np
 
 from .graph import NotTraceable, apply, const
-from .traced_array import Traced, accumulate, clip3, elementwise, objects, reduce, scalar, ufunc_call, wrap
-
-FUNCTIONS: dict[Callable, Callable] = {}
+from .traced_array import (
+    FUNCTIONS,
+    Traced,
+    accumulate,
+    clip3,
+    elementwise,
+    objects,
+    reduce,
+    scalar,
+    store,
+    ufunc_call,
+    wrap,
+)
 
 
 def _rule(*funcs):
@@ -132,8 +141,6 @@ def _full_like(a, fill_value, dtype=None, order="K", subok=True, shape=None, **k
 # -- arithmetic ---------------------------------------------------------------------------------
 def _out(result, out):
     if out is not None:
-        from .traced_array import store
-
         return store(out, result)
     return result
 

@@ -46,6 +46,7 @@ import numpy as np
 
 from ..errors import BlockflowError
 from ..model.block import Block
+from . import traced_functions  # noqa: F401 (registers numpy's functions for traced arrays)
 from .graph import Node, NotTraceable, sym
 from .opaque import opaque
 from .traced_array import Traced, objects, scalar, traced_array

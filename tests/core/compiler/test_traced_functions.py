@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from blockflow.compiler import traced_functions  # noqa: F401 (the rules)
 from blockflow.compiler.graph import NotTraceable, evaluate, sym
 from blockflow.compiler.traced_array import Traced, objects, traced_array
 
