@@ -331,7 +331,11 @@ def _refuse_boolean_arithmetic(name: str, inputs: tuple) -> None:
 
 
 def clip3(a, lower, upper) -> Traced:
-    """``np.clip(a, lower, upper)``: ``minimum(maximum(a, lower), upper)`` (either bound may be None)."""
+    """``np.clip(a, lower, upper)``: ``minimum(maximum(a, lower), upper)`` (either bound may be None).
+
+    The same values as numpy's clip loop, NaN included, except the sign of a zero: numpy keeps
+    ``a`` when it equals the bound (``clip(-0.0, 0.0, 1)`` is ``-0.0``), ``maximum`` gives ``0.0``.
+    """
     out = a
     if lower is not None:
         out = elementwise(functools.partial(apply, "maximum"), out, lower)
