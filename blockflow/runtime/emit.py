@@ -141,8 +141,10 @@ _PYTHON = {
 _NUMBA = {
     **_BOTH,
     "divide": "({0} / {1})", "reciprocal": "(1.0 / {0})",
-    **{op: _call_text(op) for op in (*_NUMPY, "floor_divide", "remainder", "fmod", "sqrt",
-                                     "floor", "ceil", "trunc", "rint")},
+    # numba's float // and % are Python's, and numpy's at a zero divisor under error_model="numpy"
+    # (its np.floor_divide and np.remainder are not numpy's at infinities and signed zeros).
+    "floor_divide": "({0} // {1})", "remainder": "({0} % {1})",
+    **{op: _call_text(op) for op in (*_NUMPY, "fmod", "sqrt", "floor", "ceil", "trunc", "rint")},
 }
 
 
@@ -194,8 +196,7 @@ _PY_HELPERS = {
 }
 _NB_HELPERS = {
     "inf": math.inf, "nan": NAN, "copysign": math.copysign,
-    **{f"np_{op}": getattr(np, op) for op in (*_NUMPY, "floor_divide", "remainder", "fmod", "sqrt",
-                                              "floor", "ceil", "trunc", "rint")},
+    **{f"np_{op}": getattr(np, op) for op in (*_NUMPY, "fmod", "sqrt", "floor", "ceil", "trunc", "rint")},
 }
 
 
@@ -268,6 +269,8 @@ class _Writer:
         self.name_of, self.prefix, self.dialect = name_of, prefix, dialect
         self.templates = _PYTHON if dialect == "python" else _NUMBA
         self.helpers = _PY_HELPERS if dialect == "python" else _NB_HELPERS
+        # a truth value where numpy has a float (numba has no float(bool))
+        self.as_float = "float({})" if dialect == "python" else "(1.0 if {} else 0.0)"
         self.globals: dict[str, Any] = {}
         self.lines: list[str] = []
         self.count = itertools.count()
@@ -294,7 +297,8 @@ class _Writer:
                 text[nid], depth[nid] = str(self.name_of(node.value)), 0
                 continue
             template, coerce = plan[nid]
-            args = [f"float({text[id(a)]})" if c else text[id(a)] for a, c in zip(node.args, coerce, strict=True)]
+            args = [self.as_float.format(text[id(a)]) if c else text[id(a)]
+                    for a, c in zip(node.args, coerce, strict=True)]
             t = self._fill(template, args)
             d = 1 + max((depth[id(a)] for a in node.args), default=0)
             if uses.get(nid, 0) > 1 or d > MAX_DEPTH or node.op == "call":

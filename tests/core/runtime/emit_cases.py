@@ -34,10 +34,17 @@ def compile_python(em, n_args=4):
 
 
 def compile_numba(em, n_args=4):
+    """The code in an ``njit(error_model="numpy")`` function, called as ``f(*x)``: the results as
+    float64 (truth values 1/0) through an output array (numba takes no tuple of many results)."""
     import numba
     space = dict(em.globals)
-    exec(source(em, n_args), space)      # noqa: S102
-    return numba.njit(error_model="numpy")(space["f"])
+    body = "\n".join(em.lines + [f"out[{k}] = {r}" for k, r in enumerate(em.results)])
+    text = (f"def f({', '.join(f'x{i}' for i in range(n_args))}, out):\n" + textwrap.indent(body, "    ")
+            + "\n    return out\n")
+    exec(text, space)                    # noqa: S102 - the code under test
+    compiled = numba.njit(error_model="numpy")(space["f"])
+    n = len(em.results)
+    return lambda *x: compiled(*x, np.empty(n))
 
 
 def reference(outputs, point):
@@ -47,9 +54,12 @@ def reference(outputs, point):
         return graph.evaluate(outputs, vals)
 
 
-def bits(v) -> tuple:
-    """What must be equal: a bool's truth, a float's bits (any NaN the same)."""
+def bits(v, as_float=False) -> tuple:
+    """What must be equal: a bool's truth, a float's bits (any NaN the same); ``as_float``: a truth
+    value as 1.0/0.0."""
     if isinstance(v, (bool, np.bool_)) or np.asarray(v).dtype == bool:
+        if as_float:
+            return bits(1.0 if v else 0.0)
         return ("bool", bool(v))
     f = float(v)
     return ("nan",) if f != f else ("float", np.float64(f).tobytes())
