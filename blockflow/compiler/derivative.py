@@ -318,6 +318,7 @@ def _central(func: Callable, m: int, cols: tuple[int, ...]) -> Callable:
                 out.extend((fp[i] - fm[i]) / width for i in range(m))
         return out
     partials.__name__ = f"partials_{getattr(func, '__name__', 'f')}"
+    partials.central_differences = (func, m, cols)     # what emit's numba dialect compiles instead
     return partials
 
 

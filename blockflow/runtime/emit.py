@@ -353,7 +353,7 @@ class _Writer:
 
     def _call(self, node: Node) -> str:
         name = f"{self.prefix}f{next(self.calls)}"
-        self.globals[name] = _callable(node.value, self.dialect)
+        self.globals[name] = _callable(node.value, self.dialect, len(node.args))
         if self.dialect == "numba":
             self.globals[f"{self.prefix}_item"] = _numba_item()
         return name + "(" + ", ".join(_F(k) for k in range(len(node.args))) + ")"
@@ -422,7 +422,7 @@ def _pick(cond: str, yes: str, no: str) -> str:
     return yes if yes == no else f"({yes} if {cond} else {no})"
 
 
-def _callable(opaque: graph.Opaque, dialect: str):
+def _callable(opaque: graph.Opaque, dialect: str, n_args: int):
     """What the code calls for an opaque function: in Python a wrapper giving a flat list of floats,
     in numba the function compiled (as a block's function in the compiled backend)."""
     func, size = opaque.func, opaque.size
@@ -435,9 +435,9 @@ def _callable(opaque: graph.Opaque, dialect: str):
     import inspect
 
     from ..compiled.userfunc import compile_user
-    numba_form = getattr(func, "numba_form", None)
-    if numba_form is not None:
-        return numba_form()
+    central = getattr(func, "central_differences", None)
+    if central is not None:                 # an opaque call's partials (compiler.derivative)
+        return _numba_partials(*central, n_args)
     if inspect.isfunction(func) or hasattr(func, "py_func"):
         return compile_user(func)
     if isinstance(func, np.ufunc):
@@ -445,6 +445,27 @@ def _callable(opaque: graph.Opaque, dialect: str):
     raise GraphError(f"emit(dialect='numba'): the opaque function {opaque.label!r} is a "
                      f"{type(func).__name__}, which numba cannot compile; give a plain Python function, "
                      "or use dialect='python'", where="emit(dialect=...)")
+
+
+def _numba_partials(func, m: int, cols: tuple[int, ...], n_args: int):
+    """The central differences of :func:`blockflow.compiler.derivative.partials_opaque` compiled:
+    the same steps and formula, ``func`` compiled as a block's function."""
+    import numba
+
+    from ..compiled.userfunc import compile_user
+    from ..compiler.derivative import STEP
+
+    names = [f"a{i}" for i in range(n_args)]
+    body = [f"out = np.empty({m * len(cols)})"]
+    for k, j in enumerate(cols):
+        moved = lambda v, j=j: ", ".join(v if i == j else n for i, n in enumerate(names))   # noqa: E731
+        body += [f"h = {STEP!r} * max(1.0, abs(a{j}))", f"up = a{j} + h", f"down = a{j} - h",
+                 f"fp = f({moved('up')})", f"fm = f({moved('down')})",
+                 f"for i in range({m}):", f"    out[{k * m} + i] = (item(fp, i) - item(fm, i)) / (up - down)"]
+    text = f"def partials({', '.join(names)}):\n" + "".join(f"    {line}\n" for line in body) + "    return out\n"
+    space = {"np": np, "f": compile_user(func), "item": _numba_item()}
+    exec(text, space)       # noqa: S102 - generated from numbers and names only
+    return numba.njit(error_model="numpy")(space["partials"])
 
 
 def _require_numba(what: str) -> None:

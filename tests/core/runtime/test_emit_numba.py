@@ -12,6 +12,7 @@ from emit_cases import (
     TRANSCENDENTAL,
     bits,
     compile_numba,
+    compile_python,
     name_of,
     points,
     random_graph,
@@ -97,3 +98,19 @@ def test_opaque_calls_compiled():
     em = emit(outs, name_of, dialect="numba")
     assert all(hasattr(em.globals[k], "py_func") for k in em.globals if k.startswith("_ef"))   # dispatchers
     check_exact(outs, [[0.5, 1.5, 2.0, 0.0], [-1.0, 0.25, 3.0, 0.0]])
+
+
+def test_partials_of_an_opaque_call_compiled():
+    from blockflow.compiler.derivative import derivatives
+
+    def f(a, b):                               # IEEE operations only: numba's f is numpy's f exactly
+        return np.array([a * b / (1.0 + a * a), a * a - b])
+
+    items = graph.call(Opaque(f, 2, "f"), [X0, apply("multiply", X1, 3.0)])
+    ds = derivatives(items, [X0.value, X1.value])
+    outs = [d for row in ds for d in row.values()]
+    pts = [[0.5, 1.5, 0.0, 0.0], [-2.0, 0.25, 0.0, 0.0], [1e3, -7.0, 0.0, 0.0]]
+    check_exact(outs, pts)                     # the same steps: evaluate's partials, bit for bit
+    py = compile_python(emit(outs, name_of))
+    for pt in pts:
+        assert [bits(v) for v in py(*pt)] == [bits(v) for v in reference(outs, pt)]
