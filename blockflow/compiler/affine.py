@@ -24,7 +24,8 @@ order; ``T(n)`` is the decomposition of node ``n``, ``(terms, offset)``:
   ``a * b`` with ``a`` free (``a * c_b``), and ``a / b`` with ``b`` free
   (``c_a / b``). So a coefficient is the product of the factors in the
   order they appear in the expression: ``k1 * (k2 * x)`` has the
-  coefficient ``k1 * k2``;
+  coefficient ``k1 * k2``, and ``x / k`` the coefficient ``1 / k`` (so
+  ``M v`` may differ from ``x / k`` in the last bit);
 * ``where(c, a, b)`` with ``c`` free of variables: coefficients and
   offsets selected, ``where(c, c_a, c_b)`` (a side without the term
   counts 0);

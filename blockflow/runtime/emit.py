@@ -19,10 +19,13 @@ names bound in ``globals``). Everything else the text names is bound in
 functions) or ``{prefix}f{k}`` (opaque functions).
 
 The value of the emitted code is what :func:`graph.evaluate` gives on
-float64 scalars, bit for bit (signed zeros included, any NaN for NaN):
+float64 scalars, bit for bit (signed zeros included; any NaN for NaN, its
+sign too, since ``copysign`` shows it: the code's own NaNs are the
+hardware's ``0/0``, as numpy's):
 
 * ``+ - *``, comparisons: the operators (IEEE); truth values are Python
-  bools, used as 1/0 in arithmetic like numpy's; ``where(c, a, b)`` is
+  bools, used as 1/0 in arithmetic like numpy's (``(1.0 if c else 0.0)``
+  where numpy makes a float of one); ``where(c, a, b)`` is
   ``(a if c else b)`` (``c`` true when nonzero, NaN included);
   ``logical_*`` on ``(v != 0)``;
 * ``a / b``: the operator; at ``b == 0`` (Python raises) numpy's value,
@@ -30,8 +33,10 @@ float64 scalars, bit for bit (signed zeros included, any NaN for NaN):
   numba's ``error_model="numpy"`` gives the same itself;
 * ``floor_divide``/``remainder``: Python's float ``//`` and ``%`` are
   numpy's (the same algorithm: ``fmod`` and a sign correction); at
-  ``b == 0`` numpy's ``a / b`` and ``nan``; ``fmod``: ``math.fmod``,
-  ``nan`` where it raises;
+  ``b == 0`` numpy's ``a / b`` and ``nan``. numba's ``//`` and ``%`` are
+  numpy's at every edge too (its ``np.floor_divide`` and ``np.remainder``
+  are not: ``inf // 2`` and the sign of a zero remainder); ``fmod``:
+  ``math.fmod``, ``nan`` where it raises;
 * ``maximum``/``minimum``: NaN propagates, a tie gives the second
   argument (numpy's rule, so ``maximum(0.0, -0.0)`` is ``-0.0``);
   ``fmax``/``fmin``: a NaN is ignored, a tie gives the first argument
@@ -43,30 +48,40 @@ float64 scalars, bit for bit (signed zeros included, any NaN for NaN):
   ``isfinite``, ``deg2rad``/``rad2deg`` (numpy's ``a * (pi/180)``):
   exact formulas; ``floor``/``ceil``/``trunc``/``rint``: exact (the
   sign of a zero result that of the argument, as numpy);
-* an operation on truth values only (``True + True`` is ``True`` in
-  numpy, ``sin(True)`` a float16): its value for each combination of the
-  arguments, computed by numpy, selected by the arguments;
+* numpy's types of truth values: an operation on truth values only
+  (``True + True`` is ``True`` in numpy, ``sin(True)`` a float16,
+  ``power(True, True)`` an int8) is its value for each combination of
+  the arguments, computed by numpy, selected by the arguments; in the
+  ``"python"`` dialect an operation on such float16 (int8) values is
+  computed by numpy's function on the values cast back to float16, as
+  numpy does (the ``"numba"`` dialect computes those in float64: the one
+  place it is not numpy's type rule);
 * the transcendental functions (``exp`` ... ``arctanh``, ``cbrt``,
   ``power``, ``arctan2``, ``hypot``): in the ``"python"`` dialect numpy's
   own scalar function (``float(np.sin(a))``), so the value is numpy's by
   construction -- numpy's loops are not the C library's where numpy uses
   its own SIMD code (SVML on AVX-512 machines: ``math.exp`` differs from
-  ``np.exp`` in the last bit on a few percent of arguments there);
+  ``np.exp`` in the last bit on a few percent of arguments there).
   numpy's warnings (``log(-1)``, ``exp(1000)``) then follow
-  ``np.errstate``, as in :func:`graph.evaluate`, so run the code under
+  ``np.errstate``, as in :func:`graph.evaluate`: run the code under
   ``np.errstate(all="ignore")``. In the ``"numba"`` dialect numba's
   ``np.sin`` is the C library's: equal to numpy's where numpy calls the C
-  library, otherwise within each library's error bound of the correctly
-  rounded value (numpy's float64 SIMD functions: 1 ulp, ``cbrt``/``tanh``
-  2; glibc: at most 2), so a few ulp apart -- measured: up to 3 ulp
-  (``tanh``, ``cbrt``) on an AVX-512 machine;
+  library, otherwise each within its error bound of the correctly
+  rounded value (numpy's float64 SIMD functions: 1 ulp, ``cbrt`` and
+  ``tanh`` 2, by numpy's validation tables), so a few ulp apart --
+  measured on an AVX-512 machine: 3 ulp (``cbrt``), 2 (``tanh``,
+  ``sinh``), 1 for the others; and at one special value numpy's
+  AVX-512 ``power`` is not C's: ``(-inf) ** 0.5`` is NaN there, ``inf``
+  in C (and numba);
 * an opaque call: its function bound in ``globals``, called with the
-  arguments' texts, each result indexed (``_ef0(x0, x1)[0]`` through a
-  temporary). In the ``"numba"`` dialect a Python function (or numba
-  dispatcher) is compiled with :func:`blockflow.compiled.userfunc.compile_user`
-  (Python's error model, as a block's function in the compiled backend)
-  and its result read with an ``_item`` helper that accepts a number, an
-  array or a tuple.
+  arguments' texts into a temporary, each result indexed (``_e0[1]``).
+  In the ``"numba"`` dialect a Python function (or numba dispatcher) is
+  compiled with :func:`blockflow.compiled.userfunc.compile_user` (Python's
+  error model, as a block's function in the compiled backend) and its
+  result read with an ``_item`` helper that accepts a number, an array or
+  a tuple; the partial derivatives of an opaque call
+  (:func:`blockflow.compiler.derivative.partials_opaque`) are compiled as
+  the same central differences of the compiled function.
 """
 
 from __future__ import annotations
@@ -82,7 +97,8 @@ import numpy as np
 
 from ..compiler import graph
 from ..compiler.graph import BOOLEAN, OPS, Node
-from ..errors import GraphError, OptionalDependencyError
+from ..errors import GraphError
+from .emit_calls import callable_for, numba_item
 
 #: Deepest nesting of an inline expression before a temporary is made (Python's parser has limits).
 MAX_DEPTH = 24
@@ -353,9 +369,9 @@ class _Writer:
 
     def _call(self, node: Node) -> str:
         name = f"{self.prefix}f{next(self.calls)}"
-        self.globals[name] = _callable(node.value, self.dialect, len(node.args))
+        self.globals[name] = callable_for(node.value, self.dialect, len(node.args))
         if self.dialect == "numba":
-            self.globals[f"{self.prefix}_item"] = _numba_item()
+            self.globals[f"{self.prefix}_item"] = numba_item()
         return name + "(" + ", ".join(_F(k) for k in range(len(node.args))) + ")"
 
     # -- pass 2 ------------------------------------------------------------------------------------
@@ -369,7 +385,7 @@ class _Writer:
     def _global(self, what: str) -> str:
         name = f"{self.prefix}_{what}"
         if name not in self.globals:
-            self.globals[name] = (_numba_item() if what == "item" else np.dtype(what[3:]).type
+            self.globals[name] = (numba_item() if what == "item" else np.dtype(what[3:]).type
                                   if what.startswith("as_") else self.helpers[what])
         return name
 
@@ -420,85 +436,3 @@ def _table(op: str, arity: int, literal: Callable[[float], str]) -> tuple[str, s
 def _pick(cond: str, yes: str, no: str) -> str:
     """``(yes if cond else no)``, or ``yes`` where both are the same text."""
     return yes if yes == no else f"({yes} if {cond} else {no})"
-
-
-def _callable(opaque: graph.Opaque, dialect: str, n_args: int):
-    """What the code calls for an opaque function: in Python a wrapper giving a flat list of floats,
-    in numba the function compiled (as a block's function in the compiled backend)."""
-    func, size = opaque.func, opaque.size
-    if dialect == "python":
-        def flat(*args):
-            return np.asarray(func(*args), dtype=float).reshape(-1)[:size].tolist()
-        flat.__name__ = f"flat_{opaque.label}"
-        return flat
-    _require_numba(f"emit(dialect='numba') of the opaque function {opaque.label!r}")
-    import inspect
-
-    from ..compiled.userfunc import compile_user
-    central = getattr(func, "central_differences", None)
-    if central is not None:                 # an opaque call's partials (compiler.derivative)
-        return _numba_partials(*central, n_args)
-    if inspect.isfunction(func) or hasattr(func, "py_func"):
-        return compile_user(func)
-    if isinstance(func, np.ufunc):
-        return func
-    raise GraphError(f"emit(dialect='numba'): the opaque function {opaque.label!r} is a "
-                     f"{type(func).__name__}, which numba cannot compile; give a plain Python function, "
-                     "or use dialect='python'", where="emit(dialect=...)")
-
-
-def _numba_partials(func, m: int, cols: tuple[int, ...], n_args: int):
-    """The central differences of :func:`blockflow.compiler.derivative.partials_opaque` compiled:
-    the same steps and formula, ``func`` compiled as a block's function."""
-    import numba
-
-    from ..compiled.userfunc import compile_user
-    from ..compiler.derivative import STEP
-
-    names = [f"a{i}" for i in range(n_args)]
-    body = [f"out = np.empty({m * len(cols)})"]
-    for k, j in enumerate(cols):
-        moved = lambda v, j=j: ", ".join(v if i == j else n for i, n in enumerate(names))   # noqa: E731
-        body += [f"h = {STEP!r} * max(1.0, abs(a{j}))", f"up = a{j} + h", f"down = a{j} - h",
-                 f"fp = f({moved('up')})", f"fm = f({moved('down')})",
-                 f"for i in range({m}):", f"    out[{k * m} + i] = (item(fp, i) - item(fm, i)) / (up - down)"]
-    text = f"def partials({', '.join(names)}):\n" + "".join(f"    {line}\n" for line in body) + "    return out\n"
-    space = {"np": np, "f": compile_user(func), "item": _numba_item()}
-    exec(text, space)       # noqa: S102 - generated from numbers and names only
-    return numba.njit(error_model="numpy")(space["partials"])
-
-
-def _require_numba(what: str) -> None:
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        raise OptionalDependencyError(f"{what} needs numba, an optional dependency of blockflow: "
-                                      'pip install -e ".[fast]" (or pip install numba)') from None
-
-
-_item_func = None
-
-
-def _numba_item():
-    """``_item(v, i)``: element ``i`` of what an opaque function returned (a number, an array, a
-    tuple), as a float, in numba code; chosen by the type at compile time."""
-    global _item_func
-    if _item_func is None:
-        from numba import types
-        from numba.extending import overload
-
-        def item(v, i):
-            """Element ``i`` of a number, an array or a tuple, as a float (numba only)."""
-            raise NotImplementedError("called from numba-compiled code only")
-
-        @overload(item)
-        def _item_typed(v, i):
-            if isinstance(v, types.Number):
-                return lambda v, i: float(v)
-            if isinstance(v, types.Array):
-                if v.ndim == 0:
-                    return lambda v, i: float(v[()])
-                return lambda v, i: float(v.flat[i])
-            return lambda v, i: float(v[i])
-        _item_func = item
-    return _item_func

@@ -114,3 +114,17 @@ def test_partials_of_an_opaque_call_compiled():
     py = compile_python(emit(outs, name_of))
     for pt in pts:
         assert [bits(v) for v in py(*pt)] == [bits(v) for v in reference(outs, pt)]
+
+
+def test_an_object_numba_cannot_compile_is_refused():
+    from blockflow.errors import GraphError
+
+    class Scale:
+        def __call__(self, a):
+            return 2.0 * a
+
+    (y,) = graph.call(Opaque(Scale(), 1, "scale"), [X0])
+    with pytest.raises(GraphError, match="opaque function 'scale' is a Scale, which numba cannot compile"):
+        emit([y], name_of, dialect="numba")
+    (z,) = graph.call(Opaque(math.atan, 1, "atan"), [X0])          # a builtin numba knows
+    check_exact([z], [[0.5, 0.0, 0.0, 0.0]])

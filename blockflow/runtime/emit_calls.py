@@ -1,0 +1,132 @@
+"""What code written by :mod:`blockflow.runtime.emit` calls: opaque functions, in each dialect.
+
+In the ``"python"`` dialect an opaque function is wrapped to give a flat
+list of Python floats. In the ``"numba"`` dialect it is compiled with
+:func:`blockflow.compiled.userfunc.compile_user` (Python's error model, as
+a block's function in the compiled backend), its results read with
+:func:`numba_item` (a number, an array or a tuple), and the partial
+derivatives of an opaque call (:func:`blockflow.compiler.derivative.partials_opaque`)
+are generated as the same central differences of the compiled function.
+"""
+
+from __future__ import annotations
+
+import inspect
+import types
+from collections.abc import Callable
+
+import numpy as np
+
+from ..compiler import graph
+from ..errors import GraphError, OptionalDependencyError
+
+
+def callable_for(opaque: graph.Opaque, dialect: str, n_args: int) -> Callable:
+    """What emitted code calls for an opaque function.
+
+    Parameters
+    ----------
+    opaque : graph.Opaque
+        The function of a ``call`` node.
+    dialect : {"python", "numba"}
+        The dialect of the code.
+    n_args : int
+        The number of arguments of the call.
+
+    Returns
+    -------
+    callable
+        In Python a wrapper giving the ``opaque.size`` results as a flat list of floats; in
+        numba a dispatcher: the function compiled as a block's function in the compiled backend
+        (a ufunc or a builtin numba knows as it is), or for the partials of an opaque call the
+        same central differences, generated and compiled.
+
+    Raises
+    ------
+    GraphError
+        In numba, a function that is not a Python function, a dispatcher, a ufunc or a builtin.
+    OptionalDependencyError
+        In numba, without numba installed.
+    """
+    func, size = opaque.func, opaque.size
+    if dialect == "python":
+        def flat(*args):
+            return np.asarray(func(*args), dtype=float).reshape(-1)[:size].tolist()
+        flat.__name__ = f"flat_{opaque.label}"
+        return flat
+    _require_numba(f"emit(dialect='numba') of the opaque function {opaque.label!r}")
+    from ..compiled.userfunc import compile_user
+    central = getattr(func, "central_differences", None)
+    if central is not None:                 # an opaque call's partials (compiler.derivative)
+        return _numba_partials(*central, n_args)
+    if inspect.isfunction(func) or hasattr(func, "py_func"):
+        return compile_user(func)
+    if isinstance(func, np.ufunc | types.BuiltinFunctionType):
+        return func
+    raise GraphError(f"emit(dialect='numba'): the opaque function {opaque.label!r} is a "
+                     f"{type(func).__name__}, which numba cannot compile; give a plain Python function, "
+                     "or use dialect='python'", where="emit(dialect=...)")
+
+
+def _numba_partials(func, m: int, cols: tuple[int, ...], n_args: int):
+    """The central differences of :func:`blockflow.compiler.derivative.partials_opaque` compiled:
+    the same steps and formula, ``func`` compiled as a block's function."""
+    import numba
+
+    from ..compiled.userfunc import compile_user
+    from ..compiler.derivative import STEP
+
+    names = [f"a{i}" for i in range(n_args)]
+    body = [f"out = np.empty({m * len(cols)})"]
+    for k, j in enumerate(cols):
+        moved = lambda v, j=j: ", ".join(v if i == j else n for i, n in enumerate(names))   # noqa: E731
+        body += [f"h = {STEP!r} * max(1.0, abs(a{j}))", f"up = a{j} + h", f"down = a{j} - h",
+                 f"fp = f({moved('up')})", f"fm = f({moved('down')})",
+                 f"for i in range({m}):", f"    out[{k * m} + i] = (item(fp, i) - item(fm, i)) / (up - down)"]
+    text = f"def partials({', '.join(names)}):\n" + "".join(f"    {line}\n" for line in body) + "    return out\n"
+    space = {"np": np, "f": compile_user(func), "item": numba_item()}
+    exec(text, space)       # noqa: S102 - generated from numbers and names only
+    return numba.njit(error_model="numpy")(space["partials"])
+
+
+def _require_numba(what: str) -> None:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        raise OptionalDependencyError(f"{what} needs numba, an optional dependency of blockflow: "
+                                      'pip install -e ".[fast]" (or pip install numba)') from None
+
+
+_item_func = None
+
+
+def numba_item() -> Callable:
+    """The helper ``item(v, i)`` of numba code: element ``i`` of what an opaque function returned.
+
+    Returns
+    -------
+    callable
+        A function numba compiles by the type of ``v`` (a number: itself; an array: its
+        flattened element ``i``; a tuple: element ``i``), giving a float; it is registered
+        with numba once, on the first call, and cannot be called from Python.
+    """
+    global _item_func
+    if _item_func is None:
+        from numba import types as nt
+        from numba.extending import overload
+
+        def item(v, i):
+            """Element ``i`` of a number, an array or a tuple, as a float (numba only)."""
+            raise NotImplementedError("called from numba-compiled code only")
+
+        @overload(item)
+        def _item_typed(v, i):
+            if isinstance(v, nt.Number):
+                return lambda v, i: float(v)
+            if isinstance(v, nt.Array):
+                if v.ndim == 0:
+                    return lambda v, i: float(v[()])
+                return lambda v, i: float(v.flat[i])
+            return lambda v, i: float(v[i])
+        _item_func = item
+    return _item_func
