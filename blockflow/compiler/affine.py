@@ -214,7 +214,7 @@ def _drop_zeros(terms: dict) -> dict:
     return {v: c for v, c in terms.items() if not (c.op == "const" and c.value == 0.0)}
 
 
-def affine_values(a: Affine, p_values: Mapping[tuple, object], columns: Sequence[tuple]
+def affine_values(a: Affine, p_values: Mapping[tuple, object], columns: Sequence[tuple] | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The dense matrix and offset of ``a`` at parameter values: ``y = M @ v + c``.
 
@@ -226,10 +226,10 @@ def affine_values(a: Affine, p_values: Mapping[tuple, object], columns: Sequence
         The value of every fixed leaf the coefficients read, by leaf name
         (``("p", "k", 0)``); values may carry one batch shape ``B`` (or
         shapes that broadcast to it).
-    columns : sequence of tuple
+    columns : sequence of tuple, optional
         The variable leaves, in the order of the matrix's columns. Every
         leaf with a coefficient must be among them (a column no output
-        reads is zeros).
+        reads is zeros). Default: :meth:`Affine.columns`.
 
     Returns
     -------
@@ -245,7 +245,7 @@ def affine_values(a: Affine, p_values: Mapping[tuple, object], columns: Sequence
         A coefficient's leaf missing from ``columns``, a repeated column, or
         a leaf value missing from ``p_values``.
     """
-    columns = list(columns)
+    columns = a.columns() if columns is None else list(columns)
     where = "affine_values(columns=...)"
     index = {v: j for j, v in enumerate(columns)}
     if len(index) != len(columns):

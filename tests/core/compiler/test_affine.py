@@ -70,6 +70,8 @@ def test_sum_with_signs_and_cancellation():
     assert a.terms[2] == {u2.value: const(1.0)}
     M, c = affine_values(a, {("p", "k", 0): 2.5}, [u1.value, u2.value, u3.value])
     assert np.array_equal(M, [[1, -1, 1], [-1, -2.5, 0], [0, 1, 0]])
+    assert a.columns() == [u1.value, u2.value, u3.value]
+    assert np.array_equal(affine_values(a, {("p", "k", 0): 2.5})[0], M)     # default: a.columns()
 
 
 def test_gain_chain_keeps_factor_order():
@@ -133,6 +135,14 @@ def test_time_as_a_variable_and_calls_of_parameters():
     (g,) = graph.call(graph.Opaque(lambda v: [2 * v], 1, "g"), [k])
     b = affine([apply("multiply", g, sym("x", 0))])          # a call of parameters is a coefficient
     assert b.terms[0] == {("x", 0): g}
+
+
+def test_deep_graphs():
+    y, k = sym("x", 0), sym("p", "k", 0)
+    for i in range(5000):                   # no recursion: a chain deeper than Python's stack
+        y = apply("add", apply("multiply", k, y), sym("u", "u", i % 3))
+    a = affine([y])
+    assert set(a.terms[0]) == {("x", 0), ("u", "u", 0), ("u", "u", 1), ("u", "u", 2)}
 
 
 def test_bad_arguments():

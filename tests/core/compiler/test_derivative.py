@@ -126,6 +126,14 @@ def test_derivative_graph_grows_linearly():
     assert len(graph.order([d[X.value]])) < 10 * 40
 
 
+def test_deep_chain():
+    y = X
+    for _ in range(5000):                   # no recursion: a chain deeper than Python's stack
+        y = apply("sin", y)
+    (d,) = derivatives([y], [X.value])
+    assert len(graph.order([d[X.value]])) < 4 * 5000
+
+
 def test_structural_zeros_are_absent():
     k, u = sym("p", "k", 0), sym("u", "u", 0)
     y = apply("add", X, apply("multiply", k, u))
