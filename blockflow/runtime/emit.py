@@ -7,7 +7,12 @@ once) and one expression per output, in one of two dialects:
 * ``"python"``: plain Python on floats (and bools), run by the
   interpreter;
 * ``"numba"``: the same shape of code, to be placed inside a function
-  compiled with ``numba.njit(error_model="numpy")``.
+  compiled with ``numba.njit(error_model="numpy")``; there every
+  template with a conditional (``where``, ``maximum``, ``sign``, a truth
+  value made a float, ...) is a call of a small compiled function
+  bound in ``globals`` (``{prefix}_h0``), so the code has no branches:
+  numba's compile time grows faster than linearly with the branches of
+  one function (2000 nodes of ``where``: 80 s inline, 26 s as calls).
 
 A node used once is written inline in its user's text; a node used more
 than once (or by a template that names its argument more than once), an
@@ -98,7 +103,7 @@ import numpy as np
 from ..compiler import graph
 from ..compiler.graph import BOOLEAN, OPS, Node
 from ..errors import GraphError
-from .emit_calls import callable_for, numba_item
+from .emit_calls import callable_for, numba_helper, numba_item
 
 #: Deepest nesting of an inline expression before a temporary is made (Python's parser has limits).
 MAX_DEPTH = 24
@@ -132,7 +137,7 @@ _BOTH = {
     "heaviside": "(0.0 if {0} < 0.0 else 1.0 if {0} > 0.0 else {1} if {0} == 0.0 else {0})",
     "less": "({0} < {1})", "less_equal": "({0} <= {1})", "greater": "({0} > {1})",
     "greater_equal": "({0} >= {1})", "equal": "({0} == {1})", "not_equal": "({0} != {1})",
-    "logical_and": "({0} and {1})", "logical_or": "({0} or {1})", "logical_xor": "({0} != {1})",
+    "logical_and": "({0} & {1})", "logical_or": "({0} | {1})", "logical_xor": "({0} != {1})",
     "logical_not": "(not {0})",
     "negative": "(-{0})", "positive": "{0}", "absolute": "abs({0})",
     "sign": "(1.0 if {0} > 0.0 else -1.0 if {0} < 0.0 else 0.0 if {0} == 0.0 else {0})",
@@ -160,6 +165,9 @@ _NUMBA = {
     # numba's float // and % are Python's, and numpy's at a zero divisor under error_model="numpy"
     # (its np.floor_divide and np.remainder are not numpy's at infinities and signed zeros).
     "floor_divide": "({0} // {1})", "remainder": "({0} % {1})",
+    # (A template with a conditional becomes a call of a small compiled function: see _branch_call.
+    # numba's np.maximum and np.sign are not numpy's at signed zeros; its np.fmax and np.fmin are.)
+    "fmax": "{np_fmax}({0}, {1})", "fmin": "{np_fmin}({0}, {1})",
     **{op: _call_text(op) for op in (*_NUMPY, "fmod", "sqrt", "floor", "ceil", "trunc", "rint")},
 }
 
@@ -212,7 +220,8 @@ _PY_HELPERS = {
 }
 _NB_HELPERS = {
     "inf": math.inf, "nan": NAN, "copysign": math.copysign,
-    **{f"np_{op}": getattr(np, op) for op in (*_NUMPY, "fmod", "sqrt", "floor", "ceil", "trunc", "rint")},
+    **{f"np_{op}": getattr(np, op) for op in (*_NUMPY, "fmod", "sqrt", "floor", "ceil", "trunc", "rint",
+                                              "fmax", "fmin")},
 }
 
 
@@ -286,7 +295,8 @@ class _Writer:
         self.templates = _PYTHON if dialect == "python" else _NUMBA
         self.helpers = _PY_HELPERS if dialect == "python" else _NB_HELPERS
         # a truth value where numpy has a float (numba has no float(bool))
-        self.as_float = "float({})" if dialect == "python" else "(1.0 if {} else 0.0)"
+        self.as_float = "float({0})" if dialect == "python" else "(1.0 if {0} else 0.0)"
+        self.branchy: dict[tuple, str] = {}
         self.globals: dict[str, Any] = {}
         self.lines: list[str] = []
         self.count = itertools.count()
@@ -313,7 +323,7 @@ class _Writer:
                 text[nid], depth[nid] = str(self.name_of(node.value)), 0
                 continue
             template, coerce = plan[nid]
-            args = [self.as_float.format(text[id(a)]) if c else text[id(a)]
+            args = [self._fill(self.as_float, [text[id(a)]]) if c else text[id(a)]
                     for a, c in zip(node.args, coerce, strict=True)]
             t = self._fill(template, args)
             d = 1 + max((depth[id(a)] for a in node.args), default=0)
@@ -380,7 +390,21 @@ class _Writer:
         if fields is None:
             fields = _FIELDS[template] = [f for _, f, _, _ in string.Formatter().parse(template)
                                           if f and not f.isdigit()]
+        if self.dialect == "numba" and " if " in template:
+            return self._branch_call(template, fields, args)
         return template.format(*args, **{f: self._global(f) for f in fields})
+
+    def _branch_call(self, template: str, fields: list[str], args: list[str]) -> str:
+        """A template with a conditional as a call of a small compiled function: numba's compile time
+        grows faster than linearly with the branches of one function (a selection in a call is one)."""
+        key = (template, len(args))
+        if key not in self.branchy:
+            name = f"{self.prefix}_h{len(self.branchy)}"
+            # the fields' objects, and the constants' names already in the text (a table's inf)
+            values = {**self.globals, **{f: self.globals[self._global(f)] for f in fields}}
+            self.globals[name] = numba_helper(template, len(args), values)
+            self.branchy[key] = name
+        return f"{self.branchy[key]}({', '.join(args)})"
 
     def _global(self, what: str) -> str:
         name = f"{self.prefix}_{what}"

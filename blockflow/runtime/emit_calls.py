@@ -12,6 +12,7 @@ are generated as the same central differences of the compiled function.
 from __future__ import annotations
 
 import inspect
+import string
 import types
 from collections.abc import Callable
 
@@ -130,3 +131,38 @@ def numba_item() -> Callable:
             return lambda v, i: float(v[i])
         _item_func = item
     return _item_func
+
+
+_helpers: dict[tuple, Callable] = {}
+
+
+def numba_helper(template: str, n_args: int, values: dict) -> Callable:
+    """A compiled function computing ``template`` (an emit template with a conditional, such as
+    ``"({0} if {0} > {1} or {0} != {0} else {1})"``) of its arguments, for numba code.
+
+    Parameters
+    ----------
+    template : str
+        The expression: arguments ``{0}``, ``{1}``, ...; named fields for the objects it uses.
+    n_args : int
+        The number of arguments (some may be unused by the template).
+    values : dict
+        The objects the text names, by name: the named fields (``{"inf": math.inf}``) and any
+        global already written into it; the same for one template.
+
+    Returns
+    -------
+    callable
+        A dispatcher compiled with ``error_model="numpy"``, made once per template.
+    """
+    key = (template, n_args)
+    if key not in _helpers:
+        import numba
+
+        names = [f"a{k}" for k in range(n_args)]
+        fields = [f for _, f, _, _ in string.Formatter().parse(template) if f and not f.isdigit()]
+        text = f"def helper({', '.join(names)}):\n    return {template.format(*names, **{f: f for f in fields})}\n"
+        space = dict(values)
+        exec(text, space)       # noqa: S102 - one of emit's own templates
+        _helpers[key] = numba.njit(error_model="numpy")(space["helper"])
+    return _helpers[key]
