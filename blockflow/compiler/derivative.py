@@ -56,10 +56,12 @@ The rules (``y`` the node, ``da``/``db`` the tangents of its arguments,
   ``f`` by central differences, ``(f(a + h) - f(a - h)) / (a+h - (a-h))``
   with ``h = eps**(1/3) max(1, |a|)`` (``eps`` = 2.2e-16), only in the
   arguments whose tangent is not zero; each result's tangent is
-  ``sum_j J_ij da_j``. Its error is about ``h**2 |f'''| / 6 + eps |f| / h``:
-  about ``4e-11 (|f| + |f'''|) max(1, |a|)**2`` in absolute terms, so
-  some 10 significant digits for a smooth function of moderate scale
-  (2 calls of ``f`` per argument differentiated).
+  ``sum_j J_ij da_j``. Its error is about ``h**2 |f'''| / 6 + eps |f| / h``
+  (truncation and rounding): with ``s = max(1, |a|)``, about
+  ``6e-12 s**2 |f'''| + 4e-11 |f| / s``, so some 10 significant digits
+  for a smooth function of moderate scale (the best step for central
+  differences; ``sqrt(eps)`` steps would give about 8). It costs 2 calls
+  of ``f`` per argument differentiated.
 """
 
 from __future__ import annotations

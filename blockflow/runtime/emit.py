@@ -117,6 +117,7 @@ _NUMPY = ("exp", "exp2", "expm1", "log", "log2", "log10", "log1p", "sin", "cos",
           "arccos", "arctan", "sinh", "cosh", "tanh", "arcsinh", "arccosh", "arctanh", "cbrt",
           "power", "arctan2", "hypot")
 
+
 def _F(name) -> str:
     """The format field ``{name}`` of a template."""
     return "{" + str(name) + "}"
@@ -216,7 +217,7 @@ _PY_HELPERS = {
     "inf": math.inf, "nan": NAN, "div0": _div0, "fmod": _fmod, "sqrt": math.sqrt,
     "copysign": math.copysign, "floor": _rounder(math.floor, "floor"), "ceil": _rounder(math.ceil, "ceil"),
     "trunc": _rounder(math.trunc, "trunc"), "rint": _rounder(round, "rint"),
-    **{f"np_{op}": fn for op, (_, fn) in OPS.items()}, "f16": np.float16,
+    **{f"np_{op}": fn for op, (_, fn) in OPS.items()},
 }
 _NB_HELPERS = {
     "inf": math.inf, "nan": NAN, "copysign": math.copysign,
