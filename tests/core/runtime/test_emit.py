@@ -47,7 +47,12 @@ def test_where_and_truth_values():
             apply("sin", c), apply("power", c, d), apply("divide", X1, c), apply("maximum", c, X1),
             apply("sqrt", apply("where", c, d, X2)), apply("logical_and", X0, X1), apply("logical_xor", c, X1),
             apply("isnan", c), apply("floor", d), apply("heaviside", X0, c), apply("equal", c, d)]
+    # numpy's float16 (and int8) values of truth values stay float16 in numpy's arithmetic
+    sc, sd, pw = apply("sin", c), apply("sin", d), apply("power", c, d)
+    outs += [apply("sin", sc), apply("add", sc, sd), apply("add", sc, X1), apply("add", pw, pw),
+             apply("maximum", sc, sd), apply("exp", apply("maximum", sc, sd)), apply("cos", pw)]
     check(outs, [list(p) for p in itertools.product(EDGE[::2], EDGE[::3], [0.25])])
+    assert type(reference([apply("add", sc, sd)], [1.0, 0.0])[0]) is np.float16       # what is tested
 
 
 @pytest.mark.parametrize("seed", range(4))
