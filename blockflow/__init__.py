@@ -19,6 +19,7 @@ from .errors import (
     DistributedError,
     DuplicateNameError,
     FileFormatError,
+    FormError,
     OptionalDependencyError,
     ParameterError,
     UnconnectedInputError,
@@ -32,7 +33,6 @@ from .io.files import load, save
 from .io.registry import register_block, register_function
 from .model.block import Block, InputPort, LinearForm, OutputPort, Param, ScalarForm, State
 from .model.diagram import Diagram
-from .errors import FormError
 from .model.signals import ConstantSignal, TimeSignal
 from .results.result import SimulationResult
 from .runtime.system import System

@@ -303,7 +303,7 @@ def _instants(w: _Writer, system) -> tuple[list[str], dict]:
     if info is None:
         return lines, found
     traces = system._traces()
-    for leaf, (path, block) in enumerate(w.leaves):
+    for leaf, (_, block) in enumerate(w.leaves):
         hooks = []
         if block.sample_time is not None and block.n_states:
             hooks.append((("update", leaf), traces[leaf].update, f"update_{leaf}"))

@@ -40,9 +40,9 @@ from ..runtime.system import System
 from ..runtime.values import check_reads
 from .deprecated_forms import warn_forms
 from .flatten import Flat, flatten, port_graph
-from .tracer import trace_block
 from .layout import StateLayout
 from .schedule import build_plan, loop_chain, loop_message
+from .tracer import trace_block
 
 
 def compile(diagram: Diagram, inputs: Mapping[str, Block | Callable | Any] | None = None):

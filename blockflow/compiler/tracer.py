@@ -39,6 +39,7 @@ import math
 import os
 import threading
 import traceback
+import weakref
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -292,7 +293,16 @@ def structure_key(block: Block) -> tuple:
 
 # -- tracing -------------------------------------------------------------------------------------------
 _cache: collections.OrderedDict = collections.OrderedDict()
+#: Traces whose key holds an object by identity (a user's function): kept only while a system holds
+#: them, so that the cache never keeps a user's objects (and what they refer to) alive.
+_by_identity: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 _lock = threading.RLock()
+
+
+def _holds_identity(key) -> bool:
+    if isinstance(key, _Same):
+        return True
+    return isinstance(key, tuple) and any(_holds_identity(part) for part in key)
 
 
 def trace_block(block: Block, *, path: str | None = None) -> BlockTrace:
@@ -315,13 +325,15 @@ def trace_block(block: Block, *, path: str | None = None) -> BlockTrace:
     """
     key = structure_key(block)
     with _lock:
-        found = _cache.get(key)
+        weak = _holds_identity(key)
+        cache = _by_identity if weak else _cache
+        found = cache.get(key)
         if found is None:
             found = _trace(block, key)
-            _cache[key] = found
+            cache[key] = found
             while len(_cache) > CACHE_SIZE:
                 _cache.popitem(last=False)
-        else:
+        elif not weak:
             _cache.move_to_end(key)
     if path is None or not found.failures:
         return found
@@ -332,6 +344,7 @@ def clear_cache() -> None:
     """Forget every cached trace (tests; a block class redefined in a session)."""
     with _lock:
         _cache.clear()
+        _by_identity.clear()
 
 
 def _trace(block: Block, key: tuple) -> BlockTrace:

@@ -9,6 +9,7 @@ messages; :func:`fit` and :func:`probe` shape what user functions return;
 the ``params`` it names) into the callable a block calls.
 """
 
+from ..errors import FormError
 from .block import Block, Event, InputPort, LinearForm, OutputPort, Param, SampleTime, ScalarForm, State
 from .checks import (
     MAX_WIDTH,
@@ -22,7 +23,6 @@ from .checks import (
     real_array,
 )
 from .diagram import Diagram
-from ..errors import FormError
 from .shapes import conform, fit, probe
 from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function
 

@@ -23,10 +23,6 @@ import numpy as np
 from ..compiler import graph
 from ..compiler.affine import affine
 
-#: Parts already found, by structure (a trace's key): the same structure has the same parts.
-_found: dict = {}
-_KEPT = 4096
-
 
 @dataclass(frozen=True, eq=False)
 class LinearParts:
@@ -58,6 +54,9 @@ class LinearParts:
         return np.array(values, dtype=float)
 
 
+_UNKNOWN = object()
+
+
 def linear_parts(block, trace) -> LinearParts | None:
     """The :class:`LinearParts` of ``block`` from its ``trace``, or None when the
     block is not affine in its states and inputs (or is hybrid, or does not trace).
@@ -65,11 +64,11 @@ def linear_parts(block, trace) -> LinearParts | None:
     """
     if block.is_hybrid or trace.outputs is None or (block.n_continuous and trace.deriv is None):
         return None
-    found = _found.get(trace.key)
-    if found is None:
-        if len(_found) >= _KEPT:
-            _found.pop(next(iter(_found)))
-        found = _found[trace.key] = _build(block, trace)
+    # Kept with the trace: blocks of one structure share the trace, and so its parts.
+    found = trace.__dict__.get("_linear_parts", _UNKNOWN)
+    if found is _UNKNOWN:
+        found = _build(block, trace)
+        object.__setattr__(trace, "_linear_parts", found)
     return found
 
 

@@ -260,7 +260,9 @@ def test_a_changed_chain_lag_refills_values_only():
     assert want[10] == pytest.approx((x[9] - x[10]) / 0.9, rel=1e-14)
 
 
-def test_a_zero_coefficient_made_nonzero_builds_a_new_structure():
+def test_a_zero_coefficient_made_nonzero_keeps_the_structure():
+    # Parameters are symbols in the traces: a coefficient that is 0 is an entry like any other, so a new
+    # value refills the fused matrices instead of building new ones.
     d = Diagram()
     d.add("c", Constant(1.0))
     d.add("g", Gain(0.0))
@@ -274,7 +276,7 @@ def test_a_zero_coefficient_made_nonzero_builds_a_new_structure():
     x = np.array([0.25])
     np.testing.assert_allclose(system.rhs(0.0, x), [0.0])
     changed = system.with_params({"g.k": 3.0})
-    assert changed._structure("fused") is not system._structure("fused")
+    assert changed._structure("fused") is system._structure("fused")
     np.testing.assert_allclose(changed.rhs(0.0, x), [(3.0 + 0.25 - 0.25) / 0.5])
 
 
