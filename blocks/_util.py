@@ -62,11 +62,6 @@ def common_width(owner: str, values: dict[str, np.ndarray]) -> int:
     return next(iter(widths.values()), 1)
 
 
-def unbatched(block, p) -> bool:
-    """True when no parameter in ``p`` carries a batch axis (a linear form needs one matrix)."""
-    return all(np.ndim(p[name]) == prm.default.ndim for name, prm in block.params.items())
-
-
 def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``M @ v`` for ``M`` of shape (m, n) or (m, n, B) and ``v`` of shape (n,) or (n, B)."""
     if M.ndim == 2:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from blockflow import Block, ScalarForm
+from blockflow import Block
 
-from ._util import check_array, check_count, check_initial, fmt, unbatched
+from ._util import check_array, check_count, check_initial, fmt
 
 
 class GradientAdapter(Block):
@@ -47,13 +47,6 @@ class GradientAdapter(Block):
 
     def deriv(self, t, x, u, p):
         return -p["gamma"] * u["e"] * u["w"]
-
-    def scalar_form(self, p):
-        if not unbatched(self, p):
-            return None
-        n = self.n_states
-        return ScalarForm(outputs={"theta": [f"{{x[{i}]}}" for i in range(n)]},
-                          derivs=[f"-{{p[gamma]}} * {{e[0]}} * {{w[{i}]}}" for i in range(n)])
 
     def describe(self) -> str:
         return f"theta' = -gamma e w, gamma={fmt(self.param_values()['gamma'])}"

@@ -28,13 +28,13 @@ from .linear import _group, _normalised, _poly, _scaled_realisation, _state_spac
 
 def _broadcast(*arrays: np.ndarray) -> list[np.ndarray]:
     """Arrays of one common shape (writable copies), e.g. ``(w,)`` and ``(w, B)`` -> both ``(w, B)``."""
-    return [np.array(a) for a in np.broadcast_arrays(*arrays)]
+    return [a.copy() for a in np.broadcast_arrays(*arrays)]
 
 
 def _like(value: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``value`` with the batch shape of ``value`` and ``x`` together (an update returns x's shape)."""
     shape = np.broadcast_shapes(np.shape(value), np.shape(x))
-    return np.array(np.broadcast_to(value, shape))
+    return np.broadcast_to(value, shape).copy()
 
 
 def _timing(period: float, offset: float) -> str:
@@ -621,9 +621,9 @@ class DiscretePID(Block):
         step = p["ki"] * self._T * e
         hold = np.zeros(np.shape(v), dtype=bool)
         if self._upper:
-            hold = hold | ((v > p["upper"]) & (step > 0))
+            hold = np.logical_or(hold, np.logical_and(v > p["upper"], step > 0))
         if self._lower:
-            hold = hold | ((v < p["lower"]) & (step < 0))
+            hold = np.logical_or(hold, np.logical_and(v < p["lower"], step < 0))
         new_integral = np.where(hold, integral, integral + step)
         return np.concatenate(_broadcast(new_integral, e), axis=0)
 

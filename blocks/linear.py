@@ -9,9 +9,9 @@ import control
 import numpy as np
 import scipy.linalg
 
-from blockflow import Block, LinearForm, ParameterError
+from blockflow import Block, ParameterError
 
-from ._util import check_count, check_initial, finite_array, fmt, matvec, real_array, unbatched
+from ._util import check_count, check_initial, finite_array, fmt, matvec, real_array
 
 
 def _continuous(owner: str, name: str, sys: control.LTI) -> None:
@@ -149,16 +149,6 @@ class StateSpace(Block):
         if not self._shape[0]:
             return np.zeros_like(x)
         return matvec(p["A"], x) + matvec(p["B"], u["u"])
-
-    def linear_form(self, p):
-        if not unbatched(self, p):
-            return None
-        n, m, q = self._shape
-        C = p["C"] if n else np.zeros((q, 0))
-        D = {("y", "u"): p["D"]} if self._feedthrough else {}
-        if not n:
-            return LinearForm(C={"y": C}, D=D)
-        return LinearForm(C={"y": C}, D=D, A=p["A"], B={"u": p["B"]})
 
     def to_control(self) -> control.StateSpace:
         """The ``control.StateSpace`` with the default parameter values."""
@@ -721,10 +711,6 @@ class Integrator(Block):
 
     def deriv(self, t, x, u, p):
         return u["u"]
-
-    def linear_form(self, p):
-        n = self.n_states
-        return LinearForm(C={"y": np.eye(n)}, D={}, A=np.zeros((n, n)), B={"u": np.eye(n)})
 
     def describe(self) -> str:
         return "1/s"

@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, Expression, LinearForm, ParameterError, ScalarForm
+from blockflow import Block, Expression, ParameterError
 from blockflow.model import block_function, fit, probe
 
-from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec, unbatched
+from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec
 
 
 class Gain(Block):
@@ -55,12 +55,6 @@ class Gain(Block):
         if self._matrix:
             return {"y": matvec(p["k"], u["u"])}
         return {"y": p["k"] * u["u"]}
-
-    def linear_form(self, p):
-        if not unbatched(self, p):
-            return None
-        k = p["k"] if self._matrix else float(p["k"]) * np.eye(self.inputs["u"].width)
-        return LinearForm(C={"y": np.zeros((k.shape[0], 0))}, D={("y", "u"): k})
 
     def describe(self) -> str:
         k = self.param_values()["k"]
@@ -122,12 +116,6 @@ class Sum(Block):
         for name, plus in rest:
             y = y + u[name] if plus else y - u[name]
         return {"y": y}
-
-    def linear_form(self, p):
-        width = self.outputs["y"].width
-        eye = np.eye(width)
-        return LinearForm(C={"y": np.zeros((width, 0))},
-                          D={("y", name): (eye if plus else -eye) for name, plus in self._terms})
 
     def describe(self) -> str:
         return f"signs {self.signs!r}"
@@ -192,12 +180,6 @@ class DotProduct(Block):
 
     def output(self, t, x, u, p):
         return {"y": (u["u0"] * u["u1"]).sum(axis=0, keepdims=True)}
-
-    def scalar_form(self, p):
-        width = self.inputs["u0"].width
-        if width > 64:      # a long sum of products is no faster as generated text than as one numpy call
-            return None
-        return ScalarForm(outputs={"y": [" + ".join(f"{{u0[{i}]}} * {{u1[{i}]}}" for i in range(width))]})
 
     def describe(self) -> str:
         return "u0 . u1"
@@ -284,23 +266,6 @@ class Function(Block):
             batch = np.broadcast_shapes(batch, *(np.shape(v) for v in values))
         # constant=False: a result without the batch axis may be a reduction over it (np.linalg.norm).
         return {"y": fit(value, self._width, batch, self._single, "Function output 'y'", constant=False)}
-
-    def compiled_form(self, p):
-        if any(np.ndim(p[name]) for name in self._param_names):    # a parameter batch: the numpy path
-            return None
-        if isinstance(self.func, Expression):      # the checked expression written out as scalar code
-            widths = {**({"t": None} if self._with_time else {}),
-                      **{name: self.inputs[name].width for name in self._names}}
-            texts = self.func.scalar_texts(widths, self._width, self._param_names)
-            if texts is None or len(texts) not in (1, self._width):
-                return None
-            return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(self._width)]})
-        # func called from compiled code on arrays of the inputs (numba compiles it).
-        ins = ", ".join(f"np.array([{', '.join(f'{{{name}[{i}]}}' for i in range(self.inputs[name].width))}])"
-                        for name in self._names)
-        call = "{f}(" + ("{t}, " if self._with_time else "") + ins + ")"
-        return ScalarForm(outputs={"y": [f"_element({call}, {0 if self._single else i})"
-                                         for i in range(self._width)]}, names={"f": self.func})
 
     def describe(self) -> str:
         if isinstance(self.func, Expression):

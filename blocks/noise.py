@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blockflow import Block, ScalarForm
+from blockflow import Block
 
 from ._util import check_array, check_count, check_initial, fmt
 
@@ -58,14 +58,6 @@ class Noise(Block):
 
     def diffusion(self, t, x, u, p):
         return np.broadcast_to(p["std"] * np.sqrt(2.0 / p["tau"]), x.shape)
-
-    def scalar_form(self, p):
-        return None if np.ndim(p["tau"]) or np.ndim(p["std"]) else ScalarForm(
-            outputs={"y": [f"{{x[{i}]}}" for i in range(self.n_states)]},
-            derivs=[f"-{{x[{i}]}} / {{p[tau]}}" for i in range(self.n_states)])
-
-    def diffusion_form(self, p):
-        return ["{p[std]} * math.sqrt(2.0 / {p[tau]})"] * self.n_states
 
     def describe(self) -> str:
         values = self.param_values()

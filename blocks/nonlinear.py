@@ -40,12 +40,12 @@ Conventions shared by every block here:
   positive ``td`` or ``step``), and by the same rules when they are
   overridden (one value, a batch, a grid): ``check_params`` holds the orders
   between two parameters, and a refusal names the variant.
-* Compiled forms. For ``backend="numba"`` each block gives ``compiled_form``
-  (output, and deriv for :class:`RateLimiter`) and ``guard_form``: per
-  element, the branch its mode selects as one scalar expression, with the
-  float operations of the numpy methods in their order (the same numbers,
-  bit for bit, ties included). With batched parameters both are None (the
-  backend then takes them per variant).
+* Traced. The numpy methods are the blocks' only statement of their math:
+  they keep the batch rule (``np.where`` on modes and comparisons, no
+  ``float()`` or Python ``if`` on a value, new arrays instead of writes into
+  the inputs), so the compiler traces them once into an expression graph,
+  from which the compiled backend takes outputs, derivatives, guards and
+  the mode changes of ``on_event`` and ``on_restart``.
 """
 
 from __future__ import annotations
@@ -54,16 +54,18 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, BlockflowError, ParameterError, ScalarForm
+from blockflow import Block, BlockflowError, ParameterError
 
-from ._util import MAX_PORTS, check_array, check_count, check_initial, fmt, unbatched
+from ._util import MAX_PORTS, check_array, check_count, check_initial, fmt
 
 
-def _replace(x: np.ndarray, row: int, value) -> np.ndarray:
-    """A copy of ``x`` (batched to the shape of ``value``) with row ``row`` set to ``value``."""
-    value = np.asarray(value, dtype=float)
-    shape = (x.shape[0], *np.broadcast_shapes(x.shape[1:], value.shape))
-    out = np.array(np.broadcast_to(x, shape), dtype=float)
+def _replace(x: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
+    """A copy of ``x`` (batched to the shape of ``value``) with row ``row`` set to ``value``.
+
+    ``x`` is an input (read-only): the row is written into a copy.
+    """
+    shape = (x.shape[0], *np.broadcast_shapes(x.shape[1:], np.shape(value)))
+    out = np.broadcast_to(x, shape).copy()
     out[row] = value
     return out
 
@@ -151,7 +153,7 @@ class _Elementwise(Block):
 
     def _param(self, p, name: str, batched: bool) -> np.ndarray:
         """Parameter ``name`` shaped ``(1 or width,)``, or ``(1 or width, 1 or B)`` in a batch."""
-        v = np.asarray(p[name], dtype=float)
+        v = np.asanyarray(p[name])         # an array already (a traced one stays traced)
         if self._ndims[name] == 0:
             v = v[np.newaxis, ...]
         if batched and v.ndim == 1:
@@ -160,7 +162,7 @@ class _Elementwise(Block):
 
     @staticmethod
     def _signal(a, batched: bool) -> np.ndarray:
-        a = np.asarray(a, dtype=float)
+        a = np.asanyarray(a)
         return a[:, np.newaxis] if batched and a.ndim == 1 else a
 
     def _full(self, a: np.ndarray, *like: np.ndarray) -> np.ndarray:
@@ -174,32 +176,6 @@ class _Elementwise(Block):
 
     def _default(self, name: str) -> str:
         return fmt(self.param_values()[name])
-
-    # -- forms for the compiled backend ---------------------------------------------
-    # Between events a mode is a constant, so output, deriv and guards are each one scalar expression per
-    # element: the branch the mode selects, written with the same float operations in the same order as
-    # the numpy methods above, so that the compiled model gives their numbers bit for bit.
-
-    @staticmethod
-    def _param_text(p, name: str, i: int) -> str:
-        """The form field of parameter ``name`` at element ``i``; a scalar serves every element."""
-        return f"{{p[{name}]}}" if np.ndim(p[name]) == 0 else f"{{p[{name}][{i}]}}"
-
-    @staticmethod
-    def _sided_text(g: str, above) -> str:
-        """:func:`_sided` as text: guard ``g``, an exact 0 read as TINY where ``above`` holds, else -TINY.
-
-        ``above`` is a condition's text, or a bool for a side fixed in advance.
-        """
-        tiny = repr(float(TINY))              # repr round-trips: the literal is TINY exactly
-        if isinstance(above, bool):
-            return f"(({g}) if ({g}) != 0.0 else {tiny if above else '-' + tiny})"
-        return f"(({g}) if ({g}) != 0.0 else ({tiny} if {above} else -{tiny}))"
-
-    def _guard_texts(self, surface: str, texts) -> dict[str, str]:
-        """``{event name: expression}`` for the elements' events on ``surface``, one text per element."""
-        return dict(zip(self._names[surface], texts, strict=True))
-
 
 class _Band(_Elementwise):
     """A clip of ``u`` to ``[lower, upper]`` with mode -1 / 0 / +1 (below, inside, above)."""
@@ -240,21 +216,6 @@ class _Band(_Elementwise):
         m, v, lo, hi = self._parts(x, u, p)
         return self._full(_band_mode(m, v, lo, hi), m, v)
 
-    def _band_texts(self, p, i: int) -> tuple[str, str, str, str]:
-        """Element ``i``'s mode, input, lower and upper bound as form fields."""
-        return f"{{x[{i}]}}", f"{{u[{i}]}}", self._param_text(p, "lower", i), self._param_text(p, "upper", i)
-
-    def guard_form(self, p):
-        # ``_band_guards`` per element: ``u - upper`` (ties above where m > 0), ``u - lower`` (m >= 0).
-        if not unbatched(self, p):
-            return None
-        texts = [self._band_texts(p, i) for i in range(self._width)]
-        return {**self._guard_texts("upper", [self._sided_text(f"{v} - {hi}", f"{m} > 0")
-                                              for m, v, lo, hi in texts]),
-                **self._guard_texts("lower", [self._sided_text(f"{v} - {lo}", f"{m} >= 0")
-                                              for m, v, lo, hi in texts])}
-
-
 class Saturation(_Band):
     """Saturation: ``y = min(max(u, lower), upper)``, element by element, by mode.
 
@@ -292,14 +253,6 @@ class Saturation(_Band):
     def output(self, t, x, u, p):
         m, v, lo, hi = self._parts(x, u, p)
         return {"y": self._full(np.where(m > 0, hi, np.where(m < 0, lo, v)), m, v)}
-
-    def compiled_form(self, p):
-        # ``y = upper`` (m > 0), ``lower`` (m < 0), ``u`` (m = 0), per element.
-        if not unbatched(self, p):
-            return None
-        texts = (self._band_texts(p, i) for i in range(self._width))
-        return ScalarForm(outputs={"y": [f"({hi} if {m} > 0 else ({lo} if {m} < 0 else {v}))"
-                                         for m, v, lo, hi in texts]})
 
     def describe(self) -> str:
         return f"clip u to [{self._default('lower')}, {self._default('upper')}]"
@@ -339,14 +292,6 @@ class DeadZone(_Band):
     def output(self, t, x, u, p):
         m, v, lo, hi = self._parts(x, u, p)
         return {"y": self._full(np.where(m > 0, v - hi, np.where(m < 0, v - lo, 0.0)), m, v)}
-
-    def compiled_form(self, p):
-        # ``y = u - upper`` (m > 0), ``u - lower`` (m < 0), 0 (m = 0), per element.
-        if not unbatched(self, p):
-            return None
-        texts = (self._band_texts(p, i) for i in range(self._width))
-        return ScalarForm(outputs={"y": [f"(({v} - {hi}) if {m} > 0 else (({v} - {lo}) if {m} < 0 else 0.0))"
-                                         for m, v, lo, hi in texts]})
 
     def describe(self) -> str:
         return f"dead zone [{self._default('lower')}, {self._default('upper')}]"
@@ -465,35 +410,6 @@ class RateLimiter(_Elementwise):
         m_new = self._full(_band_mode(m, v, falling, rising), y, v)
         return np.concatenate([self._full(y, m_new), m_new])
 
-    def _rate_texts(self, p, i: int) -> tuple[str, str, str, str]:
-        """Element ``i``'s mode, tracking rate ``(u - y)/td``, rising and falling limit as form text."""
-        rising = self._param_text(p, "rising", i)
-        falling = f"(-{rising})" if self._symmetric else self._param_text(p, "falling", i)
-        rate = f"(({{u[{i}]}} - {{x[{i}]}}) / {self._param_text(p, 'td', i)})"
-        return f"{{x[{self._width + i}]}}", rate, rising, falling
-
-    def compiled_form(self, p):
-        # ``y`` is the state; ``y' = rising`` (m > 0), ``falling`` (m < 0), ``(u - y)/td`` (m = 0). ``derivs``
-        # has one expression per continuous state (the rows of ``deriv``), the modes being constants between
-        # events.
-        if not unbatched(self, p):
-            return None
-        w = self._width
-        texts = (self._rate_texts(p, i) for i in range(w))
-        return ScalarForm(outputs={"y": [f"{{x[{i}]}}" for i in range(w)]},
-                          derivs=[f"({rise} if {m} > 0 else ({fall} if {m} < 0 else {rate}))"
-                                  for m, rate, rise, fall in texts])
-
-    def guard_form(self, p):
-        # ``rate - rising`` (ties: above where m > 0) and ``rate - falling`` (where m >= 0), per element.
-        if not unbatched(self, p):
-            return None
-        texts = [self._rate_texts(p, i) for i in range(self._width)]
-        return {**self._guard_texts("rising", [self._sided_text(f"{rate} - {rise}", f"{m} > 0")
-                                               for m, rate, rise, fall in texts]),
-                **self._guard_texts("falling", [self._sided_text(f"{rate} - {fall}", f"{m} >= 0")
-                                                for m, rate, rise, fall in texts])}
-
     def describe(self) -> str:
         falling = f"-{self._default('rising')}" if self._symmetric else self._default("falling")
         return f"rate in [{falling}, {self._default('rising')}], td={self._default('td')}"
@@ -595,29 +511,6 @@ class Relay(_Elementwise):
         m, v, on, off = self._parts(x, u, p)
         return self._full(np.where(v > on, 1.0, np.where(v < off, 0.0, m)), m, v)
 
-    def compiled_form(self, p):
-        # ``y = on_value`` while on (m > 0.5), else ``off_value``.
-        if not unbatched(self, p):
-            return None
-        values = [(self._param_text(p, "on_value", i), self._param_text(p, "off_value", i))
-                  for i in range(self._width)]
-        return ScalarForm(outputs={"y": [f"({on} if {{x[{i}]}} > 0.5 else {off})"
-                                         for i, (on, off) in enumerate(values)]})
-
-    def guard_form(self, p):
-        # ``on``: ``u - on_threshold`` while off (ties below), -1 while on; ``off``: ``u - off_threshold``
-        # while on (ties above), +1 while off.
-        if not unbatched(self, p):
-            return None
-        on, off = [], []
-        for i in range(self._width):
-            m, v = f"{{x[{i}]}}", f"{{u[{i}]}}"
-            g_on = self._sided_text(f"{v} - {self._param_text(p, 'on_threshold', i)}", False)
-            g_off = self._sided_text(f"{v} - {self._param_text(p, 'off_threshold', i)}", True)
-            on.append(f"(-1.0 if {m} > 0.5 else {g_on})")
-            off.append(f"({g_off} if {m} > 0.5 else 1.0)")
-        return {**self._guard_texts("on", on), **self._guard_texts("off", off)}
-
     def describe(self) -> str:
         d = self._default
         return (f"on at u >= {d('on_threshold')} (y={d('on_value')}), "
@@ -690,21 +583,6 @@ class Switch(_Elementwise):
         m, g = self._control(x, u, p)
         return self._full(np.where(g > 0, 1.0, np.where(g < 0, 0.0, m)), g)
 
-    def compiled_form(self, p):
-        # ``y = u0`` (m > 0.5) or ``u2``, per element.
-        if not unbatched(self, p):
-            return None
-        return ScalarForm(outputs={"y": [f"({{u0[{i}]}} if {{x[{i}]}} > 0.5 else {{u2[{i}]}})"
-                                         for i in range(self._width)]})
-
-    def guard_form(self, p):
-        # ``u1 - threshold``, ties on the side of the mode (above where m > 0.5), per element.
-        if not unbatched(self, p):
-            return None
-        return self._guard_texts("threshold", [
-            self._sided_text(f"{{u1[{i}]}} - {self._param_text(p, 'threshold', i)}", f"{{x[{i}]}} > 0.5")
-            for i in range(self._width)])
-
     def describe(self) -> str:
         return f"u0 if u1 >= {self._default('threshold')} else u2"
 
@@ -732,14 +610,6 @@ class _SignMode(_Elementwise):
     def on_restart(self, t, x, u, p):
         m, v = self._parts(x, u, p)
         return self._full(np.where(v > 0, 1.0, np.where(v < 0, -1.0, m)), v)
-
-    def guard_form(self, p):
-        # ``tiny - |u|`` in mode 0, else ``u`` with ties on the mode's side, per element.
-        tiny = repr(float(TINY))
-        return self._guard_texts("zero", [
-            f"(({tiny} - abs({{u[{i}]}})) if {{x[{i}]}} == 0 else "
-            f"{self._sided_text(f'{{u[{i}]}}', f'{{x[{i}]}} > 0')})" for i in range(self._width)])
-
 
 class Abs(_SignMode):
     """Absolute value: ``y = s u`` with the mode ``s = +1`` or ``-1``, the sign of ``u``.
@@ -774,10 +644,6 @@ class Abs(_SignMode):
     def output(self, t, x, u, p):
         m, v = self._parts(x, u, p)
         return {"y": m * v}
-
-    def compiled_form(self, p):
-        # ``y = s u``, per element.
-        return ScalarForm(outputs={"y": [f"({{x[{i}]}} * {{u[{i}]}})" for i in range(self._width)]})
 
     def on_event(self, t, x, u, p, name):
         _, i = self._event(name)
@@ -825,10 +691,6 @@ class Sign(_SignMode):
 
     def output(self, t, x, u, p):
         return {"y": x}
-
-    def compiled_form(self, p):
-        # ``y = s``, per element.
-        return ScalarForm(outputs={"y": [f"{{x[{i}]}}" for i in range(self._width)]})
 
     def on_event(self, t, x, u, p, name):
         _, i = self._event(name)
@@ -923,33 +785,17 @@ class MinMax(_Elementwise):
 
     def on_restart(self, t, x, u, p):
         m, vals, active = self._parts(x, u, p)
-        stack = np.stack([self._full(v, active) for v in vals])
-        best = np.argmax(stack, axis=0) if self.kind == "max" else np.argmin(stack, axis=0)
-        extreme = np.take_along_axis(stack, best[np.newaxis], axis=0)[0]
-        return np.where(self._lead(extreme, active) > 0, best.astype(float), self._full(m, active))
-
-    def _active_text(self, i: int) -> str:
-        """The active input at element ``i``: the one the mode names (else the last, as ``_parts``)."""
-        text = f"{{{self._inputs_names[-1]}[{i}]}}"
-        for j in range(self._n - 2, -1, -1):
-            text = f"({{{self._inputs_names[j]}[{i}]}} if {{x[{i}]}} == {j} else {text})"
-        return text
-
-    def compiled_form(self, p):
-        # ``y = u_k``, ``k`` the mode, per element.
-        return ScalarForm(outputs={"y": [self._active_text(i) for i in range(self._width)]})
-
-    def guard_form(self, p):
-        # How far each input is beyond the active one (``u_j - u_k``, ``u_k - u_j`` for min), ties below.
-        out = {}
-        for name in self._inputs_names:
-            leads = []
-            for i in range(self._width):
-                v, active = f"{{{name}[{i}]}}", self._active_text(i)
-                lead = f"{v} - {active}" if self.kind == "max" else f"{active} - {v}"
-                leads.append(self._sided_text(lead, False))
-            out.update(self._guard_texts(name, leads))
-        return out
+        # The extreme input and its index, as np.argmax/np.argmin give them (the lowest index among
+        # equal values; the first NaN, which they take as the extreme), one comparison per input.
+        full = [self._full(v, active) for v in vals]
+        best, extreme = 0.0, full[0]
+        for j in range(1, self._n):
+            v = full[j]
+            beyond = v > extreme if self.kind == "max" else v < extreme
+            better = np.logical_or(beyond, np.logical_and(np.isnan(v), np.logical_not(np.isnan(extreme))))
+            best = np.where(better, float(j), best)
+            extreme = np.where(better, v, extreme)
+        return np.where(self._lead(extreme, active) > 0, best, self._full(m, active))
 
     def describe(self) -> str:
         return f"{self.kind}(u0..u{self._n - 1})"
@@ -1025,29 +871,11 @@ class Quantizer(_Elementwise):
 
     def on_restart(self, t, x, u, p):
         k, v, step = self._parts(x, u, p)
-        level = np.round(v / step)
+        level = np.rint(v / step)          # np.round to 0 decimals (half to even)
         # One correction keeps the level consistent with the thresholds the guards use.
         level = np.where(v > (level + 0.5) * step, level + 1.0, np.where(v < (level - 0.5) * step, level - 1.0, level))
-        beyond = (v > (k + 0.5) * step) | (v < (k - 0.5) * step)
+        beyond = np.logical_or(v > (k + 0.5) * step, v < (k - 0.5) * step)
         return self._full(np.where(beyond, level, k), v)
-
-    def compiled_form(self, p):
-        # ``y = k step``, per element.
-        if not unbatched(self, p):
-            return None
-        return ScalarForm(outputs={"y": [f"({{x[{i}]}} * {self._param_text(p, 'step', i)})"
-                                         for i in range(self._width)]})
-
-    def guard_form(self, p):
-        # ``u - (k + 1/2) step`` (ties below) and ``u - (k - 1/2) step`` (ties above), per element.
-        if not unbatched(self, p):
-            return None
-        up, down = [], []
-        for i in range(self._width):
-            k, v, step = f"{{x[{i}]}}", f"{{u[{i}]}}", self._param_text(p, "step", i)
-            up.append(self._sided_text(f"{v} - ({k} + 0.5) * {step}", False))
-            down.append(self._sided_text(f"{v} - ({k} - 0.5) * {step}", True))
-        return {**self._guard_texts("up", up), **self._guard_texts("down", down)}
 
     def describe(self) -> str:
         return f"step * round(u/step), step={self._default('step')}"

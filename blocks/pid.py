@@ -6,11 +6,11 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, BlockflowError, LinearForm, ParameterError
+from blockflow import Block, BlockflowError, ParameterError
 from blockflow.model import real_array
 
-from ._util import check_array, fmt, unbatched
-from .nonlinear import _band_event, _band_guards, _band_mode
+from ._util import check_array, fmt
+from .nonlinear import _band_event, _band_guards, _band_mode, _replace
 
 
 def _scalar(name: str, value: Any) -> float:
@@ -88,8 +88,8 @@ class PID(Block):
     mode 0 <-> +1) and ``lower`` (guard ``v - lower``: mode 0 <-> -1); on a
     surface a guard reads the side of the current mode, and the modes follow
     the conventions of :mod:`blocks.nonlinear`.
-    Without limits the block is linear and gives its
-    :class:`~blockflow.LinearForm`.
+    Without limits the block is linear: its traced ``output`` and ``deriv``
+    are affine in the states and the input.
 
     References
     ----------
@@ -159,8 +159,8 @@ class PID(Block):
     # -- pieces ----------------------------------------------------------------
     def _parts(self, x, u, p):
         """``(x, e, v)`` shaped alike: ``(n,)``/``(1,)`` or ``(n, B)``/``(1, B)``."""
-        x = np.asarray(x, dtype=float)
-        e = np.asarray(u["u"], dtype=float)
+        x = np.asanyarray(x)               # arrays already (traced ones stay traced)
+        e = np.asanyarray(u["u"])
         batched = x.ndim > 1 or e.ndim > 1 or any(np.ndim(p[name]) > 0 for name in self.params)
         if batched:
             x = x[:, np.newaxis] if x.ndim == 1 else x
@@ -227,33 +227,7 @@ class PID(Block):
         return self._with_mode(x, _band_mode(x[self._m], v, p["lower"], p["upper"])[0])
 
     def _with_mode(self, x, mode):
-        mode = np.asarray(mode, dtype=float)
-        shape = (x.shape[0], *np.broadcast_shapes(x.shape[1:], mode.shape))
-        out = np.array(np.broadcast_to(x, shape), dtype=float)
-        out[self._m.start] = mode
-        return out
-
-    def linear_form(self, p):
-        if self._has_lim or not unbatched(self, p):
-            return None
-        kp = float(p["kp"])
-        C, A, B = [], [], []
-        D = kp
-        if self._has_i:
-            C.append(1.0)
-            A.append(0.0)
-            B.append(float(p["ki"]))
-        if self._has_d:
-            gain = float(p["kd"]) / float(p["tf"])
-            C.append(-gain)
-            A.append(-1.0 / float(p["tf"]))
-            B.append(1.0 / float(p["tf"]))
-            D = kp + gain
-        n = len(C)
-        form = {"C": {"y": np.array([C]).reshape(1, n)}, "D": {("y", "u"): np.array([[D]])}}
-        if n:
-            form.update(A=np.diag(A), B={"u": np.array(B).reshape(n, 1)})
-        return LinearForm(**form)
+        return _replace(x, self._m.start, mode)      # a copy: x is the block's input
 
     def describe(self) -> str:
         d = self.param_values()

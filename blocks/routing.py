@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blockflow import Block, LinearForm
+from blockflow import Block
 
 from ._util import check_widths
 
@@ -33,13 +33,6 @@ class Mux(Block):
 
     def output(self, t, x, u, p):
         return {"y": np.concatenate([u[name] for name in self._names], axis=0)}
-
-    def linear_form(self, p):
-        total, offset, D = sum(self.widths), 0, {}
-        for name, w in zip(self._names, self.widths, strict=True):
-            D[("y", name)] = np.eye(total, w, -offset)
-            offset += w
-        return LinearForm(C={"y": np.zeros((total, 0))}, D=D)
 
     def describe(self) -> str:
         return f"widths {self.widths}"
@@ -72,11 +65,6 @@ class Demux(Block):
 
     def output(self, t, x, u, p):
         return {name: u["u"][sl] for name, sl in self._slices.items()}
-
-    def linear_form(self, p):
-        total = sum(self.widths)
-        return LinearForm(C={name: np.zeros((sl.stop - sl.start, 0)) for name, sl in self._slices.items()},
-                          D={(name, "u"): np.eye(total)[sl] for name, sl in self._slices.items()})
 
     def describe(self) -> str:
         return f"widths {self.widths}"

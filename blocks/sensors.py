@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from blockflow import Block, LinearForm
+from blockflow import Block
 
-from ._util import check_array, check_count, fmt, unbatched
+from ._util import check_array, check_count, fmt
 
 
 class Sensor(Block):
@@ -56,18 +56,8 @@ class Sensor(Block):
     def deriv(self, t, x, u, p):
         return (u["u"] - x) / p["tau"]
 
-    def linear_form(self, p):
-        if not unbatched(self, p):
-            return None
-        n = self.n_states
-        rate = 1.0 / float(p["tau"])
-        return LinearForm(C={"y": np.eye(n)}, D={}, A=-rate * np.eye(n), B={"u": rate * np.eye(n)})
-
     def diffusion(self, t, x, u, p):
         return np.broadcast_to(p["noise"], x.shape)
-
-    def diffusion_form(self, p):
-        return ["{p[noise]}"] * self.n_states if "noise" in self.params else None
 
     def describe(self) -> str:
         values = self.param_values()

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from blockflow import Block, ParameterError, ScalarForm
+from blockflow import Block, ParameterError
 from blockflow.model import Constant, Source  # noqa: F401  (one class each, shared with the engine)
 
-from ._util import as_width, check_array, common_width, fmt, lift, unbatched
+from ._util import as_width, check_array, common_width, fmt, lift
 
 
 class _TimeFunction(Block):
@@ -54,11 +54,6 @@ def _in_span(times: np.ndarray, t0: float, t1: float) -> np.ndarray:
     return np.unique(times[(times > t0) & (times <= t1)])
 
 
-def _field(p, name: str) -> str:
-    """The scalar form field of a one-element parameter: ``{p[name]}``, or ``{p[name][0]}`` for an array."""
-    return f"{{p[{name}]}}" if np.ndim(p[name]) == 0 else f"{{p[{name}][0]}}"
-
-
 class Step(_TimeFunction):
     """Step: ``y = initial`` for ``t < time``, ``y = final`` for ``t >= time``.
 
@@ -88,12 +83,6 @@ class Step(_TimeFunction):
     def breakpoints(self, t0, t1, p):
         return _in_span(p["time"], t0, t1)
 
-    def scalar_form(self, p):
-        if self._width != 1 or not unbatched(self, p):
-            return None
-        time, initial, final = (_field(p, k) for k in ("time", "initial", "final"))
-        return ScalarForm(outputs={"y": [f"({final} if {{t}} >= {time} else {initial})"]})
-
     def describe(self) -> str:
         return f"{self._default('initial')} -> {self._default('final')} at t={self._default('time')}"
 
@@ -119,12 +108,6 @@ class Sine(_TimeFunction):
     def output(self, t, x, u, p):
         amplitude, omega, phase, bias = self._lifted(t, p, x)
         return {"y": as_width(bias + amplitude * np.sin(omega * t + phase), self._width, t, x)}
-
-    def scalar_form(self, p):
-        if self._width != 1 or not unbatched(self, p):
-            return None
-        a, w, ph, b = (_field(p, k) for k in ("amplitude", "omega", "phase", "bias"))
-        return ScalarForm(outputs={"y": [f"{b} + {a} * math.sin({w} * {{t}} + {ph})"]})
 
     def describe(self) -> str:
         d = self._default
@@ -159,12 +142,6 @@ class Ramp(_TimeFunction):
 
     def breakpoints(self, t0, t1, p):
         return _in_span(p["start"], t0, t1)
-
-    def scalar_form(self, p):
-        if self._width != 1 or not unbatched(self, p):
-            return None
-        slope, start, initial = (_field(p, k) for k in ("slope", "start", "initial"))
-        return ScalarForm(outputs={"y": [f"{initial} + {slope} * ({{t}} - {start} if {{t}} > {start} else 0.0)"]})
 
     def describe(self) -> str:
         d = self._default
@@ -250,9 +227,8 @@ class Pulse(_TimeFunction):
 
     def output(self, t, x, u, p):
         amplitude, period, width, delay = self._lifted(t, p, x)
-        t_arr = np.asarray(t, dtype=float)
-        k = _last_edge(t_arr, lambda k: _rise(k, period, delay), (t_arr - delay) / period)
-        on = (k >= 0.0) & (t_arr < _fall(k, period, width, delay))
+        k = _last_edge(t, lambda k: _rise(k, period, delay), (t - delay) / period)
+        on = np.logical_and(k >= 0.0, t < _fall(k, period, width, delay))
         return {"y": as_width(np.where(on, amplitude, 0.0), self._width, t, x)}
 
     def breakpoints(self, t0, t1, p):
@@ -299,10 +275,7 @@ class Clock(_TimeFunction):
         super().__init__()
 
     def output(self, t, x, u, p):
-        return {"y": as_width(np.asarray(t, dtype=float)[np.newaxis, ...], 1, t, x)}
-
-    def scalar_form(self, p):
-        return ScalarForm(outputs={"y": ["{t}"]})
+        return {"y": as_width(np.asanyarray(t)[np.newaxis, ...], 1, t, x)}
 
     def describe(self) -> str:
         return "y = t"

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import FileFormatError, ParameterError
 from ..io.expressions import CONSTANTS, FUNCTIONS, Expression
-from .block import Block, LinearForm, ScalarForm
+from .block import Block
 from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
 
@@ -223,29 +223,6 @@ class Source(Block):
             y = np.broadcast_to(y.reshape(width, *(1,) * (x.ndim - 1)), (width, *x.shape[1:]))
         return y
 
-    def scalar_form(self, p):
-        if self._outputs["y"].width != 1 or not self._scalar_valued:
-            return None
-        if self._param_names:
-            if any(np.ndim(p[name]) for name in self._param_names):     # a parameter batch: the numpy path
-                return None
-            call = "{f}({t}" + "".join(f", {{p[{name}]}}" for name in self._param_names) + ")"
-            return ScalarForm(outputs={"y": ["{scalar}(" + call + ")"]}, names={"f": self.func, "scalar": _scalar})
-        return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
-
-    def compiled_form(self, p):
-        # func called from compiled code (numba compiles it): y_i = func(t)[i].
-        width = self._outputs["y"].width
-        if any(np.ndim(p[name]) for name in self._param_names):
-            return None
-        if isinstance(self.func, Expression):      # the checked expression written out as scalar code
-            texts = self.func.scalar_texts({"t": None}, width, self._param_names)
-            if texts is None or len(texts) not in (1, width):
-                return None
-            return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(width)]})
-        return ScalarForm(outputs={"y": [f"_element({{f}}({{t}}), {0 if self._scalar_valued else i})"
-                                         for i in range(width)]}, names={"f": self.func})
-
     def _shaped(self, value, batch: tuple[int, ...], width: int) -> np.ndarray:
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
 
@@ -313,12 +290,6 @@ class Constant(Block):
         if batch and value.ndim == 1:
             value = value[:, np.newaxis]
         return {"y": np.broadcast_to(value, (self._width, *batch))}
-
-    def linear_form(self, p):
-        if np.ndim(p["value"]) != self._params["value"].default.ndim:    # batched: no one matrix
-            return None
-        value = np.broadcast_to(p["value"], (self._width,))
-        return LinearForm(C={"y": np.zeros((self._width, 0))}, D={}, y0={"y": np.array(value)})
 
     def describe(self) -> str:
         return f"value={fmt(self._params['value'].default)}"

@@ -5,10 +5,10 @@
   :func:`eval_guards`, :func:`eval_event`, :func:`eval_restart` and
   :func:`eval_breakpoints`;
 * :func:`check_block` -- run every contract check on a block (declarations,
-  shapes, ``depends_on``, the batch axis, purity, diffusion, linear and
-  scalar forms, the hybrid methods) and fail with a :class:`BlockCheckError`
-  that names the broken rule and how to fix it; :func:`check_feedthrough`,
-  :func:`check_batch` and :func:`check_linear_form` are three of its checks
+  shapes, ``depends_on``, the batch axis, purity, diffusion, tracing, the
+  hybrid methods) and fail with a :class:`BlockCheckError` that names the
+  broken rule and how to fix it; :func:`check_feedthrough`,
+  :func:`check_batch` and :func:`check_traceable` are three of its checks
   on their own;
 * :func:`run_block` -- simulate one block alone, driven by given input signals;
 * :func:`step_response` -- the unit step response of a SISO block, laid out as
@@ -38,7 +38,7 @@ __all__ = [
     "check_batch",
     "check_block",
     "check_feedthrough",
-    "check_linear_form",
+    "check_traceable",
     "eval_breakpoints",
     "eval_deriv",
     "eval_event",
@@ -368,17 +368,15 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       not written to (they are passed read-only once), nothing on the block
       changes;
     * ``diffusion``: noise declared additive does not depend on ``x`` or ``u``;
-    * ``scalar_form``: a block's optional ``scalar_form(p)`` expressions give
-      the numbers of ``output`` and ``deriv``;
-    * ``linear_form``: a block's optional ``linear_form(p)`` matrices give
-      exactly the numbers of ``output`` and ``deriv``;
-    * ``compiled_form``: a block's optional ``compiled_form(p)`` (the form
-      the compiled backend uses, :mod:`blockflow.compiled`) gives the
-      numbers of ``output`` and ``deriv``, evaluated in Python;
-    * ``diffusion_form``: a noisy block's optional ``diffusion_form(p)``
-      gives the numbers of ``diffusion``;
-    * ``guard_form``: a block's optional ``guard_form(p)`` gives one
-      expression per event, with the numbers of ``guards``;
+    * ``traceable``: every method the engine calls on the block (``output``,
+      ``deriv``, ``diffusion``, ``guards``, ``update``, ``on_event`` for each
+      event, ``on_restart``) traces into an expression graph (the compiler
+      runs it once on symbolic values; the compiled backend, the affine
+      structure and the Jacobians come from the graph), and at every point
+      the graph gives the numbers of the method bit for bit. A method that
+      does not trace is named with the line of the block's source where
+      tracing stopped and why (a Python ``if`` on a value, ``float()``, a
+      write into an input);
     * ``hybrid``: ``update`` (a block with a sample time), ``on_event``
       (called with each declared event) and ``on_restart`` return the
       block's whole state vector, ``(n_states,)``; ``guards`` returns
@@ -389,11 +387,7 @@ def check_block(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, 
       jumps at each one (the value before the jump for every time below it,
       the value after at it), not beside it.
 
-    ``purity`` and ``batch`` cover the hybrid methods too, and the
-    ``linear_form`` and ``scalar_form`` rules refuse a form on a block with
-    discrete states, a sample time or events (such blocks run on the plain
-    plan); ``compiled_form`` refuses one only with a sample time (compiled
-    code holds modes constant between events).
+    ``purity`` and ``batch`` cover the hybrid methods too.
 
     The block is evaluated at a base point (``t``, ``x`` (default ``x0``),
     inputs ``u`` (default 0)) and ``n_points`` random points around it (``t``
@@ -514,19 +508,20 @@ def check_batch(block: Block, t: Any, x: Any, *, params: Mapping[str, Any] | Non
     c.compare_batch(t, X, U, p, ts, [p] * B, f"B = {B}")
 
 
-def check_linear_form(block: Block, *, params: Mapping[str, Any] | None = None, n_points: int = 3,
-                      seed: int = 0) -> None:
-    """The ``linear_form`` rule alone, at random points.
+def check_traceable(block: Block, *, t: float = 0.0, x: Any = None, u: Mapping[str, Any] | None = None,
+                    params: Mapping[str, Any] | None = None, discrete: Mapping[str, Any] | None = None,
+                    n_points: int = 3, seed: int = 0) -> None:
+    """The ``traceable`` rule alone, at the base point and ``n_points`` random ones.
 
-    If ``block.linear_form(p)`` returns a ``LinearForm``, its matrices must
-    reproduce ``output`` and ``deriv``.
+    Every hook of the block traces, and the traced graph gives the numbers
+    of the numpy method bit for bit (see :func:`check_block`).
 
     Parameters
     ----------
     block : Block
         The block under test.
-    params : mapping, optional
-        Parameter overrides by name.
+    t, x, u, params, discrete
+        The base point and the values of discrete states, as for :func:`check_block`.
     n_points : int
         Random points.
     seed : int
@@ -535,11 +530,13 @@ def check_linear_form(block: Block, *, params: Mapping[str, Any] | None = None, 
     Raises
     ------
     BlockCheckError
-        If the matrices give other numbers.
+        If a hook does not trace (the message gives the method, the line of
+        the block's source where tracing stopped and why), or a graph gives
+        other numbers than its method.
     """
-    c = _Checker(block, 0.0, None, {}, params, n_points, 1, seed, 0.0, 0.0)
+    c = _Checker(block, t, x, u, params, n_points, 1, seed, 0.0, 0.0, discrete)
     c.declarations()
-    c.linear_form(c.points(), c.params())
+    c.traceable(c.points(), c.params())
 
 
 # -- one block, simulated ---------------------------------------------------------

@@ -22,13 +22,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import BlockEvaluationError, BlockflowError
-from ..model import forms
 from ..model.block import Block
-from ..model.forms import FormError
 from ..model.shapes import conform
+from .traceable import traceable_rule
 
-RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form", "scalar_form",
-         "compiled_form", "diffusion_form", "guard_form", "hybrid")
+RULES = ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "traceable", "hybrid")
 
 #: The methods that return the block's whole new state vector.
 STATE_METHODS = ("update", "on_event", "on_restart")
@@ -727,159 +725,10 @@ class _Checker:
                               f"({_fmt(g)} at point 0, {_fmt(g2)} at point {k}). Fix: declare "
                               "add_noise(state, additive=False), or make the intensity depend on t and p only")
 
-    def no_form(self, rule: str) -> None:
-        """Hybrid blocks run on the plain plan: a form would bypass update, guards and modes."""
-        b = self.block
-        why = ((["discrete states"] if b.n_continuous != b.n_states else [])
-               + (["a sample time"] if b.sample_time is not None else []) + (["events"] if b.events else []))
-        if why:
-            self.fail(rule, f"{rule}(p) gives a form, but the block has {' and '.join(why)}: diagrams with such "
-                      "blocks run on the plain plan (output, deriv, update, guards and modes), which a form "
-                      f"would bypass. Fix: return None from {rule}(p) for this block")
-
-    # -- rule: linear_form ----------------------------------------------------------
-    def linear_form(self, pts, p) -> None:
-        """A block's optional ``linear_form(p)`` gives exactly the numbers of output and deriv."""
-        b = self.block
-        method = getattr(b, "linear_form", None)
-        try:
-            form = method(p) if callable(method) else None
-        except Exception as exc:
-            self.fail("linear_form", f"linear_form(p) raised {type(exc).__name__}: {exc}")
-        if form is None:
-            return
-        self.no_form("linear_form")
-        n = b.n_states
-        for o, k in form.D or {}:
-            if o not in b.outputs or k not in b.outputs[o].depends_on:
-                self.fail("linear_form", f"linear_form(): D[({o!r}, {k!r})] is given, but {o!r} does not list {k!r} "
-                          "in depends_on (or there is no such port)")
-        try:
-            forms.linear_parts(b, form)
-        except FormError as exc:
-            self.fail("linear_form", str(exc))
-        except (ValueError, KeyError, TypeError) as exc:
-            self.fail("linear_form", f"linear_form(): a matrix does not fit the ports ({type(exc).__name__}: {exc})")
-        for t, x, u in pts:
-            y = self.call("linear_form", "output", t, x, self.u_read(u), p)
-            want_y, want_dx = forms.linear_values(b, form, x, u)
-            for o in b.outputs:
-                want = want_y[o]
-                if not np.allclose(y[o], want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max())):
-                    self.fail("linear_form", f"output {o!r} is {_fmt(y[o])} but linear_form() gives {_fmt(want)}; "
-                              "the matrices must be exactly those of output()")
-            if n:
-                dx = self.call("linear_form", "deriv", t, x, u, p)
-                want = want_dx if want_dx is not None else np.zeros(np.shape(x))
-                if not np.allclose(dx, want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max())):
-                    self.fail("linear_form", f"deriv() is {_fmt(dx)} but linear_form() gives {_fmt(want)}; "
-                              "the matrices must be exactly those of deriv()")
-
-    # -- rules: scalar_form, compiled_form ------------------------------------------
-    def scalar_form(self, pts, p, rule: str = "scalar_form") -> None:
-        """A block's optional ``scalar_form(p)`` (or ``compiled_form(p)``, for ``rule="compiled_form"``)
-        expressions give the numbers of output and deriv."""
-        b = self.block
-        try:
-            form = getattr(b, rule)(p) if isinstance(b, Block) else None
-        except Exception as exc:
-            self.fail(rule, f"{rule}(p) raised {type(exc).__name__}: {exc}")
-        if form is None:
-            return
-        if rule == "scalar_form" or b.sample_time is not None:
-            self.no_form(rule)          # compiled code holds modes constant between events: compiled_form may
-
-        def values(t, x, u, stage):
-            try:
-                return forms.scalar_values(self.name, b, form, t, x, u, p, stage=stage, width=b.n_continuous)
-            except FormError as exc:
-                self.fail(rule, f"{rule}(): {exc}")
-            except Exception as exc:
-                self.fail(rule, f"{rule}(): an expression does not evaluate ({type(exc).__name__}: "
-                          f"{exc}); fields are {{u0[i]}}, {{x[i]}}, {{t}}, {{p[name]}} and the keys of names")
-
-        for t, x, u in pts:
-            if np.ndim(t):
-                continue
-            y = self.call(rule, "output", t, x, self.u_read(u), p)
-            got_y = values(t, x, self.u_read(u), "output")[0]
-            for o in b.outputs:
-                got = got_y[o]
-                # NaN on both sides agrees (sqrt of a negative input at a random point)
-                if not np.allclose(got, y[o], rtol=1e-12, atol=1e-12 * (1 + np.nanmax(np.abs(y[o]), initial=0)),
-                                   equal_nan=True):
-                    self.fail(rule, f"output {o!r} is {_fmt(y[o])} but {rule}() gives {_fmt(got)}")
-            if b.n_continuous and form.derivs:
-                dx = self.call(rule, "deriv", t, x, u, p)
-                got = values(t, x, u, "deriv")[1]
-                if not np.allclose(got, dx, rtol=1e-12, atol=1e-12 * (1 + np.nanmax(np.abs(dx), initial=0)),
-                                   equal_nan=True):
-                    self.fail(rule, f"deriv() is {_fmt(dx)} but {rule}() gives {_fmt(got)}")
-
-    def compiled_form(self, pts, p) -> None:
-        """A block's optional ``compiled_form(p)`` gives the numbers of output and deriv."""
-        self.scalar_form(pts, p, rule="compiled_form")
-
-    # -- rule: guard_form -----------------------------------------------------------
-    def guard_form(self, pts, p) -> None:
-        """A block's optional ``guard_form(p)`` gives the numbers of ``guards``."""
-        b = self.block
-        try:
-            exprs = b.guard_form(p) if isinstance(b, Block) else None
-        except Exception as exc:
-            self.fail("guard_form", f"guard_form(p) raised {type(exc).__name__}: {exc}")
-        if exprs is None:
-            return
-        if set(exprs) != set(b.events):
-            self.fail("guard_form", f"guard_form(p) gives {sorted(exprs)}, expected one expression for each event "
-                      f"{sorted(b.events)}")
-        names = list(exprs)
-        form = forms.ScalarFormLike(outputs={}, derivs=[exprs[n] for n in names])
-        for t, x, u in pts:
-            if np.ndim(t):
-                continue
-            g = self.call("guard_form", "guards", t, x, u, p)
-            try:
-                got = forms.scalar_values(self.name, b, form, t, x, u, p, stage="deriv", width=len(names))[1]
-            except FormError as exc:
-                self.fail("guard_form", f"guard_form(): {exc}")
-            except Exception as exc:
-                self.fail("guard_form", f"guard_form(): an expression does not evaluate ({type(exc).__name__}: "
-                          f"{exc})")
-            for name, value in zip(names, got, strict=True):
-                want = float(np.asarray(g[name], dtype=float))
-                # The sign matters on a surface: a tie is read as +-tiny on the mode's side.
-                if not (value == want or (np.sign(value) == np.sign(want)
-                                          and np.isclose(value, want, rtol=1e-12, atol=1e-300))):
-                    self.fail("guard_form", f"guards()[{name!r}] is {want!r} but guard_form() gives {value!r}")
-
-    # -- rule: diffusion_form -------------------------------------------------------
-    def diffusion_form(self, pts, p) -> None:
-        """A noisy block's optional ``diffusion_form(p)`` gives the numbers of ``diffusion``."""
-        b = self.block
-        try:
-            exprs = b.diffusion_form(p) if isinstance(b, Block) else None
-        except Exception as exc:
-            self.fail("diffusion_form", f"diffusion_form(p) raised {type(exc).__name__}: {exc}")
-        if exprs is None:
-            return
-        if not self.noisy:
-            self.fail("diffusion_form", "diffusion_form(p) gives expressions, but the block declares no noise; "
-                      "return None, or declare it with add_noise")
-        form = forms.ScalarFormLike(outputs={}, derivs=list(exprs))
-        for t, x, u in pts:
-            if np.ndim(t):
-                continue
-            g = self.call("diffusion_form", "diffusion", t, x, u, p)
-            try:
-                got = forms.scalar_values(self.name, b, form, t, x, u, p, stage="deriv", width=b.n_noise)[1]
-            except FormError as exc:
-                self.fail("diffusion_form", f"diffusion_form(): {exc}")
-            except Exception as exc:
-                self.fail("diffusion_form", f"diffusion_form(): an expression does not evaluate "
-                          f"({type(exc).__name__}: {exc})")
-            if not np.allclose(got, g, rtol=1e-12, atol=1e-12 * (1 + np.abs(g).max())):
-                self.fail("diffusion_form", f"diffusion() is {_fmt(g)} but diffusion_form() gives {_fmt(got)}")
+    # -- rule: traceable --------------------------------------------------------------
+    def traceable(self, pts, p) -> None:
+        """Every hook traces, and its graph gives the numbers of the numpy method (see :mod:`.traceable`)."""
+        traceable_rule(self, pts, p)
 
     def run(self, rules) -> None:
         before = {k: _snapshot(v) for k, v in vars(self.block).items()} if isinstance(self.block, Block) else {}
@@ -887,13 +736,10 @@ class _Checker:
         pts, p = self.points(), self.params()
         steps = {"shapes": self.shapes, "hybrid": self.hybrid, "depends_on": self.depends_on,
                  "batch": self.batched, "purity": self.purity, "diffusion": self.diffusion,
-                 "linear_form": self.linear_form, "scalar_form": self.scalar_form,
-                 "compiled_form": self.compiled_form, "diffusion_form": self.diffusion_form,
-                 "guard_form": self.guard_form}
+                 "traceable": self.traceable}
         # The shape rules always run (the others rely on them); purity next: an impure block would
         # confuse every later comparison.
-        for rule in ("shapes", "hybrid", "purity", "depends_on", "batch", "diffusion", "linear_form",
-                     "scalar_form", "compiled_form", "diffusion_form", "guard_form"):
+        for rule in ("shapes", "hybrid", "purity", "depends_on", "batch", "diffusion", "traceable"):
             if rule in ("shapes", "hybrid") or rule in rules:
                 steps[rule](pts, p)
         self.unchanged(before, "check_block's calls")

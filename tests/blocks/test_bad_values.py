@@ -272,7 +272,3 @@ def test_port_counts_are_bounded(cls_name, arg):
     block = make(cls_name, **{arg: 50})
     assert max(len(block.inputs), len(block.outputs)) == 50
 
-
-def test_wide_dot_product_has_no_generated_form():
-    assert blocks.DotProduct(3).scalar_form({}) is not None
-    assert blocks.DotProduct(10**6).scalar_form({}) is None

@@ -96,7 +96,6 @@ class TestSaturation:
         b3 = Saturation([-1.0, -2.0, -3.0], 1.0, width=3)
         assert widths(b3) == ({"u": 3}, {"y": 3})
         assert events(b3) == {f"{s}{i}": 0 for s in ("upper", "lower") for i in range(3)}
-        assert b.linear_form(b.param_values()) is None
 
     def test_output_is_the_mode(self):
         b = Saturation(-1.0, 2.0)

@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from blockflow import Diagram, ParameterError, simulate
-from blockflow.testing import check_block, check_linear_form, eval_deriv, eval_output
+from blockflow.testing import check_block, eval_deriv, eval_output
 from blocks import Constant, StateSpace, Step, Sum
 from blocks.nonlinear import TINY
 from blocks.pid import PID
@@ -92,19 +92,19 @@ class TestEquations:
         np.testing.assert_allclose(eval_output(PID(kp), u=e)["y"], [kp * e])
 
     def test_transfer_function_matches_control(self):
-        # Without limits the block is linear: its form is kp + ki/s + kd s/(tf s + 1).
+        # Without limits the block is linear, kp + ki/s + kd s/(tf s + 1): its matrices read off output
+        # and deriv at unit states and input (exact: each entry is one product or quotient).
         kp, ki, kd, tf = 2.0, 3.0, 0.5, 0.1
         b = PID(kp, ki, kd, tf)
-        form = b.linear_form(b.param_values())
-        got = ct.ss2tf(ct.ss(form.A, form.B["u"], form.C["y"], form.D[("y", "u")]))
+        eye = np.eye(2)
+        A = np.column_stack([eval_deriv(b, x=eye[i], u=0.0) for i in range(2)])
+        C = np.column_stack([eval_output(b, x=eye[i], u=0.0)["y"] for i in range(2)])
+        B, D = eval_deriv(b, x=[0.0, 0.0], u=1.0)[:, None], eval_output(b, x=[0.0, 0.0], u=1.0)["y"][:, None]
+        got = ct.ss2tf(ct.ss(A, B, C, D))
         s = ct.tf("s")
         want = kp + ki / s + kd * s / (tf * s + 1)
         w = np.logspace(-2, 3, 30)
         np.testing.assert_allclose(got(1j * w), want(1j * w), rtol=1e-12)
-        check_linear_form(b)
-        check_linear_form(PID(1.5, ki=2.0))
-        check_linear_form(PID(1.5))
-        assert PID(1.0, 1.0, limits=(-1, 1)).linear_form(PID(1.0, 1.0, limits=(-1, 1)).param_values()) is None
 
     def test_output_by_mode(self):
         b = PID(2.0, 1.0, limits=(-1.0, 1.5))

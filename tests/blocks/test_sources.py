@@ -392,10 +392,9 @@ class TestRamp:
         y = Ramp(1.0).output(2.0, batch_state(3), {}, p)["y"]
         np.testing.assert_array_equal(y, [[2.0, 4.0, -2.0]])
 
-    def test_scalar_form_and_contract(self):
+    def test_contract(self):
         check_block(Ramp(2.0, start=1.0, initial=-1.0))
         check_block(Ramp([1.0, -2.0], start=[0.5, 1.5], initial=1.0))
-        assert Ramp(2.0, start=1.0).scalar_form(Ramp(2.0, start=1.0).param_values()) is not None
 
     def test_describe(self):
         assert Ramp(2.0, start=1.0, initial=-1.0).describe() == "-1 + 2 max(t - 1, 0)"
