@@ -22,15 +22,17 @@ that whitelist; anything else (an attribute, a lambda, a comprehension,
 ``and``/``or``, a name such as ``__import__``) is refused with a
 :class:`~blockflow.errors.FileFormatError` naming the offending piece.
 The checked tree is turned once into nested Python closures that call the
-numpy functions; nothing is ever passed to ``eval``. The same checked tree
-gives the scalar text of the compiled backend (:meth:`Expression.scalar_texts`).
+numpy functions; nothing is ever passed to ``eval``. Being numpy code, an
+expression traces like any block method: the compiler records it into the
+block's expression graph (a block's parameters named in it as symbols),
+from which the compiled code is derived.
 """
 
 from __future__ import annotations
 
 import ast
 import operator
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -42,9 +44,6 @@ MAX_LENGTH = 10_000
 #: The deepest nesting of an expression (parentheses, calls, operators).
 MAX_DEPTH = 100
 
-# name -> (numpy function, number of arguments, scalar text for compiled code).
-# The texts are numba-compilable expressions of the arguments' texts; where and clip on scalars
-# are written out (np.clip is np.minimum(np.maximum(a, lo), hi) to the last bit).
 _UNARY = ("sin", "cos", "tan", "arcsin", "arccos", "arctan", "sinh", "cosh", "tanh", "exp", "expm1",
           "log", "log1p", "log10", "log2", "sqrt", "abs", "sign", "floor", "ceil", "logical_not")
 _BINARY = ("arctan2", "hypot", "minimum", "maximum", "power", "fmod", "logical_and", "logical_or")
@@ -54,11 +53,6 @@ FUNCTIONS: dict[str, tuple[Callable, int]] = {
     **{name: (getattr(np, name), 2) for name in _BINARY},
     "where": (np.where, 3),
     "clip": (np.clip, 3),
-}
-_TEXTS: dict[str, Callable[..., str]] = {
-    **{name: (lambda *a, name=name: f"np.{name}({', '.join(a)})") for name in (*_UNARY, *_BINARY)},
-    "where": lambda c, a, b: f"({a} if {c} else {b})",
-    "clip": lambda a, lo, hi: f"np.minimum(np.maximum({a}, {lo}), {hi})",
 }
 #: The named constants.
 CONSTANTS: dict[str, float] = {"pi": float(np.pi), "e": float(np.e), "inf": float(np.inf)}
@@ -201,68 +195,6 @@ class _Builder:
     _Tuple = _List
 
 
-class _Texts:
-    """The checked tree as numba-compilable scalar text (ScalarForm fields ``{t}``, ``{u[0]}``)."""
-
-    def __init__(self, widths: Mapping[str, int | None], element: int | None = None,
-                 params: Sequence[str] = ()) -> None:
-        self.widths = widths
-        self.params = frozenset(params)     # the block's parameters: the ScalarForm field {p[name]}
-        self.element = element          # a whole vector input stands for this element of it (elementwise math)
-
-    def text(self, node: ast.AST) -> str | None:
-        method = getattr(self, f"_{type(node).__name__}")
-        return method(node)
-
-    def _Constant(self, node):
-        value = float(node.value)
-        return "math.inf" if value == np.inf else repr(value)          # 1e999 is inf
-
-    def _Name(self, node):
-        if node.id in self.params:
-            return f"{{p[{node.id}]}}"
-        if node.id in self.widths:
-            width = self.widths[node.id]
-            if width is None:
-                return f"{{{node.id}}}"
-            if width == 1:
-                return f"{{{node.id}[0]}}"
-            if self.element is None or self.element >= width:
-                return None                                     # a whole vector is no scalar
-            return f"{{{node.id}[{self.element}]}}"
-        value = CONSTANTS[node.id]
-        return "math.inf" if value == np.inf else repr(value)
-
-    def _BinOp(self, node):
-        left, right = self.text(node.left), self.text(node.right)
-        return None if left is None or right is None else f"({left} {_BINOPS[type(node.op)][1]} {right})"
-
-    def _UnaryOp(self, node):
-        inner = self.text(node.operand)
-        return None if inner is None else f"({_UNARYOPS[type(node.op)][1]}{inner})"
-
-    def _Compare(self, node):
-        terms = [self.text(n) for n in (node.left, *node.comparators)]
-        if any(t is None for t in terms):
-            return None
-        pairs = [f"({terms[k]} {_COMPARE[type(op)][1]} {terms[k + 1]})" for k, op in enumerate(node.ops)]
-        return pairs[0] if len(pairs) == 1 else "(" + " and ".join(pairs) + ")"
-
-    def _Call(self, node):
-        args = [self.text(a) for a in node.args]
-        return None if any(a is None for a in args) else _TEXTS[node.func.id](*args)
-
-    def _Subscript(self, node):
-        width = self.widths.get(node.value.id)
-        k = node.slice.value
-        return f"{{{node.value.id}[{k}]}}" if width is not None and k < width else None
-
-    def _List(self, node):
-        return None              # a vector inside an expression: only at the top (see scalar_texts)
-
-    _Tuple = _List
-
-
 class Expression:
     """A function written in blockflow's small language (see the module docstring).
 
@@ -346,42 +278,6 @@ class Expression:
     def is_vector(self) -> bool:
         """True when the expression is a list ``[a, b, ...]`` (one value per element)."""
         return isinstance(self._tree, ast.List | ast.Tuple)
-
-    def scalar_texts(self, widths: Mapping[str, int | None], width: int = 1,
-                     params: Sequence[str] = ()) -> list[str] | None:
-        """The expression as scalar text for compiled code: one string per output element.
-
-        Every operation of the language is elementwise, so element ``i`` of
-        an expression of whole vector inputs (``2*u``) is the expression of
-        their elements ``i`` (``2*u[i]``).
-
-        Parameters
-        ----------
-        widths : mapping of str to int or None
-            Each argument's width (None for the scalar ``t``). The texts use
-            the :class:`~blockflow.ScalarForm` fields ``{t}`` and ``{u[0]}``.
-        width : int
-            The output's width.
-        params : sequence of str
-            The names that are the block's (scalar) parameters: written as the
-            field ``{p[name]}``.
-
-        Returns
-        -------
-        list of str or None
-            ``width`` texts, or one (a scalar, broadcast); None when the
-            expression has no scalar form of that width (a list of vectors):
-            the block then runs on the Python backend.
-        """
-        if self.is_vector:
-            writer = _Texts(widths, params=params)
-            texts = [writer.text(n) for n in self._tree.elts]
-            return None if any(t is None for t in texts) or len(texts) != width else texts
-        scalar = _Texts(widths, params=params).text(self._tree)
-        if scalar is not None:
-            return [scalar]
-        texts = [_Texts(widths, i, params).text(self._tree) for i in range(width)]
-        return None if any(t is None for t in texts) else texts
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Expression) and other.text == self.text

@@ -146,18 +146,6 @@ def test_a_string_source_simulates_as_the_lambda_does():
     assert np.array_equal(a.t, b.t) and np.array_equal(a.x, b.x) and a.nfev == b.nfev
 
 
-def test_scalar_texts_for_compiled_code():
-    assert expression("0.5*sin(16.1*t)").scalar_texts({"t": None}) == ["(0.5 * np.sin((16.1 * {t})))"]
-    f = expression("[where(u[0] > 1, u[1], 0), clip(u[1], -1, 1e999)]", ("u",))
-    assert f.scalar_texts({"u": 2}, 2) == ["({u[1]} if ({u[0]} > 1.0) else 0.0)",
-                                        "np.minimum(np.maximum({u[1]}, (-1.0)), math.inf)"]
-    assert expression("2*u", ("u",)).scalar_texts({"u": 1}) == ["(2.0 * {u[0]})"]
-    # Elementwise: element i of an expression of whole vectors is the expression of their elements i.
-    assert expression("2*u + t", ("t", "u")).scalar_texts({"t": None, "u": 2}, 2) == [
-        "((2.0 * {u[0]}) + {t})", "((2.0 * {u[1]}) + {t})"]
-    assert expression("[u, u]", ("u",)).scalar_texts({"u": 2}, 4) is None      # a list of vectors: none
-
-
 def test_expressions_run_compiled_as_the_functions_they_stand_for():
     pytest.importorskip("numba")
 
