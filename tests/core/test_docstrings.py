@@ -59,7 +59,7 @@ The rules
    typo) and descriptions that lost their indentation.
 6. A property needs only rule 1 (a summary line).
 7. An override without a docstring of its own -- a library block's
-   ``output``, ``deriv``, ``diffusion``, ``linear_form``, ``scalar_form``,
+   ``output``, ``deriv``, ``diffusion``, ``guards``, ``on_event``,
    ``describe`` -- is checked against the docstring of the method it overrides
    in a blockflow base class, which documents the contract: its signature must
    still match that docstring (``output(self, t, x, u, p)``, same names, same

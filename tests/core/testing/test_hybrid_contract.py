@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from blockflow import Block, BlockEvaluationError, BlockflowError
-from blockflow.model import LinearForm, ScalarForm
 from blockflow.testing import (
     RULES,
     BlockCheckError,
@@ -201,8 +200,7 @@ def test_modes_drawn_from_given_values():
 
 
 def test_rules_keep_their_order_and_hybrid_comes_last():
-    assert RULES[:8] == ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form",
-                         "scalar_form")
+    assert RULES[:7] == ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "traceable")
     assert RULES[-1] == "hybrid"
 
 
@@ -577,24 +575,6 @@ def test_check_batch_covers_the_hybrid_methods():
 
     with pytest.raises(BlockCheckError, match=r"on_restart\(\) with B = 4: column 0 is"):
         check_batch(Sum(), 0.0, x, u=rng.normal(size=(1, 4)))
-
-
-# -- forms are refused on hybrid blocks ----------------------------------------------------
-def test_linear_form_refused_for_a_sampled_block():
-    class Linear(DiscreteCounter):
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.eye(1)}, D={})
-
-    broken("linear_form", r"linear_form\(p\) gives a form, but the block has discrete states and a sample "
-           "time", Linear())
-
-
-def test_scalar_form_refused_for_a_block_with_events():
-    class Scalar(Ball):
-        def scalar_form(self, p):
-            return ScalarForm(outputs={"h": ["{x[0]}"]}, derivs=["{x[1]}", f"{-float(p['g'])!r}"])
-
-    broken("scalar_form", r"scalar_form\(p\) gives a form, but the block has events", Scalar())
 
 
 # -- the discrete= keyword -----------------------------------------------------------------

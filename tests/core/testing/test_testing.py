@@ -14,7 +14,7 @@ from blockflow.testing import (
     check_batch,
     check_block,
     check_feedthrough,
-    check_linear_form,
+    check_traceable,
     eval_output,
     run_block,
     step_response,
@@ -442,72 +442,54 @@ def test_eval_output_still_checks_names():
         eval_output(Good(), u=1.0)
 
 
-# -- linear_form -------------------------------------------------------------------
-LinearForm = getattr(__import__("blockflow.block", fromlist=["LinearForm"]), "LinearForm", None)
-needs_linear_form = pytest.mark.skipif(LinearForm is None, reason="blockflow has no LinearForm")
+# -- traceable ----------------------------------------------------------------------
+class CastLag(Lag):
+    """x' = (u - x)/tau with the time constant read as a Python float: deriv does not trace."""
+
+    def deriv(self, t, x, u, p):
+        return (u["u"] - x) / float(p["tau"])
 
 
-class LinearLag(Lag):
-    """x' = (u - x)/tau, y = x, with its linear form."""
+class BranchingScale(Scale):
+    """y = k u where u > 0, else 0, written with a Python if: output does not trace."""
 
-    def linear_form(self, p):
-        tau = float(p["tau"])
-        return LinearForm(C={"y": np.eye(1)}, D={}, A=-np.eye(1) / tau, B={"u": np.eye(1) / tau})
-
-
-@needs_linear_form
-def test_linear_form_matching_passes():
-    check_block(LinearLag(tau=0.5))
+    def output(self, t, x, u, p):
+        if u["u"][0] > 0:
+            return {"y": p["k"] * u["u"]}
+        return {"y": np.zeros(1)}
 
 
-@needs_linear_form
-def test_linear_form_wrong_numbers():
-    class Off(LinearLag):
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.eye(1)}, D={}, A=-np.eye(1), B={"u": np.eye(1)})   # forgot tau
+class TwoFaced(Scale):
+    """y = k u on numbers but 2 k u on the tracer's values: its trace disagrees with its numpy method."""
 
-    broken("linear_form", r"deriv\(\) is .* but linear_form\(\) gives", Off(tau=0.5))
-    check_linear_form(LinearLag(tau=0.5))
-    with pytest.raises(BlockCheckError, match="linear_form"):
-        check_linear_form(Off(tau=0.5))
+    def output(self, t, x, u, p):
+        k = p["k"] * 2.0 if u["u"].dtype == object else p["k"]
+        return {"y": k * u["u"]}
 
 
-@needs_linear_form
-def test_linear_form_contradicts_depends_on():
-    class Direct(LinearLag):
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.eye(1)}, D={("y", "u"): np.zeros((1, 1))}, A=-np.eye(1) / p["tau"],
-                              B={"u": np.eye(1) / p["tau"]})
-
-    broken("linear_form", r"D\[\('y', 'u'\)\] is given, but 'y' does not list 'u' in depends_on", Direct())
-
-
-@needs_linear_form
-def test_linear_form_wrong_shape_and_raising():
-    class Wide(LinearLag):
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.eye(2)}, D={})
-
-    broken("linear_form", r"'y' has shape \(2, 2\), expected \(1, 1\)", Wide())
-
-    class Raises(LinearLag):
-        def linear_form(self, p):
-            raise KeyError("A")
-
-    broken("linear_form", r"linear_form\(p\) raised KeyError", Raises())
+def traceable_broken(match, block, **kwargs):
+    with pytest.raises(BlockCheckError, match=match) as info:
+        check_block(block, rules=("traceable",), **kwargs)
+    assert info.value.rule == "traceable"
+    with pytest.raises(BlockCheckError, match=match):
+        check_traceable(block, **kwargs)
+    return str(info.value)
 
 
-def test_scalar_form_that_disagrees_is_caught():
-    from blockflow import ScalarForm
+def test_traceable_blocks_pass():
+    for block in (Good(), Lag(), Scale(3.0, width=2), Mixed()):
+        check_traceable(block, n_points=5)
 
-    class WrongScalar(Scale):
-        def scalar_form(self, p):
-            return ScalarForm(outputs={"y": [f"{float(p['k']) + 1.0!r} * {{u[0]}}"]})
 
-    class RightScalar(Scale):
-        def scalar_form(self, p):
-            return ScalarForm(outputs={"y": [f"{float(p['k'])!r} * {{u[0]}}"]})
+def test_a_hook_that_does_not_trace_is_named_with_its_line():
+    msg = traceable_broken(r"rule 'traceable' broken: 1 hook\(s\) do not trace", CastLag(tau=0.5))
+    assert "deriv" in msg and "CastLag" in msg
+    assert 'test_testing.py:' in msg and 'float(p["tau"])' in msg      # the line where tracing stopped
+    msg = traceable_broken("do not trace", BranchingScale(2.0))
+    assert "output" in msg and 'if u["u"][0] > 0:' in msg and "np.where" in msg
 
-    check_block(RightScalar(2.0))
-    with pytest.raises(BlockCheckError, match="scalar_form.*output 'y'"):
-        check_block(WrongScalar(2.0))
+
+def test_a_trace_that_disagrees_with_the_numpy_method_is_caught():
+    msg = traceable_broken(r"output\(\) port 'y' gives \[.*\] but its traced graph gives", TwoFaced(1.5),
+                           u={"u": 1.0})
+    assert "bit for bit" in msg
