@@ -8,6 +8,7 @@ import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
 from blockflow import Block, ParameterError
+from blockflow.compiler.tracer import opaque
 
 from ._util import check_count, fmt, real_array
 
@@ -121,15 +122,30 @@ class LookupTable(Block):
 
     def output(self, t, x, u, p):
         values, uu = p["values"], u["u"]
+        if uu.dtype == object:      # traced: the lookup is not numpy arithmetic, but one opaque node per element
+            return {"y": self._opaque(values, uu)}
+        return {"y": self._lookup(values, uu)}
+
+    def _lookup(self, values, uu) -> np.ndarray:
+        """The interpolation: ``uu`` of shape (width,) or (width, B) -> ``y`` of the output's shape."""
         batched = values.ndim > len(self._grid)
         if self._nd:
-            return {"y": self._table_nd(values, uu, batched)}
+            return self._table_nd(values, uu, batched)
         (b,) = self._grid
         if not batched:
-            return {"y": np.interp(uu, b, values)}
+            return np.interp(uu, b, values)
         B = values.shape[-1]
         uu = np.broadcast_to(uu if uu.ndim == 2 else uu[:, np.newaxis], (uu.shape[0], B))
-        return {"y": np.stack([np.interp(uu[:, j], b, values[:, j]) for j in range(B)], axis=1)}
+        return np.stack([np.interp(uu[:, j], b, values[:, j]) for j in range(B)], axis=1)
+
+    def _opaque(self, values, uu):
+        """The traced output: :meth:`_lookup` called on the table (a parameter: symbols) and the input,
+        one call per output element (a 1-D table's element reads its own input element only)."""
+        label = f"LookupTable({self.describe()})"
+        if self._nd:
+            return opaque(self._lookup, values, uu, size=1, label=label)
+        return np.concatenate([opaque(self._lookup, values, uu[i:i + 1], size=1, label=label)
+                               for i in range(uu.shape[0])])
 
     def _table_nd(self, values, uu, batched: bool) -> np.ndarray:
         """The n-D lookup: ``uu`` of shape (k,) or (k, B) -> (1,) or (1, B)."""

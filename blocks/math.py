@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from blockflow import Block, Expression, ParameterError
-from blockflow.model import block_function, fit, probe
+from blockflow.model import block_function, call_function, fit, probe
 
 from ._util import MAX_PORTS, check_array, check_count, check_widths, fmt, is_int, matvec
 
@@ -260,7 +260,8 @@ class Function(Block):
     def output(self, t, x, u, p):
         args = [u[name] for name in self._names]
         values = [p[name] for name in self._param_names]
-        value = self.func(t, *args, *values) if self._with_time else self.func(*args, *values)
+        value = call_function(self, self.func, ([t] if self._with_time else []) + args + values, x,
+                              1 if self._single else self._width)
         batch = args[0].shape[1:]
         if values:          # a parameter batch (B,) makes a batch of an unbatched input too
             batch = np.broadcast_shapes(batch, *(np.shape(v) for v in values))

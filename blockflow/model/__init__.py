@@ -24,11 +24,12 @@ from .checks import (
 from .diagram import Diagram
 from .forms import FormError
 from .shapes import conform, fit, probe
-from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function
+from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function, call_function
 
 __all__ = [
     "MAX_WIDTH",
     "block_function",
+    "call_function",
     "Block",
     "Constant",
     "ConstantSignal",

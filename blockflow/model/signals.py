@@ -22,17 +22,40 @@ from .checks import check_array, check_count, fmt
 from .shapes import fit, probe
 
 
-def _scalar(value) -> float:
-    """A function's one-element result as a float (generated code); anything
-    else raises, and the plain plan then names the block."""
-    if isinstance(value, (float, int)):    # numpy's float64 is a float too
-        return float(value)
-    if np.iscomplexobj(value):
-        raise ValueError(f"returned complex {value!r}, expected a real number")
-    arr = np.asarray(value, dtype=float)
-    if arr.size != 1:
-        raise ValueError(f"returned {arr.size} values, expected one")
-    return float(arr.reshape(-1)[0])
+def call_function(block: Block, func: Any, args: Sequence[Any], x: np.ndarray, size: int) -> Any:
+    """``func(*args)`` as a ``Source`` or ``Function`` calls its function, numbers or traced.
+
+    On numbers (the plain plan) it is the call itself. While the compiler
+    traces the block (``x`` holds the tracer's symbols) an
+    :class:`~blockflow.Expression` is numpy code and traces through, its
+    parameters symbols like every other; any other callable is not traced
+    but becomes one opaque node of the graph, calling ``func`` on the
+    arguments (``size`` values: one for a scalar-valued function, else the
+    width), which the compiled backend compiles with numba where it can.
+
+    Parameters
+    ----------
+    block : Block
+        The calling block (its class names the node).
+    func : callable
+        The block's function.
+    args : sequence
+        The arguments: ``t``, inputs, parameter values.
+    x : ndarray
+        The block's states, only looked at for their dtype (object while traced).
+    size : int
+        How many values ``func`` returns.
+
+    Returns
+    -------
+    object
+        What ``func`` returned, or the traced array of the opaque node's ``size`` values.
+    """
+    if not x.dtype.hasobject or isinstance(func, Expression):
+        return func(*args)
+    from ..compiler.tracer import opaque  # the compiler builds on the model: imported when first traced
+    name = getattr(func, "__name__", type(func).__name__)
+    return opaque(func, *args, size=size, label=f"{type(block).__name__}.func {name}")
 
 
 def block_function(block: Block, func: Any, args: Sequence[str], params: Mapping[str, Any] | None
@@ -202,7 +225,7 @@ class Source(Block):
         width = self._outputs["y"].width
         if self._param_names:
             return {"y": self._with_params(t, x, p, width)}
-        value = self.func(t)
+        value = call_function(self, self.func, (t,), x, 1 if self._scalar_valued else width)
         if t.__class__ is float or np.ndim(t) == 0:
             if value.__class__ is float and width == 1 and x.ndim == 1:   # the common case, kept cheap
                 return {"y": np.array((value,))}
