@@ -150,6 +150,11 @@ class LookupTable(Block):
     def _table_nd(self, values, uu, batched: bool) -> np.ndarray:
         """The n-D lookup: ``uu`` of shape (k,) or (k, B) -> (1,) or (1, B)."""
         k = len(self._grid)
+        # scipy's interpolator takes another route for a writeable table (its compiled loop) than for a
+        # read-only one, rounding differently: read-only always, whoever passes the table (parameters are
+        # read-only; an opaque call's rebuilt arguments are not), so that one table gives one answer.
+        values = values.view()
+        values.flags.writeable = False
         lower = self._lower.reshape((k,) + (1,) * (uu.ndim - 1))
         upper = self._upper.reshape((k,) + (1,) * (uu.ndim - 1))
         points = np.clip(uu, lower, upper)                  # clamping; NaN stays NaN

@@ -79,6 +79,12 @@ def _sided(g, above):
     return np.where(g == 0, np.where(above, TINY, -TINY), g)
 
 
+def _across(m):
+    """The sign mode across the surface from ``m``: ``-m``, with mode 0 kept +0 (``0.0 - m``, written so
+    that no constant 0 is folded into the trace: ``0 - m`` is not ``-m`` for ``m = 0``)."""
+    return np.where(m == 0, 0.0, -m)
+
+
 def _band_guards(m, v, lo, hi):
     """Guards of a clip of ``v`` to ``[lo, hi]`` (mode ``m``): ``(v - hi, v - lo)``, ties on the mode's side."""
     return _sided(v - hi, m > 0), _sided(v - lo, m >= 0)
@@ -648,7 +654,7 @@ class Abs(_SignMode):
     def on_event(self, t, x, u, p, name):
         _, i = self._event(name)
         m, v = self._parts(x, u, p)
-        return _replace(m, i, np.where(v[i] > 0, 1.0, np.where(v[i] < 0, -1.0, 0.0 - m[i])))
+        return _replace(m, i, np.where(v[i] > 0, 1.0, np.where(v[i] < 0, -1.0, _across(m[i]))))
 
     def describe(self) -> str:
         return "|u|"
@@ -695,7 +701,7 @@ class Sign(_SignMode):
     def on_event(self, t, x, u, p, name):
         _, i = self._event(name)
         m, v = self._parts(x, u, p)
-        return _replace(m, i, np.where(v[i] > 0, 1.0, np.where(v[i] < 0, -1.0, 0.0 - m[i])))
+        return _replace(m, i, np.where(v[i] > 0, 1.0, np.where(v[i] < 0, -1.0, _across(m[i]))))
 
     def describe(self) -> str:
         return "sign(u)"

@@ -156,14 +156,13 @@ class PulseTrain(Block):
         self.add_param("amplitude", amplitude)
 
     def _count(self, t):
-        t = np.asarray(t, dtype=float)
         n = np.floor(t / self.period)
         n = np.where((n + 1) * self.period <= t, n + 1, n)
         return np.where(n * self.period > t, n - 1, n)
 
     def output(self, t, x, u, p):
         n = self._count(t)
-        y = np.where(np.asarray(t) < n * self.period + self.width, p["amplitude"], 0.0)
+        y = np.where(t < n * self.period + self.width, p["amplitude"], 0.0)
         return {"y": np.broadcast_to(y, np.broadcast_shapes(np.shape(y), x.shape[1:]))[None]}
 
     def breakpoints(self, t0, t1, p):
@@ -589,8 +588,9 @@ class Indexed(Relay):
 
 
 def test_discrete_states_keep_their_base_value_unless_told():
-    check_block(Indexed())                                   # modes are not perturbed at random
-    check_block(Indexed(), discrete={"mode": [0.0, 1.0]})
+    untraced = tuple(rule for rule in RULES if rule != "traceable")     # a mode read as an index does not trace
+    check_block(Indexed(), rules=untraced)                    # modes are not perturbed at random
+    check_block(Indexed(), discrete={"mode": [0.0, 1.0]}, rules=untraced)
     broken("shapes", "mode 5.0 is no index", Indexed(), discrete={"mode": [0.0, 1.0, 5.0]}, seed=3)
 
 
