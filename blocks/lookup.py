@@ -8,7 +8,7 @@ import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
 from blockflow import Block, ParameterError
-from blockflow.compiler.tracer import opaque
+from blockflow.model import opaque
 
 from ._util import check_count, fmt, real_array
 

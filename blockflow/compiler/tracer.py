@@ -34,6 +34,7 @@ import numpy as np
 
 from ..errors import BlockflowError, ParameterError
 from ..model.block import Block
+from ..model.opaque import register_opaque
 from . import graph
 from .graph import Node, NotTraceable, Opaque, sym
 from .traced_array import Traced, objects, scalar, traced_array
@@ -536,3 +537,8 @@ def _assemble(parts, shape: tuple[int, ...]):
     arr = np.stack([np.broadcast_to(np.asarray(e, dtype=float), batch) for e in parts]) if parts \
         else np.zeros((0, *batch))
     return arr.reshape(shape + batch)
+
+
+# Block code calls blockflow.model.opaque (the library imports only the model, which cannot import the
+# compiler built on it); the model forwards to this implementation once the tracer is loaded.
+register_opaque(opaque)

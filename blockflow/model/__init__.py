@@ -23,6 +23,7 @@ from .checks import (
 )
 from .diagram import Diagram
 from .forms import FormError
+from .opaque import opaque
 from .shapes import conform, fit, probe
 from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function, call_function
 
@@ -55,6 +56,7 @@ __all__ = [
     "fmt",
     "is_int",
     "is_number",
+    "opaque",
     "probe",
     "real_array",
 ]

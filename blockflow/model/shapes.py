@@ -27,24 +27,14 @@ class NoBatchAxis(BlockEvaluationError):
 
 
 def _symbolic(value) -> bool:
-    """Whether ``value`` holds the tracer's symbols (graph nodes) rather than numbers."""
-    if isinstance(value, (float, int)) or (isinstance(value, np.ndarray) and not value.dtype.hasobject):
-        return False
-    from ..compiler.graph import Node  # the compiler builds on the model: imported when needed
-    if isinstance(value, np.ndarray):
-        return any(isinstance(v, Node) for v in value.flat)
-    return isinstance(value, Node)
-
-
-def _as_traced(value) -> np.ndarray:
-    """A traced value (a node, or an array of nodes and numbers) as the tracer's array."""
-    from ..compiler.tracer import Traced
-    return value if isinstance(value, Traced) else np.asarray(value, dtype=object).view(Traced)
+    """Whether ``value`` is the tracer's: an array of graph nodes (an object-dtype subclass of ndarray,
+    ``blockflow.compiler.tracer.Traced``) rather than numbers."""
+    return isinstance(value, np.ndarray) and type(value) is not np.ndarray and value.dtype.hasobject
 
 
 def _as_float(value, shape, what: str) -> np.ndarray:
-    if _symbolic(value):        # a traced method (the compiler's tracer): shaped by the same rules, never cast
-        return _as_traced(value)
+    if _symbolic(value):        # a traced method: shaped by the same rules, never cast
+        return value
     if np.iscomplexobj(value) and np.any(np.imag(value) != 0):
         raise BlockEvaluationError(f"{what}: returned complex {value!r}, expected real values of shape {shape}")
     try:

@@ -19,6 +19,7 @@ from ..errors import FileFormatError, ParameterError
 from ..io.expressions import CONSTANTS, FUNCTIONS, Expression
 from .block import Block
 from .checks import check_array, check_count, fmt
+from .opaque import opaque
 from .shapes import fit, probe
 
 
@@ -53,7 +54,6 @@ def call_function(block: Block, func: Any, args: Sequence[Any], x: np.ndarray, s
     """
     if not x.dtype.hasobject or isinstance(func, Expression):
         return func(*args)
-    from ..compiler.tracer import opaque  # the compiler builds on the model: imported when first traced
     name = getattr(func, "__name__", type(func).__name__)
     return opaque(func, *args, size=size, label=f"{type(block).__name__}.func {name}")
 
