@@ -65,19 +65,17 @@ def common_width(owner: str, values: dict[str, np.ndarray]) -> int:
 def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``M @ v`` for ``M`` of shape (m, n) or (m, n, B) and ``v`` of shape (n,) or (n, B).
 
-    Summed column by column, left to right (``M[:, 0] v[0] + M[:, 1] v[1] + ...``): the order of the
-    block's traced graph and of the code compiled from it. numpy's ``@`` calls BLAS, whose kernels
-    (blocked sums, fused multiply-adds) round differently from one machine to the next.
+    Summed left to right, ``M[:, 0] v[0] + M[:, 1] v[1] + ...`` (a running sum, ``np.add.accumulate``, which
+    adds in order): the order of the block's traced graph and of the code compiled from it. numpy's
+    ``@`` calls BLAS, whose kernels (blocked sums, fused multiply-adds) round differently from one
+    machine to the next.
     """
-    batch = np.broadcast_shapes(M.shape[2:], v.shape[1:])
     if M.shape[1] == 0:
-        return np.zeros((M.shape[0], *batch))
-    # Column j as (m,) or (m, B); with v batched and M not, (m, 1) against v[j] of shape (B,).
-    col = (lambda j: M[:, j, np.newaxis]) if M.ndim == 2 and v.ndim == 2 else (lambda j: M[:, j])
-    y = col(0) * v[0]
-    for j in range(1, M.shape[1]):
-        y = y + col(j) * v[j]
-    return y
+        return np.zeros((M.shape[0], *np.broadcast_shapes(M.shape[2:], v.shape[1:])))
+    if M.ndim == 2 and v.ndim == 2:         # a batch of vectors: (m, n, 1) against (1, n, B)
+        M = M[:, :, np.newaxis]
+    products = M * (v[np.newaxis] if v.ndim == M.ndim - 1 else v[np.newaxis, :, np.newaxis])
+    return np.add.accumulate(products, axis=1)[:, -1]
 
 
 def lift(t, values: list[np.ndarray], base_ndims: list[int], x=None) -> list[np.ndarray]:

@@ -260,8 +260,11 @@ class Function(Block):
     def output(self, t, x, u, p):
         args = [u[name] for name in self._names]
         values = [p[name] for name in self._param_names]
-        value = call_function(self, self.func, ([t] if self._with_time else []) + args + values, x,
-                              1 if self._single else self._width)
+        if x.dtype.hasobject:       # traced: the function is one opaque node (an expression traces through)
+            value = call_function(self, self.func, ([t] if self._with_time else []) + args + values, x,
+                                  1 if self._single else self._width)
+        else:
+            value = self.func(t, *args, *values) if self._with_time else self.func(*args, *values)
         batch = args[0].shape[1:]
         if values:          # a parameter batch (B,) makes a batch of an unbatched input too
             batch = np.broadcast_shapes(batch, *(np.shape(v) for v in values))

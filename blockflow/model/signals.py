@@ -225,7 +225,10 @@ class Source(Block):
         width = self._outputs["y"].width
         if self._param_names:
             return {"y": self._with_params(t, x, p, width)}
-        value = call_function(self, self.func, (t,), x, 1 if self._scalar_valued else width)
+        if x.dtype.hasobject:       # traced: the function is one opaque node (an expression traces through)
+            value = call_function(self, self.func, (t,), x, 1 if self._scalar_valued else width)
+        else:
+            value = self.func(t)
         if t.__class__ is float or np.ndim(t) == 0:
             if value.__class__ is float and width == 1 and x.ndim == 1:   # the common case, kept cheap
                 return {"y": np.array((value,))}

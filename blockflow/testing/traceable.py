@@ -24,6 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from ..compiler.graph import evaluate
+from ..compiler.tracer import trace_block
+
 _FIX = ("Fix: keep the batch rule, which is what makes a method traceable: np.where(...) for a choice on a "
         "value (no Python if/and/or on values), no float()/int()/bool() of a value, no "
         "np.asarray(v, dtype=float) of an input or parameter (they are float arrays already), a copy before "
@@ -106,9 +109,6 @@ def traceable_rule(checker, pts, p) -> None:
     p : mapping of str to ndarray
         The block's parameters.
     """
-    from ..compiler.graph import evaluate  # the compiler imports the model; the harness sits above both
-    from ..compiler.tracer import trace_block
-
     block = checker.block
     try:
         trace = trace_block(block)
