@@ -10,8 +10,10 @@ numbers mix in as constants. What cannot be followed (a value read as a
 Python bool, a cast to float, a traced index, a numpy function with no rule
 here) raises :class:`~blockflow.compiler.graph.NotTraceable` with the reason.
 
-The array functions live in :mod:`blockflow.compiler.traced_functions`; this
-module holds the array class, the ufuncs and the reductions.
+The rules for numpy's array functions live in
+:mod:`blockflow.compiler.traced_functions`, which registers them in
+:data:`FUNCTIONS` when imported (:mod:`blockflow.compiler.tracer` imports it);
+this module holds the array class, the ufuncs and the reductions.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ REDUCE = {"add": 0.0, "multiply": 1.0, "maximum": None, "minimum": None, "fmax":
           "logical_and": True, "logical_or": False}
 #: numpy's block of its pairwise summation (``PW_BLOCKSIZE``).
 _PW_BLOCK = 128
+#: numpy function -> its rule for traced arrays; :mod:`blockflow.compiler.traced_functions` fills it
+#: when imported (the tracer imports it).
+FUNCTIONS: dict = {}
 
 
 class Traced(np.ndarray):
@@ -61,8 +66,6 @@ class Traced(np.ndarray):
         return result
 
     def __array_function__(self, func, types, args, kwargs):
-        from .traced_functions import FUNCTIONS
-
         impl = FUNCTIONS.get(func)
         if impl is None:
             raise NotTraceable(f"calls np.{_qualname(func)}, which the tracer does not follow (no rule for it); "
@@ -82,6 +85,26 @@ class Traced(np.ndarray):
 
     __index__ = __int__
     __complex__ = __float__
+
+    def __floor__(self):
+        return ufunc_call("floor", (self,), {})
+
+    def __ceil__(self):
+        return ufunc_call("ceil", (self,), {})
+
+    def __trunc__(self):
+        return ufunc_call("trunc", (self,), {})
+
+    def __round__(self, ndigits=None):
+        if ndigits:
+            raise NotTraceable("rounds a traced value to decimals with round(v, n); use np.round(v, n)")
+        return ufunc_call("rint", (self,), {})
+
+    def __repr__(self) -> str:              # the plain array's repr: indexing here would wrap each element
+        return f"Traced({np.ndarray.__repr__(self.view(np.ndarray))})"
+
+    def __str__(self) -> str:
+        return np.ndarray.__str__(self.view(np.ndarray))
 
     # -- indexing: a single element is a 0-d array, so numpy's protocols still see it ---
     def __getitem__(self, key):
@@ -275,9 +298,7 @@ def ufunc_call(name: str, inputs: tuple, kwargs: dict) -> Traced:
         raise NotTraceable(f"calls np.{name}(..., where=mask): write np.where(mask, np.{name}(...), other)")
     name = ALIASES.get(name, name)
     if name == "matmul":
-        from .traced_functions import matmul
-
-        return matmul(*inputs)
+        return FUNCTIONS[np.matmul](*inputs)
     if name == "clip":
         return clip3(*inputs)
     if name == "power":
@@ -310,7 +331,11 @@ def _refuse_boolean_arithmetic(name: str, inputs: tuple) -> None:
 
 
 def clip3(a, lower, upper) -> Traced:
-    """``np.clip(a, lower, upper)``: ``minimum(maximum(a, lower), upper)`` (either bound may be None)."""
+    """``np.clip(a, lower, upper)``: ``minimum(maximum(a, lower), upper)`` (either bound may be None).
+
+    The same values as numpy's clip loop, NaN included, except the sign of a zero: numpy keeps
+    ``a`` when it equals the bound (``clip(-0.0, 0.0, 1)`` is ``-0.0``), ``maximum`` gives ``0.0``.
+    """
     out = a
     if lower is not None:
         out = elementwise(functools.partial(apply, "maximum"), out, lower)
@@ -392,11 +417,16 @@ def reduce(name: str, a, axis=0, dtype=None, out=None, keepdims: bool = False, i
     kept = moved.shape[:len(rest)]
     rows = moved.reshape(*kept, -1)
     # numpy sums a contiguous run of axes (the last ones, or all) pairwise, any other axis in order
-    pairwise = name == "add" and initial is None and axes == tuple(range(arr.ndim - len(axes), arr.ndim))
+    # (after the initial value, if any: numpy's inner loop adds the pairwise sum to it)
+    pairwise = name == "add" and axes == tuple(range(arr.ndim - len(axes), arr.ndim))
     result = np.empty(kept, dtype=object)
     for index in np.ndindex(*kept):
         items = list(rows[index])
-        result[index] = pairwise_sum(items) if pairwise else _fold(name, items, initial)
+        if pairwise:
+            total = pairwise_sum(items)
+            result[index] = total if initial is None else apply("add", as_node(initial), total)
+        else:
+            result[index] = _fold(name, items, initial)
     if keepdims:
         result = result.reshape([1 if d in axes else s for d, s in enumerate(arr.shape)])
     if out is not None:

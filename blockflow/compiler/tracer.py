@@ -16,6 +16,18 @@ and the line of its source where tracing stopped.
 Traces are cached by :func:`structure_key`: blocks of one structure (type,
 ports, states, events, sample time, noise, parameter shapes and static
 configuration) share one trace, whatever their parameter values.
+
+``t`` is a 0-d traced array rather than a bare node, so that numpy's
+dispatch sees it (``np.where(t < 1, a, b)``); indexing one element of a
+traced array gives a 0-d traced array for the same reason. A call the tracer
+cannot follow can be wrapped in :func:`opaque` (from
+:mod:`blockflow.compiler.opaque`, re-exported here).
+
+Sums follow numpy's order on an unbatched float array: a reduction over the
+last axes (or all) is numpy's pairwise summation, any other axis in order;
+products of matrices (``@``, ``dot``, ``einsum``) are ``a0*b0 + a1*b1 + ...``
+left to right, which numpy's BLAS-backed float products equal only to
+rounding.
 """
 
 from __future__ import annotations
@@ -32,16 +44,17 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BlockflowError, ParameterError
+from ..errors import BlockflowError
 from ..model.block import Block
 from ..model.opaque import register_opaque
-from . import graph
-from .graph import Node, NotTraceable, Opaque, sym
+from . import traced_functions  # noqa: F401 (registers numpy's functions for traced arrays)
+from .graph import Node, NotTraceable, sym
+from .opaque import opaque
 from .traced_array import Traced, objects, scalar, traced_array
 
 __all__ = ["BlockTrace", "TraceError", "Traced", "opaque", "structure_key", "trace_block", "traced_inputs"]
 
-#: Hook name -> the rule for when it applies to a block.
+#: The hooks a trace covers, in the order of :meth:`BlockTrace.hooks`.
 HOOKS = ("output", "deriv", "diffusion", "guards", "update", "on_event", "on_restart")
 #: How many traces the cache keeps (least recently used first out).
 CACHE_SIZE = 4096
@@ -62,6 +75,8 @@ class TraceError(BlockflowError):
         ``"file:lineno: text"``, the line of the block's source where tracing stopped.
     reason : str
         What the code did and how to write it so that it traces.
+    kind : str
+        The block's class name (for :meth:`named`).
 
     Attributes
     ----------
@@ -226,6 +241,12 @@ def _fingerprint(value):
         return (kind, tuple(_fingerprint(v) for v in value))
     if kind is dict:
         return (dict, tuple((k, _fingerprint(v)) for k, v in value.items()))
+    if kind is slice:
+        return (slice, _fingerprint(value.start), _fingerprint(value.stop), _fingerprint(value.step))
+    if kind is range:
+        return (range, value.start, value.stop, value.step)
+    if kind in (set, frozenset):
+        return (kind, frozenset(_fingerprint(v) for v in value))
     if isinstance(value, np.generic):
         return (kind, value.tobytes())
     if kind.__eq__ is object.__eq__:
@@ -332,7 +353,7 @@ def _trace(block: Block, key: tuple) -> BlockTrace:
         if hook == "on_event":
             found = {}
             for name in block.events:
-                value = run(hook, lambda uu, pp, name=name: _state_nodes(
+                value = run(hook, lambda uu, pp, name=name: _conform(
                     block.on_event(t, x, uu, pp, name), block.n_states, f"on_event({name!r})"),
                     f"on_event (event {name!r})")
                 if value is None:
@@ -354,7 +375,7 @@ def _outputs(block, t, x):
 def _vector(method: str, size: Callable[[Block], int]):
     def make(block, t, x):
         def call(u, p):
-            return _state_nodes(getattr(block, method)(t, x, u, p), size(block), f"{method}()")
+            return _conform(getattr(block, method)(t, x, u, p), size(block), f"{method}()")
         return call
     return make
 
@@ -391,10 +412,6 @@ def _conform(value, width: int, what: str) -> list[Node]:
         return [arr[()]]
     hint = (f"; a scalar is not broadcast: return {width} values" if arr.ndim == 0 else f" (width {width})")
     raise NotTraceable(f"{what} returned shape {arr.shape}, expected shape ({width},){hint}")
-
-
-def _state_nodes(value, n: int, what: str) -> list[Node]:
-    return _conform(value, n, what)
 
 
 def _output_nodes(block: Block, y) -> dict[str, list[Node]]:
@@ -469,74 +486,6 @@ def _reason(exc: Exception) -> str:
 
 def _failure(block: Block, method: str, func, exc: Exception) -> TraceError:
     return _error(None, type(block).__name__, method, _line_of(exc, func), _reason(exc))
-
-
-# -- opaque calls ------------------------------------------------------------------------------------
-def _is_traced(value) -> bool:
-    if isinstance(value, (Traced, Node)):
-        return True
-    if isinstance(value, np.ndarray):
-        return value.dtype == object
-    if isinstance(value, (list, tuple)):
-        return any(_is_traced(v) for v in value)
-    return False
-
-
-def opaque(func: Callable, *args, size: int, label: str):
-    """Call ``func(*args)`` inside a block method without tracing into it.
-
-    Outside tracing this is ``func(*args)``. While the method is traced, the call becomes one
-    node of the graph (an :class:`~blockflow.compiler.graph.Opaque`): the compiled forms call
-    ``func`` with the arguments' values (shaped as given, with a trailing batch axis in a
-    batch) and read ``size`` values from its result.
-
-    Parameters
-    ----------
-    func : callable
-        A function of arrays that returns ``size`` values (shape ``(size,)``, or ``(size, B)``
-        for arguments with a batch axis ``B``).
-    *args : array_like
-        Its arguments: numbers or arrays (traced or not).
-    size : int
-        How many values ``func`` returns.
-    label : str
-        Its name in messages and generated code.
-
-    Returns
-    -------
-    object
-        ``func(*args)``; while tracing, a ``(size,)`` traced array.
-    """
-    if not callable(func):
-        raise ParameterError(f"opaque: func got {func!r}, expected a callable", name="func", value=func)
-    if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise ParameterError(f"opaque({label!r}): size got {size!r}, expected an integer >= 1", name="size",
-                             value=size)
-    if not isinstance(label, str) or not label:
-        raise ParameterError(f"opaque: label got {label!r}, expected a non-empty string", name="label", value=label)
-    if not any(_is_traced(a) for a in args):
-        return func(*args)
-    arrays = [objects(a) for a in args]
-    shapes = [a.shape for a in arrays]
-
-    def flat(*elements):
-        rebuilt, k = [], 0
-        for shape in shapes:
-            n = math.prod(shape)
-            rebuilt.append(_assemble(elements[k:k + n], shape))
-            k += n
-        return func(*rebuilt)
-
-    nodes = graph.call(Opaque(flat, int(size), label), [n for a in arrays for n in a.flat])
-    return traced_array(nodes)
-
-
-def _assemble(parts, shape: tuple[int, ...]):
-    """Elements (floats, or arrays of one batch shape) back into an argument of ``shape`` (batch last)."""
-    batch = np.broadcast_shapes(*(np.shape(e) for e in parts)) if parts else ()
-    arr = np.stack([np.broadcast_to(np.asarray(e, dtype=float), batch) for e in parts]) if parts \
-        else np.zeros((0, *batch))
-    return arr.reshape(shape + batch)
 
 
 # Block code calls blockflow.model.opaque (the library imports only the model, which cannot import the
