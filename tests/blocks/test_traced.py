@@ -156,9 +156,8 @@ def test_parameters_are_symbols_and_constructor_arguments_constants():
     check_traceable(function, params={"k": 5.0, "c": 0.25}, n_points=4)
 
 
-@pytest.mark.xfail(strict=True, reason="tracer: structure_key takes a slice attribute (PID's state slices, "
-                   "Demux's port slices) by identity, so two blocks of one structure get two traces")
 def test_blocks_with_slice_attributes_share_one_trace():
+    # A slice attribute (PID's state slices, Demux's port slices) is static configuration with a value.
     assert trace_block(blocks.PID(1.0, 0.5, limits=(-1, 1))) is trace_block(blocks.PID(4.0, 2.0, limits=(0, 3)))
     assert trace_block(blocks.Demux((1, 2))) is trace_block(blocks.Demux((1, 2)))
 
@@ -237,9 +236,8 @@ def test_a_graph_evaluated_in_a_batch_matches_column_by_column(block):
     batch_matches_columns(block)
 
 
-@pytest.mark.xfail(strict=True, reason="tracer/graph: an opaque function of one value returns (B,) for a batch "
-                   "(np.sin(3 * t)), which graph._element reads as B values of one sample (element 0 for all)")
 def test_a_scalar_valued_function_evaluated_in_a_batch():
+    # np.sin(3 * t) of a batch of times is (B,): one value per column, not B values of one sample.
     batch_matches_columns(blocks.Source(lambda t: np.sin(3 * t)))
 
 
