@@ -199,6 +199,11 @@ class Function(Block):
     When ``width`` is None it is found by calling ``func`` once on zeros
     (and ``t = 0.0``).
 
+    When the compiler traces the block, an expression ``func`` (a string)
+    is numpy code and traces into the block's graph, its parameters
+    symbols; a Python callable is not looked into: it is one opaque node
+    of the graph, called with the inputs' values.
+
     Ports
     -----
     u : input of width ``inputs`` when ``inputs`` is an int, or

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..errors import BlockflowError
 from ..model.block import Block
-from ..model.opaque import register_opaque
+from ..model.opaque_calls import register_opaque
 from . import traced_functions  # noqa: F401 (registers numpy's functions for traced arrays)
 from .graph import Node, NotTraceable, sym
 from .opaque import opaque

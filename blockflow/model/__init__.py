@@ -23,7 +23,7 @@ from .checks import (
 )
 from .diagram import Diagram
 from .forms import FormError
-from .opaque import opaque
+from .opaque_calls import opaque
 from .shapes import conform, fit, probe
 from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function, call_function
 

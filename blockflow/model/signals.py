@@ -19,7 +19,7 @@ from ..errors import FileFormatError, ParameterError
 from ..io.expressions import CONSTANTS, FUNCTIONS, Expression
 from .block import Block
 from .checks import check_array, check_count, fmt
-from .opaque import opaque
+from .opaque_calls import opaque
 from .shapes import fit, probe
 
 
@@ -150,6 +150,11 @@ class Source(Block):
     evaluating inside it. As for ``Step``, ``func`` at a breakpoint gives the
     value after the jump (``1.0 if 2 <= t < 2.05 else 0.0`` jumps at 2 and
     2.05).
+
+    When the compiler traces the block, an expression ``func`` (a string)
+    is numpy code and traces into the block's graph, its parameters
+    symbols; a Python callable is not looked into: it is one opaque node
+    of the graph, called with the time's value.
 
     Ports
     -----
