@@ -47,6 +47,7 @@ import numpy as np
 
 from ..errors import BlockflowError
 from ..model.block import Block
+from ..model.opaque_calls import register_opaque
 from . import traced_functions  # noqa: F401 (registers numpy's functions for traced arrays)
 from .graph import Node, NotTraceable, sym
 from .opaque import opaque
@@ -498,3 +499,8 @@ def _reason(exc: Exception) -> str:
 
 def _failure(block: Block, method: str, func, exc: Exception) -> TraceError:
     return _error(None, type(block).__name__, method, _line_of(exc, func), _reason(exc))
+
+
+# Block code calls blockflow.model.opaque (the library imports only the model, which cannot import the
+# compiler built on it); the model forwards to this implementation once the tracer is loaded.
+register_opaque(opaque)

@@ -23,12 +23,14 @@ from .checks import (
     real_array,
 )
 from .diagram import Diagram
+from .opaque_calls import opaque
 from .shapes import conform, fit, probe
-from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function
+from .signals import Constant, ConstantSignal, Source, TimeSignal, as_source, block_function, call_function
 
 __all__ = [
     "MAX_WIDTH",
     "block_function",
+    "call_function",
     "Block",
     "Constant",
     "ConstantSignal",
@@ -54,6 +56,7 @@ __all__ = [
     "fmt",
     "is_int",
     "is_number",
+    "opaque",
     "probe",
     "real_array",
 ]

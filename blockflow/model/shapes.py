@@ -26,7 +26,15 @@ class NoBatchAxis(BlockEvaluationError):
     """A value without the batch axis inside a batch of more than one column."""
 
 
+def _symbolic(value) -> bool:
+    """Whether ``value`` is the tracer's: an array of graph nodes (an object-dtype subclass of ndarray,
+    ``blockflow.compiler.tracer.Traced``) rather than numbers."""
+    return isinstance(value, np.ndarray) and type(value) is not np.ndarray and value.dtype.hasobject
+
+
 def _as_float(value, shape, what: str) -> np.ndarray:
+    if _symbolic(value):        # a traced method: shaped by the same rules, never cast
+        return value
     if np.iscomplexobj(value) and np.any(np.imag(value) != 0):
         raise BlockEvaluationError(f"{what}: returned complex {value!r}, expected real values of shape {shape}")
     try:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from blockflow import Block, BlockEvaluationError, BlockflowError
-from blockflow.model import LinearForm, ScalarForm
 from blockflow.testing import (
     RULES,
     BlockCheckError,
@@ -157,14 +156,13 @@ class PulseTrain(Block):
         self.add_param("amplitude", amplitude)
 
     def _count(self, t):
-        t = np.asarray(t, dtype=float)
         n = np.floor(t / self.period)
         n = np.where((n + 1) * self.period <= t, n + 1, n)
         return np.where(n * self.period > t, n - 1, n)
 
     def output(self, t, x, u, p):
         n = self._count(t)
-        y = np.where(np.asarray(t) < n * self.period + self.width, p["amplitude"], 0.0)
+        y = np.where(t < n * self.period + self.width, p["amplitude"], 0.0)
         return {"y": np.broadcast_to(y, np.broadcast_shapes(np.shape(y), x.shape[1:]))[None]}
 
     def breakpoints(self, t0, t1, p):
@@ -201,8 +199,7 @@ def test_modes_drawn_from_given_values():
 
 
 def test_rules_keep_their_order_and_hybrid_comes_last():
-    assert RULES[:8] == ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "linear_form",
-                         "scalar_form")
+    assert RULES[:7] == ("declarations", "shapes", "depends_on", "batch", "purity", "diffusion", "traceable")
     assert RULES[-1] == "hybrid"
 
 
@@ -579,24 +576,6 @@ def test_check_batch_covers_the_hybrid_methods():
         check_batch(Sum(), 0.0, x, u=rng.normal(size=(1, 4)))
 
 
-# -- forms are refused on hybrid blocks ----------------------------------------------------
-def test_linear_form_refused_for_a_sampled_block():
-    class Linear(DiscreteCounter):
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.eye(1)}, D={})
-
-    broken("linear_form", r"linear_form\(p\) gives a form, but the block has discrete states and a sample "
-           "time", Linear())
-
-
-def test_scalar_form_refused_for_a_block_with_events():
-    class Scalar(Ball):
-        def scalar_form(self, p):
-            return ScalarForm(outputs={"h": ["{x[0]}"]}, derivs=["{x[1]}", f"{-float(p['g'])!r}"])
-
-    broken("scalar_form", r"scalar_form\(p\) gives a form, but the block has events", Scalar())
-
-
 # -- the discrete= keyword -----------------------------------------------------------------
 class Indexed(Relay):
     """Reads a table by its mode: any mode outside {0, 1} raises (as a mode index would)."""
@@ -609,8 +588,9 @@ class Indexed(Relay):
 
 
 def test_discrete_states_keep_their_base_value_unless_told():
-    check_block(Indexed())                                   # modes are not perturbed at random
-    check_block(Indexed(), discrete={"mode": [0.0, 1.0]})
+    untraced = tuple(rule for rule in RULES if rule != "traceable")     # a mode read as an index does not trace
+    check_block(Indexed(), rules=untraced)                    # modes are not perturbed at random
+    check_block(Indexed(), discrete={"mode": [0.0, 1.0]}, rules=untraced)
     broken("shapes", "mode 5.0 is no index", Indexed(), discrete={"mode": [0.0, 1.0, 5.0]}, seed=3)
 
 
