@@ -2,7 +2,7 @@
 
 The whole simulation loop runs in machine code: the diagram's right-hand
 side, drift and noise intensities are generated as numba functions from
-the blocks' forms (:mod:`.writer`), and the integration loops
+the graphs the blocks' numpy methods trace to (:mod:`.writer`), and the integration loops
 (:mod:`.kernels`: Dormand–Prince 5(4) taking the steps of scipy's RK45,
 DOP853, Euler–Maruyama, Milstein and SRA1 on the Brownian tree of the
 Python backend) are compiled into the same module (:mod:`.module`), cached
@@ -11,13 +11,13 @@ the compiled functions: a new value, batch or grid never recompiles.
 Batches (variants, paths, grids) run their columns in parallel, each on
 its own steps.
 
-How a block takes part: its :meth:`~blockflow.Block.linear_form`, else its
-:meth:`~blockflow.Block.compiled_form`, else its
-:meth:`~blockflow.Block.scalar_form`; a noisy block also gives
-:meth:`~blockflow.Block.diffusion_form`. ``Source`` and ``Function`` give a
-compiled form that calls their Python function, which numba compiles (a
-function numba cannot compile is refused, naming the block) to fail as it
-does in Python (:mod:`.userfunc`, :mod:`.failures`); its cache key covers
+How a block takes part: its methods are traced once per structure
+(:mod:`blockflow.compiler.tracer`) and the traced graph is written out as
+numba code; a block whose methods do not trace is refused, naming the
+block, the method and the line where tracing stopped. A user's function
+inside ``Source`` and ``Function`` is an opaque call of the graph, which
+numba compiles (a function numba cannot compile is refused, naming the
+block) to fail as it does in Python (:mod:`.userfunc`, :mod:`.failures`); its cache key covers
 everything it reads. A damaged disk cache is compiled anew, an unusable
 cache directory refused (:mod:`.module`), and Ctrl-C stops a run
 (:mod:`.slices`).

@@ -1,7 +1,7 @@
 """A user's Python function in compiled code: its cache key and how numba compiles it.
 
 :func:`fingerprint` is the disk-cache key of a function that a block's
-``compiled_form`` names (a ``Source``'s or ``Function``'s ``func``). numba
+traced graph calls as an opaque call (a ``Source``'s or ``Function``'s ``func``). numba
 freezes into the compiled code everything the function reads, so the key
 covers it all: the function's code, defaults and closure, the globals it
 reads and the module attributes it reaches through them (``mylib.g``),

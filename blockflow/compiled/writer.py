@@ -177,12 +177,14 @@ class _Writer:
         trace = self.system._traces()[leaf]
         nodes = getattr(trace, hook)
         if nodes is None:
-            why = trace.failures.get(hook)
+            why = trace.failures.get("output" if hook == "outputs" else hook)
+            where_ = f"{why.line}: {why.reason}" if why is not None and why.line else (
+                why.reason if why is not None else "no trace")
             raise NotCompilable(
-                f"{where(path, block)}: the compiled backend runs the traced graph of a block's methods, and "
-                f"{hook} does not trace ({why if why is not None else 'no trace'}); make the method follow the "
-                "batch rule (no float(), no Python if on values, no in-place writes into inputs), or run "
-                "the diagram with backend='python'", block=path)
+                f"{where(path, block)}: {'output' if hook == 'outputs' else hook} does not trace ({where_}), and the "
+                "compiled backend runs the traced graph of a block's methods; make the method follow the batch "
+                "rule (no float(), no Python if on values, no in-place writes into inputs), or run the diagram "
+                "with backend='python'", block=path)
         return nodes
 
     def param_text(self, leaf: int, name: str, i: int) -> str:

@@ -156,8 +156,8 @@ def checked_again(exc: Exception, what: str, t, again):
         return value
     raise BackendError(
         f"{what} raised {type(exc).__name__}: {exc} at t={t}, where the blocks' own code did not: some block's "
-        "scalar_form or linear_form does not match its output() or deriv() "
-        "(blockflow.testing.check_block(block) finds which); System.with_backend('plain') runs without "
+        "traced graph does not match its output() or deriv() (a method that reads something besides t, x, u "
+        "and p; blockflow.testing.check_block(block) finds which); System.with_backend('plain') runs without "
         "generated code") from exc
 
 

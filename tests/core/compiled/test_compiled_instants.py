@@ -12,7 +12,12 @@ from tests.core.file_cases import BLOCKS, one_block
 
 pytest.importorskip("numba")
 
-HYBRID = sorted(name for name, make in BLOCKS.items() if make().is_hybrid)
+def _instants(block) -> int:
+    """How many instant hooks apply to ``block``: update, one on_event per event, on_restart."""
+    return bool(block.sample_time is not None and block.n_states) + len(block.events) + bool(block.has_restart)
+
+
+HYBRID = sorted(name for name, make in BLOCKS.items() if _instants(make()))
 
 
 def test_there_are_hybrid_blocks_to_check():
@@ -48,6 +53,6 @@ def test_each_instant_equals_the_numpy_method(name):
                 want = block.on_restart(t, xb, u, p)
             np.testing.assert_array_equal(out, np.asarray(want, dtype=float).reshape(-1), err_msg=str(key))
             checked += 1
-    hooks = (block.sample_time is not None and block.n_states) + len(block.events) + bool(block.has_restart)
+    hooks = _instants(block)
     assert len(model.code.instants) == hooks
     assert checked == 20 * hooks

@@ -110,11 +110,13 @@ def test_dop853_takes_scipys_steps_too(name):
     numba = simulate(system, (0, 70), backend="numba", **options)
     assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
     assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
-    # DOP853's error estimate cancels nine digits or more, so the last bit of a sum (numpy's dot against
-    # tableau order) moves its steps: the Python backend's own two plans differ by ~5e-8 here. The compiled
-    # run must be as close to the Python backend as that backend is to itself.
-    plain = simulate(system.with_backend("plain"), (0, 70), **options)
-    assert rel(numba.x, python.x) <= 2 * rel(plain.x, python.x) + 1e-9
+    # DOP853's error estimate cancels nine digits or more, so the last bit of a sum (scipy's stages against
+    # the kernel's tableau order) moves its steps. The Python backend's plans now give the same bits (one
+    # traced source), so the yardstick is the Python run's own sensitivity to a last-bit change of the
+    # model: a time constant one ulp larger. The compiled run must be as close as that.
+    tau = float(system.params["feedback_loop.sensor.tau"])
+    nudged = simulate(system.with_params({"feedback_loop.sensor.tau": np.nextafter(tau, np.inf)}), (0, 70), **options)
+    assert rel(numba.x, python.x) <= 2 * rel(nudged.x, python.x) + 1e-9
     assert rel(numba.x, python.x) < 1e-7
 
 

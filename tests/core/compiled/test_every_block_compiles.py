@@ -19,20 +19,23 @@ EXTRA = {
     "Product": lambda: blocks.Product("*/"),
     "PID/limits": lambda: blocks.PID(2.0, 1.0, 0.1, limits=(-0.5, 0.5)),
     "LookupTable/2": lambda: blocks.LookupTable([0.0, 0.5, 2.0], [1.0, -1.0, 3.0]),
-    "Pulse": lambda: blocks.Pulse(amplitude=2.0, period=0.4, width=0.5),
+    "Pulse": lambda: blocks.Pulse(amplitude=2.0, period=0.4, width=0.15),
 }
 CASES = {**BLOCKS, **EXTRA}
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_block_runs_compiled_as_on_the_python_backend(name):
-    d = one_block(CASES[name]())
-    options = {"tspan": (0.0, 1.0), "rtol": 1e-9, "atol": 1e-11, "seed": 3}
+    block = CASES[name]()
+    d = one_block(block)
+    options = {"tspan": (0.0, 1.0), "rtol": 1e-9, "atol": 1e-11}
+    if block.n_noise:          # an SDE: fixed steps on one Brownian path (seeded), the same on both backends
+        options = {"tspan": (0.0, 1.0), "method": "EM", "dt": 2.0**-8, "seed": 3}
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)          # no library block defines a form
         compiled = simulate(d, backend="numba", **options)
         python = simulate(d, backend="python", **options)
-    assert compiled.status == python.status == "finished", (compiled.message, python.message)
+    assert compiled.status == python.status == "success", (compiled.message, python.message)
     np.testing.assert_allclose(compiled.t[-1], python.t[-1])
     signals, reference = compiled.signals(), python.signals()
     assert set(signals) == set(reference)
