@@ -8,7 +8,7 @@ import pytest
 
 from blockflow import compile
 from blockflow.compiled import prepare
-from tests.core.file_cases import BLOCKS, one_block
+from file_cases import BLOCKS, one_block
 
 pytest.importorskip("numba")
 

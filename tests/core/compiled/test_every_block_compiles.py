@@ -10,7 +10,7 @@ import pytest
 
 import blocks
 from blockflow import simulate
-from tests.core.file_cases import BLOCKS, one_block
+from file_cases import BLOCKS, one_block
 
 pytest.importorskip("numba")
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from blockflow import Block, BlockflowWarning, Diagram, simulate
-from blocks import Integrator
 from blockflow.compiled import NotCompilable
+from blocks import Integrator
 
 pytest.importorskip("numba")
 
