@@ -201,7 +201,7 @@ def _bind_names(module, code: ModelCode) -> None:
     for name, obj in code.names.items():
         if getattr(module, name, None) is not None:
             continue                  # the same text: the same fingerprints, so the same objects
-        if inspect.isfunction(obj) or hasattr(obj, "py_func"):
+        if name in code.users:
             try:
                 obj = compile_user(obj)       # Python's error model and bounds checks (see .userfunc)
             except Exception as exc:

@@ -197,7 +197,7 @@ def regrouped(func, shapes: list[tuple[int, ...]], size: int):
     with them regrouped and returns its ``size`` values as a float array: what the compiled model calls
     for an opaque call of the tracer (:func:`blockflow.compiler.tracer.opaque`). Compiled by numba with
     the model (``func`` with :func:`compile_user`)."""
-    from .module import _element
+    from ..runtime.emit_calls import numba_item
 
     names, args, k = [], [], 0
     for shape in shapes:
@@ -217,7 +217,7 @@ def regrouped(func, shapes: list[tuple[int, ...]], size: int):
               f"    for i in range({size}):\n"
               f"        out[i] = _element(r, i)\n"
               f"    return out\n")
-    namespace = {"np": np, "_user": compile_user(func), "_element": _element}
+    namespace = {"np": np, "_user": compile_user(func), "_element": numba_item()}
     exec(compile(source, f"<blockflow opaque call of {label}>", "exec"), namespace)   # noqa: S102 - our own
     out = next(v for key, v in namespace.items() if key.startswith("regrouped_"))
     out.__blockflow_target__ = func            # the user's function: what the cache key follows

@@ -26,6 +26,7 @@ parameter batch.
 from __future__ import annotations
 
 import inspect
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,9 @@ class ModelCode:
         new states into ``out`` from its states ``xb``, its inputs ``u``
         (flattened in port order) and the variant's ``k``. A hook that does
         not trace has no entry.
+    users : frozenset
+        The global names of users' functions (opaque calls), which numba compiles with Python's
+        error model (:func:`.userfunc.compile_user`); the other names are the code's own helpers.
     """
 
     source: str
@@ -100,6 +104,7 @@ class ModelCode:
     mode_slots: np.ndarray
     fail_slot: int = -1
     instants: dict = None
+    users: frozenset = frozenset()
 
     def __post_init__(self) -> None:
         if self.instants is None:
@@ -214,12 +219,15 @@ class _Writer:
             return self.param_text(leaf, sym[1], sym[2])
 
         self.counter += 1
-        code = emit(nodes, name_of, prefix=f"_e{self.counter}_", dialect="numba")
+        code_prefix = f"_e{self.counter}_"
+        code = emit(nodes, name_of, prefix=code_prefix, dialect="numba")
+        opaque = re.compile(rf"{re.escape(code_prefix)}f\d+$")
         for name, obj in code.globals.items():
             self.names[name] = obj
             self.owners[name] = path
             if inspect.isfunction(obj) or hasattr(obj, "py_func"):
-                self.users[name] = leaf
+                if opaque.match(name):             # an opaque call: a user's function (emit's helpers are not)
+                    self.users[name] = leaf
                 self.comments.append(f"# {name}: {_fingerprint(obj)}")
         self.mark(leaf, lines)
         lines.extend(f"    {line}" for line in code.lines)
@@ -366,7 +374,7 @@ def write_model(system) -> ModelCode:
              *instant_lines]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots, fail, instants)
+                     w.mode_slots, fail, instants, frozenset(w.users))
 
 
 def _plain(lines: list[str], outputs: list[str]) -> list[str]:

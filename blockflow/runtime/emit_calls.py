@@ -60,6 +60,8 @@ def callable_for(opaque: graph.Opaque, dialect: str, n_args: int) -> Callable:
     central = getattr(func, "central_differences", None)
     if central is not None:                 # an opaque call's partials (compiler.derivative)
         return _numba_partials(*central, n_args)
+    if getattr(func, "numba_form", None) is not None:      # the tracer's call of a user's function
+        return compile_user(func.numba_form())
     if inspect.isfunction(func) or hasattr(func, "py_func"):
         return compile_user(func)
     if isinstance(func, np.ufunc | types.BuiltinFunctionType):
@@ -85,7 +87,8 @@ def _numba_partials(func, m: int, cols: tuple[int, ...], n_args: int):
                  f"fp = f({moved('up')})", f"fm = f({moved('down')})",
                  f"for i in range({m}):", f"    out[{k * m} + i] = (item(fp, i) - item(fm, i)) / (up - down)"]
     text = f"def partials({', '.join(names)}):\n" + "".join(f"    {line}\n" for line in body) + "    return out\n"
-    space = {"np": np, "f": compile_user(func), "item": numba_item()}
+    numba_form = getattr(func, "numba_form", None)      # the tracer's call of a user's function
+    space = {"np": np, "f": compile_user(numba_form() if numba_form is not None else func), "item": numba_item()}
     exec(text, space)       # noqa: S102 - generated from numbers and names only
     return numba.njit(error_model="numpy")(space["partials"])
 

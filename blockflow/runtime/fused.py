@@ -29,6 +29,7 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
+from ..compiler import graph
 from ..errors import BlockflowError
 from .backend import checked_again
 from .plan import EvaluationPlan, OutputStep
@@ -476,6 +477,8 @@ class _SourceCode:
             if step.fills or trace.outputs is None:
                 return None
             nodes = [n for port, _, _ in step.stores for n in trace.outputs[port]]
+            if any(leaf[0] != "t" and leaf[0] != "p" for leaf in graph.leaves(nodes)):
+                return None             # reads its states (a mode): not a function of t alone
             code = emit(nodes, leaf_names(step.leaf, [], {}, params), prefix=f"_e{step.leaf}_")
             namespace.update(code.globals)
             lines += code.lines
