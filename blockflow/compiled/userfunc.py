@@ -217,7 +217,9 @@ def regrouped(func, shapes: list[tuple[int, ...]], size: int):
               f"    for i in range({size}):\n"
               f"        out[i] = _element(r, i)\n"
               f"    return out\n")
-    namespace = {"np": np, "_user": compile_user(func), "_element": numba_item()}
+    # numpy's ufuncs and math's builtins are numba's own; a Python function is compiled as a user's.
+    user = func if isinstance(func, np.ufunc | types.BuiltinFunctionType) else compile_user(func)
+    namespace = {"np": np, "_user": user, "_element": numba_item()}
     exec(compile(source, f"<blockflow opaque call of {label}>", "exec"), namespace)   # noqa: S102 - our own
     out = next(v for key, v in namespace.items() if key.startswith("regrouped_"))
     out.__blockflow_target__ = func            # the user's function: what the cache key follows

@@ -214,18 +214,33 @@ _SCALARS = (int, bool, str, bytes, complex, type(None))
 
 
 class _Same:
-    """An object in a key by identity (it has no value semantics); holds it, so its id is not reused."""
+    """An object in a key by identity (it has no value semantics).
 
-    __slots__ = ("obj",)
+    Held weakly where the object allows it, so that a key never keeps a user's object (and what
+    it refers to: a diagram) alive; the traces of such keys are cached weakly too (``_by_identity``).
+    """
+
+    __slots__ = ("_ref", "_id")
 
     def __init__(self, obj) -> None:
-        self.obj = obj
+        self._id = id(obj)
+        try:
+            self._ref = weakref.ref(obj)
+        except TypeError:                       # no weak references (a builtin): held, so its id is not reused
+            self._ref = lambda obj=obj: obj
+
+    @property
+    def obj(self):
+        return self._ref()
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, _Same) and other.obj is self.obj
+        if not isinstance(other, _Same) or other._id != self._id:
+            return False
+        mine = self._ref()
+        return mine is not None and mine is other._ref()
 
     def __hash__(self) -> int:
-        return id(self.obj)
+        return self._id
 
 
 def _fingerprint(value):

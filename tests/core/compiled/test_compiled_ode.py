@@ -240,7 +240,8 @@ def test_a_new_plant_value_gives_the_new_trajectory():
 
 
 class Opaque(Block):
-    """A lag with only output() and deriv(): no form the compiled backend can use."""
+    """A lag whose deriv() reads its input with float(): it does not trace, so the compiled backend
+    cannot run it (one sample at a time only, too: not the batch rule)."""
 
     def __init__(self):
         super().__init__()
@@ -252,7 +253,7 @@ class Opaque(Block):
         return {"y": x}
 
     def deriv(self, t, x, u, p):
-        return u["u"] - x
+        return np.array([float(u["u"][0]) - float(x[0])])
 
 
 def opaque_loop():
@@ -263,8 +264,8 @@ def opaque_loop():
     return d
 
 
-def test_a_block_without_forms_is_refused_by_name_and_runs_with_auto():
-    with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\).*linear_form, scalar_form or compiled_form"):
+def test_a_block_that_does_not_trace_is_refused_by_name_and_runs_with_auto():
+    with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\): deriv does not trace .*float"):
         simulate(opaque_loop(), (0, 1), backend="numba")
     with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
         res = simulate(opaque_loop(), (0, 1), backend="auto")
@@ -369,15 +370,19 @@ def test_state_events_fire_where_the_python_loop_fires_them(method):
     assert rel(numba.x, python.x) < 1e-9
 
 
-def test_a_block_with_events_but_no_guard_form_is_refused_by_name():
-    class PlainRelay(Relay):
+def test_a_guard_form_is_not_read_the_traced_guards_run():
+    class PlainRelay(Relay):                        # an old-style block: its form says "no guards"
         def guard_form(self, p):
             return None
 
     d = thermostat()
     d.replace("relay", PlainRelay(on_threshold=1.0, off_threshold=-1.0))
-    with pytest.raises(NotCompilable, match=r"block 'relay' \(PlainRelay\) has events but gives no guard_form"):
-        simulate(d, (0.0, 1.0), backend="numba")
+    options = dict(rtol=1e-10, atol=1e-12)
+    with pytest.warns(DeprecationWarning, match="PlainRelay defines guard_form"):
+        numba = simulate(d, (0.0, 10.0), backend="numba", **options)
+    python = simulate(d, (0.0, 10.0), **options)
+    assert [ev.name for ev in numba.events] == [ev.name for ev in python.events] and len(python.events) > 2
+    np.testing.assert_allclose([ev.t for ev in numba.events], [ev.t for ev in python.events], rtol=0, atol=1e-12)
 
 
 def test_an_unknown_backend_is_a_parameter_error():

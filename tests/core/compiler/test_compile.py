@@ -199,7 +199,12 @@ def test_a_value_without_the_batch_axis_is_evaluated_column_by_column_with_a_war
     d.add("c", _Unbatched())
     d.add("lag", Lag(width=2))
     d.connect("c.y", "lag.u")
-    s = compile(d)
+    # The traced graph knows the output is a constant, so the fused plan broadcasts it, exactly:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_allclose(compile(d).rhs(0.0, np.zeros((2, 3))), [[1.0] * 3, [2.0] * 3])
+    # The plain plan calls output() on the batch, and cannot know: it goes column by column.
+    s = compile(d).with_backend("plain")
     np.testing.assert_allclose(s.rhs(0.0, np.zeros(2)), [1.0, 2.0])              # one sample: fine
     np.testing.assert_allclose(s.rhs(0.0, np.zeros((2, 1))), [[1.0], [2.0]])     # one column: fine
     with pytest.warns(BlockflowWarning, match=r"block 'c' \(_Unbatched\) returned a value without the batch "
@@ -237,15 +242,22 @@ def test_a_reduction_over_the_batch_is_not_broadcast():
         d.connect("m.y", "f.u")
         d.connect("f.y", "lag.u")
         t = np.array([0.5, 1.0, 2.0, 3.0])
-        with pytest.warns(BlockflowWarning, match="without the batch axis"):
-            y = compile(d).signals(t, np.zeros((1, 4)))["f.y"]
         u = np.stack([np.sin(t), np.sin(t + 1.0)])
         expected = u.sum(axis=0) if isinstance(block, _Reduces) else np.linalg.norm(u, axis=0)
+        with pytest.warns(BlockflowWarning, match="without the batch axis"):      # the plain plan calls the block
+            y = compile(d).with_backend("plain").signals(t, np.zeros((1, 4)))["f.y"]
+        np.testing.assert_allclose(y[0], expected, rtol=1e-14)
+        # Traced, the sum is u0 + u1 per column (no warning needed); the opaque norm is called per column.
+        with warnings.catch_warnings(record=True):
+            warnings.simplefilter("always")
+            y = compile(d).signals(t, np.zeros((1, 4)))["f.y"]
         np.testing.assert_allclose(y[0], expected, rtol=1e-14)
 
 
-def test_a_linear_form_that_reads_an_input_outside_depends_on_is_refused_at_compile():
-    from blockflow import Block, Diagram, FormError, LinearForm, compile
+def test_an_output_that_reads_an_input_outside_depends_on_is_refused_at_compile():
+    # The trace shows what an output reads: one that reads an input its port does not list would be
+    # evaluated before that input's source, with a stale value.
+    from blockflow import Block, Diagram, FormError, compile
     from blocks import Gain, Integrator
 
     class Bad(Block):
@@ -255,10 +267,7 @@ def test_a_linear_form_that_reads_an_input_outside_depends_on_is_refused_at_comp
             self.add_output("y", 1, depends_on=())
 
         def output(self, t, x, u, p):
-            return {"y": np.zeros((1, *np.shape(x)[1:]))}
-
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.zeros((1, 0))}, D={("y", "u"): np.ones((1, 1))})
+            return {"y": 2.0 * u["u"]}
 
     d = Diagram()
     d.add("a", Bad())
@@ -267,29 +276,6 @@ def test_a_linear_form_that_reads_an_input_outside_depends_on_is_refused_at_comp
     d.connect("a.y", "g.u")
     d.connect("g.y", "a.u")
     d.connect("g.y", "i.u")
-    with pytest.raises(FormError, match=r"block 'a' \(Bad\).*D\[\('y', 'u'\)\].*depends_on"):
+    with pytest.raises(FormError, match=r"block 'a' \(Bad\): its output 'y' reads input 'u'.*depends_on") as info:
         compile(d)
-
-
-def test_a_linear_form_with_a_wrong_y0_is_refused_at_compile():
-    from blockflow import Block, Diagram, FormError, LinearForm, compile
-    from blocks import Integrator
-
-    class Offset(Block):
-        def __init__(self):
-            super().__init__()
-            self.add_output("y", 1)
-
-        def output(self, t, x, u, p):
-            return {"y": np.ones((1, *np.shape(x)[1:]))}
-
-        def linear_form(self, p):
-            return LinearForm(C={"y": np.zeros((1, 0))}, D={}, y0={"y": [1.0, 2.0]})
-
-    d = Diagram()
-    d.add("c", Offset())
-    d.add("i", Integrator())
-    d.connect("c.y", "i.u")
-    with pytest.raises(FormError, match=r"block 'c' \(Offset\).*has shape \(2,\), expected \(1, 1\)") as info:
-        compile(d)
-    assert info.value.block == "c"
+    assert (info.value.block, info.value.port) == ("a", "y")

@@ -448,9 +448,9 @@ def test_the_cache_does_not_keep_a_diagram_alive():
     assert ref() is None
 
 
-def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
-    from blockflow import BlockflowError
-
+def test_a_misspelt_form_is_not_read_the_traced_graph_runs():
+    # Forms are deprecated: a scalar_form that would fail when run (a typo) is never used; the
+    # generated code is written from the traced output() and gives its numbers exactly.
     class Typo(Block):
         def __init__(self):
             super().__init__()
@@ -461,7 +461,7 @@ def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
             return {"y": np.tanh(u["u"])}
 
         def scalar_form(self, p):
-            return ScalarForm(outputs={"y": ["math.tahn({u[0]})"]})      # misspelt: fails when run
+            return ScalarForm(outputs={"y": ["math.tahn({u[0]})"]})      # misspelt: would fail when run
 
     d = Diagram()
     d.add("src", Sine())
@@ -469,12 +469,12 @@ def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
     d.add("i", TransferFunction([1.0], [1.0, 1.0]))
     d.connect("src.y", "f.u")
     d.connect("f.y", "i.u")
-    system = compile(d)
-    assert system.backend(False).name == "generated"
-    with pytest.raises(BlockflowError, match="generated code.*AttributeError.*check_block"):
-        system.rhs(0.5, np.array([0.1]))
-    np.testing.assert_allclose(system.with_backend("plain").rhs(0.5, np.array([0.1])),
-                               [np.tanh(np.sin(0.5)) - 0.1])
+    with pytest.warns(DeprecationWarning, match="Typo defines scalar_form"):
+        system = compile(d)
+    assert system.backend(False).name == "generated" and "tahn" not in system.generated_source
+    x = np.array([0.1])
+    np.testing.assert_array_equal(system.rhs(0.5, x), system.with_backend("plain").rhs(0.5, x))
+    np.testing.assert_allclose(system.rhs(0.5, x), [np.tanh(np.sin(0.5)) - 0.1], rtol=1e-15)
 
 
 def test_the_sources_function_of_a_linear_diagram_equals_its_blocks():

@@ -153,14 +153,16 @@ def test_generated_and_fused_paths_each_equal_plain(seed):
 def test_generated_code_is_straight_line_for_the_mrac_loop():
     system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
     source = system.generated_source
-    # Every block of the loop has a linear or scalar form: no block call is left.
+    # Every block of the loop traces: no block call is left.
     assert ".output(" not in source and ".deriv(" not in source
-    # The truth plant's last row reads its coefficients from the values vector, not from literals
-    # (scaled realisation: -229/64 and 458/64), so a parameter change writes no code.
-    found = re.search(r"d6 = k(\d+) \* x4 \+ k(\d+) \* s\d+", source)
+    # The truth plant's last row reads its coefficients from the parameters (symbols in the trace), not
+    # from literals (scaled realisation: -229/64 and 458/64), so a parameter change writes no code.
+    found = re.search(r"d6 = \(\(\(\(k(\d+) \* x4\) \+ \(k\d+ \* x5\)\) \+ \(k\d+ \* x6\)\) \+ \(k(\d+) \* s\d+\)\)",
+                      source)
     assert found and "3.578125" not in source
-    k = system._kvec()
-    assert (k[int(found[1])], k[int(found[2])]) == (-229 / 64, 458 / 64)
+    generated = system._structure("generated")
+    values = dict(zip(generated.params.signature(), generated.params.bind_values(system._leaf_values), strict=True))
+    assert (values[f"k{found[1]}"], values[f"k{found[2]}"]) == (-229 / 64, 458 / 64)
 
 
 def test_large_diagrams_keep_the_sparse_plan():
