@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from file_cases import BLOCKS, one_block
 
 from blockflow import compile
 from blockflow.compiled import prepare
-from file_cases import BLOCKS, one_block
 
 pytest.importorskip("numba")
 

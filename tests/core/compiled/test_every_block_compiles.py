@@ -7,10 +7,10 @@ import warnings
 
 import numpy as np
 import pytest
+from file_cases import BLOCKS, one_block
 
 import blocks
 from blockflow import simulate
-from file_cases import BLOCKS, one_block
 
 pytest.importorskip("numba")
 
