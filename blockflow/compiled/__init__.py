@@ -32,7 +32,6 @@ Without numba, ``backend="numba"`` raises
 
 from __future__ import annotations
 
-import inspect
 import re
 import warnings
 from dataclasses import dataclass
