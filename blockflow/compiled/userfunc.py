@@ -191,36 +191,3 @@ def compile_user(obj):
     func.__module__ = obj.__module__
     return numba.njit(func, **{**options, **USER_OPTIONS})
 
-
-def regrouped(func, shapes: list[tuple[int, ...]], size: int):
-    """A Python function of the flattened arguments of ``func`` (shapes ``shapes``) that calls ``func``
-    with them regrouped and returns its ``size`` values as a float array: what the compiled model calls
-    for an opaque call of the tracer (:func:`blockflow.compiler.tracer.opaque`). Compiled by numba with
-    the model (``func`` with :func:`compile_user`)."""
-    from ..runtime.emit_calls import numba_item
-
-    names, args, k = [], [], 0
-    for shape in shapes:
-        n = math.prod(shape)
-        elements = [f"a{k + i}" for i in range(n)]
-        names += elements
-        k += n
-        if shape == ():
-            args.append(elements[0])
-        else:
-            text = f"np.array([{', '.join(elements)}{',' if n == 1 else ''}])"
-            args.append(text if len(shape) == 1 else f"{text}.reshape({shape})")
-    label = getattr(func, "__name__", "f")
-    source = (f"def regrouped_{label if label.isidentifier() else 'f'}({', '.join(names)}):\n"
-              f"    r = _user({', '.join(args)})\n"
-              f"    out = np.empty({size})\n"
-              f"    for i in range({size}):\n"
-              f"        out[i] = _element(r, i)\n"
-              f"    return out\n")
-    # numpy's ufuncs and math's builtins are numba's own; a Python function is compiled as a user's.
-    user = func if isinstance(func, np.ufunc | types.BuiltinFunctionType) else compile_user(func)
-    namespace = {"np": np, "_user": user, "_element": numba_item()}
-    exec(compile(source, f"<blockflow opaque call of {label}>", "exec"), namespace)   # noqa: S102 - our own
-    out = next(v for key, v in namespace.items() if key.startswith("regrouped_"))
-    out.__blockflow_target__ = func            # the user's function: what the cache key follows
-    return out

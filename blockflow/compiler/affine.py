@@ -53,8 +53,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import blockflow.compiler.graph as graph
+
 from ..errors import GraphError
-from . import graph
 from .graph import Node
 
 _ZERO = graph.const(0.0)

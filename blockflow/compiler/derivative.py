@@ -72,8 +72,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+import blockflow.compiler.graph as graph
+
 from ..errors import GraphError
-from . import graph
 from .graph import Node, Opaque, apply, const
 
 _ZERO = const(0.0)

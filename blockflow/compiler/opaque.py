@@ -80,7 +80,7 @@ def opaque(func: Callable, *args, size: int, label: str):
         return _result(func(*rebuilt), size, batch, label)
 
     def numba_form():
-        from ..compiled.userfunc import regrouped
+        from ..runtime.emit_calls import regrouped
 
         return regrouped(func, shapes, size)
 

@@ -100,7 +100,8 @@ from typing import Any
 
 import numpy as np
 
-from ..compiler import graph
+import blockflow.compiler.graph as graph
+
 from ..compiler.graph import BOOLEAN, OPS, Node
 from ..errors import GraphError
 from .emit_calls import callable_for, numba_helper, numba_item

@@ -12,13 +12,15 @@ are generated as the same central differences of the compiled function.
 from __future__ import annotations
 
 import inspect
+import math
 import string
 import types
 from collections.abc import Callable
 
 import numpy as np
 
-from ..compiler import graph
+import blockflow.compiler.graph as graph
+
 from ..errors import GraphError, OptionalDependencyError
 
 
@@ -52,7 +54,10 @@ def callable_for(opaque: graph.Opaque, dialect: str, n_args: int) -> Callable:
     func, size = opaque.func, opaque.size
     if dialect == "python":
         def flat(*args):
-            return np.asarray(func(*args), dtype=float).reshape(-1)[:size].tolist()
+            value = np.asarray(func(*args))
+            if value.dtype.kind not in "biuf":      # complex, objects: the plain plan says what is wrong
+                raise TypeError(f"{opaque.label} returned {value.dtype} values, expected real numbers")
+            return value.astype(float).reshape(-1)[:size].tolist()
         flat.__name__ = f"flat_{opaque.label}"
         return flat
     _require_numba(f"emit(dialect='numba') of the opaque function {opaque.label!r}")
@@ -169,3 +174,37 @@ def numba_helper(template: str, n_args: int, values: dict) -> Callable:
         exec(text, space)       # noqa: S102 - one of emit's own templates
         _helpers[key] = numba.njit(error_model="numpy")(space["helper"])
     return _helpers[key]
+
+
+def regrouped(func, shapes: list[tuple[int, ...]], size: int):
+    """A Python function of the flattened arguments of ``func`` (shapes ``shapes``) that calls ``func``
+    with them regrouped and returns its ``size`` values as a float array: what the compiled model calls
+    for an opaque call of the tracer (:func:`blockflow.compiler.opaque.opaque`). Compiled by numba with
+    the model (``func`` with :func:`~blockflow.compiled.userfunc.compile_user`)."""
+    from ..compiled.userfunc import compile_user
+
+    names, args, k = [], [], 0
+    for shape in shapes:
+        n = math.prod(shape)
+        elements = [f"a{k + i}" for i in range(n)]
+        names += elements
+        k += n
+        if shape == ():
+            args.append(elements[0])
+        else:
+            text = f"np.array([{', '.join(elements)}{',' if n == 1 else ''}])"
+            args.append(text if len(shape) == 1 else f"{text}.reshape({shape})")
+    label = getattr(func, "__name__", "f")
+    source = (f"def regrouped_{label if label.isidentifier() else 'f'}({', '.join(names)}):\n"
+              f"    r = _user({', '.join(args)})\n"
+              f"    out = np.empty({size})\n"
+              f"    for i in range({size}):\n"
+              f"        out[i] = _element(r, i)\n"
+              f"    return out\n")
+    # numpy's ufuncs and math's builtins are numba's own; a Python function is compiled as a user's.
+    user = func if isinstance(func, np.ufunc | types.BuiltinFunctionType) else compile_user(func)
+    namespace = {"np": np, "_user": user, "_element": numba_item()}
+    exec(compile(source, f"<blockflow opaque call of {label}>", "exec"), namespace)   # noqa: S102 - our own
+    out = next(v for key, v in namespace.items() if key.startswith("regrouped_"))
+    out.__blockflow_target__ = func            # the user's function: what the cache key follows
+    return out

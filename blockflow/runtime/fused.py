@@ -29,7 +29,8 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from ..compiler import graph
+import blockflow.compiler.graph as graph
+
 from ..errors import BlockflowError
 from .backend import checked_again
 from .plan import EvaluationPlan, OutputStep

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..compiler import graph
+import blockflow.compiler.graph as graph
+
 from ..compiler.affine import affine
 
 

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compiler import graph
+import blockflow.compiler.graph as graph
+
 from ..errors import FormError
 from .linear_parts import linear_parts
 

@@ -95,7 +95,7 @@ def test_import_blockflow_prints_nothing():
 
 
 OLD_PATHS = {
-    "block": "model.block", "checks": "model.checks", "diagram": "model.diagram", "forms": "model.forms",
+    "block": "model.block", "checks": "model.checks", "diagram": "model.diagram",
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",

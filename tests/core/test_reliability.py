@@ -6,7 +6,6 @@ import warnings
 import control as ct
 import numpy as np
 import pytest
-from blockflow.forms import FormError
 from toy_blocks import Lag
 
 import blockflow
@@ -14,7 +13,6 @@ from blockflow import (
     AlgebraicLoopError,
     Block,
     BlockEvaluationError,
-    BlockflowError,
     Diagram,
     ParameterError,
     ScalarForm,
@@ -245,7 +243,7 @@ def test_source_raising_part_way():
 
 # -- 6. code generation ------------------------------------------------------------------
 class PortNamedX(Block):
-    """y = s + x_in with an input port named 'x' and a state s = 0.5."""
+    """y = 2 s^2 + x_in (nonlinear: generated code) with an input port named as given and a state s = 0.5."""
 
     def __init__(self, port="x"):
         super().__init__()
@@ -255,32 +253,16 @@ class PortNamedX(Block):
         self.add_state("s", 1, initial=0.5)
 
     def output(self, t, x, u, p):
-        return {"y": x + u[self.port]}
+        return {"y": 2.0 * x * x + u[self.port]}
 
     def deriv(self, t, x, u, p):
         return np.zeros_like(x)
 
-    def scalar_form(self, p):
-        return ScalarForm(outputs={"y": ["{x[0]} + {" + self.port + "[0]}"]}, derivs=["0.0"])
 
-
-@pytest.mark.parametrize("port", ["x", "t"])
-def test_a_form_that_cannot_name_its_input_is_an_error_at_compile(port):
-    d = Diagram()
-    d.add("c", Constant(5.0))
-    d.add("b", PortNamedX(port))
-    d.add("lag", Lag())
-    d.connect("c.y", f"b.{port}")
-    d.connect("b.y", "lag.u")
-    with pytest.raises(FormError, match=f"block 'b' \\(PortNamedX\\): its scalar_form cannot name input port '{port}'") \
-            as e:
-        compile(d)
-    assert (e.value.block, e.value.port) == ("b", port) and isinstance(e.value, BlockflowError)
-
-
-def test_other_port_names_generate_the_plain_answer():
-    # Names the generator uses for itself (x0, s1, d0, math, _array) are fine as ports.
-    for port in ("u", "x0", "s1", "d0", "math", "_array", "rhs"):
+def test_any_port_name_generates_the_plain_answer():
+    # The code is written from the traced graph, whose leaves are named by kind (state, input, time,
+    # parameter): a port named x or t, or like a name the generator uses itself, cannot clash.
+    for port in ("x", "t", "p", "u", "x0", "s1", "d0", "math", "_array", "rhs"):
         d = Diagram()
         d.add("c", Constant(5.0))
         d.add("b", PortNamedX(port))
@@ -290,7 +272,7 @@ def test_other_port_names_generate_the_plain_answer():
         system = compile(d)
         assert system.generated_source is not None
         x = np.array([0.5, 0.25])
-        np.testing.assert_allclose(system.rhs(0.0, x), system.without_fusion().rhs(0.0, x), rtol=1e-15)
+        np.testing.assert_array_equal(system.rhs(0.0, x), system.without_fusion().rhs(0.0, x))
         np.testing.assert_allclose(system.signals(0.0, x)["b.y"], [5.5])
 
 
@@ -302,15 +284,17 @@ class BadForm(Gain):
         return ScalarForm(outputs={"y": ["{u[0]} * {missing}"]})
 
 
-def test_a_form_with_an_unknown_field_is_an_error_at_compile():
+def test_a_form_with_an_unknown_field_is_not_read():
+    # Forms are deprecated and never read: the block runs as its output() says.
     d = Diagram()
     d.add("c", Constant(1.0))
     d.add("g", BadForm(2.0))
     d.add("lag", Lag())
     d.connect("c.y", "g.u")
     d.connect("g.y", "lag.u")
-    with pytest.raises(FormError, match=r"block 'g' \(BadForm\): scalar_form expression '\{u\[0\]\} \* \{missing\}'"):
-        compile(d)
+    with pytest.warns(DeprecationWarning, match="BadForm defines linear_form, scalar_form"):
+        system = compile(d)
+    np.testing.assert_array_equal(system.signals(0.0, np.array([0.0]))["g.y"], [2.0])
 
 
 # -- 7. signals of blocks that do not broadcast stay readable ---------------------------
