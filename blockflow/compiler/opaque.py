@@ -101,7 +101,10 @@ def _assemble(parts, shape: tuple[int, ...], batch: tuple[int, ...]) -> np.ndarr
 def _result(value, size: int, batch: tuple[int, ...], label: str) -> np.ndarray:
     """What an opaque function returned, as ``(size, *batch)``: one value per batch column for a
     one-value function, a value without the batch axis taken as the same for every column."""
-    arr = np.asarray(value, dtype=float)
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":          # complex or objects: not cast (the imaginary part would go)
+        raise BlockEvaluationError(f"opaque function {label!r} returned {arr.dtype} values, expected real numbers")
+    arr = arr.astype(float, copy=False)
     if arr.shape == (size, *batch):
         return arr
     if size == 1 and batch and arr.shape == batch:
