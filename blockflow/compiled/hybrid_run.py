@@ -145,8 +145,10 @@ class CompiledHybridRun(HybridRun):
         if found is not None:
             t_star, fired = found
             return self._event(t_old, t_star, dense, fired)
-        # The loop's guards (numpy) and the kernel's (compiled) differ in the last bit on a touch of zero:
-        # take the step as the loop would and go on from its end.
+        # The guards are one traced graph on both sides, but the step's dense output is evaluated twice (the
+        # kernel's polynomial in numba, StepDense here), which may differ in the last bit on a touch of zero:
+        # take the step as the loop would and go on from its end. (Not reached in the hybrid tests and evals;
+        # the engine issue locates events in the kernel, on one dense output, and this goes.)
         y_new = dense(t_new)
         self._record_step(t_old, t_new, dense, y_new, end=t_new >= t_b)
         self.x = self._full(y_new)
