@@ -21,10 +21,16 @@ dot is an exposed input of the diagram itself (as in python-control's
 ``linearize``, which perturbs a system's own inputs); exposed inputs that are
 not linearisation inputs are held at their value in ``u`` (default 0).
 
-The Jacobians are central differences with Richardson extrapolation, so they
-are exact up to rounding for linear diagrams and accurate to about
-``step**4`` otherwise. Only the drift is linearised: noise declared with
-``add_noise`` is left out.
+The Jacobians are exact: the diagram's Jacobian is assembled by the chain
+rule from each block's partial derivatives, which come from the block's
+traced graph (:mod:`blockflow.runtime.jacobian`), with the cut ports as
+extra variables (their hold states). A block whose method does not trace
+is differentiated by central differences with Richardson extrapolation
+(:func:`blockflow.runtime.differences.central_difference`: exact up to
+rounding where the block is linear, accurate to about ``step**4``
+otherwise); ``lin.jacobian_method`` is ``"exact"`` when every block traced
+and ``"differences"`` when some block's partials are numerical. Only the
+drift is linearised: noise declared with ``add_noise`` is left out.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..compiler.build import compile as compile_diagram
 from ..errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
@@ -329,61 +336,6 @@ def _vector(what: str, value: Any, width: int) -> np.ndarray:
     return arr
 
 
-def _derivative(F, z0: np.ndarray, j: int, h0: float) -> np.ndarray:
-    """dF/dz_j at z0: central differences with Richardson extrapolation.
-
-    The estimate is made at steps ``h0 * 10**k``, k = -3 ... 3, and each
-    entry takes the estimate whose error, judged by the difference to the
-    next larger step's plus the rounding error of the step, is smallest.
-    Where F is linear along z_j all estimates agree and the largest step
-    wins, which divides the rounding of F's large terms by a large step (so
-    linear diagrams come out exact up to rounding, however badly scaled);
-    where it is not, truncation shows up as disagreement at large steps and
-    rounding at small ones. A step whose evaluation fails or is not finite
-    (outside a block's domain) is skipped.
-    """
-    eps = np.finfo(float).eps
-    estimates, rounding, failure = [], [], None
-    for k in range(-3, 4):
-        h = h0 * 10.0**k
-        diffs, size = [], 0.0
-        try:
-            for hh in (h, h / 2):
-                zp, zm = z0.copy(), z0.copy()
-                zp[j] += hh
-                zm[j] -= hh
-                with np.errstate(all="ignore"):
-                    fp, fm = F(zp), F(zm)
-                diffs.append((fp - fm) / (zp[j] - zm[j]))
-                size = np.maximum(size, (np.abs(fp) + np.abs(fm)) / (zp[j] - zm[j]))
-        except BlockflowError as exc:
-            failure = failure or exc
-            estimates.append(None)
-            rounding.append(None)
-            continue
-        estimates.append((4.0 * diffs[1] - diffs[0]) / 3.0)
-        rounding.append(100.0 * eps * size)
-    good = [e for e in estimates if e is not None]
-    if not good:
-        raise failure
-    best = np.full(good[0].shape, np.nan)
-    score = np.full(good[0].shape, np.inf)
-    for k in range(1, len(estimates)):
-        now, before = estimates[k], estimates[k - 1]
-        if now is None or before is None:
-            continue
-        # The difference to the next larger step bounds the error of the smaller one, whether
-        # truncation (larger at the larger step) or rounding (larger at the smaller) dominates.
-        with np.errstate(invalid="ignore"):
-            err = np.abs(now - before) + rounding[k - 1]
-            take = np.isfinite(before) & np.isfinite(err) & (err <= score)
-        best = np.where(take, before, best)
-        score = np.where(take, err, score)
-    # Entries no pair of steps agreed on: the base step's estimate, if it is finite.
-    base = estimates[3] if estimates[3] is not None else good[0]
-    return np.where(np.isfinite(best), best, base)
-
-
 def _names(what: str, value) -> list[str] | None:
     """A list of distinct names (strings), or None."""
     if value is None:
@@ -451,8 +403,10 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     params : mapping, optional
         Parameter overrides, ``{"adapter.gamma": 0.0}``.
     step : float
-        Base step of the central differences, relative: ``step * max(1, |z_j|)``
-        for state or input ``z_j``; steps from 1e-3 to 1e3 times it are tried.
+        Base step of the central differences for blocks that do not trace,
+        relative: ``step * max(1, |z_j|)`` for the block's state or input
+        ``z_j``; steps from 1e-3 to 1e3 times it are tried. Unused when every
+        block traces.
     name : str
         The system's name.
 
@@ -461,7 +415,8 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     LinearizedSystem
         A ``control.StateSpace``; ``state_labels`` are the diagram's continuous state
         labels, ``input_labels``/``output_labels`` the names above
-        (``"name[i]"`` for each element of a wider port).
+        (``"name[i]"`` for each element of a wider port); ``jacobian_method``
+        is ``"exact"`` or ``"differences"`` (see the module docstring).
 
     Raises
     ------
@@ -504,7 +459,7 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
     picks, out_labels = _pick_outputs(system, outputs)
     # Perturbed: the diagram's own states, then the hold states of the inputs in the order of ``inputs``.
     columns = np.concatenate([keep, *[np.arange(holds[k].start, holds[k].stop) for k in inputs]]).astype(int)
-    J = _jacobian(system, t, zfull, keep, columns, picks, len(out_labels), step)
+    J, exact = _jacobian(system, t, zfull, keep, columns, picks, step)
     in_labels = [lbl for k in inputs for lbl in _labels(k, widths[k])]
     if not np.all(np.isfinite(J)):
         names = [*labels, *in_labels]
@@ -517,8 +472,10 @@ def linearize(diagram: Diagram, x: Any = None, u: Mapping[str, Any] | None = Non
         raise ParameterError(
             "linearize: python-control cannot hold a system without inputs that has one state or one output; "
             "name an input to linearise against, e.g. inputs=['plant.u']", name="inputs", value=inputs)
-    return _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
-                                            in_labels, out_labels, name)
+    lin = _linearized_system_class().named(J[:n, :n], J[:n, n:], J[n:, :n], J[n:, n:], labels,
+                                           in_labels, out_labels, name)
+    lin.jacobian_method = "exact" if exact else "differences"
+    return lin
 
 
 def _input_widths(diagram: Diagram, inputs: list[str], u: dict[str, Any]) -> dict[str, int]:
@@ -644,21 +601,20 @@ def _pick_outputs(system, outputs: Sequence[str]) -> tuple[list[tuple[str, Any]]
 
 
 def _jacobian(system, t: float, zfull: np.ndarray, keep: np.ndarray, columns: np.ndarray,
-              picks: list[tuple[str, Any]], n_outputs: int, step: float) -> np.ndarray:
+              picks: list[tuple[str, Any]], step: float) -> tuple[np.ndarray, bool]:
     r"""The Jacobian of :math:`F(z) = (\dot x_{keep}, y)` at ``zfull`` with respect to the entries
-    ``columns`` of the full state: rows are the own states' derivatives then the outputs."""
-    z0 = zfull[columns]
+    ``columns`` of the full state: rows are the own states' derivatives then the outputs; and
+    whether it is exact (every block traced) rather than partly central differences."""
+    from ..runtime.jacobian import assembly, derivatives_at
 
-    def F(z: np.ndarray) -> np.ndarray:
-        zz = zfull.copy()
-        zz[columns] = z
-        sig = system.signals(t, zz)
-        ys = [np.asarray(sig[leaf], dtype=float).reshape(-1) if kind == "signal" else zz[leaf]
-              for kind, leaf in picks]
-        return np.concatenate([system.rhs(t, zz)[keep], *ys])
-
-    J = np.zeros((keep.size + n_outputs, columns.size))
     with np.errstate(all="ignore"):          # a non-finite Jacobian is reported by linearize
-        for j in range(columns.size):
-            J[:, j] = _derivative(F, z0, j, step * max(1.0, abs(z0[j])))
-    return J
+        dS, dF = derivatives_at(system, t, zfull, step=step)
+    structure = assembly(system)
+    rows = [dF[keep]]
+    for kind, leaf in picks:
+        if kind == "signal":
+            start = structure.signal_start[system.signal_index[leaf]]
+            rows.append(dS[start:start + system.signal_width(leaf)])
+        else:                                # a state as an output: its own row of the identity
+            rows.append(sp.identity(system.n_states, format="csr")[leaf])
+    return sp.vstack(rows).tocsc()[:, columns].toarray(), structure.exact

@@ -788,36 +788,84 @@ class System:
 
     # -- structure ------------------------------------------------------------------
     def jacobian_sparsity(self) -> sp.csc_matrix:
-        """Which states each state's derivative can depend on, from the graph.
+        """Which states each state's derivative depends on: the exact structural pattern of
+        :meth:`jacobian`, from the blocks' derivative graphs (a block that does not trace
+        counts as reading all its states and inputs).
 
-        A block's derivative reads its own states and its inputs; an input
-        depends on the states of every block whose outputs reach it through
-        wires and direct feedthrough.
+        Returns
+        -------
+        scipy.sparse.csc_matrix
+            ``(n_states, n_states)``, ones where an entry can be nonzero.
         """
-        n = self.n_states
-        rows, cols = [], []
-        slices = self.layout.blocks
-        stateful = [(path, slices[path]) for path, b in self.leaves if b.n_states]
-        blocks = dict(self.leaves)
-        owner_of_input = {node: data["block"] for node, data in self.graph.nodes(data=True) if data["kind"] == "input"}
-        for path, cols_sl in stateful:
-            block = blocks[path]
-            reached = {path}
-            for port in block.outputs:
-                for node in nx.descendants(self.graph, f"{path}.{port}"):
-                    if node in owner_of_input:
-                        reached.add(owner_of_input[node])
-            for other in reached:
-                rows_sl = slices[other]
-                r = np.arange(rows_sl.start, rows_sl.stop)
-                c = np.arange(cols_sl.start, cols_sl.stop)
-                rr, cc = np.meshgrid(r, c, indexing="ij")
-                rows.append(rr.ravel())
-                cols.append(cc.ravel())
-        if not rows:
-            return sp.csc_matrix((n, n))
-        r, c = np.concatenate(rows), np.concatenate(cols)
-        return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
+        from .jacobian import sparsity
+
+        return sparsity(self)
+
+    # -- Jacobians (runtime/jacobian.py: the chain rule over the blocks' traced partials) ------
+    def jacobian(self, t, x, *, held=None, sparse: bool | None = None):
+        """The Jacobian d(rhs)/dx at ``(t, x)``, exact where the blocks trace.
+
+        Assembled by the chain rule from each block's partial derivatives
+        (:mod:`~blockflow.runtime.jacobian`); a block whose method does not
+        trace is differentiated by central differences
+        (:meth:`jacobian_methods` says which). In a hybrid system only the
+        continuous states have rows and columns: those of discrete states
+        are zero (constants between events and sample hits), as are the
+        held outputs' derivatives.
+
+        Parameters
+        ----------
+        t : float
+            Time.
+        x : ndarray
+            The state, ``(n_states,)``.
+        held : ndarray, optional
+            The held outputs of sampled blocks (as for :meth:`signals`).
+        sparse : bool, optional
+            ``True``: a ``scipy.sparse.csc_matrix``; ``False``: an ndarray;
+            default: an ndarray up to 100 states, sparse above
+            (:data:`~blockflow.runtime.jacobian.DENSE_UP_TO`).
+
+        Returns
+        -------
+        ndarray or scipy.sparse.csc_matrix
+            ``(n_states, n_states)``.
+        """
+        from .jacobian import jacobian
+
+        return jacobian(self, t, x, held=held, sparse=sparse)
+
+    def param_jacobian(self, t, x, *, held=None, sparse: bool | None = None):
+        """The derivative of rhs by the parameters at ``(t, x)``, columns as :attr:`param_names`.
+
+        Parameters
+        ----------
+        t, x, held, sparse
+            As for :meth:`jacobian`.
+
+        Returns
+        -------
+        ndarray or scipy.sparse.csc_matrix
+            ``(n_states, len(param_names))``.
+        """
+        from .jacobian import param_jacobian
+
+        return param_jacobian(self, t, x, held=held, sparse=sparse)
+
+    @property
+    def param_names(self) -> list[str]:
+        """The columns of :meth:`param_jacobian`: every leaf's parameters in declaration order, each
+        flattened in C order (``"plant.A[3]"``; ``"gain.k"`` for a scalar)."""
+        from .jacobian import param_labels
+
+        return param_labels(self)
+
+    def jacobian_methods(self) -> dict[str, dict[str, str]]:
+        """How each block's partials are found: ``{"block": {"output": "traced", "deriv": "differences"}}``
+        (``"traced"``: exact, from the block's graph; ``"differences"``: central differences)."""
+        from .jacobian import assembly
+
+        return {path: dict(hooks) for path, hooks in assembly(self).methods.items()}
 
     def _repr_html_(self) -> str:
         """The system as HTML tables, what Jupyter shows (:func:`blockflow.results.notebook.system_html`)."""
