@@ -860,6 +860,15 @@ class System:
 
         return param_labels(self)
 
+    @property
+    def jacobian_kind(self) -> str:
+        """``"constant"``: exact and the same at every ``(t, x)`` (every block affine); ``"exact"``:
+        every block traced; ``"differences"``: some block's partials are central differences."""
+        from .jacobian import assembly
+
+        found = assembly(self)
+        return "differences" if not found.exact else "constant" if found.constant else "exact"
+
     def jacobian_methods(self) -> dict[str, dict[str, str]]:
         """How each block's partials are found: ``{"block": {"output": "traced", "deriv": "differences"}}``
         (``"traced"``: exact, from the block's graph; ``"differences"``: central differences)."""

@@ -56,6 +56,7 @@ from ..errors import BlockflowError, ParameterError
 from ..runtime.hybrid import HybridModel
 from . import ode as _ode
 from . import status as messages
+from .jacobians import jacobian_options
 from .ode import _check_rtol, _check_steps
 from .ode_columns import stopped_variants
 from .solution import Solution
@@ -453,15 +454,12 @@ class HybridRun:
         span = t_b - t
         if self.last_step is not None and np.isfinite(self.last_step):
             options["first_step"] = min(float(self.last_step), span)
-        if self.method in ("BDF", "Radau"):
-            options["jac_sparsity"] = self._sparsity()
+        # The exact Jacobian of the continuous part (held outputs and modes are constants in a segment),
+        # or the sparsity pattern for a batch or a block that does not trace (solvers/jacobians.py).
+        options.update(jacobian_options(self.system, self.method, self.batch, cont=self.cont, full=self._full,
+                                        held=(lambda: self.h) if self.info.sampled else None,
+                                        left=(t_b, np.nextafter(t_b, -np.inf))))
         return _SOLVERS[self.method](self._segment_fun(t_b), t, y, t_b, vectorized=False, **options)
-
-    def _sparsity(self):
-        import scipy.sparse as sp
-
-        pattern = self.system.jacobian_sparsity()[self.cont][:, self.cont]
-        return sp.kron(pattern, sp.identity(self.batch), format="csc") if self.batch else sp.csc_matrix(pattern)
 
     def _integrate(self, t: float, t_b: float) -> tuple[float, str]:
         """Integrate from ``t`` towards ``t_b``: returns ``(t, "instant")`` at ``t_b``,

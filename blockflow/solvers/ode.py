@@ -16,11 +16,11 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from ..errors import BlockflowError, ParameterError
 from . import status as messages
+from .jacobians import jacobian_options
 from .ode_columns import COLUMN_METHODS, solve_columns
 from .solution import Solution
 from .status import FORTRAN_CODES
@@ -313,13 +313,7 @@ def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) 
         def rhs(t, y, _rhs=batched):
             return _rhs(t, y.reshape(n, batch)).ravel()
     plain = rhs
-    if method in _IMPLICIT:
-        exact = system.linear_jacobian()
-        if exact is not None and not batch:
-            options["jac"] = exact           # a linear diagram: the exact, constant Jacobian
-        else:
-            pattern = system.jacobian_sparsity()
-            options["jac_sparsity"] = sp.kron(pattern, sp.identity(batch), format="csc") if batch else pattern
+    options.update(jacobian_options(system, method, batch))     # BDF, Radau, LSODA: jac= or jac_sparsity=
     if progress is not None:
         def rhs(t, y, _rhs=rhs):
             progress.update(t)

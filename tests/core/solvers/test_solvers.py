@@ -271,7 +271,8 @@ class Narrow:
     """A System reduced to what the solvers may use."""
 
     ALLOWED = ("backend", "n_states", "param_batch", "layout", "noise_index", "n_noise", "has_noise",
-               "is_additive", "linear_jacobian", "jacobian_sparsity", "first_nonfinite", "hybrid")
+               "is_additive", "linear_jacobian", "jacobian_sparsity", "jacobian", "jacobian_kind", "first_nonfinite",
+               "hybrid")
 
     def __init__(self, system):
         self._system = system
