@@ -33,6 +33,7 @@ import bench_params  # noqa: E402
 import bench_rhs  # noqa: E402
 import bench_rohrs  # noqa: E402
 import bench_scale  # noqa: E402
+import bench_stiff  # noqa: E402
 from timing import Config, Section, log, machine_info, markdown_table  # noqa: E402
 
 BENCHMARKS = {            # in the order they run and appear
@@ -45,6 +46,7 @@ BENCHMARKS = {            # in the order they run and appear
     "params": bench_params,
     "scale": bench_scale,
     "compiled": bench_compiled,
+    "stiff": bench_stiff,
 }
 
 

@@ -71,12 +71,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..errors import GraphError
-from . import graph
-from .graph import Node, Opaque, apply, const
+from .graph import BOOLEAN, Node, Opaque, apply, const, order
+from .graph import call as call_node
 
 _ZERO = const(0.0)
 #: Zero-derivative operations: piecewise constant in all their arguments.
-FLAT = frozenset({"floor", "ceil", "trunc", "rint", "sign", "floor_divide"}) | graph.BOOLEAN
+FLAT = frozenset({"floor", "ceil", "trunc", "rint", "sign", "floor_divide"}) | BOOLEAN
 #: The central-difference step of an opaque call's partials, relative to max(1, |a|).
 STEP = float(np.finfo(float).eps) ** (1 / 3)
 
@@ -120,7 +120,7 @@ def derivatives(outputs: Sequence[Node], wrt: Sequence[tuple]) -> list[dict[tupl
     asked = set(wrt)
     tangents: dict[int, Tangent] = {}
     jacobians: dict[int, list[Node]] = {}
-    for node in graph.order(outputs):
+    for node in order(outputs):
         if node.op == "const":
             t = {}
         elif node.op == "sym":
@@ -286,7 +286,7 @@ def _item(node: Node, jacobians: dict, tangents: dict) -> Tangent:
     if not cols:
         return {}
     if id(call) not in jacobians:
-        jacobians[id(call)] = graph.call(partials_opaque(call.value, tuple(cols)), call.args)
+        jacobians[id(call)] = call_node(partials_opaque(call.value, tuple(cols)), call.args)
     J, m = jacobians[id(call)], call.value.size
     return _lin(*((J[k * m + node.value], tangents[id(call.args[j])]) for k, j in enumerate(cols)))
 

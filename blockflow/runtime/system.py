@@ -788,9 +788,11 @@ class System:
 
     # -- structure ------------------------------------------------------------------
     def jacobian_sparsity(self) -> sp.csc_matrix:
-        """Which states each state's derivative depends on: the exact structural pattern of
-        :meth:`jacobian`, from the blocks' derivative graphs (a block that does not trace
-        counts as reading all its states and inputs).
+        """Which states each state's derivative depends on: the structural pattern of :meth:`jacobian`.
+
+        Exact, from the blocks' derivative graphs: an entry for every
+        derivative node that exists (a block that does not trace counts as
+        reading all its states and the inputs it declares).
 
         Returns
         -------
@@ -854,24 +856,42 @@ class System:
 
     @property
     def param_names(self) -> list[str]:
-        """The columns of :meth:`param_jacobian`: every leaf's parameters in declaration order, each
-        flattened in C order (``"plant.A[3]"``; ``"gain.k"`` for a scalar)."""
+        """The columns of :meth:`param_jacobian`, one per parameter element.
+
+        Every leaf's parameters in declaration order, each flattened in C
+        order (``"plant.A[3]"``; ``"gain.k"`` for a scalar). Derived
+        parameters are columns of their own: a ``TransferFunction``'s
+        equations read ``A``, ``B``, ``C``, ``D``, so its ``num`` and ``den``
+        columns are zero.
+        """
         from .jacobian import param_labels
 
         return param_labels(self)
 
     @property
     def jacobian_kind(self) -> str:
-        """``"constant"``: exact and the same at every ``(t, x)`` (every block affine); ``"exact"``:
-        every block traced; ``"differences"``: some block's partials are central differences."""
+        """How :meth:`jacobian` is found: ``"constant"``, ``"exact"`` or ``"differences"``.
+
+        ``"constant"``: exact and the same at every ``(t, x)`` (every block
+        affine); ``"exact"``: every block traced; ``"differences"``: some
+        block's partials are central differences.
+        """
         from .jacobian import assembly
 
         found = assembly(self)
         return "differences" if not found.exact else "constant" if found.constant else "exact"
 
     def jacobian_methods(self) -> dict[str, dict[str, str]]:
-        """How each block's partials are found: ``{"block": {"output": "traced", "deriv": "differences"}}``
-        (``"traced"``: exact, from the block's graph; ``"differences"``: central differences)."""
+        """How each block's partials are found, by block and hook.
+
+        ``{"block": {"output": "traced", "deriv": "differences"}}``:
+        ``"traced"`` is exact, from the block's graph; ``"differences"``
+        central differences of its method (it does not trace).
+
+        Returns
+        -------
+        dict of str to dict of str to str
+        """
         from .jacobian import assembly
 
         return {path: dict(hooks) for path, hooks in assembly(self).methods.items()}
