@@ -234,47 +234,60 @@ class Assembly:
         return all(g.partials.method == "traced" for g in self.groups)
 
     def values(self, z: np.ndarray, system, sig, x, t, step: float) -> np.ndarray:
-        """Every entry's value at the operating vector ``z = [t, x, s, p]``."""
-        out = np.empty(self.n_values)
+        """Every entry's value at the operating vector ``z = [t, x, s, p]`` (``(n_z,)``, or
+        ``(n_z, B)`` for a batch of variants: then ``(n_values, B)``)."""
+        batch = z.shape[1:]
+        out = np.empty((self.n_values, *batch))
         offset = 0
-        p = system._p
         for g in self.groups:
             E, G = g.rows.shape
             if g.partials.nodes is not None:
-                vals = _evaluate(g.partials.nodes, {name: z[idx] for name, idx in g.gather.items()}, G)
+                vals = _evaluate(g.partials.nodes, {name: z[idx] for name, idx in g.gather.items()}, (G, *batch))
             else:
+                if batch:
+                    raise BlockflowError("jacobian: a batch of variants needs every block to trace; "
+                                         f"{system.leaves[g.leaves[0]][0]!r} does not")
                 (i,) = g.leaves
                 path, block = system.leaves[i]
                 xs = x[system.layout.blocks[path]]
                 u = {k: np.asarray(sig[self.signal_index[".".join(system.wires[(path, k)])]], dtype=float)
                      for k in block.inputs}
-                vals = difference_values(block, g.partials, t, xs, u, p[i], step=step, path=path)[:, None]
-            out[offset:offset + E * G] = vals.ravel()
+                vals = difference_values(block, g.partials, t, xs, u, system._p[i], step=step, path=path)[:, None]
+            out[offset:offset + E * G] = vals.reshape(E * G, *batch)
             offset += E * G
         return out
 
     def matrices(self, values: np.ndarray) -> tuple:
         """``(dS, dF)``: the total derivatives of the signals ``(n_signals, n_cols)`` and of the
-        continuous derivative ``(n, n_cols)``, from the entries' ``values``."""
-        def mat(key, shape):
-            r, c, w = self.coo[key]
-            return sp.csr_matrix((values[w], (r, c)), shape=shape)
+        continuous derivative ``(n, n_cols)``, from the entries' ``values``.
 
-        S_own = mat((0, False), (self.n_signals, self.n_cols))
-        rows, cols, where = self.coo[(0, True)]
-        dS = S_own
+        With values of a batch of B variants, ``(n_values, B)``, each row and column ``i`` becomes
+        ``i * B + b`` for variant ``b`` (the variants do not interact: block diagonal, interleaved).
+        """
+        B = values.shape[1] if values.ndim == 2 else 1
+
+        def mat(key, n_rows, n_cols, entries=slice(None)):
+            r, c, w = (a[entries] for a in self.coo[key])
+            if values.ndim == 2:
+                lanes = np.arange(B)
+                r, c = (r[:, None] * B + lanes).ravel(), (c[:, None] * B + lanes).ravel()
+                data = values[w].ravel()
+            else:
+                data = values[w]
+            return sp.csr_matrix((data, (r, c)), shape=(n_rows * B, n_cols * B))
+
+        dS = mat((0, False), self.n_signals, self.n_cols)
         for entries in self.level_entries:
-            M = sp.csr_matrix((values[where[entries]], (rows[entries], cols[entries])),
-                              shape=(self.n_signals, self.n_signals))
-            dS = dS + M @ dS
-        F = mat((1, False), (self.n, self.n_cols)) + mat((1, True), (self.n, self.n_signals)) @ dS
+            dS = dS + mat((0, True), self.n_signals, self.n_signals, entries) @ dS
+        F = mat((1, False), self.n, self.n_cols) + mat((1, True), self.n, self.n_signals) @ dS
         return dS.tocsr(), F.tocsr()
 
 
-def _evaluate(nodes, values: dict, G: int) -> np.ndarray:
+def _evaluate(nodes, values: dict, shape: tuple) -> np.ndarray:
+    """The derivative nodes' values, ``(E, *shape)`` (a constant node broadcast)."""
     from ..compiler.graph import evaluate
 
-    return np.array([np.broadcast_to(np.asarray(v, dtype=float), (G,)) for v in evaluate(nodes, values)])
+    return np.array([np.broadcast_to(np.asarray(v, dtype=float), shape) for v in evaluate(nodes, values)])
 
 
 def param_labels(system) -> list[str]:
@@ -296,23 +309,33 @@ def assembly(system, wrt: str = "x") -> Assembly:
 
 
 def _operating_point(system, t, x, held) -> tuple[float, np.ndarray, list, np.ndarray]:
-    """``(t, x, signals, z)``: the checked point, every signal's value and ``z = [t, x, s, p]``."""
-    if system.param_batch:
-        raise BlockflowError(f"jacobian: the system is a batch of {system.param_batch} variants; take the "
-                             "Jacobian of one variant (a system compiled with its parameter values)")
+    """``(t, x, signals, z)``: the checked point, every signal's value and ``z = [t, x, s, p]``
+    (with a trailing axis of B for a batch of B variants: ``x`` is ``(n_states, B)``)."""
     t_arr = np.asarray(t, dtype=float)
     if t_arr.ndim:
         raise BlockflowError(f"jacobian: t got shape {t_arr.shape}, expected one time (a float)")
     x = np.asarray(x, dtype=float)
-    if x.shape != (system.n_states,):
-        raise BlockflowError(f"jacobian: x got shape {x.shape}, expected ({system.n_states},), one state vector")
+    B = system.param_batch
+    want = (system.n_states, B) if B else (system.n_states,)
+    if x.shape != want:
+        extra = f"; the system is a batch of {B} variants: one column each" if B else ", one state vector"
+        raise BlockflowError(f"jacobian: x got shape {x.shape}, expected {want}{extra}")
     t = float(t_arr)
     values = system.signals(t, x, held)
+    lanes = (B,) if B else ()
     sig = [None] * len(system.signal_index)
     for name, i in system.signal_index.items():
-        sig[i] = np.asarray(values[name], dtype=float).reshape(-1)
-    params = [np.asarray(v, dtype=float).reshape(-1) for p in system._p for v in p.values()]
-    z = np.concatenate([[t], x, *sig, *params])
+        v = np.asarray(values[name], dtype=float)
+        sig[i] = np.broadcast_to(v, (v.shape[0], *lanes)) if lanes else v.reshape(-1)
+    params = []
+    for (_, block), p in zip(system.leaves, system._p, strict=True):
+        for name, v in p.items():
+            v = np.asarray(v, dtype=float)
+            batched = v.ndim > block.params[name].default.ndim
+            flat = v.reshape(-1, B) if batched else v.reshape(-1)
+            params.append(np.broadcast_to(flat[:, None], (flat.size, B)) if lanes and not batched else flat)
+    head = np.full((1, *lanes), t)
+    z = np.concatenate([head, x.reshape(-1, *lanes), *sig, *params])
     return t, x, sig, z
 
 
@@ -323,11 +346,12 @@ def derivatives_at(system, t, x, *, wrt: str = "x", held=None, step: float = 1e-
     Parameters
     ----------
     system : System
-        The compiled system (not a batch).
+        The compiled system.
     t : float
         Time.
     x : ndarray
-        The state, ``(n_states,)``.
+        The state, ``(n_states,)``, or ``(n_states, B)`` for a batch of B variants (then
+        every row and column ``i`` is ``i * B + b`` for variant ``b``).
     wrt : str
         ``"x"``: by the states; ``"p"``: by the parameters (:func:`param_labels`).
     held : ndarray, optional
@@ -353,13 +377,13 @@ def _shaped(matrix, sparse: bool | None, n: int):
 def jacobian(system, t, x, *, held=None, sparse: bool | None = None):
     """d(rhs)/dx at ``(t, x)`` (see ``System.jacobian``)."""
     _, F = derivatives_at(system, t, x, held=held)
-    return _shaped(F, sparse, system.n_states)
+    return _shaped(F, sparse, F.shape[0])
 
 
 def param_jacobian(system, t, x, *, held=None, sparse: bool | None = None):
     """d(rhs)/dp at ``(t, x)`` (see ``System.param_jacobian``)."""
     _, F = derivatives_at(system, t, x, wrt="p", held=held)
-    return _shaped(F, sparse, system.n_states)
+    return _shaped(F, sparse, F.shape[0])
 
 
 def sparsity(system) -> sp.csc_matrix:

@@ -820,18 +820,22 @@ class System:
         t : float
             Time.
         x : ndarray
-            The state, ``(n_states,)``.
+            The state, ``(n_states,)``; for a batch of B variants
+            (:attr:`param_batch`) ``(n_states, B)``, and the Jacobian is that
+            of the ``n_states * B`` states in the order the implicit methods
+            integrate a batch (element ``i * B + b``; block diagonal, as the
+            variants do not interact).
         held : ndarray, optional
             The held outputs of sampled blocks (as for :meth:`signals`).
         sparse : bool, optional
             ``True``: a ``scipy.sparse.csc_matrix``; ``False``: an ndarray;
-            default: an ndarray up to 100 states, sparse above
+            default: an ndarray up to 100 rows, sparse above
             (:data:`~blockflow.runtime.jacobian.DENSE_UP_TO`).
 
         Returns
         -------
         ndarray or scipy.sparse.csc_matrix
-            ``(n_states, n_states)``.
+            ``(n_states, n_states)`` (times B for a batch).
         """
         from .jacobian import jacobian
 
@@ -848,7 +852,7 @@ class System:
         Returns
         -------
         ndarray or scipy.sparse.csc_matrix
-            ``(n_states, len(param_names))``.
+            ``(n_states, len(param_names))`` (each times B for a batch).
         """
         from .jacobian import param_jacobian
 

@@ -1,14 +1,16 @@
 """What the implicit methods (BDF, Radau, LSODA) are told about the Jacobian.
 
-* Every block traces (:attr:`~blockflow.runtime.system.System.jacobian_kind`)
-  and the run is one variant: ``jac=`` the exact Jacobian from the graph
+* Every block traces (:attr:`~blockflow.runtime.system.System.jacobian_kind`):
+  ``jac=`` the exact Jacobian from the graph
   (:mod:`~blockflow.runtime.jacobian`), as a constant matrix when it does
   not depend on ``(t, x)`` (every block affine), else as a function of
   ``(t, y)``; sparse (``scipy.sparse.csc_matrix``) above
   :data:`~blockflow.runtime.jacobian.DENSE_UP_TO` states for BDF and Radau,
-  dense for LSODA (whose Fortran code takes dense matrices only).
-* Otherwise (some block does not trace, or a batch of variants integrated
-  as one ODE): BDF and Radau get ``jac_sparsity=`` the structural pattern
+  dense for LSODA (whose Fortran code takes dense matrices only). A batch
+  of B variants integrated as one ODE gets the block-diagonal Jacobian of
+  its ``n * B`` states.
+* Otherwise (some block does not trace, or a hybrid batch, whose columns
+  stop on their own): BDF and Radau get ``jac_sparsity=`` the structural pattern
   (``kron(pattern, I_B)`` for a batch) and difference the right-hand side
   themselves; a diagram that is linear throughout keeps the fused plan's
   constant matrix; LSODA gets nothing and differences its dense Jacobian.
@@ -56,11 +58,12 @@ def jacobian_options(system, method: str, batch: int = 0, *, cont: np.ndarray | 
         return {}
     from ..runtime.jacobian import DENSE_UP_TO
 
-    n = system.n_states if cont is None else cont.size
+    n = (system.n_states if cont is None else cont.size) * max(batch, 1)
     kind = system.jacobian_kind
-    if not batch and kind != "differences":
+    # A hybrid batch stops columns on their own (their derivative is then zero): it keeps the pattern.
+    if kind != "differences" and not (batch and cont is not None):
         sparse = method != "LSODA" and n > DENSE_UP_TO
-        jac = _exact(system, cont, full, held, left, sparse)
+        jac = _exact(system, cont, full, held, left, sparse, batch)
         if kind == "constant":
             matrix = jac(0.0 if left is None else left[1], None)
             return {"jac": (lambda t, y: matrix) if method == "LSODA" else matrix}
@@ -76,12 +79,15 @@ def jacobian_options(system, method: str, batch: int = 0, *, cont: np.ndarray | 
     return {"jac_sparsity": sp.kron(pattern, sp.identity(batch), format="csc") if batch else sp.csc_matrix(pattern)}
 
 
-def _exact(system, cont, full, held, left, sparse: bool):
-    """``jac(t, y)``: the exact Jacobian of the integrated states (``y=None``: anywhere, for a constant one)."""
+def _exact(system, cont, full, held, left, sparse: bool, batch: int):
+    """``jac(t, y)``: the exact Jacobian of the integrated states (``y=None``: anywhere, for a constant
+    one); a batch's ``y`` is the ``n * B`` states, element ``i * B + b``."""
+    shape = (system.n_states, batch) if batch else (system.n_states,)
+
     def jac(t, y):
         if left is not None and t >= left[0]:
             t = left[1]
-        x = np.zeros(system.n_states) if y is None else (y if full is None else full(y))
+        x = np.zeros(shape) if y is None else (y.reshape(shape) if full is None else full(y))
         J = system.jacobian(t, x, held=None if held is None else held(), sparse=True)
         if cont is not None:
             J = J[cont][:, cont]

@@ -207,5 +207,25 @@ def test_bad_calls_are_named():
     with pytest.raises(BlockflowError, match="expected one time"):
         system.jacobian(np.zeros(2), np.zeros(2))
     batch = system.with_params({"gain.k": np.array([1.0, 2.0])})
-    with pytest.raises(BlockflowError, match="batch of 2 variants"):
+    with pytest.raises(BlockflowError, match=r"expected \(2, 2\); the system is a batch of 2 variants"):
         batch.jacobian(0.0, np.zeros(2))
+
+
+def test_a_batch_of_variants_is_block_diagonal_interleaved():
+    system = compile(pendulum_loop())
+    ks, gs = np.array([-2.0, -0.5, 1.5]), np.array([9.81, 4.0, 1.0])
+    batch = system.with_params({"gain.k": ks, "pend.g_over_l": gs})
+    x = np.array([[0.4, -1.0, 2.0], [-1.2, 0.3, 0.0]])          # (n, B)
+    J = batch.jacobian(0.7, x)
+    assert J.shape == (6, 6)
+    for b in range(3):
+        rows = np.arange(2) * 3 + b
+        np.testing.assert_allclose(J[np.ix_(rows, rows)], pendulum_jacobian(x[:, b], 0.7, g_over_l=gs[b], k=ks[b]),
+                                   rtol=1e-15, atol=0)
+    off = J.copy()
+    for b in range(3):
+        off[np.ix_(np.arange(2) * 3 + b, np.arange(2) * 3 + b)] = 0.0
+    assert not off.any()
+    Jp = batch.param_jacobian(0.7, x)
+    assert Jp.shape == (6, 12)
+    np.testing.assert_allclose(Jp[1 * 3 + 2, 3 * 3 + 2], 0.5 * x[0, 2] ** 3 + 0.7, rtol=1e-15)   # d θ'/d k, variant 2

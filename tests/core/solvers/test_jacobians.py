@@ -97,11 +97,20 @@ def test_a_block_that_does_not_trace_keeps_the_difference_path():
     np.testing.assert_allclose(res.state("b.x")[0, -1], np.exp(-2.0), rtol=1e-8)
 
 
-def test_a_batch_keeps_the_sparsity_pattern():
-    system = compile(vdp_diagram()).with_params({"vdp.mu": np.array([10.0, 20.0, 30.0])})
-    options = jacobian_options(system, "BDF", batch=3)
-    assert set(options) == {"jac_sparsity"} and options["jac_sparsity"].shape == (6, 6)
+def test_a_batch_gets_its_block_diagonal_jacobian():
+    mus = np.array([10.0, 20.0, 30.0])
+    system = compile(vdp_diagram()).with_params({"vdp.mu": mus})
+    J = jacobian_options(system, "BDF", batch=3)["jac"](0.0, np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0]))
+    # State i of variant b is element 3 i + b: d x0'/d x1 = 1, d x1'/d x0 = -2 mu x0 x1 - 1 at (2, 1).
+    np.testing.assert_array_equal(np.diag(J, 3), np.ones(3))
+    np.testing.assert_array_equal(np.diag(J, -3), -4.0 * mus - 1.0)
+    np.testing.assert_array_equal(np.diag(J), np.r_[np.zeros(3), mus * (1 - 4.0)])
     assert jacobian_options(system, "RK45") == {}
+    t = np.linspace(0, 2, 11)
+    res = simulate(vdp_diagram(), (0, 2), method="BDF", rtol=1e-9, atol=1e-11, t_eval=t, params={"vdp.mu": mus})
+    assert res.status == "success"
+    for b, mu in enumerate(mus):
+        np.testing.assert_allclose(np.asarray(res.x)[:, :, b], vdp_reference(mu, t), rtol=1e-5, atol=1e-6)
 
 
 def test_large_systems_get_sparse_matrices():
