@@ -141,6 +141,8 @@ class Assembly:
     def _group(self, system, hp: HookPartials, leaves: list[int], derivs, discrete) -> _Group | None:
         wires = system.wires
         E, G = len(hp.rows), len(leaves)
+        if not E:                       # nothing to differentiate (a source without inputs)
+            return None
         rows, cols = np.zeros((E, G), dtype=int), np.zeros((E, G), dtype=int)
         keep = np.ones(E, dtype=bool)
         wrt_signal = np.array([v[0] == "u" for v in hp.variables], dtype=bool)

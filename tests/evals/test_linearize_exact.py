@@ -68,7 +68,11 @@ def test_mrac_system_jacobian_equals_the_state_matrix():
     A, _, _, _ = hand_jacobian("truth", 1.25, x)
     J = system.jacobian(1.25, x)
     np.testing.assert_allclose(J, A, rtol=1e-12, atol=0)
-    np.testing.assert_array_equal(system.jacobian_sparsity().toarray() != 0, A != 0)
+    # The pattern is structural, with the parameters as symbols: the plant's C = [1, 0, 0] reads all three
+    # plant states, so the sensor's row has entries whose value is 0 here.
+    pattern = system.jacobian_sparsity().toarray() != 0
+    assert pattern[A != 0].all() and not J[~pattern].any()
+    assert pattern[3, 5] and pattern[3, 6] and J[3, 5] == J[3, 6] == 0.0
 
 
 def random_ss(rng, n, m=1, p=1, feedthrough=False):

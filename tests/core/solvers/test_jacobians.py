@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 
 from blockflow import Block, Diagram, compile, simulate
 from blockflow.solvers.jacobians import jacobian_options
-from blocks import Constant, Gain, Integrator, Saturation, Sum
+from blocks import Constant, Gain, Integrator, Sum
 
 
 class VanDerPol(Block):
@@ -41,6 +41,33 @@ class Branchy(Block):
 
     def output(self, t, x, u, p):
         return {"y": x}
+
+
+class Clamp(Block):
+    """y = u inside [-1, 1], the bound outside: a mode m in {-1, 0, 1} (a discrete state) toggled by events."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_input("u", 1)
+        self.add_output("y", 1, depends_on=("u",))
+        self.add_discrete_state("m", 1, initial=0.0)
+        self.add_event("upper")
+        self.add_event("lower")
+
+    def output(self, t, x, u, p):
+        return {"y": np.where(x > 0.5, 1.0, np.where(x < -0.5, -1.0, u["u"]))}
+
+    def guards(self, t, x, u, p):
+        return {"upper": u["u"][0] - 1.0, "lower": u["u"][0] + 1.0}
+
+    def on_event(self, t, x, u, p, name):
+        if name == "upper":                  # name is static: a Python if on it traces
+            return np.where(x > 0.5, 0.0, 1.0)
+        return np.where(x < -0.5, 0.0, -1.0)
+
+    def on_restart(self, t, x, u, p):
+        v = u["u"]
+        return np.where(v > 1.0, 1.0, np.where(v < -1.0, -1.0, x * 0.0))
 
 
 def vdp_diagram(mu=50.0):
@@ -126,12 +153,12 @@ def test_large_systems_get_sparse_matrices():
 
 
 def test_hybrid_run_with_the_exact_jacobian_of_its_continuous_part():
-    """A saturated loop (the saturation's modes are discrete states) under BDF against RK45 at tight tolerance."""
+    """A saturated loop (the clamp's mode is a discrete state) under BDF against DOP853 at tight tolerance."""
     def diagram():
         d = Diagram()
         d.add("c", Constant(3.0))
         d.add("s", Sum("+-"))
-        d.add("sat", Saturation(-1.0, 1.0))
+        d.add("sat", Clamp())
         d.add("i", Integrator())
         d.add("g", Gain(20.0))
         d.connect("c.y", "s.u0")
@@ -141,7 +168,13 @@ def test_hybrid_run_with_the_exact_jacobian_of_its_continuous_part():
         d.connect("sat.y", "i.u")
         return d
     system = compile(diagram())
-    assert system.hybrid is not None and system.jacobian_kind != "differences"
+    assert system.hybrid is not None and system.jacobian_kind == "exact"
+    cont = system.hybrid.continuous
+    x = np.array([0.0, 2.0])                  # mode 0 (inside): i' = 20 (3 - i)
+    jac = jacobian_options(system, "BDF", cont=cont, full=lambda y: np.r_[x[0], y])["jac"]
+    assert jac(0.0, np.array([2.0])).tolist() == [[-20.0]]
+    x = np.array([1.0, 2.0])                  # mode +1 (saturated): i' = 1
+    assert jac(0.0, np.array([2.0])).tolist() == [[0.0]]
     t = np.linspace(0, 4, 41)
     bdf = simulate(diagram(), (0, 4), method="BDF", rtol=1e-9, atol=1e-11, t_eval=t)
     rk = simulate(diagram(), (0, 4), method="DOP853", rtol=1e-11, atol=1e-13, t_eval=t)
