@@ -133,7 +133,7 @@ class Assembly:
                 hp = hook_partials(block, hook, kinds)
                 methods.setdefault(path, {})[hook] = hp.method
                 # Traced partials are shared by the blocks of one structure; differences are per block.
-                key = id(hp) if hp.method == "traced" else (id(hp), i)
+                key = id(hp) if hp.nodes is not None else (id(hp), i)
                 by_partials.setdefault(key, (hp, []))[1].append(i)
         groups = [self._group(system, hp, leaves, derivs, discrete) for hp, leaves in by_partials.values()]
         return [g for g in groups if g is not None], methods
@@ -232,8 +232,8 @@ class Assembly:
 
     @property
     def exact(self) -> bool:
-        """True when every block's partials are traced (no central differences)."""
-        return all(g.partials.method == "traced" for g in self.groups)
+        """True when every block's partials are traced (central differences only inside opaque calls)."""
+        return all(g.partials.nodes is not None for g in self.groups)
 
     def values(self, z: np.ndarray, system, sig, x, t, step: float) -> np.ndarray:
         """Every entry's value at the operating vector ``z = [t, x, s, p]`` (``(n_z,)``, or

@@ -18,7 +18,11 @@ Richardson extrapolation of the block's own numpy method
 then the conservative one (every state, the inputs the output declares in
 ``depends_on``, every parameter). :attr:`HookPartials.method` says which
 was used (``"traced"`` or ``"differences"``) and :attr:`HookPartials.reason`
-why a hook was not traced.
+why a hook was not traced. An opaque call inside a traced method (a user
+function, :func:`~blockflow.compiler.tracer.opaque`) is differentiated by
+central differences of that function alone, in the graph
+(:mod:`~blockflow.compiler.derivative`): such a hook's method is
+``"traced, opaque calls by differences"``.
 """
 
 from __future__ import annotations
@@ -47,9 +51,10 @@ class HookPartials:
     ``i`` of what ``deriv`` returns; a variable is a leaf name (``("x", j)``,
     ``("u", port, j)``, ``("p", name, j)``). Structural zeros have no entry.
 
-    ``nodes[e]`` is the derivative's graph node when ``method == "traced"``
-    (None for ``"differences"``, whose values :func:`difference_values`
-    computes); ``reason`` says why the hook did not trace ("" when it did).
+    ``nodes[e]`` is the derivative's graph node when the hook traced (``method``
+    ``"traced"``, or ``"traced, opaque calls by differences"``); None for
+    ``"differences"``, whose values :func:`difference_values` computes.
+    ``reason`` says why the hook did not trace ("" when it did).
     """
 
     hook: str
@@ -119,12 +124,12 @@ def hook_partials(block, hook: str, kinds: tuple[str, ...] = ("x", "u")) -> Hook
 
 def _trace(block, hook: str):
     """The block's trace if ``hook`` traced, else (None, why not)."""
-    try:
-        from ..compiler.tracer import trace_block
+    from ..compiler.tracer import trace_block
 
+    try:
         trace = trace_block(block)
-    except BlockflowError as exc:
-        return None, str(exc)
+    except Exception as exc:        # the tracer failing on a block must not cost the block its Jacobian
+        return None, f"the tracer raised {type(exc).__name__}: {exc}"
     if not trace.traced(hook):
         failure = trace.failures.get(hook)
         return None, str(failure) if failure is not None else f"{hook} has no trace"
@@ -151,7 +156,13 @@ def _traced(block, hook: str, kinds: tuple[str, ...], trace) -> HookPartials:
                 entries_rows.append(row)
                 entries_vars.append(name)
                 nodes.append(node)
-    return HookPartials(hook, tuple(entries_rows), tuple(entries_vars), tuple(nodes), "traced")
+    # An opaque call (a user function inside the block) is differentiated by central differences
+    # of that function alone (compiler/derivative.py): say so.
+    from ..compiler.graph import order
+
+    opaque = any(n.op == "call" for n in order(nodes))
+    return HookPartials(hook, tuple(entries_rows), tuple(entries_vars), tuple(nodes),
+                        "traced, opaque calls by differences" if opaque else "traced")
 
 
 def _difference_pattern(block, hook: str, kinds: tuple[str, ...], reason: str) -> HookPartials:

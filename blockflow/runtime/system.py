@@ -877,8 +877,9 @@ class System:
         """How :meth:`jacobian` is found: ``"constant"``, ``"exact"`` or ``"differences"``.
 
         ``"constant"``: exact and the same at every ``(t, x)`` (every block
-        affine); ``"exact"``: every block traced; ``"differences"``: some
-        block's partials are central differences.
+        affine); ``"exact"``: every block traced (an opaque call inside one,
+        such as a user function, is differenced alone); ``"differences"``:
+        some block does not trace and its partials are central differences.
         """
         from .jacobian import assembly
 
@@ -890,7 +891,9 @@ class System:
 
         ``{"block": {"output": "traced", "deriv": "differences"}}``:
         ``"traced"`` is exact, from the block's graph; ``"differences"``
-        central differences of its method (it does not trace).
+        central differences of its method (it does not trace); ``"traced,
+        opaque calls by differences"``: from the graph, with the user
+        functions it calls opaquely differenced alone.
 
         Returns
         -------

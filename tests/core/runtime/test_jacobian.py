@@ -5,6 +5,7 @@ import pytest
 import scipy.sparse as sp
 
 from blockflow import Block, BlockflowError, Diagram, compile
+from blockflow.compiler.tracer import opaque
 from blocks import Constant, Gain, Integrator, Product, Sum, UnitDelay
 
 
@@ -52,6 +53,19 @@ class Branchy(Block):
         if u["u"][0] > 0:
             return {"y": 2.0 * u["u"]}
         return {"y": -3.0 * u["u"]}
+
+
+class Table(Block):
+    """y = a table lookup of u, called opaquely (not traced into)."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_input("u", 1)
+        self.add_output("y", 1)
+
+    def output(self, t, x, u, p):
+        return {"y": opaque(lambda v: np.interp(v, [0.0, 1.0, 3.0], [0.0, 2.0, 3.0]), u["u"], size=1,
+                            label="table")}
 
 
 def pendulum_loop():
@@ -139,6 +153,22 @@ def test_a_block_that_does_not_trace_is_differenced():
     assert system.jacobian_kind == "differences"
     np.testing.assert_allclose(system.jacobian(0.0, np.array([0.5])), [[2.0]], rtol=1e-12)
     np.testing.assert_allclose(system.jacobian(0.0, np.array([-0.5])), [[-3.0]], rtol=1e-12)
+
+
+def test_an_opaque_call_is_differenced_alone():
+    d = Diagram()
+    d.add("i", Integrator(initial=0.5))
+    d.add("tab", Table())
+    d.add("g", Gain(-3.0))
+    d.connect("i.y", "tab.u")
+    d.connect("tab.y", "g.u")
+    d.connect("g.y", "i.u")
+    system = compile(d)                       # x' = -3 table(x): slope 2 below 1, 1/2 above
+    assert system.jacobian_methods()["tab"] == {"output": "traced, opaque calls by differences"}
+    assert system.jacobian_methods()["g"] == {"output": "traced"}
+    assert system.jacobian_kind == "exact"
+    np.testing.assert_allclose(system.jacobian(0.0, np.array([0.5])), [[-6.0]], rtol=1e-9)
+    np.testing.assert_allclose(system.jacobian(0.0, np.array([2.0])), [[-1.5]], rtol=1e-9)
 
 
 def test_linear_diagram_has_a_constant_jacobian():
