@@ -18,11 +18,16 @@ only in what it is told about the Jacobian:
 
 A **tanh chain** (x_i' = (tanh(x_{i-1}) - x_i) / τ_i: 200 ``TanhLag`` blocks,
 defined here) repeats the comparison where the Jacobian depends on the
-state: differences + sparsity against the exact Jacobian called.
+state: differences + sparsity against the exact Jacobian called. The
+**coupled tanh chain** feeds ``u - 0.5 mean(x)`` into the first lag (a
+``Sum`` of all 200 outputs and a ``Gain``): the Jacobian's first row is
+dense, so differencing needs one rhs call per state for each Jacobian.
 
-Each row has nfev, njev (in the notes) and the largest error against the
+Each row has nfev (every rhs call, those that difference the Jacobian
+included: scipy's own nfev, in the notes, leaves them out), njev and nlu
+(in the notes) and the largest error against the
 reference at 11 times: for the linear chain the exact solution
-``expm`` of the augmented (triangular) matrix, for the tanh chain Radau at
+``expm`` of the augmented (triangular) matrix, for the tanh chains Radau at
 rtol 1e-12 with the exact Jacobian.
 """
 
@@ -34,7 +39,7 @@ from scipy.integrate import solve_ivp
 from timing import Config, Contender, Outcome, Section, interleaved, log, row_from
 
 import blockflow
-from blocks import Sensor, Step
+from blocks import Gain, Sensor, Step, Sum
 
 N = 200
 T1 = 5.0
@@ -60,14 +65,24 @@ class TanhLag(blockflow.Block):
         return (np.tanh(u["u"]) - x) / p["tau"]
 
 
-def chain(nonlinear: bool = False) -> blockflow.Diagram:
+def chain(nonlinear: bool = False, coupled: bool = False) -> blockflow.Diagram:
     d = blockflow.Diagram()
     d.add("u", Step())
     prev = "u.y"
+    if coupled:                     # lag0 reads u - 0.5 mean(x): a dense first row of the Jacobian
+        d.add("mean", Sum("+" * N))
+        d.add("k", Gain(0.5 / N))
+        d.add("e", Sum("+-"))
+        d.connect("u.y", "e.u0")
+        d.connect("mean.y", "k.u")
+        d.connect("k.y", "e.u1")
+        prev = "e.y"
     for i, tau in enumerate(TAUS):
         d.add(f"lag{i}", TanhLag(float(tau)) if nonlinear else Sensor(float(tau)))
         d.connect(prev, f"lag{i}.u")
         prev = f"lag{i}.y"
+        if coupled:
+            d.connect(prev, f"mean.u{i}")
     return d
 
 
@@ -85,49 +100,59 @@ def exact_solution() -> np.ndarray:
 
 
 def _solve(system, method, **jac) -> Outcome:
-    sol = solve_ivp(system.rhs, (0.0, T1), system.x0, method=method, rtol=RTOL, atol=ATOL, t_eval=TIMES, **jac)
+    """One run; nfev counts every rhs call, those scipy makes to difference the Jacobian included
+    (scipy's own ``nfev`` leaves them out: it is in the notes)."""
+    calls = [0]
+
+    def rhs(t, y):
+        calls[0] += 1
+        return system.rhs(t, y)
+
+    sol = solve_ivp(rhs, (0.0, T1), system.x0, method=method, rtol=RTOL, atol=ATOL, t_eval=TIMES, **jac)
     if sol.status != 0:
         raise RuntimeError(sol.message)
-    return Outcome(sol.nfev, sol.y, info=f"njev {sol.njev}, nlu {sol.nlu}")
+    return Outcome(calls[0], sol.y, info=f"njev {sol.njev}, nlu {sol.nlu}, scipy's nfev {sol.nfev:,}")
 
 
-def _contenders(system, method, nonlinear: bool) -> list[Contender]:
+def _contenders(system, method, nonlinear: bool, repeats: int) -> list[Contender]:
     sparsity = system.jacobian_sparsity()
     out = [Contender("differences + sparsity (baseline)",
-                     lambda: _solve(system, method, jac_sparsity=sparsity), 5, warmup=True)]
+                     lambda: _solve(system, method, jac_sparsity=sparsity), repeats, warmup=True)]
     if not nonlinear:
         linear = system.linear_jacobian()
         if linear is not None:
-            out.append(Contender("fused plan's constant matrix", lambda: _solve(system, method, jac=linear), 5,
+            out.append(Contender("fused plan's constant matrix", lambda: _solve(system, method, jac=linear), repeats,
                                  warmup=True))
         out.append(Contender("exact, constant (simulate's choice)",
-                             lambda: _solve(system, method, jac=system.jacobian(0.0, system.x0)), 5, warmup=True))
+                             lambda: _solve(system, method, jac=system.jacobian(0.0, system.x0)), repeats, warmup=True))
     out.append(Contender("exact, called" + (" (simulate's choice)" if nonlinear else ""),
-                         lambda: _solve(system, method, jac=lambda t, y: system.jacobian(t, y)), 5, warmup=True))
+                         lambda: _solve(system, method, jac=lambda t, y: system.jacobian(t, y)), repeats, warmup=True))
     return out
+
+
+CASES = (("stiff chain", False, False), ("stiff chain tanh", True, False), ("coupled tanh chain", True, True))
 
 
 def run(cfg: Config) -> Section:
     rows, summary = [], []
-    references = {False: exact_solution()}
-    for nonlinear in (False, True):
-        system = blockflow.compile(chain(nonlinear))
-        log(f"  stiff chain{' (tanh)' if nonlinear else ''}: {system.n_states} states, Jacobian "
-            f"{system.jacobian_kind}")
+    for name, nonlinear, coupled in CASES:
+        system = blockflow.compile(chain(nonlinear, coupled))
+        log(f"  {name}: {system.n_states} states, Jacobian {system.jacobian_kind}")
         if nonlinear:
-            references[True] = solve_ivp(system.rhs, (0.0, T1), system.x0, method="Radau", rtol=1e-12, atol=1e-14,
-                                         t_eval=TIMES, jac=system.jacobian).y
+            reference = solve_ivp(system.rhs, (0.0, T1), system.x0, method="Radau", rtol=1e-12, atol=1e-14,
+                                  t_eval=TIMES, jac=system.jacobian).y
+        else:
+            reference = exact_solution()
         for method in ("BDF", "Radau"):
-            bench = f"stiff chain{' tanh' if nonlinear else ''} {method}"
-            contenders = _contenders(system, method, nonlinear)
+            bench = f"{name} {method}"
+            contenders = _contenders(system, method, nonlinear, cfg.repeats)
             measured = interleaved(contenders)
             base = measured[contenders[0].name]
             for k, c in enumerate(contenders):
                 m = measured[c.name]
                 notes = ""
                 if m.ok:
-                    err = np.max(np.abs(m.outcome.value - references[nonlinear]))
-                    notes = f"{m.outcome.info}; max error {err:.2g}"
+                    notes = f"{m.outcome.info}; max error {np.max(np.abs(m.outcome.value - reference)):.2g}"
                 rows.append(row_from(bench, m, base, notes, is_baseline=k == 0))
             exact = measured[contenders[-1 if nonlinear else -2].name]
             if exact.ok and base.ok:
