@@ -106,7 +106,7 @@ class Assembly:
             self.param_start.append(starts)
         self.n_params = k
 
-    def _z(self, kind: str, leaf: int, path: str, block, name: tuple, wires) -> int:
+    def _z(self, leaf: int, path: str, name: tuple, wires) -> int:
         """Position of a block-local leaf in z = [t, x, s, p]."""
         if name[0] == "t":
             return 0
@@ -167,8 +167,7 @@ class Assembly:
             from ..compiler.graph import leaves as leaf_names
 
             for name in leaf_names(hp.nodes):
-                gather[name] = np.array([self._z("", i, system.leaves[i][0], system.leaves[i][1], name, wires)
-                                         for i in leaves], dtype=int)
+                gather[name] = np.array([self._z(i, system.leaves[i][0], name, wires) for i in leaves], dtype=int)
         kind = np.full(E, 1 if hp.hook == "deriv" else 0)
         # Entries dropped (discrete columns) keep their place in the values, with no target.
         rows[~keep], cols[~keep], kind[~keep] = -1, -1, -1
