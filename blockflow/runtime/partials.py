@@ -27,6 +27,7 @@ central differences of that function alone, in the graph
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ from .differences import central_difference
 #: Derivative graphs kept, by (structure key, hook, with parameters): the oldest goes first.
 _KEPT = 512
 _cache: OrderedDict = OrderedDict()
+_lock = threading.Lock()          # systems may be evaluated from several threads at once
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,14 +113,16 @@ def hook_partials(block, hook: str, kinds: tuple[str, ...] = ("x", "u")) -> Hook
     if trace is None:
         return _difference_pattern(block, hook, kinds, reason)
     key = (trace.key, hook, kinds)
-    found = _cache.get(key)
-    if found is None:
-        found = _traced(block, hook, kinds, trace)
-        _cache[key] = found
+    with _lock:
+        found = _cache.get(key)
+        if found is not None:
+            _cache.move_to_end(key)
+            return found
+    found = _traced(block, hook, kinds, trace)
+    with _lock:
+        found = _cache.setdefault(key, found)      # another thread may have made it meanwhile
         if len(_cache) > _KEPT:
             _cache.popitem(last=False)
-    else:
-        _cache.move_to_end(key)
     return found
 
 
