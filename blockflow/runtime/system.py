@@ -795,36 +795,120 @@ class System:
 
     # -- structure ------------------------------------------------------------------
     def jacobian_sparsity(self) -> sp.csc_matrix:
-        """Which states each state's derivative can depend on, from the graph.
+        """Which states each state's derivative depends on: the structural pattern of :meth:`jacobian`.
 
-        A block's derivative reads its own states and its inputs; an input
-        depends on the states of every block whose outputs reach it through
-        wires and direct feedthrough.
+        Exact, from the blocks' derivative graphs: an entry for every
+        derivative node that exists (a block that does not trace counts as
+        reading all its states and the inputs it declares).
+
+        Returns
+        -------
+        scipy.sparse.csc_matrix
+            ``(n_states, n_states)``, ones where an entry can be nonzero.
         """
-        n = self.n_states
-        rows, cols = [], []
-        slices = self.layout.blocks
-        stateful = [(path, slices[path]) for path, b in self.leaves if b.n_states]
-        blocks = dict(self.leaves)
-        owner_of_input = {node: data["block"] for node, data in self.graph.nodes(data=True) if data["kind"] == "input"}
-        for path, cols_sl in stateful:
-            block = blocks[path]
-            reached = {path}
-            for port in block.outputs:
-                for node in nx.descendants(self.graph, f"{path}.{port}"):
-                    if node in owner_of_input:
-                        reached.add(owner_of_input[node])
-            for other in reached:
-                rows_sl = slices[other]
-                r = np.arange(rows_sl.start, rows_sl.stop)
-                c = np.arange(cols_sl.start, cols_sl.stop)
-                rr, cc = np.meshgrid(r, c, indexing="ij")
-                rows.append(rr.ravel())
-                cols.append(cc.ravel())
-        if not rows:
-            return sp.csc_matrix((n, n))
-        r, c = np.concatenate(rows), np.concatenate(cols)
-        return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
+        from .jacobian import sparsity
+
+        return sparsity(self)
+
+    # -- Jacobians (runtime/jacobian.py: the chain rule over the blocks' traced partials) ------
+    def jacobian(self, t, x, *, held=None, sparse: bool | None = None):
+        """The Jacobian d(rhs)/dx at ``(t, x)``, exact where the blocks trace.
+
+        Assembled by the chain rule from each block's partial derivatives
+        (:mod:`~blockflow.runtime.jacobian`); a block whose method does not
+        trace is differentiated by central differences
+        (:meth:`jacobian_methods` says which). In a hybrid system only the
+        continuous states have rows and columns: those of discrete states
+        are zero (constants between events and sample hits), as are the
+        held outputs' derivatives.
+
+        Parameters
+        ----------
+        t : float
+            Time.
+        x : ndarray
+            The state, ``(n_states,)``; for a batch of B variants
+            (:attr:`param_batch`) ``(n_states, B)``, and the Jacobian is that
+            of the ``n_states * B`` states in the order the implicit methods
+            integrate a batch (element ``i * B + b``; block diagonal, as the
+            variants do not interact).
+        held : ndarray, optional
+            The held outputs of sampled blocks (as for :meth:`signals`).
+        sparse : bool, optional
+            ``True``: a ``scipy.sparse.csc_matrix``; ``False``: an ndarray;
+            default: an ndarray up to 100 rows, sparse above
+            (:data:`~blockflow.runtime.jacobian.DENSE_UP_TO`).
+
+        Returns
+        -------
+        ndarray or scipy.sparse.csc_matrix
+            ``(n_states, n_states)`` (times B for a batch).
+        """
+        from .jacobian import jacobian
+
+        return jacobian(self, t, x, held=held, sparse=sparse)
+
+    def param_jacobian(self, t, x, *, held=None, sparse: bool | None = None):
+        """The derivative of rhs by the parameters at ``(t, x)``, columns as :attr:`param_names`.
+
+        Parameters
+        ----------
+        t, x, held, sparse
+            As for :meth:`jacobian`.
+
+        Returns
+        -------
+        ndarray or scipy.sparse.csc_matrix
+            ``(n_states, len(param_names))`` (each times B for a batch).
+        """
+        from .jacobian import param_jacobian
+
+        return param_jacobian(self, t, x, held=held, sparse=sparse)
+
+    @property
+    def param_names(self) -> list[str]:
+        """The columns of :meth:`param_jacobian`, one per parameter element.
+
+        Every leaf's parameters in declaration order, each flattened in C
+        order (``"plant.A[3]"``; ``"gain.k"`` for a scalar). Derived
+        parameters are columns of their own: a ``TransferFunction``'s
+        equations read ``A``, ``B``, ``C``, ``D``, so its ``num`` and ``den``
+        columns are zero.
+        """
+        from .jacobian import param_labels
+
+        return param_labels(self)
+
+    @property
+    def jacobian_kind(self) -> str:
+        """How :meth:`jacobian` is found: ``"constant"``, ``"exact"`` or ``"differences"``.
+
+        ``"constant"``: exact and the same at every ``(t, x)`` (every block
+        affine); ``"exact"``: every block traced (an opaque call inside one,
+        such as a user function, is differenced alone); ``"differences"``:
+        some block does not trace and its partials are central differences.
+        """
+        from .jacobian import assembly
+
+        found = assembly(self)
+        return "differences" if not found.exact else "constant" if found.constant else "exact"
+
+    def jacobian_methods(self) -> dict[str, dict[str, str]]:
+        """How each block's partials are found, by block and hook.
+
+        ``{"block": {"output": "traced", "deriv": "differences"}}``:
+        ``"traced"`` is exact, from the block's graph; ``"differences"``
+        central differences of its method (it does not trace); ``"traced,
+        opaque calls by differences"``: from the graph, with the user
+        functions it calls opaquely differenced alone.
+
+        Returns
+        -------
+        dict of str to dict of str to str
+        """
+        from .jacobian import assembly
+
+        return {path: dict(hooks) for path, hooks in assembly(self).methods.items()}
 
     def _repr_html_(self) -> str:
         """The system as HTML tables, what Jupyter shows (:func:`blockflow.results.notebook.system_html`)."""
