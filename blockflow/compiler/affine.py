@@ -144,7 +144,7 @@ def affine(outputs: Sequence[Node], variables: Sequence[str] = ("x", "u"), *,
     found = [memo[id(n)] for n in outputs]
     if any(f is None for f in found):
         return None
-    return Affine(terms=[f[0] for f in found], offset=[f[1] for f in found])
+    return Affine(terms=[f[0] for f in found], offset=[_ZERO if f[1] is None else f[1] for f in found])
 
 
 def _is_free(node: Node, free: dict, var: frozenset, fix: frozenset) -> bool | None:
@@ -168,7 +168,7 @@ def _decompose(node: Node, memo: dict, free: dict, var: frozenset, fix: frozense
     if state:
         return {}, node
     if node.op == "sym":
-        return {node.value: _ONE}, _ZERO
+        return {node.value: _ONE}, None          # None: no offset (an algebraic zero, not a computed 0.0)
     parts = [memo[id(a)] for a in node.args]
     if any(p is None for p in parts):
         return None
@@ -177,7 +177,7 @@ def _decompose(node: Node, memo: dict, free: dict, var: frozenset, fix: frozense
         return _combine(op, parts[0], parts[1])
     if op in ("negative", "positive"):
         terms, off = parts[0]
-        return ({v: graph.apply(op, c) for v, c in terms.items()}, graph.apply(op, off))
+        return ({v: graph.apply(op, c) for v, c in terms.items()}, None if off is None else graph.apply(op, off))
     if op == "multiply":
         a, b = node.args
         if free[id(b)]:
@@ -192,7 +192,9 @@ def _decompose(node: Node, memo: dict, free: dict, var: frozenset, fix: frozense
         cond = node.args[0]
         (ta, oa), (tb, ob) = parts[1], parts[2]
         terms = {v: graph.apply("where", cond, ta.get(v, _ZERO), tb.get(v, _ZERO)) for v in {**ta, **tb}}
-        return _drop_zeros(terms), graph.apply("where", cond, oa, ob)
+        off = None if oa is None and ob is None else graph.apply("where", cond, _ZERO if oa is None else oa,
+                                                                  _ZERO if ob is None else ob)
+        return _drop_zeros(terms), off
     return None
 
 
@@ -202,12 +204,18 @@ def _combine(op: str, a, b):
     for v, c in tb.items():
         terms[v] = graph.apply(op, terms[v], c) if v in terms else (
             c if op == "add" else graph.apply("negative", c))
-    return _drop_zeros(terms), graph.apply(op, oa, ob)
+    if ob is None:
+        off = oa
+    elif oa is None:
+        off = ob if op == "add" else graph.apply("negative", ob)
+    else:
+        off = graph.apply(op, oa, ob)
+    return _drop_zeros(terms), off
 
 
 def _scale(part, times):
     terms, off = part
-    return _drop_zeros({v: times(c) for v, c in terms.items()}), times(off)
+    return _drop_zeros({v: times(c) for v, c in terms.items()}), None if off is None else times(off)
 
 
 def _drop_zeros(terms: dict) -> dict:

@@ -17,10 +17,12 @@ by element: every element of every array the method computes is one
 Nodes are hash-consed (:func:`apply` returns the node already made for the
 same operation and arguments), so a subexpression used twice is one node
 and code written from the graph computes it once. :func:`apply` folds
-constants and the identities that are exact in floating point
-(``x + 0``, ``x * 1``, ``x - 0``, ``x / 1``, ``--x``); ``0 * x`` folds to
-0 because a structural zero (``np.zeros``, a zero matrix entry) must not
-make a term.
+constants and only the identities that hold for every float, signed zeros,
+infinities and NaN included (``x + -0.0``, ``x - 0.0``, ``x * 1``,
+``x * -1``, ``x / 1``, ``--x``), so a graph computes what the numpy method
+computes, bit for bit: ``0.0 + x`` is kept (it is ``+0.0`` at ``x = -0.0``),
+and so is ``0 * x`` (NaN at ``x = inf``); the affine analysis drops a
+coefficient that is a constant zero, so such terms never make an entry.
 
 :func:`evaluate` runs a graph on numbers with numpy (vectorised over any
 trailing batch shape of the leaves' values): the reference every
@@ -232,23 +234,28 @@ def _is(node: Node, number: float) -> bool:
     return node.op == "const" and node.value == number
 
 
+def _zero(node: Node, negative: bool) -> bool:
+    """Whether ``node`` is the constant -0.0 (``negative``) or +0.0."""
+    return node.op == "const" and node.value == 0.0 and math.copysign(1.0, node.value) < 0 if negative else (
+        node.op == "const" and node.value == 0.0 and math.copysign(1.0, node.value) > 0)
+
+
 def _fold(op: str, args: tuple) -> Node | None:
+    # Only identities that hold for every float, signed zeros, infinities and NaN included: x + -0.0,
+    # x - +0.0, x * 1, x * -1, x / 1. (x + 0.0 is +0.0 at x = -0.0, and 0 * x is NaN at x = inf, so a
+    # structural zero stays a term: the affine analysis drops a zero coefficient, emitted code computes it.)
     if op == "add":
         a, b = args
-        if _is(a, 0.0):
+        if _zero(a, negative=True):
             return b
-        if _is(b, 0.0):
+        if _zero(b, negative=True):
             return a
     elif op == "subtract":
         a, b = args
-        if _is(b, 0.0):
+        if _zero(b, negative=False):
             return a
-        if _is(a, 0.0):
-            return apply("negative", b)
     elif op == "multiply":
         a, b = args
-        if _is(a, 0.0) or _is(b, 0.0):
-            return const(0.0)
         if _is(a, 1.0):
             return b
         if _is(b, 1.0):
@@ -261,8 +268,6 @@ def _fold(op: str, args: tuple) -> Node | None:
         a, b = args
         if _is(b, 1.0):
             return a
-        if _is(a, 0.0):
-            return const(0.0)
     elif op in ("negative", "positive"):
         (a,) = args
         if op == "positive":

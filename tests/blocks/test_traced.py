@@ -252,8 +252,6 @@ def test_a_library_block_broken_on_purpose_is_caught():
     assert "Casting" in str(info.value) and "test_traced.py" in str(info.value) and 'float(p["lower"])' in str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason="graph: apply folds 0 + x to x and 0 - x to -x, which differ from IEEE "
-                   "arithmetic for x = -0.0 (0.0 + -0.0 is +0.0) and x = +0.0 (0.0 - 0.0 is +0.0)")
 def test_a_structural_zero_plus_a_negative_zero():
     # A static StateSpace starts from zeros and adds D u; at u = 0, D = -1 gives -0.0, and 0.0 + -0.0 = +0.0.
     block = blocks.StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[-1.0]])
