@@ -6,7 +6,9 @@
   not depend on ``(t, x)`` (every block affine), else as a function of
   ``(t, y)``; sparse (``scipy.sparse.csc_matrix``) above
   :data:`~blockflow.runtime.jacobian.DENSE_UP_TO` states for BDF and Radau,
-  dense for LSODA (whose Fortran code takes dense matrices only). A batch
+  dense for LSODA (whose Fortran code takes dense matrices only; a
+  non-constant one only above that size: below it LSODA's own
+  differences are cheaper than the assembly). A batch
   of B variants integrated as one ODE gets the block-diagonal Jacobian of
   its ``n * B`` states.
 * Otherwise (some block does not trace, or a hybrid batch, whose columns
@@ -61,7 +63,11 @@ def jacobian_options(system, method: str, batch: int = 0, *, cont: np.ndarray | 
     n = (system.n_states if cont is None else cont.size) * max(batch, 1)
     kind = system.jacobian_kind
     # A hybrid batch stops columns on their own (their derivative is then zero): it keeps the pattern.
-    if kind != "differences" and not (batch and cont is not None):
+    # LSODA calls jac= at every Jacobian update of its nonstiff-to-stiff switching; for a small system an
+    # exact Jacobian assembled in Python costs more than LSODA's own n differences of a cheap rhs (MRAC S3:
+    # 679 ms against 143 ms in the benchmarks), so it gets a callable only where differencing is dear.
+    small_lsoda = method == "LSODA" and kind == "exact" and n <= DENSE_UP_TO
+    if kind != "differences" and not (batch and cont is not None) and not small_lsoda:
         sparse = method != "LSODA" and n > DENSE_UP_TO
         jac = _exact(system, cont, full, held, left, sparse, batch)
         if kind == "constant":

@@ -85,7 +85,11 @@ def vdp_reference(mu, t):
 @pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
 def test_exact_jacobian_is_given_and_the_run_is_right(method):
     system = compile(vdp_diagram())
-    options = jacobian_options(system, method)
+    if method == "LSODA":
+        # Two states: LSODA's own differences are cheaper than the assembly, so it gets none here (it does
+        # above DENSE_UP_TO states, see test_large_systems_get_sparse_matrices).
+        assert jacobian_options(system, method) == {}
+    options = jacobian_options(system, "BDF" if method == "LSODA" else method)
     assert callable(options["jac"]) and "jac_sparsity" not in options
     J = options["jac"](0.0, np.array([2.0, 1.0]))
     assert isinstance(J, np.ndarray)                 # two states: dense
