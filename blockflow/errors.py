@@ -343,8 +343,10 @@ class FileFormatError(BlockflowError, ValueError):
 
 
 class FormError(BlockflowError):
-    """A block's traced math cannot be used as written: an output that reads
-    an input its port does not list in ``depends_on``.
+    """A block's traced math cannot be used as written.
+
+    An output reads an input its port does not list in ``depends_on``
+    (found at compile, from the block's trace).
 
     (Before blockflow traced the numpy methods, blocks restated their math
     as linear and scalar forms; this error named a form that did not fit.)

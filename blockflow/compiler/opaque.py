@@ -35,9 +35,9 @@ def opaque(func: Callable, *args, size: int, label: str):
     """Call ``func(*args)`` inside a block method without tracing into it.
 
     Outside tracing this is ``func(*args)``. While the method is traced, the call becomes one
-    node of the graph (an :class:`~blockflow.compiler.graph.Opaque`): the compiled forms call
-    ``func`` with the arguments' values (shaped as given, with a trailing batch axis in a
-    batch) and read ``size`` values from its result.
+    node of the graph (an :class:`~blockflow.compiler.graph.Opaque`): the code derived from
+    the graph calls ``func`` with the arguments' values (shaped as given, with a trailing
+    batch axis in a batch) and reads ``size`` values from its result.
 
     Parameters
     ----------

@@ -1,7 +1,9 @@
-"""What users build: blocks, their forms, diagrams and signals.
+"""What users build: blocks, diagrams and signals.
 
 This package is also the public toolkit of block authors (the standard
-library in ``blocks/`` uses nothing else): :func:`real_array` and
+library in ``blocks/`` uses nothing else): :func:`opaque` for a call inside
+a block method that the compiler's tracer should not follow (a user's
+function, a table lookup); :func:`real_array` and
 :data:`MAX_WIDTH` (and ``check_array``, ``check_count``,
 ``check_initial``, ``finite_array``, ``is_int``, ``fmt``) check constructor arguments with the engine's rules and
 messages; :func:`fit` and :func:`probe` shape what user functions return;

@@ -1148,23 +1148,78 @@ class Block:
     # and a class that defines one gets a DeprecationWarning at compile.
 
     def linear_form(self, p: Mapping[str, np.ndarray]) -> LinearForm | None:
-        """Deprecated, not read: the traced numpy methods give the affine structure. Returns None."""
+        """Deprecated, not read: the traced numpy methods give the affine structure.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        LinearForm or None
+            None here; a block that overrides it gets a ``DeprecationWarning`` at compile.
+        """
         return None
 
     def scalar_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
-        """Deprecated, not read: the traced numpy methods give the generated code. Returns None."""
+        """Deprecated, not read: the traced numpy methods give the generated code.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ScalarForm or None
+            None here; a block that overrides it gets a ``DeprecationWarning`` at compile.
+        """
         return None
 
     def compiled_form(self, p: Mapping[str, np.ndarray]) -> ScalarForm | None:
-        """Deprecated, not read: the traced numpy methods give the compiled code. Returns None."""
+        """Deprecated, not read: the traced numpy methods give the compiled code.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        ScalarForm or None
+            None here; a block that overrides it gets a ``DeprecationWarning`` at compile.
+        """
         return None
 
     def guard_form(self, p: Mapping[str, np.ndarray]) -> Mapping[str, str] | None:
-        """Deprecated, not read: the traced :meth:`guards` give the compiled guards. Returns None."""
+        """Deprecated, not read: the traced :meth:`guards` give the compiled guards.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        mapping of str to str, or None
+            None here; a block that overrides it gets a ``DeprecationWarning`` at compile.
+        """
         return None
 
     def diffusion_form(self, p: Mapping[str, np.ndarray]) -> Sequence[str] | None:
-        """Deprecated, not read: the traced :meth:`diffusion` gives the compiled noise. Returns None."""
+        """Deprecated, not read: the traced :meth:`diffusion` gives the compiled noise.
+
+        Parameters
+        ----------
+        p : mapping of str to ndarray
+            Parameter name -> value.
+
+        Returns
+        -------
+        sequence of str, or None
+            None here; a block that overrides it gets a ``DeprecationWarning`` at compile.
+        """
         return None
 
     def describe(self) -> str:
