@@ -53,15 +53,19 @@ The rules (``y`` the node, ``da``/``db`` the tangents of its arguments,
   taken as 0 too);
 * an opaque call ``f(a_1, ..., a_n)`` (``size`` results): its partial
   derivatives are a new :class:`graph.Opaque` that differentiates
-  ``f`` by central differences, ``(f(a + h) - f(a - h)) / (a+h - (a-h))``
-  with ``h = eps**(1/3) max(1, |a|)`` (``eps`` = 2.2e-16), only in the
-  arguments whose tangent is not zero; each result's tangent is
-  ``sum_j J_ij da_j``. Its error is about ``h**2 |f'''| / 6 + eps |f| / h``
-  (truncation and rounding): with ``s = max(1, |a|)``, about
-  ``6e-12 s**2 |f'''| + 4e-11 |f| / s``, so some 10 significant digits
-  for a smooth function of moderate scale (the best step for central
-  differences; ``sqrt(eps)`` steps would give about 8). It costs 2 calls
-  of ``f`` per argument differentiated.
+  ``f`` numerically, only in the arguments whose tangent is not zero;
+  each result's tangent is ``sum_j J_ij da_j``. Evaluated
+  (:func:`graph.evaluate`, the Jacobians and ``linearize``), it takes
+  central differences with Richardson extrapolation at seven steps
+  ``1e-3 max(1, |a|) 10**k``, k = -3 ... 3, keeping per entry the estimate
+  that agrees best with its neighbour
+  (:func:`blockflow.runtime.differences.central_difference`): exact to
+  rounding where ``f`` is linear, about 9 or more significant digits where
+  it is smooth, and a step that leaves ``f``'s domain (``sqrt`` near 0) is
+  skipped; it costs 28 calls of ``f`` per argument. Written as numba code
+  (:mod:`blockflow.runtime.emit`), it is the plain central difference
+  ``(f(a + h) - f(a - h)) / (a+h - (a-h))`` with ``h = eps**(1/3) max(1, |a|)``
+  (about 10 digits for a smooth function of moderate scale).
 """
 
 from __future__ import annotations
@@ -308,17 +312,26 @@ def partials_opaque(opaque: Opaque, cols: tuple[int, ...]) -> Opaque:
 
 def _central(func: Callable, m: int, cols: tuple[int, ...]) -> Callable:
     def partials(*args):
-        out = []
-        with np.errstate(all="ignore"):
-            for j in cols:
-                x = args[j]
-                h = STEP * np.maximum(1.0, np.abs(x))
-                up, down = x + h, x - h
-                fp = _flat(func(*args[:j], up, *args[j + 1:]), m)
-                fm = _flat(func(*args[:j], down, *args[j + 1:]), m)
-                width = up - down               # the step actually taken (x + h is rounded)
-                out.extend((fp[i] - fm[i]) / width for i in range(m))
-        return out
+        # Central differences with Richardson extrapolation over seven steps (the routine linearize used for
+        # every block before the graph: accurate to rounding where the function is smooth, and a step that
+        # leaves its domain, as sqrt's near 0, is skipped), one batch column at a time.
+        from ..runtime.differences import central_difference
+
+        batch = np.broadcast_shapes(*(np.shape(a) for a in args))
+        columns = [np.broadcast_to(np.asarray(a, dtype=float), batch).reshape(-1) for a in args]
+        out = np.empty((len(cols) * m, int(np.prod(batch, dtype=int))))
+        for b in range(out.shape[1]):
+            z0 = np.array([c[b] for c in columns])
+
+            def F(z):
+                try:
+                    return np.array(_flat(func(*z), m), dtype=float).reshape(m)
+                except Exception as exc:            # outside the function's domain: that step is skipped
+                    raise GraphError(f"{partials.__name__}: {type(exc).__name__}: {exc}") from exc
+
+            for k, j in enumerate(cols):
+                out[k * m:(k + 1) * m, b] = central_difference(F, z0, j, 1e-3 * max(1.0, abs(z0[j])))
+        return [row.reshape(batch) if batch else float(row[0]) for row in out]
     partials.__name__ = f"partials_{getattr(func, '__name__', 'f')}"
     partials.central_differences = (func, m, cols)     # what emit's numba dialect compiles instead
     return partials

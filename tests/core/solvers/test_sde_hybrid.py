@@ -6,7 +6,7 @@ import pytest
 from scipy import stats
 
 import blocks
-from blockflow import Block, Diagram, simulate
+from blockflow import Block, Diagram, compile, simulate
 
 
 class DriftedBrownian(Block):
@@ -177,7 +177,10 @@ def test_tstops_on_a_diagram_without_hybrid_blocks_change_no_path():
     d.add("n", blocks.Noise(0.1, 0.2))
     d.add("i", blocks.Integrator())
     d.connect("n.y", "i.u")
-    plain = simulate(d, (0.0, 1.0), method="EM", dt=1e-3, seed=1)
-    stopped = simulate(d, (0.0, 1.0), method="EM", dt=1e-3, seed=1, tstops=[0.5])
+    # Both on the plain plan: the hybrid loop evaluates block by block, while a run without instants
+    # takes the fused plan, whose matrix product (-1/tau) x rounds differently from Noise's -x / tau.
+    system = compile(d).with_backend("plain")
+    plain = simulate(system, (0.0, 1.0), method="EM", dt=1e-3, seed=1)
+    stopped = simulate(system, (0.0, 1.0), method="EM", dt=1e-3, seed=1, tstops=[0.5])
     assert stopped.status == "success" and stopped.events == []
     np.testing.assert_array_equal(stopped.x[:, -1], plain.x[:, -1])
