@@ -340,3 +340,58 @@ class FileFormatError(BlockflowError, ValueError):
     def __init__(self, message: str = "", *, place: str | None = None) -> None:
         super().__init__(message)
         self.place = place
+
+
+class FormError(BlockflowError):
+    """A block's traced math cannot be used as written.
+
+    An output reads an input its port does not list in ``depends_on``
+    (found at compile, from the block's trace).
+
+    (Before blockflow traced the numpy methods, blocks restated their math
+    as linear and scalar forms; this error named a form that did not fit.)
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    block : str
+        Kept as the attribute of the same name.
+    port : str or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    block : str
+        The block (hierarchical name where known).
+    port : str or None
+        The port concerned, if any.
+    """
+
+    def __init__(self, message: str, *, block: str = "", port: str | None = None) -> None:
+        super().__init__(message)
+        self.block = block
+        self.port = port
+
+
+class GraphError(BlockflowError, ValueError):
+    """A form derived from an expression graph (``blockflow.compiler.affine``, ``.derivative``,
+    ``blockflow.runtime.emit``) was asked for with a bad argument: an output that is not a node,
+    a leaf name of the wrong shape, an unknown dialect, a parameter value missing.
+
+    Parameters
+    ----------
+    message : str
+        The message: the function, the value given, what was expected.
+    where : str or None
+        Kept as the attribute of the same name.
+
+    Attributes
+    ----------
+    where : str or None
+        The function and argument: ``"affine(variables=...)"``, ``"emit(dialect=...)"``.
+    """
+
+    def __init__(self, message: str = "", *, where: str | None = None) -> None:
+        super().__init__(message)
+        self.where = where

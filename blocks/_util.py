@@ -62,16 +62,20 @@ def common_width(owner: str, values: dict[str, np.ndarray]) -> int:
     return next(iter(widths.values()), 1)
 
 
-def unbatched(block, p) -> bool:
-    """True when no parameter in ``p`` carries a batch axis (a linear form needs one matrix)."""
-    return all(np.ndim(p[name]) == prm.default.ndim for name, prm in block.params.items())
-
-
 def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``M @ v`` for ``M`` of shape (m, n) or (m, n, B) and ``v`` of shape (n,) or (n, B)."""
-    if M.ndim == 2:
-        return M @ v
-    return np.einsum("ij...,j...->i...", M, v)
+    """``M @ v`` for ``M`` of shape (m, n) or (m, n, B) and ``v`` of shape (n,) or (n, B).
+
+    Summed left to right, ``M[:, 0] v[0] + M[:, 1] v[1] + ...`` (a running sum, ``np.add.accumulate``, which
+    adds in order): the order of the block's traced graph and of the code compiled from it. numpy's
+    ``@`` calls BLAS, whose kernels (blocked sums, fused multiply-adds) round differently from one
+    machine to the next.
+    """
+    if M.shape[1] == 0:
+        return np.zeros((M.shape[0], *np.broadcast_shapes(M.shape[2:], v.shape[1:])))
+    if M.ndim == 2 and v.ndim == 2:         # a batch of vectors: (m, n, 1) against (1, n, B)
+        M = M[:, :, np.newaxis]
+    products = M * (v[np.newaxis] if v.ndim == M.ndim - 1 else v[np.newaxis, :, np.newaxis])
+    return np.add.accumulate(products, axis=1)[:, -1]
 
 
 def lift(t, values: list[np.ndarray], base_ndims: list[int], x=None) -> list[np.ndarray]:

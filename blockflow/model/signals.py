@@ -17,22 +17,45 @@ import numpy as np
 
 from ..errors import FileFormatError, ParameterError
 from ..io.expressions import CONSTANTS, FUNCTIONS, Expression
-from .block import Block, LinearForm, ScalarForm
+from .block import Block
 from .checks import check_array, check_count, fmt
+from .opaque_calls import opaque
 from .shapes import fit, probe
 
 
-def _scalar(value) -> float:
-    """A function's one-element result as a float (generated code); anything
-    else raises, and the plain plan then names the block."""
-    if isinstance(value, (float, int)):    # numpy's float64 is a float too
-        return float(value)
-    if np.iscomplexobj(value):
-        raise ValueError(f"returned complex {value!r}, expected a real number")
-    arr = np.asarray(value, dtype=float)
-    if arr.size != 1:
-        raise ValueError(f"returned {arr.size} values, expected one")
-    return float(arr.reshape(-1)[0])
+def call_function(block: Block, func: Any, args: Sequence[Any], x: np.ndarray, size: int) -> Any:
+    """``func(*args)`` as a ``Source`` or ``Function`` calls its function, numbers or traced.
+
+    On numbers (the plain plan) it is the call itself. While the compiler
+    traces the block (``x`` holds the tracer's symbols) an
+    :class:`~blockflow.Expression` is numpy code and traces through, its
+    parameters symbols like every other; any other callable is not traced
+    but becomes one opaque node of the graph, calling ``func`` on the
+    arguments (``size`` values: one for a scalar-valued function, else the
+    width), which the compiled backend compiles with numba where it can.
+
+    Parameters
+    ----------
+    block : Block
+        The calling block (its class names the node).
+    func : callable
+        The block's function.
+    args : sequence
+        The arguments: ``t``, inputs, parameter values.
+    x : ndarray
+        The block's states, only looked at for their dtype (object while traced).
+    size : int
+        How many values ``func`` returns.
+
+    Returns
+    -------
+    object
+        What ``func`` returned, or the traced array of the opaque node's ``size`` values.
+    """
+    if not x.dtype.hasobject or isinstance(func, Expression):
+        return func(*args)
+    name = getattr(func, "__name__", type(func).__name__)
+    return opaque(func, *args, size=size, label=f"{type(block).__name__}.func {name}")
 
 
 def block_function(block: Block, func: Any, args: Sequence[str], params: Mapping[str, Any] | None
@@ -128,6 +151,11 @@ class Source(Block):
     value after the jump (``1.0 if 2 <= t < 2.05 else 0.0`` jumps at 2 and
     2.05).
 
+    When the compiler traces the block, an expression ``func`` (a string)
+    is numpy code and traces into the block's graph, its parameters
+    symbols; a Python callable is not looked into: it is one opaque node
+    of the graph, called with the time's value.
+
     Ports
     -----
     y : output, width ``width``
@@ -202,7 +230,10 @@ class Source(Block):
         width = self._outputs["y"].width
         if self._param_names:
             return {"y": self._with_params(t, x, p, width)}
-        value = self.func(t)
+        if x.dtype.hasobject:       # traced: the function is one opaque node (an expression traces through)
+            value = call_function(self, self.func, (t,), x, 1 if self._scalar_valued else width)
+        else:
+            value = self.func(t)
         if t.__class__ is float or np.ndim(t) == 0:
             if value.__class__ is float and width == 1 and x.ndim == 1:   # the common case, kept cheap
                 return {"y": np.array((value,))}
@@ -222,29 +253,6 @@ class Source(Block):
         if x.ndim > y.ndim:      # one time and one parameter value for a whole batch (SDE paths)
             y = np.broadcast_to(y.reshape(width, *(1,) * (x.ndim - 1)), (width, *x.shape[1:]))
         return y
-
-    def scalar_form(self, p):
-        if self._outputs["y"].width != 1 or not self._scalar_valued:
-            return None
-        if self._param_names:
-            if any(np.ndim(p[name]) for name in self._param_names):     # a parameter batch: the numpy path
-                return None
-            call = "{f}({t}" + "".join(f", {{p[{name}]}}" for name in self._param_names) + ")"
-            return ScalarForm(outputs={"y": ["{scalar}(" + call + ")"]}, names={"f": self.func, "scalar": _scalar})
-        return ScalarForm(outputs={"y": ["{scalar}({f}({t}))"]}, names={"f": self.func, "scalar": _scalar})
-
-    def compiled_form(self, p):
-        # func called from compiled code (numba compiles it): y_i = func(t)[i].
-        width = self._outputs["y"].width
-        if any(np.ndim(p[name]) for name in self._param_names):
-            return None
-        if isinstance(self.func, Expression):      # the checked expression written out as scalar code
-            texts = self.func.scalar_texts({"t": None}, width, self._param_names)
-            if texts is None or len(texts) not in (1, width):
-                return None
-            return ScalarForm(outputs={"y": [texts[0 if len(texts) == 1 else i] for i in range(width)]})
-        return ScalarForm(outputs={"y": [f"_element({{f}}({{t}}), {0 if self._scalar_valued else i})"
-                                         for i in range(width)]}, names={"f": self.func})
 
     def _shaped(self, value, batch: tuple[int, ...], width: int) -> np.ndarray:
         return fit(value, width, batch, self._scalar_valued, f"{type(self).__name__} output 'y'")
@@ -313,12 +321,6 @@ class Constant(Block):
         if batch and value.ndim == 1:
             value = value[:, np.newaxis]
         return {"y": np.broadcast_to(value, (self._width, *batch))}
-
-    def linear_form(self, p):
-        if np.ndim(p["value"]) != self._params["value"].default.ndim:    # batched: no one matrix
-            return None
-        value = np.broadcast_to(p["value"], (self._width,))
-        return LinearForm(C={"y": np.zeros((self._width, 0))}, D={}, y0={"y": np.array(value)})
 
     def describe(self) -> str:
         return f"value={fmt(self._params['value'].default)}"

@@ -110,11 +110,13 @@ def test_dop853_takes_scipys_steps_too(name):
     numba = simulate(system, (0, 70), backend="numba", **options)
     assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
     assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
-    # DOP853's error estimate cancels nine digits or more, so the last bit of a sum (numpy's dot against
-    # tableau order) moves its steps: the Python backend's own two plans differ by ~5e-8 here. The compiled
-    # run must be as close to the Python backend as that backend is to itself.
-    plain = simulate(system.with_backend("plain"), (0, 70), **options)
-    assert rel(numba.x, python.x) <= 2 * rel(plain.x, python.x) + 1e-9
+    # DOP853's error estimate cancels nine digits or more, so the last bit of a sum (scipy's stages against
+    # the kernel's tableau order) moves its steps. The Python backend's plans now give the same bits (one
+    # traced source), so the yardstick is the Python run's own sensitivity to a last-bit change of the
+    # model: a time constant one ulp larger. The compiled run must be as close as that.
+    tau = float(system.params["feedback_loop.sensor.tau"])
+    nudged = simulate(system.with_params({"feedback_loop.sensor.tau": np.nextafter(tau, np.inf)}), (0, 70), **options)
+    assert rel(numba.x, python.x) <= 2 * rel(nudged.x, python.x) + 1e-9
     assert rel(numba.x, python.x) < 1e-7
 
 
@@ -238,7 +240,8 @@ def test_a_new_plant_value_gives_the_new_trajectory():
 
 
 class Opaque(Block):
-    """A lag with only output() and deriv(): no form the compiled backend can use."""
+    """A lag whose deriv() reads its input with float(): it does not trace, so the compiled backend
+    cannot run it (one sample at a time only, too: not the batch rule)."""
 
     def __init__(self):
         super().__init__()
@@ -250,7 +253,7 @@ class Opaque(Block):
         return {"y": x}
 
     def deriv(self, t, x, u, p):
-        return u["u"] - x
+        return np.array([float(u["u"][0]) - float(x[0])])
 
 
 def opaque_loop():
@@ -261,8 +264,8 @@ def opaque_loop():
     return d
 
 
-def test_a_block_without_forms_is_refused_by_name_and_runs_with_auto():
-    with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\).*linear_form, scalar_form or compiled_form"):
+def test_a_block_that_does_not_trace_is_refused_by_name_and_runs_with_auto():
+    with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\): deriv does not trace .*float"):
         simulate(opaque_loop(), (0, 1), backend="numba")
     with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
         res = simulate(opaque_loop(), (0, 1), backend="auto")
@@ -367,15 +370,19 @@ def test_state_events_fire_where_the_python_loop_fires_them(method):
     assert rel(numba.x, python.x) < 1e-9
 
 
-def test_a_block_with_events_but_no_guard_form_is_refused_by_name():
-    class PlainRelay(Relay):
+def test_a_guard_form_is_not_read_the_traced_guards_run():
+    class PlainRelay(Relay):                        # an old-style block: its form says "no guards"
         def guard_form(self, p):
             return None
 
     d = thermostat()
     d.replace("relay", PlainRelay(on_threshold=1.0, off_threshold=-1.0))
-    with pytest.raises(NotCompilable, match=r"block 'relay' \(PlainRelay\) has events but gives no guard_form"):
-        simulate(d, (0.0, 1.0), backend="numba")
+    options = dict(rtol=1e-10, atol=1e-12)
+    with pytest.warns(DeprecationWarning, match="PlainRelay defines guard_form"):
+        numba = simulate(d, (0.0, 10.0), backend="numba", **options)
+    python = simulate(d, (0.0, 10.0), **options)
+    assert [ev.name for ev in numba.events] == [ev.name for ev in python.events] and len(python.events) > 2
+    np.testing.assert_allclose([ev.t for ev in numba.events], [ev.t for ev in python.events], rtol=0, atol=1e-12)
 
 
 def test_an_unknown_backend_is_a_parameter_error():

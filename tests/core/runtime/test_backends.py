@@ -260,7 +260,9 @@ def test_a_changed_chain_lag_refills_values_only():
     assert want[10] == pytest.approx((x[9] - x[10]) / 0.9, rel=1e-14)
 
 
-def test_a_zero_coefficient_made_nonzero_builds_a_new_structure():
+def test_a_zero_coefficient_made_nonzero_keeps_the_structure():
+    # Parameters are symbols in the traces: a coefficient that is 0 is an entry like any other, so a new
+    # value refills the fused matrices instead of building new ones.
     d = Diagram()
     d.add("c", Constant(1.0))
     d.add("g", Gain(0.0))
@@ -274,7 +276,7 @@ def test_a_zero_coefficient_made_nonzero_builds_a_new_structure():
     x = np.array([0.25])
     np.testing.assert_allclose(system.rhs(0.0, x), [0.0])
     changed = system.with_params({"g.k": 3.0})
-    assert changed._structure("fused") is not system._structure("fused")
+    assert changed._structure("fused") is system._structure("fused")
     np.testing.assert_allclose(changed.rhs(0.0, x), [(3.0 + 0.25 - 0.25) / 0.5])
 
 
@@ -446,9 +448,9 @@ def test_the_cache_does_not_keep_a_diagram_alive():
     assert ref() is None
 
 
-def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
-    from blockflow import BlockflowError
-
+def test_a_misspelt_form_is_not_read_the_traced_graph_runs():
+    # Forms are deprecated: a scalar_form that would fail when run (a typo) is never used; the
+    # generated code is written from the traced output() and gives its numbers exactly.
     class Typo(Block):
         def __init__(self):
             super().__init__()
@@ -459,7 +461,7 @@ def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
             return {"y": np.tanh(u["u"])}
 
         def scalar_form(self, p):
-            return ScalarForm(outputs={"y": ["math.tahn({u[0]})"]})      # misspelt: fails when run
+            return ScalarForm(outputs={"y": ["math.tahn({u[0]})"]})      # misspelt: would fail when run
 
     d = Diagram()
     d.add("src", Sine())
@@ -467,12 +469,12 @@ def test_a_form_that_fails_only_in_generated_code_is_an_error_not_a_fallback():
     d.add("i", TransferFunction([1.0], [1.0, 1.0]))
     d.connect("src.y", "f.u")
     d.connect("f.y", "i.u")
-    system = compile(d)
-    assert system.backend(False).name == "generated"
-    with pytest.raises(BlockflowError, match="generated code.*AttributeError.*check_block"):
-        system.rhs(0.5, np.array([0.1]))
-    np.testing.assert_allclose(system.with_backend("plain").rhs(0.5, np.array([0.1])),
-                               [np.tanh(np.sin(0.5)) - 0.1])
+    with pytest.warns(DeprecationWarning, match="Typo defines scalar_form"):
+        system = compile(d)
+    assert system.backend(False).name == "generated" and "tahn" not in system.generated_source
+    x = np.array([0.1])
+    np.testing.assert_array_equal(system.rhs(0.5, x), system.with_backend("plain").rhs(0.5, x))
+    np.testing.assert_allclose(system.rhs(0.5, x), [np.tanh(np.sin(0.5)) - 0.1], rtol=1e-15)
 
 
 def test_the_sources_function_of_a_linear_diagram_equals_its_blocks():
