@@ -183,7 +183,7 @@ class _Writer:
         nodes = getattr(trace, hook)
         if nodes is None:
             why = trace.failures.get("output" if hook == "outputs" else hook)
-            where_ = f"{why.line}: {why.reason}" if why is not None and why.line else (
+            where_ = f"{why.line} -- {why.reason}" if why is not None and why.line else (
                 why.reason if why is not None else "no trace")
             raise NotCompilable(
                 f"{where(path, block)}: {'output' if hook == 'outputs' else hook} does not trace ({where_}), and the "

@@ -97,5 +97,29 @@ def _exact(system, cont, full, held, left, sparse: bool, batch: int):
         J = system.jacobian(t, x, held=None if held is None else held(), sparse=True)
         if cont is not None:
             J = J[cont][:, cont]
-        return J.tocsc() if sparse else J.toarray()
+        J = J.tocsc()
+        if not np.all(np.isfinite(J.data)):
+            J = _finite(J, system, t, x, cont is None and not batch)
+        return J if sparse else J.toarray()
     return jac
+
+
+def _finite(J: sp.csc_matrix, system, t, x, differences: bool) -> sp.csc_matrix:
+    """``J`` with its entries that are not finite (a derivative that is infinite where it is taken,
+    ``sqrt`` at 0) replaced: by forward differences of the right-hand side for a plain run, else by 0
+    (a Newton matrix needs finite entries; an approximate one still converges, in more iterations)."""
+    J = J.tolil()
+    rows, cols = np.nonzero(~np.isfinite(J.toarray()))
+    if differences:
+        f0 = system.rhs(t, x)
+        for j in np.unique(cols):
+            h = np.sqrt(np.finfo(float).eps) * max(1.0, abs(x[j]))
+            xh = x.copy()
+            xh[j] += h
+            column = (system.rhs(t, xh) - f0) / (xh[j] - x[j])
+            for i in rows[cols == j]:
+                J[i, j] = column[i] if np.isfinite(column[i]) else 0.0
+    else:
+        for i, j in zip(rows, cols, strict=True):
+            J[i, j] = 0.0
+    return J.tocsc()

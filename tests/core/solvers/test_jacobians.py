@@ -184,3 +184,34 @@ def test_hybrid_run_with_the_exact_jacobian_of_its_continuous_part():
     rk = simulate(diagram(), (0, 4), method="DOP853", rtol=1e-11, atol=1e-13, t_eval=t)
     assert bdf.status == rk.status == "success"
     np.testing.assert_allclose(bdf.state("i.x"), rk.state("i.x"), rtol=1e-6, atol=1e-7)
+
+
+class Tank(Block):
+    """h' = (q - sqrt(2 g max(h, 0))) / A: the derivative is infinite at h = 0."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_input("q", 1)
+        self.add_output("h", 1, depends_on=())
+        self.add_state("x", 1, initial=0.0)
+
+    def output(self, t, x, u, p):
+        return {"h": x}
+
+    def deriv(self, t, x, u, p):
+        return (u["q"] - np.sqrt(19.62 * np.maximum(x, 0.0))) / 2.0
+
+
+@pytest.mark.parametrize("method", ["BDF", "Radau"])
+def test_an_infinite_derivative_where_the_jacobian_is_taken_does_not_stop_the_run(method):
+    d = Diagram()
+    d.add("q", Constant(0.5))
+    d.add("tank", Tank())
+    d.connect("q.y", "tank.q")
+    system = compile(d)
+    assert not np.all(np.isfinite(system.jacobian(0.0, system.x0)))          # d sqrt(h)/dh at h = 0
+    assert np.all(np.isfinite(jacobian_options(system, method)["jac"](0.0, system.x0)))
+    res = simulate(d, (0.0, 50.0), method=method, rtol=1e-8, atol=1e-10)
+    assert res.status == "success"
+    # Steady state: q = sqrt(2 g h), h = q^2 / (2 g); 50 s is many time constants.
+    np.testing.assert_allclose(res.state("tank.x")[0, -1], 0.5**2 / 19.62, rtol=1e-4)
