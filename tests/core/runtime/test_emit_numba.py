@@ -110,7 +110,12 @@ def test_partials_of_an_opaque_call_compiled():
     ds = derivatives(items, [X0.value, X1.value])
     outs = [d for row in ds for d in row.values()]
     pts = [[0.5, 1.5, 0.0, 0.0], [-2.0, 0.25, 0.0, 0.0], [1e3, -7.0, 0.0, 0.0]]
-    check_exact(outs, pts)                     # the same steps: evaluate's partials, bit for bit
+    # numba writes the plain central difference, h = eps**(1/3) max(1, |a|), whose rounding error is about
+    # eps |f| / h (derivative.py's docstring): at (1e3, -7), |f| = 1e6 and h = 1.3e-4 give 3e-7 relative.
+    # evaluate takes Richardson's extrapolation over seven steps (rounding level). They agree to that bound.
+    numba = compile_numba(emit(outs, name_of, dialect="numba"))
+    for pt in pts:
+        np.testing.assert_allclose(numba(*pt), reference(outs, pt), rtol=1e-6, atol=1e-10)
     py = compile_python(emit(outs, name_of))
     for pt in pts:
         assert [bits(v) for v in py(*pt)] == [bits(v) for v in reference(outs, pt)]
