@@ -126,7 +126,7 @@ def numba_item() -> Callable:
 
         def item(v, i):
             """Element ``i`` of a number, an array or a tuple, as a float (numba only)."""
-            raise NotImplementedError("called from numba-compiled code only")
+            raise TypeError("item() is numba's: compiled code calls it (an overload), Python does not")
 
         @overload(item)
         def _item_typed(v, i):

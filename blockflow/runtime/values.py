@@ -119,7 +119,7 @@ class LeafValues:
         folded into the fused matrices (which a batch axis of a parameter decides)."""
         return self.traces[i].key, self.linear(i) is not None
 
-    def key(self, code: bool = False) -> tuple:
+    def key(self) -> tuple:
         """The pattern of the whole system (every leaf's :meth:`pattern`)."""
         return tuple(self.pattern(i) for i in range(len(self.leaves)))
 
