@@ -86,6 +86,29 @@ class CompiledModel:
     noise_index: np.ndarray
     code: ModelCode
 
+    def address(self, name: str) -> int:
+        """The address of the model's function ``name`` as a cfunc (compiled, or loaded from numba's
+        cache, on the first request), for the kernels' :func:`~.kernels.calls.call4` / ``call5``.
+
+        ``name`` is a key of :attr:`ModelCode.exports` (``"rhs"``, ``"drift_diffusion"``,
+        ``"guards"``, an instant's function name).
+        """
+        made = self.module.__dict__.setdefault("_cfuncs", {})
+        found = made.get(name)
+        if found is None:
+            from numba import cfunc
+
+            from .kernels.calls import SIGNATURE4, SIGNATURE5
+
+            sizes = self.code.exports[name]
+            signature = SIGNATURE4 if len(sizes) == 3 else SIGNATURE5
+            found = made[name] = cfunc(signature, cache=True, error_model="numpy")(getattr(self.module, f"{name}_c"))
+        return found.address
+
+    def addresses(self, *names: str) -> np.ndarray:
+        """``(len(names),)`` int64: :meth:`address` of each name, the kernels' ``fns`` argument."""
+        return np.array([self.address(name) for name in names], dtype=np.int64)
+
 
 def compile_stats() -> dict:
     """What numba compiled in this process (see :func:`.module.compile_stats`)."""

@@ -46,7 +46,7 @@ Do not edit: the file is named by the hash of its text and rewritten when missin
 import math
 
 import numpy as np
-from numba import njit, prange, types
+from numba import carray, njit, prange, types
 from numba.extending import overload
 
 

@@ -94,6 +94,12 @@ class ModelCode:
     users : frozenset
         The global names of users' functions (opaque calls), which numba compiles with Python's
         error model (:func:`.userfunc.compile_user`); the other names are the code's own helpers.
+    exports : dict
+        The functions the kernels call by address (see :mod:`.kernels.calls`): name -> the sizes
+        of its array arguments, 3 for :data:`~.kernels.calls.SIGNATURE4` (``rhs``, ``guards``)
+        and 4 for ``SIGNATURE5`` (``drift_diffusion``, the instants). The module defines
+        ``{name}_c(t, *pointers)``, which views the pointers as arrays of those sizes and calls
+        ``name``; :meth:`~blockflow.compiled.CompiledModel.address` compiles it as a cfunc.
     """
 
     source: str
@@ -105,10 +111,13 @@ class ModelCode:
     fail_slot: int = -1
     instants: dict = None
     users: frozenset = frozenset()
+    exports: dict = None
 
     def __post_init__(self) -> None:
         if self.instants is None:
             self.instants = {}
+        if self.exports is None:
+            self.exports = {}
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -373,8 +382,29 @@ def write_model(system) -> ModelCode:
              _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), "",
              *instant_lines]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
+    nk = k.shape[-1]
+    exports = {"rhs": (n, nk, n), "drift_diffusion": (n, nk, n, m), "guards": (n, nk, n_guards)}
+    for key, fname in instants.items():
+        block = w.leaves[key[1]][1]
+        exports[fname] = (block.n_states, sum(ip.width for ip in block.inputs.values()), nk, block.n_states)
+    lines += export_lines(exports)
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots, fail, instants, frozenset(w.users))
+                     w.mode_slots, fail, instants, frozenset(w.users), exports)
+
+
+def export_lines(exports: dict) -> list[str]:
+    """The ``{name}_c`` functions of :attr:`ModelCode.exports`: pointers viewed as arrays, then ``name``.
+
+    They are plain functions in the text: :meth:`~blockflow.compiled.CompiledModel.address` makes
+    each a cfunc once the module's globals (users' functions) are bound, since a cfunc compiles
+    when it is made.
+    """
+    lines = []
+    for name, sizes in exports.items():
+        pointers = [f"p{i}" for i in range(len(sizes))]
+        views = ", ".join(f"carray({p}, ({size},))" for p, size in zip(pointers, sizes, strict=True))
+        lines += ["", "", f"def {name}_c(t, {', '.join(pointers)}):", f"    {name}(t, {views})"]
+    return lines
 
 
 def _plain(lines: list[str], outputs: list[str]) -> list[str]:

@@ -64,3 +64,27 @@ def test_a_strided_array_is_refused_at_typing():
 
     with pytest.raises(numba.core.errors.TypingError, match="C-contiguous"):
         column(_oscillator.address, np.ones((2, 3)), np.ones(2))
+
+
+def test_a_models_rhs_by_address_equals_its_numba_function():
+    """The generated module's ``rhs_c`` compiled as a cfunc (CompiledModel.address) writes what ``rhs`` does."""
+    from file_cases import lag_loop
+
+    from blockflow import compile
+    from blockflow.compiled import prepare
+
+    system = compile(lag_loop())
+    model = prepare(system, "numba", "RK45")
+    n = system.n_states
+    x = np.linspace(-1.0, 2.0, n)
+    k = model.k[0].copy()
+    want, got = np.empty(n), np.empty(n)
+    model.module.rhs(0.3, x, k, want)
+
+    @njit
+    def through(addr, t, x, k, dx):
+        call4(addr, t, x, k, dx)
+
+    through(model.address("rhs"), 0.3, x, k, got)
+    np.testing.assert_array_equal(got, want)
+    assert model.addresses("rhs", "guards").dtype == np.int64
