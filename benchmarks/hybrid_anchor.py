@@ -38,11 +38,42 @@ import math
 
 import numpy as np
 from numba import njit
-
-from numba_anchor import (
-    A21, A31, A32, A41, A42, A43, A51, A52, A53, A54, A61, A62, A63, A64, A65,
-    B1, B3, B4, B5, B6, C2, C3, C4, C5, E1, E3, E4, E5, E6, E7,
-    ERROR_EXPONENT, MAX_FACTOR, MIN_FACTOR, SAFETY, _rms,
+from numba_anchor import (  # noqa: I001
+    A21,
+    A31,
+    A32,
+    A41,
+    A42,
+    A43,
+    A51,
+    A52,
+    A53,
+    A54,
+    A61,
+    A62,
+    A63,
+    A64,
+    A65,
+    B1,
+    B3,
+    B4,
+    B5,
+    B6,
+    C2,
+    C3,
+    C4,
+    C5,
+    E1,
+    E3,
+    E4,
+    E5,
+    E6,
+    E7,
+    ERROR_EXPONENT,
+    MAX_FACTOR,
+    MIN_FACTOR,
+    SAFETY,
+    _rms,
 )
 
 SUCCESS, TOO_SMALL_STEP, ZENO = 0, 1, 3
