@@ -28,6 +28,8 @@ import bench_chain  # noqa: E402
 import bench_compile  # noqa: E402
 import bench_compiled  # noqa: E402
 import bench_ensemble  # noqa: E402
+import bench_hybrid  # noqa: E402
+import bench_invariance  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_params  # noqa: E402
 import bench_rhs  # noqa: E402
@@ -47,6 +49,8 @@ BENCHMARKS = {            # in the order they run and appear
     "scale": bench_scale,
     "compiled": bench_compiled,
     "stiff": bench_stiff,
+    "hybrid": bench_hybrid,
+    "invariance": bench_invariance,
 }
 
 
