@@ -18,7 +18,7 @@ event times equal to rounding.
 
 (c) **A batch with sample hits**: 256 variants of the digital S4
 (``ZeroOrderHold(0.01)`` and ``Saturation(-10, 10)``, γ in [2, 4]) on
-[0, 10], batched (one ``simulate`` with ``params=``) against a loop of 256
+[0, 5] ([0, 2] with ``--quick``), batched (one ``simulate`` with ``params=``) against a loop of 256
 single runs (target >= 10x), and the largest difference between a batch
 column and its separate run (every state on a grid of 101 times: must be 0
 or ~1e-12). ``backend="numba"`` refuses a parameter batch with hits today
@@ -175,8 +175,8 @@ def _batch(cfg: Config, rows: list, summary: list) -> None:
     from examples.digital_mrac import digital_rohrs_diagram
 
     bench = "256 digital S4 variants, batch vs loop (c)"
-    n, t1 = 256, (2.0 if cfg.quick else 10.0)
-    cap = 20.0 if cfg.quick else 60.0
+    n, t1 = 256, (2.0 if cfg.quick else 5.0)
+    cap = 20.0 if cfg.quick else 40.0
     gammas = np.linspace(2.0, 4.0, n)
     system = blockflow.compile(digital_rohrs_diagram(0.01, 10.0))
     for label, backend in BACKENDS:

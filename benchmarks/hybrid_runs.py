@@ -6,8 +6,11 @@ child process that
 
 1. warms up (one short run, untimed: numba compiles or loads here),
 2. times a short span (``probe``, a fraction of the full one) and prints it,
-3. stops there when the full run, extrapolated linearly from the probe,
-   would exceed the cap; otherwise times the full run ``repeats`` times.
+3. stops there when the full run, extrapolated from the probe, would exceed
+   1.5 times the cap (the rate then comes from the probe and a run twice as
+   long, so that the fixed cost of a run is not extrapolated with it);
+   otherwise times the full run ``repeats`` times (once, if it takes more
+   than a sixth of the cap).
 
 The parent kills the child once the full run has taken longer than the cap
 and reports "> cap". A row then gives the extrapolated time and says so.
@@ -82,16 +85,23 @@ def child(name: str, args: dict) -> None:
     try:
         _simulate(name, args, args.get("warmup", probe))
         elapsed, info = _simulate(name, args, probe)
+        if elapsed * t_full / probe > 1.5 * cap:
+            # The rate from two spans, so that the run's fixed cost is not extrapolated with it.
+            twice, _ = _simulate(name, args, 2 * probe)
+            rate = max(twice - elapsed, 0.0) / probe
+            extrapolated = elapsed + rate * (t_full - probe)
+        else:
+            extrapolated = elapsed * t_full / probe
     except Exception as exc:
         print("RESULT " + json.dumps({"error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300]}), flush=True)
         return
-    extrapolated = elapsed * t_full / probe
     print("PROBE " + json.dumps({"time": elapsed, "extrapolated": extrapolated, **info}), flush=True)
     if extrapolated > 1.5 * cap:
         print("RESULT " + json.dumps({"skipped": True}), flush=True)
         return
     times = []
-    for _ in range(args.get("repeats", 1)):
+    repeats = args.get("repeats", 1) if extrapolated < cap / 6 else 1      # one run of a slow one is enough
+    for _ in range(repeats):
         print("START", flush=True)
         elapsed, info = _simulate(name, args, t_full)
         times.append(elapsed)

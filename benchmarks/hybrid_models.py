@@ -1,0 +1,351 @@
+"""The hybrid peers' examples as models: in blockflow (library blocks), in pathsim or bdsim, and their references.
+
+Each model is a peer's own example (``pathsim/examples``, ``bdsim/examples``),
+rebuilt in blockflow from library blocks, with the same equations:
+
+* **thermostat** (pathsim ``examples_event/example_thermostat.py``):
+  ``x' = -a x + a T + H q``, heater ``q`` off when x rises through 25, on
+  when it falls through 23, x(0) = 15, heater on, 30 s. Reference: the exact
+  switching times (piecewise exponentials). Error: the largest switching-time
+  difference (and a different number of switches is reported).
+* **DC motor with an anti-windup PID** (pathsim ``example_dcmotor.py``):
+  ``L i' = V - R i - K_e ω``, ``J ω' = K_t i - B ω + T_load``, set point
+  50/100/75/50 rad/s stepping at 5, 15, 25 s, load steps at 10, 12, 20 s,
+  pathsim's ``AntiWindupPID(8, 15, 0.2, f_max=100, Ks=10, limits=±24)``
+  into ``Clip(±24)``. pathsim's PID is ``y = Kp u + Kd f (u - x1) + Ki x2``,
+  ``x1' = f (u - x1)``, ``x2' = u - Ks (y - clip(y))``: blockflow's ``PID``
+  with ``tf = 1/f`` and back-calculation ``kb = Ki Ks`` is the same system.
+  Reference: the same equations by hand under ``solve_ivp(DOP853)`` at
+  rtol = atol = 1e-12, the span cut at every step of the sources. Error: the
+  largest |ω| difference on t = 0.1, 0.2, ..., 30.
+* **bouncing ball** (bdsim ``examples/bouncing-ball.py``): h0 = 10 m,
+  e = 0.8, g = 9.81, 5 s (before the accumulation at 12.85 s). blockflow:
+  ``examples.bouncing_ball.Ball`` (the library has no resetting integrator).
+  Reference: the exact impact times. Error: the largest impact-time difference.
+* **ZOH loop** (bdsim ``examples/eg1_zoh.py``): a unit step at t = 1 minus
+  the plant output, gain 10, ``ZOH`` at 10 Hz, plant 0.5/(2 s + 1), 5 s.
+  Reference: exact (the first-order plant between hits in closed form).
+  Error: the largest |y| difference at the hits t = 0.1 k (y is continuous
+  there, so the convention of what a hit reads does not enter), k = 1 ... 50.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import warnings
+
+import numpy as np
+
+# -- thermostat (pathsim) -----------------------------------------------------------------------
+
+TH_A, TH_T, TH_H, TH_UP, TH_DOWN, TH_X0, TH_END = 0.45, 15.0, 5.0, 25.0, 23.0, 15.0, 30.0
+
+
+def thermostat_switches() -> np.ndarray:
+    """The exact switching times in (0, 30]: exponentials towards T + H/a (on) and T (off)."""
+    on_eq, off_eq = TH_T + TH_H / TH_A, TH_T
+    t = math.log((TH_X0 - on_eq) / (TH_UP - on_eq)) / TH_A
+    times, on = [], True
+    while t <= TH_END:
+        times.append(t)
+        on = not on
+        t += (math.log((TH_DOWN - on_eq) / (TH_UP - on_eq)) if on else
+              math.log((TH_UP - off_eq) / (TH_DOWN - off_eq))) / TH_A
+    return np.array(times)
+
+
+def thermostat_blockflow():
+    """x' = -a x + a T + q as ``TransferFunction(1/(s + a), x0)`` on ``a T + q``; q from a ``Relay`` on -x."""
+    import blockflow
+    from blocks import Constant, Gain, Relay, Sum, TransferFunction
+
+    d = blockflow.Diagram()
+    d.add("ambient", Constant(TH_A * TH_T))
+    d.add("heat", Sum("++"))
+    d.add("room", TransferFunction([1.0], [1.0, TH_A], x0=TH_X0))
+    d.add("minus", Gain(-1.0))
+    # on when -x rises to -23 (x falls to 23), off when it falls to -25 (x rises to 25)
+    d.add("heater", Relay(on_threshold=-TH_DOWN, off_threshold=-TH_UP, on_value=TH_H, off_value=0.0, initial=True))
+    d.connect("ambient.y", "heat.u0")
+    d.connect("heater.y", "heat.u1")
+    d.connect("heat.y", "room.u")
+    d.connect("room.y", "minus.u")
+    d.connect("minus.y", "heater.u")
+    return d
+
+
+def thermostat_error_blockflow(res) -> tuple[float, str]:
+    return _switch_error(np.array([e.t for e in res.events]))
+
+
+def _switch_error(times: np.ndarray) -> tuple[float, str]:
+    exact = thermostat_switches()
+    if times.size != exact.size:
+        k = min(times.size, exact.size)
+        err = float(np.max(np.abs(times[:k] - exact[:k]))) if k else math.inf
+        return err, f"{times.size} switches, exact {exact.size}"
+    return float(np.max(np.abs(times - exact))), f"{times.size} switches"
+
+
+def thermostat_pathsim(settings: dict) -> tuple[float, str]:
+    """pathsim's example; ``settings``: Solver name, Simulation keyword arguments, the events' tolerance."""
+    from pathsim import Connection, Simulation
+    from pathsim import solvers as ps_solvers
+    from pathsim.blocks import Adder, Amplifier, Constant, Integrator
+    from pathsim.events import ZeroCrossingDown, ZeroCrossingUp
+
+    integ, feedback, heater = Integrator(TH_X0), Amplifier(-TH_A), Constant(TH_H)
+    ambient, add = Constant(TH_A * TH_T), Adder()
+    connections = [Connection(integ, feedback), Connection(feedback, add), Connection(heater, add[1]),
+                   Connection(ambient, add[2]), Connection(add, integ)]
+
+    def up(t):
+        *_, x = integ()
+        return x - TH_UP
+
+    def down(t):
+        *_, x = integ()
+        return x - TH_DOWN
+
+    extra = {"tolerance": settings["event_tolerance"]} if "event_tolerance" in settings else {}
+    e1 = ZeroCrossingUp(func_evt=up, func_act=lambda t: heater.off(), **extra)
+    e2 = ZeroCrossingDown(func_evt=down, func_act=lambda t: heater.on(), **extra)
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        sim = Simulation([integ, feedback, heater, ambient, add], connections, [e1, e2], log=False,
+                         Solver=getattr(ps_solvers, settings["solver"]), **settings.get("sim", {}))
+        sim.run(TH_END)
+    return _switch_error(np.sort(np.array([*e1, *e2], dtype=float)))
+
+
+# -- DC motor with an anti-windup PID (pathsim) ----------------------------------------------------------
+
+M_R, M_L, M_KE, M_J, M_B, M_KT = 1.0, 0.001, 0.1, 0.01, 0.001, 0.1
+M_KP, M_KI, M_KD, M_F, M_KS, M_V = 8.0, 15.0, 0.2, 100.0, 10.0, 24.0
+M_SET = ([50.0, 100.0, 75.0, 50.0], [0.0, 5.0, 15.0, 25.0])
+M_LOAD = ([0.0, -0.05, 0.0, -0.02, 0.0], [0.0, 10.0, 12.0, 20.0, 30.0])
+M_END = 30.0
+M_GRID = np.round(np.arange(1, 301) * 0.1, 12)
+
+
+def _staircase(levels, times, t):
+    return levels[int(np.searchsorted(times, t, side="right")) - 1]
+
+
+def motor_blockflow():
+    """Set point and load as sums of ``Step``; ``PID(limits=±24, kb=Ki Ks)``; the motor as a ``StateSpace``."""
+    import blockflow
+    from blocks import PID, Mux, StateSpace, Step, Sum
+
+    d = blockflow.Diagram()
+    for name, (levels, times) in (("setpoint", M_SET), ("load", M_LOAD)):
+        d.add(name, Sum(len(levels)))
+        for j, (t, level) in enumerate(zip(times, levels, strict=True)):
+            d.add(f"{name}{j}", Step(t, 0.0, level - (levels[j - 1] if j else 0.0)))
+            d.connect(f"{name}{j}.y", f"{name}.u{j}")
+    d.add("error", Sum("+-"))
+    d.add("pid", PID(M_KP, M_KI, M_KD, tf=1.0 / M_F, limits=(-M_V, M_V), kb=M_KI * M_KS))
+    d.add("inputs", Mux((1, 1)))
+    a = [[-M_R / M_L, -M_KE / M_L], [M_KT / M_J, -M_B / M_J]]
+    d.add("motor", StateSpace(a, [[1.0 / M_L, 0.0], [0.0, 1.0 / M_J]], [[0.0, 1.0]], [[0.0, 0.0]]))
+    d.connect("setpoint.y", "error.u0")
+    d.connect("motor.y", "error.u1")
+    d.connect("error.y", "pid.u")
+    d.connect("pid.y", "inputs.u0")
+    d.connect("load.y", "inputs.u1")
+    d.connect("inputs.y", "motor.u")
+    return d
+
+
+def motor_reference() -> np.ndarray:
+    """ω on ``M_GRID`` from the equations by hand, DOP853 at 1e-12, cut at every source step."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, x, r, load):
+        i, w, x1, x2 = x
+        u = r - w
+        y = M_KP * u + M_KD * M_F * (u - x1) + M_KI * x2
+        v = min(max(y, -M_V), M_V)
+        return [(v - M_R * i - M_KE * w) / M_L, (M_KT * i - M_B * w + load) / M_J, M_F * (u - x1),
+                u - M_KS * (y - v)]
+
+    cuts = sorted({0.0, *M_SET[1], *M_LOAD[1][:-1], M_END})
+    x, out = np.zeros(4), []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        grid = M_GRID[(M_GRID > a) & (M_GRID <= b)]
+        r, load = _staircase(*M_SET, a), _staircase(*M_LOAD, a)
+        sol = solve_ivp(rhs, (a, b), x, method="DOP853", rtol=1e-12, atol=1e-12, t_eval=grid, args=(r, load))
+        out.append(sol.y[1])
+        x = sol.y[:, -1] if grid.size and grid[-1] == b else solve_ivp(
+            rhs, (a, b), x, method="DOP853", rtol=1e-12, atol=1e-12, args=(r, load)).y[:, -1]
+    return np.concatenate(out)
+
+
+def motor_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
+    w = np.interp(M_GRID, res.t, res.signal("motor.y")[0])
+    return float(np.max(np.abs(w - reference))), f"{res.status}, {len(res.events)} events"
+
+
+def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
+    """pathsim's example (its blocks and connections), ω read from a ``Scope``."""
+    from pathsim import Connection, Simulation
+    from pathsim import solvers as ps_solvers
+    from pathsim.blocks import Adder, AntiWindupPID, Amplifier, Clip, Integrator, Scope, StepSource
+
+    spt = StepSource(amplitude=M_SET[0], tau=M_SET[1])
+    lod = StepSource(amplitude=M_LOAD[0], tau=M_LOAD[1])
+    err = Adder("+-")
+    pid = AntiWindupPID(M_KP, M_KI, M_KD, f_max=M_F, Ks=M_KS, limits=[-M_V, M_V])
+    sat = Clip(min_val=-M_V, max_val=M_V)
+    v_r, v_l, emf, v_sum, i_int = Amplifier(-M_R), Amplifier(1 / M_L), Amplifier(-M_KE), Adder("+++"), Integrator(0)
+    t_m, t_f, t_sum, alp, omg = Amplifier(M_KT), Amplifier(-M_B), Adder("+++"), Amplifier(1 / M_J), Integrator(0)
+    sco = Scope()
+    blocks = [spt, lod, err, pid, sat, v_r, v_l, emf, v_sum, i_int, t_m, t_f, t_sum, alp, omg, sco]
+    connections = [
+        Connection(spt, err), Connection(omg, err[1], sco), Connection(err, pid), Connection(pid, sat),
+        Connection(sat, v_sum[0]), Connection(i_int, v_r), Connection(v_r, v_sum[1]), Connection(omg, emf),
+        Connection(emf, v_sum[2]), Connection(v_sum, v_l), Connection(v_l, i_int),
+        Connection(i_int, t_m), Connection(t_m, t_sum[0]), Connection(omg, t_f), Connection(t_f, t_sum[1]),
+        Connection(lod, t_sum[2]), Connection(t_sum, alp), Connection(alp, omg)]
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        sim = Simulation(blocks, connections, log=False, Solver=getattr(ps_solvers, settings["solver"]),
+                         **settings.get("sim", {}))
+        sim.run(M_END)
+    t, data = sco.read()
+    w = np.interp(M_GRID, np.asarray(t), np.asarray(data)[0])
+    return float(np.max(np.abs(w - reference))), f"{len(t):,} recorded steps"
+
+
+# -- bouncing ball and ZOH loop (bdsim) --------------------------------------------------------------
+
+BALL_H0, BALL_E, BALL_G, BALL_END = 10.0, 0.8, 9.81, 5.0
+ZOH_PERIOD, ZOH_END = 0.1, 5.0
+
+
+def ball_impacts() -> np.ndarray:
+    t1 = math.sqrt(2 * BALL_H0 / BALL_G)
+    flights = 2 * BALL_E ** np.arange(1, 60) * math.sqrt(2 * BALL_G * BALL_H0) / BALL_G
+    times = t1 + np.concatenate([[0.0], np.cumsum(flights)])
+    return times[times <= BALL_END]
+
+
+def _impact_error(times: np.ndarray) -> tuple[float, str]:
+    exact = ball_impacts()
+    k = min(times.size, exact.size)
+    err = float(np.max(np.abs(times[:k] - exact[:k]))) if k else math.inf
+    return err, f"{times.size} impacts" + ("" if times.size == exact.size else f", exact {exact.size}")
+
+
+def ball_blockflow():
+    import blockflow
+    from examples.bouncing_ball import Ball
+
+    d = blockflow.Diagram()
+    d.add("ball", Ball(BALL_H0, BALL_E, BALL_G))
+    return d
+
+
+def ball_error_blockflow(res) -> tuple[float, str]:
+    return _impact_error(np.array([e.t for e in res.events]))
+
+
+_BDSIM = None
+
+
+def _bdsim():
+    global _BDSIM
+    if _BDSIM is None:
+        import bdsim
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            _BDSIM = bdsim.BDSim(sysargs=False, graphics=False, animation=False, progress=False, quiet=True)
+    return _BDSIM
+
+
+def _bdsim_run(bd, t1: float, settings: dict, **kwargs):
+    sim = _bdsim()
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bd.compile(verbose=False)
+        return sim.run(bd, t1, solver=settings.get("solver", "RK45"), solver_args=dict(settings.get("args", {})),
+                       **kwargs)
+
+
+def ball_bdsim(settings: dict) -> tuple[float, str]:
+    """bdsim's example: two integrators, gravity, an ``EVENT("-")`` block that scales the velocity by -e."""
+    bd = _bdsim().blockdiagram()
+    velocity = bd.INTEGRATOR(x0=0.0)
+    position = bd.INTEGRATOR(x0=BALL_H0)
+    gravity = bd.CONSTANT(-BALL_G)
+
+    def impact(event_block, state_map):
+        state_map[velocity] *= -BALL_E
+
+    ground = bd.EVENT("-", impact)
+    bd.connect(gravity, velocity)
+    bd.connect(velocity, position)
+    bd.connect(position, ground)
+    out = _bdsim_run(bd, BALL_END, settings)
+    names = list(out.xnames)
+    v = out.x[:, names.index(f"{velocity.name}:x_0")]
+    t = np.asarray(out.t)
+    jumps = np.flatnonzero((v[:-1] < 0) & (v[1:] > 0))           # the velocity jumps up at an impact
+    return _impact_error(t[jumps + 1] if jumps.size else np.zeros(0))
+
+
+def zoh_exact() -> np.ndarray:
+    """y at t = 0.1 k, k = 1 ... 50: y' = (0.5 u - y)/2 with u held from each hit, u = 10 (r - y), r = [t >= 1]."""
+    decay = math.exp(-ZOH_PERIOD / 2.0)
+    y, out = 0.0, []
+    for k in range(int(round(ZOH_END / ZOH_PERIOD))):
+        r = 1.0 if k * ZOH_PERIOD >= 1.0 - 1e-12 else 0.0
+        u = 10.0 * (r - y)
+        y = decay * y + (1 - decay) * 0.5 * u
+        out.append(y)
+    return np.array(out)
+
+
+ZOH_GRID = np.round(np.arange(1, 51) * ZOH_PERIOD, 12)
+
+
+def zoh_blockflow():
+    import blockflow
+    from blocks import Gain, Step, Sum, TransferFunction, ZeroOrderHold
+
+    d = blockflow.Diagram()
+    d.add("demand", Step(1.0))
+    d.add("error", Sum("+-"))
+    d.add("gain", Gain(10.0))
+    d.add("zoh", ZeroOrderHold(ZOH_PERIOD))
+    d.add("plant", TransferFunction([0.5], [2.0, 1.0]))
+    d.connect("demand.y", "error.u0")
+    d.connect("plant.y", "error.u1")
+    d.connect("error.y", "gain.u")
+    d.connect("gain.y", "zoh.u")
+    d.connect("zoh.y", "plant.u")
+    return d
+
+
+def zoh_error_blockflow(res) -> tuple[float, str]:
+    y = np.interp(ZOH_GRID, res.t, res.signal("plant.y")[0])
+    return float(np.max(np.abs(y - zoh_exact()))), res.status
+
+
+def zoh_bdsim(settings: dict) -> tuple[float, str]:
+    """bdsim's example: STEP(T=1), SUM("+-"), GAIN(10), ZOH on a 10 Hz clock, LTI_SISO(0.5, [2, 1])."""
+    bd = _bdsim().blockdiagram()
+    clock = bd.clock(10, "Hz")
+    demand, total, gain = bd.STEP(T=1), bd.SUM("+-"), bd.GAIN(10)
+    plant = bd.LTI_SISO(0.5, [2, 1])
+    zoh = bd.ZOH(clock=clock)
+    bd.connect(demand, total[0])
+    bd.connect(plant, total[1])
+    bd.connect(total, gain)
+    bd.connect(gain, zoh)
+    bd.connect(zoh, plant)
+    out = _bdsim_run(bd, ZOH_END, settings, watch=[plant])
+    t, y = np.asarray(out.t), np.asarray(out.y0).ravel()
+    return float(np.max(np.abs(np.interp(ZOH_GRID, t, y) - zoh_exact()))), f"{t.size:,} recorded times"
