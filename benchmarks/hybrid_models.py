@@ -19,7 +19,8 @@ rebuilt in blockflow from library blocks, with the same equations:
   rtol = atol = 1e-12, the span cut at every step of the sources. Error: the
   largest |ω| difference on t = 0.1, 0.2, ..., 30.
 * **bouncing ball** (bdsim ``examples/bouncing-ball.py``): h0 = 10 m,
-  e = 0.8, g = 9.81, 5 s (before the accumulation at 12.85 s). blockflow:
+  e = 0.8, g = 9.81, run 10 s instead of the example's 5 s (which hold only
+  2 impacts; 10 s hold 6, still before the accumulation at 12.85 s). blockflow:
   ``examples.bouncing_ball.Ball`` (the library has no resetting integrator).
   Reference: the exact impact times. Error: the largest impact-time difference.
 * **ZOH loop** (bdsim ``examples/eg1_zoh.py``): a unit step at t = 1 minus
@@ -192,7 +193,7 @@ def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
     """pathsim's example (its blocks and connections), ω read from a ``Scope``."""
     from pathsim import Connection, Simulation
     from pathsim import solvers as ps_solvers
-    from pathsim.blocks import Adder, AntiWindupPID, Amplifier, Clip, Integrator, Scope, StepSource
+    from pathsim.blocks import Adder, Amplifier, AntiWindupPID, Clip, Integrator, Scope, StepSource
 
     spt = StepSource(amplitude=M_SET[0], tau=M_SET[1])
     lod = StepSource(amplitude=M_LOAD[0], tau=M_LOAD[1])
@@ -221,7 +222,7 @@ def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
 
 # -- bouncing ball and ZOH loop (bdsim) --------------------------------------------------------------
 
-BALL_H0, BALL_E, BALL_G, BALL_END = 10.0, 0.8, 9.81, 5.0
+BALL_H0, BALL_E, BALL_G, BALL_END = 10.0, 0.8, 9.81, 10.0
 ZOH_PERIOD, ZOH_END = 0.1, 5.0
 
 

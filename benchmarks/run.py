@@ -29,6 +29,7 @@ import bench_compile  # noqa: E402
 import bench_compiled  # noqa: E402
 import bench_ensemble  # noqa: E402
 import bench_hybrid  # noqa: E402
+import bench_hybrid_peers  # noqa: E402
 import bench_invariance  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_params  # noqa: E402
@@ -51,6 +52,7 @@ BENCHMARKS = {            # in the order they run and appear
     "stiff": bench_stiff,
     "hybrid": bench_hybrid,
     "invariance": bench_invariance,
+    "hybrid_peers": bench_hybrid_peers,
 }
 
 

@@ -1,0 +1,146 @@
+"""Benchmark 13 (issue 21): hybrid peers at matched accuracy.
+
+The peers' own hybrid examples (``hybrid_models.py`` has the models, their
+sources and their references): pathsim's thermostat and DC motor with an
+anti-windup PID, bdsim's bouncing ball and ZOH loop, each rebuilt in
+blockflow from library blocks. Every run's error is measured against an
+exact or a tight reference and reported beside its time; each library runs
+at its example's settings and at tighter ones, blockflow's default path at
+its default tolerances and at tighter ones. The summary compares, for each
+peer row, the fastest blockflow row that is at least as accurate
+(matched accuracy: target, blockflow faster on every one). A blockflow run
+whose extrapolation from a tenth of the span exceeds the cap is reported
+"> cap" (the DC motor takes 18-50 s today).
+
+pathsim's ABS braking and stick-slip examples are not built yet (see the
+README).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import hybrid_models as hm
+from peers import missing
+from timing import Config, Contender, Outcome, Row, Section, fmt_time, interleaved, log, row_from
+
+import blockflow
+
+
+@dataclass
+class Case:
+    title: str
+    peer: str                                   # "pathsim" or "bdsim"
+    build: Callable                             # the blockflow diagram
+    span: tuple[float, float]
+    error: Callable                             # blockflow result -> (error, info)
+    blockflow: dict[str, dict]                  # label -> simulate options
+    peers: dict[str, Callable[[], tuple[float, str]]]    # label -> run (error, info)
+
+
+def _cases(cfg: Config) -> list[Case]:
+    default, tight = {}, {"rtol": 1e-10, "atol": 1e-12}
+    cases = [
+        Case("thermostat (pathsim), 30 s", "pathsim", hm.thermostat_blockflow, (0.0, hm.TH_END),
+             hm.thermostat_error_blockflow,
+             {"default tolerances": default, "rtol 1e-10, atol 1e-12": tight},
+             {"example: RKBS32, dt 0.1, dt_max 0.05": lambda: hm.thermostat_pathsim(
+                 {"solver": "RKBS32", "sim": {"dt": 0.1, "dt_max": 0.05}}),
+              "RKDP54, lte rel 1e-8 abs 1e-10, event tol 1e-10": lambda: hm.thermostat_pathsim(
+                 {"solver": "RKDP54", "sim": {"tolerance_lte_rel": 1e-8, "tolerance_lte_abs": 1e-10},
+                  "event_tolerance": 1e-10})}),
+        Case("bouncing ball (bdsim), 10 s", "bdsim", hm.ball_blockflow, (0.0, hm.BALL_END), hm.ball_error_blockflow,
+             {"default tolerances": default, "rtol 1e-10, atol 1e-12": tight},
+             {"example: RK45, bdsim's defaults": lambda: hm.ball_bdsim({}),
+              "RK45, rtol 1e-10, atol 1e-12": lambda: hm.ball_bdsim({"args": dict(tight)})}),
+        Case("ZOH loop (bdsim), 5 s", "bdsim", hm.zoh_blockflow, (0.0, hm.ZOH_END), hm.zoh_error_blockflow,
+             {"default tolerances": default, "rtol 1e-10, atol 1e-12": tight},
+             {"example: RK45, bdsim's defaults": lambda: hm.zoh_bdsim({}),
+              "RK45, rtol 1e-10, atol 1e-12": lambda: hm.zoh_bdsim({"args": dict(tight)})}),
+    ]
+    reference = hm.motor_reference()
+    cases.append(Case(
+        "DC motor, anti-windup PID (pathsim), 30 s", "pathsim", hm.motor_blockflow, (0.0, hm.M_END),
+        lambda res: hm.motor_error_blockflow(res, reference),
+        {"rtol 1e-4, atol 1e-6": {"rtol": 1e-4, "atol": 1e-6}, "default tolerances": default},
+        {"example: RKCK54, pathsim's defaults": lambda: hm.motor_pathsim({"solver": "RKCK54"}, reference)}))
+    return cases
+
+
+def _blockflow_run(case: Case, options: dict) -> Outcome:
+    res = blockflow.simulate(case.build(), case.span, **options)
+    err, info = case.error(res)
+    ran = getattr(res, "backend", None)
+    return Outcome(res.nfev, err, f"{info}; " + (f"ran: {ran}" if ran else "res.backend: not reported"))
+
+
+def _peer_run(run: Callable) -> Outcome:
+    err, info = run()
+    return Outcome(None, err, info)
+
+
+def _too_slow(case: Case, options: dict, cap: float) -> str | None:
+    """Run a tenth of the span (untimed: also the warm-up); why the full run is not timed, or None."""
+    t0, t1 = case.span
+    start = time.perf_counter()
+    blockflow.simulate(case.build(), (t0, t0 + (t1 - t0) / 10), **options)
+    elapsed = time.perf_counter() - start
+    if 10 * elapsed > cap:
+        return f"**> {cap:g} s**: extrapolated {fmt_time(10 * elapsed)} from {fmt_time(elapsed)} for a tenth of the span"
+    return None
+
+
+def _case(case: Case, cfg: Config, cap: float, rows: list, summary: list) -> None:
+    why = missing(case.peer)
+    repeats = 1 if cfg.quick else 3
+    contenders, skipped = [], {}
+    for label, options in case.blockflow.items():
+        name = f"blockflow default path, {label}"
+        slow = _too_slow(case, options, cap)
+        if slow:
+            skipped[name] = slow
+            continue
+        contenders.append(Contender(name, lambda o=options: _blockflow_run(case, o), repeats))
+    if why is None:
+        contenders += [Contender(f"{case.peer}, {label}", lambda r=run: _peer_run(r), repeats, warmup=True)
+                       for label, run in case.peers.items()]
+    measured = interleaved(contenders)
+    for name, slow in skipped.items():
+        rows.append(Row(case.title, name, notes=slow))
+    for c in contenders:
+        m = measured[c.name]
+        notes = f"error {m.outcome.value:.3g}; {m.outcome.info}" if m.ok else ""
+        rows.append(row_from(case.title, m, None, notes))
+    if why is not None:
+        rows.append(Row(case.title, case.peer, notes=why))
+        return
+    ours = [m for name, m in measured.items() if name.startswith("blockflow") and m.ok]
+    for name, m in measured.items():
+        if name.startswith("blockflow") or not m.ok:
+            continue
+        good = [b for b in ours if b.outcome.value <= m.outcome.value]
+        if not good:
+            summary.append(f"{case.title}: no blockflow row reaches {name}'s error {m.outcome.value:.3g}.")
+            continue
+        best = min(good, key=lambda b: b.median)
+        ratio = best.median / m.median
+        summary.append(f"{case.title}: at {name}'s error {m.outcome.value:.3g} ({fmt_time(m.median)}), blockflow "
+                       f"({best.name.split(', ', 1)[1]}, error {best.outcome.value:.3g}) takes {fmt_time(best.median)}"
+                       f" = {ratio:.3g}x ({'faster' if ratio < 1 else '**slower**'}).")
+
+
+def run(cfg: Config) -> Section:
+    rows, summary = [], []
+    cap = 20.0 if cfg.quick else 60.0
+    for case in _cases(cfg):
+        log(f"  {case.title}")
+        try:
+            _case(case, cfg, cap, rows, summary)
+        except Exception as exc:              # one broken case must not lose the others
+            log(f"  {case.title}: {type(exc).__name__}: {exc}")
+            rows.append(Row(case.title, "—", notes=f"**failed**: {type(exc).__name__}: {exc}"[:300]))
+    for name in ("ABS braking (pathsim)", "stick-slip (pathsim)"):
+        rows.append(Row(name, "—", notes="not built yet"))
+    return Section("13. hybrid peers", __doc__.split("\n\n", 1)[1].strip(), rows, summary)
