@@ -7,8 +7,9 @@ blockflow from library blocks. Every run's error is measured against an
 exact or a tight reference and reported beside its time; each library runs
 at its example's settings and at tighter ones, blockflow's default path at
 its default tolerances and at tighter ones. The summary compares, for each
-peer row, the fastest blockflow row that is at least as accurate
-(matched accuracy: target, blockflow faster on every one). A blockflow run
+peer row, the fastest blockflow row that is at least as accurate, or
+whose error is below 1e-10 (rounding; matched accuracy: target, blockflow
+faster on every one). A blockflow run of more than 10 s is timed once. A blockflow run
 whose extrapolation from a tenth of the span exceeds the cap is reported
 "> cap" (the DC motor takes 18-50 s today).
 
@@ -27,6 +28,9 @@ from peers import missing
 from timing import Config, Contender, Outcome, Row, Section, fmt_time, interleaved, log, row_from
 
 import blockflow
+
+#: Errors below this are rounding (both runs exact to the reference's digits): they count as matched.
+ROUNDING = 1e-10
 
 
 @dataclass
@@ -81,15 +85,17 @@ def _peer_run(run: Callable) -> Outcome:
     return Outcome(None, err, info)
 
 
-def _too_slow(case: Case, options: dict, cap: float) -> str | None:
-    """Run a tenth of the span (untimed: also the warm-up); why the full run is not timed, or None."""
+def _probe(case: Case, options: dict, cap: float) -> tuple[str | None, float]:
+    """Run a tenth of the span (untimed: also the warm-up): why the full run is not timed (or None), and
+    the full run's time extrapolated from it."""
     t0, t1 = case.span
     start = time.perf_counter()
     blockflow.simulate(case.build(), (t0, t0 + (t1 - t0) / 10), **options)
     elapsed = time.perf_counter() - start
     if 10 * elapsed > cap:
-        return f"**> {cap:g} s**: extrapolated {fmt_time(10 * elapsed)} from {fmt_time(elapsed)} for a tenth of the span"
-    return None
+        return (f"**> {cap:g} s**: extrapolated {fmt_time(10 * elapsed)} from {fmt_time(elapsed)} for a tenth of "
+                "the span"), 10 * elapsed
+    return None, 10 * elapsed
 
 
 def _case(case: Case, cfg: Config, cap: float, rows: list, summary: list) -> None:
@@ -98,11 +104,12 @@ def _case(case: Case, cfg: Config, cap: float, rows: list, summary: list) -> Non
     contenders, skipped = [], {}
     for label, options in case.blockflow.items():
         name = f"blockflow default path, {label}"
-        slow = _too_slow(case, options, cap)
+        slow, guess = _probe(case, options, cap)
         if slow:
             skipped[name] = slow
             continue
-        contenders.append(Contender(name, lambda o=options: _blockflow_run(case, o), repeats))
+        # a run of more than 10 s is timed once (the DC motor today)
+        contenders.append(Contender(name, lambda o=options: _blockflow_run(case, o), 1 if guess > 10 else repeats))
     if why is None:
         contenders += [Contender(f"{case.peer}, {label}", lambda r=run: _peer_run(r), repeats, warmup=True)
                        for label, run in case.peers.items()]
@@ -120,7 +127,7 @@ def _case(case: Case, cfg: Config, cap: float, rows: list, summary: list) -> Non
     for name, m in measured.items():
         if name.startswith("blockflow") or not m.ok:
             continue
-        good = [b for b in ours if b.outcome.value <= m.outcome.value]
+        good = [b for b in ours if b.outcome.value <= max(m.outcome.value, ROUNDING)]
         if not good:
             summary.append(f"{case.title}: no blockflow row reaches {name}'s error {m.outcome.value:.3g}.")
             continue
