@@ -10,7 +10,7 @@ sharing one fresh ``BLOCKFLOW_CACHE_DIR`` (with ``NUMBA_CACHE_DIR`` inside
 it), on the default path and with ``backend="numba"``. The diagram is a
 loop with k lags (``structure(k)``: a step set point, an error, a
 ``Saturation(-2, 2)``, k ``Sensor(0.5)`` lags in series, fed back), so each
-k is a structure of its own. Per round, three processes: the first on an
+k is a structure of its own. Two rounds (one with ``--quick``) of three processes: the first on an
 empty cache (k = 3: kernels and model compiled), the second on a new
 structure (k = 4 + round: its kernels cached, only its model code new;
 target <= 2 s), the third on that same structure again (everything cached:
@@ -153,7 +153,7 @@ def _medians(runs: list[dict]):
 
 def _cold_start(cfg: Config, rows: list, summary: list) -> None:
     bench = "cold start, new structure (b)"
-    rounds = 1 if cfg.quick else 3
+    rounds = 1 if cfg.quick else 2
     for label, options in (("default path", {}), ('backend="numba"', {"backend": "numba"})):
         runs = {"empty cache": [], "new structure, kernels cached": [], "same structure again (warm)": []}
         for r in range(rounds):
