@@ -1,8 +1,8 @@
 """Benchmark 13 (issue 21): hybrid peers at matched accuracy.
 
 The peers' own hybrid examples (``hybrid_models.py`` has the models, their
-sources and their references): pathsim's thermostat and DC motor with an
-anti-windup PID, bdsim's bouncing ball and ZOH loop, each rebuilt in
+sources and their references): pathsim's thermostat, DC motor with an
+anti-windup PID and ABS braking (not with ``--quick``), bdsim's bouncing ball and ZOH loop, each rebuilt in
 blockflow from library blocks. Every run's error is measured against an
 exact or a tight reference and reported beside its time; each library runs
 at its example's settings and at tighter ones, blockflow's default path at
@@ -13,8 +13,7 @@ faster on every one). A blockflow run of more than 10 s is timed once. A blockfl
 whose extrapolation from a tenth of the span exceeds the cap is reported
 "> cap" (the DC motor takes 18-50 s today).
 
-pathsim's ABS braking and stick-slip examples are not built yet (see the
-README).
+pathsim's stick-slip example is not built yet (see the README).
 """
 
 from __future__ import annotations
@@ -70,6 +69,13 @@ def _cases(cfg: Config) -> list[Case]:
         lambda res: hm.motor_error_blockflow(res, reference),
         {"rtol 1e-4, atol 1e-6": {"rtol": 1e-4, "atol": 1e-6}, "default tolerances": default},
         {"example: RKCK54, pathsim's defaults": lambda: hm.motor_pathsim({"solver": "RKCK54"}, reference)}))
+    if not cfg.quick:
+        speed = hm.abs_reference()
+        cases.append(Case(
+            "ABS braking (pathsim), 1 s", "pathsim", hm.abs_blockflow, (0.0, hm.ABS_END),
+            lambda res: hm.abs_error_blockflow(res, speed), {"default tolerances": default},
+            {"example: RKCK54, dt 0.001, event tolerance 1e-4": lambda: hm.abs_pathsim(
+                {"solver": "RKCK54", "sim": {"dt": 0.001}}, speed)}))
     return cases
 
 
@@ -148,6 +154,5 @@ def run(cfg: Config) -> Section:
         except Exception as exc:              # one broken case must not lose the others
             log(f"  {case.title}: {type(exc).__name__}: {exc}")
             rows.append(Row(case.title, "—", notes=f"**failed**: {type(exc).__name__}: {exc}"[:300]))
-    for name in ("ABS braking (pathsim)", "stick-slip (pathsim)"):
-        rows.append(Row(name, "—", notes="not built yet"))
+    rows.append(Row("stick-slip (pathsim)", "—", notes="not built yet"))
     return Section("13. hybrid peers", __doc__.split("\n\n", 1)[1].strip(), rows, summary)

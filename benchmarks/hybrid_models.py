@@ -28,6 +28,12 @@ rebuilt in blockflow from library blocks, with the same equations:
   Reference: exact (the first-order plant between hits in closed form).
   Error: the largest |y| difference at the hits t = 0.1 k (y is continuous
   there, so the convention of what a hit reads does not enter), k = 1 ... 50.
+* **ABS braking** (pathsim ``example_abs_braking.py``): wheel and car
+  integrators, Pacejka friction, the slip clipped to [0, 1], a bang-bang
+  brake (released at slip 0.17, applied at 0.13), 1 s of the example's 5 s
+  (the whole span takes 60-100 s per run today, on both). Reference:
+  blockflow's Python backend at rtol = atol = 1e-10 (no exact solution).
+  Error: the largest |v| difference on t = 0.05, 0.1, ..., 1.
 """
 
 from __future__ import annotations
@@ -350,3 +356,103 @@ def zoh_bdsim(settings: dict) -> tuple[float, str]:
     out = _bdsim_run(bd, ZOH_END, settings, watch=[plant])
     t, y = np.asarray(out.t), np.asarray(out.y0).ravel()
     return float(np.max(np.abs(np.interp(ZOH_GRID, t, y) - zoh_exact()))), f"{t.size:,} recorded times"
+
+
+# -- ABS braking (pathsim) --------------------------------------------------------------------------------
+
+ABS_M, ABS_R, ABS_J, ABS_B, ABS_C, ABS_D = 1500.0, 0.3, 1.0, 10.0, 1.9, 1.0
+ABS_FZ = ABS_M * 9.81 / 4
+# 1 s of the example's 5 s: the whole span takes 60-100 s per run today, on both (some 1,600 events)
+ABS_OPT, ABS_BAND, ABS_T, ABS_V0, ABS_END = 0.15, 0.02, 2000.0, 30.0, 1.0
+ABS_GRID = np.round(np.arange(1, 21) * 0.05, 12)
+
+
+def abs_blockflow():
+    """pathsim's ABS: wheel ``J ω' = R F - T_b``, car ``M v' = -F``, F = D sin(C arctan(B λ)) F_z, slip
+    λ = clip((v - R clip(ω, 0, 1000)) / v, 0, 1), the brake released when λ rises to 0.17 and applied
+    when it falls to 0.13 (a ``Relay``); ω's and λ's clips are ``Saturation`` blocks (v stays far above
+    pathsim's 0.1 m/s guard in these 5 s, so that branch is left out)."""
+    import blockflow
+    from blocks import Function, Gain, Integrator, Relay, Saturation, Sum
+
+    d = blockflow.Diagram()
+    d.add("wheel", Integrator(initial=ABS_V0 / ABS_R))
+    d.add("car", Integrator(initial=ABS_V0))
+    d.add("wheel_clip", Saturation(0.0, 1000.0))
+    d.add("slip_ratio", Function(f"(u0[0] - {ABS_R}*u1[0]) / u0[0]", inputs=(1, 1)))
+    d.add("slip", Saturation(0.0, 1.0))
+    d.add("friction", Function(f"{ABS_D * ABS_FZ}*sin({ABS_C}*arctan({ABS_B}*u[0]))", inputs=1))
+    d.add("brake", Relay(on_threshold=ABS_OPT + ABS_BAND, off_threshold=ABS_OPT - ABS_BAND, on_value=0.0,
+                         off_value=ABS_T))
+    d.add("torque", Sum("+-"))
+    d.add("wheel_acc", Gain(1.0 / ABS_J))
+    d.add("wheel_torque", Gain(ABS_R))
+    d.add("car_acc", Gain(-1.0 / ABS_M))
+    for src, dst in [("wheel.y", "wheel_clip.u"), ("car.y", "slip_ratio.u0"), ("wheel_clip.y", "slip_ratio.u1"),
+                     ("slip_ratio.y", "slip.u"), ("slip.y", "friction.u"), ("slip.y", "brake.u"),
+                     ("friction.y", "wheel_torque.u"), ("wheel_torque.y", "torque.u0"), ("brake.y", "torque.u1"),
+                     ("torque.y", "wheel_acc.u"), ("wheel_acc.y", "wheel.u"), ("friction.y", "car_acc.u"),
+                     ("car_acc.y", "car.u")]:
+        d.connect(src, dst)
+    return d
+
+
+def abs_reference() -> np.ndarray:
+    """v on ``ABS_GRID`` from blockflow's Python backend at rtol = atol = 1e-10 (there is no exact solution;
+    the same equations as pathsim's, so pathsim's error holds any difference of the models too)."""
+    import blockflow
+
+    res = blockflow.simulate(abs_blockflow(), (0.0, ABS_END), rtol=1e-10, atol=1e-10, t_eval=ABS_GRID,
+                             backend="python")
+    return res.signal("car.y")[0]
+
+
+def abs_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
+    v = np.interp(ABS_GRID, res.t, res.signal("car.y")[0])
+    return float(np.max(np.abs(v - reference))), f"{res.status}, {len(res.events)} events"
+
+
+def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
+    """pathsim's example (its blocks, connections and events), v read from a ``Scope``."""
+    from pathsim import Connection, Simulation
+    from pathsim import solvers as ps_solvers
+    from pathsim.blocks import Adder, Amplifier, Clip, Constant, Function, Integrator, Scope
+    from pathsim.events import ZeroCrossing
+
+    def mu(slip):
+        return ABS_D * np.sin(ABS_C * np.arctan(ABS_B * slip))
+
+    def slip_of(v, omega):
+        if v < 0.1:
+            return 0.0
+        return np.clip((v - ABS_R * max(0, omega)) / v, 0, 1)
+
+    omg_raw, omg_clp, omg_acc = Integrator(ABS_V0 / ABS_R), Clip(min_val=0, max_val=1000), Amplifier(1 / ABS_J)
+    vel, vel_acc = Integrator(ABS_V0), Amplifier(-1 / ABS_M)
+    slp, frc = Function(slip_of), Function(lambda s: mu(s) * ABS_FZ)
+    brk, brk_neg, whl_trq, trq_sum = Constant(ABS_T), Amplifier(-1), Amplifier(ABS_R), Adder("++")
+    sco = Scope()
+    blocks = [omg_raw, omg_clp, omg_acc, vel, vel_acc, slp, frc, brk, brk_neg, whl_trq, trq_sum, sco]
+    connections = [
+        Connection(omg_acc, omg_raw), Connection(omg_raw, omg_clp), Connection(trq_sum, omg_acc),
+        Connection(vel_acc, vel), Connection(vel, slp[0], sco), Connection(omg_clp, slp[1]),
+        Connection(slp, frc), Connection(frc, whl_trq, vel_acc), Connection(brk, brk_neg),
+        Connection(brk_neg, trq_sum[1]), Connection(whl_trq, trq_sum[0])]
+
+    def release(t):
+        brk.value = 0
+
+    def apply(t):
+        brk.value = ABS_T
+
+    tol = settings.get("event_tolerance", 1e-4)
+    high = ZeroCrossing(func_evt=lambda t: slp.outputs[0] - (ABS_OPT + ABS_BAND), func_act=release, tolerance=tol)
+    low = ZeroCrossing(func_evt=lambda t: (ABS_OPT - ABS_BAND) - slp.outputs[0], func_act=apply, tolerance=tol)
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        sim = Simulation(blocks, connections, [high, low], log=False,
+                         Solver=getattr(ps_solvers, settings["solver"]), **settings.get("sim", {}))
+        sim.run(ABS_END)
+    t, data = sco.read()
+    v = np.interp(ABS_GRID, np.asarray(t), np.asarray(data)[0])
+    return float(np.max(np.abs(v - reference))), f"{len([*high]) + len([*low])} events"
