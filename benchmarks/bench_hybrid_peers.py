@@ -2,7 +2,8 @@
 
 The peers' own hybrid examples (``hybrid_models.py`` has the models, their
 sources and their references): pathsim's thermostat, DC motor with an
-anti-windup PID and ABS braking (not with ``--quick``), bdsim's bouncing ball and ZOH loop, each rebuilt in
+anti-windup PID, ABS braking and stick-slip (the last two not with
+``--quick``), bdsim's bouncing ball and ZOH loop, each rebuilt in
 blockflow from library blocks. Every run's error is measured against an
 exact or a tight reference and reported beside its time; each library runs
 at its example's settings and at tighter ones, blockflow's default path at
@@ -13,7 +14,9 @@ faster on every one). A blockflow run of more than 10 s is timed once. A blockfl
 whose extrapolation from a tenth of the span exceeds the cap is reported
 "> cap" (the DC motor takes 18-50 s today).
 
-pathsim's stick-slip example is not built yet (see the README).
+The stick-slip is pathsim's ``example_stickslip.py`` (smooth tanh friction,
+stiff: blockflow with Radau and BDF); its event version
+(``examples_event/example_stickslip_event.py``) is not built yet.
 """
 
 from __future__ import annotations
@@ -76,6 +79,14 @@ def _cases(cfg: Config) -> list[Case]:
             lambda res: hm.abs_error_blockflow(res, speed), {"default tolerances": default},
             {"example: RKCK54, dt 0.001, event tolerance 1e-4": lambda: hm.abs_pathsim(
                 {"solver": "RKCK54", "sim": {"dt": 0.001}}, speed)}))
+        position = hm.stickslip_reference()
+        cases.append(Case(
+            "stick-slip, smooth tanh friction (pathsim), 100 s", "pathsim", hm.stickslip_blockflow,
+            (0.0, hm.SS_END), lambda res: hm.stickslip_error_blockflow(res, position),
+            {'method="Radau"': {"method": "Radau"}, 'method="BDF"': {"method": "BDF"}},
+            {"example: GEAR52A, dt 0.01, lte rel 1e-3 abs 1e-6": lambda: hm.stickslip_pathsim(
+                {"solver": "GEAR52A", "sim": {"dt": 0.01, "tolerance_lte_abs": 1e-6, "tolerance_lte_rel": 1e-3,
+                                             "tolerance_fpi": 1e-9}}, position)}))
     return cases
 
 
@@ -154,5 +165,5 @@ def run(cfg: Config) -> Section:
         except Exception as exc:              # one broken case must not lose the others
             log(f"  {case.title}: {type(exc).__name__}: {exc}")
             rows.append(Row(case.title, "—", notes=f"**failed**: {type(exc).__name__}: {exc}"[:300]))
-    rows.append(Row("stick-slip (pathsim)", "—", notes="not built yet"))
+    rows.append(Row("stick-slip with events (pathsim examples_event)", "—", notes="not built yet"))
     return Section("13. hybrid peers", __doc__.split("\n\n", 1)[1].strip(), rows, summary)

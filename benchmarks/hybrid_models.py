@@ -34,6 +34,11 @@ rebuilt in blockflow from library blocks, with the same equations:
   (the whole span takes 60-100 s per run today, on both). Reference:
   blockflow's Python backend at rtol = atol = 1e-10 (no exact solution).
   Error: the largest |v| difference on t = 0.05, 0.1, ..., 1.
+* **stick-slip** (pathsim ``example_stickslip.py``, smooth tanh friction: no
+  events, stiff): a box on a spring on a belt moving 3 sin(2π t/50), 100 s.
+  Reference: the equations by hand under ``solve_ivp(Radau)`` at 1e-11.
+  Error: the largest |x| difference on t = 0.5, 1, ..., 100. The event
+  version (``examples_event/example_stickslip_event.py``) is not built.
 """
 
 from __future__ import annotations
@@ -456,3 +461,69 @@ def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
     t, data = sco.read()
     v = np.interp(ABS_GRID, np.asarray(t), np.asarray(data)[0])
     return float(np.max(np.abs(v - reference))), f"{len([*high]) + len([*low])} events"
+
+
+# -- stick-slip, smooth friction (pathsim) -------------------------------------------------------------
+
+SS_M, SS_K, SS_D, SS_MU, SS_G, SS_V, SS_T = 20.0, 70.0, 10.0, 1.5, 9.81, 3.0, 50.0
+SS_END = 2 * SS_T
+SS_GRID = np.round(np.arange(1, 201) * 0.5, 12)
+
+
+def stickslip_blockflow():
+    """pathsim's ``example_stickslip.py``: ``m x'' = -k x - d x' - μ m g tanh(1000 (x' - v_belt))``,
+    v_belt = 3 sin(2π t / 50): a ``Sine``, a ``Function`` for the friction, two ``Integrator`` blocks."""
+    import blockflow
+    from blocks import Function, Integrator, Sine
+
+    d = blockflow.Diagram()
+    d.add("belt", Sine(SS_V, 2 * math.pi / SS_T))
+    d.add("force", Function(f"-({SS_K}*u0[0] + {SS_D}*u1[0] + {SS_MU * SS_M * SS_G}*tanh(1000*(u1[0] - u2[0])))"
+                            f" / {SS_M}", inputs=(1, 1, 1)))
+    d.add("velocity", Integrator())
+    d.add("position", Integrator())
+    d.connect("position.y", "force.u0")
+    d.connect("velocity.y", "force.u1")
+    d.connect("belt.y", "force.u2")
+    d.connect("force.y", "velocity.u")
+    d.connect("velocity.y", "position.u")
+    return d
+
+
+def stickslip_reference() -> np.ndarray:
+    """x on ``SS_GRID``: the equations by hand under ``solve_ivp(Radau)`` at rtol 1e-11, atol 1e-12."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, x):
+        v_rel = x[1] - SS_V * math.sin(2 * math.pi * t / SS_T)
+        return [x[1], -(SS_K * x[0] + SS_D * x[1] + SS_MU * SS_M * SS_G * math.tanh(1000 * v_rel)) / SS_M]
+
+    return solve_ivp(rhs, (0.0, SS_END), [0.0, 0.0], method="Radau", rtol=1e-11, atol=1e-12, t_eval=SS_GRID).y[0]
+
+
+def stickslip_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
+    x = np.interp(SS_GRID, res.t, res.signal("position.y")[0])
+    return float(np.max(np.abs(x - reference))), f"{res.status}, method {res.method}"
+
+
+def stickslip_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
+    """pathsim's example: a ``Source`` for the belt, an ``ODE`` block, ``GEAR52A``."""
+    from pathsim import Connection, Simulation
+    from pathsim import solvers as ps_solvers
+    from pathsim.blocks import ODE, Scope, Source
+
+    def f(x, u, t):
+        v_rel = x[1] - u[0]
+        return np.array([x[1], -(SS_K * x[0] + SS_D * x[1] + SS_MU * SS_M * SS_G * np.tanh(1000 * v_rel)) / SS_M])
+
+    src = Source(lambda t: SS_V * np.sin(2 * np.pi * t / SS_T))
+    ode = ODE(f, np.zeros(2))
+    sco = Scope()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        sim = Simulation([src, ode, sco], [Connection(src, ode), Connection(ode, sco)], log=False,
+                         Solver=getattr(ps_solvers, settings["solver"]), **settings.get("sim", {}))
+        sim.run(SS_END)
+    t, data = sco.read()
+    x = np.interp(SS_GRID, np.asarray(t), np.asarray(data)[0])
+    return float(np.max(np.abs(x - reference))), f"{len(t):,} recorded steps"
