@@ -16,8 +16,9 @@ rebuilt in blockflow from library blocks, with the same equations:
   ``x1' = f (u - x1)``, ``x2' = u - Ks (y - clip(y))``: blockflow's ``PID``
   with ``tf = 1/f`` and back-calculation ``kb = Ki Ks`` is the same system.
   Reference: the same equations by hand under ``solve_ivp(DOP853)`` at
-  rtol = atol = 1e-12, the span cut at every step of the sources. Error: the
-  largest |ω| difference on t = 0.1, 0.2, ..., 30.
+  rtol = atol = 1e-12, the span cut at every step of the sources, dense.
+  Error: the largest |ω| difference at every time the run recorded (its
+  steps: no interpolation enters).
 * **bouncing ball** (bdsim ``examples/bouncing-ball.py``): h0 = 10 m,
   e = 0.8, g = 9.81, run 10 s instead of the example's 5 s (which hold only
   2 impacts; 10 s hold 6, still before the accumulation at 12.85 s). blockflow:
@@ -33,11 +34,13 @@ rebuilt in blockflow from library blocks, with the same equations:
   brake (released at slip 0.17, applied at 0.13), 1 s of the example's 5 s
   (the whole span takes 60-100 s per run today, on both). Reference:
   blockflow's Python backend at rtol = atol = 1e-10 (no exact solution).
-  Error: the largest |v| difference on t = 0.05, 0.1, ..., 1.
+  Error: the largest |v| difference on t = 0.05, 0.1, ..., 1 (blockflow
+  records there with ``t_eval``; pathsim's recorded steps are interpolated
+  linearly, its steps are short: dt <= 1e-3 around the events).
 * **stick-slip** (pathsim ``example_stickslip.py``, smooth tanh friction: no
   events, stiff): a box on a spring on a belt moving 3 sin(2π t/50), 100 s.
-  Reference: the equations by hand under ``solve_ivp(Radau)`` at 1e-11.
-  Error: the largest |x| difference on t = 0.5, 1, ..., 100. The event
+  Reference: the equations by hand under ``solve_ivp(Radau)`` at 1e-11,
+  dense. Error: the largest |x| difference at every time the run recorded. The event
   version (``examples_event/example_stickslip_event.py``) is not built.
 """
 
@@ -139,7 +142,6 @@ M_KP, M_KI, M_KD, M_F, M_KS, M_V = 8.0, 15.0, 0.2, 100.0, 10.0, 24.0
 M_SET = ([50.0, 100.0, 75.0, 50.0], [0.0, 5.0, 15.0, 25.0])
 M_LOAD = ([0.0, -0.05, 0.0, -0.02, 0.0], [0.0, 10.0, 12.0, 20.0, 30.0])
 M_END = 30.0
-M_GRID = np.round(np.arange(1, 301) * 0.1, 12)
 
 
 def _staircase(levels, times, t):
@@ -171,8 +173,8 @@ def motor_blockflow():
     return d
 
 
-def motor_reference() -> np.ndarray:
-    """ω on ``M_GRID`` from the equations by hand, DOP853 at 1e-12, cut at every source step."""
+def motor_reference():
+    """ω(t) from the equations by hand, DOP853 at 1e-12, cut at every source step: a function of t (dense)."""
     from scipy.integrate import solve_ivp
 
     def rhs(t, x, r, load):
@@ -183,21 +185,26 @@ def motor_reference() -> np.ndarray:
         return [(v - M_R * i - M_KE * w) / M_L, (M_KT * i - M_B * w + load) / M_J, M_F * (u - x1),
                 u - M_KS * (y - v)]
 
-    cuts = sorted({0.0, *M_SET[1], *M_LOAD[1][:-1], M_END})
-    x, out = np.zeros(4), []
+    cuts = np.array(sorted({0.0, *M_SET[1], *M_LOAD[1][:-1], M_END}))
+    x, pieces = np.zeros(4), []
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        grid = M_GRID[(M_GRID > a) & (M_GRID <= b)]
-        r, load = _staircase(*M_SET, a), _staircase(*M_LOAD, a)
-        sol = solve_ivp(rhs, (a, b), x, method="DOP853", rtol=1e-12, atol=1e-12, t_eval=grid, args=(r, load))
-        out.append(sol.y[1])
-        x = sol.y[:, -1] if grid.size and grid[-1] == b else solve_ivp(
-            rhs, (a, b), x, method="DOP853", rtol=1e-12, atol=1e-12, args=(r, load)).y[:, -1]
-    return np.concatenate(out)
+        sol = solve_ivp(rhs, (a, b), x, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True,
+                        args=(_staircase(*M_SET, a), _staircase(*M_LOAD, a)))
+        pieces.append(sol.sol)
+        x = sol.y[:, -1]
+
+    def omega(t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k = np.clip(np.searchsorted(cuts, t, side="right") - 1, 0, len(pieces) - 1)
+        return np.array([pieces[j](tj)[1] for j, tj in zip(k, t, strict=True)])
+
+    return omega
 
 
-def motor_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
-    w = np.interp(M_GRID, res.t, res.signal("motor.y")[0])
-    return float(np.max(np.abs(w - reference))), f"{res.status}, {len(res.events)} events"
+def motor_error_blockflow(res, reference) -> tuple[float, str]:
+    keep = res.t <= M_END
+    w = res.signal("motor.y")[0][keep]
+    return float(np.max(np.abs(w - reference(res.t[keep])))), f"{res.status}, {len(res.events)} events"
 
 
 def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
@@ -227,8 +234,9 @@ def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
                          **settings.get("sim", {}))
         sim.run(M_END)
     t, data = sco.read()
-    w = np.interp(M_GRID, np.asarray(t), np.asarray(data)[0])
-    return float(np.max(np.abs(w - reference))), f"{len(t):,} recorded steps"
+    t, w = np.asarray(t), np.asarray(data)[0]
+    keep = t <= M_END
+    return float(np.max(np.abs(w[keep] - reference(t[keep])))), f"{t.size:,} recorded steps"
 
 
 # -- bouncing ball and ZOH loop (bdsim) --------------------------------------------------------------
@@ -467,7 +475,6 @@ def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
 
 SS_M, SS_K, SS_D, SS_MU, SS_G, SS_V, SS_T = 20.0, 70.0, 10.0, 1.5, 9.81, 3.0, 50.0
 SS_END = 2 * SS_T
-SS_GRID = np.round(np.arange(1, 201) * 0.5, 12)
 
 
 def stickslip_blockflow():
@@ -490,20 +497,21 @@ def stickslip_blockflow():
     return d
 
 
-def stickslip_reference() -> np.ndarray:
-    """x on ``SS_GRID``: the equations by hand under ``solve_ivp(Radau)`` at rtol 1e-11, atol 1e-12."""
+def stickslip_reference():
+    """x(t) (dense): the equations by hand under ``solve_ivp(Radau)`` at rtol 1e-11, atol 1e-12."""
     from scipy.integrate import solve_ivp
 
     def rhs(t, x):
         v_rel = x[1] - SS_V * math.sin(2 * math.pi * t / SS_T)
         return [x[1], -(SS_K * x[0] + SS_D * x[1] + SS_MU * SS_M * SS_G * math.tanh(1000 * v_rel)) / SS_M]
 
-    return solve_ivp(rhs, (0.0, SS_END), [0.0, 0.0], method="Radau", rtol=1e-11, atol=1e-12, t_eval=SS_GRID).y[0]
+    sol = solve_ivp(rhs, (0.0, SS_END), [0.0, 0.0], method="Radau", rtol=1e-11, atol=1e-12, dense_output=True)
+    return lambda t: sol.sol(np.asarray(t, dtype=float))[0]
 
 
-def stickslip_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
-    x = np.interp(SS_GRID, res.t, res.signal("position.y")[0])
-    return float(np.max(np.abs(x - reference))), f"{res.status}, method {res.method}"
+def stickslip_error_blockflow(res, reference) -> tuple[float, str]:
+    return (float(np.max(np.abs(res.signal("position.y")[0] - reference(res.t)))),
+            f"{res.status}, method {res.method}")
 
 
 def stickslip_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
@@ -525,5 +533,5 @@ def stickslip_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str
                          Solver=getattr(ps_solvers, settings["solver"]), **settings.get("sim", {}))
         sim.run(SS_END)
     t, data = sco.read()
-    x = np.interp(SS_GRID, np.asarray(t), np.asarray(data)[0])
-    return float(np.max(np.abs(x - reference))), f"{len(t):,} recorded steps"
+    t = np.asarray(t)
+    return float(np.max(np.abs(np.asarray(data)[0] - reference(t)))), f"{t.size:,} recorded steps"
