@@ -106,6 +106,7 @@ def _probe(case: Case, options: dict, cap: float) -> tuple[str | None, float]:
     """Run a tenth of the span (untimed: also the warm-up): why the full run is not timed (or None), and
     the full run's time extrapolated from it."""
     t0, t1 = case.span
+    options = {k: v for k, v in options.items() if k != "t_eval"}      # the grid is the full span's
     start = time.perf_counter()
     blockflow.simulate(case.build(), (t0, t0 + (t1 - t0) / 10), **options)
     elapsed = time.perf_counter() - start
