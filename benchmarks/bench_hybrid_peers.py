@@ -76,7 +76,9 @@ def _cases(cfg: Config) -> list[Case]:
         speed = hm.abs_reference()
         cases.append(Case(
             "ABS braking (pathsim), 1 s", "pathsim", hm.abs_blockflow, (0.0, hm.ABS_END),
-            lambda res: hm.abs_error_blockflow(res, speed), {"default tolerances": {"t_eval": hm.ABS_GRID}},
+            lambda res: hm.abs_error_blockflow(res, speed),
+            {"default tolerances": {"t_eval": hm.ABS_GRID},
+             "rtol 1e-8, atol 1e-8": {"t_eval": hm.ABS_GRID, "rtol": 1e-8, "atol": 1e-8}},
             {"example: RKCK54, dt 0.001, event tolerance 1e-4": lambda: hm.abs_pathsim(
                 {"solver": "RKCK54", "sim": {"dt": 0.001}}, speed)}))
         position = hm.stickslip_reference()
