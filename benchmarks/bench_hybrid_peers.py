@@ -1,7 +1,8 @@
 """Benchmark 13 (issue 21): hybrid peers at matched accuracy.
 
-The peers' own hybrid examples (``hybrid_models.py`` has the models, their
-sources and their references): pathsim's thermostat, DC motor with an
+The peers' own hybrid examples (``hybrid_models.py`` and
+``hybrid_models_bdsim.py`` have the models, their sources and their
+references): pathsim's thermostat, DC motor with an
 anti-windup PID, ABS braking and stick-slip (the last two not with
 ``--quick``), bdsim's bouncing ball and ZOH loop, each rebuilt in
 blockflow from library blocks. Every run's error is measured against an
@@ -26,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import hybrid_models as hm
+import hybrid_models_bdsim as hb
 from peers import missing
 from timing import Config, Contender, Outcome, Row, Section, fmt_time, interleaved, log, row_from
 
@@ -57,14 +59,14 @@ def _cases(cfg: Config) -> list[Case]:
               "RKDP54, lte rel 1e-8 abs 1e-10, event tol 1e-10": lambda: hm.thermostat_pathsim(
                  {"solver": "RKDP54", "sim": {"tolerance_lte_rel": 1e-8, "tolerance_lte_abs": 1e-10},
                   "event_tolerance": 1e-10})}),
-        Case("bouncing ball (bdsim), 10 s", "bdsim", hm.ball_blockflow, (0.0, hm.BALL_END), hm.ball_error_blockflow,
+        Case("bouncing ball (bdsim), 10 s", "bdsim", hb.ball_blockflow, (0.0, hb.BALL_END), hb.ball_error_blockflow,
              {"default tolerances": default, "rtol 1e-10, atol 1e-12": tight},
-             {"example: RK45, bdsim's defaults": lambda: hm.ball_bdsim({}),
-              "RK45, rtol 1e-10, atol 1e-12": lambda: hm.ball_bdsim({"args": dict(tight)})}),
-        Case("ZOH loop (bdsim), 5 s", "bdsim", hm.zoh_blockflow, (0.0, hm.ZOH_END), hm.zoh_error_blockflow,
+             {"example: RK45, bdsim's defaults": lambda: hb.ball_bdsim({}),
+              "RK45, rtol 1e-10, atol 1e-12": lambda: hb.ball_bdsim({"args": dict(tight)})}),
+        Case("ZOH loop (bdsim), 5 s", "bdsim", hb.zoh_blockflow, (0.0, hb.ZOH_END), hb.zoh_error_blockflow,
              {"default tolerances": default, "rtol 1e-10, atol 1e-12": tight},
-             {"example: RK45, bdsim's defaults": lambda: hm.zoh_bdsim({}),
-              "RK45, rtol 1e-10, atol 1e-12": lambda: hm.zoh_bdsim({"args": dict(tight)})}),
+             {"example: RK45, bdsim's defaults": lambda: hb.zoh_bdsim({}),
+              "RK45, rtol 1e-10, atol 1e-12": lambda: hb.zoh_bdsim({"args": dict(tight)})}),
     ]
     reference = hm.motor_reference()
     cases.append(Case(
