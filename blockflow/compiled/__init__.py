@@ -2,12 +2,14 @@
 
 The whole simulation loop runs in machine code: the diagram's right-hand
 side, drift and noise intensities are generated as numba functions from
-the graphs the blocks' numpy methods trace to (:mod:`.writer`), and the integration loops
-(:mod:`.kernels`: Dormand–Prince 5(4) taking the steps of scipy's RK45,
-DOP853, Euler–Maruyama, Milstein and SRA1 on the Brownian tree of the
-Python backend) are compiled into the same module (:mod:`.module`), cached
-on disk and keyed by the diagram's structure. Parameters are arguments of
-the compiled functions: a new value, batch or grid never recompiles.
+the graphs the blocks' numpy methods trace to (:mod:`.writer`), in a small
+module per diagram structure (:mod:`.module`), cached on disk; the
+integration loops (:mod:`.kernels`: one explicit Runge–Kutta loop taking the
+steps of scipy's RK23, RK45 and DOP853 from their tableaux, Euler–Maruyama,
+Milstein and SRA1 on the Brownian tree of the Python backend) are ordinary
+cached modules that call the model's functions by address, so they are
+compiled once per machine. Parameters are arguments of the compiled
+functions: a new value, batch or grid never recompiles.
 Batches (variants, paths, grids) run their columns in parallel, each on
 its own steps.
 
@@ -46,7 +48,9 @@ __all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "co
 #: simulate's ``backend=`` values.
 BACKENDS = ("python", "numba", "auto")
 #: The methods the compiled loops implement.
-COMPILED_METHODS = ("RK45", "DOP853", "EM", "Milstein", "SRA1")
+#: The explicit Runge–Kutta methods among them (one loop, :mod:`.kernels.rk`).
+RK_COMPILED = ("RK23", "RK45", "DOP853")
+COMPILED_METHODS = (*RK_COMPILED, "EM", "Milstein", "SRA1")
 _EXTRA = 'pip install -e ".[fast]"'
 
 
@@ -72,7 +76,7 @@ class CompiledModel:
     Attributes
     ----------
     module : module
-        The generated module (model functions and kernels, see :mod:`.module`).
+        The generated module (the model's functions, see :mod:`.module`).
     k : ndarray
         ``(V, nk)`` parameter values, one row per variant (V = 1 without a batch).
     noise_index : ndarray
@@ -109,6 +113,16 @@ class CompiledModel:
         """``(len(names),)`` int64: :meth:`address` of each name, the kernels' ``fns`` argument."""
         return np.array([self.address(name) for name in names], dtype=np.int64)
 
+    def kernel_fns(self, *, sde: bool = False, events: bool = False) -> np.ndarray:
+        """The kernels' ``fns``: the addresses of ``rhs``, ``drift_diffusion`` and ``guards``, in that
+        order (:mod:`.kernels`); the ones a run does not call are 0 (their cfuncs are not compiled)."""
+        made = self.module.__dict__.setdefault("_fns", {})
+        key = (sde, events)
+        if key not in made:
+            made[key] = np.array([self.address("rhs"), self.address("drift_diffusion") if sde else 0,
+                                  self.address("guards") if events else 0], dtype=np.int64)
+        return made[key]
+
 
 def compile_stats() -> dict:
     """What numba compiled in this process (see :func:`.module.compile_stats`)."""
@@ -124,7 +138,7 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
     if lockstep:
         return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
     info = system.hybrid
-    if hybrid and method not in ("RK45", "DOP853"):
+    if hybrid and method not in RK_COMPILED:
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
     if info is None:
         return ""
@@ -204,16 +218,10 @@ def _new_model(system) -> CompiledModel:
 
 
 def _probe(model: CompiledModel) -> None:
-    """Compile (or load) the model's right-hand side now, so that a user's function numba cannot compile
-    is refused when the backend is chosen (and ``backend="auto"`` can still run on the Python backend)."""
-    module = model.module
-    n = module.N_STATES
-    try:
-        call(model, module.rhs, 0.0, np.zeros(n), model.k[0].copy(), np.empty(n))
-    except NotCompilable:
-        raise
-    except Exception:         # a value error at zeros is the run's business, not the compile's  # noqa: S110
-        pass
+    """Compile (or load) the model's right-hand side (its cfunc, which the kernels call) now, so that a user's
+    function numba cannot compile is refused when the backend is chosen (and ``backend="auto"`` can still run
+    on the Python backend)."""
+    call(model, model.address, "rhs")
 
 
 def _bind_names(module, code: ModelCode) -> None:

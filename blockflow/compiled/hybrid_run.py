@@ -27,9 +27,12 @@ from scipy.integrate import RK45
 from ..solvers import ode as _ode
 from ..solvers import status as messages
 from ..solvers.hybrid import HybridRun, _tolerance
+from ..solvers.rk_methods import rk_method
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
+from .kernels import ode as kernels
+from .kernels.rk import rk_tables
 
 _SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT, _EVENT = range(5)
 
@@ -37,24 +40,28 @@ _SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT, _EVENT = range(5)
 class StepDense:
     """The dense output of one kernel step, as a callable of ``t`` (a float or an array of times).
 
-    RK45: ``y_old + h Q [x, x^2, x^3, x^4]``; DOP853: scipy's nested
-    polynomial in ``x`` and ``1 - x`` with coefficients ``F``.
+    The rule of the method's :class:`~blockflow.solvers.rk_methods.ExplicitRK`, on the coefficients
+    ``Q`` ``(rows, n)`` of :func:`~blockflow.compiled.kernels.rk.rk_dense`: ``dense="polynomial"``
+    (RK23, RK45): ``y_old + h sum_d Q_d x^(d+1)``; ``dense="dop853"``: scipy's nested polynomial in
+    ``x`` and ``1 - x``; ``x = (t - t_old) / h``.
     """
 
     def __init__(self, method: str, t_old: float, t_new: float, y_old: np.ndarray, coefficients: np.ndarray) -> None:
-        self.method, self.t_old, self.h = method, t_old, t_new - t_old
+        self.rule = rk_method(method).dense
+        self.t_old, self.h = t_old, t_new - t_old
         self.y_old, self.c = y_old.copy(), coefficients.copy()
 
     def __call__(self, t):
         x = (np.asarray(t, dtype=float) - self.t_old) / self.h
-        if self.method == "RK45":
-            powers = np.stack([x, x**2, x**3, x**4])                       # (4, ...)
-            y = self.h * np.tensordot(self.c, powers, axes=(1, 0))
+        column = (-1, *([1] * x.ndim))
+        if self.rule == "polynomial":
+            powers = np.stack([x ** (d + 1) for d in range(self.c.shape[0])])          # (rows, ...)
+            y = self.h * np.tensordot(self.c, powers, axes=(0, 0))
         else:
             y = np.zeros((self.y_old.size, *x.shape))
             for i, f in enumerate(self.c[::-1]):
-                y = (y + f.reshape(-1, *([1] * x.ndim))) * (x if i % 2 == 0 else 1 - x)
-        return y + self.y_old.reshape(-1, *([1] * x.ndim))
+                y = (y + f.reshape(column)) * (x if i % 2 == 0 else 1 - x)
+        return y + self.y_old.reshape(column)
 
 
 class CompiledHybridRun(HybridRun):
@@ -63,12 +70,12 @@ class CompiledHybridRun(HybridRun):
     def __init__(self, model: CompiledModel, system, tspan, x0, **options) -> None:
         super().__init__(system, tspan, x0, **options)
         self.compiled = model
-        module = model.module
-        self.kernel = module.dopri5_column if self.method == "RK45" else module.dop853_column
+        self.tab = rk_tables(self.method)
         self.k = model.k[0].copy()
         self.atol = np.broadcast_to(np.asarray(self.options["atol"], dtype=float), (self.cont.size,)).copy()
         self.directions = np.array([e.direction for _, _, e in self.info.events], dtype=float)
-        self.dense_shape = (self.cont.size, 4) if self.method == "RK45" else (7, self.cont.size)
+        self.fns = model.kernel_fns(events=bool(self.directions.size))
+        self.dense_shape = (self.tab.n_dense, self.cont.size)
 
     def _values(self) -> np.ndarray:
         """``k`` with the held outputs and the modes of now (constants until the next instant)."""
@@ -104,7 +111,7 @@ class CompiledHybridRun(HybridRun):
         times = np.zeros(0) if every_step else np.ascontiguousarray(self.rec.due_before(t_b, inclusive=False))
         dense_out, event_step = np.empty(self.dense_shape), np.empty(2)
         ts, ys, n_rec, status, t_stop, y_stop, nfev, n_steps, h_last = call(
-            self.compiled, self.kernel, t, t_b, np.ascontiguousarray(self.x[self.cont]), k, self.options["rtol"],
+            self.compiled, kernels.ode_column, self.fns, self.tab, t, t_b, np.ascontiguousarray(self.x[self.cont]), k, self.options["rtol"],
             self.atol, self.options["max_step"], first, times, every_step, self.bound, self._left,
             _ode.MAX_STEPS - self.steps, self.directions, armed, g_last, dense_out, event_step)
         raise_failure(self.compiled, self.system, k)

@@ -1,5 +1,6 @@
-"""The compiled ODE run: the kernels of :mod:`.kernels.ode_dopri5` / ``ode_dop853`` behind the
-same :class:`~blockflow.solvers.solution.Solution` as the Python path.
+"""The compiled ODE run: the one explicit Runge–Kutta loop (:mod:`.kernels.ode`, any method of
+:data:`~blockflow.solvers.rk_methods.RK_METHODS`) behind the same
+:class:`~blockflow.solvers.solution.Solution` as the Python path.
 
 One run is one kernel call; with sample hits, events, breakpoints or
 ``tstops`` it is the hybrid loop with one kernel call per segment
@@ -21,6 +22,8 @@ from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
+from .kernels import ode as kernels
+from .kernels.rk import rk_tables
 from .slices import run_sliced
 
 #: The kernels' codes as :mod:`~blockflow.solvers.ode_columns` endings.
@@ -28,15 +31,10 @@ _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LI
 _END_WORDS = ("success", "diverged", "failed", "limit")
 
 
-def _kernels(model: CompiledModel, method: str):
-    m = model.module
-    return (m.dopri5_column, m.dopri5_batch) if method == "RK45" else (m.dop853_column, m.dop853_batch)
-
-
 def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9,
                        max_step=np.inf, first_step=None, t_eval=None, bound=1e6, progress=None,
                        tstops=()) -> Solution:
-    """Integrate ``system`` with the compiled ``method`` ("RK45" or "DOP853").
+    """Integrate ``system`` with the compiled explicit ``method`` ("RK23", "RK45" or "DOP853").
 
     The same arguments and result as :func:`blockflow.solvers.ode.solve_ode`
     (with ``tstops`` and the system's breakpoints handled as the hybrid loop
@@ -61,13 +59,13 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     if system.param_batch:
         return _batch(model, system, (t0, t1), x0, method, rtol, atol_vec, max_step, first_step, t_eval, bound,
                       progress)
-    column = _kernels(model, method)[0]
+    tab = rk_tables(method)
     k = model.k[0].copy()                    # a failure of a user's function is written in it
     h0 = -1.0 if first_step is None else float(first_step)
     times = np.zeros(0) if t_eval is None else np.asarray(t_eval, dtype=float)
-    no_events = (np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((7, n)), np.empty(2))
-    out = call(model, column, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times, t_eval is None, bound, np.inf,
-               _ode.MAX_STEPS, *no_events)
+    no_events = (np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((tab.n_dense, n)), np.empty(2))
+    out = call(model, kernels.ode_column, model.kernel_fns(), tab, t0, t1, x0, k, rtol, atol_vec, max_step, h0,
+               times, t_eval is None, bound, np.inf, _ode.MAX_STEPS, *no_events)
     raise_failure(model, system, k)
     if progress is not None:
         progress.update(t1)
@@ -93,11 +91,11 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
     times = np.linspace(t0, t1, _columns.DEFAULT_SAMPLES) if t_eval is None else np.asarray(t_eval, dtype=float)
     K = model.k.copy()
     h0 = -1.0 if first_step is None else float(first_step)
-    kernel = _kernels(model, method)[1]
+    fns, tab = model.kernel_fns(), rk_tables(method)
 
     def run(a, b):          # columns [a, b) (in slices: Ctrl-C stops the run between two)
-        return call(model, kernel, t0, t1, X0[a:b], K[a:b], rtol, atol, max_step, h0, times, bound, np.inf,
-                    _ode.MAX_STEPS)
+        return call(model, kernels.ode_batch, fns, tab, t0, t1, X0[a:b], K[a:b], rtol, atol, max_step, h0, times,
+                    bound, np.inf, _ode.MAX_STEPS)
 
     parts = run_sliced(batch, run)
     YS, n_rec, status, t_stop, X_stop, nfev, n_steps = (np.concatenate(p) for p in zip(*parts, strict=True))

@@ -1,7 +1,14 @@
-"""The compiled loops (numba), as ordinary modules.
+"""The compiled loops (numba), as ordinary cached modules, compiled once per machine.
 
-Each is appended, as text, to every generated module (see
-:mod:`blockflow.compiled.module`), where it calls the model's functions as
-globals; here each imports them from the stand-in :mod:`._model` on a line
-ending in ``# <generated>``, which the generated module leaves out.
+They do not depend on the diagram: a kernel receives the model's functions
+as their addresses, an int64 array ``fns`` (``fns[0]`` the model's ``rhs``,
+``fns[1]`` its ``drift_diffusion``, ``fns[2]`` its ``guards``; one a run
+does not call may be 0; see :meth:`blockflow.compiled.CompiledModel.kernel_fns`),
+and calls them with :func:`.calls.call4` / :func:`.calls.call5`. So each
+kernel has one numba signature for every diagram, and ``cache=True`` caches
+it once: a new diagram structure compiles only its own small model module.
+
+:mod:`.rk` one explicit Runge–Kutta step for every method (tableaux as data),
+:mod:`.ode` the ODE runs built on it, :mod:`.ode_support` what those runs share
+(guard scans, buffers), :mod:`.sde` and :mod:`.brownian` the SDE loops.
 """

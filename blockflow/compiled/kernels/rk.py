@@ -4,7 +4,7 @@ A method is data (:class:`blockflow.solvers.rk_methods.ExplicitRK`); here it
 becomes :class:`RKTables`, a tuple of float64 arrays and ints of the same
 numba type for every method, so each function below is compiled once and
 serves RK23, RK45 and DOP853 alike. The model is called by address
-(``fns[0]`` its ``rhs``, ``fns[1]`` its ``guards``; :mod:`.calls`), so the
+(``fns[0]`` its ``rhs``, ``fns[1]`` its ``drift_diffusion``, ``fns[2]`` its ``guards``; :mod:`.calls`), so the
 loop does not depend on the diagram either: it compiles once per machine.
 
 The step API (also the hybrid driver's):

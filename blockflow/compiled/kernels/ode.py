@@ -1,0 +1,232 @@
+"""The compiled ODE runs: one column, and a batch of columns each on its own steps.
+
+Every explicit method of :mod:`blockflow.solvers.rk_methods` runs through
+this one loop, its steps those of :mod:`.rk` (so those of scipy's solver of
+the same method). A run records every accepted step or the times of
+``t_eval`` (on the step's dense output), stops at the divergence bound at the
+crossing (bisection on the dense output, as
+:func:`blockflow.solvers.ode._crossing`), and evaluates the model at
+``min(t, t_limit)``.
+
+With state events (``directions.size > 0``) every accepted step's guards are
+evaluated at :data:`~.ode_support.GUARD_FRACTIONS` of it on its dense output,
+as :meth:`blockflow.solvers.hybrid.HybridRun._crossing` does; at the first
+step where a guard crossed the run stops with :data:`EVENT`, leaving the step
+(``event_step``: its start and end) and its dense coefficients (``dense_out``)
+for the hybrid loop, which locates the crossing and fires the event.
+
+Status codes: :data:`SUCCESS`, :data:`DIVERGED`, :data:`TOO_SMALL_STEP`,
+:data:`STEP_LIMIT`, :data:`EVENT`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .ode_support import N_FRACTIONS, copy_into, copy_rows, grow, guard_points, guard_scan, magnitude
+from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
+
+SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT, EVENT = 0, 1, 2, 3, 4
+#: Bisection steps for the divergence crossing (as blockflow.solvers.ode._crossing).
+CROSSING_STEPS = 60
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def crossing(tab, t_old, t_new, h, y_old, Q, bound, out):
+    """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` on the dense output.
+
+    Bisection (60 halvings at most, until the interval is below
+    ``1e-12 max(1, |t|)``; NaN counts as past the bound); ``out`` gets the
+    state there.
+    """
+    lo, hi = t_old, t_new
+    for _ in range(CROSSING_STEPS):
+        mid = 0.5 * (lo + hi)
+        rk_value(tab, t_old, h, y_old, Q, mid, out)
+        if magnitude(out) < bound:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+            break
+    rk_value(tab, t_old, h, y_old, Q, hi, out)
+    return hi
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _start(t0, y, t_eval, record_steps, n):
+    """The record's buffers with what is due at ``t0``: ``(ts, ys, n_rec, j)``."""
+    cap = 64 if record_steps else max(t_eval.size, 1)
+    ts = np.empty(cap)
+    ys = np.empty((cap, n))
+    n_rec = 0
+    j = 0                                   # next time of t_eval to record
+    if record_steps:
+        ts[0] = t0
+        copy_into(ys[0], y)
+        n_rec = 1
+    else:
+        while j < t_eval.size and t_eval[j] <= t0:
+            ts[n_rec] = t_eval[j]
+            copy_into(ys[n_rec], y)
+            n_rec += 1
+            j += 1
+    return ts, ys, n_rec, j
+
+
+@njit(cache=True, error_model="numpy")
+def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
+               max_steps, directions, armed, g_last, dense_out, event_step):
+    """One run of the method ``tab`` from ``(t0, x0)`` to ``t1`` (see the module docstring).
+
+    Parameters
+    ----------
+    fns : ndarray
+        int64 addresses: the model's ``rhs``, ``drift_diffusion`` (unused here, may be 0) and (with
+        events) ``guards``, in that order (:mod:`blockflow.compiled.kernels`).
+    tab : RKTables
+        The method (:func:`.rk.rk_tables`).
+    t0, t1 : float
+        The span (``t1 > t0``).
+    x0, k : ndarray
+        The initial state and the model's values.
+    rtol : float
+    atol : ndarray
+        ``(n,)``.
+    max_step, first_step : float
+        ``first_step <= 0``: scipy's initial step.
+    t_eval : ndarray
+        The times recorded when ``record_steps`` is False.
+    record_steps : bool
+        Record every accepted step.
+    bound : float
+        The divergence bound on max |x|.
+    t_limit : float
+        The model is evaluated at ``min(t, t_limit)``.
+    max_steps : int
+        The most steps; a run that needs more stops with ``STEP_LIMIT``.
+    directions, armed, g_last : ndarray
+        ``(n_guards,)`` the events' directions, arming and last nonzero
+        guards, updated step by step (:func:`.ode_support.guard_scan`).
+    dense_out, event_step : ndarray
+        ``(tab.n_dense, n)`` and ``(2,)``: the dense coefficients and
+        ``(t_old, t_new)`` of a step that stops with ``EVENT``.
+
+    Returns
+    -------
+    tuple
+        ``(ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last)``:
+        rows ``[:n_rec]`` of ``ts`` / ``ys`` are the record; ``x_stop`` the
+        state at ``t_stop``; ``h_last`` the last accepted step (the next
+        segment's first step after a breakpoint).
+    """
+    n = x0.size
+    y = x0.copy()
+    f = np.empty(n)
+    _rhs(fns, t0, y, k, f, t_limit)
+    nfev = 1
+    if first_step > 0.0:
+        h_abs = first_step
+    else:
+        h_abs, extra = rk_initial_step(fns, tab, t0, y, f, k, t_limit, rtol, atol, max_step, 1.0, t1)
+        nfev += extra
+    ts, ys, n_rec, j = _start(t0, y, t_eval, record_steps, n)
+    K = np.empty((tab.n_rows, n))
+    Q = np.empty((tab.n_dense, n))
+    y_new = np.empty(n)
+    f_new = np.empty(n)
+    point = np.empty(n)
+    n_guards = directions.size
+    points = np.empty(N_FRACTIONS)                      # the guards' points of a step, and the states there
+    Y = np.empty((N_FRACTIONS, n))
+    values = np.empty((N_FRACTIONS, n_guards))
+    t = t0
+    n_steps = 0
+    status = SUCCESS
+    t_stop = t1
+    x_stop = y.copy()
+    h_last = 0.0
+    while t < t1:
+        if n_steps >= max_steps:
+            status, t_stop = STEP_LIMIT, t
+            break
+        ok, t_new, h, h_abs, used = rk_advance(fns, tab, t, y, f, h_abs, t1, max_step, k, t_limit, rtol, atol, K,
+                                               y_new, f_new)
+        nfev += used
+        if not ok:
+            status, t_stop = TOO_SMALL_STEP, t
+            break
+        n_steps += 1
+        h_last = h
+        dense = False
+        if n_guards > 0:                    # the hybrid loop reads every step's dense output for its guards
+            rk_dense(fns, tab, t, h, y, y_new, k, t_limit, K, Q)
+            nfev += tab.n_extra
+            dense = True
+            guard_points(t, t_new, points)
+            for jj in range(N_FRACTIONS):
+                rk_value(tab, t, h, y, Q, points[jj], Y[jj])
+            if guard_scan(fns[2], points, Y, values, k, t_limit, directions, armed, g_last):
+                status, t_stop = EVENT, t
+                copy_rows(dense_out, Q, Q.shape[0])
+                event_step[0], event_step[1] = t, t_new
+                break
+        diverged = not magnitude(y_new) < bound
+        t_rec = t_new
+        # DOP853's extra stages cost evaluations: only for a step whose dense output is read.
+        if not dense and (diverged or (not record_steps and j < t_eval.size and t_eval[j] <= t_new)):
+            rk_dense(fns, tab, t, h, y, y_new, k, t_limit, K, Q)
+            nfev += tab.n_extra
+        if diverged:
+            t_rec = crossing(tab, t, t_new, h, y, Q, bound, point)
+        if record_steps:
+            ts, ys = grow(ts, ys, n_rec + 1)
+            ts[n_rec] = t_rec
+            copy_into(ys[n_rec], point if diverged else y_new)
+            n_rec += 1
+        else:
+            while j < t_eval.size and t_eval[j] <= t_rec:
+                rk_value(tab, t, h, y, Q, t_eval[j], ys[n_rec])
+                ts[n_rec] = t_eval[j]
+                n_rec += 1
+                j += 1
+        if diverged:
+            status, t_stop = DIVERGED, t_rec
+            copy_into(x_stop, point)
+            break
+        t = t_new
+        copy_into(y, y_new)
+        copy_into(f, f_new)
+    if status != DIVERGED:
+        copy_into(x_stop, y)
+    return ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def ode_batch(fns, tab, t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound, t_limit, max_steps):
+    """Every column ``b`` (initial state ``X0[b]``, values ``K[b]``) on its own steps, in parallel.
+
+    Returns ``(YS, n_rec, status, t_stop, X_stop, nfev, n_steps)``; ``YS`` is
+    ``(B, len(t_eval), n)``, NaN after a column stopped; ``X_stop`` ``(B, n)``
+    each column's state where it stopped.
+    """
+    B, n = X0.shape
+    m = t_eval.size
+    YS = np.full((B, m, n), np.nan)
+    n_rec = np.zeros(B, dtype=np.int64)
+    status = np.zeros(B, dtype=np.int64)
+    t_stop = np.zeros(B)
+    X_stop = np.empty((B, n))
+    nfev = np.zeros(B, dtype=np.int64)
+    n_steps = np.zeros(B, dtype=np.int64)
+    for b in prange(B):
+        # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
+        out = ode_column(fns, tab, t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
+                         t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
+                         np.empty((tab.n_dense, n)), np.empty(2))
+        r = out[2]
+        copy_rows(YS[b], out[1], r)
+        copy_into(X_stop[b], out[5])
+        n_rec[b], status[b], t_stop[b], nfev[b], n_steps[b] = r, out[3], out[4], out[6], out[7]
+    return YS, n_rec, status, t_stop, X_stop, nfev, n_steps
