@@ -67,6 +67,19 @@ def test_rk45_takes_scipys_steps_and_nfev_on_the_mrac_scenarios(scenario):
     assert numba.n_steps in (python.n_steps, plain.n_steps)
 
 
+def test_rk23_is_compiled_with_scipys_steps():
+    """RK23 runs in the one explicit Runge–Kutta loop (its tableau, error estimator and cubic dense
+    output as data): scipy's steps and nfev on the MRAC loop, the same trajectory."""
+    system = compile(mrac.mrac_diagram(mrac.NOMINAL_PLANT))
+    t = np.linspace(0.0, 30.0, 301)
+    python = simulate(system, (0, 30), method="RK23", t_eval=t)
+    numba = simulate(system, (0, 30), method="RK23", t_eval=t, backend="numba")
+    assert numba.status == python.status == "success"
+    assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
+    assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
+    assert rel(numba.x, python.x) < 1e-9
+
+
 #: The reference for each scenario: the hand-written loop of examples/mrac_reference.py (S1/S2 its
 #: drift, as the fixture's diagrams have no sensor noise) and its plant.
 HAND_WRITTEN = {"S1": (noise_drift, "nominal"), "S2": (noise_drift, "truth"),
@@ -355,11 +368,11 @@ def thermostat():
     return d
 
 
-@pytest.mark.parametrize("method", ["RK45", "DOP853"])
-def test_state_events_fire_where_the_python_loop_fires_them(method):
+@pytest.mark.parametrize(("method", "rtol"), [("RK23", 1e-7), ("RK45", 1e-10), ("DOP853", 1e-10)])
+def test_state_events_fire_where_the_python_loop_fires_them(method, rtol):
     # (The evals locate the events of a Relay, a Saturation and a ball against analytic times and scipy on both
     # backends: tests/evals/test_hybrid_refs.py.) Here: the same run, event for event and step for step.
-    options = dict(method=method, rtol=1e-10, atol=1e-12, t_eval=np.linspace(0.0, 20.0, 201))
+    options = dict(method=method, rtol=rtol, atol=rtol * 1e-2, t_eval=np.linspace(0.0, 20.0, 201))
     python = simulate(thermostat(), (0.0, 20.0), **options)
     numba = simulate(thermostat(), (0.0, 20.0), backend="numba", **options)
     assert numba.status == python.status == "success"

@@ -18,10 +18,13 @@ import pytest
 
 pytest.importorskip("numba")
 
+from numba import cfunc  # noqa: E402
+
 from blockflow import Block, Diagram, compile, simulate  # noqa: E402
 from blockflow.compiled import module as generated  # noqa: E402
 from blockflow.compiled.kernels import brownian as kernel_tree  # noqa: E402
 from blockflow.compiled.kernels import sde as kernel_sde  # noqa: E402
+from blockflow.compiled.kernels.calls import SIGNATURE5  # noqa: E402
 from blockflow.compiled.sde_run import solve_sde_compiled  # noqa: E402
 from blockflow.runtime.backend import BackendError  # noqa: E402
 from blockflow.solvers import brownian, sde  # noqa: E402
@@ -84,7 +87,11 @@ def _source(n_states, n_noise, drift, noise):
     return (f"N_STATES = {n_states}\nN_NOISE = {n_noise}\n\n\n@njit(cache=True)\ndef rhs(t, x, k, dx):\n"
             + "".join(f"    dx[{i}] = {e}\n" for i, e in enumerate(drift))
             + "\n\n@njit(cache=True)\ndef drift_diffusion(t, x, k, dx, g):\n    rhs(t, x, k, dx)\n"
-            + "".join(f"    g[{j}] = {e}\n" for j, e in enumerate(noise)))
+            + "".join(f"    g[{j}] = {e}\n" for j, e in enumerate(noise))
+            # the kernels call it by address: its C-signature twin, as the generated module's *_c
+            + "\n\ndef drift_diffusion_c(t, xp, kp, dxp, gp):\n"
+            + f"    drift_diffusion(t, carray(xp, {n_states}), carray(kp, K_SIZE), carray(dxp, {n_states}), "
+            + f"carray(gp, {n_noise}))\n")
 
 
 MODELS = {
@@ -108,12 +115,19 @@ class HandModel:
         if params:
             system = system.with_params({f"b.{key}": value for key, value in params.items()})
         self.system = system
-        self.module = generated.load(_source(len(drift), len(noise), drift, noise))
+        self.module = generated.load(_source(len(drift), len(noise), drift, noise).replace("K_SIZE",
+                                                                                          str(len(names))))
+        self.drift_diffusion = cfunc(SIGNATURE5, cache=True)(self.module.drift_diffusion_c)
         variants = system.param_batch or 1
         self.k = np.empty((variants, len(names)))
         for i, key in enumerate(names):
             self.k[:, i] = (params or {}).get(key, _default(block(), key))
         self.noise_index = np.array(rows, dtype=np.int64)
+
+
+    def kernel_fns(self, *, sde=False, events=False):
+        """The kernels' ``fns`` (see CompiledModel.kernel_fns): only ``drift_diffusion`` is called."""
+        return np.array([0, self.drift_diffusion.address, 0], dtype=np.int64)
 
 
 def _default(block, key):
