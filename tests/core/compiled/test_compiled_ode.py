@@ -69,7 +69,9 @@ def test_rk45_takes_scipys_steps_and_nfev_on_the_mrac_scenarios(scenario):
 
 def test_rk23_is_compiled_with_scipys_steps():
     """RK23 runs in the one explicit Runge–Kutta loop (its tableau, error estimator and cubic dense
-    output as data): scipy's steps and nfev on the MRAC loop, the same trajectory."""
+    output as data): scipy's steps and nfev on the MRAC loop, and the same error against a tight
+    DOP853 run; the two backends differ by far less than that error (their right-hand sides round
+    differently, over some 3,500 steps of an adaptive loop)."""
     system = compile(mrac.mrac_diagram(mrac.NOMINAL_PLANT))
     t = np.linspace(0.0, 30.0, 301)
     python = simulate(system, (0, 30), method="RK23", t_eval=t)
@@ -77,7 +79,10 @@ def test_rk23_is_compiled_with_scipys_steps():
     assert numba.status == python.status == "success"
     assert abs(numba.n_steps - python.n_steps) <= 0.01 * python.n_steps
     assert abs(numba.nfev - python.nfev) <= 0.01 * python.nfev
-    assert rel(numba.x, python.x) < 1e-9
+    tight = simulate(system, (0, 30), method="DOP853", rtol=1e-12, atol=1e-14, t_eval=t).x
+    error = rel(python.x, tight)
+    assert 1e-9 < error < 1e-3
+    assert rel(numba.x, python.x) < 0.01 * error
 
 
 #: The reference for each scenario: the hand-written loop of examples/mrac_reference.py (S1/S2 its
