@@ -32,7 +32,7 @@ SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT, EVENT = 0, 1, 2, 3, 4
 CROSSING_STEPS = 60
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def crossing(tab, t_old, t_new, h, y_old, Q, bound, out):
     """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` on the dense output.
 

@@ -9,6 +9,8 @@ points of each step, arming and directions).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -19,14 +21,33 @@ GUARD_FRACTIONS = (1e-3, 3e-3, 1e-2, 3e-2, 1 / 10, 2 / 10, 3 / 10, 4 / 10, 5 / 1
                    10 / 10)
 N_FRACTIONS = 14
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False, inline="always")
+def _rhs(fns, t, y, k, dy, t_limit):
+    """The model's derivative (``fns[0]``, by address) at ``min(t, t_limit)`` into ``dy``."""
+    call4(fns[0], t if t < t_limit else t_limit, y, k, dy)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def dop853_norm(h, s5, s3, n):
+    """DOP853's error norm from the sums of squares ``s5``, ``s3`` of its two scaled estimates
+    (``DOP853._estimate_error_norm``: scipy squares ``np.linalg.norm``, the square root squared)."""
+    r5 = math.sqrt(s5)
+    r3 = math.sqrt(s3)
+    err5_2 = r5 * r5
+    err3_2 = r3 * r3
+    if err5_2 == 0.0 and err3_2 == 0.0:
+        return 0.0
+    return abs(h) * err5_2 / math.sqrt((err5_2 + 0.01 * err3_2) * n)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def copy_into(dst, src):
     """``dst[:] = src`` for 1-D arrays, as a loop (a slice assignment costs seconds of compile time)."""
     for i in range(dst.size):
         dst[i] = src[i]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def copy_rows(dst, src, rows):
     """``dst[:rows] = src[:rows]`` for 2-D arrays, as a loop."""
     for r in range(rows):
@@ -34,7 +55,7 @@ def copy_rows(dst, src, rows):
             dst[r, c] = src[r, c]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def guard_points(t_old, t_new, points):
     """Write the times where a step's guards are checked into ``points`` (the last one ``t_new`` itself)."""
     for j in range(N_FRACTIONS):
@@ -42,7 +63,7 @@ def guard_points(t_old, t_new, points):
     points[N_FRACTIONS - 1] = t_new
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _crossed(direction, ga, gb):
     """A guard went from ``ga`` (nonzero) to the other side of zero, or onto it, in its direction."""
     rising = ga < 0 and gb >= 0
@@ -90,7 +111,7 @@ def guard_scan(guards, points, Y, values, k, t_limit, directions, armed, g_last)
     return False
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def magnitude(y):
     """max |y| (NaN when some element is NaN)."""
     m = 0.0

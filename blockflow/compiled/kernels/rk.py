@@ -41,8 +41,8 @@ import numpy as np
 from numba import njit
 
 from ...solvers.rk_methods import rk_method
-from .calls import call4
-from .ode_support import copy_into
+from . import rk_unrolled as unrolled
+from .ode_support import _rhs, copy_into, dop853_norm
 
 __all__ = ["MAX_FACTOR", "MIN_FACTOR", "SAFETY", "RKTables", "rk_advance", "rk_dense", "rk_error_norm",
            "rk_initial_step", "rk_step", "rk_tables", "rk_value"]
@@ -78,6 +78,9 @@ class RKTables(NamedTuple):
         The error estimator's order.
     error_kind, dense_kind : int
         :data:`EMBEDDED` or :data:`DOP853`.
+    method_id : int
+        The method's unrolled code in :mod:`.rk_unrolled` (its index there), or -1: the
+        table-driven loop (a method registered after the code was generated).
     """
 
     A: np.ndarray
@@ -93,6 +96,7 @@ class RKTables(NamedTuple):
     error_order: int
     error_kind: int
     dense_kind: int
+    method_id: int
 
 
 @functools.cache
@@ -131,28 +135,38 @@ def rk_tables(name: str) -> RKTables:
     for a in arrays:
         a.flags.writeable = False
     return RKTables(*arrays, s, rows, n_dense, x, m.error_order, EMBEDDED if m.error == "embedded" else DOP853,
-                    dense_kind)
+                    dense_kind, _unrolled_id(m))
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _rhs(fns, t, y, k, dy, t_limit):
-    """The model's derivative at ``min(t, t_limit)`` into ``dy``."""
-    call4(fns[0], t if t < t_limit else t_limit, y, k, dy)
+def _unrolled_id(method) -> int:
+    """The index of ``method``'s unrolled code in :mod:`.rk_unrolled`, -1 where it has none (or the
+    code was generated from other coefficients)."""
+    from .rk_codegen import fingerprint
+
+    if method.name not in unrolled.METHODS:
+        return -1
+    i = unrolled.METHODS.index(method.name)
+    return i if unrolled.FINGERPRINTS[i] == fingerprint(method) else -1
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False, inline="always")
 def _stage(fns, tab, s, t, h, y, k, t_limit, K, ys):
     """Stage ``s``: ``K[s] = f(t + c_s h, y + h sum_j a_sj K_j)`` (``ys`` scratch)."""
     A = tab.A
-    for i in range(y.size):
-        acc = 0.0
-        for j in range(s):
-            acc += K[j, i] * A[s, j]
-        ys[i] = y[i] + acc * h
+    n = y.size
+    for i in range(n):
+        ys[i] = 0.0
+    for j in range(s):          # every state's sum in tableau order, as scipy's dot; row by row
+        a = A[s, j]
+        if a != 0.0:
+            for i in range(n):
+                ys[i] += K[j, i] * a
+    for i in range(n):
+        ys[i] = y[i] + ys[i] * h
     _rhs(fns, t + tab.c[s] * h, ys, k, K[s], t_limit)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rk_step(fns, tab, t, y, f, h, k, t_limit, K, y_new, f_new):
     """One attempt of size ``h`` from ``(t, y)`` with ``f = y'(t)`` (scipy's ``rk_step``).
 
@@ -180,6 +194,8 @@ def rk_step(fns, tab, t, y, f, h, k, t_limit, K, y_new, f_new):
     -----
     ``s`` evaluations of the model (the first stage is ``f``).
     """
+    if unrolled.stages(tab.method_id, fns, t, y, f, h, k, t_limit, K, y_new, f_new):
+        return
     s = tab.n_stages
     copy_into(K[0], f)
     for r in range(1, s):
@@ -194,7 +210,7 @@ def rk_step(fns, tab, t, y, f, h, k, t_limit, K, y_new, f_new):
     copy_into(K[s], f_new)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rk_error_norm(tab, K, h, y, y_new, rtol, atol):
     """scipy's error norm of the step in ``K`` with ``scale = atol + max(|y|, |y_new|) rtol``.
 
@@ -203,6 +219,9 @@ def rk_error_norm(tab, K, h, y, y_new, rtol, atol):
     ``|h| e5 / sqrt(n (e5 + 0.01 e3))`` (0 when both are 0). ``atol`` is
     ``(n,)``; a NaN state gives a NaN norm (a rejection).
     """
+    found = unrolled.error(tab.method_id, K, h, y, y_new, rtol, atol)
+    if found >= 0.0 or found != found:
+        return found
     n = y.size
     E, E3 = tab.E, tab.E3
     rows = tab.n_stages + 1
@@ -226,17 +245,10 @@ def rk_error_norm(tab, K, h, y, y_new, rtol, atol):
             s3 += e3 * e3
     if tab.error_kind == EMBEDDED:
         return math.sqrt(s1) / math.sqrt(n)
-    # scipy squares np.linalg.norm: the square root squared, not always the sum itself.
-    r5 = math.sqrt(s1)
-    r3 = math.sqrt(s3)
-    err5_2 = r5 * r5
-    err3_2 = r3 * r3
-    if err5_2 == 0.0 and err3_2 == 0.0:
-        return 0.0
-    return abs(h) * err5_2 / math.sqrt((err5_2 + 0.01 * err3_2) * n)
+    return dop853_norm(h, s1, s3, n)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rk_advance(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, atol, K, y_new, f_new):
     """One accepted step from ``(t, y)`` towards ``t_bound`` (> t), scipy's ``RungeKutta._step_impl``.
 
@@ -285,7 +297,7 @@ def rk_advance(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, at
         rejected = True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
     """The dense output of the accepted step ``(t_old, y_old) -> y_new`` of size ``h`` into ``Q``.
 
@@ -294,6 +306,8 @@ def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
     ``tab.n_extra`` evaluations), then scipy's ``F``: ``F0 = y_new - y_old``,
     ``F1 = h f_old - F0``, ``F2 = 2 F0 - h (f_new + f_old)``, ``F3.. = h D K``.
     """
+    if unrolled.dense(tab.method_id, fns, t_old, h, y_old, y_new, k, t_limit, K, Q):
+        return
     n = y_old.size
     P = tab.P
     s = tab.n_stages
@@ -321,7 +335,7 @@ def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
             Q[3 + d, i] = h * acc
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rk_value(tab, t_old, h, y_old, Q, t, out):
     """The dense output of the step ``(t_old, h)`` with coefficients ``Q`` at ``t``, into ``out``.
 

@@ -68,7 +68,8 @@ FNS = np.array([_model.address, 0, 0], dtype=np.int64)
 
 def no_events(method, n):
     """The kernel's event arguments for a model without events."""
-    return np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((rk_tables(method).n_dense, n)), np.empty(2)
+    tab = rk_tables(method.partition(", ")[0])
+    return np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((tab.n_dense, n)), np.empty(2)
 
 
 def numpy_rhs(k):
@@ -170,12 +171,20 @@ def tableau_order(monkeypatch):
 STATUS = {"success": 0, "diverged": 1, "failed": 2, "limit": 3}
 
 
+def tables(method):
+    """The method's tables; ``"RK45, table-driven"`` (and so on): without its unrolled code (the loop a
+    method registered by a user runs)."""
+    name, _, driven = method.partition(", ")
+    tab = rk_tables(name)
+    return tab._replace(method_id=-1) if driven else tab
+
+
 def run_kernel(method, k, x0, t1, *, t0=0.0, rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=0.0,
                t_eval=None, bound=1e6, t_limit=np.inf, max_steps=10**7):
     """``ode_column``: ``(t, y (n, n_t), status, t_stop, x_stop, nfev, n_steps)``, as the reference."""
     x0 = np.asarray(x0, dtype=float)
     ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, _ = kernel.ode_column(
-        FNS, rk_tables(method), t0, t1, x0, np.asarray(k, dtype=float), rtol, np.full(x0.size, atol), max_step,
+        FNS, tables(method), t0, t1, x0, np.asarray(k, dtype=float), rtol, np.full(x0.size, atol), max_step,
         first_step, np.empty(0) if t_eval is None else np.asarray(t_eval, dtype=float), t_eval is None, bound,
         t_limit, max_steps, *no_events(method, x0.size))
     return ts[:n_rec], ys[:n_rec].T, status, t_stop, x_stop, nfev, n_steps
@@ -189,7 +198,7 @@ def run_reference(method, k, x0, t1, *, t0=0.0, rtol=1e-6, atol=1e-9, max_step=n
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)        # scipy's overflow on the blow-up
         t, y, end, nfev, n_steps = ode._step_through(
-            lambda t, x: fun(min(t, t_limit), x), t0, t1, np.asarray(x0, dtype=float), method,
+            lambda t, x: fun(min(t, t_limit), x), t0, t1, np.asarray(x0, dtype=float), method.partition(", ")[0],
             None if t_eval is None else np.asarray(t_eval, dtype=float), bound, options)
     return t, y, STATUS[end.status], end.t_stop, end.y_stop, nfev, n_steps
 
@@ -216,9 +225,11 @@ CASES = {
     "van der Pol, loose": dict(k=(VAN_DER_POL, 2.0, 0.0), x0=(0.5, 1.0), t1=15.0, rtol=1e-3, atol=1e-6),
 }
 both = pytest.mark.parametrize("method", METHODS)
+#: Each method also without its unrolled code (rk_unrolled), on the loop over its tables.
+DRIVEN = (*METHODS, *(f"{m}, table-driven" for m in METHODS))
 
 
-@both
+@pytest.mark.parametrize("method", DRIVEN)
 @pytest.mark.parametrize("case", CASES, ids=str)
 def test_steps_are_scipys_in_tableau_order(method, tableau_order, case):
     got = run_kernel(method, **CASES[case])
@@ -255,7 +266,7 @@ def test_steps_are_scipys(method, case):
     assert (np.abs(y - y_ref) <= 1e-9 * scale).all()
 
 
-@both
+@pytest.mark.parametrize("method", DRIVEN)
 def test_dense_output_at_t_eval(method, tableau_order):
     t_eval = np.concatenate([[-1.0, 0.0], np.linspace(0.1, 20.0, 57)])       # times up to t0 get x0
     case = CASES["van der Pol"]
@@ -293,7 +304,7 @@ def test_dense_output_is_the_solution(method, error):
     np.testing.assert_allclose(y[0], exact, rtol=0, atol=error)
 
 
-@both
+@pytest.mark.parametrize("method", DRIVEN)
 def test_divergence_stop(method, tableau_order):
     # x' = x from 1 reaches 1e3 at ln(1e3); the step is recorded up to the crossing.
     case = dict(k=(GROWTH, 1.0, 0.0), x0=(1.0, 0.0), t1=20.0, rtol=1e-10, atol=1e-12, bound=1e3)
@@ -415,3 +426,13 @@ def test_batch_equals_columns(method):
         np.testing.assert_array_equal(X_stop[b], x_stop)
         assert np.isnan(YS[b, r:]).all()
     assert n_rec[1] < t_eval.size and n_rec[2] < t_eval.size
+
+
+def test_the_unrolled_code_is_the_generators_output():
+    """rk_unrolled.py is what rk_codegen writes from the registered tableaux (run
+    ``python -m blockflow.compiled.kernels.rk_codegen`` after changing one), and every registered
+    method runs its unrolled code."""
+    from blockflow.compiled.kernels import rk_codegen
+
+    assert rk_codegen.TARGET.read_text() == rk_codegen.source()
+    assert [rk_tables(m).method_id for m in METHODS] == [0, 1, 2]
