@@ -114,7 +114,8 @@ class _Columns:
 
     def __init__(self, model, x: np.ndarray, t_eval: np.ndarray, n_paths: int, tree: BrownianTree) -> None:
         self.model = model
-        self.module = model.module
+        # The model's functions by address: the kernels are compiled once per machine, not per diagram.
+        self.fns = model.addresses("rhs", "drift_diffusion")
         n, batch = x.shape
         self.n, self.batch, self.t_eval = n, batch, t_eval
         self.eval_index = np.ascontiguousarray(tree.index(t_eval), dtype=np.int64)    # for the Brownian bridge
@@ -167,7 +168,7 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     multiplicative = noisy and not additive
     c = columns
     code = _METHOD_CODES[name]
-    run_sliced(batch, lambda a, b: call(c.model, c.module.sde_fixed_batch, code, t0, span, units, c.X0[a:b], c.K[a:b],
+    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, code, t0, span, units, c.X0[a:b], c.K[a:b],
                                         c.noise_index, noisy, multiplicative, c.paths[a:b], c.key[0], c.key[1],
                                         float(bound), c.t_eval, c.eval_index, c.out[a:b], c.ints[a:b], c.floats[a:b],
                                         c.points[a:b]))
@@ -199,7 +200,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
         run_sliced(batch, lambda a, b, marks=accepted_at: call(
-            c.model, c.module.sde_adaptive_batch, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
+            c.model, kernel.sde_adaptive_batch, c.fns, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
             c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b],
             c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
         raise_failure(c.model, system, c.K)

@@ -143,48 +143,118 @@ def end_level(k):
 
 
 @njit(cache=True, _nrt=False)
+def split(w_s, w_u, i_s, area, big_z, small_d, half):
+    """The tree's one split formula: a node ``[s, u]`` (``W_s``, ``W_u``, ``∫W`` at ``s``, Lévy area ``H``)
+    with its draws ``Z``, ``D`` and half length.
+
+    Returns
+    -------
+    w_mid, i_mid, area_left, area_right : float
+        ``W`` and ``∫_{t0} W`` at the midpoint and the children's Lévy areas.
+    """
+    w_mid = 0.5 * (w_s + w_u) + 1.5 * area + big_z
+    base = 0.25 * area - 0.5 * big_z
+    area_left = base + small_d
+    i_mid = i_s + half * (area_left + 0.5 * (w_s + w_mid))
+    return w_mid, i_mid, area_left, base - small_d
+
+
+@njit(cache=True, _nrt=False)
+def split_scales(span, lev):
+    """``sqrt(h/16)``, ``sqrt(h/48)`` and ``h/2`` of a node of level ``lev`` (``h = span 2^-lev``)."""
+    h = span * math.ldexp(1.0, -lev)
+    return math.sqrt(h / 16.0), math.sqrt(h / 48.0), 0.5 * h
+
+
+@njit(cache=True, _nrt=False)
+def tree_descend(k, level, index, values, path, span, k0, k1):
+    """Split the chain's nodes from its deepest ancestor that contains grid index ``k`` down to
+    ``level``: then ``index[level]`` is ``k >> (GRID_LEVEL - level)``, the node of that level
+    holding ``k`` (the one starting at ``k`` if ``k`` is a node end). The tree's one descent: every
+    node is one function of its parent, so the values do not depend on the order of queries."""
+    depth = index[DEPTH]
+    start = index[depth] << (GRID_LEVEL - depth)
+    top = min(depth, GRID_LEVEL - bit_length(start ^ k))
+    for lev in range(top, level):
+        sd_z, sd_d, half = split_scales(span, lev)
+        parent = k >> (GRID_LEVEL - lev)
+        right = (k >> (GRID_LEVEL - 1 - lev)) & 1
+        for j in range(values.shape[2]):
+            z1, z2 = node_normals(j, path, lev, parent, np.int64(SPLIT), k0, k1)
+            w_s, w_u = values[W_S, lev, j], values[W_U, lev, j]
+            i_s, i_u, area = values[I_S, lev, j], values[I_U, lev, j], values[AREA, lev, j]
+            w_mid, i_mid, area_left, area_right = split(w_s, w_u, i_s, area, sd_z * z1, sd_d * z2, half)
+            if right:
+                w_s, i_s, area = w_mid, i_mid, area_right
+            else:
+                w_u, i_u, area = w_mid, i_mid, area_left
+            values[W_S, lev + 1, j], values[W_U, lev + 1, j] = w_s, w_u
+            values[I_S, lev + 1, j], values[I_U, lev + 1, j] = i_s, i_u
+            values[AREA, lev + 1, j] = area
+        index[lev + 1] = k >> (GRID_LEVEL - 1 - lev)
+    index[DEPTH] = level
+
+
+@njit(cache=True, _nrt=False)
 def tree_at(k, index, values, path, span, k0, k1, w, integral):
     """``W`` and ``∫_{t0} W dr`` at grid index ``k`` (0 to ``2^GRID_LEVEL``) into ``w``, ``integral`` ``(m,)``.
 
-    Splits the nodes from the deepest ancestor in the chain that contains ``k``
-    down to the level where ``k`` is a node's end, as the one-column numpy tree
-    does (the same values: each node is one function of its parent).
+    Descends (:func:`tree_descend`) to the level where ``k`` is a node's end, unless the chain
+    already holds a node of that level starting or ending at ``k``.
     """
     level = end_level(k)
     depth = index[DEPTH]
     shift = GRID_LEVEL - level
     node = index[min(level, depth)]
     if not (level <= depth and (k == node << shift or k == (node + 1) << shift)):
-        start = index[depth] << (GRID_LEVEL - depth)
-        top = min(depth, GRID_LEVEL - bit_length(start ^ k))
-        for lev in range(top, level):
-            h = span * math.ldexp(1.0, -lev)
-            sd_z, sd_d, half = math.sqrt(h / 16.0), math.sqrt(h / 48.0), 0.5 * h
-            parent = k >> (GRID_LEVEL - lev)
-            right = (k >> (GRID_LEVEL - 1 - lev)) & 1
-            for j in range(values.shape[2]):
-                z1, z2 = node_normals(j, path, lev, parent, np.int64(SPLIT), k0, k1)
-                big_z, small_d = sd_z * z1, sd_d * z2
-                w_s, w_u = values[W_S, lev, j], values[W_U, lev, j]
-                i_s, i_u, area = values[I_S, lev, j], values[I_U, lev, j], values[AREA, lev, j]
-                w_mid = 0.5 * (w_s + w_u) + 1.5 * area + big_z
-                base = 0.25 * area - 0.5 * big_z
-                area_left = base + small_d
-                i_mid = i_s + half * (area_left + 0.5 * (w_s + w_mid))
-                if right:
-                    w_s, i_s, area = w_mid, i_mid, base - small_d
-                else:
-                    w_u, i_u, area = w_mid, i_mid, area_left
-                values[W_S, lev + 1, j], values[W_U, lev + 1, j] = w_s, w_u
-                values[I_S, lev + 1, j], values[I_U, lev + 1, j] = i_s, i_u
-                values[AREA, lev + 1, j] = area
-            index[lev + 1] = k >> (GRID_LEVEL - 1 - lev)
-        index[DEPTH] = level
+        tree_descend(k, level, index, values, path, span, k0, k1)
         node = index[level]
     at_start = node << shift == k
     for j in range(values.shape[2]):
         w[j] = values[W_S if at_start else W_U, level, j]
         integral[j] = values[I_S if at_start else I_U, level, j]
+
+
+#: A sweep covers a subtree of at most 2^SWEEP_LEVELS grid steps at a time (memory per column and
+#: noise: 3 (2^SWEEP_LEVELS + 1) floats, 24.6 kB).
+SWEEP_LEVELS = 10
+
+
+@njit(cache=True)
+def sweep_buffers(m):
+    """The buffers of :func:`tree_sweep` for ``m`` noises: ``(3, m, 2^SWEEP_LEVELS + 1)`` (W, ∫W, H)."""
+    return np.zeros((3, m, (1 << SWEEP_LEVELS) + 1))
+
+
+@njit(cache=True, _nrt=False)
+def tree_sweep(level, node, levels, index, values, path, span, k0, k1, grid):
+    """``W`` and ``∫W`` at the ``2^levels + 1`` points of node ``node`` of level ``level`` on the grid
+    of level ``level + levels``, level by level (one sweep a level, one pair of normals a node and
+    noise) into ``grid[0]`` (W) and ``grid[1]`` (∫W), ``(m, >= 2^levels + 1)``; ``grid[2]`` holds the
+    Lévy area of the node starting at each point. The chain descends to the node first; the splits
+    are :func:`split`'s, so every value equals the tree's (:func:`tree_at`) bit for bit."""
+    k = node << (GRID_LEVEL - level)
+    if not (level <= index[DEPTH] and index[level] == node):
+        tree_descend(k, level, index, values, path, span, k0, k1)
+    width = 1 << levels
+    for j in range(values.shape[2]):
+        grid[0, j, 0], grid[0, j, width] = values[W_S, level, j], values[W_U, level, j]
+        grid[1, j, 0], grid[1, j, width] = values[I_S, level, j], values[I_U, level, j]
+        grid[2, j, 0] = values[AREA, level, j]
+    for d in range(levels):
+        lev = level + d
+        sd_z, sd_d, half = split_scales(span, lev)
+        stride = width >> d
+        for q in range(1 << d):
+            s = q * stride
+            parent = (node << d) + q
+            for j in range(values.shape[2]):
+                z1, z2 = node_normals(j, path, lev, parent, np.int64(SPLIT), k0, k1)
+                u, mid = s + stride, s + (stride >> 1)
+                w_mid, i_mid, area_left, area_right = split(grid[0, j, s], grid[0, j, u], grid[1, j, s],
+                                                            grid[2, j, s], sd_z * z1, sd_d * z2, half)
+                grid[0, j, mid], grid[1, j, mid] = w_mid, i_mid
+                grid[2, j, s], grid[2, j, mid] = area_left, area_right
 
 
 @njit(cache=True, _nrt=False)
@@ -225,4 +295,23 @@ def tree_values(ks, m, path, span, k0, k1):
         tree_at(ks[q], index, values, path, span, k0, k1, w, integral)
         for j in range(m):
             w_out[q, j], i_out[q, j] = w[j], integral[j]
+    return w_out, i_out
+
+
+@njit(cache=True)
+def grid_values(level, m, path, span, k0, k1):
+    """``W`` and ``∫W`` of path ``path`` at every point of the grid of level ``level`` (``2^level`` steps),
+    subtree by subtree with :func:`tree_sweep` (for tests): two ``(2^level + 1, m)`` arrays."""
+    index, values = tree_chain(m)
+    tree_root(index, values, path, span, k0, k1)
+    grid = sweep_buffers(m)
+    levels = min(level, SWEEP_LEVELS)
+    width = 1 << levels
+    n = 1 << level
+    w_out, i_out = np.empty((n + 1, m)), np.empty((n + 1, m))
+    for r in range(n >> levels):
+        tree_sweep(level - levels, r, levels, index, values, path, span, k0, k1, grid)
+        for q in range(width + 1):
+            for j in range(m):
+                w_out[r * width + q, j], i_out[r * width + q, j] = grid[0, j, q], grid[1, j, q]
     return w_out, i_out

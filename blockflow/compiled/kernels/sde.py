@@ -37,8 +37,18 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ._model import drift_diffusion  # <generated>
-from .brownian import GRID_LEVEL, bit_length, grid_time, tree_at, tree_chain, tree_root  # <generated>
+from .brownian import (  # <generated>
+    GRID_LEVEL,  # <generated>
+    SWEEP_LEVELS,  # <generated>
+    bit_length,  # <generated>
+    grid_time,  # <generated>
+    sweep_buffers,  # <generated>
+    tree_at,  # <generated>
+    tree_chain,  # <generated>
+    tree_root,  # <generated>
+    tree_sweep,  # <generated>
+)  # <generated>
+from .calls import call4, call5  # <generated>
 
 #: The methods, as the kernels name them.
 EM, MILSTEIN, SRA1 = 0, 1, 2
@@ -69,17 +79,24 @@ PROBE_T = 3          # (NaN for EM, which has none)
 N_FLOATS = 4
 
 
+#: Where the model's functions are in ``fns`` (``CompiledModel.addresses("rhs", "drift_diffusion")``).
+RHS, DRIFT_DIFFUSION = 0, 1
+
+
 @njit(cache=True, _nrt=False)
-def evaluate(t, x, k, noisy, dx, g):
-    """``f`` and ``g`` at ``(t, x)`` into ``dx``, ``g``; ``g = 0`` when the noise is off."""
-    drift_diffusion(t, x, k, dx, g)
-    if not noisy:
+def evaluate(fns, t, x, k, noisy, dx, g):
+    """``f`` and ``g`` at ``(t, x)`` into ``dx``, ``g``: the model's ``drift_diffusion``, or its ``rhs``
+    and ``g = 0`` when the noise is off."""
+    if noisy:
+        call5(fns[DRIFT_DIFFUSION], t, x, k, dx, g)
+    else:
+        call4(fns[RHS], t, x, k, dx)
         for j in range(g.size):
             g[j] = 0.0
 
 
 @njit(cache=True, _nrt=False)
-def sde_step(method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, multiplicative,
+def sde_step(fns, method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, multiplicative,
              x_new, error, probe, f_work, g_work, g_next):
     """One step of ``method`` from ``(t, x)`` with ``f``, ``g`` there into ``x_new`` (and ``error``, SRA1).
 
@@ -95,7 +112,7 @@ def sde_step(method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, mult
     n = x.size
     if method == SRA1:
         if noisy:                     # g at the end of the step (additive noise: not counted)
-            drift_diffusion(t_next, x, k, f_work, g_next)
+            call5(fns[DRIFT_DIFFUSION], t_next, x, k, f_work, g_next)
         else:
             for j in range(g.size):
                 g_next[j] = g[j]
@@ -104,7 +121,7 @@ def sde_step(method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, mult
         for j in range(noise_index.size):
             probe[noise_index[j]] += 1.5 * (i10[j] / h) * g_next[j]
         t_probe = t + 0.75 * h
-        evaluate(t_probe, probe, k, noisy, f_work, g_work)
+        evaluate(fns, t_probe, probe, k, noisy, f_work, g_work)
         for i in range(n):
             k1, k2 = h * f[i], h * f_work[i]
             x_new[i] = x[i] + k1 / 3.0 + 2.0 * k2 / 3.0
@@ -125,7 +142,7 @@ def sde_step(method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, mult
             probe[i] = x[i] + h * f[i]
         for j in range(noise_index.size):
             probe[noise_index[j]] += g[j] * root_h
-        evaluate(t, probe, k, noisy, f_work, g_work)
+        evaluate(fns, t, probe, k, noisy, f_work, g_work)
         for j in range(noise_index.size):
             x_new[noise_index[j]] += (g_work[j] - g[j]) * (dw[j] * dw[j] - h) / (2.0 * root_h)
         return 1, t
@@ -239,9 +256,12 @@ def stop(ints, floats, points, iteration, order, t_stop, nonfinite, row, t, x, t
 
 
 @njit(cache=True)
-def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multiplicative, path, key0, key1,
+def sde_fixed_column(fns, method, t0, span, units, x0, k, noise_index, noisy, multiplicative, path, key0, key1,
                      bound, t_eval, eval_index, out, ints, floats, points):
     """One column on fixed steps of ``units`` grid units (``span / 2^level``), every one accepted.
+
+    The Brownian path at the ends of the steps comes from :func:`.brownian.tree_sweep`, a subtree of
+    ``2^SWEEP_LEVELS`` steps at a time (the tree's values, without a descent per step).
 
     A step that leaves the bound stops the column at its end (at its start if not finite), frozen at
     its start, and its samples stay NaN, as the shared Recorder does. ``out`` ``(n_t, n)`` starts NaN.
@@ -259,7 +279,11 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
     index, values = tree_chain(m)
     if drawn:
         tree_root(index, values, path, span, key0, key1)
-    evaluate(t0, x, k, noisy, f, g)
+    # The path on the grid of the steps, subtree by subtree, level by level (tree_sweep).
+    level = GRID_LEVEL + 1 - bit_length(units)
+    levels = min(level, SWEEP_LEVELS)
+    grid = sweep_buffers(m if drawn else 0)
+    evaluate(fns, t0, x, k, noisy, f, g)
     j = record_start(t_eval, t0, x, out)
     ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
     floats[STOP_T] = np.nan
@@ -269,11 +293,15 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
         tb = grid_time(b, t0, span)
         h = tb - t
         if drawn:
-            tree_at(b, index, values, path, span, key0, key1, w_b, i_b)
+            local = steps & ((1 << levels) - 1)
+            if local == 0:
+                tree_sweep(level - levels, steps >> levels, levels, index, values, path, span, key0, key1, grid)
+            for q in range(m):
+                w_b[q], i_b[q] = grid[0, q, local + 1], grid[1, q, local + 1]
             for q in range(m):
                 dw[q] = w_b[q] - w_a[q]
                 i10[q] = i_b[q] - i_a[q] - h * w_a[q]
-        _, t_probe = sde_step(method, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, multiplicative,
+        _, t_probe = sde_step(fns, method, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, multiplicative,
                               x_new, error, probe, f_work, g_work, g_next)
         steps += 1
         if out_of_bounds(x_new, bound):
@@ -292,13 +320,13 @@ def sde_fixed_column(method, t0, span, units, x0, k, noise_index, noisy, multipl
         x, x_new = x_new, x
         w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
         if at < n_grid:
-            evaluate(t, x, k, noisy, f, g)
+            evaluate(fns, t, x, k, noisy, f, g)
     ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = steps, 0, j, steps, at
     floats[T_END] = t
 
 
 @njit(cache=True)
-def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
+def sde_adaptive_column(fns, t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
                         t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
     """One column of adaptive SRA1 on steps of its own (the rule of ``_ColumnSteps``).
 
@@ -320,7 +348,7 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
     index, values = tree_chain(m)
     if drawn:
         tree_root(index, values, path, span, key0, key1)
-    evaluate(t0, x, k, noisy, f, g)
+    evaluate(fns, t0, x, k, noisy, f, g)
     j = record_start(t_eval, t0, x, out)
     ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
     floats[STOP_T] = np.nan
@@ -339,7 +367,7 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
             for r in range(m):
                 dw[r] = w_b[r] - w_a[r]
                 i10[r] = i_b[r] - i_a[r] - h * w_a[r]
-        _, t_probe = sde_step(SRA1, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, False,
+        _, t_probe = sde_step(fns, SRA1, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, False,
                               x_new, error, probe, f_work, g_work, g_next)
         tries += 1
         total = 0.0
@@ -385,29 +413,29 @@ def sde_adaptive_column(t0, span, first_units, x0, k, noise_index, noisy, path, 
         x, x_new = x_new, x
         w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
         if at < n_grid:
-            evaluate(t, x, k, noisy, f, g)
+            evaluate(fns, t, x, k, noisy, f, g)
     ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = accepted, rejected, j, tries, last_end
     floats[T_END] = t
 
 
 @njit(cache=True, parallel=True)
-def sde_fixed_batch(method, t0, span, units, X0, K, noise_index, noisy, multiplicative, paths, key0, key1,
+def sde_fixed_batch(fns, method, t0, span, units, X0, K, noise_index, noisy, multiplicative, paths, key0, key1,
                     bound, t_eval, eval_index, out, ints, floats, points):
     """:func:`sde_fixed_column` of every column ``c`` (``X0[c]``, ``K[c]``, global path ``paths[c]``)
     in parallel; ``out`` ``(B, n_t, n)`` (NaN), ``ints`` ``(B, N_INTS)``, ``floats`` ``(B, N_FLOATS)``,
     ``points`` ``(B, 2, n)``."""
     for c in prange(X0.shape[0]):
-        sde_fixed_column(method, t0, span, units, X0[c], K[c], noise_index, noisy, multiplicative, paths[c],
+        sde_fixed_column(fns, method, t0, span, units, X0[c], K[c], noise_index, noisy, multiplicative, paths[c],
                          key0, key1, bound, t_eval, eval_index, out[c], ints[c], floats[c], points[c])
 
 
 @njit(cache=True, parallel=True)
-def sde_adaptive_batch(t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
+def sde_adaptive_batch(fns, t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
                        t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
     """:func:`sde_adaptive_column` of every column in parallel (see :func:`sde_fixed_batch`);
     ``accepted_at`` is shared: a try index is marked by any column that accepted its try there
     (every write is a 1)."""
     for c in prange(X0.shape[0]):
-        sde_adaptive_column(t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
+        sde_adaptive_column(fns, t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
                             rtol, atol, t_eval, eval_index, nan_through_stop, out[c], ints[c], floats[c], points[c],
                             accepted_at)

@@ -12,6 +12,7 @@ uniforms, cos, sin, the splits, the steps) is the same operations in the same or
 """
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,10 +20,12 @@ import pytest
 pytest.importorskip("numba")
 
 from blockflow import Block, Diagram, compile, simulate  # noqa: E402
+from blockflow.compiled import CompiledModel  # noqa: E402
 from blockflow.compiled import module as generated  # noqa: E402
 from blockflow.compiled.kernels import brownian as kernel_tree  # noqa: E402
 from blockflow.compiled.kernels import sde as kernel_sde  # noqa: E402
 from blockflow.compiled.sde_run import solve_sde_compiled  # noqa: E402
+from blockflow.compiled.writer import export_lines  # noqa: E402
 from blockflow.runtime.backend import BackendError  # noqa: E402
 from blockflow.solvers import brownian, sde  # noqa: E402
 from blocks import Noise  # noqa: E402
@@ -80,11 +83,17 @@ class Oscillator(Block):
         return np.broadcast_to(p["s"], x[1:].shape)
 
 
-def _source(n_states, n_noise, drift, noise):
+def _exports(n_states, n_k, n_noise):
+    return {"rhs": (n_states, n_k, n_states), "drift_diffusion": (n_states, n_k, n_states, n_noise)}
+
+
+def _source(n_states, n_noise, drift, noise, n_k):
+    """The model's functions, and their ``{name}_c`` twins the kernels call by address."""
     return (f"N_STATES = {n_states}\nN_NOISE = {n_noise}\n\n\n@njit(cache=True)\ndef rhs(t, x, k, dx):\n"
             + "".join(f"    dx[{i}] = {e}\n" for i, e in enumerate(drift))
             + "\n\n@njit(cache=True)\ndef drift_diffusion(t, x, k, dx, g):\n    rhs(t, x, k, dx)\n"
-            + "".join(f"    g[{j}] = {e}\n" for j, e in enumerate(noise)))
+            + "".join(f"    g[{j}] = {e}\n" for j, e in enumerate(noise))
+            + "\n".join(export_lines(_exports(n_states, n_k, n_noise))) + "\n")
 
 
 MODELS = {
@@ -98,7 +107,11 @@ MODELS = {
 
 
 class HandModel:
-    """What the lead's compiled model offers: ``module``, ``k`` ``(V, nk)``, ``noise_index``."""
+    """What the lead's compiled model offers: ``module``, ``k`` ``(V, nk)``, ``noise_index`` and the
+    addresses of its functions (``CompiledModel.address``, over this model's ``code.exports``)."""
+
+    address = CompiledModel.address
+    addresses = CompiledModel.addresses
 
     def __init__(self, name, params=None):
         block, names, (drift, noise), rows = MODELS[name]
@@ -108,7 +121,8 @@ class HandModel:
         if params:
             system = system.with_params({f"b.{key}": value for key, value in params.items()})
         self.system = system
-        self.module = generated.load(_source(len(drift), len(noise), drift, noise))
+        self.module = generated.load(_source(len(drift), len(noise), drift, noise, len(names)))
+        self.code = SimpleNamespace(exports=_exports(len(drift), len(names), len(noise)), owners={}, fail_slot=-1)
         variants = system.param_batch or 1
         self.k = np.empty((variants, len(names)))
         for i, key in enumerate(names):
