@@ -523,9 +523,8 @@ class BrownianTree:
         self._depth[0] = level
 
     def _at_together(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`at` of one index for every column while their chains are the same: the
-        chain's levels are found once, and every split works on contiguous rows (the same
-        operations as :meth:`_descend`, so the same values)."""
+        """:meth:`at` of one index for every column while their chains are the same (see
+        :meth:`_descend_together`)."""
         if not 0 <= k <= self.n_grid:
             raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
         columns, m = self.n_columns, self.m
@@ -535,27 +534,100 @@ class BrownianTree:
         node = int(self._index[min(level, depth) * columns])
         shift = GRID_LEVEL - level
         if not (level <= depth and k in (node << shift, (node + 1) << shift)):
-            start = int(self._index[depth * columns]) << (GRID_LEVEL - depth)
-            top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
-            z = self._split_normals(k, range(top, level))
-            w_s, w_u, i_s, i_u, area = (store[top * width:(top + 1) * width].reshape(columns, m)
-                                        for store in self._stores)
-            for lev in range(top, level):
-                big_z, small_d = self._sd_z[lev] * z[lev][0], self._sd_d[lev] * z[lev][1]
-                w_mid, i_mid, base, area_left = _split(w_s, w_u, i_s, area, big_z, small_d, self._half[lev])
-                if (k >> (GRID_LEVEL - 1 - lev)) & 1:
-                    w_s, i_s, area = w_mid, i_mid, base - small_d
-                else:
-                    w_u, i_u, area = w_mid, i_mid, area_left
-                rows = slice((lev + 1) * width, (lev + 2) * width)
-                for store, values in zip(self._stores, (w_s, w_u, i_s, i_u, area), strict=True):
-                    store[rows] = values.reshape(-1)
-                self._index[(lev + 1) * columns:(lev + 2) * columns] = k >> (GRID_LEVEL - 1 - lev)
-            self._depth[:] = level
+            self._descend_together(k, level)
             node = int(self._index[level * columns])
         rows = slice(level * width, (level + 1) * width)
         w, integral = (self._w_s, self._i_s) if node << shift == k else (self._w_u, self._i_u)
         return w[rows].reshape(columns, m).T.copy(), integral[rows].reshape(columns, m).T.copy()
+
+    def _descend_together(self, k: int, level: int) -> None:
+        """Split the chains, alike for every column, from their deepest node that contains ``k`` down
+        to ``level`` (the node ``k >> (GRID_LEVEL - level)`` there): the chain's levels are found once,
+        and every split works on contiguous rows (the same operations as :meth:`_descend`, so the
+        same values)."""
+        columns, m = self.n_columns, self.m
+        width = columns * m
+        depth = int(self._depth[0])
+        start = int(self._index[depth * columns]) << (GRID_LEVEL - depth)
+        top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
+        z = self._split_normals(k, range(top, level))
+        w_s, w_u, i_s, i_u, area = (store[top * width:(top + 1) * width].reshape(columns, m)
+                                    for store in self._stores)
+        for lev in range(top, level):
+            big_z, small_d = self._sd_z[lev] * z[lev][0], self._sd_d[lev] * z[lev][1]
+            w_mid, i_mid, base, area_left = _split(w_s, w_u, i_s, area, big_z, small_d, self._half[lev])
+            if (k >> (GRID_LEVEL - 1 - lev)) & 1:
+                w_s, i_s, area = w_mid, i_mid, base - small_d
+            else:
+                w_u, i_u, area = w_mid, i_mid, area_left
+            rows = slice((lev + 1) * width, (lev + 2) * width)
+            for store, values in zip(self._stores, (w_s, w_u, i_s, i_u, area), strict=True):
+                store[rows] = values.reshape(-1)
+            self._index[(lev + 1) * columns:(lev + 2) * columns] = k >> (GRID_LEVEL - 1 - lev)
+        self._depth[:] = level
+
+    def sweep(self, level: int, node: int, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """``W`` and ``∫_{t0} W dr`` at the ``2^levels + 1`` points of node ``node`` of level ``level`` on
+        the grid of level ``level + levels``, generated level by level: one pass a level, one pair of
+        normals a node, instead of a descent per point; every value is the one :meth:`at` gives.
+
+        Parameters
+        ----------
+        level, node : int
+            The subtree's root: node ``node`` (``0 <= node < 2^level``) of ``level``.
+        levels : int
+            Levels below it (``level + levels <= GRID_LEVEL``).
+
+        Returns
+        -------
+        w, integral : ndarray
+            ``(2^levels + 1, m, n_columns)`` each: point ``q`` is grid index
+            ``(node 2^levels + q) 2^(GRID_LEVEL - level - levels)``.
+        """
+        if not (0 <= level and 0 <= levels and level + levels <= GRID_LEVEL and 0 <= node < 1 << level):
+            raise ValueError(f"BrownianTree.sweep: got level {level}, node {node}, levels {levels}; expected "
+                             f"0 <= node < 2^level and level + levels <= {GRID_LEVEL}")
+        columns, m = self.n_columns, self.m
+        width = columns * m
+        start = node << (GRID_LEVEL - level)
+        if levels == 0:                          # the node's two ends (a node of the finest level included)
+            ends = [self.at(start), self.at(start + (1 << (GRID_LEVEL - level)))]
+            return np.stack([e[0] for e in ends]), np.stack([e[1] for e in ends])
+        self._descend_to(start + (1 << (GRID_LEVEL - level)) - 1, level)
+        root = slice(level * width, (level + 1) * width)
+        points = 1 << levels
+        w, integral = np.empty((points + 1, columns, m)), np.empty((points + 1, columns, m))
+        area = np.empty((points, columns, m))                # the Lévy area of the node starting at each point
+        w[0], w[points] = self._w_s[root].reshape(columns, m), self._w_u[root].reshape(columns, m)
+        integral[0], integral[points] = self._i_s[root].reshape(columns, m), self._i_u[root].reshape(columns, m)
+        area[0] = self._area[root].reshape(columns, m)
+        for d in range(levels):
+            lev, count, stride = level + d, 1 << d, points >> d
+            nodes = (node << d) + np.arange(count, dtype=np.int64)
+            z = self._normals(np.tile(self._all, count), np.full(count * columns, lev, dtype=np.int64),
+                              np.repeat(nodes, columns), _SPLIT).reshape(2, count, columns, m)
+            big_z, small_d = self._sd_z[lev] * z[0], self._sd_d[lev] * z[1]
+            s, mid = slice(0, points, stride), slice(stride >> 1, points, stride)
+            w_mid, i_mid, base, area_left = _split(w[s], w[stride::stride], integral[s], area[s], big_z, small_d,
+                                                   self._half[lev])
+            w[mid], integral[mid], area[mid], area[s] = w_mid, i_mid, base - small_d, area_left
+        return w.transpose(0, 2, 1), integral.transpose(0, 2, 1)
+
+    def _descend_to(self, k: int, level: int) -> None:
+        """Every column's chain to the node of ``level`` that contains grid index ``k`` (a point strictly
+        inside it: ``level < GRID_LEVEL``), by the route the chains are on."""
+        node = k >> (GRID_LEVEL - level)
+        columns = self.n_columns
+        depth = int(self._depth[0])
+        if self._together or columns == 1:
+            if not (level <= depth and int(self._index[level * columns]) == node):
+                if columns == 1:
+                    self._descend_column(k, level, depth)
+                else:
+                    self._descend_together(k, level)
+            return
+        # Columns at points of their own: a query at k (inside the node) leaves its ancestors in every chain.
+        self.at(np.full(columns, k, dtype=np.int64))
 
     def _split_normals(self, k: int, levels) -> dict:
         """The normals ``(2, n_columns, m)`` of the splits on the way to ``k`` at ``levels``, while the
@@ -621,3 +693,47 @@ class BrownianTree:
         words = (_philox_small(counter, self._round_keys) if n * m <= _SMALL
                  else _philox_rounds(counter, self._round_key_array))
         return _box_muller(uniforms(words)).reshape(2, n, m)
+
+
+#: A sweep of :class:`GridPath` holds at most this many values of each of W, ∫W and H (2 MB each).
+SWEEP_CELLS = 2**18
+
+
+class GridPath:
+    """The tree's ``W`` and ``∫W`` at the points of the fixed grid of ``2^level`` steps, generated a
+    subtree at a time by :meth:`BrownianTree.sweep` (level by level, about one normal a node) instead
+    of one descent a step; the same values as :meth:`BrownianTree.at`.
+
+    A subtree holds ``2^levels`` steps, ``levels`` the most with ``2^levels n_columns m <= SWEEP_CELLS``,
+    so memory stays bounded whatever the grid. Points off the grid, or before the current subtree
+    (a hybrid run's instants), are answered by the tree's descent.
+
+    Parameters
+    ----------
+    tree : BrownianTree
+        The tree.
+    level : int
+        The grid's level (``2^level`` steps over the tree's interval).
+    """
+
+    def __init__(self, tree: BrownianTree, level: int) -> None:
+        self.tree, self.level = tree, int(level)
+        self._shift = GRID_LEVEL - self.level
+        cells = tree.n_columns * max(tree.m, 1)
+        self.levels = min(self.level, max(0, (SWEEP_CELLS // cells).bit_length() - 1))
+        self._block = -1
+        self._w = self._i = None
+
+    def at(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``W`` and ``∫_{t0} W dr`` ``(m, n_columns)`` at grid index ``k`` (as :meth:`BrownianTree.at`)."""
+        k = int(k)
+        if self.tree.m == 0 or k & ((1 << self._shift) - 1) or not 0 <= k <= self.tree.n_grid:
+            return self.tree.at(k)
+        point, levels = k >> self._shift, self.levels
+        block = self._block
+        if not (block >= 0 and block << levels <= point <= (block + 1) << levels):
+            block = min(point >> levels, (1 << (self.level - levels)) - 1)
+            self._w, self._i = self.tree.sweep(self.level - levels, block, levels)
+            self._block = block
+        q = point - (block << levels)
+        return self._w[q].copy(), self._i[q].copy()

@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..runtime.hybrid import HybridModel
 from . import status as messages
-from .brownian import GRID_LEVEL, BrownianTree
+from .brownian import GRID_LEVEL, BrownianTree, GridPath
 from .hybrid import needs_hybrid_loop
 from .sde_columns import BrownianBridge, ColumnRecorder, DivergenceGuard, Recorder
 from .sde_hybrid import HybridSDEModel, HybridSteps
@@ -149,13 +149,15 @@ class _Increments:
     parameter variant. The tree's values at the last two points are kept (a step starts
     where the last one ended, or is retried from where the rejected one started)."""
 
-    def __init__(self, tree: BrownianTree, variants: int) -> None:
+    def __init__(self, tree: BrownianTree, variants: int, level: int | None = None) -> None:
         self.tree, self.variants = tree, variants
         self._known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # Fixed steps: the path on their grid level by level (GridPath), not a descent per step.
+        self._at = tree.at if level is None else GridPath(tree, level).at
 
     def between(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        w_a, i_a = self._known[a] if a in self._known else self.tree.at(a)
-        w_b, i_b = self._known[b] if b in self._known else self.tree.at(b)
+        w_a, i_a = self._known[a] if a in self._known else self._at(a)
+        w_b, i_b = self._known[b] if b in self._known else self._at(b)
         self._known = {a: (w_a, i_a), b: (w_b, i_b)}
         h = self.tree.time(b) - self.tree.time(a)
         dw, i10 = w_b - w_a, i_b - i_a - h * w_a
@@ -165,7 +167,7 @@ class _Increments:
 
     def w_at(self, k: int) -> np.ndarray:
         """``W`` ``(m, B)`` at grid index ``k``, for every column (the ends of the last step without a query)."""
-        w = self._known[k][0] if k in self._known else self.tree.at(k)[0]
+        w = self._known[k][0] if k in self._known else self._at(k)[0]
         return np.tile(w, (1, self.variants)) if self.variants > 1 else w
 
 
@@ -559,7 +561,7 @@ def solve_sde(system, tspan, x0, *, method: str, dt: float | None, rtol: float, 
     else:
         sde_model = SDEModel(system, batch, noisy)
     start = x if hybrid is None else np.concatenate([x, sde_model.h])
-    increments = _Increments(tree, variants)
+    increments = _Increments(tree, variants, None if adaptive else level)
     bridge = BrownianBridge(tree, sde_model.noise_rows, increments.w_at) if noisy and system.n_noise else None
     run = _SDERun(kind(sde_model, adaptive=adaptive), control, tree, increments, guard,
                   Recorder(np.asarray(t_eval, dtype=float), t0, start, bridge), t0, x, progress, hybrid)

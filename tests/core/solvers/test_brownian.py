@@ -9,9 +9,11 @@ import pytest
 from scipy import stats
 
 from blockflow import ParameterError
+from blockflow.solvers import brownian
 from blockflow.solvers.brownian import (
     GRID_LEVEL,
     BrownianTree,
+    GridPath,
     _philox_small,
     _round_keys,
     philox4x32,
@@ -237,3 +239,52 @@ def test_bad_first_path_and_grid_indices_are_refused():
         tree.at(np.array([0, 2**GRID_LEVEL + 1]))
     with pytest.raises(ValueError, match="shape"):
         tree.at(np.array([0, 1, 2]))
+
+
+# -- the path on a fixed grid, level by level -------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 5, 2024])
+@pytest.mark.parametrize(("m", "n_paths"), [(1, 1), (2, 1), (1, 3), (3, 4)])
+def test_a_sweep_gives_the_tree_s_values_bit_for_bit(seed, m, n_paths):
+    for level, node, levels in ((0, 0, 0), (0, 0, 6), (3, 5, 4), (10, 1000, 2), (20, 12345, 3), (39, 7, 1)):
+        swept = BrownianTree(0.0, 1.5, m, n_paths, seed, first_path=2)
+        w, integral = swept.sweep(level, node, levels)
+        tree = BrownianTree(0.0, 1.5, m, n_paths, seed, first_path=2)
+        ks = ((node << levels) + np.arange(2**levels + 1)) << (GRID_LEVEL - level - levels)
+        for q, k in enumerate(ks.tolist()):
+            w_tree, i_tree = tree.at(k)
+            np.testing.assert_array_equal(w[q], w_tree)
+            np.testing.assert_array_equal(integral[q], i_tree)
+        # The chains stay the tree's: a later query anywhere gives a fresh tree's value.
+        k = min(int(ks[len(ks) // 2]) + 3, 2**GRID_LEVEL)
+        np.testing.assert_array_equal(swept.at(k)[0], BrownianTree(0.0, 1.5, m, n_paths, seed, first_path=2).at(k)[0])
+
+
+def test_a_sweep_after_columns_went_their_own_ways_gives_the_tree_s_values():
+    tree = BrownianTree(0.0, 2.0, 2, 5, 7)
+    tree.at(np.arange(5, dtype=np.int64) * 2**30 + 5)             # each column at a point of its own
+    w, _ = tree.sweep(4, 3, 5)
+    fresh = BrownianTree(0.0, 2.0, 2, 5, 7)
+    for q, k in enumerate((((3 << 5) + np.arange(33)) << (GRID_LEVEL - 9)).tolist()):
+        np.testing.assert_array_equal(w[q], fresh.at(k)[0])
+
+
+def test_the_grid_path_answers_every_point_as_the_tree_with_bounded_sweeps():
+    level = 12
+    tree = BrownianTree(0.0, 3.0, 1, 300, 1)
+    path = GridPath(tree, level)
+    assert 2**path.levels * 300 <= brownian.SWEEP_CELLS < 2**(path.levels + 1) * 300
+    fresh = BrownianTree(0.0, 3.0, 1, 300, 1)
+    unit = 2**(GRID_LEVEL - level)
+    # The points of the grid in order, a few going back, and points off the grid (hybrid instants).
+    for k in [0, unit, 2 * unit, 700 * unit + 3, 701 * unit, 64 * unit, 4095 * unit, 4096 * unit, 12345]:
+        w, integral = path.at(k)
+        w_tree, i_tree = fresh.at(k)
+        np.testing.assert_array_equal(w, w_tree)
+        np.testing.assert_array_equal(integral, i_tree)
+
+
+def test_bad_sweeps_are_refused():
+    tree = BrownianTree(0.0, 1.0, 1, 2, 0)
+    for level, node, levels in ((2, 4, 1), (39, 0, 2), (-1, 0, 1)):
+        with pytest.raises(ValueError, match="BrownianTree.sweep"):
+            tree.sweep(level, node, levels)
