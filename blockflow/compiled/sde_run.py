@@ -19,6 +19,7 @@ columns) and hybrid runs (sample hits, breakpoints, events); both raise
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,11 +33,41 @@ from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
 from . import call
 from .failures import raise_failure
+from .kernels import formulas
 from .kernels import sde as kernel
 from .slices import run_sliced
 
-#: The kernels' names of the methods.
-_METHOD_CODES = {"EM": kernel.EM, "Milstein": kernel.MILSTEIN, "SRA1": kernel.SRA1}
+
+class _Formula(NamedTuple):
+    """A method's step as the kernels take it: its formulas' addresses, the stage's time ``c``
+    (NaN: no stage) and whether it asks for ``g`` at the step's end."""
+
+    addresses: np.ndarray
+    stage_c: float
+    end_g: bool
+
+    @property
+    def staged(self) -> bool:
+        """The step evaluates the model once more, at its stage (counted in ``nfev``)."""
+        return not np.isnan(self.stage_c)
+
+    @classmethod
+    def of(cls, kind, noisy: bool, additive: bool) -> _Formula:
+        """The compiled formulas of method class ``kind`` for this noise; a :class:`BackendError` for a
+        method that states no formulas (one that overrides ``step`` only runs on the Python backend)."""
+        form = kind.formulas(noisy, additive)
+        missing = [name for name, _ in formulas.FORMULAS[:4] if getattr(form, name) is None]
+        if form.stage_time is None:
+            missing = [name for name in missing if not name.startswith("stage")]
+        if form.embedded and (form.error_drift is None or form.error_noise is None):
+            missing += ["error_drift", "error_noise"]
+        if missing:
+            raise BackendError(f"backend 'numba' cannot run the SDE method {kind.name!r}: it defines no "
+                               f"{', '.join(missing)} (its step() runs on the Python backend)")
+        stage_c = np.nan if form.stage_time is None else float(form.stage_time)
+        return cls(formulas.addresses(form), stage_c, bool(form.end_diffusion))
+
+
 #: Tries of the adaptive loop whose acceptance is marked at first (for nfev); a longer run is run again.
 _FIRST_TRY_MARKS = 2**20
 
@@ -79,8 +110,7 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     adaptive = kind.embedded and dt is None
     if dt is None and not adaptive:
         raise ParameterError(f"simulate: method {method!r} takes fixed steps; pass dt=...")
-    if method not in _METHOD_CODES:
-        raise BackendError(f"backend 'numba' cannot run the SDE method {method!r} (compiled: {list(_METHOD_CODES)})")
+    formula = _Formula.of(kind, noisy, system.is_additive)
     t0, t1 = float(tspan[0]), float(tspan[1])
     span = t1 - t0
     if needs_hybrid_loop(system, t0, t1, ()):
@@ -101,9 +131,9 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
     columns = _Columns(model, x, t_eval, n_paths, tree)
     if adaptive:
-        solution = _adaptive(columns, repeated, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
+        solution = _adaptive(columns, repeated, formula, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
     else:
-        solution = _fixed(columns, repeated, kind.name, (t0, span), level, bound, noisy, system.is_additive, batch)
+        solution = _fixed(columns, repeated, formula, (t0, span), level, bound, noisy, batch)
     if progress is not None:
         progress.update(solution.t_stop)
     return solution
@@ -159,19 +189,17 @@ class _Columns:
         return np.repeat(x[:, None], self.batch, axis=1)
 
 
-def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float, noisy: bool, additive: bool,
+def _fixed(columns: _Columns, system, formula: _Formula, start, level: int, bound: float, noisy: bool,
            batch: int) -> Solution:
     """Fixed steps of ``span / 2^level``: the columns share them in the Python loop, which goes on
     while a column is alive; so its step count is the most steps of any column."""
     t0, span = start
     units = (1 << GRID_LEVEL) >> level
-    multiplicative = noisy and not additive
-    c = columns
-    code = _METHOD_CODES[name]
-    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, code, t0, span, units, c.X0[a:b], c.K[a:b],
-                                        c.noise_index, noisy, multiplicative, c.paths[a:b], c.key[0], c.key[1],
-                                        float(bound), c.t_eval, c.eval_index, c.out[a:b], c.ints[a:b], c.floats[a:b],
-                                        c.points[a:b]))
+    c, f = columns, formula
+    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, f.addresses, f.stage_c, f.end_g, t0,
+                                        span, units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b],
+                                        c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out[a:b],
+                                        c.ints[a:b], c.floats[a:b], c.points[a:b]))
     raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
@@ -181,16 +209,15 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     t_stop = c.tree.time(end) if guard.worst is None or batch > 1 else guard.worst[0]
     # One evaluation at the start and after every step but the last one of the span, and one
     # per step where the step has a stage (SRA1, Milstein with multiplicative noise).
-    staged = name == "SRA1" or (name == "Milstein" and multiplicative)
-    nfev = 1 + n_steps * int(staged) + n_steps - int(end == 1 << GRID_LEVEL)
+    nfev = 1 + n_steps * int(formula.staged) + n_steps - int(end == 1 << GRID_LEVEL)
     t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))
     return Solution(t_out, x_out, status, message, nfev, t_stop, n_steps, 0, span / 2**level, guard.at)
 
 
-def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bound: float, noisy: bool,
-              batch: int) -> Solution:
-    """Adaptive SRA1, every column on its own steps (one column: the shared loop of one column,
-    which differs only in what it records and counts after a stop)."""
+def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rtol: float, atol, bound: float,
+              noisy: bool, batch: int) -> Solution:
+    """Adaptive steps of an embedded method (SRA1), every column on its own steps (one column: the
+    shared loop of one column, which differs only in what it records and counts after a stop)."""
     t0, span = start
     c = columns
     atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)))
@@ -200,7 +227,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
         run_sliced(batch, lambda a, b, marks=accepted_at: call(
-            c.model, kernel.sde_adaptive_batch, c.fns, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
+            c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
             c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b],
             c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
         raise_failure(c.model, system, c.K)
@@ -217,7 +244,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     if batch == 1:
         # The loop of one column: a stage per try, and an evaluation after every accepted step that
         # does not end the span (the one that crossed the bound too).
-        nfev = 1 + iterations + int(steps[0]) - int(c.ints[0, kernel.LAST_END] == n_grid)
+        nfev = 1 + iterations * int(formula.staged) + int(steps[0]) - int(c.ints[0, kernel.LAST_END] == n_grid)
         if guard.worst is not None:
             status, message = guard.ending(system, batch)
         elif failures:
@@ -229,7 +256,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     else:
         # The per-column loop: one stage evaluation per pass, and one after every pass in which some
         # column accepted its step, unless it was the last pass.
-        nfev = 1 + iterations + int(np.count_nonzero(accepted_at[:max(iterations - 1, 0)]))
+        nfev = 1 + iterations * int(formula.staged) + int(np.count_nonzero(accepted_at[:max(iterations - 1, 0)]))
         ending = sde._ColumnRun.ending(SimpleNamespace(guard=guard, t=t_end, failures=failures), system, batch)
         status, message, t_stop = ending
     t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))

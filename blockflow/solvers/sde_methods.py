@@ -27,7 +27,6 @@ References
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -159,8 +158,20 @@ class SDEModel:
         return self._batched.additive_diffusion(t, x) if self.noisy else g_now
 
 
-class SDEMethod(ABC):
-    """One step of an SDE method; subclasses are the methods.
+class SDEMethod:
+    """One step of an SDE method; subclasses are the methods, each stating its step once.
+
+    A step is at most one stage and an end point (Rößler's stochastic Runge–Kutta form, [R10]_):
+    ``g_e`` the diffusion at the step's end (:attr:`end_diffusion`, additive noise; else ``g``),
+    the stage ``Y = stage_drift(x, f, h)`` with ``stage_noise(Y, g, g_e, h, ΔW, I10)`` on the noise
+    rows, ``f_s``, ``g_s`` at ``(t + stage_time h, Y)``, the end point ``end_drift(x, f, f_s, h)``
+    with ``end_noise(·, g, g_e, g_s, h, ΔW, I10)`` on the noise rows, and the embedded error estimate
+    ``error_drift``, ``error_noise`` likewise. Each formula is a static function of floats that
+    uses only arithmetic and numpy's elementary functions: :meth:`step` applies it to arrays (numpy
+    broadcasts it over rows and columns), and the compiled backend compiles it (a numba ``cfunc``)
+    and calls it row by row, so one definition gives both, bit for bit (a method a user registers
+    is compiled too). A noise row's formula gets the drift part's value first (``y``, ``e``) and
+    adds to it, so the order of the additions is the method's own.
 
     Parameters
     ----------
@@ -177,35 +188,96 @@ class SDEMethod(ABC):
     additive_only : bool
         The method needs noise that does not depend on the state.
     embedded : bool
-        The method has an embedded error estimate: without ``dt`` it runs
-        adaptive.
+        The method has an embedded error estimate (``error_drift``, ``error_noise``): without
+        ``dt`` it runs adaptive.
+    stage_time : float or None
+        ``c`` of the stage at ``t + c h``; None: the step has no stage.
+    end_diffusion : bool
+        The formulas use ``g_e``, the diffusion at the step's end (for additive noise: not an
+        evaluation of the drift, and not counted in ``nfev``).
     """
 
     name: ClassVar[str] = ""
     additive_only: ClassVar[bool] = False
     embedded: ClassVar[bool] = False
+    stage_time: ClassVar[float | None] = None
+    end_diffusion: ClassVar[bool] = False
+    stage_drift: ClassVar = None
+    stage_noise: ClassVar = None
+    end_drift: ClassVar = None
+    end_noise: ClassVar = None
+    error_drift: ClassVar = None
+    error_noise: ClassVar = None
 
     def __init__(self, model: SDEModel, *, adaptive: bool = False) -> None:
         self.model = model
         self.adaptive = adaptive
 
-    @abstractmethod
+    @classmethod
+    def formulas(cls, noisy: bool, additive: bool) -> type[SDEMethod]:
+        """The class whose formulas make the step for this noise (the method itself; Milstein's is
+        Euler–Maruyama's without state-dependent noise).
+
+        Parameters
+        ----------
+        noisy : bool
+            The noise is on.
+        additive : bool
+            The noise does not depend on the state.
+
+        Returns
+        -------
+        type
+        """
+        return cls
+
     def step(self, start: Start, inc: Increment) -> Trial:
-        """The end point of one step; every method defines it.
+        """The end point of one step, from the method's formulas (see the class docstring).
 
         Parameters
         ----------
         start : Start
-            ``t``, ``x`` and ``f``, ``g`` there (do not write into them).
+            ``t``, ``x`` and ``f``, ``g`` there (not written into).
         inc : Increment
             ``h``, ``t_next``, ``ΔW`` and ``I10`` of the step.
 
         Returns
         -------
         Trial
-            The end point, the step's other evaluation points and, when
+            The end point, the step's stage (its other evaluation point) and, when
             :attr:`adaptive`, the embedded error estimate.
         """
+        model = self.model
+        form = self.formulas(model.noisy, model.additive)
+        if form.end_drift is None or form.end_noise is None:
+            raise TypeError(f"SDE method {self.name!r}: define end_drift and end_noise (or override step)")
+        rows = model.noise_rows
+        t, x, f, g = start
+        h, dw, i10 = inc.h, inc.dw, inc.i10
+        g_end = model.diffusion_at(inc.t_next, x, g) if form.end_diffusion else g
+        f_stage, g_stage, probes = f, g, []
+        if form.stage_time is not None:
+            stage = _fresh(form.stage_drift(x, f, h), x)
+            stage[rows] = form.stage_noise(stage[rows], g, g_end, h, dw, i10)
+            t_stage = t + form.stage_time * h
+            f_stage, g_stage = model.drift_diffusion(t_stage, stage)
+            probes = [(t_stage, stage)]
+        x_new = _fresh(form.end_drift(x, f, f_stage, h), x)
+        x_new[rows] = form.end_noise(x_new[rows], g, g_end, g_stage, h, dw, i10)
+        error = None
+        if self.adaptive:
+            error = _fresh(form.error_drift(x, f, f_stage, h), x)
+            error[rows] = form.error_noise(error[rows], g, g_end, g_stage, h, dw, i10)
+        return Trial(x_new, probes, error)
+
+
+def _fresh(value, x: np.ndarray) -> np.ndarray:
+    """A formula's value over every row as a new float array of ``x``'s shape (the step writes
+    its noise rows into it; a formula may return ``x`` itself, or a scalar)."""
+    if isinstance(value, np.ndarray) and value.shape == x.shape and value.dtype == np.float64 \
+            and not np.may_share_memory(value, x):
+        return value
+    return np.array(np.broadcast_to(value, x.shape), dtype=float)
 
 
 #: The SDE methods by name, in the order they were registered: ``simulate``
@@ -253,10 +325,13 @@ class EM(SDEMethod):
 
     name = "EM"
 
-    def step(self, start: Start, inc: Increment) -> Trial:
-        x_new = start.x + inc.h * start.f
-        x_new[self.model.noise_rows] += start.g * inc.dw
-        return Trial(x_new)
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + h * f
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + g * dw
 
 
 @register
@@ -269,7 +344,8 @@ class Milstein(EM):
         \\qquad Υ = x_k + f h + g \\sqrt{h}
 
     Strong order 1.0 ([KP92]_, eq. 11.1.5). For additive noise (or without
-    noise) the correction is zero and the step is Euler–Maruyama's.
+    noise) the correction is zero and the step is Euler–Maruyama's (its
+    formulas, without the stage).
 
     Parameters
     ----------
@@ -278,20 +354,23 @@ class Milstein(EM):
     """
 
     name = "Milstein"
+    stage_time = 0.0
 
-    def step(self, start: Start, inc: Increment) -> Trial:
-        trial = super().step(start, inc)
-        model = self.model
-        if not model.noisy or model.additive:
-            return trial
-        t, x, f, g = start
-        h, dw = inc.h, inc.dw
-        root_h = np.sqrt(h)
-        support = x + h * f
-        support[model.noise_rows] += g * root_h
-        _, g_support = model.drift_diffusion(t, support)
-        trial.x[model.noise_rows] += (g_support - g) * (dw * dw - h) / (2.0 * root_h)
-        return Trial(trial.x, [(t, support)])
+    @classmethod
+    def formulas(cls, noisy: bool, additive: bool) -> type[SDEMethod]:
+        return cls if noisy and not additive else EM
+
+    @staticmethod
+    def stage_drift(x, f, h):
+        return x + h * f
+
+    @staticmethod
+    def stage_noise(y, g, g_end, h, dw, i10):
+        return y + g * np.sqrt(h)
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + g * dw + (g_stage - g) * (dw * dw - h) / (2.0 * np.sqrt(h))
 
 
 @register
@@ -321,23 +400,29 @@ class SRA1(SDEMethod):
     name = "SRA1"
     additive_only = True
     embedded = True
+    stage_time = 0.75
+    end_diffusion = True
 
-    def step(self, start: Start, inc: Increment) -> Trial:
-        model, rows = self.model, self.model.noise_rows
-        t, x, f, g = start
-        h = inc.h
-        chi2 = inc.i10 / h
-        g_b = model.diffusion_at(inc.t_next, x, g)
-        k1 = h * f
-        stage = x + 0.75 * k1
-        stage[rows] += 1.5 * chi2 * g_b
-        f2, _ = model.drift_diffusion(t + 0.75 * h, stage)
-        k2 = h * f2
-        correction = chi2 * (g - g_b)
-        x_new = x + k1 / 3.0 + 2.0 * k2 / 3.0
-        x_new[rows] += correction + inc.dw * g_b
-        error = None
-        if self.adaptive:
-            error = (2.0 / 3.0) * (k2 - k1)
-            error[rows] += correction
-        return Trial(x_new, [(t + 0.75 * h, stage)], error)
+    @staticmethod
+    def stage_drift(x, f, h):
+        return x + 0.75 * (h * f)
+
+    @staticmethod
+    def stage_noise(y, g, g_end, h, dw, i10):
+        return y + 1.5 * (i10 / h) * g_end
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + (h * f) / 3.0 + 2.0 * (h * f_stage) / 3.0
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + ((i10 / h) * (g - g_end) + dw * g_end)
+
+    @staticmethod
+    def error_drift(x, f, f_stage, h):
+        return (2.0 / 3.0) * (h * f_stage - h * f)
+
+    @staticmethod
+    def error_noise(e, g, g_end, g_stage, h, dw, i10):
+        return e + (i10 / h) * (g - g_end)

@@ -2,16 +2,16 @@
 
 For ``dx = f(t, x) dt + g(t, x) dW`` (Itô, diagonal noise on the rows
 ``noise_index``), with ``h`` the step, ``ΔW`` and ``I10 = ∫_t^{t+h} (W_r - W_t) dr``
-from the column's Brownian tree (:mod:`.brownian`), the steps of
-:mod:`blockflow.solvers.sde_methods`, in the same operations:
+from the column's Brownian tree (:mod:`.brownian`), the step of a method of
+:mod:`blockflow.solvers.sde_methods` is not written here: :func:`sde_step` is the
+structure of ``SDEMethod.step`` (the diffusion at the step's end, at most one stage,
+the end point, the error estimate) and calls the method's own formulas, row by row, by
+their addresses (:mod:`.formulas`); the model's functions come by address too (``fns``),
+so these kernels are compiled once per machine, for every diagram and every method.
 
-``EM``        ``x + f h + g ΔW``
-``Milstein``  adds ``(g(Υ) - g(x)) (ΔW² - h) / (2 √h)``, ``Υ = x + f h + g √h`` (multiplicative noise)
-``SRA1``      ``k1 = h f(t, x)``, ``k2 = h f(t + ¾h, x + ¾ k1 + 3/2 χ g1)``, ``χ = I10 / h``,
-              ``x + k1/3 + 2 k2/3 + χ (g0 - g1) + g1 ΔW``; error estimate ``⅔ (k2 - k1) + χ (g0 - g1)``
-
-and the loops: fixed steps of ``units`` grid units (:func:`sde_fixed_column`), and adaptive SRA1
-(:func:`sde_adaptive_column`): steps quantised to 3 significant bits of grid units, the RMS of
+The loops: fixed steps of ``units`` grid units (:func:`sde_fixed_column`; the Brownian path
+on their grid level by level, :func:`.brownian.tree_sweep`), and adaptive steps of an embedded
+method (:func:`sde_adaptive_column`): steps quantised to 3 significant bits of grid units, the RMS of
 ``error / (atol + rtol max(|x|, |x_new|))`` deciding, the next step ``q min(2, max(0.2, 0.9/√e))``
 (no growth right after a rejection), a rejected step retried on the same Brownian path.
 
@@ -49,9 +49,16 @@ from .brownian import (  # <generated>
     tree_sweep,  # <generated>
 )  # <generated>
 from .calls import call4, call5  # <generated>
+from .formulas import (  # <generated>
+    END_DRIFT,  # <generated>
+    END_NOISE,  # <generated>
+    ERROR_DRIFT,  # <generated>
+    ERROR_NOISE,  # <generated>
+    STAGE_DRIFT,  # <generated>
+    STAGE_NOISE,  # <generated>
+    call_formula,  # <generated>
+)  # <generated>
 
-#: The methods, as the kernels name them.
-EM, MILSTEIN, SRA1 = 0, 1, 2
 #: blockflow.solvers.sde.MAX_FIXED_STEPS: the most steps (tried steps, adaptive) of one column.
 MAX_FIXED_STEPS = 2**24
 #: blockflow.solvers.sde._FINEST_UNITS: a step rejected at this many grid units or fewer ends the column.
@@ -96,11 +103,14 @@ def evaluate(fns, t, x, k, noisy, dx, g):
 
 
 @njit(cache=True, _nrt=False)
-def sde_step(fns, method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy, multiplicative,
-             x_new, error, probe, f_work, g_work, g_next):
-    """One step of ``method`` from ``(t, x)`` with ``f``, ``g`` there into ``x_new`` (and ``error``, SRA1).
+def sde_step(fns, formula, stage_c, end_g, estimate, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy,
+             x_new, error, probe, f_work, g_work, g_end):
+    """One step of the method whose formulas are at ``formula`` (:mod:`.formulas`) from ``(t, x)`` with
+    ``f``, ``g`` there into ``x_new`` (and its error estimate into ``error`` when ``estimate``): the
+    structure of ``SDEMethod.step``, each formula called row by row.
 
-    ``probe`` gets the step's stage (Milstein's support, SRA1's second stage).
+    ``stage_c`` is the stage's time ``c`` (NaN: no stage); ``end_g`` asks for ``g`` at the step's end
+    (additive noise: not counted). ``probe`` gets the stage.
 
     Returns
     -------
@@ -109,44 +119,35 @@ def sde_step(fns, method, t, x, f, g, h, t_next, dw, i10, k, noise_index, noisy,
     t_probe : float
         The time of ``probe``; NaN where the step has no stage.
     """
-    n = x.size
-    if method == SRA1:
-        if noisy:                     # g at the end of the step (additive noise: not counted)
-            call5(fns[DRIFT_DIFFUSION], t_next, x, k, f_work, g_next)
-        else:
-            for j in range(g.size):
-                g_next[j] = g[j]
+    n, m = x.size, noise_index.size
+    if end_g and noisy:
+        call5(fns[DRIFT_DIFFUSION], t_next, x, k, f_work, g_end)
+    else:
+        for j in range(m):
+            g_end[j] = g[j]
+    evaluations, t_probe = 0, np.nan
+    f_stage, g_stage = f, g
+    if stage_c == stage_c:
         for i in range(n):
-            probe[i] = x[i] + 0.75 * (h * f[i])
-        for j in range(noise_index.size):
-            probe[noise_index[j]] += 1.5 * (i10[j] / h) * g_next[j]
-        t_probe = t + 0.75 * h
+            probe[i] = call_formula(formula[STAGE_DRIFT], (x[i], f[i], h))
+        for j in range(m):
+            r = noise_index[j]
+            probe[r] = call_formula(formula[STAGE_NOISE], (probe[r], g[j], g_end[j], h, dw[j], i10[j]))
+        t_probe = t + stage_c * h
         evaluate(fns, t_probe, probe, k, noisy, f_work, g_work)
-        for i in range(n):
-            k1, k2 = h * f[i], h * f_work[i]
-            x_new[i] = x[i] + k1 / 3.0 + 2.0 * k2 / 3.0
-            error[i] = (2.0 / 3.0) * (k2 - k1)
-        for j in range(noise_index.size):
-            row = noise_index[j]
-            correction = (i10[j] / h) * (g[j] - g_next[j])
-            x_new[row] += correction + dw[j] * g_next[j]
-            error[row] += correction
-        return 1, t_probe
+        f_stage, g_stage, evaluations = f_work, g_work, 1
     for i in range(n):
-        x_new[i] = x[i] + h * f[i]
-    for j in range(noise_index.size):
-        x_new[noise_index[j]] += g[j] * dw[j]
-    if method == MILSTEIN and noisy and multiplicative:
-        root_h = math.sqrt(h)
+        x_new[i] = call_formula(formula[END_DRIFT], (x[i], f[i], f_stage[i], h))
+    for j in range(m):
+        r = noise_index[j]
+        x_new[r] = call_formula(formula[END_NOISE], (x_new[r], g[j], g_end[j], g_stage[j], h, dw[j], i10[j]))
+    if estimate:
         for i in range(n):
-            probe[i] = x[i] + h * f[i]
-        for j in range(noise_index.size):
-            probe[noise_index[j]] += g[j] * root_h
-        evaluate(fns, t, probe, k, noisy, f_work, g_work)
-        for j in range(noise_index.size):
-            x_new[noise_index[j]] += (g_work[j] - g[j]) * (dw[j] * dw[j] - h) / (2.0 * root_h)
-        return 1, t
-    return 0, np.nan
+            error[i] = call_formula(formula[ERROR_DRIFT], (x[i], f[i], f_stage[i], h))
+        for j in range(m):
+            r = noise_index[j]
+            error[r] = call_formula(formula[ERROR_NOISE], (error[r], g[j], g_end[j], g_stage[j], h, dw[j], i10[j]))
+    return evaluations, t_probe
 
 
 @njit(cache=True, _nrt=False)
@@ -256,7 +257,7 @@ def stop(ints, floats, points, iteration, order, t_stop, nonfinite, row, t, x, t
 
 
 @njit(cache=True)
-def sde_fixed_column(fns, method, t0, span, units, x0, k, noise_index, noisy, multiplicative, path, key0, key1,
+def sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, x0, k, noise_index, noisy, path, key0, key1,
                      bound, t_eval, eval_index, out, ints, floats, points):
     """One column on fixed steps of ``units`` grid units (``span / 2^level``), every one accepted.
 
@@ -301,8 +302,8 @@ def sde_fixed_column(fns, method, t0, span, units, x0, k, noise_index, noisy, mu
             for q in range(m):
                 dw[q] = w_b[q] - w_a[q]
                 i10[q] = i_b[q] - i_a[q] - h * w_a[q]
-        _, t_probe = sde_step(fns, method, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, multiplicative,
-                              x_new, error, probe, f_work, g_work, g_next)
+        _, t_probe = sde_step(fns, formula, stage_c, end_g, False, t, x, f, g, h, tb, dw, i10, k, noise_index,
+                              noisy, x_new, error, probe, f_work, g_work, g_next)
         steps += 1
         if out_of_bounds(x_new, bound):
             finite = all_finite(x_new)
@@ -326,9 +327,9 @@ def sde_fixed_column(fns, method, t0, span, units, x0, k, noise_index, noisy, mu
 
 
 @njit(cache=True)
-def sde_adaptive_column(fns, t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
+def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
                         t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
-    """One column of adaptive SRA1 on steps of its own (the rule of ``_ColumnSteps``).
+    """One column of an embedded method (SRA1) on adaptive steps of its own (the rule of ``_ColumnSteps``).
 
     A try whose error is not finite stops the column at its start; a try rejected at
     :data:`FINEST_UNITS` or fewer grid units, or past :data:`MAX_FIXED_STEPS` tries, fails it
@@ -367,8 +368,8 @@ def sde_adaptive_column(fns, t0, span, first_units, x0, k, noise_index, noisy, p
             for r in range(m):
                 dw[r] = w_b[r] - w_a[r]
                 i10[r] = i_b[r] - i_a[r] - h * w_a[r]
-        _, t_probe = sde_step(fns, SRA1, t, x, f, g, h, tb, dw, i10, k, noise_index, noisy, False,
-                              x_new, error, probe, f_work, g_work, g_next)
+        _, t_probe = sde_step(fns, formula, stage_c, end_g, True, t, x, f, g, h, tb, dw, i10, k, noise_index,
+                              noisy, x_new, error, probe, f_work, g_work, g_next)
         tries += 1
         total = 0.0
         for i in range(n):
@@ -419,23 +420,23 @@ def sde_adaptive_column(fns, t0, span, first_units, x0, k, noise_index, noisy, p
 
 
 @njit(cache=True, parallel=True)
-def sde_fixed_batch(fns, method, t0, span, units, X0, K, noise_index, noisy, multiplicative, paths, key0, key1,
+def sde_fixed_batch(fns, formula, stage_c, end_g, t0, span, units, X0, K, noise_index, noisy, paths, key0, key1,
                     bound, t_eval, eval_index, out, ints, floats, points):
     """:func:`sde_fixed_column` of every column ``c`` (``X0[c]``, ``K[c]``, global path ``paths[c]``)
     in parallel; ``out`` ``(B, n_t, n)`` (NaN), ``ints`` ``(B, N_INTS)``, ``floats`` ``(B, N_FLOATS)``,
     ``points`` ``(B, 2, n)``."""
     for c in prange(X0.shape[0]):
-        sde_fixed_column(fns, method, t0, span, units, X0[c], K[c], noise_index, noisy, multiplicative, paths[c],
+        sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, X0[c], K[c], noise_index, noisy, paths[c],
                          key0, key1, bound, t_eval, eval_index, out[c], ints[c], floats[c], points[c])
 
 
 @njit(cache=True, parallel=True)
-def sde_adaptive_batch(fns, t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
+def sde_adaptive_batch(fns, formula, stage_c, end_g, t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
                        t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
     """:func:`sde_adaptive_column` of every column in parallel (see :func:`sde_fixed_batch`);
     ``accepted_at`` is shared: a try index is marked by any column that accepted its try there
     (every write is a 1)."""
     for c in prange(X0.shape[0]):
-        sde_adaptive_column(fns, t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
+        sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
                             rtol, atol, t_eval, eval_index, nan_through_stop, out[c], ints[c], floats[c], points[c],
                             accepted_at)
