@@ -117,9 +117,18 @@ def compile_stats() -> dict:
     return stats()
 
 
+def _has_formulas(method: str) -> bool:
+    """Whether ``method`` is a registered SDE method that states its step as formulas (then the SDE
+    kernels compile it, a user's method too)."""
+    from ..solvers.sde_methods import SDE_METHODS
+
+    kind = SDE_METHODS.get(method)
+    return kind is not None and kind.end_drift is not None and kind.end_noise is not None
+
+
 def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
     """Why the compiled loops cannot run this (system, method) ('' when they can)."""
-    if method not in COMPILED_METHODS:
+    if method not in COMPILED_METHODS and not _has_formulas(method):
         return f"method {method!r} has no compiled loop (compiled methods are {list(COMPILED_METHODS)})"
     if lockstep:
         return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"

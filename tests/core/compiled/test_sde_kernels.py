@@ -27,7 +27,7 @@ from blockflow.compiled.kernels import sde as kernel_sde  # noqa: E402
 from blockflow.compiled.sde_run import solve_sde_compiled  # noqa: E402
 from blockflow.compiled.writer import export_lines  # noqa: E402
 from blockflow.runtime.backend import BackendError  # noqa: E402
-from blockflow.solvers import brownian, sde  # noqa: E402
+from blockflow.solvers import brownian, sde, sde_methods  # noqa: E402
 from blocks import Noise  # noqa: E402
 
 # Random123 1.14, tests/kat_vectors: "philox4x32 10" counter[4] key[2] -> output[4].
@@ -333,3 +333,81 @@ def test_simulate_backend_numba_gives_the_python_backend_s_paths_for_a_seed():
         np.testing.assert_array_equal(compiled.t, python.t)
         np.testing.assert_allclose(compiled.x, python.x, rtol=1e-12, atol=1e-12)
         assert compiled.nfev == python.nfev and compiled.n_steps == python.n_steps
+
+
+# -- a method a user registers is compiled too -----------------------------------------------------
+class UserHeun(sde_methods.SDEMethod):
+    """Stochastic Heun for additive noise (predictor at t + h, trapezoid, the predictor's distance as
+    error), stated as formulas: both backends run it from these functions."""
+
+    name = "UserHeun"
+    additive_only = True
+    embedded = True
+    stage_time = 1.0
+
+    @staticmethod
+    def stage_drift(x, f, h):
+        return x + h * f
+
+    @staticmethod
+    def stage_noise(y, g, g_end, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + 0.5 * h * (f + f_stage)
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def error_drift(x, f, f_stage, h):
+        return 0.5 * h * (f_stage - f)
+
+    @staticmethod
+    def error_noise(e, g, g_end, g_stage, h, dw, i10):
+        return e
+
+
+class StepOnly(sde_methods.SDEMethod):
+    """A method that overrides step() only (no formulas): the Python backend's alone."""
+
+    name = "StepOnly"
+
+    def step(self, start, inc):
+        x_new = start.x + inc.h * start.f
+        x_new[self.model.noise_rows] += start.g * inc.dw
+        return sde_methods.Trial(x_new)
+
+
+@pytest.fixture
+def user_methods():
+    sde_methods.register(UserHeun)
+    sde_methods.register(StepOnly)
+    yield
+    del sde_methods.SDE_METHODS["UserHeun"], sde_methods.SDE_METHODS["StepOnly"]
+
+
+def test_a_registered_method_stated_as_formulas_runs_compiled_as_on_the_python_loop(models, user_methods):
+    model = models["oscillator"]
+    for dt in (2**-7, None):                       # fixed, then adaptive on its embedded estimate
+        python, compiled = both(model, model.system, method="UserHeun", dt=dt, n_paths=5, seed=2)
+        assert python.status == "success"
+        assert_same(python, compiled)
+    # Its step is Heun's: one fixed step from x0 on the tree's ΔW, against the formula written out here.
+    h = 2.0**-7
+    _, compiled = both(model, model.system, span=(0.0, h), method="UserHeun", dt=h, n_paths=1, seed=2)
+    dw = brownian.BrownianTree(0.0, h, 1, 1, 2).increment(0, 2**brownian.GRID_LEVEL)[0][0, 0]
+    a, b, s = 4.0, 0.5, 0.8
+    x0 = model.system.initial_state()
+    f0 = np.array([x0[1], -a * x0[0] - b * x0[1]])
+    p = x0 + h * f0 + np.array([0.0, s * dw])
+    fp = np.array([p[1], -a * p[0] - b * p[1]])
+    np.testing.assert_allclose(compiled.x[:, -1, 0], x0 + 0.5 * h * (f0 + fp) + np.array([0.0, s * dw]), rtol=1e-12)
+
+
+def test_a_method_without_formulas_is_refused_by_the_compiled_backend(models, user_methods):
+    model = models["ou"]
+    with pytest.raises(BackendError, match="StepOnly.*defines no end_drift, end_noise"):
+        both(model, model.system, method="StepOnly", dt=2**-7)

@@ -182,12 +182,47 @@ class ToyHeun(SDEMethod):
         return Trial(x_new, [(inc.t_next, predictor)], 0.5 * inc.h * (f_p - start.f) if self.adaptive else None)
 
 
+class FormulaHeun(SDEMethod):
+    """ToyHeun stated as formulas (the form the compiled backend compiles too): the stage is the
+    predictor at t + h, the end the trapezoid, the error the predictor's distance."""
+
+    name = "FormulaHeun"
+    additive_only = True
+    embedded = True
+    stage_time = 1.0
+
+    @staticmethod
+    def stage_drift(x, f, h):
+        return x + h * f
+
+    @staticmethod
+    def stage_noise(y, g, g_end, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + 0.5 * h * (f + f_stage)
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def error_drift(x, f, f_stage, h):
+        return 0.5 * h * (f_stage - f)
+
+    @staticmethod
+    def error_noise(e, g, g_end, g_stage, h, dw, i10):
+        return e
+
+
 @pytest.fixture
 def toys():
     register(ToyEM)
     register(ToyHeun)
+    register(FormulaHeun)
     yield
-    del SDE_METHODS["ToyEM"], SDE_METHODS["ToyHeun"]
+    del SDE_METHODS["ToyEM"], SDE_METHODS["ToyHeun"], SDE_METHODS["FormulaHeun"]
 
 
 @pytest.mark.parametrize("n_paths", [1, 4])
@@ -219,6 +254,44 @@ def test_a_registered_embedded_method_runs_adaptive_and_keeps_its_limits(toys):
     with pytest.raises(ParameterError, match="'ToyEM' takes fixed steps"):
         sde.solve_sde(system, (0.0, 1.0), np.ones(1), method="ToyEM", dt=None, rtol=1e-3, atol=1e-3,
                       t_eval=None, n_paths=1, seed=0, bound=1e6)
+
+
+def test_a_method_stated_as_formulas_steps_as_its_hand_written_step(toys):
+    # One step on the toy model: the formulas applied to arrays give ToyHeun's step bit for bit.
+    model = LinearModel(additive=True)
+    for adaptive_run in (False, True):
+        by_formulas = FormulaHeun(model, adaptive=adaptive_run).step(start_of(model), increment())
+        by_hand = ToyHeun(model, adaptive=adaptive_run).step(start_of(model), increment())
+        np.testing.assert_array_equal(by_formulas.x, by_hand.x)
+        if adaptive_run:
+            np.testing.assert_array_equal(by_formulas.error, by_hand.error)
+    # A whole run, fixed and adaptive (the drift does not depend on t, so t + 1.0 h = t_next does not matter).
+    kw = {"dt": 2**-7, "seed": 5, "n_paths": 3}
+    np.testing.assert_array_equal(simulate(noisy(), (0, 1), method="FormulaHeun", **kw).x,
+                                  simulate(noisy(), (0, 1), method="ToyHeun", **kw).x)
+    system = compile(noisy(a=-2.0, b=0.5))
+    formulas, hand = adaptive("FormulaHeun", system, 1e-3), adaptive("ToyHeun", system, 1e-3)
+    np.testing.assert_array_equal(formulas.x, hand.x)
+    assert (formulas.nfev, formulas.n_steps, formulas.n_rejected) == (hand.nfev, hand.n_steps, hand.n_rejected)
+
+
+def test_the_formulas_of_the_methods_give_their_documented_steps_on_floats():
+    # Each formula is a function of floats: on scalars it is the class docstring's formula.
+    x, f, fs, g, ge, gs, h, dw, i10 = 1.5, -0.2, 0.3, 0.4, 0.45, 0.5, 0.125, 0.21, 0.011
+    assert EM.end_noise(EM.end_drift(x, f, fs, h), g, ge, gs, h, dw, i10) == x + h * f + g * dw
+    ups = Milstein.stage_noise(Milstein.stage_drift(x, f, h), g, ge, h, dw, i10)
+    assert ups == x + h * f + g * math.sqrt(h)
+    end = Milstein.end_noise(EM.end_drift(x, f, fs, h), g, ge, gs, h, dw, i10)
+    assert end == x + h * f + g * dw + (gs - g) * (dw * dw - h) / (2 * math.sqrt(h))
+    chi = i10 / h
+    assert SRA1.stage_noise(SRA1.stage_drift(x, f, h), g, ge, h, dw, i10) == x + 0.75 * (h * f) + 1.5 * chi * ge
+    k1, k2 = h * f, h * fs
+    assert SRA1.end_noise(SRA1.end_drift(x, f, fs, h), g, ge, gs, h, dw, i10) == \
+        x + k1 / 3.0 + 2.0 * k2 / 3.0 + (chi * (g - ge) + dw * ge)
+    assert SRA1.error_noise(SRA1.error_drift(x, f, fs, h), g, ge, gs, h, dw, i10) == \
+        2.0 / 3.0 * (k2 - k1) + chi * (g - ge)
+    assert Milstein.formulas(True, False) is Milstein and Milstein.formulas(True, True) is EM
+    assert Milstein.formulas(False, False) is EM and SRA1.formulas(True, True) is SRA1
 
 
 def test_a_method_that_is_not_registered_is_refused_by_name():
