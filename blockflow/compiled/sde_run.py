@@ -4,7 +4,11 @@
 The kernels (:mod:`.kernels.sde`) run every column (path x variant) on its
 own, in parallel, on the same Brownian paths as the Python backend (the
 virtual Brownian tree of :mod:`blockflow.solvers.brownian`, same seed, same
-global path numbers, same grid). Each column hands back its record, its
+global path numbers, same grid). The kernels are compiled once per machine:
+they take the model's ``rhs`` and ``drift_diffusion`` by address
+(``model.addresses``) and the method's step formulas by address
+(:mod:`.kernels.formulas`), so a method registered by a user runs here too
+when it states its step as formulas. Each column hands back its record, its
 counts and its stop; this module rebuilds from them what the Python loop
 reports: the ending and message of its divergence guard (the first column
 stopped, by step and column), the failures of the per-column adaptive loop,
@@ -65,7 +69,14 @@ class _Formula(NamedTuple):
             raise BackendError(f"backend 'numba' cannot run the SDE method {kind.name!r}: it defines no "
                                f"{', '.join(missing)} (its step() runs on the Python backend)")
         stage_c = np.nan if form.stage_time is None else float(form.stage_time)
-        return cls(formulas.addresses(form), stage_c, bool(form.end_diffusion))
+        try:
+            addresses = formulas.addresses(form)
+        except Exception as exc:           # numba cannot type a formula (a Python object, a call it lacks)
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise BackendError(f"backend 'numba' could not compile the step formulas of the SDE method "
+                               f"{kind.name!r} ({type(exc).__name__}: {first}); a formula must be arithmetic "
+                               "on floats and numpy's elementary functions; backend='python' runs it") from None
+        return cls(addresses, stage_c, bool(form.end_diffusion))
 
 
 #: Tries of the adaptive loop whose acceptance is marked at first (for nfev); a longer run is run again.
@@ -83,9 +94,10 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     Parameters
     ----------
     model : object
-        The compiled model: ``module`` (the generated module, with ``N_STATES``, ``N_NOISE``
-        and the kernels), ``k`` ``(V, nk)`` float64, one row of parameter values per variant,
-        and ``noise_index`` ``(n_noise,)`` the rows of the noisy states.
+        The compiled model: ``addresses(*names)`` (its functions' addresses, as
+        ``CompiledModel.addresses``), ``module`` (the generated module, with ``N_STATES``),
+        ``k`` ``(V, nk)`` float64, one row of parameter values per variant, and
+        ``noise_index`` ``(n_noise,)`` the rows of the noisy states.
     system : System
         The compiled system (its noise, labels and parameter batch; its evaluation is used
         only to name the block of a non-finite value).
@@ -102,8 +114,8 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     Raises
     ------
     BackendError
-        ``lockstep=True`` for an adaptive run of several columns, or a hybrid system: these
-        run on the Python backend.
+        ``lockstep=True`` for an adaptive run of several columns, a hybrid system, or a method
+        that states no step formulas (it overrides ``step``): these run on the Python backend.
     """
     noisy = bool(noise and system.has_noise)
     kind = sde._method_class(method, system, noisy)

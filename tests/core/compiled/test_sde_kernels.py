@@ -381,12 +381,27 @@ class StepOnly(sde_methods.SDEMethod):
         return sde_methods.Trial(x_new)
 
 
+def _python_only(h):
+    return h
+
+
+class Untypable(sde_methods.EM):
+    """Formulas numba cannot compile (they call a plain Python function)."""
+
+    name = "Untypable"
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + _python_only(h) * f
+
+
 @pytest.fixture
 def user_methods():
-    sde_methods.register(UserHeun)
-    sde_methods.register(StepOnly)
+    for method in (UserHeun, StepOnly, Untypable):
+        sde_methods.register(method)
     yield
-    del sde_methods.SDE_METHODS["UserHeun"], sde_methods.SDE_METHODS["StepOnly"]
+    for name in ("UserHeun", "StepOnly", "Untypable"):
+        del sde_methods.SDE_METHODS[name]
 
 
 def test_a_registered_method_stated_as_formulas_runs_compiled_as_on_the_python_loop(models, user_methods):
@@ -411,3 +426,5 @@ def test_a_method_without_formulas_is_refused_by_the_compiled_backend(models, us
     model = models["ou"]
     with pytest.raises(BackendError, match="StepOnly.*defines no end_drift, end_noise"):
         both(model, model.system, method="StepOnly", dt=2**-7)
+    with pytest.raises(BackendError, match="could not compile the step formulas of the SDE method 'Untypable'"):
+        both(model, model.system, method="Untypable", dt=2**-7)
