@@ -239,9 +239,10 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
         run_sliced(batch, lambda a, b, marks=accepted_at: call(
-            c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
-            c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b],
-            c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
+            c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0, span,
+            first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1], float(bound),
+            float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b], c.ints[a:b], c.floats[a:b],
+            c.points[a:b], marks))
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())

@@ -327,8 +327,9 @@ def sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, x0, k, noise
 
 
 @njit(cache=True)
-def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0, k, noise_index, noisy, path, key0, key1, bound, rtol, atol,
-                        t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
+def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0, k, noise_index, noisy, path,
+                        key0, key1, bound, rtol, atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points,
+                        accepted_at):
     """One column of an embedded method (SRA1) on adaptive steps of its own (the rule of ``_ColumnSteps``).
 
     A try whose error is not finite stops the column at its start; a try rejected at
@@ -431,12 +432,13 @@ def sde_fixed_batch(fns, formula, stage_c, end_g, t0, span, units, X0, K, noise_
 
 
 @njit(cache=True, parallel=True)
-def sde_adaptive_batch(fns, formula, stage_c, end_g, t0, span, first_units, X0, K, noise_index, noisy, paths, key0, key1, bound, rtol, atol,
-                       t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at):
+def sde_adaptive_batch(fns, formula, stage_c, end_g, t0, span, first_units, X0, K, noise_index, noisy, paths,
+                       key0, key1, bound, rtol, atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points,
+                       accepted_at):
     """:func:`sde_adaptive_column` of every column in parallel (see :func:`sde_fixed_batch`);
     ``accepted_at`` is shared: a try index is marked by any column that accepted its try there
     (every write is a 1)."""
     for c in prange(X0.shape[0]):
-        sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, X0[c], K[c], noise_index, noisy, paths[c], key0, key1, bound,
-                            rtol, atol, t_eval, eval_index, nan_through_stop, out[c], ints[c], floats[c], points[c],
-                            accepted_at)
+        sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, X0[c], K[c], noise_index, noisy,
+                            paths[c], key0, key1, bound, rtol, atol, t_eval, eval_index, nan_through_stop, out[c],
+                            ints[c], floats[c], points[c], accepted_at)
