@@ -4,7 +4,11 @@
 The kernels (:mod:`.kernels.sde`) run every column (path x variant) on its
 own, in parallel, on the same Brownian paths as the Python backend (the
 virtual Brownian tree of :mod:`blockflow.solvers.brownian`, same seed, same
-global path numbers, same grid). Each column hands back its record, its
+global path numbers, same grid). The kernels are compiled once per machine:
+they take the model's ``rhs`` and ``drift_diffusion`` by address
+(``model.addresses``) and the method's step formulas by address
+(:mod:`.kernels.formulas`), so a method registered by a user runs here too
+when it states its step as formulas. Each column hands back its record, its
 counts and its stop; this module rebuilds from them what the Python loop
 reports: the ending and message of its divergence guard (the first column
 stopped, by step and column), the failures of the per-column adaptive loop,
@@ -19,6 +23,7 @@ columns) and hybrid runs (sample hits, breakpoints, events); both raise
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,11 +37,48 @@ from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
 from . import call
 from .failures import raise_failure
+from .kernels import formulas
 from .kernels import sde as kernel
 from .slices import run_sliced
 
-#: The kernels' names of the methods.
-_METHOD_CODES = {"EM": kernel.EM, "Milstein": kernel.MILSTEIN, "SRA1": kernel.SRA1}
+
+class _Formula(NamedTuple):
+    """A method's step as the kernels take it: its formulas' addresses, the stage's time ``c``
+    (NaN: no stage) and whether it asks for ``g`` at the step's end."""
+
+    addresses: np.ndarray
+    stage_c: float
+    end_g: bool
+
+    @property
+    def staged(self) -> bool:
+        """The step evaluates the model once more, at its stage (counted in ``nfev``)."""
+        return not np.isnan(self.stage_c)
+
+    @classmethod
+    def of(cls, kind, noisy: bool, additive: bool) -> _Formula:
+        """The compiled formulas of method class ``kind`` for this noise; a :class:`BackendError` for a
+        method that states no formulas (one that overrides ``step`` only runs on the Python backend)."""
+        form = kind.formulas(noisy, additive)
+        missing = [name for name, _ in formulas.FORMULAS[:4] if getattr(form, name) is None]
+        if form.stage_time is None:
+            missing = [name for name in missing if not name.startswith("stage")]
+        if form.embedded and (form.error_drift is None or form.error_noise is None):
+            missing += ["error_drift", "error_noise"]
+        if missing:
+            raise BackendError(f"backend 'numba' cannot run the SDE method {kind.name!r}: it defines no "
+                               f"{', '.join(missing)} (its step() runs on the Python backend)")
+        stage_c = np.nan if form.stage_time is None else float(form.stage_time)
+        try:
+            addresses = formulas.addresses(form)
+        except Exception as exc:           # numba cannot type a formula (a Python object, a call it lacks)
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise BackendError(f"backend 'numba' could not compile the step formulas of the SDE method "
+                               f"{kind.name!r} ({type(exc).__name__}: {first}); a formula must be arithmetic "
+                               "on floats and numpy's elementary functions; backend='python' runs it") from None
+        return cls(addresses, stage_c, bool(form.end_diffusion))
+
+
 #: Tries of the adaptive loop whose acceptance is marked at first (for nfev); a longer run is run again.
 _FIRST_TRY_MARKS = 2**20
 
@@ -52,9 +94,10 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     Parameters
     ----------
     model : object
-        The compiled model (:class:`~blockflow.compiled.CompiledModel`): its functions' addresses,
-        ``k`` ``(V, nk)`` float64, one row of parameter values per variant,
-        and ``noise_index`` ``(n_noise,)`` the rows of the noisy states.
+        The compiled model: ``addresses(*names)`` (its functions' addresses, as
+        ``CompiledModel.addresses``), ``module`` (the generated module, with ``N_STATES``),
+        ``k`` ``(V, nk)`` float64, one row of parameter values per variant, and
+        ``noise_index`` ``(n_noise,)`` the rows of the noisy states.
     system : System
         The compiled system (its noise, labels and parameter batch; its evaluation is used
         only to name the block of a non-finite value).
@@ -71,16 +114,15 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     Raises
     ------
     BackendError
-        ``lockstep=True`` for an adaptive run of several columns, or a hybrid system: these
-        run on the Python backend.
+        ``lockstep=True`` for an adaptive run of several columns, a hybrid system, or a method
+        that states no step formulas (it overrides ``step``): these run on the Python backend.
     """
     noisy = bool(noise and system.has_noise)
     kind = sde._method_class(method, system, noisy)
     adaptive = kind.embedded and dt is None
     if dt is None and not adaptive:
         raise ParameterError(f"simulate: method {method!r} takes fixed steps; pass dt=...")
-    if method not in _METHOD_CODES:
-        raise BackendError(f"backend 'numba' cannot run the SDE method {method!r} (compiled: {list(_METHOD_CODES)})")
+    formula = _Formula.of(kind, noisy, system.is_additive)
     t0, t1 = float(tspan[0]), float(tspan[1])
     span = t1 - t0
     if needs_hybrid_loop(system, t0, t1, ()):
@@ -101,9 +143,9 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
     columns = _Columns(model, x, t_eval, n_paths, tree)
     if adaptive:
-        solution = _adaptive(columns, repeated, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
+        solution = _adaptive(columns, repeated, formula, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
     else:
-        solution = _fixed(columns, repeated, kind.name, (t0, span), level, bound, noisy, system.is_additive, batch)
+        solution = _fixed(columns, repeated, formula, (t0, span), level, bound, noisy, batch)
     if progress is not None:
         progress.update(solution.t_stop)
     return solution
@@ -114,7 +156,8 @@ class _Columns:
 
     def __init__(self, model, x: np.ndarray, t_eval: np.ndarray, n_paths: int, tree: BrownianTree) -> None:
         self.model = model
-        self.fns = model.kernel_fns(sde=True)    # the model's functions by address (see .kernels)
+        # The model's functions by address: the kernels are compiled once per machine, not per diagram.
+        self.fns = model.addresses("rhs", "drift_diffusion")
         n, batch = x.shape
         self.n, self.batch, self.t_eval = n, batch, t_eval
         self.eval_index = np.ascontiguousarray(tree.index(t_eval), dtype=np.int64)    # for the Brownian bridge
@@ -158,19 +201,17 @@ class _Columns:
         return np.repeat(x[:, None], self.batch, axis=1)
 
 
-def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float, noisy: bool, additive: bool,
+def _fixed(columns: _Columns, system, formula: _Formula, start, level: int, bound: float, noisy: bool,
            batch: int) -> Solution:
     """Fixed steps of ``span / 2^level``: the columns share them in the Python loop, which goes on
     while a column is alive; so its step count is the most steps of any column."""
     t0, span = start
     units = (1 << GRID_LEVEL) >> level
-    multiplicative = noisy and not additive
-    c = columns
-    code = _METHOD_CODES[name]
-    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, code, t0, span, units, c.X0[a:b],
-                                        c.K[a:b], c.noise_index, noisy, multiplicative, c.paths[a:b], c.key[0], c.key[1],
-                                        float(bound), c.t_eval, c.eval_index, c.out[a:b], c.ints[a:b], c.floats[a:b],
-                                        c.points[a:b]))
+    c, f = columns, formula
+    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, f.addresses, f.stage_c, f.end_g, t0,
+                                        span, units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b],
+                                        c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out[a:b],
+                                        c.ints[a:b], c.floats[a:b], c.points[a:b]))
     raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
@@ -180,16 +221,15 @@ def _fixed(columns: _Columns, system, name: str, start, level: int, bound: float
     t_stop = c.tree.time(end) if guard.worst is None or batch > 1 else guard.worst[0]
     # One evaluation at the start and after every step but the last one of the span, and one
     # per step where the step has a stage (SRA1, Milstein with multiplicative noise).
-    staged = name == "SRA1" or (name == "Milstein" and multiplicative)
-    nfev = 1 + n_steps * int(staged) + n_steps - int(end == 1 << GRID_LEVEL)
+    nfev = 1 + n_steps * int(formula.staged) + n_steps - int(end == 1 << GRID_LEVEL)
     t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))
     return Solution(t_out, x_out, status, message, nfev, t_stop, n_steps, 0, span / 2**level, guard.at)
 
 
-def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bound: float, noisy: bool,
-              batch: int) -> Solution:
-    """Adaptive SRA1, every column on its own steps (one column: the shared loop of one column,
-    which differs only in what it records and counts after a stop)."""
+def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rtol: float, atol, bound: float,
+              noisy: bool, batch: int) -> Solution:
+    """Adaptive steps of an embedded method (SRA1), every column on its own steps (one column: the
+    shared loop of one column, which differs only in what it records and counts after a stop)."""
     t0, span = start
     c = columns
     atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)))
@@ -199,9 +239,10 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
         run_sliced(batch, lambda a, b, marks=accepted_at: call(
-            c.model, kernel.sde_adaptive_batch, c.fns, t0, span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy,
-            c.paths[a:b], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b],
-            c.ints[a:b], c.floats[a:b], c.points[a:b], marks))
+            c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0, span,
+            first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1], float(bound),
+            float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b], c.ints[a:b], c.floats[a:b],
+            c.points[a:b], marks))
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())
@@ -216,7 +257,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     if batch == 1:
         # The loop of one column: a stage per try, and an evaluation after every accepted step that
         # does not end the span (the one that crossed the bound too).
-        nfev = 1 + iterations + int(steps[0]) - int(c.ints[0, kernel.LAST_END] == n_grid)
+        nfev = 1 + iterations * int(formula.staged) + int(steps[0]) - int(c.ints[0, kernel.LAST_END] == n_grid)
         if guard.worst is not None:
             status, message = guard.ending(system, batch)
         elif failures:
@@ -228,7 +269,7 @@ def _adaptive(columns: _Columns, system, name: str, start, rtol: float, atol, bo
     else:
         # The per-column loop: one stage evaluation per pass, and one after every pass in which some
         # column accepted its step, unless it was the last pass.
-        nfev = 1 + iterations + int(np.count_nonzero(accepted_at[:max(iterations - 1, 0)]))
+        nfev = 1 + iterations * int(formula.staged) + int(np.count_nonzero(accepted_at[:max(iterations - 1, 0)]))
         ending = sde._ColumnRun.ending(SimpleNamespace(guard=guard, t=t_end, failures=failures), system, batch)
         status, message, t_stop = ending
     t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))

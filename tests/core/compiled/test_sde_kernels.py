@@ -12,22 +12,22 @@ uniforms, cos, sin, the splits, the steps) is the same operations in the same or
 """
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 pytest.importorskip("numba")
 
-from numba import cfunc  # noqa: E402
-
 from blockflow import Block, Diagram, compile, simulate  # noqa: E402
+from blockflow.compiled import CompiledModel  # noqa: E402
 from blockflow.compiled import module as generated  # noqa: E402
 from blockflow.compiled.kernels import brownian as kernel_tree  # noqa: E402
 from blockflow.compiled.kernels import sde as kernel_sde  # noqa: E402
-from blockflow.compiled.kernels.calls import SIGNATURE5  # noqa: E402
 from blockflow.compiled.sde_run import solve_sde_compiled  # noqa: E402
+from blockflow.compiled.writer import export_lines  # noqa: E402
 from blockflow.runtime.backend import BackendError  # noqa: E402
-from blockflow.solvers import brownian, sde  # noqa: E402
+from blockflow.solvers import brownian, sde, sde_methods  # noqa: E402
 from blocks import Noise  # noqa: E402
 
 # Random123 1.14, tests/kat_vectors: "philox4x32 10" counter[4] key[2] -> output[4].
@@ -83,15 +83,17 @@ class Oscillator(Block):
         return np.broadcast_to(p["s"], x[1:].shape)
 
 
-def _source(n_states, n_noise, drift, noise):
+def _exports(n_states, n_k, n_noise):
+    return {"rhs": (n_states, n_k, n_states), "drift_diffusion": (n_states, n_k, n_states, n_noise)}
+
+
+def _source(n_states, n_noise, drift, noise, n_k):
+    """The model's functions, and their ``{name}_c`` twins the kernels call by address."""
     return (f"N_STATES = {n_states}\nN_NOISE = {n_noise}\n\n\n@njit(cache=True)\ndef rhs(t, x, k, dx):\n"
             + "".join(f"    dx[{i}] = {e}\n" for i, e in enumerate(drift))
             + "\n\n@njit(cache=True)\ndef drift_diffusion(t, x, k, dx, g):\n    rhs(t, x, k, dx)\n"
             + "".join(f"    g[{j}] = {e}\n" for j, e in enumerate(noise))
-            # the kernels call it by address: its C-signature twin, as the generated module's *_c
-            + "\n\ndef drift_diffusion_c(t, xp, kp, dxp, gp):\n"
-            + f"    drift_diffusion(t, carray(xp, {n_states}), carray(kp, K_SIZE), carray(dxp, {n_states}), "
-            + f"carray(gp, {n_noise}))\n")
+            + "\n".join(export_lines(_exports(n_states, n_k, n_noise))) + "\n")
 
 
 MODELS = {
@@ -105,7 +107,11 @@ MODELS = {
 
 
 class HandModel:
-    """What the lead's compiled model offers: ``module``, ``k`` ``(V, nk)``, ``noise_index``."""
+    """What the lead's compiled model offers: ``module``, ``k`` ``(V, nk)``, ``noise_index`` and the
+    addresses of its functions (``CompiledModel.address``, over this model's ``code.exports``)."""
+
+    address = CompiledModel.address
+    addresses = CompiledModel.addresses
 
     def __init__(self, name, params=None):
         block, names, (drift, noise), rows = MODELS[name]
@@ -115,19 +121,13 @@ class HandModel:
         if params:
             system = system.with_params({f"b.{key}": value for key, value in params.items()})
         self.system = system
-        self.module = generated.load(_source(len(drift), len(noise), drift, noise).replace("K_SIZE",
-                                                                                          str(len(names))))
-        self.drift_diffusion = cfunc(SIGNATURE5, cache=True)(self.module.drift_diffusion_c)
+        self.module = generated.load(_source(len(drift), len(noise), drift, noise, len(names)))
+        self.code = SimpleNamespace(exports=_exports(len(drift), len(names), len(noise)), owners={}, fail_slot=-1)
         variants = system.param_batch or 1
         self.k = np.empty((variants, len(names)))
         for i, key in enumerate(names):
             self.k[:, i] = (params or {}).get(key, _default(block(), key))
         self.noise_index = np.array(rows, dtype=np.int64)
-
-
-    def kernel_fns(self, *, sde=False, events=False):
-        """The kernels' ``fns`` (see CompiledModel.kernel_fns): only ``drift_diffusion`` is called."""
-        return np.array([0, self.drift_diffusion.address, 0], dtype=np.int64)
 
 
 def _default(block, key):
@@ -333,3 +333,98 @@ def test_simulate_backend_numba_gives_the_python_backend_s_paths_for_a_seed():
         np.testing.assert_array_equal(compiled.t, python.t)
         np.testing.assert_allclose(compiled.x, python.x, rtol=1e-12, atol=1e-12)
         assert compiled.nfev == python.nfev and compiled.n_steps == python.n_steps
+
+
+# -- a method a user registers is compiled too -----------------------------------------------------
+class UserHeun(sde_methods.SDEMethod):
+    """Stochastic Heun for additive noise (predictor at t + h, trapezoid, the predictor's distance as
+    error), stated as formulas: both backends run it from these functions."""
+
+    name = "UserHeun"
+    additive_only = True
+    embedded = True
+    stage_time = 1.0
+
+    @staticmethod
+    def stage_drift(x, f, h):
+        return x + h * f
+
+    @staticmethod
+    def stage_noise(y, g, g_end, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + 0.5 * h * (f + f_stage)
+
+    @staticmethod
+    def end_noise(y, g, g_end, g_stage, h, dw, i10):
+        return y + g * dw
+
+    @staticmethod
+    def error_drift(x, f, f_stage, h):
+        return 0.5 * h * (f_stage - f)
+
+    @staticmethod
+    def error_noise(e, g, g_end, g_stage, h, dw, i10):
+        return e
+
+
+class StepOnly(sde_methods.SDEMethod):
+    """A method that overrides step() only (no formulas): the Python backend's alone."""
+
+    name = "StepOnly"
+
+    def step(self, start, inc):
+        x_new = start.x + inc.h * start.f
+        x_new[self.model.noise_rows] += start.g * inc.dw
+        return sde_methods.Trial(x_new)
+
+
+def _python_only(h):
+    return h
+
+
+class Untypable(sde_methods.EM):
+    """Formulas numba cannot compile (they call a plain Python function)."""
+
+    name = "Untypable"
+
+    @staticmethod
+    def end_drift(x, f, f_stage, h):
+        return x + _python_only(h) * f
+
+
+@pytest.fixture
+def user_methods():
+    for method in (UserHeun, StepOnly, Untypable):
+        sde_methods.register(method)
+    yield
+    for name in ("UserHeun", "StepOnly", "Untypable"):
+        del sde_methods.SDE_METHODS[name]
+
+
+def test_a_registered_method_stated_as_formulas_runs_compiled_as_on_the_python_loop(models, user_methods):
+    model = models["oscillator"]
+    for dt in (2**-7, None):                       # fixed, then adaptive on its embedded estimate
+        python, compiled = both(model, model.system, method="UserHeun", dt=dt, n_paths=5, seed=2)
+        assert python.status == "success"
+        assert_same(python, compiled)
+    # Its step is Heun's: one fixed step from x0 on the tree's ΔW, against the formula written out here.
+    h = 2.0**-7
+    _, compiled = both(model, model.system, span=(0.0, h), method="UserHeun", dt=h, n_paths=1, seed=2)
+    dw = brownian.BrownianTree(0.0, h, 1, 1, 2).increment(0, 2**brownian.GRID_LEVEL)[0][0, 0]
+    a, b, s = 4.0, 0.5, 0.8
+    x0 = model.system.initial_state()
+    f0 = np.array([x0[1], -a * x0[0] - b * x0[1]])
+    p = x0 + h * f0 + np.array([0.0, s * dw])
+    fp = np.array([p[1], -a * p[0] - b * p[1]])
+    np.testing.assert_allclose(compiled.x[:, -1, 0], x0 + 0.5 * h * (f0 + fp) + np.array([0.0, s * dw]), rtol=1e-12)
+
+
+def test_a_method_without_formulas_is_refused_by_the_compiled_backend(models, user_methods):
+    model = models["ou"]
+    with pytest.raises(BackendError, match="StepOnly.*defines no end_drift, end_noise"):
+        both(model, model.system, method="StepOnly", dt=2**-7)
+    with pytest.raises(BackendError, match="could not compile the step formulas of the SDE method 'Untypable'"):
+        both(model, model.system, method="Untypable", dt=2**-7)
