@@ -1,167 +1,289 @@
-"""The hybrid loop with compiled segments: sample hits, events, breakpoints and tstops on the compiled backend.
+"""Hybrid ODE runs on the compiled backend: the driver of :mod:`.kernels.hybrid`, one kernel call per column.
 
-:class:`~blockflow.solvers.hybrid.HybridRun` keeps what happens *at* an
-instant -- sample hits (held outputs, discrete updates), events fired,
-restarts, breakpoints, ``tstops``, the recording of both sides of a jump
--- exactly as on the Python backend (the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``); between two instants
-the continuous states are integrated by compiled kernel calls instead of a
-scipy solver: the same method and step control, a new solver at every
-instant (its first step the last accepted one, cut to the segment), the
-blocks seen before the jump at the segment's end (``t_limit =
-nextafter(t_b, -inf)``), held outputs and modes written into the places
-of ``k`` the generated code reads for them
-(:attr:`~blockflow.compiled.writer.ModelCode.held_slots`, ``mode_slots``).
+Sample hits, breakpoints, ``tstops`` and state events are processed inside
+the compiled loop with the traced ``update``, ``on_event`` and
+``on_restart`` (:attr:`.writer.ModelCode.instants`) and the signals they
+read (:mod:`.writer_hybrid`), all called by address, exactly as
+:class:`~blockflow.solvers.hybrid.HybridRun` (the reference) does them in
+Python: the same order of an instant, the same steps, the same guard
+points, location and Zeno rules, the same record, and the same
+:class:`~blockflow.solvers.solution.Solution`. A parameter batch runs every
+variant on its own steps, instants and events, in parallel (each column
+equals a separate run of its variant), recorded at ``t_eval`` (default
+:data:`~blockflow.solvers.ode_columns.DEFAULT_SAMPLES` times, as the smooth
+batch); a column that diverges, fails, ends on a terminal event or as Zeno
+stops alone and reads NaN from then on.
 
-With events the kernel checks every accepted step's guards as the hybrid
-loop does (the same points of the step, arming and directions) and stops
-at the first step where one crossed; the loop then locates the crossing
-on that step's dense output and fires the event, with its own code
-(:meth:`~blockflow.solvers.hybrid.HybridRun._crossing`, ``_event``).
+Here the model's structure becomes the driver's tables (:func:`tables`)
+and its results a Solution (:func:`_one`, :func:`_batch`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import RK45
+from scipy.integrate import RK23, RK45
 
+from ..runtime.hybrid import Hybrid, HybridModel
 from ..solvers import ode as _ode
+from ..solvers import ode_columns as _columns
 from ..solvers import status as messages
-from ..solvers.hybrid import HybridRun, _tolerance
+from ..solvers.hybrid import _TWINS, EventRecord, SampleClock
 from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
+from .kernels import hybrid_instants as codes
+from .slices import run_sliced
+from .writer import NotCompilable, where
+from .writer_hybrid import instant_leaves
 
-_SUCCESS, _DIVERGED, _TOO_SMALL, _LIMIT, _EVENT = range(5)
-
-
-class StepDense:
-    """The dense output of one kernel step, as a callable of ``t`` (a float or an array of times).
-
-    RK45: ``y_old + h Q [x, x^2, x^3, x^4]``; DOP853: scipy's nested
-    polynomial in ``x`` and ``1 - x`` with coefficients ``F``.
-    """
-
-    def __init__(self, method: str, t_old: float, t_new: float, y_old: np.ndarray, coefficients: np.ndarray) -> None:
-        self.method, self.t_old, self.h = method, t_old, t_new - t_old
-        self.y_old, self.c = y_old.copy(), coefficients.copy()
-
-    def __call__(self, t):
-        x = (np.asarray(t, dtype=float) - self.t_old) / self.h
-        if self.method == "RK45":
-            powers = np.stack([x, x**2, x**3, x**4])                       # (4, ...)
-            y = self.h * np.tensordot(self.c, powers, axes=(1, 0))
-        else:
-            y = np.zeros((self.y_old.size, *x.shape))
-            for i, f in enumerate(self.c[::-1]):
-                y = (y + f.reshape(-1, *([1] * x.ndim))) * (x if i % 2 == 0 else 1 - x)
-        return y + self.y_old.reshape(-1, *([1] * x.ndim))
+#: The methods whose tableau the driver steps (DOP853 runs the loop of :mod:`.hybrid_segments`).
+DRIVER_METHODS = {"RK45": RK45, "RK23": RK23}
+#: Events a batch column keeps in the kernel's buffer; a column with more is run again alone.
+EVENT_ROOM = 256
 
 
-class CompiledHybridRun(HybridRun):
-    """A :class:`~blockflow.solvers.hybrid.HybridRun` whose segments run in compiled code."""
+def tableau(method: str) -> tuple:
+    """The driver's ``tab`` for ``method`` (scipy's arrays, see :mod:`.kernels.hybrid_rk`)."""
+    cls = DRIVER_METHODS[method]
+    meta = np.array([cls.n_stages, cls.error_estimator_order], dtype=float)
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in (cls.A, cls.B, cls.C, cls.E, cls.P, meta))
 
-    def __init__(self, model: CompiledModel, system, tspan, x0, **options) -> None:
-        super().__init__(system, tspan, x0, **options)
-        self.compiled = model
-        module = model.module
-        self.kernel = module.dopri5_column if self.method == "RK45" else module.dop853_column
-        self.k = model.k[0].copy()
-        self.atol = np.broadcast_to(np.asarray(self.options["atol"], dtype=float), (self.cont.size,)).copy()
-        self.directions = np.array([e.direction for _, _, e in self.info.events], dtype=float)
-        self.dense_shape = (self.cont.size, 4) if self.method == "RK45" else (7, self.cont.size)
 
-    def _values(self) -> np.ndarray:
-        """``k`` with the held outputs and the modes of now (constants until the next instant)."""
-        k = self.k.copy()
-        code = self.compiled.code
-        if code.held_slots.size:
-            k[code.held_slots] = self.h
-        modes = code.mode_slots >= 0
-        if modes.any():
-            k[code.mode_slots[modes]] = self.x[modes]
-        return k
+def _address(model: CompiledModel, system, leaf: int, key: tuple) -> int:
+    fname = model.code.instants.get(key)
+    if fname is None:
+        path, block = system.leaves[leaf]
+        raise NotCompilable(f"backend='numba': {where(path, block)}: {key[0]} does not trace, and the compiled "
+                            "hybrid driver runs the traced instants; make it follow the batch rule, or run "
+                            "backend='python'", block=path)
+    return model.address(fname)
 
-    def _integrate(self, t: float, t_b: float) -> tuple[float, str]:
-        if t_b - t <= _tolerance(t_b) or self.cont.size == 0:
-            return super()._integrate(t, t_b)          # nothing to integrate: the loop's own bookkeeping
-        self._left = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
-        armed, g_last = self._arm(t)
-        armed = np.zeros(0, dtype=bool) if armed is None else np.array(armed, dtype=bool)
-        g_last = np.zeros(0) if g_last is None else np.array(g_last, dtype=float)
-        k = self._values()
-        first = -1.0
-        if self.last_step is not None and np.isfinite(self.last_step):
-            first = min(float(self.last_step), t_b - t)
-        while True:
-            outcome = self._run_kernel(t, t_b, k, first, armed, g_last)
-            if outcome is not None:
-                return outcome
-            t = self._t_resume                         # a guard the kernel saw cross, that the loop did not
-            first = self.last_step
 
-    def _run_kernel(self, t, t_b, k, first, armed, g_last):
-        every_step = self.rec.t_eval is None
-        times = np.zeros(0) if every_step else np.ascontiguousarray(self.rec.due_before(t_b, inclusive=False))
-        dense_out, event_step = np.empty(self.dense_shape), np.empty(2)
-        ts, ys, n_rec, status, t_stop, y_stop, nfev, n_steps, h_last = call(
-            self.compiled, self.kernel, t, t_b, np.ascontiguousarray(self.x[self.cont]), k, self.options["rtol"],
-            self.atol, self.options["max_step"], first, times, every_step, self.bound, self._left,
-            _ode.MAX_STEPS - self.steps, self.directions, armed, g_last, dense_out, event_step)
-        raise_failure(self.compiled, self.system, k)
-        self.nfev += int(nfev)
-        self.steps += int(n_steps)
-        if n_steps:
-            self.last_step = float(h_last)
-        for i in range(1, n_rec) if every_step else range(n_rec):      # row 0 of a step record is the start
-            value = self._ext(self._full(ys[i]))
-            if every_step:
-                self.rec.add(float(ts[i]), value)
-            else:
-                self.rec.take(np.array([ts[i]]), [value])
-        if self.progress is not None:
-            self.progress.update(float(t_stop) if status else t_b)
-        self.x = self._full(y_stop)
-        if status == _SUCCESS:
-            return t_b, "instant"
-        t_stop = float(t_stop)
-        if status == _EVENT:
-            return self._on_event(float(event_step[0]), float(event_step[1]), y_stop, dense_out, t_b, armed, g_last)
-        if status == _DIVERGED:
-            flat = self.x.ravel()
-            bad = int(np.argmax(np.where(np.isfinite(flat), np.abs(flat), np.inf)))
-            self._end("diverged", messages.diverged(t_stop, self._label(bad), flat[bad], self.bound), t_stop)
-        elif status == _TOO_SMALL:
-            self._end("failed", messages.collapsed(self.method_name, t_stop, RK45.TOO_SMALL_STEP.rstrip(".")),
-                      t_stop)
-        else:
-            self._end("failed", messages.solver_failed(self.method_name, t_stop, "step limit: "
-                                                       + messages.ode_step_limit(_ode.MAX_STEPS)), t_stop)
-        return t_stop, "end"
+def tables(model: CompiledModel, system, info: Hybrid, t0: float, t1: float) -> tuple[tuple, np.ndarray]:
+    """The driver's model tables ``m`` (see :mod:`.kernels.hybrid`) and the rates' first counters."""
+    code = model.code
+    xmap = np.where(code.mode_slots >= 0, -(code.mode_slots + 1), 0).astype(np.int64)
+    xmap[info.continuous] = np.arange(info.continuous.size)
+    rows = {leaf: r for r, leaf in enumerate(instant_leaves(system))}
+    sampled_leaves = {leaf for leaf, _ in info.sampled}
+    leaves = np.zeros((max(len(rows), 1), 9), dtype=np.int64)
+    for leaf, r in rows.items():
+        path, block = system.leaves[leaf]
+        held = list(info.held.get(leaf, {}).values())
+        update = restart = live = 0
+        if leaf in sampled_leaves:
+            live = model.address(f"live_{leaf}")
+            if block.n_states:
+                update = _address(model, system, leaf, ("update", leaf))
+        if leaf in info.restarts:
+            restart = _address(model, system, leaf, ("on_restart", leaf))
+        leaves[r] = (system.layout.blocks[path].start, block.n_states, sum(p.width for p in block.inputs.values()),
+                     model.address(f"inputs_{leaf}"), update, restart, live, held[0].start if held else 0,
+                     sum(s.stop - s.start for s in held))
+    events = np.zeros((len(info.events), 3), dtype=np.int64)
+    for e, (leaf, _, event) in enumerate(info.events):
+        events[e] = (rows[leaf], _address(model, system, leaf, ("on_event", leaf, event.name)), event.terminal)
+    clock = SampleClock(info.sampled, t0, t1, [path for path, _ in system.leaves])
+    group_of = {leaf: g for g, (_, _, _, members) in enumerate(clock.groups) for leaf in members}
+    m = (model.addresses("rhs", "guards"), xmap, np.ascontiguousarray(code.held_slots, dtype=np.int64), leaves,
+         np.array([rows[leaf] for leaf in info.restarts], dtype=np.int64),
+         np.array([rows[leaf] for leaf, _ in info.sampled], dtype=np.int64),
+         np.array([group_of[leaf] for leaf, _ in info.sampled], dtype=np.int64), events,
+         np.array([e.direction for _, _, e in info.events], dtype=float),
+         np.array([g[0] for g in clock.groups], dtype=float), np.array([g[1] for g in clock.groups], dtype=float))
+    return m, np.array([g[2] for g in clock.groups], dtype=np.int64)
 
-    def _on_event(self, t_old, t_new, y_old, coefficients, t_b, armed, g_last):
-        """The step where the kernel saw a guard cross: the loop's own location and firing."""
-        dense = StepDense(self.method, t_old, t_new, y_old, coefficients)
-        found, armed_now, g_now = self._crossing(t_old, t_new, dense, armed, g_last)
-        if found is not None:
-            t_star, fired = found
-            return self._event(t_old, t_star, dense, fired)
-        # The guards are one traced graph on both sides, but the step's dense output is evaluated twice (the
-        # kernel's polynomial in numba, StepDense here), which may differ in the last bit on a touch of zero:
-        # take the step as the loop would and go on from its end. (Not reached in the hybrid tests and evals;
-        # the engine issue locates events in the kernel, on one dense output, and this goes.)
-        y_new = dense(t_new)
-        self._record_step(t_old, t_new, dense, y_new, end=t_new >= t_b)
-        self.x = self._full(y_new)
-        armed[:], g_last[:] = armed_now, g_now
-        self._t_resume = t_new
-        return None
+
+def _start(model: CompiledModel, system, info: Hybrid, t0: float, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(Y0, K0)`` per column: the continuous states and ``k`` with the discrete states and the held
+    outputs at the start (``HybridModel.initial_held``, as the reference)."""
+    batch = system.param_batch
+    x = np.asarray(x0, dtype=float)
+    if batch and x.ndim == 1:
+        x = np.repeat(x[:, None], batch, axis=1)
+    X = x.reshape(system.n_states, -1)                                  # (n, B or 1)
+    h = HybridModel(system).initial_held(t0, x).reshape(info.n_held, -1)
+    K = np.array(model.k, dtype=float)
+    if K.shape[0] != X.shape[1]:
+        K = np.repeat(K[:1], X.shape[1], axis=0)
+    code = model.code
+    discrete = np.flatnonzero(code.mode_slots >= 0)
+    K[:, code.mode_slots[discrete]] = X[discrete].T
+    if code.held_slots.size:
+        K[:, code.held_slots] = h.T
+    return np.ascontiguousarray(X[info.continuous].T), np.ascontiguousarray(K)
 
 
 def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rtol, atol, max_step, first_step,
                           t_eval, bound, tstops, progress) -> Solution:
-    """:func:`blockflow.solvers.hybrid.solve_hybrid` with compiled segments (see the module docstring)."""
+    """:func:`blockflow.solvers.hybrid.solve_hybrid` in compiled code (see the module docstring)."""
     from ..solvers.hybrid import solve_hybrid
 
-    return solve_hybrid(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                        first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress,
-                        run_class=lambda *a, **o: CompiledHybridRun(model, *a, **o))
+    name = _TWINS.get(method, method)
+    if name not in DRIVER_METHODS:
+        from .hybrid_segments import CompiledHybridRun
+
+        return solve_hybrid(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                            first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress,
+                            run_class=lambda *a, **o: CompiledHybridRun(model, *a, **o))
+    t0, t1 = float(tspan[0]), float(tspan[1])
+    _ode._check_steps(first_step, max_step, tspan)
+    _ode._check_rtol(name, rtol)
+    _ode.check_start(np.asarray(x0, dtype=float), bound)
+    info = system.hybrid if system.hybrid is not None else Hybrid.none(system.n_states)
+    m, gk = tables(model, system, info, t0, t1)
+    model_numpy = HybridModel(system)
+    stops = [*tstops, *model_numpy.breakpoints(t0, t1)]
+    stops = np.unique(np.asarray([s for s in stops if t0 < s < t1] + [t1], dtype=float))
+    Y0, K0 = _start(model, system, info, t0, x0)
+    atol_arr = np.asarray(atol, dtype=float)
+    atol_vec = np.ascontiguousarray(np.broadcast_to(atol_arr if atol_arr.ndim == 0 else atol_arr[info.continuous],
+                                                    (info.continuous.size,)))
+    run = _Run(model, system, info, m, tableau(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
+               -1.0 if first_step is None else float(first_step), float(bound), method)
+    result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval)
+    if progress is not None:
+        progress.update(result.t_stop)
+    return result
+
+
+class _Run:
+    """The driver's calls for one system and span, and their results as a Solution."""
+
+    def __init__(self, model, system, info, m, tab, span, stops, gk, rtol, atol, max_step, first_step, bound,
+                 method) -> None:
+        self.model, self.system, self.info, self.m, self.tab = model, system, info, m, tab
+        self.t0, self.t1 = span
+        self.stops, self.gk, self.rtol, self.atol = stops, gk, rtol, atol
+        self.max_step, self.first_step, self.bound, self.method = max_step, first_step, bound, method
+        self.n = system.n_states
+
+    def _column(self, y0, k0, times, record_steps, batch):
+        from .kernels.hybrid import hybrid_column
+
+        out = call(self.model, hybrid_column, self.m, self.tab, self.t0, self.t1, y0, k0, self.rtol, self.atol,
+                   self.max_step, self.first_step, times, record_steps, self.bound, _ode.MAX_STEPS, self.stops,
+                   self.gk, batch)
+        raise_failure(self.model, self.system, out[6])
+        return out
+
+    def _x(self, y, k) -> np.ndarray:
+        """The whole state from the continuous part ``y`` and the values ``k``."""
+        x = np.empty(self.n)
+        x[self.info.continuous] = y
+        discrete = np.flatnonzero(self.model.code.mode_slots >= 0)
+        x[discrete] = k[self.model.code.mode_slots[discrete]]
+        return x
+
+    def one(self, y0, k0, t_eval) -> Solution:
+        times = np.zeros(0) if t_eval is None else np.ascontiguousarray(t_eval, dtype=float)
+        ts, rows, evs, cnt, fl, y, k, detail, detail_f = self._column(y0, k0, times, t_eval is None, False)
+        status, message = self._ending(int(cnt[codes.STATUS]), float(fl[codes.T_STOP]), self._x(y, k), detail,
+                                       detail_f, None)
+        events = [EventRecord(float(t), self.info.events[int(e)][1], None) for t, e in evs]
+        ext = rows.T
+        return Solution(ts, ext[:self.n], status, message, int(cnt[codes.NFEV]), float(fl[codes.T_STOP]),
+                        n_steps=int(cnt[codes.N_STEPS]), held=ext[self.n:], events=events)
+
+    def _ending(self, code: int, t: float, x: np.ndarray, detail, detail_f, column) -> tuple[str, str]:
+        """The status and message of a column's ending (those of ``HybridRun``); a NaN guard raises."""
+        names = [name for _, name, _ in self.info.events]
+        label = _ode._label_of(self.system, 0)
+        where_ = "" if column is None else f" (column {column})"
+        if code == codes.SUCCESS:
+            return "success", "integration finished"
+        if code == codes.GUARD_NAN:
+            g = np.zeros(len(names))
+            g[int(detail[0])] = np.nan
+            HybridModel(self.system).check_guards(g, float(detail_f[0]))      # raises its BlockEvaluationError
+        if code in (codes.DIVERGED, codes.INSTANT_DIVERGED):
+            bad = int(np.argmax(np.where(np.isfinite(x), np.abs(x), np.inf)))
+            return "diverged", messages.diverged(t, label(bad), x[bad], self.bound)
+        if code in (codes.NONFINITE, codes.INSTANT_NONFINITE):
+            return "failed", messages.nonfinite(t, None)
+        if code == codes.TOO_SMALL:
+            return "failed", messages.collapsed(self.method, t, RK45.TOO_SMALL_STEP.rstrip("."))
+        if code == codes.STEP_LIMIT:
+            return "failed", messages.solver_failed(self.method, t, "step limit: "
+                                                    + messages.ode_step_limit(_ode.MAX_STEPS))
+        if code == codes.INSTANT_LIMIT:
+            return "failed", f"more than {codes.MAX_INSTANTS:,} sample hits, breakpoints and events"
+        if code == codes.TERMINATED:
+            return "terminated", f"terminated at t = {t:.6g} by event '{names[int(detail[2])]}'"
+        name = names[int(detail[0])]
+        if int(detail[1]) == 0:
+            return "zeno", (f"Zeno behaviour at t = {t:.9g}: event '{name}'{where_} fired {codes.ZENO_SHRINKING} "
+                            f"times in a row at ever shorter intervals, the last {detail_f[0]:.3g} s; the events "
+                            "accumulate, so the run stops here (everything up to now is kept)")
+        return "zeno", (f"Zeno behaviour (chattering) at t = {t:.9g}: {codes.ZENO_BURST} events within "
+                        f"{detail_f[0]:.3g} s, the last '{name}'{where_}; the run stops here (everything up to now "
+                        "is kept)")
+
+    def batch(self, Y0, K0, t_eval) -> Solution:
+        from .kernels.hybrid import hybrid_batch
+
+        B = Y0.shape[0]
+        times = np.linspace(self.t0, self.t1, _columns.DEFAULT_SAMPLES) if t_eval is None else np.ascontiguousarray(
+            t_eval, dtype=float)
+
+        def run(a, b):          # columns [a, b) (in slices: Ctrl-C stops the run between two)
+            return call(self.model, hybrid_batch, self.m, self.tab, self.t0, self.t1, Y0[a:b], K0[a:b], self.rtol,
+                        self.atol, self.max_step, self.first_step, times, self.bound, _ode.MAX_STEPS, self.stops,
+                        self.gk, EVENT_ROOM)
+
+        parts = run_sliced(B, run)
+        R, EV, CNT, FL, Y, KF, D, DF = (np.concatenate(p) for p in zip(*parts, strict=True))
+        raise_failure(self.model, self.system, KF)
+        events = []
+        for c in range(B):
+            count = int(CNT[c, codes.N_EV])
+            evs = EV[c, :count] if count <= EVENT_ROOM else self._column(Y0[c], K0[c], times, False, True)[2]
+            events += [EventRecord(float(t), self.info.events[int(e)][1], c) for t, e in evs]
+        events.sort(key=lambda r: (r.t, r.index))
+        endings = [self._ending(int(CNT[c, codes.STATUS]), float(FL[c, codes.T_STOP]), self._x(Y[c], KF[c]), D[c],
+                                DF[c], c) for c in range(B)]
+        status, message, t_stop, diverged_at = self._batch_status(CNT[:, codes.STATUS], FL[:, codes.T_STOP],
+                                                                  endings, Y, KF)
+        ext = R.transpose(2, 1, 0)                          # (n_ext, n_t, B)
+        return Solution(times, ext[:self.n], status, message, int(CNT[:, codes.NFEV].max()), t_stop,
+                        n_steps=int(CNT[:, codes.N_STEPS].max()), held=ext[self.n:], events=events,
+                        diverged_at=diverged_at)
+
+    def _batch_status(self, code, t_stop, endings, Y, KF):
+        """A batch's status (``HybridRun._batch_ending``, ``_broken_status``) from its columns' endings."""
+        B = code.size
+        broken = np.isin(code, (codes.DIVERGED, codes.INSTANT_DIVERGED, codes.NONFINITE, codes.INSTANT_NONFINITE))
+        failed_run = np.isin(code, (codes.TOO_SMALL, codes.STEP_LIMIT, codes.INSTANT_LIMIT))
+        diverged_at = np.where(broken, t_stop, np.nan)
+        stopped = code != codes.SUCCESS
+        t_end = float(self.t1) if (~stopped).any() else float(np.max(t_stop))
+        if failed_run.any():
+            c = int(np.flatnonzero(failed_run)[0])
+            return "failed", f"variant {c}: {endings[c][1]}", t_end, diverged_at
+        if broken.any():
+            failed = [(t_stop[c], c) for c in np.flatnonzero(np.isin(code, (codes.NONFINITE,
+                                                                           codes.INSTANT_NONFINITE)))]
+            diverged = [(t_stop[c], c) for c in np.flatnonzero(np.isin(code, (codes.DIVERGED,
+                                                                             codes.INSTANT_DIVERGED)))]
+            also = _columns.stopped_variants(len(diverged), len(failed), B, self.t1)
+            if failed:
+                t, c = min(failed)
+                return "failed", f"variant {c}: " + messages.nonfinite(t, None) + also, t_end, diverged_at
+            t, c = min(diverged)
+            x = self._x(Y[c], KF[c])
+            row = int(np.argmax(np.abs(x)))
+            label = _ode._label_of(self.system, B)(row * B + c)
+            return "diverged", messages.diverged(t, label, x[row], self.bound) + also, t_end, diverged_at
+        zeno = np.flatnonzero(code == codes.ZENO)
+        if zeno.size:
+            return "zeno", (f"{zeno.size} column(s) stopped as Zeno {zeno.tolist()}; the first: "
+                            f"{endings[int(zeno[0])][1]}"), t_end, diverged_at
+        terminated = np.flatnonzero(code == codes.TERMINATED)
+        if terminated.size == B:
+            names = sorted({endings[c][1].split("'")[1] for c in terminated})
+            return "terminated", (f"every column stopped by events ({', '.join(names)}); the last at "
+                                  f"t = {float(np.max(t_stop)):.6g}"), t_end, diverged_at
+        if terminated.size:
+            return "success", (f"integration finished; columns {terminated.tolist()} were stopped by terminal "
+                               "events"), t_end, diverged_at
+        return "success", "integration finished", t_end, diverged_at

@@ -35,6 +35,7 @@ from ..errors import BlockflowError
 from ..runtime.emit import emit
 from .failures import guarded_body, wrap_calls, wrapper_text
 from .userfunc import fingerprint as _fingerprint
+from .writer_hybrid import hybrid_exports, hybrid_lines, write_hybrid
 
 #: Matrices of a linear form with at most this many entries are written whole, zeros too: a parameter
 #: that becomes 0 (a gain swept through it) then changes no code. Larger ones keep their sparsity.
@@ -365,6 +366,7 @@ def write_model(system) -> ModelCode:
         w.derivs(step)
     _guards(w, system)
     instant_lines, instants = _instants(w, system)
+    hybrid_functions = write_hybrid(w, system)          # the hybrid driver's inputs and live outputs
     n, m = len(w.position), system.n_noise
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
@@ -380,13 +382,14 @@ def write_model(system) -> ModelCode:
              "", "", *wrappers, "", _DECORATOR, "def rhs(t, x, k, dx):", *guard(body, ["dx"]), "", "",
              _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *guard(body + w.noise_lines, ["dx", "g"]), "", "",
              _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), "",
-             *instant_lines]
+             *instant_lines, *hybrid_lines(w, hybrid_functions, guard)]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     nk = k.shape[-1]
     exports = {"rhs": (n, nk, n), "drift_diffusion": (n, nk, n, m), "guards": (n, nk, n_guards)}
     for key, fname in instants.items():
         block = w.leaves[key[1]][1]
         exports[fname] = (block.n_states, sum(ip.width for ip in block.inputs.values()), nk, block.n_states)
+    exports.update(hybrid_exports(hybrid_functions, n, nk))
     lines += export_lines(exports)
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
                      w.mode_slots, fail, instants, frozenset(w.users), exports)

@@ -1,0 +1,426 @@
+"""The compiled hybrid driver: a whole hybrid ODE run, instants included, in one kernel call per column.
+
+The loop of :class:`blockflow.solvers.hybrid.HybridRun` (the reference,
+whose docstring and ``docs/hybrid.md`` give the semantics) for one column:
+segments between instants integrated by the explicit RK step of
+:mod:`.hybrid_rk` (a new solver at every instant: ``f`` evaluated afresh,
+the first step the last accepted one cut to the segment, or scipy's
+initial step after an event), the blocks seen before the segment's end
+(``t_limit = nextafter(t_b, -inf)``); guards scanned and crossings located
+on each step's dense output (:mod:`.hybrid_events`); and every instant --
+the start, a sample hit (the clock from integer counters), a breakpoint or
+``tstops`` time, an event -- processed in the reference's order
+(:func:`.hybrid_instants.instant`): events, ``on_restart``, the hits (held
+outputs ``y[k]``, then updates ``x[k+1]``), ``on_restart`` again.
+
+The model comes in as addresses and tables, never as globals, so this
+compiles once per machine (:mod:`.calls`)::
+
+    m = (fns, xmap, hslots, leaves, restarts, sampled, sgroup, events, directions, periods, offsets)
+
+* ``fns`` ``[rhs, guards]`` (int64 addresses);
+* ``xmap`` ``(n_states,)``: state element ``i`` is ``y[xmap[i]]`` (continuous)
+  or ``k[-xmap[i] - 1]`` (a discrete state: a place of ``k``);
+* ``hslots`` ``(n_held,)``: the places of the held outputs in ``k``;
+* ``leaves`` ``(L, 9)``: per instant leaf its first state element, number
+  of states, input width, the addresses of ``inputs_``, ``update_``,
+  ``on_restart_``, ``live_`` (0 where none), its first held element and
+  their number (columns :data:`.hybrid_instants.X_START` ...);
+* ``restarts``, ``sampled``: rows of ``leaves`` in the graph's order;
+  ``sgroup`` each sampled leaf's rate;
+* ``events`` ``(E, 3)``: leaf row, ``on_event`` address, terminal; ``directions`` ``(E,)``;
+* ``periods``, ``offsets`` ``(G,)``: the rates; their integer counters ``gk`` are an argument.
+
+``tab`` is the method's tableau (:mod:`.hybrid_rk`). Recording is the
+reference's ``_Recorder``: without ``t_eval`` every step and, where
+something jumped at an instant, both sides; with ``t_eval``
+right-continuous at jumps. Rows are ``[x; h]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+from numba.typed import List
+
+from .hybrid_events import eval_guards, first_nan, scan, tolerance
+from .hybrid_instants import (
+    AT_END,
+    AT_EVENT,
+    AT_INSTANT,
+    CROSSING_STEPS,
+    DIVERGED,
+    GUARD_NAN,
+    LAST_STEP,
+    LEFT,
+    N_EV,
+    N_REC,
+    N_STEPS,
+    NFEV,
+    NONFINITE,
+    RUNNING,
+    SPAN,
+    STATUS,
+    STEP_LIMIT,
+    STILL_STEPS,
+    SUCCESS,
+    T_STOP,
+    TERMINATED,
+    TOO_SMALL,
+    ZENO,
+    _add,
+    _due,
+    _ext,
+    _take_dense,
+    _take_row,
+    _zeno,
+    clock_next,
+    instant,
+)
+from .hybrid_rk import evaluate, rk_advance, rk_dense, rk_initial_step, rk_value
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _magnitude(y):
+    """max |y| (NaN when some element is NaN)."""
+    top = 0.0
+    for i in range(y.size):
+        a = abs(y[i])
+        if a != a:
+            return a
+        top = max(top, a)
+    return top
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _crossing(t_old, h, y_old, Q, t_new, bound, out):
+    """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` (``solvers.ode._crossing``)."""
+    lo, hi = t_old, t_new
+    for _ in range(CROSSING_STEPS):
+        mid = 0.5 * (lo + hi)
+        rk_value(t_old, h, y_old, Q, mid, out)
+        if _magnitude(out) < bound:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+            break
+    rk_value(t_old, h, y_old, Q, hi, out)
+    return hi
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _event_add(bufs, cnt, t, e):
+    i = cnt[N_EV]
+    if i >= bufs[2].shape[0]:
+        old = bufs[2]
+        new = np.empty((2 * old.shape[0], 2))
+        new[:i] = old
+        bufs[2] = new
+    bufs[2][i, 0], bufs[2][i, 1] = t, e
+    cnt[N_EV] = i + 1
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _fire_events(m, t, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, bound, batch, detail,
+                 detail_f):
+    """``HybridRun._fire``: record the events ``fired`` at ``t``, process the instant, stop what they end."""
+    events = m[7]
+    zeno_column = False
+    terminal = -1
+    for e in range(fired.size):
+        if fired[e]:
+            _event_add(bufs, cnt, t, e)
+            if _zeno(w2[3], w1[8], cnt, fl, e, t, detail, detail_f):
+                if not batch:
+                    cnt[STATUS], fl[T_STOP] = ZENO, t
+                    return AT_END
+                zeno_column = True              # in a batch the column stops after the instant
+            if events[e, 2] and terminal < 0:
+                terminal = e
+    if not instant(m, t, y, k, gk, fired, False, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound,
+                   batch):
+        return AT_END
+    if zeno_column:
+        cnt[STATUS], fl[T_STOP] = ZENO, t
+        return AT_END
+    if terminal >= 0:
+        cnt[STATUS], fl[T_STOP] = TERMINATED, t
+        detail[2] = terminal
+        return AT_END
+    fl[LAST_STEP] = np.nan              # after an event the next solver picks its first step afresh
+    return AT_EVENT
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _guard_nan(cnt, fl, detail, detail_f, t, e):
+    cnt[STATUS], fl[T_STOP] = GUARD_NAN, t
+    detail[0], detail_f[0] = e, t
+    return AT_END
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _record_step(m, t_old, t_new, h, y, Q, y_new, k, end, t_eval, record_steps, bufs, cnt, w1):
+    """The step's samples: its end, or the requested times in it (its end too unless the segment ends there)."""
+    row = w1[6]
+    if record_steps:
+        _ext(m, y_new, k, row)
+        _add(bufs, cnt, t_new, row)
+    else:
+        _take_dense(m, bufs, cnt, t_eval, _due(t_eval, cnt, t_new, not end), t_old, h, y, Q, y, k, w1[4], row)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f):
+    """A new solver at ``t`` (``HybridRun._new_solver``, ``_arm``): its first step; NaN on a NaN guard."""
+    fns = m[0]
+    left = fl[LEFT]
+    if y.size == 0:
+        h_abs = min(max_step, fl[SPAN] / STILL_STEPS)
+    else:
+        evaluate(fns, t, y, k, w1[0], left)
+        cnt[NFEV] += 1
+        last = fl[LAST_STEP]
+        if np.isfinite(last):
+            h_abs = min(last, t_b - t)
+        else:
+            h_abs, extra = rk_initial_step(fns, t, y, t_b, max_step, w1[0], tab[5][1], rtol, atol, k, left)
+            cnt[NFEV] += extra
+    g_last = w1[5]
+    if g_last.size:
+        eval_guards(fns, t, y, k, g_last, left)
+        bad = first_nan(g_last)
+        if bad >= 0:
+            _guard_nan(cnt, fl, detail, detail_f, t, bad)
+            return np.nan
+        for e in range(g_last.size):
+            armed[e] = g_last[e] != 0
+    return h_abs
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, bufs, cnt,
+             fl, sc, w1, w2, armed, fired, batch, detail, detail_f):
+    """``HybridRun._integrate`` from ``t`` towards ``t_b``: ``(t_b, AT_INSTANT)``, ``(t*, AT_EVENT)`` after an
+    event was handled, or ``(t, AT_END)`` when the run ended."""
+    n, E = y.size, fired.size
+    if t_b - t <= tolerance(t_b) or (n == 0 and E == 0):
+        if not record_steps:                # nothing moves before t_b
+            _ext(m, y, k, w1[6])
+            _take_row(bufs, cnt, t_eval, _due(t_eval, cnt, t_b, False), w1[6])
+        return t_b, AT_INSTANT
+    fl[LEFT] = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
+    h_abs = _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f)
+    if h_abs != h_abs:
+        return t, AT_END
+    f, y_new, ys, g_last, points, ybuf = w1[0], w1[1], w1[2], w1[5], w1[3], w1[4]
+    K, Q, values = w2[0], w2[1], w2[2]
+    nan_at = np.full(2, -1.0)
+    stages = int(tab[5][0])
+    while True:
+        t_old = t
+        cnt[N_STEPS] += 1
+        if cnt[N_STEPS] > max_steps:
+            cnt[STATUS], fl[T_STOP] = STEP_LIMIT, t_old
+            return t_old, AT_END
+        if n:
+            ok, t_new, h_abs, attempts = rk_advance(m[0], tab, t, y, f, h_abs, t_b, k, fl[LEFT], rtol, atol,
+                                                    max_step, K, y_new, ys)
+            cnt[NFEV] += attempts * stages
+            if not ok:
+                cnt[STATUS], fl[T_STOP] = TOO_SMALL, t_old
+                return t_old, AT_END
+            rk_dense(tab, K, Q)
+        else:
+            t_new = min(t + h_abs, t_b)
+        h = t_new - t_old
+        fl[LAST_STEP] = h
+        top = _magnitude(y_new) if n else 0.0
+        if batch and not top < bound:
+            # A batch column stops alone at its crossing of the bound (before its events, as the reference's
+            # columns do), or, where the state there is not finite, at the step's start.
+            _crossing(t_old, h, y, Q, t_new, bound, ybuf)
+            if np.all(np.isfinite(ybuf)):
+                return _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
+            cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
+            return t_old, AT_END
+        if not batch and not np.all(np.isfinite(y_new)):
+            cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
+            return t_old, AT_END
+        if E:
+            t_star = scan(m[0], m[8], t_old, t_new, h, y, Q, k, fl[LEFT], armed, g_last, values, points, ybuf,
+                          w1[9], fired, nan_at)
+            if nan_at[1] >= 0:
+                return t_old, _guard_nan(cnt, fl, detail, detail_f, nan_at[0], int(nan_at[1]))
+            if t_star == t_star:
+                rk_value(t_old, h, y, Q, t_star, ybuf)
+                if record_steps:
+                    _ext(m, ybuf, k, w1[6])
+                    _add(bufs, cnt, t_star, w1[6])
+                else:
+                    _take_dense(m, bufs, cnt, t_eval, _due(t_eval, cnt, t_star, False), t_old, h, y, Q, y, k,
+                                ys, w1[6])
+                y[:] = ybuf
+                return t_star, _fire_events(m, t_star, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc,
+                                            w1, w2, bound, batch, detail, detail_f)
+        if not top < bound:
+            return _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
+        _record_step(m, t_old, t_new, h, y, Q, y_new, k, t_new >= t_b, t_eval, record_steps, bufs, cnt, w1)
+        y[:] = y_new
+        if n:
+            f[:] = K[stages]
+        t = t_new
+        if t_new >= t_b:
+            return t_b, AT_INSTANT
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1):
+    """The run (column) stops where max |y| reached the bound on the step's dense output."""
+    ybuf = w1[4]
+    hi = _crossing(t_old, h, y, Q, t_new, bound, ybuf)
+    hit = ybuf.copy()
+    _record_step(m, t_old, hi, h, y, Q, hit, k, False, t_eval, record_steps, bufs, cnt, w1)
+    y[:] = hit
+    cnt[STATUS], fl[T_STOP] = DIVERGED, hi
+    return hi, AT_END
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired, bound, batch, detail,
+            detail_f):
+    """The instant ``t`` that ends the segment from ``t_a``, with the events of the guards that reach zero
+    exactly there (``HybridRun._arrive``, ``_fired_at``); False ends the run."""
+    E = fired.size
+    fired[:] = False
+    if E and t - t_a > tolerance(t):
+        before, at = w2[2][0], w2[2][1]
+        eval_guards(m[0], np.nextafter(t, -np.inf), y, k, before, np.inf)
+        eval_guards(m[0], t, y, k, at, np.inf)
+        bad = first_nan(at)
+        if bad >= 0:
+            _guard_nan(cnt, fl, detail, detail_f, t, bad)
+            return False
+        some = False
+        for e in range(E):
+            # Only a guard that moves continuously onto zero crosses here; one a source's jump at t throws
+            # across zero is no event (the restart after the jump sets the modes).
+            ga, gb = before[e], at[e]
+            moved = abs(gb - ga) <= 1e-9 * max(1.0, max(abs(ga), abs(gb)))
+            d = m[8][e]
+            rising = ga < 0 and gb >= 0
+            falling = ga > 0 and gb <= 0
+            fired[e] = moved and (rising if d > 0 else falling if d < 0 else (rising or falling))
+            some = some or fired[e]
+        if some:
+            return _fire_events(m, t, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, bound,
+                                batch, detail, detail_f) != AT_END
+    return instant(m, t, y, k, gk, fired, False, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound,
+                   batch)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _next_stop(stops, t, t1):
+    i = np.searchsorted(stops, t + tolerance(t), side="right")
+    return stops[i] if i < stops.size else t1
+
+
+@njit(cache=True, error_model="numpy")
+def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_eval, record_steps, bound,
+                  max_steps, stops, gk0, batch):
+    """One hybrid run (column) from ``(t0, y0)`` with values ``k0`` (see the module docstring).
+
+    ``stops``: the breakpoints and ``tstops`` in ``(t0, t1)`` and ``t1``, sorted; ``gk0`` the rates'
+    first counters; ``first_step`` <= 0 for scipy's initial step; ``batch``: the column of a batch
+    (it stops alone at the bound, and on Zeno after the instant).
+
+    Returns ``(ts, rows, events, cnt, fl, y, k, detail, detail_f)``: the record (``rows`` ``[x; h]``),
+    the events ``(n_ev, 2)`` as ``(t, event)``, the counters and times (:mod:`.hybrid_instants`), the
+    final continuous state and values, and what the message of the ending needs.
+    """
+    n, E = y0.size, m[8].size
+    n_ext = m[1].size + m[2].size
+    y, k, gk = y0.copy(), k0.copy(), gk0.copy()
+    cnt = np.zeros(9, dtype=np.int64)
+    fl = np.zeros(4)
+    cnt[STATUS] = RUNNING
+    fl[LAST_STEP] = first_step if first_step > 0 else np.nan
+    fl[SPAN] = t1 - t0
+    detail = np.full(3, -1, dtype=np.int64)
+    detail_f = np.zeros(2)
+    cap = 64 if record_steps else max(t_eval.size, 1)
+    bufs = List()
+    bufs.append(np.empty((cap, 1)))
+    bufs.append(np.empty((cap, n_ext)))
+    bufs.append(np.empty((16, 2)))
+    w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(14), np.empty(n), np.zeros(E), np.empty(n_ext),
+          np.empty(n_ext), np.empty(100), np.empty(E))
+    w2 = (np.empty((int(tab[5][0]) + 1, n)), np.zeros((n, tab[4].shape[1])), np.empty((14, E)),
+          np.zeros((E, 12)))
+    width = 1
+    leaves = m[3]
+    for r in range(leaves.shape[0]):
+        width = max(width, leaves[r, 1], leaves[r, 2], leaves[r, 8])
+    sc = (np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(width))
+    armed = np.zeros(E, dtype=np.bool_)
+    fired = np.zeros(E, dtype=np.bool_)
+    t = t0
+    if record_steps:
+        _ext(m, y, k, w1[6])
+        _add(bufs, cnt, t0, w1[6])
+    if instant(m, t, y, k, gk, fired, True, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound, batch):
+        while t < t1:
+            t_b = min(_next_stop(stops, t, t1), clock_next(m, gk, t1), t1)
+            t_a = t
+            t, outcome = _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval,
+                                  record_steps, bufs, cnt, fl, sc, w1, w2, armed, fired, batch, detail, detail_f)
+            if outcome == AT_END:
+                break
+            if outcome == AT_EVENT:
+                continue                # an event was handled at t: a new segment starts there
+            if not _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired, bound,
+                           batch, detail, detail_f):
+                break
+            if t >= t1 - tolerance(t1):
+                break
+    if cnt[STATUS] == RUNNING:
+        _ext(m, y, k, w1[6])
+        if not record_steps:
+            _take_row(bufs, cnt, t_eval, _due(t_eval, cnt, t1, True), w1[6])
+        elif bufs[0][cnt[N_REC] - 1, 0] < t1:     # a run without steps (no continuous states) ends at t1 too
+            _add(bufs, cnt, t1, w1[6])
+        cnt[STATUS], fl[T_STOP] = SUCCESS, t1
+    r, ne = cnt[N_REC], cnt[N_EV]
+    return (bufs[0][:r, 0].copy(), bufs[1][:r].copy(), bufs[2][:ne].copy(), cnt, fl, y, k, detail, detail_f)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def hybrid_batch(m, tab, t0, t1, Y0, K0, rtol, atol, max_step, first_step, t_eval, bound, max_steps, stops, gk0,
+                 ev_cap):
+    """Every column ``b`` (``Y0[b]``, ``K0[b]``) on its own steps, instants and events, in parallel.
+
+    Returns ``(R, n_rec, EV, CNT, FL, Y, KF, D, DF)``: ``R`` ``(B, len(t_eval), n_ext)`` (NaN where a
+    column recorded nothing), the events of each column (at most ``ev_cap``; ``CNT[b, N_EV]`` says how
+    many it had), and :func:`hybrid_column`'s other results per column.
+    """
+    B, n = Y0.shape
+    n_t = t_eval.size
+    n_ext = m[1].size + m[2].size
+    R = np.full((B, n_t, n_ext), np.nan)
+    EV = np.zeros((B, ev_cap, 2))
+    CNT = np.zeros((B, 9), dtype=np.int64)
+    FL = np.zeros((B, 4))
+    Y = np.zeros((B, n))
+    KF = np.zeros(K0.shape)
+    D = np.zeros((B, 3), dtype=np.int64)
+    DF = np.zeros((B, 2))
+    for b in prange(B):
+        out = hybrid_column(m, tab, t0, t1, Y0[b].copy(), K0[b].copy(), rtol, atol, max_step, first_step, t_eval,
+                            n_t < 0, bound, max_steps, stops, gk0, n_t >= 0)
+        rows, events = out[1], out[2]
+        for i in range(rows.shape[0]):
+            R[b, i, :] = rows[i]
+        for i in range(min(events.shape[0], ev_cap)):
+            EV[b, i, :] = events[i]
+        CNT[b, :], FL[b, :], Y[b, :], KF[b, :], D[b, :], DF[b, :] = out[3], out[4], out[5], out[6], out[7], out[8]
+    return R, EV, CNT, FL, Y, KF, D, DF
