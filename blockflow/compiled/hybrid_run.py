@@ -102,7 +102,7 @@ def _start(model: CompiledModel, system, info: Hybrid, t0: float, x0: np.ndarray
     if batch and x.ndim == 1:
         x = np.repeat(x[:, None], batch, axis=1)
     X = x.reshape(system.n_states, -1)                                  # (n, B or 1)
-    h = HybridModel(system).initial_held(t0, x).reshape(info.n_held, -1)
+    h = HybridModel(system).initial_held(t0, x).reshape(info.n_held, X.shape[1])
     K = np.array(model.k, dtype=float)
     if K.shape[0] != X.shape[1]:
         K = np.repeat(K[:1], X.shape[1], axis=0)
