@@ -123,17 +123,11 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
         return f"method {method!r} has no compiled loop (compiled methods are {list(COMPILED_METHODS)})"
     if lockstep:
         return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
-    info = system.hybrid
     if hybrid and method not in ("RK45", "DOP853"):
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
-    if info is None:
-        return ""
-    if hybrid and system.param_batch:
-        return ("a parameter batch with breakpoints, tstops, sample hits or events runs on the Python backend "
-                "(its columns share the hybrid loop's instants)")
-    if info.needs_plan and system.param_batch:
-        return ("a parameter batch with sample hits, events or modes runs on the Python backend (its columns "
-                "share the hybrid loop's instants)")
+    if hybrid and system.param_batch and method == "DOP853":
+        return ("a DOP853 parameter batch with breakpoints, tstops, sample hits or events runs on the Python "
+                "backend (the compiled hybrid driver batches RK45)")
     return ""
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ParameterError
 from ..solvers import ode as _ode
 from ..solvers import ode_columns as _columns
 from ..solvers.hybrid import needs_hybrid_loop
@@ -50,9 +49,6 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     n = system.n_states
     atol_vec = np.broadcast_to(np.asarray(atol, dtype=float), (n,)).copy()
     if needs_hybrid_loop(system, t0, t1, tstops):
-        if system.param_batch:
-            raise ParameterError("simulate: backend='numba' runs a parameter batch without breakpoints, tstops, "
-                                 "sample hits or events; backend='python' runs it", name="backend", value="numba")
         from .hybrid_run import solve_hybrid_compiled
 
         return solve_hybrid_compiled(model, system, tspan, x0, method=method, rtol=rtol, atol=atol,
