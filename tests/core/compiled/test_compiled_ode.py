@@ -498,15 +498,15 @@ def test_a_gain_swept_through_zero_compiles_nothing_new():
     assert compile_stats()["compiled"] == before["compiled"]
 
 
-def test_a_batch_with_breakpoints_is_refused_and_runs_with_auto():
+def test_a_batch_with_breakpoints_runs_compiled_each_column_a_separate_run():
     d = Diagram()
     d.add("s", Step(time=1.0))
     d.add("g", Gain(1.0))
     d.add("i", Integrator())
     d.connect("s.y", "g.u")
     d.connect("g.y", "i.u")
-    with pytest.raises(NotCompilable, match="parameter batch with breakpoints"):
-        simulate(d, (0, 2), backend="numba", params={"g.k": np.array([1.0, 2.0])})
-    with pytest.warns(BlockflowWarning):
-        res = simulate(d, (0, 2), backend="auto", params={"g.k": np.array([1.0, 2.0])}, t_eval=[2.0])
+    res = simulate(d, (0, 2), backend="numba", params={"g.k": np.array([1.0, 2.0])}, t_eval=[1.0, 2.0])
     np.testing.assert_allclose(res.x[0, -1], [1.0, 2.0], rtol=1e-6)
+    for j, k in enumerate([1.0, 2.0]):
+        one = simulate(d, (0, 2), backend="numba", params={"g.k": k}, t_eval=[1.0, 2.0])
+        np.testing.assert_allclose(res.x[..., j], one.x, rtol=1e-12, atol=1e-12)
