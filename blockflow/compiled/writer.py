@@ -366,7 +366,7 @@ def write_model(system) -> ModelCode:
         w.derivs(step)
     _guards(w, system)
     instant_lines, instants = _instants(w, system)
-    hybrid_functions = write_hybrid(w, system)          # the hybrid driver's inputs and live outputs
+    hybrid_functions = write_hybrid(w, system, instants)          # the hybrid driver's inputs and live outputs
     n, m = len(w.position), system.n_noise
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines

@@ -34,13 +34,20 @@ def instant_leaves(system) -> list[int]:
     return sorted(found)
 
 
-def write_hybrid(w, system) -> list[tuple[str, list[str], str, int]]:
+def write_hybrid(w, system, instants: dict) -> list[tuple[str, list[str], str, int]]:
     """The bodies of ``inputs_<leaf>`` and ``live_<leaf>`` (see the module docstring) as
     ``(name, body lines, output array, its size)``; written before :func:`hybrid_lines` wraps them,
-    since a live output may add places to ``k``."""
+    since a live output may add places to ``k``.
+
+    Raises
+    ------
+    NotCompilable
+        An instant the driver runs (``instants``: :attr:`.writer.ModelCode.instants`) did not trace.
+    """
     info = system.hybrid
     if info is None:
         return []
+    _check_instants(system, instants)
     functions = []
     for leaf in instant_leaves(system):
         path, block = w.leaves[leaf]
@@ -57,6 +64,27 @@ def write_hybrid(w, system) -> list[tuple[str, list[str], str, int]]:
                 w.xs[w.layout.blocks[path]], body)
         functions.append((f"live_{leaf}", body, "y", len(flat_nodes)))
     return functions
+
+
+def _check_instants(system, instants: dict) -> None:
+    """Every instant the driver runs has its compiled function (the hook traced)."""
+    from .writer import NotCompilable, where
+
+    info = system.hybrid
+    needed = [("update", leaf) for leaf, _ in info.sampled if system.leaves[leaf][1].n_states]
+    needed += [("on_event", leaf, event.name) for leaf, _, event in info.events]
+    needed += [("on_restart", leaf) for leaf in info.restarts]
+    for key in needed:
+        if key in instants:
+            continue
+        path, block = system.leaves[key[1]]
+        why = system._traces()[key[1]].failures.get(key[0])
+        detail = f" ({why.line} -- {why.reason})" if why is not None and why.line else (
+            f" ({why.reason})" if why is not None else "")
+        raise NotCompilable(f"{where(path, block)}: {key[0]} does not trace{detail}, and the compiled hybrid "
+                            "driver runs the traced instants; make it follow the batch rule (no float(), no Python "
+                            "if on values, no in-place writes into inputs), or run the diagram with "
+                            "backend='python'", block=path)
 
 
 def hybrid_lines(w, functions, guard) -> list[str]:
