@@ -125,9 +125,6 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
         return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
     if hybrid and method not in ("RK45", "DOP853"):
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
-    if hybrid and system.param_batch and method == "DOP853":
-        return ("a DOP853 parameter batch with breakpoints, tstops, sample hits or events runs on the Python "
-                "backend (the compiled hybrid driver batches RK45)")
     return ""
 
 

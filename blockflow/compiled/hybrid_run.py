@@ -21,8 +21,9 @@ and its results a Solution (:func:`_one`, :func:`_batch`).
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import RK23, RK45
+from scipy.integrate import RK45
 
+from ..errors import ParameterError
 from ..runtime.hybrid import Hybrid, HybridModel
 from ..solvers import ode as _ode
 from ..solvers import ode_columns as _columns
@@ -36,17 +37,10 @@ from .slices import run_sliced
 from .writer import NotCompilable, where
 from .writer_hybrid import instant_leaves
 
-#: The methods whose tableau the driver steps (DOP853 runs the loop of :mod:`.hybrid_segments`).
-DRIVER_METHODS = {"RK45": RK45, "RK23": RK23}
+#: The methods the driver steps, from their tables (:func:`.kernels.rk.rk_tables`).
+DRIVER_METHODS = ("RK45", "RK23", "DOP853")
 #: Events a batch column keeps in the kernel's buffer; a column with more is run again alone.
 EVENT_ROOM = 256
-
-
-def tableau(method: str) -> tuple:
-    """The driver's ``tab`` for ``method`` (scipy's arrays, see :mod:`.kernels.hybrid_rk`)."""
-    cls = DRIVER_METHODS[method]
-    meta = np.array([cls.n_stages, cls.error_estimator_order], dtype=float)
-    return tuple(np.ascontiguousarray(a, dtype=float) for a in (cls.A, cls.B, cls.C, cls.E, cls.P, meta))
 
 
 def _address(model: CompiledModel, system, leaf: int, key: tuple) -> int:
@@ -85,7 +79,7 @@ def tables(model: CompiledModel, system, info: Hybrid, t0: float, t1: float) -> 
         events[e] = (rows[leaf], _address(model, system, leaf, ("on_event", leaf, event.name)), event.terminal)
     clock = SampleClock(info.sampled, t0, t1, [path for path, _ in system.leaves])
     group_of = {leaf: g for g, (_, _, _, members) in enumerate(clock.groups) for leaf in members}
-    m = (model.addresses("rhs", "guards"), xmap, np.ascontiguousarray(code.held_slots, dtype=np.int64), leaves,
+    m = (model.addresses("rhs", "drift_diffusion", "guards"), xmap, np.ascontiguousarray(code.held_slots, dtype=np.int64), leaves,
          np.array([rows[leaf] for leaf in info.restarts], dtype=np.int64),
          np.array([rows[leaf] for leaf, _ in info.sampled], dtype=np.int64),
          np.array([group_of[leaf] for leaf, _ in info.sampled], dtype=np.int64), events,
@@ -117,15 +111,12 @@ def _start(model: CompiledModel, system, info: Hybrid, t0: float, x0: np.ndarray
 def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rtol, atol, max_step, first_step,
                           t_eval, bound, tstops, progress) -> Solution:
     """:func:`blockflow.solvers.hybrid.solve_hybrid` in compiled code (see the module docstring)."""
-    from ..solvers.hybrid import solve_hybrid
+    from .kernels.rk import rk_tables
 
     name = _TWINS.get(method, method)
     if name not in DRIVER_METHODS:
-        from .hybrid_segments import CompiledHybridRun
-
-        return solve_hybrid(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                            first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress,
-                            run_class=lambda *a, **o: CompiledHybridRun(model, *a, **o))
+        raise ParameterError(f"simulate: method {method!r} has no compiled hybrid driver (it steps "
+                             f"{list(DRIVER_METHODS)})", name="method", value=method)
     t0, t1 = float(tspan[0]), float(tspan[1])
     _ode._check_steps(first_step, max_step, tspan)
     _ode._check_rtol(name, rtol)
@@ -139,7 +130,7 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
     atol_arr = np.asarray(atol, dtype=float)
     atol_vec = np.ascontiguousarray(np.broadcast_to(atol_arr if atol_arr.ndim == 0 else atol_arr[info.continuous],
                                                     (info.continuous.size,)))
-    run = _Run(model, system, info, m, tableau(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
+    run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
     result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval)
     if progress is not None:

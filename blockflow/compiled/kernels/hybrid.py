@@ -3,7 +3,7 @@
 The loop of :class:`blockflow.solvers.hybrid.HybridRun` (the reference,
 whose docstring and ``docs/hybrid.md`` give the semantics) for one column:
 segments between instants integrated by the explicit RK step of
-:mod:`.hybrid_rk` (a new solver at every instant: ``f`` evaluated afresh,
+:mod:`.rk` (a new solver at every instant: ``f`` evaluated afresh,
 the first step the last accepted one cut to the segment, or scipy's
 initial step after an event), the blocks seen before the segment's end
 (``t_limit = nextafter(t_b, -inf)``); guards scanned and crossings located
@@ -18,7 +18,7 @@ compiles once per machine (:mod:`.calls`)::
 
     m = (fns, xmap, hslots, leaves, restarts, sampled, sgroup, events, directions, periods, offsets)
 
-* ``fns`` ``[rhs, guards]`` (int64 addresses);
+* ``fns`` ``[rhs, drift_diffusion, guards]`` (int64 addresses, as :mod:`.rk` reads them);
 * ``xmap`` ``(n_states,)``: state element ``i`` is ``y[xmap[i]]`` (continuous)
   or ``k[-xmap[i] - 1]`` (a discrete state: a place of ``k``);
 * ``hslots`` ``(n_held,)``: the places of the held outputs in ``k``;
@@ -31,7 +31,7 @@ compiles once per machine (:mod:`.calls`)::
 * ``events`` ``(E, 3)``: leaf row, ``on_event`` address, terminal; ``directions`` ``(E,)``;
 * ``periods``, ``offsets`` ``(G,)``: the rates; their integer counters ``gk`` are an argument.
 
-``tab`` is the method's tableau (:mod:`.hybrid_rk`). Recording is the
+``tab`` is the method's tables (:func:`.rk.rk_tables`: RK23, RK45, DOP853). Recording is the
 reference's ``_Recorder``: without ``t_eval`` every step and, where
 something jumped at an instant, both sides; with ``t_eval``
 right-continuous at jumps. Rows are ``[x; h]``.
@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit, prange
 from numba.typed import List
 
-from .hybrid_events import eval_guards, first_nan, scan, tolerance
+from .hybrid_events import N_FRACTIONS, eval_guards, first_nan, scan, tolerance
 from .hybrid_instants import (
     AT_END,
     AT_EVENT,
@@ -68,6 +68,8 @@ from .hybrid_instants import (
     TERMINATED,
     TOO_SMALL,
     ZENO,
+    ZENO_BURST,
+    ZENO_SHRINKING,
     _add,
     _due,
     _ext,
@@ -77,7 +79,7 @@ from .hybrid_instants import (
     clock_next,
     instant,
 )
-from .hybrid_rk import evaluate, rk_advance, rk_dense, rk_initial_step, rk_value
+from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -93,19 +95,19 @@ def _magnitude(y):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _crossing(t_old, h, y_old, Q, t_new, bound, out):
+def _crossing(tab, t_old, h, y_old, Q, t_new, bound, out):
     """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` (``solvers.ode._crossing``)."""
     lo, hi = t_old, t_new
     for _ in range(CROSSING_STEPS):
         mid = 0.5 * (lo + hi)
-        rk_value(t_old, h, y_old, Q, mid, out)
+        rk_value(tab, t_old, h, y_old, Q, mid, out)
         if _magnitude(out) < bound:
             lo = mid
         else:
             hi = mid
         if hi - lo <= 1e-12 * max(1.0, abs(hi)):
             break
-    rk_value(t_old, h, y_old, Q, hi, out)
+    rk_value(tab, t_old, h, y_old, Q, hi, out)
     return hi
 
 
@@ -160,14 +162,14 @@ def _guard_nan(cnt, fl, detail, detail_f, t, e):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _record_step(m, t_old, t_new, h, y, Q, y_new, k, end, t_eval, record_steps, bufs, cnt, w1):
+def _record_step(m, tab, t_old, t_new, h, y, Q, y_new, k, end, t_eval, record_steps, bufs, cnt, w1):
     """The step's samples: its end, or the requested times in it (its end too unless the segment ends there)."""
     row = w1[6]
     if record_steps:
         _ext(m, y_new, k, row)
         _add(bufs, cnt, t_new, row)
     else:
-        _take_dense(m, bufs, cnt, t_eval, _due(t_eval, cnt, t_new, not end), t_old, h, y, Q, y, k, w1[4], row)
+        _take_dense(m, tab, bufs, cnt, t_eval, _due(t_eval, cnt, t_new, not end), t_old, h, y, Q, y, k, w1[4], row)
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -178,13 +180,13 @@ def _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, arme
     if y.size == 0:
         h_abs = min(max_step, fl[SPAN] / STILL_STEPS)
     else:
-        evaluate(fns, t, y, k, w1[0], left)
+        _rhs(fns, t, y, k, w1[0], left)
         cnt[NFEV] += 1
         last = fl[LAST_STEP]
         if np.isfinite(last):
             h_abs = min(last, t_b - t)
         else:
-            h_abs, extra = rk_initial_step(fns, t, y, t_b, max_step, w1[0], tab[5][1], rtol, atol, k, left)
+            h_abs, extra = rk_initial_step(fns, tab, t, y, w1[0], k, left, rtol, atol, max_step, 1.0, t_b)
             cnt[NFEV] += extra
     g_last = w1[5]
     if g_last.size:
@@ -196,6 +198,40 @@ def _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, arme
         for e in range(g_last.size):
             armed[e] = g_last[e] != 0
     return h_abs
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _advance(m, tab, t, t_b, y, k, h_abs, rtol, atol, max_step, cnt, fl, w1, w2):
+    """One accepted step from ``t`` (its dense output in ``w2[1]``): ``(t_new, h_abs)``, NaN when the step
+    size collapsed; a segment without continuous states steps in time only (``_Still``)."""
+    if y.size == 0:
+        return min(t + h_abs, t_b), h_abs
+    ok, t_new, h, h_next, nfev = rk_advance(m[0], tab, t, y, w1[0], h_abs, t_b, max_step, k, fl[LEFT], rtol, atol,
+                                            w2[0], w1[1], w1[2])
+    cnt[NFEV] += nfev
+    if not ok:
+        cnt[STATUS], fl[T_STOP] = TOO_SMALL, t
+        return np.nan, h_abs
+    rk_dense(m[0], tab, t, h, y, w1[1], k, fl[LEFT], w2[0], w2[1])
+    cnt[NFEV] += tab.n_extra                 # DOP853's dense output: three more stages (scipy counts them)
+    return t_new, h_next
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _at_crossing(m, tab, t_old, h, t_star, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired,
+                 bound, batch, detail, detail_f):
+    """``HybridRun._event``: cut the step at ``t*``, record up to it, fire the events and restart there."""
+    Q, ybuf = w2[1], w1[4]
+    rk_value(tab, t_old, h, y, Q, t_star, ybuf)
+    if record_steps:
+        _ext(m, ybuf, k, w1[6])
+        _add(bufs, cnt, t_star, w1[6])
+    else:
+        _take_dense(m, tab, bufs, cnt, t_eval, _due(t_eval, cnt, t_star, False), t_old, h, y, Q, y, k, w1[3],
+                    w1[6])
+    y[:] = ybuf
+    return _fire_events(m, t_star, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, bound, batch,
+                        detail, detail_f)
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -213,74 +249,57 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
     h_abs = _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f)
     if h_abs != h_abs:
         return t, AT_END
-    f, y_new, ys, g_last, points, ybuf = w1[0], w1[1], w1[2], w1[5], w1[3], w1[4]
-    K, Q, values = w2[0], w2[1], w2[2]
+    y_new, Q = w1[1], w2[1]
     nan_at = np.full(2, -1.0)
-    stages = int(tab[5][0])
     while True:
         t_old = t
         cnt[N_STEPS] += 1
         if cnt[N_STEPS] > max_steps:
             cnt[STATUS], fl[T_STOP] = STEP_LIMIT, t_old
             return t_old, AT_END
-        if n:
-            ok, t_new, h_abs, attempts = rk_advance(m[0], tab, t, y, f, h_abs, t_b, k, fl[LEFT], rtol, atol,
-                                                    max_step, K, y_new, ys)
-            cnt[NFEV] += attempts * stages
-            if not ok:
-                cnt[STATUS], fl[T_STOP] = TOO_SMALL, t_old
-                return t_old, AT_END
-            rk_dense(tab, K, Q)
-        else:
-            t_new = min(t + h_abs, t_b)
+        t_new, h_abs = _advance(m, tab, t, t_b, y, k, h_abs, rtol, atol, max_step, cnt, fl, w1, w2)
+        if t_new != t_new:
+            return t_old, AT_END
         h = t_new - t_old
         fl[LAST_STEP] = h
         top = _magnitude(y_new) if n else 0.0
         if batch and not top < bound:
             # A batch column stops alone at its crossing of the bound (before its events, as the reference's
             # columns do), or, where the state there is not finite, at the step's start.
-            _crossing(t_old, h, y, Q, t_new, bound, ybuf)
-            if np.all(np.isfinite(ybuf)):
-                return _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
+            _crossing(tab, t_old, h, y, Q, t_new, bound, w1[4])
+            if np.all(np.isfinite(w1[4])):
+                return _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
             cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
             return t_old, AT_END
         if not batch and not np.all(np.isfinite(y_new)):
             cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
             return t_old, AT_END
         if E:
-            t_star = scan(m[0], m[8], t_old, t_new, h, y, Q, k, fl[LEFT], armed, g_last, values, points, ybuf,
+            t_star = scan(m[0], tab, m[8], t_old, t_new, h, y, Q, k, fl[LEFT], armed, w1[5], w2[2], w1[3], w1[4],
                           w1[9], fired, nan_at)
             if nan_at[1] >= 0:
                 return t_old, _guard_nan(cnt, fl, detail, detail_f, nan_at[0], int(nan_at[1]))
             if t_star == t_star:
-                rk_value(t_old, h, y, Q, t_star, ybuf)
-                if record_steps:
-                    _ext(m, ybuf, k, w1[6])
-                    _add(bufs, cnt, t_star, w1[6])
-                else:
-                    _take_dense(m, bufs, cnt, t_eval, _due(t_eval, cnt, t_star, False), t_old, h, y, Q, y, k,
-                                ys, w1[6])
-                y[:] = ybuf
-                return t_star, _fire_events(m, t_star, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc,
-                                            w1, w2, bound, batch, detail, detail_f)
+                return t_star, _at_crossing(m, tab, t_old, h, t_star, y, k, gk, t_eval, record_steps, bufs, cnt,
+                                            fl, sc, w1, w2, fired, bound, batch, detail, detail_f)
         if not top < bound:
-            return _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
-        _record_step(m, t_old, t_new, h, y, Q, y_new, k, t_new >= t_b, t_eval, record_steps, bufs, cnt, w1)
+            return _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
+        _record_step(m, tab, t_old, t_new, h, y, Q, y_new, k, t_new >= t_b, t_eval, record_steps, bufs, cnt, w1)
         y[:] = y_new
         if n:
-            f[:] = K[stages]
+            w1[0][:] = w1[2]              # first same as last: f at the new point
         t = t_new
         if t_new >= t_b:
             return t_b, AT_INSTANT
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _diverge(m, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1):
+def _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1):
     """The run (column) stops where max |y| reached the bound on the step's dense output."""
     ybuf = w1[4]
-    hi = _crossing(t_old, h, y, Q, t_new, bound, ybuf)
+    hi = _crossing(tab, t_old, h, y, Q, t_new, bound, ybuf)
     hit = ybuf.copy()
-    _record_step(m, t_old, hi, h, y, Q, hit, k, False, t_eval, record_steps, bufs, cnt, w1)
+    _record_step(m, tab, t_old, hi, h, y, Q, hit, k, False, t_eval, record_steps, bufs, cnt, w1)
     y[:] = hit
     cnt[STATUS], fl[T_STOP] = DIVERGED, hi
     return hi, AT_END
@@ -353,10 +372,12 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
     bufs.append(np.empty((cap, 1)))
     bufs.append(np.empty((cap, n_ext)))
     bufs.append(np.empty((16, 2)))
-    w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(14), np.empty(n), np.zeros(E), np.empty(n_ext),
-          np.empty(n_ext), np.empty(100), np.empty(E))
-    w2 = (np.empty((int(tab[5][0]) + 1, n)), np.zeros((n, tab[4].shape[1])), np.empty((14, E)),
-          np.zeros((E, 12)))
+    # w1: f, y_new, f_new, points (and scratch), ybuf, g_last, two rows of the record, Zeno's burst, guards
+    w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(max(N_FRACTIONS, n)), np.empty(n), np.zeros(E),
+          np.empty(n_ext), np.empty(n_ext), np.empty(ZENO_BURST), np.empty(E))
+    # w2: the stages, the dense coefficients, the guards at a step's points, Zeno's history per event
+    w2 = (np.zeros((tab.n_rows, n)), np.zeros((tab.n_dense, n)), np.empty((N_FRACTIONS, E)),
+          np.zeros((E, ZENO_SHRINKING + 2)))
     width = 1
     leaves = m[3]
     for r in range(leaves.shape[0]):

@@ -8,7 +8,7 @@ direction each crossing is bracketed on the dense output (Illinois secant
 steps, a bisection every third step) to 4 rounding units, and the earliest
 fires together with every other within :func:`tolerance` of it. A guard
 exactly zero is armed once it has left zero. The model's ``guards`` comes
-in by address (``fns[1]``), evaluated at ``min(t, t_limit)``.
+in by address (``fns[2]``), evaluated at ``min(t, t_limit)``.
 
 A NaN guard stops the scan: ``nan_at[0]`` is set to the time, ``nan_at[1]``
 to the event (the driver ends the run there, and the wrapper raises the
@@ -21,12 +21,10 @@ import numpy as np
 from numba import njit
 
 from .calls import call4
-from .hybrid_rk import rk_value
+from .ode_support import GUARD_FRACTIONS, N_FRACTIONS
+from .rk import rk_value
 
-#: Where guards are checked in each accepted step (blockflow.solvers.hybrid.GUARD_FRACTIONS).
-GUARD_FRACTIONS = (1e-3, 3e-3, 1e-2, 3e-2, 1 / 10, 2 / 10, 3 / 10, 4 / 10, 5 / 10, 6 / 10, 7 / 10, 8 / 10, 9 / 10,
-                   10 / 10)
-N_FRACTIONS = 14
+__all__ = ["GUARD_FRACTIONS", "N_FRACTIONS", "crossed", "eval_guards", "first_nan", "locate", "scan", "tolerance"]
 #: Illinois/bisection iterations at most (as HybridRun._bracket).
 BRACKET_STEPS = 200
 
@@ -49,7 +47,7 @@ def crossed(direction, ga, gb):
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def eval_guards(fns, t, y, k, g, t_limit):
     """Every guard at ``min(t, t_limit)`` into ``g``."""
-    call4(fns[1], t if t < t_limit else t_limit, y, k, g)
+    call4(fns[2], t if t < t_limit else t_limit, y, k, g)
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -71,15 +69,15 @@ def _sign(v):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def guard_at(fns, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g):
+def guard_at(fns, tab, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g):
     """Guard ``e`` at ``t`` on the step's dense output."""
-    rk_value(t_old, h, y_old, Q, t, ybuf)
+    rk_value(tab, t_old, h, y_old, Q, t, ybuf)
     eval_guards(fns, t, ybuf, k, g, t_limit)
     return g[e]
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def bracket(fns, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybuf, g):
+def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybuf, g):
     """The crossing of guard ``e`` in ``(a, b]``: the right end of a bracket 4 rounding units wide."""
     lo, hi, glo, ghi = a, b, ga, gb
     side_lo = _sign(glo)
@@ -93,7 +91,7 @@ def bracket(fns, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybu
             mid = hi - ghi * (hi - lo) / (ghi - glo)
             if not (mid > lo and mid < hi):            # also NaN and inf
                 mid = 0.5 * (lo + hi)
-        v = guard_at(fns, e, mid, t_old, h, y_old, Q, k, t_limit, ybuf, g)
+        v = guard_at(fns, tab, e, mid, t_old, h, y_old, Q, k, t_limit, ybuf, g)
         if direction == 0:
             past = v == 0 or _sign(v) != side_lo
         elif direction > 0:
@@ -108,14 +106,14 @@ def bracket(fns, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybu
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def locate(fns, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired):
+def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired):
     """Locate every crossing ``hit`` in ``(a, b]``; ``fired`` marks the earliest (and those within a
     rounding of it); returns ``t*``."""
     E = directions.size
     times = np.full(E, np.inf)
     for e in range(E):
         if hit[e]:
-            times[e] = bracket(fns, e, directions[e], a, b, ga[e], gb[e], t_old, h, y_old, Q, k, t_limit,
+            times[e] = bracket(fns, tab, e, directions[e], a, b, ga[e], gb[e], t_old, h, y_old, Q, k, t_limit,
                                ybuf, g)
     t_star = np.inf
     for e in range(E):
@@ -127,7 +125,7 @@ def locate(fns, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, y
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def scan(fns, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, values, points, ybuf, g, fired,
+def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, values, points, ybuf, g, fired,
          nan_at):
     """The earliest crossing in ``(t_old, t_new]`` (``HybridRun._crossing``): its time, with ``fired``
     set, or NaN when none (``armed``, ``g_last`` then moved to the step's end); NaN with ``nan_at[1] >= 0``
@@ -137,7 +135,7 @@ def scan(fns, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, 
         points[j] = t_old + (t_new - t_old) * GUARD_FRACTIONS[j]
     points[N_FRACTIONS - 1] = t_new
     for j in range(N_FRACTIONS):
-        rk_value(t_old, h, y_old, Q, points[j], ybuf)
+        rk_value(tab, t_old, h, y_old, Q, points[j], ybuf)
         eval_guards(fns, points[j], ybuf, k, values[j], t_limit)
     every = True
     for e in range(E):
@@ -158,7 +156,7 @@ def scan(fns, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, 
             if any_hit:
                 lo_t = t_old if j == 0 else points[j - 1]
                 ga = g_last.copy() if j == 0 else values[j - 1].copy()
-                return locate(fns, directions, lo_t, points[j], ga, values[j].copy(), hit, t_old, h, y_old, Q,
+                return locate(fns, tab, directions, lo_t, points[j], ga, values[j].copy(), hit, t_old, h, y_old, Q,
                               k, t_limit, ybuf, g, fired)
         settled = True
         for e in range(E):
@@ -180,7 +178,7 @@ def scan(fns, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, 
             hit[e] = arm[e] and crossed(directions[e], g_lo[e], values[j, e])
             any_hit = any_hit or hit[e]
         if any_hit:
-            return locate(fns, directions, lo_t, points[j], g_lo, values[j].copy(), hit, t_old, h, y_old, Q, k,
+            return locate(fns, tab, directions, lo_t, points[j], g_lo, values[j].copy(), hit, t_old, h, y_old, Q, k,
                           t_limit, ybuf, g, fired)
         for e in range(E):
             if values[j, e] != 0:

@@ -14,7 +14,7 @@ from numba import njit
 
 from .calls import call4, call5
 from .hybrid_events import tolerance
-from .hybrid_rk import rk_value
+from .rk import rk_value
 
 RUNNING, SUCCESS, DIVERGED, TOO_SMALL, STEP_LIMIT, NONFINITE, TERMINATED, ZENO, GUARD_NAN = range(-1, 8)
 INSTANT_LIMIT, INSTANT_NONFINITE, INSTANT_DIVERGED = 8, 9, 10
@@ -167,10 +167,10 @@ def _take_row(bufs, cnt, t_eval, stop, row):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _take_dense(m, bufs, cnt, t_eval, stop, t_old, h, y_old, Q, y, k, ybuf, row):
+def _take_dense(m, tab, bufs, cnt, t_eval, stop, t_old, h, y_old, Q, y, k, ybuf, row):
     """The requested times up to ``stop`` from the step's dense output (the rest of the state as now)."""
     for j in range(cnt[J_EVAL], stop):
-        rk_value(t_old, h, y_old, Q, t_eval[j], ybuf)
+        rk_value(tab, t_old, h, y_old, Q, t_eval[j], ybuf)
         _ext(m, ybuf, k, row)
         _add(bufs, cnt, t_eval[j], row)
     cnt[J_EVAL] = stop
