@@ -35,7 +35,7 @@ from .failures import raise_failure
 from .kernels import hybrid_instants as codes
 from .slices import run_sliced
 from .writer import NotCompilable, where
-from .writer_hybrid import instant_leaves
+from .writer_hybrid import instant_leaves, reported_at_run
 
 #: The methods the driver steps, from their tables (:func:`.kernels.rk.rk_tables`).
 DRIVER_METHODS = ("RK45", "RK23", "DOP853")
@@ -45,6 +45,8 @@ EVENT_ROOM = 256
 
 def _address(model: CompiledModel, system, leaf: int, key: tuple) -> int:
     fname = model.code.instants.get(key)
+    if fname is None and reported_at_run(system._traces()[leaf].failures.get(key[0])):
+        return codes.UNTRACED          # the run stops at its first call and the reference raises its error
     if fname is None:
         path, block = system.leaves[leaf]
         raise NotCompilable(f"backend='numba': {where(path, block)}: {key[0]} does not trace, and the compiled "
@@ -133,6 +135,15 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
     run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
     result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval)
+    leaves, events = m[3], m[7]
+    untraced = (leaves[:, [codes.UPDATE, codes.RESTART]] == codes.UNTRACED).any() or (
+        events[:, 1] == codes.UNTRACED).any()
+    if untraced and result.status == "failed":
+        # An instant whose hook did not trace came: the reference runs it and raises the Python backend's error.
+        from ..solvers.hybrid import solve_hybrid
+
+        return solve_hybrid(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+                            first_step=first_step, t_eval=t_eval, bound=bound, tstops=tstops, progress=progress)
     if progress is not None:
         progress.update(result.t_stop)
     return result
@@ -225,6 +236,12 @@ class _Run:
         parts = run_sliced(B, run)
         R, EV, CNT, FL, Y, KF, D, DF = (np.concatenate(p) for p in zip(*parts, strict=True))
         raise_failure(self.model, self.system, KF)
+        nan = np.flatnonzero(CNT[:, codes.STATUS] == codes.GUARD_NAN)
+        if nan.size:                    # the earliest NaN guard of any column, as the reference raises it
+            c = int(nan[np.argmin(DF[nan, 0])])
+            g = np.zeros((len(self.info.events), B))
+            g[int(D[c, 0]), c] = np.nan
+            HybridModel(self.system).check_guards(g, float(DF[c, 0]))
         events = []
         for c in range(B):
             count = int(CNT[c, codes.N_EV])

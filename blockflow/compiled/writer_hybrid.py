@@ -66,6 +66,14 @@ def write_hybrid(w, system, instants: dict) -> list[tuple[str, list[str], str, i
     return functions
 
 
+def reported_at_run(why) -> bool:
+    """Whether a hook that did not trace for ``why`` is a mistake the Python backend reports when the
+    instant comes (a missing return, a wrong shape): the driver stops there and the reference, run
+    again, raises its error, naming the block, the method and ``t``."""
+    reason = "" if why is None else str(why.reason)
+    return "returned None" in reason or "returned shape" in reason
+
+
 def _check_instants(system, instants: dict) -> None:
     """Every instant the driver runs has its compiled function (the hook traced)."""
     from .writer import NotCompilable, where
@@ -79,6 +87,8 @@ def _check_instants(system, instants: dict) -> None:
             continue
         path, block = system.leaves[key[1]]
         why = system._traces()[key[1]].failures.get(key[0])
+        if reported_at_run(why):
+            continue
         detail = f" ({why.line} -- {why.reason})" if why is not None and why.line else (
             f" ({why.reason})" if why is not None else "")
         raise NotCompilable(f"{where(path, block)}: {key[0]} does not trace{detail}, and the compiled hybrid "

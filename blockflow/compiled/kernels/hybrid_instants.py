@@ -25,6 +25,8 @@ ZENO_SHRINKING, ZENO_FRACTION, ZENO_BURST, ZENO_WINDOW = 10, 1e-6, 100, 1e-9
 MAX_INSTANTS = 10**7
 STILL_STEPS = 1000
 CROSSING_STEPS = 60
+#: The address of an instant whose hook did not trace with a mistake the Python backend reports.
+UNTRACED = -1
 #: Columns of the leaf table.
 X_START, N_B, WIDTH_U, INPUTS, UPDATE, RESTART, LIVE, H_START, H_LEN = range(9)
 #: Counters (``cnt``) and floats (``fl``) of a run.
@@ -75,6 +77,10 @@ def _block(m, r, y, k, xb, scatter):
 def _apply(m, r, addr, t, y, k, yu, ku, sc):
     """``x+ = f(t, xb, u, k)`` of leaf row ``r`` with its inputs from ``(yu, ku)``, into ``(y, k)``."""
     u, xb, xnew = sc[0], sc[1], sc[2]
+    if addr == UNTRACED:                  # a hook that does not trace (see the wrapper): the state turns NaN
+        xnew[:] = np.nan
+        _block(m, r, y, k, xnew, True)
+        return
     call4(m[3][r, INPUTS], t, yu, ku, u)
     _block(m, r, y, k, xb, False)
     call5(addr, t, xb, u, k, xnew)

@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from blockflow import Block, BlockflowWarning, Diagram, ScalarForm, simulate
-from blockflow.compiled import NotCompilable
+from blockflow import Block, Diagram, ScalarForm, simulate
 from blocks import Integrator, Step, ZeroOrderHold
 
 BACKENDS = ["python", "numba"]
@@ -158,13 +157,13 @@ def test_a_terminal_event_at_a_coincident_instant_stops_only_its_variant(instant
 
 
 @pytest.mark.parametrize("instant", ["hit", "breakpoint", "tstop"])
-def test_the_compiled_backend_refuses_an_event_batch_and_auto_runs_it(instant):
+def test_the_compiled_backend_runs_an_event_batch_each_variant_at_its_own_instant(instant):
     params = {"alarm.at": np.array([1.0, 1.5])}
-    with pytest.raises(NotCompilable, match="parameter batch"):
-        run_alarm(Alarm(), instant, "numba", params=params)
-    with pytest.warns(BlockflowWarning, match="running on the Python backend"):
-        auto = run_alarm(Alarm(), instant, "auto", params=params)
-    assert sorted((ev.index, ev.t) for ev in auto.events) == [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
+    numba = run_alarm(Alarm(), instant, "numba", params=params)
+    python = run_alarm(Alarm(), instant, "python", params=params)
+    expected = [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
+    assert sorted((ev.index, ev.t) for ev in numba.events) == sorted((ev.index, ev.t) for ev in python.events)
+    assert sorted((ev.index, ev.t) for ev in numba.events) == expected
 
 
 class NoisyAlarm(Alarm):
