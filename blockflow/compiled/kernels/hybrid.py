@@ -95,6 +95,15 @@ def _magnitude(y):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _finite(y):
+    """Whether every element of ``y`` is finite (a loop: ``np.isfinite`` would allocate every step)."""
+    for i in range(y.size):
+        if not np.isfinite(y[i]):
+            return False
+    return True
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _crossing(tab, t_old, h, y_old, Q, t_new, bound, out):
     """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` (``solvers.ode._crossing``)."""
     lo, hi = t_old, t_new
@@ -249,8 +258,8 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
     h_abs = _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f)
     if h_abs != h_abs:
         return t, AT_END
-    y_new, Q = w1[1], w2[1]
-    nan_at = np.full(2, -1.0)
+    y_new, Q, nan_at = w1[1], w2[1], w1[10]
+    nan_at[1] = -1.0
     while True:
         t_old = t
         cnt[N_STEPS] += 1
@@ -267,11 +276,11 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
             # A batch column stops alone at its crossing of the bound (before its events, as the reference's
             # columns do), or, where the state there is not finite, at the step's start.
             _crossing(tab, t_old, h, y, Q, t_new, bound, w1[4])
-            if np.all(np.isfinite(w1[4])):
+            if _finite(w1[4]):
                 return _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
             cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
             return t_old, AT_END
-        if not batch and not np.all(np.isfinite(y_new)):
+        if not batch and not _finite(y_new):
             cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
             return t_old, AT_END
         if E:
@@ -372,9 +381,10 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
     bufs.append(np.empty((cap, 1)))
     bufs.append(np.empty((cap, n_ext)))
     bufs.append(np.empty((16, 2)))
-    # w1: f, y_new, f_new, points (and scratch), ybuf, g_last, two rows of the record, Zeno's burst, guards
+    # w1: f, y_new, f_new, points (and scratch), ybuf, g_last, two rows of the record, Zeno's burst, guards,
+    # where a guard was NaN
     w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(max(N_FRACTIONS, n)), np.empty(n), np.zeros(E),
-          np.empty(n_ext), np.empty(n_ext), np.empty(ZENO_BURST), np.empty(E))
+          np.empty(n_ext), np.empty(n_ext), np.empty(ZENO_BURST), np.empty(E), np.full(2, -1.0))
     # w2: the stages, the dense coefficients, the guards at a step's points, Zeno's history per event
     w2 = (np.zeros((tab.n_rows, n)), np.zeros((tab.n_dense, n)), np.empty((N_FRACTIONS, E)),
           np.zeros((E, ZENO_SHRINKING + 2)))
@@ -382,7 +392,7 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
     leaves = m[3]
     for r in range(leaves.shape[0]):
         width = max(width, leaves[r, 1], leaves[r, 2], leaves[r, 8])
-    sc = (np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(width))
+    sc = (np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(m[9].size))
     armed = np.zeros(E, dtype=np.bool_)
     fired = np.zeros(E, dtype=np.bool_)
     t = t0

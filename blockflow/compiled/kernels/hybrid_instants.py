@@ -115,11 +115,12 @@ def _hits(m, t, y, k, gk, sc):
     updates ``x[k+1]``; the counters advance. True when some leaf was due."""
     periods, offsets, sampled, sgroup, leaves, hslots = m[9], m[10], m[5], m[6], m[3], m[2]
     tol = tolerance(t)
-    due = np.zeros(periods.size, dtype=np.bool_)
+    due = sc[4]                 # 1.0 where the rate has a hit now
     some = False
     for g in range(periods.size):
+        due[g] = 0.0
         if offsets[g] + gk[g] * periods[g] <= t + tol:
-            due[g] = True
+            due[g] = 1.0
             gk[g] += 1
             some = True
     if not some:
@@ -127,14 +128,14 @@ def _hits(m, t, y, k, gk, sc):
     hb = sc[3]
     # In the graph's order: a leaf's live output reads the ones before it, already held.
     for s in range(sampled.size):
-        if due[sgroup[s]]:
+        if due[sgroup[s]] != 0.0:
             r = sampled[s]
             call4(leaves[r, LIVE], t, y, k, hb)
             for i in range(leaves[r, H_LEN]):
                 k[hslots[leaves[r, H_START] + i]] = hb[i]
     for s in range(sampled.size):
         r = sampled[s]
-        if due[sgroup[s]] and leaves[r, UPDATE] != 0:
+        if due[sgroup[s]] != 0.0 and leaves[r, UPDATE] != 0:
             _apply(m, r, leaves[r, UPDATE], t, y, k, y, k, sc)
     return True
 
