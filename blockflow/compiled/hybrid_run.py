@@ -81,7 +81,10 @@ def tables(model: CompiledModel, system, info: Hybrid, t0: float, t1: float) -> 
         events[e] = (rows[leaf], _address(model, system, leaf, ("on_event", leaf, event.name)), event.terminal)
     clock = SampleClock(info.sampled, t0, t1, [path for path, _ in system.leaves])
     group_of = {leaf: g for g, (_, _, _, members) in enumerate(clock.groups) for leaf in members}
-    m = (model.addresses("rhs", "drift_diffusion", "guards"), xmap, np.ascontiguousarray(code.held_slots, dtype=np.int64), leaves,
+    # fns as the RK kernels read them: rhs, drift_diffusion (unused: 0), guards (0 without events); a cfunc
+    # not asked for is not compiled.
+    fns = np.array([model.address("rhs"), 0, model.address("guards") if info.events else 0], dtype=np.int64)
+    m = (fns, xmap, np.ascontiguousarray(code.held_slots, dtype=np.int64), leaves,
          np.array([rows[leaf] for leaf in info.restarts], dtype=np.int64),
          np.array([rows[leaf] for leaf, _ in info.sampled], dtype=np.int64),
          np.array([group_of[leaf] for leaf, _ in info.sampled], dtype=np.int64), events,

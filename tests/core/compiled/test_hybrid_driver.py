@@ -249,3 +249,22 @@ def test_a_nan_guard_raises_the_python_backends_error():
         simulate(d, (0.0, 1.0), backend="numba")
     assert str(numba.value).split(" at t=")[0] == str(python.value).split(" at t=")[0]
     assert "guards() returned NaN for event 'impact'" in str(numba.value)
+
+
+@pytest.mark.parametrize("method", ["RK23", "RK45", "DOP853"])
+def test_each_explicit_method_runs_through_the_same_tables(method):
+    from blockflow import compile
+    from blockflow.compiled import _model_of
+    from blockflow.compiled.hybrid_run import solve_hybrid_compiled
+
+    make, options = examples()["thermostat"]
+    system = compile(make())
+    run = dict(method=method, rtol=1e-8, atol=1e-10, max_step=np.inf, first_step=None, t_eval=None, bound=1e6,
+               tstops=(), progress=None)
+    python = reference.solve_hybrid(system, (0.0, 8.0), system.x0, **run)
+    numba = solve_hybrid_compiled(_model_of(system), system, (0.0, 8.0), system.x0, **run)
+    assert numba.status == python.status == "success"
+    assert numba.n_steps == python.n_steps and numba.nfev == python.nfev
+    assert [ev.name for ev in numba.events] == [ev.name for ev in python.events] and len(numba.events) == 20
+    np.testing.assert_allclose([ev.t for ev in numba.events], [ev.t for ev in python.events], rtol=0, atol=1e-12)
+    assert rel(numba.x, python.x) < 1e-9
