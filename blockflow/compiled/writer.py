@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BlockflowError
 from ..runtime.emit import emit
 from .failures import guarded_body, wrap_calls, wrapper_text
+from .refusals import NotCompilable, where
 from .userfunc import fingerprint as _fingerprint
 from .writer_hybrid import hybrid_exports, hybrid_lines, write_hybrid
 
@@ -42,20 +42,6 @@ from .writer_hybrid import hybrid_exports, hybrid_lines, write_hybrid
 DENSE_PART = 64
 #: numpy's error model: 1/0 is inf and sqrt(-1) NaN, as on the Python backend (not an exception).
 _DECORATOR = '@njit(cache=True, error_model="numpy")'
-
-
-class NotCompilable(BlockflowError):
-    """A diagram (a block of it) that the compiled backend cannot evaluate; the message says which and why.
-
-    Attributes
-    ----------
-    block : str or None
-        The block's name, where one block is the reason.
-    """
-
-    def __init__(self, message: str, *, block: str | None = None) -> None:
-        super().__init__(message)
-        self.block = block
 
 
 @dataclass
@@ -290,11 +276,6 @@ class _Writer:
             noise = self.traced(step.leaf, "diffusion")
             start = step.noise.start
             self.write(step.leaf, noise, [f"g[{start + i}]" for i in range(step.m)], u, xb, self.noise_lines)
-
-
-def where(path: str, block) -> str:
-    """How messages name a block: ``block 'plant' (TransferFunction)``."""
-    return f"block '{path}' ({type(block).__name__})"
 
 
 def _guards(w: _Writer, system) -> None:

@@ -76,7 +76,7 @@ def reported_at_run(why) -> bool:
 
 def _check_instants(system, instants: dict) -> None:
     """Every instant the driver runs has its compiled function (the hook traced)."""
-    from .writer import NotCompilable, where
+    from .refusals import NotCompilable, where
 
     info = system.hybrid
     needed = [("update", leaf) for leaf, _ in info.sampled if system.leaves[leaf][1].n_states]

@@ -11,4 +11,12 @@ it once: a new diagram structure compiles only its own small model module.
 :mod:`.rk` one explicit Runge–Kutta step for every method (tableaux as data),
 :mod:`.ode` the ODE runs built on it, :mod:`.ode_support` what those runs share
 (guard scans, buffers), :mod:`.sde` and :mod:`.brownian` the SDE loops.
+
+They are cached in ``cache_dir()/kernels``, keyed by the text of all the kernel
+files together (:mod:`.cache`): a kernel inlines functions of other kernel files,
+which numba's own key (the function's file) would not see change.
 """
+
+from .cache import install as _install_cache_locator
+
+_install_cache_locator()
