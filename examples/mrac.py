@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="figures", help="folder for the PNG figures (default: figures/)")
     parser.add_argument("--paths", type=int, default=200, help="paths in the S1/S2 ensembles (default: 200)")
     parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
-                        help="simulate's backend: numba runs the whole loop compiled (pip install -e '.[fast]')")
+                        help="simulate's backend: numba runs the whole loop compiled")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -520,7 +520,7 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=48, help="grid points per axis (default: 48)")
     parser.add_argument("--t1", type=float, default=100.0, help="simulated time per point, s (default: 100)")
     parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
-                        help="simulate's backend: numba runs the sweep compiled (pip install -e '.[fast]')")
+                        help="simulate's backend: numba runs the sweep compiled")
     cluster = parser.add_mutually_exclusive_group()
     cluster.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster at ADDRESS")
     cluster.add_argument("--workers", type=int, metavar="K", help="start a LocalCluster of K worker processes")

@@ -25,9 +25,9 @@ cache directory refused (:mod:`.module`), and Ctrl-C stops a run
 ``backend="numba"`` refuses what it cannot run (:class:`NotCompilable`,
 naming the block or option and the reason); ``backend="auto"`` runs such a
 diagram on the Python backend with a one-line :class:`~blockflow.BlockflowWarning`.
-Without numba, ``backend="numba"`` raises
-:class:`~blockflow.errors.OptionalDependencyError` naming the extra
-(``pip install -e ".[fast]"``).
+numba is a dependency of blockflow; where a broken install cannot import
+it, ``backend="numba"`` raises :class:`~blockflow.errors.OptionalDependencyError`
+saying so and how to reinstall it.
 """
 
 from __future__ import annotations
@@ -47,22 +47,28 @@ __all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "co
 BACKENDS = ("python", "numba", "auto")
 #: The methods the compiled loops implement.
 COMPILED_METHODS = ("RK45", "DOP853", "EM", "Milstein", "SRA1")
-_EXTRA = 'pip install -e ".[fast]"'
+_EXTRA = "reinstall it (pip install --force-reinstall numba)"
 
 
 def numba_available() -> bool:
-    """Whether numba can be imported."""
+    """Whether numba can be imported (it is a dependency of blockflow; a broken install may still lack it)."""
+    return not numba_import_error()
+
+
+def numba_import_error() -> str:
+    """Why numba cannot be imported here ('' when it can): the ImportError's words."""
     try:
         import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    except ImportError as exc:
+        return f"{type(exc).__name__}: {exc}"
+    return ""
 
 
 def _require_numba() -> None:
     if not numba_available():
-        raise OptionalDependencyError(f"backend='numba' needs numba, an optional dependency of blockflow: {_EXTRA} "
-                                      "(or pip install numba); backend='python' runs without it")
+        why = numba_import_error() or "numba cannot be imported"
+        raise OptionalDependencyError(f"backend='numba' needs numba, a dependency of blockflow that cannot be "
+                                      f"imported here ({why}): {_EXTRA}; backend='python' runs without it")
 
 
 @dataclass

@@ -102,8 +102,8 @@ def _require_numba(what: str) -> None:
     try:
         import numba  # noqa: F401
     except ImportError:
-        raise OptionalDependencyError(f"{what} needs numba, an optional dependency of blockflow: "
-                                      'pip install -e ".[fast]" (or pip install numba)') from None
+        raise OptionalDependencyError(f"{what} needs numba, a dependency of blockflow that cannot be "
+                                      "imported here: reinstall it (pip install --force-reinstall numba)") from None
 
 
 _item_func = None

@@ -390,11 +390,11 @@ def test_an_unknown_backend_is_a_parameter_error():
         simulate(opaque_loop(), (0, 1), backend="fortran")
 
 
-def test_without_numba_the_message_names_the_extra(monkeypatch):
+def test_without_numba_the_message_says_to_reinstall_it(monkeypatch):
     import blockflow.compiled as compiled
 
     monkeypatch.setattr(compiled, "numba_available", lambda: False)
-    with pytest.raises(OptionalDependencyError, match=r'pip install -e "\.\[fast\]"'):
+    with pytest.raises(OptionalDependencyError, match=r"a dependency of blockflow .*pip install --force-reinstall numba"):
         simulate(opaque_loop(), (0, 1), backend="numba")
     res = simulate(opaque_loop(), (0, 1), backend="auto")       # auto: the Python backend, silently
     assert res.status == "success"
