@@ -27,7 +27,7 @@ from .errors import (
     WidthMismatchError,
     WiringError,
 )
-from .grid import Grid, grid
+from .grid import Grid, grid  # the module first, then the name: blockflow.grid is the function
 from .io.expressions import Expression, expression
 from .io.files import load, save
 from .io.registry import register_block, register_function

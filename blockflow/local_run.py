@@ -183,7 +183,7 @@ def _flat_params(params):
     """``(params, grid)``: a :class:`~blockflow.grid.Grid` as its flat batch
     (the point index on a trailing axis, C order) and the grid itself;
     anything else as it is, with no grid."""
-    from .grid import Grid
+    from .model.grid import Grid
 
     if isinstance(params, Grid):
         return params.flat(), params

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlockflowError, ParameterError
-from ..grid import Grid
+from ..model.grid import Grid
 from ..model.checks import real_array
 
 

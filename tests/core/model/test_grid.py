@@ -179,3 +179,16 @@ def test_vector_axis_sweeps_a_transfer_function_denominator():
     k = np.array([1.0, 4.0])[:, None]
     expected = k / (np.array(dens)[None, :, 2] + k)
     np.testing.assert_allclose(res.signal("plant.y")[0, -1], expected, rtol=1e-7)
+
+
+def test_the_old_module_path_and_the_top_level_function_are_the_same_grid():
+    """``blockflow.grid`` is the function, ``from blockflow.grid import Grid`` still imports, and both are
+    :mod:`blockflow.model.grid`'s (the module moved there)."""
+    import importlib
+
+    import blockflow
+
+    old, new = importlib.import_module("blockflow.grid"), importlib.import_module("blockflow.model.grid")
+
+    assert blockflow.grid is new.grid and old.grid is new.grid and old.Grid is new.Grid
+    assert callable(blockflow.grid) and blockflow.grid({"a.b": [1.0, 2.0]}).shape == (2,)
