@@ -12,7 +12,6 @@ everything computed up to that time with status ``"diverged"``.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,23 +22,25 @@ from . import status as messages
 from .jacobians import jacobian_options
 from .ode_columns import COLUMN_METHODS, solve_columns
 from .solution import Solution
-from .status import FORTRAN_CODES
 
-#: ``solve_ivp`` methods, and scipy's compiled Dormand–Prince codes (``scipy.integrate.ode``).
+#: ``solve_ivp`` methods, and "dopri5" / "dop853": names of Hairer's Dormand–Prince codes, run as
+#: RK45 / DOP853 (the same methods; the compiled loop on the compiled path, ``solve_ivp`` here).
 ODE_METHODS = ("RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853")
+#: The method that runs for each of those names.
+SCIPY_TWINS = {"dopri5": "RK45", "dop853": "DOP853"}
 _IMPLICIT = ("BDF", "Radau")
 #: Steps in a row that leave t where it was before a run is called stalled.
 _MAX_STALLED = 100
 #: The most steps one ODE run may take: a run that needs more (a span far
 #: longer than the dynamics, or a tiny max_step) ends as "failed" and says so.
 MAX_STEPS = 10**7
-_FORTRAN = ("dopri5", "dop853")
 
 
 #: The one solution type (see :mod:`.solution`), by its ODE name.
 ODESolution = Solution
 
-_SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
+_SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau,
+            "dopri5": RK45, "dop853": DOP853}     # messages name the method as it was asked for
 
 
 def _magnitude(y: np.ndarray) -> float:
@@ -211,7 +212,7 @@ def _ending(system, end: _End, method, fun, to_x, t1, rtol, atol, bound, label) 
 
 def _check_rtol(method: str, rtol: float) -> None:
     floor = 100 * np.finfo(float).eps
-    if method not in _FORTRAN and rtol < floor:
+    if rtol < floor:
         raise ParameterError(f"simulate: rtol got {rtol!r}, below {floor:.3g} (100 machine epsilons), the smallest "
                              f"that {method} accepts", name="rtol", value=rtol)
 
@@ -291,11 +292,8 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         options["first_step"] = first_step
     check_start(x0, bound)
     with np.errstate(all="ignore"):
-        if method in _FORTRAN:
-            return _solve_fortran(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                                  first_step=first_step, t_eval=t_eval, bound=bound, progress=progress)
-        if system.param_batch and method in COLUMN_METHODS and not lockstep:
-            return solve_columns(system, tspan, x0, method=method, rtol=rtol, atol=atol, max_step=max_step,
+        if system.param_batch and SCIPY_TWINS.get(method, method) in COLUMN_METHODS and not lockstep:
+            return solve_columns(system, tspan, x0, method=SCIPY_TWINS.get(method, method), rtol=rtol, atol=atol, max_step=max_step,
                                  first_step=first_step, t_eval=t_eval, bound=bound, progress=progress,
                                  max_steps=MAX_STEPS)
         return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
@@ -327,137 +325,3 @@ def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) 
     status, message = _ending(system, end, method, plain, to_x, t1, options["rtol"], options["atol"], bound,
                               _label_of(system, batch))
     return Solution(t, x, status, message, nfev, end.t_stop, n_steps=n_steps)
-
-
-class _FortranCalls:
-    """The callbacks of scipy's DOPRI codes, and what they saw.
-
-    ``rhs`` counts its calls. An exception cannot cross the Fortran code: it
-    is kept, the code is made to give up (NaN derivatives), and it is raised
-    once the code has returned. ``solout``, called at the start of each
-    ``integrate`` and after every accepted step, reports progress, stops
-    the run at the divergence bound, and records each step when ``record``.
-    """
-
-    def __init__(self, evaluate, bound: float, record: bool, progress) -> None:
-        self.bound, self.record, self.progress = bound, record, progress
-        self.steps = 0
-        self.raised: list[BaseException] = []
-        self.ts: list = []
-        self.ys: list = []
-        self.diverged: list = []
-        self.starting = True
-        count, raised = self._count, self.raised = [0], self.raised
-
-        def rhs(t, y):
-            # A closure, not a method: the codes call it once per evaluation.
-            count[0] += 1
-            if raised:
-                return np.full(y.shape, np.nan)
-            try:
-                return evaluate(t, y)
-            except Exception as exc:
-                raised.append(exc)
-                return np.full(y.shape, np.nan)
-
-        self.rhs = rhs
-
-    @property
-    def calls(self) -> int:
-        """Right-hand-side evaluations so far."""
-        return self._count[0]
-
-    def solout(self, t, y):
-        if self.starting:
-            self.starting = False
-        else:
-            self.steps += 1
-        if self.raised:
-            return -1
-        if self.progress is not None:
-            self.progress.update(t)
-        if not (y.max() < self.bound and -y.min() < self.bound):          # also true for NaN
-            self.diverged.append((t, y.copy()))
-            return -1
-        if self.record:
-            self.ts.append(t)
-            self.ys.append(y.copy())
-        return 0
-
-    def integrate(self, solver, t: float) -> None:
-        """One run of the code, from where it is to ``t``."""
-        self.starting = True
-        solver.integrate(t)
-
-
-def _fortran_options(rtol, atol, max_step, first_step) -> dict:
-    options = {"rtol": rtol, "atol": atol, "nsteps": MAX_STEPS}
-    if np.isfinite(max_step):
-        options["max_step"] = max_step
-    if first_step is not None:
-        options["first_step"] = first_step
-    return options
-
-
-def _run_fortran(solver, calls: _FortranCalls, t1: float, t_eval) -> None:
-    """Integrate to ``t1``, recording every step, or to each time of ``t_eval``
-    in turn (the code lands its last step there)."""
-    with warnings.catch_warnings():
-        # The codes warn on failure; the result's status and message say it instead.
-        warnings.simplefilter("ignore", UserWarning)
-        if t_eval is None:
-            calls.integrate(solver, t1)
-            return
-        for t in t_eval:
-            if t > solver.t:
-                calls.integrate(solver, t)
-            if calls.diverged or not solver.successful():
-                break
-            calls.ts.append(t)
-            calls.ys.append(solver.y.copy())
-
-
-def _fortran_end(solver, diverged: list, t1: float) -> _End:
-    """How a DOPRI run ended; its return codes in words (:data:`.status.FORTRAN_CODES`)."""
-    if diverged and np.all(np.isfinite(diverged[0][1])):
-        t_stop, y_stop = diverged[0]
-        return _End("diverged", "", t_stop, y_stop)
-    if diverged or not solver.successful():
-        # The codes hold their last accepted step, which is finite (they never accept a NaN one).
-        code = solver.get_return_code()
-        status = "nonfinite" if diverged else ("limit" if code == -2 else "failed")
-        detail = f"{FORTRAN_CODES.get(code, 'return code')}, return code {code}"
-        return _End(status, detail, float(solver.t), np.array(solver.y))
-    return _End("success", "", float(t1), None)
-
-
-def _solve_fortran(system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,
-                   progress) -> Solution:
-    """scipy's compiled DOPRI5 / DOP853 (Hairer & Wanner), whose stepping costs
-    far less Python per right-hand-side call than ``solve_ivp``.
-
-    Without ``t_eval`` every accepted step is recorded through the codes'
-    ``solout`` callback; with it, the code integrates to each requested time
-    exactly (it lands its last step there). ``solout`` also stops the run at
-    the divergence bound. Their return codes are translated into words.
-    """
-    from scipy.integrate import ode
-
-    if system.param_batch:
-        raise ParameterError(f"simulate: method {method!r} does not take parameter batches; use 'RK45'",
-                             name="method", value=method)
-    t0, t1 = tspan
-    evaluate = system.backend(batched=False).rhs
-    calls = _FortranCalls(evaluate, bound, t_eval is None, progress)
-    solver = ode(calls.rhs).set_integrator(method, **_fortran_options(rtol, atol, max_step, first_step))
-    solver.set_solout(calls.solout)
-    solver.set_initial_value(np.asarray(x0, dtype=float), t0)
-    _run_fortran(solver, calls, t1, t_eval)
-    if calls.raised:
-        raise calls.raised[0]
-    t_out = np.array(calls.ts)
-    y_out = np.array(calls.ys).T if calls.ys else np.zeros((np.size(x0), 0))
-    end = _fortran_end(solver, calls.diverged, t1)
-    status, message = _ending(system, end, method, evaluate, lambda y: y, t1, rtol, atol, bound,
-                              _label_of(system, 0))
-    return Solution(t_out, y_out, status, message, calls.calls, float(end.t_stop), n_steps=calls.steps)

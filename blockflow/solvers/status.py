@@ -20,16 +20,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import RK45
 
-#: Return codes of scipy's DOPRI5/DOP853 (``scipy.integrate.ode``), in words.
-FORTRAN_CODES = {
-    1: "integration finished",
-    2: "interrupted by the divergence check",
-    -1: "the input is not consistent (check rtol, atol, max_step and first_step)",
-    -2: "the step count limit was reached",
-    -3: "step size too small",
-    -4: "the problem is probably stiff",
-}
-
 
 def diverged(t: float, label: str, value: float, bound: float) -> str:
     """An ODE run whose state ``label`` reached ``value``, past the bound, at ``t``.

@@ -258,12 +258,13 @@ def test_ode_and_sde_runs_return_the_same_solution_type(method):
     assert sde_sol.diverged_at.shape == (2,) and np.all(np.isnan(sde_sol.diverged_at))
 
 
-def test_fortran_step_count_over_several_t_eval_runs():
+def test_dopri5_is_rk45_step_for_step():
+    """The Fortran codes are gone: "dopri5" is solve_ivp's RK45, the same steps and evaluations."""
     system = compile(lag_diagram())
-    every = ode.solve_ode(system, (0.0, 1.0), np.zeros(1), method="dopri5")
-    sampled = ode.solve_ode(system, (0.0, 1.0), np.zeros(1), method="dopri5", t_eval=np.array([0.0, 0.5, 1.0]))
-    assert every.n_steps == every.t.size - 1
-    assert 0 < sampled.n_steps <= every.n_steps + 2
+    named = ode.solve_ode(system, (0.0, 1.0), np.zeros(1), method="dopri5")
+    twin = ode.solve_ode(system, (0.0, 1.0), np.zeros(1), method="RK45")
+    assert named.n_steps == named.t.size - 1 == twin.n_steps and named.nfev == twin.nfev
+    np.testing.assert_array_equal(named.x, twin.x)
 
 
 # -- the solvers see a System only through its backend and descriptive attributes -------
