@@ -46,7 +46,7 @@ for _old, _new in {
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",
     "drawing": "analysis.drawing", "fused": "runtime.fused", "codegen": "runtime.codegen",
-    "_contract": "testing.contract",
+    "_contract": "testing.contract", "local_run": "run.local",
 }.items():
     _module = _sys.modules.setdefault(f"{__name__}.{_old}", _import_module(f"{__name__}.{_new}"))
     globals().setdefault(_old, _module)      # not over a public name: blockflow.linearize is the function

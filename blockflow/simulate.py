@@ -8,15 +8,10 @@ from typing import Any
 import numpy as np
 
 from .errors import ParameterError
-from .local_run import (
-    MAX_PATHS,
-    _check_flag,
-    _check_seed,
-    _flat_params,
-    simulate_local,
-)
 from .model.diagram import Diagram
 from .results.result import SimulationResult
+from .run.local import run_local
+from .run.options import MAX_PATHS, RunOptions
 from .runtime.system import System
 
 __all__ = ["MAX_PATHS", "simulate"]
@@ -44,8 +39,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     method : str, optional
         ODE: a ``scipy.integrate.solve_ivp`` method, "RK45", "RK23", "DOP853",
         "LSODA", "BDF" or "Radau" (BDF and Radau get the Jacobian sparsity
-        the diagram's graph implies), or "dopri5" / "dop853", scipy's
-        compiled Dormand–Prince codes, which cost far less per step. SDE: "EM", "Milstein" or "SRA1" (see
+        the diagram's graph implies), or "dopri5" / "dop853", the names of
+        Hairer's Dormand–Prince codes, which run as RK45 / DOP853. SDE: "EM", "Milstein" or "SRA1" (see
         :mod:`blockflow.solvers.sde`). Default: "RK45" without noise;
         adaptive "SRA1" for additive noise; "Milstein" otherwise. An ODE
         method on a noisy diagram integrates its deterministic part.
@@ -73,8 +68,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         ``grid({"r.value": amplitudes, "n.omega": freqs})`` runs the outer
         product, and the result's batch axes are the grid's
         (see :func:`blockflow.grid`). Every variant integrates on its own
-        adaptive steps (see :mod:`blockflow.solvers.ode_columns`), unless
-        ``lockstep``.
+        adaptive steps (see :mod:`blockflow.solvers.ode_columns`).
     inputs : mapping, optional
         Signals for the diagram's exposed inputs: source blocks, functions of
         ``t`` or constants (only with a Diagram).
@@ -119,23 +113,21 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         SDE runs: the paths are the seed's paths ``first_path`` ..
         ``first_path + n_paths - 1`` (a slice of a larger ensemble, bit for bit).
     lockstep : bool
-        ODE batches with RK45, RK23 or DOP853: True integrates the batch as one
-        ODE with shared steps (the worst variant sets the step; the first to
-        diverge stops them all), which is 10-25 % faster when every variant
-        lives and needs similar steps (``benchmarks/bench_scale.py``); False
-        (the default) gives every variant its own steps. The implicit
-        methods, LSODA and the hybrid loop always step a batch together.
-        Adaptive SDE ensembles: True shares the steps (the worst path sets
-        them), a little faster in wall time for S1 with 1000 paths, but a
-        path is then not its own run and a chunk not the ensemble's slice.
+        Deprecated, and does nothing: every column of a batch (variant or
+        path) runs on its own steps, as a separate run of it would. True
+        warns (:class:`DeprecationWarning`); a result that shared steps gave
+        before may differ from the one now by the method's error (each column
+        is now within its own tolerance, not the worst column's steps').
     backend : {"python", "numba", "auto"}
-        "python" (the default): scipy's solvers and blockflow's own SDE loop
-        on numpy. "numba": the whole loop in machine code
-        (:mod:`blockflow.compiled`; methods RK45, DOP853, EM, Milstein,
-        SRA1), the same steps and paths; what it cannot compile is refused
-        with :class:`~blockflow.compiled.NotCompilable` naming the block or
-        option. "auto": numba where it can, else the Python backend with a
-        one-line warning. Needs the ``fast`` extra (``pip install -e ".[fast]"``).
+        "python" (the default): the reference, scipy's solvers and
+        blockflow's own SDE loop on numpy. "numba": the whole loop in machine
+        code (:mod:`blockflow.compiled`; methods RK45, DOP853, EM, Milstein,
+        SRA1, and "dopri5" / "dop853" on the RK45 / DOP853 loop), the same
+        steps and paths; what it cannot compile is refused with
+        :class:`~blockflow.compiled.NotCompilable` naming the block or option.
+        "auto": compiled wherever the diagram traces and the method has a
+        compiled loop, the reference otherwise, with no warning:
+        ``res.backend`` says which ran and ``res.backend_reason`` why.
 
     Returns
     -------
@@ -144,29 +136,19 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         for a parameter batch and ``(n_paths,)`` for an ensemble. A diverging
         or failing integration is reported in ``status`` and ``message``, not
         raised. Errors in the model itself (wiring, a block that raises) are
-        raised as :class:`BlockflowError` subclasses.
+        raised as :class:`BlockflowError` subclasses. ``backend`` ("numba"
+        or "python") and ``backend_reason`` say which path ran and why.
     """
+    options = RunOptions.build(tspan, method=method, rtol=rtol, atol=atol, max_step=max_step, first_step=first_step,
+                               t_eval=t_eval, tstops=tstops, divergence_bound=divergence_bound, dt=dt, seed=seed,
+                               n_paths=n_paths, first_path=first_path, noise=noise, progress=progress, keep=keep,
+                               lockstep=lockstep, backend=backend, stacklevel=2)
     if executor is not None:
-        return _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path, seed, keep, progress,
-                            {"method": method, "rtol": rtol, "atol": atol, "max_step": max_step,
-                             "first_step": first_step, "t_eval": t_eval, "x0": x0, "inputs": inputs,
-                             "divergence_bound": divergence_bound, "dt": dt, "noise": noise, "tstops": tstops,
-                             "lockstep": lockstep, "backend": backend})
+        from .run.distributed import run_distributed
+
+        return run_distributed(model, options, executor=executor, chunk_size=chunk_size, params=params, x0=x0,
+                               inputs=inputs)
     if chunk_size is not None:
         raise ParameterError(f"simulate: chunk_size={chunk_size!r} splits a batch over an executor; pass executor=",
                              name="chunk_size", value=chunk_size)
-    return simulate_local(model, tspan, method=method, rtol=rtol, atol=atol, max_step=max_step,
-                          first_step=first_step, t_eval=t_eval, x0=x0, params=params, inputs=inputs,
-                          divergence_bound=divergence_bound, dt=dt, seed=seed, n_paths=n_paths, noise=noise,
-                          progress=progress, tstops=tstops, keep=keep, first_path=first_path, lockstep=lockstep,
-                          backend=backend)
-
-
-def _distributed(model, tspan, executor, chunk_size, params, n_paths, first_path, seed, keep, progress, options):
-    """The batch split into chunks on ``executor`` (:mod:`blockflow.distributed`)."""
-    from .distributed import run_distributed
-
-    params, grid = _flat_params(params)      # run_distributed checks the span, n_paths and first_path
-    return run_distributed(model, tspan, executor=executor, chunk_size=chunk_size, params=params, grid=grid,
-                           n_paths=n_paths, first_path=first_path, seed=_check_seed(seed), keep=keep,
-                           progress=_check_flag("progress", progress, (True, False, "auto")), options=options)
+    return run_local(model, options, params=params, x0=x0, inputs=inputs)

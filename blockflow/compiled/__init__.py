@@ -23,8 +23,10 @@ cache directory refused (:mod:`.module`), and Ctrl-C stops a run
 (:mod:`.slices`).
 
 ``backend="numba"`` refuses what it cannot run (:class:`NotCompilable`,
-naming the block or option and the reason); ``backend="auto"`` runs such a
-diagram on the Python backend with a one-line :class:`~blockflow.BlockflowWarning`.
+naming the block or option and the reason); ``backend="auto"`` (the
+default) runs such a diagram on the reference path, silently: the result's
+``backend`` and ``backend_reason`` say which ran and why
+(:func:`compiled_or_reason`).
 numba is a dependency of blockflow; where a broken install cannot import
 it, ``backend="numba"`` raises :class:`~blockflow.errors.OptionalDependencyError`
 saying so and how to reinstall it.
@@ -33,15 +35,15 @@ saying so and how to reinstall it.
 from __future__ import annotations
 
 import re
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import BlockflowWarning, OptionalDependencyError
+from ..errors import OptionalDependencyError
 from .writer import ModelCode, NotCompilable, write_model
 
-__all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "compile_stats", "prepare"]
+__all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "compile_stats", "compiled_or_reason",
+           "prepare"]
 
 #: simulate's ``backend=`` values.
 BACKENDS = ("python", "numba", "auto")
@@ -123,12 +125,10 @@ def compile_stats() -> dict:
     return stats()
 
 
-def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
+def _why_not(system, method: str, *, hybrid: bool) -> str:
     """Why the compiled loops cannot run this (system, method) ('' when they can)."""
     if method not in COMPILED_METHODS:
         return f"method {method!r} has no compiled loop (compiled methods are {list(COMPILED_METHODS)})"
-    if lockstep:
-        return "lockstep=True (shared steps) runs on the Python backend; the compiled loops step columns alone"
     info = system.hybrid
     if hybrid and method not in ("RK45", "DOP853"):
         return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
@@ -143,50 +143,63 @@ def _why_not(system, method: str, *, lockstep: bool, hybrid: bool) -> str:
     return ""
 
 
-def prepare(system, backend: str, method: str, *, lockstep: bool = False, hybrid: bool = False):
-    """The :class:`CompiledModel` that runs ``system`` with ``method``, or None for the Python backend.
+def prepare(system, backend: str, method: str, *, hybrid: bool = False):
+    """The :class:`CompiledModel` that runs ``system`` with ``method``, or None for the reference path.
+
+    ``prepare(...)`` is ``compiled_or_reason(...)[0]``: see there.
+    """
+    return compiled_or_reason(system, backend, method, hybrid=hybrid)[0]
+
+
+def compiled_or_reason(system, backend: str, method: str, *, hybrid: bool = False):
+    """``(model, reason)``: the :class:`CompiledModel` that runs ``system`` with ``method`` and the
+    sentence ``"compiled"``, or None and why the reference path runs instead.
 
     Parameters
     ----------
     system : System
         The compiled system (parameters set).
     backend : str
-        One of :data:`BACKENDS`.
+        ``"python"``, ``"numba"`` or ``"auto"``.
     method : str
-        The integration method.
-    lockstep, hybrid : bool
-        simulate's ``lockstep``; whether the run has breakpoints or tstops.
+        The integration method (a compiled loop's name: "RK45", not "dopri5").
+    hybrid : bool
+        Whether the run has instants (breakpoints, tstops, sample hits, events).
 
     Returns
     -------
-    CompiledModel or None
-        None for ``backend="python"``, and for ``"auto"`` when the system
-        cannot be compiled (after a one-line warning saying why).
+    model : CompiledModel or None
+        None for ``backend="python"``, for a system without states, and for
+        ``"auto"`` when the system cannot be compiled (no warning: the reason says why).
+    reason : str
+        ``"compiled"``, or why the reference path runs: the option, the method,
+        the block and line that does not trace, numba missing.
 
     Raises
     ------
     NotCompilable
         ``backend="numba"`` and the system or method cannot be compiled.
     OptionalDependencyError
-        ``backend="numba"`` without numba.
+        ``backend="numba"`` where numba cannot be imported.
     """
     if backend == "python":
-        return None
-    if backend == "auto" and not numba_available():
-        return None
-    _require_numba()
+        return None, "backend='python' asked for: the reference path"
+    if not numba_available():
+        if backend == "numba":
+            _require_numba()
+        return None, (f"numba cannot be imported ({numba_import_error() or 'a broken install'}): the reference "
+                      "path ran; reinstall numba (pip install --force-reinstall numba)")
     if not system.n_states:
-        return None                   # nothing to integrate: the signals are evaluated as on every backend
-    why = _why_not(system, method, lockstep=lockstep, hybrid=hybrid)
+        return None, "no states to integrate: the signals are evaluated, on every backend alike"
+    why = _why_not(system, method, hybrid=hybrid)
     try:
         if why:
             raise NotCompilable(f"backend='numba' cannot run this: {why}; backend='python' (or 'auto') runs it")
-        return _model_of(system)
+        return _model_of(system), "compiled"
     except NotCompilable as exc:
         if backend == "numba":
             raise
-        warnings.warn(f"backend='auto': running on the Python backend: {exc}", BlockflowWarning, stacklevel=4)
-        return None
+        return None, why or str(exc)
 
 
 def _model_of(system) -> CompiledModel:

@@ -76,15 +76,17 @@ module has the run. The errors are in :mod:`blockflow.errors`.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from ..errors import DistributedError, DistributedExtraError, ParameterError, VariantError
-from ..local_run import MAX_PATHS, _check_count, _check_tspan, _system_of
 from ..model.diagram import Diagram
 from ..results.progress import ChunkProgress
 from ..results.result import SimulationResult
+from ..run.local import system_of
+from ..run.options import RunOptions
 from ..runtime.system import System
 from ..solvers.ode_columns import DEFAULT_SAMPLES
 from ..solvers.sde import SDE_METHODS
@@ -98,8 +100,9 @@ from .worker import SYSTEMS_KEPT, _Record, _Task, run_chunk
 __all__ = [
     "CHUNKS_PER_WORKER", "DEFAULT_SAMPLES", "DISTRIBUTED_EXTRA", "MIN_CHUNK", "RETRIES", "SYSTEMS_KEPT", "Chunk",
     "DistributedError", "DistributedExtraError", "VariantError", "default_chunk_size", "local_cluster",
-    "plan_chunks", "require_distributed", "run_chunk", "run_distributed",
+    "plan_chunks", "require_distributed", "run_batch", "run_chunk", "run_distributed",
 ]
+
 
 def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int | None = None,
                     params: Mapping[str, Any] | None = None, grid=None, n_paths: int = 1, first_path: int = 0,
@@ -176,12 +179,42 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
     options = dict(options or {})
     inputs, x0 = options.pop("inputs", None), options.pop("x0", None)
     options.pop("progress", None)
+    run = RunOptions.build(tspan, n_paths=n_paths, first_path=first_path, seed=seed, keep=keep, progress=progress,
+                           stacklevel=2, **options)
+    return run_batch(model, run, executor=executor, chunk_size=chunk_size, params=params, grid=grid, inputs=inputs,
+                     x0=x0)
+
+
+def run_batch(model: Diagram | System, options: RunOptions, *, executor, chunk_size: int | None = None,
+              params: Mapping[str, Any] | None = None, grid=None, inputs: Mapping[str, Any] | None = None,
+              x0: Any = None) -> SimulationResult:
+    """:func:`run_distributed` from checked options (what ``simulate(..., executor=...)`` calls).
+
+    Parameters
+    ----------
+    model : Diagram or System
+        What to run.
+    options : RunOptions
+        From :meth:`RunOptions.build`; each chunk runs a copy with its own paths.
+    executor : dask.distributed.Client or concurrent.futures.Executor
+        Where the chunks run.
+    chunk_size : int, optional
+        Columns per chunk, about.
+    params : mapping, optional
+        Parameter overrides (a grid already flattened), ``grid`` the grid they came from.
+    inputs, x0 : optional
+        As for ``simulate``.
+
+    Returns
+    -------
+    SimulationResult
+        As :func:`run_distributed`'s.
+    """
     runner = _runner_for(executor)
     chunk_size = _check_chunk_size(chunk_size)
-    n_paths = _check_count("n_paths", n_paths, 1, MAX_PATHS)
-    first_path = _check_count("first_path", first_path, 0)
-    t0, t1 = _check_tspan(tspan)
-    local = _system_of(model, inputs)     # with the diagram's compile cache
+    t0, t1 = options.tspan
+    n_paths, first_path = options.n_paths, options.first_path
+    local = system_of(model, inputs)     # with the diagram's compile cache
     full = local.with_params(params)
     start = full.initial_state(x0) if x0 is not None else None
     if start is not None and start.ndim == 2:    # a batch of initial states is a batch by itself
@@ -191,19 +224,21 @@ def run_distributed(model: Diagram | System, tspan, *, executor, chunk_size: int
     if grid is not None and grid.size != n_variants:
         raise ParameterError(f"simulate: the grid has {grid.size} points but params carry {n_variants} "
                              "variants; pass params=grid.flat() with grid=grid", name="grid", value=grid)
-    method, noise = options.get("method"), options.get("noise", True)
-    sde = method in SDE_METHODS or (method is None and full.has_noise and bool(noise))
+    options = options.for_system(full)             # every option checked here, before anything travels
+    sde, seed = options.sde, options.seed
     if sde and seed is None:            # one seed for every chunk, or their paths would not be one ensemble's
         seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0])
     columns = n_variants * n_paths
-    if not sde and options.get("t_eval") is None and columns > 1:
+    t_eval = options.t_eval
+    if not sde and t_eval is None and columns > 1:
         # Chunks must report at the same times (as a local batch does: blockflow.solvers.ode_columns).
-        options["t_eval"] = np.linspace(t0, t1, DEFAULT_SAMPLES)
+        t_eval = np.linspace(t0, t1, DEFAULT_SAMPLES)
+    progress = options.progress
+    chunk_options = replace(options, seed=seed, t_eval=t_eval, progress=False)   # the workers show no bar
     payload = _payload(model, inputs, local, runner)
     chunks = plan_chunks(n_variants, n_paths, chunk_size or default_chunk_size(columns, runner.workers))
     names = set(params or {}) | set(batched)
-    tasks = [_task_of(chunk, full, names, batched, start, (t0, t1), first_path, seed, keep, options)
-             for chunk in chunks]
+    tasks = [_task_of(chunk, full, names, batched, start, chunk_options) for chunk in chunks]
 
     records: dict[int, _Record] = {}
     bar = ChunkProgress.make(progress, len(tasks), f"simulate ({runner.name})")
@@ -258,12 +293,11 @@ def _batched_names(system: System) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _task_of(chunk: Chunk, full: System, names, batched, start, tspan, first_path, seed, keep,
-             options) -> _Task:
-    """The chunk's call: its slice of every batched parameter (a batch even of one) and of x0."""
+def _task_of(chunk: Chunk, full: System, names, batched, start, options: RunOptions) -> _Task:
+    """The chunk's call: its slice of every batched parameter (a batch even of one) and of x0, its paths."""
     v = chunk.variants
     picked = slice(v.start, v.stop, v.step)        # a view, not a copy
     params = {name: (full.params[name][..., picked] if name in batched else full.params[name]) for name in names}
     x0 = start[:, picked] if start is not None and start.ndim == 2 else start
-    return _Task(chunk, tspan, params, tuple(batched), x0, first_path + chunk.paths[0], seed, keep, options)
-
+    mine = replace(options, n_paths=chunk.n_chunk_paths, first_path=options.first_path + chunk.paths[0])
+    return _Task(chunk, params, tuple(batched), x0, mine)

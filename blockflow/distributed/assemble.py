@@ -118,7 +118,7 @@ def _assemble(records: list[_Record], chunks: list[Chunk], system: System, batch
         diverged_at=None if diverged is None or single else diverged.reshape(batch_shape),
         held=None if held is None else held.reshape(*held.shape[:2], *batch_shape),
         events=[EventRecord(e_t, name, None if single else c) for e_t, name, c in events],
-        **kept, **extra)
+        backend=records[0].backend, backend_reason=records[0].backend_reason, **kept, **extra)
 
 
 def _joined(t: np.ndarray, records: list[_Record], columns: list[np.ndarray], part) -> np.ndarray | None:

@@ -13,15 +13,15 @@ import pickle
 import threading
 import traceback
 from collections import OrderedDict
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..compiler.build import compile as compile_diagram
 from ..errors import BlockflowError, DistributedError, ParameterError
-from ..local_run import simulate_local
 from ..results.result import SimulationResult
+from ..run.local import run_local
+from ..run.options import RunOptions
 from ..runtime.system import System
 from ..solvers.sde import SDE_METHODS
 from .chunks import Chunk
@@ -44,14 +44,15 @@ class _Task:
     """One chunk's call: what ``simulate`` gets on the worker besides the model."""
 
     chunk: Chunk
-    tspan: tuple[float, float]
     params: dict[str, np.ndarray]      # the chunk's slice of every batched parameter, and the scalar ones
     batched: tuple[str, ...]           # the names in params that carry the trailing batch axis
     x0: np.ndarray | None              # (n,) or the chunk's (n, v1 - v0)
-    first_path: int                    # the global number of the chunk's first path
-    seed: int | None
-    keep: Any
-    options: dict
+    options: RunOptions                # checked on the client; the chunk's paths (first_path: its first)
+
+    @property
+    def tspan(self) -> tuple[float, float]:
+        """The run's ``(t0, t1)``."""
+        return self.options.tspan
 
 
 @dataclass
@@ -74,6 +75,8 @@ class _Record:
     status: str = ""
     message: str = ""
     method: str = ""
+    backend: str = "python"
+    backend_reason: str = ""
     nfev: int = 0
     n_steps: int | None = None
     n_rejected: int | None = 0
@@ -158,21 +161,16 @@ def _failed(task: _Task, exc: Exception, column: int | None = None) -> _Record:
 
 
 def _simulate(system: System, task: _Task, column: int | None) -> SimulationResult:
-    """The chunk's ``simulate`` call, or that of its column ``column`` alone (a batch of one)."""
-    simulate = simulate_local         # a chunk is an ordinary run in the worker's process
-    chunk = task.chunk
+    """The chunk's run (an ordinary run in the worker's process), or that of its column ``column`` alone
+    (a batch of one)."""
+    chunk, options = task.chunk, task.options
     params, x0 = task.params, task.x0
-    n_paths, first_path = chunk.n_chunk_paths, task.first_path
     if column is not None:
         v, k = divmod(column, chunk.n_chunk_paths)
         params = {name: (value[..., v:v + 1] if name in task.batched else value) for name, value in params.items()}
         x0 = x0[:, v:v + 1] if x0 is not None and x0.ndim == 2 else x0
-        n_paths, first_path = 1, first_path + k
-    extra = {} if task.keep is None else {"keep": task.keep}
-    if first_path:                                            # only when it is not the default
-        extra["first_path"] = first_path
-    return simulate(system, task.tspan, params=params or None, x0=x0, n_paths=n_paths, seed=task.seed,
-                    progress=False, **task.options, **extra)
+        options = replace(options, n_paths=1, first_path=options.first_path + k)
+    return run_local(system, options, params=params or None, x0=x0)
 
 
 def _record_of(task: _Task, res: SimulationResult) -> _Record:
@@ -191,7 +189,8 @@ def _record_of(task: _Task, res: SimulationResult) -> _Record:
     return _Record(
         task.chunk.number, t=res.t, x=flat(res.x), held=flat(res.held),
         diverged_at=None if at is None else np.asarray(at, dtype=float).reshape(columns),
-        status=res.status, message=res.message, method=res.method, nfev=res.nfev, n_steps=res.n_steps,
+        status=res.status, message=res.message, method=res.method, backend=res.backend,
+        backend_reason=res.backend_reason, nfev=res.nfev, n_steps=res.n_steps,
         n_rejected=res.n_rejected, dt=res.dt, t_stop=res.t_stop,
         events=[(e.t, e.name, 0 if e.index is None else int(e.index)) for e in res.events],
         kept_states=None if kept is None else list(kept.states),

@@ -8,7 +8,8 @@
   order (``t`` stays one column).
 * ``.npz``: ``np.savez`` of the same arrays, by the same names (``t``,
   every state label, every signal element), each ``(n_t, *batch_shape)``.
-* ``.nc``: :meth:`SimulationResult.to_xarray` written with
+* ``.nc``: :meth:`SimulationResult.to_xarray` (with ``backend`` and
+  ``backend_reason`` added to its ``attrs``) written with
   ``Dataset.to_netcdf`` (netCDF4 or h5netcdf when installed, else scipy's
   netCDF3 writer, which blockflow's scipy dependency always provides).
   Needs xarray, the ``labelled`` extra.
@@ -132,6 +133,9 @@ def write_netcdf(result, path: str | Path) -> None:
         If xarray is not installed.
     """
     dataset = result.to_xarray()             # raises OptionalDependencyError without xarray
+    # Which path ran, beside the method: the file says how its numbers were computed.
+    dataset.attrs["backend"] = result.backend
+    dataset.attrs["backend_reason"] = result.backend_reason
     try:
         dataset.to_netcdf(path)
     except ValueError as err:                # no netCDF engine at all (scipy missing from the environment)

@@ -121,7 +121,8 @@ def _result_facts(result) -> list[tuple[str, object]]:
     facts: list[tuple[str, object]] = []
     if result.status != "success":
         facts.append(("message", result.message))
-    facts += [("method", result.method or "-"), ("span", f"t = {t0} ... {t_stop}"), ("samples", result.t.size)]
+    facts += [("method", result.method or "-"), ("backend", result.backend),
+              ("span", f"t = {t0} ... {t_stop}"), ("samples", result.t.size)]
     if result.n_steps is not None:
         facts.append(("steps", f"{result.n_steps}"
                       + (f" accepted, {result.n_rejected} rejected" if result.n_rejected else "")))

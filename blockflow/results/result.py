@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BlockflowError, ParameterError
-from ..model.grid import Grid
 from ..model.checks import real_array
+from ..model.grid import Grid
 
 
 @dataclass
@@ -66,6 +66,14 @@ class SimulationResult:
         by default the last sample time.
     method : str
         The solver method that ran (``"RK45"``, ``"SRA1"``, ...).
+    backend : str
+        Which path ran: ``"numba"`` (the compiled loops, :mod:`blockflow.compiled`)
+        or ``"python"`` (the reference: scipy's integrators and blockflow's SDE
+        loop over the numpy plan).
+    backend_reason : str
+        Why: ``"compiled"``, or the sentence saying why the reference ran
+        (``backend='python'`` asked for, the method without a compiled loop,
+        the block and line that does not trace, ...).
     batch_shape : tuple
         ``()`` for one run, ``(n_paths,)`` for an SDE ensemble,
         ``(n_variants,)`` for a parameter batch, ``(n_variants, n_paths)`` for
@@ -109,7 +117,8 @@ class SimulationResult:
                  n_steps: int | None = None, n_rejected: int = 0, dt: float | None = None,
                  seed: int | None = None, diverged_at=None, n_paths: int = 1, held=None,
                  events=None, grid: Grid | None = None, kept: Kept | None = None,
-                 first_path: int = 0, steps_per_column=None) -> None:
+                 first_path: int = 0, steps_per_column=None, backend: str = "python",
+                 backend_reason: str = "") -> None:
         self.t = np.asarray(t, dtype=float)
         self.x = np.asarray(x, dtype=float)
         self.system = system
@@ -118,6 +127,7 @@ class SimulationResult:
         self.nfev = nfev
         self.t_stop = float(self.t[-1]) if t_stop is None and self.t.size else t_stop
         self.method = method
+        self.backend, self.backend_reason = backend, backend_reason
         self.batch_shape = tuple(batch_shape)
         self.n_steps, self.n_rejected, self.dt, self.seed = n_steps, n_rejected, dt, seed
         self.diverged_at = diverged_at
@@ -463,7 +473,8 @@ class SimulationResult:
             method=self.method, batch_shape=self.batch_shape, n_steps=self.n_steps,
             n_rejected=self.n_rejected, dt=self.dt, seed=self.seed, diverged_at=self.diverged_at,
             n_paths=self.n_paths, held=None, events=self.events, grid=self.grid, kept=Kept(labels, signals),
-            first_path=self.first_path, steps_per_column=self.steps_per_column)
+            first_path=self.first_path, steps_per_column=self.steps_per_column, backend=self.backend,
+            backend_reason=self.backend_reason)
 
     def _resolve_keep(self, name: str) -> tuple[list[str], list[str]]:
         """The state labels and leaf signals that ``name`` stands for, among those this result holds."""
@@ -603,7 +614,7 @@ class SimulationResult:
                     f", kept: {len(self.kept.states)} states, {len(self.kept.signals)} signals")
         return (f"SimulationResult(status={self.status!r}, method={self.method!r}, "
                 f"t=[{self.t[0] if self.t.size else 0:g}, {self.t_stop:g}], {self.t.size} samples, "
-                f"{self.x.shape[0]} states{batch}{kept}, nfev={self.nfev})")
+                f"{self.x.shape[0]} states{batch}{kept}, nfev={self.nfev}, backend={self.backend!r})")
 
 
 def _keep_names(keep) -> list[str]:

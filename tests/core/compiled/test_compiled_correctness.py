@@ -241,7 +241,6 @@ def _unique_diagram():
 
 @pytest.mark.parametrize("where", ["a file", "under a file", "read-only"])
 def test_an_unusable_cache_directory_is_refused_by_numba_and_skipped_by_auto(tmp_path, monkeypatch, where):
-    from blockflow import BlockflowWarning
     from blockflow.compiled import NotCompilable
     from blockflow.compiled import module as generated
 
@@ -259,8 +258,8 @@ def test_an_unusable_cache_directory_is_refused_by_numba_and_skipped_by_auto(tmp
     with pytest.raises(NotCompilable, match="cache directory") as info:
         simulate(d, (0, 1), backend="numba")
     assert str(folder) in str(info.value) and info.value.folder == folder
-    with pytest.warns(BlockflowWarning, match="running on the Python backend.*cache directory"):
-        auto = simulate(d, (0, 1), backend="auto")
+    auto = simulate(d, (0, 1), backend="auto")          # no warning: the result says why
+    assert auto.backend == "python" and "cache directory" in auto.backend_reason
     np.testing.assert_allclose(auto.x[0, -1], 0.125, rtol=1e-6)
 
 

@@ -8,6 +8,7 @@ variant by variant, parameters that do not recompile, and the refusals.
 
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -267,8 +268,9 @@ def opaque_loop():
 def test_a_block_that_does_not_trace_is_refused_by_name_and_runs_with_auto():
     with pytest.raises(NotCompilable, match=r"block 'lag' \(Opaque\): deriv does not trace .*float"):
         simulate(opaque_loop(), (0, 1), backend="numba")
-    with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
-        res = simulate(opaque_loop(), (0, 1), backend="auto")
+    res = simulate(opaque_loop(), (0, 1), backend="auto")          # no warning: the result says why
+    assert res.backend == "python"
+    assert re.search(r"block 'lag' \(Opaque\): deriv does not trace .*float", res.backend_reason)
     np.testing.assert_allclose(res.x[0, -1], 1 - np.exp(-1), rtol=1e-5)
 
 
@@ -280,15 +282,16 @@ def test_a_function_numba_cannot_compile_is_refused_naming_the_block():
     d.connect("r.y", "lag.u")
     with pytest.raises(NotCompilable, match=r"numba could not compile.*\['r'\]"):
         simulate(d, (0, 1), backend="numba")
-    with pytest.warns(BlockflowWarning, match="backend='auto': running on the Python backend"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BlockflowWarning)      # auto: no warning, the reason is recorded
         res = simulate(d, (0, 1), backend="auto")
+    assert res.backend == "python" and "numba could not compile" in res.backend_reason
     np.testing.assert_allclose(res.x[0, -1], np.exp(-1.0), rtol=1e-5)      # x' = t - x from 0: t - 1 + e^-t
 
 
 @pytest.mark.parametrize("options, words", [
     ({"method": "LSODA"}, "method 'LSODA' has no compiled loop"),
-    ({"method": "RK45", "lockstep": True, "params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}},
-     "lockstep=True"),
+    ({"method": "BDF", "params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}}, "method 'BDF' has no"),
 ])
 def test_options_without_a_compiled_loop_are_refused(options, words):
     d = Diagram()
@@ -300,8 +303,8 @@ def test_options_without_a_compiled_loop_are_refused(options, words):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = simulate(d, (0, 1), backend="auto", **options)
-    assert res.status == "success"
-    assert len([w for w in caught if issubclass(w.category, BlockflowWarning)]) == 1
+    assert res.status == "success" and res.backend == "python" and words in res.backend_reason
+    assert [w for w in caught if issubclass(w.category, BlockflowWarning)] == []     # said in the result
 
 
 PERIOD = 0.1

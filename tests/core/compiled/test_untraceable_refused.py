@@ -1,9 +1,10 @@
 """A block that does not trace runs on the Python backend; backend="numba" refuses it, naming the
-block, the method and the line where tracing stopped; backend="auto" falls back with a warning."""
+block, the method and the line where tracing stopped; backend="auto" runs the reference and says why."""
 
 from __future__ import annotations
 
 import inspect
+import warnings
 
 import numpy as np
 import pytest
@@ -48,9 +49,12 @@ def test_numba_refuses_it_naming_block_method_and_line():
     assert info.value.block == "b"
 
 
-def test_python_runs_it_and_auto_falls_back_with_a_warning():
+def test_python_runs_it_and_auto_runs_the_reference_saying_why():
     reference = simulate(_diagram(), (0.0, 1.0), inputs={"r": np.sin}, backend="python", t_eval=[0.5])
     np.testing.assert_allclose(reference.signal("b.y")[0], [np.sin(0.5)])
-    with pytest.warns(BlockflowWarning, match="output does not trace"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BlockflowWarning)       # no warning: the result says why
         auto = simulate(_diagram(), (0.0, 1.0), inputs={"r": np.sin}, backend="auto", t_eval=[0.5])
+    assert auto.backend == "python" and "block 'b' (Branchy)" in auto.backend_reason
+    assert "output does not trace" in auto.backend_reason
     np.testing.assert_array_equal(auto.signal("b.y"), reference.signal("b.y"))

@@ -69,6 +69,15 @@ def test_netcdf_reads_back_with_xarray(result, tmp_path):
         np.testing.assert_array_equal(ds["states"].values, result.x)
         assert list(ds["signal"].values) == ["r.y", "plant.y", "total.y", "both.y[0]", "both.y[1]"]
         assert ds.attrs["status"] == "success"
+        assert (ds.attrs["backend"], ds.attrs["backend_reason"]) == (result.backend, result.backend_reason)
+
+
+def test_netcdf_says_which_backend_ran(tmp_path):
+    xr = pytest.importorskip("xarray")
+    for backend, words in (("numba", "compiled"), ("python", "backend='python'")):
+        res = simulate(two_lags(), (0, 1), t_eval=np.linspace(0, 1, 3), backend=backend)
+        with xr.open_dataset(write_result(res, tmp_path / f"{backend}.nc")) as ds:
+            assert ds.attrs["backend"] == backend and words in ds.attrs["backend_reason"]
 
 
 def test_unknown_suffix_is_refused(result, tmp_path):

@@ -38,8 +38,8 @@ from blockflow.model.block import SampleTime
 from blockflow.runtime.hybrid import HybridModel
 from blockflow.solvers.hybrid import EventRecord, SampleClock
 
-#: The module of the local run, where ``simulate`` hands an ODE run to its solver.
-simulate_module = importlib.import_module("blockflow.local_run")
+#: The module of the runners, where ``simulate`` hands an ODE run to its solver.
+simulate_module = importlib.import_module("blockflow.run.runners")
 TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 ODE_METHODS = ["RK45", "RK23", "DOP853", "LSODA", "BDF", "Radau", "dopri5", "dop853"]
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from blockflow import Block, BlockflowWarning, Diagram, ScalarForm, simulate
+from blockflow import Block, Diagram, ScalarForm, simulate
 from blockflow.compiled import NotCompilable
 from blocks import Integrator, Step, ZeroOrderHold
 
@@ -162,8 +162,8 @@ def test_the_compiled_backend_refuses_an_event_batch_and_auto_runs_it(instant):
     params = {"alarm.at": np.array([1.0, 1.5])}
     with pytest.raises(NotCompilable, match="parameter batch"):
         run_alarm(Alarm(), instant, "numba", params=params)
-    with pytest.warns(BlockflowWarning, match="running on the Python backend"):
-        auto = run_alarm(Alarm(), instant, "auto", params=params)
+    auto = run_alarm(Alarm(), instant, "auto", params=params)       # no warning: the result says why
+    assert auto.backend == "python" and "parameter batch" in auto.backend_reason
     assert sorted((ev.index, ev.t) for ev in auto.events) == [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
 
 

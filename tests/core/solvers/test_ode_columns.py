@@ -260,9 +260,9 @@ def test_a_diverging_column_reports_its_crossing(growth):
     assert sol.message.startswith(f"diverged at t = {np.log(1e2) / 2:.6g}: |x.x[0] (variant 1)|")
 
 
-def test_simulate_gives_every_variant_its_own_steps_unless_lockstep(growth):
-    """simulate's default: per-column steps (each variant stops alone); ``lockstep=True`` is the
-    named shared-step mode: one ODE of n * B states, stopped as a whole at the first divergence."""
+def test_simulate_gives_every_variant_its_own_steps_and_lockstep_is_deprecated(growth):
+    """simulate: per-column steps (each variant stops alone); ``lockstep=True`` is deprecated and maps
+    to the same per-column steps, with a DeprecationWarning saying so."""
     from blockflow import simulate
 
     k = np.array([-1.0, 0.5, 2.0])
@@ -271,9 +271,10 @@ def test_simulate_gives_every_variant_its_own_steps_unless_lockstep(growth):
     own = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, **tight)
     np.testing.assert_allclose(own.diverged_at[1:], np.log(1e3) / k[1:], rtol=1e-8)
     assert np.isnan(own.diverged_at[0]) and own.t.size == t_eval.size
-    shared = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, lockstep=True, **tight)
-    assert shared.status == "diverged"
-    np.testing.assert_allclose(shared.t_stop, np.log(1e3) / 2.0, rtol=1e-8)     # the fastest stops them all
-    assert shared.t[-1] <= shared.t_stop and shared.t.size < t_eval.size
+    with pytest.warns(DeprecationWarning, match="lockstep=True is deprecated.*own steps") as caught:
+        mapped = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, lockstep=True, **tight)
+    assert caught[0].filename == __file__                       # the warning points at the caller's line
+    np.testing.assert_array_equal(mapped.x, own.x)
+    np.testing.assert_array_equal(mapped.diverged_at, own.diverged_at)
     with pytest.raises(ParameterError, match="lockstep"):
         simulate(growth, (0.0, 1.0), params={"g.k": k}, lockstep="yes")
