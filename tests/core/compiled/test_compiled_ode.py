@@ -510,6 +510,6 @@ def test_a_batch_with_breakpoints_is_refused_and_runs_with_auto():
     d.connect("g.y", "i.u")
     with pytest.raises(NotCompilable, match="parameter batch with breakpoints"):
         simulate(d, (0, 2), backend="numba", params={"g.k": np.array([1.0, 2.0])})
-    with pytest.warns(BlockflowWarning):
-        res = simulate(d, (0, 2), backend="auto", params={"g.k": np.array([1.0, 2.0])}, t_eval=[2.0])
+    res = simulate(d, (0, 2), backend="auto", params={"g.k": np.array([1.0, 2.0])}, t_eval=[2.0])
+    assert res.backend == "python" and "parameter batch with breakpoints" in res.backend_reason
     np.testing.assert_allclose(res.x[0, -1], [1.0, 2.0], rtol=1e-6)
