@@ -45,7 +45,7 @@ for _old, _new in {
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",
-    "drawing": "analysis.drawing", "fused": "runtime.fused", "codegen": "runtime.codegen",
+    "drawing": "analysis.drawing", "fused": "runtime.fused",
     "_contract": "testing.contract", "local_run": "run.local",
 }.items():
     _module = _sys.modules.setdefault(f"{__name__}.{_old}", _import_module(f"{__name__}.{_new}"))

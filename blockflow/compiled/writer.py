@@ -1,7 +1,7 @@
 """The model's functions as numba source, from the blocks' traced graphs.
 
 For a compiled :class:`~blockflow.System` this writes straight-line code
-(as :mod:`blockflow.runtime.codegen` does for Python floats) for::
+(as :mod:`blockflow.runtime.emit` does for Python floats) for::
 
     rhs(t, x, k, dx)                 # dx = f(t, x)
     drift_diffusion(t, x, k, dx, g)  # and g, the intensities of the noisy elements

@@ -13,14 +13,14 @@ Solvers, ``System.signals`` and the diagnosis of failures see only a
     :class:`~blockflow.runtime.fused.FusedPlan`: linear blocks folded into
     sparse matrix products, the rest called as in the plain plan.
 ``"generated"``
-    :mod:`~blockflow.runtime.codegen`: the one-sample right-hand side as one
-    straight-line Python function; its other operations (outputs, noise
-    terms, batches) are those of the fused plan (the plain plan when no block
-    is linear) it is built beside.
+    Deprecated: the generated one-sample Python rhs is gone (the compiled
+    path, :mod:`blockflow.compiled`, runs code from the traced graphs);
+    :meth:`System.with_backend("generated") <blockflow.System.with_backend>`
+    warns and gives the fused plan. The name stays accepted.
 
 :func:`choose_backend` is the one place that picks a backend for a system
 and a call shape. A backend asked for by name that cannot serve the system
-(``System.with_backend("generated")`` on a parameter batch, say) raises
+(``System.with_backend("fused")`` on a system with sampled blocks, say) raises
 :class:`BackendError` when it is chosen; nothing falls back silently.
 Every backend reads the parameter values of its system at call time, so a
 :meth:`~blockflow.System.with_params` copy refills values and rebuilds no
@@ -34,9 +34,8 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import BlockflowError
-from .codegen import CODEGEN_LIMIT
 
-#: The backends by name, in the order :func:`choose_backend` prefers them for one sample.
+#: The backends by name ("generated", deprecated, is served by the fused plan).
 BACKENDS = ("generated", "fused", "plain")
 
 
@@ -161,69 +160,11 @@ def checked_again(exc: Exception, what: str, t, again):
         "generated code") from exc
 
 
-class GeneratedBackend:
-    """The generated one-sample rhs, beside the fused plan that serves everything else.
-
-    Generated code computes on Python floats, where ``1.0 / 0.0`` or
-    ``math.sqrt(-1.0)`` raise instead of giving inf or NaN as numpy does.
-    A call that raises is evaluated again by the plain plan: a block that
-    raises there is named in a :class:`~blockflow.errors.BlockEvaluationError`;
-    otherwise numpy's value (inf, NaN) is the result for float arithmetic, as
-    with every other backend, and any other exception is a
-    :class:`BackendError` (see :func:`checked_again`).
-    """
-
-    name = "generated"
-
-    def __init__(self, function, rest_of, reference: PlanBackend) -> None:
-        self.function, self.reference = function, reference
-        self._rest_of, self._rest = rest_of, None
-
-        def rhs(t, x):
-            # One sample only (choose_backend gives batched calls to ``rest``); a plain function,
-            # not a method, since solvers call it once per evaluation.
-            try:
-                return function(t, x)
-            except Exception as exc:
-                return checked_again(exc, "generated code", t, lambda: reference.rhs(t, x))
-
-        self.rhs = rhs
-
-    @property
-    def rest(self) -> PlanBackend:
-        """The plan that serves everything but the one-sample rhs (built on first use:
-        a run that only calls rhs never needs it)."""
-        if self._rest is None:
-            self._rest = self._rest_of()
-        return self._rest
-
-    @property
-    def plan(self):
-        """The plan of :attr:`rest`."""
-        return self.rest.plan
-
-    @property
-    def params(self) -> list:
-        """Each leaf's parameter dict."""
-        return self.rest.params
-
-    def outputs(self, t, x):
-        return self.rest.outputs(t, x)
-
-    def drift_diffusion(self, t, x):
-        return self.rest.drift_diffusion(t, x)
-
-    def additive_diffusion(self, t, x):
-        return self.rest.additive_diffusion(t, x)
-
-
-
 def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     """The backend that evaluates ``system`` for calls of one shape.
 
-    ``"auto"`` takes generated code for a small nonlinear diagram evaluated
-    one sample at a time, the fused plan where some block is linear, and
-    the plain plan otherwise.
+    ``"auto"`` takes the fused plan where some block is linear, and the
+    plain plan otherwise; ``"generated"`` (deprecated) is ``"fused"``.
 
     Parameters
     ----------
@@ -245,24 +186,15 @@ def choose_backend(system, *, batched: bool, kind: str = "auto") -> PlanBackend:
     """
     if kind not in ("auto", *BACKENDS):
         raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
-    batched = batched or bool(system.param_batch)
-    # Staged schedules, parameter batches: the reasons a backend cannot serve, from the system itself.
+    # Staged schedules, sampled blocks: the reasons a backend cannot serve, from the system itself
+    # (both plans serve one sample and a batch alike).
     if kind == "plain":
         return system._plain_backend()
     why_not_fused = _why_not_fused(system)
-    if kind == "fused":
+    if kind in ("fused", "generated"):
         if why_not_fused:
             raise BackendError(f"backend 'fused' cannot evaluate this system: {why_not_fused}")
         return system._fused_backend()
-    why_not_generated = why_not_fused or _why_not_generated(system, batched, explicit=kind == "generated")
-    if kind == "generated":
-        if why_not_generated:
-            raise BackendError(f"backend 'generated' cannot evaluate this system: {why_not_generated}")
-        generated = system._generated_backend()
-        # Batched calls go to the plan generated code is built beside (it computes one sample).
-        return generated.rest if batched else generated
-    if not why_not_generated:
-        return system._generated_backend()
     if not why_not_fused and system._has_linear_block():
         return system._fused_backend()
     return system._plain_backend()
@@ -276,24 +208,4 @@ def _why_not_fused(system) -> str:
     if system.hybrid is not None and system.hybrid.sampled:
         return ("the system has discrete (sampled) blocks, whose held outputs only the plain plan "
                 "(blockflow.runtime.hybrid) evaluates")
-    return ""
-
-
-def _why_not_generated(system, batched: bool, explicit: bool) -> str:
-    """Why generated code cannot (or, unless asked for by name, should not) evaluate ``system``."""
-    if system.hybrid is not None and system.hybrid.n_discrete:
-        return "some block has discrete states (modes), which generated code does not lay out"
-    if system.param_batch:
-        return ("generated code evaluates one sample at a time, and this system is a parameter batch "
-                "(every call carries the batch axis)")
-    if explicit:
-        return ""          # asked for by name: its batched calls go to the plan it is built beside
-    if batched:
-        return "a batched call: generated code adds nothing to the fused plan there"
-    elements = system._structural("elements", lambda: system.n_states + sum(
-        o.width for _, b in system.leaves for o in b.outputs.values()))
-    if elements > CODEGEN_LIMIT:
-        return f"more than {CODEGEN_LIMIT} state and signal elements (straight-line code would be long)"
-    if system._linear_throughout():
-        return "the diagram is linear throughout: the fused plan is one matrix product"
     return ""

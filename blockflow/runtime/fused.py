@@ -469,8 +469,8 @@ class _SourceCode:
 
     @classmethod
     def build(cls, calls, cols, values, leaves) -> _SourceCode | None:
-        from .codegen import ParamArguments, leaf_names
         from .emit import emit
+        from .param_arguments import ParamArguments, leaf_names
 
         exprs, params, lines, namespace = {}, ParamArguments(leaves, values), [], {"_array": np.array}
         for step in calls:

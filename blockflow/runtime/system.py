@@ -8,6 +8,7 @@ after a solve (``x`` may be ``(n, n_t)`` with ``t`` of shape ``(n_t,)``), and
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -59,8 +60,8 @@ class System:
         The batch size B of a parameter batch (see :meth:`with_params`), 0
         when no parameter is batched.
     backend_kind : str
-        The backend asked for: ``"auto"``, ``"generated"``, ``"fused"`` or
-        ``"plain"`` (see :meth:`with_backend`).
+        The backend asked for: ``"auto"``, ``"fused"`` or ``"plain"`` (see
+        :meth:`with_backend`).
     hybrid : Hybrid or None
         The hybrid structure (sample times, discrete states, events,
         breakpoints; see :mod:`~blockflow.runtime.hybrid`), None for a
@@ -159,9 +160,7 @@ class System:
 
             return FusedStructure(self.plan, self.leaves, self.wires, self.layout, self.signal_index,
                                   self._leaf_values, self._leaf_offsets())
-        from .codegen import generate
-
-        return generate(self.leaves, self.wires, self.layout, self.plan, self._leaf_values)
+        raise ValueError(f"no structure {kind!r}")      # a bug: only the fused plan has one
 
     def _derive(self, changed: set[int] | None = None, **fields) -> System:
         """A copy with ``fields`` replaced that keeps what still holds of the caches:
@@ -241,8 +240,10 @@ class System:
         Parameters
         ----------
         kind : str
-            ``"auto"`` (the default), ``"generated"``, ``"fused"`` or
-            ``"plain"`` (block by block, the reference).
+            ``"auto"`` (the default), ``"fused"`` or ``"plain"`` (block by
+            block, the reference). ``"generated"`` is deprecated: the generated
+            Python rhs is gone (the compiled path runs code from the traced
+            graphs); it gives ``"fused"``, with a :class:`DeprecationWarning`.
 
         Returns
         -------
@@ -257,6 +258,11 @@ class System:
 
         if kind not in ("auto", *BACKENDS):
             raise BackendError(f"backend {kind!r} is not known; backends are {['auto', *BACKENDS]}")
+        if kind == "generated":
+            warnings.warn("System.with_backend('generated') is deprecated: the generated Python rhs is gone; "
+                          "the fused plan evaluates the system (with_backend('fused')), and simulate's default "
+                          "backend='auto' runs it compiled", DeprecationWarning, stacklevel=2)
+            kind = "fused"
         return self._derive(backend_kind=kind)
 
     @property
@@ -281,13 +287,6 @@ class System:
             self._set(_fused=PlanBackend("fused", plan, self._p))
         return self._fused
 
-    def _generated_backend(self):
-        from .backend import GeneratedBackend
-
-        function = self._structure("generated").bind(self._leaf_values)
-        return GeneratedBackend(function, lambda: self._fused_backend() if self._has_linear_block()
-                                else self._plain_backend(), self._plain_backend())
-
     def _staged(self) -> bool:
         """True when some block is evaluated in stages (mixed feedthrough in a loop)."""
         steps = self.plan.output_steps
@@ -306,10 +305,9 @@ class System:
 
     @property
     def generated_source(self) -> str | None:
-        """The Python source of the generated one-sample rhs, if the one-sample backend is generated."""
-        if self.backend(False).name != "generated":
-            return None
-        return self._structure("generated").source
+        """Deprecated, always None: there is no generated Python rhs any more (the compiled path's code
+        is :attr:`blockflow.compiled.ModelCode.source`)."""
+        return None
 
     def linear_jacobian(self):
         """The exact, constant Jacobian ``d(rhs)/dx`` (sparse), or None.

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from blockflow import Block, Diagram, ParameterError, compile, simulate
-from blockflow.runtime.backend import BackendError
 from blocks import Constant, Gain, Sensor, Sine, Sum, TransferFunction
 
 NUM, DEN = [458.0], [1.0, 31.0, 259.0, 229.0]          # Rohrs' truth plant, S = diag(1, 16, 64)
@@ -19,7 +18,7 @@ TIGHT = {"rtol": 1e-10, "atol": 1e-12}
 # Dens the block's scaling S = diag(1, 16, 64) also suits (a block built with one chooses the same S):
 # a slower and a faster third pole, a lighter damping.
 SAME_SCALING = [[1.0, 31.0, 259.0, 229.0 * 0.8], [1.0, 33.0, 290.0, 300.0], [1.0, 25.0, 250.0, 229.0]]
-BACKENDS = ["plain", "fused", "generated"]
+BACKENDS = ["plain", "fused"]
 
 
 def loop(num=NUM, den=DEN, x0=0.0) -> Diagram:
@@ -163,16 +162,6 @@ def test_a_batch_of_dens_equals_separate_builds(backend):
     for j, den in enumerate(SAME_SCALING):
         ref = run(compile(loop(den=den)).with_backend(backend))
         assert relative(res.x[..., j], ref.x) <= 1e-10
-
-
-def test_a_batch_on_generated_code_is_refused_as_a_batched_matrix_is():
-    system = compile(loop()).with_backend("generated")
-    dens = np.array(SAME_SCALING).T
-    by_den = system.with_params({"plant.den": dens})
-    by_matrix = system.with_params({"plant.A": by_den.params["plant.A"]})
-    for batch in (by_den, by_matrix):
-        with pytest.raises(BackendError, match="parameter batch"):
-            batch.backend(False)
 
 
 @pytest.mark.parametrize("backend", ["plain", "fused"])

@@ -259,9 +259,9 @@ class PortNamedX(Block):
         return np.zeros_like(x)
 
 
-def test_any_port_name_generates_the_plain_answer():
-    # The code is written from the traced graph, whose leaves are named by kind (state, input, time,
-    # parameter): a port named x or t, or like a name the generator uses itself, cannot clash.
+def test_any_port_name_gives_the_plain_answer():
+    # Code written from the traced graph names its leaves by kind (state, input, time, parameter):
+    # a port named x or t, or like a name the writers use themselves, cannot clash.
     for port in ("x", "t", "p", "u", "x0", "s1", "d0", "math", "_array", "rhs"):
         d = Diagram()
         d.add("c", Constant(5.0))
@@ -270,7 +270,6 @@ def test_any_port_name_generates_the_plain_answer():
         d.connect("c.y", f"b.{port}")
         d.connect("b.y", "lag.u")
         system = compile(d)
-        assert system.generated_source is not None
         x = np.array([0.5, 0.25])
         np.testing.assert_array_equal(system.rhs(0.0, x), system.without_fusion().rhs(0.0, x))
         np.testing.assert_allclose(system.signals(0.0, x)["b.y"], [5.5])

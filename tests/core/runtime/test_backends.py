@@ -1,8 +1,8 @@
 """Every backend against the plain plan (the reference), and parameters as runtime data.
 
-The differential tests run the plain, fused and generated backends on random
+The differential tests run the plain and fused backends on random
 diagrams (hypothesis), on the MRAC loop, for one sample and for batches, and on
-block and port names that collide with the names generated code uses. Then:
+block and port names that collide with the names the fused sources' code uses. Then:
 the one place that chooses a backend, refusals that say why, parameter
 changes that rebuild nothing, one System evaluated from several threads, and
 ``simulate(diagram)`` reusing its compiled system until the diagram changes.
@@ -24,13 +24,8 @@ from examples import mrac
 
 def backends_of(system, batched):
     """Each backend that can serve ``system`` for calls of this shape, by name."""
-    out = {}
-    for kind in BACKENDS:
-        try:
-            out[kind] = choose_backend(system, batched=batched, kind=kind)
-        except BackendError:
-            assert kind == "generated" and batched       # the only refusal these diagrams should meet
-    return out
+    # "generated" (deprecated) is the fused plan: the same backend, not another one to compare.
+    return {kind: choose_backend(system, batched=batched, kind=kind) for kind in BACKENDS if kind != "generated"}
 
 
 def assert_backends_agree(system, rng, n_samples=4, batch=5):
@@ -41,8 +36,6 @@ def assert_backends_agree(system, rng, n_samples=4, batch=5):
             t = float(rng.uniform(0, 10))
             want = reference.rhs(t, x)
             np.testing.assert_allclose(backend.rhs(t, x), want, rtol=1e-12, atol=1e-12, err_msg=f"{name} rhs")
-            if name == "generated":       # the generated function itself, not a re-run after an exception
-                np.testing.assert_allclose(backend.function(t, x), want, rtol=1e-12, atol=1e-12)
             sources = getattr(backend.plan, "_sources", None)
             if sources is not None:       # the sources' generated function against their blocks
                 np.testing.assert_allclose(sources(t), backend.plan._calls_at(t, x, backend.params), rtol=1e-14)
@@ -70,7 +63,7 @@ def test_every_backend_equals_the_plain_plan_on_random_diagrams(seed, n_blocks):
 @pytest.mark.parametrize("plant", ["nominal", "truth"])
 def test_every_backend_equals_the_plain_plan_on_mrac(plant):
     system = compile(mrac.rohrs_diagram(mrac.NOMINAL_PLANT if plant == "nominal" else mrac.TRUTH_PLANT))
-    assert system.backend(batched=False).name == "generated"
+    assert system.backend(batched=False).name == "fused"
     assert system.backend(batched=True).name == "fused"
     assert_backends_agree(system, np.random.default_rng(7), n_samples=10)
 
@@ -161,7 +154,7 @@ def test_names_that_collide_with_the_generator(data):
         previous = f"{block_name}.{out}"
     system = compile(d)
     assert_backends_agree(system, np.random.default_rng(data.draw(st.integers(0, 1000), "seed")))
-    # The same names through a whole run: generated code against the reference.
+    # The same names through a whole run: the fused plan against the reference.
     ref = simulate(system.with_backend("plain"), (0, 2), t_eval=[2.0])
     res = simulate(system, (0, 2), t_eval=[2.0])
     np.testing.assert_allclose(res.x, ref.x, rtol=1e-9, atol=1e-12)
@@ -170,9 +163,9 @@ def test_names_that_collide_with_the_generator(data):
 # -- the one place that chooses ----------------------------------------------------
 def test_auto_choice_by_call_shape_and_diagram():
     loop = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
-    assert (loop.backend(False).name, loop.backend(True).name) == ("generated", "fused")
+    assert (loop.backend(False).name, loop.backend(True).name) == ("fused", "fused")
     assert loop.with_params({"feedback_loop.parameter_estimates.gamma": np.array([1.0, 2.0])}).backend(
-        False).name == "fused"                                   # a parameter batch: no generated code
+        False).name == "fused"
     chain = Diagram()
     chain.add("u", Step())
     chain.add("lag", Sensor(0.5))
@@ -181,11 +174,21 @@ def test_auto_choice_by_call_shape_and_diagram():
     assert compile(chain).with_backend("plain").backend(False).name == "plain"
 
 
-def test_a_backend_asked_for_by_name_that_cannot_serve_says_why():
+def test_the_deprecated_generated_backend_is_the_fused_plan_with_a_warning():
     loop = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
     batch = loop.with_params({"feedback_loop.parameter_estimates.gamma": np.array([1.0, 2.0])})
-    with pytest.raises(BackendError, match="parameter batch"):
-        batch.with_backend("generated").backend(False)
+    for system in (loop, batch):
+        with pytest.warns(DeprecationWarning, match=r"with_backend\('generated'\) is deprecated.*fused"):
+            generated = system.with_backend("generated")
+        assert generated.backend_kind == "fused"
+        assert generated.backend(False).name == generated.backend(True).name == "fused"
+        x = np.linspace(-1, 1, loop.n_states)
+        np.testing.assert_allclose(generated.rhs(0.3, x), system.with_backend("plain").rhs(0.3, x), rtol=1e-12)
+    assert loop.generated_source is None             # deprecated: there is no generated Python rhs
+
+
+def test_a_backend_asked_for_by_name_that_cannot_serve_says_why():
+    loop = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
     with pytest.raises(BackendError, match="not known"):
         loop.with_backend("numba")
     with pytest.raises(BackendError, match="not known"):
@@ -216,9 +219,10 @@ def test_a_staged_schedule_refuses_fused_and_generated():
     d.connect("g.y", "m.u")
     system = compile(d)
     assert system.backend(False).name == "plain"
-    for kind in ("fused", "generated"):
-        with pytest.raises(BackendError, match="in stages"):
-            system.with_backend(kind).backend(False)
+    with pytest.raises(BackendError, match="in stages"):
+        system.with_backend("fused").backend(False)
+    with pytest.warns(DeprecationWarning), pytest.raises(BackendError, match="in stages"):
+        system.with_backend("generated").backend(False)
 
 
 # -- parameters as runtime data -------------------------------------------------------
@@ -226,10 +230,10 @@ def test_a_parameter_change_rebuilds_no_structure():
     loop = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
     x = np.linspace(-1, 1, loop.n_states)
     loop.rhs(0.3, x), loop.rhs(0.3, np.stack([x, x], axis=1))
-    code, fused = loop._structure("generated"), loop._structure("fused")
+    fused = loop._structure("fused")
     for gamma in (0.5, 2.0, 5.0):
         changed = loop.with_params({"feedback_loop.parameter_estimates.gamma": gamma})
-        assert changed._structure("generated") is code and changed._structure("fused") is fused
+        assert changed._structure("fused") is fused
         # Independent of with_params: the loop built with that gamma and compiled afresh.
         built = compile(mrac.mrac_diagram(mrac.TRUTH_PLANT, r=Constant(2.0),
                                           n=Source(lambda t: 0.5 * np.sin(16.1 * t)), gamma=gamma))
@@ -289,17 +293,17 @@ def test_scalar_forms_read_parameters_at_call_time():
     d.connect("plant.y", "ad.e")
     d.connect("src.y", "ad.w")
     system = compile(d)
-    assert system.backend(False).name == "generated"
-    source = system.generated_source
+    assert system.backend(False).name == "fused"
+    structure = system._structure("fused")
     x = np.array([0.3, -0.7])
     for values in ({"ad.gamma": 4.0}, {"src.amplitude": -1.0, "src.omega": 0.5}):
         changed = system.with_params(values)
-        assert changed.generated_source == source          # the same code, other values
+        assert changed._structure("fused") is structure     # the same structure, other values
         np.testing.assert_allclose(changed.rhs(1.1, x), changed.with_backend("plain").rhs(1.1, x), rtol=1e-14)
 
 
 # -- re-entrancy -----------------------------------------------------------------------------
-@pytest.mark.parametrize("kind", ["plain", "fused", "generated"])
+@pytest.mark.parametrize("kind", ["plain", "fused"])
 def test_one_system_from_several_threads_gives_the_serial_results(kind):
     system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT)).with_backend(kind)
     rng = np.random.default_rng(11)
@@ -450,7 +454,7 @@ def test_the_cache_does_not_keep_a_diagram_alive():
 
 def test_a_misspelt_form_is_not_read_the_traced_graph_runs():
     # Forms are deprecated: a scalar_form that would fail when run (a typo) is never used; the
-    # generated code is written from the traced output() and gives its numbers exactly.
+    # fused plan calls the block's output() and gives its numbers exactly.
     class Typo(Block):
         def __init__(self):
             super().__init__()
@@ -471,7 +475,7 @@ def test_a_misspelt_form_is_not_read_the_traced_graph_runs():
     d.connect("f.y", "i.u")
     with pytest.warns(DeprecationWarning, match="Typo defines scalar_form"):
         system = compile(d)
-    assert system.backend(False).name == "generated" and "tahn" not in system.generated_source
+    assert system.backend(False).name == "fused"
     x = np.array([0.1])
     np.testing.assert_array_equal(system.rhs(0.5, x), system.with_backend("plain").rhs(0.5, x))
     np.testing.assert_allclose(system.rhs(0.5, x), [np.tanh(np.sin(0.5)) - 0.1], rtol=1e-15)
@@ -505,7 +509,7 @@ def test_unbatching_a_parameter_ends_the_batch():
     batch = loop.with_params({name: [0.5, 1.0, 2.0]})
     assert batch.param_batch == 3
     single = batch.with_params({name: 2.0})
-    assert single.param_batch == 0 and single.backend(False).name == "generated"
+    assert single.param_batch == 0 and single.backend(False).name == "fused"
     assert single.with_params({name: [1.0, 2.0]}).param_batch == 2
     x = np.linspace(-1, 1, loop.n_states)
     np.testing.assert_allclose(single.rhs(0.2, x), loop.with_params({name: 2.0}).with_backend("plain").rhs(0.2, x),
@@ -540,8 +544,8 @@ def test_a_scalar_form_that_makes_its_names_objects_per_call_builds_one_structur
     d.connect("tab.y", "lag.u")
     system = compile(d)
     x = np.array([0.2])
-    assert system.backend(False).name == "generated"
+    assert system.backend(False).name == "fused"
     for gain in np.linspace(0.5, 3.0, 12):
         changed = system.with_params({"tab.gain": gain})
         np.testing.assert_allclose(changed.rhs(0.7, x), changed.with_backend("plain").rhs(0.7, x), rtol=1e-14)
-    assert len(system._shared["generated"]) == 1          # one pattern: the names objects are values
+    assert len(system._shared["fused"]) == 1              # one pattern: the names objects are values

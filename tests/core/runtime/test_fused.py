@@ -1,6 +1,5 @@
 """The fused plan (linear blocks folded into matrices) against the plain plan."""
 
-import re
 
 import numpy as np
 import pytest
@@ -135,34 +134,15 @@ def test_mux_demux_and_mimo_in_segments():
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_generated_and_fused_paths_each_equal_plain(seed):
+def test_the_fused_path_equals_plain(seed):
     rng = np.random.default_rng(100 + seed)
     system = compile(random_diagram(rng, int(rng.integers(3, 25))))
     plain = system.without_fusion()
-    generated = system.backend(batched=False)
-    assert generated.name == "generated" and "def rhs(" in system.generated_source
     fused = system.with_backend("fused")
     for _ in range(5):
         x = rng.normal(size=system.n_states)
         t = float(rng.uniform(0, 10))
-        expected = plain.rhs(t, x)
-        np.testing.assert_allclose(generated.function(t, x), expected, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(fused.rhs(t, x), expected, rtol=1e-12, atol=1e-12)
-
-
-def test_generated_code_is_straight_line_for_the_mrac_loop():
-    system = compile(mrac.rohrs_diagram(mrac.TRUTH_PLANT))
-    source = system.generated_source
-    # Every block of the loop traces: no block call is left.
-    assert ".output(" not in source and ".deriv(" not in source
-    # The truth plant's last row reads its coefficients from the parameters (symbols in the trace), not
-    # from literals (scaled realisation: -229/64 and 458/64), so a parameter change writes no code.
-    found = re.search(r"d6 = \(\(\(\(k(\d+) \* x4\) \+ \(k\d+ \* x5\)\) \+ \(k\d+ \* x6\)\) \+ \(k(\d+) \* s\d+\)\)",
-                      source)
-    assert found and "3.578125" not in source
-    generated = system._structure("generated")
-    values = dict(zip(generated.params.signature(), generated.params.bind_values(system._leaf_values), strict=True))
-    assert (values[f"k{found[1]}"], values[f"k{found[2]}"]) == (-229 / 64, 458 / 64)
+        np.testing.assert_allclose(fused.rhs(t, x), plain.rhs(t, x), rtol=1e-12, atol=1e-12)
 
 
 def test_large_diagrams_keep_the_sparse_plan():

@@ -113,6 +113,10 @@ def test_linear_growth_stops_each_column_at_its_analytic_crossing(growth):
 
 
 def test_bursting_variants_stop_alone_and_the_others_run_on(s4):
+    # Block by block (the plain plan) for the batch and the runs alike: the same arithmetic in a column
+    # and in a run. (The fused plan folds other blocks into matrices for one run than for a batch whose
+    # sources carry the batch axis, which rounds differently: 1.3e-10 relative over this bursting span.)
+    s4 = s4.with_backend("plain")
     r0, omega = np.linspace(1.5, 3.0, 8), np.linspace(12.0, 20.0, 8)
     batch = s4.with_params({"r.value": r0, "n.omega": omega})
     span, t_eval = (0.0, 3.0), np.linspace(0.0, 3.0, 61)
