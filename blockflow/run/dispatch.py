@@ -14,7 +14,8 @@ the method has a compiled loop, and on the reference path otherwise, with no
 warning: the reason is recorded in the result (``res.backend_reason``).
 ``backend="numba"`` that cannot run raises
 :class:`~blockflow.compiled.NotCompilable`; ``backend="python"`` runs the
-reference.
+reference, and so does ``"auto"`` for a system that asks for a numpy plan by
+name (``System.with_backend("plain")`` or ``("fused")``).
 """
 
 from __future__ import annotations
@@ -111,6 +112,11 @@ def choose(system, options) -> Route:
     equation = "sde" if sde else ("ode" if system.n_states or hybrid else "static")
     size = "batch" if system.param_batch or options.n_paths > 1 else "one"
     method = SCIPY_TWINS.get(options.method, options.method)      # "dopri5" runs on the RK45 loop
-    model, reason = compiled_or_reason(system, options.backend, method, hybrid=hybrid)
+    if options.backend == "auto" and system.backend_kind != "auto":
+        # System.with_backend("plain") / ("fused") asks for that numpy plan: the reference path.
+        model, reason = None, (f"the system asks for its {system.backend_kind!r} plan (System.with_backend): "
+                               "the reference path")
+    else:
+        model, reason = compiled_or_reason(system, options.backend, method, hybrid=hybrid)
     kind = RunKind(equation, "hybrid" if hybrid else "smooth", size, "python" if model is None else "numba")
     return Route(kind, TABLE[kind], reason, model)

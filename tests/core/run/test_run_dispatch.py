@@ -72,6 +72,13 @@ def test_the_route_and_its_reason(model, options, kind, words):
     assert (chosen.model is None) == (kind[3] == "python")
 
 
+def test_a_system_that_asks_for_a_plan_by_name_runs_the_reference():
+    for kind in ("plain", "fused"):
+        chosen = route(compile(lag()).with_backend(kind))
+        assert chosen.backend == "python" and f"its {kind!r} plan" in chosen.reason
+    assert route(compile(lag()).with_backend("plain"), backend="numba").backend == "numba"   # numba insists
+
+
 def test_an_sde_run_is_routed_by_its_noise():
     d = Diagram()
     d.add("r", Step())
