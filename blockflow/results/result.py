@@ -66,14 +66,6 @@ class SimulationResult:
         by default the last sample time.
     method : str
         The solver method that ran (``"RK45"``, ``"SRA1"``, ...).
-    backend : str
-        Which path ran: ``"numba"`` (the compiled loops, :mod:`blockflow.compiled`)
-        or ``"python"`` (the reference: scipy's integrators and blockflow's SDE
-        loop over the numpy plan).
-    backend_reason : str
-        Why: ``"compiled"``, or the sentence saying why the reference ran
-        (``backend='python'`` asked for, the method without a compiled loop,
-        the block and line that does not trace, ...).
     batch_shape : tuple
         ``()`` for one run, ``(n_paths,)`` for an SDE ensemble,
         ``(n_variants,)`` for a parameter batch, ``(n_variants, n_paths)`` for
@@ -110,6 +102,14 @@ class SimulationResult:
         Adaptive SDE runs of a batch: the accepted steps of each column (each
         path and variant on its own steps), shaped ``batch_shape``; None
         otherwise (``n_steps`` is their maximum).
+    backend : str
+        Which path ran: ``"numba"`` (the compiled loops, :mod:`blockflow.compiled`)
+        or ``"python"`` (the reference: scipy's integrators and blockflow's SDE
+        loop over the numpy plan).
+    backend_reason : str
+        Why: ``"compiled"``, or the sentence saying why the reference ran
+        (``backend='python'`` asked for, the method without a compiled loop,
+        the block and line that does not trace, ...).
     """
 
     def __init__(self, t, x, system, status: str, message: str, *, nfev: int = 0,

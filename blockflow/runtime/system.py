@@ -305,8 +305,10 @@ class System:
 
     @property
     def generated_source(self) -> str | None:
-        """Deprecated, always None: there is no generated Python rhs any more (the compiled path's code
-        is :attr:`blockflow.compiled.ModelCode.source`)."""
+        """Deprecated, always None: there is no generated Python rhs any more.
+
+        The compiled path's code is ``blockflow.compiled.writer.write_model(system).source``.
+        """
         return None
 
     def linear_jacobian(self):
