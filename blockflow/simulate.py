@@ -24,7 +24,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
              dt: float | None = None, seed: int | None = None, n_paths: int = 1, noise: bool = True,
              progress: bool | str = False, tstops=None, executor: Any = None, chunk_size: int | None = None,
              keep: str | Sequence[str] | None = None, first_path: int = 0, lockstep: bool = False,
-             backend: str = "python") -> SimulationResult:
+             backend: str = "auto") -> SimulationResult:
     """Simulate a diagram (or a compiled system) over ``tspan``.
 
     It runs as an ODE, or as an Itô SDE when the diagram has noise.
@@ -118,16 +118,16 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         warns (:class:`DeprecationWarning`); a result that shared steps gave
         before may differ from the one now by the method's error (each column
         is now within its own tolerance, not the worst column's steps').
-    backend : {"python", "numba", "auto"}
-        "python" (the default): the reference, scipy's solvers and
-        blockflow's own SDE loop on numpy. "numba": the whole loop in machine
+    backend : {"auto", "numba", "python"}
+        "auto" (the default): compiled wherever the diagram traces and the
+        method has a compiled loop, the reference otherwise, with no warning:
+        ``res.backend`` says which ran and ``res.backend_reason`` why.
+        "python": the reference, scipy's solvers and blockflow's own SDE
+        loop on numpy. "numba": the whole loop in machine
         code (:mod:`blockflow.compiled`; methods RK45, DOP853, EM, Milstein,
         SRA1, and "dopri5" / "dop853" on the RK45 / DOP853 loop), the same
         steps and paths; what it cannot compile is refused with
         :class:`~blockflow.compiled.NotCompilable` naming the block or option.
-        "auto": compiled wherever the diagram traces and the method has a
-        compiled loop, the reference otherwise, with no warning:
-        ``res.backend`` says which ran and ``res.backend_reason`` why.
 
     Returns
     -------

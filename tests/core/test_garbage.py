@@ -48,8 +48,8 @@ from blockflow import (
     TimeSignal,
     compile,
     linearize,
-    simulate,
 )
+from blockflow import simulate as _simulate
 
 EXAMPLES = int(os.environ.get("BLOCKFLOW_GARBAGE_EXAMPLES", "40"))
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None,
@@ -60,6 +60,14 @@ MANY = settings(SETTINGS, max_examples=2 * EXAMPLES)
 
 #: Seconds any one call may take before it counts as a hang (every call here takes milliseconds).
 TIMEOUT = float(os.environ.get("BLOCKFLOW_GARBAGE_TIMEOUT", "5"))
+
+
+def simulate(*args, backend="python", **kwargs):
+    """``blockflow.simulate`` on the reference path unless asked: every call here must answer within
+    :data:`TIMEOUT`, and on the compiled path (the default, ``backend="auto"``) the first run of a diagram
+    structure compiles its kernels for seconds (and the alarm that ends a hung call must not land
+    inside numba's compiler)."""
+    return _simulate(*args, backend=backend, **kwargs)
 
 ODE_SPAN = (0.0, 0.1)
 SDE_SPAN = (0.0, 0.05)

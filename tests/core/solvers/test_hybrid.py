@@ -908,8 +908,8 @@ def test_a_diagram_without_hybrid_blocks_takes_exactly_the_old_path(monkeypatch)
         raise AssertionError("the hybrid loop was used for a diagram without hybrid blocks")
 
     monkeypatch.setattr(simulate_module, "solve_hybrid", refuse)
-    for method in ("RK45", "LSODA"):
-        res = simulate(d, (0.0, 5.0), method=method, rtol=1e-6, atol=1e-9)
+    for method in ("RK45", "LSODA"):       # the reference path's runners are the ones watched here
+        res = simulate(d, (0.0, 5.0), method=method, rtol=1e-6, atol=1e-9, backend="python")
         ref = solve_ivp(system.rhs, (0.0, 5.0), system.x0, method=method, rtol=1e-6, atol=1e-9)
         assert res.nfev == ref.nfev
         np.testing.assert_array_equal(res.t, ref.t)
@@ -917,4 +917,4 @@ def test_a_diagram_without_hybrid_blocks_takes_exactly_the_old_path(monkeypatch)
     assert res.held is None and res.events == []
     # A hybrid diagram does go through the hybrid loop.
     with pytest.raises(AssertionError, match="hybrid loop"):
-        simulate(ball_diagram(), (0.0, 1.0))
+        simulate(ball_diagram(), (0.0, 1.0), backend="python")
