@@ -27,7 +27,7 @@ from .errors import (
     WidthMismatchError,
     WiringError,
 )
-from .grid import Grid, grid
+from .grid import Grid, grid  # the module first, then the name: blockflow.grid is the function
 from .io.expressions import Expression, expression
 from .io.files import load, save
 from .io.registry import register_block, register_function
@@ -45,8 +45,8 @@ for _old, _new in {
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
     "system": "runtime.system", "plan": "runtime.plan", "result": "results.result",
     "plotting": "results.plotting", "progress": "results.progress", "linearize": "analysis.linearize",
-    "drawing": "analysis.drawing", "fused": "runtime.fused", "codegen": "runtime.codegen",
-    "_contract": "testing.contract",
+    "drawing": "analysis.drawing", "fused": "runtime.fused",
+    "_contract": "testing.contract", "local_run": "run.local",
 }.items():
     _module = _sys.modules.setdefault(f"{__name__}.{_old}", _import_module(f"{__name__}.{_new}"))
     globals().setdefault(_old, _module)      # not over a public name: blockflow.linearize is the function

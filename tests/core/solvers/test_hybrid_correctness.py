@@ -164,6 +164,7 @@ def test_the_compiled_backend_runs_an_event_batch_each_variant_at_its_own_instan
     expected = [(0, pytest.approx(1.0)), (1, pytest.approx(1.5))]
     assert sorted((ev.index, ev.t) for ev in numba.events) == sorted((ev.index, ev.t) for ev in python.events)
     assert sorted((ev.index, ev.t) for ev in numba.events) == expected
+    assert numba.backend == "numba"
 
 
 class NoisyAlarm(Alarm):

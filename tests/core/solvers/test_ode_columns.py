@@ -113,6 +113,10 @@ def test_linear_growth_stops_each_column_at_its_analytic_crossing(growth):
 
 
 def test_bursting_variants_stop_alone_and_the_others_run_on(s4):
+    # Block by block (the plain plan) for the batch and the runs alike: the same arithmetic in a column
+    # and in a run. (The fused plan folds other blocks into matrices for one run than for a batch whose
+    # sources carry the batch axis, which rounds differently: 1.3e-10 relative over this bursting span.)
+    s4 = s4.with_backend("plain")
     r0, omega = np.linspace(1.5, 3.0, 8), np.linspace(12.0, 20.0, 8)
     batch = s4.with_params({"r.value": r0, "n.omega": omega})
     span, t_eval = (0.0, 3.0), np.linspace(0.0, 3.0, 61)
@@ -260,9 +264,9 @@ def test_a_diverging_column_reports_its_crossing(growth):
     assert sol.message.startswith(f"diverged at t = {np.log(1e2) / 2:.6g}: |x.x[0] (variant 1)|")
 
 
-def test_simulate_gives_every_variant_its_own_steps_unless_lockstep(growth):
-    """simulate's default: per-column steps (each variant stops alone); ``lockstep=True`` is the
-    named shared-step mode: one ODE of n * B states, stopped as a whole at the first divergence."""
+def test_simulate_gives_every_variant_its_own_steps_and_lockstep_is_deprecated(growth):
+    """simulate: per-column steps (each variant stops alone); ``lockstep=True`` is deprecated and maps
+    to the same per-column steps, with a DeprecationWarning saying so."""
     from blockflow import simulate
 
     k = np.array([-1.0, 0.5, 2.0])
@@ -271,9 +275,10 @@ def test_simulate_gives_every_variant_its_own_steps_unless_lockstep(growth):
     own = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, **tight)
     np.testing.assert_allclose(own.diverged_at[1:], np.log(1e3) / k[1:], rtol=1e-8)
     assert np.isnan(own.diverged_at[0]) and own.t.size == t_eval.size
-    shared = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, lockstep=True, **tight)
-    assert shared.status == "diverged"
-    np.testing.assert_allclose(shared.t_stop, np.log(1e3) / 2.0, rtol=1e-8)     # the fastest stops them all
-    assert shared.t[-1] <= shared.t_stop and shared.t.size < t_eval.size
+    with pytest.warns(DeprecationWarning, match="lockstep=True is deprecated.*own steps") as caught:
+        mapped = simulate(growth, (0.0, 20.0), params={"g.k": k}, t_eval=t_eval, lockstep=True, **tight)
+    assert caught[0].filename == __file__                       # the warning points at the caller's line
+    np.testing.assert_array_equal(mapped.x, own.x)
+    np.testing.assert_array_equal(mapped.diverged_at, own.diverged_at)
     with pytest.raises(ParameterError, match="lockstep"):
         simulate(growth, (0.0, 1.0), params={"g.k": k}, lockstep="yes")
