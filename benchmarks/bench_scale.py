@@ -6,9 +6,9 @@ as a ``Sine``, γ = 3.35, [0, 100], RK45 at rtol 1e-6 / atol 1e-9): a 16 x 16
 (every variant on its own steps), against a Python loop of 256 separate
 ``simulate`` calls on the compiled system (target >= 10x). Checked: every
 column equals its separate run (max relative difference at the 101
-reported times, or the same divergence time). The same 256 variants over
-[0, 1.5], before any of them bursts, with ``lockstep=True`` (shared steps)
-against their own steps: where lockstep is still faster.
+reported times, or the same divergence time).
+(``lockstep=True``, the shared-steps mode once compared here, is
+deprecated and does nothing: every column is on its own steps.)
 (b) The 48 x 48 Rohrs map of ``examples/rohrs_map.py`` (100 s per point,
 keeping only the tracking error) on a dask ``LocalCluster`` of 2 worker
 processes against 1 (target >= 1.6x on a 2-core machine), and the same
@@ -110,20 +110,6 @@ def run(cfg: Config) -> Section:
         summary.append(f"sweep (a): one batched call of {points.size} S4 variants is {speed:.3g}x faster than a "
                        f"loop of simulate calls ({'meets' if speed >= TARGET_SWEEP else 'misses'} >= "
                        f"{TARGET_SWEEP:g}x); {note}.")
-    # (a') where lockstep still pays: every variant alive and alike
-    early = (0.0, 1.5)
-    contenders = [Contender(f"{points.size} variants on [0, 1.5], own steps",
-                            lambda: blockflow.simulate(system, early, params=points), cfg.repeats),
-                  Contender(f"{points.size} variants on [0, 1.5], lockstep=True",
-                            lambda: blockflow.simulate(system, early, params=points, lockstep=True), cfg.repeats)]
-    m = interleaved(contenders)
-    own, shared = m[contenders[0].name], m[contenders[1].name]
-    rows.append(row_from("sweep S4, no burst yet (a')", own, own, "every variant on its own steps",
-                         is_baseline=True))
-    rows.append(row_from("sweep S4, no burst yet (a')", shared, own, "one ODE, shared steps"))
-    if own.ok and shared.ok:
-        summary.append(f"lockstep (a'): while every variant lives, shared steps take {shared.median / own.median:.3g}x "
-                       "the time of per-variant steps.")
     # (b) the Rohrs map on 1 and 2 dask workers
     try:
         from dask.distributed import Client, LocalCluster

@@ -133,8 +133,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="figures", help="folder for the PNG figures (default: figures/)")
     parser.add_argument("--paths", type=int, default=200, help="paths in the S1/S2 ensembles (default: 200)")
-    parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
-                        help="simulate's backend: numba runs the whole loop compiled")
+    parser.add_argument("--backend", default="auto", choices=("python", "numba", "auto"),
+                        help="simulate's backend (default auto: compiled where the diagram traces, else the reference)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

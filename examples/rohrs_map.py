@@ -139,7 +139,7 @@ def _param(d: Diagram, block: str, name: str):
 
 
 def sweep(r0s, omegas, *, t1: float = 100.0, executor=None, progress=False, diagram: Diagram | None = None,
-          backend: str = "python") -> SimulationResult:
+          backend: str = "auto") -> SimulationResult:
     """Run the loop at every (r0, ω_n) of the grid ``r0s x omegas`` over ``(0, t1)``, as one batched run
     (every point on its own steps), or in chunks on ``executor``; ``backend="numba"`` runs it compiled.
 
@@ -519,8 +519,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="figures", help="folder for rohrs_map.png (default: figures/)")
     parser.add_argument("--n", type=int, default=48, help="grid points per axis (default: 48)")
     parser.add_argument("--t1", type=float, default=100.0, help="simulated time per point, s (default: 100)")
-    parser.add_argument("--backend", default="python", choices=("python", "numba", "auto"),
-                        help="simulate's backend: numba runs the sweep compiled")
+    parser.add_argument("--backend", default="auto", choices=("python", "numba", "auto"),
+                        help="simulate's backend (default auto: compiled where the diagram traces, else the reference)")
     cluster = parser.add_mutually_exclusive_group()
     cluster.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster at ADDRESS")
     cluster.add_argument("--workers", type=int, metavar="K", help="start a LocalCluster of K worker processes")
