@@ -112,11 +112,13 @@ def _anchor_check(name: str, out, res) -> tuple[str, bool]:
     return text, same and err <= 1e-12
 
 
-def _events_run(model, t1: float, backend: str | None) -> Outcome:
+def _events_run(diagram, t1: float, backend: str | None) -> Outcome:
+    """One warm run: the same diagram each time (compiled once, as the S3/S4 warm rows of ``compiled``),
+    so the row compares the run itself with the anchor, not the compile of a new diagram."""
     options = {"rtol": 1e-10, "atol": 1e-12}
     if backend:
         options["backend"] = backend
-    res = blockflow.simulate(model(), (0.0, t1), **options)
+    res = blockflow.simulate(diagram, (0.0, t1), **options)
     return Outcome(res.nfev, len(res.events), f"{res.status}, {len(res.events)} events; "
                    f"{_backend_note({'backend': getattr(res, 'backend', None)})}")
 
@@ -139,7 +141,8 @@ def _events(cfg: Config, rows: list, summary: list) -> None:
             return Outcome(int(out[4]), int(out[2].size), f"{out[2].size} events, status {out[6]}")
 
         contenders = [Contender("hand-written numba loop (hybrid_anchor)", anchor, cfg.repeats * 3, warmup=True)]
-        contenders += [Contender(f"blockflow, {label}", lambda b=b, m=model, t1=t1: _events_run(m, t1, b),
+        diagram = model()
+        contenders += [Contender(f"blockflow, {label}", lambda b=b, d=diagram, t1=t1: _events_run(d, t1, b),
                                  cfg.repeats, warmup=True) for label, b in BACKENDS]
         measured = interleaved(contenders)
         base = measured[contenders[0].name]

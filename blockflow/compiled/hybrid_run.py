@@ -256,6 +256,9 @@ class _Run:
         status, message, t_stop, diverged_at = self._batch_status(CNT[:, codes.STATUS], FL[:, codes.T_STOP],
                                                                   endings, Y, KF)
         ext = R.transpose(2, 1, 0)                          # (n_ext, n_t, B)
+        if t_stop < self.t1:            # every column stopped early: the run ends at the last stop, as the reference's
+            kept = times <= t_stop
+            times, ext = times[kept], ext[:, kept]
         return Solution(times, ext[:self.n], status, message, int(CNT[:, codes.NFEV].max()), t_stop,
                         n_steps=int(CNT[:, codes.N_STEPS].max()), held=ext[self.n:], events=events,
                         diverged_at=diverged_at)

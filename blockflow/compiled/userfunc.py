@@ -182,6 +182,13 @@ def compile_user(obj):
     if py is not None:
         options = {k: v for k, v in obj.targetoptions.items() if k not in ("cache", "nopython")}
         obj = py
+    if not isinstance(obj, types.FunctionType):
+        # A callable object, a method, a functools.partial: numba compiles plain functions only.
+        from .refusals import NotCompilable
+
+        raise NotCompilable(f"backend='numba': a user's callable {type(obj).__name__!r} is not a plain function "
+                            "numba can compile (an object with __call__, a bound method or a partial); pass a "
+                            "function, or run backend='python'")
     glob = dict(obj.__globals__)
     if "int" not in glob:                           # the builtin, not a name of the user's own
         glob["int"] = checked_int

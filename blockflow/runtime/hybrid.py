@@ -155,13 +155,16 @@ class HybridModel:
             groups.setdefault(leaf, []).append(event.name)
         self._by_block = list(groups.items())
         # Without held outputs the signals are those of any backend: the fastest one serves
-        # the guards, events and restarts (the fused plan, where blocks are linear).
-        self._signals = None if self.info.sampled else system.backend(batched=True).outputs
+        # the guards, events and restarts (the fused plan, where blocks are linear). Built on
+        # first use: the compiled driver asks this model only for its breakpoints.
+        self._signals = None
 
     # -- evaluation with held outputs ------------------------------------------------
     def outputs(self, t, x: np.ndarray, h: np.ndarray, live=frozenset()) -> list:
         """Every output port's value; a sampled block not in ``live`` gives its held outputs."""
-        if self._signals is not None:
+        if not self.info.sampled:
+            if self._signals is None:
+                self._signals = self.system.backend(batched=True).outputs
             return self._signals(t, x)
         plan, held = self.plan, self.info.held
         batch = x.shape[1:]

@@ -14,6 +14,8 @@ and caches it once per machine, and each method's formulas once per method
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from llvmlite import ir
 from numba import cfunc, types
@@ -55,7 +57,10 @@ def compiled_formula(function, arity: int):
     found = _compiled.get(function)
     if found is None:
         signature = types.float64(*([types.float64] * arity))
-        found = _compiled[function] = cfunc(signature, cache=True, error_model="numpy")(function)
+        # numba caches a function beside its source file; one defined without a file (exec'd, a notebook
+        # cell numba cannot locate) is compiled in every process instead.
+        cache = os.path.isfile(getattr(getattr(function, "__code__", None), "co_filename", ""))
+        found = _compiled[function] = cfunc(signature, cache=cache, error_model="numpy")(function)
     return found
 
 

@@ -61,8 +61,8 @@ def test_every_kind_has_one_runner():
     (lag, {"params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}}, ("ode", "smooth", "batch", "numba"),
      "compiled"),
     (lag, {"tstops": [0.5]}, ("ode", "hybrid", "one", "numba"), "compiled"),
-    (sampled, {"params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}}, ("ode", "hybrid", "batch", "python"),
-     "parameter batch"),
+    (sampled, {"params": {"lag.den": np.array([[1.0, 1.0], [1.0, 2.0]]).T}}, ("ode", "hybrid", "batch", "numba"),
+     "compiled"),
     (static, {}, ("static", "smooth", "one", "python"), "no states to integrate"),
 ])
 def test_the_route_and_its_reason(model, options, kind, words):

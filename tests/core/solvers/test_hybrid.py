@@ -616,8 +616,9 @@ def test_batched_events_equal_separate_scalar_runs_of_each_variant():
 
 
 def test_on_event_changes_only_the_columns_that_fired():
+    # The reference steps the batch together, so every column is recorded at the others' impacts too.
     span = (0.0, 2.0)
-    res = simulate(ball_diagram(), span, params=BATCH, **TIGHT)
+    res = simulate(ball_diagram(), span, params=BATCH, backend="python", **TIGHT)
     counts = res.state("ball.n")[0, -1]
     assert len(set(counts)) == 3                          # 3, 4, 1 and 4 impacts: each column its own
     for c in range(4):

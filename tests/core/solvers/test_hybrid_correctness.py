@@ -476,9 +476,15 @@ def test_both_records_of_a_breakpoint_are_each_from_one_side(backend):
 
 
 def test_both_records_of_a_breakpoint_in_a_batch():
-    res = simulate(clipped_step(), (0.0, 2.0), params={"step.final": np.array([10.0, -10.0])})
+    # The reference steps a batch together and records every shared step, both sides of a jump included.
+    res = simulate(clipped_step(), (0.0, 2.0), params={"step.final": np.array([10.0, -10.0])}, backend="python")
     k = np.flatnonzero(res.t == 1.0)
     np.testing.assert_array_equal(res.signal("sat.y")[0, k], [[0.5, 0.5], [1.0, -1.0]])
+    np.testing.assert_allclose(res.state("area")[0, -1], [1.5, -0.5], atol=1e-6)
+    # The compiled batch has no common steps: at a time of t_eval on the jump it records the right side.
+    res = simulate(clipped_step(), (0.0, 2.0), params={"step.final": np.array([10.0, -10.0])}, backend="numba",
+                   t_eval=[0.5, 1.0, 2.0])
+    np.testing.assert_array_equal(res.signal("sat.y")[0, 1], [1.0, -1.0])
     np.testing.assert_allclose(res.state("area")[0, -1], [1.5, -0.5], atol=1e-6)
 
 
