@@ -68,7 +68,7 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
         ``grid({"r.value": amplitudes, "n.omega": freqs})`` runs the outer
         product, and the result's batch axes are the grid's
         (see :func:`blockflow.grid`). Every variant integrates on its own
-        adaptive steps (see :mod:`blockflow.solvers.ode_columns`).
+        adaptive steps (see :mod:`blockflow.solvers.ode_batch`).
     inputs : mapping, optional
         Signals for the diagram's exposed inputs: source blocks, functions of
         ``t`` or constants (only with a Diagram).

@@ -26,7 +26,7 @@ from scipy.integrate import RK45
 from ..errors import ParameterError
 from ..runtime.hybrid import Hybrid, HybridModel
 from ..solvers import ode as _ode
-from ..solvers import ode_columns as _columns
+from ..solvers import ode_batch as _columns
 from ..solvers import status as messages
 from ..solvers.hybrid import _TWINS, EventRecord, SampleClock
 from ..solvers.solution import Solution

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..solvers import ode as _ode
-from ..solvers import ode_columns as _columns
+from ..solvers import ode_batch as _columns
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
 from . import CompiledModel, call

@@ -88,7 +88,7 @@ from ..results.result import SimulationResult
 from ..run.local import system_of
 from ..run.options import RunOptions
 from ..runtime.system import System
-from ..solvers.ode_columns import DEFAULT_SAMPLES
+from ..solvers.ode_batch import DEFAULT_SAMPLES
 from ..solvers.sde import SDE_METHODS
 from .assemble import _assemble, _ColumnNames, _raised
 from .chunks import CHUNKS_PER_WORKER, MIN_CHUNK, Chunk, default_chunk_size, plan_chunks
@@ -231,7 +231,7 @@ def run_batch(model: Diagram | System, options: RunOptions, *, executor, chunk_s
     columns = n_variants * n_paths
     t_eval = options.t_eval
     if not sde and t_eval is None and columns > 1:
-        # Chunks must report at the same times (as a local batch does: blockflow.solvers.ode_columns).
+        # Chunks must report at the same times (as a local batch does: blockflow.solvers.ode_batch).
         t_eval = np.linspace(t0, t1, DEFAULT_SAMPLES)
     progress = options.progress
     chunk_options = replace(options, seed=seed, t_eval=t_eval, progress=False)   # the workers show no bar

@@ -49,7 +49,7 @@ def _table() -> dict[RunKind, Callable]:
             table[RunKind("ode", timing, size, "numba")] = runners.compiled_ode
             table[RunKind("sde", timing, size, "numba")] = runners.sde
             table[RunKind("sde", timing, size, "python")] = runners.sde
-        table[RunKind("ode", "smooth", size, "python")] = runners.ode       # solve_ivp; a batch: columns
+        table[RunKind("ode", "smooth", size, "python")] = runners.ode       # solve_ivp; an RK batch: a run per column
         table[RunKind("ode", "hybrid", size, "python")] = runners.hybrid
         table[RunKind("static", "smooth", size, "python")] = runners.static
     return table

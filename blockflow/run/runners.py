@@ -57,7 +57,8 @@ def static(system, options, start, batch_shape, bar, model) -> SimulationResult:
 
 
 def ode(system, options, start, batch_shape, bar, model) -> SimulationResult:
-    """scipy's ``solve_ivp`` methods over the numpy plan (a batch: :mod:`blockflow.solvers.ode_columns`)."""
+    """scipy's ``solve_ivp`` methods over the numpy plan (a batch with RK45, RK23 or DOP853: one run per
+    variant, :mod:`blockflow.solvers.ode_batch`)."""
     sol = solve_ode(system, options.tspan, start, method=options.method, progress=bar, **_ode_steps(options))
     return _ode_result(sol, system, options, batch_shape)
 

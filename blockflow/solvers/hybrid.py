@@ -58,8 +58,8 @@ from . import ode as _ode
 from . import status as messages
 from .jacobians import jacobian_options
 from .ode import _check_rtol, _check_steps
-from .ode_columns import stopped_variants
 from .solution import Solution
+from .status import stopped_variants
 
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 #: The compiled DOPRI codes run as their Python twins inside the hybrid loop (same method and

@@ -20,7 +20,6 @@ from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 from ..errors import BlockflowError, ParameterError
 from . import status as messages
 from .jacobians import jacobian_options
-from .ode_columns import COLUMN_METHODS, solve_columns
 from .solution import Solution
 
 #: ``solve_ivp`` methods, and "dopri5" / "dop853": names of Hairer's Dormand–Prince codes, run as
@@ -239,17 +238,17 @@ def _check_steps(first_step, max_step, tspan) -> None:
 
 
 def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf,
-              first_step=None, t_eval=None, bound=1e6, progress=None, lockstep: bool = False) -> Solution:
+              first_step=None, t_eval=None, bound=1e6, progress=None) -> Solution:
     """Integrate ``system`` over ``tspan`` from ``x0`` with a scipy solver.
 
-    A parameter batch of B variants runs every variant on its own adaptive
-    steps with ``RK45``, ``RK23`` and ``DOP853`` (:mod:`.ode_columns`: each
-    column follows the steps of a separate run of it, stops on its own and
-    reads NaN after; without ``t_eval`` it is recorded at 1001 times). The
-    other ``solve_ivp`` methods integrate a batch as one ODE of ``n * B``
-    states (state-major: element ``i * B + b``) with shared steps: the worst
-    variant sets the step, and the first to diverge stops them all (so do
-    the RK methods with ``lockstep=True``).
+    A parameter batch of B variants with ``RK45``, ``RK23`` or ``DOP853``
+    runs every variant as a separate run on its own steps
+    (:func:`.ode_batch.solve_batch`: each column is the run of its variant
+    alone, stops on its own and reads NaN after; without ``t_eval`` it is
+    recorded at 1001 times). The other ``solve_ivp`` methods integrate a
+    batch as one ODE of ``n * B`` states (state-major: element ``i * B + b``)
+    with shared steps: the worst variant sets the step, and the first to
+    diverge stops them all.
 
     Parameters
     ----------
@@ -273,8 +272,6 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         The run stops as diverged where a state reaches this magnitude.
     progress : object or None
         Told ``update(t)`` as the run goes.
-    lockstep : bool
-        A batch with RK45, RK23 or DOP853 on shared steps (see above).
 
     Returns
     -------
@@ -291,11 +288,15 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
     if first_step is not None:
         options["first_step"] = first_step
     check_start(x0, bound)
+    if system.param_batch:
+        # Imported here: ode_batch runs each column with this module's loop.
+        from .ode_batch import COLUMN_METHODS, solve_batch
+
+        if SCIPY_TWINS.get(method, method) in COLUMN_METHODS:
+            return solve_batch(system, tspan, x0, method=SCIPY_TWINS.get(method, method), rtol=rtol, atol=atol,
+                               max_step=max_step, first_step=first_step, t_eval=t_eval, bound=bound,
+                               progress=progress)
     with np.errstate(all="ignore"):
-        if system.param_batch and SCIPY_TWINS.get(method, method) in COLUMN_METHODS and not lockstep:
-            return solve_columns(system, tspan, x0, method=SCIPY_TWINS.get(method, method), rtol=rtol, atol=atol, max_step=max_step,
-                                 first_step=first_step, t_eval=t_eval, bound=bound, progress=progress,
-                                 max_steps=MAX_STEPS)
         return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
 
 

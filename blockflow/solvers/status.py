@@ -20,6 +20,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import RK45
 
+#: How one column of an ODE batch ended, as a code (on either path, compiled
+#: or reference): still running, reached ``t1``, stopped at the divergence
+#: bound, an accepted step was not finite (stopped at the step before), the
+#: step size collapsed, ``MAX_STEPS`` reached, or the solver stopped for a
+#: reason of its own.
+RUNNING, SUCCESS, DIVERGED, NONFINITE, COLLAPSED, LIMIT, FAILED = range(7)
+#: The codes in words.
+ENDINGS = ("running", "success", "diverged", "nonfinite", "collapsed", "limit", "failed")
+
 
 def diverged(t: float, label: str, value: float, bound: float) -> str:
     """An ODE run whose state ``label`` reached ``value``, past the bound, at ``t``.
@@ -142,6 +151,26 @@ def grid_floor(finest: float) -> str:
         The shortest step the Brownian grid allows.
     """
     return f"below {finest:.3g}, the finest Brownian grid"
+
+
+def stopped_variants(n_diverged: int, n_failed: int, batch: int, t1: float) -> str:
+    """How many variants of a batch stopped on their own, and why; nothing for one variant.
+
+    Parameters
+    ----------
+    n_diverged, n_failed : int
+        The variants stopped at the divergence bound, and those that failed.
+    batch : int
+        The number of variants.
+    t1 : float
+        The end of the span, which the others reached.
+    """
+    if batch <= 1:
+        return ""
+    parts = ([f"{n_diverged} diverged"] if n_diverged else []) + ([f"{n_failed} failed"] if n_failed else [])
+    rest = batch - n_diverged - n_failed
+    return (f"; of {batch} variants, {' and '.join(parts)}, each stopped at its own time (diverged_at), "
+            f"and {rest} reached t = {t1:g}")
 
 
 # -- SDE ensembles: the first column that stopped, and how many did ----------------------
