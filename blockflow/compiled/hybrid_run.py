@@ -10,7 +10,7 @@ points, location and Zeno rules, the same record, and the same
 :class:`~blockflow.solvers.solution.Solution`. A parameter batch runs every
 variant on its own steps, instants and events, in parallel (each column
 equals a separate run of its variant), recorded at ``t_eval`` (default
-:data:`~blockflow.solvers.ode_columns.DEFAULT_SAMPLES` times, as the smooth
+:data:`~blockflow.solvers.ode_batch.DEFAULT_SAMPLES` times, as the smooth
 batch); a column that diverges, fails, ends on a terminal event or as Zeno
 stops alone and reads NaN from then on.
 

@@ -6,8 +6,8 @@ One run is one kernel call; with sample hits, events, breakpoints or
 ``tstops`` it is the hybrid loop with one kernel call per segment
 (:mod:`.hybrid_run`). A parameter
 batch runs every variant on its own steps in parallel, recorded at
-``t_eval`` (default: :data:`~blockflow.solvers.ode_columns.DEFAULT_SAMPLES`
-times), as :func:`~blockflow.solvers.ode_columns.solve_columns` does; the
+``t_eval`` (default: :data:`~blockflow.solvers.ode_batch.DEFAULT_SAMPLES`
+times), as :func:`~blockflow.solvers.ode_batch.solve_batch` does; the
 status and message come from the same functions as there.
 """
 
@@ -25,7 +25,7 @@ from .kernels import ode as kernels
 from .kernels.rk import rk_tables
 from .slices import run_sliced
 
-#: The kernels' codes as :mod:`~blockflow.solvers.ode_columns` endings.
+#: The kernels' codes as :mod:`~blockflow.solvers.status` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
 _END_WORDS = ("success", "diverged", "failed", "limit")
 
