@@ -22,7 +22,7 @@ import numpy as np
 from scipy.integrate import RK45
 
 from ..errors import ParameterError
-from . import ode as _ode
+from . import ode_stepping as _ode
 from . import status as messages
 from .solution import Solution
 from .status import COLLAPSED, DIVERGED, ENDINGS, FAILED, LIMIT, NONFINITE, RUNNING, SUCCESS, stopped_variants

@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import RK45
 
 from blockflow import Diagram, ParameterError, compile, simulate
-from blockflow.solvers import ode
+from blockflow.solvers import ode, ode_stepping
 from blockflow.solvers.ode import solve_ode
 from blockflow.solvers.ode_batch import DEFAULT_SAMPLES, solve_batch, variant
 from blocks import Constant, Gain, Integrator, Product, Sine
@@ -223,6 +223,7 @@ def test_initial_states_per_variant(growth):
 
 def test_the_step_limit_stops_only_the_columns_that_reach_it(growth, monkeypatch):
     monkeypatch.setattr(ode, "MAX_STEPS", 20)          # for the batch and the separate runs alike
+    monkeypatch.setattr(ode_stepping, "MAX_STEPS", 20)  # (the stepping loop's own copy)
     k = np.array([0.2, 1.0, 3.0])
     batch = growth.with_params({"g.k": k})
     span, t_eval = (0.0, 3.0), np.linspace(0.0, 3.0, 31)
@@ -291,7 +292,7 @@ def test_a_solver_that_stops_for_its_own_reason_fails_that_column_alone(growth, 
                 raise np.linalg.LinAlgError("no way on")
             return super()._step_impl()
 
-    monkeypatch.setitem(ode._SOLVERS, "RK45", Refusing)
+    monkeypatch.setitem(ode_stepping._SOLVERS, "RK45", Refusing)
     batch = growth.with_params({"g.k": np.array([-1.0, 1.0])})
     sol = solve_batch(batch, (0.0, 5.0), batch.x0)
     assert sol.status == "failed" and np.isnan(sol.diverged_at[0])

@@ -382,7 +382,7 @@ class RootOfCosine(Block):
 
 @pytest.mark.parametrize(("method", "dt", "n_paths"), [("EM", 2**-8, 1), ("Milstein", 2**-8, 3), ("SRA1", None, 1),
                                                        ("SRA1", None, 3), ("RK45", None, 1), ("dopri5", None, 1),
-                                                       ("BDF", None, 1), ("RK45", None, "batch"),
+                                                       ("BDF", None, 1), ("BDF", None, "batch"),
                                                        ("EM", 2**-8, "batch")])
 def test_solvers_need_only_the_backend_and_the_layout(method, dt, n_paths):
     d = Diagram()
