@@ -152,7 +152,7 @@ def solve_ode(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_ste
         if SCIPY_TWINS.get(method, method) in COLUMN_METHODS:
             return solve_batch(system, tspan, x0, method=SCIPY_TWINS.get(method, method), rtol=rtol, atol=atol,
                                max_step=max_step, first_step=first_step, t_eval=t_eval, bound=bound,
-                               progress=progress)
+                               progress=progress, max_steps=MAX_STEPS)
     with np.errstate(all="ignore"):
         return _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress)
 
@@ -174,7 +174,7 @@ def _solve_stepped(system, tspan, x0, method, options, t_eval, bound, progress) 
         def rhs(t, y, _rhs=rhs):
             progress.update(t)
             return _rhs(t, y)
-    t, y, end, nfev, n_steps = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options)
+    t, y, end, nfev, n_steps = _step_through(rhs, t0, t1, y0, method, t_eval, bound, options, MAX_STEPS)
     x = y.reshape(n, batch, -1).transpose(0, 2, 1) if batch else y
 
     def to_x(flat):

@@ -148,13 +148,14 @@ class _Spread:
 
 
 def solve_batch(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=None,
-                t_eval=None, bound=1e6, progress=None) -> Solution:
+                t_eval=None, bound=1e6, progress=None, max_steps: int = _ode.MAX_STEPS) -> Solution:
     """Integrate a parameter batch as one separate scipy run per variant.
 
     Column ``b`` of the result is the run of variant ``b`` alone
     (:func:`variant`) with scipy's ``method`` solver, stepped as
     :func:`.ode.solve_ode` steps one run: the same steps, the same
-    divergence stop, the same end (at most ``ode.MAX_STEPS`` steps). A
+    divergence stop, the same end (at most ``max_steps`` steps, which
+    :func:`.ode.solve_ode` passes as its ``MAX_STEPS``). A
     variant that diverges or fails stops alone; the others go on to ``t1``.
 
     ``solve_ode`` checks the options (tspan, rtol, first_step, max_step, x0
@@ -217,10 +218,10 @@ def solve_batch(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_s
     times = np.linspace(t0, t1, DEFAULT_SAMPLES) if t_eval is None else np.asarray(t_eval, dtype=float)
     with np.errstate(all="ignore"):
         run = _run_columns(system, (t0, t1), y0, method, rtol, float(atol), max_step, first_step, times, bound,
-                           progress)
+                           progress, max_steps)
         rhs = system.backend(batched=True).rhs
         status, message = _batch_ending(system, run, method, rhs, t1, rtol, float(atol), bound, batched,
-                                        _ode.MAX_STEPS)
+                                        max_steps)
     stopped = run.ended != SUCCESS
     t_stop = t1 if (~stopped).any() else float(np.max(run.t_stop))
     x = run.x if batched else run.x[:, :, 0]
@@ -228,7 +229,8 @@ def solve_batch(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_s
                     diverged_at=np.where(stopped, run.t_stop, np.nan) if batched else None)
 
 
-def _run_columns(system, tspan, y0, method, rtol, atol, max_step, first_step, times, bound, progress) -> ColumnRun:
+def _run_columns(system, tspan, y0, method, rtol, atol, max_step, first_step, times, bound, progress,
+                 max_steps: int) -> ColumnRun:
     """Each column of ``y0`` ``(n, B)`` as a separate run of its variant, recorded at ``times``."""
     t0, t1 = tspan
     n, batch = y0.shape
@@ -247,7 +249,7 @@ def _run_columns(system, tspan, y0, method, rtol, atol, max_step, first_step, ti
         if spread is not None:
             fun = spread.rhs(fun, b)
         t, y, end, col_nfev, steps[b] = _ode._step_through(fun, t0, t1, y0[:, b].copy(), method, times, bound,
-                                                           dict(options))
+                                                           dict(options), max_steps)
         x[:, :t.size, b] = y
         ended[b], t_stop[b], y_stop[:, b], details[b] = _code(end), end.t_stop, end.y_stop, end.detail
         nfev = max(nfev, col_nfev)

@@ -106,8 +106,8 @@ class _Samples:
 class _Stepper:
     """Steps a solve_ivp solver, checking each step against the bound."""
 
-    def __init__(self, solver, bound: float, samples: _Samples, copy: bool) -> None:
-        self.solver, self.bound, self.samples = solver, bound, samples
+    def __init__(self, solver, bound: float, samples: _Samples, copy: bool, max_steps: int = MAX_STEPS) -> None:
+        self.solver, self.bound, self.samples, self.max_steps = solver, bound, samples, max_steps
         self.copy = copy            # RK solvers make a new y each step; LSODA's may be written in place
         self.attempts = self.stalled = self.accepted = 0
 
@@ -116,7 +116,7 @@ class _Stepper:
         solver = self.solver
         t_old, y_old = solver.t, (solver.y.copy() if self.copy else solver.y)
         self.attempts += 1
-        if self.attempts > MAX_STEPS:
+        if self.attempts > self.max_steps:
             return _End("limit", "", t_old, y_old)
         try:
             message = solver.step()
@@ -149,14 +149,15 @@ class _Stepper:
         return _End("diverged", "", t_new, y_new) if diverged else None
 
 
-def _step_through(fun, t0, t1, y0, method, t_eval, bound, options):
-    """Run a solve_ivp method step by step.
+def _step_through(fun, t0, t1, y0, method, t_eval, bound, options, max_steps: int = MAX_STEPS):
+    """Run a solve_ivp method step by step, at most ``max_steps`` steps (the caller's
+    ``blockflow.solvers.ode.MAX_STEPS``, so that lowering that one lowers every run's).
 
     Returns ``(t, y, end, nfev, n_steps)`` with ``end`` an :class:`_End`.
     """
     solver = _SOLVERS[method](fun, t0, y0, t1, vectorized=False, **options)
     samples = _Samples(t0, y0, t_eval)
-    stepper = _Stepper(solver, bound, samples, copy=method == "LSODA")
+    stepper = _Stepper(solver, bound, samples, copy=method == "LSODA", max_steps=max_steps)
     end = None
     while end is None and solver.status == "running":
         end = stepper.step()

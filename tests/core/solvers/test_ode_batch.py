@@ -223,12 +223,11 @@ def test_initial_states_per_variant(growth):
 
 def test_the_step_limit_stops_only_the_columns_that_reach_it(growth, monkeypatch):
     monkeypatch.setattr(ode, "MAX_STEPS", 20)          # for the batch and the separate runs alike
-    monkeypatch.setattr(ode_stepping, "MAX_STEPS", 20)  # (the stepping loop's own copy)
     k = np.array([0.2, 1.0, 3.0])
     batch = growth.with_params({"g.k": k})
     span, t_eval = (0.0, 3.0), np.linspace(0.0, 3.0, 31)
     options = {"t_eval": t_eval, "bound": 1e9}
-    sol = solve_batch(batch, span, batch.x0, **options)
+    sol = solve_batch(batch, span, batch.x0, max_steps=ode.MAX_STEPS, **options)     # as solve_ode passes it
     limited = []
     for col in range(3):
         alone = solve_ode(growth.with_params({"g.k": k[col]}), span, growth.x0, **options)
