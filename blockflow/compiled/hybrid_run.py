@@ -33,7 +33,7 @@ from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
 from .kernels import hybrid_instants as codes
-from .slices import run_sliced
+from .slices import run_in_slices, run_sliced
 from .writer import NotCompilable, where
 from .writer_hybrid import instant_leaves, reported_at_run
 
@@ -137,7 +137,7 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
                                                     (info.continuous.size,)))
     run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
-    result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval)
+    result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval, progress)
     leaves, events = m[3], m[7]
     untraced = (leaves[:, [codes.UPDATE, codes.RESTART]] == codes.UNTRACED).any() or (
         events[:, 1] == codes.UNTRACED).any()
@@ -163,12 +163,27 @@ class _Run:
         self.max_step, self.first_step, self.bound, self.method = max_step, first_step, bound, method
         self.n = system.n_states
 
-    def _column(self, y0, k0, times, record_steps, batch):
-        from .kernels.hybrid import hybrid_column
+    def _column(self, y0, k0, times, record_steps, batch, progress=None):
+        """One column's run, in slices of time (:func:`.slices.run_in_slices`: the progress bar moves and
+        Ctrl-C stops it between two; the result is the same as in one call)."""
+        from .kernels.hybrid import hybrid_result, hybrid_resume, hybrid_start
 
-        out = call(self.model, hybrid_column, self.m, self.tab, self.t0, self.t1, y0, k0, self.rtol, self.atol,
-                   self.max_step, self.first_step, times, record_steps, self.bound, _ode.MAX_STEPS, self.stops,
-                   self.gk, batch)
+        state = []
+
+        def advance(budget):
+            if not state:
+                state[:] = [call(self.model, hybrid_start, self.m, self.tab, self.t0, self.t1, y0, k0, self.rtol,
+                                 self.atol, self.max_step, self.first_step, times, record_steps, self.bound,
+                                 _ode.MAX_STEPS, self.stops, self.gk, batch, budget)]
+            else:
+                state[:] = [call(self.model, hybrid_resume, self.m, self.tab, self.t1, self.rtol, self.atol,
+                                 self.max_step, times, record_steps, self.bound, _ode.MAX_STEPS, self.stops, batch,
+                                 state[0], budget)]
+            cnt, fl = state[0][3], state[0][4]
+            return float(fl[codes.T_NOW]) if cnt[codes.STATUS] == codes.RUNNING else None
+
+        run_in_slices(advance, progress)
+        out = call(self.model, hybrid_result, state[0])
         raise_failure(self.model, self.system, out[6])
         return out
 
@@ -180,9 +195,10 @@ class _Run:
         x[discrete] = k[self.model.code.mode_slots[discrete]]
         return x
 
-    def one(self, y0, k0, t_eval) -> Solution:
+    def one(self, y0, k0, t_eval, progress=None) -> Solution:
         times = np.zeros(0) if t_eval is None else np.ascontiguousarray(t_eval, dtype=float)
-        ts, rows, evs, cnt, fl, y, k, detail, detail_f = self._column(y0, k0, times, t_eval is None, False)
+        ts, rows, evs, cnt, fl, y, k, detail, detail_f = self._column(y0, k0, times, t_eval is None, False,
+                                                                       progress)
         status, message = self._ending(int(cnt[codes.STATUS]), float(fl[codes.T_STOP]), self._x(y, k), detail,
                                        detail_f, None)
         events = [EventRecord(float(t), self.info.events[int(e)][1], None) for t, e in evs]

@@ -2,7 +2,9 @@
 :data:`~blockflow.solvers.rk_methods.RK_METHODS`) behind the same
 :class:`~blockflow.solvers.solution.Solution` as the Python path.
 
-One run is one kernel call; with sample hits, events, breakpoints or
+One run is one kernel call, or several in slices of time for a long one
+(:func:`.slices.run_in_slices`: the progress bar moves and Ctrl-C stops it
+between two, the result the same); with sample hits, events, breakpoints or
 ``tstops`` it is the hybrid loop with one kernel call per segment
 (:mod:`.hybrid_run`). A parameter
 batch runs every variant on its own steps in parallel, recorded at
@@ -23,7 +25,7 @@ from . import CompiledModel, call
 from .failures import raise_failure
 from .kernels import ode as kernels
 from .kernels.rk import rk_tables
-from .slices import run_sliced
+from .slices import run_in_slices, run_sliced
 
 #: The kernels' codes as :mod:`~blockflow.solvers.ode_columns` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
@@ -59,12 +61,26 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     k = model.k[0].copy()                    # a failure of a user's function is written in it
     h0 = -1.0 if first_step is None else float(first_step)
     times = np.zeros(0) if t_eval is None else np.asarray(t_eval, dtype=float)
-    no_events = (np.zeros(0), np.zeros(0, dtype=bool), np.zeros(0), np.empty((tab.n_dense, n)), np.empty(2))
-    out = call(model, kernels.ode_column, model.kernel_fns(), tab, t0, t1, x0, k, rtol, atol_vec, max_step, h0,
-               times, t_eval is None, bound, np.inf, _ode.MAX_STEPS, *no_events)
+    fns = model.kernel_fns()
+    state = []
+
+    def advance(budget):            # one slice of the run (Ctrl-C and the progress bar between two)
+        if not state:
+            state[:] = call(model, kernels.ode_start, fns, tab, t0, t1, x0, k, rtol, atol_vec, max_step, h0, times,
+                            t_eval is None, bound, np.inf, _ode.MAX_STEPS, budget)
+        else:
+            state[:] = call(model, kernels.ode_resume, fns, tab, t1, k, rtol, atol_vec, max_step, times,
+                            t_eval is None, bound, np.inf, _ode.MAX_STEPS, *state, budget)
+        fl, cnt = state[3], state[4]
+        return float(fl[kernels.T_NOW]) if cnt[kernels.STATUS] == kernels.PAUSED else None
+
+    run_in_slices(advance, progress)
     raise_failure(model, system, k)
     if progress is not None:
         progress.update(t1)
+    ts, ys, yf, fl, cnt = state
+    out = (ts, ys, cnt[kernels.N_REC], cnt[kernels.STATUS], fl[kernels.T_STOP], yf[2], cnt[kernels.NFEV],
+           cnt[kernels.N_STEPS], fl[kernels.H_LAST])
     return _solution(system, out, method, t1, rtol, atol, bound)
 
 

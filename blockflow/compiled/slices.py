@@ -1,4 +1,4 @@
-"""Ctrl-C stops a compiled run: a batch kernel in slices of columns.
+"""Ctrl-C stops a compiled run, and its progress shows: a kernel in slices of columns or of time.
 
 numba's compiled code never sees a Python signal: a ``SIGINT`` waits until
 the kernel returns, and Python's handler then raises inside numba's boxing
@@ -9,8 +9,15 @@ calls, each over a slice of its columns sized to take about
 :data:`SLICE_SECONDS`, and the ``KeyboardInterrupt`` is raised between
 two of them, as on the Python backend, with no thread left running. The
 columns are independent (each on its own steps and its own Brownian
-path), so the result does not depend on the slicing. One column runs in
-one call: it stops when it is done.
+path), so the result does not depend on the slicing.
+
+One long run (a single column) goes in slices of time instead
+(:func:`run_in_slices`): its kernel stops after a budget of work (steps,
+instants), leaving everything needed to go on exactly where it stopped, and
+is called again until the run ends; between two calls the progress bar moves
+and a pending Ctrl-C is raised. The budget is sized, from the speed of the
+calls before, so that a call takes about :data:`SLICE_SECONDS`; the result
+is the same bit for bit whatever the budget.
 """
 
 from __future__ import annotations
@@ -23,6 +30,11 @@ from collections.abc import Callable
 
 #: About how long one call of a batch kernel takes (after the first, which sizes the others).
 SLICE_SECONDS = 0.25
+#: The work (steps and instants) of the first slice of a single run; the next ones are sized by its speed.
+FIRST_BUDGET = 5000
+#: How much one slice's budget may grow over the last one's (a first slice spent mostly on starting up
+#: would otherwise size the next one far too long).
+MAX_GROWTH = 16
 
 
 def run_sliced(n_columns: int, run: Callable[[int, int], object]) -> list:
@@ -41,6 +53,47 @@ def run_sliced(n_columns: int, run: Callable[[int, int], object]) -> list:
         size = max(threads, int(SLICE_SECONDS / max(per_column, 1e-9)) // threads * threads)
         start = stop
     return out
+
+
+def run_in_slices(advance: Callable[[int], float | None], progress=None, first_budget: int | None = None,
+                  seconds: float | None = None) -> int:
+    """Call ``advance(budget)`` until the run ends, the progress bar told after every call.
+
+    Parameters
+    ----------
+    advance : callable
+        ``advance(budget)`` runs the kernel for at most ``budget`` units of
+        work (``budget >= 1``) and returns the simulated time reached, or
+        None once the run has ended. A Ctrl-C during the call is raised as
+        ``KeyboardInterrupt`` when it returns (:func:`sigint_deferred`), so
+        the loop stops there.
+    progress : Progress, optional
+        Told the time reached after every call that did not end the run.
+    first_budget : int, optional
+        The first call's budget (default :data:`FIRST_BUDGET`).
+    seconds : float, optional
+        How long a call should take (default :data:`SLICE_SECONDS`); the
+        budget follows from the speed of the last call.
+
+    Returns
+    -------
+    int
+        The number of calls made.
+    """
+    budget = max(1, int(FIRST_BUDGET if first_budget is None else first_budget))
+    target = SLICE_SECONDS if seconds is None else float(seconds)
+    calls = 0
+    while True:
+        began = time.perf_counter()
+        reached = advance(budget)
+        calls += 1
+        if reached is None:
+            return calls
+        if progress is not None:
+            progress.update(reached)
+        elapsed = time.perf_counter() - began
+        scale = target / elapsed if elapsed > 0 else MAX_GROWTH
+        budget = max(1, min(int(budget * min(scale, MAX_GROWTH)), 2**62))
 
 
 @contextlib.contextmanager

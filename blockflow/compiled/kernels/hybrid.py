@@ -35,6 +35,15 @@ compiles once per machine (:mod:`.calls`)::
 reference's ``_Recorder``: without ``t_eval`` every step and, where
 something jumped at an instant, both sides; with ``t_eval``
 right-continuous at jumps. Rows are ``[x; h]``.
+
+A long run goes in slices (:func:`hybrid_start`, :func:`hybrid_resume` until
+``cnt[STATUS]`` is no longer ``RUNNING``, :func:`hybrid_result`): a call
+stops after a budget of work (accepted steps and instants), between two
+segments or inside one, with everything the run reads next in its state
+(time, the continuous state and ``k``, the clock's counters, the
+first-same-as-last derivative and the next step's size, armed guards, the
+record and its position, Zeno's watch), so the result is that of one call
+bit for bit.
 """
 
 from __future__ import annotations
@@ -48,25 +57,34 @@ from .hybrid_instants import (
     AT_END,
     AT_EVENT,
     AT_INSTANT,
+    AT_PAUSE,
     CROSSING_STEPS,
     DIVERGED,
     GUARD_NAN,
+    H_ABS,
     LAST_STEP,
     LEFT,
+    N_CNT,
     N_EV,
+    N_FL,
     N_REC,
     N_STEPS,
     NFEV,
     NONFINITE,
+    PHASE,
     RUNNING,
     SPAN,
     STATUS,
     STEP_LIMIT,
     STILL_STEPS,
     SUCCESS,
+    T_A,
+    T_B,
+    T_NOW,
     T_STOP,
     TERMINATED,
     TOO_SMALL,
+    WORK,
     ZENO,
     ZENO_BURST,
     ZENO_SHRINKING,
@@ -80,6 +98,9 @@ from .hybrid_instants import (
     instant,
 )
 from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
+
+#: A budget of work no run reaches (:func:`hybrid_column`: one call).
+UNBOUNDED = 2**62
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -245,22 +266,30 @@ def _at_crossing(m, tab, t_old, h, t_star, y, k, gk, t_eval, record_steps, bufs,
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, bufs, cnt,
-             fl, sc, w1, w2, armed, fired, batch, detail, detail_f):
+             fl, sc, w1, w2, armed, fired, batch, detail, detail_f, inside, budget):
     """``HybridRun._integrate`` from ``t`` towards ``t_b``: ``(t_b, AT_INSTANT)``, ``(t*, AT_EVENT)`` after an
-    event was handled, or ``(t, AT_END)`` when the run ended."""
+    event was handled, ``(t, AT_END)`` when the run ended, or ``(t, AT_PAUSE)`` when the call's budget of
+    work ran out (the next step's size kept in ``fl[H_ABS]``; ``inside``: go on from there)."""
     n, E = y.size, fired.size
-    if t_b - t <= tolerance(t_b) or (n == 0 and E == 0):
-        if not record_steps:                # nothing moves before t_b
-            _ext(m, y, k, w1[6])
-            _take_row(bufs, cnt, t_eval, _due(t_eval, cnt, t_b, False), w1[6])
-        return t_b, AT_INSTANT
-    fl[LEFT] = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
-    h_abs = _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f)
-    if h_abs != h_abs:
-        return t, AT_END
     y_new, Q, nan_at = w1[1], w2[1], w1[10]
-    nan_at[1] = -1.0
+    if inside:
+        h_abs = fl[H_ABS]
+    else:
+        if t_b - t <= tolerance(t_b) or (n == 0 and E == 0):
+            if not record_steps:                # nothing moves before t_b
+                _ext(m, y, k, w1[6])
+                _take_row(bufs, cnt, t_eval, _due(t_eval, cnt, t_b, False), w1[6])
+            return t_b, AT_INSTANT
+        fl[LEFT] = np.nextafter(t_b, -np.inf)      # blocks are seen before t_b inside the segment
+        h_abs = _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f)
+        if h_abs != h_abs:
+            return t, AT_END
+        nan_at[1] = -1.0
     while True:
+        if cnt[WORK] >= budget:
+            fl[H_ABS] = h_abs
+            return t, AT_PAUSE
+        cnt[WORK] += 1
         t_old = t
         cnt[N_STEPS] += 1
         if cnt[N_STEPS] > max_steps:
@@ -353,27 +382,18 @@ def _next_stop(stops, t, t1):
     return stops[i] if i < stops.size else t1
 
 
-@njit(cache=True, error_model="numpy")
-def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_eval, record_steps, bound,
-                  max_steps, stops, gk0, batch):
-    """One hybrid run (column) from ``(t0, y0)`` with values ``k0`` (see the module docstring).
-
-    ``stops``: the breakpoints and ``tstops`` in ``(t0, t1)`` and ``t1``, sorted; ``gk0`` the rates'
-    first counters; ``first_step`` <= 0 for scipy's initial step; ``batch``: the column of a batch
-    (it stops alone at the bound, and on Zeno after the instant).
-
-    Returns ``(ts, rows, events, cnt, fl, y, k, detail, detail_f)``: the record (``rows`` ``[x; h]``),
-    the events ``(n_ev, 2)`` as ``(t, event)``, the counters and times (:mod:`.hybrid_instants`), the
-    final continuous state and values, and what the message of the ending needs.
-    """
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _open(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch):
+    """The run's state at ``t0``, its first instant processed (:func:`hybrid_start`)."""
     n, E = y0.size, m[8].size
     n_ext = m[1].size + m[2].size
     y, k, gk = y0.copy(), k0.copy(), gk0.copy()
-    cnt = np.zeros(9, dtype=np.int64)
-    fl = np.zeros(4)
+    cnt = np.zeros(N_CNT, dtype=np.int64)
+    fl = np.zeros(N_FL)
     cnt[STATUS] = RUNNING
     fl[LAST_STEP] = first_step if first_step > 0 else np.nan
     fl[SPAN] = t1 - t0
+    fl[T_NOW] = t0
     detail = np.full(3, -1, dtype=np.int64)
     detail_f = np.zeros(2)
     cap = 64 if record_steps else max(t_eval.size, 1)
@@ -395,25 +415,52 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
     sc = (np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(m[9].size))
     armed = np.zeros(E, dtype=np.bool_)
     fired = np.zeros(E, dtype=np.bool_)
-    t = t0
     if record_steps:
         _ext(m, y, k, w1[6])
         _add(bufs, cnt, t0, w1[6])
-    if instant(m, t, y, k, gk, fired, True, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound, batch):
-        while t < t1:
+    instant(m, t0, y, k, gk, fired, True, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound, batch)
+    return y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, budget):
+    """The run whose state is ``st`` for at most ``budget`` units of work (a step, an instant), from where
+    it stopped; at its end the last record and ``SUCCESS``. ``cnt[STATUS]`` stays ``RUNNING`` when paused."""
+    y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired = st
+    if cnt[STATUS] != RUNNING:
+        return
+    cnt[WORK] = 0
+    t = fl[T_NOW]
+    inside = cnt[PHASE] == 1
+    while inside or t < t1:
+        if inside:
+            t_a, t_b = fl[T_A], fl[T_B]
+        else:
+            if cnt[WORK] >= budget:
+                fl[T_NOW] = t
+                return
             t_b = min(_next_stop(stops, t, t1), clock_next(m, gk, t1), t1)
             t_a = t
-            t, outcome = _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval,
-                                  record_steps, bufs, cnt, fl, sc, w1, w2, armed, fired, batch, detail, detail_f)
-            if outcome == AT_END:
-                break
-            if outcome == AT_EVENT:
-                continue                # an event was handled at t: a new segment starts there
-            if not _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired, bound,
-                           batch, detail, detail_f):
-                break
-            if t >= t1 - tolerance(t1):
-                break
+        t, outcome = _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval,
+                              record_steps, bufs, cnt, fl, sc, w1, w2, armed, fired, batch, detail, detail_f, inside,
+                              budget)
+        inside = False
+        if outcome == AT_PAUSE:
+            cnt[PHASE] = 1
+            fl[T_NOW], fl[T_A], fl[T_B] = t, t_a, t_b
+            return
+        cnt[PHASE] = 0
+        if outcome == AT_END:
+            break
+        cnt[WORK] += 1                  # the instant
+        if outcome == AT_EVENT:
+            continue                    # an event was handled at t: a new segment starts there
+        if not _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired, bound, batch,
+                       detail, detail_f):
+            break
+        if t >= t1 - tolerance(t1):
+            break
+    fl[T_NOW] = t
     if cnt[STATUS] == RUNNING:
         _ext(m, y, k, w1[6])
         if not record_steps:
@@ -421,8 +468,54 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
         elif bufs[0][cnt[N_REC] - 1, 0] < t1:     # a run without steps (no continuous states) ends at t1 too
             _add(bufs, cnt, t1, w1[6])
         cnt[STATUS], fl[T_STOP] = SUCCESS, t1
+
+
+@njit(cache=True, error_model="numpy")
+def hybrid_start(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_eval, record_steps, bound, max_steps,
+                 stops, gk0, batch, budget):
+    """A hybrid run (the arguments of :func:`hybrid_column`) for at most ``budget`` steps and instants.
+
+    Returns the run's state ``(y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired)``: with
+    ``cnt[STATUS]`` ``RUNNING`` the budget ran out first, and :func:`hybrid_resume` goes on exactly where it
+    stopped (the same steps, instants and record as one call); else the run has ended (:func:`hybrid_result`).
+    """
+    st = _open(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch)
+    _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, budget)
+    return st
+
+
+@njit(cache=True, error_model="numpy")
+def hybrid_resume(m, tab, t1, rtol, atol, max_step, t_eval, record_steps, bound, max_steps, stops, batch, st,
+                  budget):
+    """At most ``budget`` more steps and instants of the run whose state is ``st``: its state."""
+    _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, budget)
+    return st
+
+
+@njit(cache=True, error_model="numpy")
+def hybrid_result(st):
+    """:func:`hybrid_column`'s results from an ended run's state."""
+    y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired = st
     r, ne = cnt[N_REC], cnt[N_EV]
     return (bufs[0][:r, 0].copy(), bufs[1][:r].copy(), bufs[2][:ne].copy(), cnt, fl, y, k, detail, detail_f)
+
+
+@njit(cache=True, error_model="numpy")
+def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_eval, record_steps, bound,
+                  max_steps, stops, gk0, batch):
+    """One hybrid run (column) from ``(t0, y0)`` with values ``k0`` (see the module docstring), in one call.
+
+    ``stops``: the breakpoints and ``tstops`` in ``(t0, t1)`` and ``t1``, sorted; ``gk0`` the rates'
+    first counters; ``first_step`` <= 0 for scipy's initial step; ``batch``: the column of a batch
+    (it stops alone at the bound, and on Zeno after the instant).
+
+    Returns ``(ts, rows, events, cnt, fl, y, k, detail, detail_f)``: the record (``rows`` ``[x; h]``),
+    the events ``(n_ev, 2)`` as ``(t, event)``, the counters and times (:mod:`.hybrid_instants`), the
+    final continuous state and values, and what the message of the ending needs.
+    """
+    st = _open(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch)
+    _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, UNBOUNDED)
+    return hybrid_result(st)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -439,8 +532,8 @@ def hybrid_batch(m, tab, t0, t1, Y0, K0, rtol, atol, max_step, first_step, t_eva
     n_ext = m[1].size + m[2].size
     R = np.full((B, n_t, n_ext), np.nan)
     EV = np.zeros((B, ev_cap, 2))
-    CNT = np.zeros((B, 9), dtype=np.int64)
-    FL = np.zeros((B, 4))
+    CNT = np.zeros((B, N_CNT), dtype=np.int64)
+    FL = np.zeros((B, N_FL))
     Y = np.zeros((B, n))
     KF = np.zeros(K0.shape)
     D = np.zeros((B, 3), dtype=np.int64)

@@ -18,8 +18,8 @@ from .rk import rk_value
 
 RUNNING, SUCCESS, DIVERGED, TOO_SMALL, STEP_LIMIT, NONFINITE, TERMINATED, ZENO, GUARD_NAN = range(-1, 8)
 INSTANT_LIMIT, INSTANT_NONFINITE, INSTANT_DIVERGED = 8, 9, 10
-#: Outcomes of a segment.
-AT_INSTANT, AT_EVENT, AT_END = 0, 1, 2
+#: Outcomes of a segment (``AT_PAUSE``: its budget of work ran out, :func:`.hybrid.hybrid_resume` goes on).
+AT_INSTANT, AT_EVENT, AT_END, AT_PAUSE = 0, 1, 2, 3
 #: The reference's constants (blockflow.solvers.hybrid; a test holds them equal).
 ZENO_SHRINKING, ZENO_FRACTION, ZENO_BURST, ZENO_WINDOW = 10, 1e-6, 100, 1e-9
 MAX_INSTANTS = 10**7
@@ -29,9 +29,13 @@ CROSSING_STEPS = 60
 UNTRACED = -1
 #: Columns of the leaf table.
 X_START, N_B, WIDTH_U, INPUTS, UPDATE, RESTART, LIVE, H_START, H_LEN = range(9)
-#: Counters (``cnt``) and floats (``fl``) of a run.
-N_REC, J_EVAL, N_EV, NFEV, N_STEPS, INSTANTS, STATUS, N_ZH, N_ZR = range(9)
-T_STOP, LAST_STEP, LEFT, SPAN = range(4)
+#: Counters (``cnt``) and floats (``fl``) of a run; ``WORK``, ``PHASE`` and ``T_NOW`` ... ``H_ABS`` are where
+#: a run in slices stopped (the work of this call, inside a segment or not, the time, the segment's start
+#: and end, the next step's size).
+N_REC, J_EVAL, N_EV, NFEV, N_STEPS, INSTANTS, STATUS, N_ZH, N_ZR, WORK, PHASE = range(11)
+N_CNT = 11
+T_STOP, LAST_STEP, LEFT, SPAN, T_NOW, T_A, T_B, H_ABS = range(8)
+N_FL = 8
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")

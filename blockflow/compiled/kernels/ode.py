@@ -15,8 +15,15 @@ step where a guard crossed the run stops with :data:`EVENT`, leaving the step
 (``event_step``: its start and end) and its dense coefficients (``dense_out``)
 for the hybrid loop, which locates the crossing and fires the event.
 
+A long run can go in slices (:func:`ode_start`, then :func:`ode_resume`
+until it ends), each at most a budget of steps, so that the caller sees the
+progress and a Ctrl-C between two: the state between two calls holds
+everything the next step reads (time, state, the first-same-as-last
+derivative, the proposed step, counters, the record's position), so the
+steps and the record are those of one call (:func:`ode_column`) bit for bit.
+
 Status codes: :data:`SUCCESS`, :data:`DIVERGED`, :data:`TOO_SMALL_STEP`,
-:data:`STEP_LIMIT`, :data:`EVENT`.
+:data:`STEP_LIMIT`, :data:`EVENT`; :data:`PAUSED` between slices.
 """
 
 from __future__ import annotations
@@ -28,6 +35,15 @@ from .ode_support import N_FRACTIONS, copy_into, copy_rows, grow, guard_points, 
 from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 
 SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT, EVENT = 0, 1, 2, 3, 4
+#: The status of a run whose budget of steps ran out first (:func:`ode_start`, :func:`ode_resume`).
+PAUSED = -1
+#: A budget no run reaches (:func:`ode_column`: one call).
+UNBOUNDED = 2**62
+#: The state's times (``fl``) and counters (``cnt``).
+T_NOW, H_ABS, H_LAST, T_STOP = range(4)
+N_FL = 4
+NFEV, N_STEPS, N_REC, J_EVAL, STATUS = range(5)
+N_CNT = 5
 #: Bisection steps for the divergence crossing (as blockflow.solvers.ode._crossing).
 CROSSING_STEPS = 60
 
@@ -75,63 +91,36 @@ def _start(t0, y, t_eval, record_steps, n):
     return ts, ys, n_rec, j
 
 
-@njit(cache=True, error_model="numpy")
-def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
-               max_steps, directions, armed, g_last, dense_out, event_step):
-    """One run of the method ``tab`` from ``(t0, x0)`` to ``t1`` (see the module docstring).
-
-    Parameters
-    ----------
-    fns : ndarray
-        int64 addresses: the model's ``rhs``, ``drift_diffusion`` (unused here, may be 0) and (with
-        events) ``guards``, in that order (:mod:`blockflow.compiled.kernels`).
-    tab : RKTables
-        The method (:func:`.rk.rk_tables`).
-    t0, t1 : float
-        The span (``t1 > t0``).
-    x0, k : ndarray
-        The initial state and the model's values.
-    rtol : float
-    atol : ndarray
-        ``(n,)``.
-    max_step, first_step : float
-        ``first_step <= 0``: scipy's initial step.
-    t_eval : ndarray
-        The times recorded when ``record_steps`` is False.
-    record_steps : bool
-        Record every accepted step.
-    bound : float
-        The divergence bound on max |x|.
-    t_limit : float
-        The model is evaluated at ``min(t, t_limit)``.
-    max_steps : int
-        The most steps; a run that needs more stops with ``STEP_LIMIT``.
-    directions, armed, g_last : ndarray
-        ``(n_guards,)`` the events' directions, arming and last nonzero
-        guards, updated step by step (:func:`.ode_support.guard_scan`).
-    dense_out, event_step : ndarray
-        ``(tab.n_dense, n)`` and ``(2,)``: the dense coefficients and
-        ``(t_old, t_new)`` of a step that stops with ``EVENT``.
-
-    Returns
-    -------
-    tuple
-        ``(ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last)``:
-        rows ``[:n_rec]`` of ``ts`` / ``ys`` are the record; ``x_stop`` the
-        state at ``t_stop``; ``h_last`` the last accepted step (the next
-        segment's first step after a breakpoint).
-    """
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _open(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, t_limit):
+    """The run's state at ``t0`` (:func:`ode_start`): ``(ts, ys, yf, fl, cnt)``."""
     n = x0.size
-    y = x0.copy()
-    f = np.empty(n)
-    _rhs(fns, t0, y, k, f, t_limit)
+    yf = np.empty((3, n))                   # y, f (first same as last), the state where the run stopped
+    copy_into(yf[0], x0)
+    _rhs(fns, t0, yf[0], k, yf[1], t_limit)
     nfev = 1
     if first_step > 0.0:
         h_abs = first_step
     else:
-        h_abs, extra = rk_initial_step(fns, tab, t0, y, f, k, t_limit, rtol, atol, max_step, 1.0, t1)
+        h_abs, extra = rk_initial_step(fns, tab, t0, yf[0], yf[1], k, t_limit, rtol, atol, max_step, 1.0, t1)
         nfev += extra
-    ts, ys, n_rec, j = _start(t0, y, t_eval, record_steps, n)
+    ts, ys, n_rec, j = _start(t0, x0, t_eval, record_steps, n)
+    fl = np.empty(N_FL)
+    fl[T_NOW], fl[H_ABS], fl[H_LAST], fl[T_STOP] = t0, h_abs, 0.0, t1
+    cnt = np.zeros(N_CNT, dtype=np.int64)
+    cnt[NFEV], cnt[N_REC], cnt[J_EVAL], cnt[STATUS] = nfev, n_rec, j, PAUSED
+    return ts, ys, yf, fl, cnt
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps, directions, armed,
+           g_last, dense_out, event_step, ts, ys, yf, fl, cnt, budget):
+    """At most ``budget`` accepted steps of the run whose state is ``(ts, ys, yf, fl, cnt)``: ``(ts, ys)``
+    (the record's buffers, grown), the rest updated in place; ``cnt[STATUS]`` stays :data:`PAUSED` when
+    the budget ran out before the run ended. Everything a step reads from the last is in the state, so a
+    run in slices takes exactly the steps of a run in one."""
+    n = yf.shape[1]
+    y, f, x_stop = yf[0], yf[1], yf[2]
     K = np.empty((tab.n_rows, n))
     Q = np.empty((tab.n_dense, n))
     y_new = np.empty(n)
@@ -141,13 +130,15 @@ def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval
     points = np.empty(N_FRACTIONS)                      # the guards' points of a step, and the states there
     Y = np.empty((N_FRACTIONS, n))
     values = np.empty((N_FRACTIONS, n_guards))
-    t = t0
-    n_steps = 0
+    t, h_abs, h_last = fl[T_NOW], fl[H_ABS], fl[H_LAST]
+    nfev, n_steps, n_rec, j = cnt[NFEV], cnt[N_STEPS], cnt[N_REC], cnt[J_EVAL]
     status = SUCCESS
     t_stop = t1
-    x_stop = y.copy()
-    h_last = 0.0
+    done = 0
     while t < t1:
+        if done >= budget:
+            status = PAUSED
+            break
         if n_steps >= max_steps:
             status, t_stop = STEP_LIMIT, t
             break
@@ -158,6 +149,7 @@ def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval
             status, t_stop = TOO_SMALL_STEP, t
             break
         n_steps += 1
+        done += 1
         h_last = h
         dense = False
         if n_guards > 0:                    # the hybrid loop reads every step's dense output for its guards
@@ -200,7 +192,94 @@ def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval
         copy_into(f, f_new)
     if status != DIVERGED:
         copy_into(x_stop, y)
-    return ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last
+    fl[T_NOW], fl[H_ABS], fl[H_LAST], fl[T_STOP] = t, h_abs, h_last, t if status == PAUSED else t_stop
+    cnt[NFEV], cnt[N_STEPS], cnt[N_REC], cnt[J_EVAL], cnt[STATUS] = nfev, n_steps, n_rec, j, status
+    return ts, ys
+
+
+@njit(cache=True, error_model="numpy")
+def ode_start(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
+              max_steps, budget):
+    """A run without events (the arguments of :func:`ode_column`) for at most ``budget`` steps.
+
+    Returns
+    -------
+    tuple
+        The run's state ``(ts, ys, yf, fl, cnt)``: the record's buffers
+        (rows ``[:cnt[N_REC]]``), ``yf`` ``(3, n)`` the state, its derivative
+        and the state where the run stopped, ``fl`` and ``cnt`` the times and
+        counters (:data:`T_NOW` ..., :data:`NFEV` ...). ``cnt[STATUS]`` is
+        :data:`PAUSED` when the budget ran out first: :func:`ode_resume`
+        goes on from there.
+    """
+    ts, ys, yf, fl, cnt = _open(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps,
+                                t_limit)
+    return ode_resume(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps, ts, ys,
+                      yf, fl, cnt, budget)
+
+
+@njit(cache=True, error_model="numpy")
+def ode_resume(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps, ts, ys, yf,
+               fl, cnt, budget):
+    """At most ``budget`` more steps of the run whose state :func:`ode_start` returned: its new state."""
+    n = yf.shape[1]
+    ts, ys = _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps,
+                    np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0), np.empty((tab.n_dense, n)), np.empty(2),
+                    ts, ys, yf, fl, cnt, budget)
+    return ts, ys, yf, fl, cnt
+
+
+@njit(cache=True, error_model="numpy")
+def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps, bound, t_limit,
+               max_steps, directions, armed, g_last, dense_out, event_step):
+    """One run of the method ``tab`` from ``(t0, x0)`` to ``t1`` (see the module docstring), in one call.
+
+    Parameters
+    ----------
+    fns : ndarray
+        int64 addresses: the model's ``rhs``, ``drift_diffusion`` (unused here, may be 0) and (with
+        events) ``guards``, in that order (:mod:`blockflow.compiled.kernels`).
+    tab : RKTables
+        The method (:func:`.rk.rk_tables`).
+    t0, t1 : float
+        The span (``t1 > t0``).
+    x0, k : ndarray
+        The initial state and the model's values.
+    rtol : float
+    atol : ndarray
+        ``(n,)``.
+    max_step, first_step : float
+        ``first_step <= 0``: scipy's initial step.
+    t_eval : ndarray
+        The times recorded when ``record_steps`` is False.
+    record_steps : bool
+        Record every accepted step.
+    bound : float
+        The divergence bound on max |x|.
+    t_limit : float
+        The model is evaluated at ``min(t, t_limit)``.
+    max_steps : int
+        The most steps; a run that needs more stops with ``STEP_LIMIT``.
+    directions, armed, g_last : ndarray
+        ``(n_guards,)`` the events' directions, arming and last nonzero
+        guards, updated step by step (:func:`.ode_support.guard_scan`).
+    dense_out, event_step : ndarray
+        ``(tab.n_dense, n)`` and ``(2,)``: the dense coefficients and
+        ``(t_old, t_new)`` of a step that stops with ``EVENT``.
+
+    Returns
+    -------
+    tuple
+        ``(ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, h_last)``:
+        rows ``[:n_rec]`` of ``ts`` / ``ys`` are the record; ``x_stop`` the
+        state at ``t_stop``; ``h_last`` the last accepted step (the next
+        segment's first step after a breakpoint).
+    """
+    ts, ys, yf, fl, cnt = _open(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval, record_steps,
+                                t_limit)
+    ts, ys = _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps,
+                    directions, armed, g_last, dense_out, event_step, ts, ys, yf, fl, cnt, UNBOUNDED)
+    return (ts, ys, cnt[N_REC], cnt[STATUS], fl[T_STOP], yf[2].copy(), cnt[NFEV], cnt[N_STEPS], fl[H_LAST])
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
