@@ -166,7 +166,7 @@ class _Run:
     def _column(self, y0, k0, times, record_steps, batch, progress=None):
         """One column's run, in slices of time (:func:`.slices.run_in_slices`: the progress bar moves and
         Ctrl-C stops it between two; the result is the same as in one call)."""
-        from .kernels.hybrid import hybrid_result, hybrid_resume, hybrid_start
+        from .kernels.hybrid import hybrid_resume, hybrid_start
 
         state = []
 
@@ -183,9 +183,12 @@ class _Run:
             return float(fl[codes.T_NOW]) if cnt[codes.STATUS] == codes.RUNNING else None
 
         run_in_slices(advance, progress)
-        out = call(self.model, hybrid_result, state[0])
-        raise_failure(self.model, self.system, out[6])
-        return out
+        # hybrid_result's results, read here: a kernel call would spend ~0.2 ms typing the state.
+        y, k, gk, cnt, fl, detail, detail_f, bufs = state[0][:8]
+        ts, rows, evs = bufs[0], bufs[1], bufs[2]
+        r, ne = cnt[codes.N_REC], cnt[codes.N_EV]
+        raise_failure(self.model, self.system, k)
+        return ts[:r, 0].copy(), rows[:r].copy(), evs[:ne].copy(), cnt, fl, y, k, detail, detail_f
 
     def _x(self, y, k) -> np.ndarray:
         """The whole state from the continuous part ``y`` and the values ``k``."""

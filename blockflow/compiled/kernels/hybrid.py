@@ -477,7 +477,8 @@ def hybrid_start(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_eva
 
     Returns the run's state ``(y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired)``: with
     ``cnt[STATUS]`` ``RUNNING`` the budget ran out first, and :func:`hybrid_resume` goes on exactly where it
-    stopped (the same steps, instants and record as one call); else the run has ended (:func:`hybrid_result`).
+    stopped (the same steps, instants and record as one call); else the run has ended (:func:`hybrid_result`
+    gives its results; the wrapper reads them from the state itself, as that does).
     """
     st = _open(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch)
     _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, budget)
