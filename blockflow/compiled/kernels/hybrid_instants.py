@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.typed import List
 
 from .calls import call4, call5
-from .hybrid_events import tolerance
+from .hybrid_events import N_FRACTIONS, tolerance
 from .rk import rk_value
 
 RUNNING, SUCCESS, DIVERGED, TOO_SMALL, STEP_LIMIT, NONFINITE, TERMINATED, ZENO, GUARD_NAN = range(-1, 8)
@@ -286,3 +287,44 @@ def instant(m, t, y, k, gk, fired, first, t_eval, record_steps, bufs, cnt, fl, s
     if batch and state == 1:
         _set_x(m, y, k, eb)                  # a batch column stops with its state as before the instant
     return False
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+def open_run(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch):
+    """A hybrid run's state at ``t0``, its first instant processed (:func:`.hybrid.hybrid_start`): ``(y, k, gk,
+    cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired)``."""
+    n, E = y0.size, m[8].size
+    n_ext = m[1].size + m[2].size
+    y, k, gk = y0.copy(), k0.copy(), gk0.copy()
+    cnt = np.zeros(N_CNT, dtype=np.int64)
+    fl = np.zeros(N_FL)
+    cnt[STATUS] = RUNNING
+    fl[LAST_STEP] = first_step if first_step > 0 else np.nan
+    fl[SPAN] = t1 - t0
+    fl[T_NOW] = t0
+    detail = np.full(3, -1, dtype=np.int64)
+    detail_f = np.zeros(2)
+    cap = 64 if record_steps else max(t_eval.size, 1)
+    bufs = List()
+    bufs.append(np.empty((cap, 1)))
+    bufs.append(np.empty((cap, n_ext)))
+    bufs.append(np.empty((16, 2)))
+    # w1: f, y_new, f_new, points (and scratch), ybuf, g_last, two rows of the record, Zeno's burst, guards,
+    # where a guard was NaN
+    w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(max(N_FRACTIONS, n)), np.empty(n), np.zeros(E),
+          np.empty(n_ext), np.empty(n_ext), np.empty(ZENO_BURST), np.empty(E), np.full(2, -1.0))
+    # w2: the stages, the dense coefficients, the guards at a step's points, Zeno's history per event
+    w2 = (np.zeros((tab.n_rows, n)), np.zeros((tab.n_dense, n)), np.empty((N_FRACTIONS, E)),
+          np.zeros((E, ZENO_SHRINKING + 2)))
+    width = 1
+    leaves = m[3]
+    for r in range(leaves.shape[0]):
+        width = max(width, leaves[r, 1], leaves[r, 2], leaves[r, 8])
+    sc = (np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(width), np.zeros(m[9].size))
+    armed = np.zeros(E, dtype=np.bool_)
+    fired = np.zeros(E, dtype=np.bool_)
+    if record_steps:
+        _ext(m, y, k, w1[6])
+        _add(bufs, cnt, t0, w1[6])
+    instant(m, t0, y, k, gk, fired, True, t_eval, record_steps, bufs, cnt, fl, sc, w1[6], w1[7], bound, batch)
+    return y, k, gk, cnt, fl, detail, detail_f, bufs, w1, w2, sc, armed, fired
