@@ -15,13 +15,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ParameterError
+from . import ode_stepping
 from . import status as messages
 from .jacobians import jacobian_options
-from .ode_stepping import (  # noqa: F401  (_crossing, _Stepper: importable from here, as before)
+from .ode_stepping import (  # noqa: F401  (_crossing, _SOLVERS, _Stepper: importable from here, as before)
+    _SOLVERS,
     MAX_STEPS,
     _crossing,
     _End,
-    _step_through,
     _Stepper,
 )
 from .solution import Solution
@@ -34,6 +35,13 @@ SCIPY_TWINS = {"dopri5": "RK45", "dop853": "DOP853"}
 _IMPLICIT = ("BDF", "Radau")
 #: The one solution type (see :mod:`.solution`), by its ODE name.
 ODESolution = Solution
+
+
+def _step_through(fun, t0, t1, y0, method, t_eval, bound, options, max_steps: int | None = None):
+    """:func:`.ode_stepping._step_through` with at most this module's :data:`MAX_STEPS` steps (read at
+    call time: lowering ``blockflow.solvers.ode.MAX_STEPS`` lowers every run's limit)."""
+    return ode_stepping._step_through(fun, t0, t1, y0, method, t_eval, bound, options,
+                                      MAX_STEPS if max_steps is None else max_steps)
 
 
 def _label_of(system, batch: int):
