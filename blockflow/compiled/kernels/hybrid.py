@@ -57,7 +57,6 @@ from .hybrid_instants import (
     AT_EVENT,
     AT_INSTANT,
     AT_PAUSE,
-    CROSSING_STEPS,
     DIVERGED,
     GUARD_NAN,
     H_ABS,
@@ -95,22 +94,12 @@ from .hybrid_instants import (
     instant,
     open_run,
 )
+from .ode import crossing
+from .ode_support import magnitude
 from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 
 #: A budget of work no run reaches (:func:`hybrid_column`: one call).
 UNBOUNDED = 2**62
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _magnitude(y):
-    """max |y| (NaN when some element is NaN)."""
-    top = 0.0
-    for i in range(y.size):
-        a = abs(y[i])
-        if a != a:
-            return a
-        top = max(top, a)
-    return top
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -120,23 +109,6 @@ def _finite(y):
         if not np.isfinite(y[i]):
             return False
     return True
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _crossing(tab, t_old, h, y_old, Q, t_new, bound, out):
-    """The first time in ``(t_old, t_new]`` where max |y| reaches ``bound`` (``solvers.ode._crossing``)."""
-    lo, hi = t_old, t_new
-    for _ in range(CROSSING_STEPS):
-        mid = 0.5 * (lo + hi)
-        rk_value(tab, t_old, h, y_old, Q, mid, out)
-        if _magnitude(out) < bound:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-12 * max(1.0, abs(hi)):
-            break
-    rk_value(tab, t_old, h, y_old, Q, hi, out)
-    return hi
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
@@ -298,11 +270,11 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
             return t_old, AT_END
         h = t_new - t_old
         fl[LAST_STEP] = h
-        top = _magnitude(y_new) if n else 0.0
+        top = magnitude(y_new) if n else 0.0
         if batch and not top < bound:
             # A batch column stops alone at its crossing of the bound (before its events, as the reference's
             # columns do), or, where the state there is not finite, at the step's start.
-            _crossing(tab, t_old, h, y, Q, t_new, bound, w1[4])
+            crossing(tab, t_old, t_new, h, y, Q, bound, w1[4])
             if _finite(w1[4]):
                 return _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
             cnt[STATUS], fl[T_STOP] = NONFINITE, t_old
@@ -333,7 +305,7 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
 def _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1):
     """The run (column) stops where max |y| reached the bound on the step's dense output."""
     ybuf = w1[4]
-    hi = _crossing(tab, t_old, h, y, Q, t_new, bound, ybuf)
+    hi = crossing(tab, t_old, t_new, h, y, Q, bound, ybuf)
     hit = ybuf.copy()
     _record_step(m, tab, t_old, hi, h, y, Q, hit, k, False, t_eval, record_steps, bufs, cnt, w1)
     y[:] = hit

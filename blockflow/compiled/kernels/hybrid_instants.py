@@ -25,7 +25,6 @@ AT_INSTANT, AT_EVENT, AT_END, AT_PAUSE = 0, 1, 2, 3
 ZENO_SHRINKING, ZENO_FRACTION, ZENO_BURST, ZENO_WINDOW = 10, 1e-6, 100, 1e-9
 MAX_INSTANTS = 10**7
 STILL_STEPS = 1000
-CROSSING_STEPS = 60
 #: The address of an instant whose hook did not trace with a mistake the Python backend reports.
 UNTRACED = -1
 #: Columns of the leaf table.
