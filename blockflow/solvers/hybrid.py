@@ -46,7 +46,6 @@ outputs recorded there).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,158 +55,30 @@ from ..errors import BlockflowError, ParameterError
 from ..runtime.hybrid import HybridModel
 from . import ode as _ode
 from . import status as messages
+from .hybrid_columns import ColumnEndings
+from .hybrid_crossings import CrossingSearch
+from .instants import (  # noqa: F401  (re-exported: the shared semantics' old home)
+    GUARD_FRACTIONS,
+    MAX_INSTANTS,
+    ZENO_BURST,
+    ZENO_FRACTION,
+    ZENO_SHRINKING,
+    ZENO_WINDOW,
+    EventRecord,
+    SampleClock,
+    ZenoWatch,
+    crossed,
+    needs_hybrid_loop,
+)
+from .instants import tolerance as _tolerance
 from .jacobians import jacobian_options
 from .ode import _check_rtol, _check_steps
 from .solution import Solution
-from .status import stopped_variants
 
 _SOLVERS = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "LSODA": LSODA, "BDF": BDF, "Radau": Radau}
 #: The compiled DOPRI codes run as their Python twins inside the hybrid loop (same method and
 #: step control; scipy's ``ode`` codes offer no dense output to locate events on).
 _TWINS = {"dopri5": "RK45", "dop853": "DOP853"}
-
-#: Where guards are checked in each accepted step, as fractions of it (all at once, as one batched
-#: evaluation): ten even points, its end among them (SciML's ``interp_points`` takes 10 too), and
-#: points close to its start, where a guard that has just fired may cross twice (a ball bouncing
-#: back), so that two crossings inside one step are not missed.
-GUARD_FRACTIONS = np.array([1e-3, 3e-3, 1e-2, 3e-2, *np.arange(1, 11) / 10])
-#: Zeno (accumulation): this many events of one event in one column in a row, each interval
-#: shorter than the one before, the last one below ZENO_FRACTION of the span, end the run.
-ZENO_SHRINKING = 10
-ZENO_FRACTION = 1e-6
-#: Chattering: this many events in a row inside ZENO_WINDOW (a fraction of the span) end the run.
-ZENO_BURST = 100
-ZENO_WINDOW = 1e-9
-#: The most instants (hits, breakpoints, events) one run may take.
-MAX_INSTANTS = 10**7
-
-
-@dataclass
-class EventRecord:
-    """One event of a run (an entry of ``res.events``).
-
-    Parameters
-    ----------
-    t : float
-        When it fired (just past the located crossing).
-    name : str
-        ``"block.event"``.
-    index : int or None
-        The column (variant, or path of an ensemble) in a batch; None for one run.
-    """
-
-    t: float
-    name: str
-    index: int | None = None
-
-
-def _tolerance(t: float) -> float:
-    """Times closer than this are one instant."""
-    return 8 * np.spacing(max(abs(t), 1.0))
-
-
-def crossed(directions: np.ndarray, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
-    """Where a guard went from ``ga`` (nonzero) to the other side of zero, or onto it, in its
-    event's direction (+1 rising, -1 falling, 0 either; ``directions`` broadcasts against ``ga``)."""
-    rising = (ga < 0) & (gb >= 0)
-    falling = (ga > 0) & (gb <= 0)
-    return np.where(directions > 0, rising, np.where(directions < 0, falling, rising | falling))
-
-
-class ZenoWatch:
-    """Tells accumulating events apart (see :data:`ZENO_SHRINKING` and :data:`ZENO_BURST`).
-
-    Parameters
-    ----------
-    span : float
-        The length of the run's time span.
-    """
-
-    def __init__(self, span: float) -> None:
-        self.span = span
-        self.history: dict[tuple[int, int], list[float]] = {}
-        # The last events of each column: a burst is one path chattering, not many paths firing at once.
-        self.recent: dict[int, list[float]] = {}
-        self.text = ""
-
-    def add(self, e: int, c: int, t: float, name: str) -> bool:
-        """Note event ``e`` of column ``c`` (-1 for one run) at ``t``; True (with
-        :attr:`text` saying why) when the events accumulate."""
-        times = self.history.setdefault((e, c), [])
-        times.append(t)
-        del times[:-(ZENO_SHRINKING + 1)]
-        where = "" if c < 0 else f" (column {c})"
-        if len(times) == ZENO_SHRINKING + 1:
-            gaps = np.diff(times)
-            if np.all(np.diff(gaps) < 0) and gaps[-1] < ZENO_FRACTION * self.span:
-                self.text = (f"Zeno behaviour at t = {t:.9g}: event '{name}'{where} fired {ZENO_SHRINKING} "
-                             f"times in a row at ever shorter intervals, the last {gaps[-1]:.3g} s; the events "
-                             "accumulate, so the run stops here (everything up to now is kept)")
-                return True
-        recent = self.recent.setdefault(c, [])
-        recent.append(t)
-        del recent[:-ZENO_BURST]
-        if len(recent) == ZENO_BURST and recent[-1] - recent[0] < ZENO_WINDOW * self.span:
-            self.text = (f"Zeno behaviour (chattering) at t = {t:.9g}: {ZENO_BURST} events within "
-                         f"{recent[-1] - recent[0]:.3g} s, the last '{name}'{where}; the run stops "
-                         "here (everything up to now is kept)")
-            return True
-        return False
-
-
-class SampleClock:
-    """The sample hits of every rate, from integer counters.
-
-    Parameters
-    ----------
-    sampled : sequence of (int, SampleTime)
-        The sampled leaves in the graph's order.
-    t0, t1 : float
-        The span; hits in ``[t0, t1]`` are made.
-    paths : sequence of str, optional
-        The leaves' names, for messages.
-    """
-
-    def __init__(self, sampled, t0: float, t1: float, paths=None) -> None:
-        groups: dict[tuple[float, float], list[int]] = {}
-        for leaf, st in sampled:
-            groups.setdefault((st.period, st.offset), []).append(leaf)
-        self.order = {leaf: i for i, (leaf, _) in enumerate(sampled)}
-        self.t1 = t1
-        for (period, _), leaves in groups.items():
-            if (t1 - t0) / period > MAX_INSTANTS:
-                raise ParameterError(
-                    f"simulate: a sample period of {period:g} gives {(t1 - t0) / period:.3g} hits over the span "
-                    f"({t0:g}, {t1:g}), more than the {MAX_INSTANTS:,} a run may take (blocks with that period: "
-                    f"{[paths[i] for i in leaves] if paths else leaves}); use a longer period or a shorter span", name="period", value=period)
-        self.groups = []
-        for (period, offset), leaves in groups.items():
-            k = math.ceil((t0 - offset) / period)
-            while offset + (k - 1) * period >= t0 - _tolerance(t0):
-                k -= 1
-            while offset + k * period < t0 - _tolerance(t0):
-                k += 1
-            self.groups.append([period, offset, k, leaves])
-
-    def next_time(self) -> float:
-        """The next hit time (inf when none is left in the span)."""
-        best = math.inf
-        for period, offset, k, _ in self.groups:
-            t = offset + k * period
-            if t <= self.t1 + _tolerance(self.t1):
-                best = min(best, t)
-        return best
-
-    def due(self, t: float) -> list[int]:
-        """The leaves with a hit at ``t`` (in the graph's order); their counters advance."""
-        leaves = []
-        tol = _tolerance(t)
-        for group in self.groups:
-            period, offset, k, members = group
-            if offset + k * period <= t + tol:
-                leaves.extend(members)
-                group[2] = k + 1
-        return sorted(leaves, key=self.order.__getitem__)
 
 
 @dataclass
@@ -260,7 +131,7 @@ class _Still:
         return lambda t: np.zeros((0, *np.shape(t)))
 
 
-class HybridRun:
+class HybridRun(CrossingSearch, ColumnEndings):
     """One hybrid ODE run (see the module docstring)."""
 
     def __init__(self, system, tspan, x0, *, method, rtol, atol, max_step, first_step, t_eval, bound,
@@ -556,146 +427,6 @@ class HybridRun:
             self.rec.take(times, [self._ext(self._full(values[:, i], alive)) for i in range(times.size)])
 
     # -- events ---------------------------------------------------------------------------------
-    def _arm(self, t: float):
-        """Guards at the segment start; one exactly zero there is not armed yet."""
-        if not self.info.events:
-            return None, None
-        g = self._guards(t, self.x)
-        self.model.check_guards(g, t, self.alive)
-        armed = g != 0
-        if self.alive is not None:
-            armed &= self.alive
-        return armed, g
-
-    def _crossing(self, t_old: float, t_new: float, dense, armed, g_last):
-        """``(found, armed, g)``: the earliest crossing in ``(t_old, t_new]`` as ``(t*, fired)``
-        (or None), and the guards' arming and last nonzero values at ``t_new``."""
-        points = t_old + (t_new - t_old) * GUARD_FRACTIONS
-        points[-1] = t_new
-        values = self._guards_at(points, dense)
-        if armed.all():
-            # The usual case, at once: the first pair of neighbouring points where a guard crossed.
-            g = np.concatenate([g_last[None], values])
-            crossed = self._crossed(g[:-1], g[1:])
-            where = np.flatnonzero(crossed.reshape(points.size, -1).any(axis=1))
-            self._check_points(points, values, int(where[0]) if where.size else points.size - 1)
-            if where.size:
-                i = int(where[0])
-                lo_t = t_old if i == 0 else float(points[i - 1])
-                return self._locate(lo_t, float(points[i]), dense, g[i], g[i + 1], crossed[i]), armed, g[i]
-            if np.all(values[-1] != 0):
-                return None, armed, values[-1]
-        lo_t, g_lo, armed = t_old, g_last, armed.copy()
-        for tp, g in zip(points, values, strict=True):
-            tp = float(tp)
-            self.model.check_guards(g, tp, self.alive)
-            crossed = armed & self._crossed(g_lo, g)
-            if crossed.any():
-                return self._locate(lo_t, tp, dense, g_lo, g, crossed), armed, g_lo
-            # A guard that was exactly zero is armed once it has left zero.
-            newly = ~armed & (g != 0)
-            if self.alive is not None:
-                newly &= self.alive
-            armed = armed | newly
-            g_lo = np.where(armed & (g != 0), g, g_lo)
-            lo_t = tp
-        return None, armed, g_lo
-
-    def _check_points(self, points: np.ndarray, values: np.ndarray, last: int) -> None:
-        """NaN guards at the points of a step up to ``last`` (those after the first crossing are past its cut)."""
-        for j in range(last + 1):
-            self.model.check_guards(values[j], float(points[j]), self.alive)
-
-    def _guards_at(self, points: np.ndarray, dense) -> np.ndarray:
-        """The guards at every time of ``points`` in one batched evaluation: ``(k, n_events, *batch)``."""
-        k = points.size
-        y = dense(points).reshape(self.cont.size, max(self.batch, 1), k)          # (n_c, B or 1, k)
-        points = np.minimum(points, self._left)
-        if not self.batch:
-            x = np.repeat(self.x[:, None], k, axis=1)
-            x[self.cont] = y[:, 0, :]
-            h = np.repeat(self.h[:, None], k, axis=1)
-            g = self.model.guards(points, x, h)                      # (n_ev, k)
-            return np.moveaxis(g, 1, 0)
-        model = self._tiled.get(k)
-        if model is None:
-            model = self._tiled[k] = HybridModel(self.system.repeat_batch(k, tile=True))
-        # Column j * B + b is variant b at the point j (the layout of a tiled repeat).
-        x = np.tile(self.x, (1, k))
-        x[self.cont] = np.transpose(y, (0, 2, 1)).reshape(self.cont.size, k * self.batch)
-        g = model.guards(np.repeat(points, self.batch), x, np.tile(self.h, (1, k)))
-        return np.moveaxis(g.reshape(g.shape[0], k, self.batch), 1, 0)
-
-    def _directions(self) -> np.ndarray:
-        d = np.array([e.direction for _, _, e in self.info.events], dtype=float)
-        return d.reshape(-1, *([1] * (self.x.ndim - 1)))
-
-    def _crossed(self, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
-        return crossed(self._directions(), ga, gb)
-
-    def _locate(self, a: float, b: float, dense, ga, gb, crossed):
-        """Locate every crossing in ``(a, b]`` (vectorised over columns); the earliest fires."""
-        n_ev = crossed.shape[0]
-        shape = crossed.shape[1:]
-        t_hit = np.full(crossed.shape, np.inf)
-        for e in range(n_ev):
-            cols = crossed[e]
-            if not np.any(cols):
-                continue
-            t_hit[e] = np.where(cols, self._bracket(e, a, b, dense, ga[e], gb[e], cols), np.inf)
-        t_star = float(np.min(t_hit))
-        tol = _tolerance(t_star)
-        fired = []
-        for e in range(n_ev):
-            at = t_hit[e] <= t_star + tol
-            if np.any(at):
-                fired.append((e, at if shape else None))
-        return t_star, fired
-
-    def _bracket(self, e: int, a: float, b: float, dense, ga, gb, cols):
-        """The crossing of guard ``e``: the right end of a bracket a few rounding units wide."""
-        batched = bool(np.ndim(cols))
-        lo = np.full(np.shape(cols), a, dtype=float)
-        hi = np.full(np.shape(cols), b, dtype=float)
-        glo, ghi = np.array(ga, dtype=float), np.array(gb, dtype=float)
-        direction = self.info.events[e][2].direction
-        side_lo = np.sign(glo)
-        for it in range(200):
-            width = hi - lo
-            done = width <= 4 * np.spacing(np.maximum(np.abs(hi), 1.0))
-            if np.all(done | ~cols):
-                break
-            # Illinois-style secant steps, and a bisection every third step so the bracket always shrinks.
-            if it % 3 == 2:
-                mid = 0.5 * (lo + hi)
-            else:
-                with np.errstate(all="ignore"):
-                    mid = hi - ghi * (hi - lo) / (ghi - glo)
-                bad = ~np.isfinite(mid) | (mid <= lo) | (mid >= hi)
-                mid = np.where(bad, 0.5 * (lo + hi), mid)
-            mid = np.where(done, hi, mid)
-            g = self._guard_at(e, mid, dense, batched)
-            past = (g == 0) | (np.sign(g) != side_lo) if direction == 0 else (
-                (g >= 0) if direction > 0 else (g <= 0))
-            past = past & ~done
-            keep = ~done & ~past
-            # Illinois: the end that stays has its weight halved, so the secant does not stall.
-            hi = np.where(past, mid, hi)
-            ghi = np.where(past, g, np.where(keep, 0.5 * ghi, ghi))
-            lo = np.where(keep, mid, lo)
-            glo = np.where(keep, g, np.where(past, 0.5 * glo, glo))
-        return hi
-
-    def _guard_at(self, e: int, t, dense, batched: bool) -> np.ndarray:
-        """Guard ``e`` with each column at its own time ``t`` (``(B,)`` in a batch)."""
-        if not batched:
-            tt = float(t)
-            return self._guards(min(tt, self._left), self._full(dense(tt)))[e]
-        times = np.asarray(t, dtype=float)
-        values = dense(times).reshape(self.cont.size, self.batch, self.batch)      # (n_c, B, at B times)
-        y = values[:, np.arange(self.batch), np.arange(self.batch)]
-        return self._guards(np.minimum(times, self._left), self._full(y))[e]
-
     def _event(self, t_old: float, t_star: float, dense, fired) -> tuple[float, str]:
         """Cut the step at ``t*``, record up to it, fire the events and restart there."""
         x_star = self._full(dense(t_star))
@@ -743,89 +474,6 @@ class HybridRun:
         return t_star, "event"
 
     # -- endings --------------------------------------------------------------------------------
-    def _break_columns(self, t_old: float, t_new: float, dense, y_old: np.ndarray) -> bool:
-        """In a batch, stop alone every live column that the step took past the bound or made
-        non-finite (as the smooth path's columns): at its own crossing of the bound, or at the
-        step's start; its state stays there. True when some column stopped."""
-        n, batch = self.cont.size, self.batch
-        y = dense(t_new).reshape(n, batch)
-        bad = self.alive & ~(np.max(np.abs(y), axis=0, initial=0.0) < self.bound)     # NaN is past the bound too
-        for c in np.flatnonzero(bad):
-            hi = _ode._crossing(lambda s, c=c: dense(s).reshape(n, batch)[:, c], t_old, t_new, self.bound)
-            y_c = dense(hi).reshape(n, batch)[:, c]
-            if np.all(np.isfinite(y_c)):
-                self._stop_column(int(c), hi, "diverged", y_c)
-            else:
-                self._stop_column(int(c), t_old, "failed", y_old.reshape(n, batch)[:, c])
-        return bool(bad.any())
-
-    def _stop_column(self, c: int, t: float, why: str, y_c=None) -> None:
-        """Column ``c`` of a batch stops at ``t`` (NaN from then on), with its continuous part at ``y_c``."""
-        if y_c is not None:
-            self.x[self.cont, c] = y_c
-        self.alive[c] = False
-        self.stopped_at[c] = t
-        self.broken.append((c, float(t), why))
-
-    def _check_columns(self, t: float, before: np.ndarray) -> bool:
-        """After the instant ``t`` of a batch: a column whose state is non-finite or past the bound
-        stops alone (its state as before the instant); False when every column has stopped."""
-        x = self.x.reshape(self.x.shape[0], self.batch)
-        finite = np.all(np.isfinite(x), axis=0)
-        over = ~(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), axis=0, initial=0.0) < self.bound)
-        for c in np.flatnonzero(self.alive & (~finite | over)):
-            if not finite[c]:
-                self.x[:, c] = before[:self.x.shape[0], c]
-            self._stop_column(int(c), t, "diverged" if finite[c] else "failed")
-        if self.alive.any():
-            return True
-        self._all_broken()
-        return False
-
-    def _all_broken(self) -> tuple[float, str]:
-        """Every column of a batch has stopped: the run ends."""
-        self._end(*self._broken_status(), float(np.nanmax(self.stopped_at)))
-        return self.t_stop, "end"
-
-    def _broken_status(self) -> tuple[str, str]:
-        """The status and message of a batch with columns stopped alone (divergence, non-finite)."""
-        failed = [(t, c) for c, t, why in self.broken if why == "failed"]
-        diverged = [(t, c) for c, t, why in self.broken if why == "diverged"]
-        also = stopped_variants(len(diverged), len(failed), self.batch, self.t1)
-        if failed:
-            t, c = min(failed)
-            return "failed", f"variant {c}: " + messages.nonfinite(t, None) + also
-        t, c = min(diverged)
-        col = self.x[:, c]
-        row = int(np.argmax(np.abs(col)))
-        return "diverged", messages.diverged(t, self._label(row * self.batch + c), col[row], self.bound) + also
-
-    def _diverge(self, t_old: float, t_new: float, dense) -> tuple[float, str]:
-        hi = _ode._crossing(dense, t_old, t_new, self.bound)      # as on the smooth path
-        self._record_step(t_old, hi, dense, dense(hi), end=False)
-        self.x = self._full(dense(hi))
-        flat = self.x.ravel()
-        bad = int(np.argmax(np.where(np.isfinite(flat), np.abs(flat), np.inf)))
-        self._end("diverged", messages.diverged(hi, self._label(bad), flat[bad], self.bound), hi)
-        return hi, "end"
-
-    def _end(self, status: str, message: str, t: float) -> None:
-        self.status, self.message, self.t_stop = status, message, float(t)
-
-    def _batch_ending(self) -> None:
-        """The status of a batch whose columns stopped on their own (terminal events, Zeno,
-        divergence, non-finite values)."""
-        if self.broken and self.status in ("success", "terminated"):
-            self.status, self.message = self._broken_status()
-        elif self.zeno and self.status in ("success", "terminated"):
-            first = self.zeno[0][1]
-            self.status = "zeno"
-            self.message = (f"{len(self.zeno)} column(s) stopped as Zeno {sorted(c for c, _ in self.zeno)}; "
-                            f"the first: {first}")
-        elif self.status == "success" and self.alive is not None and not self.alive.all():
-            stopped = np.flatnonzero(~self.alive).tolist()
-            self.message = f"integration finished; columns {stopped} were stopped by terminal events"
-
     def solution(self) -> Solution:
         if self.batch:
             self._batch_ending()
@@ -847,32 +495,6 @@ class HybridRun:
                 diverged_at[c] = t_c
         return Solution(t, ext[:n], self.status, self.message, self.nfev, self.t_stop, n_steps=self.steps,
                         held=ext[n:], events=events, diverged_at=diverged_at)
-
-
-def needs_hybrid_loop(system, t0: float, t1: float, tstops) -> bool:
-    """Whether a run over ``(t0, t1)`` needs the hybrid loop (ODE or SDE).
-
-    Sample hits, events, modes and ``tstops`` do; breakpoints only when
-    one lies inside the span (a ``Step`` at ``t0`` changes nothing, so the
-    smooth path runs, as fast as ever).
-
-    Parameters
-    ----------
-    system : System
-        The compiled system.
-    t0, t1 : float
-        The span.
-    tstops : sequence of float
-        Extra stops asked for.
-
-    Returns
-    -------
-    bool
-    """
-    info = system.hybrid
-    if len(tstops) or (info is not None and info.needs_plan):
-        return True
-    return info is not None and HybridModel(system).breakpoints(t0, t1).size > 0
 
 
 def solve_hybrid(system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9, max_step=np.inf, first_step=None,
