@@ -1,6 +1,6 @@
 """pathsim's hybrid examples as models: in blockflow (library blocks), in pathsim, and their references.
 
-bdsim's are in ``hybrid_models_bdsim.py``.
+bdsim's are in ``hybrid_models_bdsim.py``, the stick-slip with events in ``hybrid_models_stickslip.py``.
 
 Each model is pathsim's own example (``pathsim/examples``),
 rebuilt in blockflow from library blocks, with the same equations:
@@ -23,17 +23,22 @@ rebuilt in blockflow from library blocks, with the same equations:
   steps: no interpolation enters).
 * **ABS braking** (pathsim ``example_abs_braking.py``): wheel and car
   integrators, Pacejka friction, the slip clipped to [0, 1], a bang-bang
-  brake (released at slip 0.17, applied at 0.13), 1 s of the example's 5 s
-  (the whole span takes 60-100 s per run today, on both). Reference:
-  blockflow's Python backend at rtol = atol = 1e-10 (no exact solution).
-  Error: the largest |v| difference on t = 0.05, 0.1, ..., 1 (blockflow
-  records there with ``t_eval``; pathsim's recorded steps are interpolated
-  linearly, its steps are short: dt <= 1e-3 around the events).
+  brake (released at slip 0.17, applied at 0.13), the example's 5 s (1,574
+  switches). Reference: the equations by hand under ``solve_ivp(DOP853)`` at
+  rtol = atol = 1e-12, split at every switch. Error: the largest |v|
+  difference on t = 0.05, 0.1, ..., 5 (blockflow records there with
+  ``t_eval``; pathsim's recorded steps are interpolated linearly, its steps
+  are short: dt <= 1e-3 around the events); the switches' count and times
+  against the reference beside it. pathsim's two events are bidirectional
+  ``ZeroCrossing``: each threshold fires on the way up and on the way down,
+  so it locates two crossings per switch (3,146 in 5 s), half of them
+  actions that change nothing (releasing a released brake); the switches
+  (what blockflow's ``Relay`` counts) are the actions that change the brake.
 * **stick-slip** (pathsim ``example_stickslip.py``, smooth tanh friction: no
   events, stiff): a box on a spring on a belt moving 3 sin(2π t/50), 100 s.
   Reference: the equations by hand under ``solve_ivp(Radau)`` at 1e-11,
   dense. Error: the largest |x| difference at every time the run recorded. The event
-  version (``examples_event/example_stickslip_event.py``) is not built.
+  version (``examples_event/example_stickslip_event.py``) is in ``hybrid_models_stickslip.py``.
 """
 
 from __future__ import annotations
@@ -235,9 +240,8 @@ def motor_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
 
 ABS_M, ABS_R, ABS_J, ABS_B, ABS_C, ABS_D = 1500.0, 0.3, 1.0, 10.0, 1.9, 1.0
 ABS_FZ = ABS_M * 9.81 / 4
-# 1 s of the example's 5 s: the whole span takes 60-100 s per run today, on both (some 1,600 events)
-ABS_OPT, ABS_BAND, ABS_T, ABS_V0, ABS_END = 0.15, 0.02, 2000.0, 30.0, 1.0
-ABS_GRID = np.round(np.arange(1, 21) * 0.05, 12)
+ABS_OPT, ABS_BAND, ABS_T, ABS_V0, ABS_END = 0.15, 0.02, 2000.0, 30.0, 5.0
+ABS_GRID = np.round(np.arange(1, 101) * 0.05, 12)
 
 
 def abs_blockflow():
@@ -270,23 +274,67 @@ def abs_blockflow():
     return d
 
 
-def abs_reference() -> np.ndarray:
-    """v on ``ABS_GRID`` from blockflow's Python backend at rtol = atol = 1e-10 (there is no exact solution;
-    the same equations as pathsim's, so pathsim's error holds any difference of the models too)."""
-    import blockflow
-
-    res = blockflow.simulate(abs_blockflow(), (0.0, ABS_END), rtol=1e-10, atol=1e-10, t_eval=ABS_GRID,
-                             backend="python")
-    return res.signal("car.y")[0]
+def _abs_slip(x):
+    return min(max((x[1] - ABS_R * min(max(x[0], 0.0), 1000.0)) / x[1], 0.0), 1.0)
 
 
-def abs_error_blockflow(res, reference: np.ndarray) -> tuple[float, str]:
+def abs_reference() -> tuple[np.ndarray, np.ndarray]:
+    """(the brake's switching times, v on ``ABS_GRID``): the equations by hand under ``solve_ivp(DOP853)`` at
+    rtol = atol = 1e-12, split at every switch (each phase one smooth field, its end located by
+    ``solve_ivp``'s event on the one threshold that can switch the brake in that phase)."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, x, torque):
+        force = ABS_D * math.sin(ABS_C * math.atan(ABS_B * _abs_slip(x))) * ABS_FZ
+        return [(ABS_R * force - torque) / ABS_J, -force / ABS_M]
+
+    def release(t, x, torque):
+        return _abs_slip(x) - (ABS_OPT + ABS_BAND)
+
+    def apply(t, x, torque):
+        return _abs_slip(x) - (ABS_OPT - ABS_BAND)
+
+    release.terminal, release.direction, apply.terminal, apply.direction = True, 1, True, -1
+    t, x, braking, switches, v = 0.0, np.array([ABS_V0 / ABS_R, ABS_V0]), True, [], np.empty(ABS_GRID.size)
+    while t < ABS_END:
+        sol = solve_ivp(rhs, (t, ABS_END), x, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True,
+                        events=release if braking else apply, args=(ABS_T if braking else 0.0,))
+        end = sol.t_events[0][0] if sol.t_events[0].size else ABS_END
+        inside = (ABS_GRID >= t) & (ABS_GRID <= end)
+        if inside.any():
+            v[inside] = sol.sol(ABS_GRID[inside])[1]
+        if end < ABS_END:
+            switches.append(end)
+            braking = not braking
+        t, x = end, sol.sol(end)
+    return np.array(switches), v
+
+
+def _abs_error(v, switches, reference, located: int | None = None) -> tuple[float, str]:
+    exact, speed = reference
+    k = min(switches.size, exact.size)
+    dt = float(np.max(np.abs(switches[:k] - exact[:k]))) if k else math.inf
+    count = f"{switches.size} brake switches" + ("" if switches.size == exact.size else f" (reference {exact.size})")
+    if located is not None:
+        count = f"{located} crossings located, {count}"
+    return float(np.max(np.abs(v - speed))), f"{count}, switching times to {dt:.2g}"
+
+
+def abs_error_blockflow(res, reference) -> tuple[float, str]:
+    """v on ``ABS_GRID`` (the run records there: ``t_eval``) against the reference; every event is a switch."""
     v = np.interp(ABS_GRID, res.t, res.signal("car.y")[0])
-    return float(np.max(np.abs(v - reference))), f"{res.status}, {len(res.events)} events"
+    err, info = _abs_error(v, np.array([e.t for e in res.events]), reference)
+    return err, f"{res.status}, {info}"
 
 
-def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
-    """pathsim's example (its blocks, connections and events), v read from a ``Scope``."""
+def abs_pathsim(settings: dict, reference) -> tuple[float, str]:
+    """pathsim's example (its blocks, connections and events), v read from a ``Scope``.
+
+    Its two events are bidirectional ``ZeroCrossing``: ``slip - 0.17`` fires when the slip rises through
+    0.17 (the release) and again when it falls back through 0.17 just after (its action, releasing a
+    released brake, changes nothing), ``0.13 - slip`` likewise at 0.13. Every crossing is located (a step
+    cut) and counted in the events; only the actions that change the brake are switches, the thing
+    blockflow's ``Relay`` counts (its guards are one-sided and only the switch that can happen is armed)."""
     from pathsim import Connection, Simulation
     from pathsim import solvers as ps_solvers
     from pathsim.blocks import Adder, Amplifier, Clip, Constant, Function, Integrator, Scope
@@ -311,16 +359,18 @@ def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
         Connection(vel_acc, vel), Connection(vel, slp[0], sco), Connection(omg_clp, slp[1]),
         Connection(slp, frc), Connection(frc, whl_trq, vel_acc), Connection(brk, brk_neg),
         Connection(brk_neg, trq_sum[1]), Connection(whl_trq, trq_sum[0])]
+    switches = []
 
-    def release(t):
-        brk.value = 0
-
-    def apply(t):
-        brk.value = ABS_T
+    def set_brake(t, value):
+        if brk.value != value:
+            switches.append(float(t))
+        brk.value = value
 
     tol = settings.get("event_tolerance", 1e-4)
-    high = ZeroCrossing(func_evt=lambda t: slp.outputs[0] - (ABS_OPT + ABS_BAND), func_act=release, tolerance=tol)
-    low = ZeroCrossing(func_evt=lambda t: (ABS_OPT - ABS_BAND) - slp.outputs[0], func_act=apply, tolerance=tol)
+    high = ZeroCrossing(func_evt=lambda t: slp.outputs[0] - (ABS_OPT + ABS_BAND),
+                        func_act=lambda t: set_brake(t, 0), tolerance=tol)
+    low = ZeroCrossing(func_evt=lambda t: (ABS_OPT - ABS_BAND) - slp.outputs[0],
+                       func_act=lambda t: set_brake(t, ABS_T), tolerance=tol)
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")
         sim = Simulation(blocks, connections, [high, low], log=False,
@@ -328,7 +378,7 @@ def abs_pathsim(settings: dict, reference: np.ndarray) -> tuple[float, str]:
         sim.run(ABS_END)
     t, data = sco.read()
     v = np.interp(ABS_GRID, np.asarray(t), np.asarray(data)[0])
-    return float(np.max(np.abs(v - reference))), f"{len([*high]) + len([*low])} events"
+    return _abs_error(v, np.array(switches), reference, located=len([*high]) + len([*low]))
 
 
 # -- stick-slip, smooth friction (pathsim) -------------------------------------------------------------

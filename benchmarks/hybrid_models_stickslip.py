@@ -25,6 +25,15 @@ form; the switching times are the roots of the guards, found by a fine scan
 and ``brentq`` to 1e-15. Error: the largest |x| difference at every time
 the run recorded (its steps), with the switching times' largest difference
 reported beside it.
+
+pathsim's runs are the example's blocks, connections and events, started
+stuck (the example starts with every block on and both guards fire within
+its first microseconds, leaving it stuck: the same run without those two
+events). With ``RKDP54`` instead of the example's ``RKBS32`` (lte rel 1e-6,
+abs 1e-8, event tolerance 1e-6 or 1e-4) pathsim's box sticks again at once
+each time it breaks loose (switches at 5.77828 and 5.77828, 43.936 and
+43.936, ...; error 28): its ``v - v_b`` guard starts at zero there. The
+tighter pathsim row therefore keeps ``RKBS32``.
 """
 
 from __future__ import annotations
