@@ -88,6 +88,14 @@ def _cases(cfg: Config) -> list[Case]:
              "rtol 1e-8, atol 1e-8": {"t_eval": hm.ABS_GRID, "rtol": 1e-8, "atol": 1e-8}},
             {"example: RKCK54, dt 0.001, event tolerance 1e-4": lambda: hm.abs_pathsim(
                 {"solver": "RKCK54", "sim": {"dt": 0.001}}, speed)}, peer_repeats=1))
+        position = hm.stickslip_reference()
+        cases.append(Case(
+            "stick-slip, smooth tanh friction (pathsim), 100 s", "pathsim", hm.stickslip_blockflow,
+            (0.0, hm.SS_END), lambda res: hm.stickslip_error_blockflow(res, position),
+            {'method="Radau"': {"method": "Radau"}, 'method="BDF"': {"method": "BDF"}},
+            {"example: GEAR52A, dt 0.01, lte rel 1e-3 abs 1e-6": lambda: hm.stickslip_pathsim(
+                {"solver": "GEAR52A", "sim": {"dt": 0.01, "tolerance_lte_abs": 1e-6, "tolerance_lte_rel": 1e-3,
+                                             "tolerance_fpi": 1e-9}}, position)}))
         exact = hs.stickslip_event_reference()
         cases.append(Case(
             "stick-slip with events (pathsim), 100 s", "pathsim", hs.stickslip_event_blockflow, (0.0, hs.SE_END),
@@ -102,14 +110,6 @@ def _cases(cfg: Config) -> list[Case]:
              "RKBS32, lte rel 1e-6 abs 1e-8, event tolerance 1e-5": lambda: hs.stickslip_event_pathsim(
                  {"solver": "RKBS32", "sim": {"dt": 0.01, "dt_max": 0.1, "tolerance_lte_abs": 1e-8,
                                               "tolerance_lte_rel": 1e-6}, "event_tolerance": 1e-5}, exact)}))
-        position = hm.stickslip_reference()
-        cases.append(Case(
-            "stick-slip, smooth tanh friction (pathsim), 100 s", "pathsim", hm.stickslip_blockflow,
-            (0.0, hm.SS_END), lambda res: hm.stickslip_error_blockflow(res, position),
-            {'method="Radau"': {"method": "Radau"}, 'method="BDF"': {"method": "BDF"}},
-            {"example: GEAR52A, dt 0.01, lte rel 1e-3 abs 1e-6": lambda: hm.stickslip_pathsim(
-                {"solver": "GEAR52A", "sim": {"dt": 0.01, "tolerance_lte_abs": 1e-6, "tolerance_lte_rel": 1e-3,
-                                             "tolerance_fpi": 1e-9}}, position)}))
     return cases
 
 
@@ -126,10 +126,12 @@ def _peer_run(run: Callable) -> Outcome:
 
 
 def _probe(case: Case, options: dict, cap: float) -> tuple[str | None, float]:
-    """Run a tenth of the span (untimed: also the warm-up): why the full run is not timed (or None), and
-    the full run's time extrapolated from it."""
+    """Run a tenth of the span twice (the first call is the warm-up: it may compile the kernels, minutes on
+    a cold cache), the second timed: why the full run is not timed (or None), and the full run's time
+    extrapolated from it."""
     t0, t1 = case.span
     options = {k: v for k, v in options.items() if k != "t_eval"}      # the grid is the full span's
+    blockflow.simulate(case.build(), (t0, t0 + (t1 - t0) / 10), **options)
     start = time.perf_counter()
     blockflow.simulate(case.build(), (t0, t0 + (t1 - t0) / 10), **options)
     elapsed = time.perf_counter() - start
