@@ -87,13 +87,54 @@ def uniform_pair(w0, w1, w2, w3):
 
 
 @njit(cache=True, _nrt=False)
-def normal_pair(c0, c1, c2, c3, k0, k1):
-    """The two standard normals of a counter: Philox4x32-10, :func:`uniform_pair`, Box–Muller."""
-    w0, w1, w2, w3 = philox4x32_10(c0, c1, c2, c3, k0, k1)
+def box_muller(w0, w1, w2, w3):
+    """The two standard normals of Philox's four output words: :func:`uniform_pair`, then Box–Muller."""
     u1, u2 = uniform_pair(w0, w1, w2, w3)
     radius = math.sqrt(-2.0 * math.log(1.0 - u1))
     angle = _TWO_PI * u2
     return radius * math.cos(angle), radius * math.sin(angle)
+
+
+@njit(cache=True, _nrt=False)
+def normal_pair(c0, c1, c2, c3, k0, k1):
+    """The two standard normals of a counter: Philox4x32-10, :func:`uniform_pair`, Box–Muller."""
+    w0, w1, w2, w3 = philox4x32_10(c0, c1, c2, c3, k0, k1)
+    return box_muller(w0, w1, w2, w3)
+
+
+#: How many counters :func:`philox_lanes` takes at once (a sweep's nodes of one level, in runs of this many).
+LANES = 64
+
+
+@njit(cache=True, _nrt=False)
+def philox_lanes(j, path, first, count, level, kind, k0, k1, words):
+    """Philox4x32-10 (:func:`philox4x32_10`'s rounds) of the counters of the nodes ``first`` to
+    ``first + count - 1`` (``count <= LANES``) of ``level`` for noise ``j`` (as :func:`node_normals`
+    makes them) into ``words[:, :count]`` ``(4, >= count)`` uint64.
+
+    The same integer operations as one counter at a time, round by round over the lanes: the
+    lanes are independent, so the compiler runs several in one vector instruction (a sweep spent
+    a third of its time in Philox, one counter at a time).
+    """
+    low = np.uint64(_LOW32)
+    shift = np.uint64(32)
+    m0, m1 = np.uint64(_M0), np.uint64(_M1)
+    w0, w1 = np.uint64(_W0), np.uint64(_W1)
+    for q in range(count):
+        index = first + q
+        words[0, q], words[1, q] = np.uint64(j), np.uint64(path)
+        words[2, q] = np.uint64(index & _LOW32)
+        words[3, q] = np.uint64((index >> 32) | (level << 8) | (kind << 16))
+    key0, key1 = np.uint64(k0), np.uint64(k1)
+    for _ in range(10):
+        for q in range(count):
+            p0 = m0 * words[0, q]
+            p1 = m1 * words[2, q]
+            b, d = words[1, q], words[3, q]
+            words[0, q], words[1, q] = (p1 >> shift) ^ b ^ key0, p1 & low
+            words[2, q], words[3, q] = (p0 >> shift) ^ d ^ key1, p0 & low
+        key0 = (key0 + w0) & low
+        key1 = (key1 + w1) & low
 
 
 @njit(cache=True, _nrt=False)
@@ -226,13 +267,27 @@ def sweep_buffers(m):
     return np.zeros((3, m, (1 << SWEEP_LEVELS) + 1))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True)
 def tree_sweep(level, node, levels, index, values, path, span, k0, k1, grid):
+    """:func:`tree_sweep_into` with buffers of its own for Philox's words."""
+    tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, sweep_words())
+
+
+@njit(cache=True)
+def sweep_words():
+    """The buffer of Philox's words of :func:`tree_sweep_into`: ``(4, LANES)`` uint64."""
+    return np.empty((4, LANES), dtype=np.uint64)
+
+
+@njit(cache=True, _nrt=False)
+def tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, words):
     """``W`` and ``∫W`` at the ``2^levels + 1`` points of node ``node`` of level ``level`` on the grid
     of level ``level + levels``, level by level (one sweep a level, one pair of normals a node and
     noise) into ``grid[0]`` (W) and ``grid[1]`` (∫W), ``(m, >= 2^levels + 1)``; ``grid[2]`` holds the
     Lévy area of the node starting at each point. The chain descends to the node first; the splits
-    are :func:`split`'s, so every value equals the tree's (:func:`tree_at`) bit for bit."""
+    are :func:`split`'s, so every value equals the tree's (:func:`tree_at`) bit for bit. The counters
+    of a level go through Philox :data:`LANES` at a time (:func:`philox_lanes`, into ``words``,
+    :func:`sweep_words`)."""
     k = node << (GRID_LEVEL - level)
     if not (level <= index[DEPTH] and index[level] == node):
         tree_descend(k, level, index, values, path, span, k0, k1)
@@ -245,16 +300,18 @@ def tree_sweep(level, node, levels, index, values, path, span, k0, k1, grid):
         lev = level + d
         sd_z, sd_d, half = split_scales(span, lev)
         stride = width >> d
-        for q in range(1 << d):
-            s = q * stride
-            parent = (node << d) + q
-            for j in range(values.shape[2]):
-                z1, z2 = node_normals(j, path, lev, parent, np.int64(SPLIT), k0, k1)
-                u, mid = s + stride, s + (stride >> 1)
-                w_mid, i_mid, area_left, area_right = split(grid[0, j, s], grid[0, j, u], grid[1, j, s],
-                                                            grid[2, j, s], sd_z * z1, sd_d * z2, half)
-                grid[0, j, mid], grid[1, j, mid] = w_mid, i_mid
-                grid[2, j, s], grid[2, j, mid] = area_left, area_right
+        for j in range(values.shape[2]):
+            for first in range(0, 1 << d, LANES):
+                count = min(LANES, (1 << d) - first)
+                philox_lanes(j, path, (node << d) + first, count, lev, np.int64(SPLIT), k0, k1, words)
+                for q in range(count):
+                    z1, z2 = box_muller(words[0, q], words[1, q], words[2, q], words[3, q])
+                    s = (first + q) * stride
+                    u, mid = s + stride, s + (stride >> 1)
+                    w_mid, i_mid, area_left, area_right = split(grid[0, j, s], grid[0, j, u], grid[1, j, s],
+                                                                grid[2, j, s], sd_z * z1, sd_d * z2, half)
+                    grid[0, j, mid], grid[1, j, mid] = w_mid, i_mid
+                    grid[2, j, s], grid[2, j, mid] = area_left, area_right
 
 
 @njit(cache=True, _nrt=False)
