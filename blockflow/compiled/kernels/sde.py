@@ -37,16 +37,18 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from . import sde_unrolled as unrolled
 from .brownian import (
     GRID_LEVEL,
     SWEEP_LEVELS,
     bit_length,
     grid_time,
     sweep_buffers,
+    sweep_words,
     tree_at,
     tree_chain,
     tree_root,
-    tree_sweep,
+    tree_sweep_into,
 )
 from .calls import call4, call5
 from .formulas import (
@@ -54,6 +56,7 @@ from .formulas import (
     END_NOISE,
     ERROR_DRIFT,
     ERROR_NOISE,
+    METHOD,
     STAGE_DRIFT,
     STAGE_NOISE,
     call_formula,
@@ -107,7 +110,8 @@ def sde_step(fns, formula, stage_c, end_g, estimate, t, x, f, g, h, t_next, dw, 
              x_new, error, probe, f_work, g_work, g_end):
     """One step of the method whose formulas are at ``formula`` (:mod:`.formulas`) from ``(t, x)`` with
     ``f``, ``g`` there into ``x_new`` (and its error estimate into ``error`` when ``estimate``): the
-    structure of ``SDEMethod.step``, each formula called row by row.
+    structure of ``SDEMethod.step``, each formula applied row by row: inline, in the loops generated
+    for a registered method (``formula[METHOD]``, :mod:`.sde_unrolled`), else called by address.
 
     ``stage_c`` is the stage's time ``c`` (NaN: no stage); ``end_g`` asks for ``g`` at the step's end
     (additive noise: not counted). ``probe`` gets the stage.
@@ -119,35 +123,56 @@ def sde_step(fns, formula, stage_c, end_g, estimate, t, x, f, g, h, t_next, dw, 
     t_probe : float
         The time of ``probe``; NaN where the step has no stage.
     """
-    n, m = x.size, noise_index.size
+    # A formula array of the six addresses alone (no METHOD entry) runs by address.
+    method = formula[METHOD] if formula.size > METHOD else -1
     if end_g and noisy:
         call5(fns[DRIFT_DIFFUSION], t_next, x, k, f_work, g_end)
     else:
-        for j in range(m):
+        for j in range(noise_index.size):
             g_end[j] = g[j]
     evaluations, t_probe = 0, np.nan
     f_stage, g_stage = f, g
     if stage_c == stage_c:
-        for i in range(n):
-            probe[i] = call_formula(formula[STAGE_DRIFT], (x[i], f[i], h))
-        for j in range(m):
-            r = noise_index[j]
-            probe[r] = call_formula(formula[STAGE_NOISE], (probe[r], g[j], g_end[j], h, dw[j], i10[j]))
+        if not unrolled.stage(method, x, f, g, g_end, h, dw, i10, noise_index, probe):
+            stage_by_address(formula, x, f, g, g_end, h, dw, i10, noise_index, probe)
         t_probe = t + stage_c * h
         evaluate(fns, t_probe, probe, k, noisy, f_work, g_work)
         f_stage, g_stage, evaluations = f_work, g_work, 1
-    for i in range(n):
-        x_new[i] = call_formula(formula[END_DRIFT], (x[i], f[i], f_stage[i], h))
-    for j in range(m):
-        r = noise_index[j]
-        x_new[r] = call_formula(formula[END_NOISE], (x_new[r], g[j], g_end[j], g_stage[j], h, dw[j], i10[j]))
-    if estimate:
-        for i in range(n):
-            error[i] = call_formula(formula[ERROR_DRIFT], (x[i], f[i], f_stage[i], h))
-        for j in range(m):
-            r = noise_index[j]
-            error[r] = call_formula(formula[ERROR_NOISE], (error[r], g[j], g_end[j], g_stage[j], h, dw[j], i10[j]))
+    if not unrolled.end(method, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, x_new):
+        rows_by_address(formula[END_DRIFT], formula[END_NOISE], x, f, f_stage, g, g_end, g_stage, h, dw, i10,
+                        noise_index, x_new)
+    if estimate and not unrolled.error(method, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, error):
+        rows_by_address(formula[ERROR_DRIFT], formula[ERROR_NOISE], x, f, f_stage, g, g_end, g_stage, h, dw, i10,
+                        noise_index, error)
     return evaluations, t_probe
+
+
+#: :func:`sde_step` inlined into its caller (the same source, compiled into the loop): a call of a
+#: function of twenty-two arguments, fifteen of them arrays, took longer than an EM step's arithmetic
+#: and the tree's normal together. For the loops that run without reference counting (``_nrt=False``);
+#: inlined into one that counts, it is slower than the call.
+sde_step_inline = njit(cache=True, _nrt=False, inline="always")(sde_step.py_func)
+
+
+@njit(cache=True, _nrt=False)
+def stage_by_address(formula, x, f, g, g_end, h, dw, i10, noise_index, probe):
+    """The stage rows of a method without generated loops: its formulas called by address."""
+    for i in range(x.size):
+        probe[i] = call_formula(formula[STAGE_DRIFT], (x[i], f[i], h))
+    for j in range(noise_index.size):
+        r = noise_index[j]
+        probe[r] = call_formula(formula[STAGE_NOISE], (probe[r], g[j], g_end[j], h, dw[j], i10[j]))
+
+
+@njit(cache=True, _nrt=False)
+def rows_by_address(drift, noise, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, out):
+    """The end point's (or the error estimate's) rows of a method without generated loops: its formulas
+    ``drift`` and ``noise`` called by address."""
+    for i in range(x.size):
+        out[i] = call_formula(drift, (x[i], f[i], f_stage[i], h))
+    for j in range(noise_index.size):
+        r = noise_index[j]
+        out[r] = call_formula(noise, (out[r], g[j], g_end[j], g_stage[j], h, dw[j], i10[j]))
 
 
 @njit(cache=True, _nrt=False)
@@ -177,6 +202,14 @@ def record_line(t_eval, j, ta, xa, tb, xb, out):
     for i in range(xa.size):
         out[j, i] = xa[i] + w * (xb[i] - xa[i])
     return w
+
+
+@njit(cache=True, _nrt=False)
+def records_in(t_eval, j, tb):
+    """Whether sample ``j`` of ``t_eval`` falls before the end ``tb`` of a step (widened by a rounding):
+    checked in the loops before a record function is called, which costs more than the check (most
+    steps record nothing)."""
+    return j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300
 
 
 @njit(cache=True, _nrt=False)
@@ -266,45 +299,92 @@ def sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, x0, k, noise
 
     A step that leaves the bound stops the column at its end (at its start if not finite), frozen at
     its start, and its samples stay NaN, as the shared Recorder does. ``out`` ``(n_t, n)`` starts NaN.
+    In one call: :func:`fixed_open` and :func:`fixed_advance` without a budget.
     """
-    n, m = x0.size, noise_index.size
-    n_grid = 1 << GRID_LEVEL
-    x, x_new, f, error, probe, f_work = x0.copy(), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    x, f, g = x0.copy(), np.empty(x0.size), np.empty(noise_index.size)
+    fixed_open(fns, t0, k, noisy, t_eval, out, ints, floats, x, f, g)
+    fixed_advance(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
+                  t_eval, eval_index, out, ints, floats, points, x, f, g, 1 << 62)
+
+
+@njit(cache=True, _nrt=False)
+def fixed_open(fns, t0, k, noisy, t_eval, out, ints, floats, x, f, g):
+    """The start of a fixed-step column whose state ``x`` holds ``x0``: ``f``, ``g`` there, the samples
+    up to ``t0`` and the counts, so that :func:`fixed_advance` takes its first step."""
+    evaluate(fns, t0, x, k, noisy, f, g)
+    ints[RECORDED] = record_start(t_eval, t0, x, out)
+    ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
+    ints[STEPS], ints[REJECTED], ints[ATTEMPTS], ints[LAST_END] = 0, 0, 0, 0
+    floats[STOP_T], floats[T_END] = np.nan, t0
+
+
+@njit(cache=True, _nrt=False)
+def fixed_ended(ints):
+    """Whether a fixed-step column has ended: at the end of the span, or stopped by the guard."""
+    return ints[LAST_END] >= 1 << GRID_LEVEL or ints[STOP_ITER] >= 0
+
+
+@njit(cache=True)
+def fixed_advance(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
+                  t_eval, eval_index, out, ints, floats, points, x, f, g, budget):
+    """At most ``budget`` more steps of the column whose state is ``x``, ``f``, ``g`` (its state, and
+    ``f``, ``g`` there) and its counts in ``ints``, ``floats`` (:func:`fixed_open`): the buffers of
+    :func:`fixed_steps`, then the steps. Slices of any length give the one call's values bit for bit."""
+    n, m = x.size, noise_index.size
+    scratch = np.empty((4, n))                 # x_new, error, probe, f_work
     for i in range(n):
-        probe[i] = np.nan
-    g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
-    dw, i10 = np.zeros(m), np.zeros(m)
-    w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
-    w_s, i_s = np.zeros(m), np.zeros(m)
-    drawn = noisy and m > 0
+        scratch[2, i] = np.nan                 # the stop's stage point: NaN for a method without a stage
+    noise = np.zeros((8, m))                   # g_work, g_next, dw, i10, w_a, w_b, w_s, i_s
     index, values = tree_chain(m)
-    if drawn:
-        tree_root(index, values, path, span, key0, key1)
-    # The path on the grid of the steps, subtree by subtree, level by level (tree_sweep).
+    grid = sweep_buffers(m if noisy and m > 0 else 0)
+    fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
+                t_eval, eval_index, out, ints, floats, points, x, f, g, scratch, noise, index, values, grid,
+                sweep_words(), budget)
+
+
+@njit(cache=True, _nrt=False)
+def fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
+                t_eval, eval_index, out, ints, floats, points, x, f, g, scratch, noise, index, values, grid, words,
+                budget):
+    """The steps of :func:`fixed_advance` (without reference counting: the loop allocates nothing).
+
+    The Brownian path comes subtree by subtree from :func:`.brownian.tree_sweep_into`; a slice that
+    starts inside a subtree sweeps it again (the same values: every node is a function of its parent).
+    ``W`` and ``∫W`` at a step's ends are read from the sweep's buffer.
+    """
+    n, m = x.size, noise_index.size
+    n_grid = 1 << GRID_LEVEL
+    x_new, error, probe, f_work = scratch[0], scratch[1], scratch[2], scratch[3]
+    g_work, g_next, dw, i10, w_a, w_b, w_s, i_s = (noise[0], noise[1], noise[2], noise[3], noise[4], noise[5],
+                                                   noise[6], noise[7])
+    drawn = noisy and m > 0
     level = GRID_LEVEL + 1 - bit_length(units)
     levels = min(level, SWEEP_LEVELS)
-    grid = sweep_buffers(m if drawn else 0)
-    evaluate(fns, t0, x, k, noisy, f, g)
-    j = record_start(t_eval, t0, x, out)
-    ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
-    floats[STOP_T] = np.nan
-    at, t, steps = 0, t0, 0
-    while at < n_grid:
+    mask = (1 << levels) - 1
+    at, steps, j, t = ints[LAST_END], ints[STEPS], ints[RECORDED], floats[T_END]
+    if drawn and not fixed_ended(ints):
+        tree_root(index, values, path, span, key0, key1)
+        if steps & mask != 0:
+            tree_sweep_into(level - levels, steps >> levels, levels, index, values, path, span, key0, key1, grid,
+                            words)
+    taken = 0
+    while at < n_grid and ints[STOP_ITER] < 0 and taken < budget:
         b = min(at + units, n_grid)
         tb = grid_time(b, t0, span)
         h = tb - t
+        local = steps & mask
         if drawn:
-            local = steps & ((1 << levels) - 1)
             if local == 0:
-                tree_sweep(level - levels, steps >> levels, levels, index, values, path, span, key0, key1, grid)
+                tree_sweep_into(level - levels, steps >> levels, levels, index, values, path, span, key0, key1,
+                                grid, words)
             for q in range(m):
-                w_b[q], i_b[q] = grid[0, q, local + 1], grid[1, q, local + 1]
-            for q in range(m):
-                dw[q] = w_b[q] - w_a[q]
-                i10[q] = i_b[q] - i_a[q] - h * w_a[q]
-        _, t_probe = sde_step(fns, formula, stage_c, end_g, False, t, x, f, g, h, tb, dw, i10, k, noise_index,
-                              noisy, x_new, error, probe, f_work, g_work, g_next)
+                start_w = grid[0, q, local]
+                dw[q] = grid[0, q, local + 1] - start_w
+                i10[q] = grid[1, q, local + 1] - grid[1, q, local] - h * start_w
+        _, t_probe = sde_step_inline(fns, formula, stage_c, end_g, False, t, x, f, g, h, tb, dw, i10, k,
+                                     noise_index, noisy, x_new, error, probe, f_work, g_work, g_next)
         steps += 1
+        taken += 1
         if out_of_bounds(x_new, bound):
             finite = all_finite(x_new)
             stop(ints, floats, points, steps - 1, 1, tb if finite else t, not finite, guard_row(x_new),
@@ -312,17 +392,21 @@ def sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, x0, k, noise
             j = pass_step(t_eval, j, tb)
             at, t = b, tb
             break
-        if drawn:
+        if not records_in(t_eval, j, tb):
+            pass
+        elif drawn:
+            for q in range(m):
+                w_a[q], w_b[q] = grid[0, q, local], grid[0, q, local + 1]
             j = record_noisy_step(t_eval, eval_index, j, t, x, tb, x_new, out, at, b, w_a, w_b, g, noise_index,
                                   index, values, path, span, key0, key1, w_s, i_s)
         else:
             j = record_step(t_eval, j, t, x, tb, x_new, out)
         at, t = b, tb
-        x, x_new = x_new, x
-        w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
+        for i in range(n):
+            x[i] = x_new[i]
         if at < n_grid:
             evaluate(fns, t, x, k, noisy, f, g)
-    ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = steps, 0, j, steps, at
+    ints[STEPS], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = steps, j, steps, at
     floats[T_END] = t
 
 
@@ -406,7 +490,9 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
             if nan_through_stop:
                 j = pass_step(t_eval, j, tb)
             break
-        if drawn:
+        if not records_in(t_eval, j, tb):
+            pass
+        elif drawn:
             j = record_noisy_step(t_eval, eval_index, j, t, x, tb, x_new, out, at, b, w_a, w_b, g, noise_index,
                                   index, values, path, span, key0, key1, w_s, i_s)
         else:
@@ -429,6 +515,26 @@ def sde_fixed_batch(fns, formula, stage_c, end_g, t0, span, units, X0, K, noise_
     for c in prange(X0.shape[0]):
         sde_fixed_column(fns, formula, stage_c, end_g, t0, span, units, X0[c], K[c], noise_index, noisy, paths[c],
                          key0, key1, bound, t_eval, eval_index, out[c], ints[c], floats[c], points[c])
+
+
+@njit(cache=True, parallel=True)
+def sde_fixed_batch_open(fns, t0, K, noisy, t_eval, out, ints, floats, X, F, G):
+    """:func:`fixed_open` of every column ``c`` (state ``X[c]``, holding its ``x0``; ``F[c]``, ``G[c]``)
+    in parallel, for :func:`sde_fixed_batch_advance`."""
+    for c in prange(X.shape[0]):
+        fixed_open(fns, t0, K[c], noisy, t_eval, out[c], ints[c], floats[c], X[c], F[c], G[c])
+
+
+@njit(cache=True, parallel=True)
+def sde_fixed_batch_advance(fns, formula, stage_c, end_g, t0, span, units, K, noise_index, noisy, paths, key0, key1,
+                            bound, t_eval, eval_index, out, ints, floats, points, X, F, G, budget):
+    """:func:`fixed_advance` of every column that has not ended, ``budget`` steps at most, in parallel
+    (the arguments of :func:`sde_fixed_batch`, the states of :func:`sde_fixed_batch_open`)."""
+    for c in prange(X.shape[0]):
+        if not fixed_ended(ints[c]):
+            fixed_advance(fns, formula, stage_c, end_g, t0, span, units, K[c], noise_index, noisy, paths[c], key0,
+                          key1, bound, t_eval, eval_index, out[c], ints[c], floats[c], points[c], X[c], F[c], G[c],
+                          budget)
 
 
 @njit(cache=True, parallel=True)
