@@ -22,6 +22,7 @@ columns) and hybrid runs (sample hits, breakpoints, events); both raise
 
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 from typing import NamedTuple
 
@@ -35,7 +36,7 @@ from ..solvers.brownian import GRID_LEVEL, BrownianTree
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
-from . import call
+from . import call, slices
 from .failures import raise_failure
 from .kernels import formulas
 from .kernels import sde as kernel
@@ -104,7 +105,7 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     tspan, x0, method, dt, rtol, atol, t_eval, n_paths, seed, bound, noise, first_path, lockstep
         As for :func:`~blockflow.solvers.sde.solve_sde`.
     progress : object or None
-        Told ``update(t)`` once, at the end.
+        Told ``update(t)`` at the end, and between the slices of a fixed-step run (see :func:`_in_slices`).
 
     Returns
     -------
@@ -145,7 +146,7 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     if adaptive:
         solution = _adaptive(columns, repeated, formula, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
     else:
-        solution = _fixed(columns, repeated, formula, (t0, span), level, bound, noisy, batch)
+        solution = _fixed(columns, repeated, formula, (t0, span), level, bound, noisy, batch, progress)
     if progress is not None:
         progress.update(solution.t_stop)
     return solution
@@ -202,16 +203,20 @@ class _Columns:
 
 
 def _fixed(columns: _Columns, system, formula: _Formula, start, level: int, bound: float, noisy: bool,
-           batch: int) -> Solution:
+           batch: int, progress=None) -> Solution:
     """Fixed steps of ``span / 2^level``: the columns share them in the Python loop, which goes on
-    while a column is alive; so its step count is the most steps of any column."""
+    while a column is alive; so its step count is the most steps of any column. The columns run in
+    slices of time (:func:`_in_slices`), each resumed where it stopped, so the values are those of one call."""
     t0, span = start
     units = (1 << GRID_LEVEL) >> level
     c, f = columns, formula
-    run_sliced(batch, lambda a, b: call(c.model, kernel.sde_fixed_batch, c.fns, f.addresses, f.stage_c, f.end_g, t0,
-                                        span, units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b],
-                                        c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out[a:b],
-                                        c.ints[a:b], c.floats[a:b], c.points[a:b]))
+    X, F, G = c.X0.copy(), np.empty_like(c.X0), np.empty((batch, c.noise_index.size))
+    call(c.model, kernel.sde_fixed_batch_open, c.fns, t0, c.K, noisy, c.t_eval, c.out, c.ints, c.floats, X, F, G)
+    _in_slices(batch, 1 << level, 1 << min(level, kernel.SWEEP_LEVELS), lambda a, b, budget: call(
+        c.model, kernel.sde_fixed_batch_advance, c.fns, f.addresses, f.stage_c, f.end_g, t0, span, units, c.K[a:b],
+        c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1], float(bound), c.t_eval, c.eval_index, c.out[a:b],
+        c.ints[a:b], c.floats[a:b], c.points[a:b], X[a:b], F[a:b], G[a:b], budget),
+        progress, (t0, span), lambda: float(c.floats[0, kernel.T_END]))
     raise_failure(c.model, system, c.K)
     n_steps = int(c.ints[:, kernel.STEPS].max())
     guard = c.guard(bound)
@@ -224,6 +229,49 @@ def _fixed(columns: _Columns, system, formula: _Formula, start, level: int, boun
     nfev = 1 + n_steps * int(formula.staged) + n_steps - int(end == 1 << GRID_LEVEL)
     t_out, x_out = c.recorded(int(c.ints[:, kernel.RECORDED].max()))
     return Solution(t_out, x_out, status, message, nfev, t_stop, n_steps, 0, span / 2**level, guard.at)
+
+
+def _in_slices(batch: int, total: int, width: int, advance, progress, span: tuple[float, float], reached) -> int:
+    """Run ``batch`` columns of ``total`` fixed steps each by calls ``advance(a, b, budget)`` (columns
+    ``[a, b)``, at most ``budget`` more steps each), every call sized to take about ``SLICE_SECONDS``.
+
+    Columns that fit go whole, several per thread; longer ones go a thread's worth at a time, in
+    budgets of whole subtrees of the sweep (multiples of ``width`` steps: a resumed column then sweeps
+    no subtree twice). Between two calls the progress bar moves (one column: to its time,
+    ``reached()``; a batch: by the share of the steps done) and a pending Ctrl-C is raised
+    (:func:`.call` defers it to the call's end). Returns the number of calls.
+    """
+    import numba
+
+    threads = max(1, int(numba.get_num_threads()))
+    t0, length = span
+    a, position, size, calls = 0, 0, min(batch, threads), 0
+    budget = _aligned(slices.FIRST_BUDGET, width, total)
+    while a < batch:
+        b = min(batch, a + size)
+        began = time.perf_counter()
+        advance(a, b, budget)
+        calls += 1
+        seconds = time.perf_counter() - began
+        work = (b - a) * budget * slices.SLICE_SECONDS / max(seconds, 1e-9)       # path-steps for one slice
+        work = min(work, (b - a) * budget * slices.MAX_GROWTH)
+        position += budget
+        if position >= total:
+            a, position = b, 0
+            whole = int(work // total) // threads * threads
+            size = max(whole, threads)
+            budget = total if whole >= threads else _aligned(work / threads, width, total)
+        else:
+            budget = _aligned(work / (b - a), width, total)
+        if progress is not None and a < batch:
+            done = reached() if batch == 1 else t0 + length * (a * total + (b - a) * position) / (batch * total)
+            progress.update(done)
+    return calls
+
+
+def _aligned(steps: float, width: int, total: int) -> int:
+    """``steps`` rounded down to whole subtrees of ``width`` steps (one at least), at most ``total``."""
+    return min(total, max(width, int(steps) // width * width))
 
 
 def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rtol: float, atol, bound: float,
