@@ -17,7 +17,7 @@ the call. A fresh process on the Python backend for comparison.
 EM, dt = 1e-3, i.e. 2^15 steps over 30 s): blockflow's numpy backend
 (baseline), the anchor (EM over paths in ``prange``, numba's own normal
 numbers, the same steps and every 32nd recorded) and the backend; targets:
-the backend >= 10x faster than numpy and <= 3x the anchor; ns per
+the backend >= 10x faster than numpy and <= 1.5x the anchor (issue 21; issue 12 asked for 3x); ns per
 path-step; checked: the backend's paths equal the numpy backend's for the
 seed, and θ(30) of the anchor's paths agrees in distribution (z-score of
 the means). (d) The Rohrs map (``examples/rohrs_map.py``'s sweep, 16 x 16,
@@ -61,7 +61,7 @@ TARGET_VS_HAND = 0.015
 TARGET_VS_ANCHOR = 3.0
 TARGET_COLD, TARGET_CACHED = 10.0, 1.0
 TARGET_ENSEMBLE_SPEEDUP = 10.0
-TARGET_ENSEMBLE_ANCHOR = 3.0
+TARGET_ENSEMBLE_ANCHOR = 1.5          # issue 21 (issue 12: 3x)
 ENSEMBLE_DT, ENSEMBLE_SEED = 1e-3, 1
 LATE_BURST = 0.9            # of t1: a burst after that may move with rounding (see _rohrs_map)
 

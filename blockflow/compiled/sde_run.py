@@ -144,7 +144,8 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     tree = BrownianTree(t0, t1, system.n_noise, n_paths, seed, first_path, variants=variants)
     columns = _Columns(model, x, t_eval, n_paths, tree)
     if adaptive:
-        solution = _adaptive(columns, repeated, formula, kind.name, (t0, span), rtol, atol, bound, noisy, batch)
+        solution = _adaptive(columns, repeated, formula, kind.name, (t0, span), rtol, atol, bound, noisy, batch,
+                             progress)
     else:
         solution = _fixed(columns, repeated, formula, (t0, span), level, bound, noisy, batch, progress)
     if progress is not None:
@@ -275,9 +276,10 @@ def _aligned(steps: float, width: int, total: int) -> int:
 
 
 def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rtol: float, atol, bound: float,
-              noisy: bool, batch: int) -> Solution:
+              noisy: bool, batch: int, progress=None) -> Solution:
     """Adaptive steps of an embedded method (SRA1), every column on its own steps (one column: the
-    shared loop of one column, which differs only in what it records and counts after a stop)."""
+    shared loop of one column, which differs only in what it records and counts after a stop; it
+    runs in slices of time, :func:`_one_adaptive_column`)."""
     t0, span = start
     c = columns
     atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)))
@@ -286,11 +288,14 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
     while True:
         accepted_at = np.zeros(marks, dtype=np.uint8)
         c.out[:] = np.nan
-        run_sliced(batch, lambda a, b, marks=accepted_at: call(
-            c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0, span,
-            first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1], float(bound),
-            float(rtol), atol, c.t_eval, c.eval_index, batch == 1, c.out[a:b], c.ints[a:b], c.floats[a:b],
-            c.points[a:b], marks))
+        if batch == 1:
+            _one_adaptive_column(c, formula, (t0, span), first_units, rtol, atol, bound, noisy, accepted_at, progress)
+        else:
+            run_sliced(batch, lambda a, b, marks=accepted_at: call(
+                c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0,
+                span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1],
+                float(bound), float(rtol), atol, c.t_eval, c.eval_index, False, c.out[a:b], c.ints[a:b],
+                c.floats[a:b], c.points[a:b], marks))
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())
@@ -327,6 +332,28 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
     solution.rejected_per_column = rejected
     solution.iterations = iterations
     return solution
+
+
+def _one_adaptive_column(c: _Columns, formula: _Formula, start, first_units: int, rtol: float, atol: np.ndarray,
+                         bound: float, noisy: bool, accepted_at: np.ndarray, progress) -> int:
+    """The adaptive run of one column in slices of tries (:func:`.slices.run_in_slices`): the progress
+    bar moves and a Ctrl-C stops it between two; the values those of one call. Returns the calls made."""
+    t0, span = start
+    f = formula
+    x, fx, g = c.X0[0].copy(), np.empty(c.n), np.empty(c.noise_index.size)
+    ints, floats = c.ints[0], c.floats[0]
+    call(c.model, kernel.adaptive_open, c.fns, t0, first_units, c.K[0], noisy, c.t_eval, c.out[0], ints, floats, x,
+         fx, g)
+
+    def advance(budget: int) -> float | None:
+        call(c.model, kernel.adaptive_advance, c.fns, f.addresses, f.stage_c, f.end_g, t0, span, c.K[0],
+             c.noise_index, noisy, c.paths[0], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval,
+             c.eval_index, True, c.out[0], ints, floats, c.points[0], accepted_at, x, fx, g, budget)
+        ended = (ints[kernel.LAST_END] >= 1 << GRID_LEVEL or ints[kernel.STOP_ITER] >= 0
+                 or ints[kernel.FAIL_ITER] >= 0)
+        return None if ended else float(floats[kernel.T_END])
+
+    return slices.run_in_slices(advance, progress)
 
 
 def _failures(columns: _Columns, name: str, span: float) -> list[tuple[int, float, str]]:

@@ -79,7 +79,9 @@ STOP_NONFINITE = 7   # 1 when the column stopped on a non-finite value
 FAIL_ITER = 8        # the try at which the column failed (adaptive); -1: never
 FAIL_KIND = 9        # FAIL_STEP_LIMIT or FAIL_COLLAPSED
 LAST_END = 10        # the grid index where the last accepted step ended
-N_INTS = 11
+UNITS = 11           # (adaptive) the next try's step in grid units, before quantising
+JUST_REJECTED = 12   # (adaptive) 1 when the last try was rejected (the next step does not grow)
+N_INTS = 13
 FAIL_STEP_LIMIT, FAIL_COLLAPSED = 1, 2
 # Per-column times (floats, (B, N_FLOATS)):
 T_END = 0            # where the column is (its last step's end; where it stopped or failed)
@@ -421,26 +423,65 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
     there. An accepted step that leaves the bound stops the column (frozen at the step's start);
     its samples stay NaN and are passed over when ``nan_through_stop`` (the shared Recorder of a
     run of one column), else they are not recorded (the ColumnRecorder). ``accepted_at[i] = 1``
-    for each try ``i`` accepted (tries past its length are not marked).
+    for each try ``i`` accepted (tries past its length are not marked). In one call:
+    :func:`adaptive_open` and :func:`adaptive_advance` without a budget.
     """
-    n, m = x0.size, noise_index.size
-    n_grid = 1 << GRID_LEVEL
-    x, x_new, f, error, probe, f_work = x0.copy(), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    g, g_work, g_next = np.empty(m), np.empty(m), np.empty(m)
-    dw, i10 = np.zeros(m), np.zeros(m)
-    w_a, i_a, w_b, i_b = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
-    w_s, i_s = np.zeros(m), np.zeros(m)
-    drawn = noisy and m > 0
+    x, f, g = x0.copy(), np.empty(x0.size), np.empty(noise_index.size)
+    adaptive_open(fns, t0, first_units, k, noisy, t_eval, out, ints, floats, x, f, g)
+    adaptive_advance(fns, formula, stage_c, end_g, t0, span, k, noise_index, noisy, path, key0, key1, bound, rtol,
+                     atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at, x, f, g,
+                     1 << 62)
+
+
+@njit(cache=True, _nrt=False)
+def adaptive_open(fns, t0, first_units, k, noisy, t_eval, out, ints, floats, x, f, g):
+    """:func:`fixed_open` for an adaptive column, whose first try is ``first_units`` grid units."""
+    fixed_open(fns, t0, k, noisy, t_eval, out, ints, floats, x, f, g)
+    ints[UNITS], ints[JUST_REJECTED] = first_units, 0
+
+
+@njit(cache=True, _nrt=False)
+def adaptive_ended(ints):
+    """Whether an adaptive column has ended: at the end of the span, stopped or failed."""
+    return ints[LAST_END] >= 1 << GRID_LEVEL or ints[STOP_ITER] >= 0 or ints[FAIL_ITER] >= 0
+
+
+@njit(cache=True)
+def adaptive_advance(fns, formula, stage_c, end_g, t0, span, k, noise_index, noisy, path, key0, key1, bound, rtol,
+                     atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at, x, f, g,
+                     budget):
+    """At most ``budget`` more tries of the adaptive column whose state is ``x``, ``f``, ``g`` and its
+    counts (:func:`adaptive_open`): the buffers of :func:`adaptive_steps`, then the tries. Slices of any
+    length give the one call's values bit for bit."""
+    n, m = x.size, noise_index.size
+    scratch = np.empty((4, n))                 # x_new, error, probe, f_work
+    noise = np.zeros((10, m))                  # g_work, g_next, dw, i10, w_a, w_b, w_s, i_s, i_a, i_b
     index, values = tree_chain(m)
-    if drawn:
+    adaptive_steps(fns, formula, stage_c, end_g, t0, span, k, noise_index, noisy, path, key0, key1, bound, rtol,
+                   atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at, x, f, g,
+                   scratch, noise, index, values, budget)
+
+
+@njit(cache=True, _nrt=False)
+def adaptive_steps(fns, formula, stage_c, end_g, t0, span, k, noise_index, noisy, path, key0, key1, bound, rtol,
+                   atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points, accepted_at, x, f, g,
+                   scratch, noise, index, values, budget):
+    """The tries of :func:`adaptive_advance` (without reference counting). A slice starts from a fresh
+    chain, at the tree's values where the last one ended (every node is a function of its parent)."""
+    n, m = x.size, noise_index.size
+    n_grid = 1 << GRID_LEVEL
+    x_new, error, probe, f_work = scratch[0], scratch[1], scratch[2], scratch[3]
+    g_work, g_next, dw, i10, w_a, w_b, w_s, i_s, i_a, i_b = (noise[0], noise[1], noise[2], noise[3], noise[4],
+                                                             noise[5], noise[6], noise[7], noise[8], noise[9])
+    drawn = noisy and m > 0
+    at, t = ints[LAST_END], floats[T_END]
+    units, just_rejected = ints[UNITS], ints[JUST_REJECTED] == 1
+    accepted, rejected, tries, j = ints[STEPS], ints[REJECTED], ints[ATTEMPTS], ints[RECORDED]
+    if drawn and not adaptive_ended(ints):
         tree_root(index, values, path, span, key0, key1)
-    evaluate(fns, t0, x, k, noisy, f, g)
-    j = record_start(t_eval, t0, x, out)
-    ints[STOP_ITER], ints[FAIL_ITER] = -1, -1
-    floats[STOP_T] = np.nan
-    at, t, units, just_rejected = 0, t0, first_units, False
-    accepted = rejected = tries = last_end = 0
-    while at < n_grid:
+        tree_at(at, index, values, path, span, key0, key1, w_a, i_a)
+    taken = 0
+    while at < n_grid and taken < budget:
         if tries >= MAX_FIXED_STEPS:
             ints[FAIL_ITER], ints[FAIL_KIND] = tries, FAIL_STEP_LIMIT
             break
@@ -453,18 +494,11 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
             for r in range(m):
                 dw[r] = w_b[r] - w_a[r]
                 i10[r] = i_b[r] - i_a[r] - h * w_a[r]
-        _, t_probe = sde_step(fns, formula, stage_c, end_g, True, t, x, f, g, h, tb, dw, i10, k, noise_index,
-                              noisy, x_new, error, probe, f_work, g_work, g_next)
+        _, t_probe = sde_step_inline(fns, formula, stage_c, end_g, True, t, x, f, g, h, tb, dw, i10, k,
+                                     noise_index, noisy, x_new, error, probe, f_work, g_work, g_next)
         tries += 1
-        total = 0.0
-        for i in range(n):
-            a, c = abs(x[i]), abs(x_new[i])
-            larger = a if a > c else c
-            if a != a or c != c:
-                larger = np.nan            # np.maximum propagates NaN
-            ratio = error[i] / (atol[i] + rtol * larger)
-            total += ratio * ratio
-        e = math.sqrt(total / n)
+        taken += 1
+        e = error_norm(x, x_new, error, rtol, atol)
         if not math.isfinite(e):
             stop(ints, floats, points, tries - 1, 0, t, True, 0, t, x, t_probe, probe)
             break
@@ -480,7 +514,6 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
         units = max(1, int(q * (min(factor, 1.0) if just_rejected else factor)))
         just_rejected = False
         accepted += 1
-        last_end = b
         if tries - 1 < accepted_at.size:
             accepted_at[tries - 1] = 1
         if out_of_bounds(x_new, bound):
@@ -489,6 +522,7 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
                  t, x, t_probe, probe)
             if nan_through_stop:
                 j = pass_step(t_eval, j, tb)
+            ints[LAST_END] = b
             break
         if not records_in(t_eval, j, tb):
             pass
@@ -498,12 +532,32 @@ def sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, x0,
         else:
             j = record_step(t_eval, j, t, x, tb, x_new, out)
         at, t = b, tb
-        x, x_new = x_new, x
-        w_a, w_b, i_a, i_b = w_b, w_a, i_b, i_a
+        for i in range(n):
+            x[i] = x_new[i]
+        for r in range(m):
+            w_a[r], i_a[r] = w_b[r], i_b[r]
         if at < n_grid:
             evaluate(fns, t, x, k, noisy, f, g)
-    ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS], ints[LAST_END] = accepted, rejected, j, tries, last_end
+    ints[STEPS], ints[REJECTED], ints[RECORDED], ints[ATTEMPTS] = accepted, rejected, j, tries
+    ints[UNITS], ints[JUST_REJECTED] = units, 1 if just_rejected else 0
+    if ints[STOP_ITER] < 0 or ints[STOP_ORDER] == 0:
+        ints[LAST_END] = at
     floats[T_END] = t
+
+
+@njit(cache=True, _nrt=False)
+def error_norm(x, x_new, error, rtol, atol):
+    """The RMS of ``error / (atol + rtol max(|x|, |x_new|))`` (NaN where a state is: np.maximum's)."""
+    n = x.size
+    total = 0.0
+    for i in range(n):
+        a, c = abs(x[i]), abs(x_new[i])
+        larger = a if a > c else c
+        if a != a or c != c:
+            larger = np.nan            # np.maximum propagates NaN
+        ratio = error[i] / (atol[i] + rtol * larger)
+        total += ratio * ratio
+    return math.sqrt(total / n)
 
 
 @njit(cache=True, parallel=True)

@@ -33,13 +33,14 @@ def noisy_lag():
 class Unstable(Block):
     """d x = mu x dt + sigma x dW with mu > 0: every path leaves any bound."""
 
-    def __init__(self, mu, sigma):
+    def __init__(self, mu, sigma, additive=False):
         super().__init__()
         self.add_output("y", 1, depends_on=())
         self.add_state("x", 1, initial=1.0)
         self.add_param("mu", mu)
         self.add_param("sigma", sigma)
-        self.add_noise("x", additive=False)
+        self.add_noise("x", additive=additive)
+        self.additive = additive
 
     def output(self, t, x, u, p):
         return {"y": x}
@@ -48,7 +49,7 @@ class Unstable(Block):
         return p["mu"] * x
 
     def diffusion(self, t, x, u, p):
-        return p["sigma"] * x
+        return p["sigma"] * (np.ones_like(x) if self.additive else x)
 
 
 def assert_identical(a, b) -> None:
@@ -100,15 +101,37 @@ def test_a_fixed_step_sde_run_in_slices_is_the_run_in_one_call(small_slices, n_p
     assert_identical(sliced, whole)
 
 
-def test_a_stopping_column_in_slices_stops_as_in_one_call(small_slices):
+def unstable(additive=False):
     d = Diagram()
-    d.add("u", Unstable(6.0, 1.0))                                       # every path diverges
+    d.add("u", Unstable(6.0, 1.0, additive))                             # every path diverges
+    return d
+
+
+def test_a_stopping_column_in_slices_stops_as_in_one_call(small_slices):
+    d = unstable()
     options = dict(n_paths=4, seed=1, method="EM", dt=2**-10, backend="numba")
     whole = simulate(d, (0.0, 5.0), **options)
     small_slices(5)
     sliced = simulate(d, (0.0, 5.0), **options)
     assert whole.status == "diverged" and np.all(np.isfinite(whole.diverged_at))
     assert_identical(sliced, whole)
+
+
+@pytest.mark.parametrize("make", [noisy_lag, lambda: unstable(additive=True)], ids=["lag", "diverging"])
+def test_an_adaptive_single_path_in_slices_of_one_try_is_the_run_in_one_call(monkeypatch, make):
+    options = dict(n_paths=1, seed=4, method="SRA1", rtol=1e-4, atol=1e-4, backend="numba",
+                   t_eval=np.linspace(0.0, 5.0, 301))
+    monkeypatch.setattr(slices, "FIRST_BUDGET", 2**62)
+    whole = simulate(make(), (0.0, 5.0), **options)
+    monkeypatch.setattr(slices, "FIRST_BUDGET", 1)
+    monkeypatch.setattr(slices, "SLICE_SECONDS", 0.0)                    # then one try a call, every call
+    bar = Counting()
+    monkeypatch.setattr(progress_module.Progress, "make", staticmethod(lambda *args: bar))
+    sliced = simulate(make(), (0.0, 5.0), progress=True, **options)
+    assert whole.n_steps > 50 and len(bar.times) >= whole.n_steps
+    assert np.all(np.diff(bar.times[:-2]) >= 0)
+    assert_identical(sliced, whole)
+    assert sliced.n_rejected == whole.n_rejected
 
 
 @pytest.mark.parametrize("n_paths", [1, 6])
