@@ -7,8 +7,11 @@ virtual Brownian tree of :mod:`blockflow.solvers.brownian`, same seed, same
 global path numbers, same grid). The kernels are compiled once per machine:
 they take the model's ``rhs`` and ``drift_diffusion`` by address
 (``model.addresses``) and the method's step formulas by address
-(:mod:`.kernels.formulas`), so a method registered by a user runs here too
-when it states its step as formulas. Each column hands back its record, its
+(:mod:`.kernels.formulas`; the registered methods' formulas are compiled
+inline, :mod:`.kernels.sde_unrolled`), so a method registered by a user runs
+here too when it states its step as formulas. A fixed-step run, and an
+adaptive run of one path, go in slices of about ``slices.SLICE_SECONDS``:
+the progress bar moves and Ctrl-C stops the run between two. Each column hands back its record, its
 counts and its stop; this module rebuilds from them what the Python loop
 reports: the ending and message of its divergence guard (the first column
 stopped, by step and column), the failures of the per-column adaptive loop,
@@ -38,7 +41,7 @@ from ..solvers.sde_columns import DivergenceGuard
 from ..solvers.solution import Solution
 from . import call, slices
 from .failures import raise_failure
-from .kernels import formulas
+from .kernels import formulas, sde_adaptive
 from .kernels import sde as kernel
 from .slices import run_sliced
 
@@ -292,7 +295,7 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
             _one_adaptive_column(c, formula, (t0, span), first_units, rtol, atol, bound, noisy, accepted_at, progress)
         else:
             run_sliced(batch, lambda a, b, marks=accepted_at: call(
-                c.model, kernel.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0,
+                c.model, sde_adaptive.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0,
                 span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1],
                 float(bound), float(rtol), atol, c.t_eval, c.eval_index, False, c.out[a:b], c.ints[a:b],
                 c.floats[a:b], c.points[a:b], marks))
@@ -342,11 +345,11 @@ def _one_adaptive_column(c: _Columns, formula: _Formula, start, first_units: int
     f = formula
     x, fx, g = c.X0[0].copy(), np.empty(c.n), np.empty(c.noise_index.size)
     ints, floats = c.ints[0], c.floats[0]
-    call(c.model, kernel.adaptive_open, c.fns, t0, first_units, c.K[0], noisy, c.t_eval, c.out[0], ints, floats, x,
+    call(c.model, sde_adaptive.adaptive_open, c.fns, t0, first_units, c.K[0], noisy, c.t_eval, c.out[0], ints, floats, x,
          fx, g)
 
     def advance(budget: int) -> float | None:
-        call(c.model, kernel.adaptive_advance, c.fns, f.addresses, f.stage_c, f.end_g, t0, span, c.K[0],
+        call(c.model, sde_adaptive.adaptive_advance, c.fns, f.addresses, f.stage_c, f.end_g, t0, span, c.K[0],
              c.noise_index, noisy, c.paths[0], c.key[0], c.key[1], float(bound), float(rtol), atol, c.t_eval,
              c.eval_index, True, c.out[0], ints, floats, c.points[0], accepted_at, x, fx, g, budget)
         ended = (ints[kernel.LAST_END] >= 1 << GRID_LEVEL or ints[kernel.STOP_ITER] >= 0
