@@ -21,6 +21,7 @@ and its results a Solution (:func:`_one`, :func:`_batch`).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.integrate import RK45
 
 from ..errors import ParameterError
@@ -41,6 +42,13 @@ from .writer_hybrid import instant_leaves, reported_at_run
 DRIVER_METHODS = ("RK45", "RK23", "DOP853")
 #: Events a batch column keeps in the kernel's buffer; a column with more is run again alone.
 EVENT_ROOM = 256
+
+
+@njit(cache=True)
+def _buffers(bufs):
+    """The kernel's three record buffers (times, rows, events) out of its typed list: indexing a typed list
+    from Python compiles numba's getitem anew in every process (~0.3 s), this loads from the disk cache."""
+    return bufs[0], bufs[1], bufs[2]
 
 
 def _address(model: CompiledModel, system, leaf: int, key: tuple) -> int:
@@ -185,7 +193,7 @@ class _Run:
         run_in_slices(advance, progress)
         # hybrid_result's results, read here: a kernel call would spend ~0.2 ms typing the state.
         y, k, gk, cnt, fl, detail, detail_f, bufs = state[0][:8]
-        ts, rows, evs = bufs[0], bufs[1], bufs[2]
+        ts, rows, evs = _buffers(bufs)
         r, ne = cnt[codes.N_REC], cnt[codes.N_EV]
         raise_failure(self.model, self.system, k)
         return ts[:r, 0].copy(), rows[:r].copy(), evs[:ne].copy(), cnt, fl, y, k, detail, detail_f
