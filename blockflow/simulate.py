@@ -10,7 +10,6 @@ import numpy as np
 from .errors import ParameterError
 from .model.diagram import Diagram
 from .results.result import SimulationResult
-from .run.local import run_local
 from .run.options import MAX_PATHS, RunOptions
 from .runtime.system import System
 
@@ -151,4 +150,8 @@ def simulate(model: Diagram | System, tspan, *, method: str | None = None, rtol:
     if chunk_size is not None:
         raise ParameterError(f"simulate: chunk_size={chunk_size!r} splits a batch over an executor; pass executor=",
                              name="chunk_size", value=chunk_size)
+    # Imported here: the run pipeline pulls in the integrators (scipy.integrate, numba), which
+    # ``import blockflow`` does not need.
+    from .run.local import run_local
+
     return run_local(model, options, params=params, x0=x0, inputs=inputs)

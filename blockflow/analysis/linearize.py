@@ -39,7 +39,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..compiler.build import compile as compile_diagram
 from ..errors import BlockEvaluationError, BlockflowError, ParameterError, WiringError
@@ -605,6 +604,8 @@ def _jacobian(system, t: float, zfull: np.ndarray, keep: np.ndarray, columns: np
     r"""The Jacobian of :math:`F(z) = (\dot x_{keep}, y)` at ``zfull`` with respect to the entries
     ``columns`` of the full state: rows are the own states' derivatives then the outputs; and
     whether it is exact (every block traced) rather than partly central differences."""
+    import scipy.sparse as sp  # here: ``import blockflow`` does not load scipy
+
     from ..runtime.jacobian import assembly, derivatives_at
 
     with np.errstate(all="ignore"):          # a non-finite Jacobian is reported by linearize

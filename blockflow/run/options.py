@@ -21,8 +21,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..model.checks import real_array
-from ..solvers.ode import ODE_METHODS
-from ..solvers.sde import SDE_METHODS
+from ..solvers.sde_methods import SDE_METHODS
 
 __all__ = ["BACKENDS", "MAX_PATHS", "RunOptions"]
 
@@ -265,6 +264,8 @@ def check_count(name: str, value, lowest: int, highest: int | None = None) -> in
 def _check_method_name(method) -> str | None:
     if method is None:
         return None
+    from ..solvers.ode import ODE_METHODS  # here: solvers.ode loads scipy.integrate, not needed at import
+
     if not isinstance(method, str) or (method not in ODE_METHODS and method not in SDE_METHODS):
         raise ParameterError(
             f"simulate: method {method!r} is not known; ODE methods are {list(ODE_METHODS)}, "

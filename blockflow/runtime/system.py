@@ -11,17 +11,19 @@ from __future__ import annotations
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import networkx as nx
 import numpy as np
-import scipy.sparse as sp
 
 from ..compiler.layout import StateLayout
 from ..errors import BlockflowError, ParameterError
 from ..model.block import Block
 from ..model.checks import real_array
 from .plan import EvaluationPlan
+
+if TYPE_CHECKING:                     # annotations only: ``import blockflow`` does not load scipy
+    import scipy.sparse as sp
 
 #: Structures kept per kind for one compile (one per pattern: which leaves are folded; the oldest goes first).
 _PATTERNS_KEPT = 32

@@ -94,6 +94,39 @@ def test_import_blockflow_prints_nothing():
     assert (done.stdout, done.stderr) == ("", "")
 
 
+def test_import_blockflow_leaves_the_integrators_unloaded():
+    """``import blockflow`` loads no integrator: scipy (integrate, sparse), numba, matplotlib and
+    python-control come with the first run, plot or block that needs them."""
+    heavy = ("scipy", "scipy.integrate", "scipy.sparse", "numba", "llvmlite", "matplotlib", "control")
+    done = subprocess.run([sys.executable, "-c", f"import sys, blockflow; print([m for m in {heavy!r} if m in sys.modules])"],
+                          capture_output=True, text=True, cwd=PACKAGE.parent, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_old_paths_of_unloaded_modules_load_on_first_use():
+    """An old path whose module ``import blockflow`` did not load (the run pipeline) is imported by
+    ``import blockflow.<old>`` and by the attribute, and is the module of its new path."""
+    code = ("import sys, blockflow\n"
+            "assert 'blockflow.run.local' not in sys.modules\n"
+            "import blockflow.local_run as old\n"
+            "import blockflow.run.local as new\n"
+            "assert old is new and blockflow.local_run is new and sys.modules['blockflow.local_run'] is new\n"
+            "assert blockflow._contract is sys.modules['blockflow.testing.contract']\n"
+            "from blockflow.fused import FusedPlan\n"
+            "import blockflow.runtime.fused as fused\n"
+            "assert FusedPlan is fused.FusedPlan and blockflow.fused is fused\n"
+            "try:\n"
+            "    import blockflow.no_such_module\n"
+            "except ModuleNotFoundError:\n"
+            "    pass\n"
+            "else:\n"
+            "    raise AssertionError('an unknown name imported')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
 OLD_PATHS = {
     "block": "model.block", "checks": "model.checks", "diagram": "model.diagram",
     "shapes": "model.shapes", "sources": "model.signals", "layout": "compiler.layout",
