@@ -37,6 +37,7 @@ saying so and how to reinstall it.
 from __future__ import annotations
 
 import re
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,8 +115,25 @@ class CompiledModel:
 
             sizes = self.code.exports[name]
             signature = SIGNATURE4 if len(sizes) == 3 else SIGNATURE5
-            found = made[name] = cfunc(signature, cache=True, error_model="numpy")(getattr(self.module, f"{name}_c"))
+            found = made[name] = cfunc(signature, cache=True, error_model="numpy")(self._wrapper(name))
         return found.address
+
+    def _wrapper(self, name: str):
+        """The module's ``{name}_c`` (pointers to arrays, then ``name``), as the cfunc compiles it: with ``name``
+        inlined, so that a new structure compiles each exported function once (its cfunc) instead of twice (a
+        dispatcher, with Python and C wrappers of its own, then the cfunc calling it), about a third less time.
+        A model that calls a user's function keeps its call: its bodies hold ``try``, which numba does not inline.
+        The numbers are the same: the same code in one LLVM function (and the cache is of the same text)."""
+        wrapper = getattr(self.module, f"{name}_c")
+        if self.code.users:
+            return wrapper
+        from numba import njit
+
+        space = dict(vars(self.module))
+        space[name] = njit(inline="always", error_model="numpy")(getattr(self.module, name).py_func)
+        inlined = types.FunctionType(wrapper.__code__, space, wrapper.__name__)
+        inlined.__qualname__, inlined.__module__ = wrapper.__qualname__, wrapper.__module__
+        return inlined
 
     def addresses(self, *names: str) -> np.ndarray:
         """``(len(names),)`` int64: :meth:`address` of each name, the kernels' ``fns`` argument."""
