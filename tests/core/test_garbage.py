@@ -32,6 +32,8 @@ import traceback
 from fractions import Fraction
 
 import control
+import llvmlite
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -48,8 +50,8 @@ from blockflow import (
     TimeSignal,
     compile,
     linearize,
+    simulate,
 )
-from blockflow import simulate as _simulate
 
 EXAMPLES = int(os.environ.get("BLOCKFLOW_GARBAGE_EXAMPLES", "40"))
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None,
@@ -61,13 +63,6 @@ MANY = settings(SETTINGS, max_examples=2 * EXAMPLES)
 #: Seconds any one call may take before it counts as a hang (every call here takes milliseconds).
 TIMEOUT = float(os.environ.get("BLOCKFLOW_GARBAGE_TIMEOUT", "5"))
 
-
-def simulate(*args, backend="python", **kwargs):
-    """``blockflow.simulate`` on the reference path unless asked: every call here must answer within
-    :data:`TIMEOUT`, and on the compiled path (the default, ``backend="auto"``) the first run of a diagram
-    structure compiles its kernels for seconds (and the alarm that ends a hung call must not land
-    inside numba's compiler)."""
-    return _simulate(*args, backend=backend, **kwargs)
 
 ODE_SPAN = (0.0, 0.1)
 SDE_SPAN = (0.0, 0.05)
@@ -123,11 +118,38 @@ def where(exc: BaseException) -> str:
     return loc(last) if last is deepest else f"{loc(last)} -> {loc(deepest)}"
 
 
+#: The folders of numba's and llvmlite's Python code.
+_NUMBA_CODE = tuple(os.path.dirname(m.__file__) + os.sep for m in (numba, llvmlite))
+
+
+def _in_numba(frame) -> bool:
+    """Whether ``frame`` or a caller of it runs numba's or llvmlite's Python code (compiling, loading a cache,
+    disposing of an LLVM object)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith(_NUMBA_CODE):
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def _time_limit(seconds: float):
-    """Raise :class:`Hang` into the block when it runs past ``seconds`` (main thread only)."""
+    """Raise :class:`Hang` into the block when it runs past ``seconds`` (main thread only).
+
+    Never inside numba: an exception raised there by the signal handler leaves llvmlite's objects half
+    disposed (an FFI call made, its Python owner not told), and the process segfaults in a later garbage
+    collection. An alarm that finds numba on the stack starts the clock again instead: compiling is not
+    hanging, and a hang after it is caught ``seconds`` later.
+    """
+
+    running = [True]
 
     def on_alarm(signum, frame):
+        if not running[0]:
+            return                  # a late alarm, after the block: nothing to end
+        if _in_numba(frame):
+            signal.setitimer(signal.ITIMER_REAL, seconds)
+            return
         raise Hang(f"no answer within {seconds:g} s")
 
     previous = signal.signal(signal.SIGALRM, on_alarm)
@@ -135,6 +157,7 @@ def _time_limit(seconds: float):
     try:
         yield
     finally:
+        running[0] = False
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
 
@@ -486,6 +509,25 @@ def result(kind: str) -> SimulationResult:
     if not _RESULTS:
         _RESULTS.update(_make_results())
     return _RESULTS[kind]
+
+
+# ---------------------------------------------------------------------------
+# The time limit itself
+# ---------------------------------------------------------------------------
+
+def test_time_limit_lets_numba_finish_then_ends_a_hang():
+    """An alarm due while numba compiles waits for it (raised there, it made a later garbage collection
+    segfault), and a hang after the compile is still ended."""
+    space: dict = {}
+    exec(f"def f(x):\n    return x * {time.time_ns() % 1000}.5 + 1.0\n", space)   # new text: compiled here
+    compiled = []
+    with pytest.raises(Hang):
+        with _time_limit(0.002):
+            compiled.append(numba.njit(space["f"]).compile("float64(float64)"))
+            stop = time.monotonic() + 30
+            while time.monotonic() < stop:         # a hang in Python: the alarm must end it
+                pass
+    assert compiled, "the alarm was raised inside numba's compiler"
 
 
 # ---------------------------------------------------------------------------
