@@ -29,6 +29,7 @@ import signal
 import threading
 import time
 import traceback
+import weakref
 from fractions import Fraction
 
 import control
@@ -118,15 +119,15 @@ def where(exc: BaseException) -> str:
     return loc(last) if last is deepest else f"{loc(last)} -> {loc(deepest)}"
 
 
-#: The folders of numba's and llvmlite's Python code.
-_NUMBA_CODE = tuple(os.path.dirname(m.__file__) + os.sep for m in (numba, llvmlite))
+#: Where an exception the alarm raises does harm: numba's and llvmlite's Python code (compiling, loading a
+#: cache, disposing of an LLVM object) and weakref's finalizers (which swallow it, and the hang goes on).
+_NOT_THERE = (*(os.path.dirname(m.__file__) + os.sep for m in (numba, llvmlite)), weakref.__file__)
 
 
-def _in_numba(frame) -> bool:
-    """Whether ``frame`` or a caller of it runs numba's or llvmlite's Python code (compiling, loading a cache,
-    disposing of an LLVM object)."""
+def _not_there(frame) -> bool:
+    """Whether ``frame`` or a caller of it runs code of :data:`_NOT_THERE`."""
     while frame is not None:
-        if frame.f_code.co_filename.startswith(_NUMBA_CODE):
+        if frame.f_code.co_filename.startswith(_NOT_THERE):
             return True
         frame = frame.f_back
     return False
@@ -138,8 +139,9 @@ def _time_limit(seconds: float):
 
     Never inside numba: an exception raised there by the signal handler leaves llvmlite's objects half
     disposed (an FFI call made, its Python owner not told), and the process segfaults in a later garbage
-    collection. An alarm that finds numba on the stack starts the clock again instead: compiling is not
-    hanging, and a hang after it is caught ``seconds`` later.
+    collection. An alarm that finds numba (or a finalizer) on the stack starts the clock again instead:
+    compiling is not hanging, and a hang after it is caught ``seconds`` later. After a :class:`Hang` the
+    alarm comes again soon, until the block ends: a ``__del__`` the Hang landed in swallows it.
     """
 
     running = [True]
@@ -147,9 +149,10 @@ def _time_limit(seconds: float):
     def on_alarm(signum, frame):
         if not running[0]:
             return                  # a late alarm, after the block: nothing to end
-        if _in_numba(frame):
+        if _not_there(frame):
             signal.setitimer(signal.ITIMER_REAL, seconds)
             return
+        signal.setitimer(signal.ITIMER_REAL, min(seconds, 0.05))
         raise Hang(f"no answer within {seconds:g} s")
 
     previous = signal.signal(signal.SIGALRM, on_alarm)
