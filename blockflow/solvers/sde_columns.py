@@ -6,12 +6,10 @@ motion (:class:`BrownianBridge`), never on a straight line between the
 step's ends: the line has the right mean but too small a variance (for
 ``dX = μ dt + σ dW`` on a step of length ``h`` it misses ``σ² θ (1 - θ) h``).
 
-Every column of ``x`` ``(n, B)`` is one path of one parameter variant. In a
-run with shared steps (:class:`Recorder`) every column is at the same time;
-in an adaptive run every column is on steps of its own, at a time of its own
-(:class:`ColumnRecorder`, and the guard takes ``(B,)`` times). Either way a
-column that leaves the bound (or is no longer finite) is stopped on its own
-and the others go on.
+Every column of ``x`` ``(n, B)`` is one path of one parameter variant, on
+steps of its own, at a time of its own (:class:`ColumnRecorder`; the guard
+takes ``(B,)`` times). A column that leaves the bound (or is no longer
+finite) is stopped on its own and the others go on.
 """
 
 from __future__ import annotations
@@ -81,94 +79,10 @@ class BrownianBridge:
         return sample
 
 
-class Recorder:
-    """Samples the solution at ``t_eval`` between steps: linearly, plus the Brownian
-    bridge of the run's paths where there is noise (:class:`BrownianBridge`).
-
-    Parameters
-    ----------
-    t_eval : ndarray
-        The times to record, increasing.
-    t0 : float
-        The start of the run; the times up to it get ``x0``.
-    x0 : ndarray
-        ``(n, B)`` initial state.
-    bridge : BrownianBridge or None
-        The run's Brownian paths; None records the line (no noise).
-    """
-
-    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray, bridge: BrownianBridge | None = None) -> None:
-        self.t_eval = t_eval
-        self.bridge = bridge
-        self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
-        self.j = 0
-        while self.j < t_eval.size and t_eval[self.j] <= t0:
-            self.out[:, self.j] = x0
-            self.j += 1
-
-    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None,
-             noise=None, jump=None) -> None:
-        """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
-
-        Parameters
-        ----------
-        ta, xa : float, ndarray
-            The start of the step.
-        tb, xb : float, ndarray
-            Its end.
-        alive : ndarray
-            ``(B,)`` bool, the columns still integrated.
-        stops : ndarray or None
-            ``(B,)`` times inside the step where a column stopped (a terminal
-            event), NaN elsewhere: later samples of that column are NaN.
-        noise : tuple or None
-            ``(ka, kb, w_a, w_b, g)`` of the step, for the bridge (see :meth:`BrownianBridge.add`).
-        jump : AfterEvent or None
-            Columns where an event fired inside the step without stopping them: ``xb`` is the
-            step's path before it, and the times after it are recorded on the rest of the step
-            (see :class:`~.sde_hybrid.AfterEvent`).
-        """
-        t_eval, j = self.t_eval, self.j
-        while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
-            w = min(1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta), 1.0)
-            sample = xa + w * (xb - xa)
-            if noise is not None and self.bridge is not None:
-                sample = self.bridge.add(sample, t_eval[j], w, noise)
-            if jump is not None:
-                self._after_event(sample, t_eval[j], jump)
-            sample[:, ~alive] = np.nan
-            if stops is not None:
-                sample[:, t_eval[j] > stops] = np.nan
-            self.out[:, j] = sample
-            j += 1
-        self.j = j
-
-    def _after_event(self, sample: np.ndarray, s: float, jump) -> None:
-        """Columns of ``sample`` whose event fired before ``s``: the rest of their step at ``s``."""
-        cols = np.flatnonzero(jump.t < s)
-        if cols.size == 0:
-            return
-        n = jump.x.shape[0]
-        value = jump.x[:, cols] + jump.f[:, cols] * (s - jump.t[cols])
-        if jump.w is not None and self.bridge is not None:
-            w_s = self.bridge.w_at(self.bridge.tree.index(s))
-            value[self.bridge.rows] += jump.g[:, cols] * (w_s - jump.w)[:, cols]
-        sample[:n, cols] = value
-
-    def overwrite(self, t: float, x: np.ndarray) -> None:
-        """Record ``x`` again at ``t`` if ``t`` was the last time recorded (values just after a jump)."""
-        if self.j and self.t_eval[self.j - 1] == t:
-            keep = np.isnan(self.out[:, self.j - 1])
-            self.out[:, self.j - 1] = np.where(keep, np.nan, x)
-
-    def recorded(self) -> tuple[np.ndarray, np.ndarray]:
-        """The times recorded so far and ``x`` ``(n, n_t, B)`` at them."""
-        return self.t_eval[:self.j], self.out[:, :self.j]
-
-
 class ColumnRecorder:
-    """:class:`Recorder` for columns on steps of their own: each column keeps its own
-    place in ``t_eval``, and samples it by linear interpolation between its steps.
+    """Samples the solution at ``t_eval`` between steps, each column on steps of its own: each
+    column keeps its own place in ``t_eval`` and samples it linearly between the ends of its
+    steps, plus the Brownian bridge of its path where there is noise (:class:`BrownianBridge`).
 
     Parameters
     ----------
@@ -194,11 +108,10 @@ class ColumnRecorder:
         self._next = np.full(x0.shape[1], t_eval[first] if first < t_eval.size else np.inf)
 
     def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray,
-             noise=None) -> None:
+             stops=None, noise=None, jump=None) -> None:
         """Record, for each column that moved, the times of ``t_eval`` in its step ``(ta, tb]``.
 
-        The same interpolation as :meth:`Recorder.step`, column by column; a column
-        that did not move (rejected, stopped, done) records nothing, so a stopped
+        A column that did not move (rejected, stopped, done) records nothing, so a stopped
         column reads NaN after its last step.
 
         Parameters
@@ -209,9 +122,16 @@ class ColumnRecorder:
             Their ends.
         moved : ndarray
             ``(B,)`` bool, the columns that took their step.
+        stops : ndarray or None
+            ``(B,)`` times inside the step where a column stopped (a terminal event), NaN
+            elsewhere: its later samples are NaN.
         noise : tuple or None
             ``(ka, kb, w_a, w_b, g)`` of the columns' steps (indices ``(B,)``), for the bridge
             (see :meth:`BrownianBridge.add`).
+        jump : AfterEvent or None
+            Columns where an event fired inside the step without stopping them: ``xb`` is the
+            step's path before it, and the times after it are recorded on the rest of the step
+            (see :class:`~.sde_hybrid.AfterEvent`).
         """
         reach = tb * (1 + 1e-14) + 1e-300
         cols = np.flatnonzero(moved & (self._next <= reach))
@@ -224,22 +144,54 @@ class ColumnRecorder:
         if total:
             owner = np.repeat(np.arange(cols.size), count)
             c = cols[owner]
-            j = self.j[c] + (np.arange(total) - (np.cumsum(count) - count)[owner])
+            rank = np.arange(total) - (np.cumsum(count) - count)[owner]
+            j = self.j[c] + rank
             a, b = ta[c], tb[c]
             w = np.where(b == a, 1.0, (t_eval[j] - a) / np.where(b == a, 1.0, b - a))
             x_a = xa.take(c, axis=1)
             w = np.minimum(w, 1.0)
             sample = x_a + w * (xb.take(c, axis=1) - x_a)
-            if noise is not None and self.bridge is not None:
+            if (noise is not None and self.bridge is not None) or jump is not None:
                 # One tree query per column at a time: the r-th sample of every step that has one.
-                rank = np.arange(total) - (np.cumsum(count) - count)[owner]
                 for r in range(int(count.max())):
                     at = np.flatnonzero(rank == r)
-                    sample[:, at] = self.bridge.add(sample[:, at], t_eval[j[at]], w[at], noise, c[at])
+                    if noise is not None and self.bridge is not None:
+                        sample[:, at] = self.bridge.add(sample[:, at], t_eval[j[at]], w[at], noise, c[at])
+                    if jump is not None:
+                        self._after_event(sample, at, t_eval[j[at]], c[at], jump, noise)
+            if stops is not None:
+                sample[:, t_eval[j] > stops[c]] = np.nan
             self.out[:, j, c] = sample
             self.j[cols] += count
             last = self.j[cols]
             self._next[cols] = np.where(last < t_eval.size, t_eval[np.minimum(last, t_eval.size - 1)], np.inf)
+
+    def _after_event(self, sample: np.ndarray, at: np.ndarray, s: np.ndarray, c: np.ndarray, jump, noise) -> None:
+        """Samples ``at`` (of columns ``c``, at times ``s``) after their column's event: the rest of the
+        step, ``x⁺ + f (s - t*) + g (W_s - W_t*)``, in the state rows."""
+        after = jump.t[c] < s                                  # NaN (no event) compares False
+        if not after.any():
+            return
+        at, s, c = at[after], s[after], c[after]
+        n = jump.x.shape[0]
+        value = jump.x[:, c] + jump.f[:, c] * (s - jump.t[c])
+        if jump.w is not None and self.bridge is not None:
+            query = noise[1].copy()                            # the others re-read the end of their step
+            query[c] = self.bridge.tree.index(s)
+            w_s = self.bridge.w_at(query)
+            value[self.bridge.rows] += jump.g[:, c] * (w_s[:, c] - jump.w[:, c])
+        sample[:n, at] = value
+
+    def overwrite(self, t: np.ndarray, x: np.ndarray, cols: np.ndarray) -> None:
+        """Record ``x`` again in columns ``cols`` (bool) whose last time recorded is their ``t``
+        ``(B,)`` (the values just after a jump there)."""
+        last = self.j - 1
+        cols = cols & (last >= 0)
+        cols &= self.t_eval[np.maximum(last, 0)] == t
+        c = np.flatnonzero(cols)
+        if c.size:
+            old = self.out[:, last[c], c]
+            self.out[:, last[c], c] = np.where(np.isnan(old), np.nan, x[:, c])
 
     def recorded(self) -> tuple[np.ndarray, np.ndarray]:
         """The times recorded by any column and ``x`` ``(n, n_t, B)`` at them (NaN where a column

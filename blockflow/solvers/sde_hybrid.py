@@ -72,7 +72,9 @@ class HybridSDEModel(SDEModel):
 
 
 class HybridSteps:
-    """What the SDE loop does at step boundaries and after each step of a hybrid run.
+    """What the SDE loop does at step boundaries and after each step of a hybrid run, every column
+    at its own time: each column goes through the run's instants (sample hits, breakpoints and
+    tstops, shared by the batch) in order, when its own steps get there.
 
     Parameters
     ----------
@@ -80,25 +82,23 @@ class HybridSteps:
         Compiled, repeated for the paths.
     model : HybridSDEModel
         The run's drift and diffusion.
-    tree : BrownianTree
-        The run's Brownian paths.
-    n_paths : int
-        Paths per variant (column ``c`` is path ``c % n_paths``).
+    noise : _Noise
+        The run's Brownian paths (``tree``: the grid; ``w_at``: ``W`` of every column).
     tstops : ndarray
         Extra step boundaries.
     """
 
-    def __init__(self, system, model: HybridSDEModel, tree, n_paths: int, tstops) -> None:
-        self.system, self.sde, self.tree, self.n_paths = system, model, tree, n_paths
+    def __init__(self, system, model: HybridSDEModel, noise, tstops) -> None:
+        self.system, self.sde, self.noise, self.tree = system, model, noise, noise.tree
         self.model: HybridModel = model.model
         self.info = self.model.info
+        tree = self.tree
         t0, t1 = tree.t0, tree.t0 + tree.span
-        self.clock = SampleClock(self.info.sampled, t0, t1,
-                                 [path for path, _ in system.leaves])
         stops = list(tstops)
         if self.info.breakpoint_leaves:
             stops.extend(self.model.breakpoints(t0, t1))
-        self.stops = np.unique(np.asarray([s for s in stops if t0 < s < t1], dtype=float))
+        stops = np.unique(np.asarray([s for s in stops if t0 < s < t1], dtype=float))
+        self._schedule(SampleClock(self.info.sampled, t0, t1, [path for path, _ in system.leaves]), stops)
         self.events: list[EventRecord] = []
         self.watch = ZenoWatch(tree.span)
         self.has_events = bool(self.info.events)
@@ -108,36 +108,84 @@ class HybridSteps:
         self.jump: AfterEvent | None = None      # the last step's events that did not stop their column
 
     # -- boundaries ------------------------------------------------------------------------
-    def next_boundary(self, t: float) -> tuple[int, float]:
-        """The grid index and exact time of the next hit, breakpoint or tstop after ``t``."""
-        i = np.searchsorted(self.stops, t + _tolerance(t), side="right")
-        stop = float(self.stops[i]) if i < self.stops.size else np.inf
-        t_next = min(stop, self.clock.next_time())
-        if not np.isfinite(t_next):
-            return self.tree.n_grid, self.tree.t0 + self.tree.span
-        return max(self.tree.index(t_next), self.tree.index(t) + 1), t_next
+    def _schedule(self, clock: SampleClock, stops: np.ndarray) -> None:
+        """The run's instants in order: the hits due at ``t0`` (:attr:`first_due`), then the times
+        (:attr:`times`) and the hits due (:attr:`dues`) of every later instant. The rule of one
+        run on its own: the next instant after ``t`` is the earlier of the next stop past ``t``
+        (by more than the instants' tolerance) and the next hit, and every hit up to it is due."""
+        t = self.tree.t0
+        self.first_due = clock.due(t)
+        times, dues = [], []
+        while True:
+            i = np.searchsorted(stops, t + _tolerance(t), side="right")
+            t = min(float(stops[i]) if i < stops.size else np.inf, clock.next_time())
+            if not np.isfinite(t):
+                break
+            times.append(t)
+            dues.append(clock.due(t))
+        self.times = np.asarray(times, dtype=float)
+        self.dues = dues
+        self._k_times = self.tree.index(self.times)
+        self.next = None                          # (B,): each column's next instant
 
-    def instant(self, t, x: np.ndarray) -> np.ndarray:
-        """Restarts, the hits due at ``t``, restarts (see :mod:`.hybrid`); the new ``x``."""
-        model = self.model
-        x = model.restart(t, x, self.sde.h)
-        due = self.clock.due(t)
-        if due:
-            x, self.sde.h = model.hit(t, x, self.sde.h, due)
-            x = model.restart(t, x, self.sde.h)
+    def start(self, t0: float, x: np.ndarray) -> np.ndarray:
+        """The instant at ``t0`` for every column; the new ``x``."""
+        batch = x.shape[1]
+        self.next = np.zeros(batch, dtype=np.int64)
         if self.has_events:
-            self.g_last = model.guards(t, x, self.sde.h)
-            self.armed = self.g_last != 0
+            self.g_last = np.zeros((len(self.info.events), batch))
+            self.armed = np.zeros((len(self.info.events), batch), dtype=bool)
+        return self._instant(t0, x, self.first_due, np.ones(batch, dtype=bool))
+
+    def boundaries(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(k, t)`` ``(B,)``: the grid index and exact time of each column's next instant after its
+        time ``t`` (the end of the span, past the last)."""
+        tree, n = self.tree, self.times.size
+        left = self.next < n
+        at = np.minimum(self.next, max(n - 1, 0))
+        if n == 0:
+            return np.full(t.shape, tree.n_grid, dtype=np.int64), np.full(t.shape, tree.t0 + tree.span)
+        k = np.maximum(self._k_times[at], tree.index(t) + 1)
+        return np.where(left, k, tree.n_grid), np.where(left, self.times[at], tree.t0 + tree.span)
+
+    def instants(self, cols: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """The instant each of ``cols`` (bool, ``(B,)``) has reached (its next one, or the end of the
+        span past the last); the new ``x``. Columns at the same instant are processed together."""
+        n = self.times.size
+        for i in np.unique(self.next[cols]):
+            at = cols & (self.next == i)
+            if i < n:
+                x = self._instant(float(self.times[i]), x, self.dues[i], at)
+            else:
+                x = self._instant(self.tree.t0 + self.tree.span, x, [], at)
+        self.next = np.where(cols, self.next + 1, self.next)
+        return x
+
+    def _instant(self, t: float, x: np.ndarray, due, cols: np.ndarray) -> np.ndarray:
+        """Restarts, the hits ``due`` at ``t``, restarts (see :mod:`.hybrid`) in columns ``cols``;
+        the new ``x``. The model works on every column; only ``cols`` keep its result."""
+        model, h = self.model, self.sde.h
+        new = model.restart(t, x, h)
+        if due:
+            new, h_new = model.hit(t, new, h, due)
+            new = model.restart(t, new, h_new)
+            self.sde.h = np.where(cols, h_new, h)
+        x = np.where(cols, new, x)
+        if self.has_events:
+            g = model.guards(t, x, self.sde.h)
+            self.g_last = np.where(cols, g, self.g_last)
+            self.armed = np.where(cols, g != 0, self.armed)
         return x
 
     # -- events ----------------------------------------------------------------------------
-    def after_step(self, t_a: float, x_a: np.ndarray, k_b: int, t_b: float, x_b: np.ndarray, alive: np.ndarray,
-                   noise=None):
-        """Events of the step ``t_a -> t_b``: returns ``(x_b, stops)`` with ``stops`` the
-        ``(B,)`` times where a terminal event (or Zeno) stopped a column (NaN elsewhere).
+    def after_step(self, t_a: np.ndarray, x_a: np.ndarray, k_b: np.ndarray, t_b: np.ndarray, x_b: np.ndarray,
+                   alive: np.ndarray, noise=None):
+        """Events of the columns ``alive`` (bool ``(B,)``, those that took a step) on their steps
+        ``t_a -> t_b`` (``(B,)`` each, every column its own): returns ``(x_b, stops)`` with ``stops``
+        the ``(B,)`` times where a terminal event (or Zeno) stopped a column (NaN elsewhere).
 
-        ``noise`` is ``(k_a, k_b, w_a, w_b, g)`` of the step (its grid indices, ``W`` there and the
-        diffusion at its start) when it has noise: a crossing is then searched for on the path's
+        ``noise`` is ``(k_a, k_b, w_a, w_b, g)`` of the steps (their grid indices, ``W`` there and the
+        diffusion at their starts) when they have noise: a crossing is then searched for on the path's
         Brownian bridge (:mod:`.sde_crossings`), else on the line between the step's ends."""
         batch = x_b.shape[1]
         stops = np.full(batch, np.nan)
@@ -146,13 +194,15 @@ class HybridSteps:
             return x_b, stops
         h = self.sde.h
         g_b = self.model.guards(t_b, x_b, h)
-        self.model.check_guards(g_b, t_b, alive)
+        self._check_guards(g_b, t_b, alive)
         armed = self.armed & alive
         directions = self._directions()
         found, ends = self._first_interval((t_a, x_a, t_b, x_b, noise), g_b, armed, directions)
+        found &= alive
         if not found.any():
-            self.armed = self.armed | (g_b != 0)
-            self.g_last = np.where(g_b != 0, g_b, self.g_last)
+            left = alive & (g_b != 0)                     # only the columns that stepped move on
+            self.armed = self.armed | left
+            self.g_last = np.where(left, g_b, self.g_last)
             return x_b, stops
         t_s, x_s, g_s, t_u, x_u, g_u = ends
         crossing = armed & crossed(directions, g_s, g_u) & found
@@ -191,10 +241,17 @@ class HybridSteps:
         if go_on.any():
             x_new[:, go_on] = self._rest_of_step(t_cols, x_plus, k_b, t_b, go_on)
         g_new = self.model.guards(t_b, x_new, h)
-        self.g_last = np.where(g_new != 0, g_new, self.g_last)
+        left = alive & (g_new != 0)
+        self.g_last = np.where(left, g_new, self.g_last)
         # A column that fired is armed again where its guard has left zero by the step's end.
-        self.armed = np.where(go_on, g_new != 0, self.armed | (g_new != 0))
+        self.armed = np.where(go_on, g_new != 0, self.armed | left)
         return x_new, stops
+
+    def _check_guards(self, g: np.ndarray, t: np.ndarray, alive: np.ndarray) -> None:
+        """:meth:`HybridModel.check_guards` at the time of the first column with a NaN guard."""
+        bad = np.isnan(g) & alive
+        if bad.any():
+            self.model.check_guards(g, float(t[np.argwhere(bad)[0][1]]), alive)
 
     def _first_interval(self, step, g_b: np.ndarray, armed: np.ndarray, directions: np.ndarray):
         """``(found, ends)`` of :meth:`.sde_crossings.BridgeSearch.first` for the step ``(t_a, x_a, t_b,
@@ -204,7 +261,7 @@ class HybridSteps:
             found = np.any(armed & crossed(directions, self.g_last, g_b), axis=0)
             return found, (t_a, x_a, self.g_last, t_b, x_b, g_b)
         h = self.sde.h
-        search = BridgeSearch(lambda t, x: self.model.guards(t, x, h), self._w_columns, self.sde.noise_rows,
+        search = BridgeSearch(lambda t, x: self.model.guards(t, x, h), self.noise.w_at, self.sde.noise_rows,
                               directions, self.event_units)
         return search.first(step, self.g_last, g_b, armed, armed.any(axis=0))
 
@@ -230,21 +287,17 @@ class HybridSteps:
             lo = np.where(~past & cols, mid, lo)
         return hi
 
-    def _w_columns(self, k: np.ndarray) -> np.ndarray:
-        """``W`` ``(m, B)`` at grid indices ``k`` ``(B,)``, one per column (column ``c`` is path ``c % n_paths``)."""
-        n = self.n_paths
-        return np.concatenate([self.tree.at(k[v * n:(v + 1) * n])[0] for v in range(k.size // n)], axis=1)
-
-    def _rest_of_step(self, t_star: np.ndarray, x_plus: np.ndarray, k_b: int, t_b: float, cols) -> np.ndarray:
+    def _rest_of_step(self, t_star: np.ndarray, x_plus: np.ndarray, k_b: np.ndarray, t_b: np.ndarray,
+                      cols) -> np.ndarray:
         """One Euler–Maruyama step from ``(t*, x⁺)`` to ``t_b`` for ``cols``, on the run's Brownian paths;
         :attr:`jump` keeps it, for the values recorded inside it."""
         f, g = self.sde.drift_diffusion(t_star, x_plus)
-        out = x_plus[:, cols] + f[:, cols] * (t_b - t_star[cols])
+        out = x_plus[:, cols] + f[:, cols] * (t_b[cols] - t_star[cols])
         rows = self.sde.noise_rows
         w_star = None
         if rows.size and self.sde.noisy:
-            w_b = self._w_columns(np.full(cols.size, k_b, dtype=np.int64))
-            w_star = self._w_columns(np.where(cols, self.tree.index(t_star), k_b))
+            w_b = self.noise.w_at(k_b)
+            w_star = self.noise.w_at(np.where(cols, self.tree.index(t_star), k_b))
             out[rows] += g[:, cols] * (w_b - w_star)[:, cols]
         self.jump = AfterEvent(np.where(cols, t_star, np.nan), x_plus, f, g, w_star)
         return out
