@@ -33,12 +33,11 @@ Times are on the dyadic grid of ``[t0, t1]`` at level :data:`GRID_LEVEL`.
 Every column (path) keeps the chain of ancestors of its last query, level by
 level in arrays ``(level, column)`` (``41 * 5 * m`` floats a column); a query
 descends from the deepest ancestor that still contains the new point, all
-columns at once, each at its own grid index. Three routes give the same
-values: columns at points of their own (passes over the columns that need a
-split, the last few split by split), one index for all columns (fixed steps,
-hybrid runs: the chains stay alike and every split works on contiguous rows,
-with the normals of the next nodes of a level drawn ahead), and a tree of one
-column (Python floats).
+columns at once, each at its own grid index (one descent, :meth:`BrownianTree._descend`:
+passes over the columns that need a split, the last few split by split on
+Python floats, so a tree of one column costs little more than Python's own
+arithmetic). The points of a fixed grid are generated level by level by
+:meth:`BrownianTree.sweep`, with the descent's split (:func:`_split`).
 
 Cost: the normals dominate (Philox4x32-10 and Box–Muller in numpy, about
 80 ns a node for each path against about 10 ns for numpy's ziggurat), and an
@@ -46,8 +45,6 @@ adaptive step of a path makes about four new nodes.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -72,9 +69,7 @@ _ROOT, _SPLIT = 0, 1
 #: A node's quantities, in the order of the chain's stores: W and ∫W at both ends, the Lévy area.
 _W_S, _W_U, _I_S, _I_U, _AREA = range(5)
 #: A pass of a descent over at most this many columns is done column by column on Python floats.
-_NARROW = 8
-#: Splits of one level node after node (fixed steps) draw the normals of this many nodes at once.
-_AHEAD = 16
+_NARROW = 2
 
 
 def _split(w_s, w_u, i_s, area, big_z, small_d, half):
@@ -152,17 +147,9 @@ class BrownianTree:
         self._round_keys = _round_keys(self._key)
         self._round_key_array = _round_key_array(self._round_keys)
         self._all = np.arange(columns)
-        # While every query asked one index of all columns, the chains are the same for every
-        # column (the same nodes, each column's own values) and a query works on contiguous rows.
-        self._together = True
-        # Together: the normals drawn ahead for the next nodes of a level, and the last node split there.
-        self._ahead: dict[int, tuple[int, np.ndarray]] = {}
-        self._last_split: dict[int, int] = {}
         # Per level: sqrt(h/16), sqrt(h/48) and h/2 of a node's length h (exact powers of two of the span).
         h = self.span * np.ldexp(1.0, -np.arange(GRID_LEVEL + 1))
         self._sd_z, self._sd_d, self._half = np.sqrt(h / 16.0), np.sqrt(h / 48.0), 0.5 * h
-        self._sd_z_list, self._sd_d_list = self._sd_z.tolist(), self._sd_d.tolist()
-        self._half_list = self._half.tolist()
         # The chain of each column: its node at every level down to _depth, flat by (level, column, noise):
         # the node index, W and ∫W at both ends, and the Lévy area.
         size = (GRID_LEVEL + 1) * columns * m
@@ -234,12 +221,7 @@ class BrownianTree:
         w, integral : ndarray
             ``(m, n_columns)`` each.
         """
-        if self.n_columns == 1:
-            return self._at_one(k)
-        if self._together and (isinstance(k, int) or np.ndim(k) == 0):
-            return self._at_together(int(k))
         k = self._grid_indices(k)
-        self._together = False
         level = self._end_level(k)
         self._descend(k, level)
         rows = level * self.n_columns + self._all
@@ -365,96 +347,6 @@ class BrownianTree:
             store[cells] = values
         depth[need] = level[need]
 
-    def _at_one(self, k) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`at` for a tree of one column, on Python ints and floats: the same operations
-        in the same order as the passes over many columns, so the same values, at a fraction
-        of numpy's per-call cost."""
-        k = int(k) if np.ndim(k) == 0 else int(self._grid_indices(k)[0])
-        if not 0 <= k <= self.n_grid:
-            raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
-        level = 0 if k in (0, self.n_grid) else GRID_LEVEL + 1 - (k & -k).bit_length()
-        depth = int(self._depth[0])
-        node = int(self._index[min(level, depth)])
-        shift = GRID_LEVEL - level
-        if not (level <= depth and k in (node << shift, (node + 1) << shift)):
-            self._descend_column(k, level, depth)
-            node = int(self._index[level])
-        m = self.m
-        cells = slice(level * m, (level + 1) * m)
-        at_start = node << shift == k
-        w = (self._w_s if at_start else self._w_u)[cells]
-        integral = (self._i_s if at_start else self._i_u)[cells]
-        return w.reshape(m, 1).copy(), integral.reshape(m, 1).copy()
-
-    def _descend_column(self, k: int, level: int, depth: int) -> None:
-        """:meth:`_descend` of the one column of a one-column tree, split by split."""
-        m = self.m
-        start = int(self._index[depth]) << (GRID_LEVEL - depth)
-        top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
-        levels = range(top, level)
-        path = int(self.paths[0])
-        nodes = [k >> (GRID_LEVEL - lev) for lev in levels]
-        counters = [(j, path, node & 0xFFFFFFFF, (node >> 32) | (lev << 8) | (_SPLIT << 16))
-                    for lev, node in zip(levels, nodes, strict=True) for j in range(m)]
-        z_big, z_small = self._normals_of(counters)
-        node = [store[top * m:(top + 1) * m].tolist() for store in self._stores]
-        kept = []
-        for q, lev in enumerate(levels):
-            sd_z, sd_d = self._sd_z_list[lev], self._sd_d_list[lev]
-            noises = slice(q * m, (q + 1) * m)
-            _split_into_child(node, [sd_z * v for v in z_big[noises]], [sd_d * v for v in z_small[noises]],
-                              self._half_list[lev], bool((k >> (GRID_LEVEL - 1 - lev)) & 1))
-            kept.append([list(v) for v in node])
-            self._index[lev + 1] = k >> (GRID_LEVEL - 1 - lev)
-        cells = slice((top + 1) * m, (level + 1) * m)
-        for store, values in zip(self._stores, zip(*kept, strict=True), strict=True):
-            store[cells] = np.ravel(values)
-        self._depth[0] = level
-
-    def _at_together(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`at` of one index for every column while their chains are the same (see
-        :meth:`_descend_together`)."""
-        if not 0 <= k <= self.n_grid:
-            raise ValueError(f"BrownianTree: grid indices must lie in [0, {self.n_grid}]")
-        columns, m = self.n_columns, self.m
-        width = columns * m                                  # one level of a store
-        level = 0 if k in (0, self.n_grid) else GRID_LEVEL + 1 - (k & -k).bit_length()
-        depth = int(self._depth[0])
-        node = int(self._index[min(level, depth) * columns])
-        shift = GRID_LEVEL - level
-        if not (level <= depth and k in (node << shift, (node + 1) << shift)):
-            self._descend_together(k, level)
-            node = int(self._index[level * columns])
-        rows = slice(level * width, (level + 1) * width)
-        w, integral = (self._w_s, self._i_s) if node << shift == k else (self._w_u, self._i_u)
-        return w[rows].reshape(columns, m).T.copy(), integral[rows].reshape(columns, m).T.copy()
-
-    def _descend_together(self, k: int, level: int) -> None:
-        """Split the chains, alike for every column, from their deepest node that contains ``k`` down
-        to ``level`` (the node ``k >> (GRID_LEVEL - level)`` there): the chain's levels are found once,
-        and every split works on contiguous rows (the same operations as :meth:`_descend`, so the
-        same values)."""
-        columns, m = self.n_columns, self.m
-        width = columns * m
-        depth = int(self._depth[0])
-        start = int(self._index[depth * columns]) << (GRID_LEVEL - depth)
-        top = min(depth, GRID_LEVEL - (start ^ k).bit_length())
-        z = self._split_normals(k, range(top, level))
-        w_s, w_u, i_s, i_u, area = (store[top * width:(top + 1) * width].reshape(columns, m)
-                                    for store in self._stores)
-        for lev in range(top, level):
-            big_z, small_d = self._sd_z[lev] * z[lev][0], self._sd_d[lev] * z[lev][1]
-            w_mid, i_mid, base, area_left = _split(w_s, w_u, i_s, area, big_z, small_d, self._half[lev])
-            if (k >> (GRID_LEVEL - 1 - lev)) & 1:
-                w_s, i_s, area = w_mid, i_mid, base - small_d
-            else:
-                w_u, i_u, area = w_mid, i_mid, area_left
-            rows = slice((lev + 1) * width, (lev + 2) * width)
-            for store, values in zip(self._stores, (w_s, w_u, i_s, i_u, area), strict=True):
-                store[rows] = values.reshape(-1)
-            self._index[(lev + 1) * columns:(lev + 2) * columns] = k >> (GRID_LEVEL - 1 - lev)
-        self._depth[:] = level
-
     def sweep(self, level: int, node: int, levels: int) -> tuple[np.ndarray, np.ndarray]:
         """``W`` and ``∫_{t0} W dr`` at the ``2^levels + 1`` points of node ``node`` of level ``level`` on
         the grid of level ``level + levels``, generated level by level: one pass a level, one pair of
@@ -482,7 +374,9 @@ class BrownianTree:
         if levels == 0:                          # the node's two ends (a node of the finest level included)
             ends = [self.at(start), self.at(start + (1 << (GRID_LEVEL - level)))]
             return np.stack([e[0] for e in ends]), np.stack([e[1] for e in ends])
-        self._descend_to(start + (1 << (GRID_LEVEL - level)) - 1, level)
+        # The node's midpoint, an end of its children: the descent leaves the node in every chain.
+        mid = np.full(columns, start + (1 << (GRID_LEVEL - level - 1)), dtype=np.int64)
+        self._descend(mid, np.full(columns, level + 1, dtype=np.int64))
         root = slice(level * width, (level + 1) * width)
         points = 1 << levels
         w, integral = np.empty((points + 1, columns, m)), np.empty((points + 1, columns, m))
@@ -501,67 +395,6 @@ class BrownianTree:
                                                    self._half[lev])
             w[mid], integral[mid], area[mid], area[s] = w_mid, i_mid, base - small_d, area_left
         return w.transpose(0, 2, 1), integral.transpose(0, 2, 1)
-
-    def _descend_to(self, k: int, level: int) -> None:
-        """Every column's chain to the node of ``level`` that contains grid index ``k`` (a point strictly
-        inside it: ``level < GRID_LEVEL``), by the route the chains are on."""
-        node = k >> (GRID_LEVEL - level)
-        columns = self.n_columns
-        depth = int(self._depth[0])
-        if self._together or columns == 1:
-            if not (level <= depth and int(self._index[level * columns]) == node):
-                if columns == 1:
-                    self._descend_column(k, level, depth)
-                else:
-                    self._descend_together(k, level)
-            return
-        # Columns at points of their own: a query at k (inside the node) leaves its ancestors in every chain.
-        self.at(np.full(columns, k, dtype=np.int64))
-
-    def _split_normals(self, k: int, levels) -> dict:
-        """The normals ``(2, n_columns, m)`` of the splits on the way to ``k`` at ``levels``, while the
-        columns go together. Where the splits of a level go node after node (fixed steps), the
-        normals of the next :data:`_AHEAD` nodes of that level are drawn with them, in one call."""
-        columns, m = self.n_columns, self.m
-        found, wanted = {}, []
-        for lev in levels:
-            node = k >> (GRID_LEVEL - lev)
-            first, ahead = self._ahead.get(lev, (0, None))
-            if ahead is not None and first <= node < first + ahead.shape[1]:
-                found[lev] = ahead[:, node - first]
-            else:
-                count = min(_AHEAD if self._last_split.get(lev) == node - 1 else 1, (1 << lev) - node)
-                wanted.append((lev, node, count))
-            self._last_split[lev] = node
-        if wanted:
-            levels_w = np.repeat([lev for lev, _, count in wanted], [count * columns for _, _, count in wanted])
-            nodes_w = np.concatenate([np.repeat(np.arange(node, node + count), columns)
-                                      for _, node, count in wanted])
-            total = levels_w.size // columns
-            z = self._normals(np.tile(self._all, total), levels_w, nodes_w, _SPLIT)
-            z = z.reshape(2, total, columns, m)
-            at = 0
-            for lev, node, count in wanted:
-                self._ahead[lev] = (node, z[:, at:at + count])
-                found[lev] = z[:, at]
-                at += count
-        return found
-
-    def _normals_of(self, counters: list) -> tuple[list, list]:
-        """The two normals of each counter ``(c0, c1, c2, c3)`` (Python ints), as two lists: what
-        :meth:`_normals` gives, with numpy only where it must be (log, cos, sin: numpy's own)."""
-        if not counters:                                      # no noise (m = 0)
-            return [], []
-        counter = np.array(counters, dtype=np.uint64).T
-        words = (_philox_small(counter, self._round_keys) if len(counters) <= _SMALL
-                 else _philox_rounds(counter, self._round_key_array)).tolist()
-        first = [((a >> 5) << 26 | b >> 6) * 2.0**-53 for a, b in zip(words[0], words[1], strict=True)]
-        second = [((a >> 5) << 26 | b >> 6) * 2.0**-53 for a, b in zip(words[2], words[3], strict=True)]
-        logs = np.log(np.array([1.0 - u for u in first])).tolist()
-        angles = np.array([(2.0 * np.pi) * u for u in second])
-        radii = [math.sqrt(-2.0 * v) for v in logs]
-        return ([r * c for r, c in zip(radii, np.cos(angles).tolist(), strict=True)],
-                [r * c for r, c in zip(radii, np.sin(angles).tolist(), strict=True)])
 
     def _normals(self, cols: np.ndarray, levels: np.ndarray, indices: np.ndarray, kind: int) -> np.ndarray:
         """Two standard normals ``(2, N, m)`` for each of N nodes (column, level, index):

@@ -45,38 +45,37 @@ class BrownianBridge:
     def __init__(self, tree, noise_rows: np.ndarray, w_at) -> None:
         self.tree, self.rows, self.w_at = tree, noise_rows, w_at
 
-    def add(self, sample: np.ndarray, s, theta, noise, columns=None) -> np.ndarray:
-        """``sample`` (the line's value, ``(n, C)``) plus ``g_a`` times the bridge at ``s``.
+    def parts(self, s: np.ndarray, theta: np.ndarray, noise, columns: np.ndarray):
+        """What the bridge at ``s`` needs besides ``W_s``, for samples of ``columns``.
 
         Parameters
         ----------
-        sample : ndarray
-            ``(n, C)`` the linear interpolant at ``s``: of every column (``columns`` None) or of ``columns``.
-        s, theta : float or ndarray
-            The time (one, or ``(C,)``) and its fraction of the step.
+        s, theta : ndarray
+            ``(C,)`` the samples' times and their fractions of their steps.
         noise : tuple
-            ``(ka, kb, w_a, w_b, g)``: the grid indices of the step's ends (one, or ``(B,)`` per
-            column), ``W`` there and the diffusion at the start (each ``(m, B)``).
-        columns : ndarray or None
-            ``(C,)`` the columns of ``sample``; None: every column, sharing one ``s``.
+            ``(ka, kb, w_a, w_b, g)``: the grid indices of the steps' ends ``(B,)``, ``W`` there
+            and the diffusion at the steps' starts (each ``(m, B)``).
+        columns : ndarray
+            ``(C,)`` the column of each sample.
+
+        Returns
+        -------
+        inside : ndarray
+            ``(C,)`` bool: ``s`` lies strictly inside its step's grid points (else the line is the
+            value there: it rounds onto a node).
+        w_a, d, g : ndarray
+            ``(m, C)``: ``W_a``, ``θ (W_b - W_a)`` and ``g_a`` of each sample.
         """
         ka, kb, w_a, w_b, g = noise
         ks = self.tree.index(s)
-        if columns is None:
-            if not ka < ks < kb:               # s rounds onto a node: the line is the value there
-                return sample
-            sample[self.rows] += g * ((self.w_at(ks) - w_a) - theta * (w_b - w_a))
-            return sample
         inside = (ka[columns] < ks) & (ks < kb[columns])
-        if not inside.any():
-            return sample
-        query = kb.copy()                      # every other column re-reads the end of its step (no split)
-        query[columns[inside]] = ks[inside]
-        w_s = self.w_at(query)[:, columns]
-        w_a, w_b = w_a[:, columns], w_b[:, columns]
-        bridge = (w_s - w_a) - theta * (w_b - w_a)
-        sample[np.ix_(self.rows, np.flatnonzero(inside))] += (g[:, columns] * bridge)[:, inside]
-        return sample
+        w_a = w_a[:, columns]
+        return inside, w_a, theta * (w_b[:, columns] - w_a), g[:, columns]
+
+    @staticmethod
+    def term(w_s: np.ndarray, w_a: np.ndarray, d: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``g_a (W_s - W_a - θ (W_b - W_a))``, with ``d = θ (W_b - W_a)`` (see :meth:`parts`)."""
+        return g * ((w_s - w_a) - d)
 
 
 class ColumnRecorder:
@@ -106,6 +105,9 @@ class ColumnRecorder:
         # The next time each column records (inf when it has recorded them all), widened as the
         # test of a step's end is (a step that ends a rounding short of a time records it).
         self._next = np.full(x0.shape[1], t_eval[first] if first < t_eval.size else np.inf)
+        # The bridge terms still to add, per (time, column): W_s of a time is then read once for every
+        # column that needs it (one index for all: one descent of the tree, not one per column).
+        self._pending = None
 
     def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray,
              stops=None, noise=None, jump=None) -> None:
@@ -127,7 +129,7 @@ class ColumnRecorder:
             elsewhere: its later samples are NaN.
         noise : tuple or None
             ``(ka, kb, w_a, w_b, g)`` of the columns' steps (indices ``(B,)``), for the bridge
-            (see :meth:`BrownianBridge.add`).
+            (see :meth:`BrownianBridge.parts`).
         jump : AfterEvent or None
             Columns where an event fired inside the step without stopping them: ``xb`` is the
             step's path before it, and the times after it are recorded on the rest of the step
@@ -151,14 +153,11 @@ class ColumnRecorder:
             x_a = xa.take(c, axis=1)
             w = np.minimum(w, 1.0)
             sample = x_a + w * (xb.take(c, axis=1) - x_a)
-            if (noise is not None and self.bridge is not None) or jump is not None:
-                # One tree query per column at a time: the r-th sample of every step that has one.
-                for r in range(int(count.max())):
-                    at = np.flatnonzero(rank == r)
-                    if noise is not None and self.bridge is not None:
-                        sample[:, at] = self.bridge.add(sample[:, at], t_eval[j[at]], w[at], noise, c[at])
-                    if jump is not None:
-                        self._after_event(sample, at, t_eval[j[at]], c[at], jump, noise)
+            after = np.zeros(total, dtype=bool)
+            if jump is not None:
+                after = self._after_event(sample, t_eval[j], c, jump, noise)
+            if noise is not None and self.bridge is not None:
+                self._defer(j, t_eval[j], w, c, noise, ~after)
             if stops is not None:
                 sample[:, t_eval[j] > stops[c]] = np.nan
             self.out[:, j, c] = sample
@@ -166,21 +165,53 @@ class ColumnRecorder:
             last = self.j[cols]
             self._next[cols] = np.where(last < t_eval.size, t_eval[np.minimum(last, t_eval.size - 1)], np.inf)
 
-    def _after_event(self, sample: np.ndarray, at: np.ndarray, s: np.ndarray, c: np.ndarray, jump, noise) -> None:
-        """Samples ``at`` (of columns ``c``, at times ``s``) after their column's event: the rest of the
-        step, ``x⁺ + f (s - t*) + g (W_s - W_t*)``, in the state rows."""
+    def _after_event(self, sample: np.ndarray, s: np.ndarray, c: np.ndarray, jump, noise) -> np.ndarray:
+        """Samples (of columns ``c``, at times ``s``) after their column's event: the rest of the step,
+        ``x⁺ + f (s - t*) + g (W_s - W_t*)``, in the state rows; returns which samples those are."""
         after = jump.t[c] < s                                  # NaN (no event) compares False
         if not after.any():
-            return
-        at, s, c = at[after], s[after], c[after]
+            return after
         n = jump.x.shape[0]
-        value = jump.x[:, c] + jump.f[:, c] * (s - jump.t[c])
-        if jump.w is not None and self.bridge is not None:
-            query = noise[1].copy()                            # the others re-read the end of their step
-            query[c] = self.bridge.tree.index(s)
-            w_s = self.bridge.w_at(query)
-            value[self.bridge.rows] += jump.g[:, c] * (w_s[:, c] - jump.w[:, c])
-        sample[:n, at] = value
+        rank = np.zeros(c.size, dtype=np.int64)                # the r-th such sample of its column
+        for col in np.unique(c[after]):
+            mine = np.flatnonzero(after & (c == col))
+            rank[mine] = np.arange(mine.size)
+        for r in range(int(rank[after].max()) + 1):           # one tree query per column at a time
+            at = np.flatnonzero(after & (rank == r))
+            cols, times = c[at], s[at]
+            value = jump.x[:, cols] + jump.f[:, cols] * (times - jump.t[cols])
+            if jump.w is not None and self.bridge is not None:
+                query = noise[1].copy()                        # the others re-read the end of their step
+                query[cols] = self.bridge.tree.index(times)
+                w_s = self.bridge.w_at(query)
+                value[self.bridge.rows] += jump.g[:, cols] * (w_s[:, cols] - jump.w[:, cols])
+            sample[:n, at] = value
+        return after
+
+    def _defer(self, j: np.ndarray, s: np.ndarray, theta: np.ndarray, c: np.ndarray, noise, keep: np.ndarray) -> None:
+        """Keep the bridge terms of samples ``(j, c)`` (those of ``keep`` inside their steps) for :meth:`recorded`."""
+        inside, w_a, d, g = self.bridge.parts(s, theta, noise, c)
+        inside &= keep
+        if not inside.any():
+            return
+        if self._pending is None:
+            m, shape = w_a.shape[0], (self.t_eval.size, self.out.shape[2])
+            self._pending = (np.zeros(shape, dtype=bool), *(np.zeros((m, *shape)) for _ in range(3)))
+        mask, p_w, p_d, p_g = self._pending
+        j, c = j[inside], c[inside]
+        mask[j, c] = True
+        p_w[:, j, c], p_d[:, j, c], p_g[:, j, c] = w_a[:, inside], d[:, inside], g[:, inside]
+
+    def _add_bridges(self) -> None:
+        """Add the deferred bridge terms, a time at a time, ``W_s`` read once for every column."""
+        mask, p_w, p_d, p_g = self._pending
+        self._pending = None
+        rows, tree = self.bridge.rows, self.bridge.tree
+        for j in np.flatnonzero(mask.any(axis=1)):
+            cols = np.flatnonzero(mask[j])
+            w_s = self.bridge.w_at(int(tree.index(float(self.t_eval[j]))))[:, cols]
+            term = self.bridge.term(w_s, p_w[:, j, cols], p_d[:, j, cols], p_g[:, j, cols])
+            self.out[np.ix_(rows, [j], cols)] += term[:, None, :]
 
     def overwrite(self, t: np.ndarray, x: np.ndarray, cols: np.ndarray) -> None:
         """Record ``x`` again in columns ``cols`` (bool) whose last time recorded is their ``t``
@@ -196,6 +227,8 @@ class ColumnRecorder:
     def recorded(self) -> tuple[np.ndarray, np.ndarray]:
         """The times recorded by any column and ``x`` ``(n, n_t, B)`` at them (NaN where a column
         did not get there)."""
+        if self._pending is not None:
+            self._add_bridges()
         last = int(self.j.max()) if self.j.size else 0
         return self.t_eval[:last], self.out[:, :last]
 

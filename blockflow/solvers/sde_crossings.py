@@ -85,7 +85,7 @@ class BridgeSearch:
         ----------
         step : tuple
             ``(t_a, x_a, t_b, x_b, noise)`` with ``noise = (k_a, k_b, w_a, w_b, g)`` (see
-            :meth:`~.sde_columns.BrownianBridge.add`; ``g`` is the diffusion at ``t_a``).
+            :meth:`~.sde_columns.BrownianBridge.parts`; ``g`` is the diffusion at ``t_a``).
         g_a, g_b : ndarray
             ``(E, B)`` the guards at the step's ends.
         armed : ndarray
