@@ -171,8 +171,8 @@ def test_columns_at_points_of_their_own_match_trees_of_one_path(m):
 
 
 def test_one_index_for_all_columns_gives_what_an_index_per_column_gives():
-    # Queries of one index for every column (fixed steps: the columns' chains stay alike) against the
-    # same indices asked per column, and against one-path trees.
+    # Queries of one index for every column (an int: fixed steps) against the same indices asked per
+    # column, and against one-path trees (the one descent serves all three).
     rng = np.random.default_rng(8)
     together, apart = BrownianTree(0.0, 2.0, 2, 5, seed=3), BrownianTree(0.0, 2.0, 2, 5, seed=3)
     one = BrownianTree(0.0, 2.0, 2, 1, seed=3, first_path=4)
@@ -183,7 +183,6 @@ def test_one_index_for_all_columns_gives_what_an_index_per_column_gives():
         np.testing.assert_array_equal(w, w_apart)
         np.testing.assert_array_equal(integral, i_apart)
         np.testing.assert_array_equal(one.at(k)[0][:, 0], w[:, 4])
-    assert together._together and not apart._together
 
 
 def test_path_k_does_not_depend_on_the_number_of_paths_or_on_first_path():

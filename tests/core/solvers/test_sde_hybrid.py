@@ -184,3 +184,57 @@ def test_tstops_on_a_diagram_without_hybrid_blocks_change_no_path():
     stopped = simulate(system, (0.0, 1.0), method="EM", dt=1e-3, seed=1, tstops=[0.5])
     assert stopped.status == "success" and stopped.events == []
     np.testing.assert_array_equal(stopped.x[:, -1], plain.x[:, -1])
+
+
+# -- every path on its own steps: path k of a hybrid ensemble is that path run alone ----------------
+def relay_loop():
+    """set point 0.5 - sensor -> Relay(±0.1, ±1) -> lag 1/(s + 1) -> noisy Sensor(0.05, σ = 0.3) -> back."""
+    d = Diagram()
+    d.add("setpoint", blocks.Constant(0.5))
+    d.add("error", blocks.Sum("+-"))
+    d.add("relay", blocks.Relay(on_threshold=0.1, off_threshold=-0.1, on_value=1.0, off_value=-1.0))
+    d.add("plant", blocks.TransferFunction([1.0], [1.0, 1.0]))
+    d.add("sensor", blocks.Sensor(0.05, noise=0.3))
+    for a, b in [("setpoint.y", "error.u0"), ("sensor.y", "error.u1"), ("error.y", "relay.u"),
+                 ("relay.y", "plant.u"), ("plant.y", "sensor.u")]:
+        d.connect(a, b)
+    return compile(d)
+
+
+def held_loop():
+    """1 - sensor -> ZeroOrderHold(0.05) -> lag 1/(s + 1) -> noisy Sensor(0.05, σ = 0.3) -> back."""
+    d = Diagram()
+    d.add("r", blocks.Constant(1.0))
+    d.add("e", blocks.Sum("+-"))
+    d.add("zoh", blocks.ZeroOrderHold(0.05))
+    d.add("plant", blocks.TransferFunction([1.0], [1.0, 1.0]))
+    d.add("sensor", blocks.Sensor(0.05, noise=0.3))
+    for a, b in [("r.y", "e.u0"), ("sensor.y", "e.u1"), ("e.y", "zoh.u"), ("zoh.y", "plant.u"),
+                 ("plant.y", "sensor.u")]:
+        d.connect(a, b)
+    return compile(d)
+
+
+def _events_of(res, k):
+    return [(e.t, e.name) for e in res.events if (e.index or 0) == k]
+
+
+@pytest.mark.parametrize("loop", [relay_loop, held_loop])
+def test_path_k_of_an_adaptive_hybrid_ensemble_is_that_path_run_alone(loop):
+    # The reference loop gives every path its own steps, cut at the instants it reaches, and its own
+    # events on them (docs/hybrid.md, "Batches, ensembles and SDEs"): path k of the ensemble is the
+    # run of path k alone, bit for bit, events and held outputs included.
+    system, span = loop(), (0.0, 1.2)
+    options = {"method": "SRA1", "seed": 7, "t_eval": np.linspace(*span, 25), "backend": "python"}
+    ensemble = simulate(system, span, n_paths=4, **options)
+    assert ensemble.status == "success" and ensemble.backend == "python"
+    steps = np.asarray(ensemble.steps_per_column).ravel()
+    assert len(set(steps.tolist())) > 1                      # the paths' steps differ
+    for k in (0, 3):
+        alone = simulate(system, span, n_paths=1, first_path=k, **options)
+        np.testing.assert_array_equal(alone.x, ensemble.x[..., k])
+        np.testing.assert_array_equal(alone.held, ensemble.held[..., k])
+        assert _events_of(alone, 0) == _events_of(ensemble, k)
+        assert alone.n_steps == steps[k]
+    if loop is relay_loop:
+        assert any(_events_of(ensemble, k) for k in range(4))

@@ -14,7 +14,7 @@ import pytest
 
 from blockflow import Block, Diagram, compile
 from blockflow.solvers import sde
-from blockflow.solvers.sde_columns import ColumnRecorder, Recorder
+from blockflow.solvers.sde_columns import ColumnRecorder
 from blocks import Constant, Sensor
 from examples import mrac
 
@@ -205,30 +205,32 @@ def test_adaptive_sra1_converges_strongly_to_the_paths_of_a_fine_fixed_step_run(
     assert errors[-1] < errors[0] / 10 and errors[-1] < 1e-3
 
 
-def test_lockstep_shares_the_steps_the_worst_column_sets():
+def test_lockstep_is_ignored_every_column_keeps_its_own_steps():
+    # lockstep=True once shared the steps (the worst column set them); it is a deprecated no-op now
+    # (simulate warns), and solve_sde gives every column its own steps with or without it.
     system, start, n = ou(), np.array([1.0]), 16
     kw = {"span": (0.0, 2.0), "seed": 4, "x0": start, "t_eval": [2.0]}
-    reference = run(system, n, dt=2**-12, **kw).x[0, -1]
     own = run(system, n, **kw)
-    shared = sde.solve_sde(system, (0.0, 2.0), start, method="SRA1", dt=None, rtol=1e-3, atol=1e-3,
+    mapped = sde.solve_sde(system, (0.0, 2.0), start, method="SRA1", dt=None, rtol=1e-3, atol=1e-3,
                            t_eval=[2.0], n_paths=n, seed=4, bound=1e6, lockstep=True)
-    assert shared.status == own.status == "success"
-    assert shared.steps_per_column is None or np.all(shared.steps_per_column == shared.n_steps)
-    assert shared.n_steps > own.steps_per_column.max()          # every column takes the worst one's steps
-    for res in (own, shared):                                    # both on the same Brownian paths
-        assert np.sqrt(np.mean((res.x[0, -1] - reference) ** 2)) < 1e-3
+    assert mapped.status == own.status == "success"
+    np.testing.assert_array_equal(mapped.x, own.x)
+    np.testing.assert_array_equal(mapped.steps_per_column, own.steps_per_column)
+    assert len(set(own.steps_per_column.tolist())) > 1                # the columns' steps differ
 
 
 # -- recording per column -------------------------------------------------------------------------
 def test_the_column_recorder_interpolates_each_column_on_its_own_step():
     t_eval = np.array([0.0, 0.1, 0.25, 0.3, 0.7, 1.0])
     x0 = np.array([[1.0, 2.0, 3.0]])
-    columns, shared = ColumnRecorder(t_eval, 0.0, x0), Recorder(t_eval, 0.0, x0)
-    # Shared steps: the same samples as the shared recorder.
+    columns = ColumnRecorder(t_eval, 0.0, x0)
+    # One step for every column: the line between its ends at 0.1 and 0.25, the end at 0.3.
     x1 = np.array([[2.0, 0.0, 5.0]])
     columns.step(np.zeros(3), x0, np.full(3, 0.3), x1, np.ones(3, dtype=bool))
-    shared.step(0.0, x0, 0.3, x1, np.ones(3, dtype=bool))
-    np.testing.assert_array_equal(columns.out[:, :4], shared.out[:, :4])
+    np.testing.assert_array_equal(columns.out[:, 0], x0)
+    np.testing.assert_allclose(columns.out[:, 1], x0 + (x1 - x0) / 3, rtol=1e-15)
+    np.testing.assert_allclose(columns.out[:, 2], x0 + (x1 - x0) * 0.25 / 0.3, rtol=1e-15)
+    np.testing.assert_array_equal(columns.out[:, 3], x1)
     # Steps of their own: column 0 to 1.0, column 1 to 0.5, column 2 does not move.
     x2 = np.array([[4.0, 1.0, 9.0]])
     columns.step(np.full(3, 0.3), x1, np.array([1.0, 0.5, 0.9]), x2, np.array([True, True, False]))
