@@ -110,7 +110,7 @@ class ColumnRecorder:
         self._pending = None
 
     def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray,
-             stops=None, noise=None, jump=None) -> None:
+             stops=None, noise=None, jump=None, dead=None) -> None:
         """Record, for each column that moved, the times of ``t_eval`` in its step ``(ta, tb]``.
 
         A column that did not move (rejected, stopped, done) records nothing, so a stopped
@@ -134,8 +134,13 @@ class ColumnRecorder:
             Columns where an event fired inside the step without stopping them: ``xb`` is the
             step's path before it, and the times after it are recorded on the rest of the step
             (see :class:`~.sde_hybrid.AfterEvent`).
+        dead : ndarray or None
+            ``(B,)`` bool: columns stopped by this step (past the bound, or not finite), recorded
+            as NaN through it (a run of fixed steps, or of one column, passes over their samples).
         """
         reach = tb * (1 + 1e-14) + 1e-300
+        if dead is not None:
+            moved = moved | dead
         cols = np.flatnonzero(moved & (self._next <= reach))
         if cols.size == 0:
             return
@@ -160,6 +165,8 @@ class ColumnRecorder:
                 self._defer(j, t_eval[j], w, c, noise, ~after)
             if stops is not None:
                 sample[:, t_eval[j] > stops[c]] = np.nan
+            if dead is not None:
+                sample[:, dead[c]] = np.nan
             self.out[:, j, c] = sample
             self.j[cols] += count
             last = self.j[cols]

@@ -192,6 +192,10 @@ class _ColumnRun:
         self.guard, self.recorder, self.control, self.progress = guard, recorder, control, progress
         self.hybrid = hybrid
         batch = x.shape[1]
+        # Fixed steps and a run of one column record a column that diverges as NaN through the step that
+        # stopped it; adaptive columns of a batch stop recording at their last step (as the compiled twin).
+        self.nan_through_stop = not control.adaptive or batch == 1
+        self.reached = np.full(batch, float(t0)) if self.nan_through_stop else None
         self.k = np.zeros(batch, dtype=np.int64)
         self.t = np.full(batch, float(t0))
         if hybrid is not None:
@@ -276,18 +280,22 @@ class _ColumnRun:
         x_new = np.where(accepted, trial.x, self.x)
         self.guard.check(self.t, tb, self.x, x_new, trial.probes, columns=accepted)
         moved = accepted & self.guard.alive
+        # A column stopped by this step: NaN through it where the run records so (fixed steps, one column).
+        dead = accepted & ~self.guard.alive if self.nan_through_stop else None
         noise = None if self.recorder.bridge is None else (self.k, b, self.w, w_b, self.g)
         x_path, stops, jump = x_new, None, None               # the step's path, before any event in it
         if self.hybrid is not None:
             x_new, stops = self.hybrid.after_step(self.t, self.x, b, tb, x_new, moved, noise)
             jump = self.hybrid.jump
             self.guard.alive &= ~np.isfinite(stops)           # a terminal event stops its column (after t*)
-        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_path), moved, stops, noise, jump)
+        self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_path), moved, stops, noise, jump, dead)
         self.k = np.where(moved, b, self.k)
         self.t = np.where(moved, tb, self.t)
         self.x = x_new
         self.w, self.integral = np.where(moved, w_b, self.w), np.where(moved, i_b, self.integral)
         self.accepted += accepted              # the step that crossed the bound was accepted
+        if dead is not None:                   # where each column got to, through the step that stopped it
+            self.reached = np.where(accepted, tb, self.reached)
         if cut is not None:
             at = cut & moved & self.guard.alive
             if at.any():
@@ -296,9 +304,11 @@ class _ColumnRun:
         running = self._running()
         if self.progress is not None:        # the time every column has reached
             self.progress.update(float(self.t[running].min()) if running.any() else self.tree.t0 + self.tree.span)
-        if running.any():
-            self.noise.live = running
-            self.f, self.g = self.model.drift_diffusion(self._time(self.t, running), self.x)
+        # The evaluation at the new start; fixed steps and one column count it after the step that stopped
+        # the last column too (short of the end), as the compiled twin does.
+        if running.any() or (self.nan_through_stop and (accepted & (b < self.tree.n_grid)).any()):
+            self.noise.live = running if running.any() else accepted
+            self.f, self.g = self.model.drift_diffusion(self._time(self.t, self.noise.live), self.x)
         return running
 
     def _fail(self, cols: np.ndarray, message) -> None:
@@ -310,7 +320,9 @@ class _ColumnRun:
     def ending(self, system, batch: int) -> tuple[str, str, float]:
         """Status, message and the time the run got to (see :mod:`.status`)."""
         guard = self.guard
-        t_stop = float(self.t.max()) if batch > 1 else float(self.t[0])
+        reached = getattr(self, "reached", None)
+        t = self.t if reached is None else np.maximum(self.t, reached)
+        t_stop = float(t.max()) if batch > 1 else float(t[0])
         if guard.worst is not None and batch == 1:
             t_stop = float(guard.worst[0])
         if not self.failures:
