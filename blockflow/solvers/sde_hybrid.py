@@ -1,8 +1,9 @@
 """Hybrid SDE runs: sample hits as step boundaries, per-path guards and events.
 
-The one SDE loop of :mod:`.sde`, with the hybrid semantics (the "Hybrid systems" chapter of the docs, ``docs/hybrid.md``):
+The one SDE loop of :mod:`.sde_loop`, with the hybrid semantics (the "Hybrid systems" chapter of the
+docs, ``docs/hybrid.md``), every path (column) on its own steps and at its own instants:
 
-* every sample hit, breakpoint and ``tstops`` time is a step boundary (the
+* every sample hit, breakpoint and ``tstops`` time is a step boundary of every column (the
   step before it is cut there, at the nearest point of the Brownian grid,
   2^-40 of the span away at most); the instant is processed as in the ODE
   loop (restarts, hits, restarts) with blocks seeing the exact time;
