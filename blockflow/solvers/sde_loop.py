@@ -198,6 +198,7 @@ class _ColumnRun:
         self.reached = np.full(batch, float(t0)) if self.nan_through_stop else None
         self.k = np.zeros(batch, dtype=np.int64)
         self.t = np.full(batch, float(t0))
+        self.grid_t = self.tree.time(self.k)                 # the grid's time of each column's index
         if hybrid is not None:
             x = hybrid.start(t0, x)
             self.recorder.overwrite(self.t, self._ext(x), np.ones(batch, dtype=bool))
@@ -244,22 +245,24 @@ class _ColumnRun:
         q = self.control.proposal()
         b = np.where(running, np.minimum(self.k + q, tree.n_grid), self.k)
         cut = None
+        tb = grid_b = tree.time(b)
         if self.hybrid is not None:
             # Sample hits, breakpoints and tstops end a step (at the nearest grid point; blocks see the exact time).
             k_stop, t_stop = self.hybrid.boundaries(self.t)
             cut = running & (k_stop <= b)
             b = np.where(cut, k_stop, b)
-            tb = np.where(cut & (k_stop < tree.n_grid), t_stop, tree.time(b))
-        else:
-            tb = tree.time(b)
+            grid_b = tree.time(b)
+            tb = np.where(cut & (k_stop < tree.n_grid), t_stop, grid_b)
         t_a = self._time(self.t, running)
-        h = np.where(running, tb - self.t, 1.0)              # frozen columns: a step of no consequence
         w_b, i_b = self.noise.at(b)
-        i10 = i_b - self.integral - (tree.time(b) - tree.time(self.k)) * self.w      # on the grid's times
+        i10 = i_b - self.integral - (grid_b - self.grid_t) * self.w      # on the grid's times
+        first = int(np.argmax(running))
         if np.ndim(t_a) == 0 and _same(tb[running]):       # one step for every running column
-            h, t_b = float(h[running][0]), float(tb[running][0])
+            t_b = float(tb[first])
+            h = t_b - t_a
         else:
             t_a, t_b = self.t, tb
+            h = np.where(running, tb - self.t, 1.0)          # frozen columns: a step of no consequence
         trial = self.method.step(Start(t_a, self.x, self.f, self.g), Increment(h, t_b, w_b - self.w, i10))
         accepted, rejected, broken = self.control.judge(q, running, self.x, trial)
         if broken.any():
@@ -291,6 +294,7 @@ class _ColumnRun:
         self.recorder.step(self.t, self._ext(self.x), tb, self._ext(x_path), moved, stops, noise, jump, dead)
         self.k = np.where(moved, b, self.k)
         self.t = np.where(moved, tb, self.t)
+        self.grid_t = self.tree.time(self.k)
         self.x = x_new
         self.w, self.integral = np.where(moved, w_b, self.w), np.where(moved, i_b, self.integral)
         self.accepted += accepted              # the step that crossed the bound was accepted
