@@ -6,12 +6,10 @@ motion (:class:`BrownianBridge`), never on a straight line between the
 step's ends: the line has the right mean but too small a variance (for
 ``dX = μ dt + σ dW`` on a step of length ``h`` it misses ``σ² θ (1 - θ) h``).
 
-Every column of ``x`` ``(n, B)`` is one path of one parameter variant. In a
-run with shared steps (:class:`Recorder`) every column is at the same time;
-in an adaptive run every column is on steps of its own, at a time of its own
-(:class:`ColumnRecorder`, and the guard takes ``(B,)`` times). Either way a
-column that leaves the bound (or is no longer finite) is stopped on its own
-and the others go on.
+Every column of ``x`` ``(n, B)`` is one path of one parameter variant, on
+steps of its own, at a time of its own (:class:`ColumnRecorder`; the guard
+takes ``(B,)`` times). A column that leaves the bound (or is no longer
+finite) is stopped on its own and the others go on.
 """
 
 from __future__ import annotations
@@ -47,128 +45,43 @@ class BrownianBridge:
     def __init__(self, tree, noise_rows: np.ndarray, w_at) -> None:
         self.tree, self.rows, self.w_at = tree, noise_rows, w_at
 
-    def add(self, sample: np.ndarray, s, theta, noise, columns=None) -> np.ndarray:
-        """``sample`` (the line's value, ``(n, C)``) plus ``g_a`` times the bridge at ``s``.
+    def parts(self, s: np.ndarray, theta: np.ndarray, noise, columns: np.ndarray):
+        """What the bridge at ``s`` needs besides ``W_s``, for samples of ``columns``.
 
         Parameters
         ----------
-        sample : ndarray
-            ``(n, C)`` the linear interpolant at ``s``: of every column (``columns`` None) or of ``columns``.
-        s, theta : float or ndarray
-            The time (one, or ``(C,)``) and its fraction of the step.
+        s, theta : ndarray
+            ``(C,)`` the samples' times and their fractions of their steps.
         noise : tuple
-            ``(ka, kb, w_a, w_b, g)``: the grid indices of the step's ends (one, or ``(B,)`` per
-            column), ``W`` there and the diffusion at the start (each ``(m, B)``).
-        columns : ndarray or None
-            ``(C,)`` the columns of ``sample``; None: every column, sharing one ``s``.
+            ``(ka, kb, w_a, w_b, g)``: the grid indices of the steps' ends ``(B,)``, ``W`` there
+            and the diffusion at the steps' starts (each ``(m, B)``).
+        columns : ndarray
+            ``(C,)`` the column of each sample.
+
+        Returns
+        -------
+        inside : ndarray
+            ``(C,)`` bool: ``s`` lies strictly inside its step's grid points (else the line is the
+            value there: it rounds onto a node).
+        w_a, d, g : ndarray
+            ``(m, C)``: ``W_a``, ``θ (W_b - W_a)`` and ``g_a`` of each sample.
         """
         ka, kb, w_a, w_b, g = noise
         ks = self.tree.index(s)
-        if columns is None:
-            if not ka < ks < kb:               # s rounds onto a node: the line is the value there
-                return sample
-            sample[self.rows] += g * ((self.w_at(ks) - w_a) - theta * (w_b - w_a))
-            return sample
         inside = (ka[columns] < ks) & (ks < kb[columns])
-        if not inside.any():
-            return sample
-        query = kb.copy()                      # every other column re-reads the end of its step (no split)
-        query[columns[inside]] = ks[inside]
-        w_s = self.w_at(query)[:, columns]
-        w_a, w_b = w_a[:, columns], w_b[:, columns]
-        bridge = (w_s - w_a) - theta * (w_b - w_a)
-        sample[np.ix_(self.rows, np.flatnonzero(inside))] += (g[:, columns] * bridge)[:, inside]
-        return sample
+        w_a = w_a[:, columns]
+        return inside, w_a, theta * (w_b[:, columns] - w_a), g[:, columns]
 
-
-class Recorder:
-    """Samples the solution at ``t_eval`` between steps: linearly, plus the Brownian
-    bridge of the run's paths where there is noise (:class:`BrownianBridge`).
-
-    Parameters
-    ----------
-    t_eval : ndarray
-        The times to record, increasing.
-    t0 : float
-        The start of the run; the times up to it get ``x0``.
-    x0 : ndarray
-        ``(n, B)`` initial state.
-    bridge : BrownianBridge or None
-        The run's Brownian paths; None records the line (no noise).
-    """
-
-    def __init__(self, t_eval: np.ndarray, t0: float, x0: np.ndarray, bridge: BrownianBridge | None = None) -> None:
-        self.t_eval = t_eval
-        self.bridge = bridge
-        self.out = np.full((x0.shape[0], t_eval.size, x0.shape[1]), np.nan)
-        self.j = 0
-        while self.j < t_eval.size and t_eval[self.j] <= t0:
-            self.out[:, self.j] = x0
-            self.j += 1
-
-    def step(self, ta: float, xa: np.ndarray, tb: float, xb: np.ndarray, alive: np.ndarray, stops=None,
-             noise=None, jump=None) -> None:
-        """Record the times of ``t_eval`` in ``(ta, tb]``; stopped columns are NaN.
-
-        Parameters
-        ----------
-        ta, xa : float, ndarray
-            The start of the step.
-        tb, xb : float, ndarray
-            Its end.
-        alive : ndarray
-            ``(B,)`` bool, the columns still integrated.
-        stops : ndarray or None
-            ``(B,)`` times inside the step where a column stopped (a terminal
-            event), NaN elsewhere: later samples of that column are NaN.
-        noise : tuple or None
-            ``(ka, kb, w_a, w_b, g)`` of the step, for the bridge (see :meth:`BrownianBridge.add`).
-        jump : AfterEvent or None
-            Columns where an event fired inside the step without stopping them: ``xb`` is the
-            step's path before it, and the times after it are recorded on the rest of the step
-            (see :class:`~.sde_hybrid.AfterEvent`).
-        """
-        t_eval, j = self.t_eval, self.j
-        while j < t_eval.size and t_eval[j] <= tb * (1 + 1e-14) + 1e-300:
-            w = min(1.0 if tb == ta else (t_eval[j] - ta) / (tb - ta), 1.0)
-            sample = xa + w * (xb - xa)
-            if noise is not None and self.bridge is not None:
-                sample = self.bridge.add(sample, t_eval[j], w, noise)
-            if jump is not None:
-                self._after_event(sample, t_eval[j], jump)
-            sample[:, ~alive] = np.nan
-            if stops is not None:
-                sample[:, t_eval[j] > stops] = np.nan
-            self.out[:, j] = sample
-            j += 1
-        self.j = j
-
-    def _after_event(self, sample: np.ndarray, s: float, jump) -> None:
-        """Columns of ``sample`` whose event fired before ``s``: the rest of their step at ``s``."""
-        cols = np.flatnonzero(jump.t < s)
-        if cols.size == 0:
-            return
-        n = jump.x.shape[0]
-        value = jump.x[:, cols] + jump.f[:, cols] * (s - jump.t[cols])
-        if jump.w is not None and self.bridge is not None:
-            w_s = self.bridge.w_at(self.bridge.tree.index(s))
-            value[self.bridge.rows] += jump.g[:, cols] * (w_s - jump.w)[:, cols]
-        sample[:n, cols] = value
-
-    def overwrite(self, t: float, x: np.ndarray) -> None:
-        """Record ``x`` again at ``t`` if ``t`` was the last time recorded (values just after a jump)."""
-        if self.j and self.t_eval[self.j - 1] == t:
-            keep = np.isnan(self.out[:, self.j - 1])
-            self.out[:, self.j - 1] = np.where(keep, np.nan, x)
-
-    def recorded(self) -> tuple[np.ndarray, np.ndarray]:
-        """The times recorded so far and ``x`` ``(n, n_t, B)`` at them."""
-        return self.t_eval[:self.j], self.out[:, :self.j]
+    @staticmethod
+    def term(w_s: np.ndarray, w_a: np.ndarray, d: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``g_a (W_s - W_a - θ (W_b - W_a))``, with ``d = θ (W_b - W_a)`` (see :meth:`parts`)."""
+        return g * ((w_s - w_a) - d)
 
 
 class ColumnRecorder:
-    """:class:`Recorder` for columns on steps of their own: each column keeps its own
-    place in ``t_eval``, and samples it by linear interpolation between its steps.
+    """Samples the solution at ``t_eval`` between steps, each column on steps of its own: each
+    column keeps its own place in ``t_eval`` and samples it linearly between the ends of its
+    steps, plus the Brownian bridge of its path where there is noise (:class:`BrownianBridge`).
 
     Parameters
     ----------
@@ -192,13 +105,15 @@ class ColumnRecorder:
         # The next time each column records (inf when it has recorded them all), widened as the
         # test of a step's end is (a step that ends a rounding short of a time records it).
         self._next = np.full(x0.shape[1], t_eval[first] if first < t_eval.size else np.inf)
+        # The bridge terms still to add, per (time, column): W_s of a time is then read once for every
+        # column that needs it (one index for all: one descent of the tree, not one per column).
+        self._pending = None
 
     def step(self, ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, moved: np.ndarray,
-             noise=None) -> None:
+             stops=None, noise=None, jump=None, dead=None) -> None:
         """Record, for each column that moved, the times of ``t_eval`` in its step ``(ta, tb]``.
 
-        The same interpolation as :meth:`Recorder.step`, column by column; a column
-        that did not move (rejected, stopped, done) records nothing, so a stopped
+        A column that did not move (rejected, stopped, done) records nothing, so a stopped
         column reads NaN after its last step.
 
         Parameters
@@ -209,11 +124,23 @@ class ColumnRecorder:
             Their ends.
         moved : ndarray
             ``(B,)`` bool, the columns that took their step.
+        stops : ndarray or None
+            ``(B,)`` times inside the step where a column stopped (a terminal event), NaN
+            elsewhere: its later samples are NaN.
         noise : tuple or None
             ``(ka, kb, w_a, w_b, g)`` of the columns' steps (indices ``(B,)``), for the bridge
-            (see :meth:`BrownianBridge.add`).
+            (see :meth:`BrownianBridge.parts`).
+        jump : AfterEvent or None
+            Columns where an event fired inside the step without stopping them: ``xb`` is the
+            step's path before it, and the times after it are recorded on the rest of the step
+            (see :class:`~.sde_hybrid.AfterEvent`).
+        dead : ndarray or None
+            ``(B,)`` bool: columns stopped by this step (past the bound, or not finite), recorded
+            as NaN through it (a run of fixed steps, or of one column, passes over their samples).
         """
         reach = tb * (1 + 1e-14) + 1e-300
+        if dead is not None:
+            moved = moved | dead
         cols = np.flatnonzero(moved & (self._next <= reach))
         if cols.size == 0:
             return
@@ -224,26 +151,91 @@ class ColumnRecorder:
         if total:
             owner = np.repeat(np.arange(cols.size), count)
             c = cols[owner]
-            j = self.j[c] + (np.arange(total) - (np.cumsum(count) - count)[owner])
+            rank = np.arange(total) - (np.cumsum(count) - count)[owner]
+            j = self.j[c] + rank
             a, b = ta[c], tb[c]
             w = np.where(b == a, 1.0, (t_eval[j] - a) / np.where(b == a, 1.0, b - a))
             x_a = xa.take(c, axis=1)
             w = np.minimum(w, 1.0)
             sample = x_a + w * (xb.take(c, axis=1) - x_a)
+            after = np.zeros(total, dtype=bool)
+            if jump is not None:
+                after = self._after_event(sample, t_eval[j], c, jump, noise)
             if noise is not None and self.bridge is not None:
-                # One tree query per column at a time: the r-th sample of every step that has one.
-                rank = np.arange(total) - (np.cumsum(count) - count)[owner]
-                for r in range(int(count.max())):
-                    at = np.flatnonzero(rank == r)
-                    sample[:, at] = self.bridge.add(sample[:, at], t_eval[j[at]], w[at], noise, c[at])
+                self._defer(j, t_eval[j], w, c, noise, ~after)
+            if stops is not None:
+                sample[:, t_eval[j] > stops[c]] = np.nan
+            if dead is not None:
+                sample[:, dead[c]] = np.nan
             self.out[:, j, c] = sample
             self.j[cols] += count
             last = self.j[cols]
             self._next[cols] = np.where(last < t_eval.size, t_eval[np.minimum(last, t_eval.size - 1)], np.inf)
 
+    def _after_event(self, sample: np.ndarray, s: np.ndarray, c: np.ndarray, jump, noise) -> np.ndarray:
+        """Samples (of columns ``c``, at times ``s``) after their column's event: the rest of the step,
+        ``x⁺ + f (s - t*) + g (W_s - W_t*)``, in the state rows; returns which samples those are."""
+        after = jump.t[c] < s                                  # NaN (no event) compares False
+        if not after.any():
+            return after
+        n = jump.x.shape[0]
+        rank = np.zeros(c.size, dtype=np.int64)                # the r-th such sample of its column
+        for col in np.unique(c[after]):
+            mine = np.flatnonzero(after & (c == col))
+            rank[mine] = np.arange(mine.size)
+        for r in range(int(rank[after].max()) + 1):           # one tree query per column at a time
+            at = np.flatnonzero(after & (rank == r))
+            cols, times = c[at], s[at]
+            value = jump.x[:, cols] + jump.f[:, cols] * (times - jump.t[cols])
+            if jump.w is not None and self.bridge is not None:
+                query = noise[1].copy()                        # the others re-read the end of their step
+                query[cols] = self.bridge.tree.index(times)
+                w_s = self.bridge.w_at(query)
+                value[self.bridge.rows] += jump.g[:, cols] * (w_s[:, cols] - jump.w[:, cols])
+            sample[:n, at] = value
+        return after
+
+    def _defer(self, j: np.ndarray, s: np.ndarray, theta: np.ndarray, c: np.ndarray, noise, keep: np.ndarray) -> None:
+        """Keep the bridge terms of samples ``(j, c)`` (those of ``keep`` inside their steps) for :meth:`recorded`."""
+        inside, w_a, d, g = self.bridge.parts(s, theta, noise, c)
+        inside &= keep
+        if not inside.any():
+            return
+        if self._pending is None:
+            m, shape = w_a.shape[0], (self.t_eval.size, self.out.shape[2])
+            self._pending = (np.zeros(shape, dtype=bool), *(np.zeros((m, *shape)) for _ in range(3)))
+        mask, p_w, p_d, p_g = self._pending
+        j, c = j[inside], c[inside]
+        mask[j, c] = True
+        p_w[:, j, c], p_d[:, j, c], p_g[:, j, c] = w_a[:, inside], d[:, inside], g[:, inside]
+
+    def _add_bridges(self) -> None:
+        """Add the deferred bridge terms, a time at a time, ``W_s`` read once for every column."""
+        mask, p_w, p_d, p_g = self._pending
+        self._pending = None
+        rows, tree = self.bridge.rows, self.bridge.tree
+        for j in np.flatnonzero(mask.any(axis=1)):
+            cols = np.flatnonzero(mask[j])
+            w_s = self.bridge.w_at(int(tree.index(float(self.t_eval[j]))))[:, cols]
+            term = self.bridge.term(w_s, p_w[:, j, cols], p_d[:, j, cols], p_g[:, j, cols])
+            self.out[np.ix_(rows, [j], cols)] += term[:, None, :]
+
+    def overwrite(self, t: np.ndarray, x: np.ndarray, cols: np.ndarray) -> None:
+        """Record ``x`` again in columns ``cols`` (bool) whose last time recorded is their ``t``
+        ``(B,)`` (the values just after a jump there)."""
+        last = self.j - 1
+        cols = cols & (last >= 0)
+        cols &= self.t_eval[np.maximum(last, 0)] == t
+        c = np.flatnonzero(cols)
+        if c.size:
+            old = self.out[:, last[c], c]
+            self.out[:, last[c], c] = np.where(np.isnan(old), np.nan, x[:, c])
+
     def recorded(self) -> tuple[np.ndarray, np.ndarray]:
         """The times recorded by any column and ``x`` ``(n, n_t, B)`` at them (NaN where a column
         did not get there)."""
+        if self._pending is not None:
+            self._add_bridges()
         last = int(self.j.max()) if self.j.size else 0
         return self.t_eval[:last], self.out[:, :last]
 
