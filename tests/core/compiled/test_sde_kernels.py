@@ -112,6 +112,7 @@ class HandModel:
 
     address = CompiledModel.address
     addresses = CompiledModel.addresses
+    _wrapper = CompiledModel._wrapper
 
     def __init__(self, name, params=None):
         block, names, (drift, noise), rows = MODELS[name]
@@ -122,7 +123,8 @@ class HandModel:
             system = system.with_params({f"b.{key}": value for key, value in params.items()})
         self.system = system
         self.module = generated.load(_source(len(drift), len(noise), drift, noise, len(names)))
-        self.code = SimpleNamespace(exports=_exports(len(drift), len(names), len(noise)), owners={}, fail_slot=-1)
+        self.code = SimpleNamespace(exports=_exports(len(drift), len(names), len(noise)), owners={}, fail_slot=-1,
+                                    users=frozenset())
         variants = system.param_batch or 1
         self.k = np.empty((variants, len(names)))
         for i, key in enumerate(names):
