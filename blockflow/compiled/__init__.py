@@ -152,8 +152,6 @@ def _why_not(system, method: str, *, hybrid: bool) -> str:
     """Why the compiled loops cannot run this (system, method) ('' when they can)."""
     if method not in COMPILED_METHODS and not _has_formulas(method):
         return f"method {method!r} has no compiled loop (compiled methods are {list(COMPILED_METHODS)})"
-    if hybrid and method not in RK_COMPILED:
-        return "a hybrid SDE run (breakpoints, tstops, sample hits) runs on the Python backend"
     return ""
 
 

@@ -15,9 +15,10 @@ stopped, by step and column), the failures of the per-column adaptive loop,
 the shared step count of a fixed-step run, ``nfev`` counted as the Python
 loop counts its (batched) evaluations, and the recorded samples.
 
-Not compiled: shared adaptive steps (``lockstep=True`` with several
-columns) and hybrid runs (sample hits, breakpoints, events); both raise
-:class:`~blockflow.runtime.backend.BackendError`.
+Hybrid runs (sample hits, breakpoints, ``tstops``, events) go to the hybrid
+driver's SDE segment (:mod:`.hybrid_sde_run`), every column on its own steps
+and instants. Not compiled: shared adaptive steps (``lockstep=True`` with
+several columns), which raise :class:`~blockflow.runtime.backend.BackendError`.
 """
 
 from __future__ import annotations
@@ -85,11 +86,12 @@ _FIRST_TRY_MARKS = 2**20
 
 def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | None, rtol: float, atol,
                        t_eval, n_paths: int, seed, bound: float, noise: bool = True, first_path: int = 0,
-                       lockstep: bool = False, progress=None) -> Solution:
+                       lockstep: bool = False, progress=None, tstops=()) -> Solution:
     """Integrate ``system`` as an SDE on the compiled kernels of ``model``.
 
     The arguments and the :class:`~blockflow.solvers.solution.Solution` are those of
-    :func:`blockflow.solvers.sde.solve_sde` (without ``tstops``).
+    :func:`blockflow.solvers.sde.solve_sde`. A hybrid run (sample hits, breakpoints, ``tstops``,
+    events) goes to the hybrid driver's SDE segment (:mod:`.hybrid_sde_run`).
 
     Parameters
     ----------
@@ -104,7 +106,9 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     tspan, x0, method, dt, rtol, atol, t_eval, n_paths, seed, bound, noise, first_path, lockstep
         As for :func:`~blockflow.solvers.sde.solve_sde`.
     progress : object or None
-        Told ``update(t)`` once, at the end.
+        Told ``update(t)`` once, at the end (a hybrid run of one column: after every slice of it).
+    tstops : sequence of float
+        Extra step boundaries (a hybrid run).
 
     Returns
     -------
@@ -114,8 +118,8 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     Raises
     ------
     BackendError
-        ``lockstep=True`` for an adaptive run of several columns, a hybrid system, or a method
-        that states no step formulas (it overrides ``step``): these run on the Python backend.
+        ``lockstep=True`` for an adaptive run of several columns, or a method that states no step
+        formulas (it overrides ``step``): these run on the Python backend.
     """
     noisy = bool(noise and system.has_noise)
     kind = sde._method_class(method, system, noisy)
@@ -125,9 +129,14 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     formula = _Formula.of(kind, noisy, system.is_additive)
     t0, t1 = float(tspan[0]), float(tspan[1])
     span = t1 - t0
-    if needs_hybrid_loop(system, t0, t1, ()):
-        raise BackendError("backend 'numba' cannot run this SDE: it has sample hits, breakpoints or events, "
-                           "which only the Python backend's hybrid loop runs")
+    if needs_hybrid_loop(system, t0, t1, tstops):
+        # Sample hits, breakpoints, tstops, events: the hybrid driver's SDE segment, every column on its own.
+        from .hybrid_sde_run import solve_hybrid_sde_compiled
+
+        return solve_hybrid_sde_compiled(model, system, (t0, t1), x0, formula=formula, name=kind.name,
+                                         adaptive=adaptive, level=sde._grid_level(span, dt), rtol=rtol, atol=atol,
+                                         t_eval=t_eval, n_paths=n_paths, seed=seed, bound=bound, noisy=noisy,
+                                         first_path=first_path, tstops=tstops, progress=progress)
     variants = system.param_batch or 1
     batch = variants * n_paths
     if adaptive and batch > 1 and lockstep:

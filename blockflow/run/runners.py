@@ -95,7 +95,7 @@ def sde(system, options, start, batch_shape, bar, model) -> SimulationResult:
     if model is not None:
         from ..compiled.sde_run import solve_sde_compiled
 
-        sol = solve_sde_compiled(model, system, options.tspan, start, **common)
+        sol = solve_sde_compiled(model, system, options.tspan, start, tstops=options.tstops, **common)
     else:
         sol = solve_sde(system, options.tspan, start, tstops=options.tstops, **common)
     return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system.repeat_batch(options.n_paths), sol.status,
