@@ -15,7 +15,8 @@ terminal event (or Zeno) stops the column, else the rest of the step is one Eule
 same Brownian path. The record is at ``t_eval`` (the line plus the bridge, as the reference's
 ``Recorder``).
 
-The column's whole state is in arrays (:func:`sde_open`), so a run goes in slices (:func:`hybrid_sde_start`,
+The helpers of every step are inlined (``inline="always"``): a call that passes the state's tuples
+counts each of their arrays up and down, which cost more than the step itself. The column's whole state is in arrays (:func:`sde_open`), so a run goes in slices (:func:`hybrid_sde_start`,
 :func:`hybrid_sde_resume`: a budget of tries per call) with the result of one call bit for bit.
 ``P`` is the run's constants (:func:`hybrid_sde_start`); ``m`` the ODE driver's tables (:mod:`.hybrid`),
 its ``fns`` ``[rhs, drift_diffusion, guards]``.
@@ -86,14 +87,14 @@ def grid_index(t, t0, span):
     return int(min(max(k, 0.0), float(n_grid)))
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _w_at(P, st, kk, w, i):
     """``W`` (and ``∫W``) of the column at grid index ``kk`` (zero without noise)."""
     if P[12]:
         tree_at(kk, st[12], st[13], st[14][0], P[9], P[13], P[14], w, i)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _next_boundary(P, m, gk, t):
     """``HybridSteps.next_boundary``: the grid index and exact time of the next hit, breakpoint or tstop."""
     stops, t0, span = P[17], P[8], P[9]
@@ -105,7 +106,7 @@ def _next_boundary(P, m, gk, t):
     return max(grid_index(t_next, t0, span), grid_index(t, t0, span) + 1), t_next
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _guards_at(m, t, y, k, g):
     eval_guards(m[0], t, y, k, g, np.inf)
 
@@ -345,7 +346,7 @@ def _rest_of_step(P, m, st, t_star, kb, t_b, w_b, y_new):
     wk[21][0] = t_star
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _record(P, m, st, step, y_path, k_pre, alive, t_cut, jumped):
     """``Recorder.step`` of one column: the times of ``t_eval`` in the step, NaN where it no longer runs."""
     t_a, y_a, t_b, y_b, ka, kb, w_a, w_b, g = step
@@ -386,7 +387,7 @@ def _record(P, m, st, step, y_path, k_pre, alive, t_cut, jumped):
     si[J_REC] = j
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _overwrite(P, m, st, t):
     """``Recorder.overwrite``: the value just after the instant at ``t`` where ``t`` was the last time recorded."""
     t_eval, out, si, row = P[16], st[11], st[5], st[20][20]
@@ -398,7 +399,7 @@ def _overwrite(P, m, st, t):
                 out[j - 1, i] = row[i]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _instant(P, m, st, t):
     """``HybridSteps.instant``: restarts, the hits due at ``t``, restarts; the guards armed afresh."""
     y, k, gk, sc = st[0], st[1], st[2], st[21]
@@ -412,7 +413,7 @@ def _instant(P, m, st, t):
             armed[e] = g_last[e] != 0
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _guard_stop(m, st, t, y_new, nonfinite, order):
     """The divergence guard stops the column: the row it names, the step's points for the message."""
     si, sf, k = st[5], st[6], st[1]
@@ -431,7 +432,7 @@ def _guard_stop(m, st, t, y_new, nonfinite, order):
     st[4][T_STOP] = t
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _points(m, st, t, t_probe, probe):
     """The step's evaluation points (its start, its stage) as full states, for the message of a stop."""
     sf, pts, row = st[6], st[22], st[20][20]
@@ -445,7 +446,7 @@ def _points(m, st, t, t_probe, probe):
             pts[1, i] = row[i]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _error_norm(P, y, y_new, error):
     """The RMS of ``error / (atol + rtol max(|x|, |x_new|))`` over the whole state (discrete rows are 0)."""
     rtol, atol = P[5], P[6]
@@ -460,7 +461,7 @@ def _error_norm(P, y, y_new, error):
     return math.sqrt(total / P[7])
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _try(P, m, st):
     """One try of a step from where the column is (``_SDERun._attempt``); the column's loop goes on while
     ``cnt[STATUS]`` is ``RUNNING``."""
@@ -512,7 +513,7 @@ def _try(P, m, st):
     _accept(P, m, st, at, b, t, tb, boundary, x_new, t_probe, probe)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
 def _accept(P, m, st, at, b, t, tb, boundary, x_new, t_probe, probe):
     """``_SDERun._accept`` of one column: the guard, the events, the record, the instant at the step's end."""
     y, k, cnt, fl, si, wk = st[0], st[1], st[3], st[4], st[5], st[20]
