@@ -8,15 +8,15 @@ breakpoint and ``tstops`` time a step boundary (the step before it cut at the ne
 instant at the exact time). The instants are the ODE driver's (:mod:`.hybrid_instants`: the clock,
 ``on_restart``, the hits, ``on_event``, Zeno's watch, the event record): one machinery for ODE and SDE.
 
-After every accepted step the guards are checked; a crossing is searched for on the path's own Brownian
-bridge (:func:`bridge_first`, the rule of :class:`~blockflow.solvers.sde_crossings.BridgeSearch`) and
-located by bisection on the line of the interval found; ``on_event`` and ``on_restart`` apply there; a
-terminal event (or Zeno) stops the column, else the rest of the step is one Euler-Maruyama step on the
-same Brownian path. The record is at ``t_eval`` (the line plus the bridge, as the reference's
-``Recorder``).
+After every accepted step the guards are checked (:mod:`.hybrid_sde_events`): a crossing is searched
+for on the path's own Brownian bridge and located by bisection on the line of the interval found;
+``on_event`` and ``on_restart`` apply there; a terminal event (or Zeno) stops the column, else the rest
+of the step is one Euler-Maruyama step on the same Brownian path. The record is at ``t_eval`` (the line
+plus the bridge, as the reference's ``Recorder``).
 
 The helpers of every step are inlined (``inline="always"``): a call that passes the state's tuples
-counts each of their arrays up and down, which cost more than the step itself. The column's whole state is in arrays (:func:`sde_open`), so a run goes in slices (:func:`hybrid_sde_start`,
+counts each of their arrays up and down, which cost more than the step itself. The column's whole
+state is in arrays (:func:`sde_open`), so a run goes in slices (:func:`hybrid_sde_start`,
 :func:`hybrid_sde_resume`: a budget of tries per call) with the result of one call bit for bit.
 ``P`` is the run's constants (:func:`hybrid_sde_start`); ``m`` the ODE driver's tables (:mod:`.hybrid`),
 its ``fns`` ``[rhs, drift_diffusion, guards]``.
@@ -30,9 +30,8 @@ import numpy as np
 from numba import njit, prange
 from numba.typed import List
 
-from .brownian import GRID_LEVEL, grid_time, tree_at, tree_chain, tree_root
-from .hybrid import _event_add
-from .hybrid_events import crossed, eval_guards, first_nan, tolerance
+from .brownian import GRID_LEVEL, grid_time, tree_chain, tree_root
+from .hybrid_events import tolerance
 from .hybrid_instants import (
     DIVERGED,
     GUARD_NAN,
@@ -49,26 +48,21 @@ from .hybrid_instants import (
     SUCCESS,
     T_NOW,
     T_STOP,
-    TERMINATED,
     TOO_SMALL,
     WORK,
-    ZENO,
     ZENO_BURST,
     ZENO_SHRINKING,
     _ext,
     _finite_bounded,
-    _fire,
     _hits,
     _restart,
-    _zeno,
     clock_next,
 )
+from .hybrid_sde_events import _guards_at, _may_fire, _w_at, after_step, grid_index
 from .sde import FINEST_UNITS, MAX_FIXED_STEPS, evaluate, quantise, sde_step
 
 #: A budget of work no run reaches (one call).
 UNBOUNDED = 2**62
-#: blockflow.solvers.sde_crossings.BRIDGE_MISS.
-BRIDGE_MISS = 1e-3
 #: The SDE's own counters (``si``): grid index, next step (units), a rejection just before, rejections,
 #: the record's position, the guard's row, 1 when it stopped on a non-finite value (0: past the bound).
 AT, UNITS, JUST_REJECTED, REJECTED, J_REC, STOP_ROW, STOP_NONFINITE = range(7)
@@ -76,22 +70,6 @@ N_SI = 7
 #: The SDE's own times (``sf``): the guard's stop (NaN: none), the step's start and stage (for a message).
 STOP_T, POINT_T, PROBE_T = range(3)
 N_SF = 3
-_EPS = np.finfo(np.float64).eps
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def grid_index(t, t0, span):
-    """``BrownianTree.index``: the grid index nearest to ``t`` (half to even, clipped)."""
-    n_grid = 1 << GRID_LEVEL
-    k = np.rint((t - t0) / span * n_grid)
-    return int(min(max(k, 0.0), float(n_grid)))
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
-def _w_at(P, st, kk, w, i):
-    """``W`` (and ``∫W``) of the column at grid index ``kk`` (zero without noise)."""
-    if P[12]:
-        tree_at(kk, st[12], st[13], st[14][0], P[9], P[13], P[14], w, i)
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
@@ -104,246 +82,6 @@ def _next_boundary(P, m, gk, t):
     if not np.isfinite(t_next):
         return 1 << GRID_LEVEL, t0 + span
     return max(grid_index(t_next, t0, span), grid_index(t, t0, span) + 1), t_next
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
-def _guards_at(m, t, y, k, g):
-    eval_guards(m[0], t, y, k, g, np.inf)
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _may_cross(directions, g_s, g_u, length, armed, intensity):
-    """``BridgeSearch.may_cross`` of one column."""
-    for e in range(directions.size):
-        if not armed[e]:
-            continue
-        if crossed(directions[e], g_s[e], g_u[e]):
-            return True
-        chance = np.exp(-2.0 * g_s[e] * g_u[e] / (intensity[e] * length))
-        if g_s[e] * g_u[e] > 0 and intensity[e] > 0 and chance > BRIDGE_MISS:
-            return True
-    return False
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _hit_now(directions, g_s, g_u, armed):
-    for e in range(directions.size):
-        if armed[e] and crossed(directions[e], g_s[e], g_u[e]):
-            return True
-    return False
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _bridge(P, st, kk, step, x):
-    """The path at grid index ``kk`` of the step: the line plus ``g_a`` times the bridge."""
-    t_a, y_a, t_b, y_b, ka, kb, w_a, w_b, g = step
-    wk = st[20]
-    w_s, i_s = wk[9], wk[10]
-    theta = (kk - ka) / (kb - ka)
-    for i in range(x.size):
-        x[i] = y_a[i] + theta * (y_b[i] - y_a[i])
-    _w_at(P, st, kk, w_s, i_s)
-    rows = P[11]
-    for r in range(rows.size):
-        x[rows[r]] += g[r] * ((w_s[r] - w_a[r]) - theta * (w_b[r] - w_a[r]))
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def bridge_first(P, m, st, step, g_a, g_b, armed, ends):
-    """``BridgeSearch.first`` of one column: whether a guard crossed in the step, and the first interval that
-    crossed (at ``P[18]`` grid units) in ``ends`` ``(x_s, g_s, x_u, g_u)``; returns ``(found, t_s, t_u)``."""
-    t_a, y_a, t_b, y_b, ka, kb, w_a, w_b, g = step
-    directions, rows = m[8], P[11]
-    wk = st[20]
-    k = st[1]
-    x_lo, g_lo, x_hi, g_hi = ends
-    n, E = y_a.size, directions.size
-    x_mid, g_mid, base, intensity = wk[11], wk[12], wk[13], wk[14]
-    stack_k, stack_x, stack_g = wk[15], wk[16], wk[17]
-    h = t_b - t_a
-    _guards_at(m, t_a, y_a, k, base)
-    for e in range(E):
-        intensity[e] = 0.0
-    for r in range(rows.size):
-        for i in range(n):
-            x_mid[i] = y_a[i]
-        x_mid[rows[r]] += g[r] * np.sqrt(h)
-        _guards_at(m, t_a, x_mid, k, g_mid)
-        for e in range(E):
-            intensity[e] += (g_mid[e] - base[e]) ** 2
-    for e in range(E):
-        intensity[e] = intensity[e] / h
-    span_units = kb - ka
-    lo, hi = ka, kb
-    for i in range(n):
-        x_lo[i], x_hi[i] = y_a[i], y_b[i]
-    for e in range(E):
-        g_lo[e], g_hi[e] = g_a[e], g_b[e]
-    depth = 0
-    while True:
-        t_lo = t_a + (lo - ka) / span_units * (t_b - t_a)
-        t_hi = t_a + (hi - ka) / span_units * (t_b - t_a)
-        need = _may_cross(directions, g_lo, g_hi, t_hi - t_lo, armed, intensity)
-        split = need and hi - lo > P[18]
-        if need and not split and _hit_now(directions, g_lo, g_hi, armed):
-            return True, t_lo, t_hi
-        if not split:
-            if depth == 0:
-                return False, t_lo, t_hi
-            depth -= 1             # the next right half still to visit
-            lo = hi
-            for i in range(n):
-                x_lo[i] = x_hi[i]
-                x_hi[i] = stack_x[depth, i]
-            for e in range(E):
-                g_lo[e] = g_hi[e]
-                g_hi[e] = stack_g[depth, e]
-            hi = stack_k[depth]
-            continue
-        mid = (lo + hi) // 2
-        _bridge(P, st, mid, step, x_mid)
-        _guards_at(m, t_a + (mid - ka) / span_units * (t_b - t_a), x_mid, k, g_mid)
-        stack_k[depth] = hi
-        for i in range(n):
-            stack_x[depth, i] = x_hi[i]
-            x_hi[i] = x_mid[i]
-        for e in range(E):
-            stack_g[depth, e] = g_hi[e]
-            g_hi[e] = g_mid[e]
-        hi = mid
-        depth += 1
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _bisect(m, e, direction, t_s, x_s, t_u, x_u, g_start, k, x, g):
-    """``HybridSteps._bisect`` of one column: the fraction of ``[t_s, t_u]`` where guard ``e`` crossed."""
-    lo, hi = 0.0, 1.0
-    side = np.sign(g_start)
-    for _ in range(60):
-        if hi - lo <= 4 * _EPS:
-            break
-        mid = 0.5 * (lo + hi)
-        for i in range(x.size):
-            x[i] = x_s[i] + mid * (x_u[i] - x_s[i])
-        _guards_at(m, t_s + mid * (t_u - t_s), x, k, g)
-        v = g[e]
-        if direction == 0:
-            past = v == 0 or np.sign(v) != side
-        elif direction > 0:
-            past = v >= 0
-        else:
-            past = v <= 0
-        if past:
-            hi = mid
-        else:
-            lo = mid
-    return hi
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _settle(st, g_new, go_on):
-    """The guards at the step's end: the last nonzero values, and which are armed."""
-    armed, g_last = st[15], st[16]
-    for e in range(g_new.size):
-        if g_new[e] != 0:
-            g_last[e] = g_new[e]
-        armed[e] = (g_new[e] != 0) if go_on else (armed[e] or g_new[e] != 0)
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def after_step(P, m, st, step, y_new):
-    """``HybridSteps.after_step`` of one column: the events of the step into ``y_new`` (and ``k``).
-
-    Returns ``(t_star, jumped)``: the events' time (inf: none) and whether the column goes on after them
-    on the rest of the step (its start in the jump buffers ``wk[5:9]``). A terminal event or Zeno sets
-    the column's status; a NaN guard ends the run (``GUARD_NAN``)."""
-    t_a, y_a, t_b, y_b, ka, kb, w_a, w_b, g = step
-    y, k, cnt, fl = st[0], st[1], st[3], st[4]
-    armed, g_last, wk = st[15], st[16], st[20]
-    directions = m[8]
-    E, n = directions.size, y_new.size
-    g_b = wk[0]
-    _guards_at(m, t_b, y_new, k, g_b)
-    bad = first_nan(g_b)
-    if bad >= 0:
-        cnt[STATUS], fl[T_STOP] = GUARD_NAN, t_b
-        st[9][0], st[10][0] = bad, t_b
-        return np.inf, False
-    ends = (wk[1], wk[2], wk[3], wk[4])
-    x_s, g_s, x_u, g_u = ends
-    if P[12] and P[11].size:
-        found, t_s, t_u = bridge_first(P, m, st, step, g_last, g_b, armed, ends)
-    else:
-        found = _hit_now(directions, g_last, g_b, armed)
-        t_s, t_u = t_a, t_b
-        for i in range(n):
-            x_s[i], x_u[i] = y_a[i], y_new[i]
-        for e in range(E):
-            g_s[e], g_u[e] = g_last[e], g_b[e]
-    if not found:
-        for e in range(E):
-            armed[e] = armed[e] or g_b[e] != 0
-            if g_b[e] != 0:
-                g_last[e] = g_b[e]
-        return np.inf, False
-    s_hit = np.full(E, np.inf)
-    x, gx = wk[11], wk[12]
-    for e in range(E):
-        if armed[e] and crossed(directions[e], g_s[e], g_u[e]):
-            s_hit[e] = _bisect(m, e, directions[e], t_s, x_s, t_u, x_u, g_s[e], k, x, gx)
-    s_star = np.inf
-    for e in range(E):
-        s_star = min(s_star, s_hit[e])
-    t_star = t_s + s_star * (t_u - t_s)
-    fired = st[19]
-    terminal = False
-    zeno = False
-    detail, detail_f = st[9], st[10]
-    scratch, scratch_f = wk[18], wk[19]
-    for e in range(E):
-        fired[e] = np.isfinite(s_hit[e]) and s_hit[e] <= s_star + 4 * _EPS
-        if fired[e]:
-            _event_add(st[7], cnt, t_star, e)
-            if _zeno(st[17], st[18], cnt, fl, e, t_star, scratch, scratch_f):
-                if not zeno:
-                    detail[0], detail[1], detail_f[0] = scratch[0], scratch[1], scratch_f[0]
-                zeno = True
-            if m[7][e, 2]:
-                if not terminal:
-                    detail[2] = e
-                terminal = True
-    for i in range(n):
-        y[i] = x_s[i] + s_star * (x_u[i] - x_s[i])
-    _fire(m, t_star, y, k, fired, st[21])
-    _restart(m, t_star, y, k, st[21])
-    if zeno or terminal:
-        cnt[STATUS], fl[T_STOP] = (ZENO if zeno else TERMINATED), t_star
-        for i in range(n):
-            y_new[i] = y[i]
-    else:
-        _rest_of_step(P, m, st, t_star, kb, t_b, w_b, y_new)
-    _guards_at(m, t_b, y_new, k, g_b)
-    _settle(st, g_b, not (zeno or terminal))
-    return t_star, not (zeno or terminal)
-
-
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def _rest_of_step(P, m, st, t_star, kb, t_b, w_b, y_new):
-    """One Euler-Maruyama step from ``(t*, x+)`` (in ``y``) to ``t_b`` on the column's path; its start kept
-    in ``wk[5:9]`` (``x+``, ``f``, ``g``, ``W(t*)``) for the samples recorded after ``t*``."""
-    y, k, cnt, wk = st[0], st[1], st[3], st[20]
-    x_plus, f_j, g_j, w_star = wk[5], wk[6], wk[7], wk[8]
-    evaluate(m[0], t_star, y, k, P[12], f_j, g_j)
-    cnt[NFEV] += 1
-    for i in range(y.size):
-        x_plus[i] = y[i]
-        y_new[i] = y[i] + f_j[i] * (t_b - t_star)
-    rows = P[11]
-    if rows.size and P[12]:
-        _w_at(P, st, grid_index(t_star, P[8], P[9]), w_star, wk[10])
-        for r in range(rows.size):
-            y_new[rows[r]] += g_j[r] * (w_b[r] - w_star[r])
-    wk[21][0] = t_star
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", inline="always")
@@ -533,7 +271,7 @@ def _accept(P, m, st, at, b, t, tb, boundary, x_new, t_probe, probe):
         k_pre[i] = k[i]
     step = (t, y_a, tb, y_path, at, b, w_a, w_b, g)
     t_cut, jumped = np.inf, False
-    if m[8].size and alive:
+    if m[8].size and alive and _may_fire(P, m, st, step, x_new):
         t_star, jumped = after_step(P, m, st, step, x_new)
         if cnt[STATUS] == GUARD_NAN:
             return

@@ -18,6 +18,8 @@ from blockflow import Block, Diagram, compile, simulate
 pytest.importorskip("numba")
 
 from blockflow.compiled import slices  # noqa: E402
+from blockflow.compiled.kernels import hybrid_sde, hybrid_sde_events  # noqa: E402
+from blockflow.solvers import sde, sde_crossings  # noqa: E402
 
 
 class Walk(Block):
@@ -124,6 +126,11 @@ def unstable_loop() -> Diagram:
     for a, b in [("n.y", "sum.u0"), ("p.y", "sum.u1"), ("sum.y", "zoh.u"), ("zoh.y", "p.u")]:
         d.connect(a, b)
     return d
+
+
+def test_the_kernel_keeps_the_references_constants():
+    assert hybrid_sde_events.BRIDGE_MISS == sde_crossings.BRIDGE_MISS
+    assert hybrid_sde.FINEST_UNITS == sde._FINEST_UNITS and hybrid_sde.MAX_FIXED_STEPS == sde.MAX_FIXED_STEPS
 
 
 def assert_same_run(numba, python) -> None:
