@@ -295,7 +295,9 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
     runs in slices of time, :func:`_one_adaptive_column`)."""
     t0, span = start
     c = columns
-    atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)))
+    # A copy, always: for one state the broadcast view is already contiguous, and a read-only array
+    # would make numba compile a second version of every kernel.
+    atol = np.broadcast_to(np.asarray(atol, dtype=float), (c.n,)).copy()
     first_units = sde._quantise(2**GRID_LEVEL // 1000)
     marks = _FIRST_TRY_MARKS
     while True:
