@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from numba.typed import List
 
 from .calls import call4, call5
 from .hybrid_events import N_FRACTIONS, tolerance
+from .hybrid_record import Record
 from .rk import rk_value
 
 RUNNING, SUCCESS, DIVERGED, TOO_SMALL, STEP_LIMIT, NONFINITE, TERMINATED, ZENO, GUARD_NAN = range(-1, 8)
@@ -148,15 +148,17 @@ def _hits(m, t, y, k, gk, sc):
 def _add(bufs, cnt, t, row):
     """Record ``row`` at ``t`` (``bufs[0]`` times, ``bufs[1]`` rows, doubled when full)."""
     i = cnt[N_REC]
-    if i >= bufs[0].shape[0]:
-        ts, rows = bufs[0], bufs[1]
+    ts, rows = bufs[0], bufs[1]
+    if i >= ts.shape[0]:
         ts2 = np.empty((2 * ts.shape[0], 1))
         rows2 = np.empty((2 * rows.shape[0], rows.shape[1]))
         ts2[:i] = ts
         rows2[:i] = rows
         bufs[0], bufs[1] = ts2, rows2
-    bufs[0][i, 0] = t
-    bufs[1][i, :] = row
+        ts, rows = ts2, rows2
+    ts[i, 0] = t
+    for j in range(row.size):       # a loop: a slice assignment goes through numpy's broadcasting machinery
+        rows[i, j] = row[j]
     cnt[N_REC] = i + 1
 
 
@@ -304,10 +306,7 @@ def open_run(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk
     detail = np.full(3, -1, dtype=np.int64)
     detail_f = np.zeros(2)
     cap = 64 if record_steps else max(t_eval.size, 1)
-    bufs = List()
-    bufs.append(np.empty((cap, 1)))
-    bufs.append(np.empty((cap, n_ext)))
-    bufs.append(np.empty((16, 2)))
+    bufs = Record(np.empty((cap, 1)), np.empty((cap, n_ext)), np.empty((16, 2)))     # see .hybrid_record
     # w1: f, y_new, f_new, points (and scratch), ybuf, g_last, two rows of the record, Zeno's burst, guards,
     # where a guard was NaN
     w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(max(N_FRACTIONS, n)), np.empty(n), np.zeros(E),
