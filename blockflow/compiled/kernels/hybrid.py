@@ -470,13 +470,8 @@ def hybrid_batch(m, tab, t0, t1, Y0, K0, rtol, atol, max_step, first_step, t_eva
     D = np.zeros((B, 3), dtype=np.int64)
     DF = np.zeros((B, 2))
     for b in prange(B):
-        # Each column on its own copies of the tables: shared arrays would have their reference counts
-        # updated by every thread at every call (one cache line bounced between the cores: a batch on two
-        # threads took 14x the time of one thread).
-        mb = (m[0].copy(), m[1].copy(), m[2].copy(), m[3].copy(), m[4].copy(), m[5].copy(), m[6].copy(),
-              m[7].copy(), m[8].copy(), m[9].copy(), m[10].copy())
-        out = hybrid_column(mb, tab, t0, t1, Y0[b].copy(), K0[b].copy(), rtol, atol.copy(), max_step, first_step,
-                            t_eval.copy(), n_t < 0, bound, max_steps, stops.copy(), gk0.copy(), n_t >= 0)
+        out = hybrid_column(m, tab, t0, t1, Y0[b].copy(), K0[b].copy(), rtol, atol, max_step, first_step, t_eval,
+                            n_t < 0, bound, max_steps, stops, gk0, n_t >= 0)
         rows, events = out[1], out[2]
         for i in range(rows.shape[0]):
             R[b, i, :] = rows[i]

@@ -305,14 +305,9 @@ def ode_batch(fns, tab, t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval,
     n_steps = np.zeros(B, dtype=np.int64)
     for b in prange(B):
         # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
-        # The column's own copies of what it reads (a row of K back after: the model notes a failure there).
-        # Shared arrays would have their reference counts updated by both threads at every call: one cache
-        # line bounced between the cores.
-        kb = K[b].copy()
-        out = ode_column(fns.copy(), tab, t0, t1, X0[b].copy(), kb, rtol, atol.copy(), max_step, first_step,
-                         t_eval.copy(), m < 0, bound, t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_),
-                         np.zeros(0), np.empty((tab.n_dense, n)), np.empty(2))
-        copy_into(K[b], kb)
+        out = ode_column(fns, tab, t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
+                         t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
+                         np.empty((tab.n_dense, n)), np.empty(2))
         r = out[2]
         copy_rows(YS[b], out[1], r)
         copy_into(X_stop[b], out[5])
