@@ -102,7 +102,7 @@ from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 UNBOUNDED = 2**62
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _finite(y):
     """Whether every element of ``y`` is finite (a loop: ``np.isfinite`` would allocate every step)."""
     for i in range(y.size):
@@ -154,7 +154,7 @@ def _fire_events(m, t, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc,
     return AT_EVENT
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _guard_nan(cnt, fl, detail, detail_f, t, e):
     cnt[STATUS], fl[T_STOP] = GUARD_NAN, t
     detail[0], detail_f[0] = e, t
@@ -200,7 +200,7 @@ def _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, arme
     return h_abs
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _advance(m, tab, t, t_b, y, k, h_abs, rtol, atol, max_step, cnt, fl, w1, w2):
     """One accepted step from ``t`` (its dense output in ``w2[1]``): ``(t_new, h_abs)``, NaN when the step
     size collapsed; a segment without continuous states steps in time only (``_Still``)."""
@@ -346,7 +346,7 @@ def _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2
                    batch)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _next_stop(stops, t, t1):
     i = np.searchsorted(stops, t + tolerance(t), side="right")
     return stops[i] if i < stops.size else t1

@@ -29,14 +29,14 @@ __all__ = ["GUARD_FRACTIONS", "N_FRACTIONS", "crossed", "eval_guards", "first_na
 BRACKET_STEPS = 200
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def tolerance(t):
     """Times closer than this are one instant (``8 * spacing(max(|t|, 1))``)."""
     a = max(abs(t), 1.0)
     return 8 * (np.nextafter(a, np.inf) - a)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def crossed(direction, ga, gb):
     """A guard went from ``ga`` (nonzero) to the other side of zero, or onto it, in its direction."""
     rising = ga < 0 and gb >= 0
@@ -44,13 +44,13 @@ def crossed(direction, ga, gb):
     return rising if direction > 0 else falling if direction < 0 else (rising or falling)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def eval_guards(fns, t, y, k, g, t_limit):
     """Every guard at ``min(t, t_limit)`` into ``g``."""
     call4(fns[2], t if t < t_limit else t_limit, y, k, g)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def first_nan(g):
     """The first NaN guard's index, -1 when none."""
     for e in range(g.size):
@@ -59,7 +59,7 @@ def first_nan(g):
     return -1
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _sign(v):
     if v > 0:
         return 1.0
@@ -68,7 +68,7 @@ def _sign(v):
     return v          # 0, or NaN
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def guard_at(fns, tab, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g):
     """Guard ``e`` at ``t`` on the step's dense output."""
     rk_value(tab, t_old, h, y_old, Q, t, ybuf)
@@ -76,7 +76,7 @@ def guard_at(fns, tab, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g):
     return g[e]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybuf, g):
     """The crossing of guard ``e`` in ``(a, b]``: the right end of a bracket 4 rounding units wide."""
     lo, hi, glo, ghi = a, b, ga, gb

@@ -38,7 +38,7 @@ T_STOP, LAST_STEP, LEFT, SPAN, T_NOW, T_A, T_B, H_ABS = range(8)
 N_FL = 8
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _ext(m, y, k, out):
     """``[x; h]``: the whole state and the held outputs."""
     xmap, hslots = m[1], m[2]
@@ -49,7 +49,7 @@ def _ext(m, y, k, out):
         out[xmap.size + i] = k[hslots[i]]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _set_x(m, y, k, ext):
     """The state part of ``ext`` back into ``y`` and ``k``."""
     xmap = m[1]
@@ -61,7 +61,7 @@ def _set_x(m, y, k, ext):
             k[-j - 1] = ext[i]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _block(m, r, y, k, xb, scatter):
     """Leaf row ``r``'s states from (``scatter`` False) or into (True) ``y`` and ``k``."""
     xmap, leaves = m[1], m[3]
@@ -77,7 +77,7 @@ def _block(m, r, y, k, xb, scatter):
             xb[j] = y[i] if i >= 0 else k[-i - 1]
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _apply(m, r, addr, t, y, k, yu, ku, sc):
     """``x+ = f(t, xb, u, k)`` of leaf row ``r`` with its inputs from ``(yu, ku)``, into ``(y, k)``."""
     u, xb, xnew = sc[0], sc[1], sc[2]
@@ -91,7 +91,7 @@ def _apply(m, r, addr, t, y, k, yu, ku, sc):
     _block(m, r, y, k, xnew, True)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _restart(m, t, y, k, sc):
     """``on_restart`` of every leaf that has one, in the graph's order, each with the inputs of now."""
     restarts = m[4]
@@ -100,7 +100,7 @@ def _restart(m, t, y, k, sc):
         _apply(m, r, m[3][r, RESTART], t, y, k, y, k, sc)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def clock_next(m, gk, t1):
     """The next hit time (inf when none is left in the span)."""
     periods, offsets = m[9], m[10]
@@ -113,7 +113,7 @@ def clock_next(m, gk, t1):
     return best
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _hits(m, t, y, k, gk, sc):
     """The sample hits due at ``t``, every rate at once: outputs ``y[k]`` (held from now on), then the
     updates ``x[k+1]``; the counters advance. True when some leaf was due."""
@@ -162,7 +162,7 @@ def _add(bufs, cnt, t, row):
     cnt[N_REC] = i + 1
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _due(t_eval, cnt, t, inclusive):
     """The end (exclusive) of the requested times not recorded yet up to ``t``."""
     j = cnt[J_EVAL]
@@ -189,7 +189,7 @@ def _take_dense(m, tab, bufs, cnt, t_eval, stop, t_old, h, y_old, Q, y, k, ybuf,
     cnt[J_EVAL] = stop
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _finite_bounded(m, y, k, bound):
     """0: the state is finite and inside the bound; 1: some element is not finite; 2: past the bound."""
     xmap = m[1]
@@ -204,7 +204,7 @@ def _finite_bounded(m, y, k, bound):
     return 2 if over else 0
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _zeno(zh, zr, cnt, fl, e, t, detail, detail_f):
     """Note event ``e`` at ``t`` (``ZenoWatch.add``); True, with ``detail`` saying why, when events accumulate.
 
