@@ -46,8 +46,8 @@ EVENT_ROOM = 256
 
 @njit(cache=True)
 def _buffers(bufs):
-    """The kernel's three record buffers (times, rows, events) out of its typed list: indexing a typed list
-    from Python compiles numba's getitem anew in every process (~0.3 s), this loads from the disk cache."""
+    """The kernel's three record buffers (times, rows, events) out of its :class:`~.kernels.hybrid_record.Record`,
+    in one cached call (indexing it from Python would call into compiled code three times)."""
     return bufs[0], bufs[1], bufs[2]
 
 
@@ -141,8 +141,10 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
     stops = np.unique(np.asarray([s for s in stops if t0 < s < t1] + [t1], dtype=float))
     Y0, K0 = _start(model, system, info, t0, x0)
     atol_arr = np.asarray(atol, dtype=float)
-    atol_vec = np.ascontiguousarray(np.broadcast_to(atol_arr if atol_arr.ndim == 0 else atol_arr[info.continuous],
-                                                    (info.continuous.size,)))
+    # A copy, always: for one continuous state the broadcast view is already contiguous, and a read-only
+    # array would make numba compile a second version of every hybrid kernel.
+    atol_vec = np.broadcast_to(atol_arr if atol_arr.ndim == 0 else atol_arr[info.continuous],
+                               (info.continuous.size,)).copy()
     run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
     result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval, progress)

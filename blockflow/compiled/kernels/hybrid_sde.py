@@ -28,7 +28,6 @@ import math
 
 import numpy as np
 from numba import njit, prange
-from numba.typed import List
 
 from .brownian import GRID_LEVEL, grid_time, tree_chain, tree_root
 from .hybrid_events import tolerance
@@ -58,6 +57,7 @@ from .hybrid_instants import (
     _restart,
     clock_next,
 )
+from .hybrid_record import Record
 from .hybrid_sde_events import _guards_at, _may_fire, _w_at, after_step, grid_index
 from .sde import FINEST_UNITS, MAX_FIXED_STEPS, evaluate, quantise, sde_step
 
@@ -308,10 +308,7 @@ def sde_open(P, m, y0, k0, gk0, path):
     cnt[STATUS] = RUNNING
     fl[SPAN], fl[T_NOW], fl[T_STOP] = P[9], t0, t0
     si[UNITS] = P[4]
-    bufs = List()
-    bufs.append(np.empty((1, 2)))
-    bufs.append(np.empty((1, 2)))
-    bufs.append(np.empty((16, 2)))
+    bufs = Record(np.empty((1, 2)), np.empty((1, 2)), np.empty((16, 2)))     # the ODE driver's (see .hybrid_record)
     detail = np.full(3, -1, dtype=np.int64)
     detail_f = np.zeros(2)
     t_eval = P[16]
