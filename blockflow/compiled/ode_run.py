@@ -4,9 +4,9 @@
 
 One run is one kernel call, or several in slices of time for a long one
 (:func:`.slices.run_in_slices`: the progress bar moves and Ctrl-C stops it
-between two, the result the same); with sample hits, events, breakpoints or
-``tstops`` it is the hybrid loop with one kernel call per segment
-(:mod:`.hybrid_run`). A parameter
+between two, the result the same). A run with sample hits, events,
+breakpoints or ``tstops`` is the hybrid driver's (:mod:`.hybrid_run`),
+which :mod:`blockflow.run.dispatch` chooses. A parameter
 batch runs every variant on its own steps in parallel, recorded at
 ``t_eval`` (default: :data:`~blockflow.solvers.ode_batch.DEFAULT_SAMPLES`
 times), as :func:`~blockflow.solvers.ode_batch.solve_batch` does; the
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..runtime.backend import BackendError
 from ..solvers import ode as _ode
 from ..solvers import ode_batch as _columns
 from ..solvers.hybrid import needs_hybrid_loop
@@ -33,13 +34,17 @@ _END_WORDS = ("success", "diverged", "failed", "limit")
 
 
 def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45", rtol=1e-6, atol=1e-9,
-                       max_step=np.inf, first_step=None, t_eval=None, bound=1e6, progress=None,
-                       tstops=()) -> Solution:
+                       max_step=np.inf, first_step=None, t_eval=None, bound=1e6, progress=None) -> Solution:
     """Integrate ``system`` with the compiled explicit ``method`` ("RK23", "RK45" or "DOP853").
 
-    The same arguments and result as :func:`blockflow.solvers.ode.solve_ode`
-    (with ``tstops`` and the system's breakpoints handled as the hybrid loop
-    does), computed by the compiled kernels.
+    The same arguments and result as :func:`blockflow.solvers.ode.solve_ode`, computed by the compiled
+    kernels, for a smooth system (a hybrid one, or a run with ``tstops``, is the hybrid driver's:
+    :func:`.hybrid_run.solve_hybrid_compiled`; :mod:`blockflow.run.dispatch` chooses).
+
+    Raises
+    ------
+    BackendError
+        A system that needs the hybrid loop.
     """
     t0, t1 = float(tspan[0]), float(tspan[1])
     _ode._check_steps(first_step, max_step, tspan)
@@ -48,12 +53,11 @@ def solve_ode_compiled(model: CompiledModel, system, tspan, x0, *, method="RK45"
     _ode.check_start(x0, bound)
     n = system.n_states
     atol_vec = np.broadcast_to(np.asarray(atol, dtype=float), (n,)).copy()
-    if needs_hybrid_loop(system, t0, t1, tstops):
-        from .hybrid_run import solve_hybrid_compiled
-
-        return solve_hybrid_compiled(model, system, tspan, x0, method=method, rtol=rtol, atol=atol,
-                                     max_step=max_step, first_step=first_step, t_eval=t_eval, bound=bound,
-                                     tstops=tstops, progress=progress)
+    if needs_hybrid_loop(system, t0, t1, ()):
+        # simulate()'s dispatch table sends these to the hybrid driver; a direct call is a mistake.
+        raise BackendError("solve_ode_compiled runs smooth systems only; this one has sample hits, breakpoints "
+                           "or events: call blockflow.compiled.hybrid_run.solve_hybrid_compiled (simulate() "
+                           "chooses it by itself)")
     if system.param_batch:
         return _batch(model, system, (t0, t1), x0, method, rtol, atol_vec, max_step, first_step, t_eval, bound,
                       progress)

@@ -90,7 +90,7 @@ _FIRST_TRY_MARKS = 2**20
 
 def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | None, rtol: float, atol,
                        t_eval, n_paths: int, seed, bound: float, noise: bool = True, first_path: int = 0,
-                       lockstep: bool = False, progress=None, tstops=()) -> Solution:
+                       lockstep: bool = False, progress=None, tstops=(), hybrid: bool | None = None) -> Solution:
     """Integrate ``system`` as an SDE on the compiled kernels of ``model``.
 
     The arguments and the :class:`~blockflow.solvers.solution.Solution` are those of
@@ -114,6 +114,9 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
         or of a hybrid run of one column.
     tstops : sequence of float
         Extra step boundaries (a hybrid run).
+    hybrid : bool or None
+        Whether the run needs the hybrid driver, as :mod:`blockflow.run.dispatch` decided it (None: decided
+        here, for a direct call).
 
     Returns
     -------
@@ -134,7 +137,9 @@ def solve_sde_compiled(model, system, tspan, x0, *, method: str, dt: float | Non
     formula = _Formula.of(kind, noisy, system.is_additive)
     t0, t1 = float(tspan[0]), float(tspan[1])
     span = t1 - t0
-    if needs_hybrid_loop(system, t0, t1, tstops):
+    if hybrid is None:      # a direct call: simulate()'s dispatch table says which
+        hybrid = needs_hybrid_loop(system, t0, t1, tstops)
+    if hybrid:
         # Sample hits, breakpoints, tstops, events: the hybrid driver's SDE segment, every column on its own.
         from .hybrid_sde_run import solve_hybrid_sde_compiled
 

@@ -45,9 +45,11 @@ def _table() -> dict[RunKind, Callable]:
     table = {}
     for size in ("one", "batch"):
         for timing in ("smooth", "hybrid"):
-            # Compiled: one kernel loop per equation; instants in the hybrid loop with compiled segments.
-            table[RunKind("ode", timing, size, "numba")] = runners.compiled_ode
-            table[RunKind("sde", timing, size, "numba")] = runners.sde
+            # Compiled: the RK kernel loop for smooth runs, the hybrid driver (instants inside the kernel) for
+            # the others; the reference SDE loop takes both.
+            table[RunKind("ode", timing, size, "numba")] = (
+                runners.compiled_ode if timing == "smooth" else runners.compiled_hybrid)
+            table[RunKind("sde", timing, size, "numba")] = runners.sde if timing == "smooth" else runners.sde_hybrid
             table[RunKind("sde", timing, size, "python")] = runners.sde
         table[RunKind("ode", "smooth", size, "python")] = runners.ode       # solve_ivp; an RK batch: a run per column
         table[RunKind("ode", "hybrid", size, "python")] = runners.hybrid

@@ -76,18 +76,29 @@ def hybrid(system, options, start, batch_shape, bar, model) -> SimulationResult:
 
 
 def compiled_ode(system, options, start, batch_shape, bar, model) -> SimulationResult:
-    """The compiled ODE loop (:mod:`blockflow.compiled.ode_run`): one run, or a batch's columns in parallel;
-    with instants, the hybrid loop with compiled segments (:mod:`blockflow.compiled.hybrid_run`)."""
+    """The compiled ODE loop (:mod:`blockflow.compiled.ode_run`): one run, or a batch's columns in parallel."""
     from ..compiled.ode_run import solve_ode_compiled
 
     method = SCIPY_TWINS.get(options.method, options.method)     # "dopri5" is the RK45 loop's method
     sol = solve_ode_compiled(model, system, options.tspan, start, method=method, progress=bar,
-                             tstops=options.tstops, **_ode_steps(options))
+                             **_ode_steps(options))
     return _ode_result(sol, system, options, batch_shape)
 
 
-def sde(system, options, start, batch_shape, bar, model) -> SimulationResult:
-    """An SDE run: blockflow's SDE loop on numpy (:mod:`blockflow.solvers.sde`), or the compiled one."""
+def compiled_hybrid(system, options, start, batch_shape, bar, model) -> SimulationResult:
+    """The compiled hybrid driver (:mod:`blockflow.compiled.hybrid_run`): instants inside the kernel, one
+    column per call, a batch's columns in parallel, each on its own instants."""
+    from ..compiled.hybrid_run import solve_hybrid_compiled
+
+    method = SCIPY_TWINS.get(options.method, options.method)
+    sol = solve_hybrid_compiled(model, system, options.tspan, start, method=method, progress=bar,
+                                tstops=options.tstops, **_ode_steps(options))
+    return _ode_result(sol, system, options, batch_shape)
+
+
+def sde(system, options, start, batch_shape, bar, model, hybrid: bool = False) -> SimulationResult:
+    """An SDE run: blockflow's SDE loop on numpy (:mod:`blockflow.solvers.sde`), or the compiled one (with
+    ``hybrid``, as the dispatch table says: the hybrid driver's SDE segment)."""
     common = {"method": options.method, "dt": options.dt, "rtol": options.rtol, "atol": options.atol,
               "t_eval": options.t_eval, "n_paths": options.n_paths, "seed": options.seed,
               "bound": options.divergence_bound, "noise": options.noise, "first_path": options.first_path,
@@ -95,7 +106,8 @@ def sde(system, options, start, batch_shape, bar, model) -> SimulationResult:
     if model is not None:
         from ..compiled.sde_run import solve_sde_compiled
 
-        sol = solve_sde_compiled(model, system, options.tspan, start, tstops=options.tstops, **common)
+        sol = solve_sde_compiled(model, system, options.tspan, start, tstops=options.tstops, hybrid=hybrid,
+                                 **common)
     else:
         sol = solve_sde(system, options.tspan, start, tstops=options.tstops, **common)
     return SimulationResult(sol.t, _shaped(sol.x, batch_shape), system.repeat_batch(options.n_paths), sol.status,
@@ -105,3 +117,8 @@ def sde(system, options, start, batch_shape, bar, model) -> SimulationResult:
                             diverged_at=sol.diverged_at.reshape(batch_shape) if batch_shape else None,
                             events=sol.events, first_path=options.first_path,
                             steps_per_column=_per_column(sol.steps_per_column, batch_shape))
+
+
+def sde_hybrid(system, options, start, batch_shape, bar, model) -> SimulationResult:
+    """A hybrid SDE run (sample hits, breakpoints, tstops, events): :func:`sde` with ``hybrid=True``."""
+    return sde(system, options, start, batch_shape, bar, model, hybrid=True)

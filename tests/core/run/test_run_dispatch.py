@@ -50,7 +50,21 @@ def test_every_kind_has_one_runner():
     assert set(TABLE) == kinds
     assert TABLE[RunKind("ode", "smooth", "one", "python")] is runners.ode
     assert TABLE[RunKind("ode", "hybrid", "batch", "python")] is runners.hybrid
-    assert TABLE[RunKind("ode", "hybrid", "one", "numba")] is runners.compiled_ode
+    # The table decides smooth or hybrid once: the compiled runners do not decide again.
+    assert TABLE[RunKind("ode", "smooth", "batch", "numba")] is runners.compiled_ode
+    assert TABLE[RunKind("ode", "hybrid", "one", "numba")] is runners.compiled_hybrid
+    assert TABLE[RunKind("sde", "smooth", "one", "numba")] is runners.sde
+    assert TABLE[RunKind("sde", "hybrid", "batch", "numba")] is runners.sde_hybrid
+
+
+def test_the_smooth_compiled_loop_refuses_a_hybrid_system():
+    from blockflow.compiled import prepare
+    from blockflow.compiled.ode_run import solve_ode_compiled
+    from blockflow.runtime.backend import BackendError
+
+    system = compile(sampled())
+    with pytest.raises(BackendError, match="solve_hybrid_compiled"):
+        solve_ode_compiled(prepare(system, "numba", "RK45", hybrid=True), system, (0.0, 1.0), system.x0)
 
 
 @pytest.mark.parametrize("model, options, kind, words", [
