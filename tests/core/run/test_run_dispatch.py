@@ -100,7 +100,8 @@ def test_an_sde_run_is_routed_by_its_noise():
     d.connect("r.y", "s.u")
     assert tuple(route(d, n_paths=8, seed=1).kind) == ("sde", "smooth", "batch", "numba")
     assert tuple(route(d, noise=False).kind) == ("ode", "smooth", "one", "numba")
-    assert tuple(route(d, tstops=[0.5], seed=1).kind) == ("sde", "hybrid", "one", "python")
+    # A hybrid SDE runs compiled too (the hybrid driver's SDE segment).
+    assert tuple(route(d, tstops=[0.5], seed=1).kind) == ("sde", "hybrid", "one", "numba")
 
 
 def test_the_result_says_which_backend_ran_and_why_without_a_warning():
