@@ -39,7 +39,7 @@ def _as_float(value, shape, what: str) -> np.ndarray:
         raise BlockEvaluationError(f"{what}: returned complex {value!r}, expected real values of shape {shape}")
     try:
         return np.asarray(np.real(value) if np.iscomplexobj(value) else value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):      # an int past float64 too
         raise BlockEvaluationError(
             f"{what}: returned {type(value).__name__} {value!r}, expected a numeric array of shape {shape}"
         ) from None

@@ -279,7 +279,7 @@ def _check_breakpoints(owner: str, value: Any):
         if isinstance(value, (str, bytes, dict)) or np.iscomplexobj(value) or np.asarray(value).dtype == bool:
             raise TypeError                  # True is no time
         times = np.atleast_1d(np.asarray(value, dtype=float))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):      # an int past float64 is no time either
         raise ParameterError(f"{owner} parameter 'breakpoints': got {value!r}, expected {expected}",
                              name="breakpoints", value=value, block=owner) from None
     if times.ndim != 1 or not np.all(np.isfinite(times)):
@@ -360,7 +360,7 @@ def as_source(name: str, value: Any, width: int) -> Block:
     else:
         try:
             block = Constant(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ParameterError(
                 f"input {name!r}: got {value!r}, expected a source block, a function of t or a number"
             ) from None

@@ -86,6 +86,7 @@ GARBAGE = {
     "[1+2j, 1]": [1 + 2j, 1],
     "nan": float("nan"),
     "ragged": [1.0, [2.0, 3.0]],
+    "10**400": 10**400,                     # an int past float64 (np.asarray(v, float) raises OverflowError)
 }
 
 
