@@ -7,36 +7,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from blockflow import Block, Diagram, simulate
+from blockflow import Diagram, simulate
 from blocks import Noise
 
 pytest.importorskip("numba")
+
+from test_sde_kernels import GBM  # noqa: E402  (d x = mu x dt + sigma x dW, multiplicative: Milstein's formulas)
 
 from blockflow.compiled.kernels import formulas, sde_codegen, sde_unrolled  # noqa: E402
 from blockflow.solvers import sde_methods  # noqa: E402
 
 SCALE = 1.0
-
-
-class Growth(Block):
-    """d x = mu x dt + sigma x dW: multiplicative noise (Milstein's own formulas)."""
-
-    def __init__(self, mu, sigma):
-        super().__init__()
-        self.add_output("y", 1, depends_on=())
-        self.add_state("x", 1, initial=1.0)
-        self.add_param("mu", mu)
-        self.add_param("sigma", sigma)
-        self.add_noise("x", additive=False)
-
-    def output(self, t, x, u, p):
-        return {"y": x}
-
-    def deriv(self, t, x, u, p):
-        return p["mu"] * x
-
-    def diffusion(self, t, x, u, p):
-        return p["sigma"] * x
 
 
 class Renamed(sde_methods.EM):
@@ -93,7 +74,7 @@ def _ou():
 
 def _growth():
     d = Diagram()
-    d.add("b", Growth(0.8, 0.6))
+    d.add("b", GBM(0.8, 0.6))
     return d
 
 

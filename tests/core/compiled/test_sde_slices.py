@@ -19,6 +19,8 @@ from blocks import Noise
 
 pytest.importorskip("numba")
 
+from test_slices import Counting  # noqa: E402  (a progress bar that notes every update)
+
 from blockflow.compiled import sde_run, slices  # noqa: E402
 from blockflow.results import progress as progress_module  # noqa: E402
 
@@ -58,19 +60,6 @@ def assert_identical(a, b) -> None:
     np.testing.assert_array_equal(a.t, b.t)
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.diverged_at, b.diverged_at)
-
-
-class Counting:
-    """A progress bar that notes every time it is told."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        self.times: list[float] = []
-
-    def update(self, t: float) -> None:
-        self.times.append(float(t))
-
-    def close(self) -> None:
-        pass
 
 
 @pytest.fixture
