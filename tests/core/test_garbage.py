@@ -1081,14 +1081,17 @@ def test_known_reproducers(call, expected):
 
 @pytest.mark.parametrize("method", [None, "EM", "Milstein", "SRA1"])
 def test_tiny_dt_is_refused_quickly(method):
-    """dt = 1e-9 on a 10 s SDE span would be 2**34 steps: refused at once, naming the limit."""
+    """dt = 1e-9 on a 10 s SDE span would be 2**34 steps: refused at once, naming the limit.
+
+    "At once" is checked without a clock: the refusal is the option's own
+    ``ParameterError`` (``name="dt"``, the value given), raised while the options
+    are checked, not a run that stopped at the step limit (that is a status).
+    """
     options = {} if method is None else {"method": method}
-    start = time.monotonic()
     out = accepts(simulate, sde_diagram(), (0.0, 10.0), dt=1e-9, timeout=20, **options)
-    elapsed = time.monotonic() - start
     assert isinstance(out, ParameterError), f"dt=1e-9 over 10 s: expected a ParameterError, got {_short(out)}"
     assert re.search(r"step", str(out), re.IGNORECASE), f"the message does not name the step limit: {out}"
-    assert elapsed < 5, f"refusing dt=1e-9 took {elapsed:.1f} s"
+    assert (out.name, out.value) == ("dt", 1e-9), f"refused for another reason: name={out.name!r}, value={out.value!r}"
 
 
 @pytest.mark.parametrize("system, wrapper", [(control.tf([1], [1, 1]), "TransferFunction"),
