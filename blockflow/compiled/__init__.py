@@ -38,12 +38,12 @@ from __future__ import annotations
 
 import re
 import types
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import OptionalDependencyError
-from .writer import ModelCode, NotCompilable, write_model
+from .writer import ModelCode, NotCompilable, model_values, write_model
 
 __all__ = ["BACKENDS", "COMPILED_METHODS", "CompiledModel", "NotCompilable", "compile_stats", "compiled_or_reason",
            "prepare"]
@@ -232,12 +232,39 @@ def compiled_or_reason(system, backend: str, method: str, *, hybrid: bool = Fals
         return None, why or str(exc)
 
 
+#: Generated models kept per compile, one per pattern (as the system's own structures).
+_MODELS_KEPT = 32
+
+
 def _model_of(system) -> CompiledModel:
     """The generated module of ``system``'s structure, with its names bound and its values
-    (kept with the system: a System never changes, and ``with_params`` makes a new one)."""
+    (kept with the system: a System never changes, and ``with_params`` makes a new one).
+
+    The code depends on the pattern only (the traces, which parameters are batched), so the
+    systems derived from one compile (``with_params``, a parameter batch) share the code written
+    for their pattern; only ``k`` is written anew (:func:`.writer.model_values`). A loop over
+    ``simulate(system, params=...)`` then costs what the loop without ``params=`` costs.
+    """
     found = system._structures.get("numba")
     if found is None:
-        found = system._structures["numba"] = _new_model(system)
+        cache = system._shared.setdefault("numba", {})
+        key = system._leaf_values.key()
+        made = cache.get(key)
+        if made is None:
+            if len(cache) >= _MODELS_KEPT:
+                cache.pop(next(iter(cache)))
+            found = _new_model(system)
+            cache[key] = (found, system._p)
+        else:
+            model, written_for = made
+            if model.k.shape[0] == (system.param_batch or 1):
+                # A derived system keeps the dicts of the leaves it did not change (System._derive).
+                changed = [i for i, (a, b) in enumerate(zip(written_for, system._p, strict=True)) if a is not b]
+                k = model_values(model.code, system, base=model.k, leaves=changed)
+            else:
+                k = model_values(model.code, system)
+            found = replace(model, k=k)
+        system._structures["numba"] = found
     return found
 
 

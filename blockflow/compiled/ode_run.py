@@ -92,7 +92,10 @@ def _solution(system, out, method, t1, rtol, atol, bound) -> Solution:
     """The Solution of one column kernel's ``out`` (status and message as :func:`.solvers.ode._ending`)."""
     ts, ys, n_rec, status, t_stop, x_stop, nfev, n_steps, _ = out
     end = _ode._End(_END_WORDS[status], "step size too small" if status == 2 else "", float(t_stop), x_stop)
-    rhs = system.backend(batched=False).rhs
+
+    def rhs(t, y):        # the reference rhs, built only where a failure is replayed (most runs succeed)
+        return system.backend(batched=False).rhs(t, y)
+
     words, message = _ode._ending(system, end, method, rhs, lambda y: y, t1, rtol, atol, bound,
                                   _ode._label_of(system, 0))
     return Solution(ts[:n_rec].copy(), ys[:n_rec].T.copy(), words, message, int(nfev),

@@ -37,9 +37,6 @@ from .refusals import NotCompilable, where
 from .userfunc import fingerprint as _fingerprint
 from .writer_hybrid import hybrid_exports, hybrid_lines, write_hybrid
 
-#: Matrices of a linear form with at most this many entries are written whole, zeros too: a parameter
-#: that becomes 0 (a gain swept through it) then changes no code. Larger ones keep their sparsity.
-DENSE_PART = 64
 #: numpy's error model: 1/0 is inf and sqrt(-1) NaN, as on the Python backend (not an exception).
 _DECORATOR = '@njit(cache=True, error_model="numpy")'
 
@@ -81,6 +78,11 @@ class ModelCode:
     users : frozenset
         The global names of users' functions (opaque calls), which numba compiles with Python's
         error model (:func:`.userfunc.compile_user`); the other names are the code's own helpers.
+    k_sources : tuple
+        What each column of ``k`` holds: ``(leaf, param, element)`` for a parameter's element, None
+        for a place the driver fills (a mode, a held output, the failure record; 0 at the start).
+        :func:`model_values` writes ``k`` for other parameters of the same pattern from it, so a
+        ``with_params`` system reuses the code (its text depends on the pattern only).
     exports : dict
         The functions the kernels call by address (see :mod:`.kernels.calls`): name -> the sizes
         of its array arguments, 3 for :data:`~.kernels.calls.SIGNATURE4` (``rhs``, ``guards``)
@@ -99,32 +101,71 @@ class ModelCode:
     instants: dict = None
     users: frozenset = frozenset()
     exports: dict = None
+    k_sources: tuple = ()
 
     def __post_init__(self) -> None:
         if self.instants is None:
             self.instants = {}
         if self.exports is None:
             self.exports = {}
+        self._by_leaf = None
+
+    def columns_by_leaf(self) -> dict[int, list[tuple[int, str, int]]]:
+        """Leaf -> ``(column, param, element)`` of each of its parameters' places in ``k`` (from :attr:`k_sources`)."""
+        if self._by_leaf is None:
+            found: dict[int, list] = {}
+            for j, source in enumerate(self.k_sources):
+                if source is not None:
+                    found.setdefault(source[0], []).append((j, source[1], source[2]))
+            self._by_leaf = found
+        return self._by_leaf
 
 
 def _variant_params(system) -> list[list[dict]]:
     """Each leaf's ``p`` for each variant (one entry per variant, or one for an unbatched system)."""
-    per_leaf = system._p
     V = system.param_batch or 1
-    out = []
-    for (_, block), p in zip(system.leaves, per_leaf, strict=True):
-        declared = block.params
-        batched = {name for name, v in p.items() if np.ndim(v) > declared[name].default.ndim}
-        if not batched:
-            out.append([p] * V)
-        else:
-            out.append([{name: (v[..., j] if name in batched else v) for name, v in p.items()} for j in range(V)])
-    return out
+    return [_leaf_variants(block, p, V) for (_, block), p in zip(system.leaves, system._p, strict=True)]
+
+
+def _leaf_variants(block, p: dict, V: int) -> list[dict]:
+    """One leaf's ``p`` for each of the ``V`` variants (the same dict V times when none is batched)."""
+    declared = block.params
+    batched = {name for name, v in p.items() if np.ndim(v) > declared[name].default.ndim}
+    if not batched:
+        return [p] * V
+    return [{name: (v[..., j] if name in batched else v) for name, v in p.items()} for j in range(V)]
 
 
 def _distinct(ps: list[dict]) -> list[dict]:
     """A leaf's parameters per variant, or just the one when they are not batched (every entry the same dict)."""
     return ps if ps[1:] and ps[1] is not ps[0] else ps[:1]
+
+
+def _element(ps: list[dict], name: str, i: int, V: int) -> np.ndarray:
+    """``(V,)``: element ``i`` of parameter ``name`` in each variant (one value broadcast when unbatched)."""
+    values = np.array([np.ravel(np.asarray(p[name], dtype=float))[i] for p in _distinct(ps)])
+    return values if values.size == V else np.broadcast_to(values[0], (V,))
+
+
+def model_values(code: ModelCode, system, base: np.ndarray | None = None, leaves=None) -> np.ndarray:
+    """``(V, nk)``: the ``k`` that :func:`write_model` would write for ``system``, whose pattern is the one
+    ``code`` was written for (``system._leaf_values.key()``): the same text, other values.
+
+    With ``base`` (a ``k`` of the same V) only the columns of ``leaves`` are written anew in a copy of it.
+    """
+    V = system.param_batch or 1
+    if base is None:
+        k, leaves = np.zeros((V, max(len(code.k_sources), 1))), range(len(system.leaves))
+    else:
+        k = np.array(base, dtype=float)
+    by_leaf = code.columns_by_leaf()
+    for leaf in leaves:
+        places = by_leaf.get(leaf)
+        if places:
+            ps = _leaf_variants(system.leaves[leaf][1], system._p[leaf], V)
+            for j, name, i in places:
+                k[:, j] = _element(ps, name, i, V)
+    return k
 
 
 class _Writer:
@@ -138,6 +179,7 @@ class _Writer:
         self.deriv_lines: list[str] = []
         self.noise_lines: list[str] = []
         self.columns: list[np.ndarray] = []          # each (V,) column of k, in order
+        self.sources: list[tuple | None] = []        # what each column holds (ModelCode.k_sources)
         self.names: dict[str, object] = {}
         self.owners: dict[str, str] = {}
         self.comments: list[str] = []
@@ -166,9 +208,11 @@ class _Writer:
         if leaf in self.users.values():
             lines.append(f"    at = {leaf}")
 
-    def k_of(self, values) -> str:
-        """A new place in ``k`` holding ``values`` (one per variant)."""
+    def k_of(self, values, source: tuple | None = None) -> str:
+        """A new place in ``k`` holding ``values`` (one per variant): parameter element ``source``
+        (``(leaf, param, element)``), or None for a place the driver fills."""
         self.columns.append(np.broadcast_to(np.asarray(values, dtype=float), (self.V,)))
+        self.sources.append(source)
         return f"k[{len(self.columns) - 1}]"
 
     # -- the traced graphs ---------------------------------------------------------------------
@@ -193,12 +237,8 @@ class _Writer:
         key = (leaf, name, i)
         found = self.param_places.get(key)
         if found is None:
-            values = [np.ravel(np.asarray(p[name], dtype=float))[i] for p in _distinct(self.params[leaf])]
-            found = self.param_places[key] = self.k_of(self._per_variant(np.array(values)))
+            found = self.param_places[key] = self.k_of(_element(self.params[leaf], name, i, self.V), key)
         return found
-
-    def _per_variant(self, values: np.ndarray) -> np.ndarray:
-        return values if values.size == self.V else np.broadcast_to(values[0], (self.V,))
 
     def write(self, leaf: int, nodes, targets: list[str], u, xb, lines: list[str]) -> None:
         """``targets = nodes`` of ``leaf`` as numba statements into ``lines``."""
@@ -373,7 +413,7 @@ def write_model(system) -> ModelCode:
     exports.update(hybrid_exports(hybrid_functions, n, nk))
     lines += export_lines(exports)
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots, fail, instants, frozenset(w.users), exports)
+                     w.mode_slots, fail, instants, frozenset(w.users), exports, tuple(w.sources))
 
 
 def export_lines(exports: dict) -> list[str]:

@@ -69,6 +69,7 @@ class LeafValues:
         self._linear: list = [None] * n
         self._coefficients: list = [None] * n
         self._vectors: list = [None] * n
+        self._key: tuple | None = None
 
     def changed(self, params: list, leaves: set[int]) -> LeafValues:
         """A copy for new parameters ``params``, where only ``leaves`` differ."""
@@ -78,6 +79,9 @@ class LeafValues:
             self._vectors)
         for i in leaves:
             new._linear[i] = new._coefficients[i] = new._vectors[i] = None
+        # The same pattern for the changed leaves: the same pattern of the whole (computed once per compile).
+        same = self._key is not None and all(new.pattern(i) == self.pattern(i) for i in leaves)
+        new._key = self._key if same else None
         return new
 
     def trace(self, i: int):
@@ -119,9 +123,29 @@ class LeafValues:
         folded into the fused matrices (which a batch axis of a parameter decides)."""
         return self.traces[i].key, self.linear(i) is not None
 
-    def key(self) -> tuple:
-        """The pattern of the whole system (every leaf's :meth:`pattern`)."""
-        return tuple(self.pattern(i) for i in range(len(self.leaves)))
+    def key(self) -> Pattern:
+        """The pattern of the whole system (every leaf's :meth:`pattern`), a dictionary key."""
+        if self._key is None:
+            self._key = Pattern(tuple(self.pattern(i) for i in range(len(self.leaves))))
+        return self._key
+
+
+class Pattern:
+    """A system's pattern as a dictionary key hashed once: the systems derived from one compile share
+    the object (:meth:`LeafValues.changed`), so finding their structures costs no hash of a tuple
+    with an entry per block."""
+
+    __slots__ = ("items", "_hash")
+
+    def __init__(self, items: tuple) -> None:
+        self.items, self._hash = items, hash(items)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other) -> bool:
+        return self is other or (isinstance(other, Pattern) and self._hash == other._hash
+                                 and self.items == other.items)
 
 
 def param_offsets(block, p) -> dict[str, int]:
