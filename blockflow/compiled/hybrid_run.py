@@ -34,13 +34,13 @@ from ..solvers.solution import Solution
 from . import CompiledModel, call
 from .failures import raise_failure
 from .kernels import hybrid_instants as codes
-from .slices import run_in_slices, run_sliced
+from .slices import batch_budget, run_in_slices
 from .writer import NotCompilable, where
 from .writer_hybrid import instant_leaves, reported_at_run
 
 #: The methods the driver steps, from their tables (:func:`.kernels.rk.rk_tables`).
 DRIVER_METHODS = ("RK45", "RK23", "DOP853")
-#: Events a batch column keeps in the kernel's buffer; a column with more is run again alone.
+#: Events of a batch column copied into the results' buffer; a column with more has them read from its state.
 EVENT_ROOM = 256
 
 
@@ -147,7 +147,7 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
                                (info.continuous.size,)).copy()
     run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
-    result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval, progress)
+    result = run.batch(Y0, K0, t_eval, progress) if system.param_batch else run.one(Y0[0], K0[0], t_eval, progress)
     leaves, events = m[3], m[7]
     untraced = (leaves[:, [codes.UPDATE, codes.RESTART]] == codes.UNTRACED).any() or (
         events[:, 1] == codes.UNTRACED).any()
@@ -253,20 +253,35 @@ class _Run:
                         f"{detail_f[0]:.3g} s, the last '{name}'{where_}; the run stops here (everything up to now "
                         "is kept)")
 
-    def batch(self, Y0, K0, t_eval) -> Solution:
-        from .kernels.hybrid import hybrid_batch
+    def _batch_states(self, Y0, K0, times, progress):
+        """Every column's ended run (:mod:`.kernels.hybrid_batch`), in slices of time (:func:`batch_budget`:
+        the progress bar moves and Ctrl-C stops the run between two; the result is the same as in one call)."""
+        from .kernels.hybrid_batch import hybrid_batch_resume, hybrid_batch_start
+
+        state = []
+
+        def advance(budget):
+            if not state:
+                states, reached = call(self.model, hybrid_batch_start, self.m, self.tab, self.t0, self.t1, Y0, K0,
+                                       self.rtol, self.atol, self.max_step, self.first_step, times, self.bound,
+                                       _ode.MAX_STEPS, self.stops, self.gk, budget)
+                state[:] = [states]
+            else:
+                reached = call(self.model, hybrid_batch_resume, self.m, self.tab, self.t1, self.rtol, self.atol,
+                               self.max_step, times, self.bound, _ode.MAX_STEPS, self.stops, state[0], budget)
+            return float(reached) if np.isfinite(reached) else None
+
+        run_in_slices(advance, progress, first_budget=batch_budget(Y0.shape[0]))
+        return state[0]
+
+    def batch(self, Y0, K0, t_eval, progress=None) -> Solution:
+        from .kernels.hybrid_batch import column_events, hybrid_batch_result
 
         B = Y0.shape[0]
         times = np.linspace(self.t0, self.t1, _columns.DEFAULT_SAMPLES) if t_eval is None else np.ascontiguousarray(
             t_eval, dtype=float)
-
-        def run(a, b):          # columns [a, b) (in slices: Ctrl-C stops the run between two)
-            return call(self.model, hybrid_batch, self.m, self.tab, self.t0, self.t1, Y0[a:b], K0[a:b], self.rtol,
-                        self.atol, self.max_step, self.first_step, times, self.bound, _ode.MAX_STEPS, self.stops,
-                        self.gk, EVENT_ROOM)
-
-        parts = run_sliced(B, run)
-        R, EV, CNT, FL, Y, KF, D, DF = (np.concatenate(p) for p in zip(*parts, strict=True))
+        states = self._batch_states(Y0, K0, times, progress)
+        R, EV, CNT, FL, Y, KF, D, DF = call(self.model, hybrid_batch_result, states, times.size, EVENT_ROOM)
         raise_failure(self.model, self.system, KF)
         nan = np.flatnonzero(CNT[:, codes.STATUS] == codes.GUARD_NAN)
         if nan.size:                    # the earliest NaN guard of any column, as the reference raises it
@@ -277,7 +292,7 @@ class _Run:
         events = []
         for c in range(B):
             count = int(CNT[c, codes.N_EV])
-            evs = EV[c, :count] if count <= EVENT_ROOM else self._column(Y0[c], K0[c], times, False, True)[2]
+            evs = EV[c, :count] if count <= EVENT_ROOM else call(self.model, column_events, states, c)
             events += [EventRecord(float(t), self.info.events[int(e)][1], c) for t, e in evs]
         events.sort(key=lambda r: (r.t, r.index))
         endings = [self._ending(int(CNT[c, codes.STATUS]), float(FL[c, codes.T_STOP]), self._x(Y[c], KF[c]), D[c],

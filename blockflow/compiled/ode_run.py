@@ -26,7 +26,7 @@ from . import CompiledModel, call
 from .failures import raise_failure
 from .kernels import ode as kernels
 from .kernels.rk import rk_tables
-from .slices import run_in_slices, run_sliced
+from .slices import batch_budget, run_in_slices
 
 #: The kernels' codes as :mod:`~blockflow.solvers.status` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
@@ -100,7 +100,9 @@ def _solution(system, out, method, t1, rtol, atol, bound) -> Solution:
 
 
 def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t_eval, bound, progress) -> Solution:
-    """Every variant on its own steps, in parallel (the kernels' ``*_batch``)."""
+    """Every variant on its own steps, in parallel, in slices of time (:func:`.kernels.ode.ode_batch_start`,
+    ``ode_batch_resume``: the progress bar moves and Ctrl-C stops the run between two; the result is that of
+    one call)."""
     t0, t1 = tspan
     n, batch = system.n_states, system.param_batch
     X0 = np.ascontiguousarray(np.repeat(x0[None], batch, axis=0) if x0.ndim == 1 else x0.reshape(n, batch).T)
@@ -109,12 +111,23 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
     h0 = -1.0 if first_step is None else float(first_step)
     fns, tab = model.kernel_fns(), rk_tables(method)
 
-    def run(a, b):          # columns [a, b) (in slices: Ctrl-C stops the run between two)
-        return call(model, kernels.ode_batch, fns, tab, t0, t1, X0[a:b], K[a:b], rtol, atol, max_step, h0, times,
-                    bound, np.inf, _ode.MAX_STEPS)
+    state = []
 
-    parts = run_sliced(batch, run)
-    YS, n_rec, status, t_stop, X_stop, nfev, n_steps = (np.concatenate(p) for p in zip(*parts, strict=True))
+    def advance(budget):            # every column for one slice (Ctrl-C and the progress bar between two)
+        if not state:
+            state[:] = call(model, kernels.ode_batch_start, fns, tab, t0, t1, X0, K, rtol, atol, max_step, h0, times,
+                            bound, np.inf, _ode.MAX_STEPS, budget)
+        else:
+            state[:] = call(model, kernels.ode_batch_resume, fns, tab, t1, K, rtol, atol, max_step, times, bound,
+                            np.inf, _ode.MAX_STEPS, *state, budget)
+        fl, cnt = state[3], state[4]
+        paused = cnt[:, kernels.STATUS] == kernels.PAUSED
+        return float(fl[paused, kernels.T_NOW].min()) if paused.any() else None
+
+    run_in_slices(advance, progress, first_budget=batch_budget(batch))
+    _, YS, YF, FL, CNT = state
+    status, t_stop, X_stop = CNT[:, kernels.STATUS], FL[:, kernels.T_STOP], YF[:, 2]
+    nfev, n_steps = CNT[:, kernels.NFEV], CNT[:, kernels.N_STEPS]
     raise_failure(model, system, K)
     if progress is not None:
         progress.update(t1)

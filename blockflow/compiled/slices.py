@@ -55,6 +55,14 @@ def run_sliced(n_columns: int, run: Callable[[int, int], object]) -> list:
     return out
 
 
+def batch_budget(n_columns: int) -> int:
+    """The first budget (per column) of a batch run in slices of time: :data:`FIRST_BUDGET` units of work
+    per thread, shared among the columns (so the first call of a large batch is as short as a single run's)."""
+    import numba
+
+    return max(1, FIRST_BUDGET * max(1, int(numba.get_num_threads())) // max(1, n_columns))
+
+
 def run_in_slices(advance: Callable[[int], float | None], progress=None, first_budget: int | None = None,
                   seconds: float | None = None) -> int:
     """Call ``advance(budget)`` until the run ends, the progress bar told after every call.

@@ -49,7 +49,7 @@ bit for bit.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .hybrid_events import eval_guards, first_nan, scan, tolerance
 from .hybrid_instants import (
@@ -62,9 +62,7 @@ from .hybrid_instants import (
     H_ABS,
     LAST_STEP,
     LEFT,
-    N_CNT,
     N_EV,
-    N_FL,
     N_REC,
     N_STEPS,
     NFEV,
@@ -447,35 +445,3 @@ def hybrid_column(m, tab, t0, t1, y0, k0, rtol, atol, max_step, first_step, t_ev
     st = open_run(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk0, batch)
     _drive(m, tab, t1, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, stops, batch, st, UNBOUNDED)
     return hybrid_result(st)
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def hybrid_batch(m, tab, t0, t1, Y0, K0, rtol, atol, max_step, first_step, t_eval, bound, max_steps, stops, gk0,
-                 ev_cap):
-    """Every column ``b`` (``Y0[b]``, ``K0[b]``) on its own steps, instants and events, in parallel.
-
-    Returns ``(R, n_rec, EV, CNT, FL, Y, KF, D, DF)``: ``R`` ``(B, len(t_eval), n_ext)`` (NaN where a
-    column recorded nothing), the events of each column (at most ``ev_cap``; ``CNT[b, N_EV]`` says how
-    many it had), and :func:`hybrid_column`'s other results per column.
-    """
-    B, n = Y0.shape
-    n_t = t_eval.size
-    n_ext = m[1].size + m[2].size
-    R = np.full((B, n_t, n_ext), np.nan)
-    EV = np.zeros((B, ev_cap, 2))
-    CNT = np.zeros((B, N_CNT), dtype=np.int64)
-    FL = np.zeros((B, N_FL))
-    Y = np.zeros((B, n))
-    KF = np.zeros(K0.shape)
-    D = np.zeros((B, 3), dtype=np.int64)
-    DF = np.zeros((B, 2))
-    for b in prange(B):
-        out = hybrid_column(m, tab, t0, t1, Y0[b].copy(), K0[b].copy(), rtol, atol, max_step, first_step, t_eval,
-                            n_t < 0, bound, max_steps, stops, gk0, n_t >= 0)
-        rows, events = out[1], out[2]
-        for i in range(rows.shape[0]):
-            R[b, i, :] = rows[i]
-        for i in range(min(events.shape[0], ev_cap)):
-            EV[b, i, :] = events[i]
-        CNT[b, :], FL[b, :], Y[b, :], KF[b, :], D[b, :], DF[b, :] = out[3], out[4], out[5], out[6], out[7], out[8]
-    return R, EV, CNT, FL, Y, KF, D, DF

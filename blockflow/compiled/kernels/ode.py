@@ -287,29 +287,62 @@ def ode_column(fns, tab, t0, t1, x0, k, rtol, atol, max_step, first_step, t_eval
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
+def ode_batch_start(fns, tab, t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound, t_limit, max_steps,
+                    budget):
+    """A batch (the arguments of :func:`ode_batch`) for at most ``budget`` steps of each column.
+
+    Returns
+    -------
+    tuple
+        The batch's state ``(TS, YS, YF, FL, CNT)``: row ``b`` of each is
+        column ``b``'s state of :func:`ode_start` (``YS`` ``(B, len(t_eval),
+        n)``, NaN where nothing is recorded yet). A column whose
+        ``CNT[b, STATUS]`` is :data:`PAUSED` goes on in
+        :func:`ode_batch_resume`; each column takes the steps of its run in one
+        call whatever the budgets.
+    """
+    B, n = X0.shape
+    m = t_eval.size
+    TS = np.empty((B, m))
+    YS = np.full((B, m, n), np.nan)
+    YF = np.empty((B, 3, n))
+    FL = np.empty((B, N_FL))
+    CNT = np.empty((B, N_CNT), dtype=np.int64)
+    for b in prange(B):
+        ts, ys, yf, fl, cnt = _open(fns, tab, t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0,
+                                    t_limit)
+        r = cnt[N_REC]
+        TS[b, :r] = ts[:r]
+        copy_rows(YS[b], ys, r)
+        YF[b], FL[b], CNT[b] = yf, fl, cnt
+    ode_batch_resume(fns, tab, t1, K, rtol, atol, max_step, t_eval, bound, t_limit, max_steps, TS, YS, YF, FL, CNT,
+                     budget)
+    return TS, YS, YF, FL, CNT
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def ode_batch_resume(fns, tab, t1, K, rtol, atol, max_step, t_eval, bound, t_limit, max_steps, TS, YS, YF, FL, CNT,
+                     budget):
+    """At most ``budget`` more steps of every paused column of the batch state ``(TS, YS, YF, FL, CNT)``
+    (:func:`ode_batch_start`), in parallel, updated in place: its state."""
+    for b in prange(CNT.shape[0]):
+        if CNT[b, STATUS] == PAUSED:
+            # m < 0 is False, typed as a bool; the views are the types of a single run's state (no second kernel)
+            ode_resume(fns, tab, t1, K[b], rtol, atol, max_step, t_eval, t_eval.size < 0, bound, t_limit, max_steps,
+                       TS[b], YS[b], YF[b], FL[b], CNT[b], budget)
+    return TS, YS, YF, FL, CNT
+
+
+@njit(cache=True, error_model="numpy")
 def ode_batch(fns, tab, t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound, t_limit, max_steps):
-    """Every column ``b`` (initial state ``X0[b]``, values ``K[b]``) on its own steps, in parallel.
+    """Every column ``b`` (initial state ``X0[b]``, values ``K[b]``) on its own steps, in parallel, in one call
+    (:func:`ode_batch_start` with no limit on the steps).
 
     Returns ``(YS, n_rec, status, t_stop, X_stop, nfev, n_steps)``; ``YS`` is
     ``(B, len(t_eval), n)``, NaN after a column stopped; ``X_stop`` ``(B, n)``
     each column's state where it stopped.
     """
-    B, n = X0.shape
-    m = t_eval.size
-    YS = np.full((B, m, n), np.nan)
-    n_rec = np.zeros(B, dtype=np.int64)
-    status = np.zeros(B, dtype=np.int64)
-    t_stop = np.zeros(B)
-    X_stop = np.empty((B, n))
-    nfev = np.zeros(B, dtype=np.int64)
-    n_steps = np.zeros(B, dtype=np.int64)
-    for b in prange(B):
-        # m < 0 is False, typed as a bool (a literal False would compile a second column kernel)
-        out = ode_column(fns, tab, t0, t1, X0[b], K[b], rtol, atol, max_step, first_step, t_eval, m < 0, bound,
-                         t_limit, max_steps, np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0),
-                         np.empty((tab.n_dense, n)), np.empty(2))
-        r = out[2]
-        copy_rows(YS[b], out[1], r)
-        copy_into(X_stop[b], out[5])
-        n_rec[b], status[b], t_stop[b], nfev[b], n_steps[b] = r, out[3], out[4], out[6], out[7]
-    return YS, n_rec, status, t_stop, X_stop, nfev, n_steps
+    TS, YS, YF, FL, CNT = ode_batch_start(fns, tab, t0, t1, X0, K, rtol, atol, max_step, first_step, t_eval, bound,
+                                          t_limit, max_steps, UNBOUNDED)
+    return (YS, CNT[:, N_REC].copy(), CNT[:, STATUS].copy(), FL[:, T_STOP].copy(), YF[:, 2].copy(),
+            CNT[:, NFEV].copy(), CNT[:, N_STEPS].copy())
