@@ -31,10 +31,10 @@ from ..solvers import ode_batch as _columns
 from ..solvers import status as messages
 from ..solvers.hybrid import _TWINS, EventRecord, SampleClock
 from ..solvers.solution import Solution
-from . import CompiledModel, call
+from . import CompiledModel, call, slices
 from .failures import raise_failure
 from .kernels import hybrid_instants as codes
-from .slices import batch_budget, run_in_slices
+from .slices import run_in_slices
 from .writer import NotCompilable, where
 from .writer_hybrid import instant_leaves, reported_at_run
 
@@ -254,7 +254,7 @@ class _Run:
                         "is kept)")
 
     def _batch_states(self, Y0, K0, times, progress):
-        """Every column's ended run (:mod:`.kernels.hybrid_batch`), in slices of time (:func:`batch_budget`:
+        """Every column's ended run (:mod:`.kernels.hybrid_batch`), in slices of time (:func:`.slices.batch_budget`:
         the progress bar moves and Ctrl-C stops the run between two; the result is the same as in one call)."""
         from .kernels.hybrid_batch import hybrid_batch_resume, hybrid_batch_start
 
@@ -271,7 +271,7 @@ class _Run:
                                self.max_step, times, self.bound, _ode.MAX_STEPS, self.stops, state[0], budget)
             return float(reached) if np.isfinite(reached) else None
 
-        run_in_slices(advance, progress, first_budget=batch_budget(Y0.shape[0]))
+        run_in_slices(advance, progress, first_budget=slices.batch_budget(Y0.shape[0]))
         return state[0]
 
     def batch(self, Y0, K0, t_eval, progress=None) -> Solution:

@@ -22,11 +22,11 @@ from ..solvers import ode as _ode
 from ..solvers import ode_batch as _columns
 from ..solvers.hybrid import needs_hybrid_loop
 from ..solvers.solution import Solution
-from . import CompiledModel, call
+from . import CompiledModel, call, slices
 from .failures import raise_failure
 from .kernels import ode as kernels
 from .kernels.rk import rk_tables
-from .slices import batch_budget, run_in_slices
+from .slices import run_in_slices
 
 #: The kernels' codes as :mod:`~blockflow.solvers.status` endings.
 _ENDINGS = (_columns.SUCCESS, _columns.DIVERGED, _columns.COLLAPSED, _columns.LIMIT)
@@ -124,7 +124,7 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
         paused = cnt[:, kernels.STATUS] == kernels.PAUSED
         return float(fl[paused, kernels.T_NOW].min()) if paused.any() else None
 
-    run_in_slices(advance, progress, first_budget=batch_budget(batch))
+    run_in_slices(advance, progress, first_budget=slices.batch_budget(batch))
     _, YS, YF, FL, CNT = state
     status, t_stop, X_stop = CNT[:, kernels.STATUS], FL[:, kernels.T_STOP], YF[:, 2]
     nfev, n_steps = CNT[:, kernels.NFEV], CNT[:, kernels.N_STEPS]
