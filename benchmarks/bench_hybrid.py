@@ -169,6 +169,12 @@ def _batch_run(system, gammas, t1: float, backend: str | None):
     return blockflow.simulate(system, (0.0, t1), params={GAMMA: gammas}, **options)
 
 
+def _threads() -> int:
+    import numba
+
+    return numba.get_num_threads()
+
+
 def _states(res) -> np.ndarray:
     """Every state on the recording grid: (n_states, n_times, *batch)."""
     return np.asarray(res.x)
@@ -186,9 +192,10 @@ def _batch(cfg: Config, rows: list, summary: list) -> None:
         log(f"  (c) batch of {n}, {label}")
         try:
             _batch_run(system, gammas[:2], 0.05, backend)           # warm-up
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             batch = _batch_run(system, gammas, t1, backend)
             t_batch = time.perf_counter() - start
+            cpu_batch = time.process_time() - cpu                   # every thread's CPU time
         except blockflow.errors.BlockflowError as exc:
             if type(exc).__name__ == "NotCompilable":
                 rows.append(Row(bench, f"batched, {label}", notes=f"refused: {exc}"[:300]))
@@ -197,10 +204,11 @@ def _batch(cfg: Config, rows: list, summary: list) -> None:
             batch, t_batch = None, None
         # the loop of single runs, stopped at the cap
         _batch_run(system, gammas[0], 0.05, backend)
-        singles, start = [], time.perf_counter()
+        singles, start, cpu = [], time.perf_counter(), time.process_time()
         while len(singles) < n and time.perf_counter() - start < cap:
             singles.append(_batch_run(system, gammas[len(singles)], t1, backend))
         t_loop = time.perf_counter() - start
+        cpu_loop = time.process_time() - cpu
         done = len(singles)
         t_loop_all = t_loop * n / done
         loop_note = (f"{done} runs in {fmt_time(t_loop)}" + ("" if done == n else
@@ -213,7 +221,9 @@ def _batch(cfg: Config, rows: list, summary: list) -> None:
             rows.append(Row(bench, f"batched, {label}", t_batch, repeats=1, ratio=t_batch / t_loop_all,
                             notes=f"{batch.status}; {speed:.3g}x faster than the loop; max |batch - separate| over "
                                   f"{done} columns, every state, 101 times: {diff:.3g}; "
-                                  f"{_backend_note({'backend': getattr(batch, 'backend', None)})}"))
+                                  f"{_backend_note({'backend': getattr(batch, 'backend', None)})}; CPU time (all "
+                                  f"threads): {1e3 * cpu_batch / n:.3g} ms a column on {_threads()} threads against "
+                                  f"{1e3 * cpu_loop / done:.3g} ms a single run"))
             summary.append(f"256-variant batch with hits ({label}): {speed:.3g}x faster than the loop "
                            f"({'meets' if speed >= TARGET_BATCH else 'misses'} >= {TARGET_BATCH:g}x); max difference "
                            f"to separate runs {diff:.3g} ({'meets' if diff <= 1e-11 else 'misses'} 0 or ~1e-12).")
