@@ -44,7 +44,6 @@ from . import call, slices
 from .failures import raise_failure
 from .kernels import formulas, sde_adaptive
 from .kernels import sde as kernel
-from .slices import run_sliced
 
 
 class _Formula(NamedTuple):
@@ -311,11 +310,7 @@ def _adaptive(columns: _Columns, system, formula: _Formula, name: str, start, rt
         if batch == 1:
             _one_adaptive_column(c, formula, (t0, span), first_units, rtol, atol, bound, noisy, accepted_at, progress)
         else:
-            run_sliced(batch, lambda a, b, marks=accepted_at: call(
-                c.model, sde_adaptive.sde_adaptive_batch, c.fns, formula.addresses, formula.stage_c, formula.end_g, t0,
-                span, first_units, c.X0[a:b], c.K[a:b], c.noise_index, noisy, c.paths[a:b], c.key[0], c.key[1],
-                float(bound), float(rtol), atol, c.t_eval, c.eval_index, False, c.out[a:b], c.ints[a:b],
-                c.floats[a:b], c.points[a:b], marks))
+            _adaptive_batch(c, formula, (t0, span), first_units, rtol, atol, bound, noisy, accepted_at, progress)
         raise_failure(c.model, system, c.K)
         tries = c.ints[:, kernel.ATTEMPTS]
         iterations = int(tries.max())
@@ -374,6 +369,28 @@ def _one_adaptive_column(c: _Columns, formula: _Formula, start, first_units: int
         return None if ended else float(floats[kernel.T_END])
 
     return slices.run_in_slices(advance, progress)
+
+
+def _adaptive_batch(c: _Columns, formula: _Formula, start, first_units: int, rtol: float, atol: np.ndarray,
+                    bound: float, noisy: bool, accepted_at: np.ndarray, progress) -> int:
+    """The adaptive batch, every column at most a budget of tries a call (:func:`.slices.run_in_slices`,
+    :func:`.slices.batch_budget`): the progress bar moves and a Ctrl-C stops it between two, even for a few
+    long columns; the values those of one call. Returns the calls made."""
+    t0, span = start
+    f = formula
+    B = c.X0.shape[0]
+    XS, FS, GS = np.empty((B, c.n)), np.empty((B, c.n)), np.empty((B, c.noise_index.size))
+    call(c.model, sde_adaptive.sde_adaptive_batch_open, c.fns, t0, first_units, c.X0, c.K, noisy, c.t_eval, c.out,
+         c.ints, c.floats, XS, FS, GS)
+
+    def advance(budget: int) -> float | None:
+        reached = call(c.model, sde_adaptive.sde_adaptive_batch_resume, c.fns, f.addresses, f.stage_c, f.end_g, t0,
+                       span, c.K, c.noise_index, noisy, c.paths, c.key[0], c.key[1], float(bound), float(rtol), atol,
+                       c.t_eval, c.eval_index, False, c.out, c.ints, c.floats, c.points, accepted_at, XS, FS, GS,
+                       budget)
+        return float(reached) if np.isfinite(reached) else None
+
+    return slices.run_in_slices(advance, progress, first_budget=slices.batch_budget(B))
 
 
 def _failures(columns: _Columns, name: str, span: float) -> list[tuple[int, float, str]]:

@@ -207,3 +207,32 @@ def sde_adaptive_batch(fns, formula, stage_c, end_g, t0, span, first_units, X0, 
         sde_adaptive_column(fns, formula, stage_c, end_g, t0, span, first_units, X0[c], K[c], noise_index, noisy,
                             paths[c], key0, key1, bound, rtol, atol, t_eval, eval_index, nan_through_stop, out[c],
                             ints[c], floats[c], points[c], accepted_at)
+
+
+@njit(cache=True, parallel=True)
+def sde_adaptive_batch_open(fns, t0, first_units, X0, K, noisy, t_eval, out, ints, floats, XS, FS, GS):
+    """:func:`adaptive_open` of every column, its state in row ``c`` of ``XS``, ``FS``, ``GS`` (``(B, n)``,
+    ``(B, n)``, ``(B, m)``) and of the buffers: the batch of :func:`sde_adaptive_batch` in slices of tries
+    (:func:`sde_adaptive_batch_resume`)."""
+    for c in prange(X0.shape[0]):
+        XS[c, :] = X0[c]
+        adaptive_open(fns, t0, first_units, K[c], noisy, t_eval, out[c], ints[c], floats[c], XS[c], FS[c], GS[c])
+
+
+@njit(cache=True, parallel=True)
+def sde_adaptive_batch_resume(fns, formula, stage_c, end_g, t0, span, K, noise_index, noisy, paths, key0, key1, bound,
+                              rtol, atol, t_eval, eval_index, nan_through_stop, out, ints, floats, points,
+                              accepted_at, XS, FS, GS, budget):
+    """At most ``budget`` more tries of every column not ended (:func:`adaptive_advance`), in parallel: each
+    column's values those of :func:`sde_adaptive_batch` bit for bit. Returns the earliest time a column not
+    ended has reached (``inf`` once every column has ended)."""
+    for c in prange(K.shape[0]):
+        if not adaptive_ended(ints[c]):
+            adaptive_advance(fns, formula, stage_c, end_g, t0, span, K[c], noise_index, noisy, paths[c], key0, key1,
+                             bound, rtol, atol, t_eval, eval_index, nan_through_stop, out[c], ints[c], floats[c],
+                             points[c], accepted_at, XS[c], FS[c], GS[c], budget)
+    reached = np.inf
+    for c in range(K.shape[0]):
+        if not adaptive_ended(ints[c]):
+            reached = min(reached, floats[c, T_END])
+    return reached

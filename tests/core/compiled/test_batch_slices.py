@@ -1,4 +1,5 @@
-"""A compiled parameter batch in slices of time (kernels.ode.ode_batch_start/resume, kernels/hybrid_batch.py):
+"""A compiled batch in slices of time (kernels.ode.ode_batch_start/resume, kernels/hybrid_batch.py, and the adaptive
+SDE ensemble's kernels.sde_adaptive.sde_adaptive_batch_open/resume):
 every column on its own steps as in one call, the same result bit for bit whatever the slices' budget, the
 progress bar told during the run, and a Ctrl-C or a KeyboardInterrupt from the progress bar stopping it.
 
@@ -22,6 +23,8 @@ from examples.mrac import TRUTH_PLANT, rohrs_diagram
 pytest.importorskip("numba")
 
 # test_slices' bar, comparison and diagrams (one copy of each)
+from test_sde_slices import assert_identical as assert_sde_identical  # noqa: E402
+from test_sde_slices import noisy_lag, unstable  # noqa: E402
 from test_slices import Counting, assert_identical, held_relay_loop, zoh_lag  # noqa: E402
 
 from blockflow.compiled import hybrid_run, slices  # noqa: E402
@@ -200,3 +203,39 @@ def test_a_large_batch_starts_with_a_short_slice(monkeypatch):
     assert slices.batch_budget(1) == 1000 * threads
     assert slices.batch_budget(10**6) == 1
     assert slices.batch_budget(250 * threads) == 4
+
+
+# -- adaptive SDE ensembles (SRA1): every path a budget of tries a call ----------------------------------
+
+
+@pytest.mark.parametrize("make", [noisy_lag, lambda: unstable(additive=True)], ids=["lag", "diverging"])
+def test_an_adaptive_ensemble_in_slices_of_one_try_is_the_ensemble_in_one_call(budget, bars, make):
+    options = dict(n_paths=4, seed=4, method="SRA1", rtol=1e-4, atol=1e-4, backend="numba",
+                   t_eval=np.linspace(0.0, 5.0, 301))
+    budget(2**62)
+    whole = simulate(make(), (0.0, 5.0), **options)
+    budget(1)
+    sliced = simulate(make(), (0.0, 5.0), progress=True, **options)
+    bar = bars[-1]                              # the sliced run's (the patched make makes one for every run)
+    assert whole.n_steps > 50 and len(bar.times) >= whole.n_steps      # a call for every try of the longest path
+    assert np.all(np.diff(bar.times[:-2]) >= 0)
+    assert_sde_identical(sliced, whole)
+    assert sliced.n_rejected == whole.n_rejected and np.array_equal(sliced.steps_per_column,
+                                                                     whole.steps_per_column)
+
+
+@pytest.mark.parametrize("how", ["raise", "signal"])
+def test_ctrl_c_stops_a_long_adaptive_ensemble_between_slices(budget, monkeypatch, how):
+    if how == "signal" and threading.current_thread() is not threading.main_thread():
+        pytest.skip("a SIGINT handler is set only in the main thread")
+    budget(20)
+    bar = _stopping_bar(3, how)
+    monkeypatch.setattr(progress_module.Progress, "make", staticmethod(lambda *args: bar))
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):      # 2 paths of many tries at rtol 1e-8, 20 a call
+            simulate(noisy_lag(), (0.0, 50.0), n_paths=2, seed=1, method="SRA1", rtol=1e-8, atol=1e-8,
+                     backend="numba", progress=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert len(bar.times) >= 3 and bar.times[-1] < 25.0
