@@ -1,23 +1,25 @@
-"""Ctrl-C stops a compiled run, and its progress shows: a kernel in slices of columns or of time.
+"""Ctrl-C stops a compiled run, and its progress shows: a kernel in slices of time (or of columns).
 
 numba's compiled code never sees a Python signal: a ``SIGINT`` waits until
 the kernel returns, and Python's handler then raises inside numba's boxing
 of the result, which reports a ``SystemError``. So a kernel call holds the
 signal back (:func:`sigint_deferred`) and raises ``KeyboardInterrupt``
-when it has returned. A batch (variants, paths) therefore runs as several
-calls, each over a slice of its columns sized to take about
-:data:`SLICE_SECONDS`, and the ``KeyboardInterrupt`` is raised between
-two of them, as on the Python backend, with no thread left running. The
-columns are independent (each on its own steps and its own Brownian
-path), so the result does not depend on the slicing.
+when it has returned, and a run goes as several calls, the
+``KeyboardInterrupt`` raised between two of them, as on the Python
+backend, with no thread left running.
 
-One long run (a single column) goes in slices of time instead
-(:func:`run_in_slices`): its kernel stops after a budget of work (steps,
-instants), leaving everything needed to go on exactly where it stopped, and
-is called again until the run ends; between two calls the progress bar moves
-and a pending Ctrl-C is raised. The budget is sized, from the speed of the
-calls before, so that a call takes about :data:`SLICE_SECONDS`; the result
-is the same bit for bit whatever the budget.
+A run goes in slices of time (:func:`run_in_slices`): its kernel stops
+after a budget of work (steps, instants), leaving everything needed to go
+on exactly where it stopped, and is called again until the run ends;
+between two calls the progress bar moves and a pending Ctrl-C is raised.
+The budget is sized, from the speed of the calls before, so that a call
+takes about :data:`SLICE_SECONDS`; the result is the same bit for bit
+whatever the budget. A batch's call gives every running column that budget
+(its first one :func:`batch_budget`), in parallel, so a batch of a few long
+columns returns as often as a single run. A batch whose kernel has no such
+state (the hybrid SDE's) runs in slices of its columns instead
+(:func:`run_sliced`); the columns are independent (each on its own steps
+and its own Brownian path), so the result does not depend on the slicing.
 """
 
 from __future__ import annotations
