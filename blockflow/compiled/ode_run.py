@@ -138,7 +138,10 @@ def _batch(model, system, tspan, x0, method, rtol, atol, max_step, first_step, t
     # nfev: the most evaluations of any column, as the Python batch counts calls of its batched rhs.
     run = _columns.ColumnRun(times, YS.transpose(2, 1, 0), ended, np.where(status == 0, t1, t_stop), X_stop.T,
                              n_steps, np.zeros(batch, dtype=int), int(nfev.max()))
-    rhs = system.backend(batched=True).rhs
+
+    def rhs(t, x):        # the reference batched rhs, built only where a failed column is replayed
+        return system.backend(batched=True).rhs(t, x)
+
     words, message = _columns._batch_ending(system, run, method, rhs, t1, rtol, float(atol[0]), bound, True,
                                             _ode.MAX_STEPS)
     stopped = ended != _columns.SUCCESS
