@@ -269,8 +269,8 @@ def sweep_buffers(m):
 
 @njit(cache=True)
 def tree_sweep(level, node, levels, index, values, path, span, k0, k1, grid):
-    """:func:`tree_sweep_into` with buffers of its own for Philox's words."""
-    tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, sweep_words())
+    """:func:`tree_sweep_into` with buffers of its own for Philox's words and the normals."""
+    tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, sweep_words(), sweep_normals())
 
 
 @njit(cache=True)
@@ -279,15 +279,36 @@ def sweep_words():
     return np.empty((4, LANES), dtype=np.uint64)
 
 
+@njit(cache=True)
+def sweep_normals():
+    """The buffer of the normals of :func:`tree_sweep_into`: ``(2, LANES)`` (radius and angle, then the pair)."""
+    return np.empty((2, LANES))
+
+
 @njit(cache=True, _nrt=False)
-def tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, words):
+def lane_normals(words, count, normals):
+    """:func:`box_muller` of the words of the first ``count`` lanes into ``normals[:, :count]``: the same
+    operations, in two passes over the lanes (the logarithm and root of every lane, then the sine and
+    cosine of every lane): the library calls of one lane then do not wait on each other's results
+    (about 4 ns of the 38 ns of a node of the sweep)."""
+    for q in range(count):
+        u1, u2 = uniform_pair(words[0, q], words[1, q], words[2, q], words[3, q])
+        normals[0, q] = math.sqrt(-2.0 * math.log(1.0 - u1))
+        normals[1, q] = _TWO_PI * u2
+    for q in range(count):
+        radius, angle = normals[0, q], normals[1, q]
+        normals[0, q], normals[1, q] = radius * math.cos(angle), radius * math.sin(angle)
+
+
+@njit(cache=True, _nrt=False)
+def tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid, words, normals):
     """``W`` and ``∫W`` at the ``2^levels + 1`` points of node ``node`` of level ``level`` on the grid
     of level ``level + levels``, level by level (one sweep a level, one pair of normals a node and
     noise) into ``grid[0]`` (W) and ``grid[1]`` (∫W), ``(m, >= 2^levels + 1)``; ``grid[2]`` holds the
     Lévy area of the node starting at each point. The chain descends to the node first; the splits
     are :func:`split`'s, so every value equals the tree's (:func:`tree_at`) bit for bit. The counters
     of a level go through Philox :data:`LANES` at a time (:func:`philox_lanes`, into ``words``,
-    :func:`sweep_words`)."""
+    :func:`sweep_words`), then Box–Muller (:func:`lane_normals`, into ``normals``, :func:`sweep_normals`)."""
     k = node << (GRID_LEVEL - level)
     if not (level <= index[DEPTH] and index[level] == node):
         tree_descend(k, level, index, values, path, span, k0, k1)
@@ -304,12 +325,13 @@ def tree_sweep_into(level, node, levels, index, values, path, span, k0, k1, grid
             for first in range(0, 1 << d, LANES):
                 count = min(LANES, (1 << d) - first)
                 philox_lanes(j, path, (node << d) + first, count, lev, np.int64(SPLIT), k0, k1, words)
+                lane_normals(words, count, normals)
                 for q in range(count):
-                    z1, z2 = box_muller(words[0, q], words[1, q], words[2, q], words[3, q])
                     s = (first + q) * stride
                     u, mid = s + stride, s + (stride >> 1)
                     w_mid, i_mid, area_left, area_right = split(grid[0, j, s], grid[0, j, u], grid[1, j, s],
-                                                                grid[2, j, s], sd_z * z1, sd_d * z2, half)
+                                                                grid[2, j, s], sd_z * normals[0, q],
+                                                                sd_d * normals[1, q], half)
                     grid[0, j, mid], grid[1, j, mid] = w_mid, i_mid
                     grid[2, j, s], grid[2, j, mid] = area_left, area_right
 

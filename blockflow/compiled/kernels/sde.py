@@ -47,6 +47,7 @@ from .brownian import (
     bit_length,
     grid_time,
     sweep_buffers,
+    sweep_normals,
     sweep_words,
     tree_at,
     tree_chain,
@@ -344,13 +345,13 @@ def fixed_advance(fns, formula, stage_c, end_g, t0, span, units, k, noise_index,
     grid = sweep_buffers(m if noisy and m > 0 else 0)
     fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
                 t_eval, eval_index, out, ints, floats, points, x, f, g, scratch, noise, index, values, grid,
-                sweep_words(), budget)
+                sweep_words(), sweep_normals(), budget)
 
 
 @njit(cache=True, _nrt=False)
 def fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, noisy, path, key0, key1, bound,
                 t_eval, eval_index, out, ints, floats, points, x, f, g, scratch, noise, index, values, grid, words,
-                budget):
+                normals, budget):
     """The steps of :func:`fixed_advance` (without reference counting: the loop allocates nothing).
 
     The Brownian path comes subtree by subtree from :func:`.brownian.tree_sweep_into`; a slice that
@@ -371,7 +372,7 @@ def fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, n
         tree_root(index, values, path, span, key0, key1)
         if steps & mask != 0:
             tree_sweep_into(level - levels, steps >> levels, levels, index, values, path, span, key0, key1, grid,
-                            words)
+                            words, normals)
     taken = 0
     while at < n_grid and ints[STOP_ITER] < 0 and taken < budget:
         b = min(at + units, n_grid)
@@ -381,7 +382,7 @@ def fixed_steps(fns, formula, stage_c, end_g, t0, span, units, k, noise_index, n
         if drawn:
             if local == 0:
                 tree_sweep_into(level - levels, steps >> levels, levels, index, values, path, span, key0, key1,
-                                grid, words)
+                                grid, words, normals)
             for q in range(m):
                 start_w = grid[0, q, local]
                 dw[q] = grid[0, q, local + 1] - start_w

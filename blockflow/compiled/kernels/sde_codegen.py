@@ -31,6 +31,10 @@ from .formulas import FORMULAS, fingerprint, formula_text
 
 TARGET = Path(__file__).with_name("sde_unrolled.py")
 _DECORATOR = '@njit(cache=True, _nrt=False, error_model="numpy")'
+#: The row loops are inlined into the step that calls them (numba's own inlining, of its IR): as calls they
+#: took about 13 ns of an EM step of the S1 ensemble (90 ns a path-step on one thread), each of their
+#: eleven array arguments passed as a struct of seven words.
+_DISPATCH_DECORATOR = '@njit(cache=True, _nrt=False, error_model="numpy", inline="always")'
 
 #: The loops of a step's parts: (dispatcher, its arguments, the drift formula and its output row,
 #: the noise formula and its first argument).
@@ -58,7 +62,7 @@ def _function(method, name: str, new_name: str) -> list[str]:
 
 def _dispatch(part: str, args: str, drift: str, drift_args: str, noise: str, noise_args: str,
               keys: list[tuple[int, str, type]]) -> list[str]:
-    lines = ["", "", _DECORATOR, f"def {part}(method_id, {args}):",
+    lines = ["", "", _DISPATCH_DECORATOR, f"def {part}(method_id, {args}):",
              f'    """The {part} rows of method ``method_id`` into ``out``; False for an id not written here."""']
     first = True
     for method_id, key, method in keys:

@@ -75,7 +75,7 @@ def _sra1_error_noise(e, g, g_end, g_stage, h, dw, i10):
     return e + (i10 / h) * (g - g_end)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", inline="always")
 def stage(method_id, x, f, g, g_end, h, dw, i10, noise_index, out):
     """The stage rows of method ``method_id`` into ``out``; False for an id not written here."""
     if method_id == 1:
@@ -95,7 +95,7 @@ def stage(method_id, x, f, g, g_end, h, dw, i10, noise_index, out):
     return False
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", inline="always")
 def end(method_id, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, out):
     """The end rows of method ``method_id`` into ``out``; False for an id not written here."""
     if method_id == 0:
@@ -122,7 +122,7 @@ def end(method_id, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, ou
     return False
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", inline="always")
 def error(method_id, x, f, f_stage, g, g_end, g_stage, h, dw, i10, noise_index, out):
     """The error rows of method ``method_id`` into ``out``; False for an id not written here."""
     if method_id == 2:
