@@ -64,7 +64,7 @@ def _ending(system, end: _End, method, fun, to_x, t1, rtol, atol, bound, label) 
         return "diverged", messages.diverged(t_stop, label(bad), y_stop[bad], bound)
     if status == "limit":
         return "failed", messages.solver_failed(method, t_stop, f"step limit: {messages.ode_step_limit(MAX_STEPS)}")
-    found = messages.find_nonfinite(system, fun, t_stop, y_stop, t1, to_x, rtol, atol)
+    found = ode_stepping.find_nonfinite(system, fun, t_stop, y_stop, t1, to_x, rtol, atol)
     if found is not None:
         return "failed", messages.nonfinite(t_stop, found[1], found[0])
     if status == "nonfinite":

@@ -274,7 +274,7 @@ def _column_failure(system, run: ColumnRun, col: int, method, rhs, t1, rtol, ato
     def fun(t, y_col):
         return rhs(t, to_x(y_col).reshape(frozen.shape[0], -1))[:, col]
 
-    found = messages.find_nonfinite(system, fun, t_at, run.y_stop[:, col], t1, to_x, rtol, atol)
+    found = _ode.find_nonfinite(system, fun, t_at, run.y_stop[:, col], t1, to_x, rtol, atol)
     if found is not None:
         return messages.nonfinite(t_at, found[1], found[0])
     if why == NONFINITE:

@@ -5,7 +5,8 @@ steps and the same right-hand-side evaluations as ``solve_ivp`` -- so that
 divergence is checked once per step at the cost of one ``max``; at a crossing
 the run stops there, found on the step's dense output. Used by
 :mod:`.ode` (one run, or a batch stepped together) and :mod:`.ode_batch`
-(a batch as one run per column).
+(a batch as one run per column), and by :func:`find_nonfinite`, which
+replays a failed run on these steps to find where it first went non-finite.
 """
 
 from __future__ import annotations
@@ -166,3 +167,72 @@ def _step_through(fun, t0, t1, y0, method, t_eval, bound, options, max_steps: in
     end.t_stop, end.y_stop = float(end.t_stop), np.array(end.y_stop)
     t, y = samples.arrays(y0.size)
     return t, y, end, solver.nfev, stepper.accepted
+
+
+class _FirstNonfinite(Exception):
+    """Raised by :func:`find_nonfinite`'s watched right-hand side at its first non-finite value: the replay ends."""
+
+
+def find_nonfinite(system, fun, t0: float, y0: np.ndarray, t1: float, to_x, rtol: float, atol,
+                   max_steps: int = 2000) -> tuple[float, str | None] | None:
+    """Replay a failed run from its last good point to find where it first goes non-finite.
+
+    The hot path never checks for NaN (that would cost a test per call);
+    after a failure this replay of ``fun`` from ``(t0, y0)``, RK45 on the
+    reference stepping (:func:`_step_through`) with every evaluation checked,
+    stops at the first evaluation that is not finite and asks the system
+    which block made it.
+
+    Parameters
+    ----------
+    system : System
+        The compiled system (``first_nonfinite`` names the block).
+    fun : callable
+        ``fun(t, y)``, the right-hand side the run integrated (flat ``y``).
+    t0 : float
+        The last good time.
+    y0 : ndarray
+        The flat state there.
+    t1 : float
+        The end of the span.
+    to_x : callable
+        Flat ``y`` to ``x`` ``(n,)`` or ``(n, B)``.
+    rtol, atol : float
+        The replay's tolerances.
+    max_steps : int
+        The longest replay.
+
+    Returns
+    -------
+    tuple or None
+        ``(t, description)``, or None when the replay meets no non-finite value.
+    """
+    seen: list[tuple[float, np.ndarray]] = []
+
+    def watched(t, y):
+        d = fun(t, y)
+        if not np.all(np.isfinite(d)):
+            seen.append((t, np.array(y)))
+            raise _FirstNonfinite
+        return d
+
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(y0)):
+            return None
+        try:
+            _step_through(watched, t0, t1, y0, "RK45", None, np.inf, {"rtol": rtol, "atol": atol}, max_steps)
+        except (_FirstNonfinite, ValueError, ZeroDivisionError, FloatingPointError):
+            pass           # the replay may break down too; what it saw is what counts
+    if not seen:
+        return None
+    t, y = seen[0]
+    x = to_x(y)
+    column = None
+    if x.ndim > 1:
+        d = system.backend(batched=True).rhs(t, x)
+        column = int(np.flatnonzero(~np.all(np.isfinite(d), axis=0))[0])
+    finding = system.first_nonfinite(t, x, column=column)
+    text = finding.describe(system.layout.labels) if finding is not None else None
+    if text is not None and column is not None:
+        text += f" (variant {column})"
+    return float(t), text

@@ -17,9 +17,6 @@ The messages are written here, once, for the ODE and the SDE solvers.
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.integrate import RK45
-
 #: How one column of an ODE batch ended, as a code (on either path, compiled
 #: or reference): still running, reached ``t1``, stopped at the divergence
 #: bound, an accepted step was not finite (stopped at the step before), the
@@ -237,70 +234,3 @@ def nonfinite_step(t: float, label: str, which: str = "") -> str:
         The column (:func:`column`).
     """
     return f"the step from t = {t:.6g} made {label!r} non-finite{which}"
-
-
-def find_nonfinite(system, fun, t0: float, y0: np.ndarray, t1: float, to_x, rtol: float, atol,
-                   max_steps: int = 2000) -> tuple[float, str | None] | None:
-    """Replay a failed run from its last good point to find where it first goes non-finite.
-
-    The hot path never checks for NaN (that would cost a test per call);
-    after a failure this replay of ``fun`` from ``(t0, y0)``, with RK45 and
-    every evaluation checked, finds the first evaluation that is not finite
-    and asks the system which block made it.
-
-    Parameters
-    ----------
-    system : System
-        The compiled system (``first_nonfinite`` names the block).
-    fun : callable
-        ``fun(t, y)``, the right-hand side the run integrated (flat ``y``).
-    t0 : float
-        The last good time.
-    y0 : ndarray
-        The flat state there.
-    t1 : float
-        The end of the span.
-    to_x : callable
-        Flat ``y`` to ``x`` ``(n,)`` or ``(n, B)``.
-    rtol, atol : float
-        The replay's tolerances.
-    max_steps : int
-        The longest replay.
-
-    Returns
-    -------
-    tuple or None
-        ``(t, description)``, or None when the replay meets no non-finite value.
-    """
-    seen: list[tuple[float, np.ndarray]] = []
-
-    def watched(t, y):
-        d = fun(t, y)
-        if not seen and not np.all(np.isfinite(d)):
-            seen.append((t, np.array(y)))
-        return d
-
-    with np.errstate(all="ignore"):
-        if not np.all(np.isfinite(y0)):
-            return None
-        try:
-            solver = RK45(watched, t0, y0, t1, rtol=rtol, atol=atol)
-            for _ in range(max_steps):
-                if seen or solver.status != "running":
-                    break
-                solver.step()
-        except (ValueError, ZeroDivisionError, FloatingPointError):
-            pass           # the replay may break down too; what it saw is what counts
-    if not seen:
-        return None
-    t, y = seen[0]
-    x = to_x(y)
-    column = None
-    if x.ndim > 1:
-        d = system.backend(batched=True).rhs(t, x)
-        column = int(np.flatnonzero(~np.all(np.isfinite(d), axis=0))[0])
-    finding = system.first_nonfinite(t, x, column=column)
-    text = finding.describe(system.layout.labels) if finding is not None else None
-    if text is not None and column is not None:
-        text += f" (variant {column})"
-    return float(t), text
