@@ -26,7 +26,6 @@ several columns), which raise :class:`~blockflow.runtime.backend.BackendError`.
 
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 from typing import NamedTuple
 
@@ -254,38 +253,36 @@ def _in_slices(batch: int, total: int, width: int, advance, progress, span: tupl
     """Run ``batch`` columns of ``total`` fixed steps each by calls ``advance(a, b, budget)`` (columns
     ``[a, b)``, at most ``budget`` more steps each), every call sized to take about ``SLICE_SECONDS``.
 
-    Columns that fit go whole, several per thread; longer ones go a thread's worth at a time, in
-    budgets of whole subtrees of the sweep (multiples of ``width`` steps: a resumed column then sweeps
-    no subtree twice). Between two calls the progress bar moves (one column: to its time,
-    ``reached()``; a batch: by the share of the steps done) and a pending Ctrl-C is raised
-    (:func:`.call` defers it to the call's end). Returns the number of calls.
+    The one slice driver, :func:`.slices.run_in_slices`, sizes each call's work in path-steps; this
+    turns the work into columns and steps. Columns that fit go whole, several per thread; longer ones
+    go a thread's worth at a time, in budgets of whole subtrees of the sweep (multiples of ``width``
+    steps: a resumed column then sweeps no subtree twice). Between two calls the progress bar moves
+    (one column: to its time, ``reached()``; a batch: by the share of the steps done) and a pending
+    Ctrl-C is raised (:func:`.call` defers it to the call's end). Returns the number of calls.
     """
     import numba
 
     threads = max(1, int(numba.get_num_threads()))
     t0, length = span
-    a, position, size, calls = 0, 0, min(batch, threads), 0
-    budget = _aligned(slices.FIRST_BUDGET, width, total)
-    while a < batch:
-        b = min(batch, a + size)
-        began = time.perf_counter()
+    group = [0, 0, 0]                      # the columns [a, b) of the call, and the steps they made
+
+    def one_call(work: int) -> float | None:
+        a, b, position = group
+        if position == 0:                  # a new group of columns: as many whole ones as the work covers
+            whole = int(work // total) // threads * threads
+            b = min(batch, a + max(whole, threads))
+        budget = _aligned(work / (b - a), width, total)
         advance(a, b, budget)
-        calls += 1
-        seconds = time.perf_counter() - began
-        work = (b - a) * budget * slices.SLICE_SECONDS / max(seconds, 1e-9)       # path-steps for one slice
-        work = min(work, (b - a) * budget * slices.MAX_GROWTH)
         position += budget
         if position >= total:
             a, position = b, 0
-            whole = int(work // total) // threads * threads
-            size = max(whole, threads)
-            budget = total if whole >= threads else _aligned(work / threads, width, total)
-        else:
-            budget = _aligned(work / (b - a), width, total)
-        if progress is not None and a < batch:
-            done = reached() if batch == 1 else t0 + length * (a * total + (b - a) * position) / (batch * total)
-            progress.update(done)
-    return calls
+        group[:] = [a, b, position]
+        if a >= batch:
+            return None
+        return reached() if batch == 1 else t0 + length * (a * total + (b - a) * position) / (batch * total)
+
+    first = min(batch, threads) * _aligned(slices.FIRST_BUDGET, width, total)
+    return slices.run_in_slices(one_call, progress, first_budget=first)
 
 
 def _aligned(steps: float, width: int, total: int) -> int:
