@@ -14,8 +14,9 @@ steps. The rule, applied with ``ast`` to every function:
 
 * either the loop (its test and body, nested loops included, nested
   functions and classes not) calls a *step function*: one whose name (or
-  method name) is ``step``, ``attempt``, ``iterate`` or ``advance``, with or
-  without a leading underscore (``solver.step``, ``self._attempt``), or ends
+  method name) is ``step``, ``attempt``, ``try``, ``iterate`` or
+  ``advance``, with or without a leading underscore (``solver.step``,
+  ``self._attempt``, the hybrid SDE's ``_try``: one try of a step), or ends
   in ``_step`` (``sde_step``; not ``step_limit``);
 * or its body assigns a *time name* (a name or attribute called ``t``,
   ``t_new``, ``t_next``, ``tn`` or ``t_k``, or a subscript of one:
@@ -24,13 +25,25 @@ steps. The rule, applied with ``ast`` to every function:
   ``t_next``, ``tb``, ``t_b``: a time moved to the end of a step counts), or
   the ``while`` loop's test does.
 
-A loop that only calls a compiled kernel which steps (``_run_kernel``) is not
-one: the kernel's own loop is counted where it is written.
+A call that passes a ``budget`` (``advance(budget)``, ``advance(a, b,
+budget)``) is not a step: it runs a compiled kernel for a slice of work (at
+most ``budget`` steps or tries), and the kernel's own loop is counted where
+it is written. A loop whose only stepping is such calls (the slice driver,
+``compiled/slices.run_in_slices``) is not a stepping loop.
 
 A loop nested in a stepping loop (the attempts of one step, the stages) is
 part of it: only the outermost stepping loop of a function counts, and a
-function counts at most once. Each is listed as ``path:line function``, so
-the count can be checked by reading them.
+function counts at most once. The same holds across functions: a stepping
+loop in a function that is called from inside another function's stepping
+loop (directly or through functions without one) runs inside it, as its
+step's attempts (``rk_advance`` in the RK loop) or as the segments of a
+hybrid driver (``_segment`` in ``_drive``), and is part of it. A call is
+followed where its name resolves: a function of the same module (``f()``,
+``self.f()``), or one imported by name (``from .rk import rk_advance``) or
+through its module (``ode_stepping._step_through``); a name given as an
+argument is not followed. Each counted loop is listed as ``path:line
+function``, and each loop inside one as ``path:line function (in
+path:line function)``, so the count can be checked by reading them.
 """
 
 from __future__ import annotations
@@ -46,7 +59,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 TIME_NAMES = {"t", "t_new", "t_next", "tn", "t_k"}
 STEP_NAMES = {"h", "dt", "h_abs", "step", "dts", "h_step", "t_new", "t_next", "tb", "t_b"}
-STEP_FUNCTION = re.compile(r"^_?(step|attempt|iterate|advance)$|._step$")
+STEP_FUNCTION = re.compile(r"^_?(step|attempt|try|iterate|advance)$|._step$")
+#: The argument that makes a call a slice of a kernel, not a step.
+BUDGET = "budget"
 
 
 def _git(*args: str) -> str:
@@ -103,11 +118,18 @@ def _body_nodes(loop: ast.AST):
         stack.extend(ast.iter_child_nodes(node))
 
 
+def _is_slice(call: ast.Call) -> bool:
+    """Whether ``call`` passes a ``budget``: a slice of a kernel's work, not a step."""
+    args = [*call.args, *(k.value for k in call.keywords)]
+    return any(isinstance(a, ast.Name) and a.id == BUDGET for a in args) or any(
+        k.arg == BUDGET for k in call.keywords)
+
+
 def is_stepping_loop(loop: ast.For | ast.While) -> bool:
     """The rule of the module docstring."""
     test = loop.test if isinstance(loop, ast.While) else None
     for node in _body_nodes(loop):
-        if isinstance(node, ast.Call) and STEP_FUNCTION.search(_name(node.func) or ""):
+        if isinstance(node, ast.Call) and STEP_FUNCTION.search(_name(node.func) or "") and not _is_slice(node):
             return True
         if isinstance(node, ast.Assign | ast.AugAssign | ast.AnnAssign):
             targets = node.targets if isinstance(node, ast.Assign) else [node.target]
@@ -136,21 +158,102 @@ def _outer_loops(fn: ast.AST):
         stack.extend(ast.iter_child_nodes(node))
 
 
-def stepping_loops(rev: str = "HEAD", package: str = "blockflow") -> list[str]:
-    """``path:line function`` of every stepping loop in ``package`` at ``rev`` (``WORKTREE``: on disk)."""
+class _Module:
+    """One file's functions by name and the names it imports (``name -> module stem``)."""
+
+    def __init__(self, path: str, text: str) -> None:
+        self.path, self.stem = path, Path(path).stem
+        tree = ast.parse(text)
+        self.functions = {}
+        for fn in _functions(tree):
+            self.functions.setdefault(fn.name, fn)
+        self.imported = {}                     # a function imported by name: its module's last component
+        self.modules = set()                   # modules imported whole (``from . import ode_stepping``)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                for alias in node.names:
+                    if node.module:
+                        self.imported[alias.asname or alias.name] = (node.module.split(".")[-1], alias.name)
+                    self.modules.add(alias.asname or alias.name)
+
+    def resolve(self, call: ast.Call, modules: dict[str, list[_Module]]):
+        """``(module, function)`` that ``call`` calls, where its name resolves (see the module docstring)."""
+        f = call.func
+        if isinstance(f, ast.Name):
+            if f.id in self.functions:
+                return self, self.functions[f.id]
+            if f.id in self.imported:
+                stem, name = self.imported[f.id]
+                return _unique(modules.get(stem, []), name)
+            return None
+        if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name):
+            if f.value.id == "self":
+                return (self, self.functions[f.attr]) if f.attr in self.functions else None
+            if f.value.id in self.modules:
+                stem = self.imported.get(f.value.id, (f.value.id, f.value.id))[1]
+                return _unique(modules.get(stem, []), f.attr)
+        return None
+
+
+def _unique(candidates: list[_Module], name: str):
+    found = [(m, m.functions[name]) for m in candidates if name in m.functions]
+    return found[0] if len(found) == 1 else None
+
+
+def _calls(node: ast.AST):
+    for n in (node.body if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) else [node]):
+        for c in [n, *_body_nodes(n)]:
+            if isinstance(c, ast.Call):
+                yield c
+
+
+def stepping_loops(rev: str = "HEAD", package: str = "blockflow", nested: bool = False) -> list[str]:
+    """``path:line function`` of every stepping loop in ``package`` at ``rev`` (``WORKTREE``: on disk)
+    that does not run inside another one; with ``nested``, those inside one, each ``(in path:line function)``."""
     if rev == "WORKTREE":
         files = {str(p.relative_to(REPO)): p.read_text(encoding="utf-8") for p in (REPO / package).rglob("*.py")}
     else:
         names = _git("ls-tree", "-r", "--name-only", rev, "--", package).split()
         files = {n: _git("show", f"{rev}:{n}") for n in names if n.endswith(".py")}
-    found = []
-    for path, text in sorted(files.items()):
-        for fn in _functions(ast.parse(text)):
+    return loops_in(files, nested)
+
+
+def loops_in(files: dict[str, str], nested: bool = False) -> list[str]:
+    """:func:`stepping_loops` of the sources ``{path: text}``."""
+    mods = [_Module(path, text) for path, text in sorted(files.items())]
+    by_stem: dict[str, list[_Module]] = defaultdict(list)
+    for m in mods:
+        by_stem[m.stem].append(m)
+    loops = {}                                  # (path, function node id) -> (module, function, loop)
+    for m in mods:
+        for fn in _functions(ast.parse(files[m.path])):
             for loop in _outer_loops(fn):
                 if is_stepping_loop(loop):
-                    found.append(f"{path}:{loop.lineno} {fn.name}")
+                    loops[(m.path, fn.lineno, fn.name)] = (m, fn, loop)
                     break
-    return found
+    inside: dict[tuple, set] = {}                # a loop -> the loops it runs inside
+    for key, (m, _fn, loop) in loops.items():
+        seen, todo = set(), [(m, c) for c in _calls(loop)]
+        while todo:                             # every function the loop reaches by calls that resolve
+            mod, call = todo.pop()
+            found = mod.resolve(call, by_stem)
+            if found is None or (found[0].path, found[1].lineno) in seen:
+                continue
+            callee_mod, callee = found
+            seen.add((callee_mod.path, callee.lineno))
+            other = (callee_mod.path, callee.lineno, callee.name)
+            if other in loops and other != key:
+                inside.setdefault(other, set()).add(key)
+            todo.extend((callee_mod, c) for c in _calls(callee))
+    out = []
+    for key, (_m, _fn, loop) in loops.items():
+        entry = f"{key[0]}:{loop.lineno} {key[2]}"
+        if key not in inside and not nested:
+            out.append(entry)
+        elif key in inside and nested:
+            outers = ", ".join(f"{o[0]}:{loops[o][2].lineno} {o[2]}" for o in sorted(inside[key]))
+            out.append(f"{entry} (in {outers})")
+    return out
 
 
 def report(a: str, b: str) -> str:
@@ -167,6 +270,10 @@ def report(a: str, b: str) -> str:
         loops = stepping_loops(rev)
         lines += ["", f"Stepping loops in blockflow/ at {rev}: **{len(loops)}**", ""]
         lines += [f"- `{entry}`" for entry in loops]
+        inner = stepping_loops(rev, nested=True)
+        if inner:
+            lines += ["", "and inside them (not counted):", ""]
+            lines += [f"- `{entry}`" for entry in inner]
     return "\n".join(lines)
 
 
