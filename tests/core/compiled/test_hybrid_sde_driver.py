@@ -2,7 +2,8 @@
 
 A run of one path is the reference's run (``backend="python"``): the same steps, evaluations, events
 (names and times) and record, for fixed and adaptive steps, sample hits, tstops, resets, terminal
-events, Zeno and divergence. Every column of an ensemble or a parameter batch runs on its own steps
+events, Zeno, divergence and a non-finite value (the status, the message naming the block and row,
+what was computed before the stop). Every column of an ensemble or a parameter batch runs on its own steps
 and instants, so path k of an ensemble is ``first_path=k`` run alone, bit for bit, and a variant of a
 batch is its separate run. A long run goes in slices with the result of one call.
 """
@@ -257,3 +258,56 @@ def test_a_run_in_slices_is_the_run_in_one_call(monkeypatch):
         np.testing.assert_array_equal(sliced.held, whole.held)
         assert [(ev.t, ev.name) for ev in sliced.events] == [(ev.t, ev.name) for ev in whole.events]
         assert len(bar.times) > 100 and bar.times == sorted(bar.times)      # told between slices
+
+
+class RootOfCosine(Block):
+    """dx = sqrt(cos t) dt + 0.1 dW: the drift is non-finite from t = π/2 on."""
+
+    def __init__(self):
+        super().__init__()
+        self.add_output("y", 1, depends_on=())
+        self.add_state("x", 1)
+        self.add_noise("x")
+
+    def output(self, t, x, u, p):
+        return {"y": x}
+
+    def deriv(self, t, x, u, p):
+        return np.sqrt(np.cos(t) + 0.0 * x)
+
+    def diffusion(self, t, x, u, p):
+        return 0.1 * np.ones_like(x)
+
+
+def held_root() -> Diagram:
+    """RootOfCosine read by a ZeroOrderHold(0.1): a hybrid SDE that goes non-finite at t = π/2."""
+    d = one(RootOfCosine())
+    d.add("zoh", blocks.ZeroOrderHold(0.1))
+    d.connect("b.y", "zoh.u")
+    return d
+
+
+@pytest.mark.parametrize(("method", "dt", "n_paths"), [("EM", 2**-7, 1), ("SRA1", None, 1), ("EM", 2**-7, 3)])
+def test_a_non_finite_value_stops_the_path_as_in_the_reference(method, dt, n_paths):
+    # The divergence guard on the compiled path: the status, the message naming the block and its row,
+    # and what was computed before the stop kept, all as on the reference.
+    with np.errstate(invalid="ignore"):
+        numba, python = both(held_root(), (0.0, 2.0), method=method, dt=dt, seed=2, n_paths=n_paths)
+    assert numba.status == "failed" and "block 'b' deriv" in numba.message and "'b.x[0]'" in numba.message
+    assert_same_run(numba, python)
+    before = numba.t < np.pi / 2 - 0.05
+    assert before.sum() > 10 and np.all(np.isfinite(numba.x[0, before]))      # the path up to the stop is kept
+    assert np.isfinite(numba.t_stop) and numba.t_stop < np.pi / 2 + 0.05
+
+
+@pytest.mark.slow
+def test_a_diverging_ensemble_stops_each_path_as_in_the_reference():
+    numba, python = both(unstable_loop(), (0.0, 12.0), method="EM", dt=1e-2, seed=1, n_paths=4, divergence_bound=1e3)
+    assert numba.status == "diverged" and "|p.x[0]| (column" in numba.message
+    assert_same_run(numba, python)
+    np.testing.assert_array_equal(numba.diverged_at, python.diverged_at)
+    assert np.all(numba.diverged_at < 12.0)
+    for k in range(4):                          # each path kept up to its own stop, NaN after it
+        kept = numba.t <= numba.diverged_at[k] - 0.1
+        after = numba.t > numba.diverged_at[k] + 0.1
+        assert np.all(np.isfinite(numba.x[:, kept, k])) and np.all(np.isnan(numba.x[:, after, k]))
