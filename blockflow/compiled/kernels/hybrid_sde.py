@@ -14,12 +14,8 @@ for on the path's own Brownian bridge and located by bisection on the line of th
 of the step is one Euler-Maruyama step on the same Brownian path. The record is at ``t_eval`` (the line
 plus the bridge, as the reference's ``Recorder``).
 
-The helpers of every step are inlined (``inline="always"``) into :func:`sde_drive`, which is compiled
-without reference counting (``_nrt=False``, as :mod:`.brownian`'s helpers and those of
-:mod:`.hybrid_sde_events`): each inlined helper binds the state's tuples (some 70 arrays) afresh, and
-numba counted every one of those arrays up and down, atomically, at every binding -- most of the time
-of a step. Nothing in the step allocates; the events' :func:`.hybrid_sde_events.after_step`, which
-may grow the record, counts its own references. The column's whole
+The helpers of every step are inlined (``inline="always"``): a call that passes the state's tuples
+counts each of their arrays up and down, which cost more than the step itself. The column's whole
 state is in arrays (:func:`sde_open`), so a run goes in slices (:func:`hybrid_sde_start`,
 :func:`hybrid_sde_resume`: a budget of tries per call) with the result of one call bit for bit.
 ``P`` is the run's constants (:func:`hybrid_sde_start`); ``m`` the ODE driver's tables (:mod:`.hybrid`),
@@ -332,7 +328,7 @@ def sde_open(P, m, y0, k0, gk0, path):
           np.zeros(deep, dtype=np.int64), np.zeros((deep, n)), np.zeros((deep, E)), np.full(3, -1, dtype=np.int64),
           np.zeros(2), np.zeros(n_ext), np.zeros(1), np.zeros(n), np.zeros(mm), np.zeros(mm), np.zeros(mm),
           np.zeros(mm), np.zeros(n), np.zeros(n), np.full(n, np.nan), np.zeros(n), np.zeros(mm), np.zeros(mm),
-          np.zeros(n), np.zeros(n), np.zeros(nk), np.zeros(E))
+          np.zeros(n), np.zeros(n), np.zeros(nk))
     width = 1
     leaves = m[3]
     for r in range(leaves.shape[0]):
@@ -359,7 +355,7 @@ def sde_open(P, m, y0, k0, gk0, path):
     return st
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def sde_drive(P, m, st, budget):
     """At most ``budget`` tries of the column whose state is ``st``; ``SUCCESS`` at the span's end."""
     cnt, si = st[3], st[5]

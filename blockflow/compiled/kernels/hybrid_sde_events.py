@@ -8,11 +8,6 @@ over it, or where its bridge crosses zero with probability ``exp(-2 g_s g_u / (Ï
 :data:`BRIDGE_MISS`), the crossing is located by bisection on the line of that interval, ``on_event``
 and ``on_restart`` apply there (:mod:`.hybrid_instants`), and a column that goes on takes the rest of
 the step as one Euler-Maruyama step on the same Brownian path. Without noise the step's line is searched.
-The functions here allocate nothing and are compiled without reference counting (``_nrt=False``: see
-:mod:`.hybrid_sde`); their scratch is the column's ``wk`` buffers. :func:`after_step` records the
-events, which may grow the record (``_event_add``), so it counts references (``_nrt=True``, set
-explicitly: numba compiles a function called from an ``_nrt=False`` one without counting unless it
-says otherwise); it runs only where :func:`_may_fire` found a guard that may have crossed.
 ``P``, ``m`` and ``st`` are those of :mod:`.hybrid_sde`.
 """
 
@@ -32,7 +27,7 @@ BRIDGE_MISS = 1e-3
 _EPS = np.finfo(np.float64).eps
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def grid_index(t, t0, span):
     """``BrownianTree.index``: the grid index nearest to ``t`` (half to even, clipped)."""
     n_grid = 1 << GRID_LEVEL
@@ -52,7 +47,7 @@ def _guards_at(m, t, y, k, g):
     eval_guards(m[0], t, y, k, g, np.inf)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _may_cross(directions, g_s, g_u, length, armed, intensity):
     """``BridgeSearch.may_cross`` of one column."""
     for e in range(directions.size):
@@ -66,7 +61,7 @@ def _may_cross(directions, g_s, g_u, length, armed, intensity):
     return False
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _hit_now(directions, g_s, g_u, armed):
     for e in range(directions.size):
         if armed[e] and crossed(directions[e], g_s[e], g_u[e]):
@@ -74,7 +69,7 @@ def _hit_now(directions, g_s, g_u, armed):
     return False
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _bridge(P, st, kk, step, x):
     """The path at grid index ``kk`` of the step: the line plus ``g_a`` times the bridge."""
     t_a, y_a, t_b, y_b, ka, kb, w_a, w_b, g = step
@@ -89,7 +84,7 @@ def _bridge(P, st, kk, step, x):
         x[rows[r]] += g[r] * ((w_s[r] - w_a[r]) - theta * (w_b[r] - w_a[r]))
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def bridge_first(P, m, st, step, g_a, g_b, armed, ends):
     """``BridgeSearch.first`` of one column: whether a guard crossed in the step, and the first interval that
     crossed (at ``P[18]`` grid units) in ``ends`` ``(x_s, g_s, x_u, g_u)``; returns ``(found, t_s, t_u)``."""
@@ -143,7 +138,7 @@ def bridge_first(P, m, st, step, g_a, g_b, armed, ends):
         depth += 1
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _bisect(m, e, direction, t_s, x_s, t_u, x_u, g_start, k, x, g):
     """``HybridSteps._bisect`` of one column: the fraction of ``[t_s, t_u]`` where guard ``e`` crossed."""
     lo, hi = 0.0, 1.0
@@ -169,7 +164,7 @@ def _bisect(m, e, direction, t_s, x_s, t_u, x_u, g_start, k, x, g):
     return hi
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _settle(st, g_new, go_on):
     """The guards at the step's end: the last nonzero values, and which are armed."""
     armed, g_last = st[15], st[16]
@@ -222,7 +217,7 @@ def _may_fire(P, m, st, step, y_new):
     return False
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def after_step(P, m, st, step, y_new):
     """``HybridSteps.after_step`` of one column: the events of the step into ``y_new`` (and ``k``).
 
@@ -258,9 +253,7 @@ def after_step(P, m, st, step, y_new):
             if g_b[e] != 0:
                 g_last[e] = g_b[e]
         return np.inf, False
-    s_hit = wk[36]
-    for e in range(E):
-        s_hit[e] = np.inf
+    s_hit = np.full(E, np.inf)
     x, gx = wk[11], wk[12]
     for e in range(E):
         if armed[e] and crossed(directions[e], g_s[e], g_u[e]):
@@ -301,7 +294,7 @@ def after_step(P, m, st, step, y_new):
     return t_star, not (zeno or terminal)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
 def _rest_of_step(P, m, st, t_star, kb, t_b, w_b, y_new):
     """One Euler-Maruyama step from ``(t*, x+)`` (in ``y``) to ``t_b`` on the column's path; its start kept
     in ``wk[5:9]`` (``x+``, ``f``, ``g``, ``W(t*)``) for the samples recorded after ``t*``."""
