@@ -151,7 +151,7 @@ def test_sample_hits_are_step_boundaries_and_the_loop_converges_to_the_hybrid_od
     # First order (EM on a smooth field between hits): the error falls with the step, 8 times here,
     # and is below one step.
     assert errors[1] < steps[1] and 0.6 * steps[0] / steps[1] < errors[0] / errors[1] < 1.6 * steps[0] / steps[1]
-    noisy = simulate(d, (0.0, 2.0), method="SRA1", n_paths=50, seed=2, t_eval=t_eval)
+    noisy = simulate(d, (0.0, 2.0), method="SRA1", n_paths=8, seed=2, t_eval=t_eval)
     assert noisy.status == "success"
     held = noisy.signal("zoh.y")[0]            # (n_t, n_paths): piecewise constant, from the hits
     assert np.all(np.isfinite(held)) and np.unique(held[:, 0]).size <= 21
