@@ -31,12 +31,23 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .ode_support import N_FRACTIONS, copy_into, copy_rows, grow, guard_points, guard_scan, magnitude
+from .ode_support import (
+    N_FRACTIONS,
+    copy_into,
+    copy_rows,
+    copy_to_row,
+    grow,
+    guard_points,
+    guard_scan,
+    magnitude,
+)
 from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 
 SUCCESS, DIVERGED, TOO_SMALL_STEP, STEP_LIMIT, EVENT = 0, 1, 2, 3, 4
 #: The status of a run whose budget of steps ran out first (:func:`ode_start`, :func:`ode_resume`).
 PAUSED = -1
+#: :func:`_run`'s status when the record's buffers are full (:func:`_steps` grows them and goes on).
+FULL = -2
 #: A budget no run reaches (:func:`ode_column`: one call).
 UNBOUNDED = 2**62
 #: The state's times (``fl``) and counters (``cnt``).
@@ -119,18 +130,38 @@ def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t
     """At most ``budget`` accepted steps of the run whose state is ``(ts, ys, yf, fl, cnt)``: ``(ts, ys)``
     (the record's buffers, grown), the rest updated in place; ``cnt[STATUS]`` stays :data:`PAUSED` when
     the budget ran out before the run ended. Everything a step reads from the last is in the state, so a
-    run in slices takes exactly the steps of a run in one."""
+    run in slices takes exactly the steps of a run in one.
+
+    The steps are :func:`_run`'s, which allocates nothing (so it is compiled without reference counting,
+    which cost about a third of S3's time): it stops when the record is full, and the buffers grow here."""
     n = yf.shape[1]
-    y, f, x_stop = yf[0].copy(), yf[1].copy(), np.empty(n)
+    n_guards = directions.size
     K = np.empty((tab.n_rows, n))
     Q = np.empty((tab.n_dense, n))
-    y_new = np.empty(n)
-    f_new = np.empty(n)
-    point = np.empty(n)
-    n_guards = directions.size
+    work = np.empty((3, n))                             # y_new, f_new, the state at a divergence crossing
     points = np.empty(N_FRACTIONS)                      # the guards' points of a step, and the states there
     Y = np.empty((N_FRACTIONS, n))
     values = np.empty((N_FRACTIONS, n_guards))
+    arm = np.empty(n_guards, dtype=np.bool_)            # guard_scan's scratch
+    low = np.empty(n_guards)
+    while True:
+        budget -= _run(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps,
+                       directions, armed, g_last, dense_out, event_step, ts, ys, yf, fl, cnt, budget, K, Q, work,
+                       points, Y, values, arm, low)
+        if cnt[STATUS] != FULL:
+            return ts, ys
+        cnt[STATUS] = PAUSED
+        ts, ys = grow(ts, ys, ts.size + 1)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def _run(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t_limit, max_steps, directions, armed,
+         g_last, dense_out, event_step, ts, ys, yf, fl, cnt, budget, K, Q, work, points, Y, values, arm, low):
+    """:func:`_steps`' loop in the buffers it was given: the number of steps taken; ``cnt[STATUS]`` is
+    :data:`FULL` when it stopped for room in the record (``record_steps``), before the step that needed it."""
+    y, f, x_stop = yf[0], yf[1], yf[2]
+    y_new, f_new, point = work[0], work[1], work[2]
+    n_guards = directions.size
     t, h_abs, h_last = fl[T_NOW], fl[H_ABS], fl[H_LAST]
     nfev, n_steps, n_rec, j = cnt[NFEV], cnt[N_STEPS], cnt[N_REC], cnt[J_EVAL]
     status = SUCCESS
@@ -139,6 +170,9 @@ def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t
     while t < t1:
         if done >= budget:
             status = PAUSED
+            break
+        if record_steps and n_rec == ts.size:
+            status = FULL
             break
         if n_steps >= max_steps:
             status, t_stop = STEP_LIMIT, t
@@ -160,7 +194,7 @@ def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t
             guard_points(t, t_new, points)
             for jj in range(N_FRACTIONS):
                 rk_value(tab, t, h, y, Q, points[jj], Y[jj])
-            if guard_scan(fns[2], points, Y, values, k, t_limit, directions, armed, g_last):
+            if guard_scan(fns[2], points, Y, values, k, t_limit, directions, armed, g_last, arm, low):
                 status, t_stop = EVENT, t
                 copy_rows(dense_out, Q, Q.shape[0])
                 event_step[0], event_step[1] = t, t_new
@@ -174,9 +208,8 @@ def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t
         if diverged:
             t_rec = crossing(tab, t, t_new, h, y, Q, bound, point)
         if record_steps:
-            ts, ys = grow(ts, ys, n_rec + 1)
             ts[n_rec] = t_rec
-            copy_into(ys[n_rec], point if diverged else y_new)
+            copy_to_row(ys, n_rec, point if diverged else y_new)
             n_rec += 1
         else:
             while j < t_eval.size and t_eval[j] <= t_rec:
@@ -193,12 +226,10 @@ def _steps(fns, tab, t1, k, rtol, atol, max_step, t_eval, record_steps, bound, t
         copy_into(f, f_new)
     if status != DIVERGED:
         copy_into(x_stop, y)
-    copy_into(yf[0], y)
-    copy_into(yf[1], f)
-    copy_into(yf[2], x_stop)
-    fl[T_NOW], fl[H_ABS], fl[H_LAST], fl[T_STOP] = t, h_abs, h_last, t if status == PAUSED else t_stop
+    paused = status == PAUSED or status == FULL
+    fl[T_NOW], fl[H_ABS], fl[H_LAST], fl[T_STOP] = t, h_abs, h_last, t if paused else t_stop
     cnt[NFEV], cnt[N_STEPS], cnt[N_REC], cnt[J_EVAL], cnt[STATUS] = nfev, n_steps, n_rec, j, status
-    return ts, ys
+    return done
 
 
 @njit(cache=True, error_model="numpy")

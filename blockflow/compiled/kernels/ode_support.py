@@ -48,6 +48,14 @@ def copy_into(dst, src):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def copy_to_row(dst, r, src):
+    """``dst[r, :] = src`` for a 2-D ``dst``, as a loop (no view of the row: in a loop that allocates, a view
+    costs reference counting)."""
+    for c in range(src.size):
+        dst[r, c] = src[c]
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def copy_rows(dst, src, rows):
     """``dst[:rows] = src[:rows]`` for 2-D arrays, as a loop."""
     for r in range(rows):
@@ -71,12 +79,12 @@ def _crossed(direction, ga, gb):
     return rising if direction > 0 else falling if direction < 0 else (rising or falling)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def guard_scan(guards, points, Y, values, k, t_limit, directions, armed, g_last):
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def guard_scan(guards, points, Y, values, k, t_limit, directions, armed, g_last, arm, lo):
     """Whether a guard crossed in the step whose states at ``points`` are ``Y`` (the logic of
     ``HybridRun._crossing``; ``guards`` the address of the model's guards, ``values``
-    ``(N_FRACTIONS, n_guards)`` scratch for them); without a crossing, ``armed`` and ``g_last`` move
-    to the step's end."""
+    ``(N_FRACTIONS, n_guards)`` scratch for them, ``arm`` and ``lo`` ``(n_guards,)`` scratch for the
+    arming: it allocates nothing); without a crossing, ``armed`` and ``g_last`` move to the step's end."""
     G = directions.size
     for j in range(N_FRACTIONS):
         tp = points[j]
@@ -96,8 +104,8 @@ def guard_scan(guards, points, Y, values, k, t_limit, directions, armed, g_last)
         if settled:
             copy_into(g_last, values[N_FRACTIONS - 1])
             return False
-    arm = armed.copy()
-    lo = g_last.copy()
+    copy_into(arm, armed)
+    copy_into(lo, g_last)
     for j in range(N_FRACTIONS):
         for e in range(G):
             if arm[e] and _crossed(directions[e], lo[e], values[j, e]):

@@ -248,7 +248,10 @@ def rk_error_norm(tab, K, h, y, y_new, rtol, atol):
     return dop853_norm(h, s1, s3, n)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+# The step API's entry points (rk_advance, rk_dense, rk_value) are inlined where they are called and pass
+# the method on as its ints: a call that takes RKTables (six arrays, ~50 machine words) costs more than a
+# stage of a small model (measured on S3: 2.9 ms -> 1.7 ms for rk_advance alone).
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def rk_advance(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, atol, K, y_new, f_new):
     """One accepted step from ``(t, y)`` towards ``t_bound`` (> t), scipy's ``RungeKutta._step_impl``.
 
@@ -261,12 +264,48 @@ def rk_advance(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, at
         next step's proposal; ``nfev`` model evaluations. ``K``, ``y_new``,
         ``f_new`` hold the accepted step (:func:`rk_step`).
     """
-    exponent = -1.0 / (tab.error_order + 1)
+    if tab.method_id >= 0:
+        return _advance_unrolled(fns, tab.method_id, tab.n_stages, tab.error_order, t, y, f, h_abs, t_bound,
+                                 max_step, k, t_limit, rtol, atol, K, y_new, f_new)
+    return _advance_table(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, atol, K, y_new, f_new)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False, inline="always")
+def _first_proposal(t, h_abs, max_step):
+    """``(min_step, h_abs)``: scipy's smallest step at ``t`` and the proposal clipped to ``[min_step, max_step]``."""
     min_step = 10 * abs(np.nextafter(t, np.inf) - t)
     if h_abs > max_step:
         h_abs = max_step
     elif h_abs < min_step:
         h_abs = min_step
+    return min_step, h_abs
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False, inline="always")
+def _factor(err, exponent, rejected):
+    """``(accepted, factor)`` for an attempt with error norm ``err``: scipy's step control."""
+    if err < 1:
+        if err == 0:
+            factor = MAX_FACTOR
+        else:
+            factor = SAFETY * err ** exponent
+            if not factor < MAX_FACTOR:
+                factor = MAX_FACTOR
+        if rejected and not factor < 1.0:
+            factor = 1.0
+        return True, factor
+    factor = SAFETY * err ** exponent
+    if not factor > MIN_FACTOR:           # also for NaN, as Python's max(0.2, nan)
+        factor = MIN_FACTOR
+    return False, factor
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def _advance_unrolled(fns, method_id, n_stages, error_order, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol,
+                      atol, K, y_new, f_new):
+    """:func:`rk_advance` for a method with unrolled code (:mod:`.rk_unrolled`), given by its ints."""
+    exponent = -1.0 / (error_order + 1)
+    min_step, h_abs = _first_proposal(t, h_abs, max_step)
     rejected = False
     nfev = 0
     while True:
@@ -277,27 +316,40 @@ def rk_advance(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, at
             t_new = t_bound
         h = t_new - t
         h_abs = abs(h)
-        rk_step(fns, tab, t, y, f, h, k, t_limit, K, y_new, f_new)
-        nfev += tab.n_stages
-        err = rk_error_norm(tab, K, h, y, y_new, rtol, atol)
-        if err < 1:
-            if err == 0:
-                factor = MAX_FACTOR
-            else:
-                factor = SAFETY * err ** exponent
-                if not factor < MAX_FACTOR:
-                    factor = MAX_FACTOR
-            if rejected and not factor < 1.0:
-                factor = 1.0
+        unrolled.stages(method_id, fns, t, y, f, h, k, t_limit, K, y_new, f_new)
+        nfev += n_stages
+        accepted, factor = _factor(unrolled.error(method_id, K, h, y, y_new, rtol, atol), exponent, rejected)
+        if accepted:
             return True, t_new, h, h_abs * factor, nfev
-        factor = SAFETY * err ** exponent
-        if not factor > MIN_FACTOR:           # also for NaN, as Python's max(0.2, nan)
-            factor = MIN_FACTOR
         h_abs *= factor
         rejected = True
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def _advance_table(fns, tab, t, y, f, h_abs, t_bound, max_step, k, t_limit, rtol, atol, K, y_new, f_new):
+    """:func:`rk_advance` for a method without unrolled code: the table-driven :func:`rk_step`."""
+    exponent = -1.0 / (tab.error_order + 1)
+    min_step, h_abs = _first_proposal(t, h_abs, max_step)
+    rejected = False
+    nfev = 0
+    while True:
+        if not h_abs >= min_step:
+            return False, t, 0.0, h_abs, nfev
+        t_new = t + h_abs
+        if t_new - t_bound > 0:
+            t_new = t_bound
+        h = t_new - t
+        h_abs = abs(h)
+        rk_step(fns, tab, t, y, f, h, k, t_limit, K, y_new, f_new)
+        nfev += tab.n_stages
+        accepted, factor = _factor(rk_error_norm(tab, K, h, y, y_new, rtol, atol), exponent, rejected)
+        if accepted:
+            return True, t_new, h, h_abs * factor, nfev
+        h_abs *= factor
+        rejected = True
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
     """The dense output of the accepted step ``(t_old, y_old) -> y_new`` of size ``h`` into ``Q``.
 
@@ -306,8 +358,13 @@ def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
     ``tab.n_extra`` evaluations), then scipy's ``F``: ``F0 = y_new - y_old``,
     ``F1 = h f_old - F0``, ``F2 = 2 F0 - h (f_new + f_old)``, ``F3.. = h D K``.
     """
-    if unrolled.dense(tab.method_id, fns, t_old, h, y_old, y_new, k, t_limit, K, Q):
-        return
+    if not unrolled.dense(tab.method_id, fns, t_old, h, y_old, y_new, k, t_limit, K, Q):
+        _dense_table(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def _dense_table(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
+    """:func:`rk_dense` for a method without unrolled code."""
     n = y_old.size
     P = tab.P
     s = tab.n_stages
@@ -335,16 +392,21 @@ def rk_dense(fns, tab, t_old, h, y_old, y_new, k, t_limit, K, Q):
             Q[3 + d, i] = h * acc
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def rk_value(tab, t_old, h, y_old, Q, t, out):
     """The dense output of the step ``(t_old, h)`` with coefficients ``Q`` at ``t``, into ``out``.
 
     ``EMBEDDED``: ``y_old + h sum_d Q_d x^(d+1)``; ``DOP853``: scipy's
     ``Dop853DenseOutput`` (Horner in ``x`` and ``1 - x``); ``x = (t - t_old) / h``.
     """
+    _value(tab.dense_kind, tab.n_dense, t_old, h, y_old, Q, t, out)
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def _value(dense_kind, m, t_old, h, y_old, Q, t, out):
+    """:func:`rk_value` given the method's dense-output rule and number of coefficients ``m``."""
     x = (t - t_old) / h
-    m = tab.n_dense
-    if tab.dense_kind == EMBEDDED:
+    if dense_kind == EMBEDDED:
         for i in range(y_old.size):
             acc = 0.0
             p = 1.0
