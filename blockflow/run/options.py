@@ -12,6 +12,7 @@ message lives here once.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -185,6 +186,8 @@ def _real(name: str, value, expected: str) -> np.ndarray:
 
 
 def _positive(name: str, value, *, finite: bool = True) -> float:
+    if type(value) is float and value > 0 and (not finite or value < math.inf):
+        return value          # what real_array makes of it, ~10x faster (every simulate checks four of these)
     arr = real_array(value, owner="simulate", name=name, expected="a number > 0", finite=finite, option=True)
     if arr.ndim != 0 or not arr > 0:          # NaN fails too
         raise ParameterError(f"simulate: {name} got {value!r}, expected a number > 0", name=name, value=value)
@@ -193,11 +196,20 @@ def _positive(name: str, value, *, finite: bool = True) -> float:
 
 def check_tspan(tspan) -> tuple[float, float]:
     """``(t0, t1)`` as floats with ``t0 < t1``, or a :class:`ParameterError`."""
+    if type(tspan) in (tuple, list) and len(tspan) == 2 and all(map(_plain_number, tspan)):
+        t0, t1 = float(tspan[0]), float(tspan[1])
+        if t1 > t0 and math.isfinite(t0) and math.isfinite(t1):
+            return t0, t1     # what real_array makes of them; anything else takes the checks below
     arr = _real("tspan", tspan, "(t0, t1), two finite times")
     if arr.shape != (2,) or not arr[1] > arr[0]:
         raise ParameterError(f"simulate: tspan got {tspan!r}, expected (t0, t1) with t0 < t1",
                              name="tspan", value=tspan)
     return float(arr[0]), float(arr[1])
+
+
+def _plain_number(value) -> bool:
+    """A Python float, or an int that a float holds exactly (bools are not: their type is bool)."""
+    return type(value) is float or (type(value) is int and -2**53 <= value <= 2**53)
 
 
 def _check_t_eval(t_eval, t0: float, t1: float):
@@ -276,6 +288,8 @@ def _check_method_name(method) -> str | None:
 
 def _check_tolerances(rtol, atol, n_states: int, batched: bool):
     rtol = _positive("rtol", rtol)
+    if type(atol) is float and 0 < atol < math.inf:
+        return rtol, atol     # as below, without the array
     atol_arr = _real("atol", atol, "a number > 0, or one per state")
     if atol_arr.ndim == 0 or (atol_arr.shape == (n_states,) and not batched):
         if not np.all(atol_arr > 0):

@@ -1,6 +1,7 @@
 """RunOptions: simulate's options checked once, frozen, completed for a system; deprecated lockstep."""
 
 import dataclasses
+import math
 import pickle
 import warnings
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 from blockflow import Diagram, ParameterError, compile, simulate
+from blockflow.model.checks import real_array
+from blockflow.run import options as options_module
 from blockflow.run.options import MAX_PATHS, RunOptions
 from blocks import Sensor, Step, TransferFunction
 
@@ -108,3 +111,67 @@ def test_lockstep_true_warns_at_the_callers_line_and_runs_every_column_alone():
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
         simulate(system, (0, 1), lockstep=False, backend="python")          # False: nothing to say
+
+
+# -- the scalar fast paths (a plain float skips the array checks) give what the array checks give ----------
+
+_NUMBERS = [1e-6, 1.0, 0.0, -0.0, -1.0, 3, 0, -2, 2**53, 2**53 + 1, 2**60, 10**400, math.inf, -math.inf, math.nan,
+            True, False, np.float64(1e-3), np.float32(0.5), np.int64(7), None, "1", [1.0], 1 + 0j]
+
+
+def _outcome(fn, *args, **kwargs):
+    """``("value", result)`` or ``("error", type, message)``."""
+    try:
+        return ("value", fn(*args, **kwargs))
+    except Exception as exc:           # noqa: BLE001 -- the comparison is of whatever happens
+        return ("error", type(exc), str(exc))
+
+
+def _positive_by_arrays(name, value, finite=True):
+    arr = real_array(value, owner="simulate", name=name, expected="a number > 0", finite=finite, option=True)
+    if arr.ndim != 0 or not arr > 0:
+        raise ParameterError(f"simulate: {name} got {value!r}, expected a number > 0", name=name, value=value)
+    return float(arr)
+
+
+@pytest.mark.parametrize("finite", [True, False])
+@pytest.mark.parametrize("value", _NUMBERS, ids=repr)
+def test_positive_options_are_checked_as_arrays_would_check_them(value, finite):
+    fast = _outcome(options_module._positive, "rtol", value, finite=finite)
+    assert fast == _outcome(_positive_by_arrays, "rtol", value, finite)
+    if fast[0] == "value":
+        assert type(fast[1]) is float
+
+
+def _tspan_by_arrays(tspan):
+    arr = real_array(tspan, owner="simulate", name="tspan", expected="(t0, t1), two finite times", option=True)
+    if arr.shape != (2,) or not arr[1] > arr[0]:
+        raise ParameterError(f"simulate: tspan got {tspan!r}, expected (t0, t1) with t0 < t1", name="tspan",
+                             value=tspan)
+    return float(arr[0]), float(arr[1])
+
+
+@pytest.mark.parametrize("t0", [0, 0.0, -1.5, 2**53 + 1, math.nan, True, np.float64(0.0)], ids=repr)
+@pytest.mark.parametrize("t1", [1e-6, 30, 2.0, -3.0, math.inf, 10**400, False], ids=repr)
+@pytest.mark.parametrize("kind", [tuple, list])
+def test_a_tspan_of_plain_numbers_is_checked_as_arrays_would_check_it(t0, t1, kind):
+    tspan = kind((t0, t1))
+    fast = _outcome(options_module.check_tspan, tspan)
+    assert fast == _outcome(_tspan_by_arrays, tspan)
+    if fast[0] == "value":
+        assert all(type(t) is float for t in fast[1])
+
+
+def _atol_by_arrays(atol):
+    arr = real_array(atol, owner="simulate", name="atol", expected="a number > 0, or one per state", option=True)
+    if arr.ndim != 0 or not np.all(arr > 0):
+        raise ParameterError(f"simulate: atol got {atol!r}, expected values > 0", name="atol", value=atol)
+    return float(arr)
+
+
+@pytest.mark.parametrize("atol", [1e-9, 1.0, 0.0, -1e-9, math.inf, math.nan, 2, np.float64(1e-9), True], ids=repr)
+def test_a_number_atol_is_checked_as_an_array_would_be(atol):
+    fast = _outcome(options_module._check_tolerances, 1e-6, atol, 3, False)
+    assert fast == _outcome(lambda: (1e-6, _atol_by_arrays(atol)))
+    if fast[0] == "value":
+        assert type(fast[1][1]) is float
