@@ -95,7 +95,7 @@ from .hybrid_instants import (
     open_run,
 )
 from .ode import crossing
-from .ode_support import magnitude
+from .ode_support import copy_into, magnitude
 from .rk import _rhs, rk_advance, rk_dense, rk_initial_step, rk_value
 
 #: A budget of work no run reaches (:func:`hybrid_column`: one call).
@@ -111,7 +111,7 @@ def _finite(y):
     return True
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
 def _event_add(bufs, cnt, t, e):
     i = cnt[N_EV]
     if i >= bufs[2].shape[0]:
@@ -123,7 +123,7 @@ def _event_add(bufs, cnt, t, e):
     cnt[N_EV] = i + 1
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _fire_events(m, t, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, bound, batch, detail,
                  detail_f):
     """``HybridRun._fire``: record the events ``fired`` at ``t``, process the instant, stop what they end."""
@@ -161,7 +161,7 @@ def _guard_nan(cnt, fl, detail, detail_f, t, e):
     return AT_END
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _record_step(m, tab, t_old, t_new, h, y, Q, y_new, k, end, t_eval, record_steps, bufs, cnt, w1):
     """The step's samples: its end, or the requested times in it (its end too unless the segment ends there)."""
     row = w1[6]
@@ -172,7 +172,7 @@ def _record_step(m, tab, t_old, t_new, h, y, Q, y_new, k, end, t_eval, record_st
         _take_dense(m, tab, bufs, cnt, t_eval, _due(t_eval, cnt, t_new, not end), t_old, h, y, Q, y, k, w1[4], row)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _start_segment(m, tab, t, t_b, y, k, rtol, atol, max_step, cnt, fl, w1, armed, detail, detail_f):
     """A new solver at ``t`` (``HybridRun._new_solver``, ``_arm``): its first step; NaN on a NaN guard."""
     fns = m[0]
@@ -217,7 +217,7 @@ def _advance(m, tab, t, t_b, y, k, h_abs, rtol, atol, max_step, cnt, fl, w1, w2)
     return t_new, h_next
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _at_crossing(m, tab, t_old, h, t_star, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired,
                  bound, batch, detail, detail_f):
     """``HybridRun._event``: cut the step at ``t*``, record up to it, fire the events and restart there."""
@@ -229,12 +229,12 @@ def _at_crossing(m, tab, t_old, h, t_star, y, k, gk, t_eval, record_steps, bufs,
     else:
         _take_dense(m, tab, bufs, cnt, t_eval, _due(t_eval, cnt, t_star, False), t_old, h, y, Q, y, k, w1[3],
                     w1[6])
-    y[:] = ybuf
+    copy_into(y, ybuf)
     return _fire_events(m, t_star, y, k, gk, fired, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, bound, batch,
                         detail, detail_f)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t_eval, record_steps, bufs, cnt,
              fl, sc, w1, w2, armed, fired, batch, detail, detail_f, inside, budget):
     """``HybridRun._integrate`` from ``t`` towards ``t_b``: ``(t_b, AT_INSTANT)``, ``(t*, AT_EVENT)`` after an
@@ -284,7 +284,7 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
             return t_old, AT_END
         if E:
             t_star = scan(m[0], tab, m[8], t_old, t_new, h, y, Q, k, fl[LEFT], armed, w1[5], w2[2], w1[3], w1[4],
-                          w1[9], fired, nan_at)
+                          w1[9], fired, nan_at, w2[4], w2[5])
             if nan_at[1] >= 0:
                 return t_old, _guard_nan(cnt, fl, detail, detail_f, nan_at[0], int(nan_at[1]))
             if t_star == t_star:
@@ -293,15 +293,15 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
         if not top < bound:
             return _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1)
         _record_step(m, tab, t_old, t_new, h, y, Q, y_new, k, t_new >= t_b, t_eval, record_steps, bufs, cnt, w1)
-        y[:] = y_new
+        copy_into(y, y_new)
         if n:
-            w1[0][:] = w1[2]              # first same as last: f at the new point
+            copy_into(w1[0], w1[2])       # first same as last: f at the new point
         t = t_new
         if t_new >= t_b:
             return t_b, AT_INSTANT
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
 def _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs, cnt, fl, w1):
     """The run (column) stops where max |y| reached the bound on the step's dense output."""
     ybuf = w1[4]
@@ -313,7 +313,7 @@ def _diverge(m, tab, t_old, h, y, Q, t_new, k, bound, t_eval, record_steps, bufs
     return hi, AT_END
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _arrive(m, t_a, t, y, k, gk, t_eval, record_steps, bufs, cnt, fl, sc, w1, w2, fired, bound, batch, detail,
             detail_f):
     """The instant ``t`` that ends the segment from ``t_a``, with the events of the guards that reach zero

@@ -105,13 +105,13 @@ def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit
     return hi
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
-def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired):
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired, times):
     """Locate every crossing ``hit`` in ``(a, b]``; ``fired`` marks the earliest (and those within a
-    rounding of it); returns ``t*``."""
+    rounding of it); returns ``t*`` (``times`` ``(E,)`` scratch: each crossing's time)."""
     E = directions.size
-    times = np.full(E, np.inf)
     for e in range(E):
+        times[e] = np.inf
         if hit[e]:
             times[e] = bracket(fns, tab, e, directions[e], a, b, ga[e], gb[e], t_old, h, y_old, Q, k, t_limit,
                                ybuf, g)
@@ -124,12 +124,13 @@ def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_lim
     return t_star
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, values, points, ybuf, g, fired,
-         nan_at):
+         nan_at, work, flags):
     """The earliest crossing in ``(t_old, t_new]`` (``HybridRun._crossing``): its time, with ``fired``
     set, or NaN when none (``armed``, ``g_last`` then moved to the step's end); NaN with ``nan_at[1] >= 0``
-    on a NaN guard."""
+    on a NaN guard. ``work`` ``(2, E)`` and ``flags`` ``(2, E)`` (bool) are scratch, so that a step
+    allocates nothing (and the function needs no reference counting: it runs after every step)."""
     E = directions.size
     for j in range(N_FRACTIONS):
         points[j] = t_old + (t_new - t_old) * GUARD_FRACTIONS[j]
@@ -140,7 +141,8 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
     every = True
     for e in range(E):
         every = every and armed[e]
-    hit = np.zeros(E, dtype=np.bool_)
+    hit, arm = flags[0], flags[1]
+    g_lo, times = work[0], work[1]
     if every:
         # The usual case, at once: the first pair of neighbouring points where a guard crossed.
         for j in range(N_FRACTIONS):
@@ -155,9 +157,9 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
                 return np.nan
             if any_hit:
                 lo_t = t_old if j == 0 else points[j - 1]
-                ga = g_last.copy() if j == 0 else values[j - 1].copy()
-                return locate(fns, tab, directions, lo_t, points[j], ga, values[j].copy(), hit, t_old, h, y_old, Q,
-                              k, t_limit, ybuf, g, fired)
+                ga = g_last if j == 0 else values[j - 1]        # read only by locate: no copy needed
+                return locate(fns, tab, directions, lo_t, points[j], ga, values[j], hit, t_old, h, y_old, Q, k,
+                              t_limit, ybuf, g, fired, times)
         settled = True
         for e in range(E):
             settled = settled and values[N_FRACTIONS - 1, e] != 0
@@ -166,8 +168,8 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
                 g_last[e] = values[N_FRACTIONS - 1, e]
             return np.nan
     lo_t = t_old
-    g_lo = g_last.copy()
-    arm = armed.copy()
+    for e in range(E):
+        g_lo[e], arm[e] = g_last[e], armed[e]
     for j in range(N_FRACTIONS):
         bad = first_nan(values[j])
         if bad >= 0:
@@ -178,8 +180,8 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
             hit[e] = arm[e] and crossed(directions[e], g_lo[e], values[j, e])
             any_hit = any_hit or hit[e]
         if any_hit:
-            return locate(fns, tab, directions, lo_t, points[j], g_lo, values[j].copy(), hit, t_old, h, y_old, Q, k,
-                          t_limit, ybuf, g, fired)
+            return locate(fns, tab, directions, lo_t, points[j], g_lo, values[j], hit, t_old, h, y_old, Q, k,
+                          t_limit, ybuf, g, fired, times)
         for e in range(E):
             if values[j, e] != 0:
                 arm[e] = True          # a guard that was exactly zero is armed once it has left zero

@@ -144,9 +144,12 @@ def _hits(m, t, y, k, gk, sc):
     return True
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
 def _add(bufs, cnt, t, row):
-    """Record ``row`` at ``t`` (``bufs[0]`` times, ``bufs[1]`` rows, doubled when full)."""
+    """Record ``row`` at ``t`` (``bufs[0]`` times, ``bufs[1]`` rows, doubled when full).
+
+    Reference-counted (``_nrt=True``, said so: a helper compiled without NRT, which cannot read the
+    Record's fields, calls it): its arguments are the Record and two arrays, few references to count."""
     i = cnt[N_REC]
     ts, rows = bufs[0], bufs[1]
     if i >= ts.shape[0]:
@@ -162,6 +165,20 @@ def _add(bufs, cnt, t, row):
     cnt[N_REC] = i + 1
 
 
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
+def last_time(bufs, cnt):
+    """The time of the last row recorded (the Record is read in reference-counted code only)."""
+    return bufs[0][cnt[N_REC] - 1, 0]
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
+def _set_last(bufs, cnt, row):
+    """The last row recorded becomes ``row``."""
+    rows, i = bufs[1], cnt[N_REC] - 1
+    for j in range(row.size):
+        rows[i, j] = row[j]
+
+
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _due(t_eval, cnt, t, inclusive):
     """The end (exclusive) of the requested times not recorded yet up to ``t``."""
@@ -171,7 +188,7 @@ def _due(t_eval, cnt, t, inclusive):
     return j
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _take_row(bufs, cnt, t_eval, stop, row):
     """The requested times up to ``stop`` (exclusive index), each recorded as ``row``."""
     for j in range(cnt[J_EVAL], stop):
@@ -179,7 +196,7 @@ def _take_row(bufs, cnt, t_eval, stop, row):
     cnt[J_EVAL] = stop
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def _take_dense(m, tab, bufs, cnt, t_eval, stop, t_old, h, y_old, Q, y, k, ybuf, row):
     """The requested times up to ``stop`` from the step's dense output (the rest of the state as now)."""
     for j in range(cnt[J_EVAL], stop):
@@ -239,9 +256,10 @@ def _zeno(zh, zr, cnt, fl, e, t, detail, detail_f):
     return False
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=True)
 def _fire(m, t, y, k, fired, sc):
-    """``on_event`` of every event ``fired``, in the graph's order, all from the signals before them."""
+    """``on_event`` of every event ``fired``, in the graph's order, all from the signals before them
+    (reference-counted: it copies the signals, once per event)."""
     events = m[7]
     yu = y.copy()
     ku = k.copy()
@@ -250,7 +268,7 @@ def _fire(m, t, y, k, fired, sc):
             _apply(m, events[e, 0], events[e, 1], t, y, k, yu, ku, sc)
 
 
-@njit(cache=True, no_cpython_wrapper=True, error_model="numpy")
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def instant(m, t, y, k, gk, fired, first, t_eval, record_steps, bufs, cnt, fl, sc, eb, ea, bound, batch):
     """Process the instant ``t`` (``HybridRun._instant``); False ends the run (``cnt[STATUS]`` says why)."""
     cnt[INSTANTS] += 1
@@ -269,13 +287,13 @@ def instant(m, t, y, k, gk, fired, first, t_eval, record_steps, bufs, cnt, fl, s
     _ext(m, y, k, ea)
     if record_steps:
         if first:
-            bufs[1][cnt[N_REC] - 1, :] = ea
+            _set_last(bufs, cnt, ea)
         else:
             same = True
             for i in range(ea.size):
                 same = same and (ea[i] == eb[i] or (ea[i] != ea[i] and eb[i] != eb[i]))
             if not same:
-                if bufs[0][cnt[N_REC] - 1, 0] < t:        # the value just before, when no step ended here
+                if last_time(bufs, cnt) < t:        # the value just before, when no step ended here
                     _add(bufs, cnt, t, eb)
                 _add(bufs, cnt, t, ea)
     else:
@@ -311,9 +329,10 @@ def open_run(m, tab, t0, t1, y0, k0, first_step, t_eval, record_steps, bound, gk
     # where a guard was NaN
     w1 = (np.empty(n), np.zeros(n), np.empty(n), np.empty(max(N_FRACTIONS, n)), np.empty(n), np.zeros(E),
           np.empty(n_ext), np.empty(n_ext), np.empty(ZENO_BURST), np.empty(E), np.full(2, -1.0))
-    # w2: the stages, the dense coefficients, the guards at a step's points, Zeno's history per event
+    # w2: the stages, the dense coefficients, the guards at a step's points, Zeno's history per event, the
+    # scan's scratch (floats, flags)
     w2 = (np.zeros((tab.n_rows, n)), np.zeros((tab.n_dense, n)), np.empty((N_FRACTIONS, E)),
-          np.zeros((E, ZENO_SHRINKING + 2)))
+          np.zeros((E, ZENO_SHRINKING + 2)), np.zeros((2, E)), np.zeros((2, E), dtype=np.bool_))
     width = 1
     leaves = m[3]
     for r in range(leaves.shape[0]):

@@ -364,9 +364,12 @@ def rk_value(tab, t_old, h, y_old, Q, t, out):
         out[i] = v + y_old[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=True)
 def rk_initial_step(fns, tab, t0, y0, f0, k, t_limit, rtol, atol, max_step, direction, t_bound):
     """scipy's ``select_initial_step`` (Hairer, Nørsett & Wanner II.4) for the method's error order.
+
+    Reference-counted, said so (``_nrt=True``): it allocates its two work vectors, and the hybrid
+    driver, which calls it after every event, is compiled without NRT (a callee would inherit that).
 
     ``direction`` is +1 or -1, ``t_bound`` the end of the span (the step is
     at most ``|t_bound - t0|`` and ``max_step``). Returns ``(h_abs, nfev)``:
