@@ -97,7 +97,8 @@ def tables(model: CompiledModel, system, info: Hybrid, t0: float, t1: float) -> 
          np.array([rows[leaf] for leaf, _ in info.sampled], dtype=np.int64),
          np.array([group_of[leaf] for leaf, _ in info.sampled], dtype=np.int64), events,
          np.array([e.direction for _, _, e in info.events], dtype=float),
-         np.array([g[0] for g in clock.groups], dtype=float), np.array([g[1] for g in clock.groups], dtype=float))
+         np.array([g[0] for g in clock.groups], dtype=float), np.array([g[1] for g in clock.groups], dtype=float),
+         np.ascontiguousarray(code.guard_states, dtype=np.int64))
     return m, np.array([g[2] for g in clock.groups], dtype=np.int64)
 
 

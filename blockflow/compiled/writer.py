@@ -87,6 +87,9 @@ class ModelCode:
         and 4 for ``SIGNATURE5`` (``drift_diffusion``, the instants). The module defines
         ``{name}_c(t, *pointers)``, which views the pointers as arrays of those sizes and calls
         ``name``; :meth:`~blockflow.compiled.CompiledModel.address` compiles it as a cfunc.
+    guard_states : ndarray
+        The continuous states (places of ``x``) that ``guards`` reads, sorted: the hybrid driver
+        interpolates only these at the guard points of a step (:func:`guard_cone`).
     """
 
     source: str
@@ -99,12 +102,15 @@ class ModelCode:
     instants: dict = None
     users: frozenset = frozenset()
     exports: dict = None
+    guard_states: np.ndarray = None
 
     def __post_init__(self) -> None:
         if self.instants is None:
             self.instants = {}
         if self.exports is None:
             self.exports = {}
+        if self.guard_states is None:
+            self.guard_states = np.zeros(0, dtype=np.int64)
 
 
 def _variant_params(system) -> list[list[dict]]:
@@ -351,6 +357,7 @@ def write_model(system) -> ModelCode:
     n, m = len(w.position), system.n_noise
     unpack = [f"    x{j} = x[{j}]" for j in range(n)]
     body = unpack + w.out_lines + w.deriv_lines
+    guard_body, guard_states = guard_cone(w, n)
     n_guards = len(system.hybrid.events) if system.hybrid is not None else 0
     fail, wrappers = -1, []
     if w.users:                     # a user's function: its raise is caught (see .failures)
@@ -362,7 +369,7 @@ def write_model(system) -> ModelCode:
     lines = [*w.comments, f"N_STATES = {n}", f"N_NOISE = {m}", f"N_GUARDS = {n_guards}", f"FAIL_SLOT = {fail}",
              "", "", *wrappers, "", _DECORATOR, "def rhs(t, x, k, dx):", *guard(body, ["dx"]), "", "",
              _DECORATOR, "def drift_diffusion(t, x, k, dx, g):", *guard(body + w.noise_lines, ["dx", "g"]), "", "",
-             _DECORATOR, "def guards(t, x, k, g):", *guard(unpack + w.out_lines + w.guard_lines, ["g"]), "",
+             _DECORATOR, "def guards(t, x, k, g):", *guard(guard_body, ["g"]), "",
              *instant_lines, *hybrid_lines(w, hybrid_functions, guard)]
     k = np.stack(w.columns, axis=-1) if w.columns else np.zeros((w.V, 1))
     nk = k.shape[-1]
@@ -373,7 +380,33 @@ def write_model(system) -> ModelCode:
     exports.update(hybrid_exports(hybrid_functions, n, nk))
     lines += export_lines(exports)
     return ModelCode("\n".join(lines), np.ascontiguousarray(k, dtype=float), w.names, w.owners, w.held_slots,
-                     w.mode_slots, fail, instants, frozenset(w.users), exports)
+                     w.mode_slots, fail, instants, frozenset(w.users), exports, guard_states)
+
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def guard_cone(w: _Writer, n: int) -> tuple[list[str], np.ndarray]:
+    """The body of ``guards`` and the continuous states it reads: the guard lines and only the output
+    lines they depend on (a backward slice over the names the lines assign), with only the states read.
+
+    The hybrid driver evaluates the guards at every guard point of every step, each after interpolating
+    the states it reads, so an output the guards do not need (an integrator behind a ``Saturation``'s
+    input, say) costs nothing there. A diagram that calls a user's function keeps every line and state:
+    the reference evaluates every output at a guard point, and a user's function may raise there.
+    """
+    if w.users:
+        return [f"    x{j} = x[{j}]" for j in range(n)] + w.out_lines + w.guard_lines, np.arange(n, dtype=np.int64)
+    needed = {name for line in w.guard_lines for name in _NAME.findall(line.split(" = ", 1)[1])}
+    kept = []
+    for line in reversed(w.out_lines):
+        target, expression = line.strip().split(" = ", 1)
+        if target in needed:
+            kept.append(line)
+            needed.update(_NAME.findall(expression))
+    states = [j for j in range(n) if f"x{j}" in needed]
+    body = [f"    x{j} = x[{j}]" for j in states] + kept[::-1] + w.guard_lines
+    return body, np.array(states, dtype=np.int64)
 
 
 def export_lines(exports: dict) -> list[str]:

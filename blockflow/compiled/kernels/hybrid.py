@@ -16,7 +16,7 @@ outputs ``y[k]``, then updates ``x[k+1]``), ``on_restart`` again.
 The model comes in as addresses and tables, never as globals, so this
 compiles once per machine (:mod:`.calls`)::
 
-    m = (fns, xmap, hslots, leaves, restarts, sampled, sgroup, events, directions, periods, offsets)
+    m = (fns, xmap, hslots, leaves, restarts, sampled, sgroup, events, directions, periods, offsets, gx)
 
 * ``fns`` ``[rhs, drift_diffusion, guards]`` (int64 addresses, as :mod:`.rk` reads them);
 * ``xmap`` ``(n_states,)``: state element ``i`` is ``y[xmap[i]]`` (continuous)
@@ -29,7 +29,9 @@ compiles once per machine (:mod:`.calls`)::
 * ``restarts``, ``sampled``: rows of ``leaves`` in the graph's order;
   ``sgroup`` each sampled leaf's rate;
 * ``events`` ``(E, 3)``: leaf row, ``on_event`` address, terminal; ``directions`` ``(E,)``;
-* ``periods``, ``offsets`` ``(G,)``: the rates; their integer counters ``gk`` are an argument.
+* ``periods``, ``offsets`` ``(G,)``: the rates; their integer counters ``gk`` are an argument;
+* ``gx``: the continuous states the guards read (:attr:`.writer.ModelCode.guard_states`), the only
+  ones interpolated at a step's guard points.
 
 ``tab`` is the method's tables (:func:`.rk.rk_tables`: RK23, RK45, DOP853). Recording is the
 reference's ``_Recorder``: without ``t_eval`` every step and, where
@@ -284,7 +286,7 @@ def _segment(m, tab, t, t_b, y, k, gk, rtol, atol, max_step, max_steps, bound, t
             return t_old, AT_END
         if E:
             t_star = scan(m[0], tab, m[8], t_old, t_new, h, y, Q, k, fl[LEFT], armed, w1[5], w2[2], w1[3], w1[4],
-                          w1[9], fired, nan_at, w2[4], w2[5])
+                          w1[9], fired, nan_at, w2[4], w2[5], m[11])
             if nan_at[1] >= 0:
                 return t_old, _guard_nan(cnt, fl, detail, detail_f, nan_at[0], int(nan_at[1]))
             if t_star == t_star:

@@ -8,7 +8,8 @@ direction each crossing is bracketed on the dense output (Illinois secant
 steps, a bisection every third step) to 4 rounding units, and the earliest
 fires together with every other within :func:`tolerance` of it. A guard
 exactly zero is armed once it has left zero. The model's ``guards`` comes
-in by address (``fns[2]``), evaluated at ``min(t, t_limit)``.
+in by address (``fns[2]``), evaluated at ``min(t, t_limit)``; at the guard points and in the
+bracketing only the states it reads are interpolated (``idx``, the driver's ``m[11]``).
 
 A NaN guard stops the scan: ``nan_at[0]`` is set to the time, ``nan_at[1]``
 to the event (the driver ends the run there, and the wrapper raises the
@@ -22,9 +23,10 @@ from numba import njit
 
 from .calls import call4
 from .ode_support import GUARD_FRACTIONS, N_FRACTIONS
-from .rk import rk_value
+from .rk import EMBEDDED
 
-__all__ = ["GUARD_FRACTIONS", "N_FRACTIONS", "crossed", "eval_guards", "first_nan", "locate", "scan", "tolerance"]
+__all__ = ["GUARD_FRACTIONS", "N_FRACTIONS", "crossed", "dense_states", "eval_guards", "first_nan", "locate", "scan",
+           "tolerance"]
 #: Illinois/bisection iterations at most (as HybridRun._bracket).
 BRACKET_STEPS = 200
 
@@ -69,15 +71,44 @@ def _sign(v):
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
-def guard_at(fns, tab, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g):
-    """Guard ``e`` at ``t`` on the step's dense output."""
-    rk_value(tab, t_old, h, y_old, Q, t, ybuf)
+def dense_states(tab, t_old, h, y_old, Q, t, out, idx):
+    """:func:`.rk.rk_value` of the states ``idx`` only (the others in ``out`` left as they were), each
+    element by the same arithmetic, so equal to it bit for bit: the guards read only these
+    (:func:`blockflow.compiled.writer.guard_cone`)."""
+    x = (t - t_old) / h
+    m = tab.n_dense
+    if tab.dense_kind == EMBEDDED:
+        for j in range(idx.size):
+            i = idx[j]
+            acc = 0.0
+            p = 1.0
+            for d in range(m):
+                p *= x
+                acc += Q[d, i] * p
+            out[i] = y_old[i] + h * acc
+        return
+    for j in range(idx.size):
+        i = idx[j]
+        v = 0.0
+        for r in range(m - 1, -1, -1):
+            v += Q[r, i]
+            if (m - 1 - r) % 2 == 0:
+                v *= x
+            else:
+                v *= 1 - x
+        out[i] = v + y_old[i]
+
+
+@njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
+def guard_at(fns, tab, e, t, t_old, h, y_old, Q, k, t_limit, ybuf, g, idx):
+    """Guard ``e`` at ``t`` on the step's dense output (the states ``idx`` the guards read)."""
+    dense_states(tab, t_old, h, y_old, Q, t, ybuf, idx)
     eval_guards(fns, t, ybuf, k, g, t_limit)
     return g[e]
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
-def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybuf, g):
+def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit, ybuf, g, idx):
     """The crossing of guard ``e`` in ``(a, b]``: the right end of a bracket 4 rounding units wide."""
     lo, hi, glo, ghi = a, b, ga, gb
     side_lo = _sign(glo)
@@ -91,7 +122,7 @@ def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit
             mid = hi - ghi * (hi - lo) / (ghi - glo)
             if not (mid > lo and mid < hi):            # also NaN and inf
                 mid = 0.5 * (lo + hi)
-        v = guard_at(fns, tab, e, mid, t_old, h, y_old, Q, k, t_limit, ybuf, g)
+        v = guard_at(fns, tab, e, mid, t_old, h, y_old, Q, k, t_limit, ybuf, g, idx)
         if direction == 0:
             past = v == 0 or _sign(v) != side_lo
         elif direction > 0:
@@ -106,15 +137,16 @@ def bracket(fns, tab, e, direction, a, b, ga, gb, t_old, h, y_old, Q, k, t_limit
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
-def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired, times):
+def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_limit, ybuf, g, fired, times, idx):
     """Locate every crossing ``hit`` in ``(a, b]``; ``fired`` marks the earliest (and those within a
-    rounding of it); returns ``t*`` (``times`` ``(E,)`` scratch: each crossing's time)."""
+    rounding of it); returns ``t*`` (``times`` ``(E,)`` scratch: each crossing's time; ``idx`` the states
+    the guards read)."""
     E = directions.size
     for e in range(E):
         times[e] = np.inf
         if hit[e]:
             times[e] = bracket(fns, tab, e, directions[e], a, b, ga[e], gb[e], t_old, h, y_old, Q, k, t_limit,
-                               ybuf, g)
+                               ybuf, g, idx)
     t_star = np.inf
     for e in range(E):
         t_star = min(t_star, times[e])
@@ -126,17 +158,18 @@ def locate(fns, tab, directions, a, b, ga, gb, hit, t_old, h, y_old, Q, k, t_lim
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)
 def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_last, values, points, ybuf, g, fired,
-         nan_at, work, flags):
+         nan_at, work, flags, idx):
     """The earliest crossing in ``(t_old, t_new]`` (``HybridRun._crossing``): its time, with ``fired``
     set, or NaN when none (``armed``, ``g_last`` then moved to the step's end); NaN with ``nan_at[1] >= 0``
     on a NaN guard. ``work`` ``(2, E)`` and ``flags`` ``(2, E)`` (bool) are scratch, so that a step
-    allocates nothing (and the function needs no reference counting: it runs after every step)."""
+    allocates nothing (and the function needs no reference counting: it runs after every step); ``idx``
+    the states the guards read, the only ones interpolated at the guard points."""
     E = directions.size
     for j in range(N_FRACTIONS):
         points[j] = t_old + (t_new - t_old) * GUARD_FRACTIONS[j]
     points[N_FRACTIONS - 1] = t_new
     for j in range(N_FRACTIONS):
-        rk_value(tab, t_old, h, y_old, Q, points[j], ybuf)
+        dense_states(tab, t_old, h, y_old, Q, points[j], ybuf, idx)
         eval_guards(fns, points[j], ybuf, k, values[j], t_limit)
     every = True
     for e in range(E):
@@ -159,7 +192,7 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
                 lo_t = t_old if j == 0 else points[j - 1]
                 ga = g_last if j == 0 else values[j - 1]        # read only by locate: no copy needed
                 return locate(fns, tab, directions, lo_t, points[j], ga, values[j], hit, t_old, h, y_old, Q, k,
-                              t_limit, ybuf, g, fired, times)
+                              t_limit, ybuf, g, fired, times, idx)
         settled = True
         for e in range(E):
             settled = settled and values[N_FRACTIONS - 1, e] != 0
@@ -181,7 +214,7 @@ def scan(fns, tab, directions, t_old, t_new, h, y_old, Q, k, t_limit, armed, g_l
             any_hit = any_hit or hit[e]
         if any_hit:
             return locate(fns, tab, directions, lo_t, points[j], g_lo, values[j], hit, t_old, h, y_old, Q, k,
-                          t_limit, ybuf, g, fired, times)
+                          t_limit, ybuf, g, fired, times, idx)
         for e in range(E):
             if values[j, e] != 0:
                 arm[e] = True          # a guard that was exactly zero is armed once it has left zero
