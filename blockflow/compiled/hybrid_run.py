@@ -149,10 +149,7 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
     run = _Run(model, system, info, m, rk_tables(name), (t0, t1), stops, gk, float(rtol), atol_vec, float(max_step),
                -1.0 if first_step is None else float(first_step), float(bound), method)
     result = run.batch(Y0, K0, t_eval) if system.param_batch else run.one(Y0[0], K0[0], t_eval, progress)
-    leaves, events = m[3], m[7]
-    untraced = (leaves[:, [codes.UPDATE, codes.RESTART]] == codes.UNTRACED).any() or (
-        events[:, 1] == codes.UNTRACED).any()
-    if untraced and result.status == "failed":
+    if result.status == "failed" and _untraced(m):
         # An instant whose hook did not trace came: the reference runs it and raises the Python backend's error.
         from ..solvers.hybrid import solve_hybrid
 
@@ -161,6 +158,13 @@ def solve_hybrid_compiled(model: CompiledModel, system, tspan, x0, *, method, rt
     if progress is not None:
         progress.update(result.t_stop)
     return result
+
+
+def _untraced(m) -> bool:
+    """Whether some instant's hook did not trace (its address is :data:`~.kernels.hybrid_instants.UNTRACED`)."""
+    leaves, events = m[3], m[7]
+    return bool((leaves[:, [codes.UPDATE, codes.RESTART]] == codes.UNTRACED).any()
+                or (events[:, 1] == codes.UNTRACED).any())
 
 
 class _Run:
@@ -215,18 +219,20 @@ class _Run:
                                                                        progress)
         status, message = self._ending(int(cnt[codes.STATUS]), float(fl[codes.T_STOP]), self._x(y, k), detail,
                                        detail_f, None)
-        events = [EventRecord(float(t), self.info.events[int(e)][1], None) for t, e in evs]
+        names = [name for _, name, _ in self.info.events]
+        # From Python floats: unpacking the rows of the array would cost ~1 us an event (a third of a ball's run).
+        events = [EventRecord(t, names[int(e)], None) for t, e in evs.tolist()]
         ext = rows.T
         return Solution(ts, ext[:self.n], status, message, int(cnt[codes.NFEV]), float(fl[codes.T_STOP]),
                         n_steps=int(cnt[codes.N_STEPS]), held=ext[self.n:], events=events)
 
     def _ending(self, code: int, t: float, x: np.ndarray, detail, detail_f, column) -> tuple[str, str]:
         """The status and message of a column's ending (those of ``HybridRun``); a NaN guard raises."""
+        if code == codes.SUCCESS:
+            return "success", "integration finished"
         names = [name for _, name, _ in self.info.events]
         label = _ode._label_of(self.system, 0)
         where_ = "" if column is None else f" (column {column})"
-        if code == codes.SUCCESS:
-            return "success", "integration finished"
         if code == codes.GUARD_NAN:
             g = np.zeros(len(names))
             g[int(detail[0])] = np.nan
