@@ -2,11 +2,16 @@
 
     python -m pytest -q --junitxml=junit.xml
     python tests/record_durations.py junit.xml
+    python -m pytest -q -m "not slow" --junitxml=quick.xml     # then, to catch what moved
+    python tests/record_durations.py junit.xml quick.xml
 
-writes ``tests/durations.json``: test id -> seconds (rounded), from that run.
-A test recorded above :data:`SLOW_SECONDS` is marked ``slow`` when collected,
-so ``python -m pytest -q -m "not slow"`` runs the quick rest (a test not
-recorded yet counts as quick until the file is recorded again).
+writes ``tests/durations.json``: test id -> seconds (rounded), the longest of
+the runs given. A test recorded above :data:`SLOW_SECONDS` is marked ``slow``
+when collected, so ``python -m pytest -q -m "not slow"`` runs the quick rest
+(a test not recorded yet counts as quick until the file is recorded again).
+The quick run is worth recording too: where a module's first test is slow, the
+module's fixtures (and a worker's first load of the compiled kernels) are paid
+by the next test that runs, which the full run recorded as quick.
 """
 
 from __future__ import annotations
@@ -44,10 +49,14 @@ def durations(junit: Path) -> dict[str, float]:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 1:
+    if not argv:
         print(__doc__)
         return 2
-    found = durations(Path(argv[0]))
+    found: dict[str, float] = {}
+    for report in argv:
+        for test, seconds in durations(Path(report)).items():
+            found[test] = max(seconds, found.get(test, 0.0))
+    found = dict(sorted(found.items()))
     DURATIONS.write_text(json.dumps(found, indent=0) + "\n")
     slow = sum(1 for t in found.values() if t > SLOW_SECONDS)
     print(f"{DURATIONS}: {len(found)} tests, {slow} slow (> {SLOW_SECONDS:g} s)")
