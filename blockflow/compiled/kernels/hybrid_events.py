@@ -23,7 +23,7 @@ from numba import njit
 
 from .calls import call4
 from .ode_support import GUARD_FRACTIONS, N_FRACTIONS
-from .rk import EMBEDDED
+from .rk import value_of
 
 __all__ = ["GUARD_FRACTIONS", "N_FRACTIONS", "crossed", "dense_states", "eval_guards", "first_nan", "locate", "scan",
            "tolerance"]
@@ -76,27 +76,8 @@ def dense_states(tab, t_old, h, y_old, Q, t, out, idx):
     element by the same arithmetic, so equal to it bit for bit: the guards read only these
     (:func:`blockflow.compiled.writer.guard_cone`)."""
     x = (t - t_old) / h
-    m = tab.n_dense
-    if tab.dense_kind == EMBEDDED:
-        for j in range(idx.size):
-            i = idx[j]
-            acc = 0.0
-            p = 1.0
-            for d in range(m):
-                p *= x
-                acc += Q[d, i] * p
-            out[i] = y_old[i] + h * acc
-        return
     for j in range(idx.size):
-        i = idx[j]
-        v = 0.0
-        for r in range(m - 1, -1, -1):
-            v += Q[r, i]
-            if (m - 1 - r) % 2 == 0:
-                v *= x
-            else:
-                v *= 1 - x
-        out[i] = v + y_old[i]
+        out[idx[j]] = value_of(tab.dense_kind, tab.n_dense, x, h, y_old, Q, idx[j])
 
 
 @njit(cache=True, no_cpython_wrapper=True, error_model="numpy", _nrt=False)

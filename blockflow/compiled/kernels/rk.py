@@ -406,24 +406,29 @@ def rk_value(tab, t_old, h, y_old, Q, t, out):
 def _value(dense_kind, m, t_old, h, y_old, Q, t, out):
     """:func:`rk_value` given the method's dense-output rule and number of coefficients ``m``."""
     x = (t - t_old) / h
-    if dense_kind == EMBEDDED:
-        for i in range(y_old.size):
-            acc = 0.0
-            p = 1.0
-            for d in range(m):
-                p *= x
-                acc += Q[d, i] * p
-            out[i] = y_old[i] + h * acc
-        return
     for i in range(y_old.size):
-        v = 0.0
-        for r in range(m - 1, -1, -1):
-            v += Q[r, i]
-            if (m - 1 - r) % 2 == 0:
-                v *= x
-            else:
-                v *= 1 - x
-        out[i] = v + y_old[i]
+        out[i] = value_of(dense_kind, m, x, h, y_old, Q, i)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def value_of(dense_kind, m, x, h, y_old, Q, i):
+    """Element ``i`` of the dense output at ``x = (t - t_old) / h`` (:func:`rk_value`, one element: the
+    hybrid driver interpolates only the states its guards read, by this same arithmetic)."""
+    if dense_kind == EMBEDDED:
+        acc = 0.0
+        p = 1.0
+        for d in range(m):
+            p *= x
+            acc += Q[d, i] * p
+        return y_old[i] + h * acc
+    v = 0.0
+    for r in range(m - 1, -1, -1):
+        v += Q[r, i]
+        if (m - 1 - r) % 2 == 0:
+            v *= x
+        else:
+            v *= 1 - x
+    return v + y_old[i]
 
 
 @njit(cache=True, error_model="numpy", _nrt=True)
