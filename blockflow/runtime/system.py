@@ -183,13 +183,15 @@ class System:
         new._set(_per_leaf=per_leaf, _values=values)
         if all(values.pattern(i) == old.pattern(i) for i in changed):
             # The same pattern: the same structures serve, with the changed leaves' values written in.
+            values.share_pattern(old)
             k = None
             if self._k is not None:
                 k, starts = self._k.copy(), self._leaf_offsets()
                 for i in changed:
                     k[starts[i]:starts[i + 1]] = values.values(i)
             # dict() copies in one step: another thread may be adding to the structures meanwhile.
-            # The compiled backend's model ("numba") holds its values: it is made anew for new parameters.
+            # The compiled backend's model ("numba") holds its values: it is made anew for new parameters
+            # (its code, shared per pattern, is reused: blockflow.compiled._model_of).
             kept = {kind: v for kind, v in dict(self._structures).items() if kind != "numba"}
             new._set(_k=k, _offsets=self._offsets, _structures=kept)
         return new

@@ -79,10 +79,13 @@ class LeafValues:
             self._vectors)
         for i in leaves:
             new._linear[i] = new._coefficients[i] = new._vectors[i] = None
-        # The same pattern for the changed leaves: the same pattern of the whole (computed once per compile).
-        same = self._key is not None and all(new.pattern(i) == self.pattern(i) for i in leaves)
-        new._key = self._key if same else None
+        new._key = None
         return new
+
+    def share_pattern(self, old: LeafValues) -> None:
+        """Take ``old``'s :meth:`key`: for a copy made by :meth:`changed` whose changed leaves kept their
+        patterns (the caller checked), so the pattern of the whole is computed once per compile."""
+        self._key = old._key
 
     def trace(self, i: int):
         """Leaf ``i``'s :class:`~blockflow.compiler.tracer.BlockTrace`."""
